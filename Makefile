@@ -1,0 +1,32 @@
+# Two targets do all the work: `make demo` and `make test`. Both create .venv if needed.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test test-vm paper bench clean
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test,sweep,bench,vm]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/fpev-can demo --out out/demo --log out/demo/demo.log
+
+paper: $(STAMP)
+	$(BIN)/fpev-can paper --out out/paper
+
+bench: $(STAMP)
+	$(BIN)/fpev-can bench --json out/bench.json
+
+# The VM test runs by default only in CI (CI=true); elsewhere it is skipped with a reason.
+test: $(STAMP)
+	$(BIN)/pytest -q
+
+test-vm: $(STAMP)
+	FPEV_VM_TEST=1 $(BIN)/pytest -q -m vm -s
+
+clean:
+	rm -rf $(VENV) out build *.egg-info

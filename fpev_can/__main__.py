@@ -1,0 +1,5 @@
+import sys
+
+from fpev_can.cli import main
+
+sys.exit(main())

@@ -1,0 +1,87 @@
+"""``fpev-can`` command line: discovers the subcommands in :mod:`fpev_can.commands`."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import os
+import pkgutil
+import sys
+
+from fpev_can import __version__, commands
+from fpev_can.errors import FpevError
+
+log = logging.getLogger("fpev_can")
+
+#: Exit codes: 0 success, 1 the job ran and found a failure, 2 bad usage or input.
+EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
+
+
+def _setup_logging(verbosity: int) -> None:
+    level = logging.WARNING - 10 * verbosity
+    under_journald = "JOURNAL_STREAM" in os.environ or "INVOCATION_ID" in os.environ
+    # journald adds its own timestamps and unit names: print level and logger only.
+    fmt = "<%(levelno)s>%(name)s: %(message)s" if under_journald else (
+        "%(asctime)s %(levelname)-7s %(name)s: %(message)s")
+    handler = logging.StreamHandler(sys.stderr)
+    if under_journald:
+        handler.setFormatter(_SyslogPrefixFormatter(fmt))
+    else:
+        handler.setFormatter(logging.Formatter(fmt))
+    logging.basicConfig(level=max(level, logging.DEBUG), handlers=[handler], force=True)
+
+
+class _SyslogPrefixFormatter(logging.Formatter):
+    """Prefix each line with ``<N>`` (sd-daemon priority) so journald keeps the level."""
+
+    _PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4,
+                 logging.ERROR: 3, logging.CRITICAL: 2}
+
+    def format(self, record: logging.LogRecord) -> str:
+        record.levelno_syslog = self._PRIORITY.get(record.levelno, 6)
+        return f"<{record.levelno_syslog}>{record.name}: {record.getMessage()}" + (
+            "\n" + self.formatException(record.exc_info) if record.exc_info else "")
+
+
+def _discover() -> list:
+    mods = []
+    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda i: i.name):
+        if not info.name.startswith("_"):
+            mods.append(importlib.import_module(f"{commands.__name__}.{info.name}"))
+    return mods
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fpev-can",
+        description="Slip ratio estimation and control for in-wheel-motor EVs over CAN: "
+                    "simulation, live controller, simulated vehicle, log replay.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    parser.add_argument("-v", "--verbose", action="count", default=1,
+                        help="more log output (-v info is the default, -vv debug)")
+    parser.add_argument("-q", "--quiet", action="store_const", const=0, dest="verbose",
+                        help="warnings and errors only")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for mod in _discover():
+        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.__doc__)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _setup_logging(args.verbose)
+    try:
+        return int(args._run(args) or 0)
+    except FpevError as exc:
+        log.error("%s", exc)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
