@@ -1,0 +1,417 @@
+"""Configuration: YAML files loaded into frozen dataclasses.
+
+Every section is a frozen dataclass; :func:`load_config` checks each key against the
+dataclass fields, each value against the field's type and its range (``field(metadata=
+{"min": ..., "max": ...})``), and raises :class:`~fpev_can.errors.ConfigError` naming the
+file and the dotted key (``configs/x.yaml: vehicle.mass_kg: must be > 0, got -3``).
+
+Units are SI throughout; the key names carry them (``_kg``, ``_m``, ``_s``, ``_hz``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from fpev_can.errors import ConfigError
+
+PACKAGE_DATA = Path(__file__).parent / "data"
+_FLOAT_RE = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
+def _rng(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+         hi_open: bool = False, doc: str = "") -> dict:
+    return {"min": lo, "max": hi, "lo_open": lo_open, "hi_open": hi_open, "doc": doc}
+
+
+def num(default: Any, lo: float | None = None, hi: float | None = None, *,
+        lo_open: bool = False, hi_open: bool = False, doc: str = "") -> Any:
+    """A numeric field with a default and an allowed range."""
+    return field(default=default, metadata=_rng(lo, hi, lo_open=lo_open, hi_open=hi_open,
+                                                 doc=doc))
+
+
+# --------------------------------------------------------------------------- sections
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """The car: body and wheels. Each simulated corner carries a quarter of ``mass_kg``."""
+
+    mass_kg: float = num(1183.0, 0, 10000, lo_open=True, doc="whole vehicle mass M")
+    wheel_inertia_kgm2: float = num(2.25, 0, 100, lo_open=True,
+                                    doc="J of eq. 6: all inertia seen at the wheel")
+    tire_radius_m: float = num(0.287, 0.05, 2.0,
+                               doc="r; Table I's 0.574 m is the tyre's diameter")
+    wheels: int = num(4, 1, 4, doc="driven corners simulated; 1 is the paper's quarter car")
+    rolling_resistance: float = num(0.01, 0, 0.2, doc="rolling resistance coefficient")
+    drag_area_m2: float = num(0.7, 0, 10, doc="Cd*A for aerodynamic drag")
+    air_density_kgm3: float = num(1.2, 0, 2)
+    gravity_mps2: float = num(9.81, 9.0, 10.5)
+
+    @property
+    def corner_mass_kg(self) -> float:
+        """Mass per corner: the M of eq. 15 and the normal load Fz = g M / 4."""
+        return self.mass_kg / 4.0
+
+    @property
+    def body_mass_kg(self) -> float:
+        """The mass the simulated wheels accelerate (eq. 7): a quarter per corner."""
+        return self.corner_mass_kg * self.wheels
+
+
+@dataclass(frozen=True)
+class DrivetrainConfig:
+    """Motor, reduction gear and output shaft between motor and wheel (two-mass model)."""
+
+    gear_ratio: float = num(7.0, 1, 50, doc="motor turns per wheel turn")
+    motor_inertia_kgm2: float = num(0.002, 0, 1, lo_open=True, doc="rotor inertia on the motor shaft")
+    stiffness_nm_per_rad: float = num(2.0e5, 1e3, 1e8, doc="torsional stiffness, wheel side")
+    damping_nms_per_rad: float = num(200.0, 0, 1e5, doc="torsional damping, wheel side")
+    backlash_rad: float = num(0.0005, 0, 0.1, doc="total gear backlash, wheel side")
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """Absolute encoders: n-bit position per revolution, sent as counts modulo 2^n."""
+
+    load_bits: int = num(20, 4, 32, doc="load-side (wheel) encoder resolution")
+    motor_bits: int = num(16, 4, 32, doc="motor-side encoder resolution, on the motor shaft")
+
+
+@dataclass(frozen=True)
+class AccelerometerConfig:
+    """Longitudinal accelerometer: true acceleration + offset + noise, then quantized."""
+
+    offset_mps2: float = num(0.0, -5, 5)
+    noise_std_mps2: float = num(0.02, 0, 5)
+    resolution_mps2: float = num(0.001, 0, 1, doc="quantization step; 0 for none")
+
+
+@dataclass(frozen=True)
+class SurfaceConfig:
+    """Magic Formula coefficients: Fx / Fz = D sin(C atan(B k - E (B k - atan(B k))))."""
+
+    B: float = num(10.0, 0, 100, lo_open=True)
+    C: float = num(1.9, 0, 5, lo_open=True)
+    D: float = num(1.0, 0, 3, lo_open=True)
+    E: float = num(0.97, -10, 1)
+
+
+def _default_surfaces() -> dict[str, SurfaceConfig]:
+    return {
+        "dry": SurfaceConfig(10.0, 1.9, 1.0, 0.97),
+        "wet": SurfaceConfig(12.0, 2.3, 0.82, 1.0),
+        "snow": SurfaceConfig(5.0, 2.0, 0.3, 1.0),
+        "ice": SurfaceConfig(4.0, 2.0, 0.1, 1.0),
+    }
+
+
+@dataclass(frozen=True)
+class TireConfig:
+    """Tyre model: named surfaces and the slip-speed floor of eq. 3."""
+
+    surfaces: dict[str, SurfaceConfig] = field(default_factory=_default_surfaces)
+    slip_speed_floor_mps: float = num(0.1, 0, 5, lo_open=True,
+                                      doc="epsilon of eq. 3, keeps the slip finite at rest")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Pseudo-differentiator, driving force observer and slip ratio estimator (SRE)."""
+
+    sample_time_s: float = num(0.001, 1e-5, 0.1, doc="Ts of the control cycle")
+    cutoff_hz: float = num(240.0, 0.1, 5000, lo_open=True,
+                           doc="fc of s/(1+tau s), tau = 1/(2 pi fc)")
+    discretization: Literal["backward_euler", "tustin"] = "backward_euler"
+    resistance_cutoff_hz: float = num(2.0, 0, 1000, lo_open=True,
+                                      doc="low-pass of the driving resistance observer, eq. 9")
+    min_wheel_speed_radps: float = num(0.5, 0, 100, lo_open=True,
+                                       doc="below it eq. 10 is singular: speed form is used")
+    use_motor_encoder: bool = False
+    sre_form: Literal["eq10", "speed"] = "eq10"
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Slip ratio controller (eq. 13-14) with the wheel-speed PI minor loop (eq. 15)."""
+
+    slip_target: float = num(0.2, 0, 0.9, lo_open=True, doc="lambda*")
+    pole_hz: float = num(5.0, 0, 200, lo_open=True, doc="double closed-loop pole of the PI")
+    torque_max_nm: float = num(500.0, 0, 5000, lo_open=True, doc="|T| limit per wheel")
+    torque_min_nm: float = num(0.0, -5000, 0,
+                               doc="lowest torque traction control may command (0: no regen)")
+    torque_rate_max_nm_per_s: float = num(50000.0, 0, 1e7, lo_open=True)
+    enable_speed_mps: float = num(0.0, 0, 100, doc="slip control only above this speed est.")
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """The plant's fixed-step integration and its random seed."""
+
+    substeps: int = num(10, 1, 1000, doc="RK4 steps per control cycle (0.1 ms at 1 kHz)")
+    seed: int = num(0, 0, 2**32 - 1)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A road segment: ``surface`` from time ``from_s`` (or distance ``from_m``) on."""
+
+    surface: str = "dry"
+    from_s: float | None = None
+    from_m: float | None = None
+
+
+@dataclass(frozen=True)
+class TorqueStep:
+    """Driver demand: ``torque_nm`` per wheel from ``from_s`` on; ``slip_control`` enables SRC."""
+
+    from_s: float = num(0.0, 0, None)
+    torque_nm: float = num(0.0, -5000, 5000)
+    slip_control: bool = True
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """What happens: duration, road profile and driver demand over time."""
+
+    duration_s: float = num(0.3, 0, 36000, lo_open=True)
+    initial_speed_mps: float = num(0.0, 0, 100)
+    road: tuple[Segment, ...] = (Segment("ice", from_s=0.0),)
+    driver: tuple[TorqueStep, ...] = (TorqueStep(0.0, 300.0, False), TorqueStep(0.05, 300.0, True))
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Where the CAN frames go: any python-can interface."""
+
+    interface: str = "virtual"
+    channel: str = "vcan0"
+    bitrate: int = num(1_000_000, 10_000, 8_000_000)
+    fd: bool = False
+    data_bitrate: int | None = None
+    dbc: str | None = None
+    kernel_filters: bool = True
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """The controller node's loop: deadline, status rate, timeouts, real-time options."""
+
+    deadline_s: float = num(0.0008, 1e-5, 1, doc="after the first sensor frame of a cycle")
+    status_period_s: float = num(0.01, 0.001, 10)
+    timeout_cycles: int = num(5, 1, 10000, doc="a frame older than this many cycles is lost")
+    driver_timeout_s: float = num(0.008, 0.001, 10, doc="driver request age that stops torque")
+    recovery_cycles: int = num(50, 1, 100000, doc="clean cycles before a fault clears")
+    realtime: bool = False
+    rt_priority: int = num(50, 1, 99)
+    cpu: int | None = None
+
+
+@dataclass(frozen=True)
+class Config:
+    """A whole configuration file."""
+
+    name: str = "default"
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    drivetrain: DrivetrainConfig = field(default_factory=DrivetrainConfig)
+    encoders: EncoderConfig = field(default_factory=EncoderConfig)
+    accelerometer: AccelerometerConfig = field(default_factory=AccelerometerConfig)
+    tire: TireConfig = field(default_factory=TireConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    bus: BusConfig = field(default_factory=BusConfig)
+    service: ServiceConfig = field(default_factory=ServiceConfig)
+
+
+# --------------------------------------------------------------------------- loading
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _convert(tp: Any, value: Any, where: str) -> Any:
+    """Check ``value`` against type ``tp`` and convert it; raise with ``where`` on error."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _convert(arg, value, where)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[0] if errors else f"{where}: unexpected value {value!r}")
+    if origin is Literal:
+        allowed = typing.get_args(tp)
+        if value not in allowed:
+            raise ConfigError(f"{where}: must be one of {', '.join(map(repr, allowed))}, "
+                              f"got {value!r}")
+        return value
+    if origin is tuple:
+        (item,) = typing.get_args(tp)[:1]
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: must be a list, got {type(value).__name__}")
+        return tuple(_convert(item, v, f"{where}[{i}]") for i, v in enumerate(value))
+    if origin is dict:
+        _, val_tp = typing.get_args(tp)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: must be a mapping, got {type(value).__name__}")
+        return {str(k): _convert(val_tp, v, f"{where}.{k}") for k, v in value.items()}
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, where)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, str) and _FLOAT_RE.fullmatch(value.strip()):
+            value = float(value)  # PyYAML (YAML 1.1) reads 2.0e5 as a string
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: must be a number, got {value!r}")
+        if value != value or value in (float("inf"), float("-inf")):
+            raise ConfigError(f"{where}: must be finite, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: must be a string, got {value!r}")
+        return value
+    raise ConfigError(f"{where}: unsupported type {_type_name(tp)}")
+
+
+def _check_range(f: dataclasses.Field, value: Any, where: str) -> None:
+    meta = f.metadata
+    if value is None or not meta:
+        return
+    lo, hi = meta.get("min"), meta.get("max")
+    if lo is not None and (value <= lo if meta.get("lo_open") else value < lo):
+        raise ConfigError(f"{where}: must be {'>' if meta.get('lo_open') else '>='} {lo}, "
+                          f"got {value!r}")
+    if hi is not None and (value >= hi if meta.get("hi_open") else value > hi):
+        raise ConfigError(f"{where}: must be {'<' if meta.get('hi_open') else '<='} {hi}, "
+                          f"got {value!r}")
+
+
+def _build(cls: type, data: Any, where: str) -> Any:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where or 'top level'}: must be a mapping, got "
+                          f"{type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        prefix = f"{where}." if where else ""
+        raise ConfigError(f"{prefix}{unknown[0]}: unknown key (known: {', '.join(fields)})")
+    kwargs = {}
+    for name, value in data.items():
+        key = f"{where}.{name}" if where else name
+        converted = _convert(hints[name], value, key)
+        _check_range(fields[name], converted, key)
+        kwargs[name] = converted
+    return cls(**kwargs)
+
+
+def _validate(cfg: Config) -> None:
+    """Cross-field checks that single-key ranges cannot express."""
+    reflected = cfg.drivetrain.motor_inertia_kgm2 * cfg.drivetrain.gear_ratio ** 2
+    if reflected >= cfg.vehicle.wheel_inertia_kgm2:
+        raise ConfigError(
+            f"drivetrain.motor_inertia_kgm2: reflected to the wheel ({reflected:.3g} kgm2) it "
+            f"must stay below vehicle.wheel_inertia_kgm2 ({cfg.vehicle.wheel_inertia_kgm2})")
+    for i, seg in enumerate(cfg.scenario.road):
+        where = f"scenario.road[{i}]"
+        if seg.surface not in cfg.tire.surfaces:
+            raise ConfigError(f"{where}.surface: unknown surface {seg.surface!r} (known: "
+                              f"{', '.join(cfg.tire.surfaces)})")
+        if (seg.from_s is None) == (seg.from_m is None) and i > 0:
+            raise ConfigError(f"{where}: give exactly one of from_s or from_m")
+    kinds = {"s" if seg.from_m is None else "m" for seg in cfg.scenario.road}
+    if len(kinds) > 1:
+        raise ConfigError("scenario.road: mix of from_s and from_m; use one kind")
+    for name, steps in (("road", [s.from_s if s.from_m is None else s.from_m
+                                  for s in cfg.scenario.road]),
+                        ("driver", [s.from_s for s in cfg.scenario.driver])):
+        starts = [x or 0.0 for x in steps]
+        if starts != sorted(starts):
+            raise ConfigError(f"scenario.{name}: segments must be in increasing order")
+    if not cfg.scenario.driver:
+        raise ConfigError("scenario.driver: needs at least one step")
+    fc, ts = cfg.estimator.cutoff_hz, cfg.estimator.sample_time_s
+    if fc >= 0.5 / ts:
+        raise ConfigError(f"estimator.cutoff_hz: {fc} Hz is at or above Nyquist "
+                          f"({0.5 / ts:g} Hz for sample_time_s {ts})")
+
+
+def config_from_dict(data: dict, source: str = "<dict>") -> Config:
+    """Build and validate a :class:`Config` from a plain mapping (as read from YAML)."""
+    try:
+        cfg = _build(Config, data, "")
+        _validate(cfg)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    except TypeError as exc:  # a dataclass refused its arguments
+        raise ConfigError(f"{source}: {exc}") from None
+    return cfg
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load a YAML configuration file; ``None`` gives the embedded default (paper_sim)."""
+    if path is None:
+        path = PACKAGE_DATA / "paper_sim.yaml"
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" line {mark.line + 1}" if mark else ""
+        raise ConfigError(f"{path}:{at}: not valid YAML: {exc}") from None
+    return config_from_dict(data or {}, str(path))
+
+
+def with_overrides(cfg: Config, overrides: dict[str, Any], source: str = "override") -> Config:
+    """Return ``cfg`` with dotted keys replaced (``{"encoders.load_bits": 12}``), validated."""
+    data = to_dict(cfg)
+    for dotted, value in overrides.items():
+        node = data
+        parts = dotted.split(".")
+        for part in parts[:-1]:
+            if not isinstance(node, dict) or part not in node:
+                raise ConfigError(f"{source}: {dotted}: unknown key")
+            node = node[part]
+        if not isinstance(node, dict) or parts[-1] not in node:
+            raise ConfigError(f"{source}: {dotted}: unknown key")
+        node[parts[-1]] = value
+    return config_from_dict(data, source)
+
+
+def to_dict(cfg: Any) -> Any:
+    """Plain, YAML/JSON-ready form of a config (tuples become lists)."""
+    if dataclasses.is_dataclass(cfg):
+        return {f.name: to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+    if isinstance(cfg, (list, tuple)):
+        return [to_dict(v) for v in cfg]
+    if isinstance(cfg, dict):
+        return {k: to_dict(v) for k, v in cfg.items()}
+    return cfg

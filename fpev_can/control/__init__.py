@@ -1,0 +1,1 @@
+"""Control: wheel-speed PI minor loop, slip ratio controller, output limits."""

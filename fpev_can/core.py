@@ -1,0 +1,159 @@
+"""The controller's functional core: one cycle of estimation and control for all wheels.
+
+The same object runs in the direct simulation, in the CAN controller node and in log
+replay: it takes numbers (:class:`CycleInput`), returns numbers (:class:`CycleOutput`),
+and holds no bus, clock or file. Both records are allocated once and reused every cycle.
+
+One cycle, per wheel i (n wheels, Ts the sample time):
+
+1. w_i, w'_i from the load-side encoder (the motor-side one divided by the gear ratio
+   when the load side is flagged invalid);
+2. Fd_i = (T_i - J w'_i) / r with the torque sent last cycle (eq. 6);
+3. Fdr = LPF(sum Fd - M a_x) (eq. 9), held while the accelerometer is invalid;
+4. lambda^_i from eq. 10 with a = (sum Fd - Fdr) / M;
+5. T_i = limits(SRC(w_i, lambda^_i, lambda*, T_driver)).
+
+M is the mass the n wheels accelerate (a quarter of the vehicle per wheel); eq. 15 uses
+the quarter per corner. Fault handling on top of the validity flags lives in
+:mod:`fpev_can.safety`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from fpev_can.config import Config
+from fpev_can.control.limits import TorqueLimiter
+from fpev_can.control.slip_control import SlipRatioController
+from fpev_can.estimation.observer import DrivingResistanceObserver
+from fpev_can.estimation.slip import SlipRatioEstimator
+from fpev_can.estimation.wheel import WheelMotionEstimator
+
+# Modes, as in the DBC's MODE/STATE value table.
+MODE_OFF, MODE_PASS_THROUGH, MODE_SLIP_CONTROL, MODE_DEGRADED, MODE_SAFE_STOP = range(5)
+
+
+@dataclass
+class CycleInput:
+    """One cycle's inputs; the ``*_valid`` flags come from the receive checks."""
+
+    n: int
+    load_counts: list[int] = field(default_factory=list)
+    motor_counts: list[int] = field(default_factory=list)
+    load_valid: list[bool] = field(default_factory=list)
+    motor_valid: list[bool] = field(default_factory=list)
+    accel_x: float = 0.0
+    accel_valid: bool = True
+    driver_torque: float = 0.0
+    slip_target: float = 0.2
+    slip_enable: bool = True
+    driver_valid: bool = True
+
+    def __post_init__(self) -> None:
+        n = self.n
+        self.load_counts = self.load_counts or [0] * n
+        self.motor_counts = self.motor_counts or [0] * n
+        self.load_valid = self.load_valid or [True] * n
+        self.motor_valid = self.motor_valid or [True] * n
+
+
+@dataclass
+class CycleOutput:
+    """One cycle's results."""
+
+    n: int
+    torque: list[float] = field(default_factory=list)
+    slip: list[float] = field(default_factory=list)
+    omega: list[float] = field(default_factory=list)
+    omega_dot: list[float] = field(default_factory=list)
+    src_active: list[bool] = field(default_factory=list)
+    speed_est: float = 0.0
+    resistance_est: float = 0.0
+    mode: int = MODE_OFF
+
+    def __post_init__(self) -> None:
+        n = self.n
+        for name in ("torque", "slip", "omega", "omega_dot"):
+            setattr(self, name, [0.0] * n)
+        self.src_active = [False] * n
+
+
+class ControllerCore:
+    """Estimator and controller for ``cfg.vehicle.wheels`` wheels."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        v, est, ctl = cfg.vehicle, cfg.estimator, cfg.controller
+        n = self.n = v.wheels
+        ts = est.sample_time_s
+        self.r = v.tire_radius_m
+        self.j = v.wheel_inertia_kgm2
+        self.mass = v.body_mass_kg
+        self.load = [WheelMotionEstimator(cfg.encoders.load_bits, ts, est.cutoff_hz,
+                                          est.discretization) for _ in range(n)]
+        self.motor = [WheelMotionEstimator(cfg.encoders.motor_bits, ts, est.cutoff_hz,
+                                           est.discretization,
+                                           scale=1.0 / cfg.drivetrain.gear_ratio)
+                      for _ in range(n)]
+        self.resistance = DrivingResistanceObserver(self.mass, ts, est.resistance_cutoff_hz)
+        v0 = cfg.scenario.initial_speed_mps
+        self.sre = [SlipRatioEstimator(self.r, ts, est.min_wheel_speed_radps,
+                                       cfg.tire.slip_speed_floor_mps, v0, est.sre_form)
+                    for _ in range(n)]
+        self.src = [SlipRatioController(self.r, self.j, v.corner_mass_kg, ctl.pole_hz, ts)
+                    for _ in range(n)]
+        self.limit = [TorqueLimiter(ctl.torque_max_nm, ctl.torque_min_nm,
+                                    ctl.torque_rate_max_nm_per_s, ts) for _ in range(n)]
+        self.use_motor = est.use_motor_encoder
+        self.out = CycleOutput(n)
+        self.last_torque = [0.0] * n
+
+    def step(self, inp: CycleInput, *, forced_zero: list[bool] | None = None,
+             safe_stop: bool = False) -> CycleOutput:
+        """Run one cycle. ``forced_zero[i]`` ramps wheel i to zero; ``safe_stop`` zeroes all."""
+        out, n, r, j = self.out, self.n, self.r, self.j
+        force_sum = 0.0
+        omegas, omega_dots = out.omega, out.omega_dot
+        for i in range(n):
+            motor, load = self.motor[i], self.load[i]
+            if inp.motor_valid[i]:
+                motor.step(inp.motor_counts[i])
+            else:
+                motor.reset(load.omega)
+            if inp.load_valid[i] and not self.use_motor:
+                w, wd = load.step(inp.load_counts[i])
+            else:
+                load.reset(motor.omega)  # restart unwrapping when the load side returns
+                w, wd = motor.omega, motor.omega_dot
+            omegas[i], omega_dots[i] = w, wd
+            force_sum += (self.last_torque[i] - j * wd) / r
+        fdr = self.resistance.step(force_sum, inp.accel_x, hold=not inp.accel_valid)
+        accel_est = (force_sum - fdr) / self.mass
+        speed_sum = 0.0
+        driver = inp.driver_torque if inp.driver_valid else 0.0
+        any_active = False
+        for i in range(n):
+            lam = self.sre[i].step(omegas[i], omega_dots[i], accel_est)
+            out.slip[i] = lam
+            speed_sum += self.sre[i].speed
+            request = self.src[i].step(omegas[i], lam, inp.slip_target, driver,
+                                       inp.slip_enable)
+            active = self.src[i].active
+            if safe_stop:
+                torque = 0.0
+                self.limit[i].last = 0.0
+            elif forced_zero is not None and forced_zero[i]:
+                torque = self.limit[i].step(0.0, 0.0)
+            else:
+                torque = self.limit[i].step(request, driver)
+            self.src[i].applied(torque)
+            out.torque[i] = torque
+            out.src_active[i] = active
+            any_active = any_active or active
+            self.last_torque[i] = torque
+        out.speed_est = speed_sum / n
+        out.resistance_est = fdr
+        out.mode = (MODE_SAFE_STOP if safe_stop else
+                    MODE_SLIP_CONTROL if any_active else
+                    MODE_PASS_THROUGH if driver != 0.0 else MODE_OFF)
+        return out

@@ -1,0 +1,1 @@
+"""Estimation: wheel speed and acceleration, driving force and resistance, slip ratio."""

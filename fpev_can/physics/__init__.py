@@ -1,0 +1,1 @@
+"""The simulated vehicle: encoders, tyre, road, drivetrain and body (pure, deterministic)."""

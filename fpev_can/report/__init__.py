@@ -1,0 +1,1 @@
+"""Plots and summaries (matplotlib, Agg backend: no display needed)."""

@@ -1,0 +1,126 @@
+"""Figures as PNG files, drawn with matplotlib's Agg backend."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+COLORS = {12: "tab:red", 16: "tab:orange", 20: "tab:blue"}
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_fig2(m: dict, path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(6, 4))
+    v = np.asarray(m["speed_mps"])
+    for bits, nc in m["counts_per_sample"].items():
+        nc = np.asarray(nc, dtype=float)
+        ax.semilogy(v[nc > 0], nc[nc > 0], label=f"{bits} bit")
+    ax.set(xlabel="vehicle speed [m/s]", ylabel="counts per sample",
+           title=f"Fig. 2: eq. 1, Ts = {m['sample_time_s'] * 1e3:g} ms, "
+                 f"r = {m['tire_radius_m']} m")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
+
+
+def plot_fig4(traces: dict, path: Path) -> Path:
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
+    for bits, tr in traces.items():
+        c = COLORS.get(bits)
+        axes[0, 0].plot(tr["t"], tr["omega_est"], color=c, lw=0.8, label=f"{bits} bit")
+        axes[1, 0].plot(tr["t"], tr["omega_dot_est"], color=c, lw=0.6, label=f"{bits} bit")
+        axes[0, 1].plot(tr["t"], tr["omega_est"] - tr["omega_true"], color=c, lw=0.6)
+        axes[1, 1].plot(tr["t"], tr["omega_dot_est"] - tr["omega_dot_true"], color=c, lw=0.6)
+    tr = next(iter(traces.values()))
+    axes[0, 0].plot(tr["t"], tr["omega_true"], "k--", lw=1, label="true")
+    axes[1, 0].plot(tr["t"], tr["omega_dot_true"], "k--", lw=1, label="true")
+    axes[0, 0].set(ylabel="w [rad/s]", title="(a) angular velocity")
+    axes[1, 0].set(ylabel="w' [rad/s^2]", xlabel="time [s]", title="(b) angular acceleration")
+    axes[0, 1].set(ylabel="w error [rad/s]", title="velocity error")
+    axes[1, 1].set(ylabel="w' error [rad/s^2]", xlabel="time [s]",
+                   title="acceleration error (symlog)")
+    axes[1, 1].set_yscale("symlog", linthresh=0.1)
+    axes[1, 0].set_ylim(-20, 40)
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle("Fig. 4: pseudo-differentiation, tau = 1/(40 pi) s, no slip")
+    return _save(fig, path)
+
+
+def plot_fig9(traces: dict, path: Path) -> Path:
+    shown = [b for b in (12, 20) if b in traces]
+    fig, axes = plt.subplots(3, len(shown), figsize=(5 * len(shown), 8), sharex=True,
+                             squeeze=False)
+    for col, bits in enumerate(shown):
+        tr = traces[bits]
+        t = tr.t
+        axes[0, col].plot(t, tr.slip_true[:, 0], "k", lw=1, label="true")
+        axes[0, col].plot(t, tr.slip_est[:, 0], color=COLORS[bits], lw=0.8, label="estimate")
+        axes[0, col].set(ylabel="slip ratio", title=f"{bits} bit")
+        axes[0, col].legend(fontsize=8)
+        axes[1, col].plot(t, tr.slip_true[:, 0] - tr.slip_est[:, 0], color=COLORS[bits], lw=0.8)
+        axes[1, col].set(ylabel="estimation error", ylim=(-0.15, 0.15))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(np.abs(tr.omega_est[:, 0]) > 0.5,
+                             tr.omega_dot_est[:, 0] / tr.omega_est[:, 0], np.nan)
+            ratio_true = tr.omega_dot_true[:, 0] / tr.omega_true[:, 0]
+        axes[2, col].plot(t, ratio_true, "k", lw=1, label="true")
+        axes[2, col].plot(t, ratio, color=COLORS[bits], lw=0.6, label="estimate")
+        axes[2, col].set(ylabel="w'/w [1/s]", xlabel="time [s]", ylim=(-3, 3))
+        for ax in axes[:, col]:
+            ax.grid(alpha=0.3)
+            for edge in (2.0, 4.0):
+                ax.axvline(edge, color="grey", lw=0.5, ls=":")
+    fig.suptitle("Fig. 9: slip ratio estimation, high mu / low mu (2-4 s) / high mu, 300 Nm")
+    return _save(fig, path)
+
+
+def plot_slip_control(tr, bits: int, title: str, path: Path, target: float) -> Path:
+    fig, axes = plt.subplots(3, 2, figsize=(10, 8), sharex=True)
+    t = tr.t
+    c = COLORS.get(bits, "tab:blue")
+    ax = axes[0, 0]
+    ax.plot(t, tr.slip_true[:, 0], "k", lw=1, label="true")
+    ax.plot(t, tr.slip_est[:, 0], color=c, lw=0.8, label=f"{bits} bit estimate")
+    ax.axhline(target, color="grey", ls="--", lw=0.8, label="target")
+    ax.set(ylabel="slip ratio", title="(a) slip ratio", ylim=(-0.2, 1.05))
+    ax.legend(fontsize=8)
+    ax = axes[0, 1]
+    ax.plot(t, tr.speed_true, "k", lw=1, label="true")
+    ax.plot(t, tr.speed_est, color=c, lw=0.8, label="estimate (eq. 13)")
+    ax.set(ylabel="vehicle speed [m/s]", title="(b) V")
+    ax.legend(fontsize=8)
+    ax = axes[1, 0]
+    ax.plot(t, tr.omega_true[:, 0], "k", lw=1, label="true")
+    ax.plot(t, tr.omega_est[:, 0], color=c, lw=0.8, label=f"{bits} bit")
+    ax.set(ylabel="w [rad/s]", title="(c) wheel angular velocity")
+    ax.legend(fontsize=8)
+    ax = axes[1, 1]
+    ax.plot(t, tr.omega_dot_est[:, 0], color=c, lw=0.6, label=f"{bits} bit")
+    ax.plot(t, tr.omega_dot_true[:, 0], "k", lw=1, label="true")
+    ax.set(ylabel="w' [rad/s^2]", title="(d) wheel angular acceleration")
+    ax.legend(fontsize=8)
+    ax = axes[2, 0]
+    ax.plot(t, tr.torque[:, 0], color=c, lw=1, label="command")
+    ax.plot(t, tr.driver_torque, "k--", lw=0.8, label="driver")
+    ax.set(ylabel="torque [Nm]", xlabel="time [s]", title="torque")
+    ax.legend(fontsize=8)
+    ax = axes[2, 1]
+    ax.plot(t, tr.slip_true[:, 0] - tr.slip_est[:, 0], color=c, lw=0.8)
+    ax.set(ylabel="lambda - lambda^", xlabel="time [s]", title="estimation error")
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    return _save(fig, path)
