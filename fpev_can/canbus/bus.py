@@ -1,0 +1,108 @@
+"""Open any python-can bus from plain settings, with errors that name interface and channel."""
+
+from __future__ import annotations
+
+import errno
+import logging
+from collections.abc import Iterable
+from typing import Any
+
+import can
+
+from fpev_can.errors import FpevError
+
+log = logging.getLogger(__name__)
+
+#: Interfaces whose bitrate is a property of the link, set outside the process
+#: (``ip link set can0 type can bitrate 1000000``) or meaningless (in-process bus).
+LINK_CONFIGURED = frozenset({"socketcan", "socketcand", "virtual"})
+
+#: Interfaces refused: python-can's ``udp_multicast`` sends to the local network.
+REFUSED = {"udp_multicast": "it sends frames to the local network; use 'virtual' in one "
+                            "process or SocketCAN vcan across processes"}
+
+STANDARD_MASK, EXTENDED_MASK = 0x7FF, 0x1FFFFFFF
+
+
+class BusOpenError(FpevError):
+    """A CAN bus could not be opened; the message names interface, channel and a fix."""
+
+
+def filters_for_ids(ids: Iterable[int], extended: bool | None = None) -> list[dict]:
+    """python-can ``can_filters`` that pass exactly the frame IDs ``ids``.
+
+    ``extended=None`` picks 29-bit for IDs above 0x7FF, 11-bit otherwise.
+    """
+    filters = []
+    for frame_id in sorted(set(ids)):
+        is_ext = frame_id > STANDARD_MASK if extended is None else extended
+        limit = EXTENDED_MASK if is_ext else STANDARD_MASK
+        if not 0 <= frame_id <= limit:
+            raise ValueError(f"frame ID 0x{frame_id:X} does not fit a "
+                             f"{'29' if is_ext else '11'}-bit identifier")
+        filters.append({"can_id": frame_id, "can_mask": limit, "extended": is_ext})
+    return filters
+
+
+def bus_kwargs(interface: str, channel: str | int, *, bitrate: int | None = None,
+               fd: bool = False, data_bitrate: int | None = None,
+               receive_own_messages: bool = False, can_filters: list[dict] | None = None,
+               **extra: Any) -> dict[str, Any]:
+    """The keyword arguments :func:`open_bus` passes to ``can.Bus`` (only those that apply)."""
+    kwargs: dict[str, Any] = {"interface": interface, "channel": channel}
+    if bitrate is not None:
+        if interface in LINK_CONFIGURED:
+            log.debug("%s %s: bitrate %s is set on the link, not here", interface, channel, bitrate)
+        else:
+            kwargs["bitrate"] = bitrate
+    if fd:
+        if interface == "virtual":
+            kwargs["protocol"] = can.CanProtocol.CAN_FD
+        else:
+            kwargs["fd"] = True
+    if data_bitrate is not None and fd and interface not in LINK_CONFIGURED:
+        kwargs["data_bitrate"] = data_bitrate
+    if receive_own_messages:
+        kwargs["receive_own_messages"] = True
+    if can_filters:
+        kwargs["can_filters"] = can_filters
+    kwargs.update(extra)
+    return kwargs
+
+
+def _hint(interface: str, exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.errno == errno.EAFNOSUPPORT:
+        return ("this kernel has no SocketCAN (AF_CAN); use interface 'virtual', "
+                "or a Linux (VM) whose kernel has the can and vcan modules")
+    if isinstance(exc, OSError) and exc.errno == errno.ENODEV:
+        return "no such network device; create it, e.g. 'ip link add dev vcan0 type vcan'"
+    if isinstance(exc, can.CanInterfaceNotImplementedError):
+        return (f"python-can cannot use interface {interface!r} here "
+                "(unknown name, missing driver library or wrong platform)")
+    return f"check the channel and that the driver library for {interface!r} is installed"
+
+
+def open_bus(interface: str, channel: str | int, *, bitrate: int | None = None,
+             fd: bool = False, data_bitrate: int | None = None,
+             receive_own_messages: bool = False, can_filters: list[dict] | None = None,
+             **extra: Any) -> can.BusABC:
+    """Open a python-can bus (socketcan, virtual, pcan, kvaser, vector, ...).
+
+    Only the settings that apply to ``interface`` are passed on (the bitrate of
+    SocketCAN is set with ``ip link``); ``can_filters`` become kernel acceptance filters
+    where the interface has them. ``extra`` goes to python-can unchanged. Any failure
+    raises :class:`BusOpenError` naming interface, channel and the likely fix.
+    """
+    if interface in REFUSED:
+        raise BusOpenError(f"CAN interface {interface!r} is refused: {REFUSED[interface]}")
+    kwargs = bus_kwargs(interface, channel, bitrate=bitrate, fd=fd, data_bitrate=data_bitrate,
+                        receive_own_messages=receive_own_messages, can_filters=can_filters,
+                        **extra)
+    try:
+        bus = can.Bus(**kwargs)
+    except Exception as exc:  # drivers raise OSError, CanError, ImportError, NameError, ...
+        raise BusOpenError(f"cannot open CAN bus interface={interface!r} channel={channel!r}: "
+                           f"{type(exc).__name__}: {exc} -- {_hint(interface, exc)}") from exc
+    log.info("opened CAN bus %s %s%s", interface, channel,
+             f" ({len(can_filters)} filters)" if can_filters else "")
+    return bus
