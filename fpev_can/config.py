@@ -209,6 +209,8 @@ class ServiceConfig:
     timeout_cycles: int = num(5, 1, 10000, doc="a frame older than this many cycles is lost")
     driver_timeout_s: float = num(0.008, 0.001, 10, doc="driver request age that stops torque")
     recovery_cycles: int = num(50, 1, 100000, doc="clean cycles before a fault clears")
+    accel_hold_max_s: float = num(0.5, 0, 60, doc="slip control on a held Fdr at most this")
+    lockstep_deadline_s: float = num(0.5, 0.001, 60, doc="deadline in lockstep mode")
     realtime: bool = False
     rt_priority: int = num(50, 1, 99)
     cpu: int | None = None

@@ -7,7 +7,8 @@ and holds no bus, clock or file. Both records are allocated once and reused ever
 One cycle, per wheel i (n wheels, Ts the sample time):
 
 1. w_i, w'_i from the load-side encoder (the motor-side one divided by the gear ratio
-   when the load side is flagged invalid);
+   when the load side is flagged invalid); a wheel whose frame was lost holds its
+   estimate and catches up, interpolating, when the next frame arrives;
 2. Fd_i = (T_i - J w'_i) / r with the torque sent last cycle (eq. 6);
 3. Fdr = LPF(sum Fd - M a_x) (eq. 9), held while the accelerometer is invalid;
 4. lambda^_i from eq. 10 with a = (sum Fd - Fdr) / M;
@@ -40,8 +41,8 @@ class CycleInput:
     n: int
     load_counts: list[int] = field(default_factory=list)
     motor_counts: list[int] = field(default_factory=list)
+    wheel_fresh: list[bool] = field(default_factory=list)
     load_valid: list[bool] = field(default_factory=list)
-    motor_valid: list[bool] = field(default_factory=list)
     accel_x: float = 0.0
     accel_valid: bool = True
     driver_torque: float = 0.0
@@ -53,8 +54,8 @@ class CycleInput:
         n = self.n
         self.load_counts = self.load_counts or [0] * n
         self.motor_counts = self.motor_counts or [0] * n
+        self.wheel_fresh = self.wheel_fresh or [True] * n
         self.load_valid = self.load_valid or [True] * n
-        self.motor_valid = self.motor_valid or [True] * n
 
 
 @dataclass
@@ -107,24 +108,29 @@ class ControllerCore:
         self.use_motor = est.use_motor_encoder
         self.out = CycleOutput(n)
         self.last_torque = [0.0] * n
+        self._missed = [0] * n
 
     def step(self, inp: CycleInput, *, forced_zero: list[bool] | None = None,
              safe_stop: bool = False) -> CycleOutput:
-        """Run one cycle. ``forced_zero[i]`` ramps wheel i to zero; ``safe_stop`` zeroes all."""
+        """Run one cycle. ``forced_zero[i]`` ramps wheel i to zero at the rate limit;
+        ``safe_stop`` sets every wheel to zero at once (a cut of torque is always safe)."""
         out, n, r, j = self.out, self.n, self.r, self.j
         force_sum = 0.0
         omegas, omega_dots = out.omega, out.omega_dot
         for i in range(n):
             motor, load = self.motor[i], self.load[i]
-            if inp.motor_valid[i]:
-                motor.step(inp.motor_counts[i])
+            if not inp.wheel_fresh[i]:  # frame lost this cycle: hold, catch up on the next
+                self._missed[i] += 1
+                w, wd = omegas[i], omega_dots[i]
             else:
-                motor.reset(load.omega)
-            if inp.load_valid[i] and not self.use_motor:
-                w, wd = load.step(inp.load_counts[i])
-            else:
-                load.reset(motor.omega)  # restart unwrapping when the load side returns
-                w, wd = motor.omega, motor.omega_dot
+                k = self._missed[i] + 1
+                self._missed[i] = 0
+                motor.step(inp.motor_counts[i], k)
+                if inp.load_valid[i] and not self.use_motor:
+                    w, wd = load.step(inp.load_counts[i], k)
+                else:
+                    load.reset(motor.omega)  # restart unwrapping when the load side returns
+                    w, wd = motor.omega, motor.omega_dot
             omegas[i], omega_dots[i] = w, wd
             force_sum += (self.last_torque[i] - j * wd) / r
         fdr = self.resistance.step(force_sum, inp.accel_x, hold=not inp.accel_valid)

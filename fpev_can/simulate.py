@@ -59,8 +59,13 @@ class TrajectoryRecorder:
         return Trajectory({c: a[: self.k] for c, a in self.cols.items()}, self.surfaces)
 
 
-def run_closed_loop(cfg: Config, *, cycles: int | None = None) -> Trajectory:
-    """Simulate ``cfg.scenario`` with the controller in the loop; deterministic for a seed."""
+def run_closed_loop(cfg: Config, *, cycles: int | None = None,
+                    torque_step_nm: float | None = None) -> Trajectory:
+    """Simulate ``cfg.scenario`` with the controller in the loop; deterministic for a seed.
+
+    ``torque_step_nm`` rounds the command to that step before the plant (half to even),
+    as a DBC torque signal of that scale does on the bus.
+    """
     ts = cfg.estimator.sample_time_s
     n_cycles = cycles if cycles is not None else int(round(cfg.scenario.duration_s / ts))
     plant = VehiclePlant(cfg)
@@ -86,5 +91,8 @@ def run_closed_loop(cfg: Config, *, cycles: int | None = None) -> Trajectory:
                 omega_true=true.wheel_speed_radps, omega_dot_true=true.wheel_accel_radps2,
                 slip_true=true.slip, omega_est=out.omega, omega_dot_est=out.omega_dot,
                 slip_est=out.slip, torque=out.torque)
-        plant.step(out.torque)
+        if torque_step_nm:
+            plant.step([round(t / torque_step_nm) * torque_step_nm for t in out.torque])
+        else:
+            plant.step(out.torque)
     return rec.result()

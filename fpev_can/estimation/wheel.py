@@ -32,10 +32,20 @@ class WheelMotionEstimator:
         self.d2.reset(0.0)
         self.omega, self.omega_dot = omega, 0.0
 
-    def step(self, reading: int) -> tuple[float, float]:
-        """Feed one raw reading; return (w, w_dot) in rad/s and rad/s^2."""
+    def step(self, reading: int, samples: int = 1) -> tuple[float, float]:
+        """Feed one raw reading; return (w, w_dot) in rad/s and rad/s^2.
+
+        ``samples`` > 1 means the readings of ``samples - 1`` cycles were lost: the
+        increment is spread evenly over them (linear interpolation of the angle).
+        """
         dtheta = self.unwrap.step(reading) * self.scale
         self.angle += dtheta
+        if samples > 1:
+            dtheta /= samples
+            for _ in range(samples - 1):
+                w = self.d1.step(dtheta)
+                self.omega_dot = self.d2.step(w - self.omega)
+                self.omega = w
         w = self.d1.step(dtheta)
         self.omega_dot = self.d2.step(w - self.omega)
         self.omega = w

@@ -1,0 +1,75 @@
+"""The embedded default: controller and simulated vehicle in one process, over CAN frames.
+
+Both nodes run on python-can's virtual bus in lockstep with the packaged fpev4_sawyer
+configuration: a four-wheel launch on ice, 300 Nm per wheel open loop for 0.05 s, then
+slip ratio control at 0.2 (the paper's slip-control scenario). Prints a summary, plots
+true against estimated slip ratio, speed and torque, writes DIR/summary.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+NAME = "demo"
+HELP = "closed loop over CAN frames on a virtual bus (the embedded default)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, default=Path("out/demo"),
+                   help="output folder (default: %(default)s)")
+    p.add_argument("--log", type=Path, default=None, help="also write the traffic (candump -L)")
+    p.add_argument("--config", type=Path, default=None,
+                   help="configuration (default: the embedded fpev4_sawyer.yaml)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="simulated seconds (default: scenario.duration_s)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from fpev_can.commands.run import default_config
+    from fpev_can.config import with_overrides
+    from fpev_can.demo import run_lockstep_loop
+    from fpev_can.nodes.setup import load_protocol
+    from fpev_can.report.plots import plot_slip_control
+
+    cfg = default_config(args.config)
+    if args.duration:
+        cfg = with_overrides(cfg, {"scenario.duration_s": args.duration}, "--duration")
+    proto = load_protocol(cfg)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    if args.log:
+        args.log.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    res = run_lockstep_loop(cfg, proto, log_path=args.log)
+    wall = time.monotonic() - t0
+    tr, c, v = res.trajectory, res.controller, res.vehicle
+    err = tr.slip_true - tr.slip_est
+    settled = tr.t >= 0.15
+    summary = {
+        "config": cfg.name, "wheels": proto.n, "cycles": c.cycles, "wall_time_s": round(wall, 3),
+        "frames_rx": c.frames_rx, "frames_tx": c.frames_tx, "crc_errors": c.crc_errors,
+        "counter_errors": c.counter_errors, "dlc_errors": c.dlc_errors,
+        "deadline_misses": c.deadline_misses, "lockstep_timeouts": v.lockstep_timeouts,
+        "torque_frames_applied": v.torque_frames,
+        "latency_us_p50": round(c.latency_us["p50"], 1),
+        "latency_us_p99": round(c.latency_us["p99"], 1),
+        "lambda_rmse": float(np.sqrt(np.mean(err ** 2))),
+        "lambda_true_mean_after_0_15s": float(tr.slip_true[settled].mean()),
+        "lambda_target": cfg.controller.slip_target,
+        "speed_final_mps": float(tr.speed_true[-1]),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    plot_slip_control(tr, cfg.encoders.load_bits,
+                      f"demo over CAN: {cfg.name}, wheel FL, lockstep on a virtual bus",
+                      out / "demo.png", cfg.controller.slip_target)
+    width = max(len(k) for k in summary)
+    for k, val in summary.items():
+        print(f"{k:<{width}}  {val}")
+    print(f"wrote {out / 'summary.json'}, {out / 'demo.png'}"
+          + (f", {args.log}" if args.log else ""))
+    return 0 if c.crc_errors == 0 and v.lockstep_timeouts == 0 else 1

@@ -1,0 +1,98 @@
+"""Both nodes in one process on python-can's virtual bus, in lockstep.
+
+The controller node runs in a thread and reads its own bus; the vehicle node runs in the
+caller's thread. Every number crosses the bus as a DBC-encoded frame with CRC and counter.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import numpy as np
+
+from fpev_can.config import Config
+from fpev_can.logio.writer import CandumpWriter
+from fpev_can.nodes.controller import ControllerNode, ControllerSummary
+from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.station import ControllerStation
+from fpev_can.nodes.vehicle import VehicleStation, VehicleStats, run_vehicle
+from fpev_can.simulate import Trajectory
+
+
+@dataclass
+class LoopResult:
+    controller: ControllerSummary
+    vehicle: VehicleStats
+    trajectory: Trajectory
+
+
+class _EstimateRecorder:
+    """Keeps the controller's estimates of every cycle (the station's core output)."""
+
+    def __init__(self) -> None:
+        self.slip, self.omega, self.omega_dot, self.speed, self.torque = [], [], [], [], []
+
+    def __call__(self, st: ControllerStation) -> None:
+        out = st.core.out
+        self.slip.append(list(out.slip))
+        self.omega.append(list(out.omega))
+        self.omega_dot.append(list(out.omega_dot))
+        self.speed.append(out.speed_est)
+        self.torque.append(list(out.torque))
+
+
+def run_lockstep_loop(cfg: Config, protocol: Protocol, *, cycles: int | None = None,
+                      log_path: Path | None = None, channel: str | None = None) -> LoopResult:
+    """Run the closed loop over a virtual bus; return summaries and the joint trajectory."""
+    ts = cfg.estimator.sample_time_s
+    n_cycles = cycles if cycles is not None else int(round(cfg.scenario.duration_s / ts))
+    channel = channel or f"fpev-demo-{os.getpid()}-{threading.get_ident()}"
+    ctrl_bus = can.Bus(interface="virtual", channel=channel)
+    veh_bus = can.Bus(interface="virtual", channel=channel)
+    writer = CandumpWriter(log_path, channel="vcan0") if log_path else None
+    recorder = _EstimateRecorder()
+    node = ControllerNode(ControllerStation(cfg, protocol), ctrl_bus, lockstep=True,
+                          log_writer=writer, on_cycle=recorder)
+    summary: list[ControllerSummary] = []
+    thread = threading.Thread(target=lambda: summary.append(node.run()), name="controller",
+                              daemon=True)
+    thread.start()
+    vehicle = VehicleStation(cfg, protocol)
+    try:
+        vstats = run_vehicle(vehicle, veh_bus, cycles=n_cycles, lockstep=True)
+    finally:
+        node.stop.set()
+        thread.join(timeout=10)
+        if writer is not None:
+            writer.close()
+        ctrl_bus.shutdown()
+        veh_bus.shutdown()
+    return LoopResult(summary[0], vstats, _joint_trajectory(vehicle, recorder, n_cycles))
+
+
+def _joint_trajectory(vehicle: VehicleStation, rec: _EstimateRecorder, n: int) -> Trajectory:
+    rows = vehicle.truth.rows
+    k = min(len(rows), len(rec.slip), n)
+    w = vehicle.n
+    truth = np.array([[r[0], r[1], r[3]] + r[5:5 + 2 * w] for r in rows[:k]], dtype=float)
+    surfaces = []
+    surf_idx = []
+    for r in rows[:k]:
+        if r[4] not in surfaces:
+            surfaces.append(r[4])
+        surf_idx.append(surfaces.index(r[4]))
+    cols = {
+        "t": truth[:, 0], "speed_true": truth[:, 1], "accel_true": truth[:, 2],
+        "omega_true": truth[:, 3:3 + w], "slip_true": truth[:, 3 + w:3 + 2 * w],
+        "omega_dot_true": np.gradient(truth[:, 3:3 + w], vehicle.ts, axis=0),
+        "slip_est": np.array(rec.slip[:k]), "omega_est": np.array(rec.omega[:k]),
+        "omega_dot_est": np.array(rec.omega_dot[:k]), "speed_est": np.array(rec.speed[:k]),
+        "torque": np.array(rec.torque[:k]),
+        "driver_torque": np.array([r[-1] for r in rows[:k]]),
+        "surface": np.array(surf_idx, dtype=float),
+    }
+    return Trajectory(cols, surfaces)

@@ -1,0 +1,1 @@
+"""The two CAN nodes: the controller service and the simulated vehicle."""

@@ -1,0 +1,176 @@
+"""The simulated vehicle behind the DBC: plant, sensor frames out, torque frames in.
+
+:class:`VehicleStation` is pure (frames in, frames out); :func:`run_vehicle` is the shell
+that puts it on a bus, either at 1 kHz wall clock or in lockstep: cycle k+1 is computed
+only after the torque command of cycle k arrived, so the closed loop is deterministic on
+any CPU, however slow.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+from fpev_can.config import Config
+from fpev_can.nodes.protocol import WHEELS, Protocol
+from fpev_can.physics.vehicle import VehiclePlant
+from fpev_can.scenario import DriverProfile
+
+log = logging.getLogger("fpev_can.vehicle")
+Frame = tuple[int, bytes]
+
+
+@dataclass
+class VehicleStats:
+    cycles: int = 0
+    frames_tx: int = 0
+    torque_frames: int = 0
+    torque_rejected: int = 0
+    lockstep_timeouts: int = 0
+    overruns: int = 0
+    max_lag_s: float = 0.0
+
+
+@dataclass
+class TruthRecord:
+    """The true trajectory, one row per cycle."""
+
+    rows: list[list[float]] = field(default_factory=list)
+    header: list[str] = field(default_factory=list)
+
+    def write_csv(self, path: Path) -> None:
+        with open(path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(self.header)
+            w.writerows(self.rows)
+
+
+class VehicleStation:
+    """Plant plus frame encoding of its sensors and decoding of torque commands."""
+
+    def __init__(self, cfg: Config, protocol: Protocol) -> None:
+        self.cfg = cfg
+        self.proto = protocol
+        self.plant = VehiclePlant(cfg)
+        self.driver = DriverProfile(cfg.scenario.driver)
+        self.ts = cfg.estimator.sample_time_s
+        self.n = protocol.n
+        self.torque = [0.0] * self.n
+        self.cycle = 0
+        self.counter = 0
+        self.driver_counter = 0
+        period_ms = protocol.driver.cycle_time_ms or 5
+        self.driver_every = max(1, int(round(period_ms * 1e-3 / self.ts)))
+        self.last_counter: int | None = None
+        self.stats = VehicleStats()
+        names = [f"{q}_{w}" for q in ("omega", "slip", "torque") for w in WHEELS[:self.n]]
+        self.truth = TruthRecord(header=["t", "speed", "distance", "accel", "surface", *names,
+                                         "driver_torque"])
+        self._got_torque = False
+
+    def sensor_frames(self) -> list[Frame]:
+        """This cycle's frames: DRIVER_REQ at its own rate, every wheel, ACCEL."""
+        p, sens = self.proto, self.plant.sensors()
+        frames = []
+        if self.cycle % self.driver_every == 0:  # the VCU's request leads the sensor set
+            step = self.driver.at(self.cycle * self.ts)
+            frames.append((p.driver.frame_id, p.encode_driver(
+                step.torque_nm, self.cfg.controller.slip_target, step.slip_control,
+                self.driver_counter)))
+            self.driver_counter = (self.driver_counter + 1) & 0xF
+        c = self.counter
+        frames += [(p.wheel_ids[i], p.encode_wheel(i, sens.load_counts[i], sens.motor_counts[i],
+                                                   c)) for i in range(self.n)]
+        frames.append((p.accel.frame_id, p.encode_accel(sens.accel_x_mps2, sens.accel_y_mps2,
+                                                        sens.yaw_rate_radps, c)))
+        self.counter = (c + 1) & 0xF
+        self.stats.frames_tx += len(frames)
+        self._got_torque = False
+        return frames
+
+    def on_frame(self, can_id: int, data: bytes) -> bool:
+        """Take a received frame; True when it is this cycle's valid torque command."""
+        if can_id != self.proto.torque.frame_id:
+            return False
+        decoded = self.proto.decode_torque(data) if len(data) == self.proto.torque.length \
+            else None
+        if decoded is None or decoded[2] == self.last_counter:
+            self.stats.torque_rejected += 1  # the inverters check CRC and counter too
+            return False
+        torques, _mode, counter = decoded
+        self.last_counter = counter
+        self.torque = torques
+        self.stats.torque_frames += 1
+        self._got_torque = True
+        return True
+
+    def advance(self) -> None:
+        """Record the true state of this cycle, then step the plant under the torque."""
+        st = self.plant.true_state()
+        step = self.driver.at(self.cycle * self.ts)
+        self.truth.rows.append([st.time_s, st.speed_mps, st.distance_m, st.accel_mps2,
+                                st.surface, *st.wheel_speed_radps, *st.slip, *self.torque,
+                                step.torque_nm])
+        self.plant.step(self.torque)
+        self.cycle += 1
+        self.stats.cycles += 1
+
+
+def run_vehicle(station: VehicleStation, bus: can.BusABC, *, cycles: int, lockstep: bool,
+                lockstep_timeout_s: float = 2.0, stop=None, on_cycle=None) -> VehicleStats:
+    """Drive ``station`` on ``bus`` for ``cycles`` cycles (wall clock or lockstep)."""
+    ts = station.ts
+    st = station.stats
+    t_next = time.perf_counter()
+    for _ in range(cycles):
+        if stop is not None and stop.is_set():
+            break
+        for can_id, data in station.sensor_frames():
+            bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        if lockstep:
+            deadline = time.perf_counter() + lockstep_timeout_s
+            while not station._got_torque:
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    st.lockstep_timeouts += 1
+                    log.warning("cycle %d: no torque command within %.1f s, keeping the last",
+                                station.cycle, lockstep_timeout_s)
+                    break
+                msg = bus.recv(timeout=left)
+                if msg is not None and not msg.is_error_frame:
+                    station.on_frame(msg.arbitration_id, bytes(msg.data))
+        else:
+            # take whatever torque arrived, then wait for the next period (no bursts)
+            while True:
+                msg = bus.recv(timeout=0.0)
+                if msg is None:
+                    break
+                if not msg.is_error_frame:
+                    station.on_frame(msg.arbitration_id, bytes(msg.data))
+        station.advance()
+        if on_cycle is not None:
+            on_cycle(station)
+        if not lockstep:
+            t_next += ts
+            lag = time.perf_counter() - t_next
+            if lag > 0:
+                st.overruns += 1
+                st.max_lag_s = max(st.max_lag_s, lag)
+                if lag > 10 * ts:  # far behind: report and re-anchor instead of bursting
+                    t_next = time.perf_counter()
+            else:
+                _sleep_until(t_next)
+    return st
+
+
+def _sleep_until(t: float) -> None:
+    while True:
+        left = t - time.perf_counter()
+        if left <= 0:
+            return
+        time.sleep(left if left > 0.0015 else 0)  # coarse sleep, then yield-spin
