@@ -1,0 +1,597 @@
+"""Reader for can-utils ``candump`` text: the ``-L`` log format and the default output.
+
+``candump -L`` (what ``canplayer`` and ``log2asc`` read)::
+
+    (1436509052.249713) vcan0 044#2A366C2BBA      classical frame, 3-digit 11-bit ID
+    (1436509052.249713) vcan0 12345678#11         8-digit 29-bit ID
+    (1436509052.249713) vcan0 123#R               remote frame (123#R4: DLC 4)
+    (1436509052.249713) vcan0 123##1DEADBEEF      CAN FD, one hex digit of flags
+    (1436509052.249713) vcan0 20000080#0000...    error frame (CAN_ERR_FLAG in the ID)
+
+Default ``candump`` output, optionally with ``-t a``/``-t d``/``-t z``/``-t A`` timestamps
+and ``-x`` extra columns::
+
+      vcan0  123   [4]  DE AD BE EF
+    (1436509052.249713)  vcan0  123  [12]  00 11 22 33 44 55 66 77 88 99 AA BB
+      vcan0  123   [2]  remote request
+
+The format is detected per line.  Well-formed ``-L`` lines take a vectorised numpy path;
+every other line is parsed one by one, and a line that fails is recorded in the
+:class:`ReadReport` with its line number and reason, then skipped.
+"""
+
+from __future__ import annotations
+
+import binascii
+import gzip
+import io
+import math
+import re
+import zlib
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import BinaryIO, Callable
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from fpev_can.logio.frames import CLASSIC_WIDTH, FD_WIDTH, Frames, ReadReport
+
+# Reasons a line is rejected: a fixed vocabulary, so reports can be counted and tested.
+TRUNCATED = "truncated"
+GARBAGE = "garbage"
+BAD_TIMESTAMP = "bad timestamp"
+BAD_ID = "bad ID"
+ID_TOO_LARGE = "ID too large"
+BAD_HEX = "bad hex"
+ODD_HEX = "odd hex digits"
+DATA_TOO_LONG = "data too long"
+BAD_DLC = "bad DLC"
+DLC_MISMATCH = "DLC mismatch"
+BAD_FD_FLAGS = "bad FD flags"
+TRAILING = "trailing garbage"
+CAN_XL = "CAN XL not supported"
+REASONS = (TRUNCATED, GARBAGE, BAD_TIMESTAMP, BAD_ID, ID_TOO_LARGE, BAD_HEX, ODD_HEX,
+           DATA_TOO_LONG, BAD_DLC, DLC_MISMATCH, BAD_FD_FLAGS, TRAILING, CAN_XL)
+
+CAN_ERR_FLAG = 0x20000000
+CAN_EFF_MASK = 0x1FFFFFFF
+_ID_FLAG_BITS = 0xC0000000  # EFF and RTR flag bits: never part of a written 8-digit ID
+
+CHUNK_BYTES = 4 << 20
+
+_HEX_DIGITS = frozenset(b"0123456789abcdefABCDEF")
+_TIMESTAMP = re.compile(rb"\d+(?:\.\d+)?")
+_TS_PREFIX = frozenset(b"0123456789.")
+_DATETIME = re.compile(rb"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d(?:\.\d+)?")
+
+_NIBBLE = np.full(256, 255, np.uint8)
+for _value, _char in enumerate(b"0123456789ABCDEF"):
+    _NIBBLE[_char] = _NIBBLE[ord(chr(_char).lower())] = _value
+_TS_WIDTH, _MAX_PREFIX, _WINDOW = 18, 64, 2 * FD_WIDTH
+_MAX_LAYOUTS = 8  # prefix shapes (timestamp width, channel, ID width) tried per chunk
+
+
+class LineError(Exception):
+    """A line that cannot be parsed; ``args[0]`` is one of the reason constants."""
+
+
+Parsed = tuple[float, str, int, bool, bool, bool, bool, int, int, bytes]
+"""(t, channel, can_id, is_extended, is_remote, is_error, is_fd, fd_flags, dlc, data)"""
+
+
+def read_candump(path: str | Path, *, progress: Callable[[int, int], None] | None = None,
+                 max_examples: int = 100) -> tuple[Frames, ReadReport]:
+    """Read a ``candump -L`` or default ``candump`` text file (``.gz`` too).
+
+    Frames keep the file order; see ``ReadReport.out_of_order`` and ``Frames.sort_by_time``.
+    Raises ``OSError`` if the file cannot be opened.
+    """
+    path = Path(path)
+    report = ReadReport(path=str(path), fmt="candump", max_examples=max_examples)
+    with open(path, "rb") as raw:
+        report.bytes_total = path.stat().st_size
+        stream: BinaryIO = gzip.GzipFile(fileobj=raw) if path.suffix == ".gz" else raw
+        frames = parse_stream(stream, report, progress=progress, position=raw.tell)
+    return frames, report
+
+
+def parse_bytes(text: bytes, report: ReadReport | None = None) -> tuple[Frames, ReadReport]:
+    """Parse candump text held in memory."""
+    report = report or ReadReport(fmt="candump", bytes_total=len(text))
+    return parse_stream(io.BytesIO(text), report), report
+
+
+def parse_stream(stream: BinaryIO, report: ReadReport, *,
+                 progress: Callable[[int, int], None] | None = None,
+                 position: Callable[[], int] | None = None,
+                 chunk_bytes: int = CHUNK_BYTES) -> Frames:
+    """Parse a binary stream chunk by chunk; fills ``report`` and returns the frames."""
+    parts: list[Frames] = []
+    styles: set[str] = set()
+    carry = b""
+    first_line, consumed = 1, 0
+    while True:
+        try:
+            block = stream.read(chunk_bytes)
+        except (OSError, EOFError, zlib.error) as exc:  # e.g. a corrupt or cut .gz
+            report.error = f"reading stopped after line {first_line - 1}: {exc}"
+            block = b""
+        consumed += len(block)
+        text = carry + block
+        if not block:
+            carry = b""
+        else:
+            cut = text.rfind(b"\n") + 1
+            text, carry = text[:cut], text[cut:]
+        if text:
+            frames, n_lines = _parse_chunk(text, first_line, report, styles)
+            parts.append(frames)
+            first_line += n_lines
+        if progress is not None:
+            progress(position() if position else consumed, report.bytes_total)
+        if not block:
+            break
+    report.lines_read = first_line - 1
+    frames = Frames.concat(parts)
+    report.note_timing(frames)
+    if styles:
+        report.fmt = "+".join(sorted(styles))
+    if "candump" in styles and np.isnan(frames.t).any():
+        report.notes.append("default candump lines without timestamps: their t is NaN")
+    return frames
+
+
+def _parse_chunk(text: bytes, first_line: int, report: ReadReport,
+                 styles: set[str]) -> tuple[Frames, int]:
+    """Parse whole lines; returns the frames and the number of lines consumed."""
+    a = np.frombuffer(text, np.uint8)
+    ends = np.flatnonzero(a == 10)
+    if not len(ends) or ends[-1] != len(a) - 1:
+        ends = np.append(ends, len(a))
+    starts = np.empty_like(ends)
+    starts[0] = 0
+    starts[1:] = ends[:-1] + 1
+    stripped_ends = ends - ((ends > starts) & (a[np.maximum(ends - 1, 0)] == 13))
+    ok, fast = _fast_log_lines(a, starts, stripped_ends)
+    if len(fast):
+        styles.add("candump-L")
+    slow_index = np.flatnonzero(~ok)
+    rows: list[Parsed] = []
+    lines: list[int] = []
+    for i, start, end in zip(slow_index.tolist(), starts[slow_index].tolist(),
+                             ends[slow_index].tolist()):
+        raw = text[start:end]
+        number = first_line + i
+        try:
+            parsed = parse_line(raw)
+        except LineError as bad:
+            report.add_bad(number, bad.args[0], raw)
+            continue
+        if parsed is None:
+            if raw.strip():
+                report.comment_lines += 1
+            else:
+                report.empty_lines += 1
+            continue
+        rows.append(parsed)
+        lines.append(number)
+        styles.add("candump-L" if _is_log_line(raw) else "candump")
+    fast.line[:] = first_line + np.flatnonzero(ok)
+    if not rows:
+        return fast, len(starts)
+    merged = Frames.concat([fast, _frames_from_rows(rows, lines)])
+    return merged.take(np.argsort(merged.line, kind="stable")), len(starts)
+
+
+def _is_log_line(raw: bytes) -> bool:
+    return b"[" not in raw  # the dispatch rule of parse_line
+
+
+# --- vectorised path for well-formed "(t) channel ID#DATA" lines -------------------------
+
+def _hex_pair_table() -> np.ndarray:
+    """``table[c0 | c1 << 8]``: the byte two hex characters spell, 256 if not hex."""
+    nibble = _NIBBLE.astype(np.uint16)
+    pair = (nibble[:, None] << 4) | nibble[None, :]  # [c0, c1]
+    pair[(nibble[:, None] > 15) | (nibble[None, :] > 15)] = 256
+    return np.ascontiguousarray(pair.T).ravel()  # index c0 + 256 * c1
+
+
+_HEX_PAIR = _hex_pair_table()
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Fixed byte offsets of one ``(t) channel ID#`` prefix shape, found on a sample line."""
+
+    close: int  # offset of ")"
+    dot: int  # offset of "." in the timestamp
+    middle: bytes  # spaces, channel name, space: between ")" and the ID
+    id_width: int  # 3 or 8
+    channel: str
+    fd: bool  # "ID##<flags><data>"
+
+    @property
+    def hash(self) -> int:
+        return self.close + 1 + len(self.middle) + self.id_width
+
+    @property
+    def data(self) -> int:
+        return self.hash + (3 if self.fd else 1)
+
+    @classmethod
+    def of(cls, line: bytes) -> _Layout | None:
+        close = line.find(b")")
+        hsh = line.find(b"#")
+        id_space = line.rfind(b" ", 0, hsh)
+        if not 4 <= close <= _TS_WIDTH + 1 or not close + 2 < id_space < hsh <= _MAX_PREFIX:
+            return None
+        dot = line.find(b".", 0, close)
+        middle = line[close + 1: id_space + 1]
+        name = middle.strip(b" ")
+        if (not 2 <= dot <= close - 2 or not line[1:dot].isdigit()
+                or not line[dot + 1: close].isdigit() or hsh - id_space - 1 not in (3, 8)
+                or not name or not all(33 <= c < 127 for c in name)
+                or line[hsh + 1: hsh + 3] == b"##"):  # CAN XL
+            return None
+        return cls(close, dot, middle, hsh - id_space - 1, name.decode("ascii"),
+                   line[hsh + 1: hsh + 2] == b"#")
+
+
+def _fast_log_lines(a: np.ndarray, starts: np.ndarray, ends: np.ndarray
+                    ) -> tuple[np.ndarray, Frames]:
+    """Parse the lines that are plain ``candump -L`` at once; returns (done mask, frames).
+
+    Lines sharing the prefix shape of a sample line are checked and decoded at fixed
+    offsets; up to ``_MAX_LAYOUTS`` shapes per chunk, everything else is left undone.
+    """
+    padded = np.concatenate([a, np.zeros(_MAX_PREFIX + 2 * _WINDOW, np.uint8)])
+    windows = sliding_window_view(padded, _WINDOW)  # row k: the bytes from offset k on
+    last = padded[np.maximum(ends - 1, 0)] | 0x20  # lowercase
+    direction = (padded[np.maximum(ends - 2, 0)] == ord(" ")) & (
+        (last == ord("r")) | (last == ord("t")))  # python-can's " R"/" T" column
+    data_ends = ends - 2 * direction
+    pending = (ends - starts >= 9) & (padded[starts] == ord("("))
+    done = np.zeros(len(starts), bool)
+    work = Frames.allocate(len(starts))  # row i holds line i
+    names: list[str] = []
+    for _ in range(_MAX_LAYOUTS):
+        candidates = np.flatnonzero(pending)
+        if not len(candidates):
+            break
+        sample = candidates[0]
+        layout = _Layout.of(a[starts[sample]: ends[sample]].tobytes())
+        if layout is None:
+            pending[sample] = False
+            continue
+        s = starts[candidates]
+        same = ((padded[s + layout.close] == ord(")")) & (padded[s + layout.hash] == ord("#"))
+                & ((padded[s + layout.hash + 1] == ord("#")) == layout.fd)
+                & _matches(windows, s + layout.close + 1, layout.middle))
+        rows = candidates[same]
+        pending[rows] = False
+        if layout.channel not in names:
+            names.append(layout.channel)
+        work.channel[rows] = names.index(layout.channel)
+        good = _decode(work, rows, layout, windows, starts[rows], data_ends[rows])
+        done[rows[good]] = True
+    frames = work.take(done)
+    frames.channel_names = tuple(names)
+    if frames.data.shape[1] > CLASSIC_WIDTH and not (frames.dlc > CLASSIC_WIDTH).any():
+        frames.data = np.ascontiguousarray(frames.data[:, :CLASSIC_WIDTH])
+    return done, frames
+
+
+def _decode(work: Frames, rows: np.ndarray, layout: _Layout, windows: np.ndarray,
+            s: np.ndarray, data_ends: np.ndarray) -> np.ndarray:
+    """Fill ``work`` at ``rows`` (lines starting at ``s``); returns which rows are valid."""
+    padded = windows[:, 0]
+    work.t[rows], good = _timestamps(windows, s + 1, layout.close - 1, layout.dot - 1)
+    value, ok_id = _ids(windows, s + layout.hash - layout.id_width, layout.id_width)
+    good &= ok_id
+    error = (layout.id_width == 8) & ((value & CAN_ERR_FLAG) != 0)
+    work.can_id[rows] = value & CAN_EFF_MASK
+    work.is_error[rows] = error
+    work.is_extended[rows] = (layout.id_width == 8) & ~error
+    length = data_ends - s - layout.data
+    if layout.fd:
+        flags = _NIBBLE[padded[s + layout.hash + 2]]
+        good &= flags < 16
+        work.fd_flags[rows], work.is_fd[rows] = flags, True
+        if work.data.shape[1] < FD_WIDTH:
+            work.data = np.pad(work.data, ((0, 0), (0, FD_WIDTH - work.data.shape[1])))
+    payload, work.dlc[rows], ok_data = _payloads(windows, s + layout.data, length,
+                                                 FD_WIDTH if layout.fd else CLASSIC_WIDTH)
+    work.data[rows, : payload.shape[1]] = payload
+    maybe = np.flatnonzero(~ok_data) if not layout.fd else ()
+    if len(maybe):  # remote frames: "ID#R" or "ID#R<dlc digit>"
+        remote, remote_dlc = _remote_frames(padded, s[maybe] + layout.data, length[maybe])
+        work.is_remote[rows[maybe]] = remote
+        work.dlc[rows[maybe[remote]]] = remote_dlc[remote]
+        ok_data[maybe] |= remote
+    return good & ok_data
+
+
+_ASCII_DIGIT_HIGH, _ASCII_ZEROS, _SIXES = (np.uint64(int(b * 8, 16)) for b in ("F0", "30", "06"))
+_PAIR_INVALID = np.uint64(0x0100010001000100)  # bit 8 of each uint16 in _HEX_PAIR results
+_PAIR_MASKS = {width: np.array([np.frombuffer((b"\xff\xff" * d).ljust(2 * width, b"\0"),
+                                              np.uint64) for d in range(width + 1)])
+               for width in (CLASSIC_WIDTH, FD_WIDTH)}  # [dlc] -> keep the first dlc pairs
+
+
+def _remote_frames(padded: np.ndarray, start: np.ndarray, length: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Which data fields are ``R`` or ``R0``..``R8``, and the requested DLC."""
+    digit = padded[start + 1] - np.uint8(48)
+    remote = ((padded[start] | 0x20) == ord("r")) & (
+        (length == 1) | ((length == 2) & (digit <= CLASSIC_WIDTH)))
+    return remote, np.where(length == 2, digit, 0)
+
+
+def _matches(windows: np.ndarray, start: np.ndarray, pattern: bytes) -> np.ndarray:
+    """Rows whose bytes at ``start`` equal ``pattern``, compared eight bytes at a time."""
+    span = -(-len(pattern) // 8) * 8
+    words = windows[start, :span].view(np.uint64)
+    reference = np.frombuffer(pattern.ljust(span, b"\0"), np.uint64)
+    mask = np.frombuffer((b"\xff" * len(pattern)).ljust(span, b"\0"), np.uint64)
+    same = np.ones(len(start), bool)
+    for k in range(span // 8):
+        same &= (words[:, k] & mask[k]) == reference[k]
+    return same
+
+
+def _timestamps(windows: np.ndarray, start: np.ndarray, width: int, dot: int
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Seconds from ``digits.digits`` fields of a fixed ``width`` with "." at ``dot``."""
+    span = -(-width // 8) * 8
+    chars = windows[start, :span]
+    good = chars[:, dot] == ord(".")
+    chars[:, dot] = chars[:, width:] = ord("0")
+    for word in chars.view(np.uint64).T:  # all ASCII digits: 0x30..0x39 in every byte
+        good &= ((word & _ASCII_DIGIT_HIGH) == _ASCII_ZEROS) & (
+            ((word + _SIXES) & _ASCII_DIGIT_HIGH) == _ASCII_ZEROS)
+    numerator = np.zeros(len(start), np.int64)
+    for column in range(width):
+        if column != dot:
+            numerator = numerator * 10 + (chars[:, column] - np.uint8(48))
+    # Integers below 2**53 are exact in float64: numerator / 10**k equals float(text).
+    good &= numerator < (1 << 53)
+    return numerator / 10.0 ** (width - 1 - dot), good
+
+
+def _ids(windows: np.ndarray, start: np.ndarray, width: int
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """Values of fixed-width hex ID fields, and which are valid CAN IDs."""
+    nibbles = _NIBBLE[windows[start, :width]]
+    value = np.zeros(len(start), np.int64)
+    seen = np.zeros(len(start), np.uint8)
+    for column in nibbles.T:
+        value = value * 16 + column
+        seen |= column  # 255 marks a non-hex character
+    good = seen < 16
+    if width == 3:
+        return value, good & (value <= 0x7FF)
+    return value, good & ((value & _ID_FLAG_BITS) == 0)
+
+
+def _payloads(windows: np.ndarray, start: np.ndarray, length: np.ndarray, width: int):
+    """Zero-padded [N, width] bytes of even-length hex fields of up to 2*width digits."""
+    good = (length >= 0) & (length <= 2 * width) & (length % 2 == 0)
+    dlc = np.where(good, length // 2, 0)
+    values = _HEX_PAIR[windows[start, : 2 * width].view(np.uint16)]
+    words = values.view(np.uint64)
+    words &= _PAIR_MASKS[width][dlc]
+    good &= (np.bitwise_or.reduce(words, axis=1) & _PAIR_INVALID) == 0
+    return values.astype(np.uint8), dlc.astype(np.uint8), good
+
+
+# --- line-by-line path --------------------------------------------------------------------
+
+def parse_line(raw: bytes) -> Parsed | None:
+    """Parse one line of either candump format; ``None`` for empty and comment lines.
+
+    Raises :class:`LineError` with a reason constant for a malformed line.
+    """
+    if raw[:1] == b"\t":  # continuation of ``candump -e`` error details
+        return None
+    line = raw.strip()
+    if not line or line[:1] in (b"#", b";") or line[:2] == b"//":
+        return None
+    if b"[" in line:
+        return _parse_text_line(line)
+    if line[:1] == b"(":
+        return _quick_log_line(line) or _parse_log_line(line)
+    raise LineError(GARBAGE)
+
+
+_QUICK_LOG = re.compile(rb"\((\d+\.\d+)\)[ \t]+(\S+)[ \t]+([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})"
+                        rb"#(?:#([0-9A-Fa-f]))?([0-9A-Fa-f]*)(?:[ \t]+[RrTt])?")
+
+def _quick_log_line(line: bytes) -> Parsed | None:
+    """Common ``-L`` shapes by one regular expression; ``None`` leaves the line to the
+    step-by-step parser, which also names the fault."""
+    match = _QUICK_LOG.fullmatch(line)
+    if match is None:
+        return None
+    stamp, channel, ident, flags, hex_data = match.groups()
+    frame_id = _quick_id(ident)
+    t = float(stamp)
+    if (frame_id is None or len(hex_data) % 2 or not math.isfinite(t)
+            or len(hex_data) > (16 if flags is None else 128)):
+        return None
+    data = binascii.unhexlify(hex_data)
+    can_id, extended, error = frame_id
+    return (t, channel.decode("ascii"), can_id, extended, False, error, flags is not None,
+            0 if flags is None else int(flags, 16), len(data), data)
+
+
+def _quick_id(ident: bytes) -> tuple[int, bool, bool] | None:
+    """(can_id, is_extended, is_error) of a hex ID already known to have 3 or 8 digits."""
+    value = int(ident, 16)
+    if len(ident) == 3:
+        return (value, False, False) if value <= 0x7FF else None
+    if value & _ID_FLAG_BITS:
+        return None
+    if value & CAN_ERR_FLAG:
+        return value & CAN_EFF_MASK, False, True
+    return value, True, False
+
+
+def _parse_log_line(line: bytes) -> Parsed:
+    close = line.find(b")")
+    if close < 0:
+        raise LineError(TRUNCATED if _TS_PREFIX.issuperset(line[1:]) else BAD_TIMESTAMP)
+    t = _timestamp(line[1:close])
+    fields = line[close + 1:].split()
+    if len(fields) == 3 and fields[2] in (b"R", b"T", b"r", b"t"):
+        fields.pop()
+    if len(fields) < 2:
+        if fields and b"#" in fields[0]:
+            raise LineError(GARBAGE)  # no channel
+        raise LineError(TRUNCATED)
+    if len(fields) > 2:
+        raise LineError(TRAILING)
+    channel, frame = fields
+    id_text, sep, rest = frame.partition(b"#")
+    if not sep:
+        if _HEX_DIGITS.issuperset(frame) and len(frame) <= 8:
+            raise LineError(TRUNCATED)
+        raise LineError(GARBAGE)
+    can_id, extended, error = _parse_id(id_text)
+    is_fd = rest[:1] == b"#"
+    fd_flags = 0
+    if is_fd:
+        if rest[1:2] == b"#":
+            raise LineError(CAN_XL)
+        if len(rest) < 2:
+            raise LineError(TRUNCATED)
+        if rest[1] not in _HEX_DIGITS:
+            raise LineError(BAD_FD_FLAGS)
+        fd_flags, rest = int(rest[1:2], 16), rest[2:]
+    elif rest[:1] in (b"R", b"r"):
+        return (t, channel.decode("ascii", "replace"), can_id, extended, True, error, False,
+                0, _remote_dlc(rest[1:]), b"")
+    if b"." in rest:  # can-utils accepts dots between bytes: 11.22.33
+        rest = rest.replace(b".", b"")
+    if not is_fd and b"_" in rest:  # raw DLC 9..F of an 8-byte classical frame: 1122..88_E
+        rest, _, raw_dlc = rest.partition(b"_")
+        if len(rest) != 16 or len(raw_dlc) != 1 or raw_dlc not in b"9ABCDEFabcdef":
+            raise LineError(BAD_DLC)
+    data = _hex(rest)
+    if len(data) > (64 if is_fd else 8):
+        raise LineError(DATA_TOO_LONG)
+    return (t, channel.decode("ascii", "replace"), can_id, extended, False, error, is_fd,
+            fd_flags, len(data), data)
+
+
+def _parse_text_line(line: bytes) -> Parsed:
+    t = math.nan
+    if line[:1] == b"(":
+        close = line.find(b")")
+        if close < 0:
+            raise LineError(TRUNCATED)
+        t = _timestamp(line[1:close], allow_datetime=True)
+        line = line[close + 1:]
+    for marker in (b"'", b"ERRORFRAME"):  # candump -a ASCII column, error frame label
+        cut = line.find(marker)
+        if cut >= 0:
+            line = line[:cut]
+    fields = line.split()
+    i, fd_flags = 1, 0
+    if len(fields) > 3 and fields[1] in (b"RX", b"TX"):  # candump -x: RX/TX, BRS, ESI
+        fd_flags = (fields[2] == b"B") | ((fields[3] == b"E") << 1)
+        i = 4
+    if len(fields) < i + 2:
+        raise LineError(TRUNCATED)
+    channel, id_text, dlc_text = fields[0], fields[i], fields[i + 1]
+    if not (dlc_text[:1] == b"[" and dlc_text[-1:] == b"]" and dlc_text[1:-1].isdigit()):
+        raise LineError(GARBAGE if b"[" not in dlc_text else BAD_DLC)
+    dlc, is_fd = int(dlc_text[1:-1]), len(dlc_text) == 4
+    if dlc > (64 if is_fd else 8):
+        raise LineError(BAD_DLC)
+    can_id, extended, error = _parse_id(id_text)
+    rest = fields[i + 2:]
+    if rest == [b"remote", b"request"]:
+        return (t, channel.decode("ascii", "replace"), can_id, extended, True, error, False,
+                0, dlc, b"")
+    hex_text = b"".join(rest)
+    if len(hex_text) != 2 * len(rest):
+        raise LineError(BAD_HEX)  # not space-separated byte pairs
+    data = _hex(hex_text)
+    if len(data) != dlc:
+        raise LineError(DLC_MISMATCH)
+    return (t, channel.decode("ascii", "replace"), can_id, extended, False, error, is_fd,
+            fd_flags if is_fd else 0, dlc, data)
+
+
+def _timestamp(text: bytes, allow_datetime: bool = False) -> float:
+    if _TIMESTAMP.fullmatch(text):
+        value = float(text)
+        if math.isfinite(value):
+            return value
+    elif allow_datetime and _DATETIME.fullmatch(text):  # candump -t A: local time
+        try:
+            return datetime.fromisoformat(text.decode()).timestamp()
+        except ValueError:
+            pass
+    raise LineError(BAD_TIMESTAMP)
+
+
+def _parse_id(text: bytes) -> tuple[int, bool, bool]:
+    """(can_id, is_extended, is_error) of a 3- or 8-digit hex identifier."""
+    if not text or not _HEX_DIGITS.issuperset(text):
+        raise LineError(BAD_ID)
+    value = int(text, 16)
+    if len(text) == 3:
+        if value > 0x7FF:
+            raise LineError(ID_TOO_LARGE)
+        return value, False, False
+    if len(text) == 8:
+        if value & _ID_FLAG_BITS:
+            raise LineError(ID_TOO_LARGE)
+        if value & CAN_ERR_FLAG:
+            return value & CAN_EFF_MASK, False, True
+        return value, True, False
+    raise LineError(ID_TOO_LARGE if len(text) > 8 and value > CAN_EFF_MASK else BAD_ID)
+
+
+def _remote_dlc(text: bytes) -> int:
+    """DLC after ``R``: empty, one digit 0-8, or ``8_X`` with a raw DLC."""
+    if not text:
+        return 0
+    if text[:1].isdigit() and int(text[:1]) <= 8 and (
+            len(text) == 1 or (text[:2] == b"8_" and len(text) == 3
+                               and text[2:] in b"9ABCDEFabcdef")):
+        return int(text[:1])
+    raise LineError(BAD_DLC)
+
+
+def _hex(text: bytes) -> bytes:
+    if not _HEX_DIGITS.issuperset(text):
+        raise LineError(BAD_HEX)
+    if len(text) % 2:
+        raise LineError(ODD_HEX)
+    return bytes.fromhex(text.decode("ascii"))
+
+
+def _frames_from_rows(rows: list[Parsed], lines: list[int]) -> Frames:
+    names = tuple(dict.fromkeys(r[1] for r in rows))
+    code = {name: i for i, name in enumerate(names)}
+    width = FD_WIDTH if any(r[8] > CLASSIC_WIDTH and not r[4] for r in rows) else CLASSIC_WIDTH
+    t, _, can_id, ext, remote, error, fd, flags, dlc, _ = zip(*rows)
+    frames = Frames.allocate(len(rows), width, names)
+    frames.t[:] = t
+    frames.can_id[:] = can_id
+    frames.is_extended[:] = ext
+    frames.is_remote[:] = remote
+    frames.is_error[:] = error
+    frames.is_fd[:] = fd
+    frames.fd_flags[:] = flags
+    frames.dlc[:] = dlc
+    frames.line[:] = lines
+    frames.channel[:] = [code[r[1]] for r in rows]
+    padded = b"".join(r[9].ljust(width, b"\0") for r in rows)
+    frames.data[:] = np.frombuffer(padded, np.uint8).reshape(len(rows), width)
+    return frames

@@ -1,0 +1,123 @@
+"""Log formats other than candump text, read through python-can into :class:`Frames`."""
+
+from __future__ import annotations
+
+import gzip
+from pathlib import Path
+from typing import IO, Callable
+
+import can
+import numpy as np
+from can.io.generic import BinaryIOMessageReader, TextIOMessageReader
+from can.io.player import MESSAGE_READERS
+
+from fpev_can.errors import LogFormatError
+from fpev_can.logio.frames import CLASSIC_WIDTH, FD_WIDTH, Frames, ReadReport
+
+#: Formats read by python-can, by the name ``read_log(fmt=...)`` takes.
+PYCAN_FORMATS = ("asc", "blf", "csv", "db", "mf4", "trc")
+_PROGRESS_EVERY = 4096
+
+
+def read_with_python_can(path: str | Path, fmt: str, *,
+                         progress: Callable[[int, int], None] | None = None,
+                         max_examples: int = 100) -> tuple[Frames, ReadReport]:
+    """Read ``path`` with python-can's reader for ``fmt`` (``"asc"``, ``"blf"``, ...).
+
+    An exception raised by the reader mid-file ends the read: the frames read so far are
+    kept, and the report names the record index and the exception.  ``Frames.line`` holds
+    the 1-based record index.  Raises ``LogFormatError`` if the reader needs a package that
+    is missing (asammdf for .mf4) or cannot take a compressed file.
+    """
+    path = Path(path)
+    reader_class = MESSAGE_READERS["." + fmt]
+    report = ReadReport(path=str(path), fmt=fmt, bytes_total=path.stat().st_size,
+                        max_examples=max_examples)
+    messages: list[can.Message] = []
+    source = _open_source(path, reader_class)
+    try:
+        reader = reader_class(source)
+    except NotImplementedError as exc:  # python-can's way of saying a dependency is missing
+        raise LogFormatError(f"cannot read {path}: {exc}") from exc
+    except Exception as exc:  # noqa: BLE001 - any reader failure is a property of the file
+        _close(source)
+        report.error = f"{reader_class.__name__} cannot read the file: {_describe(exc)}"
+        return Frames.empty(), report
+    try:
+        for message in reader:
+            messages.append(message)
+            if progress is not None and len(messages) % _PROGRESS_EVERY == 0:
+                progress(_position(reader), report.bytes_total)
+    except Exception as exc:  # noqa: BLE001 - keep what was read, report where it stopped
+        index = len(messages) + 1
+        report.add_bad(index, "reader error", _describe(exc))
+        report.error = (f"{reader_class.__name__} stopped at record {index}: {_describe(exc)}"
+                        f"; {len(messages)} frames before it are kept")
+    finally:
+        reader.stop()
+        _close(source)
+    if progress is not None:
+        progress(report.bytes_total, report.bytes_total)
+    frames = frames_from_messages(messages)
+    report.lines_read = len(messages) + (1 if report.error else 0)
+    report.note_timing(frames)
+    if fmt == "asc":
+        report.notes.append("python-can's ASC reader skips lines it cannot parse silently")
+    return frames, report
+
+
+def frames_from_messages(messages: list[can.Message]) -> Frames:
+    """Pack python-can messages into a :class:`Frames` (``line`` = 1-based index)."""
+    n = len(messages)
+    width = FD_WIDTH if any(len(m.data or b"") > CLASSIC_WIDTH for m in messages) \
+        else CLASSIC_WIDTH
+    names = tuple(dict.fromkeys("" if m.channel is None else str(m.channel) for m in messages))
+    code = {name: i for i, name in enumerate(names)}
+    frames = Frames.allocate(n, width, names)
+    if not n:
+        return frames
+    frames.t[:] = [m.timestamp for m in messages]
+    frames.can_id[:] = [m.arbitration_id & 0x1FFFFFFF for m in messages]
+    frames.is_extended[:] = [m.is_extended_id and not m.is_error_frame for m in messages]
+    frames.is_remote[:] = [m.is_remote_frame for m in messages]
+    frames.is_error[:] = [m.is_error_frame for m in messages]
+    frames.is_fd[:] = [m.is_fd for m in messages]
+    frames.fd_flags[:] = [m.bitrate_switch | (m.error_state_indicator << 1) if m.is_fd else 0
+                          for m in messages]
+    frames.dlc[:] = [m.dlc if m.is_remote_frame else len(m.data or b"") for m in messages]
+    frames.line[:] = np.arange(1, n + 1)
+    frames.channel[:] = [code["" if m.channel is None else str(m.channel)] for m in messages]
+    padded = b"".join(bytes(m.data or b"").ljust(width, b"\0")[:width]
+                      if not m.is_remote_frame else bytes(width) for m in messages)
+    frames.data[:] = np.frombuffer(padded, np.uint8).reshape(n, width)
+    return frames
+
+
+def _open_source(path: Path, reader_class: type) -> str | IO:
+    """The path, or an opened gzip stream for ``.gz`` files."""
+    if path.suffix.lower() != ".gz":
+        return str(path)
+    if issubclass(reader_class, TextIOMessageReader):
+        return gzip.open(path, "rt")
+    if issubclass(reader_class, BinaryIOMessageReader):
+        return gzip.open(path, "rb")
+    raise LogFormatError(f"cannot read {path}: {reader_class.__name__} needs an uncompressed file")
+
+
+def _close(source: str | IO) -> None:
+    if not isinstance(source, str):
+        source.close()
+
+
+def _position(reader: object) -> int:
+    """Bytes consumed so far, where the reader's file allows asking."""
+    file = getattr(reader, "file", None)
+    try:
+        return int(getattr(file, "buffer", file).tell())
+    except (AttributeError, OSError, ValueError):
+        return 0
+
+
+def _describe(exc: BaseException) -> str:
+    text = str(exc)
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
