@@ -124,3 +124,28 @@ def plot_slip_control(tr, bits: int, title: str, path: Path, target: float) -> P
         ax.grid(alpha=0.3)
     fig.suptitle(title)
     return _save(fig, path)
+
+
+def plot_replay(series: list, path: Path, wheel: int = 0, title: str = "",
+                sample_time_s: float = 0.001) -> Path:
+    """Replay results of one or more stations (e.g. 20 bit against emulated 12 bit)."""
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    colors = ["tab:blue", "tab:red", "tab:green", "tab:orange"]
+    for s, c in zip(series, colors):
+        a = s.arrays()
+        if not len(a["t"]):
+            continue
+        t = np.arange(len(a["t"])) * sample_time_s  # cycle time: lockstep logs' stamps are wall time
+        axes[0, 0].plot(t, a["slip"][:, wheel], color=c, lw=0.8, label=s.label)
+        axes[0, 1].plot(t, a["omega_dot"][:, wheel], color=c, lw=0.6, label=s.label)
+        axes[1, 0].plot(t, a["omega"][:, wheel], color=c, lw=0.8, label=s.label)
+        axes[1, 1].plot(t, a["torque"][:, wheel], color=c, lw=0.8, label=s.label)
+    axes[0, 0].set(ylabel="slip ratio estimate", title="slip ratio (eq. 10)")
+    axes[0, 1].set(ylabel="w' [rad/s^2]", title="wheel angular acceleration")
+    axes[1, 0].set(ylabel="w [rad/s]", xlabel="cycle time [s]", title="wheel angular velocity")
+    axes[1, 1].set(ylabel="torque [Nm]", xlabel="cycle time [s]", title="torque command")
+    for ax in axes.flat:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title or "replay")
+    return _save(fig, path)

@@ -1,0 +1,158 @@
+"""Offline replay: process replay bit for bit, resolution emulation, robust input."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from fpev_can.cli import main
+from fpev_can.config import PACKAGE_DATA, load_config
+from fpev_can.logio import read_log
+from fpev_can.nodes.setup import load_protocol
+from fpev_can.replay import emulated_cutoff, replay_frames
+
+FIXTURE = "demo_lockstep.log"
+RAV4 = "comma2k19-rav4/rav4_2018-08-02_seg40_bus0.log"
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(PACKAGE_DATA / "fpev4_sawyer.yaml")
+
+
+@pytest.fixture(scope="module")
+def fixture_log(repo):
+    return repo / "tests" / "data" / FIXTURE
+
+
+def test_process_replay_reproduces_recorded_torque_bit_for_bit(fixture_log, tmp_path):
+    """Fails when the controller's behaviour changes: re-record with
+    tools/record_replay_fixture.sh on purpose, and say why in the commit."""
+    out = tmp_path / "r"
+    rc = main(["-q", "replay", str(fixture_log), "--mode", "shadow", "--out", str(out)])
+    s = json.loads((out / "summary.json").read_text())
+    pr = s["process_replay"]
+    assert pr["recorded"] == 300 and pr["replayed"] == 300
+    assert pr["matched"] == 300 and pr["all_matched"] and pr["first_mismatch"] is None
+    assert rc == 0
+    assert s["frames_used"] == 1560 and s["crc_errors"] == 0 and s["cycles"] == 300
+
+
+def test_changed_behaviour_is_caught(fixture_log, cfg):
+    from fpev_can.config import with_overrides
+    frames, report = read_log(fixture_log)
+    other = with_overrides(cfg, {"controller.pole_hz": 6.0})
+    res = replay_frames(frames, report, other, load_protocol(other), mode="shadow")
+    pr = res.summary["process_replay"]
+    assert not pr["all_matched"] and pr["first_mismatch"]["index"] >= 50  # after open loop
+    assert pr["first_mismatch"]["line"] > 0
+
+
+def _replay_csvs(log, out, *extra):
+    assert main(["-q", "replay", str(log), "--emulate-bits", "12", "--out", str(out),
+                 *extra]) == 0
+    full = np.genfromtxt(out / "replay.csv", delimiter=",", names=True)
+    low = np.genfromtxt(out / "replay_12bit.csv", delimiter=",", names=True)
+    assert len(full) == len(low) == 300
+    return full, low
+
+
+def test_emulated_12_bit_at_the_paper_cutoff_lags(fixture_log, tmp_path):
+    full, low = _replay_csvs(fixture_log, tmp_path / "e")
+    # 12 Hz smooths the quantization (the paper's "similar noise") at the cost of delay:
+    # the 12-bit wheel speed peaks after the 20-bit one in the 50 ms spin
+    assert np.argmax(low["omega_FL"]) > np.argmax(full["omega_FL"]) + 5
+    assert (tmp_path / "e" / "replay.png").stat().st_size > 10_000
+    assert emulated_cutoff(12, 20, 240.0) == 12.0
+    assert emulated_cutoff(14, 20, 240.0) == pytest.approx(30.0)
+
+
+def test_emulated_12_bit_at_the_same_cutoff_is_noisy(fixture_log, tmp_path):
+    full, low = _replay_csvs(fixture_log, tmp_path / "n", "--emulate-cutoff", "240")
+    late = slice(150, 300)
+    assert np.std(np.diff(low["omega_dot_FL"][late])) > \
+        10 * np.std(np.diff(full["omega_dot_FL"][late]))
+
+
+def test_estimate_mode_uses_recorded_torque(fixture_log, cfg):
+    frames, report = read_log(fixture_log)
+    res = replay_frames(frames, report, cfg, load_protocol(cfg), mode="estimate")
+    a = res.series[0].arrays()
+    # the recorded commands: 300 Nm open loop, then slip control cutting it
+    assert a["torque"][10, 0] == 300.0 and a["torque"][120, 0] < 200.0
+
+
+def _corrupt(src: str, path) -> list[int]:
+    """A damaged copy of a good log; returns the line numbers made bad."""
+    lines = src.splitlines()
+    bad = []
+    out = []
+    for i, line in enumerate(lines[:600], start=1):
+        n = len(out) + 1
+        if i == 10:
+            out.append(line[: len(line) // 2])           # truncated
+            bad.append(n)
+            continue
+        if i == 20:
+            out.append("this is not a frame")             # garbage
+            bad.append(n)
+            continue
+        if i == 30:
+            out.append(line.replace("#", "#Z"))          # bad hex
+            bad.append(n)
+            continue
+        out.append(line)
+    out.insert(41, out[40])                               # repeated frame and timestamp
+    out.insert(50, "(0.000001) vcan0 7AB#0102")           # unknown ID, out of order
+    out.insert(60, out[61].split("#")[0] + "#0102")       # a short frame of a known ID
+    path.write_text("\n".join(out) + "\n")
+    return bad
+
+
+def test_robust_input_is_reported_with_line_numbers(fixture_log, tmp_path):
+    bad_log = tmp_path / "bad.log"
+    bad = _corrupt(fixture_log.read_text(), bad_log)
+    out = tmp_path / "b"
+    assert main(["-q", "replay", str(bad_log), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert [b["line"] for b in s["bad_lines"]] == bad
+    assert s["bad_line_count"] == 3
+    assert s["unknown_ids"] == {"0x7AB": 1}
+    assert s["out_of_order"] >= 1 and s["repeated_timestamps"] >= 1
+    assert s["dlc_errors"] == 1 and s["counter_errors"] >= 1
+    assert s["cycles"] > 50
+
+
+def test_real_car_log_without_our_ids_says_so(repo, tmp_path, capsys):
+    log = repo.parent / "shared" / "data" / RAV4
+    if not log.exists():
+        pytest.skip(f"{log} not present")
+    rc = main(["-q", "replay", str(log), "--out", str(tmp_path / "rav4")])
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert "nothing usable" in err and "0x0AA" in err
+    s = json.loads((tmp_path / "rav4" / "summary.json").read_text())
+    assert s["frames_read"] == 53800 and s["frames_used"] == 0
+    assert s["unknown_ids"]["0x0AA"] == 4974
+
+
+def test_missing_and_empty_logs(tmp_path, capsys):
+    assert main(["-q", "replay", str(tmp_path / "nope.log"), "--out", str(tmp_path)]) == 2
+    empty = tmp_path / "empty.log"
+    empty.write_text("")
+    assert main(["-q", "replay", str(empty), "--out", str(tmp_path / "e")]) in (1, 2)
+
+
+def test_other_formats_via_python_can(fixture_log, tmp_path):
+    import can
+    frames, _ = read_log(fixture_log)
+    asc = tmp_path / "demo.asc"
+    with can.ASCWriter(str(asc)) as w:
+        for t, cid, data in frames.iter_frames():
+            w.on_message_received(can.Message(timestamp=t, arbitration_id=cid, data=data,
+                                              is_extended_id=False))
+    out = tmp_path / "asc"
+    assert main(["-q", "replay", str(asc), "--mode", "shadow", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["process_replay"]["all_matched"]
