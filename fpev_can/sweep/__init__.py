@@ -1,0 +1,31 @@
+"""Design studies: grids or random samples over configuration keys, one simulation a point.
+
+Public API::
+
+    from fpev_can.sweep import load_spec, run_sweep
+    spec = load_spec("configs/sweeps/fig4_resolution_cutoff.yaml")   # validates every point
+    res = run_sweep(spec, "out/sweep/fig4", workers=2)               # or scheduler="tcp://..."
+    res.rows                                                          # table rows, spec order
+
+:mod:`fpev_can.sweep.spec` documents the YAML format, :mod:`fpev_can.sweep.studies` the
+metric sets, :mod:`fpev_can.sweep.runner` the executors and resuming, and
+:mod:`fpev_can.sweep.plots` the figures. ``fpev-can sweep SPEC.yaml`` is the command line.
+"""
+
+from fpev_can.sweep.runner import (POINTS_FILE, TABLE_FILE, PointStore, SweepResult,
+                                   run_point, run_sweep, write_table)
+from fpev_can.sweep.spec import Point, SweepSpec, load_spec, point_key, road_preset, spec_from_dict
+from fpev_can.sweep.studies import METRICS_VERSION, STUDIES, Study
+
+__all__ = ["METRICS_VERSION", "POINTS_FILE", "STUDIES", "TABLE_FILE", "Point", "PointStore",
+           "Study", "SweepResult", "SweepSpec", "best_per", "load_spec", "mean_by",
+           "point_key", "road_preset", "run_point", "run_sweep", "spec_from_dict",
+           "write_plots", "write_table"]
+
+
+def __getattr__(name: str):
+    # The figures need matplotlib; workers that only run points never import it.
+    if name in ("best_per", "mean_by", "write_plots"):
+        from fpev_can.sweep import plots
+        return getattr(plots, name)
+    raise AttributeError(name)

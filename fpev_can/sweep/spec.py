@@ -1,0 +1,358 @@
+"""Sweep specification: a YAML file that names a base config, a study and the points to run.
+
+Format (every key but ``study`` and one of ``grid``/``random`` is optional)::
+
+    name: fig4 resolution x cutoff     # title of the plots (default: the file's stem)
+    description: free text             # ignored
+    base: ../paper_sim.yaml            # base config, relative to this file
+                                       # (default: the embedded configs/paper_sim.yaml)
+    study: differentiation             # which metrics a point computes, see below; or a
+                                       # mapping with options: {name: estimation, slip_s: [2, 4]}
+    objective: omega_dot_err_max       # the metric "best" minimises (default: per study)
+    fixed:                             # overrides applied to every point
+      estimator.discretization: backward_euler
+    grid:                              # cartesian product, first key varies slowest
+      encoders.load_bits: [12, 16, 20]           # a list of values, or a generator:
+      estimator.cutoff_hz: {logspace: [5, 480, 12]}  # 12 values, 4 significant digits
+      # {linspace: [lo, hi, n]}, {range: [start, stop, step]} (stop included)
+    random:                            # random sample; crossed with the grid if both given
+      samples: 20
+      seed: 7
+      keys:
+        accelerometer.offset_mps2: {uniform: [-0.5, 0.5]}
+        accelerometer.noise_std_mps2: {loguniform: [0.001, 0.1]}
+        simulation.seed: {randint: [0, 1000]}       # integers, both ends included
+        scenario.road: {choice: [dry, wet, "dry/ice@0.1"]}
+
+Keys are the dotted configuration keys of :func:`fpev_can.config.with_overrides` (any of
+them: ``vehicle.mass_kg``, ``controller.pole_hz``, ``tire.surfaces.ice.D``, ...).
+
+Road profiles (``scenario.road``, in ``fixed``, ``grid`` or ``choice``) are either a list of
+segments as in a config file, or a preset string: ``ice`` is ice throughout;
+``dry/ice@2/dry@4`` is dry, ice from 2 s, dry again from 4 s; ``dry/ice@20m`` switches by
+distance (``from_m``). Surface names are the config's ``tire.surfaces``.
+
+Studies (:mod:`fpev_can.sweep.studies`):
+
+``differentiation``
+    Fig. 4 of the paper (section III-B): the kinematic run of :func:`fpev_can.paper.fig4_run`
+    (a = 2 + sin(2 pi 0.25 t) m/s^2, no slip) through an ``encoders.load_bits`` encoder and
+    the pseudo-differentiator at ``estimator.cutoff_hz`` (tau = 1 / (2 pi fc)). Metrics: max
+    and rms of the w and w-dot errors from ``from_s`` (1 s) on. Options: ``from_s``,
+    ``duration_s`` (5). Only load_bits, cutoff_hz, discretization and tire_radius_m matter.
+``estimation``
+    Fig. 9 (section V-A): the scenario becomes 6 s of 300 Nm without slip control on dry road,
+    the base config's first surface from 2 to 4 s, dry again from 4 s (``fixed`` and the
+    swept keys may replace any of it). Metrics: rms and max of lambda - lambda_est in the
+    slip phase ``slip_s`` ([2, 4]) and the adhesion phase ``adhesion_s`` ([4, end]).
+``control``
+    Fig. 10/11 (section V-B): the base scenario with slip ratio control; the settled metrics
+    of :func:`fpev_can.paper.settled_metrics` over ``settled_s`` ([0.15, 0.3]).
+
+Each point's configuration is the base, then the study's scenario, then ``fixed``, then the
+point's values; all of them are built and validated when the spec is loaded, before any
+run, and an error names the spec file, the point and the key.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from fpev_can.config import Config, load_config, to_dict, with_overrides
+from fpev_can.errors import ConfigError
+from fpev_can.sweep import studies
+
+TOP_KEYS = ("name", "description", "base", "study", "objective", "fixed", "grid", "random")
+RANDOM_KEYS = ("samples", "seed", "keys")
+GENERATORS = ("range", "linspace", "logspace")
+DISTRIBUTIONS = ("uniform", "loguniform", "choice", "randint")
+_SEGMENT_RE = re.compile(r"^\s*([A-Za-z_][\w-]*)\s*(?:@\s*([-+0-9.eE]+)\s*(s|m)?)?\s*$")
+
+
+@dataclass(frozen=True)
+class Point:
+    """One run of a sweep: its position in spec order, the swept values and its config."""
+
+    index: int
+    overrides: dict[str, Any]   # the swept keys' values as written (road presets unexpanded)
+    config: dict                # the whole resolved configuration, plain data
+    key: str                    # stable hash of study + resolved configuration
+
+    def label(self) -> str:
+        return ", ".join(f"{k}={format_value(v)}" for k, v in self.overrides.items())
+
+
+@dataclass
+class SweepSpec:
+    path: Path
+    name: str
+    base: Path | None
+    base_cfg: Config
+    study: dict                 # {"name": ..., **options with defaults}
+    objective: str
+    fixed: dict[str, Any]
+    keys: list[str]             # swept keys: grid keys in order, then random keys
+    points: list[Point] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def format_value(value: Any) -> str:
+    """A swept value as one table cell / label: numbers and strings as is, lists as JSON."""
+    if isinstance(value, (list, dict)):
+        return json.dumps(value, separators=(",", ":"), sort_keys=True)
+    return str(value)
+
+
+def road_preset(text: str, where: str) -> list[dict]:
+    """``dry/ice@2/dry@4`` -> road segments; ``ice`` -> ice from 0 s."""
+    segments: list[dict] = []
+    parts = text.split("/")
+    for i, part in enumerate(parts):
+        m = _SEGMENT_RE.match(part)
+        if not m or (i > 0 and m.group(2) is None) or (i == 0 and m.group(2) is not None
+                                                       and float(m.group(2)) != 0.0):
+            raise ConfigError(f"{where}: bad road preset {text!r}: write SURFACE or "
+                              f"SURFACE/SURFACE@T[s|m]/... (e.g. dry/ice@2/dry@4), "
+                              f"segment {i + 1} is {part!r}")
+        surface, at, unit = m.group(1), m.group(2), m.group(3) or "s"
+        if i == 0:
+            segments.append({"surface": surface, "from_s": 0.0})
+        else:
+            segments.append({"surface": surface, f"from_{unit}": float(at)})
+    if any("from_m" in s for s in segments[1:]):
+        segments[0] = {"surface": segments[0]["surface"], "from_m": 0.0}
+    return segments
+
+
+def _expand(key: str, value: Any, where: str) -> Any:
+    """A value as with_overrides takes it: road presets become segment lists."""
+    if key == "scenario.road" and isinstance(value, str):
+        return road_preset(value, where)
+    return value
+
+
+def _grid_values(key: str, spec: Any, where: str) -> list:
+    if isinstance(spec, list):
+        if not spec:
+            raise ConfigError(f"{where}: empty list of values")
+        return spec
+    if isinstance(spec, dict) and len(spec) == 1 and next(iter(spec)) in GENERATORS:
+        (gen, args), = spec.items()
+        nums = _numbers(args, f"{where}.{gen}", 2 if gen == "range" else 3,
+                        3 if gen == "range" else 3)
+        if gen == "range":
+            start, stop = nums[0], nums[1]
+            step = nums[2] if len(nums) > 2 else 1
+            if step <= 0 or stop < start:
+                raise ConfigError(f"{where}.range: need start <= stop and step > 0, got {args}")
+            n = int(math.floor((stop - start) / step + 1e-9)) + 1
+            vals = [start + i * step for i in range(n)]
+            if all(isinstance(x, int) for x in nums):
+                return [int(v) for v in vals]
+            return [float(f"{v:.10g}") for v in vals]
+        lo, hi, n = nums
+        if not isinstance(n, int) or n < 1:
+            raise ConfigError(f"{where}.{gen}: the count must be an integer >= 1, got {n!r}")
+        if gen == "logspace":
+            if lo <= 0 or hi <= 0:
+                raise ConfigError(f"{where}.logspace: bounds must be > 0, got {args}")
+            return [float(f"{v:.4g}") for v in np.geomspace(lo, hi, n)]
+        return [float(f"{v:.10g}") for v in np.linspace(lo, hi, n)]
+    raise ConfigError(f"{where}: give a list of values or one of "
+                      f"{{{', '.join(g + ': [...]' for g in GENERATORS)}}}, got {spec!r}")
+
+
+def _numbers(args: Any, where: str, lo_n: int, hi_n: int) -> list:
+    if (not isinstance(args, list) or not lo_n <= len(args) <= hi_n
+            or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in args)):
+        want = f"{lo_n}" if lo_n == hi_n else f"{lo_n} or {hi_n}"
+        raise ConfigError(f"{where}: must be a list of {want} numbers, got {args!r}")
+    return args
+
+
+def _draw(dist: Any, rng: np.random.Generator, where: str) -> Any:
+    if not (isinstance(dist, dict) and len(dist) == 1 and next(iter(dist)) in DISTRIBUTIONS):
+        raise ConfigError(f"{where}: give one of {{{', '.join(DISTRIBUTIONS)}: ...}}, "
+                          f"got {dist!r}")
+    (kind, args), = dist.items()
+    if kind == "choice":
+        if not isinstance(args, list) or not args:
+            raise ConfigError(f"{where}.choice: must be a non-empty list, got {args!r}")
+        return args[int(rng.integers(len(args)))]
+    lo, hi = _numbers(args, f"{where}.{kind}", 2, 2)
+    if hi < lo:
+        raise ConfigError(f"{where}.{kind}: need lo <= hi, got {args}")
+    if kind == "uniform":
+        return float(rng.uniform(lo, hi))
+    if kind == "loguniform":
+        if lo <= 0:
+            raise ConfigError(f"{where}.loguniform: bounds must be > 0, got {args}")
+        return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+    if not (isinstance(lo, int) and isinstance(hi, int)):
+        raise ConfigError(f"{where}.randint: bounds must be integers, got {args}")
+    return int(rng.integers(lo, hi + 1))
+
+
+def _check_key(key: Any, tree: dict, where: str) -> None:
+    if not isinstance(key, str) or not key:
+        raise ConfigError(f"{where}: keys must be dotted config keys, got {key!r}")
+    node: Any = tree
+    for depth, part in enumerate(key.split(".")):
+        if not isinstance(node, dict) or part not in node:
+            known = ", ".join(node) if isinstance(node, dict) else "nothing below it"
+            parent = ".".join(key.split(".")[:depth]) or "top level"
+            raise ConfigError(f"{where}: {key}: unknown config key ({parent} has: {known})")
+        node = node[part]
+
+
+def point_key(study: dict, config: dict) -> str:
+    """Stable hash of what a point computes: metrics version, study, whole configuration."""
+    blob = json.dumps({"v": studies.METRICS_VERSION, "study": study, "config": config},
+                      sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    """Read, check and expand a sweep spec; every point's config is validated here."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" line {mark.line + 1}" if mark else ""
+        raise ConfigError(f"{path}:{at}: not valid YAML: {exc}") from None
+    return spec_from_dict(data, path)
+
+
+def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
+    """Build a :class:`SweepSpec` from a mapping; ``path`` names it and anchors ``base``."""
+    path = Path(path)
+    src = str(path)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{src}: a sweep spec must be a mapping, got {type(data).__name__}")
+    unknown = sorted(set(data) - set(TOP_KEYS))
+    if unknown:
+        raise ConfigError(f"{src}: {unknown[0]}: unknown key (known: {', '.join(TOP_KEYS)})")
+
+    base = data.get("base")
+    if base is not None and not isinstance(base, str):
+        raise ConfigError(f"{src}: base: must be a path, got {base!r}")
+    base_path = (path.parent / base) if base else None
+    try:
+        base_cfg = load_config(base_path)
+    except ConfigError as exc:
+        raise ConfigError(f"{src}: base: {exc}") from None
+
+    study = studies.resolve_study(data.get("study"), f"{src}: study")
+    st = studies.STUDIES[study["name"]]
+    objective = data.get("objective", st.objective)
+    if objective not in st.metrics:
+        raise ConfigError(f"{src}: objective: {objective!r} is not a metric of the "
+                          f"{study['name']} study (known: {', '.join(st.metrics)})")
+
+    tree = to_dict(base_cfg)
+    fixed_raw = data.get("fixed") or {}
+    if not isinstance(fixed_raw, dict):
+        raise ConfigError(f"{src}: fixed: must be a mapping of config keys to values")
+    fixed = {}
+    for k, v in fixed_raw.items():
+        _check_key(k, tree, f"{src}: fixed")
+        fixed[k] = _expand(k, v, f"{src}: fixed: {k}")
+
+    grid_raw = data.get("grid")
+    rand_raw = data.get("random")
+    if grid_raw is None and rand_raw is None:
+        raise ConfigError(f"{src}: give grid: and/or random: (the keys to sweep)")
+    grid: dict[str, list] = {}
+    if grid_raw is not None:
+        if not isinstance(grid_raw, dict) or not grid_raw:
+            raise ConfigError(f"{src}: grid: must be a mapping of config keys to value lists")
+        for k, v in grid_raw.items():
+            _check_key(k, tree, f"{src}: grid")
+            grid[k] = _grid_values(k, v, f"{src}: grid: {k}")
+    samples: list[dict] = [{}]
+    rand_keys: list[str] = []
+    if rand_raw is not None:
+        samples, rand_keys = _random_samples(rand_raw, tree, f"{src}: random")
+    keys = list(grid) + rand_keys
+    for k in keys:
+        if k in fixed:
+            raise ConfigError(f"{src}: {k}: both fixed and swept")
+    dup = sorted(set(grid) & set(rand_keys))
+    if dup:
+        raise ConfigError(f"{src}: {dup[0]}: in both grid and random")
+
+    try:
+        study_cfg = st.prepare(base_cfg, study)
+    except ConfigError as exc:
+        raise ConfigError(f"{src}: study: {exc}") from None
+    for k in keys:
+        if st.used_keys is not None and not any(k == u or k.startswith(u + ".")
+                                                for u in st.used_keys):
+            studies.log.warning("%s: %s has no effect on the %s study (it uses %s)", src, k,
+                                study["name"], ", ".join(st.used_keys))
+
+    name = data.get("name") or path.stem
+    spec = SweepSpec(path=path, name=str(name), base=base_path, base_cfg=base_cfg,
+                     study=study, objective=objective, fixed=fixed, keys=keys)
+    combos = itertools.product(*grid.values()) if grid else [()]
+    index = 0
+    seen: dict[str, int] = {}
+    for combo in combos:
+        gvals = dict(zip(grid, combo))
+        for sample in samples:
+            shown = {**gvals, **sample}
+            shown_txt = ", ".join(f"{k}={format_value(v)}" for k, v in shown.items())
+            where = f"{src}: point {index} ({shown_txt})"
+            over = {**fixed, **{k: _expand(k, v, where) for k, v in shown.items()}}
+            cfg = with_overrides(study_cfg, over, where)
+            try:
+                st.check(cfg, study)
+            except ConfigError as exc:
+                raise ConfigError(f"{where}: {exc}") from None
+            config = to_dict(cfg)
+            key = point_key(study, config)
+            if key in seen:
+                studies.log.warning("%s: same configuration as point %d; it is run once",
+                                    where, seen[key])
+            seen.setdefault(key, index)
+            spec.points.append(Point(index, shown, config, key))
+            index += 1
+    return spec
+
+
+def _random_samples(raw: Any, tree: dict, where: str) -> tuple[list[dict], list[str]]:
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{where}: must be a mapping with samples, seed and keys")
+    unknown = sorted(set(raw) - set(RANDOM_KEYS))
+    if unknown:
+        raise ConfigError(f"{where}: {unknown[0]}: unknown key (known: {', '.join(RANDOM_KEYS)})")
+    n, seed, keys = raw.get("samples"), raw.get("seed", 0), raw.get("keys")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ConfigError(f"{where}: samples: must be an integer >= 1, got {n!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ConfigError(f"{where}: seed: must be an integer >= 0, got {seed!r}")
+    if not isinstance(keys, dict) or not keys:
+        raise ConfigError(f"{where}: keys: must be a mapping of config keys to distributions")
+    for k in keys:
+        _check_key(k, tree, f"{where}: keys")
+    rng = np.random.Generator(np.random.PCG64(seed))
+    out = [{k: _draw(dist, rng, f"{where}: keys: {k}") for k, dist in keys.items()}
+           for _ in range(n)]
+    return out, list(keys)

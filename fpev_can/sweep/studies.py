@@ -1,0 +1,197 @@
+"""What one sweep point computes: the metric sets of the paper's three kinds of simulation.
+
+A study is a pure function of a validated :class:`~fpev_can.config.Config` and the study's
+options; it returns a flat mapping of metric name to float. ``prepare`` turns the base config
+into the study's own scenario before the spec's overrides are applied, ``check`` rejects a
+point whose config does not fit the study (a window past the end of the run).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from fpev_can import paper
+from fpev_can.config import Config, with_overrides
+from fpev_can.errors import ConfigError
+from fpev_can.simulate import run_closed_loop
+
+log = logging.getLogger("fpev_can.sweep")
+
+#: Part of every point's hash: bump it when a metric's definition changes, so that resumed
+#: sweeps do not mix old and new numbers.
+METRICS_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    doc: str
+    metrics: tuple[str, ...]
+    objective: str                       # default metric that "best" minimises
+    plot_metrics: tuple[str, ...]        # the panels of the error-vs-cutoff plot
+    options: dict[str, Any]              # option -> default
+    run: Callable[[Config, dict], dict]
+    prepare: Callable[[Config, dict], Config] = lambda cfg, _opts: cfg
+    check: Callable[[Config, dict], None] = lambda _cfg, _opts: None
+    used_keys: tuple[str, ...] | None = None   # None: every key can matter
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
+
+
+def _amax(x: np.ndarray) -> float:
+    return float(np.abs(x).max()) if len(x) else float("nan")
+
+
+# --------------------------------------------------------------------------- differentiation
+
+def _diff_run(cfg: Config, opts: dict) -> dict:
+    tau = 1.0 / (2.0 * math.pi * cfg.estimator.cutoff_hz)
+    tr = paper.fig4_run(cfg.encoders.load_bits, cfg, tau, opts["duration_s"])
+    after = tr["t"] >= opts["from_s"]
+    ew = (tr["omega_est"] - tr["omega_true"])[after]
+    ewd = (tr["omega_dot_est"] - tr["omega_dot_true"])[after]
+    return {"omega_err_max": _amax(ew), "omega_err_rms": _rms(ew),
+            "omega_dot_err_max": _amax(ewd), "omega_dot_err_rms": _rms(ewd)}
+
+
+def _diff_check(cfg: Config, opts: dict) -> None:
+    if not 0.0 <= opts["from_s"] < opts["duration_s"]:
+        raise ConfigError(f"study.from_s: must be in [0, duration_s {opts['duration_s']}), "
+                          f"got {opts['from_s']}")
+
+
+# --------------------------------------------------------------------------- estimation
+
+def _phase(opts: dict, name: str, duration: float) -> tuple[float, float]:
+    lo, hi = opts[name]
+    return float(lo), float(duration if hi is None else hi)
+
+
+def _est_prepare(cfg: Config, opts: dict) -> Config:
+    low = cfg.scenario.road[0].surface
+    return with_overrides(cfg, {
+        "scenario.duration_s": paper.FIG9_DURATION_S,
+        "scenario.road": [{"surface": "dry", "from_s": 0.0}, {"surface": low, "from_s": 2.0},
+                          {"surface": "dry", "from_s": 4.0}],
+        "scenario.driver": [{"from_s": 0.0, "torque_nm": 300.0, "slip_control": False}],
+    }, "estimation study scenario")
+
+
+def _est_check(cfg: Config, opts: dict) -> None:
+    d = cfg.scenario.duration_s
+    for name in ("slip_s", "adhesion_s"):
+        lo, hi = _phase(opts, name, d)
+        if not 0.0 <= lo < hi <= d:
+            raise ConfigError(f"study.{name}: [{lo}, {hi}] must lie inside the run "
+                              f"(scenario.duration_s {d}) with start < end")
+
+
+def _est_run(cfg: Config, opts: dict) -> dict:
+    tr = run_closed_loop(cfg)
+    d = cfg.scenario.duration_s
+    err = tr.slip_true[:, 0] - tr.slip_est[:, 0]
+    out = {}
+    for phase, name in (("adhesion", "adhesion_s"), ("slip", "slip_s")):
+        lo, hi = _phase(opts, name, d)
+        e = err[(tr.t >= lo) & (tr.t < hi)]
+        out[f"lambda_err_rms_{phase}"] = _rms(e)
+        out[f"lambda_err_max_{phase}"] = _amax(e)
+    return out
+
+
+# --------------------------------------------------------------------------- control
+
+def _ctl_check(cfg: Config, opts: dict) -> None:
+    lo, hi = opts["settled_s"]
+    if hi is None:
+        hi = cfg.scenario.duration_s
+    if not 0.0 <= lo < hi or lo >= cfg.scenario.duration_s:
+        raise ConfigError(f"study.settled_s: [{lo}, {hi}] must start inside the run "
+                          f"(scenario.duration_s {cfg.scenario.duration_s}) with start < end")
+
+
+def settled(tr, target: float, lo: float, hi: float) -> dict:
+    """:func:`fpev_can.paper.settled_metrics` over the window [lo, hi], plus the rms error."""
+    win = (tr.t >= lo) & (tr.t <= hi)
+    lam = tr.slip_true[win, 0]
+    return {"lambda_target": target, "lambda_peak": float(tr.slip_true[:, 0].max()),
+            "lambda_mean_settled": float(lam.mean()),
+            "lambda_pp_settled": float(np.ptp(lam)),
+            "lambda_err_max_settled": float(np.abs(lam - target).max()),
+            "lambda_err_rms_settled": _rms(lam - target),
+            "lambda_est_err_rms_settled": _rms(lam - tr.slip_est[win, 0])}
+
+
+def _ctl_run(cfg: Config, opts: dict) -> dict:
+    lo, hi = opts["settled_s"]
+    tr = run_closed_loop(cfg)
+    return settled(tr, cfg.controller.slip_target, lo,
+                   cfg.scenario.duration_s if hi is None else hi)
+
+
+STUDIES: dict[str, Study] = {s.name: s for s in (
+    Study("differentiation", "Fig. 4 kinematic w and w-dot detection (section III-B)",
+          ("omega_err_max", "omega_err_rms", "omega_dot_err_max", "omega_dot_err_rms"),
+          "omega_dot_err_max", ("omega_err_max", "omega_dot_err_max"),
+          {"from_s": 1.0, "duration_s": paper.FIG4_DURATION_S}, _diff_run,
+          check=_diff_check,
+          used_keys=("encoders.load_bits", "estimator.cutoff_hz", "estimator.discretization",
+                     "vehicle.tire_radius_m")),
+    Study("estimation", "Fig. 9 slip ratio estimation, adhesion and slip phases (section V-A)",
+          ("lambda_err_rms_adhesion", "lambda_err_max_adhesion", "lambda_err_rms_slip",
+           "lambda_err_max_slip"),
+          "lambda_err_rms_adhesion", ("lambda_err_rms_adhesion", "lambda_err_rms_slip"),
+          {"slip_s": [2.0, 4.0], "adhesion_s": [4.0, None]}, _est_run,
+          prepare=_est_prepare, check=_est_check),
+    Study("control", "Fig. 10/11 slip ratio control, settled metrics (section V-B)",
+          ("lambda_target", "lambda_peak", "lambda_mean_settled", "lambda_pp_settled",
+           "lambda_err_max_settled", "lambda_err_rms_settled", "lambda_est_err_rms_settled"),
+          "lambda_err_max_settled", ("lambda_err_max_settled", "lambda_pp_settled"),
+          {"settled_s": list(paper.SETTLED_WINDOW_S)}, _ctl_run, check=_ctl_check),
+)}
+
+
+def resolve_study(value: Any, where: str) -> dict:
+    """``"estimation"`` or ``{name: estimation, slip_s: [2, 4]}`` -> name + all options."""
+    if isinstance(value, str):
+        value = {"name": value}
+    if not isinstance(value, dict) or "name" not in value:
+        raise ConfigError(f"{where}: give a study name ({', '.join(STUDIES)}) or a mapping "
+                          f"with name: and options, got {value!r}")
+    name = value["name"]
+    if name not in STUDIES:
+        raise ConfigError(f"{where}: unknown study {name!r} (known: {', '.join(STUDIES)})")
+    st = STUDIES[name]
+    out: dict[str, Any] = {"name": name}
+    for opt, default in st.options.items():
+        v = value.get(opt, default)
+        out[opt] = _check_option(v, default, f"{where}.{opt}")
+    unknown = sorted(set(value) - {"name"} - set(st.options))
+    if unknown:
+        known = ", ".join(st.options) or "none"
+        raise ConfigError(f"{where}.{unknown[0]}: unknown option of the {name} study "
+                          f"(known: {known})")
+    return out
+
+
+def _is_num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check_option(v: Any, default: Any, where: str) -> Any:
+    if isinstance(default, list):
+        if not (isinstance(v, list) and len(v) == 2 and _is_num(v[0])
+                and (v[1] is None or _is_num(v[1]))):
+            raise ConfigError(f"{where}: must be [start_s, end_s] (end may be null: to the "
+                              f"end of the run), got {v!r}")
+        return [float(v[0]), None if v[1] is None else float(v[1])]
+    if not _is_num(v) or v < 0:
+        raise ConfigError(f"{where}: must be a number >= 0, got {v!r}")
+    return float(v)
