@@ -11,6 +11,7 @@ Units are SI throughout; the key names carry them (``_kg``, ``_m``, ``_s``, ``_h
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 import types
 import typing
@@ -210,6 +211,14 @@ class ServiceConfig:
     driver_timeout_s: float = num(0.008, 0.001, 10, doc="driver request age that stops torque")
     recovery_cycles: int = num(50, 1, 100000, doc="clean cycles before a fault clears")
     accel_hold_max_s: float = num(0.5, 0, 60, doc="slip control on a held Fdr at most this")
+    accel_max_mps2: float = num(20.0, 0, 1000, lo_open=True,
+                                doc="|ACC_X| above it is implausible: the frame is dropped")
+    encoder_check: bool = True
+    encoder_margin_rad: float = num(0.001, 0, 1, doc="load/motor-side plausibility margin "
+                                    "on top of backlash + 2 torque_max / stiffness")
+    encoder_confirm_cycles: int = num(3, 1, 1000, doc="mismatching cycles before LOAD_ENC")
+    reconnect_min_s: float = num(0.05, 0.001, 60, doc="first wait before reopening the bus")
+    reconnect_max_s: float = num(2.0, 0.001, 600, doc="back-off ceiling, doubling from min")
     lockstep_deadline_s: float = num(0.5, 0.001, 60, doc="deadline in lockstep mode")
     realtime: bool = False
     rt_priority: int = num(50, 1, 99)
@@ -310,14 +319,19 @@ def _check_range(f: dataclasses.Field, value: Any, where: str) -> None:
                           f"got {value!r}")
 
 
+@functools.lru_cache(maxsize=None)
+def _schema(cls: type) -> tuple[dict[str, Any], dict[str, dataclasses.Field]]:
+    """Type hints and fields of a config dataclass (resolving hints is slow: cached)."""
+    return typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls)}
+
+
 def _build(cls: type, data: Any, where: str) -> Any:
     if data is None:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"{where or 'top level'}: must be a mapping, got "
                           f"{type(data).__name__}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints, fields = _schema(cls)
     unknown = sorted(set(data) - set(fields))
     if unknown:
         prefix = f"{where}." if where else ""
@@ -356,6 +370,17 @@ def _validate(cfg: Config) -> None:
             raise ConfigError(f"scenario.{name}: segments must be in increasing order")
     if not cfg.scenario.driver:
         raise ConfigError("scenario.driver: needs at least one step")
+    svc, ctl = cfg.service, cfg.controller
+    if svc.reconnect_min_s > svc.reconnect_max_s:
+        raise ConfigError(f"service.reconnect_min_s: {svc.reconnect_min_s} s is above "
+                          f"service.reconnect_max_s ({svc.reconnect_max_s} s)")
+    if ctl.torque_min_nm < -ctl.torque_max_nm:
+        raise ConfigError(f"controller.torque_min_nm: {ctl.torque_min_nm} Nm is below "
+                          f"-controller.torque_max_nm ({-ctl.torque_max_nm} Nm)")
+    if svc.encoder_confirm_cycles >= svc.recovery_cycles:
+        raise ConfigError(f"service.encoder_confirm_cycles: {svc.encoder_confirm_cycles} must "
+                          f"be below service.recovery_cycles ({svc.recovery_cycles}), else a "
+                          "failed load-side encoder flickers between faulted and clear")
     fc, ts = cfg.estimator.cutoff_hz, cfg.estimator.sample_time_s
     if fc >= 0.5 / ts:
         raise ConfigError(f"estimator.cutoff_hz: {fc} Hz is at or above Nyquist "
