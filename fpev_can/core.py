@@ -14,6 +14,11 @@ One cycle, per wheel i (n wheels, Ts the sample time):
 4. lambda^_i from eq. 10 with a = (sum Fd - Fdr) / M;
 5. T_i = limits(SRC(w_i, lambda^_i, lambda*, T_driver)).
 
+Inputs that are not finite count as invalid whatever their flag says: a NaN or infinite
+accelerometer reading holds Fdr, a driver torque that is not finite counts as no request
+(0), a slip target outside (0, 0.9] is replaced by ``controller.slip_target``. The output
+always satisfies the rule of :meth:`~fpev_can.control.limits.TorqueLimiter.command`.
+
 M is the mass the n wheels accelerate (a quarter of the vehicle per wheel); eq. 15 uses
 the quarter per corner. Fault handling on top of the validity flags lives in
 :mod:`fpev_can.safety`.
@@ -21,6 +26,7 @@ the quarter per corner. Fault handling on top of the validity flags lives in
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from fpev_can.config import Config
@@ -32,6 +38,10 @@ from fpev_can.estimation.wheel import WheelMotionEstimator
 
 # Modes, as in the DBC's MODE/STATE value table.
 MODE_OFF, MODE_PASS_THROUGH, MODE_SLIP_CONTROL, MODE_DEGRADED, MODE_SAFE_STOP = range(5)
+
+_INF = math.inf
+#: Largest slip target the core takes; others fall back to controller.slip_target.
+SLIP_TARGET_MAX = 0.9
 
 
 @dataclass
@@ -106,9 +116,17 @@ class ControllerCore:
         self.limit = [TorqueLimiter(ctl.torque_max_nm, ctl.torque_min_nm,
                                     ctl.torque_rate_max_nm_per_s, ts) for _ in range(n)]
         self.use_motor = est.use_motor_encoder
+        self.slip_target_default = ctl.slip_target
         self.out = CycleOutput(n)
         self.last_torque = [0.0] * n
         self._missed = [0] * n
+
+    def restart_wheel(self, i: int) -> None:
+        """Wheel i's frames return after a loss: restart its unwrapping from the next
+        reading instead of spreading an increment (that may alias) over the gap."""
+        self.motor[i].unwrap.reset()
+        self.load[i].unwrap.reset()
+        self._missed[i] = 0
 
     def step(self, inp: CycleInput, *, forced_zero: list[bool] | None = None,
              safe_stop: bool = False) -> CycleOutput:
@@ -133,25 +151,30 @@ class ControllerCore:
                     w, wd = motor.omega, motor.omega_dot
             omegas[i], omega_dots[i] = w, wd
             force_sum += (self.last_torque[i] - j * wd) / r
-        fdr = self.resistance.step(force_sum, inp.accel_x, hold=not inp.accel_valid)
+        ax = inp.accel_x
+        accel_ok = inp.accel_valid and -_INF < ax < _INF
+        fdr = self.resistance.step(force_sum, ax if accel_ok else 0.0, hold=not accel_ok)
         accel_est = (force_sum - fdr) / self.mass
         speed_sum = 0.0
-        driver = inp.driver_torque if inp.driver_valid else 0.0
+        driver = inp.driver_torque
+        if not (inp.driver_valid and -_INF < driver < _INF):
+            driver = 0.0
+        target = inp.slip_target
+        if not 0.0 < target <= SLIP_TARGET_MAX:
+            target = self.slip_target_default
         any_active = False
         for i in range(n):
             lam = self.sre[i].step(omegas[i], omega_dots[i], accel_est)
             out.slip[i] = lam
             speed_sum += self.sre[i].speed
-            request = self.src[i].step(omegas[i], lam, inp.slip_target, driver,
-                                       inp.slip_enable)
+            request = self.src[i].step(omegas[i], lam, target, driver, inp.slip_enable)
             active = self.src[i].active
             if safe_stop:
-                torque = 0.0
-                self.limit[i].last = 0.0
+                torque = self.limit[i].cut()
             elif forced_zero is not None and forced_zero[i]:
-                torque = self.limit[i].step(0.0, 0.0)
+                torque = self.limit[i].command(0.0, driver)  # ramp out
             else:
-                torque = self.limit[i].step(request, driver)
+                torque = self.limit[i].command(request, driver)
             self.src[i].applied(torque)
             out.torque[i] = torque
             out.src_active[i] = active

@@ -1,38 +1,84 @@
 """Receive checks on every input frame and the fault state that decides the safe reaction.
 
-Receive checks, per message (AUTOSAR E2E style): DLC, CRC-8 over data ID and payload,
-rolling counter (repeated: rejected; jumped: accepted, frames lost are counted) and age
-in control cycles. A frame that fails a check is counted and dropped; its signals keep
-their last good value only until the age limit.
+Receive checks, per message (AUTOSAR E2E style), in this order:
 
-Fault bits (the ``FAULTS`` signal of ``CTRL_STATUS``) and reactions:
+1. DLC: the payload length equals the DBC length, else the frame is dropped;
+2. CRC-8 SAE J1850 over data ID and payload, else dropped;
+3. rolling counter: repeated (delta 0, a stuck sender or a duplicate) is dropped; jumped
+   (delta > 1) is taken and its lost frames counted. After a timeout the counter is
+   forgotten and the next frame taken as it is, unless it is the very frame taken last
+   (a sender stuck on one frame stays lost);
+4. range and plausibility of the values (:class:`RangeCheck`): |ACC_X| at most
+   ``service.accel_max_mps2``, |TORQUE_DEMAND| at most ``controller.torque_max_nm``,
+   SLIP_TARGET in (0, 0.9]. An implausible frame's counter is taken (it is in sequence)
+   but its values are not;
+5. age, in control cycles: a message not accepted for ``service.timeout_cycles`` cycles
+   (DRIVER_REQ: ``service.driver_timeout_s``) is lost. A dropped frame's signals keep
+   their last good value until then;
+6. per wheel, load side against motor side (:class:`EncoderCheck`): the motor-side
+   angle divided by the gear ratio may differ from the load-side angle by the gear's
+   backlash plus the shaft's twist, T/k, plus ``service.encoder_margin_rad``; beyond that
+   for ``service.encoder_confirm_cycles`` cycles the load side is flagged.
 
-====  =================  ====================================  =============================
-bit   fault              detected when                         reaction
-====  =================  ====================================  =============================
-0-3   LOAD_ENC_<wheel>   load-side frame lost / load and       wheel runs on its motor-side
-                         motor side implausible                encoder divided by the gear
-4-7   WHEEL_LOST_<w>     no valid frame for timeout_cycles     that wheel's torque ramps to 0
-8     ACCEL_LOST         no valid ACCEL for timeout_cycles     resistance estimate held;
-                                                               after accel_hold_max_s torque
-                                                               ramps to 0
-9     DRIVER_LOST        DRIVER_REQ older than driver_timeout  zero torque on every wheel
-10    CRC_ERROR          a frame failed its CRC                frame dropped
-11    COUNTER_ERROR      repeated or jumped rolling counter    repeated: dropped
-12    DLC_ERROR          payload length differs from the DBC   frame dropped
-13    TX_ID_CONFLICT     another node sends on our TX IDs      zero torque on every wheel
-14    DEADLINE_MISS      the cycle ran on its deadline         run with the last values
-15    BUS_ERROR          error frame, bus-off, interface down  zero torque, reconnect
-====  =================  ====================================  =============================
+Fault bits (bits 0-15 are the ``FAULTS`` signal of ``CTRL_STATUS``; bit 16 is kept by the
+station and sent in ``FAULTS_EXT`` where the DBC has that signal) and reactions. Times in
+cycles (1 ms) with the defaults Nt = ``timeout_cycles`` = 5, Nr = ``recovery_cycles``
+= 50, Nc = ``encoder_confirm_cycles`` = 3; "+k" counts from the first faulty frame:
 
-Every bit stays set until ``recovery_cycles`` clean cycles have passed.
+====  =================  ===================================  ==============================
+bit   fault              detected                             reaction
+====  =================  ===================================  ==============================
+0-3   LOAD_ENC_<wheel>   load/motor side beyond the bound     that wheel runs on its motor-
+                         for Nc cycles: +Nc-1 after a jump,   side encoder / gear ratio;
+                         +Nc + tol/(w Ts) for a stuck load    torque carries on (DEGRADED)
+                         side; with WHEEL_LOST on frame loss
+4-7   WHEEL_LOST_<w>     no valid frame for Nt cycles: +Nt    that wheel's torque ramps to
+                                                              0 at the rate limit (DEGRADED)
+8     ACCEL_LOST         no valid ACCEL for Nt cycles: +Nt    resistance estimate held;
+                                                              after accel_hold_max_s of it
+                                                              every torque ramps to 0
+9     DRIVER_LOST        no valid DRIVER_REQ for              every torque 0 at once
+                         driver_timeout_s: <= 9 ms after      (SAFE_STOP)
+                         the last valid request
+--    all sensors lost   every WHEEL_LOST and ACCEL_LOST:     every torque 0 at once
+                         +Nt (6 ms after the last frames)     (SAFE_STOP)
+10    CRC_ERROR          the frame                            frame dropped
+11    COUNTER_ERROR      the frame: repeated or jumped        repeated: dropped; jumped:
+                                                              taken, losses counted
+12    DLC_ERROR          the frame                            frame dropped
+13    TX_ID_CONFLICT     the frame (another node on our IDs)  SAFE_STOP from the next cycle
+14    DEADLINE_MISS      the cycle ran on its deadline        run with the last values
+15    BUS_ERROR          error frame: the next cycle;         SAFE_STOP; on bus-off / down
+                         bus-off, recv/send failure: at once  also: zero torque sent (best
+                                                              effort), inputs forgotten,
+                                                              bus reopened with back-off,
+                                                              torque only once every input
+                                                              was valid for Nr cycles
+16    RANGE_ERROR        the frame (valid CRC, implausible)   values dropped: the message
+                                                              ages on towards its timeout
+====  =================  ===================================  ==============================
+
+Every bit stays set until ``recovery_cycles`` clean cycles (cycles in which its condition
+was not detected) have passed, and so does its reaction: the station derives the
+validity flags it gives the core from the latched fault word, not from the ages. A
+wheel, the accelerometer or the driver request is therefore back in use only after Nr
+cycles of valid frames. Degraded modes (bits 0-8) report MODE/STATE 3 (DEGRADED), the
+safe stop 4 (SAFE_STOP).
+
+Output rule (enforced by :class:`~fpev_can.control.limits.TorqueLimiter`, checked by the
+property and fuzz tests): per wheel and cycle the torque T is finite, |T| <= T_max,
+T <= max(D, 0) with D the driver's request (0 if lost or not finite), and
+|T - T_prev| <= rate * Ts -- except a cut: a step towards zero that does not cross it
+(the safe stop's T = 0, the driver cap's T = D) is always allowed, a cut of torque being
+always safe.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
 
 from fpev_can.canbus.codec import MessageCodec
+from fpev_can.core import SLIP_TARGET_MAX  # the slip target a DRIVER_REQ may carry
 
 LOAD_ENC = 0
 WHEEL_LOST = 4
@@ -44,17 +90,25 @@ DLC_ERROR = 12
 TX_ID_CONFLICT = 13
 DEADLINE_MISS = 14
 BUS_ERROR = 15
+RANGE_ERROR = 16
 
-FAULT_NAMES = {LOAD_ENC + i: f"LOAD_ENC_{w}" for i, w in enumerate(("FL", "FR", "RL", "RR"))}
-FAULT_NAMES.update({WHEEL_LOST + i: f"WHEEL_LOST_{w}"
-                    for i, w in enumerate(("FL", "FR", "RL", "RR"))})
+#: Fault bits the station keeps; the low 16 are CTRL_STATUS.FAULTS.
+FAULT_BITS = 17
+STATUS_FAULT_MASK = 0xFFFF
+
+WHEEL_NAMES = ("FL", "FR", "RL", "RR")
+FAULT_NAMES = {LOAD_ENC + i: f"LOAD_ENC_{w}" for i, w in enumerate(WHEEL_NAMES)}
+FAULT_NAMES.update({WHEEL_LOST + i: f"WHEEL_LOST_{w}" for i, w in enumerate(WHEEL_NAMES)})
 FAULT_NAMES.update({ACCEL_LOST: "ACCEL_LOST", DRIVER_LOST: "DRIVER_LOST",
                     CRC_ERROR: "CRC_ERROR", COUNTER_ERROR: "COUNTER_ERROR",
                     DLC_ERROR: "DLC_ERROR", TX_ID_CONFLICT: "TX_ID_CONFLICT",
-                    DEADLINE_MISS: "DEADLINE_MISS", BUS_ERROR: "BUS_ERROR"})
+                    DEADLINE_MISS: "DEADLINE_MISS", BUS_ERROR: "BUS_ERROR",
+                    RANGE_ERROR: "RANGE_ERROR"})
 
-#: Bits whose presence stops all torque.
+#: Bits whose presence stops all torque at once.
 SAFE_STOP_BITS = (1 << DRIVER_LOST) | (1 << TX_ID_CONFLICT) | (1 << BUS_ERROR)
+#: Bits of the degraded modes (a wheel on its motor side, a wheel ramped out, accel held).
+DEGRADED_BITS = 0x1FF
 
 
 def fault_names(bits: int) -> list[str]:
@@ -62,34 +116,63 @@ def fault_names(bits: int) -> list[str]:
     return [name for bit, name in sorted(FAULT_NAMES.items()) if bits >> bit & 1]
 
 
-@dataclass
 class RxStats:
     """Counts of one message's receive path."""
 
-    frames: int = 0
-    accepted: int = 0
-    dlc_errors: int = 0
-    crc_errors: int = 0
-    counter_repeated: int = 0
-    counter_jumps: int = 0
-    frames_lost: int = 0
+    __slots__ = ("frames", "accepted", "dlc_errors", "crc_errors", "counter_repeated",
+                 "counter_jumps", "frames_lost", "range_errors")
+
+    def __init__(self) -> None:
+        self.frames = self.accepted = self.dlc_errors = self.crc_errors = 0
+        self.counter_repeated = self.counter_jumps = self.frames_lost = 0
+        self.range_errors = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return {k: getattr(self, k) for k in self.__slots__}
+
+    def __repr__(self) -> str:
+        return f"RxStats({self.as_dict()})"
+
+
+class RangeCheck:
+    """Plausible range of one signal: ``lo <= value <= hi`` (``lo`` excluded if ``lo_open``)."""
+
+    __slots__ = ("index", "lo", "hi", "lo_open", "name")
+
+    def __init__(self, index: int, lo: float, hi: float, *, lo_open: bool = False,
+                 name: str = "") -> None:
+        self.index, self.lo, self.hi, self.lo_open, self.name = index, lo, hi, lo_open, name
+
+    def ok(self, values: tuple) -> bool:
+        v = values[self.index]
+        if self.lo_open:
+            return self.lo < v <= self.hi
+        return self.lo <= v <= self.hi
 
 
 class RxCheck:
-    """DLC, CRC and rolling-counter check of one E2E-protected message."""
+    """DLC, CRC, rolling-counter and range check of one E2E-protected message."""
 
-    __slots__ = ("mc", "i_counter", "last_counter", "stats", "age", "values")
+    __slots__ = ("mc", "i_counter", "last_counter", "stats", "age", "values", "ranges",
+                 "jump")
 
-    def __init__(self, mc: MessageCodec) -> None:
+    def __init__(self, mc: MessageCodec, ranges: tuple[RangeCheck, ...] = ()) -> None:
         self.mc = mc
         self.i_counter = mc.signal_index("COUNTER")
         self.last_counter: int | None = None
         self.stats = RxStats()
         self.age = 1 << 30  # cycles since the last accepted frame: never seen
         self.values: tuple | None = None
+        self.ranges = ranges
+        #: Frames lost before the last verified one (its counter jumped by jump + 1).
+        self.jump = 0
 
     def verify(self, data: bytes) -> tuple[int, tuple | None]:
-        """Check one payload without taking it: (0, values) if good, else (fault bit, None)."""
+        """Check one payload without taking it: (0, values) if good, else (fault bit, None).
+
+        A frame that passes DLC, CRC and counter but fails a range check advances the
+        counter (it is in sequence) and returns ``(RANGE_ERROR, None)``.
+        """
         st = self.stats
         st.frames += 1
         if len(data) != self.mc.length:
@@ -100,6 +183,7 @@ class RxCheck:
             st.crc_errors += 1
             return CRC_ERROR, None
         last = self.last_counter
+        self.jump = 0
         if last is not None:
             delta = (values[self.i_counter] - last) & 0xF
             if delta == 0:
@@ -108,6 +192,16 @@ class RxCheck:
             if delta > 1:
                 st.counter_jumps += 1
                 st.frames_lost += delta - 1
+                self.jump = delta - 1
+        elif values == self.values:  # after a timeout: the very frame taken last, again
+            st.counter_repeated += 1
+            return COUNTER_ERROR, None
+        if self.ranges:
+            for rc in self.ranges:
+                if not rc.ok(values):
+                    st.range_errors += 1
+                    self.last_counter = values[self.i_counter]
+                    return RANGE_ERROR, None
         return 0, values
 
     def accept(self, values: tuple) -> None:
@@ -128,27 +222,156 @@ class RxCheck:
         """Forget the counter (after a timeout): the next valid frame is taken as it is."""
         self.last_counter = None
 
+    def invalidate(self) -> None:
+        """Forget everything received (after a bus fault): lost until the next frame."""
+        self.last_counter = None
+        self.age = 1 << 30
 
-@dataclass
+
+def encoder_tolerance_rad(backlash_rad: float, torque_max_nm: float,
+                          stiffness_nm_per_rad: float, margin_rad: float) -> float:
+    """The physical part of :class:`EncoderCheck`'s bound: backlash + 2 T_max / k + margin.
+
+    The shaft's twist is T/k on either side of the backlash; the check compares against a
+    reference taken at an unknown twist, so the twist may move over the whole range
+    [-gap/2 - T_max/k, gap/2 + T_max/k]. The margin covers the shaft torque's transient
+    excess over the command (the rotor's inertia when the wheel speed changes fast).
+    """
+    return backlash_rad + 2.0 * torque_max_nm / stiffness_nm_per_rad + margin_rad
+
+
+class EncoderCheck:
+    """Load-side against motor-side encoder of one wheel, on the raw counts.
+
+    Both readings are unwrapped here (integer wrapped differences, independent of the
+    estimators, so the check goes on while the wheel runs on its motor side) and the
+    difference of their wheel-side angles is accumulated: ``error`` is the change of
+    (motor angle / N - load angle) since the reference, i.e. the change of shaft twist
+    plus backlash. Its bound is ``tol_rad`` plus one count of each encoder (quantization).
+    :meth:`step` returns True when the bound was exceeded ``confirm`` cycles in a row; the
+    check then takes the present state as its new reference, so a load side that tracks
+    the motor side again (after a glitch, or a stall that ended) passes and its fault can
+    clear. A load side that stays wrong exceeds the bound again within
+    ``tol / (w Ts) + confirm`` cycles at wheel speed w.
+    """
+
+    __slots__ = ("l_half", "l_mask", "m_half", "m_mask", "k_load", "k_motor", "tol",
+                 "confirm", "last_load", "last_motor", "error", "count", "peak")
+
+    def __init__(self, load_bits: int, motor_bits: int, gear_ratio: float, tol_rad: float,
+                 confirm: int) -> None:
+        two_pi = 2.0 * math.pi
+        self.l_half, self.l_mask = 1 << (load_bits - 1), (1 << load_bits) - 1
+        self.m_half, self.m_mask = 1 << (motor_bits - 1), (1 << motor_bits) - 1
+        self.k_load = two_pi / (1 << load_bits)
+        self.k_motor = two_pi / ((1 << motor_bits) * gear_ratio)
+        self.tol = tol_rad + self.k_load + self.k_motor
+        self.confirm = confirm
+        self.last_load: int | None = None
+        self.last_motor = 0
+        self.error = 0.0
+        self.count = 0
+        #: Largest |error| seen (for margin studies).
+        self.peak = 0.0
+
+    def reset(self) -> None:
+        """Forget the readings: the next pair is the new reference."""
+        self.last_load = None
+        self.error = 0.0
+        self.count = 0
+
+    def skip(self, load: int, motor: int) -> None:
+        """Take a pair as the new last readings without comparing (after a gap in the
+        frames, whose increments may alias on the coarser encoder)."""
+        self.last_load, self.last_motor = load, motor
+
+    def step(self, load: int, motor: int) -> bool:
+        """Compare one pair of raw readings; True when the mismatch is confirmed."""
+        ll = self.last_load
+        if ll is None:
+            self.last_load, self.last_motor = load, motor
+            return False
+        h = self.l_half
+        h2 = self.m_half
+        e = self.error + (((motor - self.last_motor + h2) & self.m_mask) - h2) * self.k_motor \
+            - (((load - ll + h) & self.l_mask) - h) * self.k_load
+        self.last_load, self.last_motor = load, motor
+        a = -e if e < 0.0 else e
+        if a > self.peak:
+            self.peak = a
+        if a <= self.tol:
+            self.error = e
+            self.count = 0
+            return False
+        self.count += 1
+        if self.count >= self.confirm:
+            self.error = 0.0
+            self.count = 0
+            return True
+        self.error = e
+        return False
+
+
 class FaultMonitor:
     """Latches fault bits and releases each after ``recovery_cycles`` clean cycles."""
 
-    recovery_cycles: int
-    active: int = 0
-    clean: dict[int, int] = field(default_factory=dict)
+    __slots__ = ("recovery_cycles", "active", "clean")
+
+    def __init__(self, recovery_cycles: int, bits: int = FAULT_BITS) -> None:
+        self.recovery_cycles = recovery_cycles
+        self.active = 0
+        #: Clean cycles so far of each active bit.
+        self.clean = [0] * bits
 
     def update(self, raised: int) -> int:
         """Raise the bits in ``raised`` this cycle; return the latched fault word."""
-        for bit in range(16):
-            mask = 1 << bit
-            if raised & mask:
-                self.active |= mask
-                self.clean[bit] = 0
-            elif self.active & mask:
-                n = self.clean.get(bit, 0) + 1
-                if n >= self.recovery_cycles:
-                    self.active &= ~mask
-                    self.clean.pop(bit, None)
-                else:
-                    self.clean[bit] = n
-        return self.active
+        active = self.active
+        if not active and not raised:
+            return 0
+        clean = self.clean
+        waiting = active & ~raised
+        while waiting:
+            low = waiting & -waiting
+            waiting ^= low
+            bit = low.bit_length() - 1
+            n = clean[bit] + 1
+            if n >= self.recovery_cycles:
+                active &= ~low
+                n = 0
+            clean[bit] = n
+        fresh = raised
+        while fresh:
+            low = fresh & -fresh
+            fresh ^= low
+            clean[low.bit_length() - 1] = 0
+        active |= raised
+        self.active = active
+        return active
+
+    def clean_cycles(self, bit: int) -> int:
+        """Clean cycles counted so far towards clearing ``bit`` (0 if it is not set)."""
+        return self.clean[bit] if self.active >> bit & 1 else 0
+
+
+def output_rule_violation(prev: float, torque: float, driver: float, torque_max: float,
+                          step_max: float, tol: float = 0.0) -> str | None:
+    """Check one wheel's torque against the output rule; a description if broken, else None.
+
+    ``prev`` is the torque of the cycle before, ``driver`` the request the cycle ran
+    with (not finite or not valid: pass 0). ``tol`` absorbs quantization when the values
+    come from decoded frames (one torque scale step: each value is rounded by half of it).
+    """
+    if not -math.inf < torque < math.inf:
+        return f"torque {torque!r} is not finite"
+    if abs(torque) > torque_max + tol:
+        return f"|{torque:g}| Nm above torque_max {torque_max:g}"
+    cap = driver if 0.0 < driver < math.inf else 0.0
+    if torque > cap + tol:
+        return f"traction {torque:g} Nm above the driver's {cap:g}"
+    if abs(torque - prev) > step_max + tol + 1e-9 * step_max:
+        cut = torque * prev >= 0.0 and abs(torque) <= abs(prev) + tol
+        if not cut:
+            return f"step {prev:g} -> {torque:g} Nm beyond the rate limit {step_max:g}"
+        if tol == 0.0 and torque != 0.0 and torque != cap:
+            return f"cut {prev:g} -> {torque:g} Nm to neither 0 nor the driver's {cap:g}"
+    return None

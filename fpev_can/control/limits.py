@@ -1,8 +1,18 @@
-"""Output limits that hold whatever comes in: magnitude, rate, finiteness."""
+"""Output limits that hold whatever comes in: magnitude, rate, finiteness, the driver's cap.
+
+:meth:`TorqueLimiter.command` is the output rule the controller sends under (see
+:mod:`fpev_can.safety`): per cycle the torque T is finite, |T| <= T_max, T <= max(D, 0)
+with D the driver's request (0 when not finite), and |T - T_prev| <= rate * Ts, except a
+cut -- a step towards zero that does not cross it -- which is always allowed: when the
+driver lowers the request faster than the rate limit, the torque follows at once, and
+:meth:`TorqueLimiter.cut` (the safe stop) sets 0 at once.
+"""
 
 from __future__ import annotations
 
 import math
+
+_INF = math.inf
 
 
 class TorqueLimiter:
@@ -18,7 +28,8 @@ class TorqueLimiter:
         self.last = 0.0
 
     def step(self, request: float, driver_torque: float) -> float:
-        """Limit ``request``; never above the driver's request when the driver pushes."""
+        """Limit ``request``: magnitude and rate, never above the driver's request when
+        the driver pushes, except that the rate limit wins (see :meth:`command`)."""
         if not math.isfinite(request):
             request = 0.0
         if not math.isfinite(driver_torque):
@@ -32,6 +43,43 @@ class TorqueLimiter:
         request = min(last + self.step_max, max(last - self.step_max, request))
         self.last = request
         return request
+
+    def command(self, request: float, driver_torque: float) -> float:
+        """The output rule: :meth:`step`, then traction torque cut to max(D, 0) at once.
+
+        A driver request that is not finite counts as none (D = 0). The same arithmetic
+        as :meth:`step`, written out (this runs for every wheel every cycle).
+        """
+        if not -_INF < driver_torque < _INF:
+            driver_torque = 0.0
+        if not -_INF < request < _INF:
+            request = 0.0
+        if driver_torque >= 0.0:
+            if request > driver_torque:
+                request = driver_torque
+            if request < self.t_min:
+                request = self.t_min
+        elif request > 0.0:
+            request = 0.0
+        t_max = self.t_max
+        if request > t_max:
+            request = t_max
+        elif request < -t_max:
+            request = -t_max
+        last, step = self.last, self.step_max
+        if request > last + step:
+            request = last + step
+        elif request < last - step:
+            request = last - step
+        if request > driver_torque and request > 0.0:  # the driver lowered the request:
+            request = driver_torque if driver_torque > 0.0 else 0.0  # cut towards zero
+        self.last = request
+        return request
+
+    def cut(self) -> float:
+        """Zero at once (the safe stop): a cut of torque is always allowed."""
+        self.last = 0.0
+        return 0.0
 
     def reset(self) -> None:
         self.last = 0.0

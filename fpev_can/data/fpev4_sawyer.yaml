@@ -54,4 +54,11 @@ service:
   status_period_s: 0.01
   timeout_cycles: 5
   driver_timeout_s: 0.008
-  recovery_cycles: 50
+  recovery_cycles: 50         # clean cycles before a fault (and its reaction) clears
+  accel_hold_max_s: 0.5       # slip control on a held resistance estimate at most this
+  accel_max_mps2: 20.0        # |ACC_X| above it is implausible: the frame is dropped
+  encoder_check: true         # load side against motor side / gear ratio, per wheel
+  encoder_margin_rad: 0.001   # on top of backlash + 2 torque_max / stiffness (6.5 mrad)
+  encoder_confirm_cycles: 3   # mismatching cycles before LOAD_ENC_<wheel>
+  reconnect_min_s: 0.05       # bus fault: first wait before reopening, doubling ...
+  reconnect_max_s: 2.0        # ... up to this

@@ -6,9 +6,21 @@ frame; it runs when the set is complete or at ``deadline_s`` after that first fr
 and when no frame at all arrives a timer cycle runs every period, so lost sensors are
 detected in cycles. On exit (SIGINT/SIGTERM set ``stop``) a zero-torque command is sent.
 
-Bus faults (error frames, send failures, interface down) raise BUS_ERROR: torque goes
-to zero, the bus is reopened with exponential back-off, and torque returns only after
-the sensors have been valid for ``recovery_cycles``.
+Bus faults raise BUS_ERROR, which stops all torque (safe stop) and clears only after
+``recovery_cycles`` clean cycles:
+
+* an error frame is counted and logged (at most once a second, with the count);
+* bus-off (an error frame with CAN_ERR_BUSOFF), a failed ``recv`` or ``send``, an
+  interface gone down: the node logs, sends a best-effort zero torque, forgets every
+  received value (:meth:`ControllerStation.inputs_lost`), waits, and reopens the bus
+  with ``bus_factory``; a failed reopen doubles the wait, from ``service.reconnect_min_s``
+  up to ``service.reconnect_max_s``. Faults that follow each other (within
+  ``reconnect_max_s`` of the last reopen) keep the doubled wait, so a bus that opens but
+  fails at once is not reopened in a busy loop. Without a factory the node waits the same
+  way and carries on with the bus it has.
+
+After a reopen the station starts from zero torque: nothing it received before counts, so
+torque returns only once every sensor has sent valid frames for ``recovery_cycles``.
 """
 
 from __future__ import annotations
@@ -23,11 +35,14 @@ from typing import Callable
 import can
 import numpy as np
 
-from fpev_can.core import MODE_OFF
+from fpev_can.core import MODE_OFF, MODE_SAFE_STOP
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.safety import BUS_ERROR
 
 log = logging.getLogger("fpev_can.controller")
+
+#: SocketCAN error class bit of an error frame's ID: the controller went bus-off.
+CAN_ERR_BUSOFF = 0x40
 
 BusFactory = Callable[[], can.BusABC]
 
@@ -47,6 +62,9 @@ class ControllerSummary:
     reconnects: int
     latency_us: dict[str, float]
     fault_word: int
+    range_errors: int = 0
+    safe_stop_cycles: int = 0
+    degraded_cycles: int = 0
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -70,9 +88,18 @@ class ControllerNode:
         self.on_cycle = on_cycle
         self.latency = array.array("d")
         self.bus_errors = 0
+        self.error_frames = 0
         self.reconnects = 0
         self.stop = threading.Event()
         self.channel_name = channel_name
+        self.backoff_min = svc.reconnect_min_s
+        self.backoff_max = svc.reconnect_max_s
+        self._backoff = self.backoff_min
+        self._last_reopen = -float("inf")
+        self._error_log_at = -float("inf")
+        self._error_frames_logged = 0
+        #: (monotonic time, ok) of every reopen attempt, for diagnostics and tests.
+        self.reopen_attempts: list[tuple[float, bool]] = []
 
     # ------------------------------------------------------------------ loop
     def run(self, duration_s: float | None = None) -> ControllerSummary:
@@ -92,16 +119,21 @@ class ControllerNode:
                 msg = self.bus.recv(timeout=max(0.0, wake - now))
             except (can.CanError, OSError, ValueError) as exc:
                 self._bus_fault(f"receive failed: {exc}")
+                cycle_deadline = float("inf")
                 continue
             now = clock()
             frames = None
+            timer_cycle = False
             if msg is None:
                 if now >= cycle_deadline or now >= timer:
+                    timer_cycle = not st.pending
                     frames = st.on_deadline()
             elif msg.is_error_frame:
-                self.bus_errors += 1
-                st.raised |= 1 << BUS_ERROR
-                log.warning("error frame on the bus (0x%X)", msg.arbitration_id)
+                if msg.arbitration_id & CAN_ERR_BUSOFF:
+                    self._bus_fault(f"bus-off (error frame 0x{msg.arbitration_id:X})")
+                    cycle_deadline = float("inf")
+                    continue
+                self._error_frame(msg, now)
             else:
                 if writer is not None:
                     writer.write(msg.timestamp or time.time(), msg.arbitration_id,
@@ -114,7 +146,11 @@ class ControllerNode:
                 self.latency.append((clock() - now) * 1e6)
                 cycle_deadline = now + self.deadline_s if st.pending else float("inf")
                 if not self.lockstep:
-                    timer = now + self.period + self.deadline_s
+                    if timer_cycle:  # no sensors at all: keep cycling at the period
+                        timer = timer + self.period if timer + self.period > now else \
+                            now + self.period
+                    else:
+                        timer = now + self.period + self.deadline_s
                 if self.on_cycle is not None:
                     self.on_cycle(st)
         self._send_zero_torque()
@@ -142,35 +178,72 @@ class ControllerNode:
         except Exception as exc:  # the bus may be gone: nothing more can be done
             log.error("could not send zero torque on exit: %s", exc)
 
-    def _bus_fault(self, what: str) -> None:
-        """Log, mark BUS_ERROR, reopen the bus with exponential back-off."""
+    def _error_frame(self, msg: can.Message, now: float) -> None:
+        """Count an error frame, raise BUS_ERROR, log at most once a second."""
         self.bus_errors += 1
+        self.error_frames += 1
         self.station.raised |= 1 << BUS_ERROR
-        log.error("CAN bus fault: %s", what)
-        if self.bus_factory is None:
-            time.sleep(0.01)
-            return
-        delay = 0.05
-        while not self.stop.is_set():
+        if now - self._error_log_at >= 1.0:
+            n = self.error_frames - self._error_frames_logged
+            log.warning("error frame on the bus (0x%X, data %s)%s", msg.arbitration_id,
+                        bytes(msg.data).hex() or "-",
+                        f"; {n - 1} more since the last report" if n > 1 else "")
+            self._error_log_at = now
+            self._error_frames_logged = self.error_frames
+
+    def _bus_fault(self, what: str) -> None:
+        """Log, mark BUS_ERROR, forget the inputs, wait and reopen the bus with back-off."""
+        clock = time.monotonic
+        self.bus_errors += 1
+        st = self.station
+        st.raised |= 1 << BUS_ERROR
+        st.inputs_lost()
+        if clock() - self._last_reopen > self.backoff_max:
+            self._backoff = self.backoff_min  # the last fault is long past: start low again
+        delay = self._backoff
+        log.error("CAN bus fault: %s; torque stopped, %s in %.2f s", what,
+                  "reopening the bus" if self.bus_factory else "retrying", delay)
+        self._try_zero_torque()
+        while not self.stop.wait(delay):
+            if self.bus_factory is None:
+                break
             try:
                 self.bus.shutdown()
             except Exception:  # noqa: BLE001 - a broken bus may fail to close
                 pass
             try:
                 self.bus = self.bus_factory()
-                self.reconnects += 1
-                log.warning("CAN bus reopened after fault (reconnect %d)", self.reconnects)
-                return
             except Exception as exc:  # noqa: BLE001
+                self.reopen_attempts.append((clock(), False))
+                delay = min(self.backoff_max, delay * 2.0)
                 log.error("reopening the CAN bus failed: %s; retry in %.2f s", exc, delay)
-                self.stop.wait(delay)
-                delay = min(2.0, delay * 2)
+                continue
+            self.reopen_attempts.append((clock(), True))
+            self.reconnects += 1
+            log.warning("CAN bus reopened after fault (reconnect %d); zero torque until "
+                        "the sensors are valid for %d cycles", self.reconnects,
+                        st.cfg.service.recovery_cycles)
+            break
+        self._backoff = min(self.backoff_max, delay * 2.0)
+        self._last_reopen = clock()
+
+    def _try_zero_torque(self) -> None:
+        """Best effort on a failing bus: tell the inverters zero torque, ignore errors."""
+        st = self.station
+        try:
+            data = st.proto.encode_torque([0.0] * st.n, MODE_SAFE_STOP, st.tx_counter)
+            self.bus.send(can.Message(arbitration_id=st.proto.torque.frame_id, data=data,
+                                      is_extended_id=False), timeout=0.005)
+            st.tx_counter = (st.tx_counter + 1) & 0xF
+        except Exception:  # noqa: BLE001 - the bus is failing; the reopen follows
+            pass
 
     # ------------------------------------------------------------------ report
     def summary(self) -> ControllerSummary:
         st = self.station
         err = st.error_counts()
-        lat = np.frombuffer(self.latency, dtype=float) if len(self.latency) else np.zeros(1)
+        latency = self.latency[:]  # a copy: the loop may append while we read (no export)
+        lat = np.frombuffer(latency, dtype=float) if len(latency) else np.zeros(1)
         pct = {f"p{q:g}".replace(".", ""): float(np.percentile(lat, q))
                for q in (50, 99, 99.9)}
         pct["max"] = float(lat.max())
@@ -180,4 +253,6 @@ class ControllerNode:
             counter_errors=err["counter_repeated"] + err["counter_jumps"],
             dlc_errors=err["dlc_errors"], unknown_frames=st.stats.unknown_frames,
             tx_id_conflicts=st.stats.tx_id_conflicts, bus_errors=self.bus_errors,
-            reconnects=self.reconnects, latency_us=pct, fault_word=st.fault_word)
+            reconnects=self.reconnects, latency_us=pct, fault_word=st.fault_word,
+            range_errors=err["range_errors"], safe_stop_cycles=st.stats.safe_stop_cycles,
+            degraded_cycles=st.stats.degraded_cycles)

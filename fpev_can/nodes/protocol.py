@@ -1,11 +1,25 @@
 """The frames the nodes exchange, bound to one DBC and one configuration.
 
 :class:`Protocol` checks at start-up that the DBC has every message and signal the
-service needs and that the encoder bit widths agree with the configuration, so a wrong
-DBC fails before the first cycle with a :class:`~fpev_can.errors.DbcError` naming it.
+service needs and that it agrees with the configuration, so a wrong DBC fails before the
+first cycle with a :class:`~fpev_can.errors.DbcError` naming the file and the signal:
+
+* encoder positions: bit widths equal ``encoders.*_bits``, raw unsigned counts;
+* E2E: every message has COUNTER (4 bits) and CRC (one byte);
+* TORQUE_CMD.TQ_*: the range covers +-``controller.torque_max_nm`` and the scale is finer
+  than one cycle's rate limit; DRIVER_REQ.TORQUE_DEMAND covers 0..torque_max_nm;
+* DRIVER_REQ.SLIP_TARGET covers ``controller.slip_target`` with a scale of at most 0.01;
+  CTRL_SLIP.SLIP_* cover -1..1 with a scale of at most 0.01;
+* ACCEL.ACC_X covers +-``service.accel_max_mps2`` (else implausible readings saturate
+  into the plausible range);
+* MODE and STATE hold 0..4, FAULTS has at least 16 bits;
+* cycle times (GenMsgCycleTime): DRIVER_REQ's below ``service.driver_timeout_s``, the
+  sensors' at most ``service.timeout_cycles`` cycles (else they would always be lost).
 """
 
 from __future__ import annotations
+
+import math
 
 from fpev_can.canbus.codec import Codec, MessageCodec
 from fpev_can.config import Config
@@ -26,6 +40,75 @@ REQUIRED = {
 
 def _signal_bits(mc: MessageCodec, name: str) -> int:
     return mc.message.get_signal_by_name(name).length
+
+
+def _limits(mc: MessageCodec, name: str) -> tuple[float, float]:
+    return mc.limits[mc.signal_index(name)]
+
+
+def _scale(mc: MessageCodec, name: str) -> float:
+    return abs(mc.message.get_signal_by_name(name).scale)
+
+
+def _check_signals(source: str, p: "Protocol", cfg: Config) -> None:
+    """The configuration-dependent checks listed in the module docstring."""
+    ctl, svc, ts = cfg.controller, cfg.service, cfg.estimator.sample_time_s
+
+    def fail(msg: str) -> None:
+        raise DbcError(f"{source}: {msg}")
+
+    def covers(mc: MessageCodec, sig: str, lo: float, hi: float, unit: str, why: str) -> None:
+        have_lo, have_hi = _limits(mc, sig)
+        if have_lo > lo + 1e-9 or have_hi < hi - 1e-9:
+            fail(f"{mc.name}.{sig} covers {have_lo:g} to {have_hi:g}{unit}, but {why}")
+
+    for mc in (*p.wheels, p.accel, p.driver, p.torque, p.status, p.slip):
+        if _signal_bits(mc, "COUNTER") != 4:
+            fail(f"{mc.name}.COUNTER has {_signal_bits(mc, 'COUNTER')} bits; the E2E "
+                 "rolling counter is 4 bits")
+    for mc in p.wheels:
+        for sig in ("LOAD_POS", "MOTOR_POS"):
+            s = mc.message.get_signal_by_name(sig)
+            if s.is_signed or s.scale != 1 or s.offset != 0:
+                fail(f"{mc.name}.{sig} must be raw unsigned counts (scale 1, offset 0), "
+                     f"got {'signed' if s.is_signed else 'unsigned'} scale {s.scale:g} "
+                     f"offset {s.offset:g}")
+    tmax, step = ctl.torque_max_nm, ctl.torque_rate_max_nm_per_s * ts
+    for sig in (f"TQ_{w}" for w in WHEELS):
+        covers(p.torque, sig, -tmax, tmax, " Nm",
+               f"controller.torque_max_nm is {tmax:g}: the command could not carry it")
+        if _scale(p.torque, sig) > step:
+            fail(f"TORQUE_CMD.{sig} scale {_scale(p.torque, sig):g} Nm is coarser than one "
+                 f"cycle's rate limit ({step:g} Nm, controller.torque_rate_max_nm_per_s)")
+    covers(p.driver, "TORQUE_DEMAND", 0.0, tmax, " Nm",
+           f"controller.torque_max_nm is {tmax:g}: the driver could not request it")
+    covers(p.driver, "SLIP_TARGET", ctl.slip_target, ctl.slip_target, "",
+           f"controller.slip_target is {ctl.slip_target:g}")
+    for mc, sig in ((p.driver, "SLIP_TARGET"), *((p.slip, f"SLIP_{w}") for w in WHEELS)):
+        if _scale(mc, sig) > 0.01:
+            fail(f"{mc.name}.{sig} scale {_scale(mc, sig):g} is coarser than 0.01 of slip")
+    for sig in (f"SLIP_{w}" for w in WHEELS):
+        covers(p.slip, sig, -1.0, 1.0, "", "slip ratio estimates span -1 to 1")
+    amax = svc.accel_max_mps2
+    covers(p.accel, "ACC_X", -amax, amax, " m/s^2",
+           f"service.accel_max_mps2 is {amax:g}: implausible readings would saturate "
+           "into the plausible range")
+    for mc, sig in ((p.torque, "MODE"), (p.status, "STATE")):
+        if _limits(mc, sig)[1] < 4:
+            fail(f"{mc.name}.{sig} cannot hold the modes 0..4 (up to {_limits(mc, sig)[1]:g})")
+    if _signal_bits(p.status, "FAULTS") < 16:
+        fail(f"CTRL_STATUS.FAULTS has {_signal_bits(p.status, 'FAULTS')} bits; the fault "
+             "word has 16")
+    drv_ms = p.driver.cycle_time_ms
+    if drv_ms and drv_ms * 1e-3 >= svc.driver_timeout_s:
+        fail(f"DRIVER_REQ is sent every {drv_ms} ms (GenMsgCycleTime), not less than "
+             f"service.driver_timeout_s ({svc.driver_timeout_s:g} s): it would always be lost")
+    for mc in (*p.wheels, p.accel):
+        ms = mc.cycle_time_ms
+        if ms and ms * 1e-3 > svc.timeout_cycles * ts + 1e-12:
+            fail(f"{mc.name} is sent every {ms} ms (GenMsgCycleTime), more than "
+                 f"service.timeout_cycles ({svc.timeout_cycles}) cycles of {ts:g} s: it "
+                 "would always be lost")
 
 
 class Protocol:
@@ -79,6 +162,9 @@ class Protocol:
                                                  "DEADLINE_MISSES")}
         pn = self.slip.payload_names
         self.slip_pos = [pn.index(f"SLIP_{w}") for w in WHEELS]
+        #: Optional CTRL_STATUS signal for the fault bits above 15 (RANGE_ERROR).
+        pn = self.status.payload_names
+        self.st_faults_ext = pn.index("FAULTS_EXT") if "FAULTS_EXT" in pn else None
         pn = self.driver.payload_names
         self.drv_pos = [pn.index(s) for s in ("TORQUE_DEMAND", "SLIP_TARGET", "ENABLE")]
         pn = self.wheels[0].payload_names
@@ -86,28 +172,35 @@ class Protocol:
         pn = self.accel.payload_names
         self.acc_pos = {s: pn.index(s) for s in pn}
         self.i_tq = [self.torque.signal_index(f"TQ_{w}") for w in WHEELS[:n]]
+        _check_signals(source, self, cfg)
 
     # ------------------------------------------------------------------ encoders
     def encode_torque(self, torques: list[float], mode: int, counter: int) -> bytes:
+        """TORQUE_CMD payload; a NaN torque is sent as 0 (values saturate to the DBC)."""
         values = [0.0] * len(self.torque.payload_names)
         for i, t in enumerate(torques):
-            values[self.tq_pos[i]] = t
+            values[self.tq_pos[i]] = t if t == t else 0.0
         values[self.tq_mode_pos] = mode
         return self.torque.encode_e2e(values, counter)
 
     def encode_status(self, speed: float, state: int, faults: int, misses: int,
                       counter: int) -> bytes:
+        """CTRL_STATUS payload: FAULTS takes fault bits 0-15, FAULTS_EXT (if the DBC has
+        it) the bits above; a speed that is not finite is sent as 0."""
         values = [0] * len(self.status.payload_names)
         p = self.st_pos
-        values[p["SPEED_EST"]] = max(0.0, speed)
-        values[p["STATE"]], values[p["FAULTS"]] = state, faults
+        values[p["SPEED_EST"]] = speed if 0.0 < speed < math.inf else 0.0
+        values[p["STATE"]], values[p["FAULTS"]] = state, faults & 0xFFFF
+        if self.st_faults_ext is not None:
+            values[self.st_faults_ext] = faults >> 16
         values[p["DEADLINE_MISSES"]] = min(misses, 255)
         return self.status.encode_e2e(values, counter)
 
     def encode_slip(self, slips: list[float], counter: int) -> bytes:
+        """CTRL_SLIP payload; a NaN slip is sent as 0 (values saturate to the DBC)."""
         values = [0.0] * len(self.slip.payload_names)
         for i, s in enumerate(slips):
-            values[self.slip_pos[i]] = s
+            values[self.slip_pos[i]] = s if s == s else 0.0
         return self.slip.encode_e2e(values, counter)
 
     def encode_wheel(self, wheel: int, load: int, motor: int, counter: int) -> bytes:

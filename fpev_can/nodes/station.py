@@ -7,6 +7,11 @@ A cycle runs when the cycle's sensor set (every wheel frame and ACCEL) is comple
 a frame of the next cycle arrives before the set was complete (the pending cycle runs
 first, with what it has), or when the shell calls :meth:`on_deadline`. All ages are
 counted in cycles, never in seconds, so the behaviour does not depend on the CPU.
+
+Each frame passes the receive checks of :mod:`fpev_can.safety` (DLC, CRC, counter,
+range); each cycle adds the age checks and the load/motor-side encoder check, latches
+the fault bits, and gives the core validity flags taken from the *latched* fault word,
+so every degraded mode lasts until its fault has been clean for ``recovery_cycles``.
 """
 
 from __future__ import annotations
@@ -18,10 +23,13 @@ from dataclasses import dataclass
 from fpev_can.config import Config, with_overrides
 from fpev_can.core import MODE_DEGRADED, MODE_SAFE_STOP, ControllerCore, CycleInput
 from fpev_can.nodes.protocol import Protocol
-from fpev_can.safety import (ACCEL_LOST, DEADLINE_MISS, DRIVER_LOST, LOAD_ENC, SAFE_STOP_BITS,
-                             TX_ID_CONFLICT, WHEEL_LOST, FaultMonitor, RxCheck)
+from fpev_can.safety import (ACCEL_LOST, COUNTER_ERROR, DEADLINE_MISS, DEGRADED_BITS,
+                             DRIVER_LOST, LOAD_ENC, SAFE_STOP_BITS, SLIP_TARGET_MAX,
+                             TX_ID_CONFLICT, WHEEL_LOST, EncoderCheck, FaultMonitor,
+                             RangeCheck, RxCheck, encoder_tolerance_rad)
 
 Frame = tuple[int, bytes]
+NEVER = 1 << 30  # the age of a message never received (or invalidated)
 
 
 @dataclass
@@ -32,6 +40,8 @@ class StationStats:
     deadline_cycles: int = 0
     tx_id_conflicts: int = 0
     unknown_frames: int = 0
+    safe_stop_cycles: int = 0
+    degraded_cycles: int = 0
 
 
 class ControllerStation:
@@ -50,33 +60,56 @@ class ControllerStation:
                                  "--emulate-bits")
         self.cfg = cfg
         ts = cfg.estimator.sample_time_s
-        svc = cfg.service
+        svc, ctl, drv = cfg.service, cfg.controller, cfg.drivetrain
         self.n = n = protocol.n
         self.core = ControllerCore(cfg)
         self.inp = CycleInput(n)
-        self.slip_target = cfg.controller.slip_target
-        self.wheel_checks = [RxCheck(mc) for mc in protocol.wheels]
-        self.accel_check = RxCheck(protocol.accel)
-        self.driver_check = RxCheck(protocol.driver)
+        self.slip_target = ctl.slip_target
+        p = protocol
+        self.wheel_checks = [RxCheck(mc) for mc in p.wheels]
+        self.accel_check = RxCheck(p.accel, (
+            RangeCheck(p.i_acc_x, -svc.accel_max_mps2, svc.accel_max_mps2, name="ACC_X"),))
+        self.driver_check = RxCheck(p.driver, (
+            RangeCheck(p.i_demand, -ctl.torque_max_nm, ctl.torque_max_nm,
+                       name="TORQUE_DEMAND"),
+            RangeCheck(p.i_target, 0.0, SLIP_TARGET_MAX, lo_open=True, name="SLIP_TARGET")))
         self.checks: dict[int, RxCheck] = {c.mc.frame_id: c for c in
                                            (*self.wheel_checks, self.accel_check,
                                             self.driver_check)}
-        self.required = frozenset(protocol.sensor_ids)
-        self.tx_ids = frozenset(protocol.tx_ids)
+        self.required = frozenset(p.sensor_ids)
+        self.tx_ids = frozenset(p.tx_ids)
         self.pending: set[int] = set()
         self.timeout = svc.timeout_cycles
         self.driver_timeout = max(1, math.ceil(svc.driver_timeout_s / ts - 1e-9))
         self.accel_hold_max = int(round(svc.accel_hold_max_s / ts))
         self.status_every = max(1, int(round(svc.status_period_s / ts)))
         self.faults = FaultMonitor(svc.recovery_cycles)
+        tol = encoder_tolerance_rad(drv.backlash_rad, ctl.torque_max_nm,
+                                    drv.stiffness_nm_per_rad, svc.encoder_margin_rad)
+        self.encoder_checks = [EncoderCheck(cfg.encoders.load_bits, cfg.encoders.motor_bits,
+                                            drv.gear_ratio, tol, svc.encoder_confirm_cycles)
+                               for _ in range(n)] if svc.encoder_check else None
         self.raised = 0
         self.stats = StationStats()
         self.unknown_ids: Counter[int] = Counter()
         self.tx_counter = 0
         self.status_counter = 0
         self.fault_word = 0
+        self.mode = 0
         self.last_out = self.core.out
         self.forced_zero = [False] * n
+        self.missed = [0] * n            # consecutive cycles without wheel i's frame
+        self.wheel_was_lost = [False] * n
+        self.accel_held = 0              # cycles the resistance estimate has been held
+        self.hold_expired = False
+        self.degraded_inputs = False
+        lost_mask = 0
+        for i in range(n):
+            lost_mask |= 1 << (WHEEL_LOST + i)
+        self.all_sensors_lost = lost_mask | (1 << ACCEL_LOST)
+        self.inputs_lost_bits = self.all_sensors_lost | (1 << DRIVER_LOST)
+        #: After :meth:`inputs_lost`: cycles every input must still be valid before torque.
+        self.restart_wait = 0
 
     # ------------------------------------------------------------------ receive
     def on_frame(self, can_id: int, data: bytes) -> list[Frame]:
@@ -95,6 +128,8 @@ class ControllerStation:
         if bit:
             self.raised |= 1 << bit
             return []
+        if chk.jump:
+            self.raised |= 1 << COUNTER_ERROR
         out: list[Frame] = []
         if can_id in self.pending:  # next cycle's frame before the set was complete
             out = self.run_cycle(late=True)
@@ -109,6 +144,18 @@ class ControllerStation:
         """The cycle's deadline passed: run it with what arrived (or nothing)."""
         return self.run_cycle(late=True)
 
+    def inputs_lost(self) -> None:
+        """Forget every received value (the bus failed): nothing counts as valid until
+        fresh frames arrive, and the station stays in safe stop until every wheel, the
+        accelerometer and the driver request have been valid for ``recovery_cycles``
+        cycles in a row (the wheels restart their unwrapping from the first new reading)."""
+        for chk in self.checks.values():
+            chk.invalidate()
+        self.pending.clear()
+        for i in range(self.n):
+            self.wheel_was_lost[i] = True
+        self.restart_wait = self.faults.recovery_cycles
+
     # ------------------------------------------------------------------ cycle
     def run_cycle(self, late: bool = False) -> list[Frame]:
         st = self.stats
@@ -117,46 +164,96 @@ class ControllerStation:
         if late:
             st.deadline_cycles += 1
             raised |= 1 << DEADLINE_MISS
-        inp, p, n = self.inp, self.proto, self.n
+        inp, p, core = self.inp, self.proto, self.core
         shift = self.load_shift
-        forced = self.forced_zero
+        timeout = self.timeout
+        enc = self.encoder_checks
+        missed, was_lost = self.missed, self.wheel_was_lost
+        i_load, i_motor = p.i_load, p.i_motor
+        fresh, loads, motors = inp.wheel_fresh, inp.load_counts, inp.motor_counts
         for i, chk in enumerate(self.wheel_checks):
-            fresh = chk.age == 0
-            inp.wheel_fresh[i] = fresh
-            if fresh:
+            age = chk.age
+            if age == 0:
+                fresh[i] = True
                 v = chk.values
-                inp.load_counts[i] = v[p.i_load] >> shift
-                inp.motor_counts[i] = v[p.i_motor]
-            lost = chk.age > self.timeout
-            forced[i] = lost
-            if lost:
-                raised |= (1 << (WHEEL_LOST + i)) | (1 << (LOAD_ENC + i))
+                load = v[i_load] >> shift
+                motor = v[i_motor]
+                loads[i] = load
+                motors[i] = motor
+                if was_lost[i]:  # back after a loss: restart from this reading
+                    was_lost[i] = False
+                    core.restart_wheel(i)
+                    if enc is not None:
+                        enc[i].reset()
+                        enc[i].step(load, motor)
+                elif enc is not None:
+                    if missed[i]:  # a gap: the coarse motor side may alias over it
+                        enc[i].skip(load, motor)
+                    elif enc[i].step(load, motor):
+                        raised |= 1 << (LOAD_ENC + i)
+                missed[i] = 0
+            else:
+                fresh[i] = False
+                missed[i] += 1
+                if age > timeout:
+                    raised |= (1 << (WHEEL_LOST + i)) | (1 << (LOAD_ENC + i))
+                    was_lost[i] = True
         acc = self.accel_check
-        inp.accel_valid = acc.age <= self.timeout
         if acc.age == 0:
             inp.accel_x = acc.values[p.i_acc_x]
-        if not inp.accel_valid:
+        elif acc.age > timeout:
             raised |= 1 << ACCEL_LOST
-            if acc.age > self.timeout + self.accel_hold_max:
-                forced = [True] * n  # slip control ran long enough on a held resistance
         drv = self.driver_check
-        inp.driver_valid = drv.age <= self.driver_timeout
-        if drv.values is not None and drv.age == 0:
+        if drv.age == 0:
             v = drv.values
             inp.driver_torque = v[p.i_demand]
             inp.slip_target = v[p.i_target]
             inp.slip_enable = bool(v[p.i_enable])
-        if not inp.driver_valid:
+        elif drv.age > self.driver_timeout:
             raised |= 1 << DRIVER_LOST
         fault_word = self.faults.update(raised)
-        all_lost = not inp.accel_valid and all(c.age > self.timeout for c in self.wheel_checks)
-        safe_stop = all_lost or bool(fault_word & SAFE_STOP_BITS)
-        out = self.core.step(inp, forced_zero=forced, safe_stop=safe_stop)
+        # validity from the latched word: a degraded mode lasts until its fault clears
+        forced = self.forced_zero
+        if fault_word & DEGRADED_BITS:
+            self.degraded_inputs = True
+            for i in range(self.n):
+                inp.load_valid[i] = not fault_word >> (LOAD_ENC + i) & 1
+                forced[i] = bool(fault_word >> (WHEEL_LOST + i) & 1)
+            if fault_word >> ACCEL_LOST & 1:
+                inp.accel_valid = False
+                self.accel_held += 1
+                if self.accel_held > self.accel_hold_max:
+                    self.hold_expired = True  # slip control ran long enough on a held Fdr
+                if self.hold_expired:
+                    for i in range(self.n):
+                        forced[i] = True
+            else:
+                inp.accel_valid = True
+                self.accel_held = 0
+                self.hold_expired = False
+        elif self.degraded_inputs:  # the last degraded fault cleared: all back in use
+            self.degraded_inputs = False
+            for i in range(self.n):
+                inp.load_valid[i] = True
+                forced[i] = False
+            inp.accel_valid = True
+            self.accel_held = 0
+            self.hold_expired = False
+        inp.driver_valid = not fault_word >> DRIVER_LOST & 1
+        safe_stop = bool(fault_word & SAFE_STOP_BITS) or \
+            fault_word & self.all_sensors_lost == self.all_sensors_lost
+        if self.restart_wait:  # restarted: zero torque until every input was valid for Nr
+            self.restart_wait = self.faults.recovery_cycles \
+                if raised & self.inputs_lost_bits else self.restart_wait - 1
+            safe_stop = True
+        out = core.step(inp, forced_zero=forced, safe_stop=safe_stop)
         mode = out.mode
         if safe_stop:
             mode = MODE_SAFE_STOP
-        elif any(forced) or fault_word & 0xFF:
+            st.safe_stop_cycles += 1
+        elif fault_word & DEGRADED_BITS:
             mode = MODE_DEGRADED
+            st.degraded_cycles += 1
         self.fault_word = fault_word
         frames = [(p.torque.frame_id, p.encode_torque(out.torque, mode, self.tx_counter))]
         self.tx_counter = (self.tx_counter + 1) & 0xF
@@ -169,9 +266,9 @@ class ControllerStation:
         st.frames_tx += len(frames)
         # end of cycle: age every input, resynchronise counters of lost ones
         for chk in self.checks.values():
-            if chk.age < (1 << 30):
+            if chk.age < NEVER:
                 chk.age += 1
-                if chk.age > self.timeout and chk is not drv:
+                if chk.age > timeout and chk is not drv:
                     chk.resync()
         if drv.age > self.driver_timeout:
             drv.resync()
@@ -183,5 +280,6 @@ class ControllerStation:
     # ------------------------------------------------------------------ reporting
     def error_counts(self) -> dict[str, int]:
         """Receive errors summed over all checked messages."""
-        keys = ("dlc_errors", "crc_errors", "counter_repeated", "counter_jumps", "frames_lost")
+        keys = ("dlc_errors", "crc_errors", "counter_repeated", "counter_jumps", "frames_lost",
+                "range_errors")
         return {k: sum(getattr(c.stats, k) for c in self.checks.values()) for k in keys}

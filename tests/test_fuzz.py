@@ -1,0 +1,57 @@
+"""A short run of the receive-path fuzz campaign (the long one: tools/fuzz_rx.py)."""
+
+import importlib.util
+import sys
+
+import pytest
+
+from fpev_can.config import with_overrides
+
+
+def _load_fuzz(repo):
+    spec = importlib.util.spec_from_file_location("fuzz_rx", repo / "tools" / "fuzz_rx.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("fuzz_rx", mod)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def fuzz(repo):
+    return _load_fuzz(repo)
+
+
+def test_fuzz_campaign_short(fuzz, sawyer_cfg):
+    res = fuzz.campaign(40_000, seed=7, cfg=sawyer_cfg)
+    assert res.ok, res.report()
+    assert res.frames >= 40_000
+    o = res.outcomes
+    # every outcome of the receive path was reached, and so was every kind of cycle
+    for key in ("accepted", "dlc_error", "crc_error", "counter_repeated", "range_error",
+                "unknown_id", "tx_id_conflict"):
+        assert o[key] > 0, key
+    c = res.cycles
+    assert c["normal"] > 1000 and c["degraded"] > 100 and c["safe_stop"] > 100
+    assert res.torque_frames == c["total"]
+    assert res.max_abs_torque == sawyer_cfg.controller.torque_max_nm   # the limit was reached
+
+
+def test_fuzz_campaign_quarter_car_with_braking(fuzz, paper_cfg):
+    """The paper's one-wheel car, whose slip controller may brake (torque_min -300)."""
+    cfg = with_overrides(paper_cfg, {"bus.dbc": None})
+    res = fuzz.campaign(15_000, seed=3, cfg=cfg)
+    assert res.ok, res.report()
+
+
+def test_fuzz_finds_a_broken_limit(fuzz, sawyer_cfg, monkeypatch):
+    """The oracle is not blind: without the driver cap the campaign reports violations."""
+    from fpev_can.control.limits import TorqueLimiter
+    monkeypatch.setattr(TorqueLimiter, "command", TorqueLimiter.step)
+    res = fuzz.campaign(20_000, seed=2, cfg=sawyer_cfg)
+    assert not res.ok and "above the driver" in res.violations[0]
+
+
+def test_fuzz_tool_exit_code(fuzz, capsys):
+    assert fuzz.main(["--frames", "3000", "--seed", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "frames/s" in out and "rule violations: 0" in out

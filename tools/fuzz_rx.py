@@ -1,0 +1,382 @@
+#!/usr/bin/env python3
+"""Fuzz campaign over the controller's receive path: frames in, limits on every output.
+
+    .venv/bin/python tools/fuzz_rx.py [--frames 1000000] [--seed 1] [--config FILE]
+
+A :class:`~fpev_can.nodes.station.ControllerStation` is fed a random stream mixing
+
+* plausible sensor cycles (wheels turning at random-walk speeds, load and motor side
+  consistent, in-sequence counters) and driver requests, so that cycles run with torque
+  and the slip controller is active, with random mutations: frames dropped, repeated,
+  counters jumped, a byte flipped (fails the CRC), truncated or extended (DLC), the load
+  side stuck or offset (encoder plausibility), implausible ACC_X / TORQUE_DEMAND /
+  SLIP_TARGET values with a valid CRC;
+* frames with a valid CRC but random counter and random values on every received ID
+  (random bytes almost never pass the CRC, so most of the value space is reached only
+  this way), and random bytes with the CRC byte fixed up;
+* random IDs (unknown ones and the controller's own transmit IDs) with random DLC and
+  payload;
+* timing: deadline calls at random, silences of up to 30 cycles, bus faults
+  (:meth:`~fpev_can.nodes.station.ControllerStation.inputs_lost`).
+
+Every TORQUE_CMD the station emits is decoded and checked against the output rule
+(:func:`fpev_can.safety.output_rule_violation`, with one torque scale step of tolerance
+for the rounding), and so is the core's unrounded torque of every cycle (no tolerance);
+a SAFE_STOP frame must carry zero on every wheel; CTRL_STATUS and CTRL_SLIP must pass
+their own CRC. Prints frames/s and the counts by outcome. Exit code 1 if any exception
+escaped or any output broke the rule, else 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import random
+import sys
+import time
+import traceback
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fpev_can.canbus.e2e import e2e_crc
+from fpev_can.config import PACKAGE_DATA, Config, load_config
+from fpev_can.core import MODE_SAFE_STOP
+from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.station import ControllerStation
+from fpev_can.safety import output_rule_violation
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass
+class FuzzResult:
+    frames: int = 0
+    seconds: float = 0.0
+    injected: Counter = field(default_factory=Counter)
+    outcomes: dict = field(default_factory=dict)
+    cycles: dict = field(default_factory=dict)
+    torque_frames: int = 0
+    max_abs_torque: float = 0.0
+    exceptions: list = field(default_factory=list)
+    violations: list = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.exceptions and not self.violations
+
+    def report(self) -> str:
+        rate = self.frames / self.seconds if self.seconds else float("nan")
+        lines = [f"frames: {self.frames}  in {self.seconds:.1f} s  ({rate:,.0f} frames/s)",
+                 "injected: " + ", ".join(f"{k} {v}" for k, v in sorted(self.injected.items())),
+                 "receive outcome: " + ", ".join(f"{k} {v}" for k, v in self.outcomes.items()),
+                 "cycles: " + ", ".join(f"{k} {v}" for k, v in self.cycles.items()),
+                 f"torque frames checked: {self.torque_frames}, max |T| {self.max_abs_torque:g} Nm",
+                 f"exceptions: {len(self.exceptions)}, rule violations: {len(self.violations)}"]
+        for what in (self.exceptions[:3], self.violations[:10]):
+            lines += [f"  {w}" for w in what]
+        return "\n".join(lines)
+
+
+class SensorModel:
+    """Plausible sensor traffic of one vehicle, with in-sequence counters per message."""
+
+    def __init__(self, cfg: Config, proto: Protocol, rng: random.Random) -> None:
+        self.p, self.rng, self.n = proto, rng, proto.n
+        self.ts = cfg.estimator.sample_time_s
+        self.gear = cfg.drivetrain.gear_ratio
+        self.lb, self.mb = cfg.encoders.load_bits, cfg.encoders.motor_bits
+        self.tmax = cfg.controller.torque_max_nm
+        self.angle = [rng.uniform(0, 100) for _ in range(self.n)]
+        self.speed = [rng.uniform(0, 30) for _ in range(self.n)]
+        self.counters: Counter[int] = Counter()
+        self.load_offset = [0] * self.n     # load side off by this many counts
+        self.stuck: list[int | None] = [None] * self.n
+        self.cycle = 0
+        self.demand = 200.0
+
+    def _counter(self, frame_id: int) -> int:
+        c = self.counters[frame_id]
+        self.counters[frame_id] = (c + 1) & 0xF
+        return c
+
+    def advance(self) -> None:
+        rng = self.rng
+        for i in range(self.n):
+            s = self.speed[i] + rng.gauss(0.0, 1.0)
+            self.speed[i] = min(120.0, max(-5.0, s))
+            self.angle[i] += self.speed[i] * self.ts
+            if rng.random() < 0.0005:  # a load-side glitch: offset from here on
+                self.load_offset[i] = rng.randrange(1 << self.lb)
+            if self.stuck[i] is None:
+                if rng.random() < 0.0005:  # a load-side stall, about 50 cycles long
+                    self.stuck[i] = int(self.angle[i] * (1 << self.lb) / TWO_PI)
+            elif rng.random() < 0.02:
+                self.stuck[i] = None
+        self.cycle += 1
+
+    def wheel(self, i: int) -> tuple[int, bytes]:
+        a = self.angle[i]
+        load = self.stuck[i] if self.stuck[i] is not None else \
+            math.floor(a * (1 << self.lb) / TWO_PI) + self.load_offset[i]
+        motor = math.floor(a * self.gear * (1 << self.mb) / TWO_PI)
+        load &= (1 << self.lb) - 1
+        motor &= (1 << self.mb) - 1
+        fid = self.p.wheel_ids[i]
+        return fid, self.p.encode_wheel(i, load, motor, self._counter(fid))
+
+    def accel(self, implausible: bool = False) -> tuple[int, bytes]:
+        rng = self.rng
+        ax = rng.uniform(-32.0, 32.0) if implausible else rng.gauss(0.0, 2.0)
+        fid = self.p.accel.frame_id
+        return fid, self.p.encode_accel(ax, rng.gauss(0, 1), rng.gauss(0, 0.1),
+                                        self._counter(fid))
+
+    def driver(self, implausible: bool = False) -> tuple[int, bytes]:
+        rng = self.rng
+        if rng.random() < 0.05:
+            self.demand = rng.choice((0.0, self.tmax, rng.uniform(-self.tmax, self.tmax)))
+        demand, target = self.demand, rng.choice((0.2, 0.2, 0.1, 0.5, 0.9))
+        if implausible:
+            if rng.random() < 0.5:
+                demand = rng.choice((-1.0, 1.0)) * rng.uniform(self.tmax, 700.0)
+            else:
+                target = rng.choice((0.0, 0.95, 1.0, rng.uniform(0.9, 1.0)))
+        fid = self.p.driver.frame_id
+        return fid, self.p.encode_driver(demand, target, rng.random() < 0.8,
+                                         self._counter(fid))
+
+    def cycle_frames(self, hostile: bool) -> list[tuple[int, bytes]]:
+        frames = []
+        rng = self.rng
+        if self.cycle % 5 == 0:
+            frames.append(self.driver(hostile and rng.random() < 0.03))
+        frames += [self.wheel(i) for i in range(self.n)]
+        frames.append(self.accel(hostile and rng.random() < 0.01))
+        return frames
+
+
+class OutputChecker:
+    """Checks what a station emits against the output rule, cycle by cycle.
+
+    Call :meth:`check` with the frames of every ``on_frame`` / ``on_deadline`` call: one
+    call runs at most one cycle (the sensor set has at least two frames), so the station's
+    ``inp``, ``core.out`` and ``mode`` are that cycle's when the frames come back.
+    """
+
+    def __init__(self, station: ControllerStation, max_violations: int = 50) -> None:
+        self.st = station
+        self.p = p = station.proto
+        cfg = station.cfg
+        self.n = p.n
+        self.tmax = cfg.controller.torque_max_nm
+        self.step = cfg.controller.torque_rate_max_nm_per_s * cfg.estimator.sample_time_s
+        self.q = abs(p.torque.message.get_signal_by_name("TQ_FL").scale)
+        self.ids = (p.torque.frame_id, p.status.frame_id, p.slip.frame_id)
+        self.prev_core = [0.0] * self.n
+        self.prev_frame = [0.0] * self.n
+        self.last_counter: int | None = None
+        self.cycles_seen = station.stats.cycles
+        self.torque_frames = 0
+        self.max_abs_torque = 0.0
+        self.max_violations = max_violations
+        self.violations: list[str] = []
+
+    def _bad(self, where: str, msg: str) -> None:
+        if len(self.violations) < self.max_violations:
+            self.violations.append(f"{where}, cycle {self.st.stats.cycles}: {msg}")
+
+    def check(self, frames: list[tuple[int, bytes]], where: str = "") -> None:
+        st, p = self.st, self.p
+        cycles = st.stats.cycles - self.cycles_seen
+        self.cycles_seen = st.stats.cycles
+        n_tq = sum(1 for cid, _ in frames if cid == self.ids[0])
+        if n_tq != cycles:
+            self._bad(where, f"{cycles} cycles ran but {n_tq} TORQUE_CMD frames came out")
+        for cid, data in frames:
+            if cid != self.ids[0]:
+                mc = p.status if cid == self.ids[1] else p.slip if cid == self.ids[2] else None
+                if mc is None or not mc.check_e2e(data):
+                    self._bad(where, f"bad output frame 0x{cid:X} {data.hex()}")
+                continue
+            self.torque_frames += 1
+            dec = p.decode_torque(data)
+            if dec is None:
+                self._bad(where, f"TORQUE_CMD fails its own CRC: {data.hex()}")
+                continue
+            torques, mode, counter = dec
+            if self.last_counter is not None and counter != (self.last_counter + 1) & 0xF:
+                self._bad(where, f"TORQUE_CMD counter {self.last_counter} -> {counter}")
+            self.last_counter = counter
+            inp = st.inp
+            driver = inp.driver_torque if inp.driver_valid else 0.0
+            core_t = st.core.out.torque
+            for i in range(self.n):
+                bad = output_rule_violation(self.prev_core[i], core_t[i], driver, self.tmax,
+                                            self.step)
+                if bad:
+                    self._bad(where, f"core wheel {i}: {bad}")
+                bad = output_rule_violation(self.prev_frame[i], torques[i], driver,
+                                            self.tmax, self.step, self.q)
+                if bad:
+                    self._bad(where, f"frame wheel {i}: {bad}")
+                if mode == MODE_SAFE_STOP and (torques[i] != 0.0 or core_t[i] != 0.0):
+                    self._bad(where, f"SAFE_STOP with {torques[i]} Nm on wheel {i}")
+                a = abs(torques[i])
+                if a > self.max_abs_torque:
+                    self.max_abs_torque = a
+            self.prev_core[:] = core_t[:self.n]
+            self.prev_frame[:] = torques[:self.n]
+
+
+def random_e2e_frame(proto: Protocol, rng: random.Random) -> tuple[int, bytes]:
+    """A frame on a received ID with a valid CRC, random counter and random values."""
+    mc = rng.choice([*proto.wheels, proto.accel, proto.driver])
+    if rng.random() < 0.5:
+        values = []
+        for name in mc.payload_names:
+            lo, hi = mc.limits[mc.signal_index(name)]
+            values.append(rng.choice((lo, hi, 0)) if rng.random() < 0.2 else
+                          rng.uniform(lo, hi))
+        return mc.frame_id, mc.encode_e2e(values, rng.randrange(16))
+    body = bytes(rng.randrange(256) for _ in range(mc.length - 1))
+    data = bytes((e2e_crc(mc.frame_id, body),)) + body  # fpev4: the CRC is byte 0
+    return mc.frame_id, data
+
+
+def mutate(frame: tuple[int, bytes], rng: random.Random, injected: Counter, rate: float
+           ) -> tuple[int, bytes] | None:
+    """The frame, or a mutation of it (``rate`` 1: 6 % of the frames), or None (dropped)."""
+    r = rng.random() / rate
+    cid, data = frame
+    if r < 0.03:
+        injected["dropped"] += 1
+        return None
+    if r < 0.05:
+        injected["byte_flipped"] += 1
+        k = rng.randrange(len(data))
+        return cid, data[:k] + bytes((data[k] ^ (1 << rng.randrange(8)),)) + data[k + 1:]
+    if r < 0.06:
+        injected["dlc_changed"] += 1
+        return cid, data[:rng.randrange(len(data))] if rng.random() < 0.5 else \
+            data + bytes(rng.randrange(256) for _ in range(rng.randint(1, 8 - len(data))))
+    injected["valid"] += 1
+    return frame
+
+
+def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
+             proto: Protocol | None = None, max_violations: int = 50) -> FuzzResult:
+    """Run the campaign for at least ``frames`` frames; see the module docstring."""
+    cfg = cfg or load_config(PACKAGE_DATA / "fpev4_sawyer.yaml")
+    proto = proto or load_protocol(cfg)
+    rng = random.Random(seed)
+    st = ControllerStation(cfg, proto)
+    model = SensorModel(cfg, proto, rng)
+    res = FuzzResult()
+    inj = res.injected
+    rx_ids = list(proto.rx_ids)
+    tx_ids = list(proto.tx_ids)
+    checker = OutputChecker(st, max_violations)
+    res.violations = checker.violations
+
+    def check(out: list[tuple[int, bytes]]) -> None:
+        checker.check(out, f"frame {res.frames}")
+
+    def feed(cid: int, data: bytes) -> None:
+        res.frames += 1
+        try:
+            check(st.on_frame(cid, data))
+        except Exception:  # noqa: BLE001 - the campaign's point: nothing may escape
+            res.exceptions.append(f"on_frame(0x{cid:X}, {data.hex()}): "
+                                  + traceback.format_exc(limit=3))
+
+    def deadline() -> None:
+        try:
+            check(st.on_deadline())
+        except Exception:  # noqa: BLE001
+            res.exceptions.append("on_deadline(): " + traceback.format_exc(limit=3))
+
+    t0 = time.perf_counter()
+    episode_left, hostile = 0, False
+    while res.frames < frames and len(res.exceptions) < 10:
+        if episode_left == 0:  # calm stretches (clean traffic, rare faults) and hostile ones
+            episode_left, hostile = rng.randint(100, 2000), rng.random() < 0.5
+            inj["episodes_hostile" if hostile else "episodes_calm"] += 1
+        episode_left -= 1
+        r = rng.random() if hostile else 0.6 * rng.random()
+        if r < 0.62:
+            inj["sensor_cycles"] += 1
+            for frame in model.cycle_frames(hostile):
+                f = mutate(frame, rng, inj, 1.0 if hostile else 0.02)
+                if f is not None:
+                    feed(*f)
+                    if rng.random() < 0.01:
+                        inj["repeated"] += 1
+                        feed(*f)
+            model.advance()
+            if rng.random() < (0.3 if hostile else 0.01):  # the node's deadline
+                deadline()
+        elif r < 0.72:
+            inj["random_e2e"] += 1
+            feed(*random_e2e_frame(proto, rng))
+        elif r < 0.80:
+            inj["random_id"] += 1
+            cid = rng.choice((rng.randrange(0x800), rng.choice(rx_ids)))
+            feed(cid, bytes(rng.randrange(256) for _ in range(rng.randint(0, 8))))
+        elif r < 0.81:
+            inj["tx_id"] += 1
+            feed(rng.choice(tx_ids), bytes(rng.randrange(256) for _ in range(8)))
+        elif r < 0.86:
+            inj["driver"] += 1
+            feed(*model.driver(rng.random() < 0.2))
+        elif r < 0.94:
+            inj["deadline"] += 1
+            deadline()
+        elif r < 0.95:
+            inj["silence"] += 1
+            for _ in range(rng.randint(1, 30)):
+                deadline()
+                model.advance()
+        elif r < 0.952:
+            inj["bus_fault"] += 1
+            st.inputs_lost()
+        else:
+            inj["counter_jump"] += 1
+            fid = rng.choice(rx_ids)
+            model.counters[fid] = (model.counters[fid] + rng.randint(2, 15)) & 0xF
+    res.seconds = time.perf_counter() - t0
+    err = st.error_counts()
+    total = sum(c.stats.frames for c in st.checks.values())
+    accepted = sum(c.stats.accepted for c in st.checks.values())
+    res.outcomes = {
+        "accepted": accepted, "dlc_error": err["dlc_errors"], "crc_error": err["crc_errors"],
+        "counter_repeated": err["counter_repeated"], "range_error": err["range_errors"],
+        "unknown_id": st.stats.unknown_frames, "tx_id_conflict": st.stats.tx_id_conflicts,
+        "counter_jumps (taken)": err["counter_jumps"],
+        "checked_total": total}
+    if total + st.stats.unknown_frames + st.stats.tx_id_conflicts != res.frames:
+        res.violations.append("receive outcomes do not add up to the frames fed")
+    res.torque_frames, res.max_abs_torque = checker.torque_frames, checker.max_abs_torque
+    s = st.stats
+    res.cycles = {"total": s.cycles, "late": s.deadline_cycles,
+                  "safe_stop": s.safe_stop_cycles, "degraded": s.degraded_cycles,
+                  "normal": s.cycles - s.safe_stop_cycles - s.degraded_cycles}
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=1_000_000)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--config", type=Path, default=None,
+                    help="configuration (default: the packaged fpev4_sawyer.yaml)")
+    args = ap.parse_args(argv)
+    cfg = load_config(args.config or PACKAGE_DATA / "fpev4_sawyer.yaml")
+    res = campaign(args.frames, args.seed, cfg)
+    print(res.report())
+    return 0 if res.ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
