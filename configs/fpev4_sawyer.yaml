@@ -53,6 +53,7 @@ service:
   deadline_s: 0.0008
   status_period_s: 0.01
   timeout_cycles: 5
+  max_counter_delta: 5        # = timeout_cycles; a larger step (a stale copy) is rejected
   driver_timeout_s: 0.008
   recovery_cycles: 50         # clean cycles before a fault (and its reaction) clears
   accel_hold_max_s: 0.5       # slip control on a held resistance estimate at most this

@@ -24,12 +24,24 @@ def _setup_logging(verbosity: int) -> None:
     # journald adds its own timestamps and unit names: print level and logger only.
     fmt = "<%(levelno)s>%(name)s: %(message)s" if under_journald else (
         "%(asctime)s %(levelname)-7s %(name)s: %(message)s")
-    handler = logging.StreamHandler(sys.stderr)
+    handler = _StderrHandler()
     if under_journald:
         handler.setFormatter(_SyslogPrefixFormatter(fmt))
     else:
         handler.setFormatter(logging.Formatter(fmt))
     logging.basicConfig(level=max(level, logging.DEBUG), handlers=[handler], force=True)
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is now (it may be replaced after set-up)."""
+
+    @property
+    def stream(self):  # type: ignore[override]
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, _value) -> None:
+        pass
 
 
 class _SyslogPrefixFormatter(logging.Formatter):

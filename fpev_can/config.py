@@ -208,6 +208,7 @@ class ServiceConfig:
     deadline_s: float = num(0.0008, 1e-5, 1, doc="after the first sensor frame of a cycle")
     status_period_s: float = num(0.01, 0.001, 10)
     timeout_cycles: int = num(5, 1, 10000, doc="a frame older than this many cycles is lost")
+    max_counter_delta: int = num(5, 1, 15, doc="largest rolling-counter step accepted")
     driver_timeout_s: float = num(0.008, 0.001, 10, doc="driver request age that stops torque")
     recovery_cycles: int = num(50, 1, 100000, doc="clean cycles before a fault clears")
     accel_hold_max_s: float = num(0.5, 0, 60, doc="slip control on a held Fdr at most this")

@@ -194,7 +194,7 @@ def _summary(frames: Frames, report: ReadReport, lanes: list[_Lane], proto: Prot
                       for b in report.bad_lines],
         "bad_line_count": report.bad_count, "bad_by_reason": dict(report.bad_by_reason),
         "crc_errors": err["crc_errors"], "dlc_errors": err["dlc_errors"],
-        "counter_errors": err["counter_repeated"] + err["counter_jumps"],
+        "counter_errors": err["counter_repeated"] + err["counter_jumps"] + err["counter_wrong"],
         "frames_lost_by_counter": err["frames_lost"],
         "out_of_order": report.out_of_order, "repeated_timestamps": report.repeated_timestamps,
         "gaps": gaps[:100], "gap_count": len(gaps), "duration_s": duration,

@@ -43,8 +43,9 @@ bit   fault              detected                             reaction
 --    all sensors lost   every WHEEL_LOST and ACCEL_LOST:     every torque 0 at once
                          +Nt (6 ms after the last frames)     (SAFE_STOP)
 10    CRC_ERROR          the frame                            frame dropped
-11    COUNTER_ERROR      the frame: repeated or jumped        repeated: dropped; jumped:
-                                                              taken, losses counted
+11    COUNTER_ERROR      the frame: repeated, jumped, or      repeated or out of sequence
+                         out of sequence (step >              (a stale copy): dropped;
+                         max_counter_delta)                   jumped: taken, losses counted
 12    DLC_ERROR          the frame                            frame dropped
 13    TX_ID_CONFLICT     the frame (another node on our IDs)  SAFE_STOP from the next cycle
 14    DEADLINE_MISS      the cycle ran on its deadline        run with the last values
@@ -120,11 +121,11 @@ class RxStats:
     """Counts of one message's receive path."""
 
     __slots__ = ("frames", "accepted", "dlc_errors", "crc_errors", "counter_repeated",
-                 "counter_jumps", "frames_lost", "range_errors")
+                 "counter_jumps", "counter_wrong", "frames_lost", "range_errors")
 
     def __init__(self) -> None:
         self.frames = self.accepted = self.dlc_errors = self.crc_errors = 0
-        self.counter_repeated = self.counter_jumps = self.frames_lost = 0
+        self.counter_repeated = self.counter_jumps = self.counter_wrong = self.frames_lost = 0
         self.range_errors = 0
 
     def as_dict(self) -> dict[str, int]:
@@ -154,10 +155,14 @@ class RxCheck:
     """DLC, CRC, rolling-counter and range check of one E2E-protected message."""
 
     __slots__ = ("mc", "i_counter", "last_counter", "stats", "age", "values", "ranges",
-                 "jump")
+                 "jump", "max_delta")
 
-    def __init__(self, mc: MessageCodec, ranges: tuple[RangeCheck, ...] = ()) -> None:
+    def __init__(self, mc: MessageCodec, ranges: tuple[RangeCheck, ...] = (),
+                 max_delta: int = 5) -> None:
         self.mc = mc
+        #: Largest accepted counter step (AUTOSAR MaxDeltaCounter): 2..max_delta means
+        #: frames were lost; a larger step (e.g. 15: an old frame sent again) is rejected.
+        self.max_delta = max_delta
         self.i_counter = mc.signal_index("COUNTER")
         self.last_counter: int | None = None
         self.stats = RxStats()
@@ -188,6 +193,9 @@ class RxCheck:
             delta = (values[self.i_counter] - last) & 0xF
             if delta == 0:
                 st.counter_repeated += 1
+                return COUNTER_ERROR, None
+            if delta > self.max_delta:  # out of sequence: a stale copy, or far too many lost
+                st.counter_wrong += 1
                 return COUNTER_ERROR, None
             if delta > 1:
                 st.counter_jumps += 1

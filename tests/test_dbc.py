@@ -22,7 +22,7 @@ EXPECTED = {
     **{f"WHEEL_{w}_ENC": ({"LOAD_POS", "MOTOR_POS"}, 1) for w in WHEELS},
     "ACCEL": ({"ACC_X", "ACC_Y", "YAW_RATE"}, 1),
     "TORQUE_CMD": ({"TQ_FL", "TQ_FR", "TQ_RL", "TQ_RR", "MODE"}, 1),
-    "CTRL_STATUS": ({"SPEED_EST", "STATE", "FAULTS", "DEADLINE_MISSES"}, 10),
+    "CTRL_STATUS": ({"SPEED_EST", "STATE", "FAULTS", "DEADLINE_MISSES", "FAULTS_EXT"}, 10),
     "CTRL_SLIP": ({"SLIP_FL", "SLIP_FR", "SLIP_RL", "SLIP_RR"}, 10),
     "DRIVER_REQ": ({"TORQUE_DEMAND", "SLIP_TARGET", "ENABLE"}, 5),
 }

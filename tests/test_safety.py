@@ -906,17 +906,26 @@ def test_torque_min_below_minus_max_is_a_config_error(sawyer_cfg):
         with_overrides(sawyer_cfg, {"controller.torque_min_nm": -600.0})
 
 
-def test_fault_bits_above_15_never_garble_faults(tmp_path, sawyer_cfg, saw_proto):
-    """RANGE_ERROR (bit 16) is masked out of the 16-bit FAULTS, and sent in FAULTS_EXT
-    when the DBC has that signal."""
-    from fpev_can.canbus.codec import Codec
-    from fpev_can.nodes.protocol import Protocol
+def test_fault_bits_above_15_never_garble_faults(saw_proto):
+    """RANGE_ERROR (bit 16) is masked out of the 16-bit FAULTS and sent in FAULTS_EXT."""
     word = 1 << RANGE_ERROR | 1 << (LOAD_ENC + 3)
-    got = saw_proto.status.decode_dict(saw_proto.encode_status(1.0, 3, word, 0, 0))
-    assert got["FAULTS"] == 1 << 3
-    line = 'SG_ DEADLINE_MISSES : 45|8@1+ (1,0) [0|255] "" VCU'
-    path = _bad_dbc(tmp_path, line, line + '\n SG_ FAULTS_EXT : 53|3@1+ (1,0) [0|7] "" VCU')
-    p = Protocol(Codec.from_dbc(path), sawyer_cfg, str(path))
-    got = p.status.decode_dict(p.encode_status(math.nan, 3, word, 300, 0))
+    got = saw_proto.status.decode_dict(saw_proto.encode_status(math.nan, 3, word, 300, 0))
     assert (got["FAULTS"], got["FAULTS_EXT"], got["DEADLINE_MISSES"]) == (8, 1, 255)
     assert got["SPEED_EST"] == 0.0                                 # NaN speed sent as 0
+
+
+def test_stale_copy_of_an_older_frame_is_rejected(sawyer_cfg):
+    """A frame sent again after newer ones (counter step 15) must not be taken: its old
+    position would make the wheel run backwards for one sample (found in the VM test)."""
+    from fpev_can.nodes.setup import load_protocol
+    from fpev_can.nodes.station import ControllerStation
+    from fpev_can.safety import COUNTER_ERROR
+    proto = load_protocol(sawyer_cfg)
+    chk = ControllerStation(sawyer_cfg, proto).wheel_checks[0]
+    frames = [proto.encode_wheel(0, 1000 + 50 * k, 10, k & 0xF) for k in range(8)]
+    assert chk.check(frames[0]) == 0 and chk.check(frames[1]) == 0
+    assert chk.check(frames[0]) == COUNTER_ERROR        # step 15: stale
+    assert chk.stats.counter_wrong == 1 and chk.values[proto.i_load] == 1050
+    assert chk.check(frames[5]) == 0                     # step 4: accepted, 3 lost
+    assert chk.check(frames[7]) == 0 and chk.stats.frames_lost == 4
+    assert chk.check(frames[7 - 4]) == COUNTER_ERROR     # step 12

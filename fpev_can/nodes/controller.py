@@ -250,7 +250,7 @@ class ControllerNode:
         return ControllerSummary(
             cycles=st.stats.cycles, frames_rx=st.stats.frames_rx, frames_tx=st.stats.frames_tx,
             deadline_misses=st.stats.deadline_cycles, crc_errors=err["crc_errors"],
-            counter_errors=err["counter_repeated"] + err["counter_jumps"],
+            counter_errors=err["counter_repeated"] + err["counter_jumps"] + err["counter_wrong"],
             dlc_errors=err["dlc_errors"], unknown_frames=st.stats.unknown_frames,
             tx_id_conflicts=st.stats.tx_id_conflicts, bus_errors=self.bus_errors,
             reconnects=self.reconnects, latency_us=pct, fault_word=st.fault_word,

@@ -66,13 +66,16 @@ class ControllerStation:
         self.inp = CycleInput(n)
         self.slip_target = ctl.slip_target
         p = protocol
-        self.wheel_checks = [RxCheck(mc) for mc in p.wheels]
+        md = svc.max_counter_delta
+        self.wheel_checks = [RxCheck(mc, max_delta=md) for mc in p.wheels]
         self.accel_check = RxCheck(p.accel, (
-            RangeCheck(p.i_acc_x, -svc.accel_max_mps2, svc.accel_max_mps2, name="ACC_X"),))
+            RangeCheck(p.i_acc_x, -svc.accel_max_mps2, svc.accel_max_mps2, name="ACC_X"),),
+            max_delta=md)
         self.driver_check = RxCheck(p.driver, (
             RangeCheck(p.i_demand, -ctl.torque_max_nm, ctl.torque_max_nm,
                        name="TORQUE_DEMAND"),
-            RangeCheck(p.i_target, 0.0, SLIP_TARGET_MAX, lo_open=True, name="SLIP_TARGET")))
+            RangeCheck(p.i_target, 0.0, SLIP_TARGET_MAX, lo_open=True, name="SLIP_TARGET")),
+            max_delta=md)
         self.checks: dict[int, RxCheck] = {c.mc.frame_id: c for c in
                                            (*self.wheel_checks, self.accel_check,
                                             self.driver_check)}
@@ -280,6 +283,6 @@ class ControllerStation:
     # ------------------------------------------------------------------ reporting
     def error_counts(self) -> dict[str, int]:
         """Receive errors summed over all checked messages."""
-        keys = ("dlc_errors", "crc_errors", "counter_repeated", "counter_jumps", "frames_lost",
-                "range_errors")
+        keys = ("dlc_errors", "crc_errors", "counter_repeated", "counter_jumps", "counter_wrong",
+                "frames_lost", "range_errors")
         return {k: sum(getattr(c.stats, k) for c in self.checks.values()) for k in keys}
