@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-vm paper bench clean
+.PHONY: demo test test-vm paper bench vcan clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -26,7 +26,11 @@ test: $(STAMP)
 	$(BIN)/pytest -q
 
 test-vm: $(STAMP)
-	FPEV_VM_TEST=1 $(BIN)/pytest -q -m vm -s
+	FPEV_VM_TEST=1 $(BIN)/pytest -q -m vm -s tests/vm
+
+# Bring up vcan0 on a Linux machine whose kernel has the vcan module (needs root).
+vcan:
+	sudo tools/vcan-up.sh vcan0
 
 clean:
-	rm -rf $(VENV) out build *.egg-info
+	rm -rf $(VENV) out build vm-out *.egg-info
