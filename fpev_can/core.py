@@ -124,8 +124,8 @@ class ControllerCore:
     def restart_wheel(self, i: int) -> None:
         """Wheel i's frames return after a loss: restart its unwrapping from the next
         reading instead of spreading an increment (that may alias) over the gap."""
-        self.motor[i].unwrap.reset()
-        self.load[i].unwrap.reset()
+        self.motor[i].restart_unwrap()
+        self.load[i].restart_unwrap()
         self._missed[i] = 0
 
     def step(self, inp: CycleInput, *, forced_zero: list[bool] | None = None,

@@ -22,7 +22,6 @@ cutoff of that resolution, side by side with the full one.
 
 from __future__ import annotations
 
-from collections import Counter
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -107,65 +106,82 @@ def replay_frames(frames: Frames, report: ReadReport, cfg: Config, proto: Protoc
         lanes.append(_Lane(ecfg, proto, f"{emulate_bits} bit (emulated, {fc:g} Hz)",
                            emulate_bits))
     torque_id = proto.torque.frame_id
-    tx_ids = set(proto.tx_ids)
-    rx_ids = set(proto.rx_ids)
-    sensor_ids = set(proto.sensor_ids)
+    id_arr = frames.can_id
+    n = len(frames)
+    # Per-frame bookkeeping done up front with numpy; the loop only feeds the stations.
+    is_tx = np.isin(id_arr, proto.tx_ids)
+    used = int(np.count_nonzero(np.isin(id_arr, proto.rx_ids)))
+    ids, counts = np.unique(id_arr, return_counts=True)
+    ids_seen = dict(zip(ids.tolist(), counts.tolist()))
+    gaps = _gaps(frames, np.isin(id_arr, proto.sensor_ids), cfg.estimator.sample_time_s)
+    last_torque_k = int(np.flatnonzero(id_arr == torque_id)[-1]) if torque_id in ids_seen \
+        else -1
     recorded: list[tuple[int, bytes]] = []   # (index in frames, payload)
     estimate = mode == "estimate"
     recorded_torque: list[float] | None = None
-    used = 0
-    ids_seen: Counter[int] = Counter()
-    gaps: list[dict] = []
-    period = cfg.estimator.sample_time_s
-    last_sensor_t = None
-    t_arr, id_arr = frames.t, frames.can_id
+    t_list = frames.t.tolist()
+    id_list = id_arr.tolist()
+    tx_list = is_tx.tolist()
     payloads = frames.payloads()
-    n = len(frames)
+    stations = [lane.station for lane in lanes]
+    single = stations[0] if len(stations) == 1 else None
     step = max(1, n // 200)
     for k in range(n):
-        cid = int(id_arr[k])
-        data = payloads[k]
-        t = float(t_arr[k])
-        ids_seen[cid] += 1
         if progress is not None and k % step == 0:
             progress(k)
-        if cid in tx_ids:
+        cid = id_list[k]
+        if tx_list[k]:
             if cid == torque_id:
+                data = payloads[k]
                 recorded.append((k, data))
                 dec = proto.decode_torque(data) if len(data) == proto.torque.length else None
+                exit_cmd = k == last_torque_k and _is_exit_command(dec)
                 for lane in lanes:  # the live controller ran a cycle here: so does the replay
-                    if lane.station.stats.cycles < len(recorded) and not _is_exit(
-                            k, n, id_arr, dec, torque_id):
-                        _emit(lane, lane.station.on_deadline(), t, torque_id, recorded_torque,
-                              estimate)
+                    if lane.station.stats.cycles < len(recorded) and not exit_cmd:
+                        _emit(lane, lane.station.on_deadline(), t_list[k], torque_id,
+                              recorded_torque, estimate)
                 if dec is not None:
                     recorded_torque = dec[0]
                     if estimate:
-                        for lane in lanes:
-                            lane.station.core.last_torque[:] = recorded_torque[:proto.n]
+                        for st in stations:
+                            st.core.last_torque[:] = recorded_torque[:proto.n]
             continue
-        if cid in rx_ids:
-            used += 1
-            if cid in sensor_ids:
-                if last_sensor_t is not None and t - last_sensor_t > GAP_CYCLES * period:
-                    gaps.append({"line": int(frames.line[k]), "t": t,
-                                 "duration_s": t - last_sensor_t})
-                last_sensor_t = t
-        for lane in lanes:
-            out = lane.station.on_frame(cid, data)
+        if single is not None:
+            out = single.on_frame(cid, payloads[k])
             if out:
-                _emit(lane, out, t, torque_id, recorded_torque, estimate)
-                if estimate and recorded_torque is None:  # no recorded command: the driver's
-                    lane.station.core.last_torque[:] = [lane.station.inp.driver_torque] * proto.n
+                _after_cycle(lanes[0], out, t_list[k], torque_id, recorded_torque, estimate)
+            continue
+        for lane in lanes:
+            out = lane.station.on_frame(cid, payloads[k])
+            if out:
+                _after_cycle(lane, out, t_list[k], torque_id, recorded_torque, estimate)
     summary = _summary(frames, report, lanes, proto, used, ids_seen, gaps, recorded, mode)
     return ReplayResult(summary, [lane.series for lane in lanes])
 
 
-def _is_exit(k: int, n: int, ids: np.ndarray, dec, torque_id: int) -> bool:
-    """The zero-torque command the service sends on exit: the log's last TORQUE_CMD."""
-    if dec is None or dec[1] != MODE_OFF or any(dec[0]):
-        return False
-    return not np.any(ids[k + 1:] == torque_id)
+def _is_exit_command(dec) -> bool:
+    """The zero-torque command the service sends on exit (when it is the log's last)."""
+    return dec is not None and dec[1] == MODE_OFF and not any(dec[0])
+
+
+def _gaps(frames: Frames, sensor: np.ndarray, period: float) -> list[dict]:
+    """Pauses of more than GAP_CYCLES periods between consecutive sensor frames."""
+    idx = np.flatnonzero(sensor)
+    if len(idx) < 2:
+        return []
+    t = frames.t[idx]
+    dt = np.diff(t)
+    where = np.flatnonzero(dt > GAP_CYCLES * period) + 1
+    return [{"line": int(frames.line[idx[i]]), "t": float(t[i]), "duration_s": float(dt[i - 1])}
+            for i in where]
+
+
+def _after_cycle(lane: _Lane, out, t: float, torque_id: int, recorded_torque,
+                 estimate: bool) -> None:
+    _emit(lane, out, t, torque_id, recorded_torque, estimate)
+    if estimate and recorded_torque is None:  # no recorded command: the driver's request
+        st = lane.station
+        st.core.last_torque[:] = [st.inp.driver_torque] * st.n
 
 
 def _emit(lane: _Lane, out, t: float, torque_id: int, recorded_torque, estimate: bool) -> None:
@@ -179,9 +195,10 @@ def _emit(lane: _Lane, out, t: float, torque_id: int, recorded_torque, estimate:
 
 
 def _summary(frames: Frames, report: ReadReport, lanes: list[_Lane], proto: Protocol, used: int,
-             ids_seen: Counter, gaps: list[dict], recorded, mode: str) -> dict:
+             ids_seen: dict[int, int], gaps: list[dict], recorded, mode: str) -> dict:
     known = set(proto.codec.by_id)
     unknown = {f"0x{cid:03X}": c for cid, c in sorted(ids_seen.items()) if cid not in known}
+    gaps_total = len(gaps)
     st = lanes[0].station
     err = st.error_counts()
     t = frames.t
@@ -197,7 +214,7 @@ def _summary(frames: Frames, report: ReadReport, lanes: list[_Lane], proto: Prot
         "counter_errors": err["counter_repeated"] + err["counter_jumps"] + err["counter_wrong"],
         "frames_lost_by_counter": err["frames_lost"],
         "out_of_order": report.out_of_order, "repeated_timestamps": report.repeated_timestamps,
-        "gaps": gaps[:100], "gap_count": len(gaps), "duration_s": duration,
+        "gaps": gaps[:100], "gap_count": gaps_total, "duration_s": duration,
         "cycles": st.stats.cycles, "deadline_cycles": st.stats.deadline_cycles,
         "tx_id_conflicts": st.stats.tx_id_conflicts,
     }

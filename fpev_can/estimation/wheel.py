@@ -2,34 +2,41 @@
 
 from __future__ import annotations
 
-from fpev_can.estimation.differentiator import PseudoDifferentiator
-from fpev_can.physics.encoder import Unwrapper
+from fpev_can.estimation.differentiator import coefficients
+from fpev_can.physics.encoder import TWO_PI
 
 
 class WheelMotionEstimator:
     """w = s/(1+tau s) theta and w_dot = (s/(1+tau s))^2 theta, from raw counts.
 
     ``scale`` maps the encoder's angle to the wheel's: 1 for the load-side encoder,
-    1 / N for a motor-side encoder behind a gear of ratio N.
+    1 / N for a motor-side encoder behind a gear of ratio N. The readings are unwrapped
+    (modulo 2^bits, |step| < 2^(bits-1)) and both pseudo-differentiator stages of
+    :mod:`fpev_can.estimation.differentiator` run inline: this is the 1 kHz hot path.
     """
 
-    __slots__ = ("unwrap", "d1", "d2", "scale", "omega", "omega_dot", "angle")
+    __slots__ = ("half", "mask", "rad_per_count", "last", "p", "g", "scale", "omega",
+                 "omega_dot", "angle")
 
     def __init__(self, bits: int, sample_time_s: float, cutoff_hz: float,
                  method: str = "backward_euler", scale: float = 1.0) -> None:
-        self.unwrap = Unwrapper(bits)
-        self.d1 = PseudoDifferentiator(sample_time_s, cutoff_hz, method)
-        self.d2 = PseudoDifferentiator(sample_time_s, cutoff_hz, method)
+        self.half = 1 << (bits - 1)
+        self.mask = (1 << bits) - 1
+        self.rad_per_count = TWO_PI / (1 << bits)
+        self.last: int | None = None
+        self.p, self.g = coefficients(sample_time_s, cutoff_hz, method)
         self.scale = scale
         self.omega = 0.0
         self.omega_dot = 0.0
         self.angle = 0.0
 
+    def restart_unwrap(self) -> None:
+        """Take the next reading as a new start: no increment from the previous one."""
+        self.last = None
+
     def reset(self, omega: float = 0.0) -> None:
         """Forget the last reading; the next one restarts the unwrapping at ``omega``."""
-        self.unwrap.reset()
-        self.d1.reset(omega)
-        self.d2.reset(0.0)
+        self.last = None
         self.omega, self.omega_dot = omega, 0.0
 
     def step(self, reading: int, samples: int = 1) -> tuple[float, float]:
@@ -38,15 +45,23 @@ class WheelMotionEstimator:
         ``samples`` > 1 means the readings of ``samples - 1`` cycles were lost: the
         increment is spread evenly over them (linear interpolation of the angle).
         """
-        dtheta = self.unwrap.step(reading) * self.scale
+        last, self.last = self.last, reading
+        if last is None:
+            dtheta = 0.0
+        else:
+            half = self.half
+            dtheta = ((((reading - last + half) & self.mask) - half) * self.rad_per_count
+                      * self.scale)
         self.angle += dtheta
+        p, g = self.p, self.g
+        w, wd = self.omega, self.omega_dot
         if samples > 1:
             dtheta /= samples
             for _ in range(samples - 1):
-                w = self.d1.step(dtheta)
-                self.omega_dot = self.d2.step(w - self.omega)
-                self.omega = w
-        w = self.d1.step(dtheta)
-        self.omega_dot = self.d2.step(w - self.omega)
-        self.omega = w
-        return w, self.omega_dot
+                w_new = p * w + g * dtheta
+                wd = p * wd + g * (w_new - w)
+                w = w_new
+        w_new = p * w + g * dtheta
+        wd = p * wd + g * (w_new - w)
+        self.omega, self.omega_dot = w_new, wd
+        return w_new, wd
