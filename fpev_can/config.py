@@ -400,22 +400,25 @@ def config_from_dict(data: dict, source: str = "<dict>") -> Config:
     return cfg
 
 
-def load_config(path: str | Path | None = None) -> Config:
-    """Load a YAML configuration file; ``None`` gives the embedded default (paper_sim)."""
-    if path is None:
-        path = PACKAGE_DATA / "paper_sim.yaml"
+def read_yaml(path: str | Path) -> Any:
+    """A YAML file's content; :class:`ConfigError` names the file (and line) on failure."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
     try:
-        data = yaml.safe_load(text)
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" line {mark.line + 1}" if mark else ""
         raise ConfigError(f"{path}:{at}: not valid YAML: {exc}") from None
-    return config_from_dict(data or {}, str(path))
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load a YAML configuration file; ``None`` gives the embedded default (paper_sim)."""
+    path = Path(path) if path is not None else PACKAGE_DATA / "paper_sim.yaml"
+    return config_from_dict(read_yaml(path) or {}, str(path))
 
 
 def with_overrides(cfg: Config, overrides: dict[str, Any], source: str = "override") -> Config:

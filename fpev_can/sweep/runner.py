@@ -158,13 +158,7 @@ def _pool(study: dict, points: list[Point], workers: int) -> Iterator[Outcome]:
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in done:
-                p = futures[f]
-                try:
-                    m, dt = f.result()
-                except Exception as exc:  # noqa: BLE001
-                    yield p, None, f"{type(exc).__name__}: {exc}", 0.0
-                else:
-                    yield p, m, None, dt
+                yield _outcome(futures[f], f)
     finally:
         if pending:            # stopped early (Ctrl-C): do not wait for the running points
             for f in pending:
@@ -173,6 +167,15 @@ def _pool(study: dict, points: list[Point], workers: int) -> Iterator[Outcome]:
             for proc in list(getattr(ex, "_processes", {}).values()):
                 proc.terminate()
         ex.shutdown(wait=True, cancel_futures=True)
+
+
+def _outcome(p: Point, future) -> Outcome:
+    """(point, metrics, error, seconds) of a finished future (pool or Dask)."""
+    try:
+        m, dt = future.result()
+    except Exception as exc:  # noqa: BLE001 - a failed point is reported, not raised
+        return p, None, f"{type(exc).__name__}: {exc}", 0.0
+    return p, m, None, dt
 
 
 def _dask(study: dict, points: list[Point], address: str, timeout_s: float
@@ -195,14 +198,8 @@ def _dask(study: dict, points: list[Point], address: str, timeout_s: float
             futures[f] = p
         left.update(futures)
         for f in as_completed(list(futures)):
-            p = futures[f]
             left.discard(f)
-            try:
-                m, dt = f.result()
-            except Exception as exc:  # noqa: BLE001
-                yield p, None, f"{type(exc).__name__}: {exc}", 0.0
-            else:
-                yield p, m, None, dt
+            yield _outcome(futures[f], f)
     finally:
         if left:               # stopped early (Ctrl-C): drop the points not yet run
             client.cancel(list(left))

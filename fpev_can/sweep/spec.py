@@ -66,9 +66,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from fpev_can.config import Config, load_config, to_dict, with_overrides
+from fpev_can.config import Config, load_config, read_yaml, to_dict, with_overrides
 from fpev_can.errors import ConfigError
 from fpev_can.sweep import studies
 
@@ -227,17 +226,7 @@ def point_key(study: dict, config: dict) -> str:
 def load_spec(path: str | Path) -> SweepSpec:
     """Read, check and expand a sweep spec; every point's config is validated here."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" line {mark.line + 1}" if mark else ""
-        raise ConfigError(f"{path}:{at}: not valid YAML: {exc}") from None
-    return spec_from_dict(data, path)
+    return spec_from_dict(read_yaml(path), path)
 
 
 def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
