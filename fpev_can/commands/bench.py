@@ -1,0 +1,82 @@
+"""Benchmark the hot paths, each figure beside a baseline measured in the same run.
+
+Codec (ours against cantools), one four-wheel cycle of estimator and controller
+(core.step, the station path, and cantools decoding plus core.step), the closed loop of
+controller and vehicle node on python-can's virtual bus at 1 kHz wall clock for
+--duration seconds (beside a shorter run at CPython's default GIL switch interval), and
+replay throughput (read_log + replay_frames against python-can's LogReader + cantools).
+Prints a table; --json writes every figure. The input stream is a lockstep closed-loop
+log, generated once and cached under the temporary directory. Exit status 0 when the
+benchmark ran (whether or not the targets were met), 2 on bad usage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+NAME = "bench"
+HELP = "benchmark codec, cycle, closed loop and replay, each beside a baseline"
+log = logging.getLogger("fpev_can.bench")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="seconds of the 1 kHz closed loop (default: 60, with --quick 1)")
+    p.add_argument("--quick", action="store_true",
+                   help="short everything (2 s stream, one pass, 0.5 s baseline loop): "
+                        "for tests and CI, not for figures")
+    p.add_argument("--json", type=Path, default=None, metavar="FILE",
+                   help="write all figures as JSON")
+    p.add_argument("--config", type=Path, default=None,
+                   help="configuration (default: the embedded fpev4_sawyer.yaml)")
+    p.add_argument("--stream", type=float, default=None, metavar="S",
+                   help="simulated seconds of the recorded input stream and replay log "
+                        "(default: 20, with --quick 2)")
+    p.add_argument("--baseline-duration", type=float, default=None, metavar="S",
+                   help="seconds of the closed loop at the default switch interval "
+                        "(default: 10, at most --duration; 0 skips it)")
+    p.add_argument("--switch-interval", type=float, default=None, metavar="S",
+                   help="sys.setswitchinterval for the closed loop (default: 0.0002)")
+    p.add_argument("--realtime", action="store_true",
+                   help="run the closed loop's two threads SCHED_FIFO at service.rt_priority "
+                        "(as fpev-can run --realtime; needs the permission)")
+    p.add_argument("--no-loop", action="store_true", help="skip the closed loop")
+    p.add_argument("--no-cache", action="store_true",
+                   help="regenerate the input stream even if a cached one exists")
+
+
+def run(args: argparse.Namespace) -> int:
+    from fpev_can.bench import BenchOptions, format_table, run_all
+    from fpev_can.commands.run import default_config
+    from fpev_can.errors import FpevError
+    from fpev_can.nodes.setup import load_protocol
+
+    for name in ("duration", "stream", "baseline_duration", "switch_interval"):
+        v = getattr(args, name)
+        if v is not None and (v < 0 or (v == 0 and name != "baseline_duration")):
+            raise FpevError(f"--{name.replace('_', '-')} {v}: must be positive")
+    cfg = default_config(args.config)
+    proto = load_protocol(cfg)
+    opts = BenchOptions.make(args.duration, args.quick, stream_s=args.stream,
+                             switch_interval_s=args.switch_interval,
+                             use_cache=not args.no_cache, skip_loop=args.no_loop,
+                             realtime=args.realtime)
+    if args.baseline_duration is not None:
+        opts.baseline_loop_s = min(args.baseline_duration, opts.duration_s)
+    result = run_all(cfg, proto, opts)
+    result["argv"] = list(sys.argv)
+    print(format_table(result))
+    m = result["machine"]
+    print(f"\n{m['cpus']} CPUs, load average {m.get('loadavg')} before, "
+          f"{m.get('loadavg_after')} after; Python {m['python']}; {result['wall_time_s']} s")
+    missed = [k for k, ok in result["met"].items() if ok is False]
+    print("targets met: all" if not missed else f"targets missed: {', '.join(missed)}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0

@@ -1,0 +1,95 @@
+"""``fpev-can bench``: runs, writes every figure with sane types. No wall-clock thresholds."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from fpev_can.bench import MISS_KINDS, TARGETS, format_table, percentiles, targets_met
+
+PCT = ("p50", "p99", "p999", "max")
+
+
+def _ordered(d: dict) -> None:
+    for q in PCT:
+        assert isinstance(d[q], float) and d[q] >= 0, (q, d)
+    assert d["p50"] <= d["p99"] <= d["p999"] <= d["max"], d
+
+
+@pytest.fixture(scope="module")
+def quick_result(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bench")
+    out = tmp / "x.json"
+    env = dict(os.environ, TMPDIR=str(tmp))  # the stream cache goes here, not to /tmp
+    proc = subprocess.run(
+        [sys.executable, "-m", "fpev_can", "bench", "--quick", "--duration", "1",
+         "--json", str(out)], capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(out.read_text()), proc.stdout
+
+
+def test_quick_bench_writes_every_key(quick_result):
+    r, stdout = quick_result
+    for key in ("codec_us_per_cycle", "cantools_us_per_cycle", "codec_speedup_vs_cantools",
+                "replay_frames_per_s", "replay_core_frames_per_s",
+                "replay_baseline_frames_per_s", "replay_speedup_vs_baseline"):
+        assert isinstance(r[key], (int, float)) and r[key] > 0, key
+    for key in ("cycle_compute_us", "cycle_station_us", "cycle_cantools_us",
+                "cycle_compute_cpu_us", "cycle_station_cpu_us", "cycle_cantools_cpu_us"):
+        _ordered(r[key])
+        assert r[key]["p50"] > 0
+    for loop in ("closed_loop", "closed_loop_baseline"):
+        cl = r[loop]
+        assert cl["duration_s"] > 0 and cl["cycles"] > 0
+        assert isinstance(cl["deadline_misses"], int) and cl["deadline_misses"] >= 0
+        _ordered(cl["latency_us"])
+        jit = cl["torque_period_jitter_us"]
+        assert all(jit[k] >= 0 for k in ("std", "p99_abs", "max_abs"))
+        assert jit["p99_abs"] <= jit["max_abs"]
+        assert isinstance(cl["vehicle_overruns"], int) and cl["vehicle_max_lag_us"] >= 0
+        assert 0 < cl["switch_interval_s"] < 1
+        causes = cl["miss_causes"]
+        assert sum(causes[k] for k in MISS_KINDS) == cl["deadline_misses"]
+        _ordered(causes["send_to_read_us"])
+    assert r["closed_loop"]["switch_interval_s"] == pytest.approx(0.0002)
+    assert 0.9 <= r["closed_loop"]["duration_s"] <= 1.5
+    assert r["closed_loop"]["crc_errors"] == 0
+    assert set(r["met"]) == set(TARGETS)
+    assert "codec, us per cycle" in stdout and "replay, frames/s" in stdout
+
+
+def test_closed_loop_restores_the_switch_interval():
+    from fpev_can.bench import closed_loop
+    from fpev_can.config import PACKAGE_DATA, load_config
+    from fpev_can.nodes.setup import load_protocol
+
+    cfg = load_config(PACKAGE_DATA / "fpev4_sawyer.yaml")
+    before = sys.getswitchinterval()
+    r = closed_loop(cfg, load_protocol(cfg), 0.2, switch_interval_s=0.0003, warmup_s=0.02)
+    assert sys.getswitchinterval() == before
+    assert r["switch_interval_s"] == 0.0003 and r["cycles"] > 0
+
+
+def test_percentiles_and_targets():
+    p = percentiles([3.0, 1.0, 2.0, 100.0])
+    _ordered(p)
+    assert p["max"] == 100.0 and p["n"] == 4
+    r = {"codec_speedup_vs_cantools": 6.0, "cycle_compute_us": {"p50": 60.0, "p999": 100.0},
+         "closed_loop": {"deadline_misses": 0}, "replay_frames_per_s": 1000.0}
+    met = targets_met(r)
+    assert met == {"codec_speedup_vs_cantools": True, "cycle_compute_us.p50": False,
+                   "cycle_compute_us.p999": True, "closed_loop.deadline_misses": True,
+                   "replay_frames_per_s": False}
+    assert targets_met({})["replay_frames_per_s"] is None
+
+
+def test_markdown_table(quick_result):
+    r, _ = quick_result
+    md = format_table(r, markdown=True)
+    lines = md.splitlines()
+    assert lines[0].startswith("| figure | target | measured | baseline | ratio | met? |")
+    assert all(line.count("|") == 7 for line in lines)
