@@ -61,8 +61,12 @@ TARGETS = {
 #: Frames per second on the four-wheel 1 kHz bus (5 sensor frames per cycle, DRIVER_REQ
 #: at 200 Hz, TORQUE_CMD at 1 kHz, CTRL_STATUS and CTRL_SLIP at 100 Hz).
 BUS_FRAMES_PER_S = 6400.0
-#: The switch interval the closed loop runs with (CPython's default is 0.005 s).
-SWITCH_INTERVAL_S = 0.0002
+#: The switch interval the closed loop runs with: CPython's default. Measured in this
+#: in-process loop, a short interval (the baseline's) hands the GIL over mid-burst and
+#: mid-cycle and misses more deadlines (docs/bench.md).
+SWITCH_INTERVAL_S = 0.005
+#: The baseline loop's switch interval: fast GIL hand-overs.
+BASELINE_SWITCH_INTERVAL_S = 0.0002
 
 Frame = tuple[int, bytes]
 
@@ -944,8 +948,9 @@ def run_all(cfg: Config, proto: Protocol, opts: BenchOptions) -> dict[str, Any]:
                                             realtime_priority=prio)
         if opts.baseline_loop_s > 0:
             result["closed_loop_baseline"] = closed_loop(
-                cfg, proto, opts.baseline_loop_s, switch_interval_s=None,
-                label="closed loop baseline (default switch interval)",
+                cfg, proto, opts.baseline_loop_s,
+                switch_interval_s=BASELINE_SWITCH_INTERVAL_S,
+                label=f"closed loop baseline (switch interval {BASELINE_SWITCH_INTERVAL_S} s)",
                 realtime_priority=prio)
     result["targets"] = dict(TARGETS)
     result["met"] = targets_met(result)

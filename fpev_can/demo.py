@@ -17,7 +17,7 @@ import numpy as np
 from fpev_can.config import Config
 from fpev_can.logio.writer import CandumpWriter
 from fpev_can.nodes.controller import ControllerNode, ControllerSummary
-from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.protocol import WHEELS, Protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation, VehicleStats, run_vehicle
 from fpev_can.simulate import Trajectory
@@ -75,24 +75,24 @@ def run_lockstep_loop(cfg: Config, protocol: Protocol, *, cycles: int | None = N
 
 
 def _joint_trajectory(vehicle: VehicleStation, rec: _EstimateRecorder, n: int) -> Trajectory:
-    rows = vehicle.truth.rows
-    k = min(len(rows), len(rec.slip), n)
-    w = vehicle.n
-    truth = np.array([[r[0], r[1], r[3]] + r[5:5 + 2 * w] for r in rows[:k]], dtype=float)
-    surfaces = []
-    surf_idx = []
-    for r in rows[:k]:
-        if r[4] not in surfaces:
-            surfaces.append(r[4])
-        surf_idx.append(surfaces.index(r[4]))
+    truth = vehicle.truth
+    k = min(len(truth), len(rec.slip), n)
+    tab = truth.table()[:k]
+    col = {name: i for i, name in enumerate(truth.header)}
+    wheels = WHEELS[:vehicle.n]
+
+    def per_wheel(q: str) -> np.ndarray:
+        return tab[:, [col[f"{q}_{w}"] for w in wheels]]
+
+    omega = per_wheel("omega")
     cols = {
-        "t": truth[:, 0], "speed_true": truth[:, 1], "accel_true": truth[:, 2],
-        "omega_true": truth[:, 3:3 + w], "slip_true": truth[:, 3 + w:3 + 2 * w],
-        "omega_dot_true": np.gradient(truth[:, 3:3 + w], vehicle.ts, axis=0),
+        "t": tab[:, col["t"]], "speed_true": tab[:, col["speed"]],
+        "accel_true": tab[:, col["accel"]], "omega_true": omega,
+        "slip_true": per_wheel("slip"),
+        "omega_dot_true": np.gradient(omega, vehicle.ts, axis=0),
         "slip_est": np.array(rec.slip[:k]), "omega_est": np.array(rec.omega[:k]),
         "omega_dot_est": np.array(rec.omega_dot[:k]), "speed_est": np.array(rec.speed[:k]),
-        "torque": np.array(rec.torque[:k]),
-        "driver_torque": np.array([r[-1] for r in rows[:k]]),
-        "surface": np.array(surf_idx, dtype=float),
+        "torque": np.array(rec.torque[:k]), "driver_torque": tab[:, col["driver_torque"]],
+        "surface": tab[:, col["surface"]],
     }
-    return Trajectory(cols, surfaces)
+    return Trajectory(cols, list(truth.surfaces))

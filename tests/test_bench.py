@@ -9,7 +9,8 @@ import sys
 
 import pytest
 
-from fpev_can.bench import MISS_KINDS, TARGETS, format_table, percentiles, targets_met
+from fpev_can.bench import (BASELINE_SWITCH_INTERVAL_S, MISS_KINDS, SWITCH_INTERVAL_S, TARGETS,
+                             format_table, percentiles, targets_met)
 
 PCT = ("p50", "p99", "p999", "max")
 
@@ -55,7 +56,10 @@ def test_quick_bench_writes_every_key(quick_result):
         causes = cl["miss_causes"]
         assert sum(causes[k] for k in MISS_KINDS) == cl["deadline_misses"]
         _ordered(causes["send_to_read_us"])
-    assert r["closed_loop"]["switch_interval_s"] == pytest.approx(0.0002)
+    assert r["closed_loop"]["switch_interval_s"] == pytest.approx(SWITCH_INTERVAL_S)
+    if "closed_loop_baseline" in r:
+        assert r["closed_loop_baseline"]["switch_interval_s"] == pytest.approx(
+            BASELINE_SWITCH_INTERVAL_S)
     assert 0.9 <= r["closed_loop"]["duration_s"] <= 1.5
     assert r["closed_loop"]["crc_errors"] == 0
     assert set(r["met"]) == set(TARGETS)

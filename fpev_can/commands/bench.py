@@ -37,10 +37,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="simulated seconds of the recorded input stream and replay log "
                         "(default: 20, with --quick 2)")
     p.add_argument("--baseline-duration", type=float, default=None, metavar="S",
-                   help="seconds of the closed loop at the default switch interval "
+                   help="seconds of the baseline closed loop, at a 0.2 ms switch interval "
                         "(default: 10, at most --duration; 0 skips it)")
     p.add_argument("--switch-interval", type=float, default=None, metavar="S",
-                   help="sys.setswitchinterval for the closed loop (default: 0.0002)")
+                   help="sys.setswitchinterval for the closed loop (default: 0.005, "
+                        "CPython's own)")
     p.add_argument("--realtime", action="store_true",
                    help="run the closed loop's two threads SCHED_FIFO at service.rt_priority "
                         "(as fpev-can run --realtime; needs the permission)")

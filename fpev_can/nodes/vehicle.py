@@ -8,13 +8,15 @@ any CPU, however slow.
 
 from __future__ import annotations
 
+import array
 import csv
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
+import numpy as np
 
 from fpev_can.config import Config
 from fpev_can.nodes.protocol import WHEELS, Protocol
@@ -36,18 +38,39 @@ class VehicleStats:
     max_lag_s: float = 0.0
 
 
-@dataclass
 class TruthRecord:
-    """The true trajectory, one row per cycle."""
+    """The true trajectory, one row per cycle, kept as raw doubles (nothing for the GC)."""
 
-    rows: list[list[float]] = field(default_factory=list)
-    header: list[str] = field(default_factory=list)
+    def __init__(self, header: list[str]) -> None:
+        self.header = header  # "surface" is stored as an index into ``surfaces``
+        self.surfaces: list[str] = []
+        self._data = array.array("d")
+
+    def add(self, values: list[float], surface: str) -> None:
+        if surface not in self.surfaces:
+            self.surfaces.append(surface)
+        self._data.extend(values)
+        self._data.append(self.surfaces.index(surface))
+
+    def __len__(self) -> int:
+        return len(self._data) // len(self.header)
+
+    def table(self) -> np.ndarray:
+        """All rows as an array of shape (cycles, columns)."""
+        return np.frombuffer(self._data, dtype=float).reshape(-1, len(self.header))
+
+    def column(self, name: str) -> np.ndarray:
+        return self.table()[:, self.header.index(name)]
 
     def write_csv(self, path: Path) -> None:
+        table = self.table()
+        i_surf = self.header.index("surface")
         with open(path, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(self.header)
-            w.writerows(self.rows)
+            for row in table.tolist():
+                row[i_surf] = self.surfaces[int(row[i_surf])]
+                w.writerow(row)
 
 
 class VehicleStation:
@@ -69,8 +92,8 @@ class VehicleStation:
         self.last_counter: int | None = None
         self.stats = VehicleStats()
         names = [f"{q}_{w}" for q in ("omega", "slip", "torque") for w in WHEELS[:self.n]]
-        self.truth = TruthRecord(header=["t", "speed", "distance", "accel", "surface", *names,
-                                         "driver_torque"])
+        self.truth = TruthRecord(["t", "speed", "distance", "accel", *names, "driver_torque",
+                                  "surface"])
         self._got_torque = False
 
     def sensor_frames(self) -> list[Frame]:
@@ -113,9 +136,9 @@ class VehicleStation:
         """Record the true state of this cycle, then step the plant under the torque."""
         st = self.plant.true_state()
         step = self.driver.at(self.cycle * self.ts)
-        self.truth.rows.append([st.time_s, st.speed_mps, st.distance_m, st.accel_mps2,
-                                st.surface, *st.wheel_speed_radps, *st.slip, *self.torque,
-                                step.torque_nm])
+        self.truth.add([st.time_s, st.speed_mps, st.distance_m, st.accel_mps2,
+                        *st.wheel_speed_radps, *st.slip, *self.torque, step.torque_nm],
+                       st.surface)
         self.plant.step(self.torque)
         self.cycle += 1
         self.stats.cycles += 1
@@ -169,8 +192,9 @@ def run_vehicle(station: VehicleStation, bus: can.BusABC, *, cycles: int, lockst
 
 
 def _sleep_until(t: float) -> None:
-    while True:
-        left = t - time.perf_counter()
-        if left <= 0:
-            return
-        time.sleep(left if left > 0.0015 else 0)  # coarse sleep, then yield-spin
+    """Sleep until ``t``. No spinning: in a shared interpreter a spin takes the GIL from
+    the controller; the kernel's wake-up is some 50-100 us late, which the schedule
+    absorbs (it is absolute)."""
+    left = t - time.perf_counter()
+    if left > 0:
+        time.sleep(left)
