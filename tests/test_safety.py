@@ -737,9 +737,10 @@ def test_interface_down_reconnects_with_backoff_and_restarts_from_zero(rig_cfg):
         # back-off: waits 0.05, 0.1, 0.2, 0.4 s before the attempts (3 fail, the 4th opens)
         calls = rig.factory_calls
         assert len(calls) == 4
+        assert rig.node.backoff_waits == pytest.approx([0.05, 0.1, 0.2, 0.4])
         gaps = [b - a for a, b in zip([t_fault] + calls, calls)]
         for gap, want in zip(gaps, (0.05, 0.1, 0.2, 0.4)):
-            assert want * 0.9 <= gap <= want + 0.25, gaps
+            assert gap >= want * 0.9, gaps                # it really waited (a lower bound)
         assert rig.fail["recv_calls"] - calls_before <= 2    # no busy loop while down
         assert [ok for _, ok in rig.node.reopen_attempts] == [False, False, False, True]
         # a best-effort zero torque went out as the fault was seen
@@ -784,7 +785,8 @@ def test_send_failure_and_repeated_faults_keep_the_backoff(rig_cfg):
         while rig.node.reconnects < 2 and time.monotonic() < t1 + 5:
             time.sleep(0.005)
         second = rig.factory_calls[-1] - t1
-        assert 0.045 <= first <= 0.3 and 0.09 <= second <= 0.5 and second > first * 1.5
+        assert rig.node.backoff_waits == pytest.approx([0.05, 0.1])  # doubled
+        assert first >= 0.045 and second >= 0.09          # it really waited (lower bounds)
         rig.drive(R + 10)
         assert min(rig.log[-1][0]) > 200
     finally:

@@ -100,6 +100,8 @@ class ControllerNode:
         self._error_frames_logged = 0
         #: (monotonic time, ok) of every reopen attempt, for diagnostics and tests.
         self.reopen_attempts: list[tuple[float, bool]] = []
+        #: Every back-off wait, in seconds, in order (what the node decided, for tests).
+        self.backoff_waits: list[float] = []
 
     # ------------------------------------------------------------------ loop
     def run(self, duration_s: float | None = None) -> ControllerSummary:
@@ -204,7 +206,10 @@ class ControllerNode:
         log.error("CAN bus fault: %s; torque stopped, %s in %.2f s", what,
                   "reopening the bus" if self.bus_factory else "retrying", delay)
         self._try_zero_torque()
-        while not self.stop.wait(delay):
+        while True:
+            self.backoff_waits.append(delay)
+            if self.stop.wait(delay):
+                break
             if self.bus_factory is None:
                 break
             try:
