@@ -78,6 +78,24 @@ def test_wheel_estimator_through_wrap_and_motor_scale():
     assert abs(wd) < 3000
 
 
+@pytest.mark.parametrize("method", ["backward_euler", "tustin"])
+def test_inline_wheel_estimator_equals_the_reference_filters(method):
+    bits = 20
+    est = WheelMotionEstimator(bits, TS, 240.0, method)
+    d1, d2 = PseudoDifferentiator(TS, 240.0, method), PseudoDifferentiator(TS, 240.0, method)
+    q = 2 * math.pi / 2 ** bits
+    readings = [counts(0.4 * (k * TS) ** 2 * 50 + math.sin(k * 0.01), bits) for k in range(3000)]
+    w_prev = 0.0
+    for k, c in enumerate(readings):
+        w, wd = est.step(c)
+        dx = 0.0 if k == 0 else ((((c - readings[k - 1] + (1 << 19)) & ((1 << 20) - 1))
+                                  - (1 << 19)) * q)
+        w_ref = d1.step(dx)
+        wd_ref = d2.step(w_ref - w_prev)
+        w_prev = w_ref
+        assert (w, wd) == (w_ref, wd_ref)
+
+
 def test_driving_force_and_resistance_observer():
     assert driving_force(300.0, 10.0, 2.25, 0.287) == pytest.approx((300 - 22.5) / 0.287)
     obs = DrivingResistanceObserver(325.0, TS, 5.0)

@@ -3,7 +3,8 @@ import math
 import pytest
 
 from fpev_can.config import Config, SurfaceConfig, TireConfig, with_overrides
-from fpev_can.physics.encoder import Unwrapper, counts, counts_per_sample, wrapped_delta
+from fpev_can.estimation.wheel import WheelMotionEstimator
+from fpev_can.physics.encoder import counts, counts_per_sample
 from fpev_can.physics.tire import magic_formula, peak, slip_ratio
 from fpev_can.physics.vehicle import VehiclePlant
 
@@ -29,16 +30,22 @@ def test_counts_wrap_and_unwrap():
     bits = 12
     assert counts(2 * math.pi, bits) == 0
     assert counts(-1e-9, bits) == 4095
-    assert wrapped_delta(4090, 5, bits) == 11
-    assert wrapped_delta(5, 4090, bits) == -11
-    u = Unwrapper(bits)
-    total = 0.0
+    q = 2 * math.pi / 2 ** bits
+
+    def delta(previous, current):
+        est = WheelMotionEstimator(bits, 0.001, 240.0)
+        est.step(previous)
+        est.step(current)
+        return round(est.angle / q)
+    assert delta(4090, 5) == 11
+    assert delta(5, 4090) == -11
+    est = WheelMotionEstimator(bits, 0.001, 240.0)
     angle = 0.0
-    u.step(counts(angle, bits))
+    est.step(counts(angle, bits))
     for _ in range(10000):
         angle += 0.013
-        total += u.step(counts(angle, bits))
-    assert total == pytest.approx(angle, abs=2 * math.pi / 2 ** bits)
+        est.step(counts(angle, bits))
+    assert est.angle == pytest.approx(angle, abs=q)
 
 
 def test_magic_formula_peak_closed_form():

@@ -43,7 +43,11 @@ def frequency_response(freq_hz: float, sample_time_s: float, cutoff_hz: float,
 
 
 class PseudoDifferentiator:
-    """y = s / (1 + tau s) x, stepped with the input increment."""
+    """y = s / (1 + tau s) x, stepped with the input increment.
+
+    The reference form of the recurrence: the wheel estimator runs the same two stages
+    inline, and a test holds the two equal bit for bit.
+    """
 
     __slots__ = ("p", "g", "y")
 

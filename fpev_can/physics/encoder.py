@@ -1,4 +1,7 @@
-"""Absolute encoders: position as n-bit counts modulo 2^n, and their unwrapping."""
+"""Absolute encoders: position as n-bit counts modulo 2^n.
+
+The receiver's unwrapping lives in :class:`fpev_can.estimation.wheel.WheelMotionEstimator`
+(inline, on the 1 kHz hot path)."""
 
 from __future__ import annotations
 
@@ -16,30 +19,3 @@ def counts_per_sample(speed_mps: float, bits: int, sample_time_s: float,
                       tire_radius_m: float) -> int:
     """Eq. 1: counts per sample at vehicle speed V, Nc = floor(2^(n-1) V Ts / (pi r))."""
     return math.floor(2 ** (bits - 1) * speed_mps * sample_time_s / (math.pi * tire_radius_m))
-
-
-def wrapped_delta(previous: int, current: int, bits: int) -> int:
-    """Signed count increment between two readings, assuming |delta| < 2^(n-1)."""
-    half = 1 << (bits - 1)
-    return ((current - previous + half) & ((1 << bits) - 1)) - half
-
-
-class Unwrapper:
-    """Turns successive modulo-2^n readings into increments of angle in radians."""
-
-    def __init__(self, bits: int) -> None:
-        self.bits = bits
-        self.rad_per_count = TWO_PI / (1 << bits)
-        self._half = 1 << (bits - 1)
-        self._mask = (1 << bits) - 1
-        self._last: int | None = None
-
-    def reset(self) -> None:
-        self._last = None
-
-    def step(self, reading: int) -> float:
-        """Angle increment since the previous reading (0.0 for the first one)."""
-        last, self._last = self._last, reading
-        if last is None:
-            return 0.0
-        return (((reading - last + self._half) & self._mask) - self._half) * self.rad_per_count
