@@ -24,6 +24,14 @@ import yaml
 from fpev_can.errors import ConfigError
 
 PACKAGE_DATA = Path(__file__).parent / "data"
+
+#: The corners, in the order of every per-wheel list, signal and fault bit; a car of
+#: ``vehicle.wheels`` = n uses the first n.
+WHEELS = ("FL", "FR", "RL", "RR")
+#: The slip ratio target lambda* when none is configured or a DRIVER_REQ's is refused.
+SLIP_TARGET_DEFAULT = 0.2
+#: Largest slip ratio target the controller takes (config key and DRIVER_REQ.SLIP_TARGET).
+SLIP_TARGET_MAX = 0.9
 _FLOAT_RE = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 
 
@@ -50,7 +58,8 @@ class VehicleConfig:
                                     doc="J of eq. 6: all inertia seen at the wheel")
     tire_radius_m: float = num(0.287, 0.05, 2.0,
                                doc="r; Table I's 0.574 m is the tyre's diameter")
-    wheels: int = num(4, 1, 4, doc="driven corners simulated; 1 is the paper's quarter car")
+    wheels: int = num(len(WHEELS), 1, len(WHEELS),
+                      doc="driven corners simulated; 1 is the paper's quarter car")
     rolling_resistance: float = num(0.01, 0, 0.2, doc="rolling resistance coefficient")
     drag_area_m2: float = num(0.7, 0, 10, doc="Cd*A for aerodynamic drag")
     air_density_kgm3: float = num(1.2, 0, 2)
@@ -143,7 +152,8 @@ class EstimatorConfig:
 class ControllerConfig:
     """Slip ratio controller (eq. 13-14) with the wheel-speed PI minor loop (eq. 15)."""
 
-    slip_target: float = num(0.2, 0, 0.9, lo_open=True, doc="lambda*")
+    slip_target: float = num(SLIP_TARGET_DEFAULT, 0, SLIP_TARGET_MAX, lo_open=True,
+                             doc="lambda*")
     pole_hz: float = num(5.0, 0, 200, lo_open=True, doc="double closed-loop pole of the PI")
     torque_max_nm: float = num(500.0, 0, 5000, lo_open=True, doc="|T| limit per wheel")
     torque_min_nm: float = num(0.0, -5000, 0,

@@ -16,8 +16,9 @@ One cycle, per wheel i (n wheels, Ts the sample time):
 
 Inputs that are not finite count as invalid whatever their flag says: a NaN or infinite
 accelerometer reading holds Fdr, a driver torque that is not finite counts as no request
-(0), a slip target outside (0, 0.9] is replaced by ``controller.slip_target``. The output
-always satisfies the rule of :meth:`~fpev_can.control.limits.TorqueLimiter.command`.
+(0), a slip target outside (0, ``config.SLIP_TARGET_MAX``] is replaced by
+``controller.slip_target``. The output always satisfies the rule of
+:meth:`~fpev_can.control.limits.TorqueLimiter.command`.
 
 M is the mass the n wheels accelerate (a quarter of the vehicle per wheel); eq. 15 uses
 the quarter per corner. Fault handling on top of the validity flags lives in
@@ -29,7 +30,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from fpev_can.config import Config
+from fpev_can.config import SLIP_TARGET_DEFAULT, SLIP_TARGET_MAX, Config
 from fpev_can.control.limits import TorqueLimiter
 from fpev_can.control.slip_control import SlipRatioController
 from fpev_can.estimation.observer import DrivingResistanceObserver
@@ -40,8 +41,6 @@ from fpev_can.estimation.wheel import WheelMotionEstimator
 MODE_OFF, MODE_PASS_THROUGH, MODE_SLIP_CONTROL, MODE_DEGRADED, MODE_SAFE_STOP = range(5)
 
 _INF = math.inf
-#: Largest slip target the core takes; others fall back to controller.slip_target.
-SLIP_TARGET_MAX = 0.9
 
 
 @dataclass
@@ -56,7 +55,7 @@ class CycleInput:
     accel_x: float = 0.0
     accel_valid: bool = True
     driver_torque: float = 0.0
-    slip_target: float = 0.2
+    slip_target: float = SLIP_TARGET_DEFAULT
     slip_enable: bool = True
     driver_valid: bool = True
 

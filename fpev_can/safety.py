@@ -1,24 +1,12 @@
-"""Receive checks on every input frame and the fault state that decides the safe reaction.
+"""The fault state that decides the safe reaction: fault bits, encoder check, output rule.
 
-Receive checks, per message (AUTOSAR E2E style), in this order:
-
-1. DLC: the payload length equals the DBC length, else the frame is dropped;
-2. CRC-8 SAE J1850 over data ID and payload, else dropped;
-3. rolling counter: repeated (delta 0, a stuck sender or a duplicate) is dropped; jumped
-   (delta > 1) is taken and its lost frames counted. After a timeout the counter is
-   forgotten and the next frame taken as it is, unless it is the very frame taken last
-   (a sender stuck on one frame stays lost);
-4. range and plausibility of the values (:class:`RangeCheck`): |ACC_X| at most
-   ``service.accel_max_mps2``, |TORQUE_DEMAND| at most ``controller.torque_max_nm``,
-   SLIP_TARGET in (0, 0.9]. An implausible frame's counter is taken (it is in sequence)
-   but its values are not;
-5. age, in control cycles: a message not accepted for ``service.timeout_cycles`` cycles
-   (DRIVER_REQ: ``service.driver_timeout_s``) is lost. A dropped frame's signals keep
-   their last good value until then;
-6. per wheel, load side against motor side (:class:`EncoderCheck`): the motor-side
-   angle divided by the gear ratio may differ from the load-side angle by the gear's
-   backlash plus the shaft's twist, T/k, plus ``service.encoder_margin_rad``; beyond that
-   for ``service.encoder_confirm_cycles`` cycles the load side is flagged.
+The receive checks of each input frame (DLC, CRC, rolling counter, range, age) live in the
+CAN layer, :mod:`fpev_can.canbus.rx`; each failure raises the fault bit
+:data:`RX_FAULT_BIT` gives it. On top of them, per wheel and cycle, load side against
+motor side (:class:`EncoderCheck`): the motor-side angle divided by the gear ratio may
+differ from the load-side angle by the gear's backlash plus the shaft's twist, T/k, plus
+``service.encoder_margin_rad``; beyond that for ``service.encoder_confirm_cycles`` cycles
+the load side is flagged.
 
 Fault bits (bits 0-15 are the ``FAULTS`` signal of ``CTRL_STATUS``; bit 16 is kept by the
 station and sent in ``FAULTS_EXT`` where the DBC has that signal) and reactions. Times in
@@ -78,8 +66,8 @@ from __future__ import annotations
 
 import math
 
-from fpev_can.canbus.codec import MessageCodec
-from fpev_can.core import SLIP_TARGET_MAX  # the slip target a DRIVER_REQ may carry
+from fpev_can.canbus.rx import RX_COUNTER, RX_CRC, RX_DLC, RX_RANGE
+from fpev_can.config import WHEELS
 
 LOAD_ENC = 0
 WHEEL_LOST = 4
@@ -97,14 +85,17 @@ RANGE_ERROR = 16
 FAULT_BITS = 17
 STATUS_FAULT_MASK = 0xFFFF
 
-WHEEL_NAMES = ("FL", "FR", "RL", "RR")
-FAULT_NAMES = {LOAD_ENC + i: f"LOAD_ENC_{w}" for i, w in enumerate(WHEEL_NAMES)}
-FAULT_NAMES.update({WHEEL_LOST + i: f"WHEEL_LOST_{w}" for i, w in enumerate(WHEEL_NAMES)})
+FAULT_NAMES = {LOAD_ENC + i: f"LOAD_ENC_{w}" for i, w in enumerate(WHEELS)}
+FAULT_NAMES.update({WHEEL_LOST + i: f"WHEEL_LOST_{w}" for i, w in enumerate(WHEELS)})
 FAULT_NAMES.update({ACCEL_LOST: "ACCEL_LOST", DRIVER_LOST: "DRIVER_LOST",
                     CRC_ERROR: "CRC_ERROR", COUNTER_ERROR: "COUNTER_ERROR",
                     DLC_ERROR: "DLC_ERROR", TX_ID_CONFLICT: "TX_ID_CONFLICT",
                     DEADLINE_MISS: "DEADLINE_MISS", BUS_ERROR: "BUS_ERROR",
                     RANGE_ERROR: "RANGE_ERROR"})
+
+#: The fault bit each failed receive check (:meth:`~fpev_can.canbus.rx.RxCheck.verify`) raises.
+RX_FAULT_BIT = {RX_DLC: DLC_ERROR, RX_CRC: CRC_ERROR, RX_COUNTER: COUNTER_ERROR,
+                RX_RANGE: RANGE_ERROR}
 
 #: Bits whose presence stops all torque at once.
 SAFE_STOP_BITS = (1 << DRIVER_LOST) | (1 << TX_ID_CONFLICT) | (1 << BUS_ERROR)
@@ -115,125 +106,6 @@ DEGRADED_BITS = 0x1FF
 def fault_names(bits: int) -> list[str]:
     """Names of the set bits, lowest first."""
     return [name for bit, name in sorted(FAULT_NAMES.items()) if bits >> bit & 1]
-
-
-class RxStats:
-    """Counts of one message's receive path."""
-
-    __slots__ = ("frames", "accepted", "dlc_errors", "crc_errors", "counter_repeated",
-                 "counter_jumps", "counter_wrong", "frames_lost", "range_errors")
-
-    def __init__(self) -> None:
-        self.frames = self.accepted = self.dlc_errors = self.crc_errors = 0
-        self.counter_repeated = self.counter_jumps = self.counter_wrong = self.frames_lost = 0
-        self.range_errors = 0
-
-    def as_dict(self) -> dict[str, int]:
-        return {k: getattr(self, k) for k in self.__slots__}
-
-    def __repr__(self) -> str:
-        return f"RxStats({self.as_dict()})"
-
-
-class RangeCheck:
-    """Plausible range of one signal: ``lo <= value <= hi`` (``lo`` excluded if ``lo_open``)."""
-
-    __slots__ = ("index", "lo", "hi", "lo_open", "name")
-
-    def __init__(self, index: int, lo: float, hi: float, *, lo_open: bool = False,
-                 name: str = "") -> None:
-        self.index, self.lo, self.hi, self.lo_open, self.name = index, lo, hi, lo_open, name
-
-    def ok(self, values: tuple) -> bool:
-        v = values[self.index]
-        if self.lo_open:
-            return self.lo < v <= self.hi
-        return self.lo <= v <= self.hi
-
-
-class RxCheck:
-    """DLC, CRC, rolling-counter and range check of one E2E-protected message."""
-
-    __slots__ = ("mc", "i_counter", "last_counter", "stats", "age", "values", "ranges",
-                 "jump", "max_delta")
-
-    def __init__(self, mc: MessageCodec, ranges: tuple[RangeCheck, ...] = (),
-                 max_delta: int = 5) -> None:
-        self.mc = mc
-        #: Largest accepted counter step (AUTOSAR MaxDeltaCounter): 2..max_delta means
-        #: frames were lost; a larger step (e.g. 15: an old frame sent again) is rejected.
-        self.max_delta = max_delta
-        self.i_counter = mc.signal_index("COUNTER")
-        self.last_counter: int | None = None
-        self.stats = RxStats()
-        self.age = 1 << 30  # cycles since the last accepted frame: never seen
-        self.values: tuple | None = None
-        self.ranges = ranges
-        #: Frames lost before the last verified one (its counter jumped by jump + 1).
-        self.jump = 0
-
-    def verify(self, data: bytes) -> tuple[int, tuple | None]:
-        """Check one payload without taking it: (0, values) if good, else (fault bit, None).
-
-        A frame that passes DLC, CRC and counter but fails a range check advances the
-        counter (it is in sequence) and returns ``(RANGE_ERROR, None)``.
-        """
-        st = self.stats
-        st.frames += 1
-        if len(data) != self.mc.length:
-            st.dlc_errors += 1
-            return DLC_ERROR, None
-        values = self.mc.decode_e2e(data)
-        if values is None:
-            st.crc_errors += 1
-            return CRC_ERROR, None
-        last = self.last_counter
-        self.jump = 0
-        if last is not None:
-            delta = (values[self.i_counter] - last) & 0xF
-            if delta == 0:
-                st.counter_repeated += 1
-                return COUNTER_ERROR, None
-            if delta > self.max_delta:  # out of sequence: a stale copy, or far too many lost
-                st.counter_wrong += 1
-                return COUNTER_ERROR, None
-            if delta > 1:
-                st.counter_jumps += 1
-                st.frames_lost += delta - 1
-                self.jump = delta - 1
-        elif values == self.values:  # after a timeout: the very frame taken last, again
-            st.counter_repeated += 1
-            return COUNTER_ERROR, None
-        if self.ranges:
-            for rc in self.ranges:
-                if not rc.ok(values):
-                    st.range_errors += 1
-                    self.last_counter = values[self.i_counter]
-                    return RANGE_ERROR, None
-        return 0, values
-
-    def accept(self, values: tuple) -> None:
-        """Take verified values as this message's latest."""
-        self.last_counter = values[self.i_counter]
-        self.values = values
-        self.age = 0
-        self.stats.accepted += 1
-
-    def check(self, data: bytes) -> int:
-        """:meth:`verify` and :meth:`accept`: 0 if taken, else the fault bit."""
-        bit, values = self.verify(data)
-        if values is not None:
-            self.accept(values)
-        return bit
-
-    def resync(self) -> None:
-        """Forget the counter (after a timeout): the next valid frame is taken as it is."""
-        self.last_counter = None
-
-    def invalidate(self) -> None:
-        """Forget everything received (after a bus fault): lost until the next frame."""
-        self.last_counter = None
-        self.age = 1 << 30
 
 
 def encoder_tolerance_rad(backlash_rad: float, torque_max_nm: float,
@@ -268,11 +140,10 @@ class EncoderCheck:
 
     def __init__(self, load_bits: int, motor_bits: int, gear_ratio: float, tol_rad: float,
                  confirm: int) -> None:
-        two_pi = 2.0 * math.pi
         self.l_half, self.l_mask = 1 << (load_bits - 1), (1 << load_bits) - 1
         self.m_half, self.m_mask = 1 << (motor_bits - 1), (1 << motor_bits) - 1
-        self.k_load = two_pi / (1 << load_bits)
-        self.k_motor = two_pi / ((1 << motor_bits) * gear_ratio)
+        self.k_load = math.tau / (1 << load_bits)
+        self.k_motor = math.tau / ((1 << motor_bits) * gear_ratio)
         self.tol = tol_rad + self.k_load + self.k_motor
         self.confirm = confirm
         self.last_load: int | None = None

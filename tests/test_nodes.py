@@ -21,8 +21,7 @@ from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
-from fpev_can.safety import (CRC_ERROR, COUNTER_ERROR, DLC_ERROR, DRIVER_LOST, TX_ID_CONFLICT,
-                             WHEEL_LOST, fault_names)
+from fpev_can.safety import DRIVER_LOST, TX_ID_CONFLICT, WHEEL_LOST, fault_names
 from fpev_can.simulate import run_closed_loop
 
 
@@ -90,21 +89,6 @@ def test_station_counts_and_drops_bad_frames(short_cfg, proto):
     before = st.error_counts()["counter_repeated"]
     assert st.on_frame(*frames[1]) == []
     assert st.error_counts()["counter_repeated"] == before + 1
-
-
-def test_repeated_and_jumped_counters(short_cfg, proto):
-    st = ControllerStation(short_cfg, proto)
-    chk = st.wheel_checks[0]
-    data = [proto.encode_wheel(0, 1000 + k, 10, k & 0xF) for k in range(6)]
-    assert chk.check(data[0]) == 0
-    assert chk.check(data[0]) == COUNTER_ERROR                 # repeated: stale, dropped
-    assert chk.check(data[3]) == 0                              # jumped: accepted, 2 lost
-    assert chk.stats.counter_repeated == 1 and chk.stats.counter_jumps == 1
-    assert chk.stats.frames_lost == 2
-    assert chk.check(data[4][:3]) == DLC_ERROR
-    assert chk.check(bytes([data[5][0] ^ 1]) + data[5][1:]) == CRC_ERROR
-    # a frame copied to another wheel's ID fails: the CRC covers the data ID
-    assert st.wheel_checks[1].check(data[5]) == CRC_ERROR
 
 
 def test_missing_wheel_frame_runs_cycle_late_then_times_out(short_cfg, proto):

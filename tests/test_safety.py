@@ -914,20 +914,3 @@ def test_fault_bits_above_15_never_garble_faults(saw_proto):
     got = saw_proto.status.decode_dict(saw_proto.encode_status(math.nan, 3, word, 300, 0))
     assert (got["FAULTS"], got["FAULTS_EXT"], got["DEADLINE_MISSES"]) == (8, 1, 255)
     assert got["SPEED_EST"] == 0.0                                 # NaN speed sent as 0
-
-
-def test_stale_copy_of_an_older_frame_is_rejected(sawyer_cfg):
-    """A frame sent again after newer ones (counter step 15) must not be taken: its old
-    position would make the wheel run backwards for one sample (found in the VM test)."""
-    from fpev_can.nodes.setup import load_protocol
-    from fpev_can.nodes.station import ControllerStation
-    from fpev_can.safety import COUNTER_ERROR
-    proto = load_protocol(sawyer_cfg)
-    chk = ControllerStation(sawyer_cfg, proto).wheel_checks[0]
-    frames = [proto.encode_wheel(0, 1000 + 50 * k, 10, k & 0xF) for k in range(8)]
-    assert chk.check(frames[0]) == 0 and chk.check(frames[1]) == 0
-    assert chk.check(frames[0]) == COUNTER_ERROR        # step 15: stale
-    assert chk.stats.counter_wrong == 1 and chk.values[proto.i_load] == 1050
-    assert chk.check(frames[5]) == 0                     # step 4: accepted, 3 lost
-    assert chk.check(frames[7]) == 0 and chk.stats.frames_lost == 4
-    assert chk.check(frames[7 - 4]) == COUNTER_ERROR     # step 12

@@ -22,10 +22,8 @@ from __future__ import annotations
 import math
 
 from fpev_can.canbus.codec import Codec, MessageCodec
-from fpev_can.config import Config
+from fpev_can.config import WHEELS, Config
 from fpev_can.errors import DbcError
-
-WHEELS = ("FL", "FR", "RL", "RR")
 
 #: message -> the signals the service reads or writes in it.
 REQUIRED = {

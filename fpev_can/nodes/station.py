@@ -8,7 +8,7 @@ a frame of the next cycle arrives before the set was complete (the pending cycle
 first, with what it has), or when the shell calls :meth:`on_deadline`. All ages are
 counted in cycles, never in seconds, so the behaviour does not depend on the CPU.
 
-Each frame passes the receive checks of :mod:`fpev_can.safety` (DLC, CRC, counter,
+Each frame passes the receive checks of :mod:`fpev_can.canbus.rx` (DLC, CRC, counter,
 range); each cycle adds the age checks and the load/motor-side encoder check, latches
 the fault bits, and gives the core validity flags taken from the *latched* fault word,
 so every degraded mode lasts until its fault has been clean for ``recovery_cycles``.
@@ -20,16 +20,16 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 
-from fpev_can.config import Config, with_overrides
+from fpev_can.canbus.rx import NEVER, RangeCheck, RxCheck
+from fpev_can.config import SLIP_TARGET_MAX, Config, with_overrides
 from fpev_can.core import MODE_DEGRADED, MODE_SAFE_STOP, ControllerCore, CycleInput
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.safety import (ACCEL_LOST, COUNTER_ERROR, DEADLINE_MISS, DEGRADED_BITS,
-                             DRIVER_LOST, LOAD_ENC, SAFE_STOP_BITS, SLIP_TARGET_MAX,
+                             DRIVER_LOST, LOAD_ENC, RX_FAULT_BIT, SAFE_STOP_BITS,
                              TX_ID_CONFLICT, WHEEL_LOST, EncoderCheck, FaultMonitor,
-                             RangeCheck, RxCheck, encoder_tolerance_rad)
+                             encoder_tolerance_rad)
 
 Frame = tuple[int, bytes]
-NEVER = 1 << 30  # the age of a message never received (or invalidated)
 
 
 @dataclass
@@ -64,7 +64,6 @@ class ControllerStation:
         self.n = n = protocol.n
         self.core = ControllerCore(cfg)
         self.inp = CycleInput(n)
-        self.slip_target = ctl.slip_target
         p = protocol
         md = svc.max_counter_delta
         self.wheel_checks = [RxCheck(mc, max_delta=md) for mc in p.wheels]
@@ -127,9 +126,9 @@ class ControllerStation:
             self.stats.unknown_frames += 1
             self.unknown_ids[can_id] += 1
             return []
-        bit, values = chk.verify(data)
-        if bit:
-            self.raised |= 1 << bit
+        verdict, values = chk.verify(data)
+        if verdict:
+            self.raised |= 1 << RX_FAULT_BIT[verdict]
             return []
         if chk.jump:
             self.raised |= 1 << COUNTER_ERROR

@@ -26,11 +26,8 @@ import random
 from dataclasses import dataclass
 
 from fpev_can.config import Config
-from fpev_can.physics.encoder import TWO_PI
 from fpev_can.physics.road import RoadProfile
 from fpev_can.physics.tire import magic_formula
-
-WHEEL_NAMES = ("FL", "FR", "RL", "RR")
 
 
 @dataclass
@@ -160,8 +157,8 @@ class VehiclePlant:
     # ------------------------------------------------------------------ outputs
     def sensors(self) -> SensorReading:
         """Encoder counts and accelerometer reading at the current instant."""
-        scale_l = (1 << self.load_bits) / TWO_PI
-        scale_m = (1 << self.motor_bits) / TWO_PI
+        scale_l = (1 << self.load_bits) / math.tau
+        scale_m = (1 << self.motor_bits) / math.tau
         mask_l, mask_m = (1 << self.load_bits) - 1, (1 << self.motor_bits) - 1
         load = [math.floor(self.x[4 * i + 2] * scale_l) & mask_l for i in range(self.n)]
         motor = [math.floor(self.x[4 * i] * self.gear * scale_m) & mask_m

@@ -1,0 +1,81 @@
+"""Receive checks (fpev_can.canbus.rx) on the station's live path, ``on_frame``."""
+
+import pytest
+
+from fpev_can.config import SLIP_TARGET_MAX
+from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.station import ControllerStation
+from fpev_can.safety import COUNTER_ERROR, CRC_ERROR, DLC_ERROR, RANGE_ERROR
+
+
+@pytest.fixture(scope="module")
+def proto(sawyer_cfg):
+    return load_protocol(sawyer_cfg)
+
+
+def taken(st: ControllerStation, can_id: int, data: bytes) -> bool:
+    """Feed one frame to the station; True if its receive check took the values."""
+    stats = st.checks[can_id].stats
+    before = stats.accepted
+    st.on_frame(can_id, data)
+    return stats.accepted == before + 1
+
+
+def raised(st: ControllerStation, bit: int) -> bool:
+    """The fault bit is raised for the station's pending cycle."""
+    return bool(st.raised >> bit & 1)
+
+
+def test_repeated_and_jumped_counters(sawyer_cfg, proto):
+    st = ControllerStation(sawyer_cfg, proto)
+    w0, w1 = proto.wheel_ids[0], proto.wheel_ids[1]
+    stats = st.wheel_checks[0].stats
+    data = [proto.encode_wheel(0, 1000 + k, 10, k & 0xF) for k in range(6)]
+    assert taken(st, w0, data[0])
+    assert not taken(st, w0, data[0]) and raised(st, COUNTER_ERROR)  # repeated: dropped
+    assert taken(st, w0, data[3])                                     # jumped: taken, 2 lost
+    assert st.fault_word >> COUNTER_ERROR & 1                         # latched by its cycle
+    assert stats.counter_repeated == 1 and stats.counter_jumps == 1
+    assert stats.frames_lost == 2
+    assert not taken(st, w0, data[4][:3]) and raised(st, DLC_ERROR)
+    assert stats.dlc_errors == 1
+    assert not taken(st, w0, bytes([data[5][0] ^ 1]) + data[5][1:]) and raised(st, CRC_ERROR)
+    assert stats.crc_errors == 1
+    # a frame copied to another wheel's ID fails: the CRC covers the data ID
+    assert not taken(st, w1, data[5]) and st.wheel_checks[1].stats.crc_errors == 1
+    assert st.wheel_checks[0].values[proto.i_load] == 1003            # the last one taken
+
+
+def test_stale_copy_of_an_older_frame_is_rejected(sawyer_cfg, proto):
+    """A frame sent again after newer ones (counter step 15) must not be taken: its old
+    position would make the wheel run backwards for one sample (found in the VM test)."""
+    st = ControllerStation(sawyer_cfg, proto)
+    w0 = proto.wheel_ids[0]
+    chk = st.wheel_checks[0]
+    frames = [proto.encode_wheel(0, 1000 + 50 * k, 10, k & 0xF) for k in range(8)]
+    assert taken(st, w0, frames[0]) and taken(st, w0, frames[1])
+    assert not taken(st, w0, frames[0]) and raised(st, COUNTER_ERROR)  # step 15: stale
+    assert chk.stats.counter_wrong == 1 and chk.values[proto.i_load] == 1050
+    assert taken(st, w0, frames[5])                                     # step 4: 3 lost
+    assert taken(st, w0, frames[7]) and chk.stats.frames_lost == 4
+    assert not taken(st, w0, frames[7 - 4]) and raised(st, COUNTER_ERROR)  # step 12
+    assert chk.stats.counter_wrong == 2 and chk.values[proto.i_load] == 1350
+
+
+def test_slip_target_range_is_open_below_and_closed_at_the_maximum(sawyer_cfg, proto):
+    """DRIVER_REQ.SLIP_TARGET in (0, SLIP_TARGET_MAX]: the bound itself is taken, 0 and
+    anything above it are implausible (RANGE_ERROR); the counter goes on either way."""
+    st = ControllerStation(sawyer_cfg, proto)
+    drv = proto.driver.frame_id
+    stats = st.driver_check.stats
+
+    def request(target, counter):
+        return taken(st, drv, proto.encode_driver(100.0, target, True, counter))
+
+    assert request(0.2, 0) and request(SLIP_TARGET_MAX, 1) and not raised(st, RANGE_ERROR)
+    assert st.driver_check.values[proto.i_target] == SLIP_TARGET_MAX
+    assert not request(0.0, 2) and raised(st, RANGE_ERROR) and stats.range_errors == 1
+    assert not request(0.95, 3) and stats.range_errors == 2
+    assert request(0.1, 4)                          # counters 2 and 3 were taken: in sequence
+    assert stats.counter_repeated == stats.counter_jumps == 0
+    assert st.driver_check.values[proto.i_target] == pytest.approx(0.1)
