@@ -14,13 +14,11 @@ from typing import Callable
 import numpy as np
 
 from fpev_can.config import Config, to_dict, with_overrides
+from fpev_can.estimation.differentiator import CUTOFF_HZ
 from fpev_can.estimation.wheel import WheelMotionEstimator
 from fpev_can.physics.encoder import counts, counts_per_sample
 from fpev_can.simulate import Trajectory, run_closed_loop
 
-#: Cutoffs per resolution. 12 and 20 bit are the paper's (section V-A); 16 bit takes the
-#: geometric mean, the paper's rule of "similar quantization noise" (fc ~ 2^(n/2)).
-CUTOFF_HZ = {12: 12.0, 16: round(math.sqrt(12.0 * 240.0), 1), 20: 240.0}
 FIG4_TAU_S = 1.0 / (40.0 * math.pi)
 FIG4_DURATION_S = 5.0
 FIG9_DURATION_S = 6.0

@@ -27,21 +27,14 @@ from typing import Callable
 
 import numpy as np
 
-from fpev_can.config import Config, with_overrides
+from fpev_can.config import WHEELS, Config, with_overrides
 from fpev_can.core import MODE_OFF
+from fpev_can.estimation.differentiator import cutoff_for_bits
 from fpev_can.logio.frames import Frames, ReadReport
-from fpev_can.nodes.protocol import WHEELS, Protocol
+from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.station import ControllerStation
-from fpev_can.paper import CUTOFF_HZ
 
 GAP_CYCLES = 3  # a pause of more than this many periods between sensor frames is a gap
-
-
-def emulated_cutoff(bits: int, native_bits: int, native_cutoff_hz: float) -> float:
-    """The paper's cutoff for ``bits`` if it has one, else fc scaled as 2^(n/2)."""
-    if bits in CUTOFF_HZ:
-        return CUTOFF_HZ[bits]
-    return native_cutoff_hz * 2.0 ** ((bits - native_bits) / 2.0)
 
 
 @dataclass
@@ -100,7 +93,7 @@ def replay_frames(frames: Frames, report: ReadReport, cfg: Config, proto: Protoc
         raise ValueError(f"unknown replay mode {mode!r} (estimate or shadow)")
     lanes = [_Lane(cfg, proto, f"{cfg.encoders.load_bits} bit")]
     if emulate_bits is not None:
-        fc = emulate_cutoff_hz or emulated_cutoff(emulate_bits, cfg.encoders.load_bits,
+        fc = emulate_cutoff_hz or cutoff_for_bits(emulate_bits, cfg.encoders.load_bits,
                                                   cfg.estimator.cutoff_hz)
         ecfg = with_overrides(cfg, {"estimator.cutoff_hz": fc}, "--emulate-cutoff")
         lanes.append(_Lane(ecfg, proto, f"{emulate_bits} bit (emulated, {fc:g} Hz)",

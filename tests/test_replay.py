@@ -8,9 +8,10 @@ import pytest
 
 from fpev_can.cli import main
 from fpev_can.config import PACKAGE_DATA, load_config
+from fpev_can.estimation.differentiator import cutoff_for_bits
 from fpev_can.logio import read_log
 from fpev_can.nodes.setup import load_protocol
-from fpev_can.replay import emulated_cutoff, replay_frames
+from fpev_can.replay import replay_frames
 
 FIXTURE = "demo_lockstep.log"
 RAV4 = "comma2k19-rav4/rav4_2018-08-02_seg40_bus0.log"
@@ -64,8 +65,8 @@ def test_emulated_12_bit_at_the_paper_cutoff_lags(fixture_log, tmp_path):
     # the 12-bit wheel speed peaks after the 20-bit one in the 50 ms spin
     assert np.argmax(low["omega_FL"]) > np.argmax(full["omega_FL"]) + 5
     assert (tmp_path / "e" / "replay.png").stat().st_size > 10_000
-    assert emulated_cutoff(12, 20, 240.0) == 12.0
-    assert emulated_cutoff(14, 20, 240.0) == pytest.approx(30.0)
+    assert cutoff_for_bits(12, 20, 240.0) == 12.0
+    assert cutoff_for_bits(14, 20, 240.0) == pytest.approx(30.0)
 
 
 def test_emulated_12_bit_at_the_same_cutoff_is_noisy(fixture_log, tmp_path):

@@ -25,7 +25,7 @@ class WheelSpeedPI:
     __slots__ = ("wp", "ts", "integral", "kp", "error")
 
     def __init__(self, pole_hz: float, sample_time_s: float) -> None:
-        self.wp = 2.0 * math.pi * pole_hz
+        self.wp = math.tau * pole_hz
         self.ts = sample_time_s
         self.integral = 0.0
         self.kp = 0.0

@@ -11,6 +11,9 @@ Both discretizations reduce to ``y[k] = p y[k-1] + g (x[k] - x[k-1])``:
 
 The filter is fed the *increment* x[k] - x[k-1] (for an encoder: the unwrapped count
 difference times the angle per count), so large accumulated angles never lose precision.
+
+The cutoff follows the encoder's resolution (:data:`CUTOFF_HZ`, :func:`cutoff_for_bits`):
+a coarser encoder needs a lower one to keep its quantization noise out.
 """
 
 from __future__ import annotations
@@ -18,10 +21,22 @@ from __future__ import annotations
 import cmath
 import math
 
+#: Cutoffs per resolution. 12 and 20 bit are the paper's (section V-A); 16 bit takes the
+#: geometric mean, the paper's rule of "similar quantization noise" (fc ~ 2^(n/2)).
+CUTOFF_HZ = {12: 12.0, 16: round(math.sqrt(12.0 * 240.0), 1), 20: 240.0}
+
+
+def cutoff_for_bits(bits: int, native_bits: int, native_cutoff_hz: float) -> float:
+    """The cutoff for a ``bits`` encoder: the paper's if it has one (:data:`CUTOFF_HZ`),
+    else the ``native_bits`` encoder's cutoff scaled as fc ~ 2^(n/2)."""
+    if bits in CUTOFF_HZ:
+        return CUTOFF_HZ[bits]
+    return native_cutoff_hz * 2.0 ** ((bits - native_bits) / 2.0)
+
 
 def tau_from_cutoff(cutoff_hz: float) -> float:
     """tau = 1 / (2 pi fc)."""
-    return 1.0 / (2.0 * math.pi * cutoff_hz)
+    return 1.0 / (math.tau * cutoff_hz)
 
 
 def coefficients(sample_time_s: float, cutoff_hz: float, method: str) -> tuple[float, float]:
@@ -38,7 +53,7 @@ def frequency_response(freq_hz: float, sample_time_s: float, cutoff_hz: float,
                        method: str) -> complex:
     """The discrete filter's response at ``freq_hz``: g (1 - z^-1) / (1 - p z^-1)."""
     p, g = coefficients(sample_time_s, cutoff_hz, method)
-    zinv = cmath.exp(-2j * math.pi * freq_hz * sample_time_s)
+    zinv = cmath.exp(-1j * math.tau * freq_hz * sample_time_s)
     return g * (1 - zinv) / (1 - p * zinv)
 
 

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import math
+
 from fpev_can.estimation.differentiator import coefficients
-from fpev_can.physics.encoder import TWO_PI
 
 
 class WheelMotionEstimator:
@@ -22,7 +23,7 @@ class WheelMotionEstimator:
                  method: str = "backward_euler", scale: float = 1.0) -> None:
         self.half = 1 << (bits - 1)
         self.mask = (1 << bits) - 1
-        self.rad_per_count = TWO_PI / (1 << bits)
+        self.rad_per_count = math.tau / (1 << bits)
         self.last: int | None = None
         self.p, self.g = coefficients(sample_time_s, cutoff_hz, method)
         self.scale = scale

@@ -7,12 +7,10 @@ from __future__ import annotations
 
 import math
 
-TWO_PI = 2.0 * math.pi
-
 
 def counts(angle_rad: float, bits: int) -> int:
     """Encoder reading of ``angle_rad``: floor(angle * 2^n / 2 pi) modulo 2^n."""
-    return math.floor(angle_rad * (1 << bits) / TWO_PI) % (1 << bits)
+    return math.floor(angle_rad * (1 << bits) / math.tau) % (1 << bits)
 
 
 def counts_per_sample(speed_mps: float, bits: int, sample_time_s: float,
