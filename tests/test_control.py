@@ -88,12 +88,12 @@ def test_disabled_or_braking_passes_through():
 
 def test_limiter_bounds_rate_and_nan():
     lim = TorqueLimiter(500.0, 0.0, 50000.0, TS)
-    assert lim.step(1000.0, 1000.0) == 50.0           # rate limit from 0
+    assert lim.command(1000.0, 1000.0) == 50.0        # rate limit from 0
     for _ in range(20):
-        t = lim.step(1000.0, 1000.0)
+        t = lim.command(1000.0, 1000.0)
     assert t == 500.0                                  # magnitude limit
-    assert lim.step(math.nan, 300.0) == 450.0          # NaN request -> towards 0 at the rate
-    assert lim.step(400.0, math.inf) == 400.0          # non-finite driver -> towards 0
+    assert lim.command(math.nan, 1000.0) == 450.0     # NaN request -> towards 0 at the rate
+    assert lim.command(400.0, math.inf) == 0.0        # non-finite driver = none: cut to 0
     lim2 = TorqueLimiter(500.0, 0.0, 1e9, TS)
-    assert lim2.step(300.0, 100.0) == 100.0            # never above the driver
-    assert lim2.step(-50.0, 100.0) == 0.0              # traction floor
+    assert lim2.command(300.0, 100.0) == 100.0        # never above the driver
+    assert lim2.command(-50.0, 100.0) == 0.0          # traction floor

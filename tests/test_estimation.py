@@ -6,7 +6,8 @@ import pytest
 
 from fpev_can.estimation.differentiator import (LowPass, PseudoDifferentiator, coefficients,
                                                 frequency_response, tau_from_cutoff)
-from fpev_can.estimation.observer import DrivingResistanceObserver, driving_force
+from fpev_can.core import ControllerCore, CycleInput
+from fpev_can.estimation.observer import DrivingResistanceObserver
 from fpev_can.estimation.slip import SlipRatioEstimator
 from fpev_can.estimation.wheel import WheelMotionEstimator
 from fpev_can.physics.encoder import counts
@@ -96,8 +97,35 @@ def test_inline_wheel_estimator_equals_the_reference_filters(method):
         assert (w, wd) == (w_ref, wd_ref)
 
 
-def test_driving_force_and_resistance_observer():
-    assert driving_force(300.0, 10.0, 2.25, 0.287) == pytest.approx((300 - 22.5) / 0.287)
+def test_core_feeds_eq6_driving_force_to_the_resistance_observer(sawyer_cfg):
+    """Each cycle the core sums Fd = (T_prev - J w_dot) / r (eq. 6) over the wheels, T_prev
+    the torque it sent the cycle before, and feeds eq. 9 with it: a reference observer
+    fed by hand with that sum gives the core's resistance estimate."""
+    cfg = sawyer_cfg
+    v, est, enc = cfg.vehicle, cfg.estimator, cfg.encoders
+    core, inp = ControllerCore(cfg), CycleInput(v.wheels)
+    ref = DrivingResistanceObserver(v.body_mass_kg, est.sample_time_s, est.resistance_cutoff_hz)
+    inp.driver_torque, inp.slip_enable, inp.accel_x = 300.0, False, 0.5
+    alpha = (20.0, 25.0, 30.0, 35.0)  # wheel accelerations, rad/s^2
+    j_wd = []
+    for k in range(300):
+        t = k * TS
+        for i in range(v.wheels):
+            theta = 0.5 * alpha[i] * t * t
+            inp.load_counts[i] = counts(theta, enc.load_bits)
+            inp.motor_counts[i] = counts(theta * cfg.drivetrain.gear_ratio, enc.motor_bits)
+        torque_prev = list(core.out.torque)
+        out = core.step(inp)
+        force_sum = sum((tp - v.wheel_inertia_kgm2 * wd) / v.tire_radius_m
+                        for tp, wd in zip(torque_prev, out.omega_dot))
+        assert out.resistance_est == pytest.approx(ref.step(force_sum, inp.accel_x), rel=1e-9,
+                                                   abs=1e-9)
+        j_wd.append(v.wheel_inertia_kgm2 * out.omega_dot[0])
+    assert out.torque == [300.0] * 4                  # the driver's torque, passed through
+    assert j_wd[-1] == pytest.approx(v.wheel_inertia_kgm2 * alpha[0], rel=0.05)  # a real term
+
+
+def test_resistance_observer():
     obs = DrivingResistanceObserver(325.0, TS, 5.0)
     for _ in range(3000):
         obs.step(force_sum_n=1000.0, accel_mps2=3.0)

@@ -46,7 +46,12 @@ def test_fuzz_campaign_quarter_car_with_braking(fuzz, paper_cfg):
 def test_fuzz_finds_a_broken_limit(fuzz, sawyer_cfg, monkeypatch):
     """The oracle is not blind: without the driver cap the campaign reports violations."""
     from fpev_can.control.limits import TorqueLimiter
-    monkeypatch.setattr(TorqueLimiter, "command", TorqueLimiter.step)
+    command = TorqueLimiter.command
+
+    def without_driver_cap(self, request, driver_torque):
+        return command(self, request, self.t_max)   # the request alone, limited
+
+    monkeypatch.setattr(TorqueLimiter, "command", without_driver_cap)
     res = fuzz.campaign(20_000, seed=2, cfg=sawyer_cfg)
     assert not res.ok and "above the driver" in res.violations[0]
 

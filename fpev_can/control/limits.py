@@ -27,28 +27,14 @@ class TorqueLimiter:
         self.step_max = rate_nm_per_s * sample_time_s
         self.last = 0.0
 
-    def step(self, request: float, driver_torque: float) -> float:
-        """Limit ``request``: magnitude and rate, never above the driver's request when
-        the driver pushes, except that the rate limit wins (see :meth:`command`)."""
-        if not math.isfinite(request):
-            request = 0.0
-        if not math.isfinite(driver_torque):
-            request = 0.0
-        elif driver_torque >= 0.0:
-            request = max(min(request, driver_torque), self.t_min)
-        else:
-            request = min(request, 0.0)
-        request = min(self.t_max, max(-self.t_max, request))
-        last = self.last
-        request = min(last + self.step_max, max(last - self.step_max, request))
-        self.last = request
-        return request
-
     def command(self, request: float, driver_torque: float) -> float:
-        """The output rule: :meth:`step`, then traction torque cut to max(D, 0) at once.
+        """Limit ``request`` under the output rule; the torque to send.
 
-        A driver request that is not finite counts as none (D = 0). The same arithmetic
-        as :meth:`step`, written out (this runs for every wheel every cycle).
+        In order: a request that is not finite becomes 0, a driver request D that is not
+        finite counts as none (D = 0); traction never above D (and not below T_min), no
+        traction while D < 0; |T| <= T_max; |T - T_prev| <= rate * Ts; then, when the
+        driver lowered D faster than the rate allows, traction torque is cut to max(D, 0)
+        at once. Written out inline: this runs for every wheel every cycle.
         """
         if not -_INF < driver_torque < _INF:
             driver_torque = 0.0

@@ -1,14 +1,13 @@
-"""Driving force observer and driving resistance observer (eq. 6 and eq. 9)."""
+"""Driving resistance observer (eq. 9).
+
+The driving force of eq. 6, Fd = (T - J w_dot) / r, is computed inline in
+:meth:`fpev_can.core.ControllerCore.step` (the 1 kHz hot path), where its sum feeds this
+observer.
+"""
 
 from __future__ import annotations
 
 from fpev_can.estimation.differentiator import LowPass
-
-
-def driving_force(torque_nm: float, omega_dot: float, inertia_kgm2: float,
-                  radius_m: float) -> float:
-    """Eq. 6 solved for the force: Fd = (T - J w_dot) / r."""
-    return (torque_nm - inertia_kgm2 * omega_dot) / radius_m
 
 
 class DrivingResistanceObserver:
