@@ -1,15 +1,18 @@
 """Both nodes in one process on python-can's virtual bus, in lockstep.
 
 The controller node runs in a thread and reads its own bus; the vehicle node runs in the
-caller's thread. Every number crosses the bus as a DBC-encoded frame with CRC and counter.
+caller's thread (:func:`run_node_pair`, which the benchmark's wall-clock loop uses too). Every number crosses the bus as a DBC-encoded frame with CRC and counter.
 """
 
 from __future__ import annotations
 
+import itertools
 import os
 import threading
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable, ContextManager, Iterator
 
 import can
 import numpy as np
@@ -28,6 +31,9 @@ class LoopResult:
     controller: ControllerSummary
     vehicle: VehicleStats
     trajectory: Trajectory
+
+
+_channels = itertools.count()
 
 
 class _EstimateRecorder:
@@ -50,28 +56,69 @@ def run_lockstep_loop(cfg: Config, protocol: Protocol, *, cycles: int | None = N
     """Run the closed loop over a virtual bus; return summaries and the joint trajectory."""
     ts = cfg.estimator.sample_time_s
     n_cycles = cycles if cycles is not None else int(round(cfg.scenario.duration_s / ts))
-    channel = channel or f"fpev-demo-{os.getpid()}-{threading.get_ident()}"
+    with virtual_bus_pair(channel) as (ctrl_bus, veh_bus):
+        writer = CandumpWriter(log_path, channel="vcan0") if log_path else None
+        recorder = _EstimateRecorder()
+        node = ControllerNode(ControllerStation(cfg, protocol), ctrl_bus, lockstep=True,
+                              log_writer=writer, on_cycle=recorder)
+        vehicle = VehicleStation(cfg, protocol)
+        try:
+            summary, vstats = run_node_pair(node, vehicle, veh_bus, cycles=n_cycles,
+                                            lockstep=True)
+        finally:
+            if writer is not None:
+                writer.close()
+    return LoopResult(summary, vstats, _joint_trajectory(vehicle, recorder, n_cycles))
+
+
+@contextmanager
+def virtual_bus_pair(channel: str | None = None) -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    """The controller's and the vehicle's end of one python-can virtual channel (a fresh
+    one by default), shut down on exit."""
+    channel = channel or f"fpev-demo-{os.getpid()}-{threading.get_ident()}-{next(_channels)}"
     ctrl_bus = can.Bus(interface="virtual", channel=channel)
     veh_bus = can.Bus(interface="virtual", channel=channel)
-    writer = CandumpWriter(log_path, channel="vcan0") if log_path else None
-    recorder = _EstimateRecorder()
-    node = ControllerNode(ControllerStation(cfg, protocol), ctrl_bus, lockstep=True,
-                          log_writer=writer, on_cycle=recorder)
-    summary: list[ControllerSummary] = []
-    thread = threading.Thread(target=lambda: summary.append(node.run()), name="controller",
-                              daemon=True)
-    thread.start()
-    vehicle = VehicleStation(cfg, protocol)
     try:
-        vstats = run_vehicle(vehicle, veh_bus, cycles=n_cycles, lockstep=True)
+        yield ctrl_bus, veh_bus
+    finally:
+        ctrl_bus.shutdown()
+        veh_bus.shutdown()
+
+
+def run_node_pair(node: ControllerNode, vehicle: VehicleStation, vehicle_bus: can.BusABC, *,
+                  cycles: int, lockstep: bool, on_vehicle_cycle=None,
+                  thread_scope: Callable[[str], ContextManager[object]] | None = None,
+                  ) -> tuple[ControllerSummary, VehicleStats]:
+    """Serve ``node`` in a thread while ``vehicle`` runs ``cycles`` cycles on
+    ``vehicle_bus`` in the caller's thread; then stop the node and return both summaries.
+
+    ``thread_scope(name)``, if given, is entered in each node's thread around its run
+    (``"controller"``, ``"vehicle"``): for scheduling and per-thread accounting.
+    """
+    scope = thread_scope or (lambda _name: nullcontext())
+    summary: list[ControllerSummary] = []
+    errors: list[BaseException] = []
+
+    def serve() -> None:
+        with scope("controller"):
+            try:
+                summary.append(node.run())
+            except BaseException as exc:  # noqa: BLE001 - raised in the caller's thread
+                errors.append(exc)
+
+    thread = threading.Thread(target=serve, name="controller", daemon=True)
+    thread.start()
+    node.started.wait(timeout=5)  # the node is in its receive loop before the first frame
+    try:
+        with scope("vehicle"):
+            vstats = run_vehicle(vehicle, vehicle_bus, cycles=cycles, lockstep=lockstep,
+                                 on_cycle=on_vehicle_cycle)
     finally:
         node.stop.set()
         thread.join(timeout=10)
-        if writer is not None:
-            writer.close()
-        ctrl_bus.shutdown()
-        veh_bus.shutdown()
-    return LoopResult(summary[0], vstats, _joint_trajectory(vehicle, recorder, n_cycles))
+    if errors:
+        raise errors[0]
+    return summary[0], vstats
 
 
 def _joint_trajectory(vehicle: VehicleStation, rec: _EstimateRecorder, n: int) -> Trajectory:

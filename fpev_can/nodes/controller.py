@@ -36,6 +36,7 @@ import can
 import numpy as np
 
 from fpev_can.core import MODE_OFF, MODE_SAFE_STOP
+from fpev_can.nodes.realtime import RateKeeper
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.safety import BUS_ERROR
 
@@ -91,6 +92,8 @@ class ControllerNode:
         self.error_frames = 0
         self.reconnects = 0
         self.stop = threading.Event()
+        #: Set when :meth:`run` has entered its receive loop.
+        self.started = threading.Event()
         self.channel_name = channel_name
         self.backoff_min = svc.reconnect_min_s
         self.backoff_max = svc.reconnect_max_s
@@ -110,13 +113,19 @@ class ControllerNode:
         required = st.required
         end = clock() + duration_s if duration_s else float("inf")
         cycle_deadline = float("inf")
-        timer = float("inf") if self.lockstep else clock() + self.period + self.deadline_s
+        # timer cycles: a period plus the deadline after the last sensor cycle, then at the
+        # period while no sensor frame comes (restarting from now when a period behind)
+        timer = None if self.lockstep else RateKeeper(
+            self.period, start_s=clock() + self.deadline_s, resync_after_s=self.period,
+            clock=clock)
         writer = self.log_writer
+        self.started.set()
         while not self.stop.is_set():
             now = clock()
             if now >= end:
                 break
-            wake = min(cycle_deadline, timer, end, now + 0.05)
+            timer_at = timer.next_deadline if timer is not None else float("inf")
+            wake = min(cycle_deadline, timer_at, end, now + 0.05)
             try:
                 msg = self.bus.recv(timeout=max(0.0, wake - now))
             except (can.CanError, OSError, ValueError) as exc:
@@ -127,7 +136,7 @@ class ControllerNode:
             frames = None
             timer_cycle = False
             if msg is None:
-                if now >= cycle_deadline or now >= timer:
+                if now >= cycle_deadline or now >= timer_at:
                     timer_cycle = not st.pending
                     frames = st.on_deadline()
             elif msg.is_error_frame:
@@ -147,12 +156,11 @@ class ControllerNode:
                 self._send(frames)
                 self.latency.append((clock() - now) * 1e6)
                 cycle_deadline = now + self.deadline_s if st.pending else float("inf")
-                if not self.lockstep:
+                if timer is not None:
                     if timer_cycle:  # no sensors at all: keep cycling at the period
-                        timer = timer + self.period if timer + self.period > now else \
-                            now + self.period
+                        timer.monitor_time(now)
                     else:
-                        timer = now + self.period + self.deadline_s
+                        timer.reset(now + self.deadline_s)
                 if self.on_cycle is not None:
                     self.on_cycle(st)
         self._send_zero_torque()

@@ -20,6 +20,7 @@ import numpy as np
 
 from fpev_can.config import Config
 from fpev_can.nodes.protocol import WHEELS, Protocol
+from fpev_can.nodes.realtime import RateKeeper
 from fpev_can.physics.vehicle import VehiclePlant
 from fpev_can.scenario import DriverProfile
 
@@ -96,6 +97,11 @@ class VehicleStation:
                                   "surface"])
         self._got_torque = False
 
+    @property
+    def got_torque(self) -> bool:
+        """True once this cycle's valid torque command arrived (since :meth:`sensor_frames`)."""
+        return self._got_torque
+
     def sensor_frames(self) -> list[Frame]:
         """This cycle's frames: DRIVER_REQ at its own rate, every wheel, ACCEL."""
         p, sens = self.proto, self.plant.sensors()
@@ -149,7 +155,10 @@ def run_vehicle(station: VehicleStation, bus: can.BusABC, *, cycles: int, lockst
     """Drive ``station`` on ``bus`` for ``cycles`` cycles (wall clock or lockstep)."""
     ts = station.ts
     st = station.stats
-    t_next = time.perf_counter()
+    # absolute schedule; far behind (10 periods), restart from now instead of bursting.
+    # No spinning before a deadline: in a shared interpreter a spin takes the GIL from the
+    # controller; the kernel's wake-up is some 50-100 us late, which the schedule absorbs.
+    rate = RateKeeper(ts, resync_after_s=10 * ts)
     for _ in range(cycles):
         if stop is not None and stop.is_set():
             break
@@ -157,7 +166,7 @@ def run_vehicle(station: VehicleStation, bus: can.BusABC, *, cycles: int, lockst
             bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
         if lockstep:
             deadline = time.perf_counter() + lockstep_timeout_s
-            while not station._got_torque:
+            while not station.got_torque:
                 left = deadline - time.perf_counter()
                 if left <= 0:
                     st.lockstep_timeouts += 1
@@ -178,23 +187,6 @@ def run_vehicle(station: VehicleStation, bus: can.BusABC, *, cycles: int, lockst
         station.advance()
         if on_cycle is not None:
             on_cycle(station)
-        if not lockstep:
-            t_next += ts
-            lag = time.perf_counter() - t_next
-            if lag > 0:
-                st.overruns += 1
-                st.max_lag_s = max(st.max_lag_s, lag)
-                if lag > 10 * ts:  # far behind: report and re-anchor instead of bursting
-                    t_next = time.perf_counter()
-            else:
-                _sleep_until(t_next)
+        if not lockstep and rate.keep_time():
+            st.overruns, st.max_lag_s = rate.missed, rate.max_lag_s
     return st
-
-
-def _sleep_until(t: float) -> None:
-    """Sleep until ``t``. No spinning: in a shared interpreter a spin takes the GIL from
-    the controller; the kernel's wake-up is some 50-100 us late, which the schedule
-    absorbs (it is absolute)."""
-    left = t - time.perf_counter()
-    if left > 0:
-        time.sleep(left)
