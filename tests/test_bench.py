@@ -60,7 +60,18 @@ def test_quick_bench_writes_every_key(quick_result):
     if "closed_loop_baseline" in r:
         assert r["closed_loop_baseline"]["switch_interval_s"] == pytest.approx(
             BASELINE_SWITCH_INTERVAL_S)
-    assert 0.9 <= r["closed_loop"]["duration_s"] <= 1.5
+    # --duration 1 (the baseline 0.5 s under --quick), each after its warm-up, is what
+    # the vehicle ran: that many 1 ms cycles, not a wall-clock window
+    ts = 0.001
+    for loop, seconds in (("closed_loop", 1.0), ("closed_loop_baseline", 0.5)):
+        cl = r[loop]
+        assert cl["vehicle_cycles"] == round((seconds + cl["warmup_s"]) / ts), loop
+        assert set(cl["scheduling"]) == {"controller", "vehicle"}
+        assert set(cl["context_switches"]) == {"controller", "vehicle"}
+        assert len(cl["miss_times_s"]) == min(200, cl["deadline_misses"])
+        assert sum(cl["miss_seconds_histogram"]) == cl["deadline_misses"]
+        split = cl["misses_by_machine_load"]
+        assert split["quiet_misses"] + split["loaded_misses"] <= cl["deadline_misses"]
     assert r["closed_loop"]["crc_errors"] == 0
     assert set(r["met"]) == set(TARGETS)
     assert "codec, us per cycle" in stdout and "replay, frames/s" in stdout
@@ -97,3 +108,31 @@ def test_markdown_table(quick_result):
     lines = md.splitlines()
     assert lines[0].startswith("| figure | target | measured | baseline | ratio | met? |")
     assert all(line.count("|") == 7 for line in lines)
+
+
+def test_load_sampler_samples_from_start_to_stop_and_reports_progress():
+    import threading
+
+    from fpev_can.bench.machine import LoadSampler
+
+    calls: list[float] = []
+    enough = threading.Event()
+
+    def progress(elapsed_s: float) -> None:
+        calls.append(elapsed_s)
+        if len(calls) >= 3:
+            enough.set()
+
+    sampler = LoadSampler(progress, progress_every_s=0.002, period_s=0.001)
+    sampler.start()
+    assert enough.wait(timeout=30)
+    sampler.stop()
+    n = len(sampler.samples)
+    sampler.stop()  # a second stop takes no sample
+    assert len(sampler.samples) == n >= 5
+    times = [t for t, _stat, _cpu in sampler.samples]
+    assert times == sorted(times)
+    assert calls == sorted(calls) and calls[0] >= 0
+    never = LoadSampler()
+    never.stop()  # never started: nothing to join, no sample
+    assert never.samples == []

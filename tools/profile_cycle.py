@@ -28,7 +28,7 @@ import sys
 import time
 from typing import Callable
 
-from fpev_can.bench import Stream, _fill, load_stream, stream_log
+from fpev_can.bench import Stream, fill_input, load_stream, stream_log
 from fpev_can.config import PACKAGE_DATA, load_config
 from fpev_can.core import ControllerCore, CycleInput
 from fpev_can.nodes.setup import load_protocol
@@ -40,7 +40,7 @@ def core_job(cfg, stream: Stream, passes: int) -> Callable[[], None]:
             core, inp = ControllerCore(cfg), CycleInput(cfg.vehicle.wheels)
             forced = [False] * cfg.vehicle.wheels
             for rec in stream.inputs:
-                _fill(inp, rec)
+                fill_input(inp, rec)
                 core.step(inp, forced_zero=forced, safe_stop=False)
     return job
 

@@ -1,0 +1,88 @@
+"""Codec benchmark: one cycle's frames through our E2E codec against cantools."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from fpev_can.bench.stats import frozen_gc
+from fpev_can.bench.stream import Stream
+from fpev_can.nodes.protocol import Protocol
+
+
+def bench_codec(stream: Stream, proto: Protocol, *, repeat: int = 5, block: int = 500,
+                max_cycles: int | None = None) -> dict[str, Any]:
+    """Per cycle: decode four wheel frames and ACCEL, encode TORQUE_CMD; ours vs cantools.
+
+    The stream is cut into blocks of ``block`` cycles; the three variants run block by
+    block, interleaved, ``repeat`` times. Per variant the figure is the median over blocks
+    of the block's best time, so a preemption by another process spoils one sample of one
+    block, not the figure.
+    """
+    from fpev_can.canbus.e2e import e2e_crc
+
+    db = proto.codec.db
+    by_id = proto.codec.by_id
+    sensor_ids = set(proto.sensor_ids)
+    tq = proto.torque
+    tid = tq.frame_id
+    i_ctr = tq.signal_index("COUNTER")
+    cycles = stream.cycles[:max_cycles] if max_cycles else stream.cycles
+    ours_in, theirs_in = [], []
+    for k, group in enumerate(cycles):
+        sensors = [(cid, data) for cid, data in group if cid in sensor_ids]
+        dec = tq.decode(stream.torque[k])
+        payload = [dec[tq.signal_index(n)] for n in tq.payload_names]
+        ours_in.append((sensors, payload, dec[i_ctr]))
+        theirs_in.append((sensors, db.decode_message(tid, stream.torque[k],
+                                                      decode_choices=False)))
+
+    def ours(cycles_in: list) -> None:
+        for sensors, payload, counter in cycles_in:
+            for cid, data in sensors:
+                if by_id[cid].decode_e2e(data) is None:
+                    raise AssertionError("CRC")
+            tq.encode_e2e(payload, counter)
+
+    decode_message, encode_message = db.decode_message, db.encode_message
+
+    def cantools_plain(cycles_in: list) -> None:
+        for sensors, values in cycles_in:
+            for cid, data in sensors:
+                decode_message(cid, data, decode_choices=False)
+            encode_message(tid, values)
+
+    def cantools_e2e(cycles_in: list) -> None:  # the same job as ours: CRC checked and filled
+        for sensors, values in cycles_in:
+            for cid, data in sensors:
+                decode_message(cid, data, decode_choices=False)
+                if data[0] != e2e_crc(cid, data[1:]):
+                    raise AssertionError("CRC")
+            data = bytearray(encode_message(tid, values))
+            data[0] = e2e_crc(tid, bytes(data[1:]))
+
+    variants = (("ours", ours, ours_in), ("cantools", cantools_plain, theirs_in),
+                ("cantools_e2e", cantools_e2e, theirs_in))
+    starts = list(range(0, len(cycles), block))
+    best = {name: [float("inf")] * len(starts) for name, _, _ in variants}
+    clock = time.perf_counter_ns
+    frozen_gc()
+    for _ in range(max(1, repeat)):
+        for b, s0 in enumerate(starts):
+            for name, fn, data in variants:
+                chunk = data[s0:s0 + block]
+                t0 = clock()
+                fn(chunk)
+                best[name][b] = min(best[name][b], (clock() - t0) / 1e3 / len(chunk))
+    res = {name: float(np.median(v)) for name, v in best.items()}
+    return {
+        "codec_us_per_cycle": round(res["ours"], 3),
+        "cantools_us_per_cycle": round(res["cantools"], 3),
+        "codec_speedup_vs_cantools": round(res["cantools"] / res["ours"], 2),
+        "cantools_e2e_us_per_cycle": round(res["cantools_e2e"], 3),
+        "codec_speedup_vs_cantools_e2e": round(res["cantools_e2e"] / res["ours"], 2),
+        "codec_cycles": len(cycles), "codec_block_cycles": block, "codec_repeat": repeat,
+    }
+

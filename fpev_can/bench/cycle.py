@@ -1,0 +1,130 @@
+"""Cycle benchmark: core.step, the station path and a cantools-based cycle, per cycle."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from fpev_can.bench.machine import MachineLoad
+from fpev_can.bench.stats import Samples, frozen_gc, timer_overhead_ns
+from fpev_can.bench.stream import Stream, fill_input
+from fpev_can.config import Config
+from fpev_can.core import ControllerCore, CycleInput
+from fpev_can.nodes.protocol import WHEELS, Protocol
+
+
+def time_core(cfg: Config, stream: Stream, passes: int = 1) -> Samples:
+    """``core.step`` over the recorded inputs, one sample per cycle (a fresh core per pass)."""
+    n = cfg.vehicle.wheels
+    clock, cpu = time.perf_counter_ns, time.thread_time_ns
+    sm = Samples(passes * len(stream.inputs))
+    wall_s, cpu_s = sm.wall, sm.cpu
+    j = 0
+    for _ in range(passes):
+        core, inp = ControllerCore(cfg), CycleInput(n)
+        forced = [False] * n
+        frozen_gc()
+        step = core.step
+        for rec in stream.inputs:
+            fill_input(inp, rec)
+            c0 = cpu()
+            t0 = clock()
+            step(inp, forced_zero=forced, safe_stop=False)
+            t1 = clock()
+            c1 = cpu()
+            wall_s[j], cpu_s[j] = t1 - t0, c1 - c0
+            j += 1
+    sm.k = j
+    return sm
+
+
+def time_station(cfg: Config, proto: Protocol, stream: Stream, passes: int = 1) -> Samples:
+    """``station.on_frame`` over each cycle's frames (the last one runs the cycle and
+    encodes its frames), one sample per cycle; a fresh station per pass."""
+    from fpev_can.nodes.station import ControllerStation
+
+    clock, cpu = time.perf_counter_ns, time.thread_time_ns
+    sm = Samples(passes * len(stream.cycles))
+    wall_s, cpu_s = sm.wall, sm.cpu
+    j = 0
+    for _ in range(passes):
+        st = ControllerStation(cfg, proto)
+        on_frame = st.on_frame
+        frozen_gc()
+        for group in stream.cycles:
+            c0 = cpu()
+            t0 = clock()
+            for cid, data in group:
+                on_frame(cid, data)
+            t1 = clock()
+            c1 = cpu()
+            wall_s[j], cpu_s[j] = t1 - t0, c1 - c0
+            j += 1
+    sm.k = j
+    return sm
+
+
+def time_cantools_cycle(cfg: Config, proto: Protocol, stream: Stream,
+                        passes: int = 1) -> Samples:
+    """Baseline per cycle: cantools ``decode_message`` of the cycle's frames into a
+    :class:`CycleInput`, ``core.step``, cantools ``encode_message`` of TORQUE_CMD. No
+    CRC, counter, age or fault checks (the station does those)."""
+    db = proto.codec.db
+    decode_message, encode_message = db.decode_message, db.encode_message
+    n = proto.n
+    wheel_of = {cid: i for i, cid in enumerate(proto.wheel_ids)}
+    accel_id, driver_id, tid = proto.accel.frame_id, proto.driver.frame_id, proto.torque.frame_id
+    tq_names = [f"TQ_{w}" for w in WHEELS]
+    clock, cpu = time.perf_counter_ns, time.thread_time_ns
+    sm = Samples(passes * len(stream.cycles))
+    wall_s, cpu_s = sm.wall, sm.cpu
+    j = 0
+    for _ in range(passes):
+        core, inp = ControllerCore(cfg), CycleInput(n)
+        counter = 0
+        frozen_gc()
+        for group in stream.cycles:
+            c0 = cpu()
+            t0 = clock()
+            for cid, data in group:
+                d = decode_message(cid, data, decode_choices=False)
+                i = wheel_of.get(cid)
+                if i is not None:
+                    inp.load_counts[i] = d["LOAD_POS"]
+                    inp.motor_counts[i] = d["MOTOR_POS"]
+                elif cid == accel_id:
+                    inp.accel_x = d["ACC_X"]
+                elif cid == driver_id:
+                    inp.driver_torque = d["TORQUE_DEMAND"]
+                    inp.slip_target = d["SLIP_TARGET"]
+                    inp.slip_enable = bool(d["ENABLE"])
+            o = core.step(inp)
+            values = {name: 0.0 for name in tq_names}
+            for i in range(n):
+                values[tq_names[i]] = o.torque[i]
+            values.update(MODE=o.mode, COUNTER=counter, CRC=0)
+            encode_message(tid, values)
+            counter = (counter + 1) & 0xF
+            t1 = clock()
+            c1 = cpu()
+            wall_s[j], cpu_s[j] = t1 - t0, c1 - c0
+            j += 1
+    sm.k = j
+    return sm
+
+
+def bench_cycle(cfg: Config, proto: Protocol, stream: Stream, passes: int) -> dict[str, Any]:
+    """Wall-clock percentiles per cycle (with the count of preempted samples), and the
+    same from the thread's CPU clock under ``*_cpu_us`` (what the code costs when the
+    machine is shared)."""
+    out: dict[str, Any] = {}
+    load = MachineLoad()
+    for key, sm in (("cycle_compute", time_core(cfg, stream, passes)),
+                    ("cycle_station", time_station(cfg, proto, stream, passes)),
+                    ("cycle_cantools", time_cantools_cycle(cfg, proto, stream, passes))):
+        out[f"{key}_us"], out[f"{key}_cpu_us"] = sm.result()
+    out["cycle_stream"] = {"cycles": len(stream), "passes": passes,
+                           "timer_overhead_ns": round(timer_overhead_ns(), 1),
+                           "machine": load.result()}
+    return out
+

@@ -1,0 +1,206 @@
+"""What the machine did during a run: load and steal (/proc/stat), GC, context switches."""
+
+from __future__ import annotations
+
+import array
+import os
+import platform
+import subprocess
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import can
+import numpy as np
+
+from fpev_can.nodes.realtime import RateKeeper
+
+
+def machine_info() -> dict[str, Any]:
+    """Interpreter, platform, CPUs, library versions and load average of this machine."""
+    info: dict[str, Any] = {
+        "python": platform.python_version(), "implementation": platform.python_implementation(),
+        "platform": platform.platform(), "cpus": os.cpu_count(),
+        "python_can": can.__version__,
+    }
+    try:
+        import cantools
+        info["cantools"] = cantools.__version__
+    except (ImportError, AttributeError):
+        pass
+    try:
+        info["loadavg"] = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        pass
+    return info
+
+
+class MachineLoad:
+    """CPU use of the whole machine and of this process between creation and ``result``
+    (from /proc/stat). ``others_cpus`` is what anything but this process took, the
+    hypervisor's steal included; ``steal_cpus`` is the steal alone."""
+
+    def __init__(self) -> None:
+        self.t0, self.own0, self.stat0 = time.perf_counter(), time.process_time(), proc_stat()
+
+    def result(self) -> dict[str, Any]:
+        wall = time.perf_counter() - self.t0
+        own = time.process_time() - self.own0
+        stat = proc_stat()
+        out: dict[str, Any] = {"wall_s": round(wall, 2), "own_cpus": round(own / wall, 2)
+                               if wall > 0 else None, "loadavg": loadavg()}
+        if stat and self.stat0:
+            hz = os.sysconf("SC_CLK_TCK")
+            d = [b - a for a, b in zip(self.stat0, stat)]
+            busy = (sum(d[:3]) + sum(d[5:8])) / hz   # user nice system, irq softirq steal
+            out["machine_busy_cpus"] = round(busy / wall, 2)
+            out["others_cpus"] = round(max(0.0, busy - own) / wall, 2)
+            out["steal_cpus"] = round(d[7] / hz / wall, 3) if len(d) > 7 else None
+        return out
+
+
+def proc_stat() -> list[int] | None:
+    """The machine's CPU time counters (first line of /proc/stat), None where unreadable."""
+    try:
+        with open("/proc/stat") as f:
+            return [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+
+
+class LoadSampler:
+    """Machine load during a run: ``(perf_counter, /proc/stat counters, process_time)``
+    in :attr:`samples` once a second from a thread of its own (the first at
+    :meth:`start`, the last at :meth:`stop`), and ``progress(elapsed_s)`` called every
+    ``progress_every_s``."""
+
+    def __init__(self, progress: Callable[[float], None] | None = None, *,
+                 progress_every_s: float = 10.0, period_s: float = 1.0) -> None:
+        self.samples: list[tuple[float, list[int] | None, float]] = []
+        self._progress = progress
+        self._progress_every_s = progress_every_s
+        self._period_s = period_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="bench-load-sampler",
+                                        daemon=True)
+
+    @staticmethod
+    def sample() -> tuple[float, list[int] | None, float]:
+        return time.perf_counter(), proc_stat(), time.process_time()
+
+    def start(self) -> None:
+        self.samples.append(self.sample())
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the thread and take the last sample (once; a sampler never started takes
+        none)."""
+        if self._stop.is_set() or self._thread.ident is None:
+            self._stop.set()
+            return
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.samples.append(self.sample())
+
+    def _run(self) -> None:
+        t0 = time.perf_counter()
+        tick = RateKeeper(self._period_s, sleep=self._stop.wait)
+        report = RateKeeper(self._progress_every_s)
+        while True:
+            tick.keep_time()
+            if self._stop.is_set():
+                return
+            self.samples.append(self.sample())
+            if self._progress is not None and report.remaining() <= 0:
+                report.monitor_time()
+                self._progress(time.perf_counter() - t0)
+
+
+def source_state() -> dict[str, Any]:
+    """The git commit of the package and which of its files differ from it (the figures
+    belong to the working tree, not necessarily to the commit)."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root,
+                                capture_output=True, text=True, timeout=5).stdout.strip()
+        status = subprocess.run(["git", "status", "--porcelain", "--", "fpev_can"], cwd=root,
+                                capture_output=True, text=True, timeout=5).stdout
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    return {"commit": commit or None,
+            "modified": sorted(line[3:] for line in status.splitlines() if line[3:])}
+
+
+def loadavg() -> list[float]:
+    """The 1, 5 and 15 minute load averages ([] where the system has none)."""
+    try:
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return []
+
+
+
+class GcWatch:
+    """Collections per generation, their longest pause and when they ran (``gc.callbacks``)."""
+
+    def __init__(self) -> None:
+        self.count = [0, 0, 0]
+        self.max_us = [0.0, 0.0, 0.0]
+        self.spans = array.array("d")  # start, end, start, end, ...
+        self._t0 = 0.0
+
+    def __call__(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        else:
+            t1 = time.perf_counter()
+            g = info.get("generation", 0)
+            self.count[g] += 1
+            self.max_us[g] = max(self.max_us[g], (t1 - self._t0) * 1e6)
+            self.spans.append(self._t0)
+            self.spans.append(t1)
+
+    def result(self) -> dict[str, Any]:
+        return {"collections": list(self.count), "max_pause_us": [round(x, 1)
+                                                                   for x in self.max_us]}
+
+
+
+def misses_by_load(samples: list, miss_abs: np.ndarray, t_a: float, t_b: float,
+                    quiet: float = 0.25) -> dict[str, Any]:
+    """Deadline misses in the seconds when other processes and the hypervisor (steal)
+    took less than ``quiet`` CPUs together, and in the others; one /proc/stat sample a
+    second."""
+    hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    quiet_s = loaded_s = 0.0
+    quiet_m = loaded_m = 0
+    others = []
+    for (t0, s0, c0), (t1, s1, c1) in zip(samples, samples[1:]):
+        lo, hi = max(t0, t_a), min(t1, t_b)
+        if hi <= lo or not s0 or not s1:
+            continue
+        d = [b - a for a, b in zip(s0, s1)]
+        busy = (sum(d[:3]) + sum(d[5:8])) / hz   # steal (d[7]) included
+        o = max(0.0, busy - (c1 - c0)) / (t1 - t0)
+        others.append(round(o, 2))
+        m = int(((miss_abs >= t0) & (miss_abs < t1)).sum())
+        if o < quiet:
+            quiet_s += hi - lo
+            quiet_m += m
+        else:
+            loaded_s += hi - lo
+            loaded_m += m
+    return {"quiet_threshold_cpus": quiet, "quiet_s": round(quiet_s, 1), "quiet_misses": quiet_m,
+            "loaded_s": round(loaded_s, 1), "loaded_misses": loaded_m,
+            "others_cpus_per_s": others}
+
+
+def thread_switches() -> tuple[int, int]:
+    """(voluntary, involuntary) context switches of the calling thread so far."""
+    try:
+        import resource
+        ru = resource.getrusage(resource.RUSAGE_THREAD)
+        return ru.ru_nvcsw, ru.ru_nivcsw
+    except (ImportError, AttributeError, OSError):
+        return 0, 0

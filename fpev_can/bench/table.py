@@ -1,0 +1,195 @@
+"""The report table of a benchmark result: (figure, target, measured, baseline, ratio, met)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+Row = tuple[str, str, str, str, str, str]
+
+
+def table_rows(r: dict) -> list[Row]:
+    """(figure, target, measured, baseline, ratio, met) rows for the report."""
+    rows = _codec_rows(r) + _cycle_rows(r)
+    if r.get("closed_loop"):
+        rows += _loop_rows(r) + _loop_machine_rows(r)
+    return rows + _replay_rows(r)
+
+
+def _f(x: Any, fmt: str = "{:,.1f}") -> str:
+    return "-" if x is None else fmt.format(x)
+
+
+def _yes(r: dict, key: str) -> str:
+    v = r.get("met", {}).get(key)
+    return "-" if v is None else "yes" if v else "NO"
+
+
+def _codec_rows(r: dict) -> list[Row]:
+    f = _f
+    rows = []
+    rows.append(("codec, us per cycle (5 decode_e2e + 1 encode_e2e)", ">= 5x faster",
+                 f(r.get("codec_us_per_cycle"), "{:.2f}"),
+                 f(r.get("cantools_us_per_cycle"), "{:.2f}") + " (cantools, no CRC)",
+                 f(r.get("codec_speedup_vs_cantools"), "{:.1f}x"),
+                 _yes(r, "codec_speedup_vs_cantools")))
+    rows.append(("codec vs cantools + CRC, us per cycle", "-",
+                 f(r.get("codec_us_per_cycle"), "{:.2f}"),
+                 f(r.get("cantools_e2e_us_per_cycle"), "{:.2f}") + " (cantools + e2e_crc)",
+                 f(r.get("codec_speedup_vs_cantools_e2e"), "{:.1f}x"), "-"))
+    return rows
+
+
+def _cycle_rows(r: dict) -> list[Row]:
+    f = _f
+    rows: list[Row] = []
+    cc, cs, cb = (r.get(k, {}) for k in ("cycle_compute_us", "cycle_station_us",
+                                         "cycle_cantools_us"))
+    for q, tgt, key in (("p50", "<= 50", "cycle_compute_us.p50"), ("p99", "-", None),
+                        ("p999", "<= 250", "cycle_compute_us.p999"), ("max", "-", None)):
+        rows.append((f"core.step, 4 wheels, us {q}", tgt, f(cc.get(q)),
+                     f(cb.get(q)) + " (cantools + step)",
+                     f(cb[q] / cc[q] if cc.get(q) and cb.get(q) else None, "{:.1f}x"),
+                     _yes(r, key) if key else "-"))
+    for q in ("p50", "p99", "p999", "max"):
+        rows.append((f"station cycle (on_frame x frames, encode), us {q}", "-", f(cs.get(q)),
+                     f(cb.get(q)) + " (cantools + step)",
+                     f(cb[q] / cs[q] if cs.get(q) and cb.get(q) else None, "{:.1f}x"), "-"))
+    def quad(d: dict) -> str:
+        return " / ".join(f(d.get(q)) for q in ("p50", "p99", "p999", "max")) if d else "-"
+
+    bcpu = r.get("cycle_cantools_cpu_us", {})
+    for name, key in (("core.step", "cycle_compute"), ("station cycle", "cycle_station")):
+        rows.append((f"{name}, thread CPU time, us p50 / p99 / p999 / max", "-",
+                     quad(r.get(f"{key}_cpu_us", {})), quad(bcpu) + " (cantools + step)",
+                     "-", "-"))
+    rows.append(("cycle samples preempted (wall - CPU > 20 us): core / station", "-",
+                 f"{cc.get('preempted', '-')} / {cs.get('preempted', '-')} of {cc.get('n', '-')}",
+                 f"{cb.get('preempted', '-')} of {cb.get('n', '-')}", "-", "-"))
+    return rows
+
+
+def _loop_rows(r: dict) -> list[Row]:
+    """Deadline misses, latencies and jitter of the closed loop beside its baseline."""
+    f = _f
+    rows: list[Row] = []
+    cl, cb2 = r["closed_loop"], r.get("closed_loop_baseline")
+    b = cb2 or {}
+    si = (f"switch interval {b.get('switch_interval_s', 0.005):g} s, "
+          f"{b.get('duration_s', 0):.3g} s")
+    fifo = str(cl.get("scheduling", {}).get("controller", "")).startswith("SCHED_FIFO")
+    rows.append((f"closed loop {cl['duration_s']:.3g} s, switch interval "
+                 f"{cl['switch_interval_s']:g} s{', SCHED_FIFO' if fifo else ''}: "
+                 f"deadline misses (of {cl['cycles']:,} cycles)", "0",
+                 f"{cl['deadline_misses']}", f"{b.get('deadline_misses', '-')} "
+                 f"(of {b.get('cycles', 0):,}; {si})", "-",
+                 _yes(r, "closed_loop.deadline_misses")))
+    for q in ("p50", "p99", "p999", "max"):
+        rows.append((f"closed loop: node latency, us {q}", "-", f(cl["latency_us"][q]),
+                     f(b.get("latency_us", {}).get(q)), "-", "-"))
+    for q in ("p50", "p99", "max"):
+        rows.append((f"closed loop: sensor burst -> TORQUE_CMD, us {q}", "-",
+                     f(cl["sensor_to_torque_us"][q]),
+                     f(b.get("sensor_to_torque_us", {}).get(q)), "-", "-"))
+    j, bj = cl["torque_period_jitter_us"], b.get("torque_period_jitter_us", {})
+    rows.append(("closed loop: TORQUE_CMD period jitter, us std / p99 / max",
+                 "-", f"{j['std']:.1f} / {j['p99_abs']:.1f} / {j['max_abs']:.1f}",
+                 (f"{bj['std']:.1f} / {bj['p99_abs']:.1f} / {bj['max_abs']:.1f}"
+                  if bj else "-"), "-", "-"))
+    vj, vbj = cl["vehicle_burst_period_jitter_us"], b.get("vehicle_burst_period_jitter_us")
+    rows.append(("closed loop: vehicle sensor-burst period jitter, us std / p99 / max", "-",
+                 f"{vj['std']:.1f} / {vj['p99_abs']:.1f} / {vj['max_abs']:.1f}",
+                 (f"{vbj['std']:.1f} / {vbj['p99_abs']:.1f} / {vbj['max_abs']:.1f}"
+                  if vbj else "-"), "-", "-"))
+    rows.append(("closed loop: vehicle overruns / max lag us (warm-up included)", "-",
+                 f"{cl['vehicle_overruns']} / {cl['vehicle_max_lag_us']:,.0f}",
+                 (f"{b['vehicle_overruns']} / {b['vehicle_max_lag_us']:,.0f}" if b else "-"),
+                 "-", "-"))
+    return rows
+
+
+def _loop_machine_rows(r: dict) -> list[Row]:
+    """The machine's load, the misses' causes, GC and read delays during the loop."""
+    f = _f
+    rows: list[Row] = []
+    cl, cb2 = r["closed_loop"], r.get("closed_loop_baseline")
+    b = cb2 or {}
+    def mach(d: dict) -> str:
+        m = d.get("machine", {}) if d else {}
+        cs_ = d.get("context_switches", {}) if d else {}
+        if not m:
+            return "-"
+        return (f"{m.get('others_cpus', '-')} others, {m.get('steal_cpus', '-')} steal, "
+                f"{m.get('own_cpus', '-')} own; invol. switches ctrl "
+                f"{cs_.get('controller', {}).get('involuntary', '-')}, veh "
+                f"{cs_.get('vehicle', {}).get('involuntary', '-')}")
+    rows.append(("closed loop: CPUs taken by others (incl. steal) / steal / this process", "-",
+                 mach(cl), mach(cb2 or {}), "-", "-"))
+
+    def split(d: dict) -> str:
+        m = (d or {}).get("misses_by_machine_load")
+        if not m:
+            return "-"
+        return (f"{m['quiet_misses']} in {m['quiet_s']:g} s quiet, "
+                f"{m['loaded_misses']} in {m['loaded_s']:g} s loaded")
+    rows.append(("closed loop: misses when others + steal < 0.25 CPU (quiet) / more", "-",
+                 split(cl), split(cb2 or {}), "-", "-"))
+
+    def causes(d: dict) -> str:
+        c = (d or {}).get("miss_causes")
+        if not c:
+            return "-"
+        return (f"{c['no_sensor_frame']} / {c['vehicle_stalled_mid_burst']} / "
+                f"{c['controller_starved']} / {c['next_cycle_frame_first']} "
+                f"({c['with_gc']} with GC)")
+    rows.append(("closed loop: misses by cause: no frame / vehicle stalled mid-burst / "
+                 "controller starved / next burst first", "-", causes(cl), causes(cb2 or {}),
+                 "-", "-"))
+
+    def gcs(d: dict) -> str:
+        g = (d or {}).get("gc")
+        if not g:
+            return "-"
+        c, m = g["collections"], g["max_pause_us"]
+        return f"{c[0]}/{c[1]}/{c[2]}, max {m[0]:,.0f}/{m[1]:,.0f}/{m[2]:,.0f} us"
+    rows.append(("closed loop: GC collections gen 0/1/2, longest pause", "-", gcs(cl),
+                 gcs(cb2 or {}), "-", "-"))
+    for q in ("p50", "p99", "max"):
+        rows.append((f"closed loop: frame sent -> read by the controller, us {q}", "-",
+                     f(cl.get("miss_causes", {}).get("send_to_read_us", {}).get(q)),
+                     f(b.get("miss_causes", {}).get("send_to_read_us", {}).get(q)),
+                     "-", "-"))
+    return rows
+
+
+def _replay_rows(r: dict) -> list[Row]:
+    f = _f
+    rows: list[Row] = []
+    rows.append(("replay, frames/s (read_log + replay_frames)", ">= 300,000",
+                 f(r.get("replay_frames_per_s"), "{:,.0f}"),
+                 f(r.get("replay_baseline_frames_per_s"), "{:,.0f}") + " (LogReader + cantools)",
+                 f(r.get("replay_speedup_vs_baseline"), "{:.1f}x"), _yes(r, "replay_frames_per_s")))
+    rows.append(("replay_frames alone, frames/s", "-",
+                 f(r.get("replay_core_frames_per_s"), "{:,.0f}"),
+                 f(r.get("replay_baseline_frames_per_s"), "{:,.0f}"),
+                 f(r["replay_core_frames_per_s"] / r["replay_baseline_frames_per_s"]
+                   if r.get("replay_baseline_frames_per_s") else None, "{:.1f}x"), "-"))
+    rows.append(("read_log alone, frames/s", "-", f(r.get("read_log_frames_per_s"), "{:,.0f}"),
+                 "-", "-", "-"))
+    return rows
+
+
+def format_table(r: dict, markdown: bool = False) -> str:
+    """The rows of :func:`table_rows` as aligned text or, with ``markdown``, a table."""
+    header = ("figure", "target", "measured", "baseline", "ratio", "met?")
+    rows = table_rows(r)
+    if markdown:
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        lines += ["| " + " | ".join(row) + " |" for row in rows]
+        return "\n".join(lines)
+    widths = [max(len(str(x[i])) for x in [header, *rows]) for i in range(len(header))]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+    lines = [fmt.format(*header), fmt.format(*("-" * w for w in widths))]
+    lines += [fmt.format(*row) for row in rows]
+    return "\n".join(lines)
+
