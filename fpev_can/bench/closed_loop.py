@@ -84,14 +84,15 @@ class _ControllerBus:
     def shutdown(self) -> None:
         self.bus.shutdown()
 
+
 #: Why a counted cycle ran on its deadline (see :func:`classify_misses`).
 MISS_KINDS = ("no_sensor_frame", "vehicle_stalled_mid_burst", "controller_starved",
               "next_cycle_frame_first")
 
 
 def classify_misses(late_idx: np.ndarray, cyc_t: np.ndarray, cb: _ControllerBus,
-                     vb: _VehicleBus, sensor_ids: list[int], deadline_s: float,
-                     gc_spans: np.ndarray) -> dict[str, Any]:
+                    vb: _VehicleBus, sensor_ids: list[int], deadline_s: float,
+                    gc_spans: np.ndarray) -> dict[str, Any]:
     """Sort each deadline cycle by what the frame notes show.
 
     The frames of a cycle are those the controller read after the previous cycle ran:
