@@ -1,7 +1,8 @@
 """Both nodes in one process on python-can's virtual bus, in lockstep.
 
 The controller node runs in a thread and reads its own bus; the vehicle node runs in the
-caller's thread (:func:`run_node_pair`, which the benchmark's wall-clock loop uses too). Every number crosses the bus as a DBC-encoded frame with CRC and counter.
+caller's thread (:func:`run_node_pair`, which the benchmark's wall-clock loop uses too).
+Every number crosses the bus as a DBC-encoded frame with CRC and counter.
 """
 
 from __future__ import annotations
@@ -86,7 +87,8 @@ def virtual_bus_pair(channel: str | None = None) -> Iterator[tuple[can.BusABC, c
 
 
 def run_node_pair(node: ControllerNode, vehicle: VehicleStation, vehicle_bus: can.BusABC, *,
-                  cycles: int, lockstep: bool, on_vehicle_cycle=None,
+                  cycles: int, lockstep: bool,
+                  on_vehicle_cycle: Callable[[VehicleStation], None] | None = None,
                   thread_scope: Callable[[str], ContextManager[object]] | None = None,
                   ) -> tuple[ControllerSummary, VehicleStats]:
     """Serve ``node`` in a thread while ``vehicle`` runs ``cycles`` cycles on
