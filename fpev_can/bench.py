@@ -182,7 +182,7 @@ def stream_log(cfg: Config, proto: Protocol, cycles: int, *, cache_dir: Path | N
     DBC and cycle count.
     """
     from fpev_can import __version__
-    from fpev_can.demo import run_lockstep_loop
+    from fpev_can.sim.lockstep import run_lockstep_loop
 
     cache_dir = cache_dir or Path(tempfile.gettempdir()) / "fpev-can-bench"
     cache_dir.mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,7 @@ import numpy as np
 from fpev_can.config import Config, to_dict, with_overrides
 from fpev_can.estimation.wheel import WheelMotionEstimator
 from fpev_can.physics.encoder import counts, counts_per_sample
-from fpev_can.simulate import Trajectory, run_closed_loop
+from fpev_can.sim.closed_loop import Trajectory, run_closed_loop
 
 #: Cutoffs per resolution. 12 and 20 bit are the paper's (section V-A); 16 bit takes the
 #: geometric mean, the paper's rule of "similar quantization noise" (fc ~ 2^(n/2)).

@@ -392,7 +392,7 @@ def test_a_fault_that_returns_restarts_its_recovery(drive_cfg):
 def _scan(cfg):
     """Peak |load - motor/N| change and alarms of EncoderCheck over a closed-loop run."""
     from fpev_can.physics.vehicle import VehiclePlant
-    from fpev_can.scenario import DriverProfile
+    from fpev_can.sim.scenario import DriverProfile
     ts = cfg.estimator.sample_time_s
     plant, core = VehiclePlant(cfg), ControllerCore(cfg)
     driver, inp = DriverProfile(cfg.scenario.driver), CycleInput(cfg.vehicle.wheels)

@@ -11,7 +11,7 @@ from fpev_can import paper
 from fpev_can.cli import main
 from fpev_can.config import load_config
 from fpev_can.errors import ConfigError, FpevError
-from fpev_can.simulate import run_closed_loop
+from fpev_can.sim.closed_loop import run_closed_loop
 from fpev_can.sweep import (POINTS_FILE, TABLE_FILE, load_spec, road_preset, run_point,
                             run_sweep)
 

@@ -21,7 +21,7 @@ import numpy as np
 from fpev_can.config import Config
 from fpev_can.nodes.protocol import WHEELS, Protocol
 from fpev_can.physics.vehicle import VehiclePlant
-from fpev_can.scenario import DriverProfile
+from fpev_can.sim.scenario import DriverProfile
 
 log = logging.getLogger("fpev_can.vehicle")
 Frame = tuple[int, bytes]

@@ -18,7 +18,7 @@ import numpy as np
 from fpev_can import paper
 from fpev_can.config import Config, with_overrides
 from fpev_can.errors import ConfigError
-from fpev_can.simulate import run_closed_loop
+from fpev_can.sim.closed_loop import run_closed_loop
 
 log = logging.getLogger("fpev_can.sweep")
 

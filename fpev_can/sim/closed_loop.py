@@ -9,7 +9,7 @@ import numpy as np
 from fpev_can.config import Config
 from fpev_can.core import ControllerCore, CycleInput
 from fpev_can.physics.vehicle import VehiclePlant
-from fpev_can.scenario import DriverProfile
+from fpev_can.sim.scenario import DriverProfile
 
 #: Per-wheel columns of a :class:`Trajectory`, shape (cycles, wheels).
 WHEEL_COLUMNS = ("omega_true", "omega_dot_true", "slip_true", "omega_est", "omega_dot_est",

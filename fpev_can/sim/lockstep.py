@@ -20,7 +20,7 @@ from fpev_can.nodes.controller import ControllerNode, ControllerSummary
 from fpev_can.nodes.protocol import WHEELS, Protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation, VehicleStats, run_vehicle
-from fpev_can.simulate import Trajectory
+from fpev_can.sim.closed_loop import Trajectory
 
 
 @dataclass
