@@ -32,7 +32,7 @@ from fpev_can.core import MODE_OFF
 from fpev_can.logio.frames import Frames, ReadReport
 from fpev_can.nodes.protocol import WHEELS, Protocol
 from fpev_can.nodes.station import ControllerStation
-from fpev_can.paper import CUTOFF_HZ
+from fpev_can.studies.paper import CUTOFF_HZ
 
 GAP_CYCLES = 3  # a pause of more than this many periods between sensor frames is a gap
 

@@ -414,7 +414,7 @@ def _scan(cfg):
 
 
 def _paper_scenarios(paper_cfg, sawyer_cfg):
-    from fpev_can import paper
+    from fpev_can.studies import paper
     yield "demo", sawyer_cfg
     for bits in (12, 16, 20):
         yield f"fig10 {bits} bit", paper.fig10_config(paper_cfg, bits)

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import yaml
 
-from fpev_can import paper
 from fpev_can.cli import main
 from fpev_can.config import load_config
 from fpev_can.errors import ConfigError, FpevError
 from fpev_can.sim.closed_loop import run_closed_loop
-from fpev_can.sweep import (POINTS_FILE, TABLE_FILE, load_spec, road_preset, run_point,
-                            run_sweep)
+from fpev_can.studies import paper
+from fpev_can.studies.sweep import (POINTS_FILE, TABLE_FILE, load_spec, road_preset, run_point,
+                                    run_sweep)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -166,7 +166,7 @@ def test_shipped_specs_load():
 def test_differentiation_matches_paper_fig4(paper_cfg):
     spec_data = {"study": "differentiation",
                  "grid": {"encoders.load_bits": [12, 20], "estimator.cutoff_hz": [20.0]}}
-    from fpev_can.sweep import spec_from_dict
+    from fpev_can.studies.sweep import spec_from_dict
     spec = spec_from_dict(spec_data, REPO / "configs" / "sweeps" / "x.yaml")
     ref, _ = paper.fig4(load_config())      # tau 1/(40 pi): fc = 20 Hz
     for p in spec.points:
@@ -178,15 +178,17 @@ def test_differentiation_matches_paper_fig4(paper_cfg):
 
 
 def test_control_and_estimation_match_paper(paper_cfg):
-    from fpev_can.sweep import spec_from_dict
-    from fpev_can.sweep.studies import settled
+    from fpev_can.studies.sweep import spec_from_dict
+    from fpev_can.studies.metrics import rms, settled_metrics
     ctl = spec_from_dict({"study": "control", "grid": {"encoders.load_bits": [20]}},
                          REPO / "configs" / "sweeps" / "x.yaml")
     m = run_point(ctl.study, ctl.points[0].config)
     tr = run_closed_loop(paper.fig10_config(load_config(), 20))
-    ref = paper.settled_metrics(tr, 0.2)
+    ref = settled_metrics(tr, 0.2, paper.SETTLED_WINDOW_S)
     assert {k: m[k] for k in ref} == ref
-    assert m == settled(tr, 0.2, *paper.SETTLED_WINDOW_S)
+    assert m == settled_metrics(tr, 0.2, paper.SETTLED_WINDOW_S, with_err_rms=True)
+    win = (tr.t >= 0.15) & (tr.t <= 0.3)
+    assert m["lambda_err_rms_settled"] == rms(tr.slip_true[win, 0] - 0.2) > 0
 
     est = spec_from_dict({"study": "estimation", "grid": {"encoders.load_bits": [20]}},
                          REPO / "configs" / "sweeps" / "x.yaml")

@@ -23,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fpev_can import paper
+    from fpev_can.studies import paper
     from fpev_can.report import plots
 
     cfg = load_config(args.config)

@@ -1,6 +1,6 @@
 """Design studies: run a grid or random sample over configuration keys (a sweep spec).
 
-Each point is one deterministic simulation (see the spec format in fpev_can.sweep.spec);
+Each point is one deterministic simulation (see the spec format in fpev_can.studies.sweep.spec);
 points run on a local process pool, or on a Dask cluster with --scheduler. Finished points
 are kept in DIR/points.jsonl, so an interrupted sweep resumes when run again. Writes
 DIR/results.csv and the figures (error against cutoff per resolution, best cutoff per
@@ -33,8 +33,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fpev_can.sweep import load_spec, run_sweep
-    from fpev_can.sweep.plots import best_per
+    from fpev_can.studies.sweep import load_spec, run_sweep
+    from fpev_can.studies.sweep.plots import best_per
 
     if args.workers is not None and args.workers < 1:
         raise FpevError(f"--workers: must be >= 1, got {args.workers}")

@@ -31,9 +31,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 
-from fpev_can import paper  # noqa: E402
-from fpev_can.sweep.spec import SweepSpec  # noqa: E402
-from fpev_can.sweep.studies import STUDIES  # noqa: E402
+from fpev_can.studies import paper  # noqa: E402
+from fpev_can.studies.sweep.spec import SweepSpec  # noqa: E402
+from fpev_can.studies.sweep.catalog import STUDIES  # noqa: E402
 
 CUTOFF = "estimator.cutoff_hz"
 BITS = "encoders.load_bits"

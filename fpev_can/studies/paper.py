@@ -16,7 +16,8 @@ import numpy as np
 from fpev_can.config import Config, to_dict, with_overrides
 from fpev_can.estimation.wheel import WheelMotionEstimator
 from fpev_can.physics.encoder import counts, counts_per_sample
-from fpev_can.sim.closed_loop import Trajectory, run_closed_loop
+from fpev_can.sim.closed_loop import run_closed_loop
+from fpev_can.studies.metrics import abs_max, rms, settled_metrics
 
 #: Cutoffs per resolution. 12 and 20 bit are the paper's (section V-A); 16 bit takes the
 #: geometric mean, the paper's rule of "similar quantization noise" (fc ~ 2^(n/2)).
@@ -70,9 +71,8 @@ def fig4(cfg: Config) -> tuple[dict, dict]:
         tr = fig4_run(bits, cfg)
         after = tr["t"] >= 1.0
         metrics[str(bits)] = {
-            "omega_err_max": float(np.abs(tr["omega_est"] - tr["omega_true"])[after].max()),
-            "omega_dot_err_max": float(
-                np.abs(tr["omega_dot_est"] - tr["omega_dot_true"])[after].max())}
+            "omega_err_max": abs_max((tr["omega_est"] - tr["omega_true"])[after]),
+            "omega_dot_err_max": abs_max((tr["omega_dot_est"] - tr["omega_dot_true"])[after])}
         traces[bits] = tr
     return metrics, traces
 
@@ -97,9 +97,9 @@ def fig9(cfg: Config) -> tuple[dict, dict]:
         adhesion, slip = tr.t >= 4.0, (tr.t >= 2.0) & (tr.t < 4.0)
         metrics[str(bits)] = {
             "cutoff_hz": CUTOFF_HZ[bits],
-            "lambda_err_rms_adhesion": _rms(err[adhesion]),
-            "lambda_err_max_adhesion": float(np.abs(err[adhesion]).max()),
-            "lambda_err_rms_slip": _rms(err[slip]),
+            "lambda_err_rms_adhesion": rms(err[adhesion]),
+            "lambda_err_max_adhesion": abs_max(err[adhesion]),
+            "lambda_err_rms_slip": rms(err[slip]),
         }
         traces[bits] = tr
     return metrics, traces
@@ -112,22 +112,12 @@ def fig10_config(cfg: Config, bits: int, **overrides) -> Config:
                           f"fig10/11 ({bits} bit)")
 
 
-def settled_metrics(tr: Trajectory, target: float) -> dict:
-    lo, hi = SETTLED_WINDOW_S
-    win = (tr.t >= lo) & (tr.t <= hi)
-    lam = tr.slip_true[win, 0]
-    return {"lambda_target": target, "lambda_peak": float(tr.slip_true[:, 0].max()),
-            "lambda_mean_settled": float(lam.mean()),
-            "lambda_pp_settled": float(np.ptp(lam)),
-            "lambda_err_max_settled": float(np.abs(lam - target).max()),
-            "lambda_est_err_rms_settled": _rms(lam - tr.slip_est[win, 0])}
-
-
 def fig10_11(cfg: Config) -> tuple[dict, dict]:
     metrics, traces = {}, {}
     for bits in (12, 16, 20):
         tr = run_closed_loop(fig10_config(cfg, bits))
-        metrics[str(bits)] = settled_metrics(tr, cfg.controller.slip_target)
+        metrics[str(bits)] = settled_metrics(tr, cfg.controller.slip_target,
+                                             SETTLED_WINDOW_S)
         traces[bits] = tr
     return metrics, traces
 
@@ -154,7 +144,7 @@ def fig10_study(cfg: Config) -> list[dict]:
     rows = []
     for name, overrides in FIG10_VARIANTS.items():
         m = settled_metrics(run_closed_loop(fig10_config(cfg, 20, **overrides)),
-                            cfg.controller.slip_target)
+                            cfg.controller.slip_target, SETTLED_WINDOW_S)
         rows.append({"variant": name, "overrides": overrides, **m,
                      "within_0_05": m["lambda_err_max_settled"] <= 0.05})
     return rows
@@ -182,8 +172,3 @@ def run_paper(cfg: Config, progress: Progress | None = None) -> PaperResult:
         "fig9": to_dict(fig9_config(cfg, 20).scenario),
         "fig10_11": to_dict(cfg.scenario), "settled_window_s": list(SETTLED_WINDOW_S)}
     return PaperResult(metrics, traces)
-
-
-def _rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
-

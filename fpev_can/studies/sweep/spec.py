@@ -32,14 +32,15 @@ segments as in a config file, or a preset string: ``ice`` is ice throughout;
 ``dry/ice@2/dry@4`` is dry, ice from 2 s, dry again from 4 s; ``dry/ice@20m`` switches by
 distance (``from_m``). Surface names are the config's ``tire.surfaces``.
 
-Studies (:mod:`fpev_can.sweep.studies`):
+Studies (:mod:`fpev_can.studies.sweep.catalog`):
 
 ``differentiation``
-    Fig. 4 of the paper (section III-B): the kinematic run of :func:`fpev_can.paper.fig4_run`
-    (a = 2 + sin(2 pi 0.25 t) m/s^2, no slip) through an ``encoders.load_bits`` encoder and
-    the pseudo-differentiator at ``estimator.cutoff_hz`` (tau = 1 / (2 pi fc)). Metrics: max
-    and rms of the w and w-dot errors from ``from_s`` (1 s) on. Options: ``from_s``,
-    ``duration_s`` (5). Only load_bits, cutoff_hz, discretization and tire_radius_m matter.
+    Fig. 4 of the paper (section III-B): the kinematic run of
+    :func:`fpev_can.studies.paper.fig4_run` (a = 2 + sin(2 pi 0.25 t) m/s^2, no slip) through
+    an ``encoders.load_bits`` encoder and the pseudo-differentiator at ``estimator.cutoff_hz``
+    (tau = 1 / (2 pi fc)). Metrics: max and rms of the w and w-dot errors from ``from_s``
+    (1 s) on. Options: ``from_s``, ``duration_s`` (5). Only load_bits, cutoff_hz,
+    discretization and tire_radius_m matter.
 ``estimation``
     Fig. 9 (section V-A): the scenario becomes 6 s of 300 Nm without slip control on dry road,
     the base config's first surface from 2 to 4 s, dry again from 4 s (``fixed`` and the
@@ -47,7 +48,7 @@ Studies (:mod:`fpev_can.sweep.studies`):
     slip phase ``slip_s`` ([2, 4]) and the adhesion phase ``adhesion_s`` ([4, end]).
 ``control``
     Fig. 10/11 (section V-B): the base scenario with slip ratio control; the settled metrics
-    of :func:`fpev_can.paper.settled_metrics` over ``settled_s`` ([0.15, 0.3]).
+    of :func:`fpev_can.studies.metrics.settled_metrics` over ``settled_s`` ([0.15, 0.3]).
 
 Each point's configuration is the base, then the study's scenario, then ``fixed``, then the
 point's values; all of them are built and validated when the spec is loaded, before any
@@ -69,7 +70,7 @@ import numpy as np
 
 from fpev_can.config import Config, load_config, read_yaml, to_dict, with_overrides
 from fpev_can.errors import ConfigError
-from fpev_can.sweep import studies
+from fpev_can.studies.sweep import catalog
 
 TOP_KEYS = ("name", "description", "base", "study", "objective", "fixed", "grid", "random")
 RANDOM_KEYS = ("samples", "seed", "keys")
@@ -218,7 +219,7 @@ def _check_key(key: Any, tree: dict, where: str) -> None:
 
 def point_key(study: dict, config: dict) -> str:
     """Stable hash of what a point computes: metrics version, study, whole configuration."""
-    blob = json.dumps({"v": studies.METRICS_VERSION, "study": study, "config": config},
+    blob = json.dumps({"v": catalog.METRICS_VERSION, "study": study, "config": config},
                       sort_keys=True, separators=(",", ":"), allow_nan=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
@@ -248,8 +249,8 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
     except ConfigError as exc:
         raise ConfigError(f"{src}: base: {exc}") from None
 
-    study = studies.resolve_study(data.get("study"), f"{src}: study")
-    st = studies.STUDIES[study["name"]]
+    study = catalog.resolve_study(data.get("study"), f"{src}: study")
+    st = catalog.STUDIES[study["name"]]
     objective = data.get("objective", st.objective)
     if objective not in st.metrics:
         raise ConfigError(f"{src}: objective: {objective!r} is not a metric of the "

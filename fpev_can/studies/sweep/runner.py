@@ -1,7 +1,7 @@
 """Run a sweep's points on a local process pool or a Dask cluster, resumably.
 
 Every finished point is appended as one JSON line to ``DIR/points.jsonl``, keyed by
-:func:`fpev_can.sweep.spec.point_key` (a hash of the study and the point's whole resolved
+:func:`fpev_can.studies.sweep.spec.point_key` (a hash of the study and the point's whole resolved
 configuration). A rerun loads the file and runs only the points whose key is not in it, so
 an interrupted sweep (Ctrl-C, a lost worker, a reboot) resumes where it stopped; the table
 ``DIR/results.csv`` is written from the file in spec order once every point is done.
@@ -26,8 +26,8 @@ from typing import Any, Callable, Iterator
 
 from fpev_can.config import config_from_dict
 from fpev_can.errors import FpevError
-from fpev_can.sweep.spec import Point, SweepSpec, format_value
-from fpev_can.sweep.studies import STUDIES
+from fpev_can.studies.sweep.spec import Point, SweepSpec, format_value
+from fpev_can.studies.sweep.catalog import STUDIES
 
 log = logging.getLogger("fpev_can.sweep")
 
@@ -332,6 +332,6 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
                 if p.key in store.done]
         files = write_table(rows, out)
         if plots and rows:
-            from fpev_can.sweep.plots import write_plots
+            from fpev_can.studies.sweep.plots import write_plots
             files += write_plots(spec, rows, out)
     return SweepResult(rows, ran, skipped, failed, time.monotonic() - t0, files)

@@ -13,12 +13,11 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
-import numpy as np
-
-from fpev_can import paper
 from fpev_can.config import Config, with_overrides
 from fpev_can.errors import ConfigError
 from fpev_can.sim.closed_loop import run_closed_loop
+from fpev_can.studies import paper
+from fpev_can.studies.metrics import abs_max, rms, settled_metrics
 
 log = logging.getLogger("fpev_can.sweep")
 
@@ -41,14 +40,6 @@ class Study:
     used_keys: tuple[str, ...] | None = None   # None: every key can matter
 
 
-def _rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else float("nan")
-
-
-def _amax(x: np.ndarray) -> float:
-    return float(np.abs(x).max()) if len(x) else float("nan")
-
-
 # --------------------------------------------------------------------------- differentiation
 
 def _diff_run(cfg: Config, opts: dict) -> dict:
@@ -57,8 +48,8 @@ def _diff_run(cfg: Config, opts: dict) -> dict:
     after = tr["t"] >= opts["from_s"]
     ew = (tr["omega_est"] - tr["omega_true"])[after]
     ewd = (tr["omega_dot_est"] - tr["omega_dot_true"])[after]
-    return {"omega_err_max": _amax(ew), "omega_err_rms": _rms(ew),
-            "omega_dot_err_max": _amax(ewd), "omega_dot_err_rms": _rms(ewd)}
+    return {"omega_err_max": abs_max(ew), "omega_err_rms": rms(ew),
+            "omega_dot_err_max": abs_max(ewd), "omega_dot_err_rms": rms(ewd)}
 
 
 def _diff_check(cfg: Config, opts: dict) -> None:
@@ -101,8 +92,8 @@ def _est_run(cfg: Config, opts: dict) -> dict:
     for phase, name in (("adhesion", "adhesion_s"), ("slip", "slip_s")):
         lo, hi = _phase(opts, name, d)
         e = err[(tr.t >= lo) & (tr.t < hi)]
-        out[f"lambda_err_rms_{phase}"] = _rms(e)
-        out[f"lambda_err_max_{phase}"] = _amax(e)
+        out[f"lambda_err_rms_{phase}"] = rms(e)
+        out[f"lambda_err_max_{phase}"] = abs_max(e)
     return out
 
 
@@ -117,23 +108,11 @@ def _ctl_check(cfg: Config, opts: dict) -> None:
                           f"(scenario.duration_s {cfg.scenario.duration_s}) with start < end")
 
 
-def settled(tr, target: float, lo: float, hi: float) -> dict:
-    """:func:`fpev_can.paper.settled_metrics` over the window [lo, hi], plus the rms error."""
-    win = (tr.t >= lo) & (tr.t <= hi)
-    lam = tr.slip_true[win, 0]
-    return {"lambda_target": target, "lambda_peak": float(tr.slip_true[:, 0].max()),
-            "lambda_mean_settled": float(lam.mean()),
-            "lambda_pp_settled": float(np.ptp(lam)),
-            "lambda_err_max_settled": float(np.abs(lam - target).max()),
-            "lambda_err_rms_settled": _rms(lam - target),
-            "lambda_est_err_rms_settled": _rms(lam - tr.slip_est[win, 0])}
-
-
 def _ctl_run(cfg: Config, opts: dict) -> dict:
     lo, hi = opts["settled_s"]
     tr = run_closed_loop(cfg)
-    return settled(tr, cfg.controller.slip_target, lo,
-                   cfg.scenario.duration_s if hi is None else hi)
+    return settled_metrics(tr, cfg.controller.slip_target,
+                           (lo, cfg.scenario.duration_s if hi is None else hi), with_err_rms=True)
 
 
 STUDIES: dict[str, Study] = {s.name: s for s in (
