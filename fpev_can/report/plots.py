@@ -1,23 +1,14 @@
-"""Figures as PNG files, drawn with matplotlib's Agg backend."""
+"""The paper's, the demo's and the replay's figures as PNG files (:mod:`~fpev_can.report.png`)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from fpev_can.report.png import plt, save_png
 
 COLORS = {12: "tab:red", 16: "tab:orange", 20: "tab:blue"}
-
-
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 def plot_fig2(m: dict, path: Path) -> Path:
@@ -31,7 +22,7 @@ def plot_fig2(m: dict, path: Path) -> Path:
                  f"r = {m['tire_radius_m']} m")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_fig4(traces: dict, path: Path) -> Path:
@@ -56,7 +47,7 @@ def plot_fig4(traces: dict, path: Path) -> Path:
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     fig.suptitle("Fig. 4: pseudo-differentiation, tau = 1/(40 pi) s, no slip")
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_fig9(traces: dict, path: Path) -> Path:
@@ -84,7 +75,7 @@ def plot_fig9(traces: dict, path: Path) -> Path:
             for edge in (2.0, 4.0):
                 ax.axvline(edge, color="grey", lw=0.5, ls=":")
     fig.suptitle("Fig. 9: slip ratio estimation, high mu / low mu (2-4 s) / high mu, 300 Nm")
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_slip_control(tr, bits: int, title: str, path: Path, target: float) -> Path:
@@ -123,7 +114,7 @@ def plot_slip_control(tr, bits: int, title: str, path: Path, target: float) -> P
     for ax in axes.flat:
         ax.grid(alpha=0.3)
     fig.suptitle(title)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_replay(series: list, path: Path, wheel: int = 0, title: str = "",
@@ -148,4 +139,4 @@ def plot_replay(series: list, path: Path, wheel: int = 0, title: str = "",
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(title or "replay")
-    return _save(fig, path)
+    return save_png(fig, path)

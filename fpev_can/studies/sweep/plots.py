@@ -24,16 +24,13 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.colors import LogNorm
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.colors import LogNorm  # noqa: E402
-
-from fpev_can.studies import paper  # noqa: E402
-from fpev_can.studies.sweep.spec import SweepSpec  # noqa: E402
-from fpev_can.studies.sweep.catalog import STUDIES  # noqa: E402
+from fpev_can.report.png import plt, save_png
+from fpev_can.studies import paper
+from fpev_can.studies.sweep.catalog import STUDIES
+from fpev_can.studies.sweep.spec import SweepSpec
 
 CUTOFF = "estimator.cutoff_hz"
 BITS = "encoders.load_bits"
@@ -78,13 +75,6 @@ def best_per(rows: list[dict], metric: str, x: str = CUTOFF, series: str | None 
     return out
 
 
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
 def _colors(values: list) -> dict:
     cmap = plt.get_cmap("viridis")
     n = max(1, len(values) - 1)
@@ -119,7 +109,7 @@ def plot_error_vs_cutoff(spec: SweepSpec, rows: list[dict], path: Path) -> Path:
     if series:
         axes[0][-1].legend(fontsize=7, ncol=2 if len(svals) > 8 else 1, loc="best")
     fig.suptitle(f"{spec.name}: error against cutoff per resolution (○ best)", fontsize=10)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_best_cutoff(spec: SweepSpec, best: list[dict], path: Path) -> Path:
@@ -149,7 +139,7 @@ def plot_best_cutoff(spec: SweepSpec, best: list[dict], path: Path) -> Path:
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
     ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper left")
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_map(spec: SweepSpec, rows: list[dict], best: list[dict], path: Path) -> Path:
@@ -183,7 +173,7 @@ def plot_map(spec: SweepSpec, rows: list[dict], best: list[dict], path: Path) ->
     ax.set(xlabel="pseudo-differentiator cutoff fc [Hz]", ylabel="encoder resolution [bit]",
            title=f"{spec.name}: {spec.objective}")
     ax.legend(fontsize=8, loc="lower right")
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def _edges(v: np.ndarray, log: bool) -> np.ndarray:
@@ -245,7 +235,7 @@ def plot_roads(spec: SweepSpec, rows: list[dict], path: Path) -> Path:
     ax.set_title(f"{spec.name}: {title}")
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def write_best(best: list[dict], spec: SweepSpec, path: Path) -> Path:

@@ -1,10 +1,11 @@
 """Run a sweep's points on a local process pool or a Dask cluster, resumably.
 
 Every finished point is appended as one JSON line to ``DIR/points.jsonl``, keyed by
-:func:`fpev_can.studies.sweep.spec.point_key` (a hash of the study and the point's whole resolved
-configuration). A rerun loads the file and runs only the points whose key is not in it, so
-an interrupted sweep (Ctrl-C, a lost worker, a reboot) resumes where it stopped; the table
-``DIR/results.csv`` is written from the file in spec order once every point is done.
+:func:`fpev_can.studies.sweep.spec.point_key` (a hash of the study and the point's whole
+resolved configuration). A rerun loads the file and runs only the points whose key is not
+in it, so an interrupted sweep (Ctrl-C, a lost worker, a reboot) resumes where it stopped;
+the table ``DIR/results.csv`` is written from the file in spec order once every point is
+done.
 
 The point function :func:`run_point` is pure (plain data in, plain data out), so the same
 spec gives the same rows, bit for bit, whichever executor ran it.
@@ -26,8 +27,8 @@ from typing import Any, Callable, Iterator
 
 from fpev_can.config import config_from_dict
 from fpev_can.errors import FpevError
-from fpev_can.studies.sweep.spec import Point, SweepSpec, format_value
 from fpev_can.studies.sweep.catalog import STUDIES
+from fpev_can.studies.sweep.spec import Point, SweepSpec, format_value
 
 log = logging.getLogger("fpev_can.sweep")
 
