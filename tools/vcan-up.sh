@@ -15,7 +15,7 @@
 # the host: qemu-system-x86 (qemu-system-x86_64), linux-image-amd64 (/boot/vmlinuz-* with
 # matching /lib/modules/*/.../vcan.ko*), busybox-static (virtme-ng builds its initramfs
 # with busybox), can-utils (candump, cansend), iproute2 (ip), and `pip install virtme-ng`
-# in the project venv (the `vm` extra). See fpev_can/vmtest.py.
+# in the project venv (the `vm` extra). See tests/vm/harness.py.
 set -euo pipefail
 
 usage() { sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'; }

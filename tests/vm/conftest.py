@@ -8,7 +8,7 @@ When they run
 
 How a session works
     Each ``tests/vm/guest_<name>.sh`` is a *step*. The session fixture ``vm_session``
-    boots one VM (``fpev_can.vmtest.run_in_vm``) and runs in it, as root:
+    boots one VM (``tests/vm/harness.py``: ``run_in_vm``) and runs in it, as root:
     ``tools/vcan-up.sh vcan0``, then every step the selected tests ask for
     (``@pytest.mark.vm_step("<name>")``), smoke first, then in name order. Each step
     runs under ``timeout`` (a ``# vm-timeout: <seconds>`` line in the script, default
@@ -175,7 +175,7 @@ class StepResult:
 @dataclass
 class VmSession:
     out: Path
-    result: object  # fpev_can.vmtest.VmResult
+    result: object  # harness.VmResult
     steps_run: list[str] = field(default_factory=list)
 
     def _read(self, path: Path) -> str:
@@ -225,9 +225,9 @@ def vm_session(request: pytest.FixtureRequest) -> VmSession:
     """Boot one VM for the whole session and run the selected tests' steps in it."""
     if not vm_tests_enabled():
         pytest.skip("VM tests are off: set FPEV_VM_TEST=1 or run `make test-vm`")
-    from fpev_can import vmtest
+    from . import harness
 
-    reason = vmtest.unavailable_reason()
+    reason = harness.unavailable_reason()
     if reason:
         if in_ci():
             pytest.fail(f"CI=true but the VM test cannot run: {reason}", pytrace=False)
@@ -244,7 +244,7 @@ def vm_session(request: pytest.FixtureRequest) -> VmSession:
     shutil.rmtree(out / "steps", ignore_errors=True)
     timeout = float(os.environ.get("FPEV_VM_TIMEOUT") or
                     BOOT_ALLOWANCE + sum(s.timeout_s + 15 for s in steps))
-    result = vmtest.run_in_vm(guest_driver(steps), out, timeout)
+    result = harness.run_in_vm(guest_driver(steps), out, timeout)
     session = VmSession(out, result, [s.name for s in steps])
     summary = _summary(session)
     (out / "summary.txt").write_text(summary + "\n")
