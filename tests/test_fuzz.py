@@ -1,24 +1,14 @@
 """A short run of the receive-path fuzz campaign (the long one: tools/fuzz_rx.py)."""
 
-import importlib.util
-import sys
-
 import pytest
 
 from fpev_can.config import with_overrides
-
-
-def _load_fuzz(repo):
-    spec = importlib.util.spec_from_file_location("fuzz_rx", repo / "tools" / "fuzz_rx.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("fuzz_rx", mod)
-    spec.loader.exec_module(mod)
-    return mod
+from fpev_can.studies import fuzz_rx
 
 
 @pytest.fixture(scope="module")
-def fuzz(repo):
-    return _load_fuzz(repo)
+def fuzz():
+    return fuzz_rx
 
 
 def test_fuzz_campaign_short(fuzz, sawyer_cfg):
@@ -55,3 +45,4 @@ def test_fuzz_tool_exit_code(fuzz, capsys):
     assert fuzz.main(["--frames", "3000", "--seed", "5"]) == 0
     out = capsys.readouterr().out
     assert "frames/s" in out and "rule violations: 0" in out
+

@@ -6,10 +6,8 @@ Nc = encoder_confirm_cycles.
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import queue
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -37,14 +35,6 @@ from fpev_can.safety import (ACCEL_LOST, BUS_ERROR, COUNTER_ERROR, CRC_ERROR, DE
 
 FL, FR, RL, RR = range(4)
 K0 = 100  # first faulty cycle of every injection
-
-
-def _load_tool(repo, name):
-    spec = importlib.util.spec_from_file_location(name, repo / "tools" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault(name, mod)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.fixture(scope="module")
@@ -555,8 +545,9 @@ EVENT = hs.one_of(
 
 
 @pytest.fixture(scope="module")
-def fuzz_tool(repo):
-    return _load_tool(repo, "fuzz_rx")
+def fuzz_tool():
+    from fpev_can.studies import fuzz_rx
+    return fuzz_rx
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,8 @@
-#!/usr/bin/env python3
 """Fuzz campaign over the controller's receive path: frames in, limits on every output.
 
     .venv/bin/python tools/fuzz_rx.py [--frames 1000000] [--seed 1] [--config FILE]
+
+(the command; this module is its engine, :func:`campaign`, and its :func:`main`).
 
 A :class:`~fpev_can.nodes.station.ControllerStation` is fed a random stream mixing
 
@@ -32,7 +33,6 @@ from __future__ import annotations
 import argparse
 import math
 import random
-import sys
 import time
 import traceback
 from collections import Counter
@@ -376,7 +376,3 @@ def main(argv: list[str] | None = None) -> int:
     res = campaign(args.frames, args.seed, cfg)
     print(res.report())
     return 0 if res.ok else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())
