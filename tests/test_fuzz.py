@@ -1,5 +1,8 @@
 """A short run of the receive-path fuzz campaign (the long one: tools/fuzz_rx.py)."""
 
+import subprocess
+import sys
+
 import pytest
 
 from fpev_can.config import with_overrides
@@ -46,3 +49,13 @@ def test_fuzz_tool_exit_code(fuzz, capsys):
     out = capsys.readouterr().out
     assert "frames/s" in out and "rule violations: 0" in out
 
+
+def test_fuzz_command_is_the_engines_main(repo):
+    """tools/fuzz_rx.py is a thin command: same options, same report, same exit code."""
+    cmd = [sys.executable, str(repo / "tools" / "fuzz_rx.py"), "--frames", "2000", "--seed", "5"]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    lines = run.stdout.splitlines()
+    assert lines[0].startswith("frames: ") and "rule violations: 0" in run.stdout
+    res = fuzz_rx.campaign(2000, seed=5)
+    assert lines[1:] == res.report().splitlines()[1:]      # line 0 carries the timing
