@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fpev_can.bench import BenchOptions, format_table, run_all
-    from fpev_can.commands.run import default_config
+    from fpev_can.commands._helpers import default_config
     from fpev_can.errors import FpevError
     from fpev_can.nodes.setup import load_protocol
 

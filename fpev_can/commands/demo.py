@@ -30,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fpev_can.commands.run import default_config
+    from fpev_can.commands._helpers import default_config
     from fpev_can.config import with_overrides
     from fpev_can.sim.lockstep import run_lockstep_loop
     from fpev_can.nodes.setup import load_protocol

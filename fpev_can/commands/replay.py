@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from fpev_can.commands.run import default_config
+    from fpev_can.commands._helpers import default_config
     from fpev_can.errors import FpevError
     from fpev_can.logio import read_log
     from fpev_can.nodes.setup import load_protocol

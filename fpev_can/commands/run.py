@@ -13,25 +13,11 @@ import logging
 import signal
 from pathlib import Path
 
-from fpev_can.config import load_config
+from fpev_can.commands._helpers import add_bus_arguments, default_config
 
 NAME = "run"
 HELP = "run the controller service on a CAN bus"
 log = logging.getLogger("fpev_can.run")
-
-
-def add_bus_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", type=Path, default=None,
-                   help="configuration YAML (default: the embedded fpev4_sawyer.yaml)")
-    p.add_argument("--interface", default=None,
-                   help="python-can interface: socketcan, virtual, pcan, kvaser, vector, ... "
-                        "(default: bus.interface of the config)")
-    p.add_argument("--channel", default=None, help="channel, e.g. can0 or vcan0")
-    p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: packaged fpev4.dbc)")
-    p.add_argument("--lockstep", action="store_true",
-                   help="cycles follow the simulated vehicle's frames, no wall-clock deadline")
-    p.add_argument("--log", type=Path, default=None,
-                   help="write all traffic seen and sent in candump -L format")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -40,11 +26,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="SCHED_FIFO, CPU affinity, locked memory (warns if not permitted)")
     p.add_argument("--summary", type=Path, default=None, help="write the exit summary as JSON")
-
-
-def default_config(path: Path | None):
-    from fpev_can.config import PACKAGE_DATA
-    return load_config(path or PACKAGE_DATA / "fpev4_sawyer.yaml")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -14,7 +14,7 @@ import signal
 import threading
 from pathlib import Path
 
-from fpev_can.commands.run import add_bus_arguments, default_config
+from fpev_can.commands._helpers import add_bus_arguments, default_config
 
 NAME = "sim"
 HELP = "run the simulated vehicle on a CAN bus"
