@@ -1,12 +1,12 @@
 # Fig. 4 widened (section III-B): how well the pseudo-differentiator detects w and w-dot
 # from an n-bit load-side encoder, for every resolution from 8 to 24 bit and cutoffs from
 # 5 Hz up to just below Nyquist (500 Hz at Ts = 1 ms; the config rejects 500 itself).
-# Kinematic run of fpev_can.studies.paper.fig4_run: a = 2 + sin(2 pi 0.25 t) m/s^2 for 5 s, no slip,
-# errors after 1 s. 17 x 41 = 697 points at ~15 ms of CPU each: 13-22 s on 2 cores.
+# Kinematic run of fpev_can.studies.paper.fig4_run: a = 2 + sin(2 pi 0.25 t) m/s^2 for 5 s,
+# no slip, errors after 1 s. 17 x 41 = 697 points at ~15 ms of CPU each: 13-22 s on 2 cores.
 #
 #   fpev-can sweep configs/sweeps/fig4_resolution_cutoff.yaml --out out/sweep/fig4
 #
-# Spec format: see fpev_can/sweep/spec.py (base, study, objective, fixed, grid, random).
+# Spec format: see fpev_can/studies/sweep/spec.py (base, study, objective, fixed, grid, random).
 name: Fig. 4 resolution x cutoff
 # base: ../paper_sim.yaml        # default: the embedded paper_sim config
 study:

@@ -1,7 +1,8 @@
 """Design studies: run a grid or random sample over configuration keys (a sweep spec).
 
-Each point is one deterministic simulation (see the spec format in fpev_can.studies.sweep.spec);
-points run on a local process pool, or on a Dask cluster with --scheduler. Finished points
+Each point is one deterministic simulation (see the spec format in
+fpev_can.studies.sweep.spec); points run on a local process pool, or on a Dask cluster
+with --scheduler. Finished points
 are kept in DIR/points.jsonl, so an interrupted sweep resumes when run again. Writes
 DIR/results.csv and the figures (error against cutoff per resolution, best cutoff per
 resolution, slip tracking across roads) as PNG.
