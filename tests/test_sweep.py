@@ -148,6 +148,18 @@ def test_bad_spec_cli_exit_2_and_nothing_run(tmp_path, capsys):
     assert main(["-q", "sweep", str(tmp_path / "missing.yaml")]) == 2
 
 
+def test_spec_warns_of_unused_keys_and_duplicate_points(tmp_path, caplog):
+    data = {"study": "differentiation",
+            "grid": {"estimator.cutoff_hz": [20, 20.0], "vehicle.mass_kg": [1300]}}
+    with caplog.at_level("WARNING", logger="fpev_can.sweep"):
+        spec = load_spec(write_spec(tmp_path, data))
+    assert len({p.key for p in spec.points}) == 1
+    text = caplog.text
+    assert "vehicle.mass_kg has no effect on the differentiation study" in text
+    assert "point 1 (estimator.cutoff_hz=20.0, vehicle.mass_kg=1300): same configuration " \
+           "as point 0; it is run once" in text
+
+
 def test_shipped_specs_load():
     sizes = {}
     for path in sorted((REPO / "configs" / "sweeps").glob("*.yaml")):
@@ -178,8 +190,8 @@ def test_differentiation_matches_paper_fig4(paper_cfg):
 
 
 def test_control_and_estimation_match_paper(paper_cfg):
-    from fpev_can.studies.sweep import spec_from_dict
     from fpev_can.studies.metrics import rms, settled_metrics
+    from fpev_can.studies.sweep import spec_from_dict
     ctl = spec_from_dict({"study": "control", "grid": {"encoders.load_bits": [20]}},
                          REPO / "configs" / "sweeps" / "x.yaml")
     m = run_point(ctl.study, ctl.points[0].config)

@@ -295,7 +295,7 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
     for k in keys:
         if st.used_keys is not None and not any(k == u or k.startswith(u + ".")
                                                 for u in st.used_keys):
-            studies.log.warning("%s: %s has no effect on the %s study (it uses %s)", src, k,
+            catalog.log.warning("%s: %s has no effect on the %s study (it uses %s)", src, k,
                                 study["name"], ", ".join(st.used_keys))
 
     name = data.get("name") or path.stem
@@ -319,7 +319,7 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
             config = to_dict(cfg)
             key = point_key(study, config)
             if key in seen:
-                studies.log.warning("%s: same configuration as point %d; it is run once",
+                catalog.log.warning("%s: same configuration as point %d; it is run once",
                                     where, seen[key])
             seen.setdefault(key, index)
             spec.points.append(Point(index, shown, config, key))
