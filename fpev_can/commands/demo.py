@@ -32,9 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from fpev_can.commands._helpers import default_config
     from fpev_can.config import with_overrides
-    from fpev_can.sim.lockstep import run_lockstep_loop
     from fpev_can.nodes.setup import load_protocol
     from fpev_can.report.plots import plot_slip_control
+    from fpev_can.sim.lockstep import run_lockstep_loop
 
     cfg = default_config(args.config)
     if args.duration:

@@ -23,8 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fpev_can.studies import paper
     from fpev_can.report import plots
+    from fpev_can.studies import paper
 
     cfg = load_config(args.config)
     out: Path = args.out
