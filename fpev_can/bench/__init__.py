@@ -15,7 +15,7 @@
   decoding of every frame.
 
 The input stream of the cycle and codec benchmarks and the replay log are one log of the
-lockstep closed loop (:func:`fpev_can.demo.run_lockstep_loop`), written once and cached
+lockstep closed loop (:func:`fpev_can.sim.lockstep.run_lockstep_loop`), written once and cached
 under the temporary directory (:mod:`.stream`). Times come from ``time.perf_counter_ns``
 after ``gc.freeze()``; nothing here is a pass/fail test, the caller compares with the
 targets (:mod:`.runner`; the report table is :mod:`.table`).

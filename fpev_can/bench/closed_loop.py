@@ -1,5 +1,5 @@
 """Closed-loop benchmark: controller node and wall-clock vehicle node, each in a thread of
-this process, on python-can's virtual bus at 1 kHz (:func:`fpev_can.demo.run_node_pair`),
+this process, on python-can's virtual bus at 1 kHz (:func:`fpev_can.sim.lockstep.run_node_pair`),
 with notes on every frame sent and read to sort the deadline misses by cause."""
 
 from __future__ import annotations
@@ -261,7 +261,7 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
     ``realtime_priority`` runs both threads SCHED_FIFO at that priority (as the service's
     ``--realtime`` does for its process); refused, the run goes on and says so.
     """
-    from fpev_can.demo import run_node_pair, virtual_bus_pair
+    from fpev_can.sim.lockstep import run_node_pair, virtual_bus_pair
     from fpev_can.nodes.controller import ControllerNode
     from fpev_can.nodes.station import ControllerStation
     from fpev_can.nodes.vehicle import VehicleStation

@@ -8,9 +8,9 @@ from typing import Any
 from fpev_can.bench.machine import MachineLoad
 from fpev_can.bench.stats import Samples, frozen_gc, timer_overhead_ns
 from fpev_can.bench.stream import Stream, fill_input
-from fpev_can.config import Config
+from fpev_can.config import WHEELS, Config
 from fpev_can.core import ControllerCore, CycleInput
-from fpev_can.nodes.protocol import WHEELS, Protocol
+from fpev_can.nodes.protocol import Protocol
 
 
 def time_core(cfg: Config, stream: Stream, passes: int = 1) -> Samples:

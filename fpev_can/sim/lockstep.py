@@ -18,13 +18,13 @@ from typing import Callable, ContextManager, Iterator
 import can
 import numpy as np
 
-from fpev_can.config import Config
+from fpev_can.config import WHEELS, Config
 from fpev_can.logio.writer import CandumpWriter
 from fpev_can.nodes.controller import ControllerNode, ControllerSummary
-from fpev_can.nodes.protocol import WHEELS, Protocol
+from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation, VehicleStats, run_vehicle
-from fpev_can.simulate import Trajectory
+from fpev_can.sim.closed_loop import Trajectory
 
 
 @dataclass

@@ -24,16 +24,14 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.colors import LogNorm
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.colors import LogNorm  # noqa: E402
-
-from fpev_can import paper  # noqa: E402
-from fpev_can.sweep.spec import SweepSpec  # noqa: E402
-from fpev_can.sweep.studies import STUDIES  # noqa: E402
+from fpev_can.report.png import plt, save_png
+from fpev_can.estimation.differentiator import CUTOFF_HZ
+from fpev_can.studies import paper
+from fpev_can.studies.sweep.catalog import STUDIES
+from fpev_can.studies.sweep.spec import SweepSpec
 
 CUTOFF = "estimator.cutoff_hz"
 BITS = "encoders.load_bits"
@@ -78,13 +76,6 @@ def best_per(rows: list[dict], metric: str, x: str = CUTOFF, series: str | None 
     return out
 
 
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
 def _colors(values: list) -> dict:
     cmap = plt.get_cmap("viridis")
     n = max(1, len(values) - 1)
@@ -119,7 +110,7 @@ def plot_error_vs_cutoff(spec: SweepSpec, rows: list[dict], path: Path) -> Path:
     if series:
         axes[0][-1].legend(fontsize=7, ncol=2 if len(svals) > 8 else 1, loc="best")
     fig.suptitle(f"{spec.name}: error against cutoff per resolution (○ best)", fontsize=10)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_best_cutoff(spec: SweepSpec, best: list[dict], path: Path) -> Path:
@@ -135,9 +126,9 @@ def plot_best_cutoff(spec: SweepSpec, best: list[dict], path: Path) -> Path:
     if len(ref):
         ax.semilogy(ref, 240.0 * 2.0 ** ((ref - 20.0) / 2.0), ":", color="tab:gray",
                     label="fc ∝ 2^(n/2) through 20 bit, 240 Hz")
-    pb = [b for b in sorted(paper.CUTOFF_HZ) if min(bits) <= b <= max(bits)]
+    pb = [b for b in sorted(CUTOFF_HZ) if min(bits) <= b <= max(bits)]
     if pb:
-        ax.semilogy(pb, [paper.CUTOFF_HZ[b] for b in pb], "s", mfc="none", color="tab:red",
+        ax.semilogy(pb, [CUTOFF_HZ[b] for b in pb], "s", mfc="none", color="tab:red",
                     ms=9, label="the paper's Fig. 9-11 cutoffs")
     ax.set(xlabel="encoder resolution [bit]", ylabel="best cutoff fc [Hz]",
            title=f"{spec.name}: cutoff minimising {spec.objective}")
@@ -149,7 +140,7 @@ def plot_best_cutoff(spec: SweepSpec, best: list[dict], path: Path) -> Path:
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
     ax.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper left")
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_map(spec: SweepSpec, rows: list[dict], best: list[dict], path: Path) -> Path:
@@ -172,9 +163,9 @@ def plot_map(spec: SweepSpec, rows: list[dict], best: list[dict], path: Path) ->
     if edge:
         ax.plot([b["best_x"] for b in edge], [b["series"] for b in edge], "x", color="k",
                 ms=7, label="best at the grid's edge")
-    pb = [b for b in sorted(paper.CUTOFF_HZ) if bits[0] <= b <= bits[-1]]
+    pb = [b for b in sorted(CUTOFF_HZ) if bits[0] <= b <= bits[-1]]
     if pb:
-        ax.plot([paper.CUTOFF_HZ[b] for b in pb], pb, "s", mfc="none", mec="tab:blue", ms=8,
+        ax.plot([CUTOFF_HZ[b] for b in pb], pb, "s", mfc="none", mec="tab:blue", ms=8,
                 label="the paper's Fig. 9-11 cutoffs")
     if spec.study["name"] == "differentiation":
         ax.axvline(1.0 / (2.0 * math.pi * paper.FIG4_TAU_S), color="tab:blue", ls=":", lw=1,
@@ -183,7 +174,7 @@ def plot_map(spec: SweepSpec, rows: list[dict], best: list[dict], path: Path) ->
     ax.set(xlabel="pseudo-differentiator cutoff fc [Hz]", ylabel="encoder resolution [bit]",
            title=f"{spec.name}: {spec.objective}")
     ax.legend(fontsize=8, loc="lower right")
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def _edges(v: np.ndarray, log: bool) -> np.ndarray:
@@ -245,7 +236,7 @@ def plot_roads(spec: SweepSpec, rows: list[dict], path: Path) -> Path:
     ax.set_title(f"{spec.name}: {title}")
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def write_best(best: list[dict], spec: SweepSpec, path: Path) -> Path:
