@@ -1,12 +1,20 @@
 """Hot-path frame codec built once from a cantools database; cantools stays the authority.
 
-For every message the codec generates Python source once and ``exec``s it: the decoder
-unpacks the payload into byte-sized ints and assembles each signal with shifts, ORs, a
-mask, sign extension, scale and offset; the encoder ORs the rounded raw values into one
-int and calls ``int.to_bytes``; the E2E functions run an unrolled CRC table chain.
+For every message the codec generates Python source once and compiles it: the decoder
+unpacks the payload with one ``struct`` call into byte- and 16-bit-word-sized ints and
+assembles each signal with shifts, ORs, a mask, sign extension, scale and offset; the
+encoder ORs the rounded raw values into one int and calls ``int.to_bytes``; the E2E
+functions run a CRC table chain that takes two payload bytes per lookup where it can.
 Results equal cantools' ``decode(..., decode_choices=False)`` and ``encode(...,
 scaling=True)`` bit for bit (same formulas, same ``round``, which is round-half-to-even),
 several times faster; ``tests/test_codec.py`` checks every message.
+
+Nothing read from the database becomes source text: the generated code names its
+variables by position (``v0``, ``b3``, ``_s2``), writes only integers this module computed
+(bit shifts and masks, checked to be ``int``), and receives every other value (scales,
+offsets, limits, the CRC preset, tables, error helpers) as an argument of the factory it
+is compiled into. A signal or message name, whatever the DBC/KCD/SYM/ARXML file holds,
+only ever appears in Python strings at run time (error messages, ``signal_names``).
 
 Where the two differ on purpose:
 
@@ -26,6 +34,8 @@ CAN or CAN FD. Others are listed in :attr:`Codec.skipped` with the reason.
 from __future__ import annotations
 
 import math
+import operator
+import struct
 from collections.abc import Iterator, Mapping, Sequence
 from os import PathLike
 from typing import Any, Callable
@@ -40,6 +50,22 @@ COUNTER_SIGNAL, CRC_SIGNAL = "COUNTER", "CRC"
 
 Value = int | float
 
+#: CRC-8 over two bytes at once: ``CRC16_STEP[c ^ (lo | hi << 8)]`` equals
+#: ``CRC8_TABLE[CRC8_TABLE[c ^ lo] ^ hi]`` for a register ``c`` (a little-endian word).
+CRC16_STEP: tuple[int, ...] = tuple(CRC8_TABLE[CRC8_TABLE[i & 0xFF] ^ (i >> 8)]
+                                    for i in range(1 << 16))
+
+#: The only builtins the generated code can reach.
+_BUILTINS = {"round": round, "len": len, "bytes": bytes, "ValueError": ValueError,
+             "TypeError": TypeError}
+
+Piece = tuple[int, int]  # (first payload byte, width in bytes: 1 or 2)
+
+
+def _lit(value: int) -> str:
+    """Decimal text of an int this module computed; anything else is refused."""
+    return str(operator.index(value))
+
 
 class FrameLengthError(ValueError):
     """A payload's length differs from the DBC length of its frame."""
@@ -51,25 +77,30 @@ class FrameLengthError(ValueError):
 
 
 class _Field:
-    """One signal's bit field and conversion, as source-code fragments."""
+    """One signal's bit field (in the message's little- or big-endian integer) and
+    conversion; source fragments refer to it by its position ``i`` only."""
 
-    def __init__(self, signal: Any, length_bytes: int) -> None:
+    def __init__(self, i: int, signal: Any, length_bytes: int) -> None:
+        self.i = i
         self.name: str = signal.name
-        self.length_bytes = length_bytes
         self.big_endian = signal.byte_order == "big_endian"
+        start, length = operator.index(signal.start), operator.index(signal.length)
         if self.big_endian:  # MSB at sawtooth bit `start` of a big-endian integer
-            msb = (length_bytes - 1 - signal.start // 8) * 8 + signal.start % 8
-            self.shift = msb - signal.length + 1
+            msb = (length_bytes - 1 - start // 8) * 8 + start % 8
+            self.shift = msb - length + 1
         else:
-            self.shift = signal.start
-        self.mask = (1 << signal.length) - 1
-        self.sign_bit = 1 << (signal.length - 1) if signal.is_signed else 0
+            self.shift = start
+        self.length = length
+        self.mask = (1 << length) - 1
+        self.sign_bit = 1 << (length - 1) if signal.is_signed else 0
         raw_lo = -self.sign_bit if signal.is_signed else 0
         raw_hi = self.mask >> 1 if signal.is_signed else self.mask
         conv = signal.conversion
         self.conversion = conv
         self.kind = type(getattr(conv, "_conversion", conv)).__name__
         self.scale, self.offset = conv.scale, conv.offset
+        self.inverse = 1.0 / self.scale if isinstance(self.scale, float) and \
+            self.scale > 0 and math.frexp(self.scale)[0] == 0.5 else None
         ends = (raw_lo * self.scale + self.offset, raw_hi * self.scale + self.offset)
         self.lo, self.hi = min(ends), max(ends)
         if signal.minimum is not None:
@@ -77,40 +108,121 @@ class _Field:
         if signal.maximum is not None:
             self.hi = min(self.hi, signal.maximum)
 
-    def decode_expr(self) -> str:
-        """Physical value from the byte variables ``b0``, ``b1``, ... (all small ints)."""
-        end = self.shift + self.mask.bit_length()
-        parts = []
-        for j in range(self.shift // 8, (end - 1) // 8 + 1):
-            byte = f"b{self.length_bytes - 1 - j if self.big_endian else j}"
-            move = 8 * j - self.shift
-            parts.append(f"{byte} << {move}" if move > 0 else
-                         f"{byte} >> {-move}" if move < 0 else byte)
+    def bind(self, values: dict[str, Any]) -> None:
+        """Add this field's constants (by positional name) to the factory's arguments."""
+        i = self.i
+        values[f"_s{i}"], values[f"_o{i}"] = self.scale, self.offset
+        values[f"_lo{i}"], values[f"_hi{i}"] = self.lo, self.hi
+        values[f"_m{i}"] = self.inverse
+        if self.kind == "LinearIntegerConversion":
+            values[f"_raw{i}"] = self.conversion.numeric_scaled_to_raw
+
+    def raw_parts(self, spans: list[tuple[str, int, int]]) -> tuple[list[str], bool]:
+        """OR-terms of the raw value from ``(variable, first bit, bits)`` spans, and
+        whether a mask is needed (a span reaches past the field)."""
+        end = self.shift + self.length
+        parts, top = [], 0
+        for var, lo, width in spans:
+            if lo + width <= self.shift or lo >= end:
+                continue
+            move = lo - self.shift
+            parts.append(f"{var} << {_lit(move)}" if move > 0 else
+                         f"{var} >> {_lit(-move)}" if move < 0 else var)
+            top = max(top, lo + width)
+        return parts, top > end
+
+    def decode_expr(self, spans: list[tuple[str, int, int]]) -> str:
+        """Physical value from the unpacked payload variables."""
+        parts, masked = self.raw_parts(spans)
         raw = " | ".join(parts)
-        if 8 * ((end - 1) // 8 + 1) > end:  # the top byte holds bits of other signals
-            raw = f"({raw}) & {self.mask}"
-        raw = f"({raw})"
+        raw = f"(({raw}) & {_lit(self.mask)})" if masked else f"({raw})"
         if self.sign_bit:
-            raw = f"(({raw} ^ {self.sign_bit}) - {self.sign_bit})"
+            raw = f"(({raw} ^ {_lit(self.sign_bit)}) - {_lit(self.sign_bit)})"
         if self.kind == "IdentityConversion":
             return raw
-        offset = f" + {self.offset!r}" if self.offset else ""
-        return f"{raw} * {self.scale!r}{offset}"
+        i = self.i
+        return f"{raw} * _s{i} + _o{i}" if self.offset else f"{raw} * _s{i}"
 
-    def encode_lines(self, value: str, var: str, helpers: dict[str, Any]) -> list[str]:
-        lines = [f"if {value} < {self.lo!r}: {value} = {self.lo!r}",
-                 f"elif {value} > {self.hi!r}: {value} = {self.hi!r}"]
+    def encode_lines(self, value: str) -> list[str]:
+        """Saturate ``value`` and bind its raw bit field to ``r<i>``."""
+        i = self.i
+        lines = [f"if {value} < _lo{i}: {value} = _lo{i}",
+                 f"elif {value} > _hi{i}: {value} = _hi{i}"]
         if self.kind == "IdentityConversion":
             raw = f"round({value})"
         elif self.kind == "LinearConversion":
-            raw = f"round(({value} - {self.offset!r}) / {self.scale!r})" if self.offset \
-                else f"round({value} / {self.scale!r})"
+            # dividing by a power of two is exact, so multiplying by its inverse is equal
+            op = f"* _m{i}" if self.inverse is not None else f"/ _s{i}"
+            raw = f"round(({value} - _o{i}) {op})" if self.offset else f"round({value} {op})"
         else:  # LinearIntegerConversion: cantools' exact divmod path
-            helpers[f"_raw_{self.name}"] = self.conversion.numeric_scaled_to_raw
-            raw = f"_raw_{self.name}({value})"
-        shift = f" << {self.shift}" if self.shift else ""
-        lines.append(f"{var} |= ({raw} & {self.mask}){shift}")
+            raw = f"_raw{i}({value})"
+        lines.append(f"r{i} = {raw} & {_lit(self.mask)}")
         return lines
+
+    def piece_term(self, raw: str, lo: int, width: int) -> str | None:
+        """This field's bits inside the piece at bits ``lo .. lo + width`` (None if none)."""
+        end = self.shift + self.length
+        if lo + width <= self.shift or lo >= end:
+            return None
+        move = self.shift - lo
+        term = f"{raw} << {_lit(move)}" if move > 0 else \
+            f"{raw} >> {_lit(-move)}" if move < 0 else raw
+        if end > lo + width:  # the field goes on in the next piece
+            term = f"({term}) & {_lit((1 << width) - 1)}"
+        return term
+
+
+class _Layout:
+    """How the payload is unpacked: one struct call into 1- and 2-byte pieces."""
+
+    def __init__(self, pieces: list[Piece], length: int, big_endian: bool) -> None:
+        self.pieces = pieces
+        self.length = length
+        self.fmt = "<" + "".join("B" if w == 1 else "H" for _, w in pieces)
+        self.names = [f"{'b' if w == 1 else 'h'}{s}" for s, w in pieces]
+        le = [(name, 8 * s, 8 * w) for name, (s, w) in zip(self.names, pieces)]
+        # a big-endian field reads byte s at bit 8 (n-1-s) of the big-endian integer
+        be = [(name, 8 * (length - 1 - s), 8) for name, (s, w) in zip(self.names, pieces)
+              if w == 1] if big_endian else []
+        self.spans = {False: le, True: be}
+
+    @classmethod
+    def best(cls, fields: list[_Field], length: int, crc_byte: int | None) -> _Layout:
+        """Bytes only if a field is big-endian, else the word pairing with fewest terms."""
+        if any(f.big_endian for f in fields):
+            return cls([(s, 1) for s in range(length)], length, True)
+        options = [cls(cls._pair(length, crc_byte, parity), length, False) for parity in (0, 1)]
+        return min(options, key=lambda lay: (lay.cost(fields), len(lay.pieces)))
+
+    @staticmethod
+    def _pair(length: int, crc_byte: int | None, parity: int) -> list[Piece]:
+        pieces, s = [], 0
+        while s < length:
+            if s != crc_byte and s % 2 == parity and s + 1 < length and s + 1 != crc_byte:
+                pieces.append((s, 2))
+                s += 2
+            else:
+                pieces.append((s, 1))
+                s += 1
+        return pieces
+
+    def cost(self, fields: list[_Field]) -> int:
+        total = len(self.pieces)
+        for f in fields:
+            parts, masked = f.raw_parts(self.spans[f.big_endian])
+            total += len(parts) + masked
+        return total
+
+    def targets(self) -> str:
+        return "(" + "".join(f"{n}, " for n in self.names) + ")"
+
+    def crc_expr(self, crc_byte: int) -> str:
+        """The E2E CRC over every piece but the CRC byte, from the preset ``_P``."""
+        expr = "_P"
+        for name, (s, w) in zip(self.names, self.pieces):
+            if s != crc_byte:
+                expr = f"{'_T' if w == 1 else '_U'}[{expr} ^ {name}]"
+        return f"({expr} ^ {_lit(CRC8_XOR_OUT)})"
 
 
 class MessageCodec:
@@ -148,12 +260,12 @@ class MessageCodec:
             raise DbcError(f"message {message.name}: float signals {floats} are not supported")
         self.message = message
         self.name: str = message.name
-        self.frame_id: int = message.frame_id
+        self.frame_id: int = operator.index(message.frame_id)
         self.is_extended_frame: bool = message.is_extended_frame
         self.is_fd: bool = bool(message.is_fd)
-        self.length: int = message.length
+        self.length: int = operator.index(message.length)
         self.cycle_time_ms: int | None = message.cycle_time or None
-        self._fields = [_Field(s, self.length) for s in message.signals]
+        self._fields = [_Field(i, s, self.length) for i, s in enumerate(message.signals)]
         self.signal_names: tuple[str, ...] = tuple(f.name for f in self._fields)
         self.payload_names: tuple[str, ...] = tuple(
             n for n in self.signal_names if n not in (COUNTER_SIGNAL, CRC_SIGNAL))
@@ -161,14 +273,17 @@ class MessageCodec:
         self.limits: tuple[tuple[Value, Value], ...] = tuple((f.lo, f.hi) for f in self._fields)
         self.has_e2e = COUNTER_SIGNAL in self.signal_names and CRC_SIGNAL in self.signal_names
         self._crc_byte = self._find_crc_byte() if self.has_e2e else None
+        self._layout = _Layout.best(self._fields, self.length, self._crc_byte)
+        #: The generated source: positional names and computed integers only.
         self.source = self._generate()
-        namespace: dict[str, Any] = dict(self._helpers)
-        exec(compile(self.source, f"<codec {self.name}>", "exec"), namespace)
-        self.decode = namespace["decode"]
-        self.encode = namespace["encode"]
-        self.encode_e2e = namespace.get("encode_e2e", self._not_protected)
-        self.check_e2e = namespace.get("check_e2e", self._not_protected)
-        self.decode_e2e = namespace.get("decode_e2e", self._not_protected)
+        values = self._bound_values()
+        namespace: dict[str, Any] = {"__builtins__": _BUILTINS}
+        exec(compile(self.source, f"<codec 0x{self.frame_id:X}>", "exec"), namespace)
+        functions = namespace["_factory"](**values)
+        self.decode, self.encode = functions["decode"], functions["encode"]
+        self.encode_e2e = functions.get("encode_e2e", self._not_protected)
+        self.check_e2e = functions.get("check_e2e", self._not_protected)
+        self.decode_e2e = functions.get("decode_e2e", self._not_protected)
 
     def signal_index(self, name: str) -> int:
         """Position of signal ``name`` in ``signal_names``; :class:`DbcError` if absent."""
@@ -201,74 +316,92 @@ class MessageCodec:
             raise DbcError(f"message {self.name}: {CRC_SIGNAL} must be one whole byte")
         return crc.shift // 8 if not crc.big_endian else self.length - 1 - crc.shift // 8
 
-    def _generate(self) -> str:
+    # ------------------------------------------------------------------ generation
+    def _bound_values(self) -> dict[str, Any]:
+        """The factory's arguments: every value the generated code uses, by fixed name."""
         n = self.length
-        self._helpers: dict[str, Any] = {
-            "_from_bytes": int.from_bytes, "_T": CRC8_TABLE,
-            "_length_error": lambda actual: FrameLengthError(self.frame_id, self.name, n, actual),
+        values: dict[str, Any] = {
+            "_unpack": struct.Struct(self._layout.fmt).unpack,
+            "_pack": struct.Struct(self._layout.fmt).pack, "_struct_error": struct.error,
+            "_T": CRC8_TABLE, "_U": CRC16_STEP,
+            "_P": crc_preset(self.frame_id) if self.has_e2e else 0,
+            "_length_error": lambda actual: FrameLengthError(self.frame_id, self.name, n,
+                                                             actual),
             "_encode_error": self._encode_error}
-        exprs = ", ".join(f.decode_expr() for f in self._fields)
-        src = ["def decode(data):", *self._unpack_bytes(), f"    return ({exprs},)", ""]
-        src += self._encoder("encode", self._fields) + ["    return data", ""]
+        for f in self._fields:
+            f.bind(values)
+        return values
+
+    def _generate(self) -> str:
+        params = ", ".join(self._bound_values())
+        lay = self._layout
+        exprs = ", ".join(f.decode_expr(lay.spans[f.big_endian]) for f in self._fields)
+        body = ["def decode(data):", *self._unpack_lines(), f"    return ({exprs},)", ""]
+        body += self._encoder("encode", self._fields)
+        body += [f"    return _pack({', '.join(self._pieces(self._fields))})", ""]
+        names = ["decode", "encode"]
         if self.has_e2e:
-            src += self._e2e_functions()
-        return "\n".join(src) + "\n"
+            body += self._e2e_functions()
+            names += ["encode_e2e", "check_e2e", "decode_e2e"]
+        result = ", ".join(f'"{name}": {name}' for name in names)
+        return "\n".join([f"def _factory({params}):",
+                          *("    " + line if line else "" for line in body),
+                          f"    return {{{result}}}", ""])
 
-    def _unpack_bytes(self) -> list[str]:
-        """Source lines binding ``b0 .. b{n-1}`` to the payload bytes, or raising on bad length."""
-        if not self.length:
-            return ["    if len(data): raise _length_error(len(data))"]
-        names = "".join(f"b{i}, " for i in range(self.length))
-        return ["    try:", f"        ({names}) = data",
-                "    except ValueError:", "        raise _length_error(len(data)) from None"]
+    def _unpack_lines(self) -> list[str]:
+        """Source lines binding the payload pieces, or raising on a bad length."""
+        return ["    try:", f"        {self._layout.targets()} = _unpack(data)",
+                "    except _struct_error:", "        raise _length_error(len(data)) from None"]
 
-    def _encoder(self, func: str, fields: list[_Field], extra: str = "") -> list[str]:
-        """Source of an encoder up to ``data = <bytes>``; the caller adds the return."""
-        targets = "".join(f"v{i}, " for i in range(len(fields)))
+    def _encoder(self, func: str, fields: list[_Field], extra: str = "",
+                 counter: _Field | None = None) -> list[str]:
+        """Source of an encoder up to the raw values ``r<i>`` of ``fields`` (and of the
+        ``counter`` argument)."""
+        targets = "".join(f"v{f.i}, " for f in fields)
         unpack = f"({targets}) = values" if fields else "if len(values): raise ValueError"
-        any_be = any(f.big_endian for f in self._fields)
-        any_le = any(not f.big_endian for f in self._fields)
-        body = [unpack, "x = 0"] + (["xb = 0"] if any_be else [])
-        for i, f in enumerate(fields):
-            body += f.encode_lines(f"v{i}", "xb" if f.big_endian else "x", self._helpers)
-        n = self.length
-        if not any_be:
-            result = f'x.to_bytes({n}, "little")'
-        elif not any_le:
-            result = f'xb.to_bytes({n}, "big")'
-        else:
-            result = f'(x | _from_bytes(xb.to_bytes({n}, "big"), "little")).to_bytes({n}, "little")'
+        body = [unpack]
+        for f in fields:
+            body += f.encode_lines(f"v{f.i}")
+        if counter is not None:
+            body.append(f"r{counter.i} = counter & {_lit(counter.mask)}")
         return [f"def {func}(values{extra}):", "    try:",
                 *("        " + line for line in body),
-                f"        data = {result}",
                 "    except (ValueError, TypeError) as exc:",
                 f"        raise _encode_error(values, exc, {func == 'encode_e2e'}) from exc"]
 
+    def _pieces(self, fields: list[_Field]) -> list[str]:
+        """One expression per unpack piece, ORing the raw values ``r<i>`` of ``fields``."""
+        exprs = []
+        for name in self._layout.names:
+            terms = []
+            for f in fields:
+                _, lo, width = next(sp for sp in self._layout.spans[f.big_endian]
+                                    if sp[0] == name)
+                term = f.piece_term(f"r{f.i}", lo, width)
+                if term is not None:
+                    terms.append(term)
+            exprs.append(" | ".join(terms) or "0")
+        return exprs
+
     def _e2e_functions(self) -> list[str]:
-        k, n = self._crc_byte, self.length
-        self._helpers["_P"] = crc_preset(self.frame_id)
-        crc_expr = "_P"
-        for i in range(n):
-            if i != k:
-                crc_expr = f"_T[{crc_expr} ^ b{i}]"
-        crc_expr = f"({crc_expr} ^ {CRC8_XOR_OUT})"
+        k, lay = self._crc_byte, self._layout
+        assert k is not None
+        crc = lay.crc_expr(k)
         payload = [f for f in self._fields if f.name not in (COUNTER_SIGNAL, CRC_SIGNAL)]
         counter = self._fields[self.signal_names.index(COUNTER_SIGNAL)]
-        lines = self._encoder("encode_e2e", payload, ", counter")
-        # Insert the counter before the bytes are built, then patch in the CRC byte.
-        var = "xb" if counter.big_endian else "x"
-        at = next(i for i, line in enumerate(lines) if line.startswith("        data = "))
-        lines.insert(at, f"        {var} |= (counter & {counter.mask}) << {counter.shift}")
-        head = f"data[:{k}] + " if k else ""
-        exprs = ", ".join(f.decode_expr() for f in self._fields)
-        lines += ["    (" + "".join(f"b{i}, " for i in range(n)) + ") = data",
-                  f"    return {head}bytes(({crc_expr},)) + data[{k + 1}:]", "",
-                  "def check_e2e(data):", *self._unpack_bytes(),
-                  f"    return b{k} == {crc_expr}", "",
-                  "def decode_e2e(data):", *self._unpack_bytes(),
-                  f"    if b{k} != {crc_expr}: return None",
-                  f"    return ({exprs},)", ""]
-        return lines
+        lines = self._encoder("encode_e2e", payload, ", counter", counter)
+        crc_var = lay.names[[s for s, _ in lay.pieces].index(k)]
+        for name, expr in zip(lay.names, self._pieces(payload + [counter])):
+            if name != crc_var:
+                lines.append(f"    {name} = {expr}")
+        lines.append("    return _pack(" + ", ".join(crc if n == crc_var else n
+                                               for n in lay.names) + ")")
+        exprs = ", ".join(f.decode_expr(lay.spans[f.big_endian]) for f in self._fields)
+        return lines + ["", "def check_e2e(data):", *self._unpack_lines(),
+                        f"    return {crc_var} == {crc}", "",
+                        "def decode_e2e(data):", *self._unpack_lines(),
+                        f"    if {crc_var} != {crc}: return None",
+                        f"    return ({exprs},)", ""]
 
     def _encode_error(self, values: Any, exc: Exception, e2e: bool) -> ValueError:
         names = self.payload_names if e2e else self.signal_names
