@@ -268,3 +268,30 @@ def test_message_codec_rejects_crc_that_is_not_a_whole_byte():
     db = cantools.database.load_string(text, "dbc", strict=True)
     with pytest.raises(DbcError, match="whole byte"):
         MessageCodec(db.get_message_by_name("F"))
+
+
+@pytest.mark.parametrize("length,signed", [(4, False), (12, True), (16, False), (16, True),
+                                           (20, False), (32, True), (32, False), (50, True)])
+def test_bulk_rounding_equals_round_for_every_field_width(length, signed):
+    """The encoder rounds through a biased double (``_Rounding``): equal to ``round``."""
+    from fpev_can.canbus.codec import ROUNDING_BIAS
+
+    sign = "-" if signed else "+"
+    width = max(1, (length + 7) // 8)
+    db = cantools.database.load_string(
+        f'VERSION ""\nBS_:\nBU_: X\nBO_ 1 M: {width} X\n'
+        f' SG_ S : 0|{length}@1{sign} (1,0) [0|0] "" X\n', database_format="dbc")
+    mc = Codec(db)["M"]
+    lo, hi = mc.limits[0]
+    mask = (1 << length) - 1
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.one_of(st.floats(lo, hi, allow_nan=False),
+                     st.integers(int(lo), int(hi)).map(lambda k: k + 0.5),
+                     st.integers(int(lo), int(hi))))
+    def check(value):
+        expected = (round(min(max(value, lo), hi)) & mask).to_bytes(width, "little")
+        assert mc.encode([value]) == expected
+        assert 2.0 ** 52 <= abs(value) + ROUNDING_BIAS < 2.0 ** 53
+
+    check()

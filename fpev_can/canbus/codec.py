@@ -143,21 +143,30 @@ class _Field:
         i = self.i
         return f"{raw} * _s{i} + _o{i}" if self.offset else f"{raw} * _s{i}"
 
+    @property
+    def rounds_in_bulk(self) -> bool:
+        """Rounded with the others by :data:`ROUNDING_BIAS` (see ``_Rounding``)."""
+        return self.kind != "LinearIntegerConversion" and self.length <= 50
+
     def encode_lines(self, value: str) -> list[str]:
-        """Saturate ``value`` and bind its raw bit field to ``r<i>``."""
+        """Saturate ``value`` (NaN raises); bind the raw field to ``r<i>`` unless it is
+        rounded in bulk (then :meth:`scaled` gives what to round)."""
         i = self.i
-        lines = [f"if {value} < _lo{i}: {value} = _lo{i}",
-                 f"elif {value} > _hi{i}: {value} = _hi{i}"]
-        if self.kind == "IdentityConversion":
-            raw = f"round({value})"
-        elif self.kind == "LinearConversion":
-            # dividing by a power of two is exact, so multiplying by its inverse is equal
-            op = f"* _m{i}" if self.inverse is not None else f"/ _s{i}"
-            raw = f"round(({value} - _o{i}) {op})" if self.offset else f"round({value} {op})"
-        else:  # LinearIntegerConversion: cantools' exact divmod path
-            raw = f"_raw{i}({value})"
-        lines.append(f"r{i} = {raw} & {_lit(self.mask)}")
+        lines = [f"if not _lo{i} <= {value} <= _hi{i}: {value} = _clamp({value}, _lo{i}, _hi{i})"]
+        if self.kind == "LinearIntegerConversion":  # cantools' exact divmod path
+            lines.append(f"r{i} = _raw{i}({value}) & {_lit(self.mask)}")
+        elif not self.rounds_in_bulk:
+            lines.append(f"r{i} = round({self.scaled(value)}) & {_lit(self.mask)}")
         return lines
+
+    def scaled(self, value: str) -> str:
+        """The float cantools rounds: ``(value - offset) / scale``."""
+        i = self.i
+        if self.kind == "IdentityConversion":
+            return value
+        # dividing by a power of two is exact, so multiplying by its inverse is equal
+        op = f"* _m{i}" if self.inverse is not None else f"/ _s{i}"
+        return f"({value} - _o{i}) {op}" if self.offset else f"{value} {op}"
 
     def piece_term(self, raw: str, lo: int, width: int) -> str | None:
         """This field's bits inside the piece at bits ``lo .. lo + width`` (None if none)."""
@@ -170,6 +179,49 @@ class _Field:
         if end > lo + width:  # the field goes on in the next piece
             term = f"({term}) & {_lit((1 << width) - 1)}"
         return term
+
+
+#: ``f + ROUNDING_BIAS`` is a double in [2**52, 2**53) whose 52-bit significand holds
+#: ``2**51 + round(f)`` for ``|f| < 2**51``: the addition rounds to an integer, half to
+#: even, exactly as ``round(f)`` does (the bias is even).
+ROUNDING_BIAS = 1.5 * 2.0 ** 52
+
+
+class _Rounding:
+    """``round()`` of all of an encoder's scaled values with two struct calls.
+
+    Each value plus :data:`ROUNDING_BIAS` is packed as a little-endian double; the low 16,
+    32 or 64 bits of each are read back as an unsigned int, which is ``round(f)`` modulo
+    2**16, 2**32 or 2**64 (2**51 divides the bias); the field mask then leaves the field's
+    two's complement bits. Fields of up to 50 bits only (a margin below 2**51); equal to ``round(f) & mask``
+    for every finite ``f`` the saturation lets through.
+    """
+
+    def __init__(self, fields: list[_Field]) -> None:
+        self.fields = fields
+        self.formats = ["H6x" if f.length <= 16 else "I4x" if f.length <= 32 else "Q"
+                        for f in fields]
+
+    def structs(self) -> tuple[Callable[..., bytes], Callable[[bytes], tuple[int, ...]]]:
+        n = len(self.fields)
+        return (struct.Struct("<" + "d" * n).pack,
+                struct.Struct("<" + "".join(self.formats)).unpack)
+
+    def lines(self, pack: str, unpack: str) -> list[str]:
+        doubles = ", ".join(f"{f.scaled(f'v{f.i}')} + _BIAS" for f in self.fields)
+        targets = "".join(f"r{f.i}, " for f in self.fields)
+        lines = [f"({targets}) = {unpack}({pack}({doubles}))"]
+        for f, fmt in zip(self.fields, self.formats):
+            if f.length not in (16, 32) or fmt == "Q":
+                lines.append(f"r{f.i} &= {_lit(f.mask)}")
+        return lines
+
+
+def _clamp(value: Value, lo: Value, hi: Value) -> Value:
+    """``value`` saturated to ``lo .. hi``; NaN raises ``ValueError``."""
+    if value != value:
+        raise ValueError("NaN cannot be encoded")
+    return lo if value < lo else hi
 
 
 class _Layout:
@@ -323,17 +375,19 @@ class MessageCodec:
         values: dict[str, Any] = {
             "_unpack": struct.Struct(self._layout.fmt).unpack,
             "_pack": struct.Struct(self._layout.fmt).pack, "_struct_error": struct.error,
-            "_T": CRC8_TABLE, "_U": CRC16_STEP,
+            "_T": CRC8_TABLE, "_U": CRC16_STEP, "_BIAS": ROUNDING_BIAS,
             "_P": crc_preset(self.frame_id) if self.has_e2e else 0,
             "_length_error": lambda actual: FrameLengthError(self.frame_id, self.name, n,
                                                              actual),
-            "_encode_error": self._encode_error}
+            "_encode_error": self._encode_error, "_clamp": _clamp}
         for f in self._fields:
             f.bind(values)
+        for func, rounding in self._rounding.items():
+            values[f"_doubles_{func}"], values[f"_low_bits_{func}"] = rounding.structs()
         return values
 
     def _generate(self) -> str:
-        params = ", ".join(self._bound_values())
+        self._rounding: dict[str, _Rounding] = {}
         lay = self._layout
         exprs = ", ".join(f.decode_expr(lay.spans[f.big_endian]) for f in self._fields)
         body = ["def decode(data):", *self._unpack_lines(), f"    return ({exprs},)", ""]
@@ -344,6 +398,7 @@ class MessageCodec:
             body += self._e2e_functions()
             names += ["encode_e2e", "check_e2e", "decode_e2e"]
         result = ", ".join(f'"{name}": {name}' for name in names)
+        params = ", ".join(self._bound_values())
         return "\n".join([f"def _factory({params}):",
                           *("    " + line if line else "" for line in body),
                           f"    return {{{result}}}", ""])
@@ -362,6 +417,11 @@ class MessageCodec:
         body = [unpack]
         for f in fields:
             body += f.encode_lines(f"v{f.i}")
+        bulk = [f for f in fields if f.rounds_in_bulk]
+        if bulk:
+            rounding = _Rounding(bulk)
+            self._rounding[func] = rounding
+            body += rounding.lines(f"_doubles_{func}", f"_low_bits_{func}")
         if counter is not None:
             body.append(f"r{counter.i} = counter & {_lit(counter.mask)}")
         return [f"def {func}(values{extra}):", "    try:",
