@@ -1,25 +1,31 @@
-"""Replay a CAN log through the estimator (and, in shadow mode, the controller).
+"""Replay CAN logs through the estimator (and, in shadow mode, the controller).
 
-Reads candump -L and default candump text, and every format python-can's LogReader
-reads (.asc, .blf, .trc, .csv, .mf4). Writes DIR/replay.csv, DIR/summary.json and
-DIR/replay.png. Exit status: 0 done; 1 nothing usable in the log (no frame of the DBC's
-messages), or in shadow mode a torque frame differed from the recording; 2 bad input.
+One log: reads candump -L and default candump text, and every format python-can's
+LogReader reads (.asc, .blf, .trc, .csv, .mf4), in chunks; writes DIR/summary.json,
+DIR/cycles.parquet, DIR/replay.csv (``--no-csv`` to skip) and DIR/replay.png. Many logs
+(several paths, a folder, a glob): each is replayed on its own, on a local process pool
+or a Dask cluster, into DIR/<log name>/, with the table DIR/fleet.parquet (and .csv) and
+the per-cycle results in DIR/cycles/log=<log name>/ (see :mod:`fpev_can.replay.fleet`).
+Exit status: 0 done; 1 nothing usable in a log (no frame of the DBC's messages), a log
+failed, or in shadow mode a torque frame differed from the recording; 2 bad input.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
+import sys
 from pathlib import Path
 
 NAME = "replay"
-HELP = "replay a CAN log offline: estimation, resolution emulation, process replay"
+HELP = "replay CAN logs offline: estimation, resolution emulation, process replay, fleets"
 log = logging.getLogger("fpev_can.replay")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", type=Path, help="the log (candump -L, candump, .asc, .blf, .trc, ...)")
+    p.add_argument("logs", nargs="+", metavar="LOG",
+                   help="log files (candump -L, candump, .asc, .blf, .trc, ...), folders "
+                        "or glob patterns; more than one log replays a fleet")
     p.add_argument("--config", type=Path, default=None,
                    help="configuration (default: the embedded fpev4_sawyer.yaml)")
     p.add_argument("--dbc", type=Path, default=None, help="DBC (default: packaged fpev4.dbc)")
@@ -35,71 +41,94 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="force the log format (default: from suffix and content)")
     p.add_argument("--out", type=Path, default=Path("out/replay"),
                    help="output folder (default: %(default)s)")
+    p.add_argument("--csv", action=argparse.BooleanOptionalAction, default=None,
+                   help="write replay.csv beside cycles.parquet (default: yes for one log, "
+                        "no for a fleet)")
+    p.add_argument("--plot", action=argparse.BooleanOptionalAction, default=True,
+                   help="write replay.png (default: yes)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="fleet: local worker processes (default: CPU count; 1: this process)")
+    p.add_argument("--scheduler", default=None, metavar="ADDR",
+                   help="fleet: a Dask scheduler address, e.g. tcp://host:8786")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
-
-    from tqdm import tqdm
-
     from fpev_can.commands.run import default_config
     from fpev_can.errors import FpevError
-    from fpev_can.logio import read_log
     from fpev_can.nodes.setup import load_protocol
-    from fpev_can.replay import replay_frames, write_csv
-    from fpev_can.report.plots import plot_replay
+    from fpev_can.replay import ReplayOptions
+    from fpev_can.replay.fleet import find_logs
 
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc)
     if args.emulate_bits is not None and not 4 <= args.emulate_bits <= cfg.encoders.load_bits:
         raise FpevError(f"--emulate-bits {args.emulate_bits}: must be 4 to "
                         f"{cfg.encoders.load_bits} (the log's load-side resolution)")
+    if args.workers is not None and args.workers < 1:
+        raise FpevError(f"--workers {args.workers}: must be at least 1")
+    logs, single = find_logs(args.logs)
+    opts = ReplayOptions(mode=args.mode, emulate_bits=args.emulate_bits,
+                         emulate_cutoff_hz=args.emulate_cutoff, fmt=args.fmt,
+                         csv=single if args.csv is None else args.csv, plot=args.plot)
     show = not args.no_progress and sys.stderr.isatty()
-    with tqdm(total=None, unit="B", unit_scale=True, desc="reading", disable=not show,
+    if single:
+        return _one(logs[0], cfg, proto, args, opts, show)
+    return _fleet(logs, cfg, args, opts, show)
+
+
+def _one(path: Path, cfg, proto, args: argparse.Namespace, opts, show: bool) -> int:
+    from tqdm import tqdm
+
+    from fpev_can.replay import replay_log
+
+    with tqdm(total=None, unit="B", unit_scale=True, desc="replay", disable=not show,
               leave=False) as bar:
-        def on_read(done, total):
+        def on_read(done: int, total: int) -> None:
             bar.total = total
             bar.update(done - bar.n)
-        frames, report = read_log(args.log, fmt=args.fmt, progress=on_read)
-    if report.error and not len(frames):
-        raise FpevError(f"{args.log}: {report.error}")
-    for b in report.bad_lines[:10]:
-        log.warning("%s:%d: %s: %r", args.log, b.line, b.reason, b.text)
-    if report.bad_count > 10:
-        log.warning("%s: %d more bad lines (see summary.json)", args.log, report.bad_count - 10)
-    with tqdm(total=len(frames), unit="frame", unit_scale=True, desc="replay",
-              disable=not show or len(frames) < 200_000, leave=False) as bar:
-        res = replay_frames(frames, report, cfg, proto, mode=args.mode,
-                            emulate_bits=args.emulate_bits,
-                            emulate_cutoff_hz=args.emulate_cutoff,
-                            progress=lambda k: bar.update(k - bar.n))
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    s = res.summary
-    (out / "summary.json").write_text(json.dumps(s, indent=2) + "\n")
-    for i, series in enumerate(res.series):
-        write_csv(out / ("replay.csv" if i == 0 else f"replay_{args.emulate_bits}bit.csv"),
-                  series)
-    print(f"{args.log}: {s['frames_read']} frames read, {s['frames_used']} used, "
+        s = replay_log(path, cfg, proto, args.out, opts, read_progress=on_read)
+    for b in s["bad_lines"][:10]:
+        log.warning("%s:%d: %s: %r", path, b["line"], b["reason"], b["text"])
+    if s["bad_line_count"] > 10:
+        log.warning("%s: %d more bad lines (see summary.json)", path, s["bad_line_count"] - 10)
+    print(f"{path}: {s['frames_read']} frames read, {s['frames_used']} used, "
           f"{s['cycles']} cycles, {s['bad_line_count']} bad lines, "
           f"{len(s['unknown_ids'])} unknown IDs, {s['crc_errors']} CRC errors, "
           f"{s['counter_errors']} counter errors, {s['gap_count']} gaps, "
           f"{s['duration_s']:.3f} s")
     if s["frames_used"] == 0:
         seen = ", ".join(f"{k} ({v})" for k, v in list(s["unknown_ids"].items())[:8])
-        print(f"{args.log}: nothing usable: none of the DBC's messages "
+        print(f"{path}: nothing usable: none of the DBC's messages "
               f"({', '.join(f'0x{i:03X}' for i in proto.rx_ids)}) is in the log; "
               f"IDs seen: {seen}{' ...' if len(s['unknown_ids']) > 8 else ''}",
               file=sys.stderr)
         return 1
-    plot_replay(res.series, out / "replay.png",
-                title=f"replay of {args.log.name} ({args.mode})",
-                sample_time_s=cfg.estimator.sample_time_s)
-    print(f"wrote {out / 'summary.json'}, {out / 'replay.csv'}, {out / 'replay.png'}")
+    print(f"wrote {', '.join(s['outputs'])}, {args.out / 'summary.json'}")
     if args.mode == "shadow":
         pr = s["process_replay"]
         print(f"process replay: {pr['matched']}/{pr['recorded']} torque frames match"
               + ("" if pr["all_matched"] else f"; first mismatch: {pr['first_mismatch']}"))
         return 0 if pr["all_matched"] else 1
     return 0
+
+
+def _fleet(logs: list[Path], cfg, args: argparse.Namespace, opts, show: bool) -> int:
+    from fpev_can.replay.fleet import run_fleet
+
+    res = run_fleet(logs, cfg, args.out, opts, dbc=args.dbc, workers=args.workers,
+                    scheduler=args.scheduler, progress=show)
+    print(f"{len(logs)} logs: {res.ran} replayed, {res.skipped} already done, "
+          f"{len(res.failed)} failed; wrote {', '.join(str(f) for f in res.files)}")
+    for name, err in res.failed[:10]:
+        print(f"{name}: failed: {err}", file=sys.stderr)
+    code = 0 if not res.failed else 1
+    if args.mode == "shadow":
+        for line in res.shadow_failures():
+            print(line, file=sys.stderr)
+            code = 1
+    for name in res.unusable():
+        print(f"{name}: nothing usable: none of the DBC's messages is in the log",
+              file=sys.stderr)
+        code = 1
+    return code

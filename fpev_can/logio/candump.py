@@ -31,7 +31,7 @@ import zlib
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
-from typing import BinaryIO, Callable
+from typing import BinaryIO, Callable, Iterator
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
@@ -88,13 +88,26 @@ def read_candump(path: str | Path, *, progress: Callable[[int, int], None] | Non
     Frames keep the file order; see ``ReadReport.out_of_order`` and ``Frames.sort_by_time``.
     Raises ``OSError`` if the file cannot be opened.
     """
-    path = Path(path)
     report = ReadReport(path=str(path), fmt="candump", max_examples=max_examples)
+    frames = Frames.concat(iter_candump(path, report, progress=progress))
+    report.note_timing(frames)
+    return frames, report
+
+
+def iter_candump(path: str | Path, report: ReadReport, *,
+                 progress: Callable[[int, int], None] | None = None,
+                 chunk_bytes: int = CHUNK_BYTES) -> Iterator[Frames]:
+    """The frames of a candump text file (``.gz`` too), one chunk of lines at a time.
+
+    Fills ``report`` as it goes (all but the timing counts, which need the whole file:
+    :meth:`ReadReport.note_timing`). Raises ``OSError`` if the file cannot be opened.
+    """
+    path = Path(path)
     with open(path, "rb") as raw:
         report.bytes_total = path.stat().st_size
         stream: BinaryIO = gzip.GzipFile(fileobj=raw) if path.suffix == ".gz" else raw
-        frames = parse_stream(stream, report, progress=progress, position=raw.tell)
-    return frames, report
+        yield from iter_stream(stream, report, progress=progress, position=raw.tell,
+                               chunk_bytes=chunk_bytes)
 
 
 def parse_bytes(text: bytes, report: ReadReport | None = None) -> tuple[Frames, ReadReport]:
@@ -108,10 +121,21 @@ def parse_stream(stream: BinaryIO, report: ReadReport, *,
                  position: Callable[[], int] | None = None,
                  chunk_bytes: int = CHUNK_BYTES) -> Frames:
     """Parse a binary stream chunk by chunk; fills ``report`` and returns the frames."""
-    parts: list[Frames] = []
+    frames = Frames.concat(iter_stream(stream, report, progress=progress, position=position,
+                                       chunk_bytes=chunk_bytes))
+    report.note_timing(frames)
+    return frames
+
+
+def iter_stream(stream: BinaryIO, report: ReadReport, *,
+                progress: Callable[[int, int], None] | None = None,
+                position: Callable[[], int] | None = None,
+                chunk_bytes: int = CHUNK_BYTES) -> Iterator[Frames]:
+    """Yield the frames of each chunk of whole lines; fills ``report`` but for timing."""
     styles: set[str] = set()
     carry = b""
     first_line, consumed = 1, 0
+    untimed = False
     while True:
         try:
             block = stream.read(chunk_bytes)
@@ -125,22 +149,22 @@ def parse_stream(stream: BinaryIO, report: ReadReport, *,
         else:
             cut = text.rfind(b"\n") + 1
             text, carry = text[:cut], text[cut:]
+        frames = None
         if text:
             frames, n_lines = _parse_chunk(text, first_line, report, styles)
-            parts.append(frames)
             first_line += n_lines
+            untimed = untimed or bool(np.isnan(frames.t).any())
+        report.lines_read = first_line - 1
+        if styles:
+            report.fmt = "+".join(sorted(styles))
         if progress is not None:
             progress(position() if position else consumed, report.bytes_total)
+        if frames is not None and len(frames):
+            yield frames
         if not block:
             break
-    report.lines_read = first_line - 1
-    frames = Frames.concat(parts)
-    report.note_timing(frames)
-    if styles:
-        report.fmt = "+".join(sorted(styles))
-    if "candump" in styles and np.isnan(frames.t).any():
+    if "candump" in styles and untimed:
         report.notes.append("default candump lines without timestamps: their t is NaN")
-    return frames
 
 
 def _parse_chunk(text: bytes, first_line: int, report: ReadReport,

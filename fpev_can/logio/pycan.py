@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import gzip
 from pathlib import Path
-from typing import IO, Callable
+from typing import IO, Callable, Iterator
 
 import can
 import numpy as np
@@ -29,11 +29,22 @@ def read_with_python_can(path: str | Path, fmt: str, *,
     the 1-based record index.  Raises ``LogFormatError`` if the reader needs a package that
     is missing (asammdf for .mf4) or cannot take a compressed file.
     """
+    report = ReadReport(path=str(path), fmt=fmt, max_examples=max_examples)
+    frames = Frames.concat(iter_python_can(path, fmt, report, progress=progress))
+    report.note_timing(frames)
+    return frames, report
+
+
+def iter_python_can(path: str | Path, fmt: str, report: ReadReport, *,
+                    progress: Callable[[int, int], None] | None = None,
+                    chunk_frames: int = 1 << 16) -> Iterator[Frames]:
+    """The frames of ``path`` through python-can's reader, ``chunk_frames`` at a time.
+
+    Fills ``report`` as it goes, all but the timing counts (see :func:`read_with_python_can`).
+    """
     path = Path(path)
     reader_class = MESSAGE_READERS["." + fmt]
-    report = ReadReport(path=str(path), fmt=fmt, bytes_total=path.stat().st_size,
-                        max_examples=max_examples)
-    messages: list[can.Message] = []
+    report.bytes_total = path.stat().st_size
     source = _open_source(path, reader_class)
     try:
         reader = reader_class(source)
@@ -42,32 +53,38 @@ def read_with_python_can(path: str | Path, fmt: str, *,
     except Exception as exc:  # noqa: BLE001 - any reader failure is a property of the file
         _close(source)
         report.error = f"{reader_class.__name__} cannot read the file: {_describe(exc)}"
-        return Frames.empty(), report
+        return
+    messages: list[can.Message] = []
+    count = 0
     try:
         for message in reader:
             messages.append(message)
-            if progress is not None and len(messages) % _PROGRESS_EVERY == 0:
+            count += 1
+            if progress is not None and count % _PROGRESS_EVERY == 0:
                 progress(_position(reader), report.bytes_total)
+            if len(messages) == chunk_frames:
+                yield frames_from_messages(messages, first_line=count - len(messages) + 1)
+                messages = []
     except Exception as exc:  # noqa: BLE001 - keep what was read, report where it stopped
-        index = len(messages) + 1
+        index = count + 1
         report.add_bad(index, "reader error", _describe(exc))
         report.error = (f"{reader_class.__name__} stopped at record {index}: {_describe(exc)}"
-                        f"; {len(messages)} frames before it are kept")
+                        f"; {count} frames before it are kept")
     finally:
         reader.stop()
         _close(source)
     if progress is not None:
         progress(report.bytes_total, report.bytes_total)
-    frames = frames_from_messages(messages)
-    report.lines_read = len(messages) + (1 if report.error else 0)
-    report.note_timing(frames)
+    report.lines_read = count + (1 if report.error else 0)
     if fmt == "asc":
         report.notes.append("python-can's ASC reader skips lines it cannot parse silently")
-    return frames, report
+    if messages:
+        yield frames_from_messages(messages, first_line=count - len(messages) + 1)
 
 
-def frames_from_messages(messages: list[can.Message]) -> Frames:
-    """Pack python-can messages into a :class:`Frames` (``line`` = 1-based index)."""
+def frames_from_messages(messages: list[can.Message], first_line: int = 1) -> Frames:
+    """Pack python-can messages into a :class:`Frames` (``line`` = 1-based index, the
+    first message's being ``first_line``)."""
     n = len(messages)
     width = FD_WIDTH if any(len(m.data or b"") > CLASSIC_WIDTH for m in messages) \
         else CLASSIC_WIDTH
@@ -85,7 +102,7 @@ def frames_from_messages(messages: list[can.Message]) -> Frames:
     frames.fd_flags[:] = [m.bitrate_switch | (m.error_state_indicator << 1) if m.is_fd else 0
                           for m in messages]
     frames.dlc[:] = [m.dlc if m.is_remote_frame else len(m.data or b"") for m in messages]
-    frames.line[:] = np.arange(1, n + 1)
+    frames.line[:] = np.arange(first_line, first_line + n)
     frames.channel[:] = [code["" if m.channel is None else str(m.channel)] for m in messages]
     padded = b"".join(bytes(m.data or b"").ljust(width, b"\0")[:width]
                       if not m.is_remote_frame else bytes(width) for m in messages)

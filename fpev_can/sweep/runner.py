@@ -15,17 +15,15 @@ from __future__ import annotations
 import csv
 import json
 import logging
-import multiprocessing
 import os
-import signal
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 from fpev_can.config import config_from_dict
 from fpev_can.errors import FpevError
+from fpev_can.executors import run_tasks
 from fpev_can.sweep.spec import Point, SweepSpec, format_value
 from fpev_can.sweep.studies import STUDIES
 
@@ -125,87 +123,6 @@ class _DirLock:
             os.close(self.fd)
 
 
-def _ignore_sigint() -> None:
-    # Ctrl-C goes to the whole process group: the parent handles it, workers finish quietly.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-Outcome = tuple[Point, dict | None, str | None, float]   # point, metrics, error, seconds
-
-
-def _run_timed(study: dict, config: dict) -> tuple[dict, float]:
-    t0 = time.perf_counter()
-    metrics = run_point(study, config)
-    return metrics, time.perf_counter() - t0
-
-
-def _serial(study: dict, points: list[Point]) -> Iterator[Outcome]:
-    for p in points:
-        try:
-            m, dt = _run_timed(study, p.config)
-        except Exception as exc:  # noqa: BLE001 - reported per point, the sweep goes on
-            yield p, None, f"{type(exc).__name__}: {exc}", 0.0
-        else:
-            yield p, m, None, dt
-
-
-def _pool(study: dict, points: list[Point], workers: int) -> Iterator[Outcome]:
-    ctx = multiprocessing.get_context("spawn")     # no fork of a threaded parent
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_ignore_sigint)
-    futures = {ex.submit(_run_timed, study, p.config): p for p in points}
-    pending = set(futures)
-    try:
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in done:
-                yield _outcome(futures[f], f)
-    finally:
-        if pending:            # stopped early (Ctrl-C): do not wait for the running points
-            for f in pending:
-                f.cancel()
-            # ProcessPoolExecutor has no public terminate; its workers are in _processes.
-            for proc in list(getattr(ex, "_processes", {}).values()):
-                proc.terminate()
-        ex.shutdown(wait=True, cancel_futures=True)
-
-
-def _outcome(p: Point, future) -> Outcome:
-    """(point, metrics, error, seconds) of a finished future (pool or Dask)."""
-    try:
-        m, dt = future.result()
-    except Exception as exc:  # noqa: BLE001 - a failed point is reported, not raised
-        return p, None, f"{type(exc).__name__}: {exc}", 0.0
-    return p, m, None, dt
-
-
-def _dask(study: dict, points: list[Point], address: str, timeout_s: float
-          ) -> Iterator[Outcome]:
-    try:
-        from dask.distributed import Client, as_completed
-    except ImportError:
-        raise FpevError("--scheduler needs dask.distributed: pip install 'fpev-can[sweep]'") \
-            from None
-    try:
-        client = Client(address, timeout=timeout_s)
-    except (OSError, TimeoutError, ValueError) as exc:
-        raise FpevError(f"--scheduler {address}: cannot connect: {exc}") from None
-    futures: dict = {}
-    left: set = set()
-    try:
-        for p in points:
-            f = client.submit(_run_timed, study, p.config, key=f"fpev-sweep-{p.key}",
-                              pure=False)
-            futures[f] = p
-        left.update(futures)
-        for f in as_completed(list(futures)):
-            left.discard(f)
-            yield _outcome(futures[f], f)
-    finally:
-        if left:               # stopped early (Ctrl-C): drop the points not yet run
-            client.cancel(list(left))
-        client.close()
-
-
 def table_row(spec: SweepSpec, point: Point, metrics: dict) -> dict:
     """Index, key, the swept keys' values and the study's metrics of one point.
 
@@ -288,20 +205,16 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
         failed: list[tuple[Point, str]] = []
         ran = 0
         if pending:
-            if scheduler:
-                where, outcomes = f"Dask scheduler {scheduler}", _dask(spec.study, pending,
-                                                                        scheduler,
-                                                                        connect_timeout_s)
-            else:
-                n = max(1, min(workers or os.cpu_count() or 1, len(pending)))
-                where = "this process" if n == 1 else f"{n} local worker processes"
-                outcomes = (_serial(spec.study, pending) if n == 1
-                            else _pool(spec.study, pending, n))
+            where, outcomes = run_tasks(
+                run_point, [(p.key, (spec.study, p.config)) for p in pending],
+                workers=workers or os.cpu_count() or 1, scheduler=scheduler,
+                connect_timeout_s=connect_timeout_s, key_prefix="fpev-sweep")
             log.info("running %d points on %s", len(pending), where)
             bar = tqdm(total=n_unique, initial=skipped, desc=spec.name, unit="pt",
                        disable=None if progress else True, dynamic_ncols=True)
             try:
-                for p, metrics, err, dt in outcomes:
+                for key, metrics, err, dt in outcomes:
+                    p = todo[key]
                     bar.update(1)
                     if err is not None:
                         failed.append((p, err))

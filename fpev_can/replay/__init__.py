@@ -1,0 +1,47 @@
+"""Offline replay of recorded CAN traffic through the same station code as live.
+
+* :mod:`~fpev_can.replay.engine`: the state machine (modes, exit command, shadow
+  comparison), fed chunk by chunk;
+* :mod:`~fpev_can.replay.source`: a log read in chunks, its report built as it goes;
+* :mod:`~fpev_can.replay.output`: per-cycle results to Parquet, CSV, memory, plots;
+* :mod:`~fpev_can.replay.job`: one log to files (what the CLI and a fleet worker run);
+* :mod:`~fpev_can.replay.fleet`: many logs on a process pool or a Dask cluster.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from fpev_can.config import Config
+from fpev_can.logio.frames import Frames, ReadReport
+from fpev_can.nodes.protocol import Protocol
+from fpev_can.replay.engine import MODES, LogReplay, emulated_cutoff
+from fpev_can.replay.job import ReplayOptions, replay_log
+from fpev_can.replay.output import Series, write_csv
+
+__all__ = ["MODES", "LogReplay", "ReplayOptions", "ReplayResult", "Series", "emulated_cutoff",
+           "replay_frames", "replay_log", "write_csv"]
+
+
+@dataclass
+class ReplayResult:
+    summary: dict
+    series: list[Series]
+
+
+def replay_frames(frames: Frames, report: ReadReport, cfg: Config, proto: Protocol, *,
+                  mode: str = "estimate", emulate_bits: int | None = None,
+                  emulate_cutoff_hz: float | None = None,
+                  progress: Callable[[int], None] | None = None) -> ReplayResult:
+    """Replay frames already in memory (file order); per-cycle results kept in memory."""
+    n = proto.n
+    series = [Series("", n), Series("", n)]
+    replay = LogReplay(cfg, proto, mode=mode, sinks=series, emulate_bits=emulate_bits,
+                       emulate_cutoff_hz=emulate_cutoff_hz, progress=progress)
+    replay.feed(frames)
+    summary = replay.finish(report)
+    lanes = replay.lanes
+    for s, lane in zip(series, lanes):
+        s.label = lane.label
+    return ReplayResult(summary, series[:len(lanes)])

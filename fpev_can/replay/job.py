@@ -1,0 +1,114 @@
+"""One log replayed to files: the job the CLI runs for a log and a fleet worker runs per log.
+
+Outputs in ``out``: ``summary.json``, ``cycles.parquet`` (``cycles_<N>bit.parquet`` for
+an emulated resolution), ``replay.csv`` when asked (``replay_<N>bit.csv``), ``replay.png``
+(downsampled to :data:`~fpev_can.replay.output.PLOT_POINTS` cycles). The log is read,
+replayed and written in chunks: memory stays flat with the log's length.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from fpev_can.config import Config
+from fpev_can.logio.candump import CHUNK_BYTES
+from fpev_can.nodes.protocol import Protocol
+from fpev_can.replay.engine import LogReplay
+from fpev_can.replay.output import CsvSink, Downsampled, ParquetSink, Tee
+from fpev_can.replay.source import LogChunks
+
+SUMMARY_FILE = "summary.json"
+
+
+@dataclass
+class ReplayOptions:
+    """What to replay and what to write; plain data, so a worker process can take it."""
+
+    mode: str = "estimate"
+    emulate_bits: int | None = None
+    emulate_cutoff_hz: float | None = None
+    fmt: str | None = None
+    csv: bool = True
+    plot: bool = True
+    #: Per-cycle Parquet of the full-resolution lane; default ``out/cycles.parquet``.
+    cycles_path: str | None = None
+
+
+def output_names(opts: ReplayOptions) -> list[str]:
+    """File name suffixes of the lanes' outputs (full resolution first)."""
+    return [""] + ([f"_{opts.emulate_bits}bit"] if opts.emulate_bits is not None else [])
+
+
+def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
+               opts: ReplayOptions | None = None, *,
+               read_progress: Callable[[int, int], None] | None = None,
+               frame_progress: Callable[[int], None] | None = None,
+               annotate: dict | None = None, chunk_bytes: int = CHUNK_BYTES,
+               flush_cycles: int = 1 << 15) -> dict:
+    """Replay the log at ``path`` into ``out``; returns the summary (also in summary.json),
+    with the entries of ``annotate`` added. The log is read ``chunk_bytes`` at a time
+    (text formats; others 65536 frames) and results written every ``flush_cycles`` cycles.
+
+    Raises :class:`~fpev_can.errors.FpevError` for a log that cannot be read at all.
+    """
+    from fpev_can.errors import FpevError
+
+    opts = opts or ReplayOptions()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    chunks = LogChunks(path, fmt=opts.fmt, progress=read_progress, chunk_bytes=chunk_bytes)
+    if chunks.missing:
+        raise FpevError(f"{path}: {chunks.report.error}")
+    n = proto.n
+    files: list[Path] = []
+    sinks, plots, closers = [], [], []
+    for i, suffix in enumerate(output_names(opts)):
+        parquet = Path(opts.cycles_path) if (i == 0 and opts.cycles_path) \
+            else out / f"cycles{suffix}.parquet"
+        csv = CsvSink(out / f"replay{suffix}.csv") if opts.csv else None
+        plot = Downsampled("", n)
+        tee = Tee(ParquetSink(parquet), csv, plot)
+        sinks.append(tee)
+        plots.append(plot)
+        closers.append(tee)
+        files += [parquet] + ([csv.path] if csv else [])
+    replay = LogReplay(cfg, proto, mode=opts.mode, sinks=sinks, emulate_bits=opts.emulate_bits,
+                       emulate_cutoff_hz=opts.emulate_cutoff_hz, flush_cycles=flush_cycles,
+                       progress=frame_progress)
+    for frames in chunks:
+        replay.feed(frames)
+    report = chunks.report
+    if report.error and not report.frames:
+        raise FpevError(f"{path}: {report.error}")
+    summary = replay.finish(report)
+    for tee in closers:
+        tee.close(n)
+    for plot, lane in zip(plots, replay.lanes):
+        plot.label = lane.label
+    summary["outputs"] = [str(f) for f in files]
+    if opts.plot and summary["frames_used"]:
+        from fpev_can.report.plots import plot_replay
+
+        png = out / "replay.png"
+        plot_replay(plots, png, title=f"replay of {Path(path).name} ({opts.mode})",
+                    sample_time_s=cfg.estimator.sample_time_s)
+        summary["outputs"].append(str(png))
+    summary.update(annotate or {})
+    summary = _finite(summary)
+    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _finite(value):
+    """JSON without NaN/inf: they become null."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    return value

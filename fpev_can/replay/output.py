@@ -1,0 +1,155 @@
+"""Where per-cycle replay results go: memory, Parquet, CSV, and a downsampled plot series.
+
+Every sink takes blocks of cycles as :meth:`CycleBuffer.take` makes them; the columns
+(:func:`cycle_columns`) are the same in every file: ``cycle``, ``t`` (log time), per wheel
+``omega_W``, ``omega_dot_W``, ``slip_W``, ``torque_W``, then ``speed_est``, ``mode``,
+``faults``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import IO
+
+import numpy as np
+
+from fpev_can.nodes.protocol import WHEELS
+from fpev_can.replay.engine import CycleBuffer
+
+#: Cycles a plot keeps at most; longer replays are decimated to this (every k-th cycle).
+PLOT_POINTS = 20_000
+
+
+def cycle_columns(block: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """One flat column per output field, in file order."""
+    cols = {"cycle": block["cycle"], "t": block["t"]}
+    n = block["omega"].shape[1]
+    for i, w in enumerate(WHEELS[:n]):
+        for k in ("omega", "omega_dot", "slip", "torque"):
+            cols[f"{k}_{w}"] = block[k][:, i]
+    cols["speed_est"] = block["speed"]
+    cols["mode"] = block["mode"]
+    cols["faults"] = block["faults"]
+    return cols
+
+
+class Series:
+    """Per-cycle results of one station held in memory, as blocks."""
+
+    def __init__(self, label: str, n: int) -> None:
+        self.label = label
+        self.n = n
+        self.blocks: list[dict[str, np.ndarray]] = []
+
+    def write(self, block: dict[str, np.ndarray]) -> None:
+        self.blocks.append(block)
+
+    def __len__(self) -> int:
+        return sum(len(b["t"]) for b in self.blocks)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """``t``, ``omega``, ``omega_dot``, ``slip``, ``torque`` (``[cycles, n]``),
+        ``speed``, ``mode``, ``faults`` and ``cycle``, as float arrays but ``cycle``."""
+        keys = ("t", "omega", "omega_dot", "slip", "torque", "speed", "mode", "faults")
+        out = {}
+        for k in keys:
+            parts = [b[k] for b in self.blocks]
+            shape = (0, self.n) if k in ("omega", "omega_dot", "slip", "torque") else (0,)
+            out[k] = np.concatenate(parts).astype(float) if parts else np.zeros(shape)
+        parts = [b["cycle"] for b in self.blocks]
+        out["cycle"] = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+        return out
+
+
+class Downsampled(Series):
+    """A :class:`Series` of every k-th cycle, k doubling whenever it would pass ``points``."""
+
+    def __init__(self, label: str, n: int, points: int = PLOT_POINTS) -> None:
+        super().__init__(label, n)
+        self.points = points
+        self.stride = 1
+
+    def write(self, block: dict[str, np.ndarray]) -> None:
+        keep = block["cycle"] % self.stride == 0
+        self.blocks.append({k: v[keep] for k, v in block.items()})
+        while len(self) > self.points:
+            self.stride *= 2
+            self.blocks = [{k: v[b["cycle"] % self.stride == 0] for k, v in b.items()}
+                           for b in self.blocks]
+
+
+class ParquetSink:
+    """Per-cycle results appended to one Parquet file (a row group per block)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._writer = None
+
+    def write(self, block: dict[str, np.ndarray]) -> None:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        table = pa.table(cycle_columns(block))
+        if self._writer is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = pq.ParquetWriter(self.path, table.schema, compression="zstd")
+        self._writer.write_table(table)
+
+    def close(self, n: int) -> None:
+        """Finish the file; a replay without cycles still writes the (empty) columns."""
+        if self._writer is None:
+            self.write(CycleBuffer(n).take(0))
+        self._writer.close()
+
+
+class CsvSink:
+    """Per-cycle results appended to a CSV file (floats as %.6g, times as %.6f)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._file: IO[str] | None = None
+
+    def write(self, block: dict[str, np.ndarray]) -> None:
+        cols = cycle_columns(block)
+        names = list(cols)
+        # the historic order: t first, then cycle
+        names[0], names[1] = names[1], names[0]
+        if self._file is None:
+            self._file = open(self.path, "w", encoding="utf-8")
+            self._file.write(",".join(names) + "\n")
+        if not len(block["t"]):
+            return
+        table = np.column_stack([cols[k] for k in names])
+        fmt = ["%.6f", "%d"] + ["%.6g"] * (len(names) - 4) + ["%d", "%d"]
+        np.savetxt(self._file, table, delimiter=",", fmt=fmt)
+
+    def close(self, n: int) -> None:
+        if self._file is None:
+            self.write(CycleBuffer(n).take(0))
+        assert self._file is not None
+        self._file.close()
+
+
+class Tee:
+    """Several sinks as one."""
+
+    def __init__(self, *sinks) -> None:
+        self.sinks = [s for s in sinks if s is not None]
+
+    def write(self, block: dict[str, np.ndarray]) -> None:
+        for s in self.sinks:
+            s.write(block)
+
+    def close(self, n: int) -> None:
+        for s in self.sinks:
+            close = getattr(s, "close", None)
+            if close is not None:
+                close(n)
+
+
+def write_csv(path: Path, series: Series) -> None:
+    """One row per cycle of an in-memory series (the columns of :func:`cycle_columns`)."""
+    sink = CsvSink(Path(path))
+    for block in series.blocks:
+        sink.write(block)
+    sink.close(series.n)
