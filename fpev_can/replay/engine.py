@@ -167,15 +167,17 @@ class ShadowCompare:
         self.compared += 1
 
     def _first_signal(self, recorded: bytes, replayed: bytes | None) -> str | None:
-        """The first TORQUE_CMD signal whose value differs (None: no replayed frame)."""
+        """The first TORQUE_CMD payload signal whose value differs, else COUNTER or CRC
+        (None: no replayed frame)."""
         if replayed is None:
             return None
         mc = self.torque
         try:
-            a, b = mc.decode(recorded), mc.decode(replayed)
+            a, b = mc.decode_dict(recorded), mc.decode_dict(replayed)
         except ValueError:
             return "DLC"
-        return next((name for name, x, y in zip(mc.signal_names, a, b) if x != y), None)
+        order = [*mc.payload_names, *(n for n in mc.signal_names if n not in mc.payload_names)]
+        return next((name for name in order if a[name] != b[name]), None)
 
     def finish(self, replayed: deque[bytes], replayed_count: int) -> dict:
         """The comparison; the exit command (one recorded frame more than replayed) aside."""

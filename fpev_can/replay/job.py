@@ -70,7 +70,7 @@ def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
         parquet = Path(opts.cycles_path) if (i == 0 and opts.cycles_path) \
             else out / f"cycles{suffix}.parquet"
         csv = CsvSink(out / f"replay{suffix}.csv") if opts.csv else None
-        plot = Downsampled("", n)
+        plot = Downsampled("", n) if opts.plot else None
         tee = Tee(ParquetSink(parquet), csv, plot)
         sinks.append(tee)
         plots.append(plot)
@@ -87,10 +87,10 @@ def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
     summary = replay.finish(report)
     for tee in closers:
         tee.close(n)
-    for plot, lane in zip(plots, replay.lanes):
-        plot.label = lane.label
     summary["outputs"] = [str(f) for f in files]
     if opts.plot and summary["frames_used"]:
+        for plot, lane in zip(plots, replay.lanes):
+            plot.label = lane.label
         from fpev_can.report.plots import plot_replay
 
         png = out / "replay.png"
