@@ -133,12 +133,17 @@ class FleetResult:
         for r in self.rows:
             if r.get("error") or r.get("process_replay.all_matched") in (None, True):
                 continue
+            head = (f"{r['log']}: torque frames differ: {r.get('process_replay.matched')}/"
+                    f"{r.get('process_replay.recorded')} match")
             cycle = r.get("process_replay.first_mismatch.index")
-            signal = r.get("process_replay.first_mismatch.signal")
-            lines.append(f"{r['log']}: torque frames differ: {r.get('process_replay.matched')}/"
-                         f"{r.get('process_replay.recorded')} match; first at cycle {cycle} "
+            if cycle is None:   # every pair matched: the counts differ
+                lines.append(f"{head}; {r.get('process_replay.replayed')} cycles replayed "
+                             f"against {r.get('process_replay.recorded')} recorded")
+                continue
+            lines.append(f"{head}; first at cycle {cycle} "
                          f"(line {r.get('process_replay.first_mismatch.line')}), "
-                         f"first differing signal {signal}")
+                         f"first differing signal "
+                         f"{r.get('process_replay.first_mismatch.signal')}")
         return lines
 
     def unusable(self) -> list[str]:
