@@ -199,7 +199,7 @@ class LogReplay:
 
     def __init__(self, cfg: Config, proto: Protocol, *, mode: str = "estimate",
                  sinks: list[CycleSink], emulate_bits: int | None = None,
-                 emulate_cutoff_hz: float | None = None, flush_cycles: int = 1 << 15,
+                 emulate_cutoff_hz: float | None = None, flush_cycles: int = 1 << 13,
                  progress: Callable[[int], None] | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"unknown replay mode {mode!r} (estimate or shadow)")

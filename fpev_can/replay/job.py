@@ -48,7 +48,7 @@ def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
                read_progress: Callable[[int, int], None] | None = None,
                frame_progress: Callable[[int], None] | None = None,
                annotate: dict | None = None, chunk_bytes: int = CHUNK_BYTES,
-               flush_cycles: int = 1 << 15) -> dict:
+               flush_cycles: int = 1 << 13) -> dict:
     """Replay the log at ``path`` into ``out``; returns the summary (also in summary.json),
     with the entries of ``annotate`` added. The log is read ``chunk_bytes`` at a time
     (text formats; others 65536 frames) and results written every ``flush_cycles`` cycles.
