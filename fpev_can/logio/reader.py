@@ -53,7 +53,7 @@ def read_log(path: str | Path, *, fmt: str | None = None, progress: Any = None,
     else:
         frames, report = read_with_python_can(path, fmt, progress=hook,
                                               max_examples=max_examples)
-    _explain(report, _decompressed_head(path, head), fmt)
+    explain_unreadable(report, decompressed_head(path, head), fmt)
     return frames, report
 
 
@@ -63,7 +63,7 @@ def sniff_format(path: str | Path, head: bytes) -> str:
     suffixes = [s.lower() for s in path.suffixes]
     if suffixes[-1:] == [".gz"]:
         suffixes.pop()
-    head = _decompressed_head(path, head)
+    head = decompressed_head(path, head)
     for magic, name in _MAGIC.items():
         if head.startswith(magic):
             return name
@@ -85,7 +85,7 @@ def sniff_format(path: str | Path, head: bytes) -> str:
     return "candump"
 
 
-def _decompressed_head(path: Path, head: bytes) -> bytes:
+def decompressed_head(path: Path, head: bytes) -> bytes:
     if path.suffix.lower() != ".gz":
         return head
     try:
@@ -103,7 +103,7 @@ def _looks_binary(head: bytes) -> bool:
     return text < 0.9 * len(head)
 
 
-def _explain(report: ReadReport, head: bytes, fmt: str) -> None:
+def explain_unreadable(report: ReadReport, head: bytes, fmt: str) -> None:
     """Say plainly why a read gave no frames, and flag binary content."""
     binary = fmt in ("candump", "asc", "trc", "csv") and _looks_binary(head)
     if report.frames == 0 and report.error is None:
