@@ -330,7 +330,7 @@ def _check_range(f: dataclasses.Field, value: Any, where: str) -> None:
                           f"got {value!r}")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _schema(cls: type) -> tuple[dict[str, Any], dict[str, dataclasses.Field]]:
     """Type hints and fields of a config dataclass (resolving hints is slow: cached)."""
     return typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls)}

@@ -9,8 +9,15 @@ import sys
 
 import pytest
 
-from fpev_can.bench import (BASELINE_SWITCH_INTERVAL_S, MISS_KINDS, SWITCH_INTERVAL_S, TARGETS,
-                             format_table, percentiles, targets_met)
+from fpev_can.bench import (
+    BASELINE_SWITCH_INTERVAL_S,
+    MISS_KINDS,
+    SWITCH_INTERVAL_S,
+    TARGETS,
+    format_table,
+    percentiles,
+    targets_met,
+)
 
 PCT = ("p50", "p99", "p999", "max")
 

@@ -10,7 +10,12 @@ import pytest
 
 from fpev_can.canbus import DEFAULT_DBC
 from fpev_can.canbus.busload import (
-    MAX_WORST_CASE_LOAD, bus_load, fd_frame_time, fd_padded_length, frame_bits)
+    MAX_WORST_CASE_LOAD,
+    bus_load,
+    fd_frame_time,
+    fd_padded_length,
+    frame_bits,
+)
 from fpev_can.cli import main
 
 REPO_DBC = Path(__file__).resolve().parent.parent / "dbc" / "fpev4.dbc"

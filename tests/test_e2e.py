@@ -6,7 +6,14 @@ from hypothesis import strategies as st
 
 from fpev_can.canbus import Codec
 from fpev_can.canbus.e2e import (
-    CRC8_TABLE, counter_delta, crc8_j1850, crc_preset, data_id, e2e_crc, next_counter)
+    CRC8_TABLE,
+    counter_delta,
+    crc8_j1850,
+    crc_preset,
+    data_id,
+    e2e_crc,
+    next_counter,
+)
 
 
 def crc8_bitwise(data: bytes) -> int:

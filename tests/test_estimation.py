@@ -1,12 +1,16 @@
-import cmath
 import math
 
 import numpy as np
 import pytest
 
-from fpev_can.estimation.differentiator import (LowPass, PseudoDifferentiator, coefficients,
-                                                frequency_response, tau_from_cutoff)
 from fpev_can.core import ControllerCore, CycleInput
+from fpev_can.estimation.differentiator import (
+    LowPass,
+    PseudoDifferentiator,
+    coefficients,
+    frequency_response,
+    tau_from_cutoff,
+)
 from fpev_can.estimation.observer import DrivingResistanceObserver
 from fpev_can.estimation.slip import SlipRatioEstimator
 from fpev_can.estimation.wheel import WheelMotionEstimator

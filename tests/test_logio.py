@@ -14,8 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fpev_can.errors import LogFormatError
-from fpev_can.logio import CandumpWriter, Frames, read_log, sniff_format
-from fpev_can.logio import candump
+from fpev_can.logio import CandumpWriter, Frames, candump, read_log, sniff_format
 from fpev_can.logio.candump import parse_bytes, parse_line, parse_stream
 from fpev_can.logio.frames import ReadReport
 

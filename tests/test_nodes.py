@@ -13,7 +13,6 @@ from fpev_can.canbus import DEFAULT_DBC
 from fpev_can.cli import main
 from fpev_can.config import PACKAGE_DATA, load_config, with_overrides
 from fpev_can.core import MODE_OFF, MODE_SAFE_STOP
-from fpev_can.sim.lockstep import run_lockstep_loop
 from fpev_can.errors import DbcError
 from fpev_can.logio import read_log
 from fpev_can.nodes.controller import ControllerNode
@@ -21,8 +20,9 @@ from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
-from fpev_can.safety import DRIVER_LOST, TX_ID_CONFLICT, WHEEL_LOST, fault_names
+from fpev_can.safety import DRIVER_LOST, WHEEL_LOST, fault_names
 from fpev_can.sim.closed_loop import run_closed_loop
+from fpev_can.sim.lockstep import run_lockstep_loop
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,6 @@
 """Offline replay: process replay bit for bit, resolution emulation, robust input."""
 
 import json
-import shutil
 
 import numpy as np
 import pytest

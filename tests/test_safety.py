@@ -10,8 +10,8 @@ import math
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import can
 import pytest
@@ -28,10 +28,24 @@ from fpev_can.nodes.controller import ControllerNode
 from fpev_can.nodes.setup import load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
-from fpev_can.safety import (ACCEL_LOST, BUS_ERROR, COUNTER_ERROR, CRC_ERROR, DEADLINE_MISS,
-                             DLC_ERROR, DRIVER_LOST, LOAD_ENC, RANGE_ERROR, TX_ID_CONFLICT,
-                             WHEEL_LOST, EncoderCheck, FaultMonitor, encoder_tolerance_rad,
-                             fault_names, output_rule_violation)
+from fpev_can.safety import (
+    ACCEL_LOST,
+    BUS_ERROR,
+    COUNTER_ERROR,
+    CRC_ERROR,
+    DEADLINE_MISS,
+    DLC_ERROR,
+    DRIVER_LOST,
+    LOAD_ENC,
+    RANGE_ERROR,
+    TX_ID_CONFLICT,
+    WHEEL_LOST,
+    EncoderCheck,
+    FaultMonitor,
+    encoder_tolerance_rad,
+    fault_names,
+    output_rule_violation,
+)
 
 FL, FR, RL, RR = range(4)
 K0 = 100  # first faulty cycle of every injection
@@ -77,7 +91,7 @@ class Harness:
         self.state: dict = {}
 
     def run(self, cycles: int, inject: Inject | None = None, k0: int = K0,
-            until: int | None = None) -> "Harness":
+            until: int | None = None) -> Harness:
         p, st, vs = self.p, self.st, self.vs
         tq_id = p.torque.frame_id
         for k in range(cycles):

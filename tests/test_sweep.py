@@ -12,8 +12,14 @@ from fpev_can.config import load_config
 from fpev_can.errors import ConfigError, FpevError
 from fpev_can.sim.closed_loop import run_closed_loop
 from fpev_can.studies import paper
-from fpev_can.studies.sweep import (POINTS_FILE, TABLE_FILE, load_spec, road_preset, run_point,
-                                    run_sweep)
+from fpev_can.studies.sweep import (
+    POINTS_FILE,
+    TABLE_FILE,
+    load_spec,
+    road_preset,
+    run_point,
+    run_sweep,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 

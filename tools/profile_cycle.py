@@ -26,7 +26,7 @@ import io
 import pstats
 import sys
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from fpev_can.bench import Stream, fill_input, load_stream, stream_log
 from fpev_can.config import PACKAGE_DATA, load_config

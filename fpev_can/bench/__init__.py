@@ -26,8 +26,12 @@ other processes used (from /proc/stat, one sample a second) and its misses split
 seconds when the machine was quiet and the others.
 """
 
-from fpev_can.bench.closed_loop import (BASELINE_SWITCH_INTERVAL_S, MISS_KINDS,
-                                        SWITCH_INTERVAL_S, closed_loop)
+from fpev_can.bench.closed_loop import (
+    BASELINE_SWITCH_INTERVAL_S,
+    MISS_KINDS,
+    SWITCH_INTERVAL_S,
+    closed_loop,
+)
 from fpev_can.bench.codec import bench_codec
 from fpev_can.bench.cycle import bench_cycle
 from fpev_can.bench.replay import BUS_FRAMES_PER_S, bench_replay

@@ -10,15 +10,21 @@ import logging
 import os
 import sys
 import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import can
 import numpy as np
 
-from fpev_can.bench.machine import (GcWatch, LoadSampler, MachineLoad, misses_by_load,
-                                    thread_switches)
+from fpev_can.bench.machine import (
+    GcWatch,
+    LoadSampler,
+    MachineLoad,
+    misses_by_load,
+    thread_switches,
+)
 from fpev_can.bench.stats import frozen_gc, percentiles
 from fpev_can.config import Config
 from fpev_can.nodes.protocol import Protocol
@@ -261,10 +267,10 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
     ``realtime_priority`` runs both threads SCHED_FIFO at that priority (as the service's
     ``--realtime`` does for its process); refused, the run goes on and says so.
     """
-    from fpev_can.sim.lockstep import run_node_pair, virtual_bus_pair
     from fpev_can.nodes.controller import ControllerNode
     from fpev_can.nodes.station import ControllerStation
     from fpev_can.nodes.vehicle import VehicleStation
+    from fpev_can.sim.lockstep import run_node_pair, virtual_bus_pair
 
     ts = cfg.estimator.sample_time_s
     warm = int(round(warmup_s / ts))

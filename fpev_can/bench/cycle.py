@@ -99,7 +99,7 @@ def time_cantools_cycle(cfg: Config, proto: Protocol, stream: Stream,
                     inp.slip_target = d["SLIP_TARGET"]
                     inp.slip_enable = bool(d["ENABLE"])
             o = core.step(inp)
-            values = {name: 0.0 for name in tq_names}
+            values = dict.fromkeys(tq_names, 0.0)
             for i in range(n):
                 values[tq_names[i]] = o.torque[i]
             values.update(MODE=o.mode, COUNTER=counter, CRC=0)

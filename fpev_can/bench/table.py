@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Any
 
-
 Row = tuple[str, str, str, str, str, str]
 
 

@@ -8,8 +8,9 @@ content, run it, and say plainly why a read gave no frames.
 from __future__ import annotations
 
 import zlib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from fpev_can.errors import LogFormatError
 from fpev_can.logio.candump import read_candump

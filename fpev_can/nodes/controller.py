@@ -29,8 +29,8 @@ import array
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import can
 import numpy as np
@@ -185,7 +185,7 @@ class ControllerNode:
         try:
             self._send([(st.proto.torque.frame_id, data)])
             log.info("sent zero torque on exit")
-        except Exception as exc:  # the bus may be gone: nothing more can be done
+        except Exception as exc:  # noqa: BLE001 - the bus may be gone: nothing more to do
             log.error("could not send zero torque on exit: %s", exc)
 
     def _error_frame(self, msg: can.Message, now: float) -> None:

@@ -48,7 +48,7 @@ def _scale(mc: MessageCodec, name: str) -> float:
     return abs(mc.message.get_signal_by_name(name).scale)
 
 
-def _check_signals(source: str, p: "Protocol", cfg: Config) -> None:
+def _check_signals(source: str, p: Protocol, cfg: Config) -> None:
     """The configuration-dependent checks listed in the module docstring."""
     ctl, svc, ts = cfg.controller, cfg.service, cfg.estimator.sample_time_s
 

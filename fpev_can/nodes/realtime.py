@@ -8,7 +8,7 @@ import logging
 import math
 import os
 import time
-from typing import Callable
+from collections.abc import Callable
 
 log = logging.getLogger("fpev_can.realtime")
 

@@ -24,10 +24,21 @@ from fpev_can.canbus.rx import NEVER, RangeCheck, RxCheck
 from fpev_can.config import SLIP_TARGET_MAX, Config, with_overrides
 from fpev_can.core import MODE_DEGRADED, MODE_SAFE_STOP, ControllerCore, CycleInput
 from fpev_can.nodes.protocol import Protocol
-from fpev_can.safety import (ACCEL_LOST, COUNTER_ERROR, DEADLINE_MISS, DEGRADED_BITS,
-                             DRIVER_LOST, LOAD_ENC, RX_FAULT_BIT, SAFE_STOP_BITS,
-                             TX_ID_CONFLICT, WHEEL_LOST, EncoderCheck, FaultMonitor,
-                             encoder_tolerance_rad)
+from fpev_can.safety import (
+    ACCEL_LOST,
+    COUNTER_ERROR,
+    DEADLINE_MISS,
+    DEGRADED_BITS,
+    DRIVER_LOST,
+    LOAD_ENC,
+    RX_FAULT_BIT,
+    SAFE_STOP_BITS,
+    TX_ID_CONFLICT,
+    WHEEL_LOST,
+    EncoderCheck,
+    FaultMonitor,
+    encoder_tolerance_rad,
+)
 
 Frame = tuple[int, bytes]
 

@@ -8,8 +8,8 @@ the config and ends up in ``metrics.json``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -36,7 +36,7 @@ class PaperResult:
 
 def fig2(cfg: Config) -> dict:
     """Eq. 1: encoder counts per sample against vehicle speed for 8-20 bit."""
-    speeds = [round(0.5 * i, 2) for i in range(0, 61)]
+    speeds = [round(0.5 * i, 2) for i in range(61)]
     r, ts = cfg.vehicle.tire_radius_m, 0.001
     return {"tire_radius_m": r, "sample_time_s": ts, "speed_mps": speeds,
             "counts_per_sample": {str(n): [counts_per_sample(v, n, ts, r) for v in speeds]

@@ -15,10 +15,23 @@ command line.
 """
 
 from fpev_can.studies.sweep.catalog import METRICS_VERSION, STUDIES, Study
-from fpev_can.studies.sweep.runner import (POINTS_FILE, TABLE_FILE, PointStore, SweepResult,
-                                           run_point, run_sweep, write_table)
-from fpev_can.studies.sweep.spec import (Point, SweepSpec, load_spec, point_key, road_preset,
-                                         spec_from_dict)
+from fpev_can.studies.sweep.runner import (
+    POINTS_FILE,
+    TABLE_FILE,
+    PointStore,
+    SweepResult,
+    run_point,
+    run_sweep,
+    write_table,
+)
+from fpev_can.studies.sweep.spec import (
+    Point,
+    SweepSpec,
+    load_spec,
+    point_key,
+    road_preset,
+    spec_from_dict,
+)
 
 __all__ = ["METRICS_VERSION", "POINTS_FILE", "STUDIES", "TABLE_FILE", "Point", "PointStore",
            "Study", "SweepResult", "SweepSpec", "best_per", "load_spec", "mean_by",

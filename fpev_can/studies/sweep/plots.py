@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 from matplotlib.colors import LogNorm
 
-from fpev_can.report.png import plt, save_png
 from fpev_can.estimation.differentiator import CUTOFF_HZ
+from fpev_can.report.png import plt, save_png
 from fpev_can.studies import paper
 from fpev_can.studies.sweep.catalog import STUDIES
 from fpev_can.studies.sweep.spec import SweepSpec

@@ -20,10 +20,11 @@ import multiprocessing
 import os
 import signal
 import time
+from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 from fpev_can.config import config_from_dict
 from fpev_can.errors import FpevError
@@ -107,7 +108,7 @@ class _DirLock:
         self.path = out / ".lock"
         self.fd: int | None = None
 
-    def __enter__(self) -> "_DirLock":
+    def __enter__(self) -> _DirLock:
         try:
             import fcntl
         except ImportError:                       # not POSIX: no lock
