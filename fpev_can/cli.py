@@ -8,6 +8,7 @@ import logging
 import os
 import pkgutil
 import sys
+from typing import ClassVar
 
 from fpev_can import __version__, commands
 from fpev_can.errors import FpevError
@@ -47,7 +48,7 @@ class _StderrHandler(logging.StreamHandler):
 class _SyslogPrefixFormatter(logging.Formatter):
     """Prefix each line with ``<N>`` (sd-daemon priority) so journald keeps the level."""
 
-    _PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4,
+    _PRIORITY: ClassVar[dict[int, int]] = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4,
                  logging.ERROR: 3, logging.CRITICAL: 2}
 
     def format(self, record: logging.LogRecord) -> str:
@@ -57,11 +58,9 @@ class _SyslogPrefixFormatter(logging.Formatter):
 
 
 def _discover() -> list:
-    mods = []
-    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda i: i.name):
-        if not info.name.startswith("_"):
-            mods.append(importlib.import_module(f"{commands.__name__}.{info.name}"))
-    return mods
+    infos = sorted(pkgutil.iter_modules(commands.__path__), key=lambda i: i.name)
+    return [importlib.import_module(f"{commands.__name__}.{info.name}")
+            for info in infos if not info.name.startswith("_")]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -81,7 +81,8 @@ class DrivetrainConfig:
     """Motor, reduction gear and output shaft between motor and wheel (two-mass model)."""
 
     gear_ratio: float = num(7.0, 1, 50, doc="motor turns per wheel turn")
-    motor_inertia_kgm2: float = num(0.002, 0, 1, lo_open=True, doc="rotor inertia on the motor shaft")
+    motor_inertia_kgm2: float = num(0.002, 0, 1, lo_open=True,
+                                    doc="rotor inertia on the motor shaft")
     stiffness_nm_per_rad: float = num(2.0e5, 1e3, 1e8, doc="torsional stiffness, wheel side")
     damping_nms_per_rad: float = num(200.0, 0, 1e5, doc="torsional damping, wheel side")
     backlash_rad: float = num(0.0005, 0, 0.1, doc="total gear backlash, wheel side")

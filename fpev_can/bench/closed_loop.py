@@ -198,7 +198,7 @@ class _ThreadNotes:
         finally:
             if name == "vehicle":
                 self.marks["end"], self.marks["end_wall"] = time.perf_counter(), time.time()
-            self.switches[name] = [b - a for a, b in zip(r0, thread_switches())]
+            self.switches[name] = [b - a for a, b in zip(r0, thread_switches(), strict=True)]
             if restore is not None:
                 restore()
 

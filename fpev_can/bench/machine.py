@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import array
+import contextlib
+import itertools
 import os
 import platform
 import subprocess
@@ -30,10 +32,8 @@ def machine_info() -> dict[str, Any]:
         info["cantools"] = cantools.__version__
     except (ImportError, AttributeError):
         pass
-    try:
+    with contextlib.suppress(OSError):
         info["loadavg"] = [round(x, 2) for x in os.getloadavg()]
-    except OSError:
-        pass
     return info
 
 
@@ -53,7 +53,7 @@ class MachineLoad:
                                if wall > 0 else None, "loadavg": loadavg()}
         if stat and self.stat0:
             hz = os.sysconf("SC_CLK_TCK")
-            d = [b - a for a, b in zip(self.stat0, stat)]
+            d = [b - a for a, b in zip(self.stat0, stat, strict=True)]
             busy = (sum(d[:3]) + sum(d[5:8])) / hz   # user nice system, irq softirq steal
             out["machine_busy_cpus"] = round(busy / wall, 2)
             out["others_cpus"] = round(max(0.0, busy - own) / wall, 2)
@@ -123,10 +123,10 @@ def source_state() -> dict[str, Any]:
     belong to the working tree, not necessarily to the commit)."""
     root = Path(__file__).resolve().parents[2]
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root,
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, check=False,
                                 capture_output=True, text=True, timeout=5).stdout.strip()
         status = subprocess.run(["git", "status", "--porcelain", "--", "fpev_can"], cwd=root,
-                                capture_output=True, text=True, timeout=5).stdout
+                                check=False, capture_output=True, text=True, timeout=5).stdout
     except (OSError, subprocess.SubprocessError):
         return {}
     return {"commit": commit or None,
@@ -177,11 +177,11 @@ def misses_by_load(samples: list, miss_abs: np.ndarray, t_a: float, t_b: float,
     quiet_s = loaded_s = 0.0
     quiet_m = loaded_m = 0
     others = []
-    for (t0, s0, c0), (t1, s1, c1) in zip(samples, samples[1:]):
+    for (t0, s0, c0), (t1, s1, c1) in itertools.pairwise(samples):
         lo, hi = max(t0, t_a), min(t1, t_b)
         if hi <= lo or not s0 or not s1:
             continue
-        d = [b - a for a, b in zip(s0, s1)]
+        d = [b - a for a, b in zip(s0, s1, strict=True)]
         busy = (sum(d[:3]) + sum(d[5:8])) / hz   # steal (d[7]) included
         o = max(0.0, busy - (c1 - c0)) / (t1 - t0)
         others.append(round(o, 2))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 from typing import Any
@@ -42,10 +43,8 @@ def bench_replay(path: Path, cfg: Config, proto: Protocol, *, repeat: int = 2) -
     t0 = clock()
     count = 0
     for msg in can.LogReader(path):
-        try:
+        with contextlib.suppress(KeyError):
             decode_message(msg.arbitration_id, msg.data, decode_choices=False)
-        except KeyError:
-            pass
         count += 1
     t_base = clock() - t0
     per_s = n / best_total

@@ -77,11 +77,11 @@ def _loop_rows(r: dict) -> list[Row]:
     si = (f"switch interval {b.get('switch_interval_s', 0.005):g} s, "
           f"{b.get('duration_s', 0):.3g} s")
     fifo = str(cl.get("scheduling", {}).get("controller", "")).startswith("SCHED_FIFO")
-    rows.append((f"closed loop {cl['duration_s']:.3g} s, switch interval "
-                 f"{cl['switch_interval_s']:g} s{', SCHED_FIFO' if fifo else ''}: "
-                 f"deadline misses (of {cl['cycles']:,} cycles)", "0",
-                 f"{cl['deadline_misses']}", f"{b.get('deadline_misses', '-')} "
-                 f"(of {b.get('cycles', 0):,}; {si})", "-",
+    rows.append(((f"closed loop {cl['duration_s']:.3g} s, switch interval "
+                  f"{cl['switch_interval_s']:g} s{', SCHED_FIFO' if fifo else ''}: "
+                  f"deadline misses (of {cl['cycles']:,} cycles)"), "0",
+                 f"{cl['deadline_misses']}",
+                 f"{b.get('deadline_misses', '-')} (of {b.get('cycles', 0):,}; {si})", "-",
                  _yes(r, "closed_loop.deadline_misses")))
     for q in ("p50", "p99", "p999", "max"):
         rows.append((f"closed loop: node latency, us {q}", "-", f(cl["latency_us"][q]),
@@ -141,8 +141,8 @@ def _loop_machine_rows(r: dict) -> list[Row]:
         return (f"{c['no_sensor_frame']} / {c['vehicle_stalled_mid_burst']} / "
                 f"{c['controller_starved']} / {c['next_cycle_frame_first']} "
                 f"({c['with_gc']} with GC)")
-    rows.append(("closed loop: misses by cause: no frame / vehicle stalled mid-burst / "
-                 "controller starved / next burst first", "-", causes(cl), causes(cb2 or {}),
+    rows.append((("closed loop: misses by cause: no frame / vehicle stalled mid-burst / "
+                  "controller starved / next burst first"), "-", causes(cl), causes(cb2 or {}),
                  "-", "-"))
 
     def gcs(d: dict) -> str:

@@ -51,8 +51,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _summary(m: dict) -> str:
-    lines = ["bits | fig4 w err max | fig4 w' err max | fig9 rms adh | fig9 max adh | "
-             "fig9 rms slip | fig10 peak | mean settled | pp settled | max|err| settled"]
+    lines = [("bits | fig4 w err max | fig4 w' err max | fig9 rms adh | fig9 max adh | "
+              "fig9 rms slip | fig10 peak | mean settled | pp settled | max|err| settled")]
     for b in ("12", "16", "20"):
         f4, f9, f10 = m["fig4"][b], m["fig9"][b], m["fig10_11"][b]
         lines.append(f"{b:>4} | {f4['omega_err_max']:14.4f} | {f4['omega_dot_err_max']:15.3f} | "

@@ -10,8 +10,8 @@ control is enabled; below the slip target w* > w, the PI asks for more than the 
 the driver's torque passes through unchanged. The PI's integrator tracks whatever torque is
 finally applied: while the driver's torque passes, the integrator holds it, so the PI
 output T_driver + Kp e meets the driver's torque exactly at the target (e = 0) and takes
-over without a jump; while in control it is back-calculated against the limits. Negative driver torque (braking) passes
-through: this controller does traction only.
+over without a jump; while in control it is back-calculated against the limits. Negative
+driver torque (braking) passes through: this controller does traction only.
 """
 
 from __future__ import annotations

@@ -162,7 +162,7 @@ def _parse_chunk(text: bytes, first_line: int, report: ReadReport,
     rows: list[Parsed] = []
     lines: list[int] = []
     for i, start, end in zip(slow_index.tolist(), starts[slow_index].tolist(),
-                             ends[slow_index].tolist()):
+                             ends[slow_index].tolist(), strict=True):
         raw = text[start:end]
         number = first_line + i
         try:
@@ -581,7 +581,7 @@ def _frames_from_rows(rows: list[Parsed], lines: list[int]) -> Frames:
     names = tuple(dict.fromkeys(r[1] for r in rows))
     code = {name: i for i, name in enumerate(names)}
     width = FD_WIDTH if any(r[8] > CLASSIC_WIDTH and not r[4] for r in rows) else CLASSIC_WIDTH
-    t, _, can_id, ext, remote, error, fd, flags, dlc, _ = zip(*rows)
+    t, _, can_id, ext, remote, error, fd, flags, dlc, _ = zip(*rows, strict=True)
     frames = Frames.allocate(len(rows), width, names)
     frames.t[:] = t
     frames.can_id[:] = can_id

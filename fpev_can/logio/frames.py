@@ -113,11 +113,11 @@ class Frames:
         width = self.data.shape[1]
         raw = np.ascontiguousarray(self.data).tobytes()
         lengths = np.where(self.is_remote, 0, self.dlc).tolist()
-        return [raw[k: k + n] for k, n in zip(range(0, len(raw), width), lengths)]
+        return [raw[k: k + n] for k, n in zip(range(0, len(raw), width), lengths, strict=True)]
 
     def iter_frames(self) -> Iterator[tuple[float, int, bytes]]:
         """Yield ``(t, can_id, payload)`` per frame without per-row numpy indexing."""
-        return zip(self.t.tolist(), self.can_id.tolist(), self.payloads())
+        return zip(self.t.tolist(), self.can_id.tolist(), self.payloads(), strict=True)
 
     def channel_name(self, i: int) -> str:
         """Channel name of frame ``i``."""

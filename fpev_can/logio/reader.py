@@ -20,7 +20,7 @@ from fpev_can.logio.pycan import PYCAN_FORMATS, read_with_python_can
 __all__ = ["FORMATS", "read_log", "sniff_format"]
 
 #: Names ``read_log(fmt=...)`` accepts; "candump" covers ``-L`` and the default output.
-FORMATS = ("candump",) + PYCAN_FORMATS
+FORMATS = ("candump", *PYCAN_FORMATS)
 _SNIFF_BYTES = 64 << 10
 _MAGIC = {b"LOGG": "blf", b"MDF     ": "mf4", b"SQLite format 3\0": "db"}
 
@@ -71,8 +71,8 @@ def sniff_format(path: str | Path, head: bytes) -> str:
     suffix = suffixes[-1][1:] if suffixes else ""
     if suffix in PYCAN_FORMATS:
         return suffix
-    for line in head.splitlines()[:50]:
-        line = line.strip()
+    for raw_line in head.splitlines()[:50]:
+        line = raw_line.strip()
         if not line:
             continue
         if line.startswith((b"date ", b"base hex", b"base dec")):

@@ -30,7 +30,8 @@ class CandumpWriter(can.Listener):
         self._max_lines = max_lines
         self._owns_file = isinstance(path_or_file, (str, Path))
         if self._owns_file:
-            self._file: IO = open(path_or_file, "w", encoding="ascii", newline="\n")
+            self._file: IO = open(  # noqa: SIM115 - the writer owns it until close()
+                path_or_file, "w", encoding="ascii", newline="\n")
         else:
             self._file = path_or_file
         self._binary = not isinstance(self._file, io.TextIOBase)

@@ -26,6 +26,7 @@ torque returns only once every sensor has sent valid frames for ``recovery_cycle
 from __future__ import annotations
 
 import array
+import contextlib
 import logging
 import threading
 import time
@@ -220,10 +221,8 @@ class ControllerNode:
                 break
             if self.bus_factory is None:
                 break
-            try:
+            with contextlib.suppress(Exception):  # a broken bus may fail to close
                 self.bus.shutdown()
-            except Exception:  # noqa: BLE001 - a broken bus may fail to close
-                pass
             try:
                 self.bus = self.bus_factory()
             except Exception as exc:  # noqa: BLE001

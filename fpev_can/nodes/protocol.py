@@ -30,9 +30,9 @@ REQUIRED = {
     **{f"WHEEL_{w}_ENC": ("LOAD_POS", "MOTOR_POS", "COUNTER", "CRC") for w in WHEELS},
     "ACCEL": ("ACC_X", "COUNTER", "CRC"),
     "DRIVER_REQ": ("TORQUE_DEMAND", "SLIP_TARGET", "ENABLE", "COUNTER", "CRC"),
-    "TORQUE_CMD": tuple(f"TQ_{w}" for w in WHEELS) + ("MODE", "COUNTER", "CRC"),
+    "TORQUE_CMD": (*(f"TQ_{w}" for w in WHEELS), "MODE", "COUNTER", "CRC"),
     "CTRL_STATUS": ("SPEED_EST", "STATE", "FAULTS", "DEADLINE_MISSES", "COUNTER", "CRC"),
-    "CTRL_SLIP": tuple(f"SLIP_{w}" for w in WHEELS) + ("COUNTER", "CRC"),
+    "CTRL_SLIP": (*(f"SLIP_{w}" for w in WHEELS), "COUNTER", "CRC"),
 }
 
 
@@ -145,11 +145,12 @@ class Protocol:
         self.i_acc_x = self.accel.signal_index("ACC_X")
         self.i_acc_counter = self.accel.signal_index("COUNTER")
         d = self.driver
-        self.i_demand, self.i_target = d.signal_index("TORQUE_DEMAND"), d.signal_index("SLIP_TARGET")
+        self.i_demand = d.signal_index("TORQUE_DEMAND")
+        self.i_target = d.signal_index("SLIP_TARGET")
         self.i_enable, self.i_drv_counter = d.signal_index("ENABLE"), d.signal_index("COUNTER")
         self.wheel_ids = [mc.frame_id for mc in self.wheels]
-        self.sensor_ids = self.wheel_ids + [self.accel.frame_id]
-        self.rx_ids = self.sensor_ids + [self.driver.frame_id]
+        self.sensor_ids = [*self.wheel_ids, self.accel.frame_id]
+        self.rx_ids = [*self.sensor_ids, self.driver.frame_id]
         self.tx_ids = [self.torque.frame_id, self.status.frame_id, self.slip.frame_id]
         # payload templates (all signals but COUNTER/CRC) and where each value goes
         pn = self.torque.payload_names

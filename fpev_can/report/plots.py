@@ -14,8 +14,8 @@ COLORS = {12: "tab:red", 16: "tab:orange", 20: "tab:blue"}
 def plot_fig2(m: dict, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(6, 4))
     v = np.asarray(m["speed_mps"])
-    for bits, nc in m["counts_per_sample"].items():
-        nc = np.asarray(nc, dtype=float)
+    for bits, counts in m["counts_per_sample"].items():
+        nc = np.asarray(counts, dtype=float)
         ax.semilogy(v[nc > 0], nc[nc > 0], label=f"{bits} bit")
     ax.set(xlabel="vehicle speed [m/s]", ylabel="counts per sample",
            title=f"Fig. 2: eq. 1, Ts = {m['sample_time_s'] * 1e3:g} ms, "
@@ -122,11 +122,11 @@ def plot_replay(series: list, path: Path, wheel: int = 0, title: str = "",
     """Replay results of one or more stations (e.g. 20 bit against emulated 12 bit)."""
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     colors = ["tab:blue", "tab:red", "tab:green", "tab:orange"]
-    for s, c in zip(series, colors):
+    for s, c in zip(series, colors, strict=False):
         a = s.arrays()
         if not len(a["t"]):
             continue
-        t = np.arange(len(a["t"])) * sample_time_s  # cycle time: lockstep logs' stamps are wall time
+        t = np.arange(len(a["t"])) * sample_time_s  # cycle time: lockstep logs stamp wall time
         axes[0, 0].plot(t, a["slip"][:, wheel], color=c, lw=0.8, label=s.label)
         axes[0, 1].plot(t, a["omega_dot"][:, wheel], color=c, lw=0.6, label=s.label)
         axes[1, 0].plot(t, a["omega"][:, wheel], color=c, lw=0.8, label=s.label)

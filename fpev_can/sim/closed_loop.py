@@ -47,7 +47,8 @@ class TrajectoryRecorder:
 
     def add(self, **values) -> None:
         k = self.k
-        for name, v in values.items():
+        for name, value in values.items():
+            v = value
             if name == "surface":
                 if v not in self.surfaces:
                     self.surfaces.append(v)

@@ -11,10 +11,9 @@ import itertools
 import os
 import threading
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager, nullcontext
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import ContextManager
 
 import can
 import numpy as np
@@ -90,7 +89,7 @@ def virtual_bus_pair(channel: str | None = None) -> Iterator[tuple[can.BusABC, c
 def run_node_pair(node: ControllerNode, vehicle: VehicleStation, vehicle_bus: can.BusABC, *,
                   cycles: int, lockstep: bool,
                   on_vehicle_cycle: Callable[[VehicleStation], None] | None = None,
-                  thread_scope: Callable[[str], ContextManager[object]] | None = None,
+                  thread_scope: Callable[[str], AbstractContextManager[object]] | None = None,
                   ) -> tuple[ControllerSummary, VehicleStats]:
     """Serve ``node`` in a thread while ``vehicle`` runs ``cycles`` cycles on
     ``vehicle_bus`` in the caller's thread; then stop the node and return both summaries.

@@ -89,14 +89,14 @@ def plot_error_vs_cutoff(spec: SweepSpec, rows: list[dict], path: Path) -> Path:
     fig, axes = plt.subplots(1, len(metrics), figsize=(6 * len(metrics), 4.5), squeeze=False)
     svals = sorted({r[series] for r in rows}) if series else [None]
     colors = _colors(svals)
-    for ax, metric in zip(axes[0], metrics):
+    for ax, metric in zip(axes[0], metrics, strict=True):
         means = mean_by(rows, [series, CUTOFF] if series else [CUTOFF], metric)
         positive = all(v > 0 for v in means.values())
         for s in svals:
             pts = sorted((k[-1], v) for k, v in means.items() if not series or k[0] == s)
             if not pts:
                 continue
-            xs, ys = zip(*pts)
+            xs, ys = zip(*pts, strict=True)
             lbl = f"{s} bit" if series else None
             ax.plot(xs, ys, "-", marker=".", ms=3, color=colors[s], label=lbl, lw=1.2)
             i = int(np.argmin(ys))
@@ -121,7 +121,7 @@ def plot_best_cutoff(spec: SweepSpec, best: list[dict], path: Path) -> Path:
     ax.semilogy(bits, fc, "o-", color="tab:blue", label="best cutoff (this sweep)")
     edge = [(b["series"], b["best_x"]) for b in best if b["at_edge"]]
     if edge:
-        ax.semilogy(*zip(*edge), "x", color="k", ms=9, label="at the grid's edge")
+        ax.semilogy(*zip(*edge, strict=True), "x", color="k", ms=9, label="at the grid's edge")
     ref = np.array(sorted(bits), dtype=float)
     if len(ref):
         ax.semilogy(ref, 240.0 * 2.0 ** ((ref - 20.0) / 2.0), ":", color="tab:gray",
@@ -224,7 +224,7 @@ def plot_roads(spec: SweepSpec, rows: list[dict], path: Path) -> Path:
         targets = sorted({r["lambda_target"] for r in rows})
         for t in targets:
             ax.axhline(t, color="k", ls="--", lw=1, label=f"target λ* = {t:g}")
-        lo, hi = spec.study["settled_s"]
+        lo = spec.study["settled_s"][0]
         ax.set_ylabel("slip ratio λ: settled mean ± pp/2, ▽ peak")
         title = f"slip tracking across roads (settled from {lo:g} s)"
     else:

@@ -13,6 +13,7 @@ spec gives the same rows, bit for bit, whichever executor ran it.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import logging
@@ -119,7 +120,8 @@ class _DirLock:
         except OSError:
             os.close(self.fd)
             self.fd = None
-            raise FpevError(f"{self.path.parent}: another sweep is writing to this folder")
+            raise FpevError(
+                f"{self.path.parent}: another sweep is writing to this folder") from None
         return self
 
     def __exit__(self, *exc) -> None:
@@ -272,10 +274,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     with _DirLock(out):
-        try:
+        with contextlib.suppress(OSError):
             (out / "spec.yaml").write_text(spec.path.read_text())
-        except OSError:
-            pass
         store = PointStore(out / POINTS_FILE)
         todo: dict[str, Point] = {}
         for p in spec.points:

@@ -150,8 +150,7 @@ def _grid_values(key: str, spec: Any, where: str) -> list:
         return spec
     if isinstance(spec, dict) and len(spec) == 1 and next(iter(spec)) in GENERATORS:
         (gen, args), = spec.items()
-        nums = _numbers(args, f"{where}.{gen}", 2 if gen == "range" else 3,
-                        3 if gen == "range" else 3)
+        nums = _numbers(args, f"{where}.{gen}", 2 if gen == "range" else 3, 3)
         if gen == "range":
             start, stop = nums[0], nums[1]
             step = nums[2] if len(nums) > 2 else 1
@@ -305,7 +304,7 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
     index = 0
     seen: dict[str, int] = {}
     for combo in combos:
-        gvals = dict(zip(grid, combo))
+        gvals = dict(zip(grid, combo, strict=True))
         for sample in samples:
             shown = {**gvals, **sample}
             shown_txt = ", ".join(f"{k}={format_value(v)}" for k, v in shown.items())
