@@ -33,7 +33,7 @@ def quick_result(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("bench")
     out = tmp / "x.json"
     env = dict(os.environ, TMPDIR=str(tmp))  # the stream cache goes here, not to /tmp
-    proc = subprocess.run(
+    proc = subprocess.run(  # noqa: PLW1510 - the test asserts the exit code
         [sys.executable, "-m", "fpev_can", "bench", "--quick", "--duration", "1",
          "--json", str(out)], capture_output=True, text=True, env=env, timeout=120)
     assert proc.returncode == 0, proc.stderr[-3000:]

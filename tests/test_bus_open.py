@@ -78,7 +78,7 @@ def test_unknown_interface_names_interface_and_channel():
 
 
 def test_udp_multicast_is_refused():
-    with pytest.raises(BusOpenError, match="udp_multicast.*local network"):
+    with pytest.raises(BusOpenError, match=r"udp_multicast.*local network"):
         open_bus("udp_multicast", "239.74.163.2")
 
 

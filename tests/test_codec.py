@@ -1,5 +1,6 @@
 """The fast codec equals cantools for every message, and saturates/raises where documented."""
 
+import functools
 import math
 
 import cantools
@@ -31,13 +32,13 @@ def in_dbc_range(signal, value):
 
 
 def cantools_encode(message, values):
-    return message.encode(dict(zip([s.name for s in message.signals], values)),
+    return message.encode(dict(zip([s.name for s in message.signals], values, strict=True)),
                           scaling=True, strict=True)
 
 
 def assert_same_values(ours, theirs, message):
     assert len(ours) == len(theirs)
-    for signal, a, b in zip(message.signals, ours, theirs):
+    for signal, a, b in zip(message.signals, ours, theirs, strict=True):
         assert type(a) is type(b), signal.name
         assert a == b, signal.name
 
@@ -48,7 +49,8 @@ def raw_frame_values(draw, message):
     values = []
     for signal in message.signals:
         lo, hi = raw_range(signal)
-        raw = draw(st.integers(lo, hi).filter(lambda r: in_dbc_range(signal, physical(signal, r))))
+        inside = functools.partial(lambda s, r: in_dbc_range(s, physical(s, r)), signal)
+        raw = draw(st.integers(lo, hi).filter(inside))
         values.append(physical(signal, raw))
     return values
 
@@ -57,7 +59,7 @@ def raw_frame_values(draw, message):
 def off_grid_values(draw, message):
     """Arbitrary floats inside the DBC range: exercises cantools' rounding."""
     values = []
-    for signal, (lo, hi) in zip(message.signals, CODEC[message.name].limits):
+    for _signal, (lo, hi) in zip(message.signals, CODEC[message.name].limits, strict=True):
         values.append(draw(st.floats(lo, hi, allow_nan=False)))
     return values
 
@@ -90,7 +92,7 @@ def test_encode_equals_cantools_on_grid_values(name):
         assert_same_values(mc.decode(data),
                            [message.decode(data, decode_choices=False)[s.name]
                             for s in message.signals], message)
-        for got, want in zip(mc.decode(data), values):
+        for got, want in zip(mc.decode(data), values, strict=True):
             assert math.isclose(got, want, rel_tol=1e-12, abs_tol=1e-12)
 
     check()
@@ -160,7 +162,7 @@ def test_limits_are_dbc_range_narrowed_to_the_bit_field():
 
 def test_nan_and_bad_values_raise_value_error_naming_the_message():
     mc = CODEC["TORQUE_CMD"]
-    with pytest.raises(ValueError, match="TORQUE_CMD.*TQ_FR"):
+    with pytest.raises(ValueError, match=r"TORQUE_CMD.*TQ_FR"):
         mc.encode_e2e([1.0, math.nan, 0.0, 0.0, 2], counter=0)
     with pytest.raises(ValueError, match="TORQUE_CMD: 3 values given, expected 5"):
         mc.encode_e2e([1.0, 2.0, 3.0], counter=0)
@@ -211,11 +213,11 @@ def test_codec_lookup_and_attributes():
 
 
 def test_from_dbc_errors_name_the_file(tmp_path):
-    with pytest.raises(DbcError, match="missing.dbc"):
+    with pytest.raises(DbcError, match=r"missing\.dbc"):
         Codec.from_dbc(tmp_path / "missing.dbc")
     bad = tmp_path / "bad.dbc"
     bad.write_text('VERSION ""\nBO_ 1 X: 8 Y\n SG_ A : 60|8@1+ (1,0) [0|0] "" Y\n')
-    with pytest.raises(DbcError, match="bad.dbc"):
+    with pytest.raises(DbcError, match=r"bad\.dbc"):
         Codec.from_dbc(bad)
 
 
@@ -263,8 +265,8 @@ def test_big_endian_offsets_and_integer_scales_equal_cantools():
 
 
 def test_message_codec_rejects_crc_that_is_not_a_whole_byte():
-    text = 'VERSION ""\nBU_: A\nBO_ 5 F: 2 A\n SG_ CRC : 4|8@1+ (1,0) [0|255] "" A\n' \
-           ' SG_ COUNTER : 0|4@1+ (1,0) [0|15] "" A\n'
+    text = ('VERSION ""\nBU_: A\nBO_ 5 F: 2 A\n SG_ CRC : 4|8@1+ (1,0) [0|255] "" A\n'
+            ' SG_ COUNTER : 0|4@1+ (1,0) [0|15] "" A\n')
     db = cantools.database.load_string(text, "dbc", strict=True)
     with pytest.raises(DbcError, match="whole byte"):
         MessageCodec(db.get_message_by_name("F"))

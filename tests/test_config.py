@@ -1,3 +1,4 @@
+import dataclasses
 import filecmp
 
 import pytest
@@ -26,7 +27,7 @@ def test_table_values(paper_cfg, sawyer_cfg):
     assert sawyer_cfg.vehicle.wheel_inertia_kgm2 == 2.25
 
 
-@pytest.mark.parametrize("text, expected", [
+@pytest.mark.parametrize(("text", "expected"), [
     ("vehicle:\n  mass_kgg: 3\n", "x.yaml: vehicle.mass_kgg: unknown key"),
     ("vehicle:\n  mass_kg: heavy\n", "x.yaml: vehicle.mass_kg: must be a number"),
     ("vehicle:\n  mass_kg: -3\n", "x.yaml: vehicle.mass_kg: must be > 0"),
@@ -38,7 +39,8 @@ def test_table_values(paper_cfg, sawyer_cfg):
      "x.yaml: scenario.road[0].surface: unknown surface 'lava'"),
     ("scenario:\n  driver:\n    - {from_s: 0, torque: 3}\n",
      "x.yaml: scenario.driver[0].torque: unknown key"),
-    ("drivetrain:\n  motor_inertia_kgm2: 0.1\n", "x.yaml: drivetrain.motor_inertia_kgm2: reflected"),
+    ("drivetrain:\n  motor_inertia_kgm2: 0.1\n",
+     "x.yaml: drivetrain.motor_inertia_kgm2: reflected"),
     ("vehicle: [1, 2]\n", "x.yaml: vehicle: must be a mapping"),
     ("vehicle:\n  mass_kg: .nan\n", "x.yaml: vehicle.mass_kg: must be finite"),
     ("vehicle: {mass_kg: 3\n", "x.yaml: line"),
@@ -64,7 +66,7 @@ def test_yaml_11_exponent_accepted():
 
 
 def test_frozen_and_round_trip(paper_cfg):
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         paper_cfg.vehicle.mass_kg = 1.0  # type: ignore[misc]
     assert config_from_dict(to_dict(paper_cfg)) == paper_cfg
 
@@ -72,7 +74,7 @@ def test_frozen_and_round_trip(paper_cfg):
 def test_overrides(paper_cfg):
     cfg = with_overrides(paper_cfg, {"encoders.load_bits": 12, "estimator.cutoff_hz": 12.0})
     assert cfg.encoders.load_bits == 12 and paper_cfg.encoders.load_bits == 20
-    with pytest.raises(ConfigError, match="encoders.bits: unknown key"):
+    with pytest.raises(ConfigError, match=r"encoders\.bits: unknown key"):
         with_overrides(paper_cfg, {"encoders.bits": 12})
     with pytest.raises(ConfigError, match="must be >= 4"):
         with_overrides(paper_cfg, {"encoders.load_bits": 2})

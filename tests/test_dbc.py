@@ -93,7 +93,7 @@ def test_encoder_positions_are_raw_counts():
         assert (motor.length, motor.is_signed, motor.scale, motor.offset) == (16, False, 1, 0)
 
 
-@pytest.mark.parametrize("message, signal, lowest, highest, resolution", [
+@pytest.mark.parametrize(("message", "signal", "lowest", "highest", "resolution"), [
     ("ACCEL", "ACC_X", -20, 20, 0.005),
     ("ACCEL", "ACC_Y", -10, 10, 0.005),
     ("ACCEL", "YAW_RATE", -2, 2, 0.001),
@@ -135,7 +135,7 @@ def test_cycle_time_attribute_is_defined_with_a_default():
     assert re.search(r'BA_DEF_DEF_\s+"GenMsgCycleTime" \d+;', text)
 
 
-@pytest.mark.parametrize("n, nominal, worst", [(0, 47, 55), (1, 55, 65), (6, 95, 115),
+@pytest.mark.parametrize(("n", "nominal", "worst"), [(0, 47, 55), (1, 55, 65), (6, 95, 115),
                                                (7, 103, 125), (8, 111, 135)])
 def test_classic_standard_frame_bits(n, nominal, worst):
     assert frame_bits(n, worst_case=False) == nominal
@@ -145,7 +145,7 @@ def test_classic_standard_frame_bits(n, nominal, worst):
 def test_classic_extended_frame_bits():
     assert frame_bits(8, extended=True, worst_case=False) == 131
     assert frame_bits(8, extended=True) == 160
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"0\.\.8 data bytes, not 9"):
         frame_bits(9)
 
 

@@ -55,7 +55,7 @@ def test_discretization_poles():
         assert 0 < p < 1
     assert coefficients(TS, 240, "tustin")[0] > 0
     assert coefficients(TS, 1 / (math.pi * TS) + 5, "tustin")[0] < 0
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="unknown discretization 'euler'"):
         coefficients(TS, 10, "euler")
 
 
@@ -121,7 +121,7 @@ def test_core_feeds_eq6_driving_force_to_the_resistance_observer(sawyer_cfg):
         torque_prev = list(core.out.torque)
         out = core.step(inp)
         force_sum = sum((tp - v.wheel_inertia_kgm2 * wd) / v.tire_radius_m
-                        for tp, wd in zip(torque_prev, out.omega_dot))
+                        for tp, wd in zip(torque_prev, out.omega_dot, strict=True))
         assert out.resistance_est == pytest.approx(ref.step(force_sum, inp.accel_x), rel=1e-9,
                                                    abs=1e-9)
         j_wd.append(v.wheel_inertia_kgm2 * out.omega_dot[0])

@@ -58,7 +58,7 @@ def test_fuzz_tool_exit_code(fuzz, capsys):
 def test_fuzz_command_is_the_engines_main(repo):
     """tools/fuzz_rx.py is a thin command: same options, same report, same exit code."""
     cmd = [sys.executable, str(repo / "tools" / "fuzz_rx.py"), "--frames", "2000", "--seed", "5"]
-    run = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
     assert run.returncode == 0, run.stderr
     lines = run.stdout.splitlines()
     assert lines[0].startswith("frames: ") and "rule violations: 0" in run.stdout

@@ -134,7 +134,7 @@ def test_sort_by_time_is_stable_and_reports_order():
     assert ordered.line.tolist() == [6, 2, 4, 5, 3, 1]
 
 
-@pytest.mark.parametrize("line, reason", [
+@pytest.mark.parametrize(("line", "reason"), [
     (b"(1436509052.249713) vcan0 123#R9", "bad DLC"),
     (b"(1436509052.249713) vcan0 123##G00", "bad FD flags"),
     (b"(1436509052.249713) vcan0 123##", "truncated"),
@@ -160,7 +160,7 @@ def test_bad_line_reasons(line, reason):
     assert report.bad_lines[0].reason == reason
 
 
-@pytest.mark.parametrize("line, expected", [
+@pytest.mark.parametrize(("line", "expected"), [
     (b"(1.5) vcan0 123#1122 R", (0x123, b"\x11\x22")),  # python-can's direction column
     (b"(1.5) vcan0 123#1122 T", (0x123, b"\x11\x22")),
     (b"(1.5) vcan0 123#11.22.33", (0x123, b"\x11\x22\x33")),  # can-utils dot separators
@@ -224,7 +224,7 @@ def test_vectorised_path_takes_the_plain_lines():
              b"(99.5) vcan0 001##3" + b"A5" * 64 + b"\n"
              b"(99.5) vcan0 001#R\n(99.5) vcan0 12345678#R8\n")
     assert fast_path_share(plain) == 1.0
-    frames, report = parse_bytes(plain)
+    frames, _report = parse_bytes(plain)
     assert frames.payload(6) == b"\xa5" * 64 and frames.fd_flags.tolist()[5:7] == [1, 3]
     assert frames.is_remote.tolist() == [False] * 7 + [True, True]
     assert frames.dlc.tolist()[-2:] == [0, 8] and frames.payloads()[-2:] == [b"", b""]
@@ -259,7 +259,7 @@ def test_vectorised_path_equals_line_parser(rows):
     assert report.bad_count == 0 and len(frames) == len(rows)
     assert fast_path_share(text) > 0  # at least the first prefix shape is vectorised
     for i, line in enumerate(lines):
-        t, channel, can_id, ext, remote, error, fd, flags, dlc, data = parse_line(line.encode())
+        t, channel, can_id, ext, _remote, error, _fd, _flags, dlc, data = parse_line(line.encode())
         assert (frames.t[i], frames.channel_name(i), frames.can_id[i], frames.is_extended[i],
                 frames.is_error[i], frames.dlc[i], frames.payload(i)) == \
             (t, channel, can_id, ext, error, dlc, data)
@@ -273,7 +273,10 @@ def test_line_parser_never_raises_anything_but_line_error(line):
     try:
         parse_line(line.replace(b"\n", b""))
     except candump.LineError as bad:
-        assert bad.args[0] in candump.REASONS
+        reason = bad.args[0]
+    else:
+        reason = None
+    assert reason is None or reason in candump.REASONS
     frames, report = parse_bytes(line)  # the chunk parser never raises at all
     assert report.bad_count + report.empty_lines + report.comment_lines + len(frames) == \
         report.lines_read
@@ -288,13 +291,13 @@ def random_frames(n: int, seed: int = 1) -> list[dict]:
         kind = rng.choice(["std", "ext", "fd", "remote", "error"], p=[.5, .2, .15, .1, .05])
         fd = kind == "fd"
         length = int(rng.choice([0, 1, 8, 12, 16, 64])) if fd else int(rng.integers(0, 9))
-        out.append(dict(
-            timestamp=round(1000 + i * 0.001 + rng.random() * 1e-4, 6),
-            can_id=int(rng.integers(0, 0x1FFFFFFF if kind == "ext" else 0x7FF)),
-            data=b"" if kind == "remote" else rng.bytes(length),
-            is_extended=kind == "ext", is_fd=fd, is_remote=kind == "remote",
-            is_error=kind == "error", fd_flags=int(rng.integers(0, 4)) if fd else 0,
-            dlc=length, channel=str(rng.choice(["can0", "vcan1"]))))
+        out.append({
+            "timestamp": round(1000 + i * 0.001 + rng.random() * 1e-4, 6),
+            "can_id": int(rng.integers(0, 0x1FFFFFFF if kind == "ext" else 0x7FF)),
+            "data": b"" if kind == "remote" else rng.bytes(length),
+            "is_extended": kind == "ext", "is_fd": fd, "is_remote": kind == "remote",
+            "is_error": kind == "error", "fd_flags": int(rng.integers(0, 4)) if fd else 0,
+            "dlc": length, "channel": str(rng.choice(["can0", "vcan1"]))})
     return out
 
 
@@ -328,7 +331,7 @@ def test_writer_output_is_what_python_can_reads(tmp_path):
             writer.write(**f)
     messages = list(can.CanutilsLogReader(path))
     assert len(messages) == len(written)
-    for m, f in zip(messages, written):
+    for m, f in zip(messages, written, strict=True):
         assert (m.timestamp, m.arbitration_id, m.is_extended_id, m.is_fd, m.is_remote_frame,
                 m.channel) == (f["timestamp"], f["can_id"], f["is_extended"], f["is_fd"],
                                f["is_remote"], f["channel"])
@@ -386,7 +389,7 @@ def test_writer_flushes_on_a_silent_bus(tmp_path):
         time.sleep(0.02)
     assert path.read_bytes() == b"(1.000000) vcan0 123#01\n"
     writer.close()
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="closed CandumpWriter"):
         writer.write(2.0, 0x123, b"")
 
 
@@ -402,7 +405,7 @@ def test_writer_as_listener_on_a_virtual_bus(tmp_path):
         for _ in range(5):
             assert seen.get_message(timeout=5) is not None
         notifier.stop()  # stops the listeners: the writer flushes and closes
-    frames, report = read_log(path)
+    frames, _report = read_log(path)
     assert frames.can_id.tolist() == [0x100, 0x101, 0x102, 0x103, 0x104]
     assert frames.payloads() == [bytes([i]) for i in range(5)]
 
@@ -526,7 +529,7 @@ def python_can_messages() -> list[can.Message]:
                     data=bytes(range(24)), is_extended_id=False, channel=0)]
 
 
-@pytest.mark.parametrize("suffix, writer_class", [(".asc", can.ASCWriter),
+@pytest.mark.parametrize(("suffix", "writer_class"), [(".asc", can.ASCWriter),
                                                   (".blf", can.BLFWriter)])
 def test_python_can_formats_via_read_log(tmp_path, suffix, writer_class):
     path = tmp_path / f"trace{suffix}"

@@ -132,8 +132,8 @@ def test_driver_lost_stops_torque_within_10_ms(short_cfg, proto):
 
 
 def test_dbc_disagreeing_with_config_fails_at_start(short_cfg):
-    with pytest.raises(DbcError, match="LOAD_POS has 20 bits but the configuration's "
-                                       "encoders.load_bits is 18"):
+    with pytest.raises(DbcError, match=r"LOAD_POS has 20 bits but the configuration's "
+                                       r"encoders\.load_bits is 18"):
         load_protocol(with_overrides(short_cfg, {"encoders.load_bits": 18}))
     from fpev_can.canbus.codec import Codec
     db = cantools.database.load_file(str(DEFAULT_DBC))
@@ -144,7 +144,8 @@ def test_dbc_disagreeing_with_config_fails_at_start(short_cfg):
 
 def test_zero_torque_on_stop(short_cfg, proto):
     chan = f"stop-test-{time.time_ns()}"
-    ctrl, peer = can.Bus(interface="virtual", channel=chan), can.Bus(interface="virtual", channel=chan)
+    ctrl = can.Bus(interface="virtual", channel=chan)
+    peer = can.Bus(interface="virtual", channel=chan)
     node = ControllerNode(ControllerStation(short_cfg, proto), ctrl, lockstep=False)
     t = threading.Thread(target=node.run, daemon=True)
     t.start()
@@ -178,7 +179,7 @@ def test_demo_cli_frames_decode_identically_with_cantools(tmp_path):
     frames, report = read_log(log)
     assert report.ok and not report.bad_lines
     tx = 0
-    for t, cid, data in frames.iter_frames():
+    for _t, cid, data in frames.iter_frames():
         mc = proto.codec.by_id[cid]
         theirs = db.decode_message(cid, data, decode_choices=False)
         ours = mc.decode_dict(data)

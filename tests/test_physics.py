@@ -9,7 +9,7 @@ from fpev_can.physics.tire import magic_formula, peak, slip_ratio
 from fpev_can.physics.vehicle import VehiclePlant
 
 
-@pytest.mark.parametrize("bits, speed, expected", [
+@pytest.mark.parametrize(("bits", "speed", "expected"), [
     (20, 1.0, math.floor(2 ** 19 * 1.0 * 0.001 / (math.pi * 0.287))),  # 581
     (12, 1.0, 2), (12, 0.5, 1), (8, 10.0, 1), (16, 0.0, 0),
 ])
@@ -23,7 +23,8 @@ def test_eq1_matches_quantized_encoder():
     for bits in (8, 12, 16, 20):
         for v in (0.3, 1.0, 7.5, 27.0):
             dtheta = v * ts / r
-            assert counts_per_sample(v, bits, ts, r) == math.floor(dtheta * 2 ** bits / (2 * math.pi))
+            want = math.floor(dtheta * 2 ** bits / (2 * math.pi))
+            assert counts_per_sample(v, bits, ts, r) == want
 
 
 def test_counts_wrap_and_unwrap():

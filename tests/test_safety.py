@@ -124,7 +124,7 @@ class Harness:
 
 def reencode(mc, data: bytes, **changes) -> bytes:
     """``data`` with some signals changed, a valid CRC and the same counter."""
-    vals = dict(zip(mc.signal_names, mc.decode(data)))
+    vals = dict(zip(mc.signal_names, mc.decode(data), strict=True))
     vals.update(changes)
     return mc.encode_e2e([vals[n] for n in mc.payload_names], vals["COUNTER"])
 
@@ -176,8 +176,9 @@ def load_stuck(i):
         for cid, d in frames:
             if cid == mc.frame_id:
                 stuck = h.state.setdefault("stuck", mc.decode(d)[mc.signal_index("LOAD_POS")])
-                d = reencode(mc, d, LOAD_POS=stuck)
-            out.append((cid, d))
+                out.append((cid, reencode(mc, d, LOAD_POS=stuck)))
+            else:
+                out.append((cid, d))
         return out
     return inject
 
@@ -189,8 +190,9 @@ def load_offset(i, counts):
         for cid, d in frames:
             if cid == mc.frame_id:
                 load = mc.decode(d)[mc.signal_index("LOAD_POS")]
-                d = reencode(mc, d, LOAD_POS=(load + counts) % (1 << 20))
-            out.append((cid, d))
+                out.append((cid, reencode(mc, d, LOAD_POS=(load + counts) % (1 << 20))))
+            else:
+                out.append((cid, d))
         return out
     return inject
 
@@ -213,7 +215,7 @@ def signal(msg_of, **changes):
 
 
 def tx_conflict(h, k, frames):
-    return [(h.p.torque.frame_id, bytes(8))] + frames
+    return [(h.p.torque.frame_id, bytes(8)), *frames]
 
 
 def bus_error(h, k, frames):
@@ -362,7 +364,7 @@ def test_fault_reaction_and_recovery(fault, drive_cfg):
         first[bit], clear[bit] = ks[0], ks[-1] + 1
         assert ks[0] - K0 <= bound, f"{fault_names(1 << bit)} set at +{ks[0] - K0}"
         assert ks == list(range(ks[0], ks[-1] + 1)), "latched without gaps"
-        lo, hi = fault.clear[bit] if bit in fault.clear else (0, 10 ** 6)
+        lo, hi = fault.clear.get(bit, (0, 10 ** 6))
         assert lo <= clear[bit] - ref <= hi, \
             f"{fault_names(1 << bit)} cleared at ref+{clear[bit] - ref}, expected {lo}..{hi}"
     assert h.recs[-1].fault == 0, fault_names(h.recs[-1].fault)
@@ -451,7 +453,7 @@ def test_encoder_check_units():
                           math.floor(angle / rad_m) % 2 ** 16)
     stuck = math.floor(angle / rad_l) % 2 ** 20
     hits = []
-    for k in range(10):  # load side stuck: 0.03 rad per cycle > tol -> 3 cycles to confirm
+    for _k in range(10):  # load side stuck: 0.03 rad per cycle > tol -> 3 cycles to confirm
         angle += 0.03
         hits.append(c.step(stuck, math.floor(angle / rad_m) % 2 ** 16))
     assert hits[:3] == [False, False, True] and hits[3:6] == [False, False, True]
@@ -743,8 +745,8 @@ def test_interface_down_reconnects_with_backoff_and_restarts_from_zero(rig_cfg):
         calls = rig.factory_calls
         assert len(calls) == 4
         assert rig.node.backoff_waits == pytest.approx([0.05, 0.1, 0.2, 0.4])
-        gaps = [b - a for a, b in zip([t_fault] + calls, calls)]
-        for gap, want in zip(gaps, (0.05, 0.1, 0.2, 0.4)):
+        gaps = [b - a for a, b in zip([t_fault, *calls], calls, strict=False)]
+        for gap, want in zip(gaps, (0.05, 0.1, 0.2, 0.4), strict=False):
             assert gap >= want * 0.9, gaps                # it really waited (a lower bound)
         assert rig.fail["recv_calls"] - calls_before <= 2    # no busy loop while down
         assert [ok for _, ok in rig.node.reopen_attempts] == [False, False, False, True]
@@ -873,15 +875,16 @@ BAD_DBCS = [
     ('BA_ "GenMsgCycleTime" BO_ 64 5;', 'BA_ "GenMsgCycleTime" BO_ 64 10;',
      "DRIVER_REQ is sent every 10 ms"),
     ("SG_ FAULTS : 29|16@1+", "SG_ FAULTS : 29|12@1+", "CTRL_STATUS.FAULTS has 12 bits"),
-    ("SG_ LOAD_POS : 12|20@1+ (1,0) [0|1048575] \"count\" FPEV_CTRL\n SG_ MOTOR_POS : 32|16@1+ "
-     "(1,0) [0|65535] \"count\" FPEV_CTRL\n\nBO_ 19",
-     "SG_ LOAD_POS : 12|18@1+ (1,0) [0|262143] \"count\" FPEV_CTRL\n SG_ MOTOR_POS : 32|16@1+ "
-     "(1,0) [0|65535] \"count\" FPEV_CTRL\n\nBO_ 19",
+    (("SG_ LOAD_POS : 12|20@1+ (1,0) [0|1048575] \"count\" FPEV_CTRL\n SG_ MOTOR_POS : 32|16@1+ "
+     "(1,0) [0|65535] \"count\" FPEV_CTRL\n\nBO_ 19"),
+     ("SG_ LOAD_POS : 12|18@1+ (1,0) [0|262143] \"count\" FPEV_CTRL\n SG_ MOTOR_POS : 32|16@1+ "
+     "(1,0) [0|65535] \"count\" FPEV_CTRL\n\nBO_ 19"),
      "WHEEL_RL_ENC.LOAD_POS has 18 bits but the configuration's encoders.load_bits is 20"),
 ]
 
 
-@pytest.mark.parametrize("old,new,message", BAD_DBCS, ids=[m.split()[0] for *_, m in BAD_DBCS])
+@pytest.mark.parametrize(("old", "new", "message"), BAD_DBCS,
+                         ids=[m.split()[0] for *_, m in BAD_DBCS])
 def test_run_with_bad_dbc_exits_2_naming_file_and_signal(old, new, message, tmp_path, capsys,
                                                          keep_logging):
     path = _bad_dbc(tmp_path, old, new)
@@ -890,7 +893,7 @@ def test_run_with_bad_dbc_exits_2_naming_file_and_signal(old, new, message, tmp_
     assert str(path) in err and message in err, err
 
 
-@pytest.mark.parametrize("key,value,message", [
+@pytest.mark.parametrize(("key", "value", "message"), [
     ("reconnect_min_s", 5.0, "service.reconnect_min_s: 5.0 s is above"),
     ("encoder_confirm_cycles", 50, "service.encoder_confirm_cycles: 50 must be below"),
     ("accel_max_mps2", -1, "service.accel_max_mps2: must be > 0"),
@@ -909,7 +912,7 @@ def test_run_with_bad_config_exits_2_naming_file_and_key(key, value, message, tm
 
 
 def test_torque_min_below_minus_max_is_a_config_error(sawyer_cfg):
-    with pytest.raises(ConfigError, match="controller.torque_min_nm"):
+    with pytest.raises(ConfigError, match=r"controller\.torque_min_nm"):
         with_overrides(sawyer_cfg, {"controller.torque_min_nm": -600.0})
 
 

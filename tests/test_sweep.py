@@ -100,7 +100,7 @@ def test_random_sample_deterministic_and_crossed_with_grid(tmp_path):
     assert [p.overrides for p in c.points] != [p.overrides for p in a.points]
 
 
-@pytest.mark.parametrize("data, message", [
+@pytest.mark.parametrize(("data", "message"), [
     ({"study": "differentiation", "grid": {"encoders.load_bitz": [12]}},
      "grid: encoders.load_bitz: unknown config key (encoders has: load_bits, motor_bits)"),
     ({"study": "control", "fixed": {"controler.pole_hz": 5}, "grid": {"simulation.seed": [1]}},
@@ -162,8 +162,8 @@ def test_spec_warns_of_unused_keys_and_duplicate_points(tmp_path, caplog):
     assert len({p.key for p in spec.points}) == 1
     text = caplog.text
     assert "vehicle.mass_kg has no effect on the differentiation study" in text
-    assert "point 1 (estimator.cutoff_hz=20.0, vehicle.mass_kg=1300): same configuration " \
-           "as point 0; it is run once" in text
+    assert ("point 1 (estimator.cutoff_hz=20.0, vehicle.mass_kg=1300): same configuration "
+            "as point 0; it is run once") in text
 
 
 def test_shipped_specs_load():
@@ -292,6 +292,6 @@ def test_scheduler_unreachable_is_a_user_error(tmp_path):
     pytest.importorskip("distributed")
     spec = load_spec(write_spec(tmp_path, {"study": "control",
                                            "grid": {"simulation.seed": [1]}}))
-    with pytest.raises(FpevError, match="--scheduler tcp://127.0.0.1:9: cannot connect"):
+    with pytest.raises(FpevError, match=r"--scheduler tcp://127\.0\.0\.1:9: cannot connect"):
         run_sweep(spec, tmp_path / "o", scheduler="tcp://127.0.0.1:9", connect_timeout_s=1.0,
                   progress=False)

@@ -210,8 +210,8 @@ def _summary(session: VmSession) -> str:
     boot = f"{r.boot_s:.0f} s" if r.boot_s is not None else "?"
     setup = ("ok" if r.returncode == 0 else "FAILED" if r.returncode is not None else
              "timed out" if r.timed_out else "did not finish")
-    lines = [f"VM: {r.elapsed:.0f} s in all (boot+shutdown {boot}), "
-             f"vcan0 setup {setup}; files in {session.out}"]
+    lines = [(f"VM: {r.elapsed:.0f} s in all (boot+shutdown {boot}), "
+             f"vcan0 setup {setup}; files in {session.out}")]
     for name in session.steps_run:
         s = session.step(name, must_finish=False)
         status = "did not finish" if s.returncode is None else f"exit {s.returncode}"

@@ -140,8 +140,8 @@ class VmResult:
         else:
             status = f"guest script exit {self.returncode}"
         boot = f"{self.boot_s:.1f} s" if self.boot_s is not None else "?"
-        lines = [f"VM run: {status}; {self.elapsed:.1f} s in all, boot+shutdown {boot}; "
-                 f"files in {self.rwdir}"]
+        lines = [(f"VM run: {status}; {self.elapsed:.1f} s in all, boot+shutdown {boot}; "
+                 f"files in {self.rwdir}")]
         if self.stdout.strip():
             lines += [f"--- {LOG_FILE} (last {tail} lines) ---",
                       *self.stdout.rstrip().splitlines()[-tail:]]
@@ -198,8 +198,8 @@ def missing_prerequisites(kernel: KernelImage | None = None) -> list[str]:
     """
     missing = []
     if sys.platform != "linux" or platform.machine() != "x86_64":
-        return [f"the VM harness supports x86_64 Linux hosts only (this is "
-                f"{sys.platform}/{platform.machine()})"]
+        return [(f"the VM harness supports x86_64 Linux hosts only (this is "
+                f"{sys.platform}/{platform.machine()})")]
     if find_vng() is None:
         missing.append(f"vng (virtme-ng) with virtme-run beside it: "
                        f"{Path(sys.executable).parent}/pip install 'virtme-ng>=1.30' "
@@ -248,8 +248,8 @@ def _check_rwdir(rwdir: Path) -> Path:
 def _cached_dirs(rwdir: Path) -> list[str]:
     """Read-only trees to serve from the guest's page cache: venv, stdlib, project package."""
     dirs = []
-    for d in (sys.prefix, sysconfig.get_paths()["stdlib"], str(PACKAGE_DIR)):
-        d = os.path.realpath(d)
+    for tree in (sys.prefix, sysconfig.get_paths()["stdlib"], str(PACKAGE_DIR)):
+        d = os.path.realpath(tree)
         # virtme-ng overlays these (guest writes go to RAM): a bind over one would hide it.
         if d in ("/", "/usr", "/etc", "/lib", "/var", "/tmp", "/home", "/opt", "/srv") or d in dirs:
             continue
@@ -281,8 +281,8 @@ def _wrapper(rwdir: Path, cached: list[str], env: dict[str, str], cwd: Path) -> 
     if cached:
         lines += [
             "  mkdir -p /run/fpev-host",
-            f"  if mount -t 9p -o ro,trans=virtio,version=9p2000.L,access=any,msize=524288,"
-            f"cache=loose {_GUEST_9P_TAG} /run/fpev-host; then",
+            (f"  if mount -t 9p -o ro,trans=virtio,version=9p2000.L,access=any,msize=524288,"
+            f"cache=loose {_GUEST_9P_TAG} /run/fpev-host; then"),
             *[f"    mount --bind /run/fpev-host{q(d)} {q(d)} && echo cached {q(d)}"
               for d in cached],
             "  else echo 'no cached mount; Python will be slower'; fi",

@@ -8,6 +8,7 @@ otherwise) for a person to look at.
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 
 import cantools
@@ -56,7 +57,7 @@ def test_every_torque_frame_has_right_crc_and_counter_and_no_cycle_lost(run):
         sig = db.decode_message(TORQUE, data, decode_choices=False)
         assert sig["CRC"] == e2e_crc(TORQUE, data[1:])
         counters.append(sig["COUNTER"])
-    assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:]))
+    assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters))
     last = db.decode_message(TORQUE, torque[-1][1], decode_choices=False)
     assert [last[f"TQ_{w}"] for w in ("FL", "FR", "RL", "RR")] == [0, 0, 0, 0]
     assert run["sim"]["cycles"] == CYCLES and run["sim"]["lockstep_timeouts"] == 0
@@ -88,7 +89,7 @@ def _status_after(run, index, within_cycles=20):
     return seen
 
 
-@pytest.mark.parametrize("name, fault, counter", [
+@pytest.mark.parametrize(("name", "fault", "counter"), [
     ("bad_crc", "CRC_ERROR", "crc_errors"),
     ("stale_counter", "COUNTER_ERROR", "counter_errors"),
     ("wrong_dlc", "DLC_ERROR", "dlc_errors"),
