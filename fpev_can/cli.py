@@ -37,7 +37,7 @@ class _StderrHandler(logging.StreamHandler):
     """Writes to whatever ``sys.stderr`` is now (it may be replaced after set-up)."""
 
     @property
-    def stream(self):  # type: ignore[override]
+    def stream(self):
         return sys.stderr
 
     @stream.setter
@@ -48,12 +48,13 @@ class _StderrHandler(logging.StreamHandler):
 class _SyslogPrefixFormatter(logging.Formatter):
     """Prefix each line with ``<N>`` (sd-daemon priority) so journald keeps the level."""
 
-    _PRIORITY: ClassVar[dict[int, int]] = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4,
-                 logging.ERROR: 3, logging.CRITICAL: 2}
+    _PRIORITY: ClassVar[dict[int, int]] = {
+        logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3,
+        logging.CRITICAL: 2}
 
     def format(self, record: logging.LogRecord) -> str:
-        record.levelno_syslog = self._PRIORITY.get(record.levelno, 6)
-        return f"<{record.levelno_syslog}>{record.name}: {record.getMessage()}" + (
+        priority = self._PRIORITY.get(record.levelno, 6)
+        return f"<{priority}>{record.name}: {record.getMessage()}" + (
             "\n" + self.formatException(record.exc_info) if record.exc_info else "")
 
 

@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import can
 import numpy as np
@@ -292,7 +292,9 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
     with virtual_bus_pair(channel) as (ctrl_raw, veh_raw):
         veh_bus = _VehicleBus(veh_raw, proto.torque.frame_id, proto.wheel_ids[0])
         ctrl_bus = _ControllerBus(ctrl_raw)
-        node = ControllerNode(station, ctrl_bus, lockstep=False, on_cycle=cycles)
+        # The two wrappers are duck-typed buses (send/recv/shutdown of the wrapped one).
+        node = ControllerNode(station, cast(can.BusABC, ctrl_bus), lockstep=False,
+                              on_cycle=cycles)
         load = MachineLoad()
         try:
             sys.setswitchinterval(si)
@@ -302,7 +304,8 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
                      duration_s, si)
             cpu0, wall0 = time.process_time(), time.perf_counter()
             sampler.start()
-            csum, vs = run_node_pair(node, vehicle, veh_bus, cycles=n_cycles, lockstep=False,
+            csum, vs = run_node_pair(node, vehicle, cast(can.BusABC, veh_bus), cycles=n_cycles,
+                                     lockstep=False,
                                      on_vehicle_cycle=threads.vehicle_cycle,
                                      thread_scope=threads.scope)
             cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0

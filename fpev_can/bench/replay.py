@@ -36,6 +36,7 @@ def bench_replay(path: Path, cfg: Config, proto: Protocol, *, repeat: int = 2) -
         best_read, best_replay = min(best_read, t1 - t0), min(best_replay, t2 - t1)
         best_total = min(best_total, t2 - t0)
         del res
+    assert frames is not None  # the loop ran at least once
     n = len(frames)
     db = proto.codec.db
     decode_message = db.decode_message

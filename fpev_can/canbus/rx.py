@@ -23,6 +23,8 @@ the fault bit each failure raises is :data:`fpev_can.safety.RX_FAULT_BIT`.
 
 from __future__ import annotations
 
+from typing import Any
+
 from fpev_can.canbus.codec import MessageCodec
 
 #: Verdicts of :meth:`RxCheck.verify`: taken, or the check that failed.
@@ -81,12 +83,13 @@ class RxCheck:
         self.last_counter: int | None = None
         self.stats = RxStats()
         self.age = NEVER  # cycles since the last accepted frame
-        self.values: tuple | None = None
+        #: The latest accepted values; empty before the first (age NEVER).
+        self.values: tuple[Any, ...] = ()
         self.ranges = ranges
         #: Frames lost before the last verified one (its counter jumped by jump + 1).
         self.jump = 0
 
-    def verify(self, data: bytes) -> tuple[int, tuple | None]:
+    def verify(self, data: bytes) -> tuple[int, tuple[Any, ...] | None]:
         """Check one payload without taking it: ``(RX_OK, values)`` if good, else
         ``(verdict, None)`` naming the check that failed.
 
@@ -98,7 +101,7 @@ class RxCheck:
         if len(data) != self.mc.length:
             st.dlc_errors += 1
             return RX_DLC, None
-        values = self.mc.decode_e2e(data)
+        values: tuple[Any, ...] | None = self.mc.decode_e2e(data)  # COUNTER is an int
         if values is None:
             st.crc_errors += 1
             return RX_CRC, None
@@ -127,7 +130,7 @@ class RxCheck:
                     return RX_RANGE, None
         return RX_OK, values
 
-    def accept(self, values: tuple) -> None:
+    def accept(self, values: tuple[Any, ...]) -> None:
         """Take verified values as this message's latest."""
         self.last_counter = values[self.i_counter]
         self.values = values

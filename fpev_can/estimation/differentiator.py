@@ -31,7 +31,8 @@ def cutoff_for_bits(bits: int, native_bits: int, native_cutoff_hz: float) -> flo
     else the ``native_bits`` encoder's cutoff scaled as fc ~ 2^(n/2)."""
     if bits in CUTOFF_HZ:
         return CUTOFF_HZ[bits]
-    return native_cutoff_hz * 2.0 ** ((bits - native_bits) / 2.0)
+    scale: float = 2.0 ** ((bits - native_bits) / 2.0)
+    return native_cutoff_hz * scale
 
 
 def tau_from_cutoff(cutoff_hz: float) -> float:

@@ -93,7 +93,8 @@ def read_candump(path: str | Path, *, progress: Callable[[int, int], None] | Non
     report = ReadReport(path=str(path), fmt="candump", max_examples=max_examples)
     with open(path, "rb") as raw:
         report.bytes_total = path.stat().st_size
-        stream: BinaryIO = gzip.GzipFile(fileobj=raw) if path.suffix == ".gz" else raw
+        stream: BinaryIO | gzip.GzipFile = (gzip.GzipFile(fileobj=raw) if path.suffix == ".gz"
+                                            else raw)
         frames = parse_stream(stream, report, progress=progress, position=raw.tell)
     return frames, report
 
@@ -104,7 +105,7 @@ def parse_bytes(text: bytes, report: ReadReport | None = None) -> tuple[Frames, 
     return parse_stream(io.BytesIO(text), report), report
 
 
-def parse_stream(stream: BinaryIO, report: ReadReport, *,
+def parse_stream(stream: BinaryIO | gzip.GzipFile, report: ReadReport, *,
                  progress: Callable[[int, int], None] | None = None,
                  position: Callable[[], int] | None = None,
                  chunk_bytes: int = CHUNK_BYTES) -> Frames:
@@ -353,7 +354,7 @@ def _timestamps(windows: np.ndarray, start: np.ndarray, width: int, dot: int
     for word in chars.view(np.uint64).T:  # all ASCII digits: 0x30..0x39 in every byte
         good &= ((word & _ASCII_DIGIT_HIGH) == _ASCII_ZEROS) & (
             ((word + _SIXES) & _ASCII_DIGIT_HIGH) == _ASCII_ZEROS)
-    numerator = np.zeros(len(start), np.int64)
+    numerator: np.ndarray = np.zeros(len(start), np.int64)
     for column in range(width):
         if column != dot:
             numerator = numerator * 10 + (chars[:, column] - np.uint8(48))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import gzip
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import can
 import numpy as np
@@ -31,7 +31,7 @@ def read_with_python_can(path: str | Path, fmt: str, *,
     is missing (asammdf for .mf4) or cannot take a compressed file.
     """
     path = Path(path)
-    reader_class = MESSAGE_READERS["." + fmt]
+    reader_class: type[Any] = MESSAGE_READERS["." + fmt]
     report = ReadReport(path=str(path), fmt=fmt, bytes_total=path.stat().st_size,
                         max_examples=max_examples)
     messages: list[can.Message] = []
@@ -94,7 +94,7 @@ def frames_from_messages(messages: list[can.Message]) -> Frames:
     return frames
 
 
-def _open_source(path: Path, reader_class: type) -> str | IO:
+def _open_source(path: Path, reader_class: type) -> str | IO[Any] | gzip.GzipFile:
     """The path, or an opened gzip stream for ``.gz`` files."""
     if path.suffix.lower() != ".gz":
         return str(path)
@@ -105,14 +105,14 @@ def _open_source(path: Path, reader_class: type) -> str | IO:
     raise LogFormatError(f"cannot read {path}: {reader_class.__name__} needs an uncompressed file")
 
 
-def _close(source: str | IO) -> None:
+def _close(source: str | IO[Any] | gzip.GzipFile) -> None:
     if not isinstance(source, str):
         source.close()
 
 
 def _position(reader: object) -> int:
     """Bytes consumed so far, where the reader's file allows asking."""
-    file = getattr(reader, "file", None)
+    file: Any = getattr(reader, "file", None)
     try:
         return int(getattr(file, "buffer", file).tell())
     except (AttributeError, OSError, ValueError):

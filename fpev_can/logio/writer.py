@@ -29,7 +29,7 @@ class CandumpWriter(can.Listener):
         self.channel = channel
         self._max_lines = max_lines
         self._owns_file = isinstance(path_or_file, (str, Path))
-        if self._owns_file:
+        if isinstance(path_or_file, (str, Path)):
             self._file: IO = open(  # noqa: SIM115 - the writer owns it until close()
                 path_or_file, "w", encoding="ascii", newline="\n")
         else:
@@ -70,6 +70,8 @@ class CandumpWriter(can.Listener):
         channel = msg.channel
         if isinstance(channel, int) or (isinstance(channel, str) and channel.isdigit()):
             channel = f"can{channel}"
+        elif not isinstance(channel, str):  # None, or a multi-channel tuple: no one name
+            channel = None
         self.write(msg.timestamp, msg.arbitration_id, bytes(msg.data), msg.is_extended_id,
                    msg.is_fd, is_remote=msg.is_remote_frame, is_error=msg.is_error_frame,
                    fd_flags=int(msg.bitrate_switch) | int(msg.error_state_indicator) << 1,

@@ -20,6 +20,7 @@ first cycle with a :class:`~fpev_can.errors.DbcError` naming the file and the si
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from fpev_can.canbus.codec import Codec, MessageCodec
 from fpev_can.config import WHEELS, Config
@@ -186,7 +187,7 @@ class Protocol:
                       counter: int) -> bytes:
         """CTRL_STATUS payload: FAULTS takes fault bits 0-15, FAULTS_EXT (if the DBC has
         it) the bits above; a speed that is not finite is sent as 0."""
-        values = [0] * len(self.status.payload_names)
+        values: list[float] = [0] * len(self.status.payload_names)
         p = self.st_pos
         values[p["SPEED_EST"]] = speed if 0.0 < speed < math.inf else 0.0
         values[p["STATE"]], values[p["FAULTS"]] = state, faults & 0xFFFF
@@ -226,7 +227,7 @@ class Protocol:
 
     def decode_torque(self, data: bytes) -> tuple[list[float], int, int] | None:
         """(torques, mode, counter) of a TORQUE_CMD payload with a valid CRC, else None."""
-        vals = self.torque.decode_e2e(data)
+        vals: tuple[Any, ...] | None = self.torque.decode_e2e(data)  # MODE, COUNTER are ints
         if vals is None:
             return None
         return ([vals[i] for i in self.i_tq], vals[self.torque.signal_index("MODE")],

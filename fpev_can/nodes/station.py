@@ -146,6 +146,7 @@ class ControllerStation:
         out: list[Frame] = []
         if can_id in self.pending:  # next cycle's frame before the set was complete
             out = self.run_cycle(late=True)
+        assert values is not None  # RX_OK comes with the values
         chk.accept(values)
         if can_id in self.required:
             self.pending.add(can_id)

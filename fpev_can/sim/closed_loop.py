@@ -41,7 +41,7 @@ class TrajectoryRecorder:
 
     def __init__(self, cycles: int, wheels: int) -> None:
         self.k = 0
-        self.cols = {c: np.zeros((cycles, wheels)) for c in WHEEL_COLUMNS}
+        self.cols: dict[str, np.ndarray] = {c: np.zeros((cycles, wheels)) for c in WHEEL_COLUMNS}
         self.cols.update({c: np.zeros(cycles) for c in SCALAR_COLUMNS})
         self.surfaces: list[str] = []
 

@@ -41,7 +41,11 @@ class _EstimateRecorder:
     """Keeps the controller's estimates of every cycle (the station's core output)."""
 
     def __init__(self) -> None:
-        self.slip, self.omega, self.omega_dot, self.speed, self.torque = [], [], [], [], []
+        self.slip: list[list[float]] = []
+        self.omega: list[list[float]] = []
+        self.omega_dot: list[list[float]] = []
+        self.speed: list[float] = []
+        self.torque: list[list[float]] = []
 
     def __call__(self, st: ControllerStation) -> None:
         out = st.core.out

@@ -118,7 +118,8 @@ class SensorModel:
 
     def wheel(self, i: int) -> tuple[int, bytes]:
         a = self.angle[i]
-        load = self.stuck[i] if self.stuck[i] is not None else \
+        stuck = self.stuck[i]
+        load = stuck if stuck is not None else \
             math.floor(a * (1 << self.lb) / TWO_PI) + self.load_offset[i]
         motor = math.floor(a * self.gear * (1 << self.mb) / TWO_PI)
         load &= (1 << self.lb) - 1

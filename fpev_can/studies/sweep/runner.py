@@ -310,6 +310,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
                         if len(failed) <= 5:
                             log.error("point %d (%s) failed: %s", p.index, p.label(), err)
                         continue
+                    assert metrics is not None  # a point without an error has metrics
                     store.add({"key": p.key, "point": p.index, "overrides": p.overrides,
                                "study": spec.study["name"], "metrics": metrics,
                                "elapsed_s": round(dt, 6)})
