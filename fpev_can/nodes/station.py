@@ -172,12 +172,61 @@ class ControllerStation:
 
     # ------------------------------------------------------------------ cycle
     def run_cycle(self, late: bool = False) -> list[Frame]:
+        """One control cycle on the inputs received so far: the frames to send."""
         st = self.stats
         st.cycles += 1
         raised = self.raised
         if late:
             st.deadline_cycles += 1
             raised |= 1 << DEADLINE_MISS
+        raised = self._take_inputs(raised)
+        inp, p, core = self.inp, self.proto, self.core
+        timeout = self.timeout
+        drv = self.driver_check
+        fault_word = self.faults.update(raised)
+        self._apply_degraded(fault_word)
+        forced = self.forced_zero
+        inp.driver_valid = not fault_word >> DRIVER_LOST & 1
+        safe_stop = bool(fault_word & SAFE_STOP_BITS) or \
+            fault_word & self.all_sensors_lost == self.all_sensors_lost
+        if self.restart_wait:  # restarted: zero torque until every input was valid for Nr
+            self.restart_wait = self.faults.recovery_cycles \
+                if raised & self.inputs_lost_bits else self.restart_wait - 1
+            safe_stop = True
+        out = core.step(inp, forced_zero=forced, safe_stop=safe_stop)
+        mode = out.mode
+        if safe_stop:
+            mode = MODE_SAFE_STOP
+            st.safe_stop_cycles += 1
+        elif fault_word & DEGRADED_BITS:
+            mode = MODE_DEGRADED
+            st.degraded_cycles += 1
+        self.fault_word = fault_word
+        frames = [(p.torque.frame_id, p.encode_torque(out.torque, mode, self.tx_counter))]
+        self.tx_counter = (self.tx_counter + 1) & 0xF
+        if st.cycles % self.status_every == 0:
+            c = self.status_counter
+            frames.append((p.status.frame_id, p.encode_status(
+                out.speed_est, mode, fault_word, st.deadline_cycles, c)))
+            frames.append((p.slip.frame_id, p.encode_slip(out.slip, c)))
+            self.status_counter = (c + 1) & 0xF
+        st.frames_tx += len(frames)
+        # end of cycle: age every input, resynchronise counters of lost ones
+        for chk in self.checks.values():
+            if chk.age < NEVER:
+                chk.age += 1
+                if chk.age > timeout and chk is not drv:
+                    chk.resync()
+        if drv.age > self.driver_timeout:
+            drv.resync()
+        self.pending.clear()
+        self.raised = 0
+        self.mode = mode
+        return frames
+
+    def _take_inputs(self, raised: int) -> int:
+        """Copy the fresh inputs into the core's input, check the encoders; ``raised`` plus
+        the faults found (lost wheels, accelerometer, driver; encoder disagreement)."""
         inp, p, core = self.inp, self.proto, self.core
         shift = self.load_shift
         timeout = self.timeout
@@ -225,9 +274,12 @@ class ControllerStation:
             inp.slip_enable = bool(v[p.i_enable])
         elif drv.age > self.driver_timeout:
             raised |= 1 << DRIVER_LOST
-        fault_word = self.faults.update(raised)
-        # validity from the latched word: a degraded mode lasts until its fault clears
-        forced = self.forced_zero
+        return raised
+
+    def _apply_degraded(self, fault_word: int) -> None:
+        """Input validity and forced-zero wheels from the latched fault word: a degraded
+        mode lasts until its fault clears."""
+        inp, forced = self.inp, self.forced_zero
         if fault_word & DEGRADED_BITS:
             self.degraded_inputs = True
             for i in range(self.n):
@@ -253,43 +305,6 @@ class ControllerStation:
             inp.accel_valid = True
             self.accel_held = 0
             self.hold_expired = False
-        inp.driver_valid = not fault_word >> DRIVER_LOST & 1
-        safe_stop = bool(fault_word & SAFE_STOP_BITS) or \
-            fault_word & self.all_sensors_lost == self.all_sensors_lost
-        if self.restart_wait:  # restarted: zero torque until every input was valid for Nr
-            self.restart_wait = self.faults.recovery_cycles \
-                if raised & self.inputs_lost_bits else self.restart_wait - 1
-            safe_stop = True
-        out = core.step(inp, forced_zero=forced, safe_stop=safe_stop)
-        mode = out.mode
-        if safe_stop:
-            mode = MODE_SAFE_STOP
-            st.safe_stop_cycles += 1
-        elif fault_word & DEGRADED_BITS:
-            mode = MODE_DEGRADED
-            st.degraded_cycles += 1
-        self.fault_word = fault_word
-        frames = [(p.torque.frame_id, p.encode_torque(out.torque, mode, self.tx_counter))]
-        self.tx_counter = (self.tx_counter + 1) & 0xF
-        if st.cycles % self.status_every == 0:
-            c = self.status_counter
-            frames.append((p.status.frame_id, p.encode_status(
-                out.speed_est, mode, fault_word, st.deadline_cycles, c)))
-            frames.append((p.slip.frame_id, p.encode_slip(out.slip, c)))
-            self.status_counter = (c + 1) & 0xF
-        st.frames_tx += len(frames)
-        # end of cycle: age every input, resynchronise counters of lost ones
-        for chk in self.checks.values():
-            if chk.age < NEVER:
-                chk.age += 1
-                if chk.age > timeout and chk is not drv:
-                    chk.resync()
-        if drv.age > self.driver_timeout:
-            drv.resync()
-        self.pending.clear()
-        self.raised = 0
-        self.mode = mode
-        return frames
 
     # ------------------------------------------------------------------ reporting
     def error_counts(self) -> dict[str, int]:
