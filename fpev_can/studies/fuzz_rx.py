@@ -347,6 +347,13 @@ def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
             fid = rng.choice(rx_ids)
             model.counters[fid] = (model.counters[fid] + rng.randint(2, 15)) & 0xF
     res.seconds = time.perf_counter() - t0
+    _tally(st, checker, res)
+    return res
+
+
+def _tally(st: ControllerStation, checker: OutputChecker, res: FuzzResult) -> None:
+    """Fill ``res`` with the station's receive outcomes and cycle counts, and flag
+    outcomes that do not add up to the frames fed."""
     err = st.error_counts()
     total = sum(c.stats.frames for c in st.checks.values())
     accepted = sum(c.stats.accepted for c in st.checks.values())
@@ -363,7 +370,6 @@ def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
     res.cycles = {"total": s.cycles, "late": s.deadline_cycles,
                   "safe_stop": s.safe_stop_cycles, "degraded": s.degraded_cycles,
                   "normal": s.cycles - s.safe_stop_cycles - s.degraded_cycles}
-    return res
 
 
 def main(argv: list[str] | None = None) -> int:

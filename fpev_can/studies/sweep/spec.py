@@ -300,6 +300,15 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
     name = data.get("name") or path.stem
     spec = SweepSpec(path=path, name=str(name), base=base_path, base_cfg=base_cfg,
                      study=study, objective=objective, fixed=fixed, keys=keys)
+    _add_points(spec, st, study_cfg, grid, samples, src)
+    return spec
+
+
+def _add_points(spec: SweepSpec, st: catalog.Study, study_cfg: Config,
+                grid: dict[str, list[Any]], samples: list[dict[str, Any]], src: str) -> None:
+    """Append one checked :class:`Point` per grid combination and random sample; warn
+    about points that repeat an earlier configuration."""
+    study, fixed = spec.study, spec.fixed
     combos = itertools.product(*grid.values()) if grid else [()]
     index = 0
     seen: dict[str, int] = {}
@@ -323,7 +332,6 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
             seen.setdefault(key, index)
             spec.points.append(Point(index, shown, config, key))
             index += 1
-    return spec
 
 
 def _random_samples(raw: Any, tree: dict, where: str) -> tuple[list[dict], list[str]]:
