@@ -210,7 +210,7 @@ def fast_path_share(text: bytes) -> float:
     a = np.frombuffer(text, np.uint8)
     ends = np.flatnonzero(a == 10)
     starts = np.r_[0, ends[:-1] + 1]
-    done, _ = candump._fast_log_lines(a, starts, ends)
+    done, _ = candump.fast_log_lines(a, starts, ends)
     return float(done.mean())
 
 
