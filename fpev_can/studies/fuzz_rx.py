@@ -36,6 +36,7 @@ import random
 import time
 import traceback
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -266,6 +267,23 @@ def mutate(frame: tuple[int, bytes], rng: random.Random, injected: Counter, rate
     return frame
 
 
+def _sensor_cycle(model: SensorModel, rng: random.Random, inj: Counter, hostile: bool,
+                  feed: Callable[[int, bytes], None], deadline: Callable[[], None]) -> None:
+    """One cycle of sensor frames, each perhaps mutated or sent twice, then the simulated
+    time advances and the node's deadline perhaps fires."""
+    inj["sensor_cycles"] += 1
+    for frame in model.cycle_frames(hostile):
+        f = mutate(frame, rng, inj, 1.0 if hostile else 0.02)
+        if f is not None:
+            feed(*f)
+            if rng.random() < 0.01:
+                inj["repeated"] += 1
+                feed(*f)
+    model.advance()
+    if rng.random() < (0.3 if hostile else 0.01):  # the node's deadline
+        deadline()
+
+
 def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
              proto: Protocol | None = None, max_violations: int = 50) -> FuzzResult:
     """Run the campaign for at least ``frames`` frames; see the module docstring."""
@@ -307,17 +325,7 @@ def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
         episode_left -= 1
         r = rng.random() if hostile else 0.6 * rng.random()
         if r < 0.62:
-            inj["sensor_cycles"] += 1
-            for frame in model.cycle_frames(hostile):
-                f = mutate(frame, rng, inj, 1.0 if hostile else 0.02)
-                if f is not None:
-                    feed(*f)
-                    if rng.random() < 0.01:
-                        inj["repeated"] += 1
-                        feed(*f)
-            model.advance()
-            if rng.random() < (0.3 if hostile else 0.01):  # the node's deadline
-                deadline()
+            _sensor_cycle(model, rng, inj, hostile, feed, deadline)
         elif r < 0.72:
             inj["random_e2e"] += 1
             feed(*random_e2e_frame(proto, rng))

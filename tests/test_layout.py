@@ -1,0 +1,221 @@
+"""The package's shape: module and function sizes, and which layer may import which.
+
+The layers and their rule are drawn in docs/architecture.md; keep the two in step.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "fpev_can"
+
+MAX_MODULE_LINES = 500
+MAX_FUNCTION_LINES = 80
+
+#: Modules allowed past MAX_MODULE_LINES: path under fpev_can/ -> why (generated or
+#: tabular code only).
+LONG_MODULES: dict[str, str] = {}
+
+#: Functions allowed past MAX_FUNCTION_LINES: "path:qualname" -> why (generated or
+#: tabular code only).
+LONG_FUNCTIONS: dict[str, str] = {}
+
+#: Layer of each top-level module or package of fpev_can, lowest first. A module may
+#: import from its own layer and the layers listed in MAY_IMPORT for it, nothing else.
+LAYERS: dict[str, str] = {
+    "__init__": "foundation",
+    "errors": "foundation",
+    "config": "foundation",
+    "physics": "core",
+    "estimation": "core",
+    "control": "core",
+    "core": "core",
+    "canbus": "protocol",
+    "safety": "protocol",
+    # the vehicle-profile module of issue 13 (name not settled when this was written)
+    "profile": "protocol",
+    "vehicles": "protocol",
+    "logio": "io",
+    "report": "io",
+    "nodes": "nodes",
+    "sim": "runs",
+    "replay": "runs",
+    "bench": "runs",
+    "monitor": "runs",
+    "studies": "studies",
+    "commands": "commands",
+    "cli": "commands",
+    "__main__": "commands",
+}
+
+MAY_IMPORT: dict[str, set[str]] = {
+    "foundation": set(),
+    "core": {"foundation"},
+    "protocol": {"foundation"},
+    "io": {"foundation"},
+    "nodes": {"foundation", "core", "protocol", "io"},
+    "runs": {"foundation", "core", "protocol", "io", "nodes"},
+    "studies": {"foundation", "core", "protocol", "io", "nodes", "runs"},
+    "commands": {"foundation", "core", "protocol", "io", "nodes", "runs", "studies"},
+}
+
+#: Imports that break the layer rule on purpose: (importer module, imported module) -> why.
+LAYER_EXCEPTIONS: dict[tuple[str, str], str] = {
+    (
+        "fpev_can.nodes.vehicle",
+        "fpev_can.sim.scenario",
+    ): "the simulated vehicle node plays the driver scenario; DriverProfile is pure "
+    "(imports only config) and may move below nodes/ once the vehicle node settles",
+}
+
+
+def package_modules() -> list[Path]:
+    return sorted(PACKAGE.rglob("*.py"))
+
+
+def relative(path: Path) -> str:
+    return path.relative_to(PACKAGE).as_posix()
+
+
+def module_name(path: Path) -> str:
+    """Dotted name of a file under fpev_can/ (a package's own file ends in ``.__init__``)."""
+    return ".".join(("fpev_can", *path.relative_to(PACKAGE).with_suffix("").parts))
+
+
+def function_lengths(source: str) -> dict[str, int]:
+    """Lines of every function and method in ``source`` (end_lineno - lineno + 1),
+    by qualified name (``Class.method``, ``outer.inner``)."""
+    lengths: dict[str, int] = {}
+
+    def visit(node: ast.AST, prefix: str) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                name = prefix + child.name
+                if not isinstance(child, ast.ClassDef):
+                    lengths[name] = (child.end_lineno or child.lineno) - child.lineno + 1
+                visit(child, name + ".")
+            else:
+                visit(child, prefix)
+
+    visit(ast.parse(source), "")
+    return lengths
+
+
+def imported_modules(source: str, importer: str) -> set[str]:
+    """Every fpev_can module ``source`` (the file of module ``importer``) imports, at top
+    level or inside functions; ``from fpev_can.x import y`` counts as importing
+    ``fpev_can.x.y`` when y is a module, else ``fpev_can.x``."""
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.split(".")[0] == "fpev_can")
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: against the package that holds the importer
+                package = importer.split(".")[: -node.level]
+                module = ".".join([*package, node.module] if node.module else package)
+            else:
+                module = node.module or ""
+            if module.split(".")[0] != "fpev_can":
+                continue
+            folder = PACKAGE.joinpath(*module.split(".")[1:])
+            for alias in node.names:
+                is_module = (folder / alias.name).is_dir() or (
+                    folder / f"{alias.name}.py"
+                ).is_file()
+                found.add(f"{module}.{alias.name}" if is_module else module)
+    return found
+
+
+def layer_of(module: str) -> str:
+    """The layer of a dotted fpev_can module name (KeyError for an unassigned one)."""
+    parts = module.split(".")
+    return LAYERS[parts[1] if len(parts) > 1 else "__init__"]
+
+
+def test_function_lengths_count_methods_and_nested_functions() -> None:
+    body = "\n".join(f"    x{i} = {i}" for i in range(80))
+    source = (
+        f"def top():\n{body}\n\n\nclass A:\n    def m(self):\n        def inner():\n"
+        "            return 1\n        return inner\n"
+    )
+    assert function_lengths(source) == {"top": 81, "A.m": 4, "A.m.inner": 2}
+
+
+def test_imported_modules_sees_lazy_relative_and_package_imports() -> None:
+    source = (
+        "import os\nfrom fpev_can import __version__, config\nfrom . import rx\n"
+        "def f():\n    from fpev_can.nodes.station import ControllerStation\n"
+    )
+    assert imported_modules(source, "fpev_can.canbus.bus") == {
+        "fpev_can",
+        "fpev_can.config",
+        "fpev_can.canbus.rx",
+        "fpev_can.nodes.station",
+    }
+
+
+def test_no_module_past_the_line_limit() -> None:
+    over = {
+        relative(p): n
+        for p in package_modules()
+        if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES
+    }
+    unexplained = {m: n for m, n in over.items() if m not in LONG_MODULES}
+    assert not unexplained, (
+        f"modules over {MAX_MODULE_LINES} lines: {unexplained}; split "
+        "them, or allow-list generated or tabular code with its reason"
+    )
+    stale = sorted(set(LONG_MODULES) - set(over))
+    assert not stale, f"allow-listed but no longer over the limit (remove them): {stale}"
+
+
+def test_no_function_past_the_line_limit() -> None:
+    over = {
+        f"{relative(p)}:{name}": n
+        for p in package_modules()
+        for name, n in function_lengths(p.read_text(encoding="utf-8")).items()
+        if n > MAX_FUNCTION_LINES
+    }
+    unexplained = {f: n for f, n in over.items() if f not in LONG_FUNCTIONS}
+    assert not unexplained, (
+        f"functions over {MAX_FUNCTION_LINES} lines: {unexplained}; "
+        "split them, or allow-list generated or tabular code with "
+        "its reason"
+    )
+    stale = sorted(set(LONG_FUNCTIONS) - set(over))
+    assert not stale, f"allow-listed but no longer over the limit (remove them): {stale}"
+
+
+def test_every_package_has_a_layer() -> None:
+    top = {p.relative_to(PACKAGE).parts[0].removesuffix(".py") for p in package_modules()}
+    missing = sorted(top - set(LAYERS))
+    assert not missing, (
+        f"{missing}: give each a layer in LAYERS (tests/test_layout.py) and in docs/architecture.md"
+    )
+
+
+@pytest.mark.parametrize("path", package_modules(), ids=relative)
+def test_imports_follow_the_layers(path: Path) -> None:
+    importer = module_name(path)
+    own = layer_of(importer)
+    allowed = MAY_IMPORT[own] | {own}
+    wrong = sorted(
+        m
+        for m in imported_modules(path.read_text(encoding="utf-8"), importer)
+        if layer_of(m) not in allowed and (importer, m) not in LAYER_EXCEPTIONS
+    )
+    assert not wrong, (
+        f"{importer} ({own} layer) imports {wrong}, above its layer; "
+        f"{own} may import {sorted(allowed)}"
+    )
+
+
+def test_layer_exceptions_are_still_needed() -> None:
+    for importer, imported in LAYER_EXCEPTIONS:
+        path = PACKAGE.joinpath(*importer.split(".")[1:]).with_suffix(".py")
+        assert imported in imported_modules(path.read_text(encoding="utf-8"), importer), (
+            f"{importer} no longer imports {imported}: remove the exception"
+        )
