@@ -1,15 +1,16 @@
 # Two targets do all the work: `make demo` and `make test`. Both create .venv if needed.
+# `make test` runs `make lint` (ruff, mypy: a few seconds) before pytest.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-vm paper bench vcan clean
+.PHONY: demo test lint test-vm paper bench vcan clean
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,sweep,bench,vm]'
+	$(BIN)/pip install --quiet -e '.[test,lint,sweep,bench,vm]'
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -21,8 +22,17 @@ paper: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/fpev-can bench --json out/bench.json
 
+# Files held to `ruff format`; the rest of the tree joins once it has been formatted in one
+# commit (then check `.` and drop this list).
+FORMAT_CHECKED := tests/test_layout.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check $(FORMAT_CHECKED)
+	$(BIN)/mypy
+
 # The VM test runs by default only in CI (CI=true); elsewhere it is skipped with a reason.
-test: $(STAMP)
+test: lint
 	$(BIN)/pytest -q
 
 test-vm: $(STAMP)
