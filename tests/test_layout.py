@@ -219,3 +219,36 @@ def test_layer_exceptions_are_still_needed() -> None:
         assert imported in imported_modules(path.read_text(encoding="utf-8"), importer), (
             f"{importer} no longer imports {imported}: remove the exception"
         )
+
+
+ARCHITECTURE = PACKAGE.parent / "docs" / "architecture.md"
+
+
+def equation_rows() -> list[list[str]]:
+    """Cells of the equation table in docs/architecture.md (rows whose first cell is a
+    number)."""
+    rows = []
+    for line in ARCHITECTURE.read_text(encoding="utf-8").splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("|") and cells[0].isdigit():
+            rows.append(cells)
+    return rows
+
+
+def test_architecture_page_names_real_functions_for_each_equation() -> None:
+    rows = equation_rows()
+    assert [int(r[0]) for r in rows] == [1, 2, 3, 4, 6, 7, 9, 10, 12, 13, 14, 15]
+    for eq, _, file_cell, function_cell, *_ in rows:
+        path = PACKAGE / file_cell.strip("`")
+        assert path.is_file(), f"eq. {eq}: {path} does not exist"
+        functions = function_lengths(path.read_text(encoding="utf-8"))
+        assert function_cell.strip("`") in functions, (
+            f"eq. {eq}: {file_cell} has no function {function_cell}"
+        )
+
+
+def test_architecture_page_lists_every_layer_module() -> None:
+    text = ARCHITECTURE.read_text(encoding="utf-8")
+    on_disk = {p.relative_to(PACKAGE).parts[0].removesuffix(".py") for p in package_modules()}
+    missing = sorted(m for m in on_disk if f"`{m}" not in text)
+    assert not missing, f"docs/architecture.md does not place {missing} in a layer"
