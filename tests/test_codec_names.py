@@ -59,7 +59,7 @@ def test_dbc_names_that_collide_with_generated_variables(tmp_path):
     path.write_text(f'VERSION ""\n\nBS_:\n\nBU_: X\n\nBO_ 16 round: 8 X\n{sigs}\n'
                     'BO_ 17 data: 2 X\n SG_ values : 7|12@0+ (3,-5) [0|0] "" X\n')
     codec = Codec.from_dbc(path)
-    assert_inert(codec, codec.db, COLLIDING + ["round", "data", "values"], tmp_path)
+    assert_inert(codec, codec.db, [*COLLIDING, "round", "data", "values"], tmp_path)
 
 
 def xml_attr(text: str) -> str:

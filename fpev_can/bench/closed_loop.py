@@ -10,15 +10,21 @@ import logging
 import os
 import sys
 import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Callable, Iterator
+from typing import Any, cast
 
 import can
 import numpy as np
 
-from fpev_can.bench.machine import (GcWatch, LoadSampler, MachineLoad, misses_by_load,
-                                    thread_switches)
+from fpev_can.bench.machine import (
+    GcWatch,
+    LoadSampler,
+    MachineLoad,
+    misses_by_load,
+    thread_switches,
+)
 from fpev_can.bench.stats import frozen_gc, percentiles
 from fpev_can.config import Config
 from fpev_can.nodes.protocol import Protocol
@@ -192,7 +198,7 @@ class _ThreadNotes:
         finally:
             if name == "vehicle":
                 self.marks["end"], self.marks["end_wall"] = time.perf_counter(), time.time()
-            self.switches[name] = [b - a for a, b in zip(r0, thread_switches())]
+            self.switches[name] = [b - a for a, b in zip(r0, thread_switches(), strict=True)]
             if restore is not None:
                 restore()
 
@@ -261,10 +267,10 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
     ``realtime_priority`` runs both threads SCHED_FIFO at that priority (as the service's
     ``--realtime`` does for its process); refused, the run goes on and says so.
     """
-    from fpev_can.sim.lockstep import run_node_pair, virtual_bus_pair
     from fpev_can.nodes.controller import ControllerNode
     from fpev_can.nodes.station import ControllerStation
     from fpev_can.nodes.vehicle import VehicleStation
+    from fpev_can.sim.lockstep import run_node_pair, virtual_bus_pair
 
     ts = cfg.estimator.sample_time_s
     warm = int(round(warmup_s / ts))
@@ -286,7 +292,9 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
     with virtual_bus_pair(channel) as (ctrl_raw, veh_raw):
         veh_bus = _VehicleBus(veh_raw, proto.torque.frame_id, proto.wheel_ids[0])
         ctrl_bus = _ControllerBus(ctrl_raw)
-        node = ControllerNode(station, ctrl_bus, lockstep=False, on_cycle=cycles)
+        # The two wrappers are duck-typed buses (send/recv/shutdown of the wrapped one).
+        node = ControllerNode(station, cast(can.BusABC, ctrl_bus), lockstep=False,
+                              on_cycle=cycles)
         load = MachineLoad()
         try:
             sys.setswitchinterval(si)
@@ -296,7 +304,8 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
                      duration_s, si)
             cpu0, wall0 = time.process_time(), time.perf_counter()
             sampler.start()
-            csum, vs = run_node_pair(node, vehicle, veh_bus, cycles=n_cycles, lockstep=False,
+            csum, vs = run_node_pair(node, vehicle, cast(can.BusABC, veh_bus), cycles=n_cycles,
+                                     lockstep=False,
                                      on_vehicle_cycle=threads.vehicle_cycle,
                                      thread_scope=threads.scope)
             cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0

@@ -42,8 +42,16 @@ from typing import Any, Callable
 
 import cantools
 
-from fpev_can.canbus.codegen import (BUILTINS, CRC16_STEP, ROUNDING_BIAS, Field, Layout,
-                                     Rounding, clamp, lit)
+from fpev_can.canbus.codegen import (
+    BUILTINS,
+    CRC16_STEP,
+    ROUNDING_BIAS,
+    Field,
+    Layout,
+    Rounding,
+    clamp,
+    lit,
+)
 from fpev_can.canbus.e2e import CRC8_TABLE, crc_preset
 from fpev_can.errors import DbcError
 

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import gzip
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import IO, Callable, Iterator
+from typing import IO, Any
 
 import can
 import numpy as np
@@ -43,7 +44,7 @@ def iter_python_can(path: str | Path, fmt: str, report: ReadReport, *,
     Fills ``report`` as it goes, all but the timing counts (see :func:`read_with_python_can`).
     """
     path = Path(path)
-    reader_class = MESSAGE_READERS["." + fmt]
+    reader_class: type[Any] = MESSAGE_READERS["." + fmt]
     report.bytes_total = path.stat().st_size
     source = _open_source(path, reader_class)
     try:
@@ -110,7 +111,7 @@ def frames_from_messages(messages: list[can.Message], first_line: int = 1) -> Fr
     return frames
 
 
-def _open_source(path: Path, reader_class: type) -> str | IO:
+def _open_source(path: Path, reader_class: type) -> str | IO[Any] | gzip.GzipFile:
     """The path, or an opened gzip stream for ``.gz`` files."""
     if path.suffix.lower() != ".gz":
         return str(path)
@@ -121,14 +122,14 @@ def _open_source(path: Path, reader_class: type) -> str | IO:
     raise LogFormatError(f"cannot read {path}: {reader_class.__name__} needs an uncompressed file")
 
 
-def _close(source: str | IO) -> None:
+def _close(source: str | IO[Any] | gzip.GzipFile) -> None:
     if not isinstance(source, str):
         source.close()
 
 
 def _position(reader: object) -> int:
     """Bytes consumed so far, where the reader's file allows asking."""
-    file = getattr(reader, "file", None)
+    file: Any = getattr(reader, "file", None)
     try:
         return int(getattr(file, "buffer", file).tell())
     except (AttributeError, OSError, ValueError):

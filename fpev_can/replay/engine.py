@@ -30,7 +30,8 @@ from a chunk's last torque command until the next command or the end of the log,
 from __future__ import annotations
 
 from collections import Counter, deque
-from typing import Callable, Protocol as TypingProtocol
+from collections.abc import Callable, Sequence
+from typing import Protocol as TypingProtocol
 
 import numpy as np
 
@@ -191,7 +192,7 @@ class LogReplay:
     """Replay one log chunk by chunk: :meth:`feed` each :class:`Frames`, then :meth:`finish`."""
 
     def __init__(self, cfg: Config, proto: Protocol, *, mode: str = "estimate",
-                 sinks: list[CycleSink], emulate_bits: int | None = None,
+                 sinks: Sequence[CycleSink], emulate_bits: int | None = None,
                  emulate_cutoff_hz: float | None = None, flush_cycles: int = 1 << 13,
                  progress: Callable[[int], None] | None = None) -> None:
         if mode not in MODES:
@@ -257,7 +258,7 @@ class LogReplay:
         ids = frames.can_id
         self.frames_read += len(frames)
         uniq, counts = np.unique(ids, return_counts=True)
-        self.ids_seen.update(dict(zip(uniq.tolist(), counts.tolist())))
+        self.ids_seen.update(dict(zip(uniq.tolist(), counts.tolist(), strict=False)))
         self.used += int(np.count_nonzero(np.isin(ids, self.rx_ids)))
         if self.t_first is None:
             self.t_first = float(frames.t[0])
@@ -369,7 +370,8 @@ class LogReplay:
                    if cid not in known}
         st = self.lanes[0].station
         err = st.error_counts()
-        duration = (self.t_last - self.t_first) if self.t_first is not None else 0.0
+        duration = (self.t_last - self.t_first) \
+            if self.t_first is not None and self.t_last is not None else 0.0
         s = {
             "log": report.path, "format": report.fmt, "mode": self.mode,
             "lines_read": report.lines_read, "frames_read": self.frames_read,

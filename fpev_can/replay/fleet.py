@@ -71,7 +71,7 @@ def log_names(logs: list[Path]) -> list[str]:
     counts = {b: base.count(b) for b in base}
     return [b if counts[b] == 1 else
             f"{b}-{hashlib.sha1(str(p.resolve()).encode()).hexdigest()[:8]}"
-            for b, p in zip(base, logs)]
+            for b, p in zip(base, logs, strict=False)]
 
 
 def fleet_key(path: Path, opts: ReplayOptions, config: dict, dbc: str | None) -> str:
@@ -166,7 +166,7 @@ def run_fleet(logs: list[Path], cfg: Config, out: str | Path, opts: ReplayOption
     summaries: dict[str, dict] = {}
     errors: dict[str, str] = {}
     tasks = []
-    for name, path in zip(names, logs):
+    for name, path in zip(names, logs, strict=False):
         key = fleet_key(path, opts, config, dbc_s)
         done = _done_summary(out / name, key)
         if done is not None:
@@ -205,7 +205,7 @@ def run_fleet(logs: list[Path], cfg: Config, out: str | Path, opts: ReplayOption
                 close()
             bar.close()
     rows = [table_row(name, path, summaries.get(name), errors.get(name))
-            for name, path in zip(names, logs)]
+            for name, path in zip(names, logs, strict=False)]
     files = write_fleet_table(rows, out)
     return FleetResult(rows, ran, skipped, sorted(errors.items()), files)
 

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from fpev_can.config import Config
 from fpev_can.logio.candump import CHUNK_BYTES
@@ -89,8 +89,9 @@ def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
         tee.close(n)
     summary["outputs"] = [str(f) for f in files]
     if opts.plot and summary["frames_used"]:
-        for plot, lane in zip(plots, replay.lanes):
-            plot.label = lane.label
+        for plot, lane in zip(plots, replay.lanes, strict=False):
+            if plot is not None:
+                plot.label = lane.label
         from fpev_can.report.plots import plot_replay
 
         png = out / "replay.png"

@@ -93,12 +93,13 @@ class ParquetSink:
         if self._writer is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._writer = pq.ParquetWriter(self.path, table.schema, compression="zstd")
-        self._writer.write_table(table)
+        self._writer.write_table(table)  # type: ignore[attr-defined]
 
     def close(self, n: int) -> None:
         """Finish the file; a replay without cycles still writes the (empty) columns."""
         if self._writer is None:
             self.write(CycleBuffer(n).take(0))
+        assert self._writer is not None
         self._writer.close()
 
 
@@ -115,7 +116,8 @@ class CsvSink:
         # the historic order: t first, then cycle
         names[0], names[1] = names[1], names[0]
         if self._file is None:
-            self._file = open(self.path, "w", encoding="utf-8")
+            # open across blocks, closed by close()
+            self._file = open(self.path, "w", encoding="utf-8")  # noqa: SIM115
             self._file.write(",".join(names) + "\n")
         if not len(block["t"]):
             return

@@ -10,10 +10,10 @@ from __future__ import annotations
 import itertools
 import os
 import threading
-from contextlib import contextmanager, nullcontext
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, ContextManager, Iterator
 
 import can
 import numpy as np
@@ -41,7 +41,11 @@ class _EstimateRecorder:
     """Keeps the controller's estimates of every cycle (the station's core output)."""
 
     def __init__(self) -> None:
-        self.slip, self.omega, self.omega_dot, self.speed, self.torque = [], [], [], [], []
+        self.slip: list[list[float]] = []
+        self.omega: list[list[float]] = []
+        self.omega_dot: list[list[float]] = []
+        self.speed: list[float] = []
+        self.torque: list[list[float]] = []
 
     def __call__(self, st: ControllerStation) -> None:
         out = st.core.out
@@ -89,7 +93,7 @@ def virtual_bus_pair(channel: str | None = None) -> Iterator[tuple[can.BusABC, c
 def run_node_pair(node: ControllerNode, vehicle: VehicleStation, vehicle_bus: can.BusABC, *,
                   cycles: int, lockstep: bool,
                   on_vehicle_cycle: Callable[[VehicleStation], None] | None = None,
-                  thread_scope: Callable[[str], ContextManager[object]] | None = None,
+                  thread_scope: Callable[[str], AbstractContextManager[object]] | None = None,
                   ) -> tuple[ControllerSummary, VehicleStats]:
     """Serve ``node`` in a thread while ``vehicle`` runs ``cycles`` cycles on
     ``vehicle_bus`` in the caller's thread; then stop the node and return both summaries.
