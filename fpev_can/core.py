@@ -35,6 +35,7 @@ from fpev_can.control.limits import TorqueLimiter
 from fpev_can.control.slip_control import SlipRatioController
 from fpev_can.estimation.observer import DrivingResistanceObserver
 from fpev_can.estimation.slip import SlipRatioEstimator
+from fpev_can.estimation.speed_source import SpeedSampleEstimator
 from fpev_can.estimation.wheel import WheelMotionEstimator
 
 # Modes, as in the DBC's MODE/STATE value table.
@@ -52,6 +53,7 @@ class CycleInput:
     motor_counts: list[int] = field(default_factory=list)
     wheel_fresh: list[bool] = field(default_factory=list)
     load_valid: list[bool] = field(default_factory=list)
+    wheel_speed: list[float] = field(default_factory=list)  # rad/s, wheels with a speed source
     accel_x: float = 0.0
     accel_valid: bool = True
     driver_torque: float = 0.0
@@ -65,6 +67,20 @@ class CycleInput:
         self.motor_counts = self.motor_counts or [0] * n
         self.wheel_fresh = self.wheel_fresh or [True] * n
         self.load_valid = self.load_valid or [True] * n
+        self.wheel_speed = self.wheel_speed or [0.0] * n
+
+
+@dataclass(frozen=True)
+class WheelSetup:
+    """How the core treats one wheel: its motion source (``position``: load-side counts,
+    with a motor-side encoder if ``motor``; ``speed``: samples in rad/s), whether it is
+    driven (a wheel that is not gets no torque; its estimates still count), and its
+    differentiator cutoff (None: ``estimator.cutoff_hz``)."""
+
+    source: str = "position"
+    motor: bool = True
+    driven: bool = True
+    cutoff_hz: float | None = None
 
 
 @dataclass
@@ -91,7 +107,7 @@ class CycleOutput:
 class ControllerCore:
     """Estimator and controller for ``cfg.vehicle.wheels`` wheels."""
 
-    def __init__(self, cfg: Config) -> None:
+    def __init__(self, cfg: Config, wheels: tuple[WheelSetup, ...] | None = None) -> None:
         self.cfg = cfg
         v, est, ctl = cfg.vehicle, cfg.estimator, cfg.controller
         n = self.n = v.wheels
@@ -99,12 +115,20 @@ class ControllerCore:
         self.r = v.tire_radius_m
         self.j = v.wheel_inertia_kgm2
         self.mass = v.body_mass_kg
-        self.load = [WheelMotionEstimator(cfg.encoders.load_bits, ts, est.cutoff_hz,
-                                          est.discretization) for _ in range(n)]
-        self.motor = [WheelMotionEstimator(cfg.encoders.motor_bits, ts, est.cutoff_hz,
-                                           est.discretization,
+        setups = wheels if wheels is not None else tuple(WheelSetup() for _ in range(n))
+        if len(setups) != n:
+            raise ValueError(f"{len(setups)} wheel setups for vehicle.wheels = {n}")
+        fcs = [s.cutoff_hz or est.cutoff_hz for s in setups]
+        self.speed_source = [s.source == "speed" for s in setups]
+        self.driven = [s.driven for s in setups]
+        self.load: list[WheelMotionEstimator | SpeedSampleEstimator] = [
+            SpeedSampleEstimator(ts, fc, est.discretization) if s.source == "speed" else
+            WheelMotionEstimator(cfg.encoders.load_bits, ts, fc, est.discretization)
+            for s, fc in zip(setups, fcs)]
+        self.motor = [WheelMotionEstimator(cfg.encoders.motor_bits, ts, fc, est.discretization,
                                            scale=1.0 / cfg.drivetrain.gear_ratio)
-                      for _ in range(n)]
+                      if s.source == "position" and s.motor else None
+                      for s, fc in zip(setups, fcs)]
         self.resistance = DrivingResistanceObserver(self.mass, ts, est.resistance_cutoff_hz)
         v0 = cfg.scenario.initial_speed_mps
         self.sre = [SlipRatioEstimator(self.r, ts, est.min_wheel_speed_radps,
@@ -123,7 +147,9 @@ class ControllerCore:
     def restart_wheel(self, i: int) -> None:
         """Wheel i's frames return after a loss: restart its unwrapping from the next
         reading instead of spreading an increment (that may alias) over the gap."""
-        self.motor[i].restart_unwrap()
+        motor = self.motor[i]
+        if motor is not None:
+            motor.restart_unwrap()
         self.load[i].restart_unwrap()
         self._missed[i] = 0
 
@@ -142,10 +168,15 @@ class ControllerCore:
             else:
                 k = self._missed[i] + 1
                 self._missed[i] = 0
-                motor.step(inp.motor_counts[i], k)
-                if inp.load_valid[i] and not self.use_motor:
+                if self.speed_source[i]:
+                    w, wd = load.step(inp.wheel_speed[i], k)
+                elif motor is None:  # no motor-side encoder to fall back on
+                    w, wd = load.step(inp.load_counts[i], k)
+                elif inp.load_valid[i] and not self.use_motor:
+                    motor.step(inp.motor_counts[i], k)
                     w, wd = load.step(inp.load_counts[i], k)
                 else:
+                    motor.step(inp.motor_counts[i], k)
                     load.reset(motor.omega)  # restart unwrapping when the load side returns
                     w, wd = motor.omega, motor.omega_dot
             omegas[i], omega_dots[i] = w, wd
@@ -166,6 +197,9 @@ class ControllerCore:
             lam = self.sre[i].step(omegas[i], omega_dots[i], accel_est)
             out.slip[i] = lam
             speed_sum += self.sre[i].speed
+            if not self.driven[i]:  # measured only: never any torque
+                out.torque[i], out.src_active[i], self.last_torque[i] = 0.0, False, 0.0
+                continue
             request = self.src[i].step(omegas[i], lam, target, driver, inp.slip_enable)
             active = self.src[i].active
             if safe_stop:

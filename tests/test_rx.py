@@ -43,7 +43,7 @@ def test_repeated_and_jumped_counters(sawyer_cfg, proto):
     assert stats.crc_errors == 1
     # a frame copied to another wheel's ID fails: the CRC covers the data ID
     assert not taken(st, w1, data[5]) and st.wheel_checks[1].stats.crc_errors == 1
-    assert st.wheel_checks[0].values[proto.i_load] == 1003            # the last one taken
+    assert st.wheel_checks[0].values[proto.wheel_pos[0].index] == 1003            # the last one taken
 
 
 def test_stale_copy_of_an_older_frame_is_rejected(sawyer_cfg, proto):
@@ -55,11 +55,11 @@ def test_stale_copy_of_an_older_frame_is_rejected(sawyer_cfg, proto):
     frames = [proto.encode_wheel(0, 1000 + 50 * k, 10, k & 0xF) for k in range(8)]
     assert taken(st, w0, frames[0]) and taken(st, w0, frames[1])
     assert not taken(st, w0, frames[0]) and raised(st, COUNTER_ERROR)  # step 15: stale
-    assert chk.stats.counter_wrong == 1 and chk.values[proto.i_load] == 1050
+    assert chk.stats.counter_wrong == 1 and chk.values[proto.wheel_pos[0].index] == 1050
     assert taken(st, w0, frames[5])                                     # step 4: 3 lost
     assert taken(st, w0, frames[7]) and chk.stats.frames_lost == 4
     assert not taken(st, w0, frames[7 - 4]) and raised(st, COUNTER_ERROR)  # step 12
-    assert chk.stats.counter_wrong == 2 and chk.values[proto.i_load] == 1350
+    assert chk.stats.counter_wrong == 2 and chk.values[proto.wheel_pos[0].index] == 1350
 
 
 def test_slip_target_range_is_open_below_and_closed_at_the_maximum(sawyer_cfg, proto):
@@ -73,9 +73,9 @@ def test_slip_target_range_is_open_below_and_closed_at_the_maximum(sawyer_cfg, p
         return taken(st, drv, proto.encode_driver(100.0, target, True, counter))
 
     assert request(0.2, 0) and request(SLIP_TARGET_MAX, 1) and not raised(st, RANGE_ERROR)
-    assert st.driver_check.values[proto.i_target] == SLIP_TARGET_MAX
+    assert st.driver_check.values[proto.target.index] == SLIP_TARGET_MAX
     assert not request(0.0, 2) and raised(st, RANGE_ERROR) and stats.range_errors == 1
     assert not request(0.95, 3) and stats.range_errors == 2
     assert request(0.1, 4)                          # counters 2 and 3 were taken: in sequence
     assert stats.counter_repeated == stats.counter_jumps == 0
-    assert st.driver_check.values[proto.i_target] == pytest.approx(0.1)
+    assert st.driver_check.values[proto.target.index] == pytest.approx(0.1)

@@ -902,6 +902,7 @@ def test_torque_min_below_minus_max_is_a_config_error(sawyer_cfg):
 def test_fault_bits_above_15_never_garble_faults(saw_proto):
     """RANGE_ERROR (bit 16) is masked out of the 16-bit FAULTS and sent in FAULTS_EXT."""
     word = 1 << RANGE_ERROR | 1 << (LOAD_ENC + 3)
-    got = saw_proto.status.decode_dict(saw_proto.encode_status(math.nan, 3, word, 300, 0))
+    got = saw_proto.status.decode_dict(saw_proto.report_frames(math.nan, 3, word, 300,
+                                                             [0.0] * 4, 0)[0][1])
     assert (got["FAULTS"], got["FAULTS_EXT"], got["DEADLINE_MISSES"]) == (8, 1, 255)
     assert got["SPEED_EST"] == 0.0                                 # NaN speed sent as 0

@@ -4,8 +4,9 @@ As opendbc's ``CANParser`` checks checksum and counter while it decodes, :class:
 checks each message (AUTOSAR E2E style), in this order:
 
 1. DLC: the payload length equals the DBC length, else the frame is dropped;
-2. CRC-8 SAE J1850 over data ID and payload, else dropped;
-3. rolling counter: repeated (delta 0, a stuck sender or a duplicate) is dropped; jumped
+2. the checksum: CRC-8 SAE J1850 over data ID and payload, or the checker the message's
+   vehicle profile names (:mod:`fpev_can.vehicles.integrity`), else dropped;
+3. rolling counter (if the message has one): repeated (delta 0, a stuck sender or a duplicate) is dropped; jumped
    (delta > 1) is taken and its lost frames counted. After a timeout the counter is
    forgotten and the next frame taken as it is, unless it is the very frame taken last
    (a sender stuck on one frame stays lost);
@@ -23,7 +24,12 @@ the fault bit each failure raises is :data:`fpev_can.safety.RX_FAULT_BIT`.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from fpev_can.canbus.codec import MessageCodec
+
+if TYPE_CHECKING:
+    from fpev_can.vehicles.integrity import FrameGuard
 
 #: Verdicts of :meth:`RxCheck.verify`: taken, or the check that failed.
 RX_OK, RX_DLC, RX_CRC, RX_COUNTER, RX_RANGE = range(5)
@@ -69,15 +75,18 @@ class RxCheck:
     """DLC, CRC, rolling-counter and range check of one E2E-protected message."""
 
     __slots__ = ("mc", "i_counter", "last_counter", "stats", "age", "values", "ranges",
-                 "jump", "max_delta")
+                 "jump", "max_delta", "decode")
 
     def __init__(self, mc: MessageCodec, ranges: tuple[RangeCheck, ...] = (),
-                 max_delta: int = 5) -> None:
+                 max_delta: int = 5, guard: FrameGuard | None = None) -> None:
         self.mc = mc
+        #: Checksum check and decoding: the message's guard (its profile's checker and
+        #: counter), or this project's E2E CRC and COUNTER.
+        self.decode = guard.decode if guard is not None else mc.decode_e2e
         #: Largest accepted counter step (AUTOSAR MaxDeltaCounter): 2..max_delta means
         #: frames were lost; a larger step (e.g. 15: an old frame sent again) is rejected.
         self.max_delta = max_delta
-        self.i_counter = mc.signal_index("COUNTER")
+        self.i_counter = guard.i_counter if guard is not None else mc.signal_index("COUNTER")
         self.last_counter: int | None = None
         self.stats = RxStats()
         self.age = NEVER  # cycles since the last accepted frame
@@ -98,13 +107,15 @@ class RxCheck:
         if len(data) != self.mc.length:
             st.dlc_errors += 1
             return RX_DLC, None
-        values = self.mc.decode_e2e(data)
+        values = self.decode(data)
         if values is None:
             st.crc_errors += 1
             return RX_CRC, None
         last = self.last_counter
         self.jump = 0
-        if last is not None:
+        if self.i_counter is None:  # no counter: nothing to check in sequence
+            pass
+        elif last is not None:
             delta = (values[self.i_counter] - last) & 0xF
             if delta == 0:
                 st.counter_repeated += 1
@@ -123,13 +134,15 @@ class RxCheck:
             for rc in self.ranges:
                 if not rc.ok(values):
                     st.range_errors += 1
-                    self.last_counter = values[self.i_counter]
+                    if self.i_counter is not None:
+                        self.last_counter = values[self.i_counter]
                     return RX_RANGE, None
         return RX_OK, values
 
     def accept(self, values: tuple) -> None:
         """Take verified values as this message's latest."""
-        self.last_counter = values[self.i_counter]
+        if self.i_counter is not None:
+            self.last_counter = values[self.i_counter]
         self.values = values
         self.age = 0
         self.stats.accepted += 1

@@ -180,10 +180,10 @@ class ControllerNode:
 
     def _send_zero_torque(self) -> None:
         st = self.station
-        data = st.proto.encode_torque([0.0] * st.n, MODE_OFF, st.tx_counter)
+        frames = st.proto.torque_frames([0.0] * st.n, MODE_OFF, st.tx_counter)
         st.tx_counter = (st.tx_counter + 1) & 0xF
         try:
-            self._send([(st.proto.torque.frame_id, data)])
+            self._send(frames)
             log.info("sent zero torque on exit")
         except Exception as exc:  # the bus may be gone: nothing more can be done
             log.error("could not send zero torque on exit: %s", exc)
@@ -244,9 +244,10 @@ class ControllerNode:
         """Best effort on a failing bus: tell the inverters zero torque, ignore errors."""
         st = self.station
         try:
-            data = st.proto.encode_torque([0.0] * st.n, MODE_SAFE_STOP, st.tx_counter)
-            self.bus.send(can.Message(arbitration_id=st.proto.torque.frame_id, data=data,
-                                      is_extended_id=False), timeout=0.005)
+            for can_id, data in st.proto.torque_frames([0.0] * st.n, MODE_SAFE_STOP,
+                                                       st.tx_counter):
+                self.bus.send(can.Message(arbitration_id=can_id, data=data,
+                                          is_extended_id=False), timeout=0.005)
             st.tx_counter = (st.tx_counter + 1) & 0xF
         except Exception:  # noqa: BLE001 - the bus is failing; the reopen follows
             pass

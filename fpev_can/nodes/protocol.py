@@ -1,232 +1,309 @@
-"""The frames the nodes exchange, bound to one DBC and one configuration.
+"""The frames the nodes exchange, built from a vehicle profile's bindings and one DBC.
 
-:class:`Protocol` checks at start-up that the DBC has every message and signal the
-service needs and that it agrees with the configuration, so a wrong DBC fails before the
-first cycle with a :class:`~fpev_can.errors.DbcError` naming the file and the signal:
+Nothing here names a message or signal: :class:`Protocol` resolves every binding of a
+:class:`~fpev_can.vehicles.profile.VehicleProfile` (the packaged FPEV4 one by default)
+to a DBC message, a signal index and a factor to SI units, builds each message's
+:class:`~fpev_can.vehicles.integrity.FrameGuard` (checksum, counter) and checks the lot
+against the configuration at start-up (:mod:`fpev_can.vehicles.checks`): a wrong profile
+or DBC fails before the first cycle with a :class:`~fpev_can.errors.DbcError` naming the
+profile key and the DBC signal.
 
-* encoder positions: bit widths equal ``encoders.*_bits``, raw unsigned counts;
-* E2E: every message has COUNTER (4 bits) and CRC (one byte);
-* TORQUE_CMD.TQ_*: the range covers +-``controller.torque_max_nm`` and the scale is finer
-  than one cycle's rate limit; DRIVER_REQ.TORQUE_DEMAND covers 0..torque_max_nm;
-* DRIVER_REQ.SLIP_TARGET covers ``controller.slip_target`` with a scale of at most 0.01;
-  CTRL_SLIP.SLIP_* cover -1..1 with a scale of at most 0.01;
-* ACCEL.ACC_X covers +-``service.accel_max_mps2`` (else implausible readings saturate
-  into the plausible range);
-* MODE and STATE hold 0..4, FAULTS has at least 16 bits;
-* cycle times (GenMsgCycleTime): DRIVER_REQ's below ``service.driver_timeout_s``, the
-  sensors' at most ``service.timeout_cycles`` cycles (else they would always be lost).
+Wheels: the profile's first ``vehicle.wheels`` wheels; only the driven ones get torque.
+A wheel's motion comes from an n-bit position (and optionally a motor-side one) or a
+wheel-speed signal. A message comes every ``period_cycles`` control cycles (its
+``rate_hz`` in the profile, else GenMsgCycleTime, else every cycle); a cycle waits for the
+sensor messages that come every cycle (:attr:`Protocol.sensor_ids`), the slower ones are
+used whenever they arrive. A message counts as lost after ``service.timeout_cycles`` of
+its own periods.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from fpev_can.canbus.codec import Codec, MessageCodec
-from fpev_can.config import WHEELS, Config
+from fpev_can.config import Config
+from fpev_can.core import WheelSetup
 from fpev_can.errors import DbcError
+from fpev_can.vehicles.integrity import FrameGuard
+from fpev_can.vehicles.profile import (SURFACE_SPEED_UNITS, UNITS, Binding, VehicleProfile,
+                                       load_profile)
 
-#: message -> the signals the service reads or writes in it.
-REQUIRED = {
-    **{f"WHEEL_{w}_ENC": ("LOAD_POS", "MOTOR_POS", "COUNTER", "CRC") for w in WHEELS},
-    "ACCEL": ("ACC_X", "COUNTER", "CRC"),
-    "DRIVER_REQ": ("TORQUE_DEMAND", "SLIP_TARGET", "ENABLE", "COUNTER", "CRC"),
-    "TORQUE_CMD": tuple(f"TQ_{w}" for w in WHEELS) + ("MODE", "COUNTER", "CRC"),
-    "CTRL_STATUS": ("SPEED_EST", "STATE", "FAULTS", "DEADLINE_MISSES", "COUNTER", "CRC"),
-    "CTRL_SLIP": tuple(f"SLIP_{w}" for w in WHEELS) + ("COUNTER", "CRC"),
-}
+Frame = tuple[int, bytes]
 
 
-def _signal_bits(mc: MessageCodec, name: str) -> int:
-    return mc.message.get_signal_by_name(name).length
+@dataclass(frozen=True)
+class Bound:
+    """A resolved binding: its profile key, message, signal index and the factor from
+    the DBC's physical value to the service's SI value."""
+
+    key: str
+    mc: MessageCodec
+    signal: str
+    index: int
+    factor: float
 
 
-def _limits(mc: MessageCodec, name: str) -> tuple[float, float]:
-    return mc.limits[mc.signal_index(name)]
+class TxMessage:
+    """One message a node sends: a value template and the guard that seals it."""
 
+    __slots__ = ("mc", "guard", "frame_id", "template")
 
-def _scale(mc: MessageCodec, name: str) -> float:
-    return abs(mc.message.get_signal_by_name(name).scale)
+    def __init__(self, mc: MessageCodec, guard: FrameGuard) -> None:
+        self.mc, self.guard, self.frame_id = mc, guard, mc.frame_id
+        self.template = [0] * len(mc.signal_names)
 
-
-def _check_signals(source: str, p: "Protocol", cfg: Config) -> None:
-    """The configuration-dependent checks listed in the module docstring."""
-    ctl, svc, ts = cfg.controller, cfg.service, cfg.estimator.sample_time_s
-
-    def fail(msg: str) -> None:
-        raise DbcError(f"{source}: {msg}")
-
-    def covers(mc: MessageCodec, sig: str, lo: float, hi: float, unit: str, why: str) -> None:
-        have_lo, have_hi = _limits(mc, sig)
-        if have_lo > lo + 1e-9 or have_hi < hi - 1e-9:
-            fail(f"{mc.name}.{sig} covers {have_lo:g} to {have_hi:g}{unit}, but {why}")
-
-    for mc in (*p.wheels, p.accel, p.driver, p.torque, p.status, p.slip):
-        if _signal_bits(mc, "COUNTER") != 4:
-            fail(f"{mc.name}.COUNTER has {_signal_bits(mc, 'COUNTER')} bits; the E2E "
-                 "rolling counter is 4 bits")
-    for mc in p.wheels:
-        for sig in ("LOAD_POS", "MOTOR_POS"):
-            s = mc.message.get_signal_by_name(sig)
-            if s.is_signed or s.scale != 1 or s.offset != 0:
-                fail(f"{mc.name}.{sig} must be raw unsigned counts (scale 1, offset 0), "
-                     f"got {'signed' if s.is_signed else 'unsigned'} scale {s.scale:g} "
-                     f"offset {s.offset:g}")
-    tmax, step = ctl.torque_max_nm, ctl.torque_rate_max_nm_per_s * ts
-    for sig in (f"TQ_{w}" for w in WHEELS):
-        covers(p.torque, sig, -tmax, tmax, " Nm",
-               f"controller.torque_max_nm is {tmax:g}: the command could not carry it")
-        if _scale(p.torque, sig) > step:
-            fail(f"TORQUE_CMD.{sig} scale {_scale(p.torque, sig):g} Nm is coarser than one "
-                 f"cycle's rate limit ({step:g} Nm, controller.torque_rate_max_nm_per_s)")
-    covers(p.driver, "TORQUE_DEMAND", 0.0, tmax, " Nm",
-           f"controller.torque_max_nm is {tmax:g}: the driver could not request it")
-    covers(p.driver, "SLIP_TARGET", ctl.slip_target, ctl.slip_target, "",
-           f"controller.slip_target is {ctl.slip_target:g}")
-    for mc, sig in ((p.driver, "SLIP_TARGET"), *((p.slip, f"SLIP_{w}") for w in WHEELS)):
-        if _scale(mc, sig) > 0.01:
-            fail(f"{mc.name}.{sig} scale {_scale(mc, sig):g} is coarser than 0.01 of slip")
-    for sig in (f"SLIP_{w}" for w in WHEELS):
-        covers(p.slip, sig, -1.0, 1.0, "", "slip ratio estimates span -1 to 1")
-    amax = svc.accel_max_mps2
-    covers(p.accel, "ACC_X", -amax, amax, " m/s^2",
-           f"service.accel_max_mps2 is {amax:g}: implausible readings would saturate "
-           "into the plausible range")
-    for mc, sig in ((p.torque, "MODE"), (p.status, "STATE")):
-        if _limits(mc, sig)[1] < 4:
-            fail(f"{mc.name}.{sig} cannot hold the modes 0..4 (up to {_limits(mc, sig)[1]:g})")
-    if _signal_bits(p.status, "FAULTS") < 16:
-        fail(f"CTRL_STATUS.FAULTS has {_signal_bits(p.status, 'FAULTS')} bits; the fault "
-             "word has 16")
-    drv_ms = p.driver.cycle_time_ms
-    if drv_ms and drv_ms * 1e-3 >= svc.driver_timeout_s:
-        fail(f"DRIVER_REQ is sent every {drv_ms} ms (GenMsgCycleTime), not less than "
-             f"service.driver_timeout_s ({svc.driver_timeout_s:g} s): it would always be lost")
-    for mc in (*p.wheels, p.accel):
-        ms = mc.cycle_time_ms
-        if ms and ms * 1e-3 > svc.timeout_cycles * ts + 1e-12:
-            fail(f"{mc.name} is sent every {ms} ms (GenMsgCycleTime), more than "
-                 f"service.timeout_cycles ({svc.timeout_cycles}) cycles of {ts:g} s: it "
-                 "would always be lost")
+    def encode(self, fields: list[tuple[int, float]], counter: int) -> bytes:
+        """Payload with ``(index, DBC value)`` fields set, the rest 0; NaN is sent as 0."""
+        values = list(self.template)
+        for i, v in fields:
+            values[i] = v if v == v else 0.0
+        return self.guard.encode(values, counter)
 
 
 class Protocol:
-    """Message codecs and signal positions for ``cfg.vehicle.wheels`` wheels."""
+    """Message codecs, guards and signal positions of one profile on one DBC."""
 
-    def __init__(self, codec: Codec, cfg: Config, source: str = "DBC") -> None:
-        missing = []
-        for msg, signals in REQUIRED.items():
-            if msg not in codec:
-                missing.append(f"message {msg}")
-                continue
-            missing += [f"{msg}.{s}" for s in signals if s not in codec[msg].signal_names]
-        if missing:
-            raise DbcError(f"{source}: missing {', '.join(missing)}")
+    def __init__(self, codec: Codec, cfg: Config, source: str = "DBC",
+                 profile: VehicleProfile | None = None,
+                 profile_source: str = "packaged fpev4.yaml") -> None:
+        from fpev_can.vehicles.checks import check_protocol
+        self.codec, self.cfg, self.source = codec, cfg, source
+        self.profile = p = profile if profile is not None else load_profile()
+        self.profile_source = profile_source
         n = self.n = cfg.vehicle.wheels
-        self.codec = codec
-        self.wheels = [codec[f"WHEEL_{w}_ENC"] for w in WHEELS[:n]]
-        for mc in self.wheels:
-            for sig, bits, key in (("LOAD_POS", cfg.encoders.load_bits, "encoders.load_bits"),
-                                   ("MOTOR_POS", cfg.encoders.motor_bits,
-                                    "encoders.motor_bits")):
-                if _signal_bits(mc, sig) != bits:
-                    raise DbcError(f"{source}: {mc.name}.{sig} has {_signal_bits(mc, sig)} bits "
-                                   f"but the configuration's {key} is {bits}")
-        self.accel = codec["ACCEL"]
-        self.driver = codec["DRIVER_REQ"]
-        self.torque = codec["TORQUE_CMD"]
-        self.status = codec["CTRL_STATUS"]
-        self.slip = codec["CTRL_SLIP"]
-        for mc in (*self.wheels, self.accel, self.driver, self.torque, self.status, self.slip):
-            if not mc.has_e2e:
-                raise DbcError(f"{source}: {mc.name} lacks COUNTER/CRC protection")
-        w0 = self.wheels[0]
-        self.i_load, self.i_motor = w0.signal_index("LOAD_POS"), w0.signal_index("MOTOR_POS")
-        self.i_counter = w0.signal_index("COUNTER")
-        self.i_acc_x = self.accel.signal_index("ACC_X")
-        self.i_acc_counter = self.accel.signal_index("COUNTER")
-        d = self.driver
-        self.i_demand, self.i_target = d.signal_index("TORQUE_DEMAND"), d.signal_index("SLIP_TARGET")
-        self.i_enable, self.i_drv_counter = d.signal_index("ENABLE"), d.signal_index("COUNTER")
+        if n > len(p.wheels):
+            self.fail("wheels", f"the configuration's vehicle.wheels is {n}, the profile "
+                      f"has {len(p.wheels)} wheels")
+        self.wheel_names = p.wheels[:n]
+        self.driven = [w in p.driven for w in self.wheel_names]
+        if not any(self.driven):
+            self.fail("driven", f"none of the wheels in use ({list(self.wheel_names)}) is "
+                      "driven")
+        self.guards: dict[str, FrameGuard] = {}
+        self.ts = cfg.estimator.sample_time_s
+        self._bind_inputs(p)
+        self._bind_outputs(p)
+        check_protocol(self, cfg)
+
+    # ------------------------------------------------------------------ building
+    def fail(self, key: str, msg: str) -> None:
+        """Raise :class:`DbcError` naming the profile key (and the DBC, in ``msg``)."""
+        raise DbcError(f"{self.profile_source}: {key}: {msg} (DBC: {self.source})")
+
+    def bind(self, key: str, b: Binding, quantity: str) -> Bound:
+        """Resolve one binding: message and signal exist, the unit fits ``quantity``."""
+        if b.message not in self.codec:
+            reason = self.codec.skipped.get(b.message)
+            self.fail(key, f"missing message {b.message}" + (f" ({reason})" if reason else ""))
+        mc = self.codec[b.message]
+        if b.signal not in mc.signal_names:
+            self.fail(key, f"missing signal {b.message}.{b.signal} (the message has "
+                      f"{', '.join(mc.signal_names)})")
+        dbc_unit = mc.message.get_signal_by_name(b.signal).unit or ""
+        unit = dbc_unit if b.unit is None else b.unit
+        units = UNITS[quantity]
+        if unit not in units:
+            self.fail(key, f"unit {unit!r} of {b.message}.{b.signal} does not fit a "
+                      f"{quantity.replace('_', ' ')} (use one of {', '.join(map(repr, units))})")
+        if b.unit is not None and dbc_unit and dbc_unit != b.unit:
+            self.fail(key, f"the profile says {b.unit!r}, the DBC gives "
+                      f"{b.message}.{b.signal} in {dbc_unit!r}")
+        factor = units[unit] * b.scale
+        if quantity == "wheel_speed" and unit in SURFACE_SPEED_UNITS:
+            factor /= self.cfg.vehicle.tire_radius_m
+        self.guard(mc)
+        return Bound(key, mc, b.signal, mc.signal_index(b.signal), factor)
+
+    def guard(self, mc: MessageCodec) -> FrameGuard:
+        """The message's guard, built once from its profile entry."""
+        if mc.name not in self.guards:
+            key, spec = self.profile.spec(mc.name)
+            try:
+                self.guards[mc.name] = FrameGuard(mc, spec.checker, spec.checksum, spec.counter)
+            except DbcError as exc:
+                self.fail(key, str(exc))
+        return self.guards[mc.name]
+
+    def period_cycles(self, mc: MessageCodec) -> int | None:
+        """Control cycles between two frames of ``mc`` (profile rate_hz, else
+        GenMsgCycleTime), or None if neither says."""
+        rate = self.profile.spec(mc.name)[1].rate_hz
+        period_s = 1.0 / rate if rate else (mc.cycle_time_ms or 0) * 1e-3
+        return max(1, round(period_s / self.ts)) if period_s else None
+
+    def _bind_inputs(self, p: VehicleProfile) -> None:
+        ins = p.inputs
+        self.wheel_pos: list[Bound | None] = []
+        self.wheel_motor: list[Bound | None] = []
+        self.wheel_speed: list[Bound | None] = []
+        self.wheel_cutoff_hz: list[float] = []
+        for w in self.wheel_names:
+            src, key = ins.wheels[w], f"inputs.wheels.{w}"
+            self.wheel_pos.append(src.position and self.bind(f"{key}.position", src.position,
+                                                               "position"))
+            self.wheel_motor.append(src.motor_position and self.bind(
+                f"{key}.motor_position", src.motor_position, "position"))
+            self.wheel_speed.append(src.speed and self.bind(f"{key}.speed", src.speed,
+                                                            "wheel_speed"))
+            self.wheel_cutoff_hz.append(src.cutoff_hz or self.cfg.estimator.cutoff_hz)
+        self.wheels = [(pos or spd).mc for pos, spd in zip(self.wheel_pos, self.wheel_speed)]
+        self.acc_x = self.bind("inputs.accel_x", ins.accel_x, "acceleration")
+        self.accel = self.acc_x.mc
+        self.acc_extra = [self.bind(f"inputs.{k}", b, q) for k, b, q in
+                          (("accel_y", ins.accel_y, "acceleration"),
+                           ("yaw_rate", ins.yaw_rate, "yaw_rate")) if b is not None]
+        self.demand = self.bind("inputs.driver_torque", ins.driver_torque, "torque")
+        self.driver = self.demand.mc
+        self.target = ins.slip_target and self.bind("inputs.slip_target", ins.slip_target,
+                                                    "ratio")
+        self.enable = ins.enable and self.bind("inputs.enable", ins.enable, "count")
+        for b in (self.target, self.enable):
+            if b is not None and b.mc is not self.driver:
+                self.fail(b.key, f"must be in the driver torque's message {self.driver.name}, "
+                          f"not {b.mc.name}")
+        self.reference = ins.reference_speed and self.bind(
+            "inputs.reference_speed", ins.reference_speed, "speed")
+        rx = list(dict.fromkeys([*self.wheels, self.accel, self.driver]))
+        self.rx_messages = rx
+        self.rx_ids = [mc.frame_id for mc in rx]
         self.wheel_ids = [mc.frame_id for mc in self.wheels]
-        self.sensor_ids = self.wheel_ids + [self.accel.frame_id]
-        self.rx_ids = self.sensor_ids + [self.driver.frame_id]
-        self.tx_ids = [self.torque.frame_id, self.status.frame_id, self.slip.frame_id]
-        # payload templates (all signals but COUNTER/CRC) and where each value goes
-        pn = self.torque.payload_names
-        self.tq_pos = [pn.index(f"TQ_{w}") for w in WHEELS]
-        self.tq_mode_pos = pn.index("MODE")
-        pn = self.status.payload_names
-        self.st_pos = {s: pn.index(s) for s in ("SPEED_EST", "STATE", "FAULTS",
-                                                 "DEADLINE_MISSES")}
-        pn = self.slip.payload_names
-        self.slip_pos = [pn.index(f"SLIP_{w}") for w in WHEELS]
-        #: Optional CTRL_STATUS signal for the fault bits above 15 (RANGE_ERROR).
-        pn = self.status.payload_names
-        self.st_faults_ext = pn.index("FAULTS_EXT") if "FAULTS_EXT" in pn else None
-        pn = self.driver.payload_names
-        self.drv_pos = [pn.index(s) for s in ("TORQUE_DEMAND", "SLIP_TARGET", "ENABLE")]
-        pn = self.wheels[0].payload_names
-        self.enc_pos = [pn.index("LOAD_POS"), pn.index("MOTOR_POS")]
-        pn = self.accel.payload_names
-        self.acc_pos = {s: pn.index(s) for s in pn}
-        self.i_tq = [self.torque.signal_index(f"TQ_{w}") for w in WHEELS[:n]]
-        _check_signals(source, self, cfg)
+        self.periods = {mc.frame_id: self.period_cycles(mc) or 1 for mc in rx}
+        self.sensor_ids = list(dict.fromkeys(
+            mc.frame_id for mc in (*self.wheels, self.accel) if self.periods[mc.frame_id] == 1))
 
-    # ------------------------------------------------------------------ encoders
+    def _bind_outputs(self, p: VehicleProfile) -> None:
+        outs = p.outputs
+        self.tq: list[Bound | None] = [
+            self.bind(f"outputs.torque.{w}", outs.torque[w], "torque") if drv else None
+            for w, drv in zip(self.wheel_names, self.driven)]
+        self.mode = [self.bind(f"outputs.mode[{i}]", b, "count")
+                     for i, b in enumerate(outs.mode)]
+        self.torque_msgs = list(dict.fromkeys(b.mc for b in self.tq if b is not None))
+        self.torque = self.torque_msgs[0]
+        status = {name: getattr(outs, name) for name in
+                  ("speed_estimate", "state", "faults", "faults_ext", "deadline_misses")}
+        self.status_bound = {name: self.bind(f"outputs.{name}", b,
+                                             "speed" if name == "speed_estimate" else "count")
+                             for name, b in status.items() if b is not None}
+        self.slip_bound = [self.bind(f"outputs.slip.{w}", outs.slip[w], "ratio")
+                           for w in self.wheel_names if w in outs.slip]
+        self.slip_wheel = [self.wheel_names.index(w) for w in self.wheel_names if w in outs.slip]
+        report = [*self.status_bound.values(), *self.slip_bound]
+        self.report_msgs = list(dict.fromkeys(b.mc for b in report))
+        tx = [*self.torque_msgs, *self.report_msgs]
+        self.tx = {mc.frame_id: TxMessage(mc, self.guards[mc.name]) for mc in tx}
+        self.tx_ids = list(self.tx)
+        self.status = self.status_bound["state"].mc if "state" in self.status_bound else None
+        self.slip = self.slip_bound[0].mc if self.slip_bound else None
+
+    def core_wheels(self) -> tuple[WheelSetup, ...]:
+        """Each wheel's source, motor-side encoder, driven flag and the profile's cutoff
+        (None: the configuration's ``estimator.cutoff_hz``), for the core."""
+        sources = self.profile.inputs.wheels
+        return tuple(WheelSetup("speed" if spd is not None else "position", mot is not None,
+                                drv, sources[w].cutoff_hz)
+                     for w, spd, mot, drv in zip(self.wheel_names, self.wheel_speed,
+                                                 self.wheel_motor, self.driven))
+
+    # ------------------------------------------------------------------ the controller's frames
+    def torque_frames(self, torques: list[float], mode: int, counter: int) -> list[Frame]:
+        """The torque command frames (one per torque message) for the driven wheels; a
+        NaN torque is sent as 0 (values saturate to the DBC)."""
+        fields: dict[int, list[tuple[int, float]]] = {mc.frame_id: [] for mc in self.torque_msgs}
+        for b, t in zip(self.tq, torques):
+            if b is not None:
+                fields[b.mc.frame_id].append((b.index, t / b.factor))
+        for b in self.mode:
+            if b.mc.frame_id in fields:
+                fields[b.mc.frame_id].append((b.index, mode))
+        return [(fid, self.tx[fid].encode(f, counter)) for fid, f in fields.items()]
+
     def encode_torque(self, torques: list[float], mode: int, counter: int) -> bytes:
-        """TORQUE_CMD payload; a NaN torque is sent as 0 (values saturate to the DBC)."""
-        values = [0.0] * len(self.torque.payload_names)
-        for i, t in enumerate(torques):
-            values[self.tq_pos[i]] = t if t == t else 0.0
-        values[self.tq_mode_pos] = mode
-        return self.torque.encode_e2e(values, counter)
+        """The first torque message's payload (all of it on a one-frame bus)."""
+        return self.torque_frames(torques, mode, counter)[0][1]
 
-    def encode_status(self, speed: float, state: int, faults: int, misses: int,
-                      counter: int) -> bytes:
-        """CTRL_STATUS payload: FAULTS takes fault bits 0-15, FAULTS_EXT (if the DBC has
-        it) the bits above; a speed that is not finite is sent as 0."""
-        values = [0] * len(self.status.payload_names)
-        p = self.st_pos
-        values[p["SPEED_EST"]] = speed if 0.0 < speed < math.inf else 0.0
-        values[p["STATE"]], values[p["FAULTS"]] = state, faults & 0xFFFF
-        if self.st_faults_ext is not None:
-            values[self.st_faults_ext] = faults >> 16
-        values[p["DEADLINE_MISSES"]] = min(misses, 255)
-        return self.status.encode_e2e(values, counter)
+    def report_frames(self, speed: float, state: int, faults: int, misses: int,
+                      slips: list[float], counter: int) -> list[Frame]:
+        """Status and slip frames: ``faults`` bits 0-15 go to the faults signal, the bits
+        above to faults_ext; a speed that is not finite is sent as 0."""
+        values = {"speed_estimate": speed if 0.0 < speed < math.inf else 0.0, "state": state,
+                  "faults": faults & 0xFFFF, "faults_ext": faults >> 16,
+                  "deadline_misses": min(misses, 255)}
+        fields: dict[int, list[tuple[int, float]]] = {mc.frame_id: [] for mc in self.report_msgs}
+        for name, b in self.status_bound.items():
+            fields[b.mc.frame_id].append((b.index, values[name] / b.factor))
+        for b, i in zip(self.slip_bound, self.slip_wheel):
+            fields[b.mc.frame_id].append((b.index, slips[i] / b.factor))
+        return [(fid, self.tx[fid].encode(f, counter)) for fid, f in fields.items()]
 
-    def encode_slip(self, slips: list[float], counter: int) -> bytes:
-        """CTRL_SLIP payload; a NaN slip is sent as 0 (values saturate to the DBC)."""
-        values = [0.0] * len(self.slip.payload_names)
-        for i, s in enumerate(slips):
-            values[self.slip_pos[i]] = s if s == s else 0.0
-        return self.slip.encode_e2e(values, counter)
+    # ------------------------------------------------------------------ the vehicle's frames
+    def encode_sensor_message(self, mc: MessageCodec, loads: list[int], motors: list[int],
+                              speeds: list[float], accel: list[float],
+                              counter: int) -> bytes:
+        """Payload of sensor message ``mc`` from the plant's readings (per wheel: load and
+        motor counts, speed in rad/s; accel: x, y, yaw rate in SI)."""
+        fields = []
+        for i in range(self.n):
+            for b, v in ((self.wheel_pos[i], loads[i]), (self.wheel_motor[i], motors[i]),
+                         (self.wheel_speed[i], speeds[i])):
+                if b is not None and b.mc is mc:
+                    fields.append((b.index, v / b.factor if b.factor != 1.0 else v))
+        for b, v in zip((self.acc_x, *self.acc_extra), accel):
+            if b.mc is mc:
+                fields.append((b.index, v / b.factor))
+        return self._rx_encode(mc, fields, counter)
 
     def encode_wheel(self, wheel: int, load: int, motor: int, counter: int) -> bytes:
-        values = [0] * 2
-        values[self.enc_pos[0]], values[self.enc_pos[1]] = load, motor
-        return self.wheels[wheel].encode_e2e(values, counter)
+        """Wheel ``wheel``'s position message with its load and motor counts."""
+        fields = [(b.index, v) for b, v in ((self.wheel_pos[wheel], load),
+                                            (self.wheel_motor[wheel], motor)) if b is not None]
+        return self._rx_encode(self.wheels[wheel], fields, counter)
 
     def encode_accel(self, ax: float, ay: float, yaw: float, counter: int) -> bytes:
-        values = [0.0] * len(self.accel.payload_names)
-        p = self.acc_pos
-        values[p["ACC_X"]] = ax
-        if "ACC_Y" in p:
-            values[p["ACC_Y"]] = ay
-        if "YAW_RATE" in p:
-            values[p["YAW_RATE"]] = yaw
-        return self.accel.encode_e2e(values, counter)
+        """The acceleration message (ACC_Y and yaw rate where the profile binds them)."""
+        fields = [(b.index, v / b.factor) for b, v in zip((self.acc_x, *self.acc_extra),
+                                                           (ax, ay, yaw))]
+        return self._rx_encode(self.accel, fields, counter)
 
     def encode_driver(self, torque: float, slip_target: float, enable: bool,
                       counter: int) -> bytes:
-        values = [0.0] * 3
-        values[self.drv_pos[0]], values[self.drv_pos[1]] = torque, slip_target
-        values[self.drv_pos[2]] = 1 if enable else 0
-        return self.driver.encode_e2e(values, counter)
+        """The driver request message."""
+        fields = [(self.demand.index, torque / self.demand.factor)]
+        if self.target is not None:
+            fields.append((self.target.index, slip_target / self.target.factor))
+        if self.enable is not None:
+            fields.append((self.enable.index, 1 if enable else 0))
+        return self._rx_encode(self.driver, fields, counter)
 
-    def decode_torque(self, data: bytes) -> tuple[list[float], int, int] | None:
-        """(torques, mode, counter) of a TORQUE_CMD payload with a valid CRC, else None."""
-        vals = self.torque.decode_e2e(data)
+    def _rx_encode(self, mc: MessageCodec, fields: list[tuple[int, float]], counter: int) -> bytes:
+        values: list = [0] * len(mc.signal_names)
+        for i, v in fields:
+            values[i] = v
+        return self.guards[mc.name].encode(values, counter)
+
+    def decode_torque_frame(self, frame_id: int, data: bytes
+                            ) -> tuple[dict[int, float], int, int | None] | None:
+        """({wheel: torque in Nm}, mode, counter) of a torque frame with a valid length and
+        checksum, else None (mode 0 if the message carries none)."""
+        tx = self.tx.get(frame_id)
+        if tx is None or tx.mc not in self.torque_msgs or len(data) != tx.mc.length:
+            return None
+        vals = tx.guard.decode(data)
         if vals is None:
             return None
-        return ([vals[i] for i in self.i_tq], vals[self.torque.signal_index("MODE")],
-                vals[self.torque.signal_index("COUNTER")])
+        torques = {i: vals[b.index] * b.factor for i, b in enumerate(self.tq)
+                   if b is not None and b.mc is tx.mc}
+        mode = next((vals[b.index] for b in self.mode if b.mc is tx.mc), 0)
+        i_c = tx.guard.i_counter
+        return torques, mode, None if i_c is None else vals[i_c]
+
+    def decode_torque(self, data: bytes) -> tuple[list[float], int, int] | None:
+        """(torques of every wheel, mode, counter) of a one-frame torque command with a
+        valid checksum, else None; wheels it does not carry read 0."""
+        dec = self.decode_torque_frame(self.torque.frame_id, data)
+        if dec is None:
+            return None
+        torques, mode, counter = dec
+        return [torques.get(i, 0.0) for i in range(self.n)], mode, counter

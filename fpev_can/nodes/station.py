@@ -62,26 +62,35 @@ class ControllerStation:
         ts = cfg.estimator.sample_time_s
         svc, ctl, drv = cfg.service, cfg.controller, cfg.drivetrain
         self.n = n = protocol.n
-        self.core = ControllerCore(cfg)
+        self.core = ControllerCore(cfg, protocol.core_wheels())
         self.inp = CycleInput(n)
         p = protocol
         md = svc.max_counter_delta
-        self.wheel_checks = [RxCheck(mc, max_delta=md) for mc in p.wheels]
-        self.accel_check = RxCheck(p.accel, (
-            RangeCheck(p.i_acc_x, -svc.accel_max_mps2, svc.accel_max_mps2, name="ACC_X"),),
-            max_delta=md)
-        self.driver_check = RxCheck(p.driver, (
-            RangeCheck(p.i_demand, -ctl.torque_max_nm, ctl.torque_max_nm,
-                       name="TORQUE_DEMAND"),
-            RangeCheck(p.i_target, 0.0, SLIP_TARGET_MAX, lo_open=True, name="SLIP_TARGET")),
-            max_delta=md)
-        self.checks: dict[int, RxCheck] = {c.mc.frame_id: c for c in
-                                           (*self.wheel_checks, self.accel_check,
-                                            self.driver_check)}
+        amax = svc.accel_max_mps2 / abs(p.acc_x.factor)  # plausible ranges in DBC units
+        tmax = ctl.torque_max_nm / abs(p.demand.factor)
+        driver_ranges = [RangeCheck(p.demand.index, -tmax, tmax, name=p.demand.signal)]
+        if p.target is not None:
+            driver_ranges.append(RangeCheck(p.target.index, 0.0, SLIP_TARGET_MAX / p.target.factor,
+                                            lo_open=True, name=p.target.signal))
+        self.checks: dict[int, RxCheck] = {}
+        for mc in p.rx_messages:
+            ranges = (RangeCheck(p.acc_x.index, -amax, amax, name=p.acc_x.signal),) \
+                if mc is p.accel else tuple(driver_ranges) if mc is p.driver else ()
+            self.checks[mc.frame_id] = RxCheck(mc, ranges, max_delta=md, guard=p.guards[mc.name])
+        self.wheel_checks = [self.checks[mc.frame_id] for mc in p.wheels]
+        self.accel_check = self.checks[p.accel.frame_id]
+        self.driver_check = self.checks[p.driver.frame_id]
         self.required = frozenset(p.sensor_ids)
         self.tx_ids = frozenset(p.tx_ids)
         self.pending: set[int] = set()
+        #: A message is lost after timeout_cycles of its own periods.
         self.timeout = svc.timeout_cycles
+        self.timeouts = {fid: svc.timeout_cycles * p.periods[fid] for fid in self.checks}
+        self.wheel_timeout = [self.timeouts[fid] for fid in p.wheel_ids]
+        self.accel_timeout = self.timeouts[p.accel.frame_id]
+        self.i_load = [b and b.index for b in p.wheel_pos]
+        self.i_motor = [b and b.index for b in p.wheel_motor]
+        self.speed_in = [b and (b.index, b.factor) for b in p.wheel_speed]
         self.driver_timeout = max(1, math.ceil(svc.driver_timeout_s / ts - 1e-9))
         self.accel_hold_max = int(round(svc.accel_hold_max_s / ts))
         self.status_every = max(1, int(round(svc.status_period_s / ts)))
@@ -90,7 +99,8 @@ class ControllerStation:
                                     drv.stiffness_nm_per_rad, svc.encoder_margin_rad)
         self.encoder_checks = [EncoderCheck(cfg.encoders.load_bits, cfg.encoders.motor_bits,
                                             drv.gear_ratio, tol, svc.encoder_confirm_cycles)
-                               for _ in range(n)] if svc.encoder_check else None
+                               if p.wheel_motor[i] is not None else None
+                               for i in range(n)] if svc.encoder_check else None
         self.raised = 0
         self.stats = StationStats()
         self.unknown_ids: Counter[int] = Counter()
@@ -168,49 +178,59 @@ class ControllerStation:
             raised |= 1 << DEADLINE_MISS
         inp, p, core = self.inp, self.proto, self.core
         shift = self.load_shift
-        timeout = self.timeout
-        enc = self.encoder_checks
+        enc_all = self.encoder_checks
         missed, was_lost = self.missed, self.wheel_was_lost
-        i_load, i_motor = p.i_load, p.i_motor
+        i_load, i_motor, speed_in = self.i_load, self.i_motor, self.speed_in
         fresh, loads, motors = inp.wheel_fresh, inp.load_counts, inp.motor_counts
         for i, chk in enumerate(self.wheel_checks):
             age = chk.age
             if age == 0:
                 fresh[i] = True
                 v = chk.values
-                load = v[i_load] >> shift
-                motor = v[i_motor]
+                if speed_in[i] is not None:  # a wheel-speed signal
+                    index, factor = speed_in[i]
+                    inp.wheel_speed[i] = v[index] * factor
+                    if was_lost[i]:
+                        was_lost[i] = False
+                        core.restart_wheel(i)
+                    missed[i] = 0
+                    continue
+                load = v[i_load[i]] >> shift
+                motor = v[i_motor[i]] if i_motor[i] is not None else 0
                 loads[i] = load
                 motors[i] = motor
+                enc = enc_all[i] if enc_all is not None else None
                 if was_lost[i]:  # back after a loss: restart from this reading
                     was_lost[i] = False
                     core.restart_wheel(i)
                     if enc is not None:
-                        enc[i].reset()
-                        enc[i].step(load, motor)
+                        enc.reset()
+                        enc.step(load, motor)
                 elif enc is not None:
                     if missed[i]:  # a gap: the coarse motor side may alias over it
-                        enc[i].skip(load, motor)
-                    elif enc[i].step(load, motor):
+                        enc.skip(load, motor)
+                    elif enc.step(load, motor):
                         raised |= 1 << (LOAD_ENC + i)
                 missed[i] = 0
             else:
                 fresh[i] = False
                 missed[i] += 1
-                if age > timeout:
+                if age > self.wheel_timeout[i]:
                     raised |= (1 << (WHEEL_LOST + i)) | (1 << (LOAD_ENC + i))
                     was_lost[i] = True
         acc = self.accel_check
         if acc.age == 0:
-            inp.accel_x = acc.values[p.i_acc_x]
-        elif acc.age > timeout:
+            inp.accel_x = acc.values[p.acc_x.index] * p.acc_x.factor
+        elif acc.age > self.accel_timeout:
             raised |= 1 << ACCEL_LOST
         drv = self.driver_check
         if drv.age == 0:
             v = drv.values
-            inp.driver_torque = v[p.i_demand]
-            inp.slip_target = v[p.i_target]
-            inp.slip_enable = bool(v[p.i_enable])
+            inp.driver_torque = v[p.demand.index] * p.demand.factor
+            if p.target is not None:
+                inp.slip_target = v[p.target.index] * p.target.factor
+            if p.enable is not None:
+                inp.slip_enable = bool(v[p.enable.index])
         elif drv.age > self.driver_timeout:
             raised |= 1 << DRIVER_LOST
         fault_word = self.faults.update(raised)
@@ -257,20 +277,20 @@ class ControllerStation:
             mode = MODE_DEGRADED
             st.degraded_cycles += 1
         self.fault_word = fault_word
-        frames = [(p.torque.frame_id, p.encode_torque(out.torque, mode, self.tx_counter))]
+        frames = p.torque_frames(out.torque, mode, self.tx_counter)
         self.tx_counter = (self.tx_counter + 1) & 0xF
         if st.cycles % self.status_every == 0:
             c = self.status_counter
-            frames.append((p.status.frame_id, p.encode_status(
-                out.speed_est, mode, fault_word, st.deadline_cycles, c)))
-            frames.append((p.slip.frame_id, p.encode_slip(out.slip, c)))
+            frames += p.report_frames(out.speed_est, mode, fault_word, st.deadline_cycles,
+                                      out.slip, c)
             self.status_counter = (c + 1) & 0xF
         st.frames_tx += len(frames)
         # end of cycle: age every input, resynchronise counters of lost ones
-        for chk in self.checks.values():
+        timeouts = self.timeouts
+        for fid, chk in self.checks.items():
             if chk.age < NEVER:
                 chk.age += 1
-                if chk.age > timeout and chk is not drv:
+                if chk.age > timeouts[fid] and chk is not drv:
                     chk.resync()
         if drv.age > self.driver_timeout:
             drv.resync()

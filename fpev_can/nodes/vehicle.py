@@ -18,7 +18,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from fpev_can.config import WHEELS, Config
+from fpev_can.config import Config
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.realtime import RateKeeper
 from fpev_can.physics.vehicle import VehiclePlant
@@ -86,13 +86,19 @@ class VehicleStation:
         self.n = protocol.n
         self.torque = [0.0] * self.n
         self.cycle = 0
-        self.counter = 0
+        #: The sensor messages the profile binds, each sent every ``periods[id]`` cycles.
+        self.sensor_msgs = list(dict.fromkeys([*protocol.wheels, protocol.accel]))
+        self.periods = protocol.periods
+        self.counters = {mc.frame_id: 0 for mc in self.sensor_msgs}
+        self.any_speed = any(b is not None for b in protocol.wheel_speed)
         self.driver_counter = 0
-        period_ms = protocol.driver.cycle_time_ms or 5
-        self.driver_every = max(1, int(round(period_ms * 1e-3 / self.ts)))
-        self.last_counter: int | None = None
+        self.driver_every = protocol.period_cycles(protocol.driver) or \
+            max(1, int(round(5e-3 / self.ts)))
+        self.torque_ids = frozenset(mc.frame_id for mc in protocol.torque_msgs)
+        self.last_counter: dict[int, int | None] = {fid: None for fid in self.torque_ids}
+        self.torque_seen: set[int] = set()
         self.stats = VehicleStats()
-        names = [f"{q}_{w}" for q in ("omega", "slip", "torque") for w in WHEELS[:self.n]]
+        names = [f"{q}_{w}" for q in ("omega", "slip", "torque") for w in protocol.wheel_names]
         self.truth = TruthRecord(["t", "speed", "distance", "accel", *names, "driver_torque",
                                   "surface"])
         self._got_torque = False
@@ -103,7 +109,8 @@ class VehicleStation:
         return self._got_torque
 
     def sensor_frames(self) -> list[Frame]:
-        """This cycle's frames: DRIVER_REQ at its own rate, every wheel, ACCEL."""
+        """This cycle's frames: the driver request at its own rate, then each sensor
+        message the profile binds (wheels, acceleration) on the cycles it is due."""
         p, sens = self.proto, self.plant.sensors()
         frames = []
         if self.cycle % self.driver_every == 0:  # the VCU's request leads the sensor set
@@ -112,29 +119,39 @@ class VehicleStation:
                 step.torque_nm, self.cfg.controller.slip_target, step.slip_control,
                 self.driver_counter)))
             self.driver_counter = (self.driver_counter + 1) & 0xF
-        c = self.counter
-        frames += [(p.wheel_ids[i], p.encode_wheel(i, sens.load_counts[i], sens.motor_counts[i],
-                                                   c)) for i in range(self.n)]
-        frames.append((p.accel.frame_id, p.encode_accel(sens.accel_x_mps2, sens.accel_y_mps2,
-                                                        sens.yaw_rate_radps, c)))
-        self.counter = (c + 1) & 0xF
+        speeds = self.plant.true_state().wheel_speed_radps if self.any_speed else [0.0] * self.n
+        accel = [sens.accel_x_mps2, sens.accel_y_mps2, sens.yaw_rate_radps]
+        for mc in self.sensor_msgs:
+            fid = mc.frame_id
+            if self.cycle % self.periods[fid]:
+                continue
+            c = self.counters[fid]
+            frames.append((fid, p.encode_sensor_message(mc, sens.load_counts, sens.motor_counts,
+                                                        speeds, accel, c)))
+            self.counters[fid] = (c + 1) & 0xF
         self.stats.frames_tx += len(frames)
         self._got_torque = False
+        self.torque_seen.clear()
         return frames
 
     def on_frame(self, can_id: int, data: bytes) -> bool:
-        """Take a received frame; True when it is this cycle's valid torque command."""
-        if can_id != self.proto.torque.frame_id:
+        """Take a received frame; True when it completes this cycle's valid torque
+        command (every torque message the profile binds)."""
+        if can_id not in self.torque_ids:
             return False
-        decoded = self.proto.decode_torque(data) if len(data) == self.proto.torque.length \
-            else None
-        if decoded is None or decoded[2] == self.last_counter:
-            self.stats.torque_rejected += 1  # the inverters check CRC and counter too
+        decoded = self.proto.decode_torque_frame(can_id, data)
+        if decoded is None or (decoded[2] is not None
+                               and decoded[2] == self.last_counter[can_id]):
+            self.stats.torque_rejected += 1  # the inverters check checksum and counter too
             return False
         torques, _mode, counter = decoded
-        self.last_counter = counter
-        self.torque = torques
+        self.last_counter[can_id] = counter
+        for i, t in torques.items():
+            self.torque[i] = t
         self.stats.torque_frames += 1
+        self.torque_seen.add(can_id)
+        if len(self.torque_seen) < len(self.torque_ids):
+            return False
         self._got_torque = True
         return True
 

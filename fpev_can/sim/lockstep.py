@@ -18,7 +18,7 @@ from typing import Callable, ContextManager, Iterator
 import can
 import numpy as np
 
-from fpev_can.config import WHEELS, Config
+from fpev_can.config import Config
 from fpev_can.logio.writer import CandumpWriter
 from fpev_can.nodes.controller import ControllerNode, ControllerSummary
 from fpev_can.nodes.protocol import Protocol
@@ -128,7 +128,7 @@ def _joint_trajectory(vehicle: VehicleStation, rec: _EstimateRecorder, n: int) -
     k = min(len(truth), len(rec.slip), n)
     tab = truth.table()[:k]
     col = {name: i for i, name in enumerate(truth.header)}
-    wheels = WHEELS[:vehicle.n]
+    wheels = vehicle.proto.wheel_names
 
     def per_wheel(q: str) -> np.ndarray:
         return tab[:, [col[f"{q}_{w}"] for w in wheels]]

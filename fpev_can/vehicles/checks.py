@@ -1,0 +1,130 @@
+"""Start-up checks of a profile's bindings against the DBC and the configuration.
+
+:func:`check_protocol` runs at the end of :class:`~fpev_can.nodes.protocol.Protocol`'s
+build (which has already checked that every bound message and signal exists, that each
+unit fits its quantity and that each checker exists). Each failure is a
+:class:`~fpev_can.errors.DbcError` naming the profile key and the DBC signal:
+
+* positions: raw unsigned counts (scale 1, offset 0, profile scale 1), bit widths equal
+  ``encoders.load_bits`` / ``encoders.motor_bits``;
+* torque outputs cover +-``controller.torque_max_nm`` with a step finer than one cycle's
+  rate limit; the driver torque covers 0..torque_max_nm;
+* the slip target covers ``controller.slip_target``, slip outputs -1..1, both with a step
+  of at most 0.01; the acceleration covers +-``service.accel_max_mps2`` (else implausible
+  readings saturate into the plausible range);
+* the mode and state hold 0..4, the faults signal has at least 16 bits;
+* the driver request's period is below ``service.driver_timeout_s``;
+* wheel sources: each source's differentiator cutoff is below half its sample rate (the
+  profile's ``rate_hz`` or GenMsgCycleTime; a wheel-speed message must state one).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from fpev_can.config import Config
+
+if TYPE_CHECKING:
+    from fpev_can.nodes.protocol import Bound, Protocol
+
+
+def _range(b: Bound) -> tuple[float, float]:
+    """The SI range a bound signal can carry (DBC limits times the factor)."""
+    lo, hi = b.mc.limits[b.index]
+    return min(lo * b.factor, hi * b.factor), max(lo * b.factor, hi * b.factor)
+
+
+def _step(b: Bound) -> float:
+    return abs(b.mc.message.get_signal_by_name(b.signal).scale * b.factor)
+
+
+def _name(b: Bound) -> str:
+    return f"{b.mc.name}.{b.signal}"
+
+
+def check_protocol(p: Protocol, cfg: Config) -> None:
+    """The checks listed in the module docstring; :class:`DbcError` on the first failure."""
+    _check_positions(p, cfg)
+    _check_ranges(p, cfg)
+    _check_rates(p, cfg)
+
+
+def _covers(p: Protocol, b: Bound, lo: float, hi: float, unit: str, why: str) -> None:
+    have_lo, have_hi = _range(b)
+    if have_lo > lo + 1e-9 or have_hi < hi - 1e-9:
+        p.fail(b.key, f"{_name(b)} covers {have_lo:g} to {have_hi:g}{unit}, but {why}")
+
+
+def _check_positions(p: Protocol, cfg: Config) -> None:
+    enc = cfg.encoders
+    for bound, bits, key in ((p.wheel_pos, enc.load_bits, "encoders.load_bits"),
+                             (p.wheel_motor, enc.motor_bits, "encoders.motor_bits")):
+        for b in bound:
+            if b is None:
+                continue
+            s = b.mc.message.get_signal_by_name(b.signal)
+            if s.is_signed or s.scale != 1 or s.offset != 0 or b.factor != 1.0:
+                p.fail(b.key, f"{_name(b)} must be raw unsigned counts (scale 1, offset 0, "
+                       f"profile scale 1), got {'signed' if s.is_signed else 'unsigned'} "
+                       f"scale {s.scale:g} offset {s.offset:g}")
+            if s.length != bits:
+                p.fail(b.key, f"{_name(b)} has {s.length} bits but the configuration's "
+                       f"{key} is {bits}")
+
+
+def _check_ranges(p: Protocol, cfg: Config) -> None:
+    ctl, svc, ts = cfg.controller, cfg.service, cfg.estimator.sample_time_s
+    tmax, step = ctl.torque_max_nm, ctl.torque_rate_max_nm_per_s * ts
+    for b in p.tq:
+        if b is None:
+            continue
+        _covers(p, b, -tmax, tmax, " Nm",
+                f"controller.torque_max_nm is {tmax:g}: the command could not carry it")
+        if _step(b) > step:
+            p.fail(b.key, f"{_name(b)} step {_step(b):g} Nm is coarser than one cycle's rate "
+                   f"limit ({step:g} Nm, controller.torque_rate_max_nm_per_s)")
+    _covers(p, p.demand, 0.0, tmax, " Nm",
+            f"controller.torque_max_nm is {tmax:g}: the driver could not request it")
+    if p.target is not None:
+        _covers(p, p.target, ctl.slip_target, ctl.slip_target, "",
+                f"controller.slip_target is {ctl.slip_target:g}")
+    for b in ([p.target] if p.target is not None else []) + p.slip_bound:
+        if _step(b) > 0.01:
+            p.fail(b.key, f"{_name(b)} step {_step(b):g} is coarser than 0.01 of slip")
+    for b in p.slip_bound:
+        _covers(p, b, -1.0, 1.0, "", "slip ratio estimates span -1 to 1")
+    amax = svc.accel_max_mps2
+    _covers(p, p.acc_x, -amax, amax, " m/s^2", f"service.accel_max_mps2 is {amax:g}: "
+            "implausible readings would saturate into the plausible range")
+    for b in [*p.mode, p.status_bound.get("state")]:
+        if b is not None and _range(b)[1] < 4:
+            p.fail(b.key, f"{_name(b)} cannot hold the modes 0..4 (up to {_range(b)[1]:g})")
+    faults = p.status_bound.get("faults")
+    if faults is not None and faults.mc.message.get_signal_by_name(faults.signal).length < 16:
+        p.fail(faults.key, f"{_name(faults)} has fewer than 16 bits; the fault word has 16")
+
+
+def _check_rates(p: Protocol, cfg: Config) -> None:
+    svc, ts = cfg.service, cfg.estimator.sample_time_s
+    drv_cycles = p.period_cycles(p.driver)
+    if drv_cycles and drv_cycles * ts >= svc.driver_timeout_s:
+        p.fail(p.demand.key, f"{p.driver.name} is sent every {drv_cycles * ts * 1e3:g} ms, "
+               f"not less than service.driver_timeout_s ({svc.driver_timeout_s:g} s): it "
+               "would always be lost")
+    src = p.profile.inputs.wheels
+    for i, w in enumerate(p.wheel_names):
+        b = p.wheel_pos[i] or p.wheel_speed[i]
+        cycles = p.period_cycles(b.mc)
+        where = f"messages.{b.mc.name}.rate_hz"
+        if cycles is None:
+            if p.wheel_speed[i] is not None:
+                p.fail(b.key, f"{b.mc.name} has no GenMsgCycleTime: give its rate in {where}")
+            cycles = 1
+        fs = 1.0 / (cycles * ts)
+        fc = p.wheel_cutoff_hz[i]
+        if fc >= fs / 2:
+            key = (f"inputs.wheels.{w}.cutoff_hz" if src[w].cutoff_hz is not None
+                   else "estimator.cutoff_hz")
+            p.fail(b.key, f"{key} {fc:g} Hz is at or above half the sample rate of "
+                   f"{_name(b)} ({fs:g} Hz, one frame every {cycles} cycles of {ts:g} s; "
+                   f"{where} or GenMsgCycleTime): lower the cutoff")

@@ -1,0 +1,215 @@
+"""Vehicle profile: where each of the service's inputs and outputs lives on a car's bus.
+
+A profile is a YAML file (``configs/vehicles/fpev4.yaml`` is the packaged FPEV4 bus and
+the default) loaded into frozen dataclasses with the configuration's rules
+(:mod:`fpev_can.config`): unknown keys, wrong types and bad values raise
+:class:`~fpev_can.errors.ConfigError` naming the file and the dotted key. This module
+checks the profile on its own; :class:`fpev_can.nodes.protocol.Protocol` checks it
+against the DBC and the configuration at start-up (missing messages and signals, units,
+ranges, sample rates), naming the profile key and the DBC signal.
+
+Every value is a :class:`Binding`: DBC message and signal, the unit (``null``: the DBC's)
+and a ``scale`` for a car whose convention differs (``-1`` flips the sign). The service's
+value is ``DBC value x unit factor x scale``, in SI units (:data:`UNITS`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fpev_can.config import PACKAGE_DATA, WHEELS, _build, read_yaml
+from fpev_can.errors import ConfigError
+from fpev_can.vehicles.integrity import CHECKERS, NO_CHECKER
+
+DEFAULT_PROFILE = PACKAGE_DATA / "vehicles" / "fpev4.yaml"
+
+#: Quantity -> unit -> factor to the service's SI unit. A wheel speed in ``km/h`` or
+#: ``m/s`` is the tyre's surface speed: the factor is further divided by the tyre radius.
+UNITS: dict[str, dict[str, float]] = {
+    "position": {"count": 1.0, "counts": 1.0, "": 1.0},
+    "wheel_speed": {"rad/s": 1.0, "rpm": math.tau / 60.0,
+                    "km/h": 1.0 / 3.6, "m/s": 1.0},
+    "acceleration": {"m/s^2": 1.0, "m/s2": 1.0, "m/s²": 1.0, "g": 9.80665},
+    "torque": {"Nm": 1.0, "N.m": 1.0, "N·m": 1.0, "kNm": 1000.0},
+    "speed": {"m/s": 1.0, "km/h": 1.0 / 3.6},
+    "yaw_rate": {"rad/s": 1.0, "deg/s": math.pi / 180.0},
+    "ratio": {"": 1.0, "1": 1.0, "%": 0.01},
+    "count": {"": 1.0},
+}
+#: Wheel-speed units that are a surface speed (divided by the tyre radius).
+SURFACE_SPEED_UNITS = frozenset({"km/h", "m/s"})
+
+
+@dataclass(frozen=True)
+class Binding:
+    """One value on the bus: ``message.signal``, its unit (None: the DBC's) and a factor."""
+
+    message: str = ""
+    signal: str = ""
+    unit: str | None = None
+    scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class WheelSource:
+    """How one wheel's motion is measured: an n-bit ``position`` (raw counts modulo 2^n,
+    the bit count is the DBC signal's), optionally a ``motor_position`` behind the gear,
+    or a ``speed`` signal at whatever rate its message comes (``cutoff_hz``: the
+    differentiator's cutoff for this source; default ``estimator.cutoff_hz``)."""
+
+    position: Binding | None = None
+    motor_position: Binding | None = None
+    speed: Binding | None = None
+    cutoff_hz: float | None = None
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """What the service reads: per-wheel motion, acceleration, the driver's request."""
+
+    wheels: dict[str, WheelSource] = field(default_factory=dict)
+    accel_x: Binding | None = None
+    driver_torque: Binding | None = None
+    slip_target: Binding | None = None       # absent: controller.slip_target
+    enable: Binding | None = None            # absent: slip control always enabled
+    reference_speed: Binding | None = None   # the car's own speed, for comparison only
+    accel_y: Binding | None = None           # not used by the estimator: the simulated
+    yaw_rate: Binding | None = None          # vehicle fills them in the acceleration frame
+
+
+@dataclass(frozen=True)
+class Outputs:
+    """What the service sends: torque per driven wheel (one frame for all or one per
+    inverter: any messages), the mode beside it, status and slip estimates."""
+
+    torque: dict[str, Binding] = field(default_factory=dict)
+    mode: tuple[Binding, ...] = ()
+    speed_estimate: Binding | None = None
+    state: Binding | None = None
+    faults: Binding | None = None
+    faults_ext: Binding | None = None
+    deadline_misses: Binding | None = None
+    slip: dict[str, Binding] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """Integrity and rate of one message. ``checker``: a name in
+    :data:`~fpev_can.vehicles.integrity.CHECKERS` or ``none``; ``checksum``/``counter``:
+    the signals holding them (``null``: none); ``rate_hz``: overrides GenMsgCycleTime."""
+
+    checker: str = NO_CHECKER
+    checksum: str | None = None
+    counter: str | None = None
+    rate_hz: float | None = None
+
+
+@dataclass(frozen=True)
+class VehicleProfile:
+    """A whole profile file. ``dbc`` is relative to the profile file (absent: the
+    packaged fpev4.dbc); ``integrity`` applies to every message not in ``messages``."""
+
+    name: str = ""
+    dbc: str | None = None
+    wheels: tuple[str, ...] = WHEELS
+    driven: tuple[str, ...] = WHEELS
+    inputs: Inputs = field(default_factory=Inputs)
+    outputs: Outputs = field(default_factory=Outputs)
+    integrity: MessageSpec = field(default_factory=MessageSpec)
+    messages: dict[str, MessageSpec] = field(default_factory=dict)
+
+    def spec(self, message: str) -> tuple[str, MessageSpec]:
+        """(profile key, spec) of ``message``: its own entry or the ``integrity`` default."""
+        if message in self.messages:
+            return f"messages.{message}", self.messages[message]
+        return "integrity", self.integrity
+
+
+def _check_binding(b: Binding | None, key: str, required: bool = True) -> None:
+    if b is None:
+        if required:
+            raise ConfigError(f"{key}: required (message and signal)")
+        return
+    for name in ("message", "signal"):
+        if not getattr(b, name):
+            raise ConfigError(f"{key}.{name}: required")
+    if b.scale == 0.0:
+        raise ConfigError(f"{key}.scale: must not be 0")
+
+
+def _validate(p: VehicleProfile) -> None:
+    for key, names in (("wheels", p.wheels), ("driven", p.driven)):
+        bad = [w for w in names if w not in WHEELS]
+        if bad or len(set(names)) != len(names) or not names:
+            raise ConfigError(f"{key}: must be distinct wheels of {', '.join(WHEELS)}, "
+                              f"got {list(names)}")
+    if not set(p.driven) <= set(p.wheels):
+        raise ConfigError(f"driven: {sorted(set(p.driven) - set(p.wheels))} not in wheels")
+    ins, outs = p.inputs, p.outputs
+    if set(ins.wheels) != set(p.wheels):
+        raise ConfigError(f"inputs.wheels: needs exactly the wheels {list(p.wheels)}, "
+                          f"got {list(ins.wheels)}")
+    for w, src in ins.wheels.items():
+        key = f"inputs.wheels.{w}"
+        if (src.position is None) == (src.speed is None):
+            raise ConfigError(f"{key}: give exactly one of position or speed")
+        if src.motor_position is not None and src.position is None:
+            raise ConfigError(f"{key}.motor_position: only beside a position")
+        for name in ("position", "motor_position", "speed"):
+            _check_binding(getattr(src, name), f"{key}.{name}", required=False)
+        if src.cutoff_hz is not None and src.cutoff_hz <= 0:
+            raise ConfigError(f"{key}.cutoff_hz: must be > 0, got {src.cutoff_hz}")
+    _check_binding(ins.accel_x, "inputs.accel_x")
+    _check_binding(ins.driver_torque, "inputs.driver_torque")
+    for name in ("slip_target", "enable", "reference_speed", "accel_y", "yaw_rate"):
+        _check_binding(getattr(ins, name), f"inputs.{name}", required=False)
+    if set(outs.torque) != set(p.driven):
+        raise ConfigError(f"outputs.torque: needs exactly the driven wheels "
+                          f"{list(p.driven)}, got {list(outs.torque)}")
+    for w, b in outs.torque.items():
+        _check_binding(b, f"outputs.torque.{w}")
+    for i, b in enumerate(outs.mode):
+        _check_binding(b, f"outputs.mode[{i}]")
+    for name in ("speed_estimate", "state", "faults", "faults_ext", "deadline_misses"):
+        _check_binding(getattr(outs, name), f"outputs.{name}", required=False)
+    for w, b in outs.slip.items():
+        if w not in p.wheels:
+            raise ConfigError(f"outputs.slip.{w}: not one of the wheels {list(p.wheels)}")
+        _check_binding(b, f"outputs.slip.{w}")
+    for key, spec in (("integrity", p.integrity),
+                      *((f"messages.{m}", s) for m, s in p.messages.items())):
+        if spec.checker != NO_CHECKER and spec.checker not in CHECKERS:
+            raise ConfigError(f"{key}.checker: unknown checker {spec.checker!r} (known: "
+                              f"{', '.join([NO_CHECKER, *CHECKERS])})")
+        if spec.checker != NO_CHECKER and not spec.checksum:
+            raise ConfigError(f"{key}.checksum: checker {spec.checker} needs the signal "
+                              "that holds the checksum")
+        if spec.rate_hz is not None and spec.rate_hz <= 0:
+            raise ConfigError(f"{key}.rate_hz: must be > 0, got {spec.rate_hz}")
+
+
+def profile_from_dict(data: object, source: str = "<dict>") -> VehicleProfile:
+    """Build and validate a profile from a plain mapping; errors name ``source`` and key."""
+    try:
+        profile = _build(VehicleProfile, data, "")
+        _validate(profile)
+    except (ConfigError, TypeError) as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    return profile
+
+
+def load_profile(path: str | Path | None = None) -> VehicleProfile:
+    """Load a profile file; ``None`` gives the packaged FPEV4 profile."""
+    path = Path(path) if path is not None else DEFAULT_PROFILE
+    return profile_from_dict(read_yaml(path) or {}, str(path))
+
+
+def profile_dbc(profile: VehicleProfile, path: str | Path | None) -> Path | None:
+    """The DBC a profile names, resolved against the profile file's folder (None: the
+    packaged fpev4.dbc)."""
+    if profile.dbc is None:
+        return None
+    base = Path(path).parent if path is not None else DEFAULT_PROFILE.parent
+    return base / profile.dbc
