@@ -16,7 +16,9 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
                    help="python-can interface: socketcan, virtual, pcan, kvaser, vector, ... "
                         "(default: bus.interface of the config)")
     p.add_argument("--channel", default=None, help="channel, e.g. can0 or vcan0")
-    p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: packaged fpev4.dbc)")
+    p.add_argument("--dbc", type=Path, default=None,
+                   help="DBC file (default: the vehicle profile's, else packaged fpev4.dbc)")
+    add_vehicle_argument(p)
     p.add_argument("--lockstep", action="store_true",
                    help="cycles follow the simulated vehicle's frames, no wall-clock deadline")
     p.add_argument("--log", type=Path, default=None,
@@ -26,3 +28,10 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
 def default_config(path: Path | None) -> Config:
     """The configuration at ``path``, or the packaged fpev4_sawyer.yaml when it is None."""
     return load_config(path or PACKAGE_DATA / "fpev4_sawyer.yaml")
+
+
+def add_vehicle_argument(p: argparse.ArgumentParser) -> None:
+    """``--vehicle FILE``: the vehicle profile that binds the service to the car's DBC."""
+    p.add_argument("--vehicle", type=Path, default=None, metavar="FILE",
+                   help="vehicle profile YAML (default: the packaged FPEV4 bus, "
+                        "configs/vehicles/fpev4.yaml)")

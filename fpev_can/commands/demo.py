@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fpev_can.commands._helpers import add_vehicle_argument
+
 NAME = "demo"
 HELP = "closed loop over CAN frames on a virtual bus (the embedded default)"
 
@@ -27,6 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="configuration (default: the embedded fpev4_sawyer.yaml)")
     p.add_argument("--duration", type=float, default=None,
                    help="simulated seconds (default: scenario.duration_s)")
+    add_vehicle_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -39,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = default_config(args.config)
     if args.duration:
         cfg = with_overrides(cfg, {"scenario.duration_s": args.duration}, "--duration")
-    proto = load_protocol(cfg)
+    proto = load_protocol(cfg, vehicle=args.vehicle)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     if args.log:

@@ -23,6 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, default=None,
                    help="configuration (default: the embedded fpev4_sawyer.yaml)")
     p.add_argument("--dbc", type=Path, default=None, help="DBC (default: packaged fpev4.dbc)")
+    p.add_argument("--vehicle", type=Path, default=None, help="vehicle profile (default: FPEV4)")
     p.add_argument("--mode", choices=("estimate", "shadow"), default="estimate",
                    help="estimate: estimator only; shadow: controller too, its torque "
                         "frames compared with the recorded ones (default: %(default)s)")
@@ -51,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.report.plots import plot_replay
 
     cfg = default_config(args.config)
-    proto = load_protocol(cfg, args.dbc)
+    proto = load_protocol(cfg, args.dbc, args.vehicle)
     if args.emulate_bits is not None and not 4 <= args.emulate_bits <= cfg.encoders.load_bits:
         raise FpevError(f"--emulate-bits {args.emulate_bits}: must be 4 to "
                         f"{cfg.encoders.load_bits} (the log's load-side resolution)")

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.nodes.station import ControllerStation
 
     cfg = default_config(args.config)
-    proto = load_protocol(cfg, args.dbc)
+    proto = load_protocol(cfg, args.dbc, args.vehicle)
     station = ControllerStation(cfg, proto)
     factory = bus_factory(cfg, proto.rx_ids + proto.tx_ids, interface=args.interface,
                           channel=args.channel)

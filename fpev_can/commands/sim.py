@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.nodes.vehicle import VehicleStation, run_vehicle
 
     cfg = default_config(args.config)
-    proto = load_protocol(cfg, args.dbc)
+    proto = load_protocol(cfg, args.dbc, args.vehicle)
     station = VehicleStation(cfg, proto)
     bus = bus_factory(cfg, [proto.torque.frame_id], interface=args.interface,
                       channel=args.channel)()

@@ -81,7 +81,7 @@ def _check_ranges(p: Protocol, cfg: Config) -> None:
         _covers(p, b, -tmax, tmax, " Nm",
                 f"controller.torque_max_nm is {tmax:g}: the command could not carry it")
         if _step(b) > step:
-            p.fail(b.key, f"{_name(b)} step {_step(b):g} Nm is coarser than one cycle's rate "
+            p.fail(b.key, f"{_name(b)} scale {_step(b):g} Nm is coarser than one cycle's rate "
                    f"limit ({step:g} Nm, controller.torque_rate_max_nm_per_s)")
     _covers(p, p.demand, 0.0, tmax, " Nm",
             f"controller.torque_max_nm is {tmax:g}: the driver could not request it")
@@ -90,7 +90,7 @@ def _check_ranges(p: Protocol, cfg: Config) -> None:
                 f"controller.slip_target is {ctl.slip_target:g}")
     for b in ([p.target] if p.target is not None else []) + p.slip_bound:
         if _step(b) > 0.01:
-            p.fail(b.key, f"{_name(b)} step {_step(b):g} is coarser than 0.01 of slip")
+            p.fail(b.key, f"{_name(b)} scale {_step(b):g} is coarser than 0.01 of slip")
     for b in p.slip_bound:
         _covers(p, b, -1.0, 1.0, "", "slip ratio estimates span -1 to 1")
     amax = svc.accel_max_mps2
@@ -100,8 +100,9 @@ def _check_ranges(p: Protocol, cfg: Config) -> None:
         if b is not None and _range(b)[1] < 4:
             p.fail(b.key, f"{_name(b)} cannot hold the modes 0..4 (up to {_range(b)[1]:g})")
     faults = p.status_bound.get("faults")
-    if faults is not None and faults.mc.message.get_signal_by_name(faults.signal).length < 16:
-        p.fail(faults.key, f"{_name(faults)} has fewer than 16 bits; the fault word has 16")
+    bits = faults and faults.mc.message.get_signal_by_name(faults.signal).length
+    if faults is not None and bits < 16:
+        p.fail(faults.key, f"{_name(faults)} has {bits} bits; the fault word has 16")
 
 
 def _check_rates(p: Protocol, cfg: Config) -> None:
