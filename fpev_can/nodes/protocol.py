@@ -182,6 +182,7 @@ class Protocol:
                      for i, b in enumerate(outs.mode)]
         self.torque_msgs = list(dict.fromkeys(b.mc for b in self.tq if b is not None))
         self.torque = self.torque_msgs[0]
+        self.torque_ids = [mc.frame_id for mc in self.torque_msgs]
         status = {name: getattr(outs, name) for name in
                   ("speed_estimate", "state", "faults", "faults_ext", "deadline_misses")}
         self.status_bound = {name: self.bind(f"outputs.{name}", b,
@@ -211,14 +212,15 @@ class Protocol:
     def torque_frames(self, torques: list[float], mode: int, counter: int) -> list[Frame]:
         """The torque command frames (one per torque message) for the driven wheels; a
         NaN torque is sent as 0 (values saturate to the DBC)."""
-        fields: dict[int, list[tuple[int, float]]] = {mc.frame_id: [] for mc in self.torque_msgs}
+        fields: dict[int, list[tuple[int, float]]] = {fid: [] for fid in self.torque_ids}
         for b, t in zip(self.tq, torques):
             if b is not None:
-                fields[b.mc.frame_id].append((b.index, t / b.factor))
+                fields[b.mc.frame_id].append((b.index, t / b.factor if b.factor != 1.0 else t))
         for b in self.mode:
             if b.mc.frame_id in fields:
                 fields[b.mc.frame_id].append((b.index, mode))
-        return [(fid, self.tx[fid].encode(f, counter)) for fid, f in fields.items()]
+        tx = self.tx
+        return [(fid, tx[fid].encode(f, counter)) for fid, f in fields.items()]
 
     def encode_torque(self, torques: list[float], mode: int, counter: int) -> bytes:
         """The first torque message's payload (all of it on a one-frame bus)."""

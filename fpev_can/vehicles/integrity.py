@@ -75,11 +75,12 @@ class FrameGuard:
     message has no counter). The length is the caller's check (``RxCheck`` does it first).
     """
 
-    __slots__ = ("mc", "checker", "byte", "i_checksum", "i_counter", "decode")
+    __slots__ = ("mc", "checker", "byte", "i_checksum", "i_counter", "decode", "_payload")
 
     def __init__(self, mc: MessageCodec, checker: str, checksum: str | None,
                  counter: str | None) -> None:
         self.mc = mc
+        self._payload: list[int] | None = None  # fast path: payload signals' indices
         self.i_counter = mc.signal_index(counter) if counter else None
         if counter and mc.message.get_signal_by_name(counter).length != 4:
             raise DbcError(f"{mc.name}.{counter} has "
@@ -100,6 +101,7 @@ class FrameGuard:
         if (checker, checksum, counter) == ("crc8_j1850", CRC_SIGNAL, COUNTER_SIGNAL) \
                 and mc.has_e2e:
             self.decode = mc.decode_e2e  # the codec's generated CRC check: the fast path
+            self._payload = [mc.signal_index(n) for n in mc.payload_names]
         else:
             self.decode = self._checked_decode
 
@@ -111,6 +113,8 @@ class FrameGuard:
     def encode(self, values: list, counter: int) -> bytes:
         """Payload from ``values`` (``mc.signal_names`` order, modified in place) with the
         counter (mod 16) and the checksum filled in."""
+        if self._payload is not None:
+            return self.mc.encode_e2e([values[i] for i in self._payload], counter)
         if self.i_counter is not None:
             values[self.i_counter] = counter % COUNTER_MODULO
         if self.checker is None:
