@@ -20,6 +20,11 @@ accelerometer reading holds Fdr, a driver torque that is not finite counts as no
 ``controller.slip_target``. The output always satisfies the rule of
 :meth:`~fpev_can.control.limits.TorqueLimiter.command`.
 
+Each wheel's motion comes from its load-side encoder (with or without a motor-side one)
+or from wheel-speed samples at any rate (:class:`WheelSetup`,
+:mod:`fpev_can.estimation.speed_source`); a wheel that is not driven gets no torque, but
+its inertia force counts in eq. 9 and its slip is estimated.
+
 M is the mass the n wheels accelerate (a quarter of the vehicle per wheel); eq. 15 uses
 the quarter per corner. Fault handling on top of the validity flags lives in
 :mod:`fpev_can.safety`.

@@ -179,7 +179,7 @@ def test_speed_samples_every_12_cycles_track_a_ramp():
      "inputs.accel_x: missing signal ACCEL.AX"),
     (lambda d: d["inputs"].update(accel_x={"message": "ACCEL", "signal": "ACC_X",
                                            "unit": "km/h"}),
-     "inputs.accel_x: unit 'km/h' of ACCEL.ACC_X does not fit a acceleration"),
+     "inputs.accel_x: unit 'km/h' of ACCEL.ACC_X is not a unit of acceleration"),
     (lambda d: d["inputs"].update(accel_x={"message": "ACCEL", "signal": "ACC_X", "unit": "g"}),
      "inputs.accel_x: the profile says 'g', the DBC gives ACCEL.ACC_X in 'm/s^2'"),
     (lambda d: d.update(messages={"ACCEL": {"checker": "none", "counter": "ACC_Y"}}),
@@ -192,7 +192,8 @@ def test_speed_samples_every_12_cycles_track_a_ramp():
      "messages.ACCEL: ACCEL.ACC_Y must be one whole byte"),
     (lambda d: d["inputs"]["wheels"].update(FL={"speed": {"message": "WHEEL_FL_ENC",
                                                           "signal": "LOAD_POS"}}),
-     "inputs.wheels.FL.speed: unit 'count' of WHEEL_FL_ENC.LOAD_POS does not fit a wheel speed"),
+     "inputs.wheels.FL.speed: unit 'count' of WHEEL_FL_ENC.LOAD_POS is not a unit of wheel "
+     "speed"),
 ])
 def test_bad_binding_fails_at_start_naming_key_and_signal(sawyer_cfg, tmp_path, edit, message):
     data = _profile_dict()

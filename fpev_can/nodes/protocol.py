@@ -105,7 +105,7 @@ class Protocol:
         unit = dbc_unit if b.unit is None else b.unit
         units = UNITS[quantity]
         if unit not in units:
-            self.fail(key, f"unit {unit!r} of {b.message}.{b.signal} does not fit a "
+            self.fail(key, f"unit {unit!r} of {b.message}.{b.signal} is not a unit of "
                       f"{quantity.replace('_', ' ')} (use one of {', '.join(map(repr, units))})")
         if b.unit is not None and dbc_unit and dbc_unit != b.unit:
             self.fail(key, f"the profile says {b.unit!r}, the DBC gives "

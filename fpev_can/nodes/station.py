@@ -3,7 +3,9 @@
 :class:`ControllerStation` is what the live controller node, the lockstep test and the
 log replay share, so a replay of a recorded run reproduces its torque frames bit for bit.
 
-A cycle runs when the cycle's sensor set (every wheel frame and ACCEL) is complete, when
+The frames are those of the protocol's vehicle profile. A cycle runs when the cycle's
+sensor set (every wheel and acceleration message that comes every cycle; slower ones, such
+as a car's wheel speeds, are used whenever they arrive) is complete, when
 a frame of the next cycle arrives before the set was complete (the pending cycle runs
 first, with what it has), or when the shell calls :meth:`on_deadline`. All ages are
 counted in cycles, never in seconds, so the behaviour does not depend on the CPU.
