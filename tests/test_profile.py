@@ -308,3 +308,59 @@ def test_guard_without_checker_or_counter_and_counter_only(sawyer_cfg):
     verdict, values = counted.verify(data)
     counted.accept(values)
     assert counted.verify(data)[0] == RX_COUNTER
+
+
+# --------------------------------------------------------------------------- observe only
+
+def _rav4_profile(tmp_path: Path) -> Path:
+    """The RAV4 of the real log, observe only: four wheel speeds in km/h at 83 Hz, the
+    accelerometer with the opposite sign, the car's SPEED (Toyota checksum) as reference."""
+    wheels = ("FL", "FR", "RL", "RR")
+    return _write(tmp_path, {
+        "name": "rav4-observe", "dbc": str(RAV4_LOG.parent / "toyota_2017.dbc"),
+        "dbc_strict": False, "wheels": list(wheels), "driven": ["FL", "FR"],
+        "inputs": {
+            "wheels": {w: {"speed": {"message": "WHEEL_SPEEDS", "signal": f"WHEEL_SPEED_{w}",
+                                     "unit": "km/h"}, "cutoff_hz": 10.0} for w in wheels},
+            "accel_x": {"message": "KINEMATICS", "signal": "ACCEL_X", "scale": -1},
+            "reference_speed": {"message": "SPEED", "signal": "SPEED", "unit": "km/h"}},
+        "messages": {"SPEED": {"checker": "toyota", "checksum": "CHECKSUM"},
+                     "WHEEL_SPEEDS": {"rate_hz": 83.3}, "KINEMATICS": {"rate_hz": 83.3}},
+    }, "rav4.yaml")
+
+
+def test_observe_only_profile_on_the_real_rav4_log(sawyer_cfg, tmp_path):
+    """A profile can describe a car the service does not drive: the station runs the
+    estimator on the RAV4's 83 Hz km/h wheel speeds, sends nothing, and the reference
+    SPEED frames pass their Toyota checksum through the profile's guard."""
+    if not RAV4_LOG.exists():
+        pytest.skip(f"{RAV4_LOG} not here")
+    from fpev_can.nodes.station import ControllerStation
+    cfg = with_overrides(sawyer_cfg, {"service.accel_max_mps2": 15.0})
+    proto = load_protocol(cfg, vehicle=_rav4_profile(tmp_path))
+    r = cfg.vehicle.tire_radius_m
+    assert proto.torque is None and proto.driver is None and proto.tx_ids == []
+    assert proto.periods[0xAA] == 12 and proto.sensor_ids == []     # cycles on the clock
+    assert proto.wheel_speed[0].factor == pytest.approx(1 / 3.6 / r)
+    assert proto.acc_x.factor == -1.0
+    frames = _frames(RAV4_LOG)
+    speed = [d for cid, d in frames if cid == 0xB4 and len(d) == 8]
+    assert all(proto.guards["SPEED"].decode(d) is not None for d in speed)
+    st = ControllerStation(cfg, proto)
+    wheel_mc, ts = proto.codec["WHEEL_SPEEDS"], cfg.estimator.sample_time_s
+    log, _ = read_log(RAV4_LOG)
+    t0, cycle, errors = float(log.t[0]), 0, []
+    for t, (cid, data) in zip(log.t, frames[:12000]):
+        while t - t0 >= (cycle + 1) * ts:  # the 1 ms clock: a cycle per period
+            assert st.on_deadline() == []   # observe only: nothing is ever sent
+            cycle += 1
+        st.on_frame(cid, data)
+        if cid == 0xAA and len(data) == 8 and cycle > 500:
+            measured = wheel_mc.decode_dict(data)["WHEEL_SPEED_FL"] / 3.6 / r
+            errors.append(abs(st.core.out.omega[0] - measured) / measured)
+    assert cycle > 5000 and len(errors) > 300
+    # the estimate before each new sample against that sample: a 10 Hz filter on 83 Hz
+    # samples lags by 22 ms, and a real wheel's speed jumps on bumps (the worst is 5 %)
+    median, p99 = np.percentile(errors, [50, 99])
+    assert median < 0.005 and p99 < 0.02
+    assert st.driver_check is None and st.fault_word == 0

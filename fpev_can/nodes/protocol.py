@@ -154,8 +154,9 @@ class Protocol:
         self.acc_extra = [self.bind(f"inputs.{k}", b, q) for k, b, q in
                           (("accel_y", ins.accel_y, "acceleration"),
                            ("yaw_rate", ins.yaw_rate, "yaw_rate")) if b is not None]
-        self.demand = self.bind("inputs.driver_torque", ins.driver_torque, "torque")
-        self.driver = self.demand.mc
+        self.demand = ins.driver_torque and self.bind("inputs.driver_torque",
+                                                      ins.driver_torque, "torque")
+        self.driver = self.demand.mc if self.demand is not None else None
         self.target = ins.slip_target and self.bind("inputs.slip_target", ins.slip_target,
                                                     "ratio")
         self.enable = ins.enable and self.bind("inputs.enable", ins.enable, "count")
@@ -165,7 +166,8 @@ class Protocol:
                           f"not {b.mc.name}")
         self.reference = ins.reference_speed and self.bind(
             "inputs.reference_speed", ins.reference_speed, "speed")
-        rx = list(dict.fromkeys([*self.wheels, self.accel, self.driver]))
+        rx = list(dict.fromkeys([*self.wheels, self.accel,
+                                 *([self.driver] if self.driver is not None else [])]))
         self.rx_messages = rx
         self.rx_ids = [mc.frame_id for mc in rx]
         self.wheel_ids = [mc.frame_id for mc in self.wheels]
@@ -176,12 +178,14 @@ class Protocol:
     def _bind_outputs(self, p: VehicleProfile) -> None:
         outs = p.outputs
         self.tq: list[Bound | None] = [
-            self.bind(f"outputs.torque.{w}", outs.torque[w], "torque") if drv else None
+            self.bind(f"outputs.torque.{w}", outs.torque[w], "torque")
+            if drv and w in outs.torque else None
             for w, drv in zip(self.wheel_names, self.driven)]
         self.mode = [self.bind(f"outputs.mode[{i}]", b, "count")
                      for i, b in enumerate(outs.mode)]
         self.torque_msgs = list(dict.fromkeys(b.mc for b in self.tq if b is not None))
-        self.torque = self.torque_msgs[0]
+        #: The (first) torque message; None for an observe-only profile.
+        self.torque = self.torque_msgs[0] if self.torque_msgs else None
         self.torque_ids = [mc.frame_id for mc in self.torque_msgs]
         status = {name: getattr(outs, name) for name in
                   ("speed_estimate", "state", "faults", "faults_ext", "deadline_misses")}
@@ -271,7 +275,7 @@ class Protocol:
 
     def encode_driver(self, torque: float, slip_target: float, enable: bool,
                       counter: int) -> bytes:
-        """The driver request message."""
+        """The driver request message (a profile that binds one)."""
         fields = [(self.demand.index, torque / self.demand.factor)]
         if self.target is not None:
             fields.append((self.target.index, slip_target / self.target.factor))
@@ -304,7 +308,7 @@ class Protocol:
     def decode_torque(self, data: bytes) -> tuple[list[float], int, int] | None:
         """(torques of every wheel, mode, counter) of a one-frame torque command with a
         valid checksum, else None; wheels it does not carry read 0."""
-        dec = self.decode_torque_frame(self.torque.frame_id, data)
+        dec = self.decode_torque_frame(self.torque.frame_id, data) if self.torque else None
         if dec is None:
             return None
         torques, mode, counter = dec

@@ -21,7 +21,8 @@ def load_protocol(cfg: Config, dbc: str | Path | None = None,
     ``cfg.bus.dbc``, else the packaged fpev4.dbc."""
     profile = load_profile(vehicle)
     path = dbc or profile_dbc(profile, vehicle) or cfg.bus.dbc
-    return Protocol(Codec.from_dbc(path), cfg, source=str(path or "packaged fpev4.dbc"),
+    return Protocol(Codec.from_dbc(path, strict=profile.dbc_strict), cfg,
+                    source=str(path or "packaged fpev4.dbc"),
                     profile=profile, profile_source=str(vehicle or DEFAULT_PROFILE.name))
 
 

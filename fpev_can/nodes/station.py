@@ -69,10 +69,13 @@ class ControllerStation:
         p = protocol
         md = svc.max_counter_delta
         amax = svc.accel_max_mps2 / abs(p.acc_x.factor)  # plausible ranges in DBC units
-        tmax = ctl.torque_max_nm / abs(p.demand.factor)
-        driver_ranges = [RangeCheck(p.demand.index, -tmax, tmax, name=p.demand.signal)]
+        driver_ranges = []
+        if p.demand is not None:
+            tmax = ctl.torque_max_nm / abs(p.demand.factor)
+            driver_ranges.append(RangeCheck(p.demand.index, -tmax, tmax, name=p.demand.signal))
         if p.target is not None:
-            driver_ranges.append(RangeCheck(p.target.index, 0.0, SLIP_TARGET_MAX / p.target.factor,
+            driver_ranges.append(RangeCheck(p.target.index, 0.0,
+                                            SLIP_TARGET_MAX / p.target.factor,
                                             lo_open=True, name=p.target.signal))
         self.checks: dict[int, RxCheck] = {}
         for mc in p.rx_messages:
@@ -81,7 +84,8 @@ class ControllerStation:
             self.checks[mc.frame_id] = RxCheck(mc, ranges, max_delta=md, guard=p.guards[mc.name])
         self.wheel_checks = [self.checks[mc.frame_id] for mc in p.wheels]
         self.accel_check = self.checks[p.accel.frame_id]
-        self.driver_check = self.checks[p.driver.frame_id]
+        #: None for an observe-only profile: no request, so never any torque.
+        self.driver_check = self.checks[p.driver.frame_id] if p.driver is not None else None
         self.required = frozenset(p.sensor_ids)
         self.tx_ids = frozenset(p.tx_ids)
         self.pending: set[int] = set()
@@ -155,8 +159,10 @@ class ControllerStation:
         return out
 
     def on_deadline(self) -> list[Frame]:
-        """The cycle's deadline passed: run it with what arrived (or nothing)."""
-        return self.run_cycle(late=True)
+        """The cycle's deadline passed: run it with what arrived (or nothing). Without any
+        sensor message at the cycle rate (all slower, e.g. a car's wheel speeds) every
+        cycle runs on the clock, which is no deadline miss."""
+        return self.run_cycle(late=bool(self.required))
 
     def inputs_lost(self) -> None:
         """Forget every received value (the bus failed): nothing counts as valid until
@@ -226,7 +232,9 @@ class ControllerStation:
         elif acc.age > self.accel_timeout:
             raised |= 1 << ACCEL_LOST
         drv = self.driver_check
-        if drv.age == 0:
+        if drv is None:  # observe only: no driver request, no torque, no fault
+            inp.driver_torque = 0.0
+        elif drv.age == 0:
             v = drv.values
             inp.driver_torque = v[p.demand.index] * p.demand.factor
             if p.target is not None:
@@ -294,7 +302,7 @@ class ControllerStation:
                 chk.age += 1
                 if chk.age > timeouts[fid] and chk is not drv:
                     chk.resync()
-        if drv.age > self.driver_timeout:
+        if drv is not None and drv.age > self.driver_timeout:
             drv.resync()
         self.pending.clear()
         self.raised = 0

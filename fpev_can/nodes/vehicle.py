@@ -19,6 +19,7 @@ import can
 import numpy as np
 
 from fpev_can.config import Config
+from fpev_can.errors import DbcError
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.realtime import RateKeeper
 from fpev_can.physics.vehicle import VehiclePlant
@@ -78,6 +79,10 @@ class VehicleStation:
     """Plant plus frame encoding of its sensors and decoding of torque commands."""
 
     def __init__(self, cfg: Config, protocol: Protocol) -> None:
+        if protocol.torque is None or protocol.driver is None:
+            raise DbcError(f"{protocol.profile_source}: outputs.torque, inputs.driver_torque: "
+                           "the simulated vehicle needs a driver request and torque commands "
+                           "(this profile is observe only)")
         self.cfg = cfg
         self.proto = protocol
         self.plant = VehiclePlant(cfg)

@@ -10,8 +10,8 @@ unit fits its quantity and that each checker exists). Each failure is a
 * torque outputs cover +-``controller.torque_max_nm`` with a step finer than one cycle's
   rate limit; the driver torque covers 0..torque_max_nm;
 * the slip target covers ``controller.slip_target``, slip outputs -1..1, both with a step
-  of at most 0.01; the acceleration covers +-``service.accel_max_mps2`` (else implausible
-  readings saturate into the plausible range);
+  of at most 0.01; the acceleration's bit field covers +-``service.accel_max_mps2`` (else
+  implausible readings saturate into the plausible range);
 * the mode and state hold 0..4, the faults signal has at least 16 bits;
 * the driver request's period is below ``service.driver_timeout_s``;
 * wheel sources: each source's differentiator cutoff is below half its sample rate (the
@@ -34,6 +34,16 @@ def _range(b: Bound) -> tuple[float, float]:
     return min(lo * b.factor, hi * b.factor), max(lo * b.factor, hi * b.factor)
 
 
+def _field_range(b: Bound) -> tuple[float, float]:
+    """The SI range a received signal's bit field can carry: what the sender's saturation
+    can reach, whatever the DBC's minimum and maximum attributes say."""
+    s = b.mc.message.get_signal_by_name(b.signal)
+    raw_lo, raw_hi = ((-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed
+                      else (0, (1 << s.length) - 1))
+    ends = [(raw * s.scale + s.offset) * b.factor for raw in (raw_lo, raw_hi)]
+    return min(ends), max(ends)
+
+
 def _step(b: Bound) -> float:
     return abs(b.mc.message.get_signal_by_name(b.signal).scale * b.factor)
 
@@ -49,8 +59,9 @@ def check_protocol(p: Protocol, cfg: Config) -> None:
     _check_rates(p, cfg)
 
 
-def _covers(p: Protocol, b: Bound, lo: float, hi: float, unit: str, why: str) -> None:
-    have_lo, have_hi = _range(b)
+def _covers(p: Protocol, b: Bound, lo: float, hi: float, unit: str, why: str,
+            received: bool = False) -> None:
+    have_lo, have_hi = _field_range(b) if received else _range(b)
     if have_lo > lo + 1e-9 or have_hi < hi - 1e-9:
         p.fail(b.key, f"{_name(b)} covers {have_lo:g} to {have_hi:g}{unit}, but {why}")
 
@@ -83,8 +94,9 @@ def _check_ranges(p: Protocol, cfg: Config) -> None:
         if _step(b) > step:
             p.fail(b.key, f"{_name(b)} scale {_step(b):g} Nm is coarser than one cycle's rate "
                    f"limit ({step:g} Nm, controller.torque_rate_max_nm_per_s)")
-    _covers(p, p.demand, 0.0, tmax, " Nm",
-            f"controller.torque_max_nm is {tmax:g}: the driver could not request it")
+    if p.demand is not None:
+        _covers(p, p.demand, 0.0, tmax, " Nm",
+                f"controller.torque_max_nm is {tmax:g}: the driver could not request it")
     if p.target is not None:
         _covers(p, p.target, ctl.slip_target, ctl.slip_target, "",
                 f"controller.slip_target is {ctl.slip_target:g}")
@@ -95,7 +107,7 @@ def _check_ranges(p: Protocol, cfg: Config) -> None:
         _covers(p, b, -1.0, 1.0, "", "slip ratio estimates span -1 to 1")
     amax = svc.accel_max_mps2
     _covers(p, p.acc_x, -amax, amax, " m/s^2", f"service.accel_max_mps2 is {amax:g}: "
-            "implausible readings would saturate into the plausible range")
+            "implausible readings would saturate into the plausible range", received=True)
     for b in [*p.mode, p.status_bound.get("state")]:
         if b is not None and _range(b)[1] < 4:
             p.fail(b.key, f"{_name(b)} cannot hold the modes 0..4 (up to {_range(b)[1]:g})")
@@ -107,7 +119,7 @@ def _check_ranges(p: Protocol, cfg: Config) -> None:
 
 def _check_rates(p: Protocol, cfg: Config) -> None:
     svc, ts = cfg.service, cfg.estimator.sample_time_s
-    drv_cycles = p.period_cycles(p.driver)
+    drv_cycles = p.period_cycles(p.driver) if p.driver is not None else None
     if drv_cycles and drv_cycles * ts >= svc.driver_timeout_s:
         p.fail(p.demand.key, f"{p.driver.name} is sent every {drv_cycles * ts * 1e3:g} ms, "
                f"not less than service.driver_timeout_s ({svc.driver_timeout_s:g} s): it "

@@ -82,7 +82,9 @@ class Inputs:
 @dataclass(frozen=True)
 class Outputs:
     """What the service sends: torque per driven wheel (one frame for all or one per
-    inverter: any messages), the mode beside it, status and slip estimates."""
+    inverter: any messages), the mode beside it, status and slip estimates. A profile
+    without torque outputs (and then without a driver request) is *observe only*: the
+    service estimates and reports but commands nothing (a car it does not drive)."""
 
     torque: dict[str, Binding] = field(default_factory=dict)
     mode: tuple[Binding, ...] = ()
@@ -109,10 +111,13 @@ class MessageSpec:
 @dataclass(frozen=True)
 class VehicleProfile:
     """A whole profile file. ``dbc`` is relative to the profile file (absent: the
-    packaged fpev4.dbc); ``integrity`` applies to every message not in ``messages``."""
+    packaged fpev4.dbc), ``dbc_strict: false`` loads a DBC whose signals overlap (as
+    cantools ``strict=False``); ``integrity`` applies to every message not in
+    ``messages``."""
 
     name: str = ""
     dbc: str | None = None
+    dbc_strict: bool = True  # false: cantools strict=False (e.g. opendbc's generated DBCs)
     wheels: tuple[str, ...] = WHEELS
     driven: tuple[str, ...] = WHEELS
     inputs: Inputs = field(default_factory=Inputs)
@@ -162,12 +167,14 @@ def _validate(p: VehicleProfile) -> None:
         if src.cutoff_hz is not None and src.cutoff_hz <= 0:
             raise ConfigError(f"{key}.cutoff_hz: must be > 0, got {src.cutoff_hz}")
     _check_binding(ins.accel_x, "inputs.accel_x")
-    _check_binding(ins.driver_torque, "inputs.driver_torque")
+    observe_only = not outs.torque
+    _check_binding(ins.driver_torque, "inputs.driver_torque", required=not observe_only)
     for name in ("slip_target", "enable", "reference_speed", "accel_y", "yaw_rate"):
         _check_binding(getattr(ins, name), f"inputs.{name}", required=False)
-    if set(outs.torque) != set(p.driven):
+    if not observe_only and set(outs.torque) != set(p.driven):
         raise ConfigError(f"outputs.torque: needs exactly the driven wheels "
-                          f"{list(p.driven)}, got {list(outs.torque)}")
+                          f"{list(p.driven)}, got {list(outs.torque)} (or none at all: "
+                          "observe only)")
     for w, b in outs.torque.items():
         _check_binding(b, f"outputs.torque.{w}")
     for i, b in enumerate(outs.mode):
