@@ -25,8 +25,8 @@ from fpev_can.errors import ConfigError
 
 PACKAGE_DATA = Path(__file__).parent / "data"
 
-#: The corners, in the order of every per-wheel list, signal and fault bit; a car of
-#: ``vehicle.wheels`` = n uses the first n.
+#: The corners, in the order of every per-wheel fault bit; which of them a car has, and in
+#: which order, is its vehicle profile's ``wheels`` (``vehicle.wheels`` = n uses its first n).
 WHEELS = ("FL", "FR", "RL", "RR")
 #: The slip ratio target lambda* when none is configured or a DRIVER_REQ's is refused.
 SLIP_TARGET_DEFAULT = 0.2
@@ -59,7 +59,8 @@ class VehicleConfig:
     tire_radius_m: float = num(0.287, 0.05, 2.0,
                                doc="r; Table I's 0.574 m is the tyre's diameter")
     wheels: int = num(len(WHEELS), 1, len(WHEELS),
-                      doc="driven corners simulated; 1 is the paper's quarter car")
+                      doc="corners in use (the vehicle profile's first n); 1 is the "
+                          "paper's quarter car")
     rolling_resistance: float = num(0.01, 0, 0.2, doc="rolling resistance coefficient")
     drag_area_m2: float = num(0.7, 0, 10, doc="Cd*A for aerodynamic drag")
     air_density_kgm3: float = num(1.2, 0, 2)

@@ -364,3 +364,27 @@ def test_observe_only_profile_on_the_real_rav4_log(sawyer_cfg, tmp_path):
     median, p99 = np.percentile(errors, [50, 99])
     assert median < 0.005 and p99 < 0.02
     assert st.driver_check is None and st.fault_word == 0
+
+
+def test_fault_bits_name_the_corner_whatever_the_wheel_list(sawyer_cfg, tmp_path):
+    """A two-wheel profile [RL, RR]: losing RL's frames raises WHEEL_LOST_RL (bit 6)."""
+    from fpev_can.nodes.station import ControllerStation
+    from fpev_can.safety import FAULT_NAMES, WHEEL_LOST
+    data = _profile_dict()
+    data.update(wheels=["RL", "RR"], driven=["RL", "RR"])
+    for w in ("FL", "FR"):
+        del data["inputs"]["wheels"][w], data["outputs"]["torque"][w], data["outputs"]["slip"][w]
+    cfg = with_overrides(sawyer_cfg, {"vehicle.wheels": 2})
+    proto = load_protocol(cfg, vehicle=_write(tmp_path, data))
+    st = ControllerStation(cfg, proto)
+    for k in range(20):
+        c = k & 0xF
+        if k % 5 == 0:
+            st.on_frame(proto.driver.frame_id, proto.encode_driver(100.0, 0.2, True, k // 5))
+        if k < 5:                                          # RL goes silent after 5 cycles
+            st.on_frame(proto.wheel_ids[0], proto.encode_wheel(0, 1000 + k, 10, c))
+        st.on_frame(proto.wheel_ids[1], proto.encode_wheel(1, 1000 + k, 10, c))
+        st.on_frame(proto.accel.frame_id, proto.encode_accel(0.0, 0.0, 0.0, c))
+        # without RL the set never completes: the next cycle's frames run each cycle late
+    lost = [FAULT_NAMES[b] for b in range(WHEEL_LOST, WHEEL_LOST + 4) if st.fault_word >> b & 1]
+    assert lost == ["WHEEL_LOST_RL"]

@@ -4,9 +4,10 @@ As opendbc's ``CANParser`` checks checksum and counter while it decodes, :class:
 checks each message (AUTOSAR E2E style), in this order:
 
 1. DLC: the payload length equals the DBC length, else the frame is dropped;
-2. the checksum: CRC-8 SAE J1850 over data ID and payload, or the checker the message's
-   vehicle profile names (:mod:`fpev_can.vehicles.integrity`), else dropped;
-3. rolling counter (if the message has one): repeated (delta 0, a stuck sender or a duplicate) is dropped; jumped
+2. CRC-8 SAE J1850 over data ID and payload, else dropped (or the checksum and counter
+   the message's vehicle profile names, :mod:`fpev_can.vehicles.integrity`; a message
+   without a counter skips step 3);
+3. rolling counter: repeated (delta 0, a stuck sender or a duplicate) is dropped; jumped
    (delta > 1) is taken and its lost frames counted. After a timeout the counter is
    forgotten and the next frame taken as it is, unless it is the very frame taken last
    (a sender stuck on one frame stays lost);

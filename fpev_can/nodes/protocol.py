@@ -26,6 +26,7 @@ from fpev_can.canbus.codec import Codec, MessageCodec
 from fpev_can.config import Config
 from fpev_can.core import WheelSetup
 from fpev_can.errors import DbcError
+from fpev_can.vehicles.checks import check_protocol
 from fpev_can.vehicles.integrity import FrameGuard
 from fpev_can.vehicles.profile import (SURFACE_SPEED_UNITS, UNITS, Binding, VehicleProfile,
                                        load_profile)
@@ -68,7 +69,6 @@ class Protocol:
     def __init__(self, codec: Codec, cfg: Config, source: str = "DBC",
                  profile: VehicleProfile | None = None,
                  profile_source: str = "packaged fpev4.yaml") -> None:
-        from fpev_can.vehicles.checks import check_protocol
         self.codec, self.cfg, self.source = codec, cfg, source
         self.profile = p = profile if profile is not None else load_profile()
         self.profile_source = profile_source
@@ -225,10 +225,6 @@ class Protocol:
                 fields[b.mc.frame_id].append((b.index, mode))
         tx = self.tx
         return [(fid, tx[fid].encode(f, counter)) for fid, f in fields.items()]
-
-    def encode_torque(self, torques: list[float], mode: int, counter: int) -> bytes:
-        """The first torque message's payload (all of it on a one-frame bus)."""
-        return self.torque_frames(torques, mode, counter)[0][1]
 
     def report_frames(self, speed: float, state: int, faults: int, misses: int,
                       slips: list[float], counter: int) -> list[Frame]:

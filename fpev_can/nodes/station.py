@@ -23,7 +23,7 @@ from collections import Counter
 from dataclasses import dataclass
 
 from fpev_can.canbus.rx import NEVER, RangeCheck, RxCheck
-from fpev_can.config import SLIP_TARGET_MAX, Config, with_overrides
+from fpev_can.config import SLIP_TARGET_MAX, WHEELS, Config, with_overrides
 from fpev_can.core import MODE_DEGRADED, MODE_SAFE_STOP, ControllerCore, CycleInput
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.safety import (ACCEL_LOST, COUNTER_ERROR, DEADLINE_MISS, DEGRADED_BITS,
@@ -97,6 +97,9 @@ class ControllerStation:
         self.i_load = [b and b.index for b in p.wheel_pos]
         self.i_motor = [b and b.index for b in p.wheel_motor]
         self.speed_in = [b and (b.index, b.factor) for b in p.wheel_speed]
+        #: Fault bit offset of each wheel: its corner's (LOAD_ENC_FL is bit 0 whichever
+        #: wheels the profile lists, in whichever order).
+        self.wheel_bit = [WHEELS.index(w) for w in p.wheel_names]
         self.driver_timeout = max(1, math.ceil(svc.driver_timeout_s / ts - 1e-9))
         self.accel_hold_max = int(round(svc.accel_hold_max_s / ts))
         self.status_every = max(1, int(round(svc.status_period_s / ts)))
@@ -123,7 +126,7 @@ class ControllerStation:
         self.degraded_inputs = False
         lost_mask = 0
         for i in range(n):
-            lost_mask |= 1 << (WHEEL_LOST + i)
+            lost_mask |= 1 << (WHEEL_LOST + self.wheel_bit[i])
         self.all_sensors_lost = lost_mask | (1 << ACCEL_LOST)
         self.inputs_lost_bits = self.all_sensors_lost | (1 << DRIVER_LOST)
         #: After :meth:`inputs_lost`: cycles every input must still be valid before torque.
@@ -189,6 +192,7 @@ class ControllerStation:
         enc_all = self.encoder_checks
         missed, was_lost = self.missed, self.wheel_was_lost
         i_load, i_motor, speed_in = self.i_load, self.i_motor, self.speed_in
+        wheel_bit = self.wheel_bit
         fresh, loads, motors = inp.wheel_fresh, inp.load_counts, inp.motor_counts
         for i, chk in enumerate(self.wheel_checks):
             age = chk.age
@@ -218,13 +222,13 @@ class ControllerStation:
                     if missed[i]:  # a gap: the coarse motor side may alias over it
                         enc.skip(load, motor)
                     elif enc.step(load, motor):
-                        raised |= 1 << (LOAD_ENC + i)
+                        raised |= 1 << (LOAD_ENC + wheel_bit[i])
                 missed[i] = 0
             else:
                 fresh[i] = False
                 missed[i] += 1
                 if age > self.wheel_timeout[i]:
-                    raised |= (1 << (WHEEL_LOST + i)) | (1 << (LOAD_ENC + i))
+                    raised |= (1 << (WHEEL_LOST + wheel_bit[i])) | (1 << (LOAD_ENC + wheel_bit[i]))
                     was_lost[i] = True
         acc = self.accel_check
         if acc.age == 0:
@@ -249,8 +253,9 @@ class ControllerStation:
         if fault_word & DEGRADED_BITS:
             self.degraded_inputs = True
             for i in range(self.n):
-                inp.load_valid[i] = not fault_word >> (LOAD_ENC + i) & 1
-                forced[i] = bool(fault_word >> (WHEEL_LOST + i) & 1)
+                bit = self.wheel_bit[i]
+                inp.load_valid[i] = not fault_word >> (LOAD_ENC + bit) & 1
+                forced[i] = bool(fault_word >> (WHEEL_LOST + bit) & 1)
             if fault_word >> ACCEL_LOST & 1:
                 inp.accel_valid = False
                 self.accel_held += 1
