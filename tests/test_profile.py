@@ -278,14 +278,22 @@ def test_toyota_checksum_on_real_rav4_frames():
 
 
 def test_toyota_checksum_on_the_whole_rav4_log():
-    """Every full-length SPEED frame of the real log passes; the guard decodes them with
-    the car's DBC and drops a frame with one bit flipped."""
+    """Every full-length frame of the real log's checksummed messages (SPEED,
+    STEER_TORQUE_SENSOR, PCM_CRUISE_2) passes its guard; a bit flipped fails it."""
     if not RAV4_LOG.exists():
         pytest.skip(f"{RAV4_LOG} not here (the literal frames above are always checked)")
-    frames = [data for cid, data in _frames(RAV4_LOG) if cid == 0xB4 and len(data) == 8]
-    assert len(frames) > 2000
-    assert all(toyota_checksum(0xB4, data, 7) == data[7] for data in frames)
     codec = Codec.from_dbc(RAV4_LOG.parent / "toyota_2017.dbc", strict=False)
+    guards = {mc.frame_id: FrameGuard(mc, "toyota", "CHECKSUM", None) for mc in codec
+              if "CHECKSUM" in mc.signal_names}
+    log = [(cid, data) for cid, data in _frames(RAV4_LOG)
+           if cid in guards and len(data) == codec.by_id[cid].length]
+    counts = {codec.by_id[cid].name: 0 for cid, _ in log}
+    for cid, data in log:
+        assert guards[cid].decode(data) is not None, (hex(cid), data.hex())
+        counts[codec.by_id[cid].name] += 1
+    assert counts.keys() == {"SPEED", "STEER_TORQUE_SENSOR", "PCM_CRUISE_2"}
+    assert min(counts.values()) > 1500
+    frames = [data for cid, data in log if cid == 0xB4]
     guard = FrameGuard(codec["SPEED"], "toyota", "CHECKSUM", None)
     speeds = [guard.decode(data)[codec["SPEED"].signal_index("SPEED")] for data in frames]
     assert 25 < np.mean(speeds) < 80                            # km/h: 8-20 m/s
