@@ -182,6 +182,8 @@ def test_speed_samples_every_12_cycles_track_a_ramp():
      "inputs.accel_x: unit 'km/h' of ACCEL.ACC_X is not a unit of acceleration"),
     (lambda d: d["inputs"].update(accel_x={"message": "ACCEL", "signal": "ACC_X", "unit": "g"}),
      "inputs.accel_x: the profile says 'g', the DBC gives ACCEL.ACC_X in 'm/s^2'"),
+    (lambda d: d.update(messages={"ACCELL": {"rate_hz": 1000}}),
+     "messages.ACCELL: missing message ACCELL"),
     (lambda d: d.update(messages={"ACCEL": {"checker": "none", "counter": "ACC_Y"}}),
      "messages.ACCEL: ACCEL.ACC_Y has 14 bits; the rolling counter is 4 bits"),
     (lambda d: d["outputs"]["torque"].update(FL={"message": "TORQUE_CMD", "signal": "TQ_FL",

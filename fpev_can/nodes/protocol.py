@@ -83,13 +83,16 @@ class Protocol:
                       "driven")
         self.guards: dict[str, FrameGuard] = {}
         self.ts = cfg.estimator.sample_time_s
+        for name in p.messages:
+            if name not in self.codec:
+                self.fail(f"messages.{name}", f"missing message {name}")
         self._bind_inputs(p)
         self._bind_outputs(p)
         check_protocol(self, cfg)
 
     # ------------------------------------------------------------------ building
     def fail(self, key: str, msg: str) -> None:
-        """Raise :class:`DbcError` naming the profile key (and the DBC, in ``msg``)."""
+        """Raise :class:`DbcError` naming the profile file and key, then the DBC file."""
         raise DbcError(f"{self.profile_source}: {key}: {msg} (DBC: {self.source})")
 
     def bind(self, key: str, b: Binding, quantity: str) -> Bound:
