@@ -398,3 +398,17 @@ def test_fault_bits_name_the_corner_whatever_the_wheel_list(sawyer_cfg, tmp_path
         # without RL the set never completes: the next cycle's frames run each cycle late
     lost = [FAULT_NAMES[b] for b in range(WHEEL_LOST, WHEEL_LOST + 4) if st.fault_word >> b & 1]
     assert lost == ["WHEEL_LOST_RL"]
+
+
+def test_run_and_sim_take_vehicle(tmp_path):
+    """The controller service and the simulated vehicle start on a renamed bus."""
+    import json
+    from fpev_can.cli import main
+    common = ["--vehicle", str(RENAMED), "--interface", "virtual", "--duration", "0.05"]
+    assert main(["run", *common, "--channel", "profile-run",
+                 "--summary", str(tmp_path / "run.json")]) == 0
+    summary = json.loads((tmp_path / "run.json").read_text())
+    assert summary["cycles"] > 0 and summary["frames_tx"] >= 4 * summary["cycles"]  # 4 inverters
+    assert main(["sim", *common, "--channel", "profile-sim", "--out", str(tmp_path)]) == 0
+    header = (tmp_path / "trajectory.csv").read_text().splitlines()[0]
+    assert "omega_RR" in header
