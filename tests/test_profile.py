@@ -412,3 +412,19 @@ def test_run_and_sim_take_vehicle(tmp_path):
     assert main(["sim", *common, "--channel", "profile-sim", "--out", str(tmp_path)]) == 0
     header = (tmp_path / "trajectory.csv").read_text().splitlines()[0]
     assert "omega_RR" in header
+
+
+def test_without_slip_target_and_enable_signals(sawyer_cfg, tmp_path):
+    """A driver request with torque only: the configured target, slip control enabled."""
+    from fpev_can.nodes.station import ControllerStation
+    data = _profile_dict()
+    del data["inputs"]["slip_target"], data["inputs"]["enable"]
+    cfg = with_overrides(sawyer_cfg, {"controller.slip_target": 0.15})
+    proto = load_protocol(cfg, vehicle=_write(tmp_path, data))
+    st = ControllerStation(cfg, proto)
+    st.on_frame(proto.driver.frame_id, proto.encode_driver(120.0, 0.5, False, 0))
+    for i, fid in enumerate(proto.wheel_ids):
+        st.on_frame(fid, proto.encode_wheel(i, 100, 10, 0))
+    st.on_frame(proto.accel.frame_id, proto.encode_accel(0.0, 0.0, 0.0, 0))
+    assert st.stats.cycles == 1
+    assert (st.inp.driver_torque, st.inp.slip_target, st.inp.slip_enable) == (120.0, 0.15, True)

@@ -65,7 +65,7 @@ class ControllerStation:
         svc, ctl, drv = cfg.service, cfg.controller, cfg.drivetrain
         self.n = n = protocol.n
         self.core = ControllerCore(cfg, protocol.core_wheels())
-        self.inp = CycleInput(n)
+        self.inp = CycleInput(n, slip_target=ctl.slip_target)  # kept if no signal carries it
         p = protocol
         md = svc.max_counter_delta
         amax = svc.accel_max_mps2 / abs(p.acc_x.factor)  # plausible ranges in DBC units

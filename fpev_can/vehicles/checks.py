@@ -97,6 +97,8 @@ def _check_ranges(p: Protocol, cfg: Config) -> None:
     if p.demand is not None:
         _covers(p, p.demand, 0.0, tmax, " Nm",
                 f"controller.torque_max_nm is {tmax:g}: the driver could not request it")
+    if p.target is not None and p.target.factor <= 0:
+        p.fail(p.target.key, f"{_name(p.target)}: the slip target's scale must be positive")
     if p.target is not None:
         _covers(p, p.target, ctl.slip_target, ctl.slip_target, "",
                 f"controller.slip_target is {ctl.slip_target:g}")
