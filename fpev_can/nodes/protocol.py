@@ -189,7 +189,6 @@ class Protocol:
         self.torque_msgs = list(dict.fromkeys(b.mc for b in self.tq if b is not None))
         #: The (first) torque message; None for an observe-only profile.
         self.torque = self.torque_msgs[0] if self.torque_msgs else None
-        self.torque_ids = [mc.frame_id for mc in self.torque_msgs]
         status = {name: getattr(outs, name) for name in
                   ("speed_estimate", "state", "faults", "faults_ext", "deadline_misses")}
         self.status_bound = {name: self.bind(f"outputs.{name}", b,
@@ -203,6 +202,12 @@ class Protocol:
         tx = [*self.torque_msgs, *self.report_msgs]
         self.tx = {mc.frame_id: TxMessage(mc, self.guards[mc.name]) for mc in tx}
         self.tx_ids = list(self.tx)
+        #: Per torque message: (tx, [(wheel, signal index, factor)], [mode signal indices]).
+        self._torque_plan = [
+            (self.tx[mc.frame_id],
+             [(i, b.index, b.factor) for i, b in enumerate(self.tq)
+              if b is not None and b.mc is mc],
+             [b.index for b in self.mode if b.mc is mc]) for mc in self.torque_msgs]
         self.status = self.status_bound["state"].mc if "state" in self.status_bound else None
         self.slip = self.slip_bound[0].mc if self.slip_bound else None
 
@@ -219,15 +224,16 @@ class Protocol:
     def torque_frames(self, torques: list[float], mode: int, counter: int) -> list[Frame]:
         """The torque command frames (one per torque message) for the driven wheels; a
         NaN torque is sent as 0 (values saturate to the DBC)."""
-        fields: dict[int, list[tuple[int, float]]] = {fid: [] for fid in self.torque_ids}
-        for b, t in zip(self.tq, torques):
-            if b is not None:
-                fields[b.mc.frame_id].append((b.index, t / b.factor if b.factor != 1.0 else t))
-        for b in self.mode:
-            if b.mc.frame_id in fields:
-                fields[b.mc.frame_id].append((b.index, mode))
-        tx = self.tx
-        return [(fid, tx[fid].encode(f, counter)) for fid, f in fields.items()]
+        frames = []
+        for tx, slots, modes in self._torque_plan:  # the 1 kHz path: plain lists
+            values = list(tx.template)
+            for i, index, factor in slots:
+                t = torques[i]
+                values[index] = (t if factor == 1.0 else t / factor) if t == t else 0.0
+            for index in modes:
+                values[index] = mode
+            frames.append((tx.frame_id, tx.guard.encode(values, counter)))
+        return frames
 
     def report_frames(self, speed: float, state: int, faults: int, misses: int,
                       slips: list[float], counter: int) -> list[Frame]:
