@@ -74,9 +74,16 @@ def build_parser() -> argparse.ArgumentParser:
                         help="more log output (-v info is the default, -vv debug)")
     parser.add_argument("-q", "--quiet", action="store_const", const=0, dest="verbose",
                         help="warnings and errors only")
+    # -v/-q after the subcommand too (their own destinations: a subparser's defaults would
+    # overwrite the top-level counts)
+    after = argparse.ArgumentParser(add_help=False)
+    after.add_argument("-v", "--verbose", action="count", default=0, dest="verbose_after",
+                       help="more log output (-vv debug)")
+    after.add_argument("-q", "--quiet", action="store_true", dest="quiet_after",
+                       help="warnings and errors only")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for mod in _discover():
-        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.__doc__)
+        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.__doc__, parents=[after])
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
@@ -85,7 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    _setup_logging(args.verbose)
+    verbosity = 0 if args.quiet_after else args.verbose + args.verbose_after
+    _setup_logging(verbosity)
     try:
         return int(args._run(args) or 0)
     except FpevError as exc:

@@ -200,15 +200,26 @@ class ScenarioConfig:
 
 @dataclass(frozen=True)
 class BusConfig:
-    """Where the CAN frames go: any python-can interface."""
+    """Where the CAN frames go: any python-can interface.
 
-    interface: str = "virtual"
-    channel: str = "vcan0"
-    bitrate: int = num(1_000_000, 10_000, 8_000_000)
-    fd: bool = False
-    data_bitrate: int | None = None
-    dbc: str | None = None
-    kernel_filters: bool = True
+    Unset keys (None) fall back to python-can's own configuration: CAN_INTERFACE,
+    CAN_CHANNEL, CAN_BITRATE and ``~/.canrc``. The command line (-i, -c, -b, --fd,
+    --data-bitrate) overrides the config.
+    """
+
+    interface: str | None = field(default=None, metadata={
+        "doc": "python-can interface: socketcan, pcan, kvaser, vector, virtual, ..."})
+    channel: str | None = field(default=None, metadata={
+        "doc": "interface channel, e.g. can0 (SocketCAN) or PCAN_USBBUS1"})
+    bitrate: int | None = num(None, 10_000, 8_000_000,
+                              doc="nominal bit rate in bit/s; SocketCAN sets it with ip link")
+    fd: bool = field(default=False, metadata={"doc": "open the bus as CAN FD"})
+    data_bitrate: int | None = num(None, 10_000, 16_000_000,
+                                   doc="CAN FD data-phase bit rate in bit/s")
+    dbc: str | None = field(default=None, metadata={
+        "doc": "DBC file of the bus; None: the packaged fpev4.dbc"})
+    kernel_filters: bool = field(default=True, metadata={
+        "doc": "pass only the service's frame IDs (acceptance filters where the interface has them)"})
 
 
 @dataclass(frozen=True)

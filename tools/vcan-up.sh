@@ -53,7 +53,7 @@ vcan-up: to configure a real CAN adapter for fpev4 (classic CAN, 1 Mbit/s), as r
     ip link set $ifname down
     ip link set $ifname type can bitrate 1000000 restart-ms 100
     ip link set $ifname up
-vcan-up: then point the config's bus channel at $ifname (interface: socketcan).
+vcan-up: then run fpev-can run -i socketcan -c $ifname.
 EOF
     exit 0
     ;;

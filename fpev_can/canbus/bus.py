@@ -106,3 +106,57 @@ def open_bus(interface: str, channel: str | int, *, bitrate: int | None = None,
     log.info("opened CAN bus %s %s%s", interface, channel,
              f" ({len(can_filters)} filters)" if can_filters else "")
     return bus
+
+
+#: Where a user can name the interface, for the message when none is named anywhere.
+NO_INTERFACE = ("no CAN interface given: pass -i/--interface and -c/--channel "
+                "(e.g. -i socketcan -c can0), set bus.interface and bus.channel in the "
+                "config, or use python-can's configuration (CAN_INTERFACE and CAN_CHANNEL in "
+                "the environment, or an [default] section in ~/.canrc)")
+
+_SETTING_KEYS = ("interface", "channel", "bitrate", "fd", "data_bitrate")
+
+
+def resolve_bus_settings(command_line: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
+    """The settings of the bus to open: command line over config over python-can's own
+    configuration (``can.rc``, CAN_INTERFACE/CAN_CHANNEL/CAN_BITRATE, ``~/.canrc``).
+
+    Both mappings hold the keys of :data:`_SETTING_KEYS` (None: not given), the command
+    line also ``bus_kwargs`` and ``timing``.  A channel belongs to its interface: when the
+    command line names the interface, the config's channel is not used.  Returns the
+    keyword arguments of :func:`open_bus` (``interface``, ``channel``, ``bitrate``, ``fd``,
+    ``data_bitrate`` and any extra setting); raises :class:`BusOpenError` when no
+    interface is named anywhere or python-can does not know the one named.
+    """
+    given: dict[str, Any] = {}
+    interface_on_command_line = bool(command_line.get("interface"))
+    for key in _SETTING_KEYS:
+        value = command_line.get(key)
+        if value is None or value is False:  # not on the command line
+            if key == "channel" and interface_on_command_line:
+                continue
+            value = config.get(key)
+        if value is not None and value is not False:
+            given[key] = value
+    if command_line.get("timing") is not None:
+        given["timing"] = command_line["timing"]
+    if not given.get("interface") and not _python_can_names_interface():
+        raise BusOpenError(NO_INTERFACE)
+    try:
+        settings = dict(can.util.load_config(config=given))
+    except can.CanInterfaceNotImplementedError as exc:
+        where = ("--interface" if command_line.get("interface") else "bus.interface"
+                 if config.get("interface") else "python-can's configuration")
+        raise BusOpenError(f"{where}: {exc}; python-can knows "
+                           f"{', '.join(sorted(can.VALID_INTERFACES))}") from None
+    settings.update(command_line.get("bus_kwargs") or {})
+    settings["fd"] = bool(settings.get("fd", False))
+    return settings
+
+
+def _python_can_names_interface() -> bool:
+    """Whether ``can.rc``, the environment or a python-can config file names an interface."""
+    for source in (can.rc, can.util.load_environment_config(), can.util.load_file_config()):
+        if source.get("interface") or source.get("bustype"):
+            return True
+    return False

@@ -4,23 +4,37 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
+
+import can.cli
 
 from fpev_can.config import PACKAGE_DATA, Config, load_config
 
 
+#: The destinations of python-can's bus options (``can.cli.add_bus_arguments``).
+BUS_OPTIONS = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing", "bus_kwargs")
+
+
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of a node on a CAN bus: config, interface, channel, DBC, lockstep, log."""
+    """The options of a node on a CAN bus: config, python-can's bus options (-i, -c, -b,
+    --fd, --data-bitrate, --timing, --bus-kwargs, as ``can.logger`` has them), DBC,
+    lockstep, log."""
     p.add_argument("--config", type=Path, default=None,
                    help="configuration YAML (default: the embedded fpev4_sawyer.yaml)")
-    p.add_argument("--interface", default=None,
-                   help="python-can interface: socketcan, virtual, pcan, kvaser, vector, ... "
-                        "(default: bus.interface of the config)")
-    p.add_argument("--channel", default=None, help="channel, e.g. can0 or vcan0")
+    can.cli.add_bus_arguments(p)
+    # not given: None (python-can's defaults are SUPPRESS, which leaves no attribute)
+    p.set_defaults(**{name: None for name in BUS_OPTIONS})
     p.add_argument("--dbc", type=Path, default=None, help="DBC file (default: packaged fpev4.dbc)")
     p.add_argument("--lockstep", action="store_true",
                    help="cycles follow the simulated vehicle's frames, no wall-clock deadline")
     p.add_argument("--log", type=Path, default=None,
-                   help="write all traffic seen and sent in candump -L format")
+                   help="write all traffic seen and sent; the suffix names the format: "
+                        ".log (candump -L), .asc, .blf, .trc, .csv, .mf4, .db (+ .gz)")
+
+
+def bus_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The bus options given on the command line (None where not given)."""
+    return {name: getattr(args, name, None) for name in BUS_OPTIONS}
 
 
 def default_config(path: Path | None) -> Config:

@@ -13,7 +13,7 @@ import logging
 import signal
 from pathlib import Path
 
-from fpev_can.commands._helpers import add_bus_arguments, default_config
+from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
 
 NAME = "run"
 HELP = "run the controller service on a CAN bus"
@@ -38,10 +38,9 @@ def run(args: argparse.Namespace) -> int:
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc)
     station = ControllerStation(cfg, proto)
-    factory = bus_factory(cfg, proto.rx_ids + proto.tx_ids, interface=args.interface,
-                          channel=args.channel)
+    factory, settings = bus_factory(cfg, proto.rx_ids + proto.tx_ids, bus_options(args))
     bus = factory()
-    channel = args.channel or cfg.bus.channel
+    channel = str(settings["channel"] or "can0")
     writer = CandumpWriter(args.log, channel=channel) if args.log else None
     node = ControllerNode(station, bus, lockstep=args.lockstep, bus_factory=factory,
                           log_writer=writer, channel_name=channel)
@@ -55,8 +54,7 @@ def run(args: argparse.Namespace) -> int:
     if args.realtime or cfg.service.realtime:
         apply_realtime(cfg.service.rt_priority, cfg.service.cpu)
     freeze_gc()
-    log.info("controller up: %d wheels, %s %s, %s", proto.n, args.interface or cfg.bus.interface,
-             channel, "lockstep" if args.lockstep else "wall clock")
+    log.info("controller up: %d wheels, %s %s, %s", proto.n, settings["interface"], channel, "lockstep" if args.lockstep else "wall clock")
     try:
         summary = node.run(args.duration)
     finally:

@@ -14,7 +14,7 @@ import signal
 import threading
 from pathlib import Path
 
-from fpev_can.commands._helpers import add_bus_arguments, default_config
+from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
 
 NAME = "sim"
 HELP = "run the simulated vehicle on a CAN bus"
@@ -38,8 +38,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc)
     station = VehicleStation(cfg, proto)
-    bus = bus_factory(cfg, [proto.torque.frame_id], interface=args.interface,
-                      channel=args.channel)()
+    factory, _settings = bus_factory(cfg, [proto.torque.frame_id], bus_options(args))
+    bus = factory()
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -45,10 +45,8 @@ scenario:                    # a launch on ice with slip control from the start
   driver:
     - {from_s: 0.0, torque_nm: 300.0, slip_control: false}
     - {from_s: 0.05, torque_nm: 300.0, slip_control: true}
-bus:
-  interface: virtual
-  channel: vcan0
-  bitrate: 1000000
+bus:                         # interface and channel: -i/-c, or python-can's own
+  bitrate: 1000000           # configuration (CAN_INTERFACE, CAN_CHANNEL, ~/.canrc)
 service:
   deadline_s: 0.0008
   status_period_s: 0.01

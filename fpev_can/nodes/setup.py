@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import can
 
-from fpev_can.canbus.bus import filters_for_ids, open_bus
+from fpev_can.canbus.bus import filters_for_ids, open_bus, resolve_bus_settings
 from fpev_can.canbus.codec import Codec
 from fpev_can.config import Config
 from fpev_can.nodes.protocol import Protocol
@@ -19,15 +19,20 @@ def load_protocol(cfg: Config, dbc: str | Path | None = None) -> Protocol:
     return Protocol(Codec.from_dbc(path), cfg, source=str(path or "packaged fpev4.dbc"))
 
 
-def bus_factory(cfg: Config, ids: list[int], *, interface: str | None = None,
-                channel: str | None = None) -> Callable[[], can.BusABC]:
-    """A function that opens the configured bus with kernel filters for ``ids``."""
+def bus_factory(cfg: Config, ids: list[int], command_line: dict[str, Any] | None = None,
+                ) -> tuple[Callable[[], can.BusABC], dict[str, Any]]:
+    """A function that opens the bus with kernel filters for ``ids``, and its settings.
+
+    The settings come from ``command_line`` (the bus options of
+    :func:`fpev_can.commands._helpers.bus_options`), then ``cfg.bus``, then python-can's
+    own configuration (:func:`~fpev_can.canbus.bus.resolve_bus_settings`).
+    """
     b = cfg.bus
-    iface = interface or b.interface
-    chan = channel or b.channel
+    settings = resolve_bus_settings(command_line or {}, {
+        "interface": b.interface, "channel": b.channel, "bitrate": b.bitrate, "fd": b.fd,
+        "data_bitrate": b.data_bitrate})
     filters = filters_for_ids(ids, extended=False) if b.kernel_filters else None
 
     def factory() -> can.BusABC:
-        return open_bus(iface, chan, bitrate=b.bitrate, fd=b.fd, data_bitrate=b.data_bitrate,
-                        can_filters=filters)
-    return factory
+        return open_bus(can_filters=filters, **settings)
+    return factory, settings
