@@ -1,4 +1,4 @@
-"""CAN log reading and writing: candump parser, python-can formats, candump writer."""
+"""CAN log reading and writing: candump parser, python-can formats, python-can writers."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fpev_can.errors import LogFormatError
-from fpev_can.logio import CandumpWriter, Frames, read_log, sniff_format
+from fpev_can.logio import Frames, TrafficLog, open_log_writer, read_log, sniff_format
 from fpev_can.logio import candump
 from fpev_can.logio.candump import parse_bytes, parse_line, parse_stream
 from fpev_can.logio.frames import ReadReport
@@ -282,130 +282,69 @@ def test_line_parser_never_raises_anything_but_line_error(line):
 
 # --- writer -----------------------------------------------------------------------------
 
-def random_frames(n: int, seed: int = 1) -> list[dict]:
+def random_messages(n: int, seed: int = 1) -> list[can.Message]:
+    """Data frames of every kind python-can's writers carry (standard, extended, CAN FD)."""
     rng = np.random.default_rng(seed)
     out = []
     for i in range(n):
-        kind = rng.choice(["std", "ext", "fd", "remote", "error"], p=[.5, .2, .15, .1, .05])
+        kind = rng.choice(["std", "ext", "fd"], p=[.6, .25, .15])
         fd = kind == "fd"
         length = int(rng.choice([0, 1, 8, 12, 16, 64])) if fd else int(rng.integers(0, 9))
-        out.append(dict(
-            timestamp=round(1000 + i * 0.001 + rng.random() * 1e-4, 6),
-            can_id=int(rng.integers(0, 0x1FFFFFFF if kind == "ext" else 0x7FF)),
-            data=b"" if kind == "remote" else rng.bytes(length),
-            is_extended=kind == "ext", is_fd=fd, is_remote=kind == "remote",
-            is_error=kind == "error", fd_flags=int(rng.integers(0, 4)) if fd else 0,
-            dlc=length, channel=str(rng.choice(["can0", "vcan1"]))))
+        out.append(can.Message(
+            timestamp=round(1_767_225_600 + i * 0.001 + rng.random() * 1e-4, 6),
+            arbitration_id=int(rng.integers(0, 0x1FFFFFFF if kind == "ext" else 0x7FF)),
+            data=rng.bytes(length), is_extended_id=kind == "ext", is_fd=fd,
+            bitrate_switch=fd and bool(rng.integers(0, 2)), is_rx=bool(rng.integers(0, 2))))
     return out
 
 
-def test_writer_round_trip_through_our_parser(tmp_path):
-    path = tmp_path / "round.log"
-    written = random_frames(500)
-    with CandumpWriter(path) as writer:
-        for f in written:
-            writer.write(**f)
+@pytest.mark.parametrize("suffix", [".log", ".log.gz", ".asc", ".blf", ".trc", ".csv", ".db",
+                                    ".mf4"])
+def test_every_writer_format_reads_back_with_ours_and_python_can(tmp_path, suffix):
+    if suffix == ".mf4":
+        pytest.importorskip("asammdf", reason="the mf4 extra (asammdf) is not installed")
+    path = tmp_path / f"round{suffix}"
+    written = random_messages(300)
+    if suffix == ".trc":  # python-can's TRCWriter skips CAN FD frames (with a warning)
+        written = [m for m in written if not m.is_fd]
+    with TrafficLog(path, channel="vcan0") as log:
+        for m in written:
+            (log.received if m.is_rx else log.sent)(m, m.timestamp)
     frames, report = read_log(path)
-    assert report.ok and report.bad_count == 0 and len(frames) == 500
+    assert report.ok and report.bad_count == 0 and len(frames) == len(written)
     got = columns(frames)
-    assert got["t"] == [f["timestamp"] for f in written]
-    assert got["can_id"] == [f["can_id"] for f in written]
-    assert got["payload"] == [f["data"] for f in written]
-    assert got["dlc"] == [f["dlc"] for f in written]
-    for key in ("is_extended", "is_fd", "is_remote", "is_error", "fd_flags", "channel"):
-        assert got[key] == [f[key] for f in written], key
-    # write_frames reproduces the file byte for byte
-    again = tmp_path / "again.log"
-    with CandumpWriter(again) as writer:
-        writer.write_frames(frames)
-    assert again.read_bytes() == path.read_bytes()
+    theirs = list(can.LogReader(path))
+    offset = written[0].timestamp if suffix.startswith(".asc") else 0.0  # ASC: relative
+    assert got["t"] == pytest.approx([m.timestamp - offset for m in written], abs=1e-6)
+    assert got["t"] == pytest.approx([m.timestamp for m in theirs], abs=1e-6)
+    for values in (got, {"can_id": [m.arbitration_id for m in theirs],
+                         "payload": [bytes(m.data) for m in theirs],
+                         "is_extended": [m.is_extended_id for m in theirs]}):
+        assert values["can_id"] == [m.arbitration_id for m in written]
+        assert values["payload"] == [bytes(m.data) for m in written]
+        assert values["is_extended"] == [m.is_extended_id for m in written]
+    if suffix not in (".csv", ".db"):  # python-can's CSV and SQLite keep no FD flag
+        assert got["is_fd"] == [m.is_fd for m in written]
 
 
-def test_writer_output_is_what_python_can_reads(tmp_path):
-    path = tmp_path / "pycan.log"
-    written = [f for f in random_frames(300, seed=2) if not f["is_error"]]
-    with CandumpWriter(path) as writer:
-        for f in written:
-            writer.write(**f)
-    messages = list(can.CanutilsLogReader(path))
-    assert len(messages) == len(written)
-    for m, f in zip(messages, written):
-        assert (m.timestamp, m.arbitration_id, m.is_extended_id, m.is_fd, m.is_remote_frame,
-                m.channel) == (f["timestamp"], f["can_id"], f["is_extended"], f["is_fd"],
-                               f["is_remote"], f["channel"])
-        assert bytes(m.data or b"") == f["data"]
-        assert m.bitrate_switch == bool(f["fd_flags"] & 1)
-        if f["is_remote"]:
-            assert m.dlc == f["dlc"]
-
-
-def test_writer_exact_lines_from_python_can_messages():
-    out = io.StringIO()
-    writer = CandumpWriter(out, channel="vcan0", flush_interval=0)
-    writer.on_message_received(can.Message(timestamp=1.5, arbitration_id=0x12,
-                                           data=b"\xde\xad\xbe\xef", is_extended_id=False))
-    writer.on_message_received(can.Message(timestamp=2.0, arbitration_id=0x1ABCDE,
-                                           data=b"\x01", is_extended_id=True, channel=1))
-    writer.on_message_received(can.Message(timestamp=3.25, arbitration_id=0x123, is_fd=True,
-                                           bitrate_switch=True, data=bytes(range(12)),
-                                           is_extended_id=False, channel="can2"))
-    writer.on_message_received(can.Message(timestamp=4.0, arbitration_id=0x7FF,
-                                           is_remote_frame=True, dlc=4, is_extended_id=False))
-    writer.on_message_received(can.Message(timestamp=5.0, is_error_frame=True,
-                                           arbitration_id=0x80, data=bytes(8)))
-    writer.close()
-    assert out.getvalue().splitlines() == [
-        "(1.500000) vcan0 012#DEADBEEF",
-        "(2.000000) can1 001ABCDE#01",
-        "(3.250000) can2 123##1000102030405060708090A0B",
-        "(4.000000) vcan0 7FF#R4",
-        "(5.000000) vcan0 20000080#0000000000000000",
-    ]
-
-
-def test_writer_into_binary_file_and_buffering(tmp_path):
-    path = tmp_path / "buffered.log"
-    with open(path, "wb") as file:
-        writer = CandumpWriter(file, max_lines=10, flush_interval=0)
-        for i in range(9):
-            writer.write(float(i), i, b"")
-        assert path.read_bytes() == b""  # still buffered
-        writer.write(9.0, 9, b"")
-        assert path.read_bytes().count(b"\n") == 10  # flushed at max_lines
-        writer.write(10.0, 10, b"\x01")
-        writer.close()
-        assert path.read_bytes().endswith(b"(10.000000) vcan0 00A#01\n")
-        assert not file.closed  # a file the caller opened stays open
-
-
-def test_writer_flushes_on_a_silent_bus(tmp_path):
-    path = tmp_path / "timer.log"
-    writer = CandumpWriter(path, flush_interval=0.05)
-    writer.write(1.0, 0x123, b"\x01")
-    deadline = time.monotonic() + 5
-    while not path.read_bytes() and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert path.read_bytes() == b"(1.000000) vcan0 123#01\n"
-    writer.close()
-    with pytest.raises(ValueError):
-        writer.write(2.0, 0x123, b"")
-
-
-def test_writer_as_listener_on_a_virtual_bus(tmp_path):
-    path = tmp_path / "listener.log"
-    writer = CandumpWriter(path, channel="vbus")
-    seen = can.BufferedReader()
-    with can.Bus(interface="virtual", channel="fpev-logio", receive_own_messages=True) as bus:
-        notifier = can.Notifier(bus, [writer, seen])  # the writer gets each message first
-        for i in range(5):
-            bus.send(can.Message(arbitration_id=0x100 + i, data=bytes([i]),
-                                 is_extended_id=False))
-        for _ in range(5):
-            assert seen.get_message(timeout=5) is not None
-        notifier.stop()  # stops the listeners: the writer flushes and closes
+def test_candump_log_lines_carry_the_direction_and_read_back(tmp_path):
+    path = tmp_path / "dir.log"
+    with TrafficLog(path, channel="vcan0") as log:
+        log.received(can.Message(arbitration_id=0x12, data=b"\xde\xad", is_extended_id=False,
+                                 channel="fpev-demo-1"), 1.5)
+        log.sent(can.Message(arbitration_id=0x1ABCDE, data=b"\x01", is_extended_id=True), 2.0)
+    assert path.read_text().splitlines() == ["(1.500000) vcan0 012#DEAD R",
+                                             "(2.000000) vcan0 001ABCDE#01 T"]
     frames, report = read_log(path)
-    assert frames.can_id.tolist() == [0x100, 0x101, 0x102, 0x103, 0x104]
-    assert frames.payloads() == [bytes([i]) for i in range(5)]
+    assert report.bad_count == 0 and frames.can_id.tolist() == [0x12, 0x1ABCDE]
+    assert frames.payloads() == [b"\xde\xad", b"\x01"]
+
+
+def test_unknown_or_missing_suffix_is_a_clear_error(tmp_path):
+    with pytest.raises(LogFormatError, match=r"x\.foo: unknown log format '\.foo'.*\.asc"):
+        open_log_writer(tmp_path / "x.foo")
+    with pytest.raises(LogFormatError, match="no suffix"):
+        open_log_writer(tmp_path / "x")
 
 
 # --- default candump output ---------------------------------------------------------------

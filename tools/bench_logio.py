@@ -19,7 +19,7 @@ from typing import Callable
 
 import can
 
-from fpev_can.logio import CandumpWriter, read_log
+from fpev_can.logio import open_log_writer, read_log
 
 RAV4 = Path("/work/shared/data/comma2k19-rav4/rav4_2018-08-02_seg40_bus0.log")
 WHEEL_IDS = (0x101, 0x102, 0x103, 0x104)
@@ -36,22 +36,28 @@ def best_time(run: Callable[[], object], repeat: int) -> float:
 
 
 def write_wheel_log(path: Path, lines: int) -> float:
-    """Four wheel-encoder frames per millisecond; returns the writer's seconds per frame."""
+    """Four wheel-encoder frames per millisecond through python-can's candump writer (what
+    ``--log x.log`` uses); returns the writer's seconds per frame."""
+    messages = []
+    for k in range(lines):
+        tick, wheel = divmod(k, 4)
+        count = (tick * (7 + wheel)) & 0xFFFF
+        messages.append(can.Message(
+            timestamp=1700000000.0 + tick * 1e-3 + wheel * 1e-5, arbitration_id=WHEEL_IDS[wheel],
+            data=count.to_bytes(2, "little") + bytes([wheel, tick & 0xFF, 0, 0]),
+            is_extended_id=False))
     start = time.perf_counter()
-    with CandumpWriter(path, channel="vcan0") as writer:
-        for k in range(lines):
-            tick, wheel = divmod(k, 4)
-            count = (tick * (7 + wheel)) & 0xFFFF
-            writer.write(1700000000.0 + tick * 1e-3 + wheel * 1e-5, WHEEL_IDS[wheel],
-                         count.to_bytes(2, "little") + bytes([wheel, tick & 0xFF, 0, 0]))
+    with open_log_writer(path, channel="vcan0") as writer:
+        for message in messages:
+            writer.on_message_received(message)
     return (time.perf_counter() - start) / lines
 
 
 def listener_cost(frames: int = 100_000) -> float:
-    """Seconds per ``on_message_received`` call into an in-memory file."""
+    """Seconds per ``on_message_received`` call of python-can's candump writer to /dev/null."""
     message = can.Message(timestamp=1.0, arbitration_id=0x101, data=bytes(8),
                           is_extended_id=False)
-    with open(os.devnull, "w") as sink, CandumpWriter(sink) as writer:
+    with open(os.devnull, "w") as sink, can.io.CanutilsLogWriter(sink) as writer:
         start = time.perf_counter()
         for _ in range(frames):
             writer.on_message_received(message)
@@ -105,7 +111,7 @@ def main() -> None:
               f"  ratio      {r['ratio']:>12.1f} x\n"
               f"  iter_frames {r['iter_frames_per_s']:>11,.0f} frames/s")
     listener = listener_cost()
-    print(f"CandumpWriter.write: {per_frame * 1e6:.2f} us/frame (to a file), "
+    print(f"python-can candump writer: {per_frame * 1e6:.2f} us/frame (to a file), "
           f"on_message_received: {listener * 1e6:.2f} us/frame (to /dev/null)")
     if args.json:
         args.json.write_text(json.dumps({"files": results, "write_us": per_frame * 1e6,

@@ -22,7 +22,9 @@ HELP = "closed loop over CAN frames on a virtual bus (the embedded default)"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out/demo"),
                    help="output folder (default: %(default)s)")
-    p.add_argument("--log", type=Path, default=None, help="also write the traffic (candump -L)")
+    p.add_argument("--log", type=Path, default=None,
+                   help="also write the traffic; the suffix names the format: .log (candump -L), "
+                        ".asc, .blf, .trc, .csv, .mf4, .db (+ .gz)")
     p.add_argument("--config", type=Path, default=None,
                    help="configuration (default: the embedded fpev4_sawyer.yaml)")
     p.add_argument("--duration", type=float, default=None,
@@ -42,8 +44,6 @@ def run(args: argparse.Namespace) -> int:
     proto = load_protocol(cfg)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    if args.log:
-        args.log.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     res = run_lockstep_loop(cfg, proto, log_path=args.log)
     wall = time.monotonic() - t0
@@ -59,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
         "latency_us_p50": round(c.latency_us["p50"], 1),
         "latency_us_p99": round(c.latency_us["p99"], 1),
         "lambda_rmse": float(np.sqrt(np.mean(err ** 2))),
-        "lambda_true_mean_after_0_15s": float(tr.slip_true[settled].mean()),
+        "lambda_true_mean_after_0_15s": (float(tr.slip_true[settled].mean())
+                                         if settled.any() else None),
         "lambda_target": cfg.controller.slip_target,
         "speed_final_mps": float(tr.speed_true[-1]),
     }

@@ -29,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fpev_can.logio.writer import CandumpWriter
+    from fpev_can.logio.writer import TrafficLog
     from fpev_can.nodes.controller import ControllerNode
     from fpev_can.nodes.realtime import apply_realtime, freeze_gc
     from fpev_can.nodes.setup import bus_factory, load_protocol
@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     factory, settings = bus_factory(cfg, proto.rx_ids + proto.tx_ids, bus_options(args))
     bus = factory()
     channel = str(settings["channel"] or "can0")
-    writer = CandumpWriter(args.log, channel=channel) if args.log else None
+    writer = TrafficLog(args.log, channel=channel) if args.log else None
     node = ControllerNode(station, bus, lockstep=args.lockstep, bus_factory=factory,
                           log_writer=writer, channel_name=channel)
 

@@ -15,6 +15,7 @@ import threading
 from pathlib import Path
 
 from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
+from fpev_can.errors import FpevError
 
 NAME = "sim"
 HELP = "run the simulated vehicle on a CAN bus"
@@ -35,6 +36,9 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.nodes.setup import bus_factory, load_protocol
     from fpev_can.nodes.vehicle import VehicleStation, run_vehicle
 
+    if args.log:
+        raise FpevError("sim: --log is not written by the simulated vehicle; record the "
+                         "traffic with `fpev-can run --log FILE` or `candump -L`")
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc)
     station = VehicleStation(cfg, proto)

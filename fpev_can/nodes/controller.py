@@ -36,6 +36,7 @@ import can
 import numpy as np
 
 from fpev_can.core import MODE_OFF, MODE_SAFE_STOP
+from fpev_can.logio.writer import TrafficLog
 from fpev_can.nodes.realtime import RateKeeper
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.safety import BUS_ERROR
@@ -46,6 +47,10 @@ log = logging.getLogger("fpev_can.controller")
 CAN_ERR_BUSOFF = 0x40
 
 BusFactory = Callable[[], can.BusABC]
+
+#: Lockstep logs count simulated time from here (2026-01-01T00:00:00Z), so a lockstep log
+#: replays and plays at its real pace and two runs write the same file.
+LOCKSTEP_EPOCH_S = 1_767_225_600.0
 
 
 @dataclass
@@ -75,7 +80,7 @@ class ControllerNode:
     """Shell around a :class:`ControllerStation` on a python-can bus."""
 
     def __init__(self, station: ControllerStation, bus: can.BusABC, *, lockstep: bool,
-                 bus_factory: BusFactory | None = None, log_writer=None,
+                 bus_factory: BusFactory | None = None, log_writer: TrafficLog | None = None,
                  on_cycle: Callable[[ControllerStation], None] | None = None,
                  channel_name: str = "can0") -> None:
         self.station = station
@@ -147,8 +152,7 @@ class ControllerNode:
                 self._error_frame(msg, now)
             else:
                 if writer is not None:
-                    writer.write(msg.timestamp or time.time(), msg.arbitration_id,
-                                 bytes(msg.data), msg.is_extended_id)
+                    writer.received(msg, self._log_time(msg.timestamp))
                 if not st.pending and msg.arbitration_id in required:
                     cycle_deadline = now + self.deadline_s
                 frames = st.on_frame(msg.arbitration_id, bytes(msg.data))
@@ -176,7 +180,17 @@ class ControllerNode:
                 self._bus_fault(f"send of 0x{can_id:03X} failed: {exc}")
                 return
             if writer is not None:
-                writer.write(time.time(), can_id, data)
+                writer.sent(msg, self._log_time(None, sent=True))
+
+    def _log_time(self, bus_time: float | None, *, sent: bool = False) -> float:
+        """A logged frame's time: in lockstep simulated time (the cycle's start, from
+        :data:`LOCKSTEP_EPOCH_S`; answers half a period after their inputs), else the
+        bus's timestamp or now."""
+        if self.lockstep:
+            cycle = max(self.station.stats.cycles - 1, 0) + 0.5 if sent else \
+                self.station.stats.cycles
+            return LOCKSTEP_EPOCH_S + cycle * self.period
+        return bus_time or time.time()
 
     def _send_zero_torque(self) -> None:
         st = self.station

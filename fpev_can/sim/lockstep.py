@@ -19,7 +19,7 @@ import can
 import numpy as np
 
 from fpev_can.config import WHEELS, Config
-from fpev_can.logio.writer import CandumpWriter
+from fpev_can.logio.writer import TrafficLog
 from fpev_can.nodes.controller import ControllerNode, ControllerSummary
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.station import ControllerStation
@@ -58,7 +58,7 @@ def run_lockstep_loop(cfg: Config, protocol: Protocol, *, cycles: int | None = N
     ts = cfg.estimator.sample_time_s
     n_cycles = cycles if cycles is not None else int(round(cfg.scenario.duration_s / ts))
     with virtual_bus_pair(channel) as (ctrl_bus, veh_bus):
-        writer = CandumpWriter(log_path, channel="vcan0") if log_path else None
+        writer = TrafficLog(log_path, channel="vcan0") if log_path else None
         recorder = _EstimateRecorder()
         node = ControllerNode(ControllerStation(cfg, protocol), ctrl_bus, lockstep=True,
                               log_writer=writer, on_cycle=recorder)
