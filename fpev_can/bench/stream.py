@@ -42,7 +42,7 @@ def stream_log(cfg: Config, proto: Protocol, cycles: int, *, cache_dir: Path | N
     path = cache_dir / f"stream-{cfg.name}-{cycles}-{h.hexdigest()[:12]}.log"
     if use_cache and path.exists() and path.stat().st_size > 0:
         return path, True
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
+    tmp = path.with_name(f"{path.stem}.tmp{os.getpid()}{path.suffix}")  # keeps .log
     t0 = time.perf_counter()
     res = run_lockstep_loop(cfg, proto, cycles=cycles, log_path=tmp)
     if res.vehicle.lockstep_timeouts:

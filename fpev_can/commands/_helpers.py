@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -40,3 +41,21 @@ def bus_options(args: argparse.Namespace) -> dict[str, Any]:
 def default_config(path: Path | None) -> Config:
     """The configuration at ``path``, or the packaged fpev4_sawyer.yaml when it is None."""
     return load_config(path or PACKAGE_DATA / "fpev4_sawyer.yaml")
+
+
+def human_number(value: Any) -> str:
+    """A number as a person reads it: integers with separators, floats to 3 significant
+    digits (JSON output keeps full precision); anything else unchanged."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return str(value)
+    if isinstance(value, int):
+        return f"{value:,}"
+    return f"{value:.3g}" if abs(value) < 1000 else f"{value:,.0f}"
+
+
+def progress_bar(total: int, desc: str, **kwargs: Any) -> Any:
+    """A tqdm bar on stderr when stdout is a terminal; a bar that shows nothing otherwise."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, disable=not sys.stdout.isatty(), mininterval=0.5,
+                leave=False, **kwargs)

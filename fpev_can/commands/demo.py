@@ -32,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fpev_can.commands._helpers import default_config
+    from fpev_can.commands._helpers import default_config, human_number, progress_bar
     from fpev_can.config import with_overrides
     from fpev_can.nodes.setup import load_protocol
     from fpev_can.report.plots import plot_slip_control
@@ -44,20 +44,23 @@ def run(args: argparse.Namespace) -> int:
     proto = load_protocol(cfg)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
+    n_cycles = int(round(cfg.scenario.duration_s / cfg.estimator.sample_time_s))
     t0 = time.monotonic()
-    res = run_lockstep_loop(cfg, proto, log_path=args.log)
+    with progress_bar(n_cycles, "demo", unit="cycle") as bar:
+        res = run_lockstep_loop(cfg, proto, log_path=args.log,
+                                on_vehicle_cycle=lambda _vehicle: bar.update())
     wall = time.monotonic() - t0
     tr, c, v = res.trajectory, res.controller, res.vehicle
     err = tr.slip_true - tr.slip_est
     settled = tr.t >= 0.15
     summary = {
-        "config": cfg.name, "wheels": proto.n, "cycles": c.cycles, "wall_time_s": round(wall, 3),
+        "config": cfg.name, "wheels": proto.n, "cycles": c.cycles, "wall_time_s": wall,
         "frames_rx": c.frames_rx, "frames_tx": c.frames_tx, "crc_errors": c.crc_errors,
         "counter_errors": c.counter_errors, "dlc_errors": c.dlc_errors,
         "deadline_misses": c.deadline_misses, "lockstep_timeouts": v.lockstep_timeouts,
         "torque_frames_applied": v.torque_frames,
-        "latency_us_p50": round(c.latency_us["p50"], 1),
-        "latency_us_p99": round(c.latency_us["p99"], 1),
+        "latency_us_p50": c.latency_us["p50"],
+        "latency_us_p99": c.latency_us["p99"],
         "lambda_rmse": float(np.sqrt(np.mean(err ** 2))),
         "lambda_true_mean_after_0_15s": (float(tr.slip_true[settled].mean())
                                          if settled.any() else None),
@@ -70,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
                       out / "demo.png", cfg.controller.slip_target)
     width = max(len(k) for k in summary)
     for k, val in summary.items():
-        print(f"{k:<{width}}  {val}")
+        print(f"{k:<{width}}  {human_number(val)}")
     print(f"wrote {out / 'summary.json'}, {out / 'demo.png'}"
           + (f", {args.log}" if args.log else ""))
     return 0 if c.crc_errors == 0 and v.lockstep_timeouts == 0 else 1

@@ -2,7 +2,8 @@
 
 Each cycle it collects the wheel encoder and accelerometer frames, estimates the slip
 ratio, runs slip ratio control and sends TORQUE_CMD; CTRL_STATUS and CTRL_SLIP at 100 Hz.
-SIGINT or SIGTERM sends a zero-torque command and exits 0.
+SIGINT or SIGTERM sends a zero-torque command and exits 0; a run that never received a
+valid frame exits 1. Every state change and fault is logged once, with wheel and reason.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import argparse
 import json
 import logging
 import signal
+import sys
 from pathlib import Path
 
 from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
@@ -31,6 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from fpev_can.logio.writer import TrafficLog
     from fpev_can.nodes.controller import ControllerNode
+    from fpev_can.nodes.events import ServiceReport
     from fpev_can.nodes.realtime import apply_realtime, freeze_gc
     from fpev_can.nodes.setup import bus_factory, load_protocol
     from fpev_can.nodes.station import ControllerStation
@@ -42,8 +45,10 @@ def run(args: argparse.Namespace) -> int:
     bus = factory()
     channel = str(settings["channel"] or "can0")
     writer = TrafficLog(args.log, channel=channel) if args.log else None
+    report = ServiceReport(station, status=sys.stdout if sys.stdout.isatty() else None)
     node = ControllerNode(station, bus, lockstep=args.lockstep, bus_factory=factory,
-                          log_writer=writer, channel_name=channel)
+                          log_writer=writer, channel_name=channel, on_cycle=report.cycle,
+                          on_idle=report.idle)
 
     def _stop(signum, _frame):
         log.info("signal %d: stopping", signum)
@@ -54,15 +59,33 @@ def run(args: argparse.Namespace) -> int:
     if args.realtime or cfg.service.realtime:
         apply_realtime(cfg.service.rt_priority, cfg.service.cpu)
     freeze_gc()
-    log.info("controller up: %d wheels, %s %s, %s", proto.n, settings["interface"], channel, "lockstep" if args.lockstep else "wall clock")
+    log.info("controller up: %d wheels, %s %s, %s", proto.n, settings["interface"], channel,
+             "lockstep" if args.lockstep else "wall clock")
     try:
         summary = node.run(args.duration)
     finally:
+        report.close()
         if writer is not None:
             writer.close()
         node.bus.shutdown()
     d = summary.as_dict()
-    log.info("controller stopped: %s", json.dumps(d))
+    log.info("controller stopped: %s", human_summary(d))
     if args.summary:
         args.summary.write_text(json.dumps(d, indent=2) + "\n")
+    if summary.frames_valid == 0:
+        log.error("no valid frame received during the whole run")
+        return 1
     return 0
+
+
+def human_summary(d: dict) -> str:
+    """The exit summary for a person: counts with separators, latency in whole us."""
+    from fpev_can.safety import fault_names
+
+    lat = d["latency_us"]
+    return (f"{d['cycles']:,} cycles, {d['frames_rx']:,} frames received "
+            f"({d['frames_valid']:,} valid), {d['frames_tx']:,} sent, "
+            f"{d['deadline_misses']:,} deadline misses, {d['crc_errors']:,} CRC and "
+            f"{d['counter_errors']:,} counter errors, {d['bus_errors']:,} bus errors, "
+            f"latency p50 {lat['p50']:.0f} us p99 {lat['p99']:.0f} us max {lat['max']:.0f} us, "
+            f"faults at exit: {', '.join(fault_names(d['fault_word'])) or 'none'}")

@@ -71,6 +71,8 @@ class ControllerSummary:
     range_errors: int = 0
     safe_stop_cycles: int = 0
     degraded_cycles: int = 0
+    #: Frames that passed every receive check.
+    frames_valid: int = 0
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -82,6 +84,7 @@ class ControllerNode:
     def __init__(self, station: ControllerStation, bus: can.BusABC, *, lockstep: bool,
                  bus_factory: BusFactory | None = None, log_writer: TrafficLog | None = None,
                  on_cycle: Callable[[ControllerStation], None] | None = None,
+                 on_idle: Callable[[], None] | None = None,
                  channel_name: str = "can0") -> None:
         self.station = station
         self.bus = bus
@@ -92,6 +95,8 @@ class ControllerNode:
         self.deadline_s = svc.lockstep_deadline_s if lockstep else svc.deadline_s
         self.log_writer = log_writer
         self.on_cycle = on_cycle
+        #: Called when the loop woke without a frame (at least every 50 ms when idle).
+        self.on_idle = on_idle
         self.latency = array.array("d")
         self.bus_errors = 0
         self.error_frames = 0
@@ -141,6 +146,8 @@ class ControllerNode:
             frames = None
             timer_cycle = False
             if msg is None:
+                if self.on_idle is not None:
+                    self.on_idle()
                 if now >= cycle_deadline or now >= timer_at:
                     timer_cycle = not st.pending
                     frames = st.on_deadline()
@@ -282,4 +289,5 @@ class ControllerNode:
             tx_id_conflicts=st.stats.tx_id_conflicts, bus_errors=self.bus_errors,
             reconnects=self.reconnects, latency_us=pct, fault_word=st.fault_word,
             range_errors=err["range_errors"], safe_stop_cycles=st.stats.safe_stop_cycles,
-            degraded_cycles=st.stats.degraded_cycles)
+            degraded_cycles=st.stats.degraded_cycles,
+            frames_valid=sum(check.stats.accepted for check in st.checks.values()))

@@ -53,8 +53,13 @@ class _EstimateRecorder:
 
 
 def run_lockstep_loop(cfg: Config, protocol: Protocol, *, cycles: int | None = None,
-                      log_path: Path | None = None, channel: str | None = None) -> LoopResult:
-    """Run the closed loop over a virtual bus; return summaries and the joint trajectory."""
+                      log_path: Path | None = None, channel: str | None = None,
+                      on_vehicle_cycle: Callable[[VehicleStation], None] | None = None,
+                      ) -> LoopResult:
+    """Run the closed loop over a virtual bus; return summaries and the joint trajectory.
+
+    ``on_vehicle_cycle`` is called after each vehicle cycle (e.g. to move a progress bar).
+    """
     ts = cfg.estimator.sample_time_s
     n_cycles = cycles if cycles is not None else int(round(cfg.scenario.duration_s / ts))
     with virtual_bus_pair(channel) as (ctrl_bus, veh_bus):
@@ -65,7 +70,7 @@ def run_lockstep_loop(cfg: Config, protocol: Protocol, *, cycles: int | None = N
         vehicle = VehicleStation(cfg, protocol)
         try:
             summary, vstats = run_node_pair(node, vehicle, veh_bus, cycles=n_cycles,
-                                            lockstep=True)
+                                            lockstep=True, on_vehicle_cycle=on_vehicle_cycle)
         finally:
             if writer is not None:
                 writer.close()
