@@ -4,6 +4,8 @@ Each cycle it collects the wheel encoder and accelerometer frames, estimates the
 ratio, runs slip ratio control and sends TORQUE_CMD; CTRL_STATUS and CTRL_SLIP at 100 Hz.
 SIGINT or SIGTERM sends a zero-torque command and exits 0; a run that never received a
 valid frame exits 1. Every state change and fault is logged once, with wheel and reason.
+Under systemd (Type=notify) it sends READY=1 once the bus is open and pets the watchdog
+from its cycle (tools/fpev-can.service).
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.logio.writer import TrafficLog
     from fpev_can.nodes.controller import ControllerNode
     from fpev_can.nodes.events import ServiceReport
+    from fpev_can.nodes.notify import SystemdNotifier
     from fpev_can.nodes.realtime import apply_realtime, freeze_gc
     from fpev_can.nodes.setup import bus_factory, load_protocol
     from fpev_can.nodes.station import ControllerStation
@@ -45,7 +48,10 @@ def run(args: argparse.Namespace) -> int:
     bus = factory()
     channel = str(settings["channel"] or "can0")
     writer = TrafficLog(args.log, channel=channel) if args.log else None
-    report = ServiceReport(station, status=sys.stdout if sys.stdout.isatty() else None)
+    notifier = SystemdNotifier()
+    report = ServiceReport(station, status=sys.stdout if sys.stdout.isatty() else None,
+                           watchdog=notifier.watchdog if notifier.watchdog_every_s else None,
+                           watchdog_every_s=notifier.watchdog_every_s or 1.0)
     node = ControllerNode(station, bus, lockstep=args.lockstep, bus_factory=factory,
                           log_writer=writer, channel_name=channel, on_cycle=report.cycle,
                           on_idle=report.idle)
@@ -61,9 +67,11 @@ def run(args: argparse.Namespace) -> int:
     freeze_gc()
     log.info("controller up: %d wheels, %s %s, %s", proto.n, settings["interface"], channel,
              "lockstep" if args.lockstep else "wall clock")
+    notifier.ready(f"controller on {settings['interface']} {channel}")
     try:
         summary = node.run(args.duration)
     finally:
+        notifier.stopping()
         report.close()
         if writer is not None:
             writer.close()
