@@ -47,6 +47,13 @@ def num(default: Any, lo: float | None = None, hi: float | None = None, *,
                                                  doc=doc))
 
 
+def opt(default: Any = None, doc: str = "", *, factory: Any = None) -> Any:
+    """A non-numeric field (string, flag, choice, list) with a default and its meaning."""
+    if factory is not None:
+        return field(default_factory=factory, metadata={"doc": doc})
+    return field(default=default, metadata={"doc": doc})
+
+
 # --------------------------------------------------------------------------- sections
 
 @dataclass(frozen=True)
@@ -62,8 +69,8 @@ class VehicleConfig:
                       doc="driven corners simulated; 1 is the paper's quarter car")
     rolling_resistance: float = num(0.01, 0, 0.2, doc="rolling resistance coefficient")
     drag_area_m2: float = num(0.7, 0, 10, doc="Cd*A for aerodynamic drag")
-    air_density_kgm3: float = num(1.2, 0, 2)
-    gravity_mps2: float = num(9.81, 9.0, 10.5)
+    air_density_kgm3: float = num(1.2, 0, 2, doc="air density for aerodynamic drag")
+    gravity_mps2: float = num(9.81, 9.0, 10.5, doc="g, for the normal load g M / 4")
 
     @property
     def corner_mass_kg(self) -> float:
@@ -99,8 +106,8 @@ class EncoderConfig:
 class AccelerometerConfig:
     """Longitudinal accelerometer: true acceleration + offset + noise, then quantized."""
 
-    offset_mps2: float = num(0.0, -5, 5)
-    noise_std_mps2: float = num(0.02, 0, 5)
+    offset_mps2: float = num(0.0, -5, 5, doc="constant bias added to the true acceleration")
+    noise_std_mps2: float = num(0.02, 0, 5, doc="standard deviation of white noise")
     resolution_mps2: float = num(0.001, 0, 1, doc="quantization step; 0 for none")
 
 
@@ -108,10 +115,10 @@ class AccelerometerConfig:
 class SurfaceConfig:
     """Magic Formula coefficients: Fx / Fz = D sin(C atan(B k - E (B k - atan(B k))))."""
 
-    B: float = num(10.0, 0, 100, lo_open=True)
-    C: float = num(1.9, 0, 5, lo_open=True)
-    D: float = num(1.0, 0, 3, lo_open=True)
-    E: float = num(0.97, -10, 1)
+    B: float = num(10.0, 0, 100, lo_open=True, doc="stiffness factor")
+    C: float = num(1.9, 0, 5, lo_open=True, doc="shape factor")
+    D: float = num(1.0, 0, 3, lo_open=True, doc="peak factor: the friction coefficient's peak")
+    E: float = num(0.97, -10, 1, doc="curvature factor")
 
 
 def _default_surfaces() -> dict[str, SurfaceConfig]:
@@ -127,7 +134,8 @@ def _default_surfaces() -> dict[str, SurfaceConfig]:
 class TireConfig:
     """Tyre model: named surfaces and the slip-speed floor of eq. 3."""
 
-    surfaces: dict[str, SurfaceConfig] = field(default_factory=_default_surfaces)
+    surfaces: dict[str, SurfaceConfig] = opt(
+        doc="named Magic Formula surfaces the road profile refers to", factory=_default_surfaces)
     slip_speed_floor_mps: float = num(0.1, 0, 5, lo_open=True,
                                       doc="epsilon of eq. 3, keeps the slip finite at rest")
 
@@ -139,13 +147,15 @@ class EstimatorConfig:
     sample_time_s: float = num(0.001, 1e-5, 0.1, doc="Ts of the control cycle")
     cutoff_hz: float = num(240.0, 0.1, 5000, lo_open=True,
                            doc="fc of s/(1+tau s), tau = 1/(2 pi fc)")
-    discretization: Literal["backward_euler", "tustin"] = "backward_euler"
+    discretization: Literal["backward_euler", "tustin"] = opt(
+        "backward_euler", "of s/(1+tau s); backward Euler is always stable")
     resistance_cutoff_hz: float = num(2.0, 0, 1000, lo_open=True,
                                       doc="low-pass of the driving resistance observer, eq. 9")
     min_wheel_speed_radps: float = num(0.5, 0, 100, lo_open=True,
                                        doc="below it eq. 10 is singular: speed form is used")
-    use_motor_encoder: bool = False
-    sre_form: Literal["eq10", "speed"] = "eq10"
+    use_motor_encoder: bool = opt(False, "estimate from the motor-side encoder / gear ratio")
+    sre_form: Literal["eq10", "speed"] = opt(
+        "eq10", "eq. 10 as written, or integrated in its speed form d/dt[(1-l) r w] = a")
 
 
 @dataclass(frozen=True)
@@ -158,7 +168,8 @@ class ControllerConfig:
     torque_max_nm: float = num(500.0, 0, 5000, lo_open=True, doc="|T| limit per wheel")
     torque_min_nm: float = num(0.0, -5000, 0,
                                doc="lowest torque traction control may command (0: no regen)")
-    torque_rate_max_nm_per_s: float = num(50000.0, 0, 1e7, lo_open=True)
+    torque_rate_max_nm_per_s: float = num(50000.0, 0, 1e7, lo_open=True,
+                                          doc="|dT/dt| limit per wheel")
     enable_speed_mps: float = num(0.0, 0, 100, doc="slip control only above this speed est.")
 
 
@@ -167,35 +178,38 @@ class SimulationConfig:
     """The plant's fixed-step integration and its random seed."""
 
     substeps: int = num(10, 1, 1000, doc="RK4 steps per control cycle (0.1 ms at 1 kHz)")
-    seed: int = num(0, 0, 2**32 - 1)
+    seed: int = num(0, 0, 2**32 - 1, doc="random seed of sensor noise (same seed, same run)")
 
 
 @dataclass(frozen=True)
 class Segment:
     """A road segment: ``surface`` from time ``from_s`` (or distance ``from_m``) on."""
 
-    surface: str = "dry"
-    from_s: float | None = None
-    from_m: float | None = None
+    surface: str = opt("dry", "a name from tire.surfaces")
+    from_s: float | None = opt(None, "start time of the segment")
+    from_m: float | None = opt(None, "start distance of the segment (instead of from_s)")
 
 
 @dataclass(frozen=True)
 class TorqueStep:
     """Driver demand: ``torque_nm`` per wheel from ``from_s`` on; ``slip_control`` enables SRC."""
 
-    from_s: float = num(0.0, 0, None)
-    torque_nm: float = num(0.0, -5000, 5000)
-    slip_control: bool = True
+    from_s: float = num(0.0, 0, None, doc="start time of the step")
+    torque_nm: float = num(0.0, -5000, 5000, doc="driver torque request per wheel")
+    slip_control: bool = opt(True, "slip ratio control enabled (false: open loop)")
 
 
 @dataclass(frozen=True)
 class ScenarioConfig:
     """What happens: duration, road profile and driver demand over time."""
 
-    duration_s: float = num(0.3, 0, 36000, lo_open=True)
-    initial_speed_mps: float = num(0.0, 0, 100)
-    road: tuple[Segment, ...] = (Segment("ice", from_s=0.0),)
-    driver: tuple[TorqueStep, ...] = (TorqueStep(0.0, 300.0, False), TorqueStep(0.05, 300.0, True))
+    duration_s: float = num(0.3, 0, 36000, lo_open=True, doc="simulated time")
+    initial_speed_mps: float = num(0.0, 0, 100, doc="vehicle speed at t = 0")
+    road: tuple[Segment, ...] = opt((Segment("ice", from_s=0.0),),
+                                    "road profile: surface segments in order")
+    driver: tuple[TorqueStep, ...] = opt(
+        (TorqueStep(0.0, 300.0, False), TorqueStep(0.05, 300.0, True)),
+        "driver demand: torque steps in order")
 
 
 @dataclass(frozen=True)
@@ -207,19 +221,17 @@ class BusConfig:
     --data-bitrate) overrides the config.
     """
 
-    interface: str | None = field(default=None, metadata={
-        "doc": "python-can interface: socketcan, pcan, kvaser, vector, virtual, ..."})
-    channel: str | None = field(default=None, metadata={
-        "doc": "interface channel, e.g. can0 (SocketCAN) or PCAN_USBBUS1"})
+    interface: str | None = opt(None, "python-can interface: socketcan, pcan, kvaser, vector, "
+                                      "virtual, ...")
+    channel: str | None = opt(None, "interface channel, e.g. can0 (SocketCAN) or PCAN_USBBUS1")
     bitrate: int | None = num(None, 10_000, 8_000_000,
                               doc="nominal bit rate in bit/s; SocketCAN sets it with ip link")
-    fd: bool = field(default=False, metadata={"doc": "open the bus as CAN FD"})
+    fd: bool = opt(False, "open the bus as CAN FD")
     data_bitrate: int | None = num(None, 10_000, 16_000_000,
                                    doc="CAN FD data-phase bit rate in bit/s")
-    dbc: str | None = field(default=None, metadata={
-        "doc": "DBC file of the bus; None: the packaged fpev4.dbc"})
-    kernel_filters: bool = field(default=True, metadata={
-        "doc": "pass only the service's frame IDs (acceptance filters where the interface has them)"})
+    dbc: str | None = opt(None, "DBC file of the bus; None: the packaged fpev4.dbc")
+    kernel_filters: bool = opt(True, "receive only the service's frame IDs (acceptance "
+                                     "filters where the interface has them)")
 
 
 @dataclass(frozen=True)
@@ -227,7 +239,7 @@ class ServiceConfig:
     """The controller node's loop: deadline, status rate, timeouts, real-time options."""
 
     deadline_s: float = num(0.0008, 1e-5, 1, doc="after the first sensor frame of a cycle")
-    status_period_s: float = num(0.01, 0.001, 10)
+    status_period_s: float = num(0.01, 0.001, 10, doc="CTRL_STATUS and CTRL_SLIP period")
     timeout_cycles: int = num(5, 1, 10000, doc="a frame older than this many cycles is lost")
     max_counter_delta: int = num(5, 1, 15, doc="largest rolling-counter step accepted")
     driver_timeout_s: float = num(0.008, 0.001, 10, doc="driver request age that stops torque")
@@ -235,23 +247,23 @@ class ServiceConfig:
     accel_hold_max_s: float = num(0.5, 0, 60, doc="slip control on a held Fdr at most this")
     accel_max_mps2: float = num(20.0, 0, 1000, lo_open=True,
                                 doc="|ACC_X| above it is implausible: the frame is dropped")
-    encoder_check: bool = True
+    encoder_check: bool = opt(True, "check load side against motor side / gear ratio")
     encoder_margin_rad: float = num(0.001, 0, 1, doc="load/motor-side plausibility margin "
                                     "on top of backlash + 2 torque_max / stiffness")
     encoder_confirm_cycles: int = num(3, 1, 1000, doc="mismatching cycles before LOAD_ENC")
     reconnect_min_s: float = num(0.05, 0.001, 60, doc="first wait before reopening the bus")
     reconnect_max_s: float = num(2.0, 0.001, 600, doc="back-off ceiling, doubling from min")
     lockstep_deadline_s: float = num(0.5, 0.001, 60, doc="deadline in lockstep mode")
-    realtime: bool = False
-    rt_priority: int = num(50, 1, 99)
-    cpu: int | None = None
+    realtime: bool = opt(False, "SCHED_FIFO, CPU affinity and locked memory (as --realtime)")
+    rt_priority: int = num(50, 1, 99, doc="SCHED_FIFO priority with realtime")
+    cpu: int | None = num(None, 0, None, doc="CPU to pin the controller to; None: any")
 
 
 @dataclass(frozen=True)
 class Config:
     """A whole configuration file."""
 
-    name: str = "default"
+    name: str = opt("default", "the configuration's name, in reports and plots")
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     drivetrain: DrivetrainConfig = field(default_factory=DrivetrainConfig)
     encoders: EncoderConfig = field(default_factory=EncoderConfig)
@@ -436,9 +448,16 @@ def read_yaml(path: str | Path) -> Any:
         raise ConfigError(f"{path}:{at}: not valid YAML: {exc}") from None
 
 
+#: The configuration the vehicle commands (run, sim, demo, replay, bench) use by default.
+DEFAULT_CONFIG = PACKAGE_DATA / "fpev4_sawyer.yaml"
+#: The base of the paper's study and the sweeps (Table II's quarter car).
+PAPER_CONFIG = PACKAGE_DATA / "paper_sim.yaml"
+
+
 def load_config(path: str | Path | None = None) -> Config:
-    """Load a YAML configuration file; ``None`` gives the embedded default (paper_sim)."""
-    path = Path(path) if path is not None else PACKAGE_DATA / "paper_sim.yaml"
+    """Load a YAML configuration file; ``None`` gives the commands' default, the packaged
+    fpev4_sawyer.yaml (:data:`DEFAULT_CONFIG`)."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
     return config_from_dict(read_yaml(path) or {}, str(path))
 
 

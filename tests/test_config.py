@@ -16,8 +16,13 @@ def test_shipped_configs_load(repo):
                            repo / "fpev_can" / "data" / f"{name}.yaml", shallow=False)
 
 
-def test_default_is_paper_sim():
-    assert load_config().name == "paper_sim"
+def test_default_is_the_command_line_default():
+    from fpev_can.commands._helpers import default_config
+    from fpev_can.core import ControllerCore, CycleInput
+
+    assert load_config() == default_config(None)
+    assert load_config().name == "fpev4_sawyer" and load_config().vehicle.wheels == 4
+    assert len(ControllerCore(load_config()).step(CycleInput(n=4)).torque) == 4
 
 
 def test_table_values(paper_cfg, sawyer_cfg):

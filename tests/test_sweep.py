@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from fpev_can.cli import main
-from fpev_can.config import load_config
+from fpev_can.config import PAPER_CONFIG, load_config
 from fpev_can.errors import ConfigError, FpevError
 from fpev_can.sim.closed_loop import run_closed_loop
 from fpev_can.studies import paper
@@ -180,7 +180,7 @@ def test_differentiation_matches_paper_fig4(paper_cfg):
                  "grid": {"encoders.load_bits": [12, 20], "estimator.cutoff_hz": [20.0]}}
     from fpev_can.studies.sweep import spec_from_dict
     spec = spec_from_dict(spec_data, REPO / "configs" / "sweeps" / "x.yaml")
-    ref, _ = paper.fig4(load_config())      # tau 1/(40 pi): fc = 20 Hz
+    ref, _ = paper.fig4(load_config(PAPER_CONFIG))      # tau 1/(40 pi): fc = 20 Hz
     for p in spec.points:
         m = run_point(spec.study, p.config)
         r = ref[str(p.overrides["encoders.load_bits"])]
@@ -195,7 +195,7 @@ def test_control_and_estimation_match_paper(paper_cfg):
     ctl = spec_from_dict({"study": "control", "grid": {"encoders.load_bits": [20]}},
                          REPO / "configs" / "sweeps" / "x.yaml")
     m = run_point(ctl.study, ctl.points[0].config)
-    tr = run_closed_loop(paper.fig10_config(load_config(), 20))
+    tr = run_closed_loop(paper.fig10_config(load_config(PAPER_CONFIG), 20))
     ref = settled_metrics(tr, 0.2, paper.SETTLED_WINDOW_S)
     assert {k: m[k] for k in ref} == ref
     assert m == settled_metrics(tr, 0.2, paper.SETTLED_WINDOW_S, with_err_rms=True)
@@ -205,7 +205,7 @@ def test_control_and_estimation_match_paper(paper_cfg):
     est = spec_from_dict({"study": "estimation", "grid": {"encoders.load_bits": [20]}},
                          REPO / "configs" / "sweeps" / "x.yaml")
     m = run_point(est.study, est.points[0].config)
-    tr = run_closed_loop(paper.fig9_config(load_config(), 20))
+    tr = run_closed_loop(paper.fig9_config(load_config(PAPER_CONFIG), 20))
     err = tr.slip_true[:, 0] - tr.slip_est[:, 0]
     adh = tr.t >= 4.0
     assert m["lambda_err_rms_adhesion"] == float(np.sqrt(np.mean(err[adh] ** 2)))

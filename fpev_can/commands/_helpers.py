@@ -9,7 +9,7 @@ from typing import Any
 
 import can.cli
 
-from fpev_can.config import PACKAGE_DATA, Config, load_config
+from fpev_can.config import Config, load_config
 
 
 #: The destinations of python-can's bus options (``can.cli.add_bus_arguments``).
@@ -40,7 +40,7 @@ def bus_options(args: argparse.Namespace) -> dict[str, Any]:
 
 def default_config(path: Path | None) -> Config:
     """The configuration at ``path``, or the packaged fpev4_sawyer.yaml when it is None."""
-    return load_config(path or PACKAGE_DATA / "fpev4_sawyer.yaml")
+    return load_config(path)
 
 
 def human_number(value: Any) -> str:

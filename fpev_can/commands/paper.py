@@ -8,7 +8,7 @@ import logging
 import time
 from pathlib import Path
 
-from fpev_can.config import load_config
+from fpev_can.config import PAPER_CONFIG, load_config
 
 NAME = "paper"
 HELP = "reproduce the paper's figures (PNG) and metrics.json"
@@ -26,7 +26,7 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.report import plots
     from fpev_can.studies import paper
 
-    cfg = load_config(args.config)
+    cfg = load_config(args.config or PAPER_CONFIG)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()

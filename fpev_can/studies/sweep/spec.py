@@ -68,7 +68,7 @@ from typing import Any
 
 import numpy as np
 
-from fpev_can.config import Config, load_config, read_yaml, to_dict, with_overrides
+from fpev_can.config import PAPER_CONFIG, Config, load_config, read_yaml, to_dict, with_overrides
 from fpev_can.errors import ConfigError
 from fpev_can.studies.sweep import catalog
 
@@ -243,7 +243,7 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
     base = data.get("base")
     if base is not None and not isinstance(base, str):
         raise ConfigError(f"{src}: base: must be a path, got {base!r}")
-    base_path = (path.parent / base) if base else None
+    base_path = (path.parent / base) if base else PAPER_CONFIG
     try:
         base_cfg = load_config(base_path)
     except ConfigError as exc:

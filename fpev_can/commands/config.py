@@ -1,0 +1,41 @@
+"""The configuration: ``show`` prints the effective one, ``reference`` documents every key.
+
+``fpev-can config show [--config F]`` prints, as YAML, every key after defaults (the
+packaged fpev4_sawyer.yaml when no --config is given, the commands' default).
+``fpev-can config reference`` prints every key with type, unit, default, allowed range,
+the commands that read it and its meaning (docs/config.md is this output).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+NAME = "config"
+HELP = "print the effective configuration or the reference of every key"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    sub = p.add_subparsers(dest="config_command", metavar="ACTION", required=True)
+    show = sub.add_parser("show", help="the effective configuration, every key, as YAML",
+                          description="Every key after defaults, as load_config gives it.")
+    show.add_argument("--config", type=Path, default=None,
+                      help="configuration YAML (default: the embedded fpev4_sawyer.yaml)")
+    sub.add_parser("reference", help="every key: type, unit, default, range, users, meaning",
+                   description="The configuration reference as Markdown (docs/config.md).")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.config_command == "reference":
+        from fpev_can.config_reference import reference_markdown
+
+        print(reference_markdown(), end="")
+        return 0
+    import yaml
+
+    from fpev_can.config import DEFAULT_CONFIG, load_config, to_dict
+
+    cfg = load_config(args.config)
+    print(f"# effective configuration from {args.config or DEFAULT_CONFIG} and the defaults")
+    print(yaml.safe_dump(to_dict(cfg), sort_keys=False), end="")
+    return 0

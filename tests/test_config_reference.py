@@ -1,0 +1,65 @@
+"""`fpev-can config show/reference`, docs/config.md, and one copy of each packaged file."""
+
+from pathlib import Path
+
+import yaml
+
+from fpev_can.cli import main
+from fpev_can.config import PACKAGE_DATA, Config, config_from_dict, load_config, to_dict
+from fpev_can.config_reference import BOTH, reference, reference_markdown
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _leaf_keys(data: dict, prefix: str = "") -> set[str]:
+    """Dotted keys of a config dict; list items as ``key[].x``, surfaces as ``.<name>.``."""
+    keys = set()
+    for name, value in data.items():
+        key = f"{prefix}{name}"
+        if isinstance(value, dict) and name != "surfaces":
+            keys |= _leaf_keys(value, f"{key}.")
+            continue
+        keys.add(key)
+        if name == "surfaces":
+            keys |= _leaf_keys(next(iter(value.values())), f"{key}.<name>.")
+        elif isinstance(value, list) and value and isinstance(value[0], dict):
+            keys |= _leaf_keys(value[0], f"{key}[].")
+    return keys
+
+
+def test_reference_covers_every_key_with_a_meaning_and_its_users():
+    rows = reference()
+    assert {r.key for r in rows} == _leaf_keys(to_dict(Config()))
+    for r in rows:
+        assert r.doc and r.type and r.users and set(r.users) <= set(BOTH), r
+    by_key = {r.key: r for r in rows}
+    assert by_key["vehicle.mass_kg"].unit == "kg" and by_key["vehicle.mass_kg"].range == \
+        "(0, 10000]"
+    assert by_key["bus.interface"].users == ("run", "sim")
+    assert by_key["estimator.discretization"].type == "'backward_euler' | 'tustin'"
+
+
+def test_docs_config_md_is_the_generated_reference(capsys):
+    assert main(["-q", "config", "reference"]) == 0
+    printed = capsys.readouterr().out
+    assert printed == reference_markdown()
+    assert (REPO / "docs" / "config.md").read_text() == printed, \
+        "docs/config.md is stale: fpev-can config reference > docs/config.md"
+
+
+def test_config_show_prints_every_key_and_reads_back(capsys):
+    path = REPO / "configs" / "paper_sim.yaml"
+    assert main(["-q", "config", "show", "--config", str(path)]) == 0
+    shown = yaml.safe_load(capsys.readouterr().out)
+    assert _leaf_keys(shown) == _leaf_keys(to_dict(Config()))
+    assert config_from_dict(shown, "shown") == load_config(path)
+    assert main(["-q", "config", "show"]) == 0
+    assert config_from_dict(yaml.safe_load(capsys.readouterr().out)) == load_config()
+
+
+def test_one_copy_of_each_packaged_file():
+    for top, packaged in (("dbc/fpev4.dbc", "fpev4.dbc"),
+                          ("configs/fpev4_sawyer.yaml", "fpev4_sawyer.yaml"),
+                          ("configs/paper_sim.yaml", "paper_sim.yaml")):
+        assert (REPO / top).resolve() == (PACKAGE_DATA / packaged).resolve(), top
+        assert not (PACKAGE_DATA / packaged).is_symlink()  # the real file is packaged
