@@ -87,3 +87,15 @@ def test_verbosity_after_the_subcommand():
     assert logging.getLogger().level == logging.DEBUG
     assert main(["-q", "dbc-report"]) == 0
     assert logging.getLogger().level == logging.WARNING
+
+
+def test_bus_factory_opens_what_was_resolved(sawyer_cfg):
+    from fpev_can.nodes.setup import bus_factory, bus_settings
+
+    bus = bus_factory(sawyer_cfg, [0x10], interface="virtual", channel="factory-x")()
+    try:
+        assert bus.channel_info.startswith("Virtual bus channel factory-x")
+    finally:
+        bus.shutdown()
+    settings = bus_settings(sawyer_cfg, dict(NOT_GIVEN, interface="virtual", channel="y"))
+    assert settings["bitrate"] == sawyer_cfg.bus.bitrate == 1_000_000

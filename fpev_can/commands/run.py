@@ -38,13 +38,14 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.nodes.events import ServiceReport
     from fpev_can.nodes.notify import SystemdNotifier
     from fpev_can.nodes.realtime import apply_realtime, freeze_gc
-    from fpev_can.nodes.setup import bus_factory, load_protocol
+    from fpev_can.nodes.setup import bus_factory, bus_settings, load_protocol
     from fpev_can.nodes.station import ControllerStation
 
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc)
     station = ControllerStation(cfg, proto)
-    factory, settings = bus_factory(cfg, proto.rx_ids + proto.tx_ids, bus_options(args))
+    settings = bus_settings(cfg, bus_options(args))
+    factory = bus_factory(cfg, proto.rx_ids + proto.tx_ids, settings=settings)
     bus = factory()
     channel = str(settings["channel"] or "can0")
     writer = TrafficLog(args.log, channel=channel) if args.log else None

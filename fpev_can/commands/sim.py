@@ -33,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fpev_can.nodes.setup import bus_factory, load_protocol
+    from fpev_can.nodes.setup import bus_factory, bus_settings, load_protocol
     from fpev_can.nodes.vehicle import VehicleStation, run_vehicle
 
     if args.log:
@@ -42,8 +42,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc)
     station = VehicleStation(cfg, proto)
-    factory, _settings = bus_factory(cfg, [proto.torque.frame_id], bus_options(args))
-    bus = factory()
+    settings = bus_settings(cfg, bus_options(args))
+    bus = bus_factory(cfg, [proto.torque.frame_id], settings=settings)()
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

@@ -19,20 +19,28 @@ def load_protocol(cfg: Config, dbc: str | Path | None = None) -> Protocol:
     return Protocol(Codec.from_dbc(path), cfg, source=str(path or "packaged fpev4.dbc"))
 
 
-def bus_factory(cfg: Config, ids: list[int], command_line: dict[str, Any] | None = None,
-                ) -> tuple[Callable[[], can.BusABC], dict[str, Any]]:
-    """A function that opens the bus with kernel filters for ``ids``, and its settings.
-
-    The settings come from ``command_line`` (the bus options of
+def bus_settings(cfg: Config, command_line: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The settings of the bus to open: ``command_line`` (the bus options of
     :func:`fpev_can.commands._helpers.bus_options`), then ``cfg.bus``, then python-can's
-    own configuration (:func:`~fpev_can.canbus.bus.resolve_bus_settings`).
-    """
+    own configuration (:func:`~fpev_can.canbus.bus.resolve_bus_settings`)."""
     b = cfg.bus
-    settings = resolve_bus_settings(command_line or {}, {
+    return resolve_bus_settings(command_line or {}, {
         "interface": b.interface, "channel": b.channel, "bitrate": b.bitrate, "fd": b.fd,
         "data_bitrate": b.data_bitrate})
-    filters = filters_for_ids(ids, extended=False) if b.kernel_filters else None
+
+
+def bus_factory(cfg: Config, ids: list[int], *, interface: str | None = None,
+                channel: str | None = None, settings: dict[str, Any] | None = None,
+                ) -> Callable[[], can.BusABC]:
+    """A function that opens the bus with kernel filters for ``ids``.
+
+    ``settings`` from :func:`bus_settings`; without them, ``interface`` and ``channel``
+    over the config and python-can's configuration.
+    """
+    if settings is None:
+        settings = bus_settings(cfg, {"interface": interface, "channel": channel})
+    filters = filters_for_ids(ids, extended=False) if cfg.bus.kernel_filters else None
 
     def factory() -> can.BusABC:
         return open_bus(can_filters=filters, **settings)
-    return factory, settings
+    return factory
