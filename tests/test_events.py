@@ -68,10 +68,26 @@ def test_each_change_logged_once_and_flapping_is_summarised(station, caplog):
     clock.t += 1.0
     station.fault_word = 0
     report.cycle(station)
-    messages = [r.getMessage() for r in caplog.records]
-    assert messages[0].startswith("fault cleared CRC_ERROR")
-    assert any("more times since the last report" in m for m in messages)
-    assert len(messages) < 8
+    assert [r.getMessage() for r in caplog.records] == [
+        "fault cleared CRC_ERROR: gone for 50 cycles (8 more changes since the last report)"]
+
+
+def test_the_last_line_about_a_fault_tells_its_present_state(station, caplog):
+    clock = FakeClock()
+    report = ServiceReport(station, clock=clock, silence_s=1e9, repeat_s=1.0)
+    caplog.set_level(logging.INFO, logger="fpev_can.controller")
+    station.fault_word = 1 << CRC_ERROR
+    report.cycle(station)
+    clock.t += 0.1
+    station.fault_word = 0
+    report.cycle(station)        # cleared 0.1 s after it was raised: held back
+    assert len(caplog.records) == 1
+    clock.t += 0.5
+    report.idle()
+    assert len(caplog.records) == 1
+    clock.t += 0.5               # the second is over: the clear is logged
+    report.idle()
+    assert caplog.records[-1].getMessage() == "fault cleared CRC_ERROR: gone for 50 cycles"
 
 
 def test_silence_warns_within_a_second_then_at_a_low_rate(station, caplog):

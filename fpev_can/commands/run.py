@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     settings = bus_settings(cfg, bus_options(args))
     factory = bus_factory(cfg, proto.rx_ids + proto.tx_ids, settings=settings)
     bus = factory()
-    channel = str(settings["channel"] or "can0")
+    channel = str(settings["channel"] or settings["interface"])  # names the log's lines
     writer = TrafficLog(args.log, channel=channel) if args.log else None
     notifier = SystemdNotifier()
     report = ServiceReport(station, status=sys.stdout if sys.stdout.isatty() else None,

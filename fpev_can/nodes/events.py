@@ -65,6 +65,11 @@ class Event:
     wheel: str | None
     reason: str
 
+    @property
+    def name_key(self) -> str:
+        """What the rate limit counts by: the fault's name, or "state" for mode changes."""
+        return "state" if self.kind == "state" else self.name
+
     def message(self) -> str:
         """The log line's text."""
         wheel = f" wheel {self.wheel}:" if self.wheel else ""
@@ -111,15 +116,17 @@ def mode_event(before: int, after: int, fault_word: int) -> Event | None:
 class ServiceReport:
     """Logs what the station does, cycle to cycle, from the controller node's loop.
 
-    ``cycle`` after every cycle, ``idle`` when the node woke without a frame. A fault that
-    comes and goes is logged at most once per ``repeat_s`` each way, with the count of the
-    changes left out. Without a valid frame it warns after ``silence_s`` and then every
-    ``repeat_silence_s``. ``status`` (a terminal) gets a one-line status every second;
-    ``watchdog`` is called at most every ``watchdog_every_s``.
+    ``cycle`` after every cycle, ``idle`` when the node woke without a frame. A fault (or
+    the state) that keeps changing is logged at most once per ``repeat_s``: the changes in
+    between are counted, and the latest is logged when the time is over. Without a valid
+    frame it warns after ``silence_s`` and then every ``repeat_silence_s``. ``status`` (a
+    terminal) gets a one-line status every second; ``watchdog`` is called at most every
+    ``watchdog_every_s``.
     """
 
-    def __init__(self, station: ControllerStation, *, clock: Callable[[], float] = time.monotonic,
-                 status: TextIO | None = None, watchdog: Callable[[], None] | None = None,
+    def __init__(self, station: ControllerStation, *,
+                 clock: Callable[[], float] = time.monotonic, status: TextIO | None = None,
+                 watchdog: Callable[[], None] | None = None,
                  watchdog_every_s: float = 1.0, silence_s: float = 1.0,
                  repeat_silence_s: float = 10.0, repeat_s: float = 1.0) -> None:
         self.station = station
@@ -135,8 +142,10 @@ class ServiceReport:
         #: Whether a valid frame has arrived (checked from ``silence_s`` on).
         self.heard = False
         self._silence_warned_at: float | None = None
-        self._last_logged: dict[tuple[str, str], float] = {}
-        self._held_back: dict[tuple[str, str], int] = {}
+        #: When each fault's (or the state's) last line was written.
+        self._last_logged: dict[str, float] = {}
+        #: The latest held-back event of each fault and how many were held.
+        self._held: dict[str, tuple[Event, int]] = {}
         self._status_at = -float("inf")
         self._petted_at = -float("inf")
         self._status_shown = False
@@ -156,12 +165,14 @@ class ServiceReport:
             event = mode_event(self.mode, station.mode, station.fault_word)
             self.mode = station.mode
             if event is not None:
-                self._emit(event, limited=False)
+                self._emit(event)
         self.idle()
 
     def idle(self) -> None:
-        """Time-driven reports: silence warning, status line, watchdog."""
+        """Time-driven reports: held-back changes, watchdog, silence warning, status line."""
         now = self.clock()
+        if self._held:
+            self._flush_held(now)
         if self.watchdog is not None and now - self._petted_at >= self.watchdog_every_s:
             self.watchdog()
             self._petted_at = now
@@ -194,16 +205,30 @@ class ServiceReport:
                       "interface, the channel and that the vehicle's ECUs are sending")
             self._silence_warned_at = now
 
-    def _emit(self, event: Event, *, limited: bool = True) -> None:
-        key = (event.kind, event.name)
+    def _emit(self, event: Event) -> None:
+        """Log ``event`` now, or hold it back if its fault (or the state) was logged less
+        than ``repeat_s`` ago; :meth:`_flush_held` logs the latest held one later."""
         now = self.clock()
-        if limited and now - self._last_logged.get(key, -float("inf")) < self.repeat_s:
-            self._held_back[key] = self._held_back.get(key, 0) + 1
+        if now - self._last_logged.get(event.name_key, -float("inf")) < self.repeat_s:
+            _, count = self._held.get(event.name_key, (event, 0))
+            self._held[event.name_key] = (event, count + 1)
             return
-        held = self._held_back.pop(key, 0)
-        text = event.message() + (f" ({held} more times since the last report)" if held else "")
-        self._last_logged[key] = now
-        self._log(event.level, text)
+        _, held = self._held.pop(event.name_key, (None, 0))
+        self._write(event, now, held)
+
+    def _flush_held(self, now: float) -> None:
+        """Log the latest held-back change of each fault whose quiet time is over, so the
+        last line about a fault always tells its present state."""
+        for key, (event, count) in list(self._held.items()):
+            if now - self._last_logged[key] >= self.repeat_s:
+                del self._held[key]
+                self._write(event, now, count - 1)
+
+    def _write(self, event: Event, now: float, earlier_changes: int) -> None:
+        more = f" ({earlier_changes} more changes since the last report)" \
+            if earlier_changes else ""
+        self._last_logged[event.name_key] = now
+        self._log(event.level, event.message() + more)
 
     def _log(self, level: int, text: str) -> None:
         if self._status_shown:  # the log line must not land inside the status line
