@@ -1,13 +1,17 @@
 """--log: the traffic in the format its suffix names, stamped with simulated time in lockstep."""
 
+import os
 import shutil
 import socket
 import subprocess
+import sys
+from pathlib import Path
 
 import can
 import numpy as np
 import pytest
 
+from fpev_can.canbus import DEFAULT_DBC
 from fpev_can.cli import main
 from fpev_can.config import with_overrides
 from fpev_can.logio import read_log
@@ -98,3 +102,16 @@ def test_bad_log_suffix_and_sim_log_exit_2(tmp_path, capsys):
     assert "unknown log format '.pcap'" in capsys.readouterr().err
     assert main(["-q", "sim", "-i", "virtual", "-c", "x", "--log", str(tmp_path / "v.log")]) == 2
     assert "sim: --log" in capsys.readouterr().err
+
+
+def test_cantools_plot_reads_the_candump_log(tmp_path, lockstep_log):
+    path, _ = lockstep_log
+    cantools = shutil.which("cantools", path=str(Path(sys.executable).parent))
+    if cantools is None:
+        pytest.skip("the cantools command is not installed next to this Python")
+    png = tmp_path / "plot.png"
+    proc = subprocess.run([cantools, "plot", str(DEFAULT_DBC), "TORQUE_CMD.TQ_FL", "-o", str(png)],
+                          input=path.read_bytes(), capture_output=True, timeout=120,
+                          env={**os.environ, "MPLBACKEND": "Agg"})
+    assert proc.returncode == 0, proc.stderr
+    assert b"not plotted" not in proc.stdout + proc.stderr and png.stat().st_size > 10_000
