@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 from fpev_can.bench.closed_loop import BASELINE_SWITCH_INTERVAL_S, SWITCH_INTERVAL_S, closed_loop
 from fpev_can.bench.codec import bench_codec
@@ -58,12 +58,18 @@ class BenchOptions:
         return o
 
 
-def run_all(cfg: Config, proto: Protocol, opts: BenchOptions) -> dict[str, Any]:
-    """Every benchmark, the targets and which were met, as one JSON-ready dict."""
+def run_all(cfg: Config, proto: Protocol, opts: BenchOptions,
+            progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Every benchmark, the targets and which were met, as one JSON-ready dict.
+
+    ``progress(stage)`` is called as each of :func:`stages` begins (e.g. a progress bar).
+    """
     ts = cfg.estimator.sample_time_s
+    stage = progress or (lambda _name: None)
     t_all = time.perf_counter()
     result: dict[str, Any] = {"machine": machine_info(), "source": source_state(),
                               "options": {k: getattr(opts, k) for k in opts.__dataclass_fields__}}
+    stage("input stream")
     log.info("input stream: %.0f s of the lockstep closed loop (%s)", opts.stream_s, cfg.name)
     path, cached = stream_log(cfg, proto, int(round(opts.stream_s / ts)), use_cache=opts.use_cache)
     stream = load_stream(path, cfg, proto)
@@ -71,20 +77,25 @@ def run_all(cfg: Config, proto: Protocol, opts: BenchOptions) -> dict[str, Any]:
                         "frames": stream.frames_in_log,
                         "scenario": "launch on ice, 300 Nm per wheel, slip control "
                                     "from 0.05 s (the config's scenario, extended)"}
+    stage("codec")
     log.info("codec")
     result.update(bench_codec(stream, proto, repeat=opts.repeat))
+    stage("cycle")
     log.info("cycle: core.step, station, cantools baseline (%d cycles x %d)", len(stream),
              opts.passes)
     result.update(bench_cycle(cfg, proto, stream, opts.passes))
+    stage("replay")
     log.info("replay throughput over %s", path.name)
     result.update(bench_replay(path, cfg, proto, repeat=1 if opts.quick else 2))
     del stream
     if not opts.skip_loop:
         prio = cfg.service.rt_priority if opts.realtime else None
+        stage("closed loop")
         result["closed_loop"] = closed_loop(cfg, proto, opts.duration_s,
                                             switch_interval_s=opts.switch_interval_s,
                                             realtime_priority=prio)
         if opts.baseline_loop_s > 0:
+            stage("closed loop baseline")
             result["closed_loop_baseline"] = closed_loop(
                 cfg, proto, opts.baseline_loop_s,
                 switch_interval_s=BASELINE_SWITCH_INTERVAL_S,
@@ -95,6 +106,14 @@ def run_all(cfg: Config, proto: Protocol, opts: BenchOptions) -> dict[str, Any]:
     result["machine"]["loadavg_after"] = loadavg()
     result["wall_time_s"] = round(time.perf_counter() - t_all, 1)
     return result
+
+
+def stages(opts: BenchOptions) -> list[str]:
+    """The stages :func:`run_all` goes through with ``opts``, in order."""
+    names = ["input stream", "codec", "cycle", "replay"]
+    if not opts.skip_loop:
+        names += ["closed loop"] + (["closed loop baseline"] if opts.baseline_loop_s > 0 else [])
+    return names
 
 
 def _get(result: dict, dotted: str) -> Any:

@@ -52,7 +52,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fpev_can.bench import BenchOptions, format_table, run_all
-    from fpev_can.commands._helpers import default_config
+    from fpev_can.bench.runner import stages
+    from fpev_can.commands._helpers import default_config, progress_bar
     from fpev_can.errors import FpevError
     from fpev_can.nodes.setup import load_protocol
 
@@ -68,7 +69,12 @@ def run(args: argparse.Namespace) -> int:
                              realtime=args.realtime)
     if args.baseline_duration is not None:
         opts.baseline_loop_s = min(args.baseline_duration, opts.duration_s)
-    result = run_all(cfg, proto, opts)
+    names = stages(opts)
+    with progress_bar(len(names), "bench", unit="stage") as bar:
+        def advance(name: str) -> None:  # the stages before ``name`` are done
+            bar.update(names.index(name) - bar.n)
+            bar.set_description(f"bench: {name}")
+        result = run_all(cfg, proto, opts, progress=advance)
     result["argv"] = list(sys.argv)
     print(format_table(result))
     m = result["machine"]
