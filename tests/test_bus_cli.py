@@ -99,3 +99,17 @@ def test_bus_factory_opens_what_was_resolved(sawyer_cfg):
         bus.shutdown()
     settings = bus_settings(sawyer_cfg, dict(NOT_GIVEN, interface="virtual", channel="y"))
     assert settings["bitrate"] == sawyer_cfg.bus.bitrate == 1_000_000
+
+
+def test_sim_opens_the_bus_the_options_name():
+    import time
+
+    import can
+
+    channel = f"sim-opts-{time.time_ns()}"
+    with can.Bus(interface="virtual", channel=channel) as peer:
+        assert main(["-q", "sim", "-i", "virtual", "-c", channel, "--duration", "0.02"]) == 0
+        ids = set()
+        while (msg := peer.recv(timeout=0.2)) is not None:
+            ids.add(msg.arbitration_id)
+    assert {0x10, 0x11, 0x12, 0x13, 0x18} <= ids  # the four wheels' encoders and ACCEL
