@@ -29,6 +29,7 @@ LAYERS: dict[str, str] = {
     "__init__": "foundation",
     "errors": "foundation",
     "config": "foundation",
+    "config_reference": "foundation",
     "physics": "core",
     "estimation": "core",
     "control": "core",

@@ -406,8 +406,10 @@ def test_run_and_sim_take_vehicle(tmp_path):
 
     from fpev_can.cli import main
     common = ["--vehicle", str(RENAMED), "--interface", "virtual", "--duration", "0.05"]
+    # nothing sends sensor frames on this bus: the run ends having never received a valid
+    # frame, which is exit status 1; it still cycled and commanded every inverter
     assert main(["run", *common, "--channel", "profile-run",
-                 "--summary", str(tmp_path / "run.json")]) == 0
+                 "--summary", str(tmp_path / "run.json")]) == 1
     summary = json.loads((tmp_path / "run.json").read_text())
     assert summary["cycles"] > 0 and summary["frames_tx"] >= 4 * summary["cycles"]  # 4 inverters
     assert main(["sim", *common, "--channel", "profile-sim", "--out", str(tmp_path)]) == 0

@@ -2,7 +2,10 @@
 
 Each cycle it collects the wheel encoder and accelerometer frames, estimates the slip
 ratio, runs slip ratio control and sends TORQUE_CMD; CTRL_STATUS and CTRL_SLIP at 100 Hz.
-SIGINT or SIGTERM sends a zero-torque command and exits 0.
+SIGINT or SIGTERM sends a zero-torque command and exits 0; a run that never received a
+valid frame exits 1. Every state change and fault is logged once, with wheel and reason.
+Under systemd (Type=notify) it sends READY=1 once the bus is open and pets the watchdog
+from its cycle (tools/fpev-can.service).
 """
 
 from __future__ import annotations
@@ -11,9 +14,10 @@ import argparse
 import json
 import logging
 import signal
+import sys
 from pathlib import Path
 
-from fpev_can.commands._helpers import add_bus_arguments, default_config
+from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
 
 NAME = "run"
 HELP = "run the controller service on a CAN bus"
@@ -29,22 +33,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fpev_can.logio.writer import CandumpWriter
+    from fpev_can.logio.writer import TrafficLog
     from fpev_can.nodes.controller import ControllerNode
+    from fpev_can.nodes.events import ServiceReport
+    from fpev_can.nodes.notify import SystemdNotifier
     from fpev_can.nodes.realtime import apply_realtime, freeze_gc
-    from fpev_can.nodes.setup import bus_factory, load_protocol
+    from fpev_can.nodes.setup import bus_factory, bus_settings, load_protocol
     from fpev_can.nodes.station import ControllerStation
 
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc, args.vehicle)
     station = ControllerStation(cfg, proto)
-    factory = bus_factory(cfg, proto.rx_ids + proto.tx_ids, interface=args.interface,
-                          channel=args.channel)
+    settings = bus_settings(cfg, bus_options(args))
+    factory = bus_factory(cfg, proto.rx_ids + proto.tx_ids, settings=settings)
     bus = factory()
-    channel = args.channel or cfg.bus.channel
-    writer = CandumpWriter(args.log, channel=channel) if args.log else None
+    channel = str(settings["channel"] or settings["interface"])  # names the log's lines
+    writer = TrafficLog(args.log, channel=channel) if args.log else None
+    notifier = SystemdNotifier()
+    report = ServiceReport(station, status=sys.stdout if sys.stdout.isatty() else None,
+                           watchdog=notifier.watchdog if notifier.watchdog_every_s else None,
+                           watchdog_every_s=notifier.watchdog_every_s or 1.0)
     node = ControllerNode(station, bus, lockstep=args.lockstep, bus_factory=factory,
-                          log_writer=writer, channel_name=channel)
+                          log_writer=writer, channel_name=channel, on_cycle=report.cycle,
+                          on_idle=report.idle)
 
     def _stop(signum, _frame):
         log.info("signal %d: stopping", signum)
@@ -55,16 +66,35 @@ def run(args: argparse.Namespace) -> int:
     if args.realtime or cfg.service.realtime:
         apply_realtime(cfg.service.rt_priority, cfg.service.cpu)
     freeze_gc()
-    log.info("controller up: %d wheels, %s %s, %s", proto.n, args.interface or cfg.bus.interface,
-             channel, "lockstep" if args.lockstep else "wall clock")
+    log.info("controller up: %d wheels, %s %s, %s", proto.n, settings["interface"], channel,
+             "lockstep" if args.lockstep else "wall clock")
+    notifier.ready(f"controller on {settings['interface']} {channel}")
     try:
         summary = node.run(args.duration)
     finally:
+        notifier.stopping()
+        report.close()
         if writer is not None:
             writer.close()
         node.bus.shutdown()
     d = summary.as_dict()
-    log.info("controller stopped: %s", json.dumps(d))
+    log.info("controller stopped: %s", human_summary(d))
     if args.summary:
         args.summary.write_text(json.dumps(d, indent=2) + "\n")
+    if summary.frames_valid == 0:
+        log.error("no valid frame received during the whole run")
+        return 1
     return 0
+
+
+def human_summary(d: dict) -> str:
+    """The exit summary for a person: counts with separators, latency in whole us."""
+    from fpev_can.safety import fault_names
+
+    lat = d["latency_us"]
+    return (f"{d['cycles']:,} cycles, {d['frames_rx']:,} frames received "
+            f"({d['frames_valid']:,} valid), {d['frames_tx']:,} sent, "
+            f"{d['deadline_misses']:,} deadline misses, {d['crc_errors']:,} CRC and "
+            f"{d['counter_errors']:,} counter errors, {d['bus_errors']:,} bus errors, "
+            f"latency p50 {lat['p50']:.0f} us p99 {lat['p99']:.0f} us max {lat['max']:.0f} us, "
+            f"faults at exit: {', '.join(fault_names(d['fault_word'])) or 'none'}")

@@ -14,7 +14,8 @@ import signal
 import threading
 from pathlib import Path
 
-from fpev_can.commands._helpers import add_bus_arguments, default_config
+from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
+from fpev_can.errors import FpevError
 
 NAME = "sim"
 HELP = "run the simulated vehicle on a CAN bus"
@@ -32,14 +33,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from fpev_can.nodes.setup import bus_factory, load_protocol
+    from fpev_can.nodes.setup import bus_factory, bus_settings, load_protocol
     from fpev_can.nodes.vehicle import VehicleStation, run_vehicle
 
+    if args.log:
+        raise FpevError("sim: --log is not written by the simulated vehicle; record the "
+                         "traffic with `fpev-can run --log FILE` or `candump -L`")
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc, args.vehicle)
     station = VehicleStation(cfg, proto)
-    bus = bus_factory(cfg, [proto.torque.frame_id], interface=args.interface,
-                      channel=args.channel)()
+    settings = bus_settings(cfg, bus_options(args))
+    bus = bus_factory(cfg, [proto.torque.frame_id], settings=settings)()
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

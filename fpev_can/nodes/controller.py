@@ -37,6 +37,7 @@ import can
 import numpy as np
 
 from fpev_can.core import MODE_OFF, MODE_SAFE_STOP
+from fpev_can.logio.writer import TrafficLog
 from fpev_can.nodes.realtime import RateKeeper
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.safety import BUS_ERROR
@@ -47,6 +48,10 @@ log = logging.getLogger("fpev_can.controller")
 CAN_ERR_BUSOFF = 0x40
 
 BusFactory = Callable[[], can.BusABC]
+
+#: Lockstep logs count simulated time from here (2026-01-01T00:00:00Z), so a lockstep log
+#: replays and plays at its real pace and two runs write the same file.
+LOCKSTEP_EPOCH_S = 1_767_225_600.0
 
 
 @dataclass
@@ -67,6 +72,8 @@ class ControllerSummary:
     range_errors: int = 0
     safe_stop_cycles: int = 0
     degraded_cycles: int = 0
+    #: Frames that passed every receive check.
+    frames_valid: int = 0
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -76,8 +83,9 @@ class ControllerNode:
     """Shell around a :class:`ControllerStation` on a python-can bus."""
 
     def __init__(self, station: ControllerStation, bus: can.BusABC, *, lockstep: bool,
-                 bus_factory: BusFactory | None = None, log_writer=None,
+                 bus_factory: BusFactory | None = None, log_writer: TrafficLog | None = None,
                  on_cycle: Callable[[ControllerStation], None] | None = None,
+                 on_idle: Callable[[], None] | None = None,
                  channel_name: str = "can0") -> None:
         self.station = station
         self.bus = bus
@@ -88,6 +96,8 @@ class ControllerNode:
         self.deadline_s = svc.lockstep_deadline_s if lockstep else svc.deadline_s
         self.log_writer = log_writer
         self.on_cycle = on_cycle
+        #: Called when the loop woke without a frame (at least every 50 ms when idle).
+        self.on_idle = on_idle
         self.latency = array.array("d")
         self.bus_errors = 0
         self.error_frames = 0
@@ -137,6 +147,8 @@ class ControllerNode:
             frames = None
             timer_cycle = False
             if msg is None:
+                if self.on_idle is not None:
+                    self.on_idle()
                 if now >= cycle_deadline or now >= timer_at:
                     timer_cycle = not st.pending
                     frames = st.on_deadline()
@@ -148,8 +160,7 @@ class ControllerNode:
                 self._error_frame(msg, now)
             else:
                 if writer is not None:
-                    writer.write(msg.timestamp or time.time(), msg.arbitration_id,
-                                 bytes(msg.data), msg.is_extended_id)
+                    writer.received(msg, self._log_time(msg.timestamp))
                 if not st.pending and msg.arbitration_id in required:
                     cycle_deadline = now + self.deadline_s
                 frames = st.on_frame(msg.arbitration_id, bytes(msg.data))
@@ -177,7 +188,17 @@ class ControllerNode:
                 self._bus_fault(f"send of 0x{can_id:03X} failed: {exc}")
                 return
             if writer is not None:
-                writer.write(time.time(), can_id, data)
+                writer.sent(msg, self._log_time(None, sent=True))
+
+    def _log_time(self, bus_time: float | None, *, sent: bool = False) -> float:
+        """A logged frame's time: in lockstep simulated time (the cycle's start, from
+        :data:`LOCKSTEP_EPOCH_S`; answers half a period after their inputs), else the
+        bus's timestamp or now."""
+        if self.lockstep:
+            cycle = max(self.station.stats.cycles - 1, 0) + 0.5 if sent else \
+                self.station.stats.cycles
+            return LOCKSTEP_EPOCH_S + cycle * self.period
+        return bus_time or time.time()
 
     def _send_zero_torque(self) -> None:
         st = self.station
@@ -268,4 +289,5 @@ class ControllerNode:
             tx_id_conflicts=st.stats.tx_id_conflicts, bus_errors=self.bus_errors,
             reconnects=self.reconnects, latency_us=pct, fault_word=st.fault_word,
             range_errors=err["range_errors"], safe_stop_cycles=st.stats.safe_stop_cycles,
-            degraded_cycles=st.stats.degraded_cycles)
+            degraded_cycles=st.stats.degraded_cycles,
+            frames_valid=sum(check.stats.accepted for check in st.checks.values()))

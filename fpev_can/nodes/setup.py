@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import can
 
-from fpev_can.canbus.bus import filters_for_ids, open_bus
+from fpev_can.canbus.bus import filters_for_ids, open_bus, resolve_bus_settings
 from fpev_can.canbus.codec import Codec
 from fpev_can.config import Config
 from fpev_can.nodes.protocol import Protocol
@@ -26,15 +27,28 @@ def load_protocol(cfg: Config, dbc: str | Path | None = None,
                     profile=profile, profile_source=str(vehicle or DEFAULT_PROFILE.name))
 
 
-def bus_factory(cfg: Config, ids: list[int], *, interface: str | None = None,
-                channel: str | None = None) -> Callable[[], can.BusABC]:
-    """A function that opens the configured bus with kernel filters for ``ids``."""
+def bus_settings(cfg: Config, command_line: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The settings of the bus to open: ``command_line`` (the bus options of
+    :func:`fpev_can.commands._helpers.bus_options`), then ``cfg.bus``, then python-can's
+    own configuration (:func:`~fpev_can.canbus.bus.resolve_bus_settings`)."""
     b = cfg.bus
-    iface = interface or b.interface
-    chan = channel or b.channel
-    filters = filters_for_ids(ids, extended=False) if b.kernel_filters else None
+    return resolve_bus_settings(command_line or {}, {
+        "interface": b.interface, "channel": b.channel, "bitrate": b.bitrate, "fd": b.fd,
+        "data_bitrate": b.data_bitrate})
+
+
+def bus_factory(cfg: Config, ids: list[int], *, interface: str | None = None,
+                channel: str | None = None, settings: dict[str, Any] | None = None,
+                ) -> Callable[[], can.BusABC]:
+    """A function that opens the bus with kernel filters for ``ids``.
+
+    ``settings`` from :func:`bus_settings`; without them, ``interface`` and ``channel``
+    over the config and python-can's configuration.
+    """
+    if settings is None:
+        settings = bus_settings(cfg, {"interface": interface, "channel": channel})
+    filters = filters_for_ids(ids, extended=False) if cfg.bus.kernel_filters else None
 
     def factory() -> can.BusABC:
-        return open_bus(iface, chan, bitrate=b.bitrate, fd=b.fd, data_bitrate=b.data_bitrate,
-                        can_filters=filters)
+        return open_bus(can_filters=filters, **settings)
     return factory

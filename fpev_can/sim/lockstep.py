@@ -19,7 +19,7 @@ import can
 import numpy as np
 
 from fpev_can.config import Config
-from fpev_can.logio.writer import CandumpWriter
+from fpev_can.logio.writer import TrafficLog
 from fpev_can.nodes.controller import ControllerNode, ControllerSummary
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.station import ControllerStation
@@ -57,19 +57,24 @@ class _EstimateRecorder:
 
 
 def run_lockstep_loop(cfg: Config, protocol: Protocol, *, cycles: int | None = None,
-                      log_path: Path | None = None, channel: str | None = None) -> LoopResult:
-    """Run the closed loop over a virtual bus; return summaries and the joint trajectory."""
+                      log_path: Path | None = None, channel: str | None = None,
+                      on_vehicle_cycle: Callable[[VehicleStation], None] | None = None,
+                      ) -> LoopResult:
+    """Run the closed loop over a virtual bus; return summaries and the joint trajectory.
+
+    ``on_vehicle_cycle`` is called after each vehicle cycle (e.g. to move a progress bar).
+    """
     ts = cfg.estimator.sample_time_s
     n_cycles = cycles if cycles is not None else int(round(cfg.scenario.duration_s / ts))
     with virtual_bus_pair(channel) as (ctrl_bus, veh_bus):
-        writer = CandumpWriter(log_path, channel="vcan0") if log_path else None
+        writer = TrafficLog(log_path, channel="vcan0") if log_path else None
         recorder = _EstimateRecorder()
         node = ControllerNode(ControllerStation(cfg, protocol), ctrl_bus, lockstep=True,
                               log_writer=writer, on_cycle=recorder)
         vehicle = VehicleStation(cfg, protocol)
         try:
             summary, vstats = run_node_pair(node, vehicle, veh_bus, cycles=n_cycles,
-                                            lockstep=True)
+                                            lockstep=True, on_vehicle_cycle=on_vehicle_cycle)
         finally:
             if writer is not None:
                 writer.close()
