@@ -15,11 +15,11 @@ log = logging.getLogger(__name__)
 
 #: Interfaces whose bitrate is a property of the link, set outside the process
 #: (``ip link set can0 type can bitrate 1000000``) or meaningless (in-process bus).
-LINK_CONFIGURED = frozenset({"socketcan", "socketcand", "virtual"})
+LINK_CONFIGURED = frozenset({"socketcan", "socketcand", "virtual", "fpev-loopback"})
 
 #: Interfaces refused: python-can's ``udp_multicast`` sends to the local network.
 REFUSED = {"udp_multicast": "it sends frames to the local network; use 'virtual' in one "
-                            "process or SocketCAN vcan across processes"}
+                            "process, 'fpev-loopback' or SocketCAN vcan across processes"}
 
 STANDARD_MASK, EXTENDED_MASK = 0x7FF, 0x1FFFFFFF
 
