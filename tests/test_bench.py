@@ -98,6 +98,8 @@ def test_percentiles_and_targets():
     met = targets_met(r)
     assert met == {"codec_speedup_vs_cantools": True, "cycle_compute_us.p50": False,
                    "cycle_compute_us.p999": True, "closed_loop.deadline_misses": True,
+                   "closed_loop_two_process.deadline_misses": None,
+                   "closed_loop_two_process.latency_us.p99": None,
                    "replay_frames_per_s": False}
     assert targets_met({})["replay_frames_per_s"] is None
 

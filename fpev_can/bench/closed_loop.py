@@ -12,6 +12,7 @@ import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Iterator
 
 import can
@@ -153,7 +154,7 @@ def classify_misses(late_idx: np.ndarray, cyc_t: np.ndarray, cb: _ControllerBus,
 
 
 
-class _CycleNotes:
+class CycleNotes:
     """The controller's ``on_cycle``: when each cycle ended and whether it was a deadline
     cycle (called after ``node.latency`` got the cycle's entry)."""
 
@@ -167,6 +168,20 @@ class _CycleNotes:
         d = st.stats.deadline_cycles
         self.late.append(1.0 if d != self._last else 0.0)
         self._last = d
+
+    def save(self, path: Path, latency_us: array.array) -> None:
+        """Write the notes and the node's per-cycle latencies as ``.npz`` (arrays
+        ``cycle_end_s``, ``late``, ``latency_us``; read back by :meth:`load`)."""
+        with open(path, "wb") as f:
+            np.savez(f, cycle_end_s=np.frombuffer(self.t, dtype=float),
+                     late=np.frombuffer(self.late, dtype=float),
+                     latency_us=np.frombuffer(latency_us, dtype=float))
+
+    @staticmethod
+    def load(path: Path) -> dict[str, np.ndarray]:
+        """The arrays :meth:`save` wrote."""
+        with np.load(path) as z:
+            return {k: z[k] for k in ("cycle_end_s", "late", "latency_us")}
 
 
 class _ThreadNotes:
@@ -234,7 +249,7 @@ class _LoopRun:
     node: Any
     summary: Any
     vstats: Any
-    cycles: _CycleNotes
+    cycles: CycleNotes
     threads: _ThreadNotes
     ctrl_bus: _ControllerBus
     veh_bus: _VehicleBus
@@ -270,7 +285,7 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
     warm = int(round(warmup_s / ts))
     n_cycles = warm + int(round(duration_s / ts))
     station = ControllerStation(cfg, proto)
-    cycles, threads = _CycleNotes(), _ThreadNotes(realtime_priority, warm)
+    cycles, threads = CycleNotes(), _ThreadNotes(realtime_priority, warm)
     vehicle = VehicleStation(cfg, proto)
     old_si = sys.getswitchinterval()
     si = switch_interval_s if switch_interval_s is not None else old_si

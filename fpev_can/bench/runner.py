@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from fpev_can.bench.closed_loop import BASELINE_SWITCH_INTERVAL_S, SWITCH_INTERVAL_S, closed_loop
@@ -13,10 +14,16 @@ from fpev_can.bench.cycle import bench_cycle
 from fpev_can.bench.machine import loadavg, machine_info, source_state
 from fpev_can.bench.replay import bench_replay
 from fpev_can.bench.stream import load_stream, stream_log
+from fpev_can.bench.two_process import closed_loop_two_process
 from fpev_can.config import Config
 from fpev_can.nodes.protocol import Protocol
 
 log = logging.getLogger(__name__)
+
+#: The benchmarks, in the order they run (``fpev-can bench --only``).
+BENCHMARKS = ("codec", "cycle", "replay", "closed_loop", "closed_loop_two_process")
+#: Those that run the 1 kHz closed loop (``--no-loop`` skips them).
+LOOPS = ("closed_loop", "closed_loop_two_process")
 
 #: Targets, by JSON key (see docs/bench.md).
 TARGETS = {
@@ -24,6 +31,8 @@ TARGETS = {
     "cycle_compute_us.p50": 50.0,              # at most
     "cycle_compute_us.p999": 250.0,            # at most
     "closed_loop.deadline_misses": 0,          # at most, in 60 s
+    "closed_loop_two_process.deadline_misses": 0,   # at most, in 60 s
+    "closed_loop_two_process.latency_us.p99": 300.0,  # at most
     "replay_frames_per_s": 300_000.0,          # at least
 }
 
@@ -42,6 +51,14 @@ class BenchOptions:
     use_cache: bool = True
     skip_loop: bool = False
     realtime: bool = False
+    only: tuple[str, ...] = ()
+    config_path: str | None = None
+
+    def wants(self, name: str) -> bool:
+        """Whether benchmark ``name`` (one of :data:`BENCHMARKS`) runs."""
+        if name in LOOPS and self.skip_loop:
+            return False
+        return not self.only or name in self.only
 
     @classmethod
     def make(cls, duration_s: float | None, quick: bool, **kw: Any) -> BenchOptions:
@@ -59,27 +76,14 @@ class BenchOptions:
 
 
 def run_all(cfg: Config, proto: Protocol, opts: BenchOptions) -> dict[str, Any]:
-    """Every benchmark, the targets and which were met, as one JSON-ready dict."""
-    ts = cfg.estimator.sample_time_s
+    """Every benchmark (or those of ``opts.only``), the targets and which were met, as
+    one JSON-ready dict."""
     t_all = time.perf_counter()
     result: dict[str, Any] = {"machine": machine_info(), "source": source_state(),
                               "options": {k: getattr(opts, k) for k in opts.__dataclass_fields__}}
-    log.info("input stream: %.0f s of the lockstep closed loop (%s)", opts.stream_s, cfg.name)
-    path, cached = stream_log(cfg, proto, int(round(opts.stream_s / ts)), use_cache=opts.use_cache)
-    stream = load_stream(path, cfg, proto)
-    result["stream"] = {"path": str(path), "cached": cached, "cycles": len(stream),
-                        "frames": stream.frames_in_log,
-                        "scenario": "launch on ice, 300 Nm per wheel, slip control "
-                                    "from 0.05 s (the config's scenario, extended)"}
-    log.info("codec")
-    result.update(bench_codec(stream, proto, repeat=opts.repeat))
-    log.info("cycle: core.step, station, cantools baseline (%d cycles x %d)", len(stream),
-             opts.passes)
-    result.update(bench_cycle(cfg, proto, stream, opts.passes))
-    log.info("replay throughput over %s", path.name)
-    result.update(bench_replay(path, cfg, proto, repeat=1 if opts.quick else 2))
-    del stream
-    if not opts.skip_loop:
+    if any(opts.wants(b) for b in ("codec", "cycle", "replay")):
+        _stream_benchmarks(cfg, proto, opts, result)
+    if opts.wants("closed_loop"):
         prio = cfg.service.rt_priority if opts.realtime else None
         result["closed_loop"] = closed_loop(cfg, proto, opts.duration_s,
                                             switch_interval_s=opts.switch_interval_s,
@@ -90,11 +94,38 @@ def run_all(cfg: Config, proto: Protocol, opts: BenchOptions) -> dict[str, Any]:
                 switch_interval_s=BASELINE_SWITCH_INTERVAL_S,
                 label=f"closed loop baseline (switch interval {BASELINE_SWITCH_INTERVAL_S} s)",
                 realtime_priority=prio)
+    if opts.wants("closed_loop_two_process"):
+        result["closed_loop_two_process"] = closed_loop_two_process(
+            opts.duration_s, config=Path(opts.config_path) if opts.config_path else None,
+            warmup_s=0.1 if opts.quick else 0.5, realtime=opts.realtime, pin=opts.realtime)
     result["targets"] = dict(TARGETS)
     result["met"] = targets_met(result)
     result["machine"]["loadavg_after"] = loadavg()
     result["wall_time_s"] = round(time.perf_counter() - t_all, 1)
     return result
+
+
+def _stream_benchmarks(cfg: Config, proto: Protocol, opts: BenchOptions,
+                       result: dict[str, Any]) -> None:
+    """Codec, cycle and replay, over one recorded input stream (generated or cached)."""
+    ts = cfg.estimator.sample_time_s
+    log.info("input stream: %.0f s of the lockstep closed loop (%s)", opts.stream_s, cfg.name)
+    path, cached = stream_log(cfg, proto, int(round(opts.stream_s / ts)), use_cache=opts.use_cache)
+    stream = load_stream(path, cfg, proto)
+    result["stream"] = {"path": str(path), "cached": cached, "cycles": len(stream),
+                        "frames": stream.frames_in_log,
+                        "scenario": "launch on ice, 300 Nm per wheel, slip control "
+                                    "from 0.05 s (the config's scenario, extended)"}
+    if opts.wants("codec"):
+        log.info("codec")
+        result.update(bench_codec(stream, proto, repeat=opts.repeat))
+    if opts.wants("cycle"):
+        log.info("cycle: core.step, station, cantools baseline (%d cycles x %d)", len(stream),
+                 opts.passes)
+        result.update(bench_cycle(cfg, proto, stream, opts.passes))
+    if opts.wants("replay"):
+        log.info("replay throughput over %s", path.name)
+        result.update(bench_replay(path, cfg, proto, repeat=1 if opts.quick else 2))
 
 
 def _get(result: dict, dotted: str) -> Any:

@@ -10,10 +10,18 @@ Row = tuple[str, str, str, str, str, str]
 
 def table_rows(r: dict) -> list[Row]:
     """(figure, target, measured, baseline, ratio, met) rows for the report."""
-    rows = _codec_rows(r) + _cycle_rows(r)
+    rows: list[Row] = []
+    if "codec_us_per_cycle" in r:
+        rows += _codec_rows(r)
+    if "cycle_compute_us" in r:
+        rows += _cycle_rows(r)
     if r.get("closed_loop"):
         rows += _loop_rows(r) + _loop_machine_rows(r)
-    return rows + _replay_rows(r)
+    if r.get("closed_loop_two_process"):
+        rows += _two_process_rows(r)
+    if "replay_frames_per_s" in r:
+        rows += _replay_rows(r)
+    return rows
 
 
 def _f(x: Any, fmt: str = "{:,.1f}") -> str:
@@ -159,6 +167,48 @@ def _loop_machine_rows(r: dict) -> list[Row]:
                      f(cl.get("miss_causes", {}).get("send_to_read_us", {}).get(q)),
                      f(b.get("miss_causes", {}).get("send_to_read_us", {}).get(q)),
                      "-", "-"))
+    return rows
+
+
+def _two_process_rows(r: dict) -> list[Row]:
+    """The two-process closed loop beside the one-process one (when it ran too)."""
+    f = _f
+    tp, one = r["closed_loop_two_process"], r.get("closed_loop") or {}
+    head = (f"closed loop, two processes over {tp['transport']} {tp['duration_s']:.3g} s, "
+            f"{tp['scheduling']}")
+    rows: list[Row] = [(
+        f"{head}: deadline misses (of {tp['cycles']:,} cycles)", "0", f"{tp['deadline_misses']}",
+        f"{one['deadline_misses']} (of {one['cycles']:,}; one process)" if one else "-", "-",
+        _yes(r, "closed_loop_two_process.deadline_misses"))]
+    for q in ("p50", "p99", "p999", "max"):
+        rows.append((f"closed loop, two processes: node latency, us {q}",
+                     "<= 300" if q == "p99" else "-", f(tp["latency_us"][q]),
+                     f(one.get("latency_us", {}).get(q)) + (" (one process)" if one else ""),
+                     "-", _yes(r, "closed_loop_two_process.latency_us.p99") if q == "p99"
+                     else "-"))
+    rows.append(("closed loop, two processes: vehicle overruns / max lag us (warm-up "
+                 "included)", "-", f"{tp['vehicle_overruns']} / {tp['vehicle_max_lag_us']:,.0f}",
+                 f"{one['vehicle_overruns']} / {one['vehicle_max_lag_us']:,.0f}" if one else "-",
+                 "-", "-"))
+    p = tp["processes"]
+    rows.append(("closed loop, two processes: CPU fraction / involuntary switches, "
+                 "controller; vehicle", "-",
+                 f"{p['controller']['cpu_fraction_of_window']} / "
+                 f"{p['controller']['involuntary_switches']:,}; "
+                 f"{p['vehicle']['cpu_fraction_of_window']} / "
+                 f"{p['vehicle']['involuntary_switches']:,}", "-", "-", "-"))
+    m = tp.get("machine", {})
+    rows.append(("closed loop, two processes: CPUs taken by others (incl. steal) / steal; "
+                 "load average before, after", "-",
+                 f"{m.get('others_cpus', '-')} / {m.get('steal_cpus', '-')}; "
+                 f"{m.get('loadavg_before')}, {m.get('loadavg_after')}", "-", "-", "-"))
+    st = tp.get("machine_stalls", {})
+    per = st.get("per_cpu", {})
+    rows.append((f"closed loop, two processes: machine stalls (an idle probe thread woke "
+                 f"> {st.get('stall_threshold_us', 0):,.0f} us late), per CPU; misses with one",
+                 "-", "; ".join(f"CPU {c}: {v['stalls']}, max {v['wake_late_us']['max']:,.0f} us"
+                                for c, v in per.items()) + f"; {st.get('misses_with_a_stall')} "
+                 f"of {tp['deadline_misses']} misses", "-", "-", "-"))
     return rows
 
 

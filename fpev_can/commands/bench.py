@@ -44,7 +44,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "CPython's own)")
     p.add_argument("--realtime", action="store_true",
                    help="run the closed loop's two threads SCHED_FIFO at service.rt_priority "
-                        "(as fpev-can run --realtime; needs the permission)")
+                        "(as fpev-can run --realtime; needs the permission); in the "
+                        "two-process loop both processes, each pinned to a CPU of its own")
+    p.add_argument("--only", default=None, metavar="NAME[,NAME]",
+                   help="run only these benchmarks, of: codec, cycle, replay, closed_loop, "
+                        "closed_loop_two_process")
     p.add_argument("--no-loop", action="store_true", help="skip the closed loop")
     p.add_argument("--no-cache", action="store_true",
                    help="regenerate the input stream even if a cached one exists")
@@ -52,10 +56,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from fpev_can.bench import BenchOptions, format_table, run_all
+    from fpev_can.bench.runner import BENCHMARKS
     from fpev_can.commands._helpers import default_config
     from fpev_can.errors import FpevError
     from fpev_can.nodes.setup import load_protocol
 
+    only = tuple(x.strip() for x in args.only.split(",")) if args.only else ()
+    unknown = [x for x in only if x not in BENCHMARKS]
+    if unknown or (args.only is not None and not only):
+        raise FpevError(f"--only {args.only!r}: unknown benchmark "
+                        f"{', '.join(map(repr, unknown)) or '(none given)'}; "
+                        f"choose from {', '.join(BENCHMARKS)}")
     for name in ("duration", "stream", "baseline_duration", "switch_interval"):
         v = getattr(args, name)
         if v is not None and (v < 0 or (v == 0 and name != "baseline_duration")):
@@ -65,10 +76,16 @@ def run(args: argparse.Namespace) -> int:
     opts = BenchOptions.make(args.duration, args.quick, stream_s=args.stream,
                              switch_interval_s=args.switch_interval,
                              use_cache=not args.no_cache, skip_loop=args.no_loop,
-                             realtime=args.realtime)
+                             realtime=args.realtime, only=only,
+                             config_path=str(args.config) if args.config else None)
     if args.baseline_duration is not None:
         opts.baseline_loop_s = min(args.baseline_duration, opts.duration_s)
-    result = run_all(cfg, proto, opts)
+    from fpev_can.bench.two_process import TwoProcessError
+    try:
+        result = run_all(cfg, proto, opts)
+    except TwoProcessError as exc:
+        log.error("%s", exc)
+        return 1
     result["argv"] = list(sys.argv)
     print(format_table(result))
     m = result["machine"]

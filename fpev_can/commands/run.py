@@ -26,6 +26,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="SCHED_FIFO, CPU affinity, locked memory (warns if not permitted)")
     p.add_argument("--summary", type=Path, default=None, help="write the exit summary as JSON")
+    p.add_argument("--cycle-notes", type=Path, default=None, metavar="FILE",
+                   help="on exit, write when each cycle ended, its latency and whether it "
+                        "ran on its deadline (.npz, for fpev-can bench)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,8 +46,12 @@ def run(args: argparse.Namespace) -> int:
     bus = factory()
     channel = args.channel or cfg.bus.channel
     writer = CandumpWriter(args.log, channel=channel) if args.log else None
+    notes = None
+    if args.cycle_notes:
+        from fpev_can.bench.closed_loop import CycleNotes
+        notes = CycleNotes()
     node = ControllerNode(station, bus, lockstep=args.lockstep, bus_factory=factory,
-                          log_writer=writer, channel_name=channel)
+                          log_writer=writer, channel_name=channel, on_cycle=notes)
 
     def _stop(signum, _frame):
         log.info("signal %d: stopping", signum)
@@ -67,4 +74,6 @@ def run(args: argparse.Namespace) -> int:
     log.info("controller stopped: %s", json.dumps(d))
     if args.summary:
         args.summary.write_text(json.dumps(d, indent=2) + "\n")
+    if notes is not None:
+        notes.save(args.cycle_notes, node.latency)
     return 0

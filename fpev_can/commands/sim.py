@@ -12,6 +12,7 @@ import json
 import logging
 import signal
 import threading
+import time
 from pathlib import Path
 
 from fpev_can.commands._helpers import add_bus_arguments, default_config
@@ -29,6 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="folder for trajectory.csv and vehicle_summary.json")
     p.add_argument("--start-delay", type=float, default=0.0,
                    help="wait S seconds before the first cycle (lets the controller start)")
+    p.add_argument("--realtime", action="store_true",
+                   help="SCHED_FIFO at service.rt_priority and locked memory, so the "
+                        "simulated vehicle keeps its 1 kHz on a busy machine as hardware "
+                        "would (warns if not permitted)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,13 +52,21 @@ def run(args: argparse.Namespace) -> int:
     cycles = int(round(duration / cfg.estimator.sample_time_s))
     if args.start_delay:
         stop.wait(args.start_delay)
+    from fpev_can.nodes.realtime import apply_realtime, freeze_gc
+    if args.realtime:
+        apply_realtime(cfg.service.rt_priority, None)
+    freeze_gc()  # as the controller does: no collection walks the start-up objects
     log.info("vehicle up: %d wheels, %d cycles, %s", proto.n, cycles,
              "lockstep" if args.lockstep else "wall clock")
+    started = time.perf_counter()
     try:
         stats = run_vehicle(station, bus, cycles=cycles, lockstep=args.lockstep, stop=stop)
     finally:
         bus.shutdown()
     summary = dict(stats.__dict__)
+    # when the cycles ran, on CLOCK_MONOTONIC (time.perf_counter on Linux), which every
+    # process of the machine shares: fpev-can bench lines them up with the controller's
+    summary["started_s"], summary["ended_s"] = started, time.perf_counter()
     log.info("vehicle stopped: %s", json.dumps(summary))
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,331 @@
+"""Closed-loop benchmark across two processes: the controller (``fpev-can run``) in one
+interpreter and the simulated vehicle (``fpev-can sim``) in another, frames crossing the
+``fpev-loopback`` transport, 1 kHz wall clock.
+
+In the one-process closed loop (:mod:`.closed_loop`) the plant (about 0.5 ms a cycle) and
+the controller share one interpreter, so most misses there are late vehicle frames. Here
+each node has its own interpreter (and, on two cores, its own CPU): what is counted is
+the controller as it runs on the vehicle PC, on its own, against a vehicle that is
+another program on the bus. Both commands run unchanged; the controller writes per-cycle
+notes (``--cycle-notes``), the vehicle when it started and ended (``vehicle_summary.json``),
+both on CLOCK_MONOTONIC, which the processes of a machine share, so the counted window
+(the vehicle's cycles after its warm-up) lines up with the controller's cycles.
+"""
+
+from __future__ import annotations
+
+import array
+import json
+import logging
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fpev_can.bench.closed_loop import CycleNotes
+from fpev_can.bench.machine import LoadSampler, loadavg, misses_by_load
+from fpev_can.bench.stats import percentiles
+from fpev_can.canbus.loopback import INTERFACE, root_dir
+
+log = logging.getLogger(__name__)
+
+#: The benchmark's key in ``fpev-can bench --json``.
+KEY = "closed_loop_two_process"
+#: A wake-up of the stall probe later than this is a machine stall: longer than the
+#: controller's deadline and than a node's work in a cycle (the probe runs below them).
+STALL_US = 1000.0
+
+
+class TwoProcessError(RuntimeError):
+    """A node process of the two-process benchmark failed; the message has its stderr."""
+
+
+def _cpu_s(pid: int) -> float | None:
+    """User plus system CPU seconds of process ``pid`` so far (None once it is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+class _TreeSampler(LoadSampler):
+    """:class:`LoadSampler` whose "own" CPU is this process's and its node processes', so
+    that ``others`` is the rest of the machine (other developers, steal)."""
+
+    def __init__(self, pids: list[int], **kw: Any) -> None:
+        super().__init__(**kw)
+        self.pids = pids
+        self._last: dict[int, float] = {}
+
+    def sample(self) -> tuple[float, list[int] | None, float]:  # type: ignore[override]
+        t, stat, own = LoadSampler.sample()
+        for pid in self.pids:
+            cpu = _cpu_s(pid)
+            if cpu is not None:
+                self._last[pid] = cpu  # a reaped process keeps its last reading
+            own += self._last.get(pid, 0.0)
+        return t, stat, own
+
+
+class StallProbe:
+    """The machine's own wake-up latency, in the same run: per CPU a thread of this
+    (otherwise idle) process pinned to it sleeps to a 1 ms absolute schedule and notes how
+    late it woke (SCHED_FIFO with ``realtime``). A late wake-up of a thread that has
+    nothing to do but wake is the floor under any deadline on that CPU: the hypervisor
+    or another task held the CPU."""
+
+    def __init__(self, realtime: bool, period_s: float = 0.001) -> None:
+        self.period_s = period_s
+        self.realtime = realtime
+        self._stop = threading.Event()
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [None]
+        self.late: dict[Any, array.array] = {c: array.array("d") for c in cpus}
+        self.at: dict[Any, array.array] = {c: array.array("d") for c in cpus}
+        self._threads = [threading.Thread(target=self._run, args=(c,), daemon=True,
+                                          name=f"bench-stall-probe-{c}") for c in cpus]
+
+    def start(self) -> None:
+        for t in self._threads:
+            t.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=5)
+
+    def _run(self, cpu: int | None) -> None:
+        try:
+            if cpu is not None:
+                os.sched_setaffinity(0, {cpu})  # 0: the calling thread
+            if self.realtime:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        except (OSError, AttributeError) as exc:
+            log.debug("stall probe on CPU %s: %s", cpu, exc)
+        late, at, clock, period = self.late[cpu], self.at[cpu], time.perf_counter, self.period_s
+        due = clock()
+        while not self._stop.is_set():
+            due += period
+            left = due - clock()
+            if left > 0:
+                time.sleep(left)
+            now = clock()
+            if now - due > 10 * period:  # far behind (suspended): start again from now
+                due = now
+            late.append((now - due) * 1e6)
+            at.append(due)
+
+    def result(self, t_a: float, t_b: float, miss_abs: np.ndarray,
+               stall_us: float) -> dict[str, Any]:
+        """Wake-up lateness per CPU in the window [t_a, t_b], the stalls longer than
+        ``stall_us`` and how many of the misses had one (on any CPU) in the cycle
+        before them."""
+        out: dict[str, Any] = {"period_s": self.period_s, "stall_threshold_us": stall_us,
+                               "per_cpu": {}}
+        spans = []
+        for cpu in self.late:
+            late = np.frombuffer(self.late[cpu], dtype=float)
+            at = np.frombuffer(self.at[cpu], dtype=float)[:len(late)]
+            inside = (at >= t_a) & (at <= t_b)
+            lw, aw = late[inside], at[inside]
+            big = lw > stall_us
+            out["per_cpu"][str(cpu)] = {"wake_late_us": percentiles(lw),
+                                        "stalls": int(big.sum())}
+            spans += [(a, a + x * 1e-6) for a, x in zip(aw[big], lw[big])]
+        hit = 0
+        for m in miss_abs:  # a stall that overlapped the 2 ms before the late cycle ended
+            if any(s0 <= m and s1 >= m - 2 * self.period_s for s0, s1 in spans):
+                hit += 1
+        out["misses_with_a_stall"] = hit
+        return out
+
+
+def _machine(samples: list) -> dict[str, Any]:
+    """CPUs the node processes and everything else used, first to last sample."""
+    if len(samples) < 2 or not samples[0][1] or not samples[-1][1]:
+        return {}
+    (t0, s0, c0), (t1, s1, c1) = samples[0], samples[-1]
+    wall, hz = t1 - t0, os.sysconf("SC_CLK_TCK")
+    d = [b - a for a, b in zip(s0, s1)]
+    busy = (sum(d[:3]) + sum(d[5:8])) / hz
+    return {"wall_s": round(wall, 2), "own_cpus": round((c1 - c0) / wall, 2),
+            "machine_busy_cpus": round(busy / wall, 2),
+            "others_cpus": round(max(0.0, busy - (c1 - c0)) / wall, 2),
+            "steal_cpus": round(d[7] / hz / wall, 3) if len(d) > 7 else None}
+
+
+def _wait(proc: subprocess.Popen, timeout_s: float, name: str) -> dict[str, Any]:
+    """Reap ``proc`` (killed after ``timeout_s``); its exit code and resource use."""
+    end = time.monotonic() + timeout_s
+    while True:
+        pid, status, ru = os.wait4(proc.pid, os.WNOHANG)
+        if pid:
+            break
+        if time.monotonic() > end:
+            log.error("%s did not end within %.0f s: killing it", name, timeout_s)
+            proc.kill()
+            pid, status, ru = os.wait4(proc.pid, 0)
+            break
+        time.sleep(0.05)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return {"exit_code": proc.returncode, "cpu_s": round(ru.ru_utime + ru.ru_stime, 3),
+            "voluntary_switches": ru.ru_nvcsw, "involuntary_switches": ru.ru_nivcsw,
+            "max_rss_mb": round(ru.ru_maxrss / 1024, 1)}
+
+
+def _tail(path: Path, chars: int = 2000) -> str:
+    try:
+        return path.read_text(errors="replace")[-chars:]
+    except OSError:
+        return ""
+
+
+def _wait_until_listening(channel: str, proc: subprocess.Popen, stderr: Path,
+                          timeout_s: float) -> None:
+    """Until the controller's bus is on the channel (its socket file is there)."""
+    folder = root_dir() / channel
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise TwoProcessError(f"the controller process exited ({proc.returncode}) "
+                                  f"before opening {INTERFACE} {channel}:\n{_tail(stderr)}")
+        try:
+            if any(not e.name.startswith(".") for e in os.scandir(folder)):
+                return
+        except FileNotFoundError:
+            pass
+        time.sleep(0.02)
+    proc.kill()
+    raise TwoProcessError(f"the controller did not open {INTERFACE} {channel} within "
+                          f"{timeout_s:.0f} s:\n{_tail(stderr)}")
+
+
+def _node_cpus(pin: bool) -> dict[str, list[int] | None]:
+    """With ``pin`` and two CPUs or more: the vehicle on the first this process may use,
+    the controller on the second; else no pinning."""
+    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    if not pin or len(allowed) < 2:
+        return {"controller": None, "vehicle": None}
+    return {"controller": [allowed[1]], "vehicle": [allowed[0]]}
+
+
+def _pin(cpus: list[int] | None) -> Any:
+    """A ``preexec_fn`` that pins the child to ``cpus`` (None: nothing to do)."""
+    if cpus is None:
+        return None
+    return lambda: os.sched_setaffinity(0, cpus)
+
+
+def closed_loop_two_process(duration_s: float, *, config: Path | None = None,
+                            warmup_s: float = 0.5, realtime: bool = False, pin: bool = False,
+                            progress_every_s: float = 10.0,
+                            startup_timeout_s: float = 60.0) -> dict[str, Any]:
+    """``fpev-can run`` and ``fpev-can sim`` as two processes on a fresh ``fpev-loopback``
+    channel for ``duration_s`` (plus the vehicle's ``warmup_s``, not counted); the
+    controller's deadline misses and latency in that window, and what the machine did.
+
+    ``realtime`` passes ``--realtime`` to both (SCHED_FIFO at ``service.rt_priority``,
+    locked memory, the controller's CPU affinity, where permitted); ``pin`` puts each
+    process on a CPU of its own (:func:`_node_cpus`). Raises :class:`TwoProcessError` when a node fails.
+    """
+    with tempfile.TemporaryDirectory(prefix="fpev-bench-2p-") as tmp_name:
+        tmp = Path(tmp_name)
+        channel = f"bench-{os.getpid()}-{time.monotonic_ns() % 10**6}"
+        base = [sys.executable, "-m", "fpev_can", "-q"]
+        common = ["--interface", INTERFACE, "--channel", channel]
+        if config is not None:
+            common += ["--config", str(config)]
+        ctrl_cmd = [*base, "run", *common, "--summary", str(tmp / "controller.json"),
+                    "--cycle-notes", str(tmp / "cycles.npz"), *(["--realtime"] * realtime)]
+        veh_cmd = [*base, "sim", *common, "--duration", repr(warmup_s + duration_s),
+                   "--out", str(tmp / "vehicle"), *(["--realtime"] * realtime)]
+        cpus = _node_cpus(pin)
+        log.info("%s: %s and %s on %s %s, %.0f s + %.1f s warm-up", KEY, "fpev-can run",
+                 "fpev-can sim", INTERFACE, channel, duration_s, warmup_s)
+        load_before = loadavg()
+        with open(tmp / "controller.err", "wb") as ctrl_err, \
+                open(tmp / "vehicle.err", "wb") as veh_err:
+            ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.DEVNULL, stderr=ctrl_err,
+                                    preexec_fn=_pin(cpus["controller"]))
+            veh = None
+            sampler = None
+            probe = StallProbe(realtime)
+            try:
+                _wait_until_listening(channel, ctrl, tmp / "controller.err", startup_timeout_s)
+                veh = subprocess.Popen(veh_cmd, stdout=subprocess.DEVNULL, stderr=veh_err,
+                                       preexec_fn=_pin(cpus["vehicle"]))
+                sampler = _TreeSampler([ctrl.pid, veh.pid], progress=lambda s: log.info(
+                    "%s: %.0f s", KEY, s), progress_every_s=progress_every_s)
+                sampler.start()
+                probe.start()
+                veh_use = _wait(veh, startup_timeout_s + warmup_s + duration_s + 30, "vehicle")
+                sampler.stop()
+                probe.stop()
+                ctrl.send_signal(signal.SIGTERM)
+                ctrl_use = _wait(ctrl, 30.0, "controller")
+            finally:
+                if sampler is not None:
+                    sampler.stop()
+                probe.stop()
+                for p in (veh, ctrl):
+                    if p is not None and p.returncode is None and p.poll() is None:
+                        p.kill()
+                        p.wait()
+        for name, use in (("vehicle", veh_use), ("controller", ctrl_use)):
+            if use["exit_code"] != 0:
+                raise TwoProcessError(f"the {name} process exited {use['exit_code']}:\n"
+                                      f"{_tail(tmp / f'{name}.err')}")
+        notes = CycleNotes.load(tmp / "cycles.npz")
+        vehicle = json.loads((tmp / "vehicle" / "vehicle_summary.json").read_text())
+        controller = json.loads((tmp / "controller.json").read_text())
+    return _figures(notes, vehicle, controller, {"controller": ctrl_use, "vehicle": veh_use},
+                    sampler.samples, probe, warmup_s, load_before, realtime, cpus)
+
+
+def _figures(notes: dict[str, np.ndarray], vehicle: dict, controller: dict,
+             use: dict[str, dict], samples: list, probe: StallProbe, warmup_s: float,
+             load_before: list[float],
+             realtime: bool, cpus: dict[str, list[int] | None]) -> dict[str, Any]:
+    """The figures over the counted window: the vehicle's cycles after its warm-up."""
+    t_a, t_b = vehicle["started_s"] + warmup_s, vehicle["ended_s"]
+    t, late = notes["cycle_end_s"], notes["late"]
+    lat = notes["latency_us"][:len(t)]
+    inside = (t >= t_a) & (t <= t_b)
+    miss_abs = t[inside & (late > 0)]
+    miss_t = miss_abs - t_a
+    wall = t_b - t_a
+    for name in use:
+        use[name]["cpu_fraction_of_window"] = round(use[name]["cpu_s"] / wall, 3) \
+            if wall > 0 else None
+    return {
+        "transport": INTERFACE, "duration_s": round(wall, 3), "cycles": int(inside.sum()),
+        "deadline_misses": int(late[inside].sum()),
+        "latency_us": percentiles(lat[inside[:len(lat)]]),
+        "vehicle_cycles": vehicle["cycles"], "vehicle_overruns": vehicle["overruns"],
+        "vehicle_max_lag_us": round(vehicle["max_lag_s"] * 1e6, 1),
+        "torque_frames_applied": vehicle["torque_frames"],
+        "torque_rejected": vehicle["torque_rejected"],
+        "controller_frames_rx": controller["frames_rx"],
+        "crc_errors": controller["crc_errors"], "counter_errors": controller["counter_errors"],
+        "deadline_cycles_outside_window": int(late[~inside].sum()),
+        "warmup_s": warmup_s,
+        "scheduling": "SCHED_FIFO (--realtime)" if realtime else "SCHED_OTHER",
+        "cpus": cpus,
+        "processes": use,
+        "miss_times_s": [round(float(x), 4) for x in miss_t[:200]],
+        "miss_seconds_histogram": np.bincount(miss_t.astype(int),
+                                              minlength=int(wall) + 1).tolist()
+        if len(miss_t) else [],
+        "machine": {**_machine(samples), "loadavg_before": load_before,
+                    "loadavg_after": loadavg()},
+        "misses_by_machine_load": misses_by_load(samples, miss_abs, t_a, t_b),
+        "machine_stalls": probe.result(t_a, t_b, miss_abs, stall_us=STALL_US),
+    }
