@@ -98,9 +98,11 @@ class StallProbe:
             t.start()
 
     def stop(self) -> None:
+        """Stop the threads (any number of times; a probe never started has none)."""
         self._stop.set()
         for t in self._threads:
-            t.join(timeout=5)
+            if t.ident is not None:
+                t.join(timeout=5)
 
     def _run(self, cpu: int | None) -> None:
         try:

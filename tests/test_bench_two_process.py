@@ -1,0 +1,102 @@
+"""The two-process closed-loop benchmark: ``fpev-can run`` and ``fpev-can sim`` over
+fpev-loopback. Short runs, checked for consistent figures, never for wall-clock values."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from fpev_can.bench.two_process import KEY, STALL_US, StallProbe, TwoProcessError, \
+    closed_loop_two_process
+from fpev_can.canbus.loopback import INTERFACE, ROOT_ENV
+
+PCT = ("p50", "p99", "p999", "max")
+
+
+@pytest.fixture(autouse=True)
+def loopback_root(tmp_path, monkeypatch):
+    monkeypatch.setenv(ROOT_ENV, str(tmp_path / "lb"))
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    return closed_loop_two_process(1.0, warmup_s=0.1)
+
+
+def test_short_run_gives_consistent_figures(short_run):
+    r = short_run
+    assert r["transport"] == INTERFACE and r["scheduling"] == "SCHED_OTHER"
+    assert r["vehicle_cycles"] == 1100  # (1.0 + 0.1) s at 1 kHz: what the vehicle ran
+    assert r["duration_s"] > 0 and 0 < r["cycles"]
+    assert isinstance(r["deadline_misses"], int) and 0 <= r["deadline_misses"] <= r["cycles"]
+    lat = r["latency_us"]
+    assert lat["n"] == r["cycles"]
+    assert 0 < lat["p50"] <= lat["p99"] <= lat["p999"] <= lat["max"]
+    assert r["torque_frames_applied"] > 0 and r["torque_rejected"] == 0
+    assert r["crc_errors"] == 0
+    assert r["controller_frames_rx"] >= 5 * 1100  # four wheels and ACCEL every cycle
+    assert len(r["miss_times_s"]) == min(200, r["deadline_misses"])
+    assert sum(r["miss_seconds_histogram"]) == r["deadline_misses"]
+    split = r["misses_by_machine_load"]
+    assert split["quiet_misses"] + split["loaded_misses"] <= r["deadline_misses"]
+    for name in ("controller", "vehicle"):
+        p = r["processes"][name]
+        assert p["exit_code"] == 0 and p["cpu_s"] > 0 and p["max_rss_mb"] > 0
+    stalls = r["machine_stalls"]
+    assert 0 <= stalls["misses_with_a_stall"] <= r["deadline_misses"]
+    for cpu in stalls["per_cpu"].values():
+        assert cpu["wake_late_us"]["n"] > 0 and cpu["stalls"] >= 0
+    assert r["machine"]["others_cpus"] >= 0
+    json.dumps(r)  # JSON-ready
+
+
+def test_bench_only_runs_the_two_process_loop(tmp_path):
+    out = tmp_path / "b.json"
+    env = dict(os.environ, TMPDIR=str(tmp_path))
+    proc = subprocess.run([sys.executable, "-m", "fpev_can", "bench", "--only", KEY,
+                           "--duration", "0.5", "--json", str(out)],
+                          capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert r[KEY]["vehicle_cycles"] == 1000  # 0.5 s + the 0.5 s warm-up
+    assert "closed_loop" not in r and "codec_us_per_cycle" not in r and "stream" not in r
+    assert r["met"]["closed_loop_two_process.deadline_misses"] is not None
+    assert r["met"]["closed_loop_two_process.latency_us.p99"] is not None
+    assert r["met"]["closed_loop.deadline_misses"] is None
+    assert "closed loop, two processes over fpev-loopback" in proc.stdout
+    assert "codec, us per cycle" not in proc.stdout
+
+
+def test_bench_only_refuses_unknown_names():
+    proc = subprocess.run([sys.executable, "-m", "fpev_can", "bench", "--only",
+                           "closed_loop,warp_drive"], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2
+    assert "'warp_drive'" in proc.stderr and KEY in proc.stderr
+
+
+def test_a_node_that_fails_is_reported_with_its_error(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("estimator: {sample_time_s: -1}\n")
+    with pytest.raises(TwoProcessError,
+                       match=r"controller process exited \(2\)(.|\n)*estimator.sample_time_s"):
+        closed_loop_two_process(0.2, config=bad, startup_timeout_s=60)
+
+
+def test_stall_probe_counts_late_wake_ups_and_the_misses_they_explain():
+    probe = StallProbe(realtime=False)
+    cpu = next(iter(probe.late))
+    # wake-ups due every ms from t = 10 s; one 3 ms stall due at 10.050 s
+    for k in range(100):
+        probe.at[cpu].append(10.0 + k * 1e-3)
+        probe.late[cpu].append(3000.0 if k == 50 else 40.0)
+    misses = [10.0515, 10.090]  # the first during the stall, the second long after it
+    import numpy as np
+    res = probe.result(10.0, 10.1, np.array(misses), stall_us=STALL_US)
+    assert res["per_cpu"][str(cpu)]["stalls"] == 1
+    assert res["per_cpu"][str(cpu)]["wake_late_us"]["max"] == 3000.0
+    assert res["misses_with_a_stall"] == 1
