@@ -236,7 +236,8 @@ def closed_loop_two_process(duration_s: float, *, config: Path | None = None,
 
     ``realtime`` passes ``--realtime`` to both (SCHED_FIFO at ``service.rt_priority``,
     locked memory, the controller's CPU affinity, where permitted); ``pin`` puts each
-    process on a CPU of its own (:func:`_node_cpus`). Raises :class:`TwoProcessError` when a node fails.
+    process on a CPU of its own (:func:`_node_cpus`). Raises :class:`TwoProcessError` when
+    a node fails.
     """
     with tempfile.TemporaryDirectory(prefix="fpev-bench-2p-") as tmp_name:
         tmp = Path(tmp_name)
