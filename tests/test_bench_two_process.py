@@ -51,6 +51,10 @@ def test_short_run_gives_consistent_figures(short_run):
     for cpu in stalls["per_cpu"].values():
         assert cpu["wake_late_us"]["n"] > 0 and cpu["stalls"] >= 0
     assert r["machine"]["others_cpus"] >= 0
+    assert sum(r["miss_causes"].values()) == r["deadline_misses"]
+    assert 990 <= r["bursts"] <= 1100  # the 1,000 counted cycles, and warm-up ones if late
+    s2t = r["sensor_to_torque_us"]
+    assert 0 < s2t["p50"] <= s2t["p99"] <= s2t["max"] and s2t["n"] > 0
     json.dumps(r)  # JSON-ready
 
 
@@ -100,3 +104,40 @@ def test_stall_probe_counts_late_wake_ups_and_the_misses_they_explain():
     assert res["per_cpu"][str(cpu)]["stalls"] == 1
     assert res["per_cpu"][str(cpu)]["wake_late_us"]["max"] == 3000.0
     assert res["misses_with_a_stall"] == 1
+
+
+def test_frame_timing_sorts_the_misses_by_what_the_frames_show():
+    import numpy as np
+
+    from fpev_can.bench.two_process import MISS_KINDS, frame_timing
+    from fpev_can.commands._helpers import default_config
+    from fpev_can.logio import Frames
+    from fpev_can.nodes.setup import load_protocol
+
+    cfg = default_config(None)
+    proto = load_protocol(cfg)
+    period, deadline = 1e-3, cfg.service.deadline_s
+    rows = []  # (time, id): bursts every ms from t = 100 s, each answered 0.2 ms later
+    for k in range(20):
+        if k == 10:
+            continue  # the vehicle sent nothing in cycle 10
+        t0 = 100.0 + k * period
+        spread = 0.9e-3 if k == 5 else 50e-6  # burst 5: the vehicle stalled mid-burst
+        ids = proto.sensor_ids
+        for j, fid in enumerate(ids):
+            rows.append((t0 + spread * j / (len(ids) - 1), fid))
+        rows.append((t0 + spread + 150e-6, proto.torque.frame_id))
+    rows.sort()
+    frames = Frames.allocate(len(rows))
+    frames.t[:] = [r[0] for r in rows]
+    frames.can_id[:] = [r[1] for r in rows]
+    late = np.array([100.0 + 5 * period + deadline + 1e-5,    # burst 5, still arriving
+                     100.0 + 10 * period + deadline + 1e-5,  # nothing since burst 9
+                     100.0 + 15 * period + deadline + 1e-5])   # burst 15 was complete
+    r = frame_timing(frames, proto, (100.0, 100.1), late, deadline, period)
+    assert r["miss_causes"] == {"no_sensor_frame": 1, "vehicle_stalled_mid_burst": 1,
+                                "controller_late": 1}
+    assert set(r["miss_causes"]) == set(MISS_KINDS)
+    assert r["bursts"] == 19
+    assert r["burst_spread_us"]["max"] == pytest.approx(900.0)
+    assert r["sensor_to_torque_us"]["p50"] == pytest.approx(200.0)

@@ -33,6 +33,10 @@ from fpev_can.bench.closed_loop import CycleNotes
 from fpev_can.bench.machine import LoadSampler, loadavg, misses_by_load
 from fpev_can.bench.stats import percentiles
 from fpev_can.canbus.loopback import INTERFACE, root_dir
+from fpev_can.commands._helpers import default_config
+from fpev_can.logio import Frames, read_log
+from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.setup import load_protocol
 
 log = logging.getLogger(__name__)
 
@@ -150,6 +154,52 @@ class StallProbe:
         return out
 
 
+#: Why a counted cycle ran on its deadline, from the frames' send times (see
+#: :func:`frame_timing`).
+MISS_KINDS = ("no_sensor_frame", "vehicle_stalled_mid_burst", "controller_late")
+
+
+def frame_timing(frames: Frames, proto: Protocol, window: tuple[float, float],
+                 late_wall: np.ndarray, deadline_s: float, period_s: float) -> dict[str, Any]:
+    """Timing of the traffic in the controller's log (``fpev-can run --log``): a received
+    frame carries its sender's ``time.time()`` at send (fpev-loopback), a sent one the
+    controller's. Per burst of sensor frames (first wheel frame to ACCEL) inside
+    ``window`` (wall clock): its spread, the time to the TORQUE_CMD that answers it, its
+    period jitter; and each deadline cycle (``late_wall``: when it ended) sorted by cause:
+    ``no_sensor_frame``, no burst began within a period plus the deadline before it;
+    ``vehicle_stalled_mid_burst``, the vehicle took longer than the deadline to send the
+    burst; ``controller_late``, the burst was on the bus in time, the controller did not
+    run the cycle by its deadline (it was off the CPU or read late)."""
+    t, ids = frames.t, frames.can_id
+    first, last = t[ids == proto.wheel_ids[0]], t[ids == proto.accel.frame_id]
+    n = min(len(first), len(last))
+    first, last = first[:n], last[:n]
+    torque = t[ids == proto.torque.frame_id]
+    w_a, w_b = window
+    inw = (first >= w_a) & (first <= w_b)
+    f_in = first[inw]
+    idx = np.searchsorted(torque, f_in)
+    ok = idx < len(torque)
+    s2t = (torque[idx[ok]] - f_in[ok]) * 1e6
+    period = np.diff(f_in) * 1e6 - period_s * 1e6 if len(f_in) > 2 else np.zeros(1)
+    kinds = dict.fromkeys(MISS_KINDS, 0)
+    for m in late_wall:
+        k = int(np.searchsorted(first, m, "right")) - 1
+        if k < 0 or m - first[k] > period_s + deadline_s:
+            kinds["no_sensor_frame"] += 1
+        elif last[k] - first[k] > deadline_s or last[k] > m:
+            kinds["vehicle_stalled_mid_burst"] += 1
+        else:
+            kinds["controller_late"] += 1
+    a = np.abs(period)
+    return {"miss_causes": kinds, "bursts": int(inw.sum()),
+            "burst_spread_us": percentiles((last - first)[inw] * 1e6),
+            "sensor_to_torque_us": percentiles(s2t),
+            "burst_period_jitter_us": {"std": round(float(np.std(period)), 2),
+                                       "p99_abs": round(float(np.percentile(a, 99)), 2),
+                                       "max_abs": round(float(a.max()), 2)}}
+
+
 def _machine(samples: list) -> dict[str, Any]:
     """CPUs the node processes and everything else used, first to last sample."""
     if len(samples) < 2 or not samples[0][1] or not samples[-1][1]:
@@ -247,13 +297,15 @@ def closed_loop_two_process(duration_s: float, *, config: Path | None = None,
         if config is not None:
             common += ["--config", str(config)]
         ctrl_cmd = [*base, "run", *common, "--summary", str(tmp / "controller.json"),
-                    "--cycle-notes", str(tmp / "cycles.npz"), *(["--realtime"] * realtime)]
+                    "--cycle-notes", str(tmp / "cycles.npz"), "--log", str(tmp / "ctrl.log"),
+                    *(["--realtime"] * realtime)]
         veh_cmd = [*base, "sim", *common, "--duration", repr(warmup_s + duration_s),
                    "--out", str(tmp / "vehicle"), *(["--realtime"] * realtime)]
         cpus = _node_cpus(pin)
         log.info("%s: %s and %s on %s %s, %.0f s + %.1f s warm-up", KEY, "fpev-can run",
                  "fpev-can sim", INTERFACE, channel, duration_s, warmup_s)
         load_before = loadavg()
+        wall_minus_mono = time.time() - time.perf_counter()
         with open(tmp / "controller.err", "wb") as ctrl_err, \
                 open(tmp / "vehicle.err", "wb") as veh_err:
             ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.DEVNULL, stderr=ctrl_err,
@@ -289,8 +341,20 @@ def closed_loop_two_process(duration_s: float, *, config: Path | None = None,
         notes = CycleNotes.load(tmp / "cycles.npz")
         vehicle = json.loads((tmp / "vehicle" / "vehicle_summary.json").read_text())
         controller = json.loads((tmp / "controller.json").read_text())
-    return _figures(notes, vehicle, controller, {"controller": ctrl_use, "vehicle": veh_use},
-                    sampler.samples, probe, warmup_s, load_before, realtime, cpus)
+        frames, _report = read_log(tmp / "ctrl.log")
+    result = _figures(notes, vehicle, controller, {"controller": ctrl_use, "vehicle": veh_use},
+                      sampler.samples, probe, warmup_s, load_before, realtime, cpus)
+    # the log's times are time.time(), the notes' CLOCK_MONOTONIC: one offset for both
+    offset = wall_minus_mono
+    t_a = vehicle["started_s"] + warmup_s
+    late = notes["cycle_end_s"][notes["late"] > 0]
+    late = late[(late >= t_a) & (late <= vehicle["ended_s"])]
+    cfg = default_config(config)
+    result.update(frame_timing(frames, load_protocol(cfg), (t_a + offset,
+                                                            vehicle["ended_s"] + offset),
+                               late + offset, cfg.service.deadline_s,
+                               cfg.estimator.sample_time_s))
+    return result
 
 
 def _figures(notes: dict[str, np.ndarray], vehicle: dict, controller: dict,
