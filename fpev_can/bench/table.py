@@ -186,6 +186,20 @@ def _two_process_rows(r: dict) -> list[Row]:
                      f(one.get("latency_us", {}).get(q)) + (" (one process)" if one else ""),
                      "-", _yes(r, "closed_loop_two_process.latency_us.p99") if q == "p99"
                      else "-"))
+    s2t, one_s2t = tp.get("sensor_to_torque_us", {}), one.get("sensor_to_torque_us", {})
+    for q in ("p50", "p99", "max"):
+        rows.append((f"closed loop, two processes: sensor burst -> TORQUE_CMD, us {q}", "-",
+                     f(s2t.get(q)), f(one_s2t.get(q)) + (" (one process)" if one else ""),
+                     "-", "-"))
+    c, oc = tp.get("miss_causes"), one.get("miss_causes")
+    if c:
+        rows.append(("closed loop, two processes: misses by cause: no sensor frame / vehicle "
+                     "stalled mid-burst / controller late", "-",
+                     f"{c['no_sensor_frame']} / {c['vehicle_stalled_mid_burst']} / "
+                     f"{c['controller_late']}",
+                     f"{oc['no_sensor_frame']} / {oc['vehicle_stalled_mid_burst']} / "
+                     f"{oc['controller_starved'] + oc['next_cycle_frame_first']} (one process)"
+                     if oc else "-", "-", "-"))
     rows.append(("closed loop, two processes: vehicle overruns / max lag us (warm-up "
                  "included)", "-", f"{tp['vehicle_overruns']} / {tp['vehicle_max_lag_us']:,.0f}",
                  f"{one['vehicle_overruns']} / {one['vehicle_max_lag_us']:,.0f}" if one else "-",
