@@ -7,6 +7,8 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -18,8 +20,11 @@ PCT = ("p50", "p99", "p999", "max")
 
 
 @pytest.fixture(autouse=True)
-def loopback_root(tmp_path, monkeypatch):
-    monkeypatch.setenv(ROOT_ENV, str(tmp_path / "lb"))
+def loopback_root(monkeypatch):
+    # a short folder: a Unix socket's path has at most 107 bytes
+    with tempfile.TemporaryDirectory(prefix="lb", dir="/tmp") as tmp:
+        monkeypatch.setenv(ROOT_ENV, str(Path(tmp) / "lb"))
+        yield
 
 
 @pytest.fixture(scope="module")

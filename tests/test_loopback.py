@@ -7,7 +7,9 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import textwrap
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -37,10 +39,12 @@ ECHO = textwrap.dedent(f"""
 
 
 @pytest.fixture(autouse=True)
-def loopback_root(tmp_path, monkeypatch) -> Path:
-    root = tmp_path / "lb"
-    monkeypatch.setenv(ROOT_ENV, str(root))
-    return root
+def loopback_root(monkeypatch) -> Iterator[Path]:
+    # a short folder: a Unix socket's path has at most 107 bytes
+    with tempfile.TemporaryDirectory(prefix="lb", dir="/tmp") as tmp:
+        root = Path(tmp) / "lb"
+        monkeypatch.setenv(ROOT_ENV, str(root))
+        yield root
 
 
 def _bus(channel: str = "t0", **kw) -> can.BusABC:

@@ -15,6 +15,7 @@ both on CLOCK_MONOTONIC, which the processes of a machine share, so the counted 
 from __future__ import annotations
 
 import array
+import itertools
 import json
 import logging
 import os
@@ -45,6 +46,7 @@ KEY = "closed_loop_two_process"
 #: A wake-up of the stall probe later than this is a machine stall: longer than the
 #: controller's deadline and than a node's work in a cycle (the probe runs below them).
 STALL_US = 1000.0
+_RUNS = itertools.count()
 
 
 class TwoProcessError(RuntimeError):
@@ -291,7 +293,7 @@ def closed_loop_two_process(duration_s: float, *, config: Path | None = None,
     """
     with tempfile.TemporaryDirectory(prefix="fpev-bench-2p-") as tmp_name:
         tmp = Path(tmp_name)
-        channel = f"bench-{os.getpid()}-{time.monotonic_ns() % 10**6}"
+        channel = f"bench-{os.getpid()}-{next(_RUNS)}"
         base = [sys.executable, "-m", "fpev_can", "-q"]
         common = ["--interface", INTERFACE, "--channel", channel]
         if config is not None:

@@ -20,6 +20,7 @@ from one sender in the order sent; its timestamp is the sender's ``time.time()``
 from __future__ import annotations
 
 import ipaddress
+import itertools
 import logging
 import os
 import re
@@ -51,6 +52,7 @@ _MAX_PACKET = _HEADER.size + 64
 _SEND_BUFFER = 4 * 1024 * 1024
 _SEND_FLAGS = socket.MSG_DONTWAIT | getattr(socket, "MSG_NOSIGNAL", 0)
 _UNIX_PATH_MAX = 107
+_SERIAL = itertools.count()
 
 
 def check_channel(channel: Any) -> str:
@@ -160,7 +162,7 @@ class LoopbackBus(BusABC):
         """Listen at a hidden name, then rename it into place, so every visible name in
         the channel folder accepts connections."""
         root = root_dir()
-        base = f"{os.getpid()}-{time.monotonic_ns() % 10**9}-{id(self) % 10**6}"
+        base = f"{os.getpid()}-{next(_SERIAL)}"  # unique among the live processes' buses
         for attempt in range(3):
             _private_dir(root)
             self._dir.mkdir(mode=0o700, exist_ok=True)
@@ -170,6 +172,7 @@ class LoopbackBus(BusABC):
                     f"{INTERFACE}: socket path {tmp} is longer than {_UNIX_PATH_MAX} bytes; "
                     f"set {ROOT_ENV} to a shorter folder")
             sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+            _unlink(tmp)  # left by a process of the same ID that died while opening
             try:
                 sock.bind(str(tmp))
                 sock.listen(64)
