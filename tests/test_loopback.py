@@ -204,3 +204,22 @@ def test_available_configs_list_the_open_channels():
     with _bus("c1"), _bus("c2"):
         found = {c["channel"] for c in LoopbackBus._detect_available_configs()}
         assert found == {"c1", "c2"}
+
+
+def test_a_notifier_thread_receives_while_peers_come_and_go():
+    got: list[int] = []
+    with _bus("nt") as rx, _bus("nt") as tx:
+        listener = can.BufferedReader()
+        notifier = can.Notifier(rx, [listener], timeout=0.05)
+        try:
+            for k in range(50):
+                if k % 10 == 0:  # a bus joins and leaves while the thread is receiving
+                    with _bus("nt") as passer_by:
+                        passer_by.send(can.Message(arbitration_id=0x500, is_extended_id=False))
+                tx.send(can.Message(arbitration_id=0x100 + k, is_extended_id=False))
+            while len(got) < 55 and (m := listener.get_message(2.0)) is not None:
+                got.append(m.arbitration_id)
+        finally:
+            notifier.stop()
+    assert [i for i in got if i != 0x500] == [0x100 + k for k in range(50)]
+    assert got.count(0x500) == 5

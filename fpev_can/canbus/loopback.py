@@ -295,11 +295,14 @@ class LoopbackBus(BusABC):
         listener = self._listener
         while True:
             left = None if end is None else max(0.0, end - time.monotonic())
+            peers = self._peers
             try:
-                ready, _, _ = select.select([listener, *self._peers], [], [], left)
+                ready, _, _ = select.select([listener, *peers], [], [], left)
             except (OSError, ValueError) as exc:
                 if self._is_shutdown:
                     return None, False
+                if peers is not self._peers:  # another thread dropped a peer meanwhile
+                    continue
                 raise CanOperationError(f"{self.channel_info}: select failed: {exc}") from exc
             for sock in ready:
                 if sock is listener:
