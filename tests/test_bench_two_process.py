@@ -57,6 +57,8 @@ def test_short_run_gives_consistent_figures(short_run):
         assert cpu["wake_late_us"]["n"] > 0 and cpu["stalls"] >= 0
     assert r["machine"]["others_cpus"] >= 0
     assert sum(r["miss_causes"].values()) == r["deadline_misses"]
+    assert sum(r["miss_causes_with_a_stall"].values()) == \
+        r["machine_stalls"]["misses_with_a_stall"]
     assert 990 <= r["bursts"] <= 1100  # the 1,000 counted cycles, and warm-up ones if late
     s2t = r["sensor_to_torque_us"]
     assert 0 < s2t["p50"] <= s2t["p99"] <= s2t["max"] and s2t["n"] > 0
@@ -139,9 +141,13 @@ def test_frame_timing_sorts_the_misses_by_what_the_frames_show():
     late = np.array([100.0 + 5 * period + deadline + 1e-5,    # burst 5, still arriving
                      100.0 + 10 * period + deadline + 1e-5,  # nothing since burst 9
                      100.0 + 15 * period + deadline + 1e-5])   # burst 15 was complete
-    r = frame_timing(frames, proto, (100.0, 100.1), late, deadline, period)
+    r = frame_timing(frames, proto, (100.0, 100.1), late, deadline, period,
+                     stalled=np.array([False, True, True]))
     assert r["miss_causes"] == {"no_sensor_frame": 1, "vehicle_stalled_mid_burst": 1,
                                 "controller_late": 1}
+    assert r["miss_causes_with_a_stall"] == {"no_sensor_frame": 1,
+                                             "vehicle_stalled_mid_burst": 0,
+                                             "controller_late": 1}
     assert set(r["miss_causes"]) == set(MISS_KINDS)
     assert r["bursts"] == 19
     assert r["burst_spread_us"]["max"] == pytest.approx(900.0)

@@ -193,10 +193,13 @@ def _two_process_rows(r: dict) -> list[Row]:
                      "-", "-"))
     c, oc = tp.get("miss_causes"), one.get("miss_causes")
     if c:
+        ws = tp.get("miss_causes_with_a_stall")
         rows.append(("closed loop, two processes: misses by cause: no sensor frame / vehicle "
                      "stalled mid-burst / controller late", "-",
                      f"{c['no_sensor_frame']} / {c['vehicle_stalled_mid_burst']} / "
-                     f"{c['controller_late']}",
+                     f"{c['controller_late']}" + (
+                         f" ({ws['no_sensor_frame']} / {ws['vehicle_stalled_mid_burst']} / "
+                         f"{ws['controller_late']} with a machine stall)" if ws else ""),
                      f"{oc['no_sensor_frame']} / {oc['vehicle_stalled_mid_burst']} / "
                      f"{oc['controller_starved'] + oc['next_cycle_frame_first']} (one process)"
                      if oc else "-", "-", "-"))

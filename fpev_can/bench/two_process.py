@@ -138,22 +138,28 @@ class StallProbe:
         before them."""
         out: dict[str, Any] = {"period_s": self.period_s, "stall_threshold_us": stall_us,
                                "per_cpu": {}}
-        spans = []
         for cpu in self.late:
             late = np.frombuffer(self.late[cpu], dtype=float)
             at = np.frombuffer(self.at[cpu], dtype=float)[:len(late)]
-            inside = (at >= t_a) & (at <= t_b)
-            lw, aw = late[inside], at[inside]
-            big = lw > stall_us
+            lw = late[(at >= t_a) & (at <= t_b)]
             out["per_cpu"][str(cpu)] = {"wake_late_us": percentiles(lw),
-                                        "stalls": int(big.sum())}
-            spans += [(a, a + x * 1e-6) for a, x in zip(aw[big], lw[big])]
-        hit = 0
-        for m in miss_abs:  # a stall that overlapped the 2 ms before the late cycle ended
-            if any(s0 <= m and s1 >= m - 2 * self.period_s for s0, s1 in spans):
-                hit += 1
-        out["misses_with_a_stall"] = hit
+                                        "stalls": int((lw > stall_us).sum())}
+        out["misses_with_a_stall"] = int(self.stalled(miss_abs, stall_us).sum())
         return out
+
+    def stalled(self, miss_abs: np.ndarray, stall_us: float) -> np.ndarray:
+        """Per miss (when its cycle ended, CLOCK_MONOTONIC): whether a wake-up later than
+        ``stall_us`` on any CPU overlapped the 2 ms before it."""
+        starts, ends = [], []
+        for cpu in self.late:
+            late = np.frombuffer(self.late[cpu], dtype=float)
+            at = np.frombuffer(self.at[cpu], dtype=float)[:len(late)]
+            big = late > stall_us
+            starts.append(at[big])
+            ends.append(at[big] + late[big] * 1e-6)
+        s0, s1 = np.concatenate(starts), np.concatenate(ends)
+        return np.array([bool(((s0 <= m) & (s1 >= m - 2 * self.period_s)).any())
+                         for m in miss_abs], dtype=bool)
 
 
 #: Why a counted cycle ran on its deadline, from the frames' send times (see
@@ -162,7 +168,8 @@ MISS_KINDS = ("no_sensor_frame", "vehicle_stalled_mid_burst", "controller_late")
 
 
 def frame_timing(frames: Frames, proto: Protocol, window: tuple[float, float],
-                 late_wall: np.ndarray, deadline_s: float, period_s: float) -> dict[str, Any]:
+                 late_wall: np.ndarray, deadline_s: float, period_s: float,
+                 stalled: np.ndarray | None = None) -> dict[str, Any]:
     """Timing of the traffic in the controller's log (``fpev-can run --log``): a received
     frame carries its sender's ``time.time()`` at send (fpev-loopback), a sent one the
     controller's. Per burst of sensor frames (first wheel frame to ACCEL) inside
@@ -171,7 +178,9 @@ def frame_timing(frames: Frames, proto: Protocol, window: tuple[float, float],
     ``no_sensor_frame``, no burst began within a period plus the deadline before it;
     ``vehicle_stalled_mid_burst``, the vehicle took longer than the deadline to send the
     burst; ``controller_late``, the burst was on the bus in time, the controller did not
-    run the cycle by its deadline (it was off the CPU or read late)."""
+    run the cycle by its deadline (it was off the CPU or read late). With ``stalled`` (per
+    deadline cycle: a machine stall before it), ``miss_causes_with_a_stall`` counts those
+    per cause."""
     t, ids = frames.t, frames.can_id
     first, last = t[ids == proto.wheel_ids[0]], t[ids == proto.accel.frame_id]
     n = min(len(first), len(last))
@@ -184,17 +193,23 @@ def frame_timing(frames: Frames, proto: Protocol, window: tuple[float, float],
     ok = idx < len(torque)
     s2t = (torque[idx[ok]] - f_in[ok]) * 1e6
     period = np.diff(f_in) * 1e6 - period_s * 1e6 if len(f_in) > 2 else np.zeros(1)
-    kinds = dict.fromkeys(MISS_KINDS, 0)
-    for m in late_wall:
+    kinds, with_stall = dict.fromkeys(MISS_KINDS, 0), dict.fromkeys(MISS_KINDS, 0)
+    for j, m in enumerate(late_wall):
         k = int(np.searchsorted(first, m, "right")) - 1
         if k < 0 or m - first[k] > period_s + deadline_s:
-            kinds["no_sensor_frame"] += 1
+            kind = "no_sensor_frame"
         elif last[k] - first[k] > deadline_s or last[k] > m:
-            kinds["vehicle_stalled_mid_burst"] += 1
+            kind = "vehicle_stalled_mid_burst"
         else:
-            kinds["controller_late"] += 1
+            kind = "controller_late"
+        kinds[kind] += 1
+        if stalled is not None and stalled[j]:
+            with_stall[kind] += 1
     a = np.abs(period)
-    return {"miss_causes": kinds, "bursts": int(inw.sum()),
+    out: dict[str, Any] = {"miss_causes": kinds}
+    if stalled is not None:
+        out["miss_causes_with_a_stall"] = with_stall
+    return {**out, "bursts": int(inw.sum()),
             "burst_spread_us": percentiles((last - first)[inw] * 1e6),
             "sensor_to_torque_us": percentiles(s2t),
             "burst_period_jitter_us": {"std": round(float(np.std(period)), 2),
@@ -355,7 +370,7 @@ def closed_loop_two_process(duration_s: float, *, config: Path | None = None,
     result.update(frame_timing(frames, load_protocol(cfg), (t_a + offset,
                                                             vehicle["ended_s"] + offset),
                                late + offset, cfg.service.deadline_s,
-                               cfg.estimator.sample_time_s))
+                               cfg.estimator.sample_time_s, probe.stalled(late, STALL_US)))
     return result
 
 
