@@ -323,55 +323,67 @@ def closed_loop_two_process(duration_s: float, *, config: Path | None = None,
                  "fpev-can sim", INTERFACE, channel, duration_s, warmup_s)
         load_before = loadavg()
         wall_minus_mono = time.time() - time.perf_counter()
-        with open(tmp / "controller.err", "wb") as ctrl_err, \
-                open(tmp / "vehicle.err", "wb") as veh_err:
-            ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.DEVNULL, stderr=ctrl_err,
-                                    preexec_fn=_pin(cpus["controller"]))
-            veh = None
-            sampler = None
-            probe = StallProbe(realtime)
-            try:
-                _wait_until_listening(channel, ctrl, tmp / "controller.err", startup_timeout_s)
-                veh = subprocess.Popen(veh_cmd, stdout=subprocess.DEVNULL, stderr=veh_err,
-                                       preexec_fn=_pin(cpus["vehicle"]))
-                sampler = _TreeSampler([ctrl.pid, veh.pid], progress=lambda s: log.info(
-                    "%s: %.0f s", KEY, s), progress_every_s=progress_every_s)
-                sampler.start()
-                probe.start()
-                veh_use = _wait(veh, startup_timeout_s + warmup_s + duration_s + 30, "vehicle")
-                sampler.stop()
-                probe.stop()
-                ctrl.send_signal(signal.SIGTERM)
-                ctrl_use = _wait(ctrl, 30.0, "controller")
-            finally:
-                if sampler is not None:
-                    sampler.stop()
-                probe.stop()
-                for p in (veh, ctrl):
-                    if p is not None and p.returncode is None and p.poll() is None:
-                        p.kill()
-                        p.wait()
-        for name, use in (("vehicle", veh_use), ("controller", ctrl_use)):
-            if use["exit_code"] != 0:
-                raise TwoProcessError(f"the {name} process exited {use['exit_code']}:\n"
-                                      f"{_tail(tmp / f'{name}.err')}")
+        probe = StallProbe(realtime)
+        samples, use = _run_nodes(ctrl_cmd, veh_cmd, channel, cpus, probe, tmp,
+                                  startup_timeout_s + warmup_s + duration_s + 30,
+                                  startup_timeout_s, progress_every_s)
         notes = CycleNotes.load(tmp / "cycles.npz")
         vehicle = json.loads((tmp / "vehicle" / "vehicle_summary.json").read_text())
         controller = json.loads((tmp / "controller.json").read_text())
         frames, _report = read_log(tmp / "ctrl.log")
-    result = _figures(notes, vehicle, controller, {"controller": ctrl_use, "vehicle": veh_use},
-                      sampler.samples, probe, warmup_s, load_before, realtime, cpus)
+    result = _figures(notes, vehicle, controller, use, samples, probe, warmup_s, load_before,
+                      realtime, cpus)
     # the log's times are time.time(), the notes' CLOCK_MONOTONIC: one offset for both
-    offset = wall_minus_mono
-    t_a = vehicle["started_s"] + warmup_s
+    t_a, t_b = vehicle["started_s"] + warmup_s, vehicle["ended_s"]
     late = notes["cycle_end_s"][notes["late"] > 0]
-    late = late[(late >= t_a) & (late <= vehicle["ended_s"])]
+    late = late[(late >= t_a) & (late <= t_b)]
     cfg = default_config(config)
-    result.update(frame_timing(frames, load_protocol(cfg), (t_a + offset,
-                                                            vehicle["ended_s"] + offset),
-                               late + offset, cfg.service.deadline_s,
+    result.update(frame_timing(frames, load_protocol(cfg),
+                               (t_a + wall_minus_mono, t_b + wall_minus_mono),
+                               late + wall_minus_mono, cfg.service.deadline_s,
                                cfg.estimator.sample_time_s, probe.stalled(late, STALL_US)))
     return result
+
+
+def _run_nodes(ctrl_cmd: list[str], veh_cmd: list[str], channel: str,
+               cpus: dict[str, list[int] | None], probe: StallProbe, tmp: Path,
+               vehicle_timeout_s: float, startup_timeout_s: float,
+               progress_every_s: float) -> tuple[list, dict[str, dict]]:
+    """Start the controller, once it is on the channel the vehicle; wait for the vehicle
+    to end, stop the controller (SIGTERM). The load samples and each process's resource
+    use; :class:`TwoProcessError` with its stderr when one failed."""
+    with open(tmp / "controller.err", "wb") as ctrl_err, \
+            open(tmp / "vehicle.err", "wb") as veh_err:
+        ctrl = subprocess.Popen(ctrl_cmd, stdout=subprocess.DEVNULL, stderr=ctrl_err,
+                                preexec_fn=_pin(cpus["controller"]))
+        veh = None
+        sampler = None
+        try:
+            _wait_until_listening(channel, ctrl, tmp / "controller.err", startup_timeout_s)
+            veh = subprocess.Popen(veh_cmd, stdout=subprocess.DEVNULL, stderr=veh_err,
+                                   preexec_fn=_pin(cpus["vehicle"]))
+            sampler = _TreeSampler([ctrl.pid, veh.pid], progress=lambda s: log.info(
+                "%s: %.0f s", KEY, s), progress_every_s=progress_every_s)
+            sampler.start()
+            probe.start()
+            use = {"vehicle": _wait(veh, vehicle_timeout_s, "vehicle")}
+            sampler.stop()
+            probe.stop()
+            ctrl.send_signal(signal.SIGTERM)
+            use["controller"] = _wait(ctrl, 30.0, "controller")
+        finally:
+            if sampler is not None:
+                sampler.stop()
+            probe.stop()
+            for p in (veh, ctrl):
+                if p is not None and p.returncode is None and p.poll() is None:
+                    p.kill()
+                    p.wait()
+    for name in ("vehicle", "controller"):
+        if use[name]["exit_code"] != 0:
+            raise TwoProcessError(f"the {name} process exited {use[name]['exit_code']}:\n"
+                                  f"{_tail(tmp / f'{name}.err')}")
+    return sampler.samples, {"controller": use["controller"], "vehicle": use["vehicle"]}
 
 
 def _figures(notes: dict[str, np.ndarray], vehicle: dict, controller: dict,
