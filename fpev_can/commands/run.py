@@ -30,6 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="SCHED_FIFO, CPU affinity, locked memory (warns if not permitted)")
     p.add_argument("--summary", type=Path, default=None, help="write the exit summary as JSON")
+    p.add_argument("--cycle-notes", type=Path, default=None, metavar="FILE",
+                   help="on exit, write when each cycle ended, its latency and whether it "
+                        "ran on its deadline (.npz, for fpev-can bench)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,8 +56,17 @@ def run(args: argparse.Namespace) -> int:
     report = ServiceReport(station, status=sys.stdout if sys.stdout.isatty() else None,
                            watchdog=notifier.watchdog if notifier.watchdog_every_s else None,
                            watchdog_every_s=notifier.watchdog_every_s or 1.0)
+    on_cycle = report.cycle
+    notes = None
+    if args.cycle_notes:
+        from fpev_can.bench.closed_loop import CycleNotes
+        notes = CycleNotes()
+
+        def on_cycle(st: ControllerStation) -> None:
+            report.cycle(st)
+            notes(st)
     node = ControllerNode(station, bus, lockstep=args.lockstep, bus_factory=factory,
-                          log_writer=writer, channel_name=channel, on_cycle=report.cycle,
+                          log_writer=writer, channel_name=channel, on_cycle=on_cycle,
                           on_idle=report.idle)
 
     def _stop(signum, _frame):
@@ -81,6 +93,8 @@ def run(args: argparse.Namespace) -> int:
     log.info("controller stopped: %s", human_summary(d))
     if args.summary:
         args.summary.write_text(json.dumps(d, indent=2) + "\n")
+    if notes is not None:
+        notes.save(args.cycle_notes, node.latency)
     if summary.frames_valid == 0:
         log.error("no valid frame received during the whole run")
         return 1
