@@ -1,0 +1,143 @@
+"""Live view of a running controller, in a terminal or a browser (Textual).
+
+Per wheel: slip estimate and target, wheel speed, driver and commanded torque, its
+faults; for the vehicle: mode and state, the fault list by name, speed estimate, deadline
+misses, frames, rates and receive errors per message, bus load against the DBC's worst
+case, and a plot of the last seconds of slip. Source: a live bus (the bus options of
+``run``; it only listens, never sends) or a recorded log (``--log``, any format
+``replay`` reads) at its pace (``--speed``). Keys: q quit, space pause, r reset counters,
+w next wheel large, left/right seek a log by 1 s.
+
+For scripts: ``--snapshot-after S`` prints the screen after S seconds of input as plain
+text (``--snapshot-svg FILE`` also as SVG) and exits 0; ``--json`` prints the figures as
+one JSON object per second. ``--web`` serves the same app to a browser (textual-serve),
+on 127.0.0.1 unless ``--host`` names another address.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shlex
+import sys
+from pathlib import Path
+
+from fpev_can.commands.run import add_bus_arguments, default_config
+from fpev_can.errors import FpevError
+
+NAME = "monitor"
+HELP = "live view of the controller (terminal or --web), from a bus or a --log"
+log = logging.getLogger("fpev_can.monitor")
+
+#: Options of the parent that the browser's app process does not take again.
+_WEB_ONLY = ("web", "host", "port")
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, not {text}")
+    return value
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_bus_arguments(p)
+    # The bus helper's --log writes traffic and --lockstep paces a node; the monitor
+    # writes nothing and follows no one: --log names the log to play, --lockstep goes.
+    # argparse's "resolve" handler replaces them (set on the group that holds them).
+    p._optionals.conflict_handler = "resolve"
+    p.add_argument("--lockstep", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--log", type=Path, default=None, metavar="FILE",
+                   help="play a recorded log (candump, .asc, .blf, .trc, .csv, ...) "
+                        "instead of listening on a bus")
+    p._optionals.conflict_handler = "error"
+    p.add_argument("--speed", type=_positive, default=1.0,
+                   help="log playback speed, times the recorded pace (default: 1)")
+    p.add_argument("--duration", type=_positive, default=None, metavar="S",
+                   help="stop after S seconds of input")
+    out = p.add_mutually_exclusive_group()
+    out.add_argument("--snapshot-after", type=float, default=None, metavar="S",
+                     help="print the screen as plain text after S seconds of input, exit 0")
+    out.add_argument("--json", action="store_true",
+                     help="print the figures as one JSON object per second instead of drawing")
+    out.add_argument("--web", action="store_true",
+                     help="serve the dashboard as a web page (textual-serve)")
+    p.add_argument("--snapshot-svg", type=Path, default=None, metavar="FILE",
+                   help="with --snapshot-after: also write the screen as SVG")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="--web: address to listen on (default: %(default)s, loopback only)")
+    p.add_argument("--port", type=int, default=8000, help="--web: port (default: %(default)s)")
+    p.set_defaults(_monitor_parser=p)
+
+
+def _child_argv(args: argparse.Namespace) -> list[str]:
+    """The monitor's own options again, without the --web ones (for the browser's app)."""
+    argv = []
+    for action in args._monitor_parser._actions:
+        if not action.option_strings or action.dest in _WEB_ONLY or action.dest == "help":
+            continue
+        value = getattr(args, action.dest, None)
+        if value is None or value is False or value == action.default:
+            continue
+        flag = action.option_strings[-1]
+        if value is True:
+            argv.append(flag)
+        elif isinstance(value, list):
+            argv += [flag, *map(str, value)]
+        else:
+            argv += [flag, str(value)]
+    return argv
+
+
+def _serve(args: argparse.Namespace) -> int:
+    try:
+        from textual_serve.server import Server
+    except ImportError as exc:
+        raise FpevError("--web needs textual-serve: pip install 'fpev-can[monitor]'") from exc
+    command = shlex.join([sys.executable, "-m", "fpev_can", "monitor", *_child_argv(args)])
+    print(f"fpev-can monitor: serving on http://{args.host}:{args.port}", flush=True)
+    Server(command, host=args.host, port=args.port, title="fpev-can monitor").serve()
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        from fpev_can.monitor.app import MonitorApp
+    except ImportError as exc:
+        raise FpevError(f"fpev-can monitor needs Textual ({exc.name} is missing): "
+                        "pip install 'fpev-can[monitor]'") from exc
+    from fpev_can.monitor.model import MonitorModel
+    from fpev_can.monitor.output import run_json, run_snapshot
+    from fpev_can.monitor.sources import BusListener, LogPlayer
+    from fpev_can.nodes.setup import bus_factory, load_protocol
+
+    if args.snapshot_svg and args.snapshot_after is None:
+        raise FpevError("--snapshot-svg needs --snapshot-after S")
+    cfg = default_config(args.config)
+    proto = load_protocol(cfg, args.dbc)
+    if args.web:
+        if args.log is not None:
+            LogPlayer.from_file(args.log)  # a bad log fails here, not in the browser
+        return _serve(args)
+    if args.log is not None:
+        source: LogPlayer | BusListener = LogPlayer.from_file(args.log, args.speed)
+    else:
+        # No filters: the monitor counts every frame on the bus for its load figure.
+        bus = bus_factory(cfg, [], interface=args.interface, channel=args.channel)()
+        source = BusListener(bus, f"{args.interface or cfg.bus.interface} "
+                                  f"{args.channel or cfg.bus.channel}")
+
+    def model() -> MonitorModel:
+        return MonitorModel(proto, cfg.bus.bitrate)
+
+    try:
+        if args.json:
+            return run_json(source, model(), sys.stdout, duration_s=args.duration)
+        app = MonitorApp(source, model, duration_s=args.duration)
+        if args.snapshot_after is not None:
+            return run_snapshot(app, args.snapshot_after, sys.stdout, args.snapshot_svg)
+        app.run()
+        return 0
+    finally:
+        if isinstance(source, BusListener):
+            source.close()

@@ -1,0 +1,280 @@
+"""The Textual dashboard: wheel panels, the selected wheel large, slip plot, vehicle, messages.
+
+The app polls its source ten times a second, feeds the frames to a
+:class:`~fpev_can.monitor.model.MonitorModel` and redraws from the model's figures. The
+text of each panel comes from the ``format_*`` functions, so what a person sees is the
+model's figures, rounded to what they mean.
+"""
+
+from __future__ import annotations
+
+import io
+import time
+from datetime import datetime
+from typing import Callable
+
+from rich.console import Console
+from rich.table import Table
+from textual.app import App, ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal, Vertical
+from textual.widgets import Digits, Static
+from textual_plotext import PlotextPlot
+
+from fpev_can.monitor.model import Figures, MessageFigures, MonitorModel, WheelFigures
+from fpev_can.monitor.sources import BusListener, Frame, LogPlayer
+
+HELP_LINE = ("q quit   space pause   r reset counters   w next wheel large   "
+             "\u2190/\u2192 seek 1 s (log)")
+TICK_S = 0.1
+WHEEL_COLOURS = ("cyan", "magenta", "green", "yellow")
+
+
+def _num(value: float | None, fmt: str, unit: str = "") -> str:
+    return "--" if value is None else f"{value:{fmt}}{unit}"
+
+
+def clock(t: float | None) -> str:
+    """Wall-clock time of an epoch timestamp (``HH:MM:SS.s``), or "--"."""
+    if t is None:
+        return "--"
+    return datetime.fromtimestamp(t).strftime("%H:%M:%S.%f")[:-5]
+
+
+def format_wheel(w: WheelFigures) -> str:
+    """The text of one wheel panel."""
+    faults = ", ".join(w.faults) if w.faults else "none"
+    return (f"slip      {_num(w.slip, '6.3f')}\n"
+            f"target    {_num(w.slip_target, '6.3f')}\n"
+            f"speed     {_num(w.speed_radps, '6.1f', ' rad/s')}\n"
+            f"driver    {_num(w.driver_torque_nm, '6.1f', ' Nm')}\n"
+            f"command   {_num(w.torque_cmd_nm, '6.1f', ' Nm')}\n"
+            f"faults    {faults}")
+
+
+def format_vehicle(f: Figures) -> str:
+    """The text of the vehicle panel: mode, faults by name, speed, misses, bus load."""
+    faults = "\n".join(f"  {name}" for name in f.faults) if f.faults else "  none"
+    enabled = {None: "--", True: "on", False: "off"}[f.slip_control_enabled]
+    return (f"mode      {f.mode or '--'}\n"
+            f"state     {f.state or '--'}\n"
+            f"slip ctl  {enabled}\n"
+            f"speed est {_num(f.speed_est_mps, '6.2f', ' m/s')}\n"
+            f"deadline misses {_num(f.deadline_misses, 'd')}\n"
+            f"bus load  {100 * f.bus_load:5.1f} % of {f.bitrate // 1000} kbit/s\n"
+            f"DBC worst case {100 * f.bus_load_worst_case:5.1f} %\n"
+            f"faults ({len(f.faults)}):\n{faults}")
+
+
+def format_notice(f: Figures) -> str:
+    """"no frames from the controller since ..." when it is silent, else ""."""
+    if f.controller_silent_since is None:
+        return ""
+    since = clock(f.controller_silent_since) if f.controller_ever_seen else (
+        f"start ({clock(f.controller_silent_since)})" if f.t_first is not None else "start")
+    return f"no frames from the controller since {since}"
+
+
+def message_table(messages: tuple[MessageFigures, ...], unknown: int) -> Table:
+    """Frames, rates and receive errors per message."""
+    table = Table(box=None, padding=(0, 1), expand=True)
+    for col in ("ID", "message", "frames", "rate Hz", "CRC err", "counter err", "DLC err",
+                "lost"):
+        table.add_column(col, justify="left" if col == "message" else "right")
+    for m in messages:
+        table.add_row(f"0x{m.frame_id:03X}", m.name, str(m.frames), f"{m.rate_hz:.0f}",
+                      str(m.crc_errors), str(m.counter_errors), str(m.dlc_errors),
+                      str(m.frames_lost))
+    table.add_row("", "not in the DBC", str(unknown), "", "", "", "", "")
+    return table
+
+
+class MonitorApp(App):
+    """The live view of one controller: from a :class:`LogPlayer` or a :class:`BusListener`."""
+
+    TITLE = "fpev-can monitor"
+    CSS = """
+    Screen { layout: vertical; }
+    #status { height: 2; padding: 0 1; background: $boost; }
+    #notice { color: $error; text-style: bold; }
+    #wheels { height: 9; }
+    .wheel { width: 1fr; border: round $primary; padding: 0 1; }
+    .wheel.selected { border: heavy $accent; }
+    #middle { height: 1fr; min-height: 14; }
+    #big { width: 30; border: heavy $accent; padding: 0 1; }
+    #plot { width: 1fr; }
+    #vehicle { width: 40; border: round $primary; padding: 0 1; }
+    #messages { height: auto; max-height: 14; border: round $primary; }
+    #help { height: 1; background: $boost; padding: 0 1; }
+    """
+    BINDINGS = [
+        Binding("q", "quit", "quit", show=False),
+        Binding("space", "pause", "pause", show=False),
+        Binding("r", "reset", "reset counters", show=False),
+        Binding("w", "next_wheel", "next wheel", show=False),
+        Binding("left", "seek(-1)", "back 1 s", show=False),
+        Binding("right", "seek(1)", "forward 1 s", show=False),
+    ]
+
+    def __init__(self, source: LogPlayer | BusListener,
+                 model_factory: Callable[[], MonitorModel], *, autoplay: bool = True,
+                 duration_s: float | None = None) -> None:
+        super().__init__()
+        self.source = source
+        self.model_factory = model_factory
+        self.model = model_factory()
+        self.wheel = 0
+        self.duration_s = duration_s
+        self.source.paused = not autoplay
+        self._last_tick = time.monotonic()
+        self._figures: Figures | None = None
+        #: False: the timer no longer polls the source (a snapshot holds still).
+        self.ticking = True
+
+    # ------------------------------------------------------------------ layout
+    def compose(self) -> ComposeResult:
+        with Vertical(id="status"):
+            yield Static(id="source")
+            yield Static(id="notice")
+        with Horizontal(id="wheels"):
+            for w in self.model.wheel_names:
+                panel = Static(classes="wheel", id=f"wheel-{w}")
+                panel.border_title = w
+                yield panel
+        with Horizontal(id="middle"):
+            with Vertical(id="big"):
+                yield Static(id="big-label")
+                yield Digits("--", id="big-slip")
+                yield Static(id="big-detail")
+            yield PlotextPlot(id="plot")
+            yield Static(id="vehicle")
+        yield Static(id="messages")
+        yield Static(HELP_LINE, id="help")
+
+    def on_mount(self) -> None:
+        self.query_one("#vehicle").border_title = "vehicle"
+        self.query_one("#messages").border_title = "messages"
+        self._select(0)
+        self.refresh_figures()
+        self.set_interval(TICK_S, self._tick)
+
+    # ------------------------------------------------------------------ data
+    @property
+    def now(self) -> float | None:
+        """Input time shown: the log position, or the wall clock on a live bus."""
+        if isinstance(self.source, LogPlayer):
+            return self.source.position if self.source.frames else None
+        return time.time()
+
+    def feed(self, frames: list[Frame]) -> None:
+        """Feed frames to the model (a fresh model after the source rewound)."""
+        if self.source.rewound:
+            self.model = self.model_factory()
+            self.source.rewound = False
+        feed = self.model.feed
+        for f in frames:
+            feed(f.t, f.can_id, f.data, f.is_extended, f.is_fd)
+
+    def play_to(self, elapsed_s: float) -> None:
+        """Jump a log to ``elapsed_s`` seconds after its start and redraw."""
+        if isinstance(self.source, LogPlayer):
+            self.feed(self.source.play_to(elapsed_s))
+        self.refresh_figures()
+
+    def _tick(self) -> None:
+        if not self.ticking:
+            return
+        t = time.monotonic()
+        dt, self._last_tick = t - self._last_tick, t
+        self.feed(self.source.poll(dt))
+        if not self.source.paused or isinstance(self.source, LogPlayer):
+            self.refresh_figures()
+        if self.duration_s is not None and self._input_elapsed() >= self.duration_s:
+            self.exit()
+
+    def _input_elapsed(self) -> float:
+        if isinstance(self.source, LogPlayer):
+            return self.source.elapsed if not self.source.finished else float("inf")
+        first = self.model.t_first
+        return 0.0 if first is None else time.time() - first
+
+    # ------------------------------------------------------------------ drawing
+    def refresh_figures(self) -> None:
+        """Redraw every panel from the model's figures now."""
+        f = self._figures = self.model.figures(self.now)
+        src = self.source
+        if isinstance(src, LogPlayer):
+            where = (f"log {src.name}  t {src.elapsed:6.2f} / {src.t_end - src.t_start:.2f} s"
+                     f"  x{src.speed:g}  " + ("PAUSED" if src.paused else
+                                             "END" if src.finished else "PLAYING"))
+        else:
+            where = f"bus {src.name}  {clock(f.t)}  " + ("PAUSED" if src.paused else "LIVE")
+        self.query_one("#source", Static).update(
+            f"{where}   mode {f.mode or '--'}   faults {len(f.faults)}")
+        self.query_one("#notice", Static).update(format_notice(f))
+        for w in f.wheels:
+            self.query_one(f"#wheel-{w.name}", Static).update(format_wheel(w))
+        sel = f.wheels[self.wheel]
+        self.query_one("#big-label", Static).update(f"{sel.name} slip (w: next wheel)")
+        self.query_one("#big-slip", Digits).update(_num(sel.slip, ".3f"))
+        self.query_one("#big-detail", Static).update(
+            f"target {_num(sel.slip_target, '.3f')}\n"
+            f"speed  {_num(sel.speed_radps, '.1f', ' rad/s')}\n"
+            f"torque {_num(sel.torque_cmd_nm, '.1f')} / {_num(sel.driver_torque_nm, '.1f')} Nm")
+        self.query_one("#vehicle", Static).update(format_vehicle(f))
+        self.query_one("#messages", Static).update(message_table(f.messages, f.frames_unknown))
+        self._draw_plot(f)
+
+    def _draw_plot(self, f: Figures) -> None:
+        widget = self.query_one("#plot", PlotextPlot)
+        plt = widget.plt
+        plt.clear_data()
+        plt.clear_figure()
+        history = self.model.history
+        span = self.model.history_s
+        plt.title(f"slip, last {span:g} s (target dashed)")
+        plt.xlim(-span, 0.0)
+        if history and f.t is not None:
+            x = [h[0] - f.t for h in history]
+            for i, name in enumerate(self.model.wheel_names):
+                plt.plot(x, [h[1][i] for h in history], label=name,
+                         color=WHEEL_COLOURS[i % len(WHEEL_COLOURS)],
+                         marker="braille" if i != self.wheel else "hd")
+            targets = [(xi, h[2]) for xi, h in zip(x, history) if h[2] is not None]
+            if targets:
+                plt.plot([a for a, _ in targets], [b for _, b in targets], label="target",
+                         color="red", marker="-")
+        widget.refresh()
+
+    def _select(self, wheel: int) -> None:
+        names = self.model.wheel_names
+        self.wheel = wheel % len(names)
+        for i, w in enumerate(names):
+            self.query_one(f"#wheel-{w}").set_class(i == self.wheel, "selected")
+
+    # ------------------------------------------------------------------ keys
+    def action_pause(self) -> None:
+        self.source.paused = not self.source.paused
+        self.refresh_figures()
+
+    def action_reset(self) -> None:
+        self.model.reset_counters()
+        self.refresh_figures()
+
+    def action_next_wheel(self) -> None:
+        self._select(self.wheel + 1)
+        self.refresh_figures()
+
+    def action_seek(self, delta_s: float) -> None:
+        self.feed(self.source.seek(delta_s))
+        self.refresh_figures()
+
+    # ------------------------------------------------------------------ export
+    def screen_text(self) -> str:
+        """The screen as plain text, as a person sees it (what ``--snapshot-after`` prints)."""
+        width, height = self.size
+        console = Console(width=width, height=height, file=io.StringIO(), record=True,
+                          force_terminal=True, color_system="truecolor", legacy_windows=False)
+        # The same render as App.export_screenshot (SVG), exported as text instead.
+        console.print(self.screen._compositor.render_update(full=True))
+        return "\n".join(line.rstrip() for line in console.export_text().splitlines())
