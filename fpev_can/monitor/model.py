@@ -37,6 +37,8 @@ SILENCE_S = 0.5
 RATE_WINDOW_S = 1.0
 #: Encoder frames the wheel speed is averaged over.
 SPEED_WINDOW = 10
+#: A gap of more than this many cycle times resynchronizes a message's counter.
+RESYNC_PERIODS = 5
 
 
 @dataclass(frozen=True)
@@ -119,32 +121,55 @@ def _wire_bits(length: int, extended: bool, fd: bool, bitrate: int) -> float:
 class _Track:
     """Receive state of one DBC message."""
 
-    __slots__ = ("mc", "check", "times", "frames", "dlc_errors", "values")
+    __slots__ = ("mc", "check", "times", "frames", "dlc_errors", "period", "t_ok",
+                 "gap_lost", "steps")
 
     def __init__(self, mc: MessageCodec) -> None:
         self.mc = mc
         self.check = RxCheck(mc) if mc.has_e2e else None
+        self.period = (mc.cycle_time_ms or 0) * 1e-3 or None
         self.times: deque[float] = deque()
-        self.frames = 0
-        self.dlc_errors = 0  # messages without E2E; RxCheck counts its own
-        self.values: tuple | None = None
+        self.frames = self.dlc_errors = self.gap_lost = 0
+        self.t_ok: float | None = None  # time of the last frame that passed
+        self.steps = 1  # frame periods from the previous good frame to the last one
 
-    def take(self, data: bytes) -> tuple | None:
-        """Values of a frame that passes the receive checks, else None (and counted)."""
-        if self.check is not None:
+    def take(self, t: float, data: bytes) -> tuple | None:
+        """Values of a frame that passes the receive checks, else None (and counted).
+
+        After a gap of more than :data:`RESYNC_PERIODS` cycle times the rolling counter
+        cannot tell how many frames were lost (it wraps at 16): the counter is forgotten,
+        as the controller does after a timeout, and the gap's length counts them.
+        """
+        self.steps = 1
+        if self.check is None:
+            if len(data) != self.mc.length:
+                self.dlc_errors += 1
+                return None
+            values = self.mc.decode(data)
+        else:
+            gap = t - self.t_ok if self.t_ok is not None and self.period else 0.0
+            if gap > RESYNC_PERIODS * self.period:
+                self.check.resync()
+                self.steps = max(1, round(gap / self.period))
+                self.gap_lost += self.steps - 1
             if self.check.check(data):
                 return None
-            return self.check.values
-        if len(data) != self.mc.length:
-            self.dlc_errors += 1
-            return None
-        return self.mc.decode(data)
+            values = self.check.values
+            self.steps += self.check.jump
+        self.t_ok = t
+        return values
+
+    @property
+    def frames_lost(self) -> int:
+        st = self.check.stats if self.check is not None else None
+        return self.gap_lost + (st.frames_lost if st else 0)
 
     def reset(self) -> None:
         self.times.clear()
-        self.frames = self.dlc_errors = 0
+        self.frames = self.dlc_errors = self.gap_lost = 0
         if self.check is not None:
             self.check = RxCheck(self.mc)
+        self.t_ok = None
 
 
 class _WheelSpeed:
@@ -222,13 +247,12 @@ class MonitorModel:
         track.times.append(t)
         if can_id in self.controller_ids:
             self.t_controller = t
-        values = track.take(data)
+        values = track.take(t, data)
         if values is None:
             return
         wheel = self._wheel_index.get(can_id)
         if wheel is not None:
-            self._speeds[wheel].add(t, values[self._i_load], 1 + track.check.jump
-                                    if track.check is not None else 1)
+            self._speeds[wheel].add(t, values[self._i_load], track.steps)
             return
         kind = self._by_id.get(can_id)
         if kind is None:
@@ -322,4 +346,4 @@ class MonitorModel:
             crc_errors=st.crc_errors if st else 0,
             counter_errors=st.counter_repeated + st.counter_wrong + st.counter_jumps if st else 0,
             dlc_errors=st.dlc_errors if st else track.dlc_errors,
-            frames_lost=st.frames_lost if st else 0)
+            frames_lost=track.frames_lost)
