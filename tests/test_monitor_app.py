@@ -64,6 +64,7 @@ def test_panels_show_the_recorded_slip_and_keys_work(repo, proto):
             assert app.source.elapsed == 0 and "t   0.00 /" in text(app, "#source")
             assert app.model.figures().messages[-1].frames == 0
             app.play_to(0.3)
+            app.source.speed = 0.05  # 0.25 s of log take 5 s: still playing when checked
             await pilot.press("space")
             assert not app.source.paused and "PLAYING" in text(app, "#source")
             await pilot.press("space")
@@ -105,8 +106,8 @@ def test_fault_list_by_name(tmp_path, sawyer_cfg, proto):
             assert "CRC_ERROR" in text(app, "#vehicle")
             assert "WHEEL_LOST_RL" not in text(app, "#vehicle")
             row = next(line for line in app.screen_text().splitlines() if "WHEEL_FL_ENC" in line)
-            # CRC, counter, DLC errors, lost: the counter jumps over the 3 dropped frames
-            assert row.split()[-5:-1] == ["3", "1", "0", "3"]
+            # CRC, counter, DLC errors, lost, gaps: the counter jumps over the 3 dropped frames
+            assert row.split()[-6:-1] == ["3", "1", "0", "3", "0"]
 
     run(drive())
 

@@ -62,7 +62,10 @@ def test_wheels_show_the_recorded_slip_at_the_recorded_time(repo, demo, proto):
     assert fig.state == "SLIP_CONTROL" and fig.faults == () and fig.fault_word == 0
     assert fig.controller_silent_since is None
     assert [m.frames for m in fig.messages] == [300, 300, 300, 300, 300, 301, 60, 30, 30]
-    assert all(m.crc_errors == m.counter_errors == m.dlc_errors == 0 for m in fig.messages)
+    assert all(m.crc_errors == m.counter_errors == m.dlc_errors == m.frames_lost == 0
+               for m in fig.messages)  # though the recording's clock has pauses of 6 ms
+    # the controller's last command (zero torque at its stop) came 54 ms after the one before
+    assert [m.gaps for m in fig.messages] == [0, 0, 0, 0, 0, 1, 0, 0, 0]
     assert fig.bus_load_worst_case == pytest.approx(0.767, abs=5e-4)  # dbc-report's figure
     assert len(model.history) == 30 and model.history[-1][1][0] == slips[-1][1]["SLIP_FL"]
 
@@ -86,7 +89,8 @@ def test_fault_log_names_the_faults_and_counts_the_errors(fault_log, proto):
     fig = model.figures()
     msgs = {m.name: m for m in fig.messages}
     assert msgs["WHEEL_FL_ENC"].crc_errors == FL_CRC[1] - FL_CRC[0]
-    assert msgs["WHEEL_RL_ENC"].frames_lost == RL_LOST[1] - RL_LOST[0]
+    assert msgs["WHEEL_RL_ENC"].gaps == 1 and msgs["WHEEL_RL_ENC"].frames_lost == 0
+    assert msgs["WHEEL_FL_ENC"].frames_lost == FL_CRC[1] - FL_CRC[0]  # counter jumps over them
     assert msgs["WHEEL_RL_ENC"].frames == 260 - (RL_LOST[1] - RL_LOST[0])
     assert msgs["WHEEL_FR_ENC"].crc_errors == msgs["WHEEL_FR_ENC"].frames_lost == 0
 
@@ -105,6 +109,18 @@ def test_wheel_speed_from_load_positions_across_the_wrap(proto):
                mc.encode_e2e([(start + 13 * step) % (1 << 20), 0], 13))
     assert model.figures().wheels[0].speed_radps == pytest.approx(want, rel=1e-12)
     assert model.figures().wheels[1].speed_radps is None
+    assert model.figures().messages[0].frames_lost == 1
+    # 8 ms late but in sequence: the sender's clock, no loss; then 21 ms without a frame:
+    # a gap, whose losses the 4-bit counter cannot count
+    t = T0 + 13 * 0.0007
+    for k, dt in ((14, 0.008), (35, 0.021), (36, 0.001)):
+        t += dt
+        model.feed(t, mc.frame_id, mc.encode_e2e([(start + k * step) % (1 << 20), 0], k))
+        fig = model.figures()
+        assert fig.messages[0].frames_lost == 1
+        assert fig.messages[0].gaps == (k >= 35)
+        assert fig.messages[0].counter_errors == 1
+    assert fig.wheels[0].speed_radps == pytest.approx(want, rel=1e-12)
 
 
 def test_silent_controller_and_bus_load(proto):

@@ -79,13 +79,13 @@ def message_table(messages: tuple[MessageFigures, ...], unknown: int) -> Table:
     """Frames, rates and receive errors per message."""
     table = Table(box=None, padding=(0, 1), expand=True)
     for col in ("ID", "message", "frames", "rate Hz", "CRC err", "counter err", "DLC err",
-                "lost"):
+                "lost", "gaps"):
         table.add_column(col, justify="left" if col == "message" else "right")
     for m in messages:
         table.add_row(f"0x{m.frame_id:03X}", m.name, str(m.frames), f"{m.rate_hz:.0f}",
                       str(m.crc_errors), str(m.counter_errors), str(m.dlc_errors),
-                      str(m.frames_lost))
-    table.add_row("", "not in the DBC", str(unknown), "", "", "", "", "")
+                      str(m.frames_lost), str(m.gaps))
+    table.add_row("", "not in the DBC", str(unknown), "", "", "", "", "", "")
     return table
 
 

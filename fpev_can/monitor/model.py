@@ -12,9 +12,10 @@ checks each E2E-protected message as the controller does (DLC, CRC, rolling coun
   which jitter and in lockstep logs run faster than the cycle), the faults named for it;
 * for the vehicle: mode (``TORQUE_CMD.MODE``) and state (``CTRL_STATUS.STATE``) by the
   DBC's value table, the fault word (``FAULTS`` bits 0-15, ``FAULTS_EXT`` above) by name,
-  speed estimate, deadline misses, per message frames, rate, CRC / counter / DLC errors
-  and frames lost, and the bus load of the last second (frame bits without stuffing)
-  beside the DBC's worst case (``fpev-can dbc-report``);
+  speed estimate, deadline misses, per message frames, rate, CRC / counter / DLC errors,
+  frames lost (by the counter) and gaps (no good frame for :data:`GAP_PERIODS` cycles),
+  and the bus load of the last second (frame bits without stuffing) beside the DBC's
+  worst case (``fpev-can dbc-report``);
 * the last :attr:`MonitorModel.history_s` seconds of slip per wheel and target, for the plot;
 * "no frames from the controller since ...": when none of the controller's frames came
   for :data:`SILENCE_S` seconds.
@@ -37,8 +38,8 @@ SILENCE_S = 0.5
 RATE_WINDOW_S = 1.0
 #: Encoder frames the wheel speed is averaged over.
 SPEED_WINDOW = 10
-#: A gap of more than this many cycle times resynchronizes a message's counter.
-RESYNC_PERIODS = 5
+#: No good frame for more than this many cycle times of a message is a gap.
+GAP_PERIODS = 10
 
 
 @dataclass(frozen=True)
@@ -66,6 +67,7 @@ class MessageFigures:
     counter_errors: int
     dlc_errors: int
     frames_lost: int
+    gaps: int
 
 
 @dataclass(frozen=True)
@@ -121,52 +123,46 @@ def _wire_bits(length: int, extended: bool, fd: bool, bitrate: int) -> float:
 class _Track:
     """Receive state of one DBC message."""
 
-    __slots__ = ("mc", "check", "times", "frames", "dlc_errors", "period", "t_ok",
-                 "gap_lost", "steps")
+    __slots__ = ("mc", "check", "times", "frames", "dlc_errors", "period", "t_ok", "gaps",
+                 "resynced")
 
     def __init__(self, mc: MessageCodec) -> None:
         self.mc = mc
         self.check = RxCheck(mc) if mc.has_e2e else None
         self.period = (mc.cycle_time_ms or 0) * 1e-3 or None
         self.times: deque[float] = deque()
-        self.frames = self.dlc_errors = self.gap_lost = 0
+        self.frames = self.dlc_errors = self.gaps = 0
         self.t_ok: float | None = None  # time of the last frame that passed
-        self.steps = 1  # frame periods from the previous good frame to the last one
+        self.resynced = False  # the last good frame came after a gap
 
     def take(self, t: float, data: bytes) -> tuple | None:
         """Values of a frame that passes the receive checks, else None (and counted).
 
-        After a gap of more than :data:`RESYNC_PERIODS` cycle times the rolling counter
-        cannot tell how many frames were lost (it wraps at 16): the counter is forgotten,
-        as the controller does after a timeout, and the gap's length counts them.
+        A frame more than :data:`GAP_PERIODS` cycle times after the last good one ends a
+        gap (counted): the rolling counter, which wraps at 16, cannot say what was lost
+        in it, so it is forgotten, as the controller does after a timeout.
         """
-        self.steps = 1
+        gap = self.period is not None and self.t_ok is not None and \
+            t - self.t_ok > GAP_PERIODS * self.period
         if self.check is None:
             if len(data) != self.mc.length:
                 self.dlc_errors += 1
                 return None
             values = self.mc.decode(data)
         else:
-            gap = t - self.t_ok if self.t_ok is not None and self.period else 0.0
-            if gap > RESYNC_PERIODS * self.period:
+            if gap:
                 self.check.resync()
-                self.steps = max(1, round(gap / self.period))
-                self.gap_lost += self.steps - 1
             if self.check.check(data):
                 return None
             values = self.check.values
-            self.steps += self.check.jump
+        self.gaps += gap
+        self.resynced = gap
         self.t_ok = t
         return values
 
-    @property
-    def frames_lost(self) -> int:
-        st = self.check.stats if self.check is not None else None
-        return self.gap_lost + (st.frames_lost if st else 0)
-
     def reset(self) -> None:
         self.times.clear()
-        self.frames = self.dlc_errors = self.gap_lost = 0
+        self.frames = self.dlc_errors = self.gaps = 0
         if self.check is not None:
             self.check = RxCheck(self.mc)
         self.t_ok = None
@@ -182,8 +178,11 @@ class _WheelSpeed:
         self.last: tuple[float, int] | None = None  # (timestamp, position)
         self.steps: deque[tuple[int, float]] = deque(maxlen=SPEED_WINDOW)
 
-    def add(self, t: float, position: int, frames_since: int) -> None:
-        if self.last is not None:
+    def add(self, t: float, position: int, frames_since: int, restart: bool = False) -> None:
+        """Take a position ``frames_since`` frames after the last (``restart``: after a gap)."""
+        if restart:
+            self.steps.clear()
+        elif self.last is not None:
             counts = (position - self.last[1] + self.modulo // 2) % self.modulo - self.modulo // 2
             dt = frames_since * self.period_s if self.period_s else t - self.last[0]
             if dt > 0:
@@ -252,7 +251,8 @@ class MonitorModel:
             return
         wheel = self._wheel_index.get(can_id)
         if wheel is not None:
-            self._speeds[wheel].add(t, values[self._i_load], track.steps)
+            steps = 1 + track.check.jump if track.check is not None else 1
+            self._speeds[wheel].add(t, values[self._i_load], steps, restart=track.resynced)
             return
         kind = self._by_id.get(can_id)
         if kind is None:
@@ -346,4 +346,4 @@ class MonitorModel:
             crc_errors=st.crc_errors if st else 0,
             counter_errors=st.counter_repeated + st.counter_wrong + st.counter_jumps if st else 0,
             dlc_errors=st.dlc_errors if st else track.dlc_errors,
-            frames_lost=track.frames_lost)
+            frames_lost=st.frames_lost if st else 0, gaps=track.gaps)

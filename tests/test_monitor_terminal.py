@@ -1,0 +1,103 @@
+"""A real terminal: tmux runs ``fpev-can monitor --log ...``; keys go in with send-keys and
+the test reads what a person sees with capture-pane."""
+
+from __future__ import annotations
+
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+
+import pytest
+
+from test_monitor_model import DEMO_LOG, reference
+
+TMUX = shutil.which("tmux")
+if TMUX is None and os.environ.get("CI") != "true":
+    pytest.skip("tmux is not installed (.ci/run installs it in CI)", allow_module_level=True)
+
+
+class Tmux:
+    """One tmux server on its own socket, one 160x50 session running a command."""
+
+    def __init__(self, tmp_path, command: list[str]) -> None:
+        self.socket = str(tmp_path / "tmux.sock")
+        self.exit_file = tmp_path / "exit"
+        script = f"{shlex.join(command)}; echo $? > {shlex.quote(str(self.exit_file))}"
+        self.tmux("new-session", "-d", "-x", "160", "-y", "50", "-s", "monitor",
+                  f"sh -c {shlex.quote(script)}")
+
+    def tmux(self, *args: str) -> subprocess.CompletedProcess:
+        # COLUMNS/LINES (pytest's terminal) would override the pane's size for Textual
+        env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
+        return subprocess.run([TMUX, "-S", self.socket, *args], capture_output=True,
+                              text=True, timeout=30, env=env)
+
+    def screen(self) -> str:
+        return self.tmux("capture-pane", "-p", "-t", "monitor").stdout
+
+    def wait_until(self, check, what: str, timeout: float = 30.0) -> str:
+        """The screen once ``check(screen)`` is true."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            screen = self.screen()
+            if check(screen):
+                return screen
+            time.sleep(0.2)
+        raise AssertionError(f"never on the screen: {what}\n{self.screen()}")
+
+    def wait_for(self, *texts: str, timeout: float = 30.0) -> str:
+        """The screen once every one of ``texts`` is on it."""
+        return self.wait_until(lambda s: all(t in s for t in texts), repr(texts), timeout)
+
+
+    def keys(self, *keys: str) -> None:
+        self.tmux("send-keys", "-t", "monitor", *keys)
+
+    def wait_exit(self, timeout: float = 20.0) -> int:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not self.exit_file.exists():
+            time.sleep(0.2)
+        return int(self.exit_file.read_text())
+
+    def close(self) -> None:
+        self.tmux("kill-server")
+
+
+def cells(screen: str, message: str) -> list[str]:
+    """The cells of a message's row in the messages table."""
+    row = next(line for line in screen.splitlines() if f"  {message}  " in line)
+    return row.strip("│ ").split()
+
+
+def test_monitor_in_tmux(repo, tmp_path):
+    log = repo / "tests" / "data" / DEMO_LOG
+    last = reference(log, "CTRL_SLIP")[-1][1]
+    term = Tmux(tmp_path, [sys.executable, "-m", "fpev_can", "monitor", "--log", str(log),
+                           "--speed", "0.5"])
+    try:
+        help_line = "q quit   space pause   r reset counters   w next wheel large"
+        screen = term.wait_for("PLAYING", help_line)  # laid out at the terminal's size
+        for w in ("FL", "FR", "RL", "RR"):
+            assert f"━ {w} ━" in screen or f"─ {w} ─" in screen
+        assert "WHEEL_FL_ENC" in screen and "DBC worst case  76.7 %" in screen
+        term.keys("Space")
+        screen = term.wait_for("PAUSED")
+        held = screen.split("PAUSED")[0]
+        time.sleep(1.0)
+        assert term.screen().split("PAUSED")[0] == held, "the log moved on while paused"
+        term.keys("w")
+        term.wait_for("FR slip (w: next wheel)")
+        term.keys("Space")
+        screen = term.wait_for("END", timeout=30)
+        assert screen.count(f"slip       {last['SLIP_FL']:.3f}") == 4
+        assert "state     SLIP_CONTROL" in screen and "faults (0):" in screen
+        assert cells(screen, "WHEEL_FL_ENC")[:4] == ["0x010", "WHEEL_FL_ENC", "300", "548"]
+        term.keys("r")
+        term.wait_until(lambda s: cells(s, "WHEEL_FL_ENC")[2:] == ["0"] * 7, "counters reset")
+        term.keys("q")
+        assert term.wait_exit() == 0
+    finally:
+        term.close()
