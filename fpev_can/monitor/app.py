@@ -232,7 +232,9 @@ class MonitorApp(App):
         plt.clear_figure()
         history = self.model.history
         span = self.model.history_s
-        plt.title(f"slip, last {span:g} s (target dashed)")
+        if history and f.t is not None:  # a short log or a fresh start fills the width
+            span = min(span, max(f.t - history[0][0], 0.1))
+        plt.title(f"slip, last {span:.2g} s (target dashed)")
         plt.xlim(-span, 0.0)
         if history and f.t is not None:
             x = [h[0] - f.t for h in history]

@@ -1,0 +1,95 @@
+"""A real browser: ``fpev-can monitor --web`` on loopback, its page in headless Chromium.
+
+Checks the page and its websocket carry the dashboard (not an error page), then that
+Chromium drew it: the screenshot shows Textual's panel borders, not textual-serve's
+intro screen."""
+
+from __future__ import annotations
+
+import asyncio
+import importlib.util
+import os
+import re
+import shutil
+import sys
+import time
+import urllib.request
+
+import aiohttp
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+
+from fpev_can.cli import build_parser
+from test_monitor_model import DEMO_LOG
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+ANSI = re.compile(r"\x1b\[[0-9;?]*[ -/]*[@-~]|\x1b[()][A-Z0-9]|\x1b[=>]")
+PRIMARY, ACCENT, INTRO = (1, 120, 212), (254, 166, 43), (12, 24, 31)  # border, selected, intro
+
+
+@pytest.fixture(scope="module")
+def web_tool(repo):
+    spec = importlib.util.spec_from_file_location("web_screenshot",
+                                                  repo / "tools" / "web_screenshot.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("web_screenshot", mod)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture
+def server(repo, web_tool):
+    with web_tool.MonitorServer(["--log", str(repo / "tests" / "data" / DEMO_LOG),
+                                 "--speed", "0.2"]) as srv:
+        yield srv
+
+
+def test_web_listens_on_loopback_unless_told():
+    args = build_parser().parse_args(["monitor", "--web"])
+    assert (args.host, args.port) == ("127.0.0.1", 8000)
+
+
+async def _app_text(url: str, needles: tuple[str, ...], timeout: float = 60.0) -> str:
+    text = ""
+    async with aiohttp.ClientSession() as session:
+        async with session.ws_connect(url) as ws:
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline and not all(n in text for n in needles):
+                try:
+                    msg = await ws.receive(timeout=1.0)
+                except asyncio.TimeoutError:
+                    continue
+                if msg.type == aiohttp.WSMsgType.BINARY:
+                    text += ANSI.sub("", msg.data.decode("utf-8", "replace"))
+                elif msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED):
+                    break
+    return text
+
+
+def test_page_and_websocket_carry_the_dashboard(server):
+    with urllib.request.urlopen(server.url, timeout=10) as response:
+        html = response.read().decode()
+    assert "fpev-can monitor" in html
+    assert f'data-session-websocket-url="ws://127.0.0.1:{server.port}/ws"' in html
+    needles = ("WHEEL_FL_ENC", "CTRL_SLIP", "DBC worst case", "r reset counters")
+    text = asyncio.run(_app_text(f"ws://127.0.0.1:{server.port}/ws?width=160&height=50",
+                                 needles))
+    for needle in needles:
+        assert needle in text, f"{needle!r} not in what the app sent:\n{text[-2000:]}"
+    assert "Traceback" not in text and "Error" not in text
+
+
+@pytest.mark.skipif(CHROMIUM is None and os.environ.get("CI") != "true",
+                    reason="chromium is not installed (.ci/run installs it in CI)")
+def test_chromium_draws_the_dashboard(server, web_tool, tmp_path):
+    png = web_tool.screenshot(server.url, tmp_path / "monitor-web.png", settle_s=2.0)
+    rgb = (mpimg.imread(png)[:, :, :3] * 255).round().astype(int)
+    pixels = rgb.reshape(-1, 3)
+
+    def share(colour) -> float:
+        return float(np.mean(np.all(np.abs(pixels - colour) <= 2, axis=1)))
+
+    assert share(INTRO) < 0.1, "textual-serve's intro screen, not the dashboard"
+    assert share(PRIMARY) > 0.002, "no panel borders drawn"
+    assert share(ACCENT) > 0.002, "no selected-wheel border drawn"

@@ -1,0 +1,176 @@
+"""Screenshot of ``fpev-can monitor --web`` in headless Chromium, over the DevTools protocol.
+
+    .venv/bin/python tools/web_screenshot.py --out docs/monitor-web.png -- \\
+        --log tests/data/demo_lockstep.log --speed 0.05
+
+Starts the monitor's web server on 127.0.0.1 (a free port), opens its page in Debian's
+``chromium`` (headless; every host but 127.0.0.1 unresolvable, so the page's web font
+is not fetched), waits until the app's first bytes arrived over the page's websocket
+and the dashboard has drawn, and writes a PNG. ``chromium --screenshot`` alone shoots at
+the load event, before textual-serve's page has opened its websocket.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import base64
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+import aiohttp
+
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                  "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync",
+                  "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
+                  "--remote-debugging-port=0", "--remote-allow-origins=*")
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_http(url: str, timeout: float = 30.0) -> str:
+    """The body of ``url`` once it answers 200."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with urllib.request.urlopen(url, timeout=2) as r:
+                return r.read().decode()
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
+class MonitorServer:
+    """``fpev-can monitor --web`` as a child process on 127.0.0.1."""
+
+    def __init__(self, monitor_args: list[str], port: int | None = None) -> None:
+        self.port = port or free_port()
+        self.url = f"http://127.0.0.1:{self.port}/"
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "fpev_can", "-q", "monitor", "--web", "--host", "127.0.0.1",
+             "--port", str(self.port), *monitor_args],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            env={**os.environ, "COLUMNS": "", "LINES": ""})
+
+    def __enter__(self) -> MonitorServer:
+        try:
+            wait_http(self.url)
+        except OSError:
+            self.close()
+            raise RuntimeError(f"monitor --web did not answer: {self.output()}") from None
+        return self
+
+    def output(self) -> str:
+        return self.proc.stdout.read() if self.proc.poll() is not None else ""
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+async def _cdp_screenshot(ws_url: str, page_url: str, ready_js: str, settle_s: float,
+                          timeout: float) -> bytes:
+    async with aiohttp.ClientSession() as session, session.ws_connect(ws_url,
+                                                                      max_msg_size=0) as ws:
+        ids = iter(range(1, 1 << 30))
+
+        async def call(method: str, **params) -> dict:
+            i = next(ids)
+            await ws.send_json({"id": i, "method": method, "params": params})
+            async for msg in ws:
+                data = json.loads(msg.data)
+                if data.get("id") == i:
+                    if "error" in data:
+                        raise RuntimeError(f"{method}: {data['error']}")
+                    return data["result"]
+            raise RuntimeError("DevTools connection closed")
+
+        await call("Page.enable")
+        await call("Page.navigate", url=page_url)
+        deadline = time.monotonic() + timeout
+        while True:
+            res = await call("Runtime.evaluate", expression=ready_js, returnByValue=True)
+            if res.get("result", {}).get("value") is True:
+                break
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the page never became ready ({ready_js})")
+            await asyncio.sleep(0.25)
+        await asyncio.sleep(settle_s)
+        shot = await call("Page.captureScreenshot", format="png")
+        return base64.b64decode(shot["data"])
+
+
+def screenshot(page_url: str, out: Path, *, size: tuple[int, int] = (1600, 1000),
+               ready_js: str = "document.body.classList.contains('-first-byte')",
+               settle_s: float = 3.0, timeout: float = 90.0) -> Path:
+    """Open ``page_url`` in headless Chromium, wait for ``ready_js`` and ``settle_s``,
+    write the PNG to ``out``."""
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        raise FileNotFoundError("chromium is not installed (apt-get install chromium)")
+    with tempfile.TemporaryDirectory(prefix="fpev-chromium-") as profile:
+        proc = subprocess.Popen([chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
+                                 f"--window-size={size[0]},{size[1]}", "about:blank"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            port_file = Path(profile) / "DevToolsActivePort"
+            deadline = time.monotonic() + 60
+            while not (port_file.exists() and len(port_file.read_text().splitlines()) >= 2):
+                if time.monotonic() > deadline or proc.poll() is not None:
+                    raise RuntimeError("chromium did not open its DevTools port")
+                time.sleep(0.1)
+            port = int(port_file.read_text().splitlines()[0])
+            targets = json.loads(wait_http(f"http://127.0.0.1:{port}/json/list"))
+            page = next(t for t in targets if t.get("type") == "page")
+            png = asyncio.run(_cdp_screenshot(page["webSocketDebuggerUrl"], page_url,
+                                              ready_js, settle_s, timeout))
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(png)
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True, help="PNG to write")
+    parser.add_argument("--settle", type=float, default=3.0,
+                        help="seconds to wait after the first bytes (default: 3)")
+    parser.add_argument("monitor_args", nargs="*", help="options for fpev-can monitor")
+    args = parser.parse_args()
+    with MonitorServer(args.monitor_args) as server:
+        screenshot(server.url, args.out, settle_s=args.settle)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
