@@ -46,8 +46,9 @@ def test_json_on_a_silent_bus(capsys):
                  "--json", "--duration", "1.2"]) == 0
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert len(lines) == 2
-    assert all(f["controller_silent_since"] is not None and not f["controller_ever_seen"]
-               for f in lines)
+    assert not any(f["controller_ever_seen"] for f in lines)
+    since = {f["controller_silent_since"] for f in lines}
+    assert len(since) == 1 and None not in since  # the start, not each second anew
 
 
 def test_snapshot_of_a_silent_bus_says_so(capsys):

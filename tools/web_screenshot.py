@@ -1,7 +1,9 @@
 """Screenshot of ``fpev-can monitor --web`` in headless Chromium, over the DevTools protocol.
 
     .venv/bin/python tools/web_screenshot.py --out docs/monitor-web.png -- \\
-        --log tests/data/demo_lockstep.log --speed 0.05
+        --log out/demo/demo.log --speed 0.1
+    .venv/bin/python tools/web_screenshot.py --out docs/monitor-terminal.png \\
+        --svg monitor.svg      # a --snapshot-svg file, drawn as a PNG
 
 Starts the monitor's web server on 127.0.0.1 (a free port), opens its page in Debian's
 ``chromium`` (headless; every host but 127.0.0.1 unresolvable, so the page's web font
@@ -91,8 +93,8 @@ class MonitorServer:
         self.close()
 
 
-async def _cdp_screenshot(ws_url: str, page_url: str, ready_js: str, settle_s: float,
-                          timeout: float) -> bytes:
+async def _cdp_screenshot(ws_url: str, page_url: str, size: tuple[int, int], ready_js: str,
+                          settle_s: float, timeout: float) -> bytes:
     async with aiohttp.ClientSession() as session, session.ws_connect(ws_url,
                                                                       max_msg_size=0) as ws:
         ids = iter(range(1, 1 << 30))
@@ -109,6 +111,8 @@ async def _cdp_screenshot(ws_url: str, page_url: str, ready_js: str, settle_s: f
             raise RuntimeError("DevTools connection closed")
 
         await call("Page.enable")
+        await call("Emulation.setDeviceMetricsOverride", width=size[0], height=size[1],
+                   deviceScaleFactor=1, mobile=False)
         await call("Page.navigate", url=page_url)
         deadline = time.monotonic() + timeout
         while True:
@@ -145,7 +149,7 @@ def screenshot(page_url: str, out: Path, *, size: tuple[int, int] = (1600, 1000)
             port = int(port_file.read_text().splitlines()[0])
             targets = json.loads(wait_http(f"http://127.0.0.1:{port}/json/list"))
             page = next(t for t in targets if t.get("type") == "page")
-            png = asyncio.run(_cdp_screenshot(page["webSocketDebuggerUrl"], page_url,
+            png = asyncio.run(_cdp_screenshot(page["webSocketDebuggerUrl"], page_url, size,
                                               ready_js, settle_s, timeout))
         finally:
             proc.terminate()
@@ -159,15 +163,29 @@ def screenshot(page_url: str, out: Path, *, size: tuple[int, int] = (1600, 1000)
     return out
 
 
+def svg_size(path: Path) -> tuple[int, int]:
+    """Width and height of an SVG's viewBox, in whole pixels."""
+    head = path.read_text(encoding="utf-8")[:500]
+    box = head.split('viewBox="', 1)[1].split('"', 1)[0].split()
+    return int(float(box[2]) + 0.5), int(float(box[3]) + 0.5)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="PNG to write")
     parser.add_argument("--settle", type=float, default=3.0,
                         help="seconds to wait after the first bytes (default: 3)")
+    parser.add_argument("--svg", type=Path, default=None,
+                        help="draw this SVG (e.g. from --snapshot-svg) instead of the web page")
     parser.add_argument("monitor_args", nargs="*", help="options for fpev-can monitor")
     args = parser.parse_args()
-    with MonitorServer(args.monitor_args) as server:
-        screenshot(server.url, args.out, settle_s=args.settle)
+    if args.svg is not None:
+        width, height = svg_size(args.svg)
+        screenshot(args.svg.resolve().as_uri(), args.out, size=(width, height),
+                   ready_js="true", settle_s=1.0)
+    else:
+        with MonitorServer(args.monitor_args) as server:
+            screenshot(server.url, args.out, settle_s=args.settle)
     print(f"wrote {args.out}")
     return 0
 

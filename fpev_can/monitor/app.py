@@ -70,8 +70,9 @@ def format_notice(f: Figures) -> str:
     """"no frames from the controller since ..." when it is silent, else ""."""
     if f.controller_silent_since is None:
         return ""
-    since = clock(f.controller_silent_since) if f.controller_ever_seen else (
-        f"start ({clock(f.controller_silent_since)})" if f.t_first is not None else "start")
+    since = clock(f.controller_silent_since)
+    if not f.controller_ever_seen:
+        since = f"start ({since})"
     return f"no frames from the controller since {since}"
 
 
@@ -238,14 +239,15 @@ class MonitorApp(App):
         plt.xlim(-span, 0.0)
         if history and f.t is not None:
             x = [h[0] - f.t for h in history]
-            for i, name in enumerate(self.model.wheel_names):
-                plt.plot(x, [h[1][i] for h in history], label=name,
-                         color=WHEEL_COLOURS[i % len(WHEEL_COLOURS)],
-                         marker="braille" if i != self.wheel else "hd")
             targets = [(xi, h[2]) for xi, h in zip(x, history) if h[2] is not None]
-            if targets:
+            if targets:  # first, so that a slip held on target stays visible over it
                 plt.plot([a for a, _ in targets], [b for _, b in targets], label="target",
                          color="red", marker="-")
+            names = self.model.wheel_names
+            for i in sorted(range(len(names)), key=lambda i: i == self.wheel):  # selected last
+                plt.plot(x, [h[1][i] for h in history], label=names[i],
+                         color=WHEEL_COLOURS[i % len(WHEEL_COLOURS)],
+                         marker="hd" if i == self.wheel else "braille")
         widget.refresh()
 
     def _select(self, wheel: int) -> None:

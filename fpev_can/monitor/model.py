@@ -224,6 +224,8 @@ class MonitorModel:
         self._by_id = {p.torque.frame_id: "torque", p.status.frame_id: "status",
                        p.slip.frame_id: "slip", p.driver.frame_id: "driver"}
         self.t_first: float | None = None
+        #: Input time the watching began (first frame, or first figures asked for).
+        self.t_origin: float | None = None
         self.t_last: float | None = None
         self.t_controller: float | None = None
         self._load: deque[tuple[float, float]] = deque()
@@ -291,6 +293,8 @@ class MonitorModel:
     def figures(self, now: float | None = None) -> Figures:
         """The figures at input time ``now`` (default: the last frame's time)."""
         now = self.t_last if now is None else now
+        if self.t_origin is None:  # the start of watching: the first frame or figure
+            self.t_origin = self.t_first if self.t_first is not None else now
         word = self.fault_word()
         names = tuple(fault_names(word)) if word is not None else ()
         mode, state = self._get("torque", "MODE"), self._get("status", "STATE")
@@ -305,8 +309,7 @@ class MonitorModel:
         return Figures(
             t=now, t_first=self.t_first,
             controller_silent_since=(self.t_controller if self.t_controller is not None
-                                     else self.t_first if self.t_first is not None else now)
-            if silent else None,
+                                     else self.t_origin) if silent else None,
             controller_ever_seen=self.t_controller is not None,
             mode=None if mode is None else self._mode_names.get(int(mode), str(mode)),
             state=None if state is None else self._state_names.get(int(state), str(state)),
