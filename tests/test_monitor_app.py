@@ -172,3 +172,35 @@ def test_live_slip_beside_the_demo_on_the_virtual_bus(tmp_path, sawyer_cfg, prot
     assert fig.frames_total == len(frames)  # every frame on the bus, none of its own
     assert fig.state == "SLIP_CONTROL" and fig.controller_ever_seen
     assert all(m.crc_errors == 0 for m in fig.messages)
+
+
+class _AdapterClockBus(can.BusABC):
+    """Frames stamped with an adapter's own clock (seconds since its power-on)."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="fake")
+        self.left = [can.Message(timestamp=12.5, arbitration_id=0x100, data=b"\0" * 7,
+                                 is_extended_id=False)]
+
+    def _recv_internal(self, timeout):
+        if self.left:
+            return self.left.pop(), False
+        time.sleep(timeout or 0)
+        return None, False
+
+    def send(self, msg, timeout=None):
+        raise AssertionError("the monitor sent a frame")
+
+
+def test_frames_on_an_adapter_clock_get_the_receive_time():
+    before = time.time()
+    source = BusListener(_AdapterClockBus(), "fake")
+    try:
+        deadline = time.monotonic() + 5
+        frames = []
+        while not frames and time.monotonic() < deadline:
+            frames = source.poll()
+            time.sleep(0.02)
+    finally:
+        source.close()
+    assert len(frames) == 1 and before <= frames[0].t <= time.time()

@@ -75,3 +75,16 @@ def test_bad_speed_is_a_usage_error(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["monitor", "--speed", "0"])
     assert exc.value.code == 2 and "--speed" in capsys.readouterr().err
+
+
+def test_the_browser_app_gets_the_same_options_but_web():
+    from fpev_can.cli import build_parser
+    from fpev_can.commands.monitor import _child_argv
+
+    args = build_parser().parse_args(["monitor", "--web", "--port", "9000", "--log", "x.log",
+                                      "--speed", "2", "--interface", "virtual"])
+    child = _child_argv(args)
+    assert child[child.index("--log") + 1] == "x.log"
+    assert child[child.index("--speed") + 1] == "2.0"
+    assert child[child.index("--interface") + 1] == "virtual"
+    assert not {"--web", "--port", "--host", "--lockstep"} & set(child)

@@ -127,7 +127,7 @@ class MonitorApp(App):
         self.wheel = 0
         self.duration_s = duration_s
         self.source.paused = not autoplay
-        self._last_tick = time.monotonic()
+        self._last_tick = self._started = time.monotonic()
         self._figures: Figures | None = None
         #: False: the timer no longer polls the source (a snapshot holds still).
         self.ticking = True
@@ -196,8 +196,7 @@ class MonitorApp(App):
     def _input_elapsed(self) -> float:
         if isinstance(self.source, LogPlayer):
             return self.source.elapsed if not self.source.finished else float("inf")
-        first = self.model.t_first
-        return 0.0 if first is None else time.time() - first
+        return time.monotonic() - self._started
 
     # ------------------------------------------------------------------ drawing
     def refresh_figures(self) -> None:
@@ -212,7 +211,8 @@ class MonitorApp(App):
             where = f"bus {src.name}  {clock(f.t)}  " + ("PAUSED" if src.paused else "LIVE")
         self.query_one("#source", Static).update(
             f"{where}   mode {f.mode or '--'}   faults {len(f.faults)}")
-        self.query_one("#notice", Static).update(format_notice(f))
+        error = getattr(src, "error", None)
+        self.query_one("#notice", Static).update(error or format_notice(f))
         for w in f.wheels:
             self.query_one(f"#wheel-{w.name}", Static).update(format_wheel(w))
         sel = f.wheels[self.wheel]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import bisect
 import threading
+import time
 from collections import deque
 from pathlib import Path
 from typing import NamedTuple
@@ -17,6 +18,10 @@ import can
 
 from fpev_can.errors import FpevError
 from fpev_can.logio import read_log
+
+
+#: A bus timestamp further than this from the wall clock is on the adapter's own clock.
+CLOCK_TOLERANCE_S = 10.0
 
 
 class Frame(NamedTuple):
@@ -122,13 +127,18 @@ class BusListener:
         while not self._stop.is_set():
             try:
                 msg = self.bus.recv(0.1)
-            except can.CanError as exc:
+            except (can.CanError, OSError) as exc:
                 self.error = f"{self.name}: receive failed: {exc}"
                 self._stop.wait(0.5)
                 continue
             if msg is None or msg.is_error_frame or msg.is_remote_frame:
                 continue
-            self._queue.append(Frame(msg.timestamp, msg.arbitration_id, bytes(msg.data),
+            self.error = None
+            now = time.time()
+            # Some adapters stamp with their own clock (time since power-on): then the
+            # receive time, so that "since" and rates are on the wall clock.
+            t = msg.timestamp if abs(msg.timestamp - now) < CLOCK_TOLERANCE_S else now
+            self._queue.append(Frame(t, msg.arbitration_id, bytes(msg.data),
                                      msg.is_extended_id, msg.is_fd))
 
     def poll(self, wall_dt: float = 0.0) -> list[Frame]:
