@@ -20,6 +20,7 @@ import base64
 import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -127,6 +128,24 @@ async def _cdp_screenshot(ws_url: str, page_url: str, size: tuple[int, int], rea
         return base64.b64decode(shot["data"])
 
 
+def _stop_group(proc: subprocess.Popen, timeout: float = 10.0) -> None:
+    """Stop the process group ``proc`` leads (chromium and its helper processes)."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            proc.poll()
+            try:
+                os.killpg(proc.pid, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.1)
+    proc.wait()
+
+
 def screenshot(page_url: str, out: Path, *, size: tuple[int, int] = (1600, 1000),
                ready_js: str = "document.body.classList.contains('-first-byte')",
                settle_s: float = 3.0, timeout: float = 90.0) -> Path:
@@ -138,7 +157,8 @@ def screenshot(page_url: str, out: Path, *, size: tuple[int, int] = (1600, 1000)
     with tempfile.TemporaryDirectory(prefix="fpev-chromium-") as profile:
         proc = subprocess.Popen([chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
                                  f"--window-size={size[0]},{size[1]}", "about:blank"],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                start_new_session=True)  # its helpers in one group
         try:
             port_file = Path(profile) / "DevToolsActivePort"
             deadline = time.monotonic() + 60
@@ -152,12 +172,7 @@ def screenshot(page_url: str, out: Path, *, size: tuple[int, int] = (1600, 1000)
             png = asyncio.run(_cdp_screenshot(page["webSocketDebuggerUrl"], page_url, size,
                                               ready_js, settle_s, timeout))
         finally:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            _stop_group(proc)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_bytes(png)
     return out
