@@ -23,6 +23,7 @@ class Tmux:
     """One tmux server on its own socket, one 160x50 session running a command."""
 
     def __init__(self, tmp_path, command: list[str]) -> None:
+        assert TMUX is not None, "tmux is missing, and under CI=true this test must run"
         self.socket = str(tmp_path / "tmux.sock")
         self.exit_file = tmp_path / "exit"
         script = f"{shlex.join(command)}; echo $? > {shlex.quote(str(self.exit_file))}"
