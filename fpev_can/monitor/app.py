@@ -27,6 +27,8 @@ from fpev_can.monitor.sources import BusListener, Frame, LogPlayer
 HELP_LINE = ("q quit   space pause   r reset counters   w next wheel large   "
              "\u2190/\u2192 seek 1 s (log)")
 TICK_S = 0.1
+#: Least wall time between two redraws of the plot while playing.
+PLOT_PERIOD_S = 0.5
 WHEEL_COLOURS = ("cyan", "magenta", "green", "yellow")
 
 
@@ -97,15 +99,18 @@ class MonitorApp(App):
     CSS = """
     Screen { layout: vertical; }
     #status { height: 2; padding: 0 1; background: $boost; }
-    #notice { color: $error; text-style: bold; }
+    #source { height: 1; }
+    #notice { height: 1; color: $error; text-style: bold; }
     #wheels { height: 9; }
     .wheel { width: 1fr; border: round $primary; padding: 0 1; }
     .wheel.selected { border: heavy $accent; }
     #middle { height: 1fr; min-height: 14; }
     #big { width: 30; border: heavy $accent; padding: 0 1; }
+    #big-label { height: 1; }
+    #big-detail { height: 3; }
     #plot { width: 1fr; }
-    #vehicle { width: 40; border: round $primary; padding: 0 1; }
-    #messages { height: auto; max-height: 14; border: round $primary; }
+    #vehicle { width: 40; height: 1fr; border: round $primary; padding: 0 1; }
+    #messages { border: round $primary; }
     #help { height: 1; background: $boost; padding: 0 1; }
     """
     BINDINGS = [
@@ -129,6 +134,8 @@ class MonitorApp(App):
         self.source.paused = not autoplay
         self._last_tick = self._started = time.monotonic()
         self._figures: Figures | None = None
+        self._shown: dict[str, object] = {}  # selector -> what it shows
+        self._plot_drawn = -float("inf")
         #: False: the timer no longer polls the source (a snapshot holds still).
         self.ticking = True
 
@@ -154,7 +161,9 @@ class MonitorApp(App):
 
     def on_mount(self) -> None:
         self.query_one("#vehicle").border_title = "vehicle"
-        self.query_one("#messages").border_title = "messages"
+        messages = self.query_one("#messages")
+        messages.border_title = "messages"
+        messages.styles.height = len(self.model.tracks) + 4  # header, "not in the DBC", border
         self._select(0)
         self.refresh_figures()
         self.set_interval(TICK_S, self._tick)
@@ -189,7 +198,7 @@ class MonitorApp(App):
         dt, self._last_tick = t - self._last_tick, t
         self.feed(self.source.poll(dt))
         if not self.source.paused or isinstance(self.source, LogPlayer):
-            self.refresh_figures()
+            self.refresh_figures(force_plot=False)
         if self.duration_s is not None and self._input_elapsed() >= self.duration_s:
             self.exit()
 
@@ -199,8 +208,9 @@ class MonitorApp(App):
         return time.monotonic() - self._started
 
     # ------------------------------------------------------------------ drawing
-    def refresh_figures(self) -> None:
-        """Redraw every panel from the model's figures now."""
+    def refresh_figures(self, force_plot: bool = True) -> None:
+        """Redraw the panels from the model's figures now; the plot too if ``force_plot``
+        or :data:`PLOT_PERIOD_S` has passed (plotext draws slowly)."""
         f = self._figures = self.model.figures(self.now)
         src = self.source
         if isinstance(src, LogPlayer):
@@ -209,22 +219,32 @@ class MonitorApp(App):
                                              "END" if src.finished else "PLAYING"))
         else:
             where = f"bus {src.name}  {clock(f.t)}  " + ("PAUSED" if src.paused else "LIVE")
-        self.query_one("#source", Static).update(
-            f"{where}   mode {f.mode or '--'}   faults {len(f.faults)}")
-        error = getattr(src, "error", None)
-        self.query_one("#notice", Static).update(error or format_notice(f))
+        self._show("#source", f"{where}   mode {f.mode or '--'}   faults {len(f.faults)}")
+        self._show("#notice", getattr(src, "error", None) or format_notice(f))
         for w in f.wheels:
-            self.query_one(f"#wheel-{w.name}", Static).update(format_wheel(w))
+            self._show(f"#wheel-{w.name}", format_wheel(w))
         sel = f.wheels[self.wheel]
-        self.query_one("#big-label", Static).update(f"{sel.name} slip (w: next wheel)")
+        self._show("#big-label", f"{sel.name} slip (w: next wheel)")
         self.query_one("#big-slip", Digits).update(_num(sel.slip, ".3f"))
-        self.query_one("#big-detail", Static).update(
-            f"target {_num(sel.slip_target, '.3f')}\n"
-            f"speed  {_num(sel.speed_radps, '.1f', ' rad/s')}\n"
-            f"torque {_num(sel.torque_cmd_nm, '.1f')} / {_num(sel.driver_torque_nm, '.1f')} Nm")
-        self.query_one("#vehicle", Static).update(format_vehicle(f))
-        self.query_one("#messages", Static).update(message_table(f.messages, f.frames_unknown))
-        self._draw_plot(f)
+        self._show("#big-detail",
+                   f"target {_num(sel.slip_target, '.3f')}\n"
+                   f"speed  {_num(sel.speed_radps, '.1f', ' rad/s')}\n"
+                   f"torque {_num(sel.torque_cmd_nm, '.1f')} / "
+                   f"{_num(sel.driver_torque_nm, '.1f')} Nm")
+        self._show("#vehicle", format_vehicle(f))
+        self._show("#messages", message_table(f.messages, f.frames_unknown),
+                   key=(f.messages, f.frames_unknown))
+        now = time.monotonic()
+        if force_plot or now - self._plot_drawn >= PLOT_PERIOD_S:
+            self._plot_drawn = now
+            self._draw_plot(f)
+
+    def _show(self, selector: str, content, key=None) -> None:
+        """Update a panel of fixed size, only when what it shows changed."""
+        key = content if key is None else key
+        if self._shown.get(selector) != key:
+            self._shown[selector] = key
+            self.query_one(selector, Static).update(content, layout=False)
 
     def _draw_plot(self, f: Figures) -> None:
         widget = self.query_one("#plot", PlotextPlot)
