@@ -229,6 +229,7 @@ class MonitorModel:
         self.t_last: float | None = None
         self.t_controller: float | None = None
         self._load: deque[tuple[float, float]] = deque()
+        self._pruned_at = -math.inf
         self.frames_total = self.frames_unknown = 0
 
     # ------------------------------------------------------------------ input
@@ -239,6 +240,8 @@ class MonitorModel:
             self.t_first = t
         self.t_last = t
         self.frames_total += 1
+        if t - self._pruned_at > RATE_WINDOW_S:  # bounded memory even if nobody looks
+            self._prune(t)
         self._load.append((t, _wire_bits(len(data), is_extended, is_fd, self.bitrate)))
         track = self.tracks.get(can_id) if not is_extended else None
         if track is None:
@@ -291,7 +294,8 @@ class MonitorModel:
         return int(faults) | int(ext or 0) << 16
 
     def figures(self, now: float | None = None) -> Figures:
-        """The figures at input time ``now`` (default: the last frame's time)."""
+        """The figures at input time ``now`` (default: the last frame's time); frames
+        received before ``now`` minus the rate window no longer count in the rates."""
         now = self.t_last if now is None else now
         if self.t_origin is None:  # the start of watching: the first frame or figure
             self.t_origin = self.t_first if self.t_first is not None else now
@@ -303,8 +307,8 @@ class MonitorModel:
         silent = self.t_controller is None or (now is not None
                                                and now - self.t_controller > SILENCE_S)
         span = self._window(now)
-        while self._load and now is not None and self._load[0][0] <= now - RATE_WINDOW_S:
-            self._load.popleft()
+        if now is not None:
+            self._prune(now)
         load_bits = sum(b for _, b in self._load)
         return Figures(
             t=now, t_first=self.t_first,
@@ -321,7 +325,7 @@ class MonitorModel:
             bus_load_worst_case=self.worst_case_load, bitrate=self.bitrate,
             frames_total=self.frames_total, frames_unknown=self.frames_unknown,
             wheels=tuple(self._wheel(i, w, names) for i, w in enumerate(self.wheel_names)),
-            messages=tuple(self._message(track, now, span) for track in self.tracks.values()))
+            messages=tuple(self._message(track, span) for track in self.tracks.values()))
 
     def _window(self, now: float | None) -> float:
         """Length of the rate window at ``now``: one second, less right after the start."""
@@ -337,11 +341,21 @@ class MonitorModel:
             torque_cmd_nm=self._get("torque", f"TQ_{w}"),
             faults=tuple(f for f in faults if f.endswith(f"_{w}")))
 
+    def _prune(self, now: float) -> None:
+        """Drop the receive times that fell out of the rate window at ``now``."""
+        self._pruned_at = now
+        edge = now - RATE_WINDOW_S
+        load = self._load
+        while load and load[0][0] <= edge:
+            load.popleft()
+        for track in self.tracks.values():
+            times = track.times
+            while times and times[0] <= edge:
+                times.popleft()
+
     @staticmethod
-    def _message(track: _Track, now: float | None, span: float) -> MessageFigures:
+    def _message(track: _Track, span: float) -> MessageFigures:
         times = track.times
-        while times and now is not None and times[0] <= now - RATE_WINDOW_S:
-            times.popleft()
         st = track.check.stats if track.check is not None else None
         return MessageFigures(
             name=track.mc.name, frame_id=track.mc.frame_id, frames=track.frames,

@@ -8,6 +8,9 @@ import time
 from pathlib import Path
 from typing import IO, Callable
 
+from textual.pilot import Pilot
+
+from fpev_can.monitor.app import MonitorApp
 from fpev_can.monitor.model import MonitorModel
 from fpev_can.monitor.sources import BusListener, LogPlayer
 
@@ -51,12 +54,12 @@ def run_json(source: LogPlayer | BusListener, model: MonitorModel, out: IO[str],
     return 0
 
 
-def run_snapshot(app, after_s: float, out: IO[str], svg: Path | None = None) -> int:
+def run_snapshot(app: MonitorApp, after_s: float, out: IO[str], svg: Path | None = None) -> int:
     """Run ``app`` headless, take ``after_s`` seconds of input, print the screen as text
     (and write it as SVG to ``svg``), exit 0."""
     result: dict[str, str] = {}
 
-    async def pilot_script(pilot) -> None:
+    async def pilot_script(pilot: Pilot) -> None:
         if isinstance(app.source, LogPlayer):
             app.ticking = False  # the log jumps to after_s; no wall-clock playing
             app.play_to(after_s)
