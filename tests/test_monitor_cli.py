@@ -66,8 +66,8 @@ def test_snapshot_of_a_silent_bus_says_so(capsys):
     (["--snapshot-svg", "x.svg"], "--snapshot-svg needs --snapshot-after"),
 ])
 def test_bad_input_exits_2_naming_it(argv, message, capsys):
-    assert main(["monitor", *argv, "--snapshot-after", "0"] if "--snapshot-svg" not in argv
-                else ["monitor", *argv]) == 2
+    runs = "--snapshot-svg" not in argv  # that one fails before running
+    assert main(["monitor", *argv, *(["--snapshot-after", "0"] if runs else [])]) == 2
     assert message in capsys.readouterr().err
 
 

@@ -17,8 +17,10 @@ on 127.0.0.1 unless ``--host`` names another address.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import shlex
+import socket
 import sys
 from pathlib import Path
 
@@ -94,7 +96,15 @@ def _serve(args: argparse.Namespace) -> int:
         from textual_serve.server import Server
     except ImportError as exc:
         raise FpevError("--web needs textual-serve: pip install 'fpev-can[monitor]'") from exc
+    # textual-serve runs the command through the shell, once per browser connection
     command = shlex.join([sys.executable, "-m", "fpev_can", "monitor", *_child_argv(args)])
+    try:
+        address = ipaddress.ip_address(socket.gethostbyname(args.host))
+    except OSError as exc:
+        raise FpevError(f"--host {args.host}: not an address of this machine ({exc})") from exc
+    if not address.is_loopback:
+        log.warning("--host %s: the dashboard is served beyond this machine, without a login",
+                    args.host)
     print(f"fpev-can monitor: serving on http://{args.host}:{args.port}", flush=True)
     Server(command, host=args.host, port=args.port, title="fpev-can monitor").serve()
     return 0
