@@ -68,7 +68,8 @@ class MonitorServer:
             [sys.executable, "-m", "fpev_can", "-q", "monitor", "--web", "--host", "127.0.0.1",
              "--port", str(self.port), *monitor_args],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-            env={**os.environ, "COLUMNS": "", "LINES": ""})
+            env={**os.environ, "COLUMNS": "", "LINES": ""},
+            start_new_session=True)  # with the app processes it starts per page, one group
 
     def __enter__(self) -> MonitorServer:
         try:
@@ -82,13 +83,7 @@ class MonitorServer:
         return self.proc.stdout.read() if self.proc.poll() is not None else ""
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        _stop_group(self.proc)
 
     def __exit__(self, *exc) -> None:
         self.close()
