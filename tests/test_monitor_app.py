@@ -9,7 +9,7 @@ import time
 import can
 import pytest
 
-from fpev_can.demo import run_lockstep_loop
+from fpev_can.sim.lockstep import run_lockstep_loop
 from fpev_can.logio import read_log
 from fpev_can.monitor.app import HELP_LINE, MonitorApp
 from fpev_can.monitor.model import MonitorModel

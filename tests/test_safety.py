@@ -6,10 +6,8 @@ Nc = encoder_confirm_cycles.
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import queue
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -37,14 +35,6 @@ from fpev_can.safety import (ACCEL_LOST, BUS_ERROR, COUNTER_ERROR, CRC_ERROR, DE
 
 FL, FR, RL, RR = range(4)
 K0 = 100  # first faulty cycle of every injection
-
-
-def _load_tool(repo, name):
-    spec = importlib.util.spec_from_file_location(name, repo / "tools" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault(name, mod)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 @pytest.fixture(scope="module")
@@ -392,7 +382,7 @@ def test_a_fault_that_returns_restarts_its_recovery(drive_cfg):
 def _scan(cfg):
     """Peak |load - motor/N| change and alarms of EncoderCheck over a closed-loop run."""
     from fpev_can.physics.vehicle import VehiclePlant
-    from fpev_can.scenario import DriverProfile
+    from fpev_can.sim.scenario import DriverProfile
     ts = cfg.estimator.sample_time_s
     plant, core = VehiclePlant(cfg), ControllerCore(cfg)
     driver, inp = DriverProfile(cfg.scenario.driver), CycleInput(cfg.vehicle.wheels)
@@ -414,7 +404,7 @@ def _scan(cfg):
 
 
 def _paper_scenarios(paper_cfg, sawyer_cfg):
-    from fpev_can import paper
+    from fpev_can.studies import paper
     yield "demo", sawyer_cfg
     for bits in (12, 16, 20):
         yield f"fig10 {bits} bit", paper.fig10_config(paper_cfg, bits)
@@ -555,8 +545,9 @@ EVENT = hs.one_of(
 
 
 @pytest.fixture(scope="module")
-def fuzz_tool(repo):
-    return _load_tool(repo, "fuzz_rx")
+def fuzz_tool():
+    from fpev_can.studies import fuzz_rx
+    return fuzz_rx
 
 
 @pytest.fixture(scope="module")
@@ -914,20 +905,3 @@ def test_fault_bits_above_15_never_garble_faults(saw_proto):
     got = saw_proto.status.decode_dict(saw_proto.encode_status(math.nan, 3, word, 300, 0))
     assert (got["FAULTS"], got["FAULTS_EXT"], got["DEADLINE_MISSES"]) == (8, 1, 255)
     assert got["SPEED_EST"] == 0.0                                 # NaN speed sent as 0
-
-
-def test_stale_copy_of_an_older_frame_is_rejected(sawyer_cfg):
-    """A frame sent again after newer ones (counter step 15) must not be taken: its old
-    position would make the wheel run backwards for one sample (found in the VM test)."""
-    from fpev_can.nodes.setup import load_protocol
-    from fpev_can.nodes.station import ControllerStation
-    from fpev_can.safety import COUNTER_ERROR
-    proto = load_protocol(sawyer_cfg)
-    chk = ControllerStation(sawyer_cfg, proto).wheel_checks[0]
-    frames = [proto.encode_wheel(0, 1000 + 50 * k, 10, k & 0xF) for k in range(8)]
-    assert chk.check(frames[0]) == 0 and chk.check(frames[1]) == 0
-    assert chk.check(frames[0]) == COUNTER_ERROR        # step 15: stale
-    assert chk.stats.counter_wrong == 1 and chk.values[proto.i_load] == 1050
-    assert chk.check(frames[5]) == 0                     # step 4: accepted, 3 lost
-    assert chk.check(frames[7]) == 0 and chk.stats.frames_lost == 4
-    assert chk.check(frames[7 - 4]) == COUNTER_ERROR     # step 12

@@ -24,7 +24,7 @@ import socket
 import sys
 from pathlib import Path
 
-from fpev_can.commands.run import add_bus_arguments, default_config
+from fpev_can.commands._helpers import add_bus_arguments, default_config
 from fpev_can.errors import FpevError
 
 NAME = "monitor"

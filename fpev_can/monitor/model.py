@@ -3,7 +3,7 @@
 :class:`MonitorModel` takes every frame (``feed``) with its timestamp and gives the
 figures at an input time (``figures(now)``). It decodes with the project's codec and
 checks each E2E-protected message as the controller does (DLC, CRC, rolling counter:
-:class:`~fpev_can.safety.RxCheck`); values come only from frames that pass.
+:class:`~fpev_can.canbus.rx.RxCheck`); values come only from frames that pass.
 
 * per wheel: slip estimate (``CTRL_SLIP``), slip target and driver torque
   (``DRIVER_REQ``), commanded torque (``TORQUE_CMD``), wheel speed from the load-side
@@ -29,8 +29,10 @@ from dataclasses import asdict, dataclass
 
 from fpev_can.canbus.busload import bus_load, fd_frame_time, frame_bits
 from fpev_can.canbus.codec import MessageCodec
-from fpev_can.nodes.protocol import WHEELS, Protocol
-from fpev_can.safety import RxCheck, fault_names
+from fpev_can.canbus.rx import RxCheck
+from fpev_can.config import WHEELS
+from fpev_can.nodes.protocol import Protocol
+from fpev_can.safety import fault_names
 
 #: Seconds without a controller frame after which the controller counts as silent.
 SILENCE_S = 0.5
@@ -152,9 +154,10 @@ class _Track:
         else:
             if gap:
                 self.check.resync()
-            if self.check.check(data):
+            values = self.check.verify(data)[1]
+            if values is None:
                 return None
-            values = self.check.values
+            self.check.accept(values)
         self.gaps += gap
         self.resynced = gap
         self.t_ok = t
