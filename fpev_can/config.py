@@ -81,7 +81,8 @@ class DrivetrainConfig:
     """Motor, reduction gear and output shaft between motor and wheel (two-mass model)."""
 
     gear_ratio: float = num(7.0, 1, 50, doc="motor turns per wheel turn")
-    motor_inertia_kgm2: float = num(0.002, 0, 1, lo_open=True, doc="rotor inertia on the motor shaft")
+    motor_inertia_kgm2: float = num(0.002, 0, 1, lo_open=True,
+                                    doc="rotor inertia on the motor shaft")
     stiffness_nm_per_rad: float = num(2.0e5, 1e3, 1e8, doc="torsional stiffness, wheel side")
     damping_nms_per_rad: float = num(200.0, 0, 1e5, doc="torsional damping, wheel side")
     backlash_rad: float = num(0.0005, 0, 0.1, doc="total gear backlash, wheel side")
@@ -292,7 +293,7 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
         if not isinstance(value, dict):
             raise ConfigError(f"{where}: must be a mapping, got {type(value).__name__}")
         return {str(k): _convert(val_tp, v, f"{where}.{k}") for k, v in value.items()}
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return _build(tp, value, where)
     if tp is bool:
         if not isinstance(value, bool):
@@ -330,7 +331,7 @@ def _check_range(f: dataclasses.Field, value: Any, where: str) -> None:
                           f"got {value!r}")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _schema(cls: type) -> tuple[dict[str, Any], dict[str, dataclasses.Field]]:
     """Type hints and fields of a config dataclass (resolving hints is slow: cached)."""
     return typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls)}

@@ -9,12 +9,12 @@ import time
 import can
 import pytest
 
-from fpev_can.sim.lockstep import run_lockstep_loop
 from fpev_can.logio import read_log
 from fpev_can.monitor.app import HELP_LINE, MonitorApp
 from fpev_can.monitor.model import MonitorModel
 from fpev_can.monitor.sources import BusListener, LogPlayer
 from fpev_can.nodes.setup import load_protocol
+from fpev_can.sim.lockstep import run_lockstep_loop
 from monitor_logs import write_fault_log
 from test_monitor_model import DEMO_LOG, reference
 
@@ -117,7 +117,7 @@ def test_silent_bus_says_so_and_the_monitor_never_sends(proto):
     spy = can.Bus(interface="virtual", channel=channel)
     bus = can.Bus(interface="virtual", channel=channel)
     sent = []
-    bus.send = lambda msg, timeout=None: sent.append(msg)  # noqa: E731 (any send is a bug)
+    bus.send = lambda msg, timeout=None: sent.append(msg)
     source = BusListener(bus, f"virtual {channel}")
     app = MonitorApp(source, lambda: MonitorModel(proto))
 

@@ -59,7 +59,7 @@ def test_snapshot_of_a_silent_bus_says_so(capsys):
     assert "LIVE" in out and "bus virtual monitor-cli-silent2" in out
 
 
-@pytest.mark.parametrize("argv, message", [
+@pytest.mark.parametrize(("argv", "message"), [
     (["--interface", "udp_multicast"], "refused"),
     (["--interface", "no_such_interface", "--channel", "x"], "cannot open CAN bus"),
     (["--log", "nowhere.log"], "file not found"),

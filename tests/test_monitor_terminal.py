@@ -34,7 +34,7 @@ class Tmux:
         # COLUMNS/LINES (pytest's terminal) would override the pane's size for Textual
         env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
         return subprocess.run([TMUX, "-S", self.socket, *args], capture_output=True,
-                              text=True, timeout=30, env=env)
+                              text=True, timeout=30, env=env, check=False)
 
     def screen(self) -> str:
         return self.tmux("capture-pane", "-p", "-t", "monitor").stdout

@@ -52,18 +52,17 @@ def test_web_listens_on_loopback_unless_told():
 
 async def _app_text(url: str, needles: tuple[str, ...], timeout: float = 60.0) -> str:
     text = ""
-    async with aiohttp.ClientSession() as session:
-        async with session.ws_connect(url) as ws:
-            deadline = time.monotonic() + timeout
-            while time.monotonic() < deadline and not all(n in text for n in needles):
-                try:
-                    msg = await ws.receive(timeout=1.0)
-                except asyncio.TimeoutError:
-                    continue
-                if msg.type == aiohttp.WSMsgType.BINARY:
-                    text += ANSI.sub("", msg.data.decode("utf-8", "replace"))
-                elif msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED):
-                    break
+    async with aiohttp.ClientSession() as session, session.ws_connect(url) as ws:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and not all(n in text for n in needles):
+            try:
+                msg = await ws.receive(timeout=1.0)
+            except TimeoutError:
+                continue
+            if msg.type == aiohttp.WSMsgType.BINARY:
+                text += ANSI.sub("", msg.data.decode("utf-8", "replace"))
+            elif msg.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED):
+                break
     return text
 
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 import math
 import operator
 import struct
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from fpev_can.canbus.e2e import CRC8_TABLE, CRC8_XOR_OUT
 
@@ -150,8 +151,8 @@ class Rounding:
     Each value plus :data:`ROUNDING_BIAS` is packed as a little-endian double; the low 16,
     32 or 64 bits of each are read back as an unsigned int, which is ``round(f)`` modulo
     2**16, 2**32 or 2**64 (2**51 divides the bias); the field mask then leaves the field's
-    two's complement bits. Fields of up to 50 bits only (a margin below 2**51); equal to ``round(f) & mask``
-    for every finite ``f`` the saturation lets through.
+    two's complement bits. Fields of up to 50 bits only (a margin below 2**51); equal to
+    ``round(f) & mask`` for every finite ``f`` the saturation lets through.
     """
 
     def __init__(self, fields: list[Field]) -> None:
@@ -168,7 +169,7 @@ class Rounding:
         doubles = ", ".join(f"{f.scaled(f'v{f.i}')} + _BIAS" for f in self.fields)
         targets = "".join(f"r{f.i}, " for f in self.fields)
         lines = [f"({targets}) = {unpack}({pack}({doubles}))"]
-        for f, fmt in zip(self.fields, self.formats):
+        for f, fmt in zip(self.fields, self.formats, strict=False):
             if f.length not in (16, 32) or fmt == "Q":
                 lines.append(f"r{f.i} &= {lit(f.mask)}")
         return lines
@@ -189,9 +190,10 @@ class Layout:
         self.length = length
         self.fmt = "<" + "".join("B" if w == 1 else "H" for _, w in pieces)
         self.names = [f"{'b' if w == 1 else 'h'}{s}" for s, w in pieces]
-        le = [(name, 8 * s, 8 * w) for name, (s, w) in zip(self.names, pieces)]
+        le = [(name, 8 * s, 8 * w) for name, (s, w) in zip(self.names, pieces, strict=False)]
         # a big-endian field reads byte s at bit 8 (n-1-s) of the big-endian integer
-        be = [(name, 8 * (length - 1 - s), 8) for name, (s, w) in zip(self.names, pieces)
+        be = [(name, 8 * (length - 1 - s), 8)
+              for name, (s, w) in zip(self.names, pieces, strict=False)
               if w == 1] if big_endian else []
         self.spans = {False: le, True: be}
 
@@ -228,7 +230,7 @@ class Layout:
     def crc_expr(self, crc_byte: int) -> str:
         """The E2E CRC over every piece but the CRC byte, from the preset ``_P``."""
         expr = "_P"
-        for name, (s, w) in zip(self.names, self.pieces):
+        for name, (s, w) in zip(self.names, self.pieces, strict=False):
             if s != crc_byte:
                 expr = f"{'_T' if w == 1 else '_U'}[{expr} ^ {name}]"
         return f"({expr} ^ {lit(CRC8_XOR_OUT)})"

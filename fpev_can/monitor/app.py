@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import io
 import time
+from collections.abc import Callable
 from datetime import datetime
-from typing import Callable
+from typing import ClassVar
 
 from rich.console import Console
 from rich.table import Table
@@ -113,7 +114,7 @@ class MonitorApp(App):
     #messages { border: round $primary; }
     #help { height: 1; background: $boost; padding: 0 1; }
     """
-    BINDINGS = [
+    BINDINGS: ClassVar[list[Binding | tuple[str, str] | tuple[str, str, str]]] = [
         Binding("q", "quit", "quit", show=False),
         Binding("space", "pause", "pause", show=False),
         Binding("r", "reset", "reset counters", show=False),
@@ -259,7 +260,7 @@ class MonitorApp(App):
         plt.xlim(-span, 0.0)
         if history and f.t is not None:
             x = [h[0] - f.t for h in history]
-            targets = [(xi, h[2]) for xi, h in zip(x, history) if h[2] is not None]
+            targets = [(xi, h[2]) for xi, h in zip(x, history, strict=True) if h[2] is not None]
             if targets:  # first, so that a slip held on target stays visible over it
                 plt.plot([a for a, _ in targets], [b for _, b in targets], label="target",
                          color="red", marker="-")

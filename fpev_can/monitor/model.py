@@ -146,6 +146,7 @@ class _Track:
         """
         gap = self.period is not None and self.t_ok is not None and \
             t - self.t_ok > GAP_PERIODS * self.period
+        values: tuple | None
         if self.check is None:
             if len(data) != self.mc.length:
                 self.dlc_errors += 1

@@ -5,8 +5,9 @@ from __future__ import annotations
 import asyncio
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Callable
+from typing import IO
 
 from textual.pilot import Pilot
 
@@ -38,8 +39,10 @@ def run_json(source: LogPlayer | BusListener, model: MonitorModel, out: IO[str],
         for f in source.poll(t - last):
             model.feed(f.t, f.can_id, f.data, f.is_extended, f.is_fd)
         last = t
-        elapsed = source.elapsed if is_log else t - start
-        now = source.position if is_log else time.time()
+        if isinstance(source, LogPlayer):
+            elapsed, now = source.elapsed, source.position
+        else:
+            elapsed, now = t - start, time.time()
         if duration_s is not None and elapsed >= duration_s:
             emit(now, elapsed)
             return 0

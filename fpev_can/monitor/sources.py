@@ -19,7 +19,6 @@ import can
 from fpev_can.errors import FpevError
 from fpev_can.logio import read_log
 
-
 #: A bus timestamp further than this from the wall clock is on the adapter's own clock.
 CLOCK_TOLERANCE_S = 10.0
 
@@ -65,7 +64,7 @@ class LogPlayer:
         data = frames.payloads()
         keep = (~(frames.is_error | frames.is_remote)).tolist()
         rows = zip(frames.t.tolist(), frames.can_id.tolist(), data,
-                   frames.is_extended.tolist(), frames.is_fd.tolist(), keep)
+                   frames.is_extended.tolist(), frames.is_fd.tolist(), keep, strict=True)
         return cls([Frame(t, i, d, e, fd) for t, i, d, e, fd, k in rows if k],
                    str(path), speed)
 

@@ -26,11 +26,12 @@ torque returns only once every sensor has sent valid frames for ``recovery_cycle
 from __future__ import annotations
 
 import array
+import contextlib
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import can
 import numpy as np
@@ -185,7 +186,7 @@ class ControllerNode:
         try:
             self._send([(st.proto.torque.frame_id, data)])
             log.info("sent zero torque on exit")
-        except Exception as exc:  # the bus may be gone: nothing more can be done
+        except Exception as exc:  # noqa: BLE001 - the bus may be gone: nothing more to do
             log.error("could not send zero torque on exit: %s", exc)
 
     def _error_frame(self, msg: can.Message, now: float) -> None:
@@ -220,10 +221,8 @@ class ControllerNode:
                 break
             if self.bus_factory is None:
                 break
-            try:
+            with contextlib.suppress(Exception):  # a broken bus may fail to close
                 self.bus.shutdown()
-            except Exception:  # noqa: BLE001 - a broken bus may fail to close
-                pass
             try:
                 self.bus = self.bus_factory()
             except Exception as exc:  # noqa: BLE001

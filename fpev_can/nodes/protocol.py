@@ -20,6 +20,7 @@ first cycle with a :class:`~fpev_can.errors.DbcError` naming the file and the si
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from fpev_can.canbus.codec import Codec, MessageCodec
 from fpev_can.config import WHEELS, Config
@@ -30,9 +31,9 @@ REQUIRED = {
     **{f"WHEEL_{w}_ENC": ("LOAD_POS", "MOTOR_POS", "COUNTER", "CRC") for w in WHEELS},
     "ACCEL": ("ACC_X", "COUNTER", "CRC"),
     "DRIVER_REQ": ("TORQUE_DEMAND", "SLIP_TARGET", "ENABLE", "COUNTER", "CRC"),
-    "TORQUE_CMD": tuple(f"TQ_{w}" for w in WHEELS) + ("MODE", "COUNTER", "CRC"),
+    "TORQUE_CMD": (*(f"TQ_{w}" for w in WHEELS), "MODE", "COUNTER", "CRC"),
     "CTRL_STATUS": ("SPEED_EST", "STATE", "FAULTS", "DEADLINE_MISSES", "COUNTER", "CRC"),
-    "CTRL_SLIP": tuple(f"SLIP_{w}" for w in WHEELS) + ("COUNTER", "CRC"),
+    "CTRL_SLIP": (*(f"SLIP_{w}" for w in WHEELS), "COUNTER", "CRC"),
 }
 
 
@@ -48,7 +49,7 @@ def _scale(mc: MessageCodec, name: str) -> float:
     return abs(mc.message.get_signal_by_name(name).scale)
 
 
-def _check_signals(source: str, p: "Protocol", cfg: Config) -> None:
+def _check_signals(source: str, p: Protocol, cfg: Config) -> None:
     """The configuration-dependent checks listed in the module docstring."""
     ctl, svc, ts = cfg.controller, cfg.service, cfg.estimator.sample_time_s
 
@@ -145,11 +146,12 @@ class Protocol:
         self.i_acc_x = self.accel.signal_index("ACC_X")
         self.i_acc_counter = self.accel.signal_index("COUNTER")
         d = self.driver
-        self.i_demand, self.i_target = d.signal_index("TORQUE_DEMAND"), d.signal_index("SLIP_TARGET")
+        self.i_demand = d.signal_index("TORQUE_DEMAND")
+        self.i_target = d.signal_index("SLIP_TARGET")
         self.i_enable, self.i_drv_counter = d.signal_index("ENABLE"), d.signal_index("COUNTER")
         self.wheel_ids = [mc.frame_id for mc in self.wheels]
-        self.sensor_ids = self.wheel_ids + [self.accel.frame_id]
-        self.rx_ids = self.sensor_ids + [self.driver.frame_id]
+        self.sensor_ids = [*self.wheel_ids, self.accel.frame_id]
+        self.rx_ids = [*self.sensor_ids, self.driver.frame_id]
         self.tx_ids = [self.torque.frame_id, self.status.frame_id, self.slip.frame_id]
         # payload templates (all signals but COUNTER/CRC) and where each value goes
         pn = self.torque.payload_names
@@ -185,7 +187,7 @@ class Protocol:
                       counter: int) -> bytes:
         """CTRL_STATUS payload: FAULTS takes fault bits 0-15, FAULTS_EXT (if the DBC has
         it) the bits above; a speed that is not finite is sent as 0."""
-        values = [0] * len(self.status.payload_names)
+        values: list[float] = [0] * len(self.status.payload_names)
         p = self.st_pos
         values[p["SPEED_EST"]] = speed if 0.0 < speed < math.inf else 0.0
         values[p["STATE"]], values[p["FAULTS"]] = state, faults & 0xFFFF
@@ -225,7 +227,7 @@ class Protocol:
 
     def decode_torque(self, data: bytes) -> tuple[list[float], int, int] | None:
         """(torques, mode, counter) of a TORQUE_CMD payload with a valid CRC, else None."""
-        vals = self.torque.decode_e2e(data)
+        vals: tuple[Any, ...] | None = self.torque.decode_e2e(data)  # MODE, COUNTER are ints
         if vals is None:
             return None
         return ([vals[i] for i in self.i_tq], vals[self.torque.signal_index("MODE")],

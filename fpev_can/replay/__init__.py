@@ -10,8 +10,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from fpev_can.config import Config
 from fpev_can.logio.frames import Frames, ReadReport
@@ -42,6 +42,6 @@ def replay_frames(frames: Frames, report: ReadReport, cfg: Config, proto: Protoc
     replay.feed(frames)
     summary = replay.finish(report)
     lanes = replay.lanes
-    for s, lane in zip(series, lanes):
+    for s, lane in zip(series, lanes, strict=False):
         s.label = lane.label
     return ReplayResult(summary, series[:len(lanes)])

@@ -13,14 +13,16 @@ spec gives the same rows, bit for bit, whichever executor ran it.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import logging
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from fpev_can.config import config_from_dict
 from fpev_can.errors import FpevError
@@ -105,7 +107,7 @@ class _DirLock:
         self.path = out / ".lock"
         self.fd: int | None = None
 
-    def __enter__(self) -> "_DirLock":
+    def __enter__(self) -> _DirLock:
         try:
             import fcntl
         except ImportError:                       # not POSIX: no lock
@@ -116,7 +118,8 @@ class _DirLock:
         except OSError:
             os.close(self.fd)
             self.fd = None
-            raise FpevError(f"{self.path.parent}: another sweep is writing to this folder")
+            raise FpevError(
+                f"{self.path.parent}: another sweep is writing to this folder") from None
         return self
 
     def __exit__(self, *exc) -> None:
@@ -188,10 +191,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     with _DirLock(out):
-        try:
+        with contextlib.suppress(OSError):
             (out / "spec.yaml").write_text(spec.path.read_text())
-        except OSError:
-            pass
         store = PointStore(out / POINTS_FILE)
         todo: dict[str, Point] = {}
         for p in spec.points:
@@ -222,6 +223,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
                         if len(failed) <= 5:
                             log.error("point %d (%s) failed: %s", p.index, p.label(), err)
                         continue
+                    assert metrics is not None  # a point without an error has metrics
                     store.add({"key": p.key, "point": p.index, "overrides": p.overrides,
                                "study": spec.study["name"], "metrics": metrics,
                                "elapsed_s": round(dt, 6)})
