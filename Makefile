@@ -10,7 +10,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,lint,sweep,bench,vm,mf4]'
+	$(BIN)/pip install --quiet -e '.[test,lint,sweep,bench,vm,mf4,monitor]'
 	touch $(STAMP)
 
 demo: $(STAMP)
