@@ -20,9 +20,11 @@ its own periods.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NoReturn
 
-from fpev_can.canbus.codec import Codec, MessageCodec
+from fpev_can.canbus.codec import Codec, MessageCodec, Value
 from fpev_can.config import Config
 from fpev_can.core import WheelSetup
 from fpev_can.errors import DbcError
@@ -58,7 +60,7 @@ class TxMessage:
 
     def __init__(self, mc: MessageCodec, guard: FrameGuard) -> None:
         self.mc, self.guard, self.frame_id = mc, guard, mc.frame_id
-        self.template = [0] * len(mc.signal_names)
+        self.template: list[Value] = [0] * len(mc.signal_names)
 
     def encode(self, fields: list[tuple[int, float]], counter: int) -> bytes:
         """Payload with ``(index, DBC value)`` fields set, the rest 0; NaN is sent as 0."""
@@ -96,7 +98,7 @@ class Protocol:
         check_protocol(self, cfg)
 
     # ------------------------------------------------------------------ building
-    def fail(self, key: str, msg: str) -> None:
+    def fail(self, key: str, msg: str) -> NoReturn:
         """Raise :class:`DbcError` naming the profile file and key, then the DBC file."""
         raise DbcError(f"{self.profile_source}: {key}: {msg} (DBC: {self.source})")
 
@@ -124,6 +126,10 @@ class Protocol:
         self.guard(mc)
         return Bound(key, mc, b.signal, mc.signal_index(b.signal), factor)
 
+    def bind_optional(self, key: str, b: Binding | None, quantity: str) -> Bound | None:
+        """:meth:`bind` for a binding the profile may leave out (None stays None)."""
+        return None if b is None else self.bind(key, b, quantity)
+
     def guard(self, mc: MessageCodec) -> FrameGuard:
         """The message's guard, built once from its profile entry."""
         if mc.name not in self.guards:
@@ -147,34 +153,42 @@ class Protocol:
         self.wheel_motor: list[Bound | None] = []
         self.wheel_speed: list[Bound | None] = []
         self.wheel_cutoff_hz: list[float] = []
+        #: Per wheel: the bound its motion comes from (the position, else the speed).
+        self.wheel_source: list[Bound] = []
         for w in self.wheel_names:
             src, key = ins.wheels[w], f"inputs.wheels.{w}"
-            self.wheel_pos.append(src.position and self.bind(f"{key}.position", src.position,
-                                                               "position"))
-            self.wheel_motor.append(src.motor_position and self.bind(
-                f"{key}.motor_position", src.motor_position, "position"))
-            self.wheel_speed.append(src.speed and self.bind(f"{key}.speed", src.speed,
-                                                            "wheel_speed"))
+            pos = self.bind_optional(f"{key}.position", src.position, "position")
+            spd = self.bind_optional(f"{key}.speed", src.speed, "wheel_speed")
+            self.wheel_pos.append(pos)
+            self.wheel_motor.append(self.bind_optional(f"{key}.motor_position",
+                                                       src.motor_position, "position"))
+            self.wheel_speed.append(spd)
             self.wheel_cutoff_hz.append(src.cutoff_hz or self.cfg.estimator.cutoff_hz)
-        self.wheels = [(pos or spd).mc
-                       for pos, spd in zip(self.wheel_pos, self.wheel_speed, strict=True)]
+            source = pos if pos is not None else spd
+            if source is None:
+                self.fail(key, "give exactly one of position or speed")
+            self.wheel_source.append(source)
+        self.wheels = [b.mc for b in self.wheel_source]
+        if ins.accel_x is None:
+            self.fail("inputs.accel_x", "required (message and signal)")
         self.acc_x = self.bind("inputs.accel_x", ins.accel_x, "acceleration")
         self.accel = self.acc_x.mc
         self.acc_extra = [self.bind(f"inputs.{k}", b, q) for k, b, q in
                           (("accel_y", ins.accel_y, "acceleration"),
                            ("yaw_rate", ins.yaw_rate, "yaw_rate")) if b is not None]
-        self.demand = ins.driver_torque and self.bind("inputs.driver_torque",
-                                                      ins.driver_torque, "torque")
+        self.demand = self.bind_optional("inputs.driver_torque", ins.driver_torque, "torque")
+        #: The driver request message; None for an observe-only profile.
         self.driver = self.demand.mc if self.demand is not None else None
-        self.target = ins.slip_target and self.bind("inputs.slip_target", ins.slip_target,
-                                                    "ratio")
-        self.enable = ins.enable and self.bind("inputs.enable", ins.enable, "count")
+        self.target = self.bind_optional("inputs.slip_target", ins.slip_target, "ratio")
+        self.enable = self.bind_optional("inputs.enable", ins.enable, "count")
         for b in (self.target, self.enable):
             if b is not None and b.mc is not self.driver:
-                self.fail(b.key, f"must be in the driver torque's message {self.driver.name}, "
+                where = (self.driver.name if self.driver is not None
+                         else "(none: the profile binds no inputs.driver_torque)")
+                self.fail(b.key, f"must be in the driver torque's message {where}, "
                           f"not {b.mc.name}")
-        self.reference = ins.reference_speed and self.bind(
-            "inputs.reference_speed", ins.reference_speed, "speed")
+        self.reference = self.bind_optional("inputs.reference_speed", ins.reference_speed,
+                                            "speed")
         rx = list(dict.fromkeys([*self.wheels, self.accel,
                                  *([self.driver] if self.driver is not None else [])]))
         self.rx_messages = rx
@@ -216,6 +230,39 @@ class Protocol:
              [b.index for b in self.mode if b.mc is mc]) for mc in self.torque_msgs]
         self.status = self.status_bound["state"].mc if "state" in self.status_bound else None
         self.slip = self.slip_bound[0].mc if self.slip_bound else None
+
+    # ------------------------------------------------------------------ required messages
+    @property
+    def torque_message(self) -> MessageCodec:
+        """The (first) torque command message; :class:`DbcError` for an observe-only
+        profile (one that binds no ``outputs.torque``)."""
+        if self.torque is None:
+            self.fail("outputs.torque", "the profile binds no torque command (observe only)")
+        return self.torque
+
+    @property
+    def driver_message(self) -> MessageCodec:
+        """The driver request message; :class:`DbcError` if the profile binds no
+        ``inputs.driver_torque``."""
+        if self.driver is None:
+            self.fail("inputs.driver_torque", "the profile binds no driver request")
+        return self.driver
+
+    @property
+    def status_message(self) -> MessageCodec:
+        """The status message (the one with ``outputs.state``); :class:`DbcError` if the
+        profile binds no state."""
+        if self.status is None:
+            self.fail("outputs.state", "the profile binds no controller state")
+        return self.status
+
+    @property
+    def slip_message(self) -> MessageCodec:
+        """The (first) slip estimate message; :class:`DbcError` if the profile binds no
+        ``outputs.slip``."""
+        if self.slip is None:
+            self.fail("outputs.slip", "the profile binds no slip estimate")
+        return self.slip
 
     def core_wheels(self) -> tuple[WheelSetup, ...]:
         """Each wheel's source, motor-side encoder, driven flag and the profile's cutoff
@@ -261,7 +308,7 @@ class Protocol:
                               counter: int) -> bytes:
         """Payload of sensor message ``mc`` from the plant's readings (per wheel: load and
         motor counts, speed in rad/s; accel: x, y, yaw rate in SI)."""
-        fields = []
+        fields: list[tuple[int, Value]] = []
         for i in range(self.n):
             for b, v in ((self.wheel_pos[i], loads[i]), (self.wheel_motor[i], motors[i]),
                          (self.wheel_speed[i], speeds[i])):
@@ -287,21 +334,25 @@ class Protocol:
     def encode_driver(self, torque: float, slip_target: float, enable: bool,
                       counter: int) -> bytes:
         """The driver request message (a profile that binds one)."""
-        fields = [(self.demand.index, torque / self.demand.factor)]
+        demand = self.demand
+        if demand is None:
+            self.fail("inputs.driver_torque", "the profile binds no driver request")
+        fields: list[tuple[int, Value]] = [(demand.index, torque / demand.factor)]
         if self.target is not None:
             fields.append((self.target.index, slip_target / self.target.factor))
         if self.enable is not None:
             fields.append((self.enable.index, 1 if enable else 0))
-        return self._rx_encode(self.driver, fields, counter)
+        return self._rx_encode(demand.mc, fields, counter)
 
-    def _rx_encode(self, mc: MessageCodec, fields: list[tuple[int, float]], counter: int) -> bytes:
-        values: list = [0] * len(mc.signal_names)
+    def _rx_encode(self, mc: MessageCodec, fields: Sequence[tuple[int, Value]],
+                   counter: int) -> bytes:
+        values: list[Value] = [0] * len(mc.signal_names)
         for i, v in fields:
             values[i] = v
         return self.guards[mc.name].encode(values, counter)
 
     def decode_torque_frame(self, frame_id: int, data: bytes
-                            ) -> tuple[dict[int, float], int, int | None] | None:
+                            ) -> tuple[dict[int, float], Value, Value | None] | None:
         """({wheel: torque in Nm}, mode, counter) of a torque frame with a valid length and
         checksum, else None (mode 0 if the message carries none)."""
         tx = self.tx.get(frame_id)
@@ -316,7 +367,7 @@ class Protocol:
         i_c = tx.guard.i_counter
         return torques, mode, None if i_c is None else vals[i_c]
 
-    def decode_torque(self, data: bytes) -> tuple[list[float], int, int] | None:
+    def decode_torque(self, data: bytes) -> tuple[list[float], Value, Value | None] | None:
         """(torques of every wheel, mode, counter) of a one-frame torque command with a
         valid checksum, else None; wheels it does not carry read 0."""
         dec = self.decode_torque_frame(self.torque.frame_id, data) if self.torque else None

@@ -114,21 +114,23 @@ def _check_ranges(p: Protocol, cfg: Config) -> None:
         if b is not None and _range(b)[1] < 4:
             p.fail(b.key, f"{_name(b)} cannot hold the modes 0..4 (up to {_range(b)[1]:g})")
     faults = p.status_bound.get("faults")
-    bits = faults and faults.mc.message.get_signal_by_name(faults.signal).length
-    if faults is not None and bits < 16:
-        p.fail(faults.key, f"{_name(faults)} has {bits} bits; the fault word has 16")
+    if faults is not None:
+        bits = faults.mc.message.get_signal_by_name(faults.signal).length
+        if bits < 16:
+            p.fail(faults.key, f"{_name(faults)} has {bits} bits; the fault word has 16")
 
 
 def _check_rates(p: Protocol, cfg: Config) -> None:
     svc, ts = cfg.service, cfg.estimator.sample_time_s
-    drv_cycles = p.period_cycles(p.driver) if p.driver is not None else None
-    if drv_cycles and drv_cycles * ts >= svc.driver_timeout_s:
-        p.fail(p.demand.key, f"{p.driver.name} is sent every {drv_cycles * ts * 1e3:g} ms, "
+    demand = p.demand  # the driver request message is demand.mc
+    drv_cycles = p.period_cycles(demand.mc) if demand is not None else None
+    if demand is not None and drv_cycles and drv_cycles * ts >= svc.driver_timeout_s:
+        p.fail(demand.key, f"{demand.mc.name} is sent every {drv_cycles * ts * 1e3:g} ms, "
                f"not less than service.driver_timeout_s ({svc.driver_timeout_s:g} s): it "
                "would always be lost")
     src = p.profile.inputs.wheels
     for i, w in enumerate(p.wheel_names):
-        b = p.wheel_pos[i] or p.wheel_speed[i]
+        b = p.wheel_source[i]
         cycles = p.period_cycles(b.mc)
         where = f"messages.{b.mc.name}.rate_hz"
         if cycles is None:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from fpev_can.canbus.codec import COUNTER_SIGNAL, CRC_SIGNAL, MessageCodec
+from fpev_can.canbus.codec import COUNTER_SIGNAL, CRC_SIGNAL, MessageCodec, Value
 from fpev_can.canbus.e2e import COUNTER_MODULO, e2e_crc
 from fpev_can.errors import DbcError
 
@@ -77,6 +77,11 @@ class FrameGuard:
 
     __slots__ = ("mc", "checker", "byte", "i_checksum", "i_counter", "decode", "_payload")
 
+    checker: Checker | None
+    byte: int | None
+    i_checksum: int | None
+    decode: Callable[[bytes], tuple[Value, ...] | None]
+
     def __init__(self, mc: MessageCodec, checker: str, checksum: str | None,
                  counter: str | None) -> None:
         self.mc = mc
@@ -105,20 +110,22 @@ class FrameGuard:
         else:
             self.decode = self._checked_decode
 
-    def _checked_decode(self, data: bytes) -> tuple | None:
-        if data[self.byte] != self.checker(self.mc.frame_id, data, self.byte):
+    def _checked_decode(self, data: bytes) -> tuple[Value, ...] | None:
+        checker, b = self.checker, self.byte
+        if checker is not None and b is not None and data[b] != checker(self.mc.frame_id,
+                                                                         data, b):
             return None
         return self.mc.decode(data)
 
-    def encode(self, values: list, counter: int) -> bytes:
+    def encode(self, values: list[Value], counter: int) -> bytes:
         """Payload from ``values`` (``mc.signal_names`` order, modified in place) with the
         counter (mod 16) and the checksum filled in."""
         if self._payload is not None:
             return self.mc.encode_e2e([values[i] for i in self._payload], counter)
         if self.i_counter is not None:
             values[self.i_counter] = counter % COUNTER_MODULO
-        if self.checker is None:
-            return self.mc.encode(values)
+        if self.checker is None or self.byte is None or self.i_checksum is None:
+            return self.mc.encode(values)  # no checker: the three are None together
         values[self.i_checksum] = 0
         data = self.mc.encode(values)
         b = self.byte
