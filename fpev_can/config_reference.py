@@ -111,15 +111,15 @@ def reference(cls: type = Config, prefix: str = "", default: Any = None) -> list
     for f in dataclasses.fields(cls):
         tp, key = hints[f.name], f"{prefix}{f.name}"
         value = getattr(instance, f.name)
-        if dataclasses.is_dataclass(tp):
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
             rows += reference(tp, f"{key}.", value)
             continue
         rows.append(KeyDoc(key, _type_text(tp), _unit(key), _default_text(value),
                            _range_text(f.metadata), _users(key), f.metadata.get("doc", "")))
         origin, args = typing.get_origin(tp), typing.get_args(tp)
-        if origin is tuple and dataclasses.is_dataclass(args[0]):
+        if origin is tuple and isinstance(args[0], type) and dataclasses.is_dataclass(args[0]):
             rows += reference(args[0], f"{key}[].", args[0]())
-        elif origin is dict and dataclasses.is_dataclass(args[1]):
+        elif origin is dict and isinstance(args[1], type) and dataclasses.is_dataclass(args[1]):
             rows += reference(args[1], f"{key}.<name>.", args[1]())
     return rows
 

@@ -173,7 +173,7 @@ class ControllerCore:
             else:
                 k = self._missed[i] + 1
                 self._missed[i] = 0
-                if self.speed_source[i]:
+                if isinstance(load, SpeedSampleEstimator):  # a wheel-speed source
                     w, wd = load.step(inp.wheel_speed[i], k)
                 elif motor is None:  # no motor-side encoder to fall back on
                     w, wd = load.step(inp.load_counts[i], k)

@@ -305,7 +305,7 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
     sampler = LoadSampler(progress, progress_every_s=progress_every_s)
     channel = f"fpev-bench-{os.getpid()}-{time.monotonic_ns()}"
     with virtual_bus_pair(channel) as (ctrl_raw, veh_raw):
-        veh_bus = _VehicleBus(veh_raw, proto.torque.frame_id, proto.wheel_ids[0])
+        veh_bus = _VehicleBus(veh_raw, proto.torque_message.frame_id, proto.wheel_ids[0])
         ctrl_bus = _ControllerBus(ctrl_raw)
         # The two wrappers are duck-typed buses (send/recv/shutdown of the wrapped one).
         node = ControllerNode(station, cast(can.BusABC, ctrl_bus), lockstep=False,

@@ -73,7 +73,7 @@ def load_stream(path: Path, cfg: Config, proto: Protocol) -> Stream:
     from fpev_can.nodes.station import ControllerStation
 
     frames, _report = read_log(path)
-    rx_ids, torque_id = set(proto.rx_ids), proto.torque.frame_id
+    rx_ids, torque_id = set(proto.rx_ids), proto.torque_message.frame_id
     cycles: list[list[Frame]] = []
     torque: list[bytes] = []
     cur: list[Frame] = []

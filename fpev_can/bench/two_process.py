@@ -185,7 +185,7 @@ def frame_timing(frames: Frames, proto: Protocol, window: tuple[float, float],
     first, last = t[ids == proto.wheel_ids[0]], t[ids == proto.accel.frame_id]
     n = min(len(first), len(last))
     first, last = first[:n], last[:n]
-    torque = t[ids == proto.torque.frame_id]
+    torque = t[ids == proto.torque_message.frame_id]
     w_a, w_b = window
     inw = (first >= w_a) & (first <= w_b)
     f_in = first[inw]

@@ -15,6 +15,7 @@ import json
 import logging
 import signal
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
@@ -56,15 +57,16 @@ def run(args: argparse.Namespace) -> int:
     report = ServiceReport(station, status=sys.stdout if sys.stdout.isatty() else None,
                            watchdog=notifier.watchdog if notifier.watchdog_every_s else None,
                            watchdog_every_s=notifier.watchdog_every_s or 1.0)
-    on_cycle = report.cycle
+    on_cycle: Callable[[ControllerStation], None] = report.cycle
     notes = None
     if args.cycle_notes:
         from fpev_can.bench.closed_loop import CycleNotes
         notes = CycleNotes()
 
-        def on_cycle(st: ControllerStation) -> None:
+        def cycle_with_notes(st: ControllerStation) -> None:
             report.cycle(st)
             notes(st)
+        on_cycle = cycle_with_notes
     node = ControllerNode(station, bus, lockstep=args.lockstep, bus_factory=factory,
                           log_writer=writer, channel_name=channel, on_cycle=on_cycle,
                           on_idle=report.idle)

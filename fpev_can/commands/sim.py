@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     proto = load_protocol(cfg, args.dbc, args.vehicle)
     station = VehicleStation(cfg, proto)
     settings = bus_settings(cfg, bus_options(args))
-    bus = bus_factory(cfg, [proto.torque.frame_id], settings=settings)()
+    bus = bus_factory(cfg, [proto.torque_message.frame_id], settings=settings)()
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())

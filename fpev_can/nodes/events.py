@@ -181,10 +181,10 @@ class ServiceReport:
                 self._emit(event)
             self.fault_word = station.fault_word
         if station.mode != self.mode:
-            event = mode_event(self.mode, station.mode, station.fault_word)
+            changed = mode_event(self.mode, station.mode, station.fault_word)
             self.mode = station.mode
-            if event is not None:
-                self._emit(event)
+            if changed is not None:
+                self._emit(changed)
         self.idle()
 
     def idle(self) -> None:
@@ -198,7 +198,7 @@ class ServiceReport:
         if not self.heard and now - self.started >= self.silence_s:
             self._check_silence(now)
         if self.status is not None and now - self._status_at >= 1.0:
-            self._show_status()
+            self._show_status(self.status)
             self._status_at = now
 
     def close(self) -> None:
@@ -250,17 +250,17 @@ class ServiceReport:
         self._log(event.level, event.message() + more)
 
     def _log(self, level: int, text: str) -> None:
-        if self._status_shown:  # the log line must not land inside the status line
+        if self._status_shown and self.status is not None:  # not inside the status line
             self.status.write("\r\x1b[K")
             self._status_shown = False
         log.log(level, "%s", text)
 
-    def _show_status(self) -> None:
+    def _show_status(self, status: TextIO) -> None:
         st = self.station
         faults = ",".join(fault_names(st.fault_word)) or "-"
         line = (f"cycles {st.stats.cycles:,}  rx {st.stats.frames_rx:,}  "
                 f"tx {st.stats.frames_tx:,}  {MODE_NAMES.get(st.mode, st.mode)}  "
                 f"misses {st.stats.deadline_cycles:,}  faults {faults}")
-        self.status.write("\r\x1b[K" + line)
-        self.status.flush()
+        status.write("\r\x1b[K" + line)
+        status.flush()
         self._status_shown = True

@@ -352,7 +352,7 @@ class Protocol:
         return self.guards[mc.name].encode(values, counter)
 
     def decode_torque_frame(self, frame_id: int, data: bytes
-                            ) -> tuple[dict[int, float], Value, Value | None] | None:
+                            ) -> tuple[dict[int, float], Value, int | None] | None:
         """({wheel: torque in Nm}, mode, counter) of a torque frame with a valid length and
         checksum, else None (mode 0 if the message carries none)."""
         tx = self.tx.get(frame_id)
@@ -365,9 +365,9 @@ class Protocol:
                    if b is not None and b.mc is tx.mc}
         mode = next((vals[b.index] for b in self.mode if b.mc is tx.mc), 0)
         i_c = tx.guard.i_counter
-        return torques, mode, None if i_c is None else vals[i_c]
+        return torques, mode, None if i_c is None else int(vals[i_c])  # a 4-bit count
 
-    def decode_torque(self, data: bytes) -> tuple[list[float], Value, Value | None] | None:
+    def decode_torque(self, data: bytes) -> tuple[list[float], Value, int | None] | None:
         """(torques of every wheel, mode, counter) of a one-frame torque command with a
         valid checksum, else None; wheels it does not carry read 0."""
         dec = self.decode_torque_frame(self.torque.frame_id, data) if self.torque else None

@@ -120,7 +120,7 @@ class VehicleStation:
         frames = []
         if self.cycle % self.driver_every == 0:  # the VCU's request leads the sensor set
             step = self.driver.at(self.cycle * self.ts)
-            frames.append((p.driver.frame_id, p.encode_driver(
+            frames.append((p.driver_message.frame_id, p.encode_driver(
                 step.torque_nm, self.cfg.controller.slip_target, step.slip_control,
                 self.driver_counter)))
             self.driver_counter = (self.driver_counter + 1) & 0xF

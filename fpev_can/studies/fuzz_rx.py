@@ -145,7 +145,7 @@ class SensorModel:
                 demand = rng.choice((-1.0, 1.0)) * rng.uniform(self.tmax, 700.0)
             else:
                 target = rng.choice((0.0, 0.95, 1.0, rng.uniform(0.9, 1.0)))
-        fid = self.p.driver.frame_id
+        fid = self.p.driver_message.frame_id
         return fid, self.p.encode_driver(demand, target, rng.random() < 0.8,
                                          self._counter(fid))
 
@@ -174,8 +174,9 @@ class OutputChecker:
         self.n = p.n
         self.tmax = cfg.controller.torque_max_nm
         self.step = cfg.controller.torque_rate_max_nm_per_s * cfg.estimator.sample_time_s
-        self.q = abs(p.torque.message.get_signal_by_name("TQ_FL").scale)
-        self.ids = (p.torque.frame_id, p.status.frame_id, p.slip.frame_id)
+        self.q = abs(p.torque_message.message.get_signal_by_name("TQ_FL").scale)
+        self.ids = (p.torque_message.frame_id, p.status_message.frame_id,
+                    p.slip_message.frame_id)
         self.prev_core = [0.0] * self.n
         self.prev_frame = [0.0] * self.n
         self.last_counter: int | None = None
@@ -234,7 +235,7 @@ class OutputChecker:
 
 def random_e2e_frame(proto: Protocol, rng: random.Random) -> tuple[int, bytes]:
     """A frame on a received ID with a valid CRC, random counter and random values."""
-    mc = rng.choice([*proto.wheels, proto.accel, proto.driver])
+    mc = rng.choice([*proto.wheels, proto.accel, proto.driver_message])
     if rng.random() < 0.5:
         values = []
         for name in mc.payload_names:
