@@ -431,3 +431,33 @@ def test_without_slip_target_and_enable_signals(sawyer_cfg, tmp_path):
     st.on_frame(proto.accel.frame_id, proto.encode_accel(0.0, 0.0, 0.0, 0))
     assert st.stats.cycles == 1
     assert (st.inp.driver_torque, st.inp.slip_target, st.inp.slip_enable) == (120.0, 0.15, True)
+
+
+def test_observe_only_profile_names_what_a_driving_caller_needs(short_sawyer, tmp_path):
+    """An observe-only profile (no torque outputs, no driver request) builds; asking it
+    for the torque command or the driver request fails naming the profile key it lacks,
+    while the report messages it does bind are returned as they are."""
+    data = _profile_dict()
+    del data["outputs"]["torque"], data["outputs"]["mode"]
+    for key in ("driver_torque", "slip_target", "enable"):
+        del data["inputs"][key]
+    proto = load_protocol(short_sawyer, vehicle=_write(tmp_path, data))
+    assert proto.torque is None and proto.driver is None and proto.demand is None
+    with pytest.raises(DbcError, match=r"outputs\.torque: .*observe only"):
+        _ = proto.torque_message
+    with pytest.raises(DbcError, match=r"inputs\.driver_torque: .*no driver request"):
+        _ = proto.driver_message
+    with pytest.raises(DbcError, match=r"inputs\.driver_torque: .*no driver request"):
+        proto.encode_driver(100.0, 0.2, True, 0)
+    assert proto.status is not None and proto.status_message is proto.status
+    assert proto.slip is not None and proto.slip_message is proto.slip
+
+
+def test_slip_target_without_a_driver_request_is_a_clear_error(short_sawyer, tmp_path):
+    """A slip target bound without a driver torque names the key, not an AttributeError."""
+    data = _profile_dict()
+    del data["outputs"]["torque"], data["outputs"]["mode"]
+    del data["inputs"]["driver_torque"], data["inputs"]["enable"]
+    with pytest.raises(DbcError, match=r"inputs\.slip_target: .*binds no "
+                                       r"inputs\.driver_torque"):
+        load_protocol(short_sawyer, vehicle=_write(tmp_path, data))
