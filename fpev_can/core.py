@@ -124,7 +124,6 @@ class ControllerCore:
         if len(setups) != n:
             raise ValueError(f"{len(setups)} wheel setups for vehicle.wheels = {n}")
         fcs = [s.cutoff_hz or est.cutoff_hz for s in setups]
-        self.speed_source = [s.source == "speed" for s in setups]
         self.driven = [s.driven for s in setups]
         self.load: list[WheelMotionEstimator | SpeedSampleEstimator] = [
             SpeedSampleEstimator(ts, fc, est.discretization) if s.source == "speed" else
