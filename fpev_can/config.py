@@ -158,6 +158,13 @@ class EstimatorConfig:
     use_motor_encoder: bool = opt(False, "estimate from the motor-side encoder / gear ratio")
     sre_form: Literal["eq10", "speed"] = opt(
         "eq10", "eq. 10 as written, or integrated in its speed form d/dt[(1-l) r w] = a")
+    reanchor_tau_s: float = num(0.0, 0, 1000, doc="time constant of the blend of the speed "
+                                "estimate toward the anchor wheels' speed while their slip is "
+                                "known to be small; 0: off (the paper's estimator)")
+    reanchor_torque_max_nm: float = num(20.0, 0, 5000, doc="re-anchoring on driven wheels only "
+                                        "while every driven wheel's |torque| is at most this")
+    reanchor_spread: float = num(0.02, 0, 1, doc="re-anchoring only while the anchor wheels' "
+                                 "speeds agree within this fraction")
 
 
 @dataclass(frozen=True)

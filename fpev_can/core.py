@@ -11,7 +11,9 @@ One cycle, per wheel i (n wheels, Ts the sample time):
    estimate and catches up, interpolating, when the next frame arrives;
 2. Fd_i = (T_i - J w'_i) / r with the torque sent last cycle (eq. 6);
 3. Fdr = LPF(sum Fd - M a_x) (eq. 9), held while the accelerometer is invalid;
-4. lambda^_i from eq. 10 with a = (sum Fd - Fdr) / M;
+4. lambda^_i from eq. 10 with a = (sum Fd - Fdr) / M (with ``estimator.reanchor_tau_s``
+   > 0, the speed behind it re-anchored on wheels known not to slip:
+   :mod:`fpev_can.estimation.anchor`);
 5. T_i = limits(SRC(w_i, lambda^_i, lambda*, T_driver)).
 
 Inputs that are not finite count as invalid whatever their flag says: a NaN or infinite
@@ -38,6 +40,7 @@ from dataclasses import dataclass, field
 from fpev_can.config import SLIP_TARGET_DEFAULT, SLIP_TARGET_MAX, Config
 from fpev_can.control.limits import TorqueLimiter
 from fpev_can.control.slip_control import SlipRatioController
+from fpev_can.estimation.anchor import SpeedAnchor
 from fpev_can.estimation.observer import DrivingResistanceObserver
 from fpev_can.estimation.slip import SlipRatioEstimator
 from fpev_can.estimation.speed_source import SpeedSampleEstimator
@@ -143,6 +146,11 @@ class ControllerCore:
                     for _ in range(n)]
         self.limit = [TorqueLimiter(ctl.torque_max_nm, ctl.torque_min_nm,
                                     ctl.torque_rate_max_nm_per_s, ts) for _ in range(n)]
+        #: Re-anchoring of the speed estimate (None: off, the paper's estimator).
+        self.anchor = SpeedAnchor(self.r, ts, est.reanchor_tau_s, self.driven,
+                                  est.reanchor_torque_max_nm, est.reanchor_spread,
+                                  cfg.tire.slip_speed_floor_mps) \
+            if est.reanchor_tau_s > 0.0 else None
         self.use_motor = est.use_motor_encoder
         self.slip_target_default = ctl.slip_target
         self.out = CycleOutput(n)
@@ -157,6 +165,18 @@ class ControllerCore:
             motor.restart_unwrap()
         self.load[i].restart_unwrap()
         self._missed[i] = 0
+
+    def start_rolling(self) -> None:
+        """The inputs start with the car moving (a log cut from a drive): every wheel's
+        speed estimate starts at its wheel's surface speed r w, slip 0. From rest (every
+        wheel below ``estimator.min_wheel_speed_radps``) nothing changes."""
+        omegas = self.out.omega
+        if max(abs(w) for w in omegas) < self.cfg.estimator.min_wheel_speed_radps:
+            return
+        for i, w in enumerate(omegas):
+            self.sre[i].reset(self.r * w)
+            self.out.slip[i] = 0.0
+        self.out.speed_est = self.r * sum(omegas) / self.n
 
     def step(self, inp: CycleInput, *, forced_zero: list[bool] | None = None,
              safe_stop: bool = False) -> CycleOutput:
@@ -198,8 +218,13 @@ class ControllerCore:
         if not 0.0 < target <= SLIP_TARGET_MAX:
             target = self.slip_target_default
         any_active = False
+        anchor = self.anchor
+        v_anchor = anchor.reference(omegas, self.last_torque) if anchor is not None else None
+        gain = anchor.gain if anchor is not None else 0.0
         for i in range(n):
             lam = self.sre[i].step(omegas[i], omega_dots[i], accel_est)
+            if v_anchor is not None:
+                lam = self.sre[i].anchor(omegas[i], v_anchor, gain)
             out.slip[i] = lam
             speed_sum += self.sre[i].speed
             if not self.driven[i]:  # measured only: never any torque

@@ -45,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
     if args.duration:
         cfg = with_overrides(cfg, {"scenario.duration_s": args.duration}, "--duration")
     proto = load_protocol(cfg, vehicle=args.vehicle)
+    cfg = proto.cfg  # with the profile's config keys
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     n_cycles = int(round(cfg.scenario.duration_s / cfg.estimator.sample_time_s))

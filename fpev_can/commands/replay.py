@@ -63,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc, args.vehicle)
+    cfg = proto.cfg  # with the profile's config keys
     if args.emulate_bits is not None and not 4 <= args.emulate_bits <= cfg.encoders.load_bits:
         raise FpevError(f"--emulate-bits {args.emulate_bits}: must be 4 to "
                         f"{cfg.encoders.load_bits} (the log's load-side resolution)")

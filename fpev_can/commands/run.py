@@ -46,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc, args.vehicle)
+    cfg = proto.cfg  # with the profile's config keys
     station = ControllerStation(cfg, proto)
     settings = bus_settings(cfg, bus_options(args))
     factory = bus_factory(cfg, proto.rx_ids + proto.tx_ids, settings=settings)

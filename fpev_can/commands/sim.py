@@ -46,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
                          "traffic with `fpev-can run --log FILE` or `candump -L`")
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc, args.vehicle)
+    cfg = proto.cfg  # with the profile's config keys
     station = VehicleStation(cfg, proto)
     settings = bus_settings(cfg, bus_options(args))
     bus = bus_factory(cfg, [proto.torque.frame_id], settings=settings)()

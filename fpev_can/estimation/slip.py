@@ -25,6 +25,9 @@ both forms are the same equation: (1 - lambda) r w = V.
 integrated exactly: d/dt [(1 - lambda) r w] = a needs no w'/w, so the lag of w' (second
 differentiator stage) behind w (first stage) cannot enter; eq. 10 as written integrates
 w'/w, which is the log-derivative of the w it divides only if w' is that w's derivative.
+
+:meth:`SlipRatioEstimator.anchor` re-anchors the speed on wheels known not to slip (the
+option of :mod:`fpev_can.estimation.anchor`, off by default).
 """
 
 from __future__ import annotations
@@ -56,6 +59,19 @@ class SlipRatioEstimator:
 
     def reset(self, speed_mps: float = 0.0) -> None:
         self.speed, self.lam, self.eq10 = speed_mps, 0.0, False
+
+    def anchor(self, omega: float, speed_mps: float, gain: float) -> float:
+        """Blend the speed estimate toward ``speed_mps`` by ``gain`` (0..1) after
+        :meth:`step` (:mod:`fpev_can.estimation.anchor`), keeping (1 - lambda) r w = V in
+        eq. 10 mode; returns the slip ratio that goes with the new speed."""
+        self.speed = v = max(0.0, self.speed + gain * (speed_mps - self.speed))
+        vw = self.r * omega
+        if self.eq10:
+            self.lam = min(LAMBDA_BOUND, max(-LAMBDA_BOUND, 1.0 - v / vw))
+            self.speed = vw * (1.0 - self.lam)
+        else:
+            self.lam = (vw - v) / max(abs(vw), v, self.eps)
+        return self.lam
 
     def step(self, omega: float, omega_dot: float, accel_est: float) -> float:
         """Advance one sample with w, w' of this wheel and the body acceleration estimate."""

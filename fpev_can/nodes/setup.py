@@ -10,7 +10,7 @@ import can
 
 from fpev_can.canbus.bus import filters_for_ids, open_bus, resolve_bus_settings
 from fpev_can.canbus.codec import Codec
-from fpev_can.config import Config
+from fpev_can.config import Config, with_overrides
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.vehicles.profile import DEFAULT_PROFILE, load_profile, profile_dbc
 
@@ -18,9 +18,12 @@ from fpev_can.vehicles.profile import DEFAULT_PROFILE, load_profile, profile_dbc
 def load_protocol(cfg: Config, dbc: str | Path | None = None,
                   vehicle: str | Path | None = None) -> Protocol:
     """The vehicle profile at ``vehicle`` (default: the packaged FPEV4 one) on its DBC,
-    checked against ``cfg``. The DBC is ``dbc`` if given, else the profile's, else
-    ``cfg.bus.dbc``, else the packaged fpev4.dbc."""
+    checked against ``cfg`` with the profile's ``config`` keys applied over it (the
+    result's ``cfg`` is the configuration to run with). The DBC is ``dbc`` if given, else
+    the profile's, else ``cfg.bus.dbc``, else the packaged fpev4.dbc."""
     profile = load_profile(vehicle)
+    if profile.config:
+        cfg = with_overrides(cfg, profile.config, f"{vehicle}: config")
     path = dbc or profile_dbc(profile, vehicle) or cfg.bus.dbc
     return Protocol(Codec.from_dbc(path, strict=profile.dbc_strict), cfg,
                     source=str(path or "packaged fpev4.dbc"),

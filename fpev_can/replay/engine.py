@@ -29,6 +29,7 @@ from a chunk's last torque command until the next command or the end of the log,
 
 from __future__ import annotations
 
+import math
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from typing import Protocol as TypingProtocol
@@ -36,12 +37,15 @@ from typing import Protocol as TypingProtocol
 import numpy as np
 
 from fpev_can.canbus.codec import MessageCodec
+from fpev_can.canbus.rx import NEVER
 from fpev_can.config import Config, with_overrides
 from fpev_can.core import MODE_OFF
+from fpev_can.errors import ConfigError
 from fpev_can.estimation.differentiator import cutoff_for_bits
 from fpev_can.logio.frames import Frames, ReadReport
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.station import ControllerStation
+from fpev_can.replay.reference import ReferenceSpeed
 from fpev_can.safety import FAULT_BITS, FAULT_NAMES
 
 GAP_CYCLES = 3  # a pause of more than this many periods between sensor frames is a gap
@@ -61,7 +65,8 @@ class CycleSink(TypingProtocol):
 class CycleBuffer:
     """Per-cycle results of one station, in flat lists until :meth:`take`."""
 
-    FIELDS = ("t", "omega", "omega_dot", "slip", "torque", "speed", "mode", "faults")
+    FIELDS = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode",
+              "faults")
 
     def __init__(self, n: int) -> None:
         self.n = n
@@ -74,13 +79,15 @@ class CycleBuffer:
         self.slip: list[float] = []
         self.torque: list[float] = []
         self.speed: list[float] = []
+        self.speed_ref: list[float] = []   # the car's own speed (NaN: no reference)
         self.mode: list[int] = []
         self.faults: list[int] = []
 
     def __len__(self) -> int:
         return len(self.t)
 
-    def record(self, t: float, st: ControllerStation, torque: list[float]) -> None:
+    def record(self, t: float, st: ControllerStation, torque: list[float],
+               speed_ref: float = math.nan) -> None:
         out = st.core.out
         self.t.append(t)
         self.omega += out.omega
@@ -88,6 +95,7 @@ class CycleBuffer:
         self.slip += out.slip
         self.torque += torque[:self.n]
         self.speed.append(out.speed_est)
+        self.speed_ref.append(speed_ref)
         self.mode.append(st.mode)
         self.faults.append(st.fault_word)
 
@@ -99,6 +107,7 @@ class CycleBuffer:
         for k in ("omega", "omega_dot", "slip", "torque"):
             block[k] = np.asarray(getattr(self, k), float).reshape(-1, n)
         block["speed"] = np.asarray(self.speed, float)
+        block["speed_ref"] = np.asarray(self.speed_ref, float)
         block["mode"] = np.asarray(self.mode, np.int16)
         block["faults"] = np.asarray(self.faults, np.int64)
         self.clear()
@@ -120,6 +129,8 @@ class Lane:
         self.replayed_count = 0
         self.fault_cycles = 0
         self.faults_by_bit = np.zeros(FAULT_BITS, np.int64)
+        self.on_block: Callable[[dict[str, np.ndarray]], None] | None = None
+        self.rolling_checked = False  # see LogReplay._start_rolling
 
     def flush(self) -> None:
         if len(self.buffer):
@@ -128,6 +139,8 @@ class Lane:
             faults = block["faults"]
             self.fault_cycles += int(np.count_nonzero(faults))
             self.faults_by_bit += ((faults[:, None] >> np.arange(FAULT_BITS)) & 1).sum(axis=0)
+            if self.on_block is not None:
+                self.on_block(block)
             self.sink.write(block)
             self.flushed += count
 
@@ -197,6 +210,10 @@ class LogReplay:
                  progress: Callable[[int], None] | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"unknown replay mode {mode!r} (estimate or shadow)")
+        if mode == "shadow" and proto.torque is None:
+            raise ConfigError(f"{proto.profile_source}: the profile has no torque outputs "
+                              "(observe only): shadow mode has nothing to compare; replay "
+                              "it in estimate mode")
         self.cfg, self.proto, self.mode = cfg, proto, mode
         self.lanes = [Lane(cfg, proto, f"{cfg.encoders.load_bits} bit", sinks[0])]
         if emulate_bits is not None:
@@ -207,9 +224,10 @@ class LogReplay:
                                    sinks[1], emulate_bits))
         self.flush_cycles = flush_cycles
         self.progress = progress
-        self.torque_id = proto.torque.frame_id
+        self.torque_id = proto.torque.frame_id if proto.torque is not None else -1
+        self._init_reference_and_clock(proto)
         self.tx_ids = np.asarray(proto.tx_ids, np.uint32)
-        self.rx_ids = np.asarray(proto.rx_ids, np.uint32)
+        self.rx_ids = np.asarray(proto.rx_ids + self.extra_rx_ids, np.uint32)
         self.sensor_ids = np.asarray(proto.sensor_ids, np.uint32)
         self.period = cfg.estimator.sample_time_s
         self.shadow = ShadowCompare(proto.torque)
@@ -224,6 +242,24 @@ class LogReplay:
         self.t_last: float | None = None
         self.held: Frames | None = None   # frames from a possible exit command on
         self.done = 0                     # frames run through the stations
+
+    def _init_reference_and_clock(self, proto: Protocol) -> None:
+        """The car's own speed (profile ``inputs.reference_speed``), compared with the
+        estimate; and the clock of a profile without sensors at the cycle rate."""
+        self.reference = ReferenceSpeed(proto) if proto.reference is not None else None
+        self.ref_id = self.reference.frame_id if self.reference is not None else -1
+        #: the reference goes to the stations too only if it is one of their inputs
+        self.ref_is_input = self.ref_id in proto.rx_ids
+        self.extra_rx_ids = [self.ref_id] if self.ref_id >= 0 and not self.ref_is_input \
+            else []
+        if self.reference is not None:
+            ref = self.reference
+            self.lanes[0].on_block = lambda b: ref.accumulate(b["speed"], b["speed_ref"])
+        #: No sensor message at the cycle rate (observe only, a car's 83 Hz wheel
+        #: speeds): the cycles run on the log's clock, one per period of log time.
+        self.clocked = not proto.sensor_ids
+        self.clock_t0: float | None = None
+        self.clock_cycles = 0
 
     # ------------------------------------------------------------------ input
     def feed(self, frames: Frames) -> None:
@@ -303,6 +339,7 @@ class LogReplay:
         payloads = frames.payloads()
         stations = [lane.station for lane in lanes]
         single = lanes[0] if len(lanes) == 1 else None
+        clocked, ref_id, reference = self.clocked, self.ref_id, self.reference
         progress, step, done = self.progress, max(1, n // 50), self.done
         for k in range(n):
             if progress is not None and k % step == 0:
@@ -326,6 +363,13 @@ class LogReplay:
                             for st in stations:
                                 st.core.last_torque[:] = self.recorded_torque[:proto.n]
                 continue
+            if clocked:
+                self._tick(t_list[k])
+            if cid == ref_id:
+                assert reference is not None
+                reference.take(payloads[k])
+                if not self.ref_is_input:
+                    continue
             if single is not None:
                 out = single.station.on_frame(cid, payloads[k])
                 if out:
@@ -359,9 +403,42 @@ class LogReplay:
                     lane.replayed.append(data)
                 torque = (self.recorded_torque if estimate and self.recorded_torque is not None
                           else st.core.out.torque)
-                lane.buffer.record(t, st, torque)
-                if len(lane.buffer) >= self.flush_cycles:
-                    lane.flush()
+                self._record(lane, t, torque)
+
+    def _record(self, lane: Lane, t: float, torque: list[float]) -> None:
+        self._start_rolling(lane)
+        # compared from the first cycle on which every wheel has given a reading
+        ref = self.reference.value if self.reference is not None and lane.rolling_checked \
+            else math.nan
+        lane.buffer.record(t, lane.station, torque, ref)
+        if len(lane.buffer) >= self.flush_cycles:
+            lane.flush()
+
+    def _tick(self, t: float) -> None:
+        """A clocked profile: run every cycle the log's clock has reached by time ``t``."""
+        if self.clock_t0 is None:
+            self.clock_t0 = t
+        period, observe_only = self.period, self.proto.torque is None
+        while t - self.clock_t0 >= (self.clock_cycles + 1) * period:
+            self.clock_cycles += 1
+            tc = self.clock_t0 + self.clock_cycles * period
+            for lane in self.lanes:
+                out = lane.station.on_deadline()
+                if observe_only:  # no torque frame marks the cycle: record each one
+                    self._record(lane, tc, lane.station.core.out.torque)
+                else:
+                    self._after_cycle(lane, out, tc)
+
+    @staticmethod
+    def _start_rolling(lane: Lane) -> None:
+        """Once every wheel has given a reading: a log that starts with the car moving
+        starts the speed estimate at the wheels' speed (the paper's starts from rest)."""
+        if lane.rolling_checked:
+            return
+        st = lane.station
+        if all(chk.age < NEVER for chk in st.wheel_checks):
+            lane.rolling_checked = True
+            st.core.start_rolling()
 
     # ------------------------------------------------------------------ summary
     def _summary(self, report: ReadReport) -> dict:
@@ -393,10 +470,21 @@ class LogReplay:
             "faults_by_bit": {FAULT_NAMES.get(b, f"bit{b}"): int(c)
                               for b, c in enumerate(self.lanes[0].faults_by_bit.tolist()) if c},
         }
+        if self.reference is not None:
+            s.update(self._reference_summary(s))
         if self.mode == "shadow":
             lane = self.lanes[0]
             s["process_replay"] = self.shadow.finish(lane.replayed, lane.replayed_count)
         return s
+
+    def _reference_summary(self, s: dict) -> dict:
+        """The reference's figures; its checksum and length errors join the totals."""
+        assert self.reference is not None
+        ref = self.reference.summary()
+        if not self.ref_is_input:
+            s["crc_errors"] += ref["speed_ref_crc_errors"]
+            s["dlc_errors"] += ref["speed_ref_dlc_errors"]
+        return ref
 
 
 def _is_exit_command(dec) -> bool:

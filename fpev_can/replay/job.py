@@ -92,16 +92,30 @@ def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
         for plot, lane in zip(plots, replay.lanes, strict=False):
             if plot is not None:
                 plot.label = lane.label
-        from fpev_can.report.plots import plot_replay
-
         png = out / "replay.png"
-        plot_replay(plots, png, title=f"replay of {Path(path).name} ({opts.mode})",
-                    sample_time_s=cfg.estimator.sample_time_s)
+        _plot(plots, png, proto, summary, f"replay of {Path(path).name} ({opts.mode})",
+              cfg.estimator.sample_time_s)
         summary["outputs"].append(str(png))
     summary.update(annotate or {})
     summary = _finite(summary)
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _plot(plots: list, png: Path, proto: Protocol, summary: dict, title: str,
+          sample_time_s: float) -> None:
+    """replay.png: against the car's own speed where the profile binds it, else the
+    wheel's estimates of every lane."""
+    from fpev_can.report.plots import plot_replay, plot_speed_reference
+
+    if proto.reference is not None and plots[0] is not None:
+        rmse = summary.get("speed_ref_rmse_mps")
+        plot_speed_reference(plots[0], png, proto.wheel_names,
+                             title + (f", speed rmse {rmse:.3f} m/s" if rmse is not None else ""),
+                             ref_label=f"{summary['speed_ref_signal']} x "
+                                       f"{summary['speed_ref_scale']:g}")
+    else:
+        plot_replay(plots, png, title=title, sample_time_s=sample_time_s)
 
 
 def _finite(value):

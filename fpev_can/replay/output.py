@@ -2,8 +2,8 @@
 
 Every sink takes blocks of cycles as :meth:`CycleBuffer.take` makes them; the columns
 (:func:`cycle_columns`) are the same in every file: ``cycle``, ``t`` (log time), per wheel
-``omega_W``, ``omega_dot_W``, ``slip_W``, ``torque_W``, then ``speed_est``, ``mode``,
-``faults``.
+``omega_W``, ``omega_dot_W``, ``slip_W``, ``torque_W``, then ``speed_est_mps``,
+``speed_ref_mps`` (the profile's reference speed, NaN without one), ``mode``, ``faults``.
 """
 
 from __future__ import annotations
@@ -27,7 +27,8 @@ def cycle_columns(block: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     for i, w in enumerate(WHEELS[:n]):
         for k in ("omega", "omega_dot", "slip", "torque"):
             cols[f"{k}_{w}"] = block[k][:, i]
-    cols["speed_est"] = block["speed"]
+    cols["speed_est_mps"] = block["speed"]
+    cols["speed_ref_mps"] = block["speed_ref"]
     cols["mode"] = block["mode"]
     cols["faults"] = block["faults"]
     return cols
@@ -49,8 +50,10 @@ class Series:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """``t``, ``omega``, ``omega_dot``, ``slip``, ``torque`` (``[cycles, n]``),
-        ``speed``, ``mode``, ``faults`` and ``cycle``, as float arrays but ``cycle``."""
-        keys = ("t", "omega", "omega_dot", "slip", "torque", "speed", "mode", "faults")
+        ``speed``, ``speed_ref``, ``mode``, ``faults`` and ``cycle``, as float arrays but
+        ``cycle``."""
+        keys = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode",
+                "faults")
         out = {}
         for k in keys:
             parts = [b[k] for b in self.blocks]

@@ -140,3 +140,27 @@ def plot_replay(series: list, path: Path, wheel: int = 0, title: str = "",
         ax.legend(fontsize=8)
     fig.suptitle(title or "replay")
     return save_png(fig, path)
+
+
+def plot_speed_reference(series, path: Path, wheel_names: tuple[str, ...], title: str = "",
+                         ref_label: str = "reference") -> Path:
+    """Replay against the car's own speed: estimate and reference speed, their difference,
+    and the slip estimate of every wheel, over log time."""
+    a = series.arrays()
+    fig, axes = plt.subplots(3, 1, figsize=(11, 9), sharex=True)
+    t = a["t"] - a["t"][0] if len(a["t"]) else a["t"]
+    axes[0].plot(t, a["speed_ref"], color="k", lw=1.2, label=ref_label)
+    axes[0].plot(t, a["speed"], color="tab:blue", lw=0.9, label="estimate")
+    axes[1].plot(t, a["speed"] - a["speed_ref"], color="tab:blue", lw=0.8)
+    axes[1].axhline(0.0, color="k", lw=0.6)
+    for i, w in enumerate(wheel_names):
+        axes[2].plot(t, a["slip"][:, i], lw=0.7, label=w)
+    axes[0].set(ylabel="speed [m/s]", title="speed estimate and the car's own speed")
+    axes[1].set(ylabel="estimate - reference [m/s]", title="speed error")
+    axes[2].set(ylabel="slip ratio estimate", xlabel="log time [s]", title="slip per wheel")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[2].legend(fontsize=8, ncol=len(wheel_names))
+    fig.suptitle(title or "replay")
+    return save_png(fig, path)

@@ -113,7 +113,7 @@ class VehicleProfile:
     """A whole profile file. ``dbc`` is relative to the profile file (absent: the
     packaged fpev4.dbc), ``dbc_strict: false`` loads a DBC whose signals overlap (as
     cantools ``strict=False``); ``integrity`` applies to every message not in
-    ``messages``."""
+    ``messages``; ``config`` sets the configuration keys the car needs."""
 
     name: str = ""
     dbc: str | None = None
@@ -124,6 +124,9 @@ class VehicleProfile:
     outputs: Outputs = field(default_factory=Outputs)
     integrity: MessageSpec = field(default_factory=MessageSpec)
     messages: dict[str, MessageSpec] = field(default_factory=dict)
+    #: Configuration keys the car needs (dotted: ``vehicle.tire_radius_m``), applied over
+    #: the configuration file by :func:`fpev_can.nodes.setup.load_protocol`.
+    config: dict[str, bool | int | float | str] = field(default_factory=dict)
 
     def spec(self, message: str) -> tuple[str, MessageSpec]:
         """(profile key, spec) of ``message``: its own entry or the ``integrity`` default."""
