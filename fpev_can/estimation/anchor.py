@@ -58,7 +58,10 @@ class SpeedAnchor:
                 return None
         r = self.r
         speeds = [r * omegas[i] for i in self.anchors]
-        hi, lo = max(speeds), min(speeds)
-        if not hi - lo <= self.spread * max(hi, self.floor):  # NaN counts as disagreement
+        mean = sum(speeds) / len(speeds)
+        if not -math.inf < mean < math.inf:   # a reading that is not a number: never
             return None
-        return sum(speeds) / len(speeds)
+        hi, lo = max(speeds), min(speeds)
+        if hi - lo > self.spread * max(hi, self.floor):
+            return None
+        return mean
