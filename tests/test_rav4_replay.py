@@ -143,3 +143,41 @@ def test_reanchoring_holds_the_speed_the_paper_estimator_lets_drift(setup):
     drift_off = np.abs(off[-quarter:]).mean() - np.abs(off[:quarter]).mean()
     drift_on = np.abs(on[-quarter:]).mean() - np.abs(on[:quarter]).mean()
     assert drift_off > 0.5 and drift_on < drift_off / 4
+
+
+def test_shadow_mode_compares_every_inverters_torque_frame(sawyer_cfg, tmp_path):
+    """A per-inverter profile (four torque messages): process replay compares all four
+    per cycle, and names the message and signal of a frame that differs."""
+    from fpev_can.sim.lockstep import run_lockstep_loop
+
+    renamed = REPO / "tests" / "data" / "fpev4_renamed.yaml"
+    cfg = with_overrides(sawyer_cfg, {"scenario.duration_s": 0.1})
+    proto = load_protocol(cfg, vehicle=renamed)
+    log = tmp_path / "renamed.log"
+    run_lockstep_loop(cfg, proto, log_path=log)
+    frames, report = read_log(log)
+    pr = replay_frames(frames, report, cfg, proto, mode="shadow").summary["process_replay"]
+    cycles = int((frames.can_id == proto.torque.frame_id).sum())
+    assert len(proto.torque_msgs) == 4 and cycles > 50
+    assert pr["all_matched"] and pr["recorded"] == pr["replayed"] == pr["matched"]
+    assert pr["recorded"] in (4 * cycles, 4 * (cycles - 1))   # (the exit command aside)
+    rr = proto.codec["INV_RR_CMD"]
+    lines = log.read_text().splitlines(keepends=True)
+    hits = [i for i, line in enumerate(lines) if f" {rr.frame_id:03X}#" in line]
+    at = hits[len(hits) // 2]
+    head, rest = lines[at].rstrip("\n").split("#")
+    data, *marker = rest.split()                            # python-can's R/T marker
+    payload = bytearray.fromhex(data)
+    values = rr.decode_dict(bytes(payload))
+    values["TRQ"] += 1.0
+    i_counter = proto.guards[rr.name].i_counter
+    counter = int(rr.decode(bytes(payload))[i_counter]) if i_counter is not None else 0
+    fields = [values[name] for name in rr.signal_names]
+    new = proto.guards[rr.name].encode(fields, counter)
+    lines[at] = " ".join([f"{head}#{new.hex().upper()}", *marker]) + "\n"
+    log.write_text("".join(lines))
+    frames, report = read_log(log)
+    pr = replay_frames(frames, report, cfg, proto, mode="shadow").summary["process_replay"]
+    assert not pr["all_matched"] and pr["matched"] == pr["recorded"] - 1
+    assert pr["first_mismatch"]["message"] == "INV_RR_CMD"
+    assert pr["first_mismatch"]["signal"] == "TRQ"

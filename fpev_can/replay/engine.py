@@ -47,6 +47,7 @@ from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.replay.reference import ReferenceSpeed
 from fpev_can.safety import FAULT_BITS, FAULT_NAMES
+from fpev_can.vehicles.integrity import FrameGuard
 
 GAP_CYCLES = 3  # a pause of more than this many periods between sensor frames is a gap
 MAX_GAPS = 100  # gaps listed in the summary (all are counted)
@@ -68,8 +69,9 @@ class CycleBuffer:
     FIELDS = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode",
               "faults")
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, reference: bool = False) -> None:
         self.n = n
+        self.reference = reference  # the blocks carry speed_ref (the profile binds one)
         self.clear()
 
     def clear(self) -> None:
@@ -107,7 +109,8 @@ class CycleBuffer:
         for k in ("omega", "omega_dot", "slip", "torque"):
             block[k] = np.asarray(getattr(self, k), float).reshape(-1, n)
         block["speed"] = np.asarray(self.speed, float)
-        block["speed_ref"] = np.asarray(self.speed_ref, float)
+        if self.reference:
+            block["speed_ref"] = np.asarray(self.speed_ref, float)
         block["mode"] = np.asarray(self.mode, np.int16)
         block["faults"] = np.asarray(self.faults, np.int64)
         self.clear()
@@ -122,10 +125,10 @@ class Lane:
         self.station = ControllerStation(cfg, proto, emulate_load_bits=emulate_bits)
         self.label = label
         self.emulate_bits = emulate_bits
-        self.buffer = CycleBuffer(proto.n)
+        self.buffer = CycleBuffer(proto.n, proto.reference is not None)
         self.sink = sink
         self.flushed = 0
-        self.replayed: deque[bytes] = deque()   # torque payloads not yet compared
+        self.replayed: deque[tuple[int, bytes]] = deque()  # torque frames not yet compared
         self.replayed_count = 0
         self.fault_cycles = 0
         self.faults_by_bit = np.zeros(FAULT_BITS, np.int64)
@@ -146,56 +149,66 @@ class Lane:
 
 
 class ShadowCompare:
-    """Recorded against replayed TORQUE_CMD payloads, in order, as both arrive."""
+    """Recorded against replayed torque frames, in order, as both arrive: every torque
+    message of the profile (one frame for all wheels, or one per inverter)."""
 
-    def __init__(self, torque: MessageCodec) -> None:
-        self.torque = torque
-        self.recorded: deque[tuple[int, bytes]] = deque()  # (line, payload)
-        self.recorded_count = 0
+    def __init__(self, torque_msgs: Sequence[MessageCodec],
+                 guards: dict[str, FrameGuard] | None = None) -> None:
+        self.codecs = {mc.frame_id: mc for mc in torque_msgs}
+        #: Per message, its counter and checksum signals: compared after the values.
+        self.seals = {mc.frame_id: [n for n in mc.signal_names if n not in mc.payload_names
+                                    or _is_seal(guards, mc, n)] for mc in torque_msgs}
+        self.per_cycle = len(torque_msgs)     # torque frames the controller sends per cycle
+        self.recorded: deque[tuple[int, int, bytes]] = deque()  # (line, CAN ID, payload)
+        self.recorded_count = 0    # cycles: frames of the first torque message
+        self.recorded_frames = 0
         self.matched = 0
         self.compared = 0
         self.first: dict | None = None
 
-    def compare(self, replayed: deque[bytes], keep: int = 0) -> None:
+    def compare(self, replayed: deque[tuple[int, bytes]], keep: int = 0) -> None:
         """Compare the pairs both sides have, keeping ``keep`` recorded ones back."""
         rec = self.recorded
         while replayed and len(rec) > keep:
-            line, data = rec.popleft()
-            mine = replayed.popleft()
-            self._pair(line, data, mine)
+            line, cid, data = rec.popleft()
+            self._pair(line, cid, data, replayed.popleft())
 
-    def _pair(self, line: int, data: bytes, mine: bytes | None) -> None:
-        if mine == data:
+    def _pair(self, line: int, cid: int, data: bytes, mine: tuple[int, bytes] | None) -> None:
+        if mine == (cid, data):
             self.matched += 1
         elif self.first is None:
-            self.first = {"index": self.compared, "line": line, "recorded": data.hex().upper(),
-                          "replayed": mine.hex().upper() if mine is not None else None,
-                          "signal": self._first_signal(data, mine)}
+            same_id = mine is not None and mine[0] == cid
+            self.first = {"index": self.compared, "line": line,
+                          "message": self.codecs[cid].name, "recorded": data.hex().upper(),
+                          "replayed": mine[1].hex().upper() if mine is not None else None,
+                          "signal": self._first_signal(cid, data, mine[1]) if same_id
+                          else None}
         self.compared += 1
 
-    def _first_signal(self, recorded: bytes, replayed: bytes | None) -> str | None:
-        """The first TORQUE_CMD payload signal whose value differs, else COUNTER or CRC
-        (None: no replayed frame)."""
-        if replayed is None:
-            return None
-        mc = self.torque
+    def _first_signal(self, cid: int, recorded: bytes, replayed: bytes) -> str | None:
+        """The first payload signal of torque message ``cid`` whose value differs, else
+        COUNTER or CRC."""
+        mc = self.codecs[cid]
         try:
             a, b = mc.decode_dict(recorded), mc.decode_dict(replayed)
         except ValueError:
             return "DLC"
-        order = [*mc.payload_names, *(n for n in mc.signal_names if n not in mc.payload_names)]
+        seal = self.seals.get(cid, ())
+        order = [*(n for n in mc.payload_names if n not in seal), *seal]
         return next((name for name in order if a[name] != b[name]), None)
 
-    def finish(self, replayed: deque[bytes], replayed_count: int) -> dict:
-        """The comparison; the exit command (one recorded frame more than replayed) aside."""
-        recorded = self.recorded_count
-        if recorded and recorded == replayed_count + 1 and self.recorded:
-            self.recorded.pop()   # the zero-torque command sent on exit has no cycle behind it
-            recorded -= 1
+    def finish(self, replayed: deque[tuple[int, bytes]], replayed_count: int) -> dict:
+        """The comparison (in frames); the exit command (one cycle's frames more recorded
+        than replayed) aside."""
+        recorded, k = self.recorded_frames, self.per_cycle
+        if recorded and recorded == replayed_count + k and len(self.recorded) >= k:
+            for _ in range(k):    # the zero-torque command sent on exit has no cycle behind it
+                self.recorded.pop()
+            recorded -= k
         self.compare(replayed)
         while self.recorded:      # recorded frames the replay never produced
-            line, data = self.recorded.popleft()
-            self._pair(line, data, None)
+            line, cid, data = self.recorded.popleft()
+            self._pair(line, cid, data, None)
         return {"recorded": recorded, "replayed": replayed_count, "matched": self.matched,
                 "all_matched": bool(recorded) and self.matched == recorded == replayed_count,
                 "first_mismatch": self.first}
@@ -230,7 +243,8 @@ class LogReplay:
         self.rx_ids = np.asarray(proto.rx_ids + self.extra_rx_ids, np.uint32)
         self.sensor_ids = np.asarray(proto.sensor_ids, np.uint32)
         self.period = cfg.estimator.sample_time_s
-        self.shadow = ShadowCompare(proto.torque)
+        self.shadow = ShadowCompare(proto.torque_msgs, proto.guards)
+        self.torque_ids = frozenset(self.shadow.codecs)
         self.recorded_torque: list[float] | None = None
         self.ids_seen: Counter[int] = Counter()
         self.frames_read = 0
@@ -329,7 +343,8 @@ class LogReplay:
         n = len(frames)
         if not n:
             return
-        proto, lanes, torque_id = self.proto, self.lanes, self.torque_id
+        proto, lanes, torque_id, torque_ids = self.proto, self.lanes, self.torque_id, \
+            self.torque_ids
         shadow = self.shadow
         estimate = self.mode == "estimate"
         is_tx = np.isin(frames.can_id, self.tx_ids).tolist()
@@ -346,11 +361,14 @@ class LogReplay:
                 progress(done + k)
             cid = id_list[k]
             if is_tx[k]:
-                if cid == torque_id:
+                if cid in torque_ids and cid != torque_id:  # another inverter's frame
+                    self._other_torque(cid, payloads[k], int(line_list[k]))
+                elif cid == torque_id:
                     data = payloads[k]
                     shadow.recorded_count += 1
+                    shadow.recorded_frames += 1
                     if not estimate:
-                        shadow.recorded.append((int(line_list[k]), data))
+                        shadow.recorded.append((int(line_list[k]), cid, data))
                     dec = proto.decode_torque(data) if len(data) == proto.torque.length \
                         else None
                     exit_cmd = k == last_torque and _is_exit_command(dec)
@@ -383,7 +401,7 @@ class LogReplay:
         if progress is not None:
             progress(self.done)
         if not estimate:  # keep one recorded frame back: it may be the exit command
-            shadow.compare(lanes[0].replayed, keep=1)
+            shadow.compare(lanes[0].replayed, keep=shadow.per_cycle)
         for lane in lanes:
             lane.flush()
 
@@ -397,13 +415,29 @@ class LogReplay:
         st = lane.station
         estimate = self.mode == "estimate"
         for cid, data in out:
-            if cid == self.torque_id:
+            if cid in self.torque_ids:
                 lane.replayed_count += 1
                 if not estimate and lane is self.lanes[0]:
-                    lane.replayed.append(data)
+                    lane.replayed.append((cid, data))
+            if cid == self.torque_id:
                 torque = (self.recorded_torque if estimate and self.recorded_torque is not None
                           else st.core.out.torque)
                 self._record(lane, t, torque)
+
+    def _other_torque(self, cid: int, data: bytes, line: int) -> None:
+        """A recorded frame of a torque message other than the first (one per inverter):
+        compared in shadow mode; its wheels' torques feed the estimate."""
+        shadow = self.shadow
+        shadow.recorded_frames += 1
+        if self.mode != "estimate":
+            shadow.recorded.append((line, cid, data))
+        dec = self.proto.decode_torque_frame(cid, data)
+        if dec is not None and self.recorded_torque is not None:
+            for i, torque in dec[0].items():
+                self.recorded_torque[i] = torque
+            if self.mode == "estimate":
+                for lane in self.lanes:
+                    lane.station.core.last_torque[:] = self.recorded_torque[:self.proto.n]
 
     def _record(self, lane: Lane, t: float, torque: list[float]) -> None:
         self._start_rolling(lane)
@@ -485,6 +519,15 @@ class LogReplay:
             s["crc_errors"] += ref["speed_ref_crc_errors"]
             s["dlc_errors"] += ref["speed_ref_dlc_errors"]
         return ref
+
+
+def _is_seal(guards: dict[str, FrameGuard] | None, mc: MessageCodec, name: str) -> bool:
+    """Whether signal ``name`` of ``mc`` is its profile's checksum or counter."""
+    guard = guards.get(mc.name) if guards else None
+    if guard is None:
+        return False
+    i = mc.signal_index(name)
+    return i in (guard.i_checksum, guard.i_counter)
 
 
 def _is_exit_command(dec) -> bool:

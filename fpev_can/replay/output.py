@@ -3,7 +3,7 @@
 Every sink takes blocks of cycles as :meth:`CycleBuffer.take` makes them; the columns
 (:func:`cycle_columns`) are the same in every file: ``cycle``, ``t`` (log time), per wheel
 ``omega_W``, ``omega_dot_W``, ``slip_W``, ``torque_W``, then ``speed_est_mps``,
-``speed_ref_mps`` (the profile's reference speed, NaN without one), ``mode``, ``faults``.
+``speed_ref_mps`` (where the profile binds a reference speed), ``mode``, ``faults``.
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ def cycle_columns(block: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         for k in ("omega", "omega_dot", "slip", "torque"):
             cols[f"{k}_{w}"] = block[k][:, i]
     cols["speed_est_mps"] = block["speed"]
-    cols["speed_ref_mps"] = block["speed_ref"]
+    if "speed_ref" in block:
+        cols["speed_ref_mps"] = block["speed_ref"]
     cols["mode"] = block["mode"]
     cols["faults"] = block["faults"]
     return cols
@@ -50,10 +51,11 @@ class Series:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """``t``, ``omega``, ``omega_dot``, ``slip``, ``torque`` (``[cycles, n]``),
-        ``speed``, ``speed_ref``, ``mode``, ``faults`` and ``cycle``, as float arrays but
-        ``cycle``."""
-        keys = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode",
-                "faults")
+        ``speed``, ``speed_ref`` (with a reference), ``mode``, ``faults`` and ``cycle``, as
+        float arrays but ``cycle``."""
+        keys = ["t", "omega", "omega_dot", "slip", "torque", "speed", "mode", "faults"]
+        if self.blocks and "speed_ref" in self.blocks[0]:
+            keys.append("speed_ref")
         out = {}
         for k in keys:
             parts = [b[k] for b in self.blocks]
