@@ -1,7 +1,9 @@
 """Offline replay of recorded CAN traffic through the same station code as live.
 
-* :mod:`~fpev_can.replay.engine`: the state machine (modes, exit command, shadow
-  comparison), fed chunk by chunk;
+* :mod:`~fpev_can.replay.engine`: the state machine (modes, exit command), fed chunk by
+  chunk;
+* :mod:`~fpev_can.replay.shadow`: process replay, recorded against replayed torque frames;
+* :mod:`~fpev_can.replay.reference`: the car's own speed signal against the estimate;
 * :mod:`~fpev_can.replay.source`: a log read in chunks, its report built as it goes;
 * :mod:`~fpev_can.replay.output`: per-cycle results to Parquet, CSV, memory, plots;
 * :mod:`~fpev_can.replay.job`: one log to files (what the CLI and a fleet worker run);
