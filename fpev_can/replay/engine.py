@@ -29,19 +29,23 @@ from a chunk's last torque command until the next command or the end of the log,
 
 from __future__ import annotations
 
+import math
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from typing import Protocol as TypingProtocol
 
 import numpy as np
 
-from fpev_can.canbus.codec import MessageCodec
+from fpev_can.canbus.rx import NEVER
 from fpev_can.config import Config, with_overrides
 from fpev_can.core import MODE_OFF
+from fpev_can.errors import ConfigError
 from fpev_can.estimation.differentiator import cutoff_for_bits
 from fpev_can.logio.frames import Frames, ReadReport
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.station import ControllerStation
+from fpev_can.replay.reference import ReferenceSpeed
+from fpev_can.replay.shadow import ShadowCompare
 from fpev_can.safety import FAULT_BITS, FAULT_NAMES
 
 GAP_CYCLES = 3  # a pause of more than this many periods between sensor frames is a gap
@@ -61,10 +65,12 @@ class CycleSink(TypingProtocol):
 class CycleBuffer:
     """Per-cycle results of one station, in flat lists until :meth:`take`."""
 
-    FIELDS = ("t", "omega", "omega_dot", "slip", "torque", "speed", "mode", "faults")
+    FIELDS = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode",
+              "faults")
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, reference: bool = False) -> None:
         self.n = n
+        self.reference = reference  # the blocks carry speed_ref (the profile binds one)
         self.clear()
 
     def clear(self) -> None:
@@ -74,13 +80,15 @@ class CycleBuffer:
         self.slip: list[float] = []
         self.torque: list[float] = []
         self.speed: list[float] = []
+        self.speed_ref: list[float] = []   # the car's own speed (NaN: no reference)
         self.mode: list[int] = []
         self.faults: list[int] = []
 
     def __len__(self) -> int:
         return len(self.t)
 
-    def record(self, t: float, st: ControllerStation, torque: list[float]) -> None:
+    def record(self, t: float, st: ControllerStation, torque: list[float],
+               speed_ref: float = math.nan) -> None:
         out = st.core.out
         self.t.append(t)
         self.omega += out.omega
@@ -88,6 +96,7 @@ class CycleBuffer:
         self.slip += out.slip
         self.torque += torque[:self.n]
         self.speed.append(out.speed_est)
+        self.speed_ref.append(speed_ref)
         self.mode.append(st.mode)
         self.faults.append(st.fault_word)
 
@@ -99,6 +108,8 @@ class CycleBuffer:
         for k in ("omega", "omega_dot", "slip", "torque"):
             block[k] = np.asarray(getattr(self, k), float).reshape(-1, n)
         block["speed"] = np.asarray(self.speed, float)
+        if self.reference:
+            block["speed_ref"] = np.asarray(self.speed_ref, float)
         block["mode"] = np.asarray(self.mode, np.int16)
         block["faults"] = np.asarray(self.faults, np.int64)
         self.clear()
@@ -113,13 +124,15 @@ class Lane:
         self.station = ControllerStation(cfg, proto, emulate_load_bits=emulate_bits)
         self.label = label
         self.emulate_bits = emulate_bits
-        self.buffer = CycleBuffer(proto.n)
+        self.buffer = CycleBuffer(proto.n, proto.reference is not None)
         self.sink = sink
         self.flushed = 0
-        self.replayed: deque[bytes] = deque()   # torque payloads not yet compared
+        self.replayed: deque[tuple[int, bytes]] = deque()  # torque frames not yet compared
         self.replayed_count = 0
         self.fault_cycles = 0
         self.faults_by_bit = np.zeros(FAULT_BITS, np.int64)
+        self.on_block: Callable[[dict[str, np.ndarray]], None] | None = None
+        self.rolling_checked = False  # see LogReplay._start_rolling
 
     def flush(self) -> None:
         if len(self.buffer):
@@ -128,64 +141,10 @@ class Lane:
             faults = block["faults"]
             self.fault_cycles += int(np.count_nonzero(faults))
             self.faults_by_bit += ((faults[:, None] >> np.arange(FAULT_BITS)) & 1).sum(axis=0)
+            if self.on_block is not None:
+                self.on_block(block)
             self.sink.write(block)
             self.flushed += count
-
-
-class ShadowCompare:
-    """Recorded against replayed TORQUE_CMD payloads, in order, as both arrive."""
-
-    def __init__(self, torque: MessageCodec) -> None:
-        self.torque = torque
-        self.recorded: deque[tuple[int, bytes]] = deque()  # (line, payload)
-        self.recorded_count = 0
-        self.matched = 0
-        self.compared = 0
-        self.first: dict | None = None
-
-    def compare(self, replayed: deque[bytes], keep: int = 0) -> None:
-        """Compare the pairs both sides have, keeping ``keep`` recorded ones back."""
-        rec = self.recorded
-        while replayed and len(rec) > keep:
-            line, data = rec.popleft()
-            mine = replayed.popleft()
-            self._pair(line, data, mine)
-
-    def _pair(self, line: int, data: bytes, mine: bytes | None) -> None:
-        if mine == data:
-            self.matched += 1
-        elif self.first is None:
-            self.first = {"index": self.compared, "line": line, "recorded": data.hex().upper(),
-                          "replayed": mine.hex().upper() if mine is not None else None,
-                          "signal": self._first_signal(data, mine)}
-        self.compared += 1
-
-    def _first_signal(self, recorded: bytes, replayed: bytes | None) -> str | None:
-        """The first TORQUE_CMD payload signal whose value differs, else COUNTER or CRC
-        (None: no replayed frame)."""
-        if replayed is None:
-            return None
-        mc = self.torque
-        try:
-            a, b = mc.decode_dict(recorded), mc.decode_dict(replayed)
-        except ValueError:
-            return "DLC"
-        order = [*mc.payload_names, *(n for n in mc.signal_names if n not in mc.payload_names)]
-        return next((name for name in order if a[name] != b[name]), None)
-
-    def finish(self, replayed: deque[bytes], replayed_count: int) -> dict:
-        """The comparison; the exit command (one recorded frame more than replayed) aside."""
-        recorded = self.recorded_count
-        if recorded and recorded == replayed_count + 1 and self.recorded:
-            self.recorded.pop()   # the zero-torque command sent on exit has no cycle behind it
-            recorded -= 1
-        self.compare(replayed)
-        while self.recorded:      # recorded frames the replay never produced
-            line, data = self.recorded.popleft()
-            self._pair(line, data, None)
-        return {"recorded": recorded, "replayed": replayed_count, "matched": self.matched,
-                "all_matched": bool(recorded) and self.matched == recorded == replayed_count,
-                "first_mismatch": self.first}
 
 
 class LogReplay:
@@ -197,6 +156,10 @@ class LogReplay:
                  progress: Callable[[int], None] | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"unknown replay mode {mode!r} (estimate or shadow)")
+        if mode == "shadow" and proto.torque is None:
+            raise ConfigError(f"{proto.profile_source}: the profile has no torque outputs "
+                              "(observe only): shadow mode has nothing to compare; replay "
+                              "it in estimate mode")
         self.cfg, self.proto, self.mode = cfg, proto, mode
         self.lanes = [Lane(cfg, proto, f"{cfg.encoders.load_bits} bit", sinks[0])]
         if emulate_bits is not None:
@@ -207,12 +170,14 @@ class LogReplay:
                                    sinks[1], emulate_bits))
         self.flush_cycles = flush_cycles
         self.progress = progress
-        self.torque_id = proto.torque.frame_id
+        self.torque_id = proto.torque.frame_id if proto.torque is not None else -1
+        self._init_reference_and_clock(proto)
         self.tx_ids = np.asarray(proto.tx_ids, np.uint32)
-        self.rx_ids = np.asarray(proto.rx_ids, np.uint32)
+        self.rx_ids = np.asarray(proto.rx_ids + self.extra_rx_ids, np.uint32)
         self.sensor_ids = np.asarray(proto.sensor_ids, np.uint32)
         self.period = cfg.estimator.sample_time_s
-        self.shadow = ShadowCompare(proto.torque)
+        self.shadow = ShadowCompare(proto.torque_msgs, proto.guards)
+        self.torque_ids = frozenset(self.shadow.codecs)
         self.recorded_torque: list[float] | None = None
         self.ids_seen: Counter[int] = Counter()
         self.frames_read = 0
@@ -224,6 +189,24 @@ class LogReplay:
         self.t_last: float | None = None
         self.held: Frames | None = None   # frames from a possible exit command on
         self.done = 0                     # frames run through the stations
+
+    def _init_reference_and_clock(self, proto: Protocol) -> None:
+        """The car's own speed (profile ``inputs.reference_speed``), compared with the
+        estimate; and the clock of a profile without sensors at the cycle rate."""
+        self.reference = ReferenceSpeed(proto) if proto.reference is not None else None
+        self.ref_id = self.reference.frame_id if self.reference is not None else -1
+        #: the reference goes to the stations too only if it is one of their inputs
+        self.ref_is_input = self.ref_id in proto.rx_ids
+        self.extra_rx_ids = [self.ref_id] if self.ref_id >= 0 and not self.ref_is_input \
+            else []
+        if self.reference is not None:
+            ref = self.reference
+            self.lanes[0].on_block = lambda b: ref.accumulate(b["speed"], b["speed_ref"])
+        #: No sensor message at the cycle rate (observe only, a car's 83 Hz wheel
+        #: speeds): the cycles run on the log's clock, one per period of log time.
+        self.clocked = not proto.sensor_ids
+        self.clock_t0: float | None = None
+        self.clock_cycles = 0
 
     # ------------------------------------------------------------------ input
     def feed(self, frames: Frames) -> None:
@@ -293,7 +276,8 @@ class LogReplay:
         n = len(frames)
         if not n:
             return
-        proto, lanes, torque_id = self.proto, self.lanes, self.torque_id
+        proto, lanes, torque_id, torque_ids = self.proto, self.lanes, self.torque_id, \
+            self.torque_ids
         shadow = self.shadow
         estimate = self.mode == "estimate"
         is_tx = np.isin(frames.can_id, self.tx_ids).tolist()
@@ -303,17 +287,21 @@ class LogReplay:
         payloads = frames.payloads()
         stations = [lane.station for lane in lanes]
         single = lanes[0] if len(lanes) == 1 else None
+        clocked, ref_id, reference = self.clocked, self.ref_id, self.reference
         progress, step, done = self.progress, max(1, n // 50), self.done
         for k in range(n):
             if progress is not None and k % step == 0:
                 progress(done + k)
             cid = id_list[k]
             if is_tx[k]:
-                if cid == torque_id:
+                if cid in torque_ids and cid != torque_id:  # another inverter's frame
+                    self._other_torque(cid, payloads[k], int(line_list[k]))
+                elif cid == torque_id:
                     data = payloads[k]
                     shadow.recorded_count += 1
+                    shadow.recorded_frames += 1
                     if not estimate:
-                        shadow.recorded.append((int(line_list[k]), data))
+                        shadow.recorded.append((int(line_list[k]), cid, data))
                     dec = proto.decode_torque(data) if len(data) == proto.torque.length \
                         else None
                     exit_cmd = k == last_torque and _is_exit_command(dec)
@@ -326,6 +314,13 @@ class LogReplay:
                             for st in stations:
                                 st.core.last_torque[:] = self.recorded_torque[:proto.n]
                 continue
+            if clocked:
+                self._tick(t_list[k])
+            if cid == ref_id:
+                assert reference is not None
+                reference.take(payloads[k])
+                if not self.ref_is_input:
+                    continue
             if single is not None:
                 out = single.station.on_frame(cid, payloads[k])
                 if out:
@@ -339,7 +334,7 @@ class LogReplay:
         if progress is not None:
             progress(self.done)
         if not estimate:  # keep one recorded frame back: it may be the exit command
-            shadow.compare(lanes[0].replayed, keep=1)
+            shadow.compare(lanes[0].replayed, keep=shadow.per_cycle)
         for lane in lanes:
             lane.flush()
 
@@ -353,15 +348,64 @@ class LogReplay:
         st = lane.station
         estimate = self.mode == "estimate"
         for cid, data in out:
-            if cid == self.torque_id:
+            if cid in self.torque_ids:
                 lane.replayed_count += 1
                 if not estimate and lane is self.lanes[0]:
-                    lane.replayed.append(data)
+                    lane.replayed.append((cid, data))
+            if cid == self.torque_id:
                 torque = (self.recorded_torque if estimate and self.recorded_torque is not None
                           else st.core.out.torque)
-                lane.buffer.record(t, st, torque)
-                if len(lane.buffer) >= self.flush_cycles:
-                    lane.flush()
+                self._record(lane, t, torque)
+
+    def _other_torque(self, cid: int, data: bytes, line: int) -> None:
+        """A recorded frame of a torque message other than the first (one per inverter):
+        compared in shadow mode; its wheels' torques feed the estimate."""
+        shadow = self.shadow
+        shadow.recorded_frames += 1
+        if self.mode != "estimate":
+            shadow.recorded.append((line, cid, data))
+        dec = self.proto.decode_torque_frame(cid, data)
+        if dec is not None and self.recorded_torque is not None:
+            for i, torque in dec[0].items():
+                self.recorded_torque[i] = torque
+            if self.mode == "estimate":
+                for lane in self.lanes:
+                    lane.station.core.last_torque[:] = self.recorded_torque[:self.proto.n]
+
+    def _record(self, lane: Lane, t: float, torque: list[float]) -> None:
+        self._start_rolling(lane)
+        # compared from the first cycle on which every wheel has given a reading
+        ref = self.reference.value if self.reference is not None and lane.rolling_checked \
+            else math.nan
+        lane.buffer.record(t, lane.station, torque, ref)
+        if len(lane.buffer) >= self.flush_cycles:
+            lane.flush()
+
+    def _tick(self, t: float) -> None:
+        """A clocked profile: run every cycle the log's clock has reached by time ``t``."""
+        if self.clock_t0 is None:
+            self.clock_t0 = t
+        period, observe_only = self.period, self.proto.torque is None
+        while t - self.clock_t0 >= (self.clock_cycles + 1) * period:
+            self.clock_cycles += 1
+            tc = self.clock_t0 + self.clock_cycles * period
+            for lane in self.lanes:
+                out = lane.station.on_deadline()
+                if observe_only:  # no torque frame marks the cycle: record each one
+                    self._record(lane, tc, lane.station.core.out.torque)
+                else:
+                    self._after_cycle(lane, out, tc)
+
+    @staticmethod
+    def _start_rolling(lane: Lane) -> None:
+        """Once every wheel has given a reading: a log that starts with the car moving
+        starts the speed estimate at the wheels' speed (the paper's starts from rest)."""
+        if lane.rolling_checked:
+            return
+        st = lane.station
+        if all(chk.age < NEVER for chk in st.wheel_checks):
+            lane.rolling_checked = True
+            st.core.start_rolling()
 
     # ------------------------------------------------------------------ summary
     def _summary(self, report: ReadReport) -> dict:
@@ -393,10 +437,21 @@ class LogReplay:
             "faults_by_bit": {FAULT_NAMES.get(b, f"bit{b}"): int(c)
                               for b, c in enumerate(self.lanes[0].faults_by_bit.tolist()) if c},
         }
+        if self.reference is not None:
+            s.update(self._reference_summary(s))
         if self.mode == "shadow":
             lane = self.lanes[0]
             s["process_replay"] = self.shadow.finish(lane.replayed, lane.replayed_count)
         return s
+
+    def _reference_summary(self, s: dict) -> dict:
+        """The reference's figures; its checksum and length errors join the totals."""
+        assert self.reference is not None
+        ref = self.reference.summary()
+        if not self.ref_is_input:
+            s["crc_errors"] += ref["speed_ref_crc_errors"]
+            s["dlc_errors"] += ref["speed_ref_dlc_errors"]
+        return ref
 
 
 def _is_exit_command(dec) -> bool:
