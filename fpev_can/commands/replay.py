@@ -37,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--emulate-cutoff", type=float, default=None, metavar="HZ",
                    help="cutoff for the emulated resolution (default: the paper's for 12 bit, "
                         "else scaled as 2^(n/2))")
+    p.add_argument("--channel", default=None, metavar="NAME",
+                   help="replay the frames of this channel (e.g. can0) only; needed when a "
+                        "log holds more than one")
     p.add_argument("--format", dest="fmt", default=None,
                    help="force the log format (default: from suffix and content)")
     p.add_argument("--out", type=Path, default=Path("out/replay"),
@@ -58,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.errors import FpevError
     from fpev_can.nodes.setup import load_protocol
     from fpev_can.replay import ReplayOptions
+    from fpev_can.replay.job import check_output_dir
     from fpev_can.replay.fleet import find_logs
 
     cfg = default_config(args.config)
@@ -65,16 +69,37 @@ def run(args: argparse.Namespace) -> int:
     if args.emulate_bits is not None and not 4 <= args.emulate_bits <= cfg.encoders.load_bits:
         raise FpevError(f"--emulate-bits {args.emulate_bits}: must be 4 to "
                         f"{cfg.encoders.load_bits} (the log's load-side resolution)")
+    _check_cutoff(args, cfg)
     if args.workers is not None and args.workers < 1:
         raise FpevError(f"--workers {args.workers}: must be at least 1")
     logs, single = find_logs(args.logs)
+    check_output_dir(args.out, "--out")
     opts = ReplayOptions(mode=args.mode, emulate_bits=args.emulate_bits,
                          emulate_cutoff_hz=args.emulate_cutoff, fmt=args.fmt,
+                         channel=args.channel,
                          csv=single if args.csv is None else args.csv, plot=args.plot)
     show = not args.no_progress and sys.stderr.isatty()
     if single:
         return _one(logs[0], cfg, proto, args, opts, show)
     return _fleet(logs, cfg, args, opts, show)
+
+
+def _check_cutoff(args: argparse.Namespace, cfg) -> None:
+    """``--emulate-cutoff`` needs ``--emulate-bits`` and a frequency in (0, Nyquist)."""
+    import math
+
+    from fpev_can.errors import FpevError
+
+    hz = args.emulate_cutoff
+    if hz is None:
+        return
+    if args.emulate_bits is None:
+        raise FpevError(f"--emulate-cutoff {hz:g}: needs --emulate-bits")
+    nyquist = 0.5 / cfg.estimator.sample_time_s
+    if not (math.isfinite(hz) and 0 < hz < nyquist):
+        raise FpevError(f"--emulate-cutoff {hz:g}: must be above 0 and below "
+                        f"{nyquist:g} Hz (half the {1 / cfg.estimator.sample_time_s:g} Hz "
+                        f"sample rate)")
 
 
 def _one(path: Path, cfg, proto, args: argparse.Namespace, opts, show: bool) -> int:
@@ -97,7 +122,12 @@ def _one(path: Path, cfg, proto, args: argparse.Namespace, opts, show: bool) -> 
           f"{len(s['unknown_ids'])} unknown IDs, {s['crc_errors']} CRC errors, "
           f"{s['counter_errors']} counter errors, {s['gap_count']} gaps, "
           f"{s['duration_s']:.3f} s")
+    _warn_input(path, s)
     if s["frames_used"] == 0:
+        wrong = s["ignored_frames"].get("wrong_format", 0)
+        if wrong:
+            print(f"{path}: {wrong} frames carry the DBC's IDs in another frame format "
+                  f"(29-bit or CAN FD, not the DBC's); none was replayed", file=sys.stderr)
         seen = ", ".join(f"{k} ({v})" for k, v in list(s["unknown_ids"].items())[:8])
         print(f"{path}: nothing usable: none of the DBC's messages "
               f"({', '.join(f'0x{i:03X}' for i in proto.rx_ids)}) is in the log; "
@@ -111,6 +141,23 @@ def _one(path: Path, cfg, proto, args: argparse.Namespace, opts, show: bool) -> 
               + ("" if pr["all_matched"] else f"; first mismatch: {pr['first_mismatch']}"))
         return 0 if pr["all_matched"] else 1
     return 0
+
+
+def _warn_input(path: Path, s: dict) -> None:
+    """Say what the replay left out or could not read."""
+    if s.get("read_error"):
+        log.warning("%s: %s (the replay covers the frames before)", path, s["read_error"])
+    ignored = s["ignored_frames"]
+    if ignored:
+        log.warning("%s: frames not replayed: %s", path,
+                    ", ".join(f"{n} {kind.replace('_', ' ')}" for kind, n in ignored.items()))
+    if s["out_of_order"]:
+        log.warning("%s: %d timestamps go backwards (frames replayed in file order)", path,
+                    s["out_of_order"])
+    if s["foreign_torque_frames"]:
+        log.warning("%s: %d TORQUE_CMD frames the controller did not send (bad CRC or "
+                    "counter): replayed as another node's frames", path,
+                    s["foreign_torque_frames"])
 
 
 def _fleet(logs: list[Path], cfg, args: argparse.Namespace, opts, show: bool) -> int:

@@ -60,6 +60,7 @@ CAN_EFF_MASK = 0x1FFFFFFF
 _ID_FLAG_BITS = 0xC0000000  # EFF and RTR flag bits: never part of a written 8-digit ID
 
 CHUNK_BYTES = 4 << 20
+_UTF8_BOM = b"\xef\xbb\xbf"
 
 _HEX_DIGITS = frozenset(b"0123456789abcdefABCDEF")
 _TIMESTAMP = re.compile(rb"\d+(?:\.\d+)?")
@@ -136,12 +137,15 @@ def iter_stream(stream: BinaryIO, report: ReadReport, *,
     carry = b""
     first_line, consumed = 1, 0
     untimed = False
+    stop: Exception | None = None
     while True:
-        try:
-            block = stream.read(chunk_bytes)
-        except (OSError, EOFError, zlib.error) as exc:  # e.g. a corrupt or cut .gz
-            report.error = f"reading stopped after line {first_line - 1}: {exc}"
+        if stop is None:
+            block, stop = _read_block(stream, chunk_bytes)
+        else:
             block = b""
+        if consumed == 0 and block.startswith(_UTF8_BOM):
+            block = block[len(_UTF8_BOM):]
+            report.notes.append("UTF-8 byte order mark at the start skipped")
         consumed += len(block)
         text = carry + block
         if not block:
@@ -163,8 +167,30 @@ def iter_stream(stream: BinaryIO, report: ReadReport, *,
             yield frames
         if not block:
             break
+    if stop is not None:  # e.g. a corrupt or cut .gz: the lines before it are kept
+        report.error = f"reading stopped after line {report.lines_read}: {stop}"
     if "candump" in styles and untimed:
         report.notes.append("default candump lines without timestamps: their t is NaN")
+
+
+def _read_block(stream: BinaryIO, size: int) -> tuple[bytes, Exception | None]:
+    """Up to ``size`` bytes, and the error that stopped the read early (a cut ``.gz``):
+    read piecewise where the stream allows, so the bytes before the error are kept."""
+    read1 = getattr(stream, "read1", None)
+    parts: list[bytes] = []
+    got = 0
+    try:
+        if read1 is None:
+            return stream.read(size), None
+        while got < size:
+            piece = read1(size - got)
+            if not piece:
+                break
+            parts.append(piece)
+            got += len(piece)
+    except (OSError, EOFError, zlib.error) as exc:
+        return b"".join(parts), exc
+    return b"".join(parts), None
 
 
 def _parse_chunk(text: bytes, first_line: int, report: ReadReport,

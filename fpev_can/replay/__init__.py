@@ -33,12 +33,14 @@ class ReplayResult:
 def replay_frames(frames: Frames, report: ReadReport, cfg: Config, proto: Protocol, *,
                   mode: str = "estimate", emulate_bits: int | None = None,
                   emulate_cutoff_hz: float | None = None,
-                  progress: Callable[[int], None] | None = None) -> ReplayResult:
+                  progress: Callable[[int], None] | None = None,
+                  channel: str | None = None) -> ReplayResult:
     """Replay frames already in memory (file order); per-cycle results kept in memory."""
     n = proto.n
     series = [Series("", n), Series("", n)]
     replay = LogReplay(cfg, proto, mode=mode, sinks=series, emulate_bits=emulate_bits,
-                       emulate_cutoff_hz=emulate_cutoff_hz, progress=progress)
+                       emulate_cutoff_hz=emulate_cutoff_hz, progress=progress,
+                       channel=channel)
     replay.feed(frames)
     summary = replay.finish(report)
     lanes = replay.lanes

@@ -11,9 +11,15 @@ Modes:
   deadline cycle), the replay runs it there too; the final zero-torque command the
   service sends on exit is recognised and not compared.
 
-Frames on the controller's own transmit IDs are recorded outputs, never inputs. Frames
+Frames on the controller's own transmit IDs are recorded outputs, never inputs, but for
+a TORQUE_CMD frame the live controller cannot have sent: a bad CRC, or a counter that does
+not continue its own sequence. That is another node on our ID, an input the live station
+saw too (TX_ID_CONFLICT), and it is fed to the replay's station. Recorded and replayed
+torque frames are compared by cycle, not by position: each own recorded frame belongs to
+the replay cycle it follows in the log (or, for a deadline cycle, the next one). Frames
 are taken in file order (the order the live controller read them); out-of-order and
-repeated timestamps are counted, not reordered.
+repeated timestamps are counted, not reordered. Only data frames of one channel in the
+DBC's frame format are replayed (:mod:`~fpev_can.replay.kinds`).
 
 ``emulate_bits`` runs a second station on the load-side positions reduced to N bits (the
 lower bits dropped, as the paper's experiment decimated its 20-bit encoder), with the
@@ -41,6 +47,7 @@ from fpev_can.estimation.differentiator import cutoff_for_bits
 from fpev_can.logio.frames import Frames, ReadReport
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.station import ControllerStation
+from fpev_can.replay.kinds import FrameSelect
 from fpev_can.safety import FAULT_BITS, FAULT_NAMES
 
 GAP_CYCLES = 3  # a pause of more than this many periods between sensor frames is a gap
@@ -115,7 +122,7 @@ class Lane:
         self.buffer = CycleBuffer(proto.n)
         self.sink = sink
         self.flushed = 0
-        self.replayed: deque[bytes] = deque()   # torque payloads not yet compared
+        self.replayed: deque[tuple[int, bytes]] = deque()  # (cycle, payload) not yet compared
         self.replayed_count = 0
         self.fault_cycles = 0
         self.faults_by_bit = np.zeros(FAULT_BITS, np.int64)
@@ -132,29 +139,65 @@ class Lane:
 
 
 class ShadowCompare:
-    """Recorded against replayed TORQUE_CMD payloads, in order, as both arrive."""
+    """Recorded against replayed TORQUE_CMD payloads, cycle by cycle, as both arrive.
 
-    def __init__(self, torque: MessageCodec) -> None:
+    :meth:`own_cycle` tells the live controller's own recorded frames from foreign ones
+    and gives each own frame its cycle.
+    """
+
+    def __init__(self, torque: MessageCodec, counter_modulus: int) -> None:
         self.torque = torque
-        self.recorded: deque[tuple[int, bytes]] = deque()  # (line, payload)
-        self.recorded_count = 0
+        self.modulus = counter_modulus
+        self.recorded: deque[tuple[int, int, bytes]] = deque()  # (cycle, line, payload)
+        self.recorded_count = 0   # own frames
+        self.foreign = 0          # frames on the torque ID the live controller did not send
+        self.unrecorded = 0       # replayed cycles whose recorded frame is not in the log
+        self.last_cycle = -1
+        self.last_counter: int | None = None
         self.matched = 0
         self.compared = 0
         self.first: dict | None = None
 
-    def compare(self, replayed: deque[bytes], keep: int = 0) -> None:
-        """Compare the pairs both sides have, keeping ``keep`` recorded ones back."""
+    def own_cycle(self, dec, cycles_done: int) -> int | None:
+        """The cycle of a recorded torque frame (decoded ``dec``, None for a bad CRC) that
+        the live controller sent, after the replay ran ``cycles_done`` cycles; None for a
+        foreign frame. The frame belongs to the latest replayed cycle not yet claimed, or
+        to the next cycle (a deadline cycle the replay has not run); its counter must
+        continue the own frames' sequence by as many cycles."""
+        if dec is None:
+            self.foreign += 1
+            return None
+        cycle = cycles_done - 1 if cycles_done - 1 > self.last_cycle else self.last_cycle + 1
+        if self.last_counter is not None and \
+                dec[2] != (self.last_counter + cycle - self.last_cycle) % self.modulus:
+            self.foreign += 1
+            return None
+        self.last_cycle, self.last_counter = cycle, dec[2]
+        self.recorded_count += 1
+        return cycle
+
+    def compare(self, replayed: deque[tuple[int, bytes]], keep: int = 0) -> None:
+        """Compare the cycles both sides have, keeping ``keep`` recorded frames back."""
         rec = self.recorded
         while replayed and len(rec) > keep:
-            line, data = rec.popleft()
-            mine = replayed.popleft()
-            self._pair(line, data, mine)
+            cycle, line, data = rec[0]
+            mine_cycle, mine = replayed[0]
+            if mine_cycle < cycle:    # the recording lost this cycle's frame
+                replayed.popleft()
+                self.unrecorded += 1
+                continue
+            rec.popleft()
+            if mine_cycle == cycle:
+                replayed.popleft()
+                self._pair(cycle, line, data, mine)
+            else:
+                self._pair(cycle, line, data, None)
 
-    def _pair(self, line: int, data: bytes, mine: bytes | None) -> None:
+    def _pair(self, cycle: int, line: int, data: bytes, mine: bytes | None) -> None:
         if mine == data:
             self.matched += 1
         elif self.first is None:
-            self.first = {"index": self.compared, "line": line, "recorded": data.hex().upper(),
+            self.first = {"index": cycle, "line": line, "recorded": data.hex().upper(),
                           "replayed": mine.hex().upper() if mine is not None else None,
                           "signal": self._first_signal(data, mine)}
         self.compared += 1
@@ -172,18 +215,21 @@ class ShadowCompare:
         order = [*mc.payload_names, *(n for n in mc.signal_names if n not in mc.payload_names)]
         return next((name for name in order if a[name] != b[name]), None)
 
-    def finish(self, replayed: deque[bytes], replayed_count: int) -> dict:
-        """The comparison; the exit command (one recorded frame more than replayed) aside."""
+    def finish(self, replayed: deque[tuple[int, bytes]], replayed_count: int) -> dict:
+        """The comparison; the exit command (a recorded frame after the last cycle) aside."""
         recorded = self.recorded_count
-        if recorded and recorded == replayed_count + 1 and self.recorded:
+        if recorded and self.recorded and self.recorded[-1][0] == replayed_count:
             self.recorded.pop()   # the zero-torque command sent on exit has no cycle behind it
             recorded -= 1
         self.compare(replayed)
+        self.unrecorded += len(replayed)
+        replayed.clear()
         while self.recorded:      # recorded frames the replay never produced
-            line, data = self.recorded.popleft()
-            self._pair(line, data, None)
+            cycle, line, data = self.recorded.popleft()
+            self._pair(cycle, line, data, None)
         return {"recorded": recorded, "replayed": replayed_count, "matched": self.matched,
                 "all_matched": bool(recorded) and self.matched == recorded == replayed_count,
+                "foreign_frames": self.foreign, "unrecorded_cycles": self.unrecorded,
                 "first_mismatch": self.first}
 
 
@@ -193,7 +239,8 @@ class LogReplay:
     def __init__(self, cfg: Config, proto: Protocol, *, mode: str = "estimate",
                  sinks: list[CycleSink], emulate_bits: int | None = None,
                  emulate_cutoff_hz: float | None = None, flush_cycles: int = 1 << 13,
-                 progress: Callable[[int], None] | None = None) -> None:
+                 progress: Callable[[int], None] | None = None,
+                 channel: str | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"unknown replay mode {mode!r} (estimate or shadow)")
         self.cfg, self.proto, self.mode = cfg, proto, mode
@@ -211,7 +258,9 @@ class LogReplay:
         self.rx_ids = np.asarray(proto.rx_ids, np.uint32)
         self.sensor_ids = np.asarray(proto.sensor_ids, np.uint32)
         self.period = cfg.estimator.sample_time_s
-        self.shadow = ShadowCompare(proto.torque)
+        counter_bits = proto.torque.message.get_signal_by_name("COUNTER").length
+        self.shadow = ShadowCompare(proto.torque, 1 << counter_bits)
+        self.select = FrameSelect(proto, channel)
         self.recorded_torque: list[float] | None = None
         self.ids_seen: Counter[int] = Counter()
         self.frames_read = 0
@@ -219,8 +268,8 @@ class LogReplay:
         self.gaps: list[dict] = []
         self.gap_count = 0
         self.last_sensor_t: float | None = None
-        self.t_first: float | None = None
-        self.t_last: float | None = None
+        self.t_min: float | None = None
+        self.t_max: float | None = None
         self.held: Frames | None = None   # frames from a possible exit command on
         self.done = 0                     # frames run through the stations
 
@@ -229,6 +278,8 @@ class LogReplay:
         """Take the next chunk of the log (file order)."""
         if not len(frames):
             return
+        self._count_time(frames)
+        frames = self.select.select(frames)
         self._count(frames)
         if self.held is not None:
             frames = Frames.concat([self.held, frames])
@@ -244,6 +295,7 @@ class LogReplay:
 
     def finish(self, report: ReadReport) -> dict:
         """Run what was held back, flush every lane, and return the summary."""
+        self.select.check_channel_found()
         if self.held is not None:
             held, self.held = self.held, None
             self._run(held, last_torque=0)
@@ -252,16 +304,21 @@ class LogReplay:
         return self._summary(report)
 
     # ------------------------------------------------------------------ bookkeeping
-    def _count(self, frames: Frames) -> None:
-        """Counters over every frame read: IDs, frames used, gaps, first and last time."""
-        ids = frames.can_id
+    def _count_time(self, frames: Frames) -> None:
+        """Frames read and the earliest and latest timestamp (a log can go backwards)."""
         self.frames_read += len(frames)
+        t = frames.t[~np.isnan(frames.t)]
+        if len(t):
+            lo, hi = float(t.min()), float(t.max())
+            self.t_min = lo if self.t_min is None else min(self.t_min, lo)
+            self.t_max = hi if self.t_max is None else max(self.t_max, hi)
+
+    def _count(self, frames: Frames) -> None:
+        """Counters over the selected frames: IDs, frames used, gaps."""
+        ids = frames.can_id
         uniq, counts = np.unique(ids, return_counts=True)
         self.ids_seen.update(dict(zip(uniq.tolist(), counts.tolist())))
         self.used += int(np.count_nonzero(np.isin(ids, self.rx_ids)))
-        if self.t_first is None:
-            self.t_first = float(frames.t[0])
-        self.t_last = float(frames.t[-1])
         idx = np.flatnonzero(np.isin(ids, self.sensor_ids))
         if not len(idx):
             return
@@ -300,7 +357,6 @@ class LogReplay:
         id_list = frames.can_id.tolist()
         line_list = frames.line
         payloads = frames.payloads()
-        stations = [lane.station for lane in lanes]
         single = lanes[0] if len(lanes) == 1 else None
         progress, step, done = self.progress, max(1, n // 50), self.done
         for k in range(n):
@@ -310,21 +366,15 @@ class LogReplay:
             if is_tx[k]:
                 if cid == torque_id:
                     data = payloads[k]
-                    shadow.recorded_count += 1
-                    if not estimate:
-                        shadow.recorded.append((int(line_list[k]), data))
                     dec = proto.decode_torque(data) if len(data) == proto.torque.length \
                         else None
-                    exit_cmd = k == last_torque and _is_exit_command(dec)
-                    for lane in lanes:  # the live controller ran a cycle here: so does the replay
-                        if lane.station.stats.cycles < shadow.recorded_count and not exit_cmd:
-                            self._emit(lane, lane.station.on_deadline(), t_list[k])
-                    if dec is not None:
-                        self.recorded_torque = dec[0]
-                        if estimate:
-                            for st in stations:
-                                st.core.last_torque[:] = self.recorded_torque[:proto.n]
-                continue
+                    cycle = shadow.own_cycle(dec, lanes[0].station.stats.cycles)
+                    if cycle is not None:
+                        self._recorded_torque(cycle, int(line_list[k]), data, dec,
+                                              k == last_torque, t_list[k])
+                        continue
+                else:
+                    continue
             if single is not None:
                 out = single.station.on_frame(cid, payloads[k])
                 if out:
@@ -342,6 +392,21 @@ class LogReplay:
         for lane in lanes:
             lane.flush()
 
+    def _recorded_torque(self, cycle: int, line: int, data: bytes, dec, last: bool,
+                         t: float) -> None:
+        """An own recorded torque frame of ``cycle``: run that cycle if the replay has not
+        (a deadline cycle, but for the exit command), and take its torque."""
+        if self.mode != "estimate":
+            self.shadow.recorded.append((cycle, line, data))
+        exit_cmd = last and _is_exit_command(dec)
+        for lane in self.lanes:  # the live controller ran a cycle here: so does the replay
+            if lane.station.stats.cycles <= cycle and not exit_cmd:
+                self._emit(lane, lane.station.on_deadline(), t)
+        self.recorded_torque = dec[0]
+        if self.mode == "estimate":
+            for lane in self.lanes:
+                lane.station.core.last_torque[:] = self.recorded_torque[:self.proto.n]
+
     def _after_cycle(self, lane: Lane, out, t: float) -> None:
         self._emit(lane, out, t)
         if self.mode == "estimate" and self.recorded_torque is None:  # the driver's request
@@ -355,7 +420,7 @@ class LogReplay:
             if cid == self.torque_id:
                 lane.replayed_count += 1
                 if not estimate and lane is self.lanes[0]:
-                    lane.replayed.append(data)
+                    lane.replayed.append((lane.replayed_count - 1, data))
                 torque = (self.recorded_torque if estimate and self.recorded_torque is not None
                           else st.core.out.torque)
                 lane.buffer.record(t, st, torque)
@@ -369,7 +434,7 @@ class LogReplay:
                    if cid not in known}
         st = self.lanes[0].station
         err = st.error_counts()
-        duration = (self.t_last - self.t_first) if self.t_first is not None else 0.0
+        duration = (self.t_max - self.t_min) if self.t_min is not None else 0.0
         s = {
             "log": report.path, "format": report.fmt, "mode": self.mode,
             "lines_read": report.lines_read, "frames_read": self.frames_read,
@@ -385,11 +450,13 @@ class LogReplay:
             "gaps": self.gaps, "gap_count": self.gap_count, "duration_s": float(duration),
             "cycles": st.stats.cycles, "deadline_cycles": st.stats.deadline_cycles,
             "tx_id_conflicts": st.stats.tx_id_conflicts,
+            "foreign_torque_frames": self.shadow.foreign,
             "safe_stop_cycles": st.stats.safe_stop_cycles,
             "degraded_cycles": st.stats.degraded_cycles,
             "fault_cycles": self.lanes[0].fault_cycles,
             "faults_by_bit": {FAULT_NAMES.get(b, f"bit{b}"): int(c)
                               for b, c in enumerate(self.lanes[0].faults_by_bit.tolist()) if c},
+            **self.select.summary(),
         }
         if self.mode == "shadow":
             lane = self.lanes[0]

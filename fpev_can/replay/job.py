@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -36,11 +37,31 @@ class ReplayOptions:
     plot: bool = True
     #: Per-cycle Parquet of the full-resolution lane; default ``out/cycles.parquet``.
     cycles_path: str | None = None
+    #: The one channel to replay (needed for a log with several).
+    channel: str | None = None
 
 
 def output_names(opts: ReplayOptions) -> list[str]:
     """File name suffixes of the lanes' outputs (full resolution first)."""
     return [""] + ([f"_{opts.emulate_bits}bit"] if opts.emulate_bits is not None else [])
+
+
+def check_output_dir(out: str | Path, what: str) -> None:
+    """Make sure ``out`` is, or can be made, a writable folder: before any work.
+
+    Raises :class:`~fpev_can.errors.FpevError` naming ``what`` (the option) and the reason.
+    """
+    from fpev_can.errors import FpevError
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise FpevError(f"{what} {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise FpevError(f"{what} {out}: cannot write there: {exc.strerror or exc}") from exc
 
 
 def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
@@ -59,7 +80,7 @@ def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
 
     opts = opts or ReplayOptions()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    check_output_dir(out, "output folder")
     chunks = LogChunks(path, fmt=opts.fmt, progress=read_progress, chunk_bytes=chunk_bytes)
     if chunks.missing:
         raise FpevError(f"{path}: {chunks.report.error}")
@@ -78,13 +99,15 @@ def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
         files += [parquet] + ([csv.path] if csv else [])
     replay = LogReplay(cfg, proto, mode=opts.mode, sinks=sinks, emulate_bits=opts.emulate_bits,
                        emulate_cutoff_hz=opts.emulate_cutoff_hz, flush_cycles=flush_cycles,
-                       progress=frame_progress)
+                       progress=frame_progress, channel=opts.channel)
     for frames in chunks:
         replay.feed(frames)
     report = chunks.report
     if report.error and not report.frames:
         raise FpevError(f"{path}: {report.error}")
     summary = replay.finish(report)
+    summary["read_error"] = report.error
+    summary["notes"] = list(report.notes)
     for tee in closers:
         tee.close(n)
     summary["outputs"] = [str(f) for f in files]
@@ -99,7 +122,7 @@ def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
         summary["outputs"].append(str(png))
     summary.update(annotate or {})
     summary = _finite(summary)
-    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
+    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return summary
 
 

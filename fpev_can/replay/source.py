@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import stat
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Callable
@@ -10,7 +11,7 @@ import numpy as np
 
 from fpev_can.errors import LogFormatError
 from fpev_can.logio import FORMATS, sniff_format
-from fpev_can.logio.candump import CHUNK_BYTES, iter_candump
+from fpev_can.logio.candump import CHUNK_BYTES, iter_candump, iter_stream
 from fpev_can.logio.frames import Frames, ReadReport
 from fpev_can.logio.pycan import iter_python_can
 
@@ -23,6 +24,9 @@ class LogChunks:
     Like :func:`fpev_can.logio.read_log`, a missing or frameless file is no exception: it
     gives no chunks and a report whose ``error`` says why. ``LogFormatError`` is raised
     for a file that exists but cannot be opened, or an unknown ``fmt``.
+
+    A pipe, FIFO or ``/dev/stdin`` is opened once and read as a stream: candump text
+    only (python-can's readers need a file they can seek in).
     """
 
     def __init__(self, path: str | Path, *, fmt: str | None = None,
@@ -35,32 +39,53 @@ class LogChunks:
         self.progress = progress
         self.head = b""
         self.missing = False
+        self.stream = None
+        self._last_t: float | None = None
+        if fmt is not None and fmt not in FORMATS:
+            raise LogFormatError(f"unknown log format {fmt!r}; known: {', '.join(FORMATS)}")
         try:
-            with open(self.path, "rb") as file:
-                self.head = file.read(_SNIFF_BYTES)
+            regular = stat.S_ISREG(self.path.stat().st_mode) or self.path.is_dir()
+            if regular:
+                with open(self.path, "rb") as file:
+                    self.head = file.read(_SNIFF_BYTES)
+            else:
+                self._open_stream()
         except FileNotFoundError:
             self.missing = True
             self.report.error = f"file not found: {self.path}"
         except OSError as exc:
             raise LogFormatError(f"cannot open log {self.path}: {exc.strerror or exc}") from exc
-        if fmt is not None and fmt not in FORMATS:
-            raise LogFormatError(f"unknown log format {fmt!r}; known: {', '.join(FORMATS)}")
         self.fmt = fmt or ("" if self.missing else sniff_format(self.path, self.head))
         self.report.fmt = self.fmt
-        self._last_t: float | None = None
+        if self.stream is not None and self.fmt != "candump":
+            self.stream.close()
+            raise LogFormatError(f"{self.path}: not a regular file; a {self.fmt} log must be "
+                                 f"a file (only candump text can be read from a pipe)")
+
+    def _open_stream(self) -> None:
+        """A pipe or FIFO: opened once and kept open, its first bytes read as ``head``."""
+        self.stream = open(self.path, "rb")
+        self.head = self.stream.read(_SNIFF_BYTES)
 
     def __iter__(self) -> Iterator[Frames]:
         if self.missing:
             return
-        if self.fmt == "candump":
+        if self.stream is not None:
+            chunks = iter_stream(_Prefixed(self.head, self.stream), self.report,
+                                 chunk_bytes=self.chunk_bytes)
+        elif self.fmt == "candump":
             chunks = iter_candump(self.path, self.report, progress=self.progress,
                                   chunk_bytes=self.chunk_bytes)
         else:
             chunks = iter_python_can(self.path, self.fmt, self.report, progress=self.progress,
                                      chunk_frames=self.chunk_frames)
-        for frames in chunks:
-            self._note_timing(frames)
-            yield frames
+        try:
+            for frames in chunks:
+                self._note_timing(frames)
+                yield frames
+        finally:
+            if self.stream is not None:
+                self.stream.close()
         self.explain_unreadable()
 
     def _note_timing(self, frames: Frames) -> None:
@@ -82,3 +107,16 @@ class LogChunks:
         from fpev_can.logio.reader import decompressed_head, explain_unreadable
 
         explain_unreadable(self.report, decompressed_head(self.path, self.head), self.fmt)
+
+
+class _Prefixed:
+    """A binary stream whose first bytes were already read: ``head`` first, then the rest."""
+
+    def __init__(self, head: bytes, rest) -> None:
+        self.head, self.rest = head, rest
+
+    def read(self, size: int = -1) -> bytes:
+        if self.head:
+            block, self.head = self.head, b""
+            return block
+        return self.rest.read(size)
