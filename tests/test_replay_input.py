@@ -129,10 +129,10 @@ def test_foreign_torque_frame_the_controller_saw_replays_bit_for_bit(fixture_log
     assert conflicts == 1
     rc, s = _shadow(log, tmp_path / "o")
     pr = s["process_replay"]
-    assert pr["foreign_frames"] == 1 and s["foreign_torque_frames"] == 1
-    assert s["tx_id_conflicts"] == 1 and s["faults_by_bit"].get("TX_ID_CONFLICT")
     assert pr["recorded"] == pr["replayed"] == pr["matched"] == 300, pr["first_mismatch"]
     assert rc == 0
+    assert s["tx_id_conflicts"] == 1 and s["faults_by_bit"].get("TX_ID_CONFLICT")
+    assert pr["foreign_frames"] == 1 and s["foreign_torque_frames"] == 1
 
 
 # ---------------------------------------------------------------- output and input paths
