@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import threading
+from pathlib import Path
 
 import pytest
 
@@ -146,7 +147,8 @@ def test_bad_out_is_refused_before_any_work(fixture_log, tmp_path, monkeypatch, 
     monkeypatch.setattr(job, "LogChunks", no_work)
     a_file = tmp_path / "file"
     a_file.write_text("x")
-    for out in (a_file, a_file / "under"):
+    unwritable = Path("/sys/fpev-can-replay-test")  # not writable even for root
+    for out in (a_file, a_file / "under", unwritable):
         assert main(["-q", "replay", str(fixture_log), "--out", str(out)]) == 2
         assert str(out) in capsys.readouterr().err
     assert a_file.read_text() == "x"

@@ -6,7 +6,9 @@ DIR/cycles.parquet, DIR/replay.csv (``--no-csv`` to skip) and DIR/replay.png. Ma
 (several paths, a folder, a glob): each is replayed on its own, on a local process pool
 or a Dask cluster, into DIR/<log name>/, with the table DIR/fleet.parquet (and .csv) and
 the per-cycle results in DIR/cycles/log=<log name>/ (see :mod:`fpev_can.replay.fleet`).
-Exit status: 0 done; 1 nothing usable in a log (no frame of the DBC's messages), a log
+Only data frames of one channel (``--channel`` when a log has several) in the DBC's frame
+format are replayed; error, remote, 29-bit and CAN FD copies are counted. A pipe or FIFO
+(``/dev/stdin``) is read as a stream of candump text. Exit status: 0 done; 1 nothing usable in a log (no frame of the DBC's messages), a log
 failed, or in shadow mode a torque frame differed from the recording; 2 bad input.
 """
 
