@@ -69,6 +69,16 @@ def test_remote_frames_are_counted_not_replayed(lines, tmp_path):
     assert s["crc_errors"] == 0 and s["dlc_errors"] == 0
 
 
+def test_unknown_29_bit_ids_are_named_with_8_digits(lines, tmp_path):
+    log = _write(tmp_path / "x.log", lines[:50] + [f"{_stamp(lines[50])} vcan0 00000005#01",
+                                                    f"{_stamp(lines[50])} vcan0 005#01"]
+                 + lines[50:])
+    rc, s = _shadow(log, tmp_path / "o")
+    assert rc == 0 and s["process_replay"]["all_matched"]
+    assert s["unknown_ids"] == {"0x005": 1, "0x00000005": 1}
+    assert s["frames_by_kind"]["extended"] == 1
+
+
 @pytest.mark.parametrize("copy", [r"\g<1>00000\g<2>#", r"\g<1>\g<2>##0"],
                          ids=["29-bit", "CAN FD"])
 def test_ids_in_another_frame_format_are_not_the_dbc_messages(lines, tmp_path, capsys, copy):

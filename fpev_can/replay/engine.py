@@ -262,7 +262,7 @@ class LogReplay:
         self.shadow = ShadowCompare(proto.torque, 1 << counter_bits)
         self.select = FrameSelect(proto, channel)
         self.recorded_torque: list[float] | None = None
-        self.ids_seen: Counter[int] = Counter()
+        self.ids_seen: Counter[int] = Counter()  # 29-bit IDs with bit 32 set
         self.frames_read = 0
         self.used = 0
         self.gaps: list[dict] = []
@@ -316,7 +316,8 @@ class LogReplay:
     def _count(self, frames: Frames) -> None:
         """Counters over the selected frames: IDs, frames used, gaps."""
         ids = frames.can_id
-        uniq, counts = np.unique(ids, return_counts=True)
+        keys = ids.astype(np.int64) | (frames.is_extended.astype(np.int64) << 32)
+        uniq, counts = np.unique(keys, return_counts=True)
         self.ids_seen.update(dict(zip(uniq.tolist(), counts.tolist())))
         self.used += int(np.count_nonzero(np.isin(ids, self.rx_ids)))
         idx = np.flatnonzero(np.isin(ids, self.sensor_ids))
@@ -430,8 +431,8 @@ class LogReplay:
     # ------------------------------------------------------------------ summary
     def _summary(self, report: ReadReport) -> dict:
         known = set(self.proto.codec.by_id)
-        unknown = {f"0x{cid:03X}": c for cid, c in sorted(self.ids_seen.items())
-                   if cid not in known}
+        unknown = {f"0x{key & 0xFFFFFFFF:08X}" if key >> 32 else f"0x{key:03X}": c
+                   for key, c in sorted(self.ids_seen.items()) if key not in known}
         st = self.lanes[0].station
         err = st.error_counts()
         duration = (self.t_max - self.t_min) if self.t_min is not None else 0.0
