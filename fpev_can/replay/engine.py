@@ -11,9 +11,15 @@ Modes:
   deadline cycle), the replay runs it there too; the final zero-torque command the
   service sends on exit is recognised and not compared.
 
-Frames on the controller's own transmit IDs are recorded outputs, never inputs. Frames
+Frames on the controller's own transmit IDs are recorded outputs, never inputs, but for
+a torque frame the live controller cannot have sent: a bad CRC, or a counter that does
+not continue its own sequence. That is another node on our ID, an input the live station
+saw too (TX_ID_CONFLICT), and it is fed to the replay's station. Recorded and replayed
+torque frames are compared by cycle, not by position: each own recorded frame belongs to
+the replay cycle it follows in the log (or, for a deadline cycle, the next one). Frames
 are taken in file order (the order the live controller read them); out-of-order and
-repeated timestamps are counted, not reordered.
+repeated timestamps are counted, not reordered. Only data frames of one channel in the
+DBC's frame format are replayed (:mod:`~fpev_can.replay.kinds`).
 
 ``emulate_bits`` runs a second station on the load-side positions reduced to N bits (the
 lower bits dropped, as the paper's experiment decimated its 20-bit encoder), with the
@@ -44,6 +50,7 @@ from fpev_can.estimation.differentiator import cutoff_for_bits
 from fpev_can.logio.frames import Frames, ReadReport
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.station import ControllerStation
+from fpev_can.replay.kinds import FrameSelect
 from fpev_can.replay.reference import ReferenceSpeed
 from fpev_can.replay.shadow import ShadowCompare
 from fpev_can.safety import FAULT_BITS, FAULT_NAMES
@@ -127,7 +134,8 @@ class Lane:
         self.buffer = CycleBuffer(proto.n, proto.reference is not None)
         self.sink = sink
         self.flushed = 0
-        self.replayed: deque[tuple[int, bytes]] = deque()  # torque frames not yet compared
+        #: (cycle, CAN ID, payload) of replayed torque frames not yet compared
+        self.replayed: deque[tuple[int, int, bytes]] = deque()
         self.replayed_count = 0
         self.fault_cycles = 0
         self.faults_by_bit = np.zeros(FAULT_BITS, np.int64)
@@ -153,7 +161,8 @@ class LogReplay:
     def __init__(self, cfg: Config, proto: Protocol, *, mode: str = "estimate",
                  sinks: Sequence[CycleSink], emulate_bits: int | None = None,
                  emulate_cutoff_hz: float | None = None, flush_cycles: int = 1 << 13,
-                 progress: Callable[[int], None] | None = None) -> None:
+                 progress: Callable[[int], None] | None = None,
+                 channel: str | None = None) -> None:
         if mode not in MODES:
             raise ValueError(f"unknown replay mode {mode!r} (estimate or shadow)")
         if mode == "shadow" and proto.torque is None:
@@ -178,15 +187,16 @@ class LogReplay:
         self.period = cfg.estimator.sample_time_s
         self.shadow = ShadowCompare(proto.torque_msgs, proto.guards)
         self.torque_ids = frozenset(self.shadow.codecs)
+        self.select = FrameSelect(proto, channel)
         self.recorded_torque: list[float] | None = None
-        self.ids_seen: Counter[int] = Counter()
+        self.ids_seen: Counter[int] = Counter()  # 29-bit IDs with bit 32 set
         self.frames_read = 0
         self.used = 0
         self.gaps: list[dict] = []
         self.gap_count = 0
         self.last_sensor_t: float | None = None
-        self.t_first: float | None = None
-        self.t_last: float | None = None
+        self.t_min: float | None = None
+        self.t_max: float | None = None
         self.held: Frames | None = None   # frames from a possible exit command on
         self.done = 0                     # frames run through the stations
 
@@ -213,6 +223,8 @@ class LogReplay:
         """Take the next chunk of the log (file order)."""
         if not len(frames):
             return
+        self._count_time(frames)
+        frames = self.select.select(frames)
         self._count(frames)
         if self.held is not None:
             frames = Frames.concat([self.held, frames])
@@ -228,6 +240,7 @@ class LogReplay:
 
     def finish(self, report: ReadReport) -> dict:
         """Run what was held back, flush every lane, and return the summary."""
+        self.select.check_channel_found()
         if self.held is not None:
             held, self.held = self.held, None
             self._run(held, last_torque=0)
@@ -236,16 +249,22 @@ class LogReplay:
         return self._summary(report)
 
     # ------------------------------------------------------------------ bookkeeping
-    def _count(self, frames: Frames) -> None:
-        """Counters over every frame read: IDs, frames used, gaps, first and last time."""
-        ids = frames.can_id
+    def _count_time(self, frames: Frames) -> None:
+        """Frames read and the earliest and latest timestamp (a log can go backwards)."""
         self.frames_read += len(frames)
-        uniq, counts = np.unique(ids, return_counts=True)
-        self.ids_seen.update(dict(zip(uniq.tolist(), counts.tolist(), strict=False)))
+        t = frames.t[~np.isnan(frames.t)]
+        if len(t):
+            lo, hi = float(t.min()), float(t.max())
+            self.t_min = lo if self.t_min is None else min(self.t_min, lo)
+            self.t_max = hi if self.t_max is None else max(self.t_max, hi)
+
+    def _count(self, frames: Frames) -> None:
+        """Counters over the selected frames: IDs, frames used, gaps."""
+        ids = frames.can_id
+        keys = ids.astype(np.int64) | (frames.is_extended.astype(np.int64) << 32)
+        uniq, counts = np.unique(keys, return_counts=True)
+        self.ids_seen.update(dict(zip(uniq.tolist(), counts.tolist(), strict=True)))
         self.used += int(np.count_nonzero(np.isin(ids, self.rx_ids)))
-        if self.t_first is None:
-            self.t_first = float(frames.t[0])
-        self.t_last = float(frames.t[-1])
         idx = np.flatnonzero(np.isin(ids, self.sensor_ids))
         if not len(idx):
             return
@@ -265,9 +284,7 @@ class LogReplay:
                               "duration_s": float(dt[i - 1])})
 
     def _exit_candidate(self, data: bytes) -> bool:
-        p = self.proto
-        dec = p.decode_torque(data) if len(data) == p.torque.length else None
-        return _is_exit_command(dec)
+        return _is_exit_command(self.proto.decode_torque(data))
 
     # ------------------------------------------------------------------ the loop
     def _run(self, frames: Frames, last_torque: int) -> None:
@@ -285,7 +302,6 @@ class LogReplay:
         id_list = frames.can_id.tolist()
         line_list = frames.line
         payloads = frames.payloads()
-        stations = [lane.station for lane in lanes]
         single = lanes[0] if len(lanes) == 1 else None
         clocked, ref_id, reference = self.clocked, self.ref_id, self.reference
         progress, step, done = self.progress, max(1, n // 50), self.done
@@ -294,26 +310,20 @@ class LogReplay:
                 progress(done + k)
             cid = id_list[k]
             if is_tx[k]:
-                if cid in torque_ids and cid != torque_id:  # another inverter's frame
-                    self._other_torque(cid, payloads[k], int(line_list[k]))
+                if cid not in torque_ids:
+                    continue
+                data = payloads[k]
+                dec = proto.decode_torque_frame(cid, data)
+                cycle = shadow.own_cycle(cid, dec, lanes[0].station.stats.cycles)
+                if cycle is None:  # another node on our ID: an input, as it was live
+                    pass
                 elif cid == torque_id:
-                    data = payloads[k]
-                    shadow.recorded_count += 1
-                    shadow.recorded_frames += 1
-                    if not estimate:
-                        shadow.recorded.append((int(line_list[k]), cid, data))
-                    dec = proto.decode_torque(data) if len(data) == proto.torque.length \
-                        else None
-                    exit_cmd = k == last_torque and _is_exit_command(dec)
-                    for lane in lanes:  # the live controller ran a cycle here: so does the replay
-                        if lane.station.stats.cycles < shadow.recorded_count and not exit_cmd:
-                            self._emit(lane, lane.station.on_deadline(), t_list[k])
-                    if dec is not None:
-                        self.recorded_torque = dec[0]
-                        if estimate:
-                            for st in stations:
-                                st.core.last_torque[:] = self.recorded_torque[:proto.n]
-                continue
+                    self._recorded_torque(cycle, int(line_list[k]), data, dec,
+                                          k == last_torque, t_list[k])
+                    continue
+                else:              # another inverter's frame
+                    self._other_torque(cycle, cid, data, dec, int(line_list[k]))
+                    continue
             if clocked:
                 self._tick(t_list[k])
             if cid == ref_id:
@@ -333,8 +343,8 @@ class LogReplay:
         self.done += n
         if progress is not None:
             progress(self.done)
-        if not estimate:  # keep one recorded frame back: it may be the exit command
-            shadow.compare(lanes[0].replayed, keep=shadow.per_cycle)
+        if not estimate:  # keep one recorded frame back per message: it may be the exit command
+            shadow.compare(lanes[0].replayed, keep=1)
         for lane in lanes:
             lane.flush()
 
@@ -351,21 +361,35 @@ class LogReplay:
             if cid in self.torque_ids:
                 lane.replayed_count += 1
                 if not estimate and lane is self.lanes[0]:
-                    lane.replayed.append((cid, data))
+                    lane.replayed.append((st.stats.cycles - 1, cid, data))
             if cid == self.torque_id:
                 torque = (self.recorded_torque if estimate and self.recorded_torque is not None
                           else st.core.out.torque)
                 self._record(lane, t, torque)
 
-    def _other_torque(self, cid: int, data: bytes, line: int) -> None:
-        """A recorded frame of a torque message other than the first (one per inverter):
-        compared in shadow mode; its wheels' torques feed the estimate."""
-        shadow = self.shadow
-        shadow.recorded_frames += 1
+    def _recorded_torque(self, cycle: int, line: int, data: bytes, dec, last: bool,
+                         t: float) -> None:
+        """An own recorded frame of the first torque message, of ``cycle``: run that cycle
+        if the replay has not (a deadline cycle, but for the exit command), take its torque."""
         if self.mode != "estimate":
-            shadow.recorded.append((line, cid, data))
-        dec = self.proto.decode_torque_frame(cid, data)
-        if dec is not None and self.recorded_torque is not None:
+            self.shadow.record(cycle, line, self.torque_id, data)
+        p = self.proto
+        torques = [dec[0].get(i, 0.0) for i in range(p.n)]
+        exit_cmd = last and _is_exit_command((torques, dec[1]))
+        for lane in self.lanes:  # the live controller ran a cycle here: so does the replay
+            if lane.station.stats.cycles <= cycle and not exit_cmd:
+                self._emit(lane, lane.station.on_deadline(), t)
+        self.recorded_torque = torques
+        if self.mode == "estimate":
+            for lane in self.lanes:
+                lane.station.core.last_torque[:] = self.recorded_torque[:p.n]
+
+    def _other_torque(self, cycle: int, cid: int, data: bytes, dec, line: int) -> None:
+        """An own recorded frame of a torque message other than the first (one per
+        inverter): compared in shadow mode; its wheels' torques feed the estimate."""
+        if self.mode != "estimate":
+            self.shadow.record(cycle, line, cid, data)
+        if self.recorded_torque is not None:
             for i, torque in dec[0].items():
                 self.recorded_torque[i] = torque
             if self.mode == "estimate":
@@ -410,12 +434,12 @@ class LogReplay:
     # ------------------------------------------------------------------ summary
     def _summary(self, report: ReadReport) -> dict:
         known = set(self.proto.codec.by_id)
-        unknown = {f"0x{cid:03X}": c for cid, c in sorted(self.ids_seen.items())
-                   if cid not in known}
+        unknown = {f"0x{key & 0xFFFFFFFF:08X}" if key >> 32 else f"0x{key:03X}": c
+                   for key, c in sorted(self.ids_seen.items()) if key not in known}
         st = self.lanes[0].station
         err = st.error_counts()
-        duration = (self.t_last - self.t_first) \
-            if self.t_first is not None and self.t_last is not None else 0.0
+        duration = (self.t_max - self.t_min) \
+            if self.t_min is not None and self.t_max is not None else 0.0
         s = {
             "log": report.path, "format": report.fmt, "mode": self.mode,
             "lines_read": report.lines_read, "frames_read": self.frames_read,
@@ -431,17 +455,20 @@ class LogReplay:
             "gaps": self.gaps, "gap_count": self.gap_count, "duration_s": float(duration),
             "cycles": st.stats.cycles, "deadline_cycles": st.stats.deadline_cycles,
             "tx_id_conflicts": st.stats.tx_id_conflicts,
+            "foreign_torque_frames": self.shadow.foreign,
             "safe_stop_cycles": st.stats.safe_stop_cycles,
             "degraded_cycles": st.stats.degraded_cycles,
             "fault_cycles": self.lanes[0].fault_cycles,
             "faults_by_bit": {FAULT_NAMES.get(b, f"bit{b}"): int(c)
                               for b, c in enumerate(self.lanes[0].faults_by_bit.tolist()) if c},
+            **self.select.summary(),
         }
         if self.reference is not None:
             s.update(self._reference_summary(s))
         if self.mode == "shadow":
             lane = self.lanes[0]
-            s["process_replay"] = self.shadow.finish(lane.replayed, lane.replayed_count)
+            s["process_replay"] = self.shadow.finish(lane.replayed, lane.replayed_count,
+                                                     lane.station.stats.cycles)
         return s
 
     def _reference_summary(self, s: dict) -> dict:
