@@ -228,6 +228,12 @@ class ServiceConfig:
     encoder_margin_rad: float = num(0.001, 0, 1, doc="load/motor-side plausibility margin "
                                     "on top of backlash + 2 torque_max / stiffness")
     encoder_confirm_cycles: int = num(3, 1, 1000, doc="mismatching cycles before LOAD_ENC")
+    wheel_speed_max_radps: float = num(300.0, 0, 1e5, lo_open=True,
+                                       doc="an encoder step implying a faster wheel is "
+                                       "implausible: the sample is dropped")
+    wheel_accel_max_radps2: float = num(2000.0, 0, 1e7, lo_open=True,
+                                        doc="an encoder step implying a larger wheel "
+                                        "acceleration is implausible: the sample is dropped")
     reconnect_min_s: float = num(0.05, 0.001, 60, doc="first wait before reopening the bus")
     reconnect_max_s: float = num(2.0, 0.001, 600, doc="back-off ceiling, doubling from min")
     lockstep_deadline_s: float = num(0.5, 0.001, 60, doc="deadline in lockstep mode")

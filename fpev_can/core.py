@@ -127,6 +127,13 @@ class ControllerCore:
         self.load[i].restart_unwrap()
         self._missed[i] = 0
 
+    def resync_slip(self, i: int, healthy: list[bool]) -> None:
+        """Wheel i's input fault cleared: restart its slip ratio estimate from the vehicle
+        speed the ``healthy`` wheels' estimators hold (kept as it is if none is healthy)."""
+        speeds = [self.sre[k].speed for k in range(self.n) if healthy[k] and k != i]
+        if speeds:
+            self.sre[i].resync(sum(speeds) / len(speeds), self.out.omega[i])
+
     def step(self, inp: CycleInput, *, forced_zero: list[bool] | None = None,
              safe_stop: bool = False) -> CycleOutput:
         """Run one cycle. ``forced_zero[i]`` ramps wheel i to zero at the rate limit;
@@ -146,7 +153,8 @@ class ControllerCore:
                 if inp.load_valid[i] and not self.use_motor:
                     w, wd = load.step(inp.load_counts[i], k)
                 else:
-                    load.reset(motor.omega)  # restart unwrapping when the load side returns
+                    # re-synchronised to the motor side: the load side returns from there
+                    load.reset(motor.omega, motor.omega_dot)
                     w, wd = motor.omega, motor.omega_dot
             omegas[i], omega_dots[i] = w, wd
             force_sum += (self.last_torque[i] - j * wd) / r

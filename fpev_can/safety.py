@@ -8,8 +8,9 @@ differ from the load-side angle by the gear's backlash plus the shaft's twist, T
 ``service.encoder_margin_rad``; beyond that for ``service.encoder_confirm_cycles`` cycles
 the load side is flagged.
 
-Fault bits (bits 0-15 are the ``FAULTS`` signal of ``CTRL_STATUS``; bit 16 is kept by the
-station and sent in ``FAULTS_EXT`` where the DBC has that signal) and reactions. Times in
+Fault bits (bits 0-15 are the ``FAULTS`` signal of ``CTRL_STATUS``; bits 16 and up are
+kept by the station and sent in ``FAULTS_EXT`` where the DBC has that signal) and
+reactions. Times in
 cycles (1 ms) with the defaults Nt = ``timeout_cycles`` = 5, Nr = ``recovery_cycles``
 = 50, Nc = ``encoder_confirm_cycles`` = 3; "+k" counts from the first faulty frame:
 
@@ -45,6 +46,12 @@ bit   fault              detected                             reaction
                                                               was valid for Nr cycles
 16    RANGE_ERROR        the frame (valid CRC, implausible)   values dropped: the message
                                                               ages on towards its timeout
+17    SENSOR_IMPLAUSIBLE the cycle: an encoder step implies   the sample never reaches an
+                         a wheel speed or acceleration, or a  estimator: load side bad ->
+                         load/motor mismatch, that is         LOAD_ENC_<wheel> at once (runs
+                         physically impossible                on its motor side); motor side
+                         (:mod:`~fpev_can.estimation.         bad -> the sample is dropped
+                         plausibility`)                       as if lost (DEGRADED)
 ====  =================  ===================================  ==============================
 
 Every bit stays set until ``recovery_cycles`` clean cycles (cycles in which its condition
@@ -80,9 +87,10 @@ TX_ID_CONFLICT = 13
 DEADLINE_MISS = 14
 BUS_ERROR = 15
 RANGE_ERROR = 16
+SENSOR_IMPLAUSIBLE = 17
 
 #: Fault bits the station keeps; the low 16 are CTRL_STATUS.FAULTS.
-FAULT_BITS = 17
+FAULT_BITS = 18
 STATUS_FAULT_MASK = 0xFFFF
 
 FAULT_NAMES = {LOAD_ENC + i: f"LOAD_ENC_{w}" for i, w in enumerate(WHEELS)}
@@ -91,7 +99,7 @@ FAULT_NAMES.update({ACCEL_LOST: "ACCEL_LOST", DRIVER_LOST: "DRIVER_LOST",
                     CRC_ERROR: "CRC_ERROR", COUNTER_ERROR: "COUNTER_ERROR",
                     DLC_ERROR: "DLC_ERROR", TX_ID_CONFLICT: "TX_ID_CONFLICT",
                     DEADLINE_MISS: "DEADLINE_MISS", BUS_ERROR: "BUS_ERROR",
-                    RANGE_ERROR: "RANGE_ERROR"})
+                    RANGE_ERROR: "RANGE_ERROR", SENSOR_IMPLAUSIBLE: "SENSOR_IMPLAUSIBLE"})
 
 #: The fault bit each failed receive check (:meth:`~fpev_can.canbus.rx.RxCheck.verify`) raises.
 RX_FAULT_BIT = {RX_DLC: DLC_ERROR, RX_CRC: CRC_ERROR, RX_COUNTER: COUNTER_ERROR,
@@ -99,8 +107,9 @@ RX_FAULT_BIT = {RX_DLC: DLC_ERROR, RX_CRC: CRC_ERROR, RX_COUNTER: COUNTER_ERROR,
 
 #: Bits whose presence stops all torque at once.
 SAFE_STOP_BITS = (1 << DRIVER_LOST) | (1 << TX_ID_CONFLICT) | (1 << BUS_ERROR)
-#: Bits of the degraded modes (a wheel on its motor side, a wheel ramped out, accel held).
-DEGRADED_BITS = 0x1FF
+#: Bits of the degraded modes (a wheel on its motor side, a wheel ramped out, accel held,
+#: an estimator that held over a dropped, physically impossible sample).
+DEGRADED_BITS = 0x1FF | (1 << SENSOR_IMPLAUSIBLE)
 
 
 def fault_names(bits: int) -> list[str]:

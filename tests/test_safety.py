@@ -295,8 +295,9 @@ FAULTS = [
     Fault("load encoder RL stuck", load_stuck(RL), K0 + 30,
           {LOAD_ENC + RL: NC + 1}, {LOAD_ENC + RL: (R - 1, R + NC + 1)},
           runs_on_motor_side(RL)),
+    # a jump no wheel can make: the plausibility gate drops it in its own cycle (+0)
     Fault("load encoder FR offset (glitch)", load_offset(FR, 1 << 17), None,
-          {LOAD_ENC + FR: NC - 1}, {LOAD_ENC + FR: (R + NC - 1, R + NC - 1)},
+          {LOAD_ENC + FR: 0}, {LOAD_ENC + FR: (R, R)},
           runs_on_motor_side(FR), ref="k0"),
     Fault("accelerometer lost", drop(accel_id), K0 + 60,
           {ACCEL_LOST: NT}, {ACCEL_LOST: WINDOW}, accel_held(30),

@@ -61,5 +61,7 @@ service:
   encoder_check: true         # load side against motor side / gear ratio, per wheel
   encoder_margin_rad: 0.001   # on top of backlash + 2 torque_max / stiffness (6.5 mrad)
   encoder_confirm_cycles: 3   # mismatching cycles before LOAD_ENC_<wheel>
+  wheel_speed_max_radps: 300  # an encoder step implying more (310 km/h) is dropped ...
+  wheel_accel_max_radps2: 2000  # ... and so is one implying more (9x 500 Nm / J)
   reconnect_min_s: 0.05       # bus fault: first wait before reopening, doubling ...
   reconnect_max_s: 2.0        # ... up to this

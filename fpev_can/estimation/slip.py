@@ -57,6 +57,13 @@ class SlipRatioEstimator:
     def reset(self, speed_mps: float = 0.0) -> None:
         self.speed, self.lam, self.eq10 = speed_mps, 0.0, False
 
+    def resync(self, speed_mps: float, omega: float) -> None:
+        """Restart from a trusted vehicle speed at wheel speed ``omega`` (eq. 3's lambda)."""
+        self.speed = max(0.0, speed_mps)
+        vw = self.r * omega
+        self.lam = min(LAMBDA_BOUND, max(-LAMBDA_BOUND,
+                                         (vw - self.speed) / max(abs(vw), self.speed, self.eps)))
+
     def step(self, omega: float, omega_dot: float, accel_est: float) -> float:
         """Advance one sample with w, w' of this wheel and the body acceleration estimate."""
         r, ts = self.r, self.ts

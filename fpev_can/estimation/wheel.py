@@ -32,27 +32,28 @@ class WheelMotionEstimator:
         self.angle = 0.0
 
     def restart_unwrap(self) -> None:
-        """Take the next reading as a new start: no increment from the previous one."""
+        """Take the next reading as a new start: no increment from the previous one, and
+        w, w_dot held through that reading (not decayed by a zero increment)."""
         self.last = None
 
-    def reset(self, omega: float = 0.0) -> None:
-        """Forget the last reading; the next one restarts the unwrapping at ``omega``."""
+    def reset(self, omega: float = 0.0, omega_dot: float = 0.0) -> None:
+        """Re-synchronise: the next reading restarts the unwrapping at (w, w_dot)."""
         self.last = None
-        self.omega, self.omega_dot = omega, 0.0
+        self.omega, self.omega_dot = omega, omega_dot
 
     def step(self, reading: int, samples: int = 1) -> tuple[float, float]:
         """Feed one raw reading; return (w, w_dot) in rad/s and rad/s^2.
 
         ``samples`` > 1 means the readings of ``samples - 1`` cycles were lost: the
-        increment is spread evenly over them (linear interpolation of the angle).
+        increment is spread evenly over them (linear interpolation of the angle). The
+        first reading after a restart only sets the reference: w and w_dot are held.
         """
         last, self.last = self.last, reading
         if last is None:
-            dtheta = 0.0
-        else:
-            half = self.half
-            dtheta = ((((reading - last + half) & self.mask) - half) * self.rad_per_count
-                      * self.scale)
+            return self.omega, self.omega_dot
+        half = self.half
+        dtheta = ((((reading - last + half) & self.mask) - half) * self.rad_per_count
+                  * self.scale)
         self.angle += dtheta
         p, g = self.p, self.g
         w, wd = self.omega, self.omega_dot

@@ -23,11 +23,12 @@ from dataclasses import dataclass
 from fpev_can.canbus.rx import NEVER, RangeCheck, RxCheck
 from fpev_can.config import SLIP_TARGET_MAX, Config, with_overrides
 from fpev_can.core import MODE_DEGRADED, MODE_SAFE_STOP, ControllerCore, CycleInput
+from fpev_can.estimation.plausibility import GATE_LOAD, GATE_MOTOR, WheelSampleGate
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.safety import (ACCEL_LOST, COUNTER_ERROR, DEADLINE_MISS, DEGRADED_BITS,
                              DRIVER_LOST, LOAD_ENC, RX_FAULT_BIT, SAFE_STOP_BITS,
-                             TX_ID_CONFLICT, WHEEL_LOST, EncoderCheck, FaultMonitor,
-                             encoder_tolerance_rad)
+                             SENSOR_IMPLAUSIBLE, TX_ID_CONFLICT, WHEEL_LOST, EncoderCheck,
+                             FaultMonitor, encoder_tolerance_rad)
 
 Frame = tuple[int, bytes]
 
@@ -91,6 +92,14 @@ class ControllerStation:
         self.encoder_checks = [EncoderCheck(cfg.encoders.load_bits, cfg.encoders.motor_bits,
                                             drv.gear_ratio, tol, svc.encoder_confirm_cycles)
                                for _ in range(n)] if svc.encoder_check else None
+        #: Physical plausibility of every wheel sample, judged before any estimator sees it.
+        self.gates = [WheelSampleGate(cfg.encoders.load_bits, cfg.encoders.motor_bits,
+                                      drv.gear_ratio, ts, svc.wheel_speed_max_radps,
+                                      svc.wheel_accel_max_radps2,
+                                      tol if svc.encoder_check else None) for _ in range(n)]
+        self.enc_gap = [False] * n       # wheel i's last load side was dropped by its gate
+        #: Per wheel, whether its input faults (LOAD_ENC, WHEEL_LOST) were latched last cycle.
+        self.input_faulted = [False] * n
         self.raised = 0
         self.stats = StationStats()
         self.unknown_ids: Counter[int] = Counter()
@@ -173,31 +182,47 @@ class ControllerStation:
         missed, was_lost = self.missed, self.wheel_was_lost
         i_load, i_motor = p.i_load, p.i_motor
         fresh, loads, motors = inp.wheel_fresh, inp.load_counts, inp.motor_counts
+        gates, enc_gap = self.gates, self.enc_gap
         for i, chk in enumerate(self.wheel_checks):
             age = chk.age
+            verdict = 0
             if age == 0:
-                fresh[i] = True
                 v = chk.values
                 load = v[i_load] >> shift
                 motor = v[i_motor]
+                if was_lost[i]:
+                    gates[i].restart()
+                verdict = gates[i].check(load, motor)
+                if verdict:
+                    raised |= 1 << SENSOR_IMPLAUSIBLE
+            if age == 0 and not verdict & GATE_MOTOR:
+                fresh[i] = True
                 loads[i] = load
                 motors[i] = motor
-                if was_lost[i]:  # back after a loss: restart from this reading
+                if verdict & GATE_LOAD:  # impossible load side: this cycle on the motor side
+                    raised |= 1 << (LOAD_ENC + i)
+                    enc_gap[i] = True  # the encoder check restarts after it, as after a gap
+                elif was_lost[i]:  # back after a loss: restart from this reading
                     was_lost[i] = False
                     core.restart_wheel(i)
                     if enc is not None:
                         enc[i].reset()
                         enc[i].step(load, motor)
-                elif enc is not None:
-                    if missed[i]:  # a gap: the coarse motor side may alias over it
-                        enc[i].skip(load, motor)
-                    elif enc[i].step(load, motor):
-                        raised |= 1 << (LOAD_ENC + i)
-                missed[i] = 0
-            else:
+                    missed[i] = 0
+                else:
+                    if enc is not None:
+                        if missed[i] or enc_gap[i]:  # a gap: the motor side may alias
+                            enc[i].skip(load, motor)
+                        elif enc[i].step(load, motor):
+                            raised |= 1 << (LOAD_ENC + i)
+                    missed[i] = 0
+                    enc_gap[i] = False
+            else:  # no frame, or an impossible motor side: hold, catch up on the next
+                if age:
+                    gates[i].miss()
                 fresh[i] = False
                 missed[i] += 1
-                if age > timeout:
+                if age > timeout or missed[i] > timeout:
                     raised |= (1 << (WHEEL_LOST + i)) | (1 << (LOAD_ENC + i))
                     was_lost[i] = True
         acc = self.accel_check
@@ -214,6 +239,8 @@ class ControllerStation:
         elif drv.age > self.driver_timeout:
             raised |= 1 << DRIVER_LOST
         fault_word = self.faults.update(raised)
+        if fault_word or any(self.input_faulted):
+            self._resync_cleared_wheels(fault_word)
         # validity from the latched word: a degraded mode lasts until its fault clears
         forced = self.forced_zero
         if fault_word & DEGRADED_BITS:
@@ -278,6 +305,16 @@ class ControllerStation:
         self.raised = 0
         self.mode = mode
         return frames
+
+    def _resync_cleared_wheels(self, fault_word: int) -> None:
+        """A wheel whose input faults (LOAD_ENC, WHEEL_LOST) just cleared restarts its slip
+        estimate from the wheels that stayed healthy."""
+        faulted = [bool(fault_word >> (LOAD_ENC + i) & 1 or fault_word >> (WHEEL_LOST + i) & 1)
+                   for i in range(self.n)]
+        for i in range(self.n):
+            if self.input_faulted[i] and not faulted[i]:
+                self.core.resync_slip(i, [not f for f in faulted])
+        self.input_faulted = faulted
 
     # ------------------------------------------------------------------ reporting
     def error_counts(self) -> dict[str, int]:

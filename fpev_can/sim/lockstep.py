@@ -26,6 +26,10 @@ from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation, VehicleStats, run_vehicle
 from fpev_can.sim.closed_loop import Trajectory
 
+Frame = tuple[int, bytes]
+#: ``tamper(cycle, frames)`` returns the sensor frames the vehicle sends in that cycle.
+FrameTamper = Callable[[int, list[Frame]], list[Frame]]
+
 
 @dataclass
 class LoopResult:
@@ -52,9 +56,24 @@ class _EstimateRecorder:
         self.torque.append(list(out.torque))
 
 
+class _TamperedVehicle(VehicleStation):
+    """A vehicle whose sensor frames pass through ``tamper`` before they are sent."""
+
+    def __init__(self, cfg: Config, protocol: Protocol, tamper: FrameTamper) -> None:
+        super().__init__(cfg, protocol)
+        self.tamper = tamper
+
+    def sensor_frames(self) -> list[Frame]:
+        return self.tamper(self.cycle, super().sensor_frames())
+
+
 def run_lockstep_loop(cfg: Config, protocol: Protocol, *, cycles: int | None = None,
-                      log_path: Path | None = None, channel: str | None = None) -> LoopResult:
-    """Run the closed loop over a virtual bus; return summaries and the joint trajectory."""
+                      log_path: Path | None = None, channel: str | None = None,
+                      tamper: FrameTamper | None = None) -> LoopResult:
+    """Run the closed loop over a virtual bus; return summaries and the joint trajectory.
+
+    ``tamper``, if given, rewrites the vehicle's sensor frames of each cycle (fault
+    injection: glitches, stale copies, drops)."""
     ts = cfg.estimator.sample_time_s
     n_cycles = cycles if cycles is not None else int(round(cfg.scenario.duration_s / ts))
     with virtual_bus_pair(channel) as (ctrl_bus, veh_bus):
@@ -62,7 +81,8 @@ def run_lockstep_loop(cfg: Config, protocol: Protocol, *, cycles: int | None = N
         recorder = _EstimateRecorder()
         node = ControllerNode(ControllerStation(cfg, protocol), ctrl_bus, lockstep=True,
                               log_writer=writer, on_cycle=recorder)
-        vehicle = VehicleStation(cfg, protocol)
+        vehicle = (VehicleStation(cfg, protocol) if tamper is None
+                   else _TamperedVehicle(cfg, protocol, tamper))
         try:
             summary, vstats = run_node_pair(node, vehicle, veh_bus, cycles=n_cycles,
                                             lockstep=True)

@@ -104,7 +104,7 @@ class SensorModel:
     def advance(self) -> None:
         rng = self.rng
         for i in range(self.n):
-            s = self.speed[i] + rng.gauss(0.0, 1.0)
+            s = self.speed[i] + rng.gauss(0.0, 0.1)  # about 100 rad/s^2: a real wheel
             self.speed[i] = min(120.0, max(-5.0, s))
             self.angle[i] += self.speed[i] * self.ts
             if rng.random() < 0.0005:  # a load-side glitch: offset from here on
