@@ -52,6 +52,12 @@ bit   fault              detected                             reaction
                          physically impossible                on its motor side); motor side
                          (:mod:`~fpev_can.estimation.         bad -> the sample is dropped
                          plausibility`)                       as if lost (DEGRADED)
+18    STALL              the loop was held longer than the    every input ages by the cycles
+                         deadline (``recv`` blocked, process  the stall missed; frames older
+                         stopped): at its first cycle after   than Nt cycles by their receive
+                                                              timestamp are dropped, so a
+                                                              stall past Nt is a loss of
+                                                              every input (SAFE_STOP)
 ====  =================  ===================================  ==============================
 
 Every bit stays set until ``recovery_cycles`` clean cycles (cycles in which its condition
@@ -88,9 +94,10 @@ DEADLINE_MISS = 14
 BUS_ERROR = 15
 RANGE_ERROR = 16
 SENSOR_IMPLAUSIBLE = 17
+STALL = 18
 
 #: Fault bits the station keeps; the low 16 are CTRL_STATUS.FAULTS.
-FAULT_BITS = 18
+FAULT_BITS = 19
 STATUS_FAULT_MASK = 0xFFFF
 
 FAULT_NAMES = {LOAD_ENC + i: f"LOAD_ENC_{w}" for i, w in enumerate(WHEELS)}
@@ -99,7 +106,8 @@ FAULT_NAMES.update({ACCEL_LOST: "ACCEL_LOST", DRIVER_LOST: "DRIVER_LOST",
                     CRC_ERROR: "CRC_ERROR", COUNTER_ERROR: "COUNTER_ERROR",
                     DLC_ERROR: "DLC_ERROR", TX_ID_CONFLICT: "TX_ID_CONFLICT",
                     DEADLINE_MISS: "DEADLINE_MISS", BUS_ERROR: "BUS_ERROR",
-                    RANGE_ERROR: "RANGE_ERROR", SENSOR_IMPLAUSIBLE: "SENSOR_IMPLAUSIBLE"})
+                    RANGE_ERROR: "RANGE_ERROR", SENSOR_IMPLAUSIBLE: "SENSOR_IMPLAUSIBLE",
+                    STALL: "STALL"})
 
 #: The fault bit each failed receive check (:meth:`~fpev_can.canbus.rx.RxCheck.verify`) raises.
 RX_FAULT_BIT = {RX_DLC: DLC_ERROR, RX_CRC: CRC_ERROR, RX_COUNTER: COUNTER_ERROR,

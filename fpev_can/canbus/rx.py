@@ -8,7 +8,12 @@ checks each message (AUTOSAR E2E style), in this order:
 3. rolling counter: repeated (delta 0, a stuck sender or a duplicate) is dropped; jumped
    (delta > 1) is taken and its lost frames counted. After a timeout the counter is
    forgotten and the next frame taken as it is, unless it is the very frame taken last
-   (a sender stuck on one frame stays lost);
+   (a sender stuck on one frame stays lost). A 4-bit counter cannot tell a stale copy
+   12-16 frames old (its step wraps to 1-5) from a jump, so with receive timestamps
+   (``t``) a jump of d is taken only if about d periods passed since the last frame
+   taken (at least d - 1.5 of the message's cycle time); and when a frame out of
+   sequence continues the sequence from before the last jump, that jump was a stale copy:
+   the frame is taken, the sequence restored;
 4. range and plausibility of the values (:class:`RangeCheck`): the station checks
    |ACC_X| at most ``service.accel_max_mps2``, |TORQUE_DEMAND| at most
    ``controller.torque_max_nm``, SLIP_TARGET in (0, :data:`~fpev_can.config.SLIP_TARGET_MAX`].
@@ -35,12 +40,15 @@ class RxStats:
     """Counts of one message's receive path."""
 
     __slots__ = ("frames", "accepted", "dlc_errors", "crc_errors", "counter_repeated",
-                 "counter_jumps", "counter_wrong", "frames_lost", "range_errors")
+                 "counter_jumps", "counter_wrong", "frames_lost", "range_errors",
+                 "stale_frames")
 
     def __init__(self) -> None:
         self.frames = self.accepted = self.dlc_errors = self.crc_errors = 0
         self.counter_repeated = self.counter_jumps = self.counter_wrong = self.frames_lost = 0
         self.range_errors = 0
+        #: Frames dropped as older than the timeout by their receive timestamp.
+        self.stale_frames = 0
 
     def as_dict(self) -> dict[str, int]:
         return {k: getattr(self, k) for k in self.__slots__}
@@ -69,10 +77,10 @@ class RxCheck:
     """DLC, CRC, rolling-counter and range check of one E2E-protected message."""
 
     __slots__ = ("mc", "i_counter", "last_counter", "stats", "age", "values", "ranges",
-                 "jump", "max_delta")
+                 "jump", "max_delta", "period_s", "last_t", "before_jump")
 
     def __init__(self, mc: MessageCodec, ranges: tuple[RangeCheck, ...] = (),
-                 max_delta: int = 5) -> None:
+                 max_delta: int = 5, period_s: float | None = None) -> None:
         self.mc = mc
         #: Largest accepted counter step (AUTOSAR MaxDeltaCounter): 2..max_delta means
         #: frames were lost; a larger step (e.g. 15: an old frame sent again) is rejected.
@@ -85,10 +93,16 @@ class RxCheck:
         self.ranges = ranges
         #: Frames lost before the last verified one (its counter jumped by jump + 1).
         self.jump = 0
+        #: The message's cycle time (the DBC's, else None: no timestamp check of jumps).
+        self.period_s = period_s if period_s is not None else (
+            mc.cycle_time_ms * 1e-3 if mc.cycle_time_ms else None)
+        self.last_t: float | None = None      # receive time of the last frame taken
+        self.before_jump: int | None = None   # the counter before the last jump taken
 
-    def verify(self, data: bytes) -> tuple[int, tuple | None]:
+    def verify(self, data: bytes, t: float | None = None) -> tuple[int, tuple | None]:
         """Check one payload without taking it: ``(RX_OK, values)`` if good, else
-        ``(verdict, None)`` naming the check that failed.
+        ``(verdict, None)`` naming the check that failed. ``t`` is the receive timestamp
+        (seconds, any clock base), None where there is none.
 
         A frame that passes DLC, CRC and counter but fails a range check advances the
         counter (it is in sequence) and returns ``(RX_RANGE, None)``.
@@ -105,17 +119,28 @@ class RxCheck:
         last = self.last_counter
         self.jump = 0
         if last is not None:
-            delta = (values[self.i_counter] - last) & 0xF
+            counter = values[self.i_counter]
+            delta = (counter - last) & 0xF
             if delta == 0:
                 st.counter_repeated += 1
                 return RX_COUNTER, None
             if delta > self.max_delta:  # out of sequence: a stale copy, or far too many lost
                 st.counter_wrong += 1
+                prior = self.before_jump
+                if prior is None or not 0 < (counter - prior) & 0xF <= self.max_delta:
+                    return RX_COUNTER, None
+                # it continues the sequence from before the last jump: that jump was a
+                # stale copy (12-16 frames old); take this frame in the restored sequence
+                last, delta = prior, (counter - prior) & 0xF
+            elif delta > 1 and t is not None and self.last_t is not None and \
+                    self.period_s is not None and t - self.last_t < (delta - 1.5) * self.period_s:
+                st.counter_wrong += 1  # a jump with no time for the frames it says were lost
                 return RX_COUNTER, None
             if delta > 1:
                 st.counter_jumps += 1
                 st.frames_lost += delta - 1
                 self.jump = delta - 1
+                self.before_jump = last
         elif values == self.values:  # after a timeout: the very frame taken last, again
             st.counter_repeated += 1
             return RX_COUNTER, None
@@ -127,18 +152,64 @@ class RxCheck:
                     return RX_RANGE, None
         return RX_OK, values
 
-    def accept(self, values: tuple) -> None:
-        """Take verified values as this message's latest."""
+    def accept(self, values: tuple, t: float | None = None) -> None:
+        """Take verified values (received at ``t``) as this message's latest."""
+        if not self.jump:
+            self.before_jump = None  # in sequence: the last jump (if any) was genuine
         self.last_counter = values[self.i_counter]
+        self.last_t = t
         self.values = values
         self.age = 0
         self.stats.accepted += 1
 
+    def drop_stale(self) -> None:
+        """Count a frame dropped as older than the timeout by its receive timestamp."""
+        self.stats.frames += 1
+        self.stats.stale_frames += 1
+
     def resync(self) -> None:
         """Forget the counter (after a timeout): the next valid frame is taken as it is."""
         self.last_counter = None
+        self.before_jump = None
 
     def invalidate(self) -> None:
         """Forget everything received (after a bus fault): lost until the next frame."""
         self.last_counter = None
+        self.before_jump = None
         self.age = NEVER
+
+
+class FrameAge:
+    """Age of received frames by their receive timestamps, on any interface's clock.
+
+    SocketCAN and python-can's virtual bus stamp frames with the host's wall clock; other
+    interfaces use their own (time since the adapter started). The first frame tells
+    which: a timestamp within a second before ``now`` means the host clock, and the age
+    is ``now - timestamp``; otherwise the offset between the clocks is the smallest
+    ``now - timestamp`` seen, let creep by ``drift_per_s`` (100 ppm) so that two clocks
+    drifting apart do not age every frame.
+    """
+
+    __slots__ = ("host_clock", "offset", "since", "drift")
+
+    def __init__(self, drift_per_s: float = 1e-4) -> None:
+        self.host_clock: bool | None = None
+        self.offset = 0.0
+        self.since = 0.0
+        self.drift = drift_per_s
+
+    def age(self, timestamp: float, now: float) -> float:
+        """Seconds the frame stamped ``timestamp`` has waited by ``now`` (wall clock)."""
+        if not timestamp:  # the interface gives no timestamps
+            return 0.0
+        lag = now - timestamp
+        if self.host_clock is None:
+            self.host_clock = 0.0 <= lag < 1.0
+            self.offset, self.since = lag, now
+        if self.host_clock:
+            return lag if lag > 0.0 else 0.0
+        offset = self.offset + self.drift * (now - self.since)
+        if lag < offset:
+            self.offset, self.since = lag, now
+            return 0.0
+        return lag - offset

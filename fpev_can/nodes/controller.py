@@ -35,6 +35,7 @@ from typing import Callable
 import can
 import numpy as np
 
+from fpev_can.canbus.rx import FrameAge
 from fpev_can.core import MODE_OFF, MODE_SAFE_STOP
 from fpev_can.nodes.realtime import RateKeeper
 from fpev_can.nodes.station import ControllerStation
@@ -64,6 +65,8 @@ class ControllerSummary:
     latency_us: dict[str, float]
     fault_word: int
     range_errors: int = 0
+    stale_frames: int = 0
+    stalls: int = 0
     safe_stop_cycles: int = 0
     degraded_cycles: int = 0
 
@@ -101,6 +104,7 @@ class ControllerNode:
         self._last_reopen = -float("inf")
         self._error_log_at = -float("inf")
         self._error_frames_logged = 0
+        self._cycle_deadline = float("inf")
         #: (monotonic time, ok) of every reopen attempt, for diagnostics and tests.
         self.reopen_attempts: list[tuple[float, bool]] = []
         #: Every back-off wait, in seconds, in order (what the node decided, for tests).
@@ -108,16 +112,26 @@ class ControllerNode:
 
     # ------------------------------------------------------------------ loop
     def run(self, duration_s: float | None = None) -> ControllerSummary:
-        """Serve until ``stop`` is set (or ``duration_s`` passed); return the summary."""
+        """Serve until ``stop`` is set (or ``duration_s`` passed); return the summary.
+
+        The cycle clock runs whatever arrives: the cycle deadline and the timer are checked
+        after every frame, not only when ``recv`` returns nothing, so a flood of frames
+        cannot stop the cycles. Live (not lockstep), a frame older than
+        ``timeout_cycles`` cycles by its receive timestamp is counted and dropped, and a
+        loop held past its wake-up by more than ``deadline_s`` reports a stall
+        (:meth:`ControllerStation.stalled`): the inputs age by the cycles it missed.
+        """
         st, clock = self.station, time.perf_counter
         required = st.required
         end = clock() + duration_s if duration_s else float("inf")
-        cycle_deadline = float("inf")
+        self._cycle_deadline = float("inf")
         # timer cycles: a period plus the deadline after the last sensor cycle, then at the
         # period while no sensor frame comes (restarting from now when a period behind)
         timer = None if self.lockstep else RateKeeper(
             self.period, start_s=clock() + self.deadline_s, resync_after_s=self.period,
             clock=clock)
+        ages = None if self.lockstep else FrameAge()
+        max_age = st.timeout * self.period
         writer = self.log_writer
         self.started.set()
         while not self.stop.is_set():
@@ -125,46 +139,62 @@ class ControllerNode:
             if now >= end:
                 break
             timer_at = timer.next_deadline if timer is not None else float("inf")
-            wake = min(cycle_deadline, timer_at, end, now + 0.05)
+            wake = min(self._cycle_deadline, timer_at, end, now + 0.05)
             try:
                 msg = self.bus.recv(timeout=max(0.0, wake - now))
             except (can.CanError, OSError, ValueError) as exc:
                 self._bus_fault(f"receive failed: {exc}")
-                cycle_deadline = float("inf")
+                self._cycle_deadline = float("inf")
                 continue
-            now = clock()
-            frames = None
-            timer_cycle = False
-            if msg is None:
-                if now >= cycle_deadline or now >= timer_at:
-                    timer_cycle = not st.pending
-                    frames = st.on_deadline()
-            elif msg.is_error_frame:
-                if msg.arbitration_id & CAN_ERR_BUSOFF:
-                    self._bus_fault(f"bus-off (error frame 0x{msg.arbitration_id:X})")
-                    cycle_deadline = float("inf")
-                    continue
-                self._error_frame(msg, now)
-            else:
-                if writer is not None:
-                    writer.write(msg.timestamp or time.time(), msg.arbitration_id,
-                                 bytes(msg.data), msg.is_extended_id)
-                if not st.pending and msg.arbitration_id in required:
-                    cycle_deadline = now + self.deadline_s
-                frames = st.on_frame(msg.arbitration_id, bytes(msg.data))
-            if frames:
-                self._send(frames)
-                self.latency.append((clock() - now) * 1e6)
-                cycle_deadline = now + self.deadline_s if st.pending else float("inf")
-                if timer is not None:
-                    if timer_cycle:  # no sensors at all: keep cycling at the period
-                        timer.monitor_time(now)
+            after = clock()
+            held = after - max(wake, now)  # how long recv kept us past the wake-up
+            now = after
+            if timer is not None and held > self.deadline_s:
+                st.stalled(int(held / self.period))
+            if msg is not None:
+                if msg.is_error_frame:
+                    if msg.arbitration_id & CAN_ERR_BUSOFF:
+                        self._bus_fault(f"bus-off (error frame 0x{msg.arbitration_id:X})")
+                        self._cycle_deadline = float("inf")
+                        continue
+                    self._error_frame(msg, now)
+                else:
+                    if writer is not None:
+                        writer.write(msg.timestamp or time.time(), msg.arbitration_id,
+                                     bytes(msg.data), msg.is_extended_id)
+                    can_id = msg.arbitration_id
+                    if ages is not None and ages.age(msg.timestamp, time.time()) > max_age:
+                        st.drop_stale(can_id)
                     else:
-                        timer.reset(now + self.deadline_s)
-                if self.on_cycle is not None:
-                    self.on_cycle(st)
+                        if not st.pending and can_id in required:
+                            self._cycle_deadline = now + self.deadline_s
+                        t = msg.timestamp if ages is not None else None
+                        self._cycle_done(st.on_frame(can_id, bytes(msg.data), t), now,
+                                         timer, False)
+            # the cycle clock: whatever arrived, a cycle whose deadline passed runs now
+            timer_at = timer.next_deadline if timer is not None else float("inf")
+            if now >= self._cycle_deadline or now >= timer_at:
+                timer_cycle = not st.pending
+                self._cycle_done(st.on_deadline(), now, timer, timer_cycle)
         self._send_zero_torque()
         return self.summary()
+
+    def _cycle_done(self, frames, now: float, timer: RateKeeper | None,
+                    timer_cycle: bool) -> None:
+        """Send a cycle's frames (if one ran), record its latency, re-arm the clocks."""
+        if not frames:
+            return
+        st = self.station
+        self._send(frames)
+        self.latency.append((time.perf_counter() - now) * 1e6)
+        self._cycle_deadline = now + self.deadline_s if st.pending else float("inf")
+        if timer is not None:
+            if timer_cycle:  # no sensors at all: keep cycling at the period
+                timer.monitor_time(now)
+            else:
+                timer.reset(now + self.deadline_s)
+        if self.on_cycle is not None:
+            self.on_cycle(st)
 
     def _send(self, frames) -> None:
         writer = self.log_writer
@@ -267,5 +297,6 @@ class ControllerNode:
             dlc_errors=err["dlc_errors"], unknown_frames=st.stats.unknown_frames,
             tx_id_conflicts=st.stats.tx_id_conflicts, bus_errors=self.bus_errors,
             reconnects=self.reconnects, latency_us=pct, fault_word=st.fault_word,
-            range_errors=err["range_errors"], safe_stop_cycles=st.stats.safe_stop_cycles,
+            range_errors=err["range_errors"], stale_frames=err["stale_frames"],
+            stalls=st.stats.stalls, safe_stop_cycles=st.stats.safe_stop_cycles,
             degraded_cycles=st.stats.degraded_cycles)

@@ -27,7 +27,7 @@ from fpev_can.estimation.plausibility import GATE_LOAD, GATE_MOTOR, WheelSampleG
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.safety import (ACCEL_LOST, COUNTER_ERROR, DEADLINE_MISS, DEGRADED_BITS,
                              DRIVER_LOST, LOAD_ENC, RX_FAULT_BIT, SAFE_STOP_BITS,
-                             SENSOR_IMPLAUSIBLE, TX_ID_CONFLICT, WHEEL_LOST, EncoderCheck,
+                             SENSOR_IMPLAUSIBLE, STALL, TX_ID_CONFLICT, WHEEL_LOST, EncoderCheck,
                              FaultMonitor, encoder_tolerance_rad)
 
 Frame = tuple[int, bytes]
@@ -43,6 +43,7 @@ class StationStats:
     unknown_frames: int = 0
     safe_stop_cycles: int = 0
     degraded_cycles: int = 0
+    stalls: int = 0
 
 
 class ControllerStation:
@@ -123,8 +124,9 @@ class ControllerStation:
         self.restart_wait = 0
 
     # ------------------------------------------------------------------ receive
-    def on_frame(self, can_id: int, data: bytes) -> list[Frame]:
-        """Take one received frame; return the frames to send now (often none)."""
+    def on_frame(self, can_id: int, data: bytes, t: float | None = None) -> list[Frame]:
+        """Take one received frame (``t``: its receive timestamp, if the shell has one);
+        return the frames to send now (often none)."""
         self.stats.frames_rx += 1
         if can_id in self.tx_ids:  # another node sends on our ID: spoofing or misconfig
             self.stats.tx_id_conflicts += 1
@@ -135,7 +137,7 @@ class ControllerStation:
             self.stats.unknown_frames += 1
             self.unknown_ids[can_id] += 1
             return []
-        verdict, values = chk.verify(data)
+        verdict, values = chk.verify(data, t)
         if verdict:
             self.raised |= 1 << RX_FAULT_BIT[verdict]
             return []
@@ -144,12 +146,28 @@ class ControllerStation:
         out: list[Frame] = []
         if can_id in self.pending:  # next cycle's frame before the set was complete
             out = self.run_cycle(late=True)
-        chk.accept(values)
+        chk.accept(values, t)
         if can_id in self.required:
             self.pending.add(can_id)
             if len(self.pending) == len(self.required):
                 out += self.run_cycle()
         return out
+
+    def drop_stale(self, can_id: int) -> None:
+        """A frame older than the timeout by its receive timestamp: counted, dropped."""
+        self.stats.frames_rx += 1
+        chk = self.checks.get(can_id)
+        if chk is not None:
+            chk.drop_stale()
+
+    def stalled(self, cycles: int) -> None:
+        """The shell was held ``cycles`` cycles past a deadline (STALL): every input ages
+        by them, so one silent for more than the timeout in all is lost at the next cycle."""
+        self.raised |= 1 << STALL
+        self.stats.stalls += 1
+        for chk in self.checks.values():
+            if chk.age < NEVER:
+                chk.age += cycles
 
     def on_deadline(self) -> list[Frame]:
         """The cycle's deadline passed: run it with what arrived (or nothing)."""
@@ -320,5 +338,5 @@ class ControllerStation:
     def error_counts(self) -> dict[str, int]:
         """Receive errors summed over all checked messages."""
         keys = ("dlc_errors", "crc_errors", "counter_repeated", "counter_jumps", "counter_wrong",
-                "frames_lost", "range_errors")
+                "frames_lost", "range_errors", "stale_frames")
         return {k: sum(getattr(c.stats, k) for c in self.checks.values()) for k in keys}
