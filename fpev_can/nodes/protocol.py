@@ -24,6 +24,7 @@ import math
 from fpev_can.canbus.codec import Codec, MessageCodec
 from fpev_can.config import WHEELS, Config
 from fpev_can.errors import DbcError
+from fpev_can.nodes.dbc_checks import check_frames
 
 #: message -> the signals the service reads or writes in it.
 REQUIRED = {
@@ -113,6 +114,7 @@ class Protocol:
     """Message codecs and signal positions for ``cfg.vehicle.wheels`` wheels."""
 
     def __init__(self, codec: Codec, cfg: Config, source: str = "DBC") -> None:
+        check_frames(codec, REQUIRED, source)
         missing = []
         for msg, signals in REQUIRED.items():
             if msg not in codec:
