@@ -103,6 +103,26 @@ def open_bus(interface: str, channel: str | int, *, bitrate: int | None = None,
     except Exception as exc:  # drivers raise OSError, CanError, ImportError, NameError, ...
         raise BusOpenError(f"cannot open CAN bus interface={interface!r} channel={channel!r}: "
                            f"{type(exc).__name__}: {exc} -- {_hint(interface, exc)}") from exc
+    if can_filters:
+        pass_error_frames(bus)
     log.info("opened CAN bus %s %s%s", interface, channel,
              f" ({len(can_filters)} filters)" if can_filters else "")
+    return bus
+
+
+def pass_error_frames(bus: can.BusABC) -> can.BusABC:
+    """Let error frames through ``bus``'s acceptance filters, on every interface.
+
+    python-can filters by ID in software where the interface has no kernel or hardware
+    filter (virtual, and others), and an error frame's "ID" is its error class bits: it
+    passes only when those happen to equal a filtered ID (bus-off's 0x40 is DRIVER_REQ's
+    ID). SocketCAN's kernel filters pass error frames already (python-can sets
+    CAN_RAW_ERR_FILTER to every class); this makes the software filter do the same.
+    """
+    id_filter = bus._matches_filters  # noqa: SLF001 - python-can's software filter
+
+    def matches(msg: can.Message) -> bool:
+        return msg.is_error_frame or id_filter(msg)
+
+    bus._matches_filters = matches  # type: ignore[method-assign]  # noqa: SLF001
     return bus
