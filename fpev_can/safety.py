@@ -27,10 +27,11 @@ bit   fault              detected                             reaction
                                                               after accel_hold_max_s of it
                                                               every torque ramps to 0
 9     DRIVER_LOST        no valid DRIVER_REQ for              every torque 0 at once
-                         driver_timeout_s: <= 9 ms after      (SAFE_STOP)
-                         the last valid request
+                         driver_timeout_s: in the 9th cycle   (SAFE_STOP)
+                         after the last valid request's
 --    all sensors lost   every WHEEL_LOST and ACCEL_LOST:     every torque 0 at once
-                         +Nt (6 ms after the last frames)     (SAFE_STOP)
+                         +Nt (the 6th cycle after the last    (SAFE_STOP)
+                         frames'; live: 5.8 ms + wake-up)
 10    CRC_ERROR          the frame                            frame dropped
 11    COUNTER_ERROR      the frame: repeated, jumped, or      repeated or out of sequence
                          out of sequence (step >              (a stale copy): dropped;

@@ -368,6 +368,19 @@ def test_safe_stops_cut_within_10_ms(drive_cfg):
     assert stop - last_driver <= 10 and h.recs[stop].torque == [0.0] * 4
 
 
+def test_loss_reactions_at_the_documented_cycle(drive_cfg):
+    """docs/safety.md: all sensors lost -> zero torque in the (Nt + 1)th cycle after the
+    last frames' cycle; driver request lost -> in the (ceil(driver_timeout_s / Ts) + 1)th
+    cycle after the last valid request's (6 and 9 with the defaults)."""
+    h = Harness(drive_cfg).run(K0 + 20, all_sensors, K0)
+    stop = next(k for k, r in enumerate(h.recs) if r.mode == MODE_SAFE_STOP)
+    assert stop - (K0 - 1) == NT + 1 == 6
+    h = Harness(drive_cfg).run(K0 + 20, drop(driver_id), K0)
+    last_driver = (K0 - 1) // 5 * 5
+    stop = next(k for k, r in enumerate(h.recs) if r.mode == MODE_SAFE_STOP)
+    assert stop - last_driver == round(drive_cfg.service.driver_timeout_s / 0.001) + 1 == 9
+
+
 def test_a_fault_that_returns_restarts_its_recovery(drive_cfg):
     """Recovery needs Nr clean cycles in a row: a second loss in between starts it over."""
     def twice(h, k, frames):

@@ -155,7 +155,7 @@ def classify_misses(late_idx: np.ndarray, cyc_t: np.ndarray, cb: _ControllerBus,
 
 class _CycleNotes:
     """The controller's ``on_cycle``: when each cycle ended and whether it was a deadline
-    cycle (called after ``node.latency`` got the cycle's entry)."""
+    cycle (called after ``node.cycle_latencies`` got the cycle's entry)."""
 
     def __init__(self) -> None:
         self.t = array.array("d")     # perf_counter at the end of each controller cycle
@@ -286,7 +286,8 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
     with virtual_bus_pair(channel) as (ctrl_raw, veh_raw):
         veh_bus = _VehicleBus(veh_raw, proto.torque.frame_id, proto.wheel_ids[0])
         ctrl_bus = _ControllerBus(ctrl_raw)
-        node = ControllerNode(station, ctrl_bus, lockstep=False, on_cycle=cycles)
+        node = ControllerNode(station, ctrl_bus, lockstep=False, on_cycle=cycles,
+                              keep_cycle_latencies=True)
         load = MachineLoad()
         try:
             sys.setswitchinterval(si)
@@ -326,7 +327,7 @@ def _figures(run: _LoopRun) -> dict[str, Any]:
     t = np.frombuffer(run.cycles.t, dtype=float)
     late = np.frombuffer(run.cycles.late, dtype=float)
     inside = (t >= t_a) & (t <= t_b)
-    lat = np.frombuffer(run.node.latency, dtype=float)
+    lat = np.frombuffer(run.node.cycle_latencies, dtype=float)
     m = min(len(lat), len(t))
     lat_in = lat[:m][inside[:m]]
     # TORQUE_CMD send times (bus timestamps, time.time()) inside the window

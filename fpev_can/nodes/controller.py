@@ -33,10 +33,10 @@ from dataclasses import dataclass
 from typing import Callable
 
 import can
-import numpy as np
 
 from fpev_can.canbus.rx import FrameAge
 from fpev_can.core import MODE_OFF, MODE_SAFE_STOP
+from fpev_can.nodes.latency import LatencyHistogram
 from fpev_can.nodes.realtime import RateKeeper
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.safety import BUS_ERROR
@@ -80,7 +80,7 @@ class ControllerNode:
     def __init__(self, station: ControllerStation, bus: can.BusABC, *, lockstep: bool,
                  bus_factory: BusFactory | None = None, log_writer=None,
                  on_cycle: Callable[[ControllerStation], None] | None = None,
-                 channel_name: str = "can0") -> None:
+                 channel_name: str = "can0", keep_cycle_latencies: bool = False) -> None:
         self.station = station
         self.bus = bus
         self.bus_factory = bus_factory
@@ -90,7 +90,11 @@ class ControllerNode:
         self.deadline_s = svc.lockstep_deadline_s if lockstep else svc.deadline_s
         self.log_writer = log_writer
         self.on_cycle = on_cycle
-        self.latency = array.array("d")
+        #: Per-cycle latency (us), in constant memory whatever the run's length.
+        self.latency = LatencyHistogram()
+        #: Every cycle's latency in order, only if asked (benchmarks: it grows).
+        self.cycle_latencies: array.array | None = array.array("d") \
+            if keep_cycle_latencies else None
         self.bus_errors = 0
         self.error_frames = 0
         self.reconnects = 0
@@ -186,7 +190,10 @@ class ControllerNode:
             return
         st = self.station
         self._send(frames)
-        self.latency.append((time.perf_counter() - now) * 1e6)
+        us = (time.perf_counter() - now) * 1e6
+        self.latency.add(us)
+        if self.cycle_latencies is not None:
+            self.cycle_latencies.append(us)
         self._cycle_deadline = now + self.deadline_s if st.pending else float("inf")
         if timer is not None:
             if timer_cycle:  # no sensors at all: keep cycling at the period
@@ -285,11 +292,7 @@ class ControllerNode:
     def summary(self) -> ControllerSummary:
         st = self.station
         err = st.error_counts()
-        latency = self.latency[:]  # a copy: the loop may append while we read (no export)
-        lat = np.frombuffer(latency, dtype=float) if len(latency) else np.zeros(1)
-        pct = {f"p{q:g}".replace(".", ""): float(np.percentile(lat, q))
-               for q in (50, 99, 99.9)}
-        pct["max"] = float(lat.max())
+        pct = self.latency.summary()
         return ControllerSummary(
             cycles=st.stats.cycles, frames_rx=st.stats.frames_rx, frames_tx=st.stats.frames_tx,
             deadline_misses=st.stats.deadline_cycles, crc_errors=err["crc_errors"],

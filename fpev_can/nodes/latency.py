@@ -1,0 +1,53 @@
+"""A fixed-size latency histogram: constant memory however long the service runs.
+
+Log-spaced bins of 2 % from 0.1 us to 100 s (about 1,050 counters): a percentile is
+read to within 2 %, the maximum exactly. ``add`` is one ``log`` and one increment, so it
+costs no more per cycle than appending to a list did, and nothing grows (under
+``--realtime`` the process's memory is locked: a growing list was locked memory too).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+class LatencyHistogram:
+    """Counts of latencies (microseconds) in log-spaced bins; percentiles and max."""
+
+    __slots__ = ("lo", "ratio", "_log_lo", "_log_ratio", "counts", "n", "max")
+
+    def __init__(self, lo_us: float = 0.1, hi_us: float = 1e8, ratio: float = 1.02) -> None:
+        self.lo, self.ratio = lo_us, ratio
+        self._log_lo, self._log_ratio = math.log(lo_us), math.log(ratio)
+        bins = int(math.ceil((math.log(hi_us) - self._log_lo) / self._log_ratio)) + 1
+        self.counts = np.zeros(bins, dtype=np.int64)
+        self.n = 0
+        self.max = 0.0
+
+    def add(self, us: float) -> None:
+        """Count one latency (below ``lo_us`` in the first bin, above ``hi_us`` the last)."""
+        k = int((math.log(us) - self._log_lo) / self._log_ratio) + 1 if us > self.lo else 0
+        counts = self.counts
+        counts[k if k < len(counts) else -1] += 1
+        self.n += 1
+        if us > self.max:
+            self.max = us
+
+    def __len__(self) -> int:
+        return self.n
+
+    def percentile(self, q: float) -> float:
+        """The ``q`` th percentile (0..100): the upper edge of its bin (at most ``max``)."""
+        if not self.n:
+            return 0.0
+        rank = max(1, math.ceil(q / 100.0 * self.n))
+        k = int(np.searchsorted(np.cumsum(self.counts), rank))
+        return min(self.max, self.lo * self.ratio ** k)
+
+    def summary(self) -> dict[str, float]:
+        """p50, p99, p99.9 and max, as the controller's summary reports them."""
+        pct = {f"p{q:g}".replace(".", ""): self.percentile(q) for q in (50, 99, 99.9)}
+        pct["max"] = self.max
+        return pct
