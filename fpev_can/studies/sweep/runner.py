@@ -126,9 +126,50 @@ class _DirLock:
             os.close(self.fd)
 
 
-def _ignore_sigint() -> None:
-    # Ctrl-C goes to the whole process group: the parent handles it, workers finish quietly.
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _worker_init(parent_pid: int) -> None:
+    """In each pool worker: ignore Ctrl-C (it goes to the whole process group: the parent
+    handles it) and die with the parent, however it ends (SIGTERM, SIGKILL, a crash), so
+    no worker runs on holding the terminal's or a pipe's stdout open."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: the parent's SIGTERM handler remains
+        pass
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+def make_pool(workers: int) -> ProcessPoolExecutor:
+    """The local process pool of a sweep: spawned workers that die with this process."""
+    ctx = multiprocessing.get_context("spawn")     # no fork of a threaded parent
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                               initargs=(os.getpid(),))
+
+
+class _TermAsInterrupt:
+    """While a sweep runs in the main thread, SIGTERM stops it as Ctrl-C does: the pool's
+    workers are terminated and the folder stays resumable."""
+
+    def __enter__(self) -> "_TermAsInterrupt":
+        self.old = None
+        try:
+            self.old = signal.signal(signal.SIGTERM, self._raise)
+        except ValueError:  # not the main thread: leave SIGTERM alone
+            pass
+        return self
+
+    @staticmethod
+    def _raise(signum, _frame) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    def __exit__(self, *exc) -> None:
+        if self.old is not None:
+            signal.signal(signal.SIGTERM, self.old)
 
 
 Outcome = tuple[Point, dict | None, str | None, float]   # point, metrics, error, seconds
@@ -151,8 +192,7 @@ def _serial(study: dict, points: list[Point]) -> Iterator[Outcome]:
 
 
 def _pool(study: dict, points: list[Point], workers: int) -> Iterator[Outcome]:
-    ctx = multiprocessing.get_context("spawn")     # no fork of a threaded parent
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_ignore_sigint)
+    ex = make_pool(workers)
     futures = {ex.submit(_run_timed, study, p.config): p for p in points}
     pending = set(futures)
     try:
@@ -270,7 +310,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    with _DirLock(out):
+    with _DirLock(out), _TermAsInterrupt():
         try:
             (out / "spec.yaml").write_text(spec.path.read_text())
         except OSError:

@@ -75,6 +75,8 @@ from fpev_can.studies.sweep import catalog
 TOP_KEYS = ("name", "description", "base", "study", "objective", "fixed", "grid", "random")
 RANDOM_KEYS = ("samples", "seed", "keys")
 GENERATORS = ("range", "linspace", "logspace")
+#: Most points one sweep may have (each is one closed-loop run; checked before expanding).
+MAX_POINTS = 10_000
 DISTRIBUTIONS = ("uniform", "loguniform", "choice", "randint")
 _SEGMENT_RE = re.compile(r"^\s*([A-Za-z_][\w-]*)\s*(?:@\s*([-+0-9.eE]+)\s*(s|m)?)?\s*$")
 
@@ -158,6 +160,7 @@ def _grid_values(key: str, spec: Any, where: str) -> list:
             if step <= 0 or stop < start:
                 raise ConfigError(f"{where}.range: need start <= stop and step > 0, got {args}")
             n = int(math.floor((stop - start) / step + 1e-9)) + 1
+            _check_count(n, f"{where}.range")
             vals = [start + i * step for i in range(n)]
             if all(isinstance(x, int) for x in nums):
                 return [int(v) for v in vals]
@@ -165,6 +168,7 @@ def _grid_values(key: str, spec: Any, where: str) -> list:
         lo, hi, n = nums
         if not isinstance(n, int) or n < 1:
             raise ConfigError(f"{where}.{gen}: the count must be an integer >= 1, got {n!r}")
+        _check_count(n, f"{where}.{gen}")
         if gen == "logspace":
             if lo <= 0 or hi <= 0:
                 raise ConfigError(f"{where}.logspace: bounds must be > 0, got {args}")
@@ -179,7 +183,16 @@ def _numbers(args: Any, where: str, lo_n: int, hi_n: int) -> list:
             or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in args)):
         want = f"{lo_n}" if lo_n == hi_n else f"{lo_n} or {hi_n}"
         raise ConfigError(f"{where}: must be a list of {want} numbers, got {args!r}")
+    if not all(math.isfinite(a) for a in args):
+        raise ConfigError(f"{where}: must be finite numbers, got {args!r}")
     return args
+
+
+def _check_count(n: int, where: str) -> None:
+    """Refuse a sweep of more than :data:`MAX_POINTS` points before building any of it."""
+    if n > MAX_POINTS:
+        raise ConfigError(f"{where}: {n:,} points, more than the {MAX_POINTS:,} a sweep may "
+                          "have; split it, coarsen the grid, or sample it with random:")
 
 
 def _draw(dist: Any, rng: np.random.Generator, where: str) -> Any:
@@ -301,6 +314,7 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
     name = data.get("name") or path.stem
     spec = SweepSpec(path=path, name=str(name), base=base_path, base_cfg=base_cfg,
                      study=study, objective=objective, fixed=fixed, keys=keys)
+    _check_count(math.prod(len(v) for v in grid.values()) * len(samples), f"{src}: grid")
     combos = itertools.product(*grid.values()) if grid else [()]
     index = 0
     seen: dict[str, int] = {}
@@ -336,6 +350,7 @@ def _random_samples(raw: Any, tree: dict, where: str) -> tuple[list[dict], list[
     n, seed, keys = raw.get("samples"), raw.get("seed", 0), raw.get("keys")
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ConfigError(f"{where}: samples: must be an integer >= 1, got {n!r}")
+    _check_count(n, f"{where}: samples")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(f"{where}: seed: must be an integer >= 0, got {seed!r}")
     if not isinstance(keys, dict) or not keys:
