@@ -315,7 +315,11 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
             raise ConfigError(f"{where}: must be a number, got {value!r}")
         if value != value or value in (float("inf"), float("-inf")):
             raise ConfigError(f"{where}: must be finite, got {value!r}")
-        return float(value)
+        try:
+            return float(value)
+        except OverflowError:  # an integer of hundreds of digits
+            raise ConfigError(f"{where}: must be a finite number, got an integer of "
+                              f"{len(str(abs(value)))} digits") from None
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where}: must be a string, got {value!r}")
@@ -328,12 +332,14 @@ def _check_range(f: dataclasses.Field, value: Any, where: str) -> None:
     if value is None or not meta:
         return
     lo, hi = meta.get("min"), meta.get("max")
+    shown = f"an integer of {len(str(abs(value)))} digits" \
+        if isinstance(value, int) and abs(value) >= 10 ** 20 else repr(value)
     if lo is not None and (value <= lo if meta.get("lo_open") else value < lo):
         raise ConfigError(f"{where}: must be {'>' if meta.get('lo_open') else '>='} {lo}, "
-                          f"got {value!r}")
+                          f"got {shown}")
     if hi is not None and (value >= hi if meta.get("hi_open") else value > hi):
         raise ConfigError(f"{where}: must be {'<' if meta.get('hi_open') else '<='} {hi}, "
-                          f"got {value!r}")
+                          f"got {shown}")
 
 
 @functools.lru_cache(maxsize=None)
@@ -369,6 +375,9 @@ def _validate(cfg: Config) -> None:
         raise ConfigError(
             f"drivetrain.motor_inertia_kgm2: reflected to the wheel ({reflected:.3g} kgm2) it "
             f"must stay below vehicle.wheel_inertia_kgm2 ({cfg.vehicle.wheel_inertia_kgm2})")
+    if not cfg.scenario.road:
+        raise ConfigError("scenario.road: needs at least one segment, e.g. "
+                          "[{surface: dry, from_s: 0.0}]")
     for i, seg in enumerate(cfg.scenario.road):
         where = f"scenario.road[{i}]"
         if seg.surface not in cfg.tire.surfaces:
@@ -420,15 +429,23 @@ def read_yaml(path: str | Path) -> Any:
     """A YAML file's content; :class:`ConfigError` names the file (and line) on failure."""
     path = Path(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise ConfigError(f"{path}: line {line}: not UTF-8 text (byte 0x{raw[exc.start]:02X} "
+                          f"at offset {exc.start}); save the file as UTF-8") from None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" line {mark.line + 1}" if mark else ""
         raise ConfigError(f"{path}:{at}: not valid YAML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: nested too deeply to be a configuration") from None
 
 
 def load_config(path: str | Path | None = None) -> Config:

@@ -51,6 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fpev_can.commands._outputs import check_output_file
+    check_output_file(args.json, "--json")
     from fpev_can.bench import BenchOptions, format_table, run_all
     from fpev_can.commands._helpers import default_config
     from fpev_can.errors import FpevError

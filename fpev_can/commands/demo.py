@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fpev_can.commands._outputs import check_output_dir, check_output_file, positive_seconds
+
 NAME = "demo"
 HELP = "closed loop over CAN frames on a virtual bus (the embedded default)"
 
@@ -25,7 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log", type=Path, default=None, help="also write the traffic (candump -L)")
     p.add_argument("--config", type=Path, default=None,
                    help="configuration (default: the embedded fpev4_sawyer.yaml)")
-    p.add_argument("--duration", type=float, default=None,
+    p.add_argument("--duration", type=positive_seconds, default=None,
                    help="simulated seconds (default: scenario.duration_s)")
 
 
@@ -36,8 +38,10 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.report.plots import plot_slip_control
     from fpev_can.sim.lockstep import run_lockstep_loop
 
+    check_output_dir(args.out, "--out")
+    check_output_file(args.log, "--log")
     cfg = default_config(args.config)
-    if args.duration:
+    if args.duration is not None:
         cfg = with_overrides(cfg, {"scenario.duration_s": args.duration}, "--duration")
     proto = load_protocol(cfg)
     out: Path = args.out

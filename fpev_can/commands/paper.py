@@ -23,11 +23,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fpev_can.commands._outputs import check_output_dir
     from fpev_can.report import plots
     from fpev_can.studies import paper
 
     cfg = load_config(args.config)
     out: Path = args.out
+    check_output_dir(out, "--out")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     res = paper.run_paper(cfg, progress=lambda step: log.info("computing %s", step))

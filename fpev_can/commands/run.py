@@ -14,6 +14,7 @@ import signal
 from pathlib import Path
 
 from fpev_can.commands._helpers import add_bus_arguments, default_config
+from fpev_can.commands._outputs import check_output_file, positive_seconds
 
 NAME = "run"
 HELP = "run the controller service on a CAN bus"
@@ -22,7 +23,8 @@ log = logging.getLogger("fpev_can.run")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
-    p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    p.add_argument("--duration", type=positive_seconds, default=None,
+                   help="stop after S seconds")
     p.add_argument("--realtime", action="store_true",
                    help="SCHED_FIFO, CPU affinity, locked memory (warns if not permitted)")
     p.add_argument("--summary", type=Path, default=None, help="write the exit summary as JSON")
@@ -35,6 +37,8 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.nodes.setup import bus_factory, load_protocol
     from fpev_can.nodes.station import ControllerStation
 
+    check_output_file(args.log, "--log")
+    check_output_file(args.summary, "--summary")
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc)
     station = ControllerStation(cfg, proto)

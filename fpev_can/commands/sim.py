@@ -15,6 +15,7 @@ import threading
 from pathlib import Path
 
 from fpev_can.commands._helpers import add_bus_arguments, default_config
+from fpev_can.commands._outputs import check_output_dir, positive_seconds
 
 NAME = "sim"
 HELP = "run the simulated vehicle on a CAN bus"
@@ -23,7 +24,7 @@ log = logging.getLogger("fpev_can.sim")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
-    p.add_argument("--duration", type=float, default=None,
+    p.add_argument("--duration", type=positive_seconds, default=None,
                    help="seconds of simulated time (default: scenario.duration_s)")
     p.add_argument("--out", type=Path, default=None,
                    help="folder for trajectory.csv and vehicle_summary.json")
@@ -35,6 +36,7 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.nodes.setup import bus_factory, load_protocol
     from fpev_can.nodes.vehicle import VehicleStation, run_vehicle
 
+    check_output_dir(args.out, "--out")
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc)
     station = VehicleStation(cfg, proto)

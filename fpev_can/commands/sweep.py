@@ -34,6 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fpev_can.commands._outputs import check_output_dir
     from fpev_can.studies.sweep import load_spec, run_sweep
     from fpev_can.studies.sweep.plots import best_per
 
@@ -41,8 +42,10 @@ def run(args: argparse.Namespace) -> int:
         raise FpevError(f"--workers: must be >= 1, got {args.workers}")
     if args.workers is not None and args.scheduler:
         raise FpevError("--workers and --scheduler exclude each other")
-    spec = load_spec(args.spec)
     out = args.out or Path("out/sweep") / args.spec.stem
+    if not args.dry_run:
+        check_output_dir(out, "--out")
+    spec = load_spec(args.spec)
     if args.dry_run:
         print(f"{args.spec}: study {spec.study['name']}, {len(spec)} points over "
               f"{', '.join(spec.keys)}")
