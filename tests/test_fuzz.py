@@ -64,3 +64,18 @@ def test_fuzz_command_is_the_engines_main(repo):
     assert lines[0].startswith("frames: ") and "rule violations: 0" in run.stdout
     res = fuzz_rx.campaign(2000, seed=5)
     assert lines[1:] == res.report().splitlines()[1:]      # line 0 carries the timing
+
+
+def test_fuzz_covers_impossible_values_and_stale_replays(fuzz, sawyer_cfg):
+    res = fuzz.campaign(40_000, seed=7, cfg=sawyer_cfg)
+    assert res.injected["impossible_value"] > 10 and res.injected["stale_replay"] > 10
+    assert res.poisoned == 0, res.report()
+
+
+def test_fuzz_poison_oracle_is_not_blind(fuzz, sawyer_cfg, monkeypatch):
+    """Without the plausibility gate, impossible samples reach the estimators and the
+    campaign reports poisoned states."""
+    from fpev_can.estimation.plausibility import GATE_OK, WheelSampleGate
+    monkeypatch.setattr(WheelSampleGate, "check", lambda self, load, motor: GATE_OK)
+    res = fuzz.campaign(40_000, seed=7, cfg=sawyer_cfg)
+    assert res.poisoned > 0 and not res.ok

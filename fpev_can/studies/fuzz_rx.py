@@ -11,7 +11,9 @@ A :class:`~fpev_can.nodes.station.ControllerStation` is fed a random stream mixi
   and the slip controller is active, with random mutations: frames dropped, repeated,
   counters jumped, a byte flipped (fails the CRC), truncated or extended (DLC), the load
   side stuck or offset (encoder plausibility), implausible ACC_X / TORQUE_DEMAND /
-  SLIP_TARGET values with a valid CRC;
+  SLIP_TARGET values with a valid CRC, wheel frames in sequence with a valid CRC but a
+  physically impossible position (random LOAD_POS, MOTOR_POS or both), and stale replays
+  (a copy of the frame 11-16 cycles old, which the 4-bit counter cannot all catch);
 * frames with a valid CRC but random counter and random values on every received ID
   (random bytes almost never pass the CRC, so most of the value space is reached only
   this way), and random bytes with the CRC byte fixed up;
@@ -24,7 +26,11 @@ Every TORQUE_CMD the station emits is decoded and checked against the output rul
 (:func:`fpev_can.safety.output_rule_violation`, with one torque scale step of tolerance
 for the rounding), and so is the core's unrounded torque of every cycle (no tolerance);
 a SAFE_STOP frame must carry zero on every wheel; CTRL_STATUS and CTRL_SLIP must pass
-their own CRC. Prints frames/s and the counts by outcome. Exit code 1 if any exception
+their own CRC. Estimator poisoning (:class:`PoisonOracle`): in every cycle, a wheel the
+station uses without any fault latched must have a speed estimate within 3 rad/s (+5 %)
+of the model's true wheel speed (after the estimators' settling time), and every slip estimate must be finite;
+each stretch where that fails counts as one poisoned state. Prints frames/s and the
+counts by outcome. Exit code 1 if any exception
 escaped or any output broke the rule, else 0.
 """
 
@@ -45,7 +51,8 @@ from fpev_can.core import MODE_SAFE_STOP
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import load_protocol
 from fpev_can.nodes.station import ControllerStation
-from fpev_can.safety import output_rule_violation
+from fpev_can.safety import (LOAD_ENC, SENSOR_IMPLAUSIBLE, WHEEL_LOST,
+                             output_rule_violation)
 
 TWO_PI = 2.0 * math.pi
 
@@ -61,10 +68,11 @@ class FuzzResult:
     max_abs_torque: float = 0.0
     exceptions: list = field(default_factory=list)
     violations: list = field(default_factory=list)
+    poisoned: int = 0
 
     @property
     def ok(self) -> bool:
-        return not self.exceptions and not self.violations
+        return not self.exceptions and not self.violations and not self.poisoned
 
     def report(self) -> str:
         rate = self.frames / self.seconds if self.seconds else float("nan")
@@ -73,7 +81,8 @@ class FuzzResult:
                  "receive outcome: " + ", ".join(f"{k} {v}" for k, v in self.outcomes.items()),
                  "cycles: " + ", ".join(f"{k} {v}" for k, v in self.cycles.items()),
                  f"torque frames checked: {self.torque_frames}, max |T| {self.max_abs_torque:g} Nm",
-                 f"exceptions: {len(self.exceptions)}, rule violations: {len(self.violations)}"]
+                 f"exceptions: {len(self.exceptions)}, rule violations: {len(self.violations)}"
+                 f", estimator states poisoned: {self.poisoned}"]
         for what in (self.exceptions[:3], self.violations[:10]):
             lines += [f"  {w}" for w in what]
         return "\n".join(lines)
@@ -95,6 +104,7 @@ class SensorModel:
         self.stuck: list[int | None] = [None] * self.n
         self.cycle = 0
         self.demand = 200.0
+        self.history: dict[int, list[bytes]] = {fid: [] for fid in proto.wheel_ids}
 
     def _counter(self, frame_id: int) -> int:
         c = self.counters[frame_id]
@@ -124,7 +134,33 @@ class SensorModel:
         load &= (1 << self.lb) - 1
         motor &= (1 << self.mb) - 1
         fid = self.p.wheel_ids[i]
-        return fid, self.p.encode_wheel(i, load, motor, self._counter(fid))
+        data = self.p.encode_wheel(i, load, motor, self._counter(fid))
+        past = self.history[fid]
+        past.append(data)
+        if len(past) > 17:
+            del past[0]
+        return fid, data
+
+    def impossible_wheel(self, i: int) -> tuple[int, bytes]:
+        """Wheel i's frame of this cycle, in sequence with a valid CRC, but a random
+        LOAD_POS (motor side genuine), a random MOTOR_POS, or both."""
+        fid, data = self.wheel(i)
+        mc, p, rng = self.p.wheels[i], self.p, self.rng
+        v = mc.decode(data)
+        load, motor = v[p.i_load], v[p.i_motor]
+        kind = rng.random()
+        if kind < 0.6 or kind >= 0.8:
+            load = rng.randrange(1 << self.lb)
+        if kind >= 0.6:
+            motor = rng.randrange(1 << self.mb)
+        return fid, p.encode_wheel(i, load, motor, v[p.i_counter])
+
+    def stale_copy(self, i: int) -> tuple[int, bytes] | None:
+        """A copy of wheel i's frame of 11-16 cycles ago (None if there is none yet)."""
+        fid = self.p.wheel_ids[i]
+        past = self.history[fid]
+        old = self.rng.randint(11, 16)
+        return (fid, past[-old]) if len(past) >= old else None
 
     def accel(self, implausible: bool = False) -> tuple[int, bytes]:
         rng = self.rng
@@ -147,12 +183,23 @@ class SensorModel:
         return fid, self.p.encode_driver(demand, target, rng.random() < 0.8,
                                          self._counter(fid))
 
-    def cycle_frames(self, hostile: bool) -> list[tuple[int, bytes]]:
+    def cycle_frames(self, hostile: bool, injected: Counter) -> list[tuple[int, bytes]]:
         frames = []
         rng = self.rng
         if self.cycle % 5 == 0:
             frames.append(self.driver(hostile and rng.random() < 0.03))
-        frames += [self.wheel(i) for i in range(self.n)]
+        for i in range(self.n):
+            r = rng.random() if hostile else 1.0
+            if r < 0.004:
+                injected["impossible_value"] += 1
+                frames.append(self.impossible_wheel(i))
+                continue
+            frames.append(self.wheel(i))
+            if r < 0.008:
+                stale = self.stale_copy(i)
+                if stale is not None:
+                    injected["stale_replay"] += 1
+                    frames.append(stale)
         frames.append(self.accel(hostile and rng.random() < 0.01))
         return frames
 
@@ -230,6 +277,47 @@ class OutputChecker:
             self.prev_frame[:] = torques[:self.n]
 
 
+class PoisonOracle:
+    """Counts estimator states poisoned: stretches of cycles in which a wheel the station
+    uses with no fault latched has a speed estimate off the model's true wheel speed (by
+    more than 3 rad/s + 5 %) for longer than the estimators settle after a (re)start,
+    or any slip estimate is not finite."""
+
+    def __init__(self, station: ControllerStation, model: SensorModel) -> None:
+        self.st, self.model = station, model
+        self.n = station.n
+        self.bad = [False] * self.n
+        self.off = [0] * self.n  # consecutive cycles off
+        est = station.cfg.estimator
+        #: The estimators' settling (start, restart after a loss): 5 time constants.
+        self.settle = math.ceil(5.0 / (2.0 * math.pi * est.cutoff_hz * est.sample_time_s)) + 5
+        self.count = 0
+        self.examples: list[str] = []
+        self.cycles_seen = station.stats.cycles
+
+    def after(self) -> None:
+        st = self.st
+        if st.stats.cycles == self.cycles_seen:
+            return
+        self.cycles_seen = st.stats.cycles
+        word, out = st.fault_word, st.core.out
+        for i in range(self.n):
+            used = not (word >> (LOAD_ENC + i) & 1 or word >> (WHEEL_LOST + i) & 1
+                        or word >> SENSOR_IMPLAUSIBLE & 1) and st.mode != MODE_SAFE_STOP
+            true = self.model.speed[i]
+            off = used and abs(out.omega[i] - true) > 3.0 + 0.05 * abs(true)
+            lam = out.slip[i]
+            self.off[i] = self.off[i] + 1 if off else 0
+            off = self.off[i] > self.settle or not -math.inf < lam < math.inf
+            if off and not self.bad[i]:
+                self.count += 1
+                if len(self.examples) < 5:
+                    self.examples.append(f"cycle {st.stats.cycles}, wheel {i}: estimate "
+                                         f"{out.omega[i]:.3g} rad/s, true {true:.3g}, "
+                                         f"slip {lam:.3g}")
+            self.bad[i] = off
+
+
 def random_e2e_frame(proto: Protocol, rng: random.Random) -> tuple[int, bytes]:
     """A frame on a received ID with a valid CRC, random counter and random values."""
     mc = rng.choice([*proto.wheels, proto.accel, proto.driver])
@@ -278,10 +366,12 @@ def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
     rx_ids = list(proto.rx_ids)
     tx_ids = list(proto.tx_ids)
     checker = OutputChecker(st, max_violations)
+    oracle = PoisonOracle(st, model)
     res.violations = checker.violations
 
     def check(out: list[tuple[int, bytes]]) -> None:
         checker.check(out, f"frame {res.frames}")
+        oracle.after()
 
     def feed(cid: int, data: bytes) -> None:
         res.frames += 1
@@ -307,7 +397,7 @@ def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
         r = rng.random() if hostile else 0.6 * rng.random()
         if r < 0.62:
             inj["sensor_cycles"] += 1
-            for frame in model.cycle_frames(hostile):
+            for frame in model.cycle_frames(hostile, inj):
                 f = mutate(frame, rng, inj, 1.0 if hostile else 0.02)
                 if f is not None:
                     feed(*f)
@@ -358,6 +448,8 @@ def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
     if total + st.stats.unknown_frames + st.stats.tx_id_conflicts != res.frames:
         res.violations.append("receive outcomes do not add up to the frames fed")
     res.torque_frames, res.max_abs_torque = checker.torque_frames, checker.max_abs_torque
+    res.poisoned = oracle.count
+    res.violations += [f"poisoned: {e}" for e in oracle.examples]
     s = st.stats
     res.cycles = {"total": s.cycles, "late": s.deadline_cycles,
                   "safe_stop": s.safe_stop_cycles, "degraded": s.degraded_cycles,
