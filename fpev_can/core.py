@@ -52,6 +52,9 @@ class CycleInput:
     motor_counts: list[int] = field(default_factory=list)
     wheel_fresh: list[bool] = field(default_factory=list)
     load_valid: list[bool] = field(default_factory=list)
+    #: Per wheel, sender periods since the reading before (the frame counter's step plus
+    #: the periods of readings dropped in between); 0: not known, count the cycles.
+    wheel_samples: list[int] = field(default_factory=list)
     accel_x: float = 0.0
     accel_valid: bool = True
     driver_torque: float = 0.0
@@ -65,6 +68,7 @@ class CycleInput:
         self.motor_counts = self.motor_counts or [0] * n
         self.wheel_fresh = self.wheel_fresh or [True] * n
         self.load_valid = self.load_valid or [True] * n
+        self.wheel_samples = self.wheel_samples or [0] * n
 
 
 @dataclass
@@ -147,7 +151,7 @@ class ControllerCore:
                 self._missed[i] += 1
                 w, wd = omegas[i], omega_dots[i]
             else:
-                k = self._missed[i] + 1
+                k = inp.wheel_samples[i] or self._missed[i] + 1
                 self._missed[i] = 0
                 motor.step(inp.motor_counts[i], k)
                 if inp.load_valid[i] and not self.use_motor:

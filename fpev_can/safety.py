@@ -53,12 +53,12 @@ bit   fault              detected                             reaction
                          physically impossible                on its motor side); motor side
                          (:mod:`~fpev_can.estimation.         bad -> the sample is dropped
                          plausibility`)                       as if lost (DEGRADED)
-18    STALL              the loop was held longer than the    every input ages by the cycles
-                         deadline (``recv`` blocked, process  the stall missed; frames older
-                         stopped): at its first cycle after   than Nt cycles by their receive
-                                                              timestamp are dropped, so a
-                                                              stall past Nt is a loss of
-                                                              every input (SAFE_STOP)
+18    STALL              the loop was held longer than the    every input is as old as its
+                         deadline (``recv`` blocked, process  last frame by its receive
+                         stopped): at its first cycle after   timestamp; frames older than
+                                                              Nt cycles by it are dropped,
+                                                              so an input silent through a
+                                                              stall past Nt is lost
 ====  =================  ===================================  ==============================
 
 Every bit stays set until ``recovery_cycles`` clean cycles (cycles in which its condition

@@ -76,6 +76,8 @@ def test_fuzz_poison_oracle_is_not_blind(fuzz, sawyer_cfg, monkeypatch):
     """Without the plausibility gate, impossible samples reach the estimators and the
     campaign reports poisoned states."""
     from fpev_can.estimation.plausibility import GATE_OK, WheelSampleGate
-    monkeypatch.setattr(WheelSampleGate, "check", lambda self, load, motor: GATE_OK)
-    res = fuzz.campaign(40_000, seed=7, cfg=sawyer_cfg)
+    monkeypatch.setattr(WheelSampleGate, "check", lambda self, load, motor, samples=1: GATE_OK)
+    res = fuzz.campaign(40_000, seed=2, cfg=sawyer_cfg)
     assert res.poisoned > 0 and not res.ok
+    monkeypatch.undo()
+    assert fuzz.campaign(40_000, seed=2, cfg=sawyer_cfg).poisoned == 0

@@ -129,3 +129,40 @@ def test_gate_mismatch_alone_blames_the_load_side():
     for p in pairs:
         unchecked.check(*p)
     assert unchecked.check((load + 1200) & 0xFFFFF, motor) == GATE_OK
+
+
+def test_late_frames_are_judged_over_the_time_they_cover(setup):
+    """Live, a wheel frame may miss its cycle's deadline and arrive with the next cycle's
+    frames. The gate counts the sender's samples (the frame counter), not the receiver's
+    cycles, so the late frame is not mistaken for a jump in speed (a 4 rad/s wheel)."""
+    from fpev_can.config import with_overrides
+    from fpev_can.nodes.station import ControllerStation
+    from fpev_can.nodes.vehicle import VehicleStation
+    cfg, _ = setup
+    cfg = with_overrides(cfg, {"scenario.initial_speed_mps": 1.2,
+                               "scenario.road": [{"surface": "dry", "from_s": 0.0}]})
+    proto = load_protocol(cfg)
+    st, vs = ControllerStation(cfg, proto), VehicleStation(cfg, proto)
+    fl = proto.wheel_ids[0]
+    late = None
+    words = []
+    for k in range(300):
+        frames = vs.sensor_frames()
+        out = []
+        if late is not None:
+            out += st.on_frame(*late)
+            late = None
+        for cid, data in frames:
+            if k % 7 == 3 and cid == fl:
+                late = (cid, data)  # misses this cycle
+                continue
+            out += st.on_frame(cid, data)
+        if not any(cid == proto.torque.frame_id for cid, _ in out):
+            out += st.on_deadline()
+        for cid, data in out:
+            vs.on_frame(cid, data)
+        words.append(st.fault_word)
+        vs.advance()
+    assert vs.plant.true_state().wheel_speed_radps[0] > 3.0
+    assert not any(w >> SENSOR_IMPLAUSIBLE & 1 for w in words)
+    assert not any(w >> LOAD_ENC & 1 for w in words)

@@ -77,7 +77,7 @@ class RxCheck:
     """DLC, CRC, rolling-counter and range check of one E2E-protected message."""
 
     __slots__ = ("mc", "i_counter", "last_counter", "stats", "age", "values", "ranges",
-                 "jump", "max_delta", "period_s", "last_t", "before_jump")
+                 "jump", "max_delta", "period_s", "last_t", "before_jump", "step")
 
     def __init__(self, mc: MessageCodec, ranges: tuple[RangeCheck, ...] = (),
                  max_delta: int = 5, period_s: float | None = None) -> None:
@@ -98,6 +98,9 @@ class RxCheck:
             mc.cycle_time_ms * 1e-3 if mc.cycle_time_ms else None)
         self.last_t: float | None = None      # receive time of the last frame taken
         self.before_jump: int | None = None   # the counter before the last jump taken
+        #: Sender periods between the last two frames taken (the counter's step), None
+        #: when the one before is unknown (the first frame, or after a timeout).
+        self.step: int | None = None
 
     def verify(self, data: bytes, t: float | None = None) -> tuple[int, tuple | None]:
         """Check one payload without taking it: ``(RX_OK, values)`` if good, else
@@ -156,6 +159,7 @@ class RxCheck:
         """Take verified values (received at ``t``) as this message's latest."""
         if not self.jump:
             self.before_jump = None  # in sequence: the last jump (if any) was genuine
+        self.step = self.jump + 1 if self.last_counter is not None else None
         self.last_counter = values[self.i_counter]
         self.last_t = t
         self.values = values

@@ -14,7 +14,9 @@ new (load, motor) reading against the last reading it accepted, on the integer c
 Each bound adds two counts of the encoder's quantization. A motor side that fails its own
 speed or acceleration check makes the whole sample implausible (:data:`GATE_MOTOR`); a
 load side that fails its own check, or the mismatch, only the load side
-(:data:`GATE_LOAD`). A rejected motor side keeps its last accepted reading as the
+(:data:`GATE_LOAD`). Time is counted in the sender's samples (the frame counter's step),
+not in the receiver's cycles, so a frame that arrives late, after a deadline cycle, is
+judged over the time it really covers. A rejected motor side keeps its last accepted reading as the
 reference (the motor-side estimator's reference), so the next genuine reading is judged
 over the gap and passes. A rejected load side becomes the reference itself, its speed
 unknown: the station takes that wheel off its load side (LOAD_ENC) at once, so the load
@@ -74,7 +76,8 @@ class WheelSampleGate:
         self.accel_max = accel_max_radps2
         #: None: no mismatch check (``service.encoder_check: false``).
         self.mismatch_max = mismatch_max_rad
-        self.load_age = self.motor_age = 1  # samples since each side's last accepted reading
+        #: Samples between each side's last accepted reading and the last one judged.
+        self.load_age = self.motor_age = 0
         self.motor_at_load = 0              # motor reading when the load side was last taken
         #: Samples rejected so far (load or motor side).
         self.rejected = 0
@@ -83,12 +86,7 @@ class WheelSampleGate:
         """Forget the readings (after a loss): the next pair is taken as the reference."""
         self.load.last = self.motor.last = None
         self.load.speed_known = self.motor.speed_known = False
-        self.load_age = self.motor_age = 1
-
-    def miss(self) -> None:
-        """No reading this sample: the next one is judged over the gap."""
-        self.load_age += 1
-        self.motor_age += 1
+        self.load_age = self.motor_age = 0
 
     def _side_ok(self, side: _Side, step: float, samples: int) -> tuple[bool, float | None]:
         """Speed and acceleration check of one side's step over ``samples`` samples."""
@@ -103,22 +101,22 @@ class WheelSampleGate:
             return False, None
         return True, speed
 
-    def check(self, load: int, motor: int) -> int:
-        """Judge one new pair (one sample after the last call); take the plausible sides.
+    def check(self, load: int, motor: int, samples: int = 1) -> int:
+        """Judge one new pair, ``samples`` sender periods after the pair before it (the
+        frame counter's step: 1 plus the frames lost); take the plausible sides.
 
         Returns :data:`GATE_OK`, or :data:`GATE_LOAD` / :data:`GATE_MOTOR` bits naming the
         implausible side (GATE_MOTOR: the whole sample is to be dropped).
         """
         ld, mt = self.load, self.motor
-        k_motor, k_load = self.motor_age, self.load_age
+        k_motor, k_load = self.motor_age + samples, self.load_age + samples
         # the motor side may have wrapped over the gap: its checks cannot judge then
         motor_judged = mt.last is not None and \
             self.speed_max * k_motor * self.ts * self.gear_ratio < math.pi
         m_step = mt.step_rad(motor)
         m_ok, m_speed = self._side_ok(mt, m_step, k_motor) if motor_judged else (True, None)
         if not m_ok:
-            self.motor_age += 1
-            self.load_age += 1
+            self.motor_age, self.load_age = k_motor, k_load
             self.rejected += 1
             return GATE_MOTOR | GATE_LOAD
         l_step = ld.step_rad(load)
@@ -130,7 +128,7 @@ class WheelSampleGate:
             l_ok = abs(m_span - l_step) <= self.mismatch_max + 2.0 * (ld.rad + mt.rad)
         mt.take(motor, m_speed)
         self.motor_at_load = motor
-        self.motor_age = self.load_age = 1
+        self.motor_age = self.load_age = 0
         if not l_ok:
             ld.take(load, None)
             self.rejected += 1

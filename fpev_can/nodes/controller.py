@@ -123,7 +123,7 @@ class ControllerNode:
         cannot stop the cycles. Live (not lockstep), a frame older than
         ``timeout_cycles`` cycles by its receive timestamp is counted and dropped, and a
         loop held past its wake-up by more than ``deadline_s`` reports a stall
-        (:meth:`ControllerStation.stalled`): the inputs age by the cycles it missed.
+        (:meth:`ControllerStation.stalled`): each input is as old as its last frame.
         """
         st, clock = self.station, time.perf_counter
         required = st.required
@@ -153,8 +153,9 @@ class ControllerNode:
             after = clock()
             held = after - max(wake, now)  # how long recv kept us past the wake-up
             now = after
-            if timer is not None and held > self.deadline_s:
-                st.stalled(int(held / self.period))
+            if ages is not None and held > self.deadline_s:
+                wall = time.time()
+                st.stalled(lambda t: ages.age(t, wall))
             if msg is not None:
                 if msg.is_error_frame:
                     if msg.arbitration_id & CAN_ERR_BUSOFF:

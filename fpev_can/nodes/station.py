@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass
+from typing import Callable
 
 from fpev_can.canbus.rx import NEVER, RangeCheck, RxCheck
 from fpev_can.config import SLIP_TARGET_MAX, Config, with_overrides
@@ -99,6 +100,7 @@ class ControllerStation:
                                       svc.wheel_accel_max_radps2,
                                       tol if svc.encoder_check else None) for _ in range(n)]
         self.enc_gap = [False] * n       # wheel i's last load side was dropped by its gate
+        self.gate_dropped = [0] * n      # sender periods of wheel i's samples the gate dropped
         #: Per wheel, whether its input faults (LOAD_ENC, WHEEL_LOST) were latched last cycle.
         self.input_faulted = [False] * n
         self.raised = 0
@@ -160,14 +162,17 @@ class ControllerStation:
         if chk is not None:
             chk.drop_stale()
 
-    def stalled(self, cycles: int) -> None:
-        """The shell was held ``cycles`` cycles past a deadline (STALL): every input ages
-        by them, so one silent for more than the timeout in all is lost at the next cycle."""
+    def stalled(self, frame_age_s: Callable[[float], float]) -> None:
+        """The shell was held past a deadline (STALL). ``frame_age_s(t)`` is how old a frame
+        received at ``t`` is now: each input's age (in cycles) is brought up to its last
+        frame's, so one whose sender went silent during the stall is lost at the next
+        cycle, while frames that queued meanwhile (not older than the timeout) renew it."""
         self.raised |= 1 << STALL
         self.stats.stalls += 1
-        for chk in self.checks.values():
-            if chk.age < NEVER:
-                chk.age += cycles
+        ts = self.cfg.estimator.sample_time_s
+        for chk in self.checks.values():  # (a frame not yet used by a cycle stays fresh)
+            if 0 < chk.age < NEVER and chk.last_t is not None:
+                chk.age = max(chk.age, int(frame_age_s(chk.last_t) / ts))
 
     def on_deadline(self) -> list[Frame]:
         """The cycle's deadline passed: run it with what arrived (or nothing)."""
@@ -193,56 +198,8 @@ class ControllerStation:
         if late:
             st.deadline_cycles += 1
             raised |= 1 << DEADLINE_MISS
-        inp, p, core = self.inp, self.proto, self.core
-        shift = self.load_shift
-        timeout = self.timeout
-        enc = self.encoder_checks
-        missed, was_lost = self.missed, self.wheel_was_lost
-        i_load, i_motor = p.i_load, p.i_motor
-        fresh, loads, motors = inp.wheel_fresh, inp.load_counts, inp.motor_counts
-        gates, enc_gap = self.gates, self.enc_gap
-        for i, chk in enumerate(self.wheel_checks):
-            age = chk.age
-            verdict = 0
-            if age == 0:
-                v = chk.values
-                load = v[i_load] >> shift
-                motor = v[i_motor]
-                if was_lost[i]:
-                    gates[i].restart()
-                verdict = gates[i].check(load, motor)
-                if verdict:
-                    raised |= 1 << SENSOR_IMPLAUSIBLE
-            if age == 0 and not verdict & GATE_MOTOR:
-                fresh[i] = True
-                loads[i] = load
-                motors[i] = motor
-                if verdict & GATE_LOAD:  # impossible load side: this cycle on the motor side
-                    raised |= 1 << (LOAD_ENC + i)
-                    enc_gap[i] = True  # the encoder check restarts after it, as after a gap
-                elif was_lost[i]:  # back after a loss: restart from this reading
-                    was_lost[i] = False
-                    core.restart_wheel(i)
-                    if enc is not None:
-                        enc[i].reset()
-                        enc[i].step(load, motor)
-                    missed[i] = 0
-                else:
-                    if enc is not None:
-                        if missed[i] or enc_gap[i]:  # a gap: the motor side may alias
-                            enc[i].skip(load, motor)
-                        elif enc[i].step(load, motor):
-                            raised |= 1 << (LOAD_ENC + i)
-                    missed[i] = 0
-                    enc_gap[i] = False
-            else:  # no frame, or an impossible motor side: hold, catch up on the next
-                if age:
-                    gates[i].miss()
-                fresh[i] = False
-                missed[i] += 1
-                if age > timeout or missed[i] > timeout:
-                    raised |= (1 << (WHEEL_LOST + i)) | (1 << (LOAD_ENC + i))
-                    was_lost[i] = True
+        raised = self._take_wheels(raised)
+        inp, p, core, timeout = self.inp, self.proto, self.core, self.timeout
         acc = self.accel_check
         if acc.age == 0:
             inp.accel_x = acc.values[p.i_acc_x]
@@ -323,6 +280,66 @@ class ControllerStation:
         self.raised = 0
         self.mode = mode
         return frames
+
+    def _take_wheels(self, raised: int) -> int:
+        """This cycle's wheel samples into the core's inputs, through the plausibility gate
+        and the encoder check; returns ``raised`` with the wheels' fault bits added."""
+        inp, p, core = self.inp, self.proto, self.core
+        shift = self.load_shift
+        timeout = self.timeout
+        enc = self.encoder_checks
+        missed, was_lost = self.missed, self.wheel_was_lost
+        i_load, i_motor = p.i_load, p.i_motor
+        fresh, loads, motors = inp.wheel_fresh, inp.load_counts, inp.motor_counts
+        gates, enc_gap, dropped = self.gates, self.enc_gap, self.gate_dropped
+        samples = inp.wheel_samples
+        for i, chk in enumerate(self.wheel_checks):
+            age = chk.age
+            verdict = 0
+            if age == 0:
+                v = chk.values
+                load = v[i_load] >> shift
+                motor = v[i_motor]
+                if was_lost[i]:
+                    gates[i].restart()
+                step = chk.step or 1  # sender periods since the frame before (its counter)
+                verdict = gates[i].check(load, motor, step)
+                if verdict:
+                    raised |= 1 << SENSOR_IMPLAUSIBLE
+                if verdict & GATE_MOTOR:
+                    dropped[i] += step  # the core catches up over it with the next one
+                else:
+                    samples[i] = dropped[i] + step
+                    dropped[i] = 0
+            if age == 0 and not verdict & GATE_MOTOR:
+                fresh[i] = True
+                loads[i] = load
+                motors[i] = motor
+                if verdict & GATE_LOAD:  # impossible load side: this cycle on the motor side
+                    raised |= 1 << (LOAD_ENC + i)
+                    enc_gap[i] = True  # the encoder check restarts after it, as after a gap
+                elif was_lost[i]:  # back after a loss: restart from this reading
+                    was_lost[i] = False
+                    core.restart_wheel(i)
+                    if enc is not None:
+                        enc[i].reset()
+                        enc[i].step(load, motor)
+                    missed[i] = 0
+                else:
+                    if enc is not None:
+                        if missed[i] or enc_gap[i]:  # a gap: the motor side may alias
+                            enc[i].skip(load, motor)
+                        elif enc[i].step(load, motor):
+                            raised |= 1 << (LOAD_ENC + i)
+                    missed[i] = 0
+                    enc_gap[i] = False
+            else:  # no frame, or an impossible motor side: hold, catch up on the next
+                fresh[i] = False
+                missed[i] += 1
+                if age > timeout or missed[i] > timeout:
+                    raised |= (1 << (WHEEL_LOST + i)) | (1 << (LOAD_ENC + i))
+                    was_lost[i] = True
+        return raised
 
     def _resync_cleared_wheels(self, fault_word: int) -> None:
         """A wheel whose input faults (LOAD_ENC, WHEEL_LOST) just cleared restarts its slip
