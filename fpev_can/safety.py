@@ -19,8 +19,10 @@ bit   fault              detected                             reaction
 ====  =================  ===================================  ==============================
 0-3   LOAD_ENC_<wheel>   load/motor side beyond the bound     that wheel runs on its motor-
                          for Nc cycles: +Nc-1 after a jump,   side encoder / gear ratio;
-                         +Nc + tol/(w Ts) for a stuck load    torque carries on (DEGRADED)
-                         side; with WHEEL_LOST on frame loss
+                         +0 for one no wheel can make (with   torque carries on (DEGRADED)
+                         SENSOR_IMPLAUSIBLE), +Nc + tol/(w Ts)
+                         for a stuck load side; with
+                         WHEEL_LOST on frame loss
 4-7   WHEEL_LOST_<w>     no valid frame for Nt cycles: +Nt    that wheel's torque ramps to
                                                               0 at the rate limit (DEGRADED)
 8     ACCEL_LOST         no valid ACCEL for Nt cycles: +Nt    resistance estimate held;
