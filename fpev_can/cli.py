@@ -8,6 +8,7 @@ import logging
 import os
 import pkgutil
 import sys
+from typing import ClassVar
 
 from fpev_can import __version__, commands
 from fpev_can.errors import FpevError
@@ -36,7 +37,7 @@ class _StderrHandler(logging.StreamHandler):
     """Writes to whatever ``sys.stderr`` is now (it may be replaced after set-up)."""
 
     @property
-    def stream(self):  # type: ignore[override]
+    def stream(self):
         return sys.stderr
 
     @stream.setter
@@ -47,21 +48,20 @@ class _StderrHandler(logging.StreamHandler):
 class _SyslogPrefixFormatter(logging.Formatter):
     """Prefix each line with ``<N>`` (sd-daemon priority) so journald keeps the level."""
 
-    _PRIORITY = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4,
-                 logging.ERROR: 3, logging.CRITICAL: 2}
+    _PRIORITY: ClassVar[dict[int, int]] = {
+        logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3,
+        logging.CRITICAL: 2}
 
     def format(self, record: logging.LogRecord) -> str:
-        record.levelno_syslog = self._PRIORITY.get(record.levelno, 6)
-        return f"<{record.levelno_syslog}>{record.name}: {record.getMessage()}" + (
+        priority = self._PRIORITY.get(record.levelno, 6)
+        return f"<{priority}>{record.name}: {record.getMessage()}" + (
             "\n" + self.formatException(record.exc_info) if record.exc_info else "")
 
 
 def _discover() -> list:
-    mods = []
-    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda i: i.name):
-        if not info.name.startswith("_"):
-            mods.append(importlib.import_module(f"{commands.__name__}.{info.name}"))
-    return mods
+    infos = sorted(pkgutil.iter_modules(commands.__path__), key=lambda i: i.name)
+    return [importlib.import_module(f"{commands.__name__}.{info.name}")
+            for info in infos if not info.name.startswith("_")]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -74,9 +74,16 @@ def build_parser() -> argparse.ArgumentParser:
                         help="more log output (-v info is the default, -vv debug)")
     parser.add_argument("-q", "--quiet", action="store_const", const=0, dest="verbose",
                         help="warnings and errors only")
+    # -v/-q after the subcommand too (their own destinations: a subparser's defaults would
+    # overwrite the top-level counts)
+    after = argparse.ArgumentParser(add_help=False)
+    after.add_argument("-v", "--verbose", action="count", default=0, dest="verbose_after",
+                       help="more log output (-vv debug)")
+    after.add_argument("-q", "--quiet", action="store_true", dest="quiet_after",
+                       help="warnings and errors only")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for mod in _discover():
-        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.__doc__)
+        p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.__doc__, parents=[after])
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
@@ -85,7 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    _setup_logging(args.verbose)
+    verbosity = 0 if args.quiet_after else args.verbose + args.verbose_after
+    _setup_logging(verbosity)
     try:
         return int(args._run(args) or 0)
     except FpevError as exc:

@@ -11,28 +11,24 @@ Units are SI throughout; the key names carry them (``_kg``, ``_m``, ``_s``, ``_h
 from __future__ import annotations
 
 import dataclasses
-import functools
-import re
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
 
+from fpev_can.dataclass_build import build_dataclass
 from fpev_can.errors import ConfigError
 
 PACKAGE_DATA = Path(__file__).parent / "data"
 
-#: The corners, in the order of every per-wheel list, signal and fault bit; a car of
-#: ``vehicle.wheels`` = n uses the first n.
+#: The corners, in the order of every per-wheel fault bit; which of them a car has, and in
+#: which order, is its vehicle profile's ``wheels`` (``vehicle.wheels`` = n uses its first n).
 WHEELS = ("FL", "FR", "RL", "RR")
 #: The slip ratio target lambda* when none is configured or a DRIVER_REQ's is refused.
 SLIP_TARGET_DEFAULT = 0.2
 #: Largest slip ratio target the controller takes (config key and DRIVER_REQ.SLIP_TARGET).
 SLIP_TARGET_MAX = 0.9
-_FLOAT_RE = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 
 
 def _rng(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
@@ -47,6 +43,13 @@ def num(default: Any, lo: float | None = None, hi: float | None = None, *,
                                                  doc=doc))
 
 
+def opt(default: Any = None, doc: str = "", *, factory: Any = None) -> Any:
+    """A non-numeric field (string, flag, choice, list) with a default and its meaning."""
+    if factory is not None:
+        return field(default_factory=factory, metadata={"doc": doc})
+    return field(default=default, metadata={"doc": doc})
+
+
 # --------------------------------------------------------------------------- sections
 
 @dataclass(frozen=True)
@@ -59,11 +62,12 @@ class VehicleConfig:
     tire_radius_m: float = num(0.287, 0.05, 2.0,
                                doc="r; Table I's 0.574 m is the tyre's diameter")
     wheels: int = num(len(WHEELS), 1, len(WHEELS),
-                      doc="driven corners simulated; 1 is the paper's quarter car")
+                      doc="corners in use (the vehicle profile's first n); 1 is the "
+                          "paper's quarter car")
     rolling_resistance: float = num(0.01, 0, 0.2, doc="rolling resistance coefficient")
     drag_area_m2: float = num(0.7, 0, 10, doc="Cd*A for aerodynamic drag")
-    air_density_kgm3: float = num(1.2, 0, 2)
-    gravity_mps2: float = num(9.81, 9.0, 10.5)
+    air_density_kgm3: float = num(1.2, 0, 2, doc="air density for aerodynamic drag")
+    gravity_mps2: float = num(9.81, 9.0, 10.5, doc="g, for the normal load g M / 4")
 
     @property
     def corner_mass_kg(self) -> float:
@@ -81,7 +85,8 @@ class DrivetrainConfig:
     """Motor, reduction gear and output shaft between motor and wheel (two-mass model)."""
 
     gear_ratio: float = num(7.0, 1, 50, doc="motor turns per wheel turn")
-    motor_inertia_kgm2: float = num(0.002, 0, 1, lo_open=True, doc="rotor inertia on the motor shaft")
+    motor_inertia_kgm2: float = num(0.002, 0, 1, lo_open=True,
+                                    doc="rotor inertia on the motor shaft")
     stiffness_nm_per_rad: float = num(2.0e5, 1e3, 1e8, doc="torsional stiffness, wheel side")
     damping_nms_per_rad: float = num(200.0, 0, 1e5, doc="torsional damping, wheel side")
     backlash_rad: float = num(0.0005, 0, 0.1, doc="total gear backlash, wheel side")
@@ -99,8 +104,8 @@ class EncoderConfig:
 class AccelerometerConfig:
     """Longitudinal accelerometer: true acceleration + offset + noise, then quantized."""
 
-    offset_mps2: float = num(0.0, -5, 5)
-    noise_std_mps2: float = num(0.02, 0, 5)
+    offset_mps2: float = num(0.0, -5, 5, doc="constant bias added to the true acceleration")
+    noise_std_mps2: float = num(0.02, 0, 5, doc="standard deviation of white noise")
     resolution_mps2: float = num(0.001, 0, 1, doc="quantization step; 0 for none")
 
 
@@ -108,10 +113,10 @@ class AccelerometerConfig:
 class SurfaceConfig:
     """Magic Formula coefficients: Fx / Fz = D sin(C atan(B k - E (B k - atan(B k))))."""
 
-    B: float = num(10.0, 0, 100, lo_open=True)
-    C: float = num(1.9, 0, 5, lo_open=True)
-    D: float = num(1.0, 0, 3, lo_open=True)
-    E: float = num(0.97, -10, 1)
+    B: float = num(10.0, 0, 100, lo_open=True, doc="stiffness factor")
+    C: float = num(1.9, 0, 5, lo_open=True, doc="shape factor")
+    D: float = num(1.0, 0, 3, lo_open=True, doc="peak factor: the friction coefficient's peak")
+    E: float = num(0.97, -10, 1, doc="curvature factor")
 
 
 def _default_surfaces() -> dict[str, SurfaceConfig]:
@@ -127,7 +132,8 @@ def _default_surfaces() -> dict[str, SurfaceConfig]:
 class TireConfig:
     """Tyre model: named surfaces and the slip-speed floor of eq. 3."""
 
-    surfaces: dict[str, SurfaceConfig] = field(default_factory=_default_surfaces)
+    surfaces: dict[str, SurfaceConfig] = opt(  # noqa: RUF009 - opt() is field()
+        doc="named Magic Formula surfaces the road profile refers to", factory=_default_surfaces)
     slip_speed_floor_mps: float = num(0.1, 0, 5, lo_open=True,
                                       doc="epsilon of eq. 3, keeps the slip finite at rest")
 
@@ -139,13 +145,15 @@ class EstimatorConfig:
     sample_time_s: float = num(0.001, 1e-5, 0.1, doc="Ts of the control cycle")
     cutoff_hz: float = num(240.0, 0.1, 5000, lo_open=True,
                            doc="fc of s/(1+tau s), tau = 1/(2 pi fc)")
-    discretization: Literal["backward_euler", "tustin"] = "backward_euler"
+    discretization: Literal["backward_euler", "tustin"] = opt(
+        "backward_euler", "of s/(1+tau s); backward Euler is always stable")
     resistance_cutoff_hz: float = num(2.0, 0, 1000, lo_open=True,
                                       doc="low-pass of the driving resistance observer, eq. 9")
     min_wheel_speed_radps: float = num(0.5, 0, 100, lo_open=True,
                                        doc="below it eq. 10 is singular: speed form is used")
-    use_motor_encoder: bool = False
-    sre_form: Literal["eq10", "speed"] = "eq10"
+    use_motor_encoder: bool = opt(False, "estimate from the motor-side encoder / gear ratio")
+    sre_form: Literal["eq10", "speed"] = opt(
+        "eq10", "eq. 10 as written, or integrated in its speed form d/dt[(1-l) r w] = a")
 
 
 @dataclass(frozen=True)
@@ -158,7 +166,8 @@ class ControllerConfig:
     torque_max_nm: float = num(500.0, 0, 5000, lo_open=True, doc="|T| limit per wheel")
     torque_min_nm: float = num(0.0, -5000, 0,
                                doc="lowest torque traction control may command (0: no regen)")
-    torque_rate_max_nm_per_s: float = num(50000.0, 0, 1e7, lo_open=True)
+    torque_rate_max_nm_per_s: float = num(50000.0, 0, 1e7, lo_open=True,
+                                          doc="|dT/dt| limit per wheel")
     enable_speed_mps: float = num(0.0, 0, 100, doc="slip control only above this speed est.")
 
 
@@ -167,48 +176,60 @@ class SimulationConfig:
     """The plant's fixed-step integration and its random seed."""
 
     substeps: int = num(10, 1, 1000, doc="RK4 steps per control cycle (0.1 ms at 1 kHz)")
-    seed: int = num(0, 0, 2**32 - 1)
+    seed: int = num(0, 0, 2**32 - 1, doc="random seed of sensor noise (same seed, same run)")
 
 
 @dataclass(frozen=True)
 class Segment:
     """A road segment: ``surface`` from time ``from_s`` (or distance ``from_m``) on."""
 
-    surface: str = "dry"
-    from_s: float | None = None
-    from_m: float | None = None
+    surface: str = opt("dry", "a name from tire.surfaces")
+    from_s: float | None = opt(None, "start time of the segment")
+    from_m: float | None = opt(None, "start distance of the segment (instead of from_s)")
 
 
 @dataclass(frozen=True)
 class TorqueStep:
     """Driver demand: ``torque_nm`` per wheel from ``from_s`` on; ``slip_control`` enables SRC."""
 
-    from_s: float = num(0.0, 0, None)
-    torque_nm: float = num(0.0, -5000, 5000)
-    slip_control: bool = True
+    from_s: float = num(0.0, 0, None, doc="start time of the step")
+    torque_nm: float = num(0.0, -5000, 5000, doc="driver torque request per wheel")
+    slip_control: bool = opt(True, "slip ratio control enabled (false: open loop)")
 
 
 @dataclass(frozen=True)
 class ScenarioConfig:
     """What happens: duration, road profile and driver demand over time."""
 
-    duration_s: float = num(0.3, 0, 36000, lo_open=True)
-    initial_speed_mps: float = num(0.0, 0, 100)
-    road: tuple[Segment, ...] = (Segment("ice", from_s=0.0),)
-    driver: tuple[TorqueStep, ...] = (TorqueStep(0.0, 300.0, False), TorqueStep(0.05, 300.0, True))
+    duration_s: float = num(0.3, 0, 36000, lo_open=True, doc="simulated time")
+    initial_speed_mps: float = num(0.0, 0, 100, doc="vehicle speed at t = 0")
+    road: tuple[Segment, ...] = opt((Segment("ice", from_s=0.0),),
+                                    "road profile: surface segments in order")
+    driver: tuple[TorqueStep, ...] = opt(
+        (TorqueStep(0.0, 300.0, False), TorqueStep(0.05, 300.0, True)),
+        "driver demand: torque steps in order")
 
 
 @dataclass(frozen=True)
 class BusConfig:
-    """Where the CAN frames go: any python-can interface."""
+    """Where the CAN frames go: any python-can interface.
 
-    interface: str = "virtual"
-    channel: str = "vcan0"
-    bitrate: int = num(1_000_000, 10_000, 8_000_000)
-    fd: bool = False
-    data_bitrate: int | None = None
-    dbc: str | None = None
-    kernel_filters: bool = True
+    Unset keys (None) fall back to python-can's own configuration: CAN_INTERFACE,
+    CAN_CHANNEL, CAN_BITRATE and ``~/.canrc``. The command line (-i, -c, -b, --fd,
+    --data-bitrate) overrides the config.
+    """
+
+    interface: str | None = opt(None, "python-can interface: socketcan, pcan, kvaser, vector, "
+                                      "virtual, ...")
+    channel: str | None = opt(None, "interface channel, e.g. can0 (SocketCAN) or PCAN_USBBUS1")
+    bitrate: int | None = num(None, 10_000, 8_000_000,
+                              doc="nominal bit rate in bit/s; SocketCAN sets it with ip link")
+    fd: bool = opt(False, "open the bus as CAN FD")
+    data_bitrate: int | None = num(None, 10_000, 16_000_000,
+                                   doc="CAN FD data-phase bit rate in bit/s")
+    dbc: str | None = opt(None, "DBC file of the bus; None: the packaged fpev4.dbc")
+    kernel_filters: bool = opt(True, "receive only the service's frame IDs (acceptance "
+                                     "filters where the interface has them)")
 
 
 @dataclass(frozen=True)
@@ -216,7 +237,7 @@ class ServiceConfig:
     """The controller node's loop: deadline, status rate, timeouts, real-time options."""
 
     deadline_s: float = num(0.0008, 1e-5, 1, doc="after the first sensor frame of a cycle")
-    status_period_s: float = num(0.01, 0.001, 10)
+    status_period_s: float = num(0.01, 0.001, 10, doc="CTRL_STATUS and CTRL_SLIP period")
     timeout_cycles: int = num(5, 1, 10000, doc="a frame older than this many cycles is lost")
     max_counter_delta: int = num(5, 1, 15, doc="largest rolling-counter step accepted")
     driver_timeout_s: float = num(0.008, 0.001, 10, doc="driver request age that stops torque")
@@ -224,29 +245,29 @@ class ServiceConfig:
     accel_hold_max_s: float = num(0.5, 0, 60, doc="slip control on a held Fdr at most this")
     accel_max_mps2: float = num(20.0, 0, 1000, lo_open=True,
                                 doc="|ACC_X| above it is implausible: the frame is dropped")
-    encoder_check: bool = True
+    encoder_check: bool = opt(True, "check load side against motor side / gear ratio")
     encoder_margin_rad: float = num(0.001, 0, 1, doc="load/motor-side plausibility margin "
                                     "on top of backlash + 2 torque_max / stiffness")
     encoder_confirm_cycles: int = num(3, 1, 1000, doc="mismatching cycles before LOAD_ENC")
     wheel_speed_max_radps: float = num(300.0, 0, 1e5, lo_open=True,
-                                       doc="an encoder step implying a faster wheel is "
-                                       "implausible: the sample is dropped")
+                                       doc="a wheel sample (encoder step or wheel speed) "
+                                       "implying a faster wheel is implausible: dropped")
     wheel_accel_max_radps2: float = num(2000.0, 0, 1e7, lo_open=True,
-                                        doc="an encoder step implying a larger wheel "
-                                        "acceleration is implausible: the sample is dropped")
+                                        doc="a wheel sample implying a larger wheel "
+                                        "acceleration is implausible: dropped")
     reconnect_min_s: float = num(0.05, 0.001, 60, doc="first wait before reopening the bus")
     reconnect_max_s: float = num(2.0, 0.001, 600, doc="back-off ceiling, doubling from min")
     lockstep_deadline_s: float = num(0.5, 0.001, 60, doc="deadline in lockstep mode")
-    realtime: bool = False
-    rt_priority: int = num(50, 1, 99)
-    cpu: int | None = None
+    realtime: bool = opt(False, "SCHED_FIFO, CPU affinity and locked memory (as --realtime)")
+    rt_priority: int = num(50, 1, 99, doc="SCHED_FIFO priority with realtime")
+    cpu: int | None = num(None, 0, None, doc="CPU to pin the controller to; None: any")
 
 
 @dataclass(frozen=True)
 class Config:
     """A whole configuration file."""
 
-    name: str = "default"
+    name: str = opt("default", "the configuration's name, in reports and plots")
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     drivetrain: DrivetrainConfig = field(default_factory=DrivetrainConfig)
     encoders: EncoderConfig = field(default_factory=EncoderConfig)
@@ -261,112 +282,6 @@ class Config:
 
 
 # --------------------------------------------------------------------------- loading
-
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", str(tp))
-
-
-def _convert(tp: Any, value: Any, where: str) -> Any:
-    """Check ``value`` against type ``tp`` and convert it; raise with ``where`` on error."""
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _convert(arg, value, where)
-            except ConfigError as exc:
-                errors.append(str(exc))
-        raise ConfigError(errors[0] if errors else f"{where}: unexpected value {value!r}")
-    if origin is Literal:
-        allowed = typing.get_args(tp)
-        if value not in allowed:
-            raise ConfigError(f"{where}: must be one of {', '.join(map(repr, allowed))}, "
-                              f"got {value!r}")
-        return value
-    if origin is tuple:
-        (item,) = typing.get_args(tp)[:1]
-        if not isinstance(value, list):
-            raise ConfigError(f"{where}: must be a list, got {type(value).__name__}")
-        return tuple(_convert(item, v, f"{where}[{i}]") for i, v in enumerate(value))
-    if origin is dict:
-        _, val_tp = typing.get_args(tp)
-        if not isinstance(value, dict):
-            raise ConfigError(f"{where}: must be a mapping, got {type(value).__name__}")
-        return {str(k): _convert(val_tp, v, f"{where}.{k}") for k, v in value.items()}
-    if dataclasses.is_dataclass(tp):
-        return _build(tp, value, where)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where}: must be true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: must be an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, str) and _FLOAT_RE.fullmatch(value.strip()):
-            value = float(value)  # PyYAML (YAML 1.1) reads 2.0e5 as a string
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: must be a number, got {value!r}")
-        if value != value or value in (float("inf"), float("-inf")):
-            raise ConfigError(f"{where}: must be finite, got {value!r}")
-        try:
-            return float(value)
-        except OverflowError:  # an integer of hundreds of digits
-            raise ConfigError(f"{where}: must be a finite number, got an integer of "
-                              f"{len(str(abs(value)))} digits") from None
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: must be a string, got {value!r}")
-        return value
-    raise ConfigError(f"{where}: unsupported type {_type_name(tp)}")
-
-
-def _check_range(f: dataclasses.Field, value: Any, where: str) -> None:
-    meta = f.metadata
-    if value is None or not meta:
-        return
-    lo, hi = meta.get("min"), meta.get("max")
-    shown = f"an integer of {len(str(abs(value)))} digits" \
-        if isinstance(value, int) and abs(value) >= 10 ** 20 else repr(value)
-    if lo is not None and (value <= lo if meta.get("lo_open") else value < lo):
-        raise ConfigError(f"{where}: must be {'>' if meta.get('lo_open') else '>='} {lo}, "
-                          f"got {shown}")
-    if hi is not None and (value >= hi if meta.get("hi_open") else value > hi):
-        raise ConfigError(f"{where}: must be {'<' if meta.get('hi_open') else '<='} {hi}, "
-                          f"got {shown}")
-
-
-@functools.lru_cache(maxsize=None)
-def _schema(cls: type) -> tuple[dict[str, Any], dict[str, dataclasses.Field]]:
-    """Type hints and fields of a config dataclass (resolving hints is slow: cached)."""
-    return typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls)}
-
-
-def _build(cls: type, data: Any, where: str) -> Any:
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where or 'top level'}: must be a mapping, got "
-                          f"{type(data).__name__}")
-    hints, fields = _schema(cls)
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        prefix = f"{where}." if where else ""
-        raise ConfigError(f"{prefix}{unknown[0]}: unknown key (known: {', '.join(fields)})")
-    kwargs = {}
-    for name, value in data.items():
-        key = f"{where}.{name}" if where else name
-        converted = _convert(hints[name], value, key)
-        _check_range(fields[name], converted, key)
-        kwargs[name] = converted
-    return cls(**kwargs)
-
 
 def _validate(cfg: Config) -> None:
     """Cross-field checks that single-key ranges cannot express."""
@@ -416,7 +331,7 @@ def _validate(cfg: Config) -> None:
 def config_from_dict(data: dict, source: str = "<dict>") -> Config:
     """Build and validate a :class:`Config` from a plain mapping (as read from YAML)."""
     try:
-        cfg = _build(Config, data, "")
+        cfg = build_dataclass(Config, data, "")
         _validate(cfg)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
@@ -448,9 +363,16 @@ def read_yaml(path: str | Path) -> Any:
         raise ConfigError(f"{path}: nested too deeply to be a configuration") from None
 
 
+#: The configuration the vehicle commands (run, sim, demo, replay, bench) use by default.
+DEFAULT_CONFIG = PACKAGE_DATA / "fpev4_sawyer.yaml"
+#: The base of the paper's study and the sweeps (Table II's quarter car).
+PAPER_CONFIG = PACKAGE_DATA / "paper_sim.yaml"
+
+
 def load_config(path: str | Path | None = None) -> Config:
-    """Load a YAML configuration file; ``None`` gives the embedded default (paper_sim)."""
-    path = Path(path) if path is not None else PACKAGE_DATA / "paper_sim.yaml"
+    """Load a YAML configuration file; ``None`` gives the commands' default, the packaged
+    fpev4_sawyer.yaml (:data:`DEFAULT_CONFIG`)."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
     return config_from_dict(read_yaml(path) or {}, str(path))
 
 

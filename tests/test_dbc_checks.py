@@ -8,8 +8,8 @@ from fpev_can.cli import main
 
 REPO_DBC = Path(__file__).resolve().parent.parent / "dbc" / "fpev4.dbc"
 SRC = REPO_DBC.read_text()
-FL_CRC = ' SG_ CRC : 0|8@1+ (1,0) [0|255] "" FPEV_CTRL\n SG_ COUNTER : 8|4@1+ (1,0) [0|15] "" ' \
-         'FPEV_CTRL\n SG_ LOAD_POS'
+FL_CRC = (' SG_ CRC : 0|8@1+ (1,0) [0|255] "" FPEV_CTRL\n SG_ COUNTER : 8|4@1+ (1,0) [0|15] "" '
+          'FPEV_CTRL\n SG_ LOAD_POS')
 
 
 def moved_fl(frame_id: int) -> str:
@@ -29,7 +29,8 @@ CASES = {
                                  "TORQUE_CMD is 9 bytes"),
     "DLC 64 on a classic frame": (SRC.replace("BO_ 32 TORQUE_CMD: 8", "BO_ 32 TORQUE_CMD: 64"),
                                   "TORQUE_CMD is 64 bytes"),
-    "infinite scale": (SRC.replace("SG_ ACC_Y : 28|14@1- (0.002,0)", "SG_ ACC_Y : 28|14@1- (1e999,0)"),
+    "infinite scale": (SRC.replace("SG_ ACC_Y : 28|14@1- (0.002,0)",
+                                   "SG_ ACC_Y : 28|14@1- (1e999,0)"),
                        "ACCEL.ACC_Y has scale inf"),
     "4-bit CRC": (SRC.replace(FL_CRC, FL_CRC.replace("0|8@1+ (1,0) [0|255]", "0|4@1+ (1,0) [0|15]"),
                               1), "WHEEL_FL_ENC cannot be used: CRC must be one whole byte"),

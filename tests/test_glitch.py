@@ -41,8 +41,11 @@ def random_load_pos(proto, wheels, cycles, seed=7):
             if can_id in ids:
                 i = ids[can_id]
                 v = proto.wheels[i].decode_e2e(data)
-                data = proto.encode_wheel(i, rng.randrange(1 << 20), v[proto.i_motor],
-                                          v[proto.i_counter])
+                guard = proto.guards[proto.wheels[i].name]
+                out.append((can_id, proto.encode_wheel(
+                    i, rng.randrange(1 << 20), v[proto.wheel_motor[i].index],
+                    v[guard.i_counter])))
+                continue
             out.append((can_id, data))
         return out
     return tamper
@@ -60,7 +63,7 @@ def clean(setup):
     return tracking_error(run_lockstep_loop(cfg, proto))
 
 
-@pytest.mark.parametrize("wheels, cycles", [
+@pytest.mark.parametrize(("wheels", "cycles"), [
     ([0], {GLITCH_CYCLE}), ([0], {GLITCH_CYCLE, GLITCH_CYCLE + 1, GLITCH_CYCLE + 2}),
     ([0, 1, 2, 3], {GLITCH_CYCLE})], ids=["one frame", "three frames", "four wheels"])
 def test_glitch_frames_leave_slip_tracking_intact(setup, clean, tmp_path, wheels, cycles):
@@ -74,7 +77,7 @@ def test_glitch_frames_leave_slip_tracking_intact(setup, clean, tmp_path, wheels
     frames, _ = read_log(log)
     status = proto.status
     faults = []
-    for can_id, data, dlc in zip(frames.can_id, frames.data, frames.dlc):
+    for can_id, data, dlc in zip(frames.can_id, frames.data, frames.dlc, strict=True):
         if can_id == status.frame_id:
             v = status.decode_dict(bytes(data[:dlc]))
             faults.append(int(v["FAULTS"]) | int(v["FAULTS_EXT"]) << 16)
@@ -88,8 +91,8 @@ def test_glitch_frames_leave_slip_tracking_intact(setup, clean, tmp_path, wheels
 
 
 def gate(**kw):
-    args = dict(load_bits=20, motor_bits=16, gear_ratio=7.0, sample_time_s=0.001,
-                speed_max_radps=300.0, accel_max_radps2=2000.0, mismatch_max_rad=0.0065)
+    args = {"load_bits": 20, "motor_bits": 16, "gear_ratio": 7.0, "sample_time_s": 0.001,
+            "speed_max_radps": 300.0, "accel_max_radps2": 2000.0, "mismatch_max_rad": 0.0065}
     args.update(kw)
     return WheelSampleGate(**args)
 

@@ -45,7 +45,7 @@ def outputs(tmp_path: Path) -> dict[str, Path]:
     return {"file": afile, "under a file": afile / "sub" / "x.json", "folder": folder}
 
 
-@pytest.mark.parametrize("args, kind, reason", [
+@pytest.mark.parametrize(("args", "kind", "reason"), [
     (["demo", "--out", "{file}"], "file", "it is a file, not a folder"),
     (["demo", "--out", "{under a file}"], "under a file", "is a file, not a folder"),
     (["demo", "--log", "{folder}"], "folder", "is a folder, not a file"),

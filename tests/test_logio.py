@@ -1,10 +1,9 @@
-"""CAN log reading and writing: candump parser, python-can formats, candump writer."""
+"""CAN log reading and writing: candump parser, python-can formats, python-can writers."""
 
 from __future__ import annotations
 
 import gzip
 import io
-import time
 from pathlib import Path
 
 import can
@@ -14,8 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fpev_can.errors import LogFormatError
-from fpev_can.logio import CandumpWriter, Frames, read_log, sniff_format
-from fpev_can.logio import candump
+from fpev_can.logio import Frames, TrafficLog, candump, open_log_writer, read_log, sniff_format
 from fpev_can.logio.candump import parse_bytes, parse_line, parse_stream
 from fpev_can.logio.frames import ReadReport
 
@@ -135,7 +133,7 @@ def test_sort_by_time_is_stable_and_reports_order():
     assert ordered.line.tolist() == [6, 2, 4, 5, 3, 1]
 
 
-@pytest.mark.parametrize("line, reason", [
+@pytest.mark.parametrize(("line", "reason"), [
     (b"(1436509052.249713) vcan0 123#R9", "bad DLC"),
     (b"(1436509052.249713) vcan0 123##G00", "bad FD flags"),
     (b"(1436509052.249713) vcan0 123##", "truncated"),
@@ -161,7 +159,7 @@ def test_bad_line_reasons(line, reason):
     assert report.bad_lines[0].reason == reason
 
 
-@pytest.mark.parametrize("line, expected", [
+@pytest.mark.parametrize(("line", "expected"), [
     (b"(1.5) vcan0 123#1122 R", (0x123, b"\x11\x22")),  # python-can's direction column
     (b"(1.5) vcan0 123#1122 T", (0x123, b"\x11\x22")),
     (b"(1.5) vcan0 123#11.22.33", (0x123, b"\x11\x22\x33")),  # can-utils dot separators
@@ -211,7 +209,7 @@ def fast_path_share(text: bytes) -> float:
     a = np.frombuffer(text, np.uint8)
     ends = np.flatnonzero(a == 10)
     starts = np.r_[0, ends[:-1] + 1]
-    done, _ = candump._fast_log_lines(a, starts, ends)
+    done, _ = candump.fast_log_lines(a, starts, ends)
     return float(done.mean())
 
 
@@ -225,7 +223,7 @@ def test_vectorised_path_takes_the_plain_lines():
              b"(99.5) vcan0 001##3" + b"A5" * 64 + b"\n"
              b"(99.5) vcan0 001#R\n(99.5) vcan0 12345678#R8\n")
     assert fast_path_share(plain) == 1.0
-    frames, report = parse_bytes(plain)
+    frames, _report = parse_bytes(plain)
     assert frames.payload(6) == b"\xa5" * 64 and frames.fd_flags.tolist()[5:7] == [1, 3]
     assert frames.is_remote.tolist() == [False] * 7 + [True, True]
     assert frames.dlc.tolist()[-2:] == [0, 8] and frames.payloads()[-2:] == [b"", b""]
@@ -260,7 +258,7 @@ def test_vectorised_path_equals_line_parser(rows):
     assert report.bad_count == 0 and len(frames) == len(rows)
     assert fast_path_share(text) > 0  # at least the first prefix shape is vectorised
     for i, line in enumerate(lines):
-        t, channel, can_id, ext, remote, error, fd, flags, dlc, data = parse_line(line.encode())
+        t, channel, can_id, ext, _remote, error, _fd, _flags, dlc, data = parse_line(line.encode())
         assert (frames.t[i], frames.channel_name(i), frames.can_id[i], frames.is_extended[i],
                 frames.is_error[i], frames.dlc[i], frames.payload(i)) == \
             (t, channel, can_id, ext, error, dlc, data)
@@ -274,7 +272,10 @@ def test_line_parser_never_raises_anything_but_line_error(line):
     try:
         parse_line(line.replace(b"\n", b""))
     except candump.LineError as bad:
-        assert bad.args[0] in candump.REASONS
+        reason = bad.args[0]
+    else:
+        reason = None
+    assert reason is None or reason in candump.REASONS
     frames, report = parse_bytes(line)  # the chunk parser never raises at all
     assert report.bad_count + report.empty_lines + report.comment_lines + len(frames) == \
         report.lines_read
@@ -282,130 +283,69 @@ def test_line_parser_never_raises_anything_but_line_error(line):
 
 # --- writer -----------------------------------------------------------------------------
 
-def random_frames(n: int, seed: int = 1) -> list[dict]:
+def random_messages(n: int, seed: int = 1) -> list[can.Message]:
+    """Data frames of every kind python-can's writers carry (standard, extended, CAN FD)."""
     rng = np.random.default_rng(seed)
     out = []
     for i in range(n):
-        kind = rng.choice(["std", "ext", "fd", "remote", "error"], p=[.5, .2, .15, .1, .05])
+        kind = rng.choice(["std", "ext", "fd"], p=[.6, .25, .15])
         fd = kind == "fd"
         length = int(rng.choice([0, 1, 8, 12, 16, 64])) if fd else int(rng.integers(0, 9))
-        out.append(dict(
-            timestamp=round(1000 + i * 0.001 + rng.random() * 1e-4, 6),
-            can_id=int(rng.integers(0, 0x1FFFFFFF if kind == "ext" else 0x7FF)),
-            data=b"" if kind == "remote" else rng.bytes(length),
-            is_extended=kind == "ext", is_fd=fd, is_remote=kind == "remote",
-            is_error=kind == "error", fd_flags=int(rng.integers(0, 4)) if fd else 0,
-            dlc=length, channel=str(rng.choice(["can0", "vcan1"]))))
+        out.append(can.Message(
+            timestamp=round(1_767_225_600 + i * 0.001 + rng.random() * 1e-4, 6),
+            arbitration_id=int(rng.integers(0, 0x1FFFFFFF if kind == "ext" else 0x7FF)),
+            data=rng.bytes(length), is_extended_id=kind == "ext", is_fd=fd,
+            bitrate_switch=fd and bool(rng.integers(0, 2)), is_rx=bool(rng.integers(0, 2))))
     return out
 
 
-def test_writer_round_trip_through_our_parser(tmp_path):
-    path = tmp_path / "round.log"
-    written = random_frames(500)
-    with CandumpWriter(path) as writer:
-        for f in written:
-            writer.write(**f)
+@pytest.mark.parametrize("suffix", [".log", ".log.gz", ".asc", ".blf", ".trc", ".csv", ".db",
+                                    ".mf4"])
+def test_every_writer_format_reads_back_with_ours_and_python_can(tmp_path, suffix):
+    if suffix == ".mf4":
+        pytest.importorskip("asammdf", reason="the mf4 extra (asammdf) is not installed")
+    path = tmp_path / f"round{suffix}"
+    written = random_messages(300)
+    if suffix == ".trc":  # python-can's TRCWriter skips CAN FD frames (with a warning)
+        written = [m for m in written if not m.is_fd]
+    with TrafficLog(path, channel="vcan0") as log:
+        for m in written:
+            (log.received if m.is_rx else log.sent)(m, m.timestamp)
     frames, report = read_log(path)
-    assert report.ok and report.bad_count == 0 and len(frames) == 500
+    assert report.ok and report.bad_count == 0 and len(frames) == len(written)
     got = columns(frames)
-    assert got["t"] == [f["timestamp"] for f in written]
-    assert got["can_id"] == [f["can_id"] for f in written]
-    assert got["payload"] == [f["data"] for f in written]
-    assert got["dlc"] == [f["dlc"] for f in written]
-    for key in ("is_extended", "is_fd", "is_remote", "is_error", "fd_flags", "channel"):
-        assert got[key] == [f[key] for f in written], key
-    # write_frames reproduces the file byte for byte
-    again = tmp_path / "again.log"
-    with CandumpWriter(again) as writer:
-        writer.write_frames(frames)
-    assert again.read_bytes() == path.read_bytes()
+    theirs = list(can.LogReader(path))
+    offset = written[0].timestamp if suffix.startswith(".asc") else 0.0  # ASC: relative
+    assert got["t"] == pytest.approx([m.timestamp - offset for m in written], abs=1e-6)
+    assert got["t"] == pytest.approx([m.timestamp for m in theirs], abs=1e-6)
+    for values in (got, {"can_id": [m.arbitration_id for m in theirs],
+                         "payload": [bytes(m.data) for m in theirs],
+                         "is_extended": [m.is_extended_id for m in theirs]}):
+        assert values["can_id"] == [m.arbitration_id for m in written]
+        assert values["payload"] == [bytes(m.data) for m in written]
+        assert values["is_extended"] == [m.is_extended_id for m in written]
+    if suffix not in (".csv", ".db"):  # python-can's CSV and SQLite keep no FD flag
+        assert got["is_fd"] == [m.is_fd for m in written]
 
 
-def test_writer_output_is_what_python_can_reads(tmp_path):
-    path = tmp_path / "pycan.log"
-    written = [f for f in random_frames(300, seed=2) if not f["is_error"]]
-    with CandumpWriter(path) as writer:
-        for f in written:
-            writer.write(**f)
-    messages = list(can.CanutilsLogReader(path))
-    assert len(messages) == len(written)
-    for m, f in zip(messages, written):
-        assert (m.timestamp, m.arbitration_id, m.is_extended_id, m.is_fd, m.is_remote_frame,
-                m.channel) == (f["timestamp"], f["can_id"], f["is_extended"], f["is_fd"],
-                               f["is_remote"], f["channel"])
-        assert bytes(m.data or b"") == f["data"]
-        assert m.bitrate_switch == bool(f["fd_flags"] & 1)
-        if f["is_remote"]:
-            assert m.dlc == f["dlc"]
-
-
-def test_writer_exact_lines_from_python_can_messages():
-    out = io.StringIO()
-    writer = CandumpWriter(out, channel="vcan0", flush_interval=0)
-    writer.on_message_received(can.Message(timestamp=1.5, arbitration_id=0x12,
-                                           data=b"\xde\xad\xbe\xef", is_extended_id=False))
-    writer.on_message_received(can.Message(timestamp=2.0, arbitration_id=0x1ABCDE,
-                                           data=b"\x01", is_extended_id=True, channel=1))
-    writer.on_message_received(can.Message(timestamp=3.25, arbitration_id=0x123, is_fd=True,
-                                           bitrate_switch=True, data=bytes(range(12)),
-                                           is_extended_id=False, channel="can2"))
-    writer.on_message_received(can.Message(timestamp=4.0, arbitration_id=0x7FF,
-                                           is_remote_frame=True, dlc=4, is_extended_id=False))
-    writer.on_message_received(can.Message(timestamp=5.0, is_error_frame=True,
-                                           arbitration_id=0x80, data=bytes(8)))
-    writer.close()
-    assert out.getvalue().splitlines() == [
-        "(1.500000) vcan0 012#DEADBEEF",
-        "(2.000000) can1 001ABCDE#01",
-        "(3.250000) can2 123##1000102030405060708090A0B",
-        "(4.000000) vcan0 7FF#R4",
-        "(5.000000) vcan0 20000080#0000000000000000",
-    ]
-
-
-def test_writer_into_binary_file_and_buffering(tmp_path):
-    path = tmp_path / "buffered.log"
-    with open(path, "wb") as file:
-        writer = CandumpWriter(file, max_lines=10, flush_interval=0)
-        for i in range(9):
-            writer.write(float(i), i, b"")
-        assert path.read_bytes() == b""  # still buffered
-        writer.write(9.0, 9, b"")
-        assert path.read_bytes().count(b"\n") == 10  # flushed at max_lines
-        writer.write(10.0, 10, b"\x01")
-        writer.close()
-        assert path.read_bytes().endswith(b"(10.000000) vcan0 00A#01\n")
-        assert not file.closed  # a file the caller opened stays open
-
-
-def test_writer_flushes_on_a_silent_bus(tmp_path):
-    path = tmp_path / "timer.log"
-    writer = CandumpWriter(path, flush_interval=0.05)
-    writer.write(1.0, 0x123, b"\x01")
-    deadline = time.monotonic() + 5
-    while not path.read_bytes() and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert path.read_bytes() == b"(1.000000) vcan0 123#01\n"
-    writer.close()
-    with pytest.raises(ValueError):
-        writer.write(2.0, 0x123, b"")
-
-
-def test_writer_as_listener_on_a_virtual_bus(tmp_path):
-    path = tmp_path / "listener.log"
-    writer = CandumpWriter(path, channel="vbus")
-    seen = can.BufferedReader()
-    with can.Bus(interface="virtual", channel="fpev-logio", receive_own_messages=True) as bus:
-        notifier = can.Notifier(bus, [writer, seen])  # the writer gets each message first
-        for i in range(5):
-            bus.send(can.Message(arbitration_id=0x100 + i, data=bytes([i]),
-                                 is_extended_id=False))
-        for _ in range(5):
-            assert seen.get_message(timeout=5) is not None
-        notifier.stop()  # stops the listeners: the writer flushes and closes
+def test_candump_log_lines_carry_the_direction_and_read_back(tmp_path):
+    path = tmp_path / "dir.log"
+    with TrafficLog(path, channel="vcan0") as log:
+        log.received(can.Message(arbitration_id=0x12, data=b"\xde\xad", is_extended_id=False,
+                                 channel="fpev-demo-1"), 1.5)
+        log.sent(can.Message(arbitration_id=0x1ABCDE, data=b"\x01", is_extended_id=True), 2.0)
+    assert path.read_text().splitlines() == ["(1.500000) vcan0 012#DEAD R",
+                                             "(2.000000) vcan0 001ABCDE#01 T"]
     frames, report = read_log(path)
-    assert frames.can_id.tolist() == [0x100, 0x101, 0x102, 0x103, 0x104]
-    assert frames.payloads() == [bytes([i]) for i in range(5)]
+    assert report.bad_count == 0 and frames.can_id.tolist() == [0x12, 0x1ABCDE]
+    assert frames.payloads() == [b"\xde\xad", b"\x01"]
+
+
+def test_unknown_or_missing_suffix_is_a_clear_error(tmp_path):
+    with pytest.raises(LogFormatError, match=r"x\.foo: unknown log format '\.foo'.*\.asc"):
+        open_log_writer(tmp_path / "x.foo")
+    with pytest.raises(LogFormatError, match="no suffix"):
+        open_log_writer(tmp_path / "x")
 
 
 # --- default candump output ---------------------------------------------------------------
@@ -527,7 +467,7 @@ def python_can_messages() -> list[can.Message]:
                     data=bytes(range(24)), is_extended_id=False, channel=0)]
 
 
-@pytest.mark.parametrize("suffix, writer_class", [(".asc", can.ASCWriter),
+@pytest.mark.parametrize(("suffix", "writer_class"), [(".asc", can.ASCWriter),
                                                   (".blf", can.BLFWriter)])
 def test_python_can_formats_via_read_log(tmp_path, suffix, writer_class):
     path = tmp_path / f"trace{suffix}"

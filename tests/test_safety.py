@@ -10,8 +10,8 @@ import math
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import can
 import pytest
@@ -28,10 +28,24 @@ from fpev_can.nodes.controller import ControllerNode
 from fpev_can.nodes.setup import load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
-from fpev_can.safety import (ACCEL_LOST, BUS_ERROR, COUNTER_ERROR, CRC_ERROR, DEADLINE_MISS,
-                             DLC_ERROR, DRIVER_LOST, LOAD_ENC, RANGE_ERROR, TX_ID_CONFLICT,
-                             WHEEL_LOST, EncoderCheck, FaultMonitor, encoder_tolerance_rad,
-                             fault_names, output_rule_violation)
+from fpev_can.safety import (
+    ACCEL_LOST,
+    BUS_ERROR,
+    COUNTER_ERROR,
+    CRC_ERROR,
+    DEADLINE_MISS,
+    DLC_ERROR,
+    DRIVER_LOST,
+    LOAD_ENC,
+    RANGE_ERROR,
+    TX_ID_CONFLICT,
+    WHEEL_LOST,
+    EncoderCheck,
+    FaultMonitor,
+    encoder_tolerance_rad,
+    fault_names,
+    output_rule_violation,
+)
 
 FL, FR, RL, RR = range(4)
 K0 = 100  # first faulty cycle of every injection
@@ -77,7 +91,7 @@ class Harness:
         self.state: dict = {}
 
     def run(self, cycles: int, inject: Inject | None = None, k0: int = K0,
-            until: int | None = None) -> "Harness":
+            until: int | None = None) -> Harness:
         p, st, vs = self.p, self.st, self.vs
         tq_id = p.torque.frame_id
         for k in range(cycles):
@@ -110,7 +124,7 @@ class Harness:
 
 def reencode(mc, data: bytes, **changes) -> bytes:
     """``data`` with some signals changed, a valid CRC and the same counter."""
-    vals = dict(zip(mc.signal_names, mc.decode(data)))
+    vals = dict(zip(mc.signal_names, mc.decode(data), strict=True))
     vals.update(changes)
     return mc.encode_e2e([vals[n] for n in mc.payload_names], vals["COUNTER"])
 
@@ -162,8 +176,9 @@ def load_stuck(i):
         for cid, d in frames:
             if cid == mc.frame_id:
                 stuck = h.state.setdefault("stuck", mc.decode(d)[mc.signal_index("LOAD_POS")])
-                d = reencode(mc, d, LOAD_POS=stuck)
-            out.append((cid, d))
+                out.append((cid, reencode(mc, d, LOAD_POS=stuck)))
+            else:
+                out.append((cid, d))
         return out
     return inject
 
@@ -175,8 +190,9 @@ def load_offset(i, counts):
         for cid, d in frames:
             if cid == mc.frame_id:
                 load = mc.decode(d)[mc.signal_index("LOAD_POS")]
-                d = reencode(mc, d, LOAD_POS=(load + counts) % (1 << 20))
-            out.append((cid, d))
+                out.append((cid, reencode(mc, d, LOAD_POS=(load + counts) % (1 << 20))))
+            else:
+                out.append((cid, d))
         return out
     return inject
 
@@ -199,7 +215,7 @@ def signal(msg_of, **changes):
 
 
 def tx_conflict(h, k, frames):
-    return [(h.p.torque.frame_id, bytes(8))] + frames
+    return [(h.p.torque.frame_id, bytes(8)), *frames]
 
 
 def bus_error(h, k, frames):
@@ -349,7 +365,7 @@ def test_fault_reaction_and_recovery(fault, drive_cfg):
         first[bit], clear[bit] = ks[0], ks[-1] + 1
         assert ks[0] - K0 <= bound, f"{fault_names(1 << bit)} set at +{ks[0] - K0}"
         assert ks == list(range(ks[0], ks[-1] + 1)), "latched without gaps"
-        lo, hi = fault.clear[bit] if bit in fault.clear else (0, 10 ** 6)
+        lo, hi = fault.clear.get(bit, (0, 10 ** 6))
         assert lo <= clear[bit] - ref <= hi, \
             f"{fault_names(1 << bit)} cleared at ref+{clear[bit] - ref}, expected {lo}..{hi}"
     assert h.recs[-1].fault == 0, fault_names(h.recs[-1].fault)
@@ -451,7 +467,7 @@ def test_encoder_check_units():
                           math.floor(angle / rad_m) % 2 ** 16)
     stuck = math.floor(angle / rad_l) % 2 ** 20
     hits = []
-    for k in range(10):  # load side stuck: 0.03 rad per cycle > tol -> 3 cycles to confirm
+    for _k in range(10):  # load side stuck: 0.03 rad per cycle > tol -> 3 cycles to confirm
         angle += 0.03
         hits.append(c.step(stuck, math.floor(angle / rad_m) % 2 ** 16))
     assert hits[:3] == [False, False, True] and hits[3:6] == [False, False, True]
@@ -743,8 +759,8 @@ def test_interface_down_reconnects_with_backoff_and_restarts_from_zero(rig_cfg):
         calls = rig.factory_calls
         assert len(calls) == 4
         assert rig.node.backoff_waits == pytest.approx([0.05, 0.1, 0.2, 0.4])
-        gaps = [b - a for a, b in zip([t_fault] + calls, calls)]
-        for gap, want in zip(gaps, (0.05, 0.1, 0.2, 0.4)):
+        gaps = [b - a for a, b in zip([t_fault, *calls], calls, strict=False)]
+        for gap, want in zip(gaps, (0.05, 0.1, 0.2, 0.4), strict=False):
             assert gap >= want * 0.9, gaps                # it really waited (a lower bound)
         assert rig.fail["recv_calls"] - calls_before <= 2    # no busy loop while down
         assert [ok for _, ok in rig.node.reopen_attempts] == [False, False, False, True]
@@ -873,15 +889,16 @@ BAD_DBCS = [
     ('BA_ "GenMsgCycleTime" BO_ 64 5;', 'BA_ "GenMsgCycleTime" BO_ 64 10;',
      "DRIVER_REQ is sent every 10 ms"),
     ("SG_ FAULTS : 29|16@1+", "SG_ FAULTS : 29|12@1+", "CTRL_STATUS.FAULTS has 12 bits"),
-    ("SG_ LOAD_POS : 12|20@1+ (1,0) [0|1048575] \"count\" FPEV_CTRL\n SG_ MOTOR_POS : 32|16@1+ "
-     "(1,0) [0|65535] \"count\" FPEV_CTRL\n\nBO_ 19",
-     "SG_ LOAD_POS : 12|18@1+ (1,0) [0|262143] \"count\" FPEV_CTRL\n SG_ MOTOR_POS : 32|16@1+ "
-     "(1,0) [0|65535] \"count\" FPEV_CTRL\n\nBO_ 19",
+    (("SG_ LOAD_POS : 12|20@1+ (1,0) [0|1048575] \"count\" FPEV_CTRL\n SG_ MOTOR_POS : 32|16@1+ "
+     "(1,0) [0|65535] \"count\" FPEV_CTRL\n\nBO_ 19"),
+     ("SG_ LOAD_POS : 12|18@1+ (1,0) [0|262143] \"count\" FPEV_CTRL\n SG_ MOTOR_POS : 32|16@1+ "
+     "(1,0) [0|65535] \"count\" FPEV_CTRL\n\nBO_ 19"),
      "WHEEL_RL_ENC.LOAD_POS has 18 bits but the configuration's encoders.load_bits is 20"),
 ]
 
 
-@pytest.mark.parametrize("old,new,message", BAD_DBCS, ids=[m.split()[0] for *_, m in BAD_DBCS])
+@pytest.mark.parametrize(("old", "new", "message"), BAD_DBCS,
+                         ids=[m.split()[0] for *_, m in BAD_DBCS])
 def test_run_with_bad_dbc_exits_2_naming_file_and_signal(old, new, message, tmp_path, capsys,
                                                          keep_logging):
     path = _bad_dbc(tmp_path, old, new)
@@ -890,7 +907,7 @@ def test_run_with_bad_dbc_exits_2_naming_file_and_signal(old, new, message, tmp_
     assert str(path) in err and message in err, err
 
 
-@pytest.mark.parametrize("key,value,message", [
+@pytest.mark.parametrize(("key", "value", "message"), [
     ("reconnect_min_s", 5.0, "service.reconnect_min_s: 5.0 s is above"),
     ("encoder_confirm_cycles", 50, "service.encoder_confirm_cycles: 50 must be below"),
     ("accel_max_mps2", -1, "service.accel_max_mps2: must be > 0"),
@@ -909,13 +926,14 @@ def test_run_with_bad_config_exits_2_naming_file_and_key(key, value, message, tm
 
 
 def test_torque_min_below_minus_max_is_a_config_error(sawyer_cfg):
-    with pytest.raises(ConfigError, match="controller.torque_min_nm"):
+    with pytest.raises(ConfigError, match=r"controller\.torque_min_nm"):
         with_overrides(sawyer_cfg, {"controller.torque_min_nm": -600.0})
 
 
 def test_fault_bits_above_15_never_garble_faults(saw_proto):
     """RANGE_ERROR (bit 16) is masked out of the 16-bit FAULTS and sent in FAULTS_EXT."""
     word = 1 << RANGE_ERROR | 1 << (LOAD_ENC + 3)
-    got = saw_proto.status.decode_dict(saw_proto.encode_status(math.nan, 3, word, 300, 0))
+    got = saw_proto.status.decode_dict(saw_proto.report_frames(math.nan, 3, word, 300,
+                                                             [0.0] * 4, 0)[0][1])
     assert (got["FAULTS"], got["FAULTS_EXT"], got["DEADLINE_MISSES"]) == (8, 1, 255)
     assert got["SPEED_EST"] == 0.0                                 # NaN speed sent as 0

@@ -97,7 +97,7 @@ def test_a_stall_never_turns_old_queued_frames_into_torque(live_cfg):
         for _ in range(80):  # drive until the torque flows
             n = len(bus.sent)
             put_frames(bus, vs.sensor_frames(), time.time())
-            assert wait_for(lambda: len(torque_frames(bus, proto, n)) > 0)
+            assert wait_for(lambda n=n: len(torque_frames(bus, proto, n)) > 0)
             torques, _, _ = torque_frames(bus, proto, n)[-1]
             vs.torque = torques
             vs.advance()
@@ -164,7 +164,7 @@ def test_stale_copy_passing_the_counter_is_caught_by_its_timestamp(sawyer_cfg, o
     for k in range(20):
         st.on_frame(fid, frames[k], 100.0 + 0.001 * k)
     st.on_frame(fid, frames[19 - old], 100.0195)  # between two genuine frames
-    assert acc.values[proto.i_acc_x] == pytest.approx(0.19)  # not taken
+    assert acc.values[proto.acc_x.index] == pytest.approx(0.19)  # not taken
     assert acc.stats.counter_wrong == 1
     before = acc.stats.accepted
     for k in range(20, 40):
@@ -172,7 +172,7 @@ def test_stale_copy_passing_the_counter_is_caught_by_its_timestamp(sawyer_cfg, o
     assert acc.stats.accepted - before == 20
     # a genuine jump (frames really lost, and the time for them passed) is still taken
     st.on_frame(fid, accel_frames(proto, 44)[43], 100.0 + 0.043)
-    assert acc.values[proto.i_acc_x] == pytest.approx(0.43) and acc.jump == 3
+    assert acc.values[proto.acc_x.index] == pytest.approx(0.43) and acc.jump == 3
 
 
 @pytest.mark.parametrize("old", [11, 12, 13, 14])
@@ -191,7 +191,7 @@ def test_stale_copy_without_timestamps_restores_the_sequence(sawyer_cfg, old):
     for k in range(20, 40):
         st.on_frame(fid, frames[k])
     assert acc.stats.accepted - before == 20
-    assert acc.values[proto.i_acc_x] == pytest.approx(0.39)
+    assert acc.values[proto.acc_x.index] == pytest.approx(0.39)
 
 
 def test_frame_age_on_the_host_clock_and_on_an_adapter_clock():

@@ -8,12 +8,18 @@ import pytest
 import yaml
 
 from fpev_can.cli import main
-from fpev_can.config import load_config
+from fpev_can.config import PAPER_CONFIG, load_config
 from fpev_can.errors import ConfigError, FpevError
 from fpev_can.sim.closed_loop import run_closed_loop
 from fpev_can.studies import paper
-from fpev_can.studies.sweep import (POINTS_FILE, TABLE_FILE, load_spec, road_preset, run_point,
-                                    run_sweep)
+from fpev_can.studies.sweep import (
+    POINTS_FILE,
+    TABLE_FILE,
+    load_spec,
+    road_preset,
+    run_point,
+    run_sweep,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -94,7 +100,7 @@ def test_random_sample_deterministic_and_crossed_with_grid(tmp_path):
     assert [p.overrides for p in c.points] != [p.overrides for p in a.points]
 
 
-@pytest.mark.parametrize("data, message", [
+@pytest.mark.parametrize(("data", "message"), [
     ({"study": "differentiation", "grid": {"encoders.load_bitz": [12]}},
      "grid: encoders.load_bitz: unknown config key (encoders has: load_bits, motor_bits)"),
     ({"study": "control", "fixed": {"controler.pole_hz": 5}, "grid": {"simulation.seed": [1]}},
@@ -156,8 +162,8 @@ def test_spec_warns_of_unused_keys_and_duplicate_points(tmp_path, caplog):
     assert len({p.key for p in spec.points}) == 1
     text = caplog.text
     assert "vehicle.mass_kg has no effect on the differentiation study" in text
-    assert "point 1 (estimator.cutoff_hz=20.0, vehicle.mass_kg=1300): same configuration " \
-           "as point 0; it is run once" in text
+    assert ("point 1 (estimator.cutoff_hz=20.0, vehicle.mass_kg=1300): same configuration "
+            "as point 0; it is run once") in text
 
 
 def test_shipped_specs_load():
@@ -180,7 +186,7 @@ def test_differentiation_matches_paper_fig4(paper_cfg):
                  "grid": {"encoders.load_bits": [12, 20], "estimator.cutoff_hz": [20.0]}}
     from fpev_can.studies.sweep import spec_from_dict
     spec = spec_from_dict(spec_data, REPO / "configs" / "sweeps" / "x.yaml")
-    ref, _ = paper.fig4(load_config())      # tau 1/(40 pi): fc = 20 Hz
+    ref, _ = paper.fig4(load_config(PAPER_CONFIG))      # tau 1/(40 pi): fc = 20 Hz
     for p in spec.points:
         m = run_point(spec.study, p.config)
         r = ref[str(p.overrides["encoders.load_bits"])]
@@ -195,7 +201,7 @@ def test_control_and_estimation_match_paper(paper_cfg):
     ctl = spec_from_dict({"study": "control", "grid": {"encoders.load_bits": [20]}},
                          REPO / "configs" / "sweeps" / "x.yaml")
     m = run_point(ctl.study, ctl.points[0].config)
-    tr = run_closed_loop(paper.fig10_config(load_config(), 20))
+    tr = run_closed_loop(paper.fig10_config(load_config(PAPER_CONFIG), 20))
     ref = settled_metrics(tr, 0.2, paper.SETTLED_WINDOW_S)
     assert {k: m[k] for k in ref} == ref
     assert m == settled_metrics(tr, 0.2, paper.SETTLED_WINDOW_S, with_err_rms=True)
@@ -205,7 +211,7 @@ def test_control_and_estimation_match_paper(paper_cfg):
     est = spec_from_dict({"study": "estimation", "grid": {"encoders.load_bits": [20]}},
                          REPO / "configs" / "sweeps" / "x.yaml")
     m = run_point(est.study, est.points[0].config)
-    tr = run_closed_loop(paper.fig9_config(load_config(), 20))
+    tr = run_closed_loop(paper.fig9_config(load_config(PAPER_CONFIG), 20))
     err = tr.slip_true[:, 0] - tr.slip_est[:, 0]
     adh = tr.t >= 4.0
     assert m["lambda_err_rms_adhesion"] == float(np.sqrt(np.mean(err[adh] ** 2)))
@@ -286,6 +292,6 @@ def test_scheduler_unreachable_is_a_user_error(tmp_path):
     pytest.importorskip("distributed")
     spec = load_spec(write_spec(tmp_path, {"study": "control",
                                            "grid": {"simulation.seed": [1]}}))
-    with pytest.raises(FpevError, match="--scheduler tcp://127.0.0.1:9: cannot connect"):
+    with pytest.raises(FpevError, match=r"--scheduler tcp://127\.0\.0\.1:9: cannot connect"):
         run_sweep(spec, tmp_path / "o", scheduler="tcp://127.0.0.1:9", connect_timeout_s=1.0,
                   progress=False)

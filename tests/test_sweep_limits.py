@@ -1,6 +1,7 @@
 """Issue 12 items 9 and 10 (sweep): bounds that are not finite, huge grids, and workers
 that outlive their parent."""
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -11,7 +12,7 @@ import time
 import pytest
 
 from fpev_can.cli import main
-from fpev_can.studies.sweep.runner import _TermAsInterrupt
+from fpev_can.executors import TermAsInterrupt
 from fpev_can.studies.sweep.spec import MAX_POINTS
 
 
@@ -21,7 +22,7 @@ def spec(tmp_path, grid: str):
     return path
 
 
-@pytest.mark.parametrize("grid, reason", [
+@pytest.mark.parametrize(("grid", "reason"), [
     ("controller.pole_hz: {range: [0, 100000000]}", "100,000,001 points, more than"),
     ("controller.pole_hz: {linspace: [1, 20, 50000000]}", "50,000,000 points, more than"),
     ("controller.pole_hz: {range: [1, .nan]}", "must be finite numbers"),
@@ -46,11 +47,11 @@ def test_product_of_grid_keys_is_bounded(tmp_path, capsys):
 
 
 def test_sigterm_stops_a_sweep_as_ctrl_c_does():
-    with pytest.raises(KeyboardInterrupt):
-        with _TermAsInterrupt():
-            os.kill(os.getpid(), signal.SIGTERM)
-            time.sleep(5)  # interrupted by the handler long before
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    before = signal.getsignal(signal.SIGTERM)  # (an earlier test may have set one)
+    with pytest.raises(KeyboardInterrupt), TermAsInterrupt():  # noqa: PT012
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)  # interrupted by the handler long before
+    assert signal.getsignal(signal.SIGTERM) is before  # restored
 
 
 def _alive(pid: int) -> bool:
@@ -67,7 +68,7 @@ def test_pool_workers_die_with_a_killed_parent(tmp_path):
     ran on, holding stdout open, and a pipe to tee hung)."""
     script = textwrap.dedent("""
         import sys, time
-        from fpev_can.studies.sweep.runner import make_pool
+        from fpev_can.executors import make_pool
         pool = make_pool(2)
         futures = [pool.submit(time.sleep, 60) for _ in range(2)]
         while len(pool._processes) < 2:
@@ -90,7 +91,5 @@ def test_pool_workers_die_with_a_killed_parent(tmp_path):
     finally:
         parent.kill()
         for p in pids if "pids" in dir() else []:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.kill(p, signal.SIGKILL)
-            except ProcessLookupError:
-                pass

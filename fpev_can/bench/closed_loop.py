@@ -10,15 +10,22 @@ import logging
 import os
 import sys
 import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Callable, Iterator
+from pathlib import Path
+from typing import Any, cast
 
 import can
 import numpy as np
 
-from fpev_can.bench.machine import (GcWatch, LoadSampler, MachineLoad, misses_by_load,
-                                    thread_switches)
+from fpev_can.bench.machine import (
+    GcWatch,
+    LoadSampler,
+    MachineLoad,
+    misses_by_load,
+    thread_switches,
+)
 from fpev_can.bench.stats import frozen_gc, percentiles
 from fpev_can.config import Config
 from fpev_can.nodes.protocol import Protocol
@@ -153,7 +160,7 @@ def classify_misses(late_idx: np.ndarray, cyc_t: np.ndarray, cb: _ControllerBus,
 
 
 
-class _CycleNotes:
+class CycleNotes:
     """The controller's ``on_cycle``: when each cycle ended and whether it was a deadline
     cycle (called after ``node.cycle_latencies`` got the cycle's entry)."""
 
@@ -167,6 +174,20 @@ class _CycleNotes:
         d = st.stats.deadline_cycles
         self.late.append(1.0 if d != self._last else 0.0)
         self._last = d
+
+    def save(self, path: Path, latency_us: array.array) -> None:
+        """Write the notes and the node's per-cycle latencies as ``.npz`` (arrays
+        ``cycle_end_s``, ``late``, ``latency_us``; read back by :meth:`load`)."""
+        with open(path, "wb") as f:
+            np.savez(f, cycle_end_s=np.frombuffer(self.t, dtype=float),
+                     late=np.frombuffer(self.late, dtype=float),
+                     latency_us=np.frombuffer(latency_us, dtype=float))
+
+    @staticmethod
+    def load(path: Path) -> dict[str, np.ndarray]:
+        """The arrays :meth:`save` wrote."""
+        with np.load(path) as z:
+            return {k: z[k] for k in ("cycle_end_s", "late", "latency_us")}
 
 
 class _ThreadNotes:
@@ -192,7 +213,7 @@ class _ThreadNotes:
         finally:
             if name == "vehicle":
                 self.marks["end"], self.marks["end_wall"] = time.perf_counter(), time.time()
-            self.switches[name] = [b - a for a, b in zip(r0, thread_switches())]
+            self.switches[name] = [b - a for a, b in zip(r0, thread_switches(), strict=True)]
             if restore is not None:
                 restore()
 
@@ -234,7 +255,7 @@ class _LoopRun:
     node: Any
     summary: Any
     vstats: Any
-    cycles: _CycleNotes
+    cycles: CycleNotes
     threads: _ThreadNotes
     ctrl_bus: _ControllerBus
     veh_bus: _VehicleBus
@@ -261,16 +282,16 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
     ``realtime_priority`` runs both threads SCHED_FIFO at that priority (as the service's
     ``--realtime`` does for its process); refused, the run goes on and says so.
     """
-    from fpev_can.sim.lockstep import run_node_pair, virtual_bus_pair
     from fpev_can.nodes.controller import ControllerNode
     from fpev_can.nodes.station import ControllerStation
     from fpev_can.nodes.vehicle import VehicleStation
+    from fpev_can.sim.lockstep import run_node_pair, virtual_bus_pair
 
     ts = cfg.estimator.sample_time_s
     warm = int(round(warmup_s / ts))
     n_cycles = warm + int(round(duration_s / ts))
     station = ControllerStation(cfg, proto)
-    cycles, threads = _CycleNotes(), _ThreadNotes(realtime_priority, warm)
+    cycles, threads = CycleNotes(), _ThreadNotes(realtime_priority, warm)
     vehicle = VehicleStation(cfg, proto)
     old_si = sys.getswitchinterval()
     si = switch_interval_s if switch_interval_s is not None else old_si
@@ -286,8 +307,9 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
     with virtual_bus_pair(channel) as (ctrl_raw, veh_raw):
         veh_bus = _VehicleBus(veh_raw, proto.torque.frame_id, proto.wheel_ids[0])
         ctrl_bus = _ControllerBus(ctrl_raw)
-        node = ControllerNode(station, ctrl_bus, lockstep=False, on_cycle=cycles,
-                              keep_cycle_latencies=True)
+        # The two wrappers are duck-typed buses (send/recv/shutdown of the wrapped one).
+        node = ControllerNode(station, cast(can.BusABC, ctrl_bus), lockstep=False,
+                              on_cycle=cycles, keep_cycle_latencies=True)
         load = MachineLoad()
         try:
             sys.setswitchinterval(si)
@@ -297,7 +319,8 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
                      duration_s, si)
             cpu0, wall0 = time.process_time(), time.perf_counter()
             sampler.start()
-            csum, vs = run_node_pair(node, vehicle, veh_bus, cycles=n_cycles, lockstep=False,
+            csum, vs = run_node_pair(node, vehicle, cast(can.BusABC, veh_bus), cycles=n_cycles,
+                                     lockstep=False,
                                      on_vehicle_cycle=threads.vehicle_cycle,
                                      thread_scope=threads.scope)
             cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0

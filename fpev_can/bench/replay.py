@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from pathlib import Path
 from typing import Any
@@ -35,6 +36,7 @@ def bench_replay(path: Path, cfg: Config, proto: Protocol, *, repeat: int = 2) -
         best_read, best_replay = min(best_read, t1 - t0), min(best_replay, t2 - t1)
         best_total = min(best_total, t2 - t0)
         del res
+    assert frames is not None  # the loop ran at least once
     n = len(frames)
     db = proto.codec.db
     decode_message = db.decode_message
@@ -42,10 +44,8 @@ def bench_replay(path: Path, cfg: Config, proto: Protocol, *, repeat: int = 2) -
     t0 = clock()
     count = 0
     for msg in can.LogReader(path):
-        try:
+        with contextlib.suppress(KeyError):
             decode_message(msg.arbitration_id, msg.data, decode_choices=False)
-        except KeyError:
-            pass
         count += 1
     t_base = clock() - t0
     per_s = n / best_total

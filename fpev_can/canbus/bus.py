@@ -15,11 +15,11 @@ log = logging.getLogger(__name__)
 
 #: Interfaces whose bitrate is a property of the link, set outside the process
 #: (``ip link set can0 type can bitrate 1000000``) or meaningless (in-process bus).
-LINK_CONFIGURED = frozenset({"socketcan", "socketcand", "virtual"})
+LINK_CONFIGURED = frozenset({"socketcan", "socketcand", "virtual", "fpev-loopback"})
 
 #: Interfaces refused: python-can's ``udp_multicast`` sends to the local network.
 REFUSED = {"udp_multicast": "it sends frames to the local network; use 'virtual' in one "
-                            "process or SocketCAN vcan across processes"}
+                            "process, 'fpev-loopback' or SocketCAN vcan across processes"}
 
 STANDARD_MASK, EXTENDED_MASK = 0x7FF, 0x1FFFFFFF
 
@@ -119,10 +119,64 @@ def pass_error_frames(bus: can.BusABC) -> can.BusABC:
     ID). SocketCAN's kernel filters pass error frames already (python-can sets
     CAN_RAW_ERR_FILTER to every class); this makes the software filter do the same.
     """
-    id_filter = bus._matches_filters  # noqa: SLF001 - python-can's software filter
+    id_filter = bus._matches_filters  # python-can's software filter
 
     def matches(msg: can.Message) -> bool:
         return msg.is_error_frame or id_filter(msg)
 
-    bus._matches_filters = matches  # type: ignore[method-assign]  # noqa: SLF001
+    bus._matches_filters = matches  # type: ignore[method-assign]
     return bus
+
+
+#: Where a user can name the interface, for the message when none is named anywhere.
+NO_INTERFACE = ("no CAN interface given: pass -i/--interface and -c/--channel "
+                "(e.g. -i socketcan -c can0), set bus.interface and bus.channel in the "
+                "config, or use python-can's configuration (CAN_INTERFACE and CAN_CHANNEL in "
+                "the environment, or an [default] section in ~/.canrc)")
+
+_SETTING_KEYS = ("interface", "channel", "bitrate", "fd", "data_bitrate")
+
+
+def resolve_bus_settings(command_line: dict[str, Any], config: dict[str, Any]) -> dict[str, Any]:
+    """The settings of the bus to open: command line over config over python-can's own
+    configuration (``can.rc``, CAN_INTERFACE/CAN_CHANNEL/CAN_BITRATE, ``~/.canrc``).
+
+    Both mappings hold the keys of :data:`_SETTING_KEYS` (None: not given), the command
+    line also ``bus_kwargs`` and ``timing``.  A channel belongs to its interface: when the
+    command line names the interface, the config's channel is not used.  Returns the
+    keyword arguments of :func:`open_bus` (``interface``, ``channel``, ``bitrate``, ``fd``,
+    ``data_bitrate`` and any extra setting); raises :class:`BusOpenError` when no
+    interface is named anywhere or python-can does not know the one named.
+    """
+    given: dict[str, Any] = {}
+    interface_on_command_line = bool(command_line.get("interface"))
+    for key in _SETTING_KEYS:
+        value = command_line.get(key)
+        if value is None or value is False:  # not on the command line
+            if key == "channel" and interface_on_command_line:
+                continue
+            value = config.get(key)
+        if value is not None and value is not False:
+            given[key] = value
+    if command_line.get("timing") is not None:
+        given["timing"] = command_line["timing"]
+    if not given.get("interface") and not _python_can_names_interface():
+        raise BusOpenError(NO_INTERFACE)
+    try:
+        settings = dict(can.util.load_config(config=given))
+    except can.CanInterfaceNotImplementedError as exc:
+        where = ("--interface" if command_line.get("interface") else "bus.interface"
+                 if config.get("interface") else "python-can's configuration")
+        raise BusOpenError(f"{where}: {exc}; python-can knows "
+                           f"{', '.join(sorted(can.VALID_INTERFACES))}") from None
+    settings.update(command_line.get("bus_kwargs") or {})
+    settings["fd"] = bool(settings.get("fd", False))
+    return settings
+
+
+def _python_can_names_interface() -> bool:
+    """Whether ``can.rc``, the environment or a python-can config file names an interface."""
+    for source in (can.rc, can.util.load_environment_config(), can.util.load_file_config()):
+        if source.get("interface") or source.get("bustype"):
+            return True
+    return False

@@ -4,7 +4,9 @@ As opendbc's ``CANParser`` checks checksum and counter while it decodes, :class:
 checks each message (AUTOSAR E2E style), in this order:
 
 1. DLC: the payload length equals the DBC length, else the frame is dropped;
-2. CRC-8 SAE J1850 over data ID and payload, else dropped;
+2. CRC-8 SAE J1850 over data ID and payload, else dropped (or the checksum and counter
+   the message's vehicle profile names, :mod:`fpev_can.vehicles.integrity`; a message
+   without a counter skips step 3);
 3. rolling counter: repeated (delta 0, a stuck sender or a duplicate) is dropped; jumped
    (delta > 1) is taken and its lost frames counted. After a timeout the counter is
    forgotten and the next frame taken as it is, unless it is the very frame taken last
@@ -28,7 +30,12 @@ the fault bit each failure raises is :data:`fpev_can.safety.RX_FAULT_BIT`.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from fpev_can.canbus.codec import MessageCodec
+
+if TYPE_CHECKING:
+    from fpev_can.vehicles.integrity import FrameGuard
 
 #: Verdicts of :meth:`RxCheck.verify`: taken, or the check that failed.
 RX_OK, RX_DLC, RX_CRC, RX_COUNTER, RX_RANGE = range(5)
@@ -77,19 +84,24 @@ class RxCheck:
     """DLC, CRC, rolling-counter and range check of one E2E-protected message."""
 
     __slots__ = ("mc", "i_counter", "last_counter", "stats", "age", "values", "ranges",
-                 "jump", "max_delta", "period_s", "last_t", "before_jump", "step")
+                 "jump", "max_delta", "decode", "period_s", "last_t", "before_jump", "step")
 
     def __init__(self, mc: MessageCodec, ranges: tuple[RangeCheck, ...] = (),
-                 max_delta: int = 5, period_s: float | None = None) -> None:
+                 max_delta: int = 5, guard: FrameGuard | None = None,
+                 period_s: float | None = None) -> None:
         self.mc = mc
+        #: Checksum check and decoding: the message's guard (its profile's checker and
+        #: counter), or this project's E2E CRC and COUNTER.
+        self.decode = guard.decode if guard is not None else mc.decode_e2e
         #: Largest accepted counter step (AUTOSAR MaxDeltaCounter): 2..max_delta means
         #: frames were lost; a larger step (e.g. 15: an old frame sent again) is rejected.
         self.max_delta = max_delta
-        self.i_counter = mc.signal_index("COUNTER")
+        self.i_counter = guard.i_counter if guard is not None else mc.signal_index("COUNTER")
         self.last_counter: int | None = None
         self.stats = RxStats()
         self.age = NEVER  # cycles since the last accepted frame
-        self.values: tuple | None = None
+        #: The latest accepted values; empty before the first (age NEVER).
+        self.values: tuple[Any, ...] = ()
         self.ranges = ranges
         #: Frames lost before the last verified one (its counter jumped by jump + 1).
         self.jump = 0
@@ -102,7 +114,8 @@ class RxCheck:
         #: when the one before is unknown (the first frame, or after a timeout).
         self.step: int | None = None
 
-    def verify(self, data: bytes, t: float | None = None) -> tuple[int, tuple | None]:
+    def verify(self, data: bytes, t: float | None = None
+               ) -> tuple[int, tuple[Any, ...] | None]:
         """Check one payload without taking it: ``(RX_OK, values)`` if good, else
         ``(verdict, None)`` naming the check that failed. ``t`` is the receive timestamp
         (seconds, any clock base), None where there is none.
@@ -115,13 +128,15 @@ class RxCheck:
         if len(data) != self.mc.length:
             st.dlc_errors += 1
             return RX_DLC, None
-        values = self.mc.decode_e2e(data)
+        values: tuple[Any, ...] | None = self.decode(data)  # COUNTER is an int
         if values is None:
             st.crc_errors += 1
             return RX_CRC, None
         last = self.last_counter
         self.jump = 0
-        if last is not None:
+        if self.i_counter is None:  # no counter: nothing to check in sequence
+            pass
+        elif last is not None:
             counter = values[self.i_counter]
             delta = (counter - last) & 0xF
             if delta == 0:
@@ -151,16 +166,19 @@ class RxCheck:
             for rc in self.ranges:
                 if not rc.ok(values):
                     st.range_errors += 1
-                    self.last_counter = values[self.i_counter]
+                    if self.i_counter is not None:
+                        self.last_counter = values[self.i_counter]
                     return RX_RANGE, None
         return RX_OK, values
 
-    def accept(self, values: tuple, t: float | None = None) -> None:
+    def accept(self, values: tuple[Any, ...], t: float | None = None) -> None:
         """Take verified values (received at ``t``) as this message's latest."""
         if not self.jump:
             self.before_jump = None  # in sequence: the last jump (if any) was genuine
+        # without a counter the sender's periods in between are not known (None)
         self.step = self.jump + 1 if self.last_counter is not None else None
-        self.last_counter = values[self.i_counter]
+        if self.i_counter is not None:
+            self.last_counter = values[self.i_counter]
         self.last_t = t
         self.values = values
         self.age = 0

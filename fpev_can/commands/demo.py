@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fpev_can.commands._helpers import add_vehicle_argument
 from fpev_can.commands._outputs import check_output_dir, check_output_file, positive_seconds
 
 NAME = "demo"
@@ -24,15 +25,18 @@ HELP = "closed loop over CAN frames on a virtual bus (the embedded default)"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, default=Path("out/demo"),
                    help="output folder (default: %(default)s)")
-    p.add_argument("--log", type=Path, default=None, help="also write the traffic (candump -L)")
+    p.add_argument("--log", type=Path, default=None,
+                   help="also write the traffic; the suffix names the format: .log (candump -L), "
+                        ".asc, .blf, .trc, .csv, .mf4, .db (+ .gz)")
     p.add_argument("--config", type=Path, default=None,
                    help="configuration (default: the embedded fpev4_sawyer.yaml)")
     p.add_argument("--duration", type=positive_seconds, default=None,
                    help="simulated seconds (default: scenario.duration_s)")
+    add_vehicle_argument(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    from fpev_can.commands._helpers import default_config
+    from fpev_can.commands._helpers import default_config, human_number, progress_bar
     from fpev_can.config import with_overrides
     from fpev_can.nodes.setup import load_protocol
     from fpev_can.report.plots import plot_slip_control
@@ -43,27 +47,29 @@ def run(args: argparse.Namespace) -> int:
     cfg = default_config(args.config)
     if args.duration is not None:
         cfg = with_overrides(cfg, {"scenario.duration_s": args.duration}, "--duration")
-    proto = load_protocol(cfg)
+    proto = load_protocol(cfg, vehicle=args.vehicle)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    if args.log:
-        args.log.parent.mkdir(parents=True, exist_ok=True)
+    n_cycles = int(round(cfg.scenario.duration_s / cfg.estimator.sample_time_s))
     t0 = time.monotonic()
-    res = run_lockstep_loop(cfg, proto, log_path=args.log)
+    with progress_bar(n_cycles, "demo", unit="cycle") as bar:
+        res = run_lockstep_loop(cfg, proto, log_path=args.log,
+                                on_vehicle_cycle=lambda _vehicle: bar.update())
     wall = time.monotonic() - t0
     tr, c, v = res.trajectory, res.controller, res.vehicle
     err = tr.slip_true - tr.slip_est
     settled = tr.t >= 0.15
     summary = {
-        "config": cfg.name, "wheels": proto.n, "cycles": c.cycles, "wall_time_s": round(wall, 3),
+        "config": cfg.name, "wheels": proto.n, "cycles": c.cycles, "wall_time_s": wall,
         "frames_rx": c.frames_rx, "frames_tx": c.frames_tx, "crc_errors": c.crc_errors,
         "counter_errors": c.counter_errors, "dlc_errors": c.dlc_errors,
         "deadline_misses": c.deadline_misses, "lockstep_timeouts": v.lockstep_timeouts,
         "torque_frames_applied": v.torque_frames,
-        "latency_us_p50": round(c.latency_us["p50"], 1),
-        "latency_us_p99": round(c.latency_us["p99"], 1),
+        "latency_us_p50": c.latency_us["p50"],
+        "latency_us_p99": c.latency_us["p99"],
         "lambda_rmse": float(np.sqrt(np.mean(err ** 2))),
-        "lambda_true_mean_after_0_15s": float(tr.slip_true[settled].mean()),
+        "lambda_true_mean_after_0_15s": (float(tr.slip_true[settled].mean())
+                                         if settled.any() else None),
         "lambda_target": cfg.controller.slip_target,
         "speed_final_mps": float(tr.speed_true[-1]),
     }
@@ -73,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
                       out / "demo.png", cfg.controller.slip_target)
     width = max(len(k) for k in summary)
     for k, val in summary.items():
-        print(f"{k:<{width}}  {val}")
+        print(f"{k:<{width}}  {human_number(val)}")
     print(f"wrote {out / 'summary.json'}, {out / 'demo.png'}"
           + (f", {args.log}" if args.log else ""))
     return 0 if c.crc_errors == 0 and v.lockstep_timeouts == 0 else 1

@@ -8,7 +8,7 @@ import logging
 import time
 from pathlib import Path
 
-from fpev_can.config import load_config
+from fpev_can.config import PAPER_CONFIG, load_config
 
 NAME = "paper"
 HELP = "reproduce the paper's figures (PNG) and metrics.json"
@@ -27,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.report import plots
     from fpev_can.studies import paper
 
-    cfg = load_config(args.config)
+    cfg = load_config(args.config or PAPER_CONFIG)
     out: Path = args.out
     check_output_dir(out, "--out")
     out.mkdir(parents=True, exist_ok=True)
@@ -53,8 +53,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _summary(m: dict) -> str:
-    lines = ["bits | fig4 w err max | fig4 w' err max | fig9 rms adh | fig9 max adh | "
-             "fig9 rms slip | fig10 peak | mean settled | pp settled | max|err| settled"]
+    lines = [("bits | fig4 w err max | fig4 w' err max | fig9 rms adh | fig9 max adh | "
+              "fig9 rms slip | fig10 peak | mean settled | pp settled | max|err| settled")]
     for b in ("12", "16", "20"):
         f4, f9, f10 = m["fig4"][b], m["fig9"][b], m["fig10_11"][b]
         lines.append(f"{b:>4} | {f4['omega_err_max']:14.4f} | {f4['omega_dot_err_max']:15.3f} | "

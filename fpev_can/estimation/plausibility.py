@@ -135,3 +135,41 @@ class WheelSampleGate:
             return GATE_LOAD
         ld.take(load, l_speed)
         return GATE_OK
+
+
+class SpeedSampleGate:
+    """Speed and acceleration bounds on one wheel's wheel-speed samples (a car's ABS
+    speeds, no position): a sample above ``speed_max`` (rad/s), or one differing from the
+    last accepted sample by more than ``accel_max`` times the time between them, is
+    implausible (:data:`GATE_MOTOR` | :data:`GATE_LOAD`: the whole sample is dropped).
+    Each bound adds two steps of the signal's ``resolution`` (rad/s). A rejected sample
+    keeps the last accepted one as the reference, so the next genuine sample is judged
+    over the gap and passes."""
+
+    __slots__ = ("ts", "speed_max", "accel_max", "resolution", "last", "rejected")
+
+    def __init__(self, sample_time_s: float, speed_max_radps: float,
+                 accel_max_radps2: float, resolution_radps: float) -> None:
+        self.ts = sample_time_s
+        self.speed_max, self.accel_max = speed_max_radps, accel_max_radps2
+        self.resolution = resolution_radps
+        self.last: float | None = None
+        #: Samples rejected so far.
+        self.rejected = 0
+
+    def restart(self) -> None:
+        """Forget the last sample (after a loss): the next plausible one is the reference."""
+        self.last = None
+
+    def check(self, speed: float, cycles: int = 1) -> int:
+        """Judge one sample taken ``cycles`` control cycles after the last accepted one;
+        take it if plausible. Returns :data:`GATE_OK` or ``GATE_MOTOR | GATE_LOAD``."""
+        quant = 2.0 * self.resolution
+        ok = math.isfinite(speed) and abs(speed) <= self.speed_max + quant
+        if ok and self.last is not None:
+            ok = abs(speed - self.last) <= self.accel_max * cycles * self.ts + quant
+        if not ok:
+            self.rejected += 1
+            return GATE_MOTOR | GATE_LOAD
+        self.last = speed
+        return GATE_OK

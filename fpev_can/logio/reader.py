@@ -8,8 +8,9 @@ content, run it, and say plainly why a read gave no frames.
 from __future__ import annotations
 
 import zlib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from fpev_can.errors import LogFormatError
 from fpev_can.logio.candump import read_candump
@@ -19,7 +20,7 @@ from fpev_can.logio.pycan import PYCAN_FORMATS, read_with_python_can
 __all__ = ["FORMATS", "read_log", "sniff_format"]
 
 #: Names ``read_log(fmt=...)`` accepts; "candump" covers ``-L`` and the default output.
-FORMATS = ("candump",) + PYCAN_FORMATS
+FORMATS = ("candump", *PYCAN_FORMATS)
 _SNIFF_BYTES = 64 << 10
 _MAGIC = {b"LOGG": "blf", b"MDF     ": "mf4", b"SQLite format 3\0": "db"}
 
@@ -53,7 +54,7 @@ def read_log(path: str | Path, *, fmt: str | None = None, progress: Any = None,
     else:
         frames, report = read_with_python_can(path, fmt, progress=hook,
                                               max_examples=max_examples)
-    _explain(report, _decompressed_head(path, head), fmt)
+    explain_unreadable(report, decompressed_head(path, head), fmt)
     return frames, report
 
 
@@ -63,15 +64,15 @@ def sniff_format(path: str | Path, head: bytes) -> str:
     suffixes = [s.lower() for s in path.suffixes]
     if suffixes[-1:] == [".gz"]:
         suffixes.pop()
-    head = _decompressed_head(path, head)
+    head = decompressed_head(path, head)
     for magic, name in _MAGIC.items():
         if head.startswith(magic):
             return name
     suffix = suffixes[-1][1:] if suffixes else ""
     if suffix in PYCAN_FORMATS:
         return suffix
-    for line in head.splitlines()[:50]:
-        line = line.strip()
+    for raw_line in head.splitlines()[:50]:
+        line = raw_line.strip()
         if not line:
             continue
         if line.startswith((b"date ", b"base hex", b"base dec")):
@@ -85,7 +86,7 @@ def sniff_format(path: str | Path, head: bytes) -> str:
     return "candump"
 
 
-def _decompressed_head(path: Path, head: bytes) -> bytes:
+def decompressed_head(path: Path, head: bytes) -> bytes:
     if path.suffix.lower() != ".gz":
         return head
     try:
@@ -103,7 +104,7 @@ def _looks_binary(head: bytes) -> bool:
     return text < 0.9 * len(head)
 
 
-def _explain(report: ReadReport, head: bytes, fmt: str) -> None:
+def explain_unreadable(report: ReadReport, head: bytes, fmt: str) -> None:
     """Say plainly why a read gave no frames, and flag binary content."""
     binary = fmt in ("candump", "asc", "trc", "csv") and _looks_binary(head)
     if report.frames == 0 and report.error is None:

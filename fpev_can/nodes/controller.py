@@ -26,16 +26,18 @@ torque returns only once every sensor has sent valid frames for ``recovery_cycle
 from __future__ import annotations
 
 import array
+import contextlib
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import can
 
 from fpev_can.canbus.rx import FrameAge
 from fpev_can.core import MODE_OFF, MODE_SAFE_STOP
+from fpev_can.logio.writer import TrafficLog
 from fpev_can.nodes.latency import LatencyHistogram
 from fpev_can.nodes.realtime import RateKeeper
 from fpev_can.nodes.station import ControllerStation
@@ -47,6 +49,15 @@ log = logging.getLogger("fpev_can.controller")
 CAN_ERR_BUSOFF = 0x40
 
 BusFactory = Callable[[], can.BusABC]
+
+#: Lockstep logs count simulated time from here (2026-01-01T00:00:00Z), so a lockstep log
+#: replays and plays at its real pace and two runs write the same file.
+LOCKSTEP_EPOCH_S = 1_767_225_600.0
+
+
+def _ages_at(ages: FrameAge, wall: float) -> Callable[[float], float]:
+    """How old a frame stamped ``t`` is at wall-clock time ``wall``."""
+    return lambda t: ages.age(t, wall)
 
 
 @dataclass
@@ -69,6 +80,8 @@ class ControllerSummary:
     stalls: int = 0
     safe_stop_cycles: int = 0
     degraded_cycles: int = 0
+    #: Frames that passed every receive check.
+    frames_valid: int = 0
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -78,8 +91,9 @@ class ControllerNode:
     """Shell around a :class:`ControllerStation` on a python-can bus."""
 
     def __init__(self, station: ControllerStation, bus: can.BusABC, *, lockstep: bool,
-                 bus_factory: BusFactory | None = None, log_writer=None,
+                 bus_factory: BusFactory | None = None, log_writer: TrafficLog | None = None,
                  on_cycle: Callable[[ControllerStation], None] | None = None,
+                 on_idle: Callable[[], None] | None = None,
                  channel_name: str = "can0", keep_cycle_latencies: bool = False) -> None:
         self.station = station
         self.bus = bus
@@ -90,6 +104,8 @@ class ControllerNode:
         self.deadline_s = svc.lockstep_deadline_s if lockstep else svc.deadline_s
         self.log_writer = log_writer
         self.on_cycle = on_cycle
+        #: Called when the loop woke without a frame (at least every 50 ms when idle).
+        self.on_idle = on_idle
         #: Per-cycle latency (us), in constant memory whatever the run's length.
         self.latency = LatencyHistogram()
         #: Every cycle's latency in order, only if asked (benchmarks: it grows).
@@ -154,28 +170,28 @@ class ControllerNode:
             held = after - max(wake, now)  # how long recv kept us past the wake-up
             now = after
             if ages is not None and held > self.deadline_s:
-                wall = time.time()
-                st.stalled(lambda t: ages.age(t, wall))
-            if msg is not None:
-                if msg.is_error_frame:
-                    if msg.arbitration_id & CAN_ERR_BUSOFF:
-                        self._bus_fault(f"bus-off (error frame 0x{msg.arbitration_id:X})")
-                        self._cycle_deadline = float("inf")
-                        continue
-                    self._error_frame(msg, now)
+                st.stalled(_ages_at(ages, time.time()))
+            if msg is None:
+                if self.on_idle is not None:
+                    self.on_idle()
+            elif msg.is_error_frame:
+                if msg.arbitration_id & CAN_ERR_BUSOFF:
+                    self._bus_fault(f"bus-off (error frame 0x{msg.arbitration_id:X})")
+                    self._cycle_deadline = float("inf")
+                    continue
+                self._error_frame(msg, now)
+            else:
+                if writer is not None:
+                    writer.received(msg, self._log_time(msg.timestamp))
+                can_id = msg.arbitration_id
+                if ages is not None and ages.age(msg.timestamp, time.time()) > max_age:
+                    st.drop_stale(can_id)
                 else:
-                    if writer is not None:
-                        writer.write(msg.timestamp or time.time(), msg.arbitration_id,
-                                     bytes(msg.data), msg.is_extended_id)
-                    can_id = msg.arbitration_id
-                    if ages is not None and ages.age(msg.timestamp, time.time()) > max_age:
-                        st.drop_stale(can_id)
-                    else:
-                        if not st.pending and can_id in required:
-                            self._cycle_deadline = now + self.deadline_s
-                        t = msg.timestamp if ages is not None else None
-                        self._cycle_done(st.on_frame(can_id, bytes(msg.data), t), now,
-                                         timer, False)
+                    if not st.pending and can_id in required:
+                        self._cycle_deadline = now + self.deadline_s
+                    t = msg.timestamp if ages is not None else None
+                    self._cycle_done(st.on_frame(can_id, bytes(msg.data), t), now,
+                                     timer, False)
             # the cycle clock: whatever arrived, a cycle whose deadline passed runs now
             timer_at = timer.next_deadline if timer is not None else float("inf")
             if now >= self._cycle_deadline or now >= timer_at:
@@ -214,16 +230,26 @@ class ControllerNode:
                 self._bus_fault(f"send of 0x{can_id:03X} failed: {exc}")
                 return
             if writer is not None:
-                writer.write(time.time(), can_id, data)
+                writer.sent(msg, self._log_time(None, sent=True))
+
+    def _log_time(self, bus_time: float | None, *, sent: bool = False) -> float:
+        """A logged frame's time: in lockstep simulated time (the cycle's start, from
+        :data:`LOCKSTEP_EPOCH_S`; answers half a period after their inputs), else the
+        bus's timestamp or now."""
+        if self.lockstep:
+            cycle = max(self.station.stats.cycles - 1, 0) + 0.5 if sent else \
+                self.station.stats.cycles
+            return LOCKSTEP_EPOCH_S + cycle * self.period
+        return bus_time or time.time()
 
     def _send_zero_torque(self) -> None:
         st = self.station
-        data = st.proto.encode_torque([0.0] * st.n, MODE_OFF, st.tx_counter)
+        frames = st.proto.torque_frames([0.0] * st.n, MODE_OFF, st.tx_counter)
         st.tx_counter = (st.tx_counter + 1) & 0xF
         try:
-            self._send([(st.proto.torque.frame_id, data)])
+            self._send(frames)
             log.info("sent zero torque on exit")
-        except Exception as exc:  # the bus may be gone: nothing more can be done
+        except Exception as exc:  # noqa: BLE001 - the bus may be gone: nothing more to do
             log.error("could not send zero torque on exit: %s", exc)
 
     def _error_frame(self, msg: can.Message, now: float) -> None:
@@ -258,10 +284,8 @@ class ControllerNode:
                 break
             if self.bus_factory is None:
                 break
-            try:
+            with contextlib.suppress(Exception):  # a broken bus may fail to close
                 self.bus.shutdown()
-            except Exception:  # noqa: BLE001 - a broken bus may fail to close
-                pass
             try:
                 self.bus = self.bus_factory()
             except Exception as exc:  # noqa: BLE001
@@ -282,9 +306,10 @@ class ControllerNode:
         """Best effort on a failing bus: tell the inverters zero torque, ignore errors."""
         st = self.station
         try:
-            data = st.proto.encode_torque([0.0] * st.n, MODE_SAFE_STOP, st.tx_counter)
-            self.bus.send(can.Message(arbitration_id=st.proto.torque.frame_id, data=data,
-                                      is_extended_id=False), timeout=0.005)
+            for can_id, data in st.proto.torque_frames([0.0] * st.n, MODE_SAFE_STOP,
+                                                       st.tx_counter):
+                self.bus.send(can.Message(arbitration_id=can_id, data=data,
+                                          is_extended_id=False), timeout=0.005)
             st.tx_counter = (st.tx_counter + 1) & 0xF
         except Exception:  # noqa: BLE001 - the bus is failing; the reopen follows
             pass
@@ -303,4 +328,5 @@ class ControllerNode:
             reconnects=self.reconnects, latency_us=pct, fault_word=st.fault_word,
             range_errors=err["range_errors"], stale_frames=err["stale_frames"],
             stalls=st.stats.stalls, safe_stop_cycles=st.stats.safe_stop_cycles,
-            degraded_cycles=st.stats.degraded_cycles)
+            degraded_cycles=st.stats.degraded_cycles,
+            frames_valid=sum(check.stats.accepted for check in st.checks.values()))

@@ -6,7 +6,8 @@ traceback or a misleading "missing message":
 
 * a message the service needs that the codec had to skip (a CRC that is not one whole
   byte, float signals, multiplexing): the codec's reason;
-* two messages on one frame ID (their frames could not be told apart);
+* a message the service needs on the frame ID of another message (their frames could
+  not be told apart);
 * a message the service needs with a 29-bit (extended) ID or an ID above 0x7FF: the
   nodes send and filter 11-bit frames;
 * a message the service needs longer than 8 bytes or marked CAN FD: the nodes send
@@ -41,8 +42,9 @@ def check_frames(codec: Codec, required: Iterable[str], source: str) -> None:
     by_id: dict[tuple[int, bool], list[str]] = defaultdict(list)
     for message in codec.db.messages:
         by_id[(message.frame_id, bool(message.is_extended_frame))].append(message.name)
+    needed = set(required)
     for (frame_id, _ext), names in sorted(by_id.items()):
-        if len(names) > 1:
+        if len(names) > 1 and needed.intersection(names):
             fail(f"messages {' and '.join(names)} share frame ID 0x{frame_id:X}: their "
                  "frames could not be told apart")
     messages = {m.name: m for m in codec.db.messages}

@@ -1,33 +1,54 @@
-"""Building the nodes from a configuration: DBC, protocol, bus."""
+"""Building the nodes from a configuration and a vehicle profile: DBC, protocol, bus."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
+from typing import Any
 
 import can
 
-from fpev_can.canbus.bus import filters_for_ids, open_bus
+from fpev_can.canbus.bus import filters_for_ids, open_bus, resolve_bus_settings
 from fpev_can.canbus.codec import Codec
 from fpev_can.config import Config
 from fpev_can.nodes.protocol import Protocol
+from fpev_can.vehicles.profile import DEFAULT_PROFILE, load_profile, profile_dbc
 
 
-def load_protocol(cfg: Config, dbc: str | Path | None = None) -> Protocol:
-    """The DBC (``dbc`` or ``cfg.bus.dbc`` or the packaged one), checked against ``cfg``."""
-    path = dbc or cfg.bus.dbc
-    return Protocol(Codec.from_dbc(path), cfg, source=str(path or "packaged fpev4.dbc"))
+def load_protocol(cfg: Config, dbc: str | Path | None = None,
+                  vehicle: str | Path | None = None) -> Protocol:
+    """The vehicle profile at ``vehicle`` (default: the packaged FPEV4 one) on its DBC,
+    checked against ``cfg``. The DBC is ``dbc`` if given, else the profile's, else
+    ``cfg.bus.dbc``, else the packaged fpev4.dbc."""
+    profile = load_profile(vehicle)
+    path = dbc or profile_dbc(profile, vehicle) or cfg.bus.dbc
+    return Protocol(Codec.from_dbc(path, strict=profile.dbc_strict), cfg,
+                    source=str(path or "packaged fpev4.dbc"),
+                    profile=profile, profile_source=str(vehicle or DEFAULT_PROFILE.name))
+
+
+def bus_settings(cfg: Config, command_line: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The settings of the bus to open: ``command_line`` (the bus options of
+    :func:`fpev_can.commands._helpers.bus_options`), then ``cfg.bus``, then python-can's
+    own configuration (:func:`~fpev_can.canbus.bus.resolve_bus_settings`)."""
+    b = cfg.bus
+    return resolve_bus_settings(command_line or {}, {
+        "interface": b.interface, "channel": b.channel, "bitrate": b.bitrate, "fd": b.fd,
+        "data_bitrate": b.data_bitrate})
 
 
 def bus_factory(cfg: Config, ids: list[int], *, interface: str | None = None,
-                channel: str | None = None) -> Callable[[], can.BusABC]:
-    """A function that opens the configured bus with kernel filters for ``ids``."""
-    b = cfg.bus
-    iface = interface or b.interface
-    chan = channel or b.channel
-    filters = filters_for_ids(ids, extended=False) if b.kernel_filters else None
+                channel: str | None = None, settings: dict[str, Any] | None = None,
+                ) -> Callable[[], can.BusABC]:
+    """A function that opens the bus with kernel filters for ``ids``.
+
+    ``settings`` from :func:`bus_settings`; without them, ``interface`` and ``channel``
+    over the config and python-can's configuration.
+    """
+    if settings is None:
+        settings = bus_settings(cfg, {"interface": interface, "channel": channel})
+    filters = filters_for_ids(ids, extended=False) if cfg.bus.kernel_filters else None
 
     def factory() -> can.BusABC:
-        return open_bus(iface, chan, bitrate=b.bitrate, fd=b.fd, data_bitrate=b.data_bitrate,
-                        can_filters=filters)
+        return open_bus(can_filters=filters, **settings)
     return factory

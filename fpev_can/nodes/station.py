@@ -3,7 +3,9 @@
 :class:`ControllerStation` is what the live controller node, the lockstep test and the
 log replay share, so a replay of a recorded run reproduces its torque frames bit for bit.
 
-A cycle runs when the cycle's sensor set (every wheel frame and ACCEL) is complete, when
+The frames are those of the protocol's vehicle profile. A cycle runs when the cycle's
+sensor set (every wheel and acceleration message that comes every cycle; slower ones, such
+as a car's wheel speeds, are used whenever they arrive) is complete, when
 a frame of the next cycle arrives before the set was complete (the pending cycle runs
 first, with what it has), or when the shell calls :meth:`on_deadline`. All ages are
 counted in cycles, never in seconds, so the behaviour does not depend on the CPU.
@@ -18,18 +20,37 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
+from typing import cast
 
 from fpev_can.canbus.rx import NEVER, RangeCheck, RxCheck
-from fpev_can.config import SLIP_TARGET_MAX, Config, with_overrides
+from fpev_can.config import SLIP_TARGET_MAX, WHEELS, Config, with_overrides
 from fpev_can.core import MODE_DEGRADED, MODE_SAFE_STOP, ControllerCore, CycleInput
-from fpev_can.estimation.plausibility import GATE_LOAD, GATE_MOTOR, WheelSampleGate
+from fpev_can.estimation.plausibility import (
+    GATE_LOAD,
+    GATE_MOTOR,
+    SpeedSampleGate,
+    WheelSampleGate,
+)
 from fpev_can.nodes.protocol import Protocol
-from fpev_can.safety import (ACCEL_LOST, COUNTER_ERROR, DEADLINE_MISS, DEGRADED_BITS,
-                             DRIVER_LOST, LOAD_ENC, RX_FAULT_BIT, SAFE_STOP_BITS,
-                             SENSOR_IMPLAUSIBLE, STALL, TX_ID_CONFLICT, WHEEL_LOST, EncoderCheck,
-                             FaultMonitor, encoder_tolerance_rad)
+from fpev_can.safety import (
+    ACCEL_LOST,
+    COUNTER_ERROR,
+    DEADLINE_MISS,
+    DEGRADED_BITS,
+    DRIVER_LOST,
+    LOAD_ENC,
+    RX_FAULT_BIT,
+    SAFE_STOP_BITS,
+    SENSOR_IMPLAUSIBLE,
+    STALL,
+    TX_ID_CONFLICT,
+    WHEEL_LOST,
+    EncoderCheck,
+    FaultMonitor,
+    encoder_tolerance_rad,
+)
 
 Frame = tuple[int, bytes]
 
@@ -65,26 +86,29 @@ class ControllerStation:
         ts = cfg.estimator.sample_time_s
         svc, ctl, drv = cfg.service, cfg.controller, cfg.drivetrain
         self.n = n = protocol.n
-        self.core = ControllerCore(cfg)
-        self.inp = CycleInput(n)
+        self.core = ControllerCore(cfg, protocol.core_wheels())
+        self.inp = CycleInput(n, slip_target=ctl.slip_target)  # kept if no signal carries it
         p = protocol
-        md = svc.max_counter_delta
-        self.wheel_checks = [RxCheck(mc, max_delta=md) for mc in p.wheels]
-        self.accel_check = RxCheck(p.accel, (
-            RangeCheck(p.i_acc_x, -svc.accel_max_mps2, svc.accel_max_mps2, name="ACC_X"),),
-            max_delta=md)
-        self.driver_check = RxCheck(p.driver, (
-            RangeCheck(p.i_demand, -ctl.torque_max_nm, ctl.torque_max_nm,
-                       name="TORQUE_DEMAND"),
-            RangeCheck(p.i_target, 0.0, SLIP_TARGET_MAX, lo_open=True, name="SLIP_TARGET")),
-            max_delta=md)
-        self.checks: dict[int, RxCheck] = {c.mc.frame_id: c for c in
-                                           (*self.wheel_checks, self.accel_check,
-                                            self.driver_check)}
+        self.checks: dict[int, RxCheck] = _receive_checks(cfg, p)
+        self.wheel_checks = [self.checks[mc.frame_id] for mc in p.wheels]
+        self.accel_check = self.checks[p.accel.frame_id]
+        #: None for an observe-only profile: no request, so never any torque.
+        self.driver_check = self.checks[p.driver.frame_id] if p.driver is not None else None
         self.required = frozenset(p.sensor_ids)
         self.tx_ids = frozenset(p.tx_ids)
         self.pending: set[int] = set()
+        #: A message is lost after timeout_cycles of its own periods.
         self.timeout = svc.timeout_cycles
+        self.timeouts = {fid: svc.timeout_cycles * p.periods[fid] for fid in self.checks}
+        self.wheel_timeout = [self.timeouts[fid] for fid in p.wheel_ids]
+        self.accel_timeout = self.timeouts[p.accel.frame_id]
+        self.i_load = [b and b.index for b in p.wheel_pos]
+        self.i_motor = [b and b.index for b in p.wheel_motor]
+        self.speed_in: list[tuple[int, float] | None] = [
+            None if b is None else (b.index, b.factor) for b in p.wheel_speed]
+        #: Fault bit offset of each wheel: its corner's (LOAD_ENC_FL is bit 0 whichever
+        #: wheels the profile lists, in whichever order).
+        self.wheel_bit = [WHEELS.index(w) for w in p.wheel_names]
         self.driver_timeout = max(1, math.ceil(svc.driver_timeout_s / ts - 1e-9))
         self.accel_hold_max = int(round(svc.accel_hold_max_s / ts))
         self.status_every = max(1, int(round(svc.status_period_s / ts)))
@@ -93,12 +117,11 @@ class ControllerStation:
                                     drv.stiffness_nm_per_rad, svc.encoder_margin_rad)
         self.encoder_checks = [EncoderCheck(cfg.encoders.load_bits, cfg.encoders.motor_bits,
                                             drv.gear_ratio, tol, svc.encoder_confirm_cycles)
-                               for _ in range(n)] if svc.encoder_check else None
-        #: Physical plausibility of every wheel sample, judged before any estimator sees it.
-        self.gates = [WheelSampleGate(cfg.encoders.load_bits, cfg.encoders.motor_bits,
-                                      drv.gear_ratio, ts, svc.wheel_speed_max_radps,
-                                      svc.wheel_accel_max_radps2,
-                                      tol if svc.encoder_check else None) for _ in range(n)]
+                               if p.wheel_motor[i] is not None else None
+                               for i in range(n)] if svc.encoder_check else None
+        #: Control cycles per sender period of each wheel's message.
+        self.wheel_period = [p.periods[fid] for fid in p.wheel_ids]
+        self.gates = _sample_gates(cfg, p, self.wheel_period, tol)
         self.enc_gap = [False] * n       # wheel i's last load side was dropped by its gate
         self.gate_dropped = [0] * n      # sender periods of wheel i's samples the gate dropped
         #: Per wheel, whether its input faults (LOAD_ENC, WHEEL_LOST) were latched last cycle.
@@ -119,7 +142,7 @@ class ControllerStation:
         self.degraded_inputs = False
         lost_mask = 0
         for i in range(n):
-            lost_mask |= 1 << (WHEEL_LOST + i)
+            lost_mask |= 1 << (WHEEL_LOST + self.wheel_bit[i])
         self.all_sensors_lost = lost_mask | (1 << ACCEL_LOST)
         self.inputs_lost_bits = self.all_sensors_lost | (1 << DRIVER_LOST)
         #: After :meth:`inputs_lost`: cycles every input must still be valid before torque.
@@ -148,6 +171,7 @@ class ControllerStation:
         out: list[Frame] = []
         if can_id in self.pending:  # next cycle's frame before the set was complete
             out = self.run_cycle(late=True)
+        assert values is not None  # RX_OK comes with the values
         chk.accept(values, t)
         if can_id in self.required:
             self.pending.add(can_id)
@@ -175,8 +199,10 @@ class ControllerStation:
                 chk.age = max(chk.age, int(frame_age_s(chk.last_t) / ts))
 
     def on_deadline(self) -> list[Frame]:
-        """The cycle's deadline passed: run it with what arrived (or nothing)."""
-        return self.run_cycle(late=True)
+        """The cycle's deadline passed: run it with what arrived (or nothing). Without any
+        sensor message at the cycle rate (all slower, e.g. a car's wheel speeds) every
+        cycle runs on the clock, which is no deadline miss."""
+        return self.run_cycle(late=bool(self.required))
 
     def inputs_lost(self) -> None:
         """Forget every received value (the bus failed): nothing counts as valid until
@@ -192,37 +218,94 @@ class ControllerStation:
 
     # ------------------------------------------------------------------ cycle
     def run_cycle(self, late: bool = False) -> list[Frame]:
+        """One control cycle on the inputs received so far: the frames to send."""
         st = self.stats
         st.cycles += 1
         raised = self.raised
         if late:
             st.deadline_cycles += 1
             raised |= 1 << DEADLINE_MISS
-        raised = self._take_wheels(raised)
-        inp, p, core, timeout = self.inp, self.proto, self.core, self.timeout
-        acc = self.accel_check
-        if acc.age == 0:
-            inp.accel_x = acc.values[p.i_acc_x]
-        elif acc.age > timeout:
-            raised |= 1 << ACCEL_LOST
+        raised = self._take_inputs(raised)
+        inp, p, core = self.inp, self.proto, self.core
         drv = self.driver_check
-        if drv.age == 0:
-            v = drv.values
-            inp.driver_torque = v[p.i_demand]
-            inp.slip_target = v[p.i_target]
-            inp.slip_enable = bool(v[p.i_enable])
-        elif drv.age > self.driver_timeout:
-            raised |= 1 << DRIVER_LOST
         fault_word = self.faults.update(raised)
         if fault_word or any(self.input_faulted):
             self._resync_cleared_wheels(fault_word)
-        # validity from the latched word: a degraded mode lasts until its fault clears
+        self._apply_degraded(fault_word)
+        forced = self.forced_zero
+        inp.driver_valid = not fault_word >> DRIVER_LOST & 1
+        safe_stop = bool(fault_word & SAFE_STOP_BITS) or \
+            fault_word & self.all_sensors_lost == self.all_sensors_lost
+        if self.restart_wait:  # restarted: zero torque until every input was valid for Nr
+            self.restart_wait = self.faults.recovery_cycles \
+                if raised & self.inputs_lost_bits else self.restart_wait - 1
+            safe_stop = True
+        out = core.step(inp, forced_zero=forced, safe_stop=safe_stop)
+        mode = out.mode
+        if safe_stop:
+            mode = MODE_SAFE_STOP
+            st.safe_stop_cycles += 1
+        elif fault_word & DEGRADED_BITS:
+            mode = MODE_DEGRADED
+            st.degraded_cycles += 1
+        self.fault_word = fault_word
+        frames = p.torque_frames(out.torque, mode, self.tx_counter)
+        self.tx_counter = (self.tx_counter + 1) & 0xF
+        if st.cycles % self.status_every == 0:
+            c = self.status_counter
+            frames += p.report_frames(out.speed_est, mode, fault_word, st.deadline_cycles,
+                                      out.slip, c)
+            self.status_counter = (c + 1) & 0xF
+        st.frames_tx += len(frames)
+        # end of cycle: age every input, resynchronise counters of lost ones
+        timeouts = self.timeouts
+        for fid, chk in self.checks.items():
+            if chk.age < NEVER:
+                chk.age += 1
+                if chk.age > timeouts[fid] and chk is not drv:
+                    chk.resync()
+        if drv is not None and drv.age > self.driver_timeout:
+            drv.resync()
+        self.pending.clear()
+        self.raised = 0
+        self.mode = mode
+        return frames
+
+    def _take_inputs(self, raised: int) -> int:
+        """Copy the fresh inputs into the core's input, check the encoders; ``raised`` plus
+        the faults found (lost wheels, accelerometer, driver; encoder disagreement)."""
+        raised = self._take_wheels(raised)
+        inp, p = self.inp, self.proto
+        acc = self.accel_check
+        if acc.age == 0:
+            inp.accel_x = acc.values[p.acc_x.index] * p.acc_x.factor
+        elif acc.age > self.accel_timeout:
+            raised |= 1 << ACCEL_LOST
+        drv = self.driver_check
+        if drv is None:  # observe only: no driver request, no torque, no fault
+            inp.driver_torque = 0.0
+        elif drv.age == 0:
+            v = drv.values
+            inp.driver_torque = v[p.demand.index] * p.demand.factor
+            if p.target is not None:
+                inp.slip_target = v[p.target.index] * p.target.factor
+            if p.enable is not None:
+                inp.slip_enable = bool(v[p.enable.index])
+        elif drv.age > self.driver_timeout:
+            raised |= 1 << DRIVER_LOST
+        return raised
+
+    def _apply_degraded(self, fault_word: int) -> None:
+        """Input validity and forced-zero wheels from the latched fault word: a degraded
+        mode lasts until its fault clears."""
+        inp = self.inp
         forced = self.forced_zero
         if fault_word & DEGRADED_BITS:
             self.degraded_inputs = True
             for i in range(self.n):
-                inp.load_valid[i] = not fault_word >> (LOAD_ENC + i) & 1
-                forced[i] = bool(fault_word >> (WHEEL_LOST + i) & 1)
+                bit = self.wheel_bit[i]
+                inp.load_valid[i] = not fault_word >> (LOAD_ENC + bit) & 1
+                forced[i] = bool(fault_word >> (WHEEL_LOST + bit) & 1)
             if fault_word >> ACCEL_LOST & 1:
                 inp.accel_valid = False
                 self.accel_held += 1
@@ -243,109 +326,105 @@ class ControllerStation:
             inp.accel_valid = True
             self.accel_held = 0
             self.hold_expired = False
-        inp.driver_valid = not fault_word >> DRIVER_LOST & 1
-        safe_stop = bool(fault_word & SAFE_STOP_BITS) or \
-            fault_word & self.all_sensors_lost == self.all_sensors_lost
-        if self.restart_wait:  # restarted: zero torque until every input was valid for Nr
-            self.restart_wait = self.faults.recovery_cycles \
-                if raised & self.inputs_lost_bits else self.restart_wait - 1
-            safe_stop = True
-        out = core.step(inp, forced_zero=forced, safe_stop=safe_stop)
-        mode = out.mode
-        if safe_stop:
-            mode = MODE_SAFE_STOP
-            st.safe_stop_cycles += 1
-        elif fault_word & DEGRADED_BITS:
-            mode = MODE_DEGRADED
-            st.degraded_cycles += 1
-        self.fault_word = fault_word
-        frames = [(p.torque.frame_id, p.encode_torque(out.torque, mode, self.tx_counter))]
-        self.tx_counter = (self.tx_counter + 1) & 0xF
-        if st.cycles % self.status_every == 0:
-            c = self.status_counter
-            frames.append((p.status.frame_id, p.encode_status(
-                out.speed_est, mode, fault_word, st.deadline_cycles, c)))
-            frames.append((p.slip.frame_id, p.encode_slip(out.slip, c)))
-            self.status_counter = (c + 1) & 0xF
-        st.frames_tx += len(frames)
-        # end of cycle: age every input, resynchronise counters of lost ones
-        for chk in self.checks.values():
-            if chk.age < NEVER:
-                chk.age += 1
-                if chk.age > timeout and chk is not drv:
-                    chk.resync()
-        if drv.age > self.driver_timeout:
-            drv.resync()
-        self.pending.clear()
-        self.raised = 0
-        self.mode = mode
-        return frames
 
     def _take_wheels(self, raised: int) -> int:
         """This cycle's wheel samples into the core's inputs, through the plausibility gate
         and the encoder check; returns ``raised`` with the wheels' fault bits added."""
-        inp, p, core = self.inp, self.proto, self.core
+        inp, core = self.inp, self.core
         shift = self.load_shift
-        timeout = self.timeout
-        enc = self.encoder_checks
+        enc_all = self.encoder_checks
         missed, was_lost = self.missed, self.wheel_was_lost
-        i_load, i_motor = p.i_load, p.i_motor
+        i_load, i_motor, speed_in = self.i_load, self.i_motor, self.speed_in
+        wheel_bit, period = self.wheel_bit, self.wheel_period
         fresh, loads, motors = inp.wheel_fresh, inp.load_counts, inp.motor_counts
         gates, enc_gap, dropped = self.gates, self.enc_gap, self.gate_dropped
         samples = inp.wheel_samples
         for i, chk in enumerate(self.wheel_checks):
             age = chk.age
             verdict = 0
+            speed = speed_in[i]
+            if age == 0 and speed is not None:  # a wheel-speed signal
+                raised = self._take_speed(i, chk.values[speed[0]] * speed[1], raised)
+                continue
             if age == 0:
                 v = chk.values
-                load = v[i_load] >> shift
-                motor = v[i_motor]
+                load = v[i_load[i]] >> shift
+                motor = v[i_motor[i]] if i_motor[i] is not None else 0
                 if was_lost[i]:
                     gates[i].restart()
-                step = chk.step or 1  # sender periods since the frame before (its counter)
-                verdict = gates[i].check(load, motor, step)
+                # sender periods since the frame before: its counter's step, else the cycles
+                step = (chk.step or 1) if chk.i_counter is not None else \
+                    max(1, round((missed[i] + 1) / period[i]))
+                verdict = cast(WheelSampleGate, gates[i]).check(load, motor, step)
                 if verdict:
                     raised |= 1 << SENSOR_IMPLAUSIBLE
+                    if i_motor[i] is None:  # no motor side to run on: drop the sample
+                        verdict |= GATE_MOTOR
                 if verdict & GATE_MOTOR:
                     dropped[i] += step  # the core catches up over it with the next one
                 else:
-                    samples[i] = dropped[i] + step
+                    samples[i] = (dropped[i] + step) * period[i]
                     dropped[i] = 0
             if age == 0 and not verdict & GATE_MOTOR:
                 fresh[i] = True
                 loads[i] = load
                 motors[i] = motor
+                enc = enc_all[i] if enc_all is not None else None
                 if verdict & GATE_LOAD:  # impossible load side: this cycle on the motor side
-                    raised |= 1 << (LOAD_ENC + i)
+                    raised |= 1 << (LOAD_ENC + wheel_bit[i])
                     enc_gap[i] = True  # the encoder check restarts after it, as after a gap
                 elif was_lost[i]:  # back after a loss: restart from this reading
                     was_lost[i] = False
                     core.restart_wheel(i)
                     if enc is not None:
-                        enc[i].reset()
-                        enc[i].step(load, motor)
+                        enc.reset()
+                        enc.step(load, motor)
                     missed[i] = 0
                 else:
                     if enc is not None:
                         if missed[i] or enc_gap[i]:  # a gap: the motor side may alias
-                            enc[i].skip(load, motor)
-                        elif enc[i].step(load, motor):
-                            raised |= 1 << (LOAD_ENC + i)
+                            enc.skip(load, motor)
+                        elif enc.step(load, motor):
+                            raised |= 1 << (LOAD_ENC + wheel_bit[i])
                     missed[i] = 0
                     enc_gap[i] = False
-            else:  # no frame, or an impossible motor side: hold, catch up on the next
-                fresh[i] = False
-                missed[i] += 1
-                if age > timeout or missed[i] > timeout:
-                    raised |= (1 << (WHEEL_LOST + i)) | (1 << (LOAD_ENC + i))
-                    was_lost[i] = True
+            else:  # no frame, or an impossible sample: hold, catch up on the next
+                raised = self._hold_wheel(i, age, raised)
+        return raised
+
+    def _take_speed(self, i: int, speed: float, raised: int) -> int:
+        """Wheel i's wheel-speed sample (rad/s) through its gate (speed and acceleration
+        bounds) into the core's input; an implausible one is held like a lost frame."""
+        gate = cast(SpeedSampleGate, self.gates[i])
+        if self.wheel_was_lost[i]:
+            gate.restart()
+        if gate.check(speed, self.missed[i] + 1):
+            return self._hold_wheel(i, 0, raised | 1 << SENSOR_IMPLAUSIBLE)
+        self.inp.wheel_fresh[i] = True
+        self.inp.wheel_speed[i] = speed
+        self.inp.wheel_samples[i] = 0  # not aligned to the cycle: the core counts cycles
+        if self.wheel_was_lost[i]:
+            self.wheel_was_lost[i] = False
+            self.core.restart_wheel(i)
+        self.missed[i] = 0
+        return raised
+
+    def _hold_wheel(self, i: int, age: int, raised: int) -> int:
+        """No usable sample of wheel i this cycle: hold its input; lost after its timeout."""
+        self.inp.wheel_fresh[i] = False
+        self.missed[i] += 1
+        timeout = self.wheel_timeout[i]
+        if age > timeout or self.missed[i] > timeout:
+            bit = self.wheel_bit[i]
+            raised |= (1 << (WHEEL_LOST + bit)) | (1 << (LOAD_ENC + bit))
+            self.wheel_was_lost[i] = True
         return raised
 
     def _resync_cleared_wheels(self, fault_word: int) -> None:
         """A wheel whose input faults (LOAD_ENC, WHEEL_LOST) just cleared restarts its slip
         estimate from the wheels that stayed healthy."""
-        faulted = [bool(fault_word >> (LOAD_ENC + i) & 1 or fault_word >> (WHEEL_LOST + i) & 1)
-                   for i in range(self.n)]
+        faulted = [bool(fault_word >> (LOAD_ENC + b) & 1 or fault_word >> (WHEEL_LOST + b) & 1)
+                   for b in self.wheel_bit]
         for i in range(self.n):
             if self.input_faulted[i] and not faulted[i]:
                 self.core.resync_slip(i, [not f for f in faulted])
@@ -357,3 +436,49 @@ class ControllerStation:
         keys = ("dlc_errors", "crc_errors", "counter_repeated", "counter_jumps", "counter_wrong",
                 "frames_lost", "range_errors", "stale_frames")
         return {k: sum(getattr(c.stats, k) for c in self.checks.values()) for k in keys}
+
+
+def _receive_checks(cfg: Config, p: Protocol) -> dict[int, RxCheck]:
+    """One receive check per received message, by CAN ID, with the plausible ranges of the
+    acceleration and the driver request in DBC units."""
+    svc, ctl = cfg.service, cfg.controller
+    amax = svc.accel_max_mps2 / abs(p.acc_x.factor)
+    driver_ranges = []
+    if p.demand is not None:
+        tmax = ctl.torque_max_nm / abs(p.demand.factor)
+        driver_ranges.append(RangeCheck(p.demand.index, -tmax, tmax, name=p.demand.signal))
+    if p.target is not None:
+        driver_ranges.append(RangeCheck(p.target.index, 0.0, SLIP_TARGET_MAX / p.target.factor,
+                                        lo_open=True, name=p.target.signal))
+    checks: dict[int, RxCheck] = {}
+    for mc in p.rx_messages:
+        ranges = (RangeCheck(p.acc_x.index, -amax, amax, name=p.acc_x.signal),) \
+            if mc is p.accel else tuple(driver_ranges) if mc is p.driver else ()
+        rate = p.profile.spec(mc.name)[1].rate_hz  # else the DBC's cycle time, if any
+        checks[mc.frame_id] = RxCheck(mc, ranges, max_delta=svc.max_counter_delta,
+                                      guard=p.guards[mc.name],
+                                      period_s=1.0 / rate if rate else None)
+    return checks
+
+
+def _sample_gates(cfg: Config, p: Protocol, periods: list[int], mismatch_max_rad: float
+                  ) -> list[WheelSampleGate | SpeedSampleGate]:
+    """The plausibility gate of each wheel's samples, judged before any estimator sees
+    them: position encoders (load side, motor side if bound; the mismatch bound only with
+    both and ``service.encoder_check``) or wheel-speed samples, each at its period."""
+    svc, enc = cfg.service, cfg.encoders
+    ts = cfg.estimator.sample_time_s
+    gates: list[WheelSampleGate | SpeedSampleGate] = []
+    for i in range(p.n):
+        spd = p.wheel_speed[i]
+        if spd is not None:
+            scale = spd.mc.message.get_signal_by_name(spd.signal).scale
+            gates.append(SpeedSampleGate(ts, svc.wheel_speed_max_radps,
+                                         svc.wheel_accel_max_radps2, abs(scale * spd.factor)))
+            continue
+        has_motor = p.wheel_motor[i] is not None
+        gates.append(WheelSampleGate(
+            enc.load_bits, enc.motor_bits, cfg.drivetrain.gear_ratio, ts * periods[i],
+            svc.wheel_speed_max_radps, svc.wheel_accel_max_radps2,
+            mismatch_max_rad if svc.encoder_check and has_motor else None))
+    return gates

@@ -41,13 +41,14 @@ class TrajectoryRecorder:
 
     def __init__(self, cycles: int, wheels: int) -> None:
         self.k = 0
-        self.cols = {c: np.zeros((cycles, wheels)) for c in WHEEL_COLUMNS}
+        self.cols: dict[str, np.ndarray] = {c: np.zeros((cycles, wheels)) for c in WHEEL_COLUMNS}
         self.cols.update({c: np.zeros(cycles) for c in SCALAR_COLUMNS})
         self.surfaces: list[str] = []
 
     def add(self, **values) -> None:
         k = self.k
-        for name, v in values.items():
+        for name, value in values.items():
+            v = value
             if name == "surface":
                 if v not in self.surfaces:
                     self.surfaces.append(v)

@@ -10,16 +10,16 @@ from __future__ import annotations
 import itertools
 import os
 import threading
-from contextlib import contextmanager, nullcontext
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, ContextManager, Iterator
 
 import can
 import numpy as np
 
-from fpev_can.config import WHEELS, Config
-from fpev_can.logio.writer import CandumpWriter
+from fpev_can.config import Config
+from fpev_can.logio.writer import TrafficLog
 from fpev_can.nodes.controller import ControllerNode, ControllerSummary
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.station import ControllerStation
@@ -45,7 +45,11 @@ class _EstimateRecorder:
     """Keeps the controller's estimates of every cycle (the station's core output)."""
 
     def __init__(self) -> None:
-        self.slip, self.omega, self.omega_dot, self.speed, self.torque = [], [], [], [], []
+        self.slip: list[list[float]] = []
+        self.omega: list[list[float]] = []
+        self.omega_dot: list[list[float]] = []
+        self.speed: list[float] = []
+        self.torque: list[list[float]] = []
 
     def __call__(self, st: ControllerStation) -> None:
         out = st.core.out
@@ -69,15 +73,19 @@ class _TamperedVehicle(VehicleStation):
 
 def run_lockstep_loop(cfg: Config, protocol: Protocol, *, cycles: int | None = None,
                       log_path: Path | None = None, channel: str | None = None,
-                      tamper: FrameTamper | None = None) -> LoopResult:
+                      tamper: FrameTamper | None = None,
+                      on_vehicle_cycle: Callable[[VehicleStation], None] | None = None,
+                      ) -> LoopResult:
     """Run the closed loop over a virtual bus; return summaries and the joint trajectory.
 
     ``tamper``, if given, rewrites the vehicle's sensor frames of each cycle (fault
-    injection: glitches, stale copies, drops)."""
+    injection: glitches, stale copies, drops); ``on_vehicle_cycle`` is called after each
+    vehicle cycle (e.g. to move a progress bar).
+    """
     ts = cfg.estimator.sample_time_s
     n_cycles = cycles if cycles is not None else int(round(cfg.scenario.duration_s / ts))
     with virtual_bus_pair(channel) as (ctrl_bus, veh_bus):
-        writer = CandumpWriter(log_path, channel="vcan0") if log_path else None
+        writer = TrafficLog(log_path, channel="vcan0") if log_path else None
         recorder = _EstimateRecorder()
         node = ControllerNode(ControllerStation(cfg, protocol), ctrl_bus, lockstep=True,
                               log_writer=writer, on_cycle=recorder)
@@ -85,7 +93,7 @@ def run_lockstep_loop(cfg: Config, protocol: Protocol, *, cycles: int | None = N
                    else _TamperedVehicle(cfg, protocol, tamper))
         try:
             summary, vstats = run_node_pair(node, vehicle, veh_bus, cycles=n_cycles,
-                                            lockstep=True)
+                                            lockstep=True, on_vehicle_cycle=on_vehicle_cycle)
         finally:
             if writer is not None:
                 writer.close()
@@ -109,7 +117,7 @@ def virtual_bus_pair(channel: str | None = None) -> Iterator[tuple[can.BusABC, c
 def run_node_pair(node: ControllerNode, vehicle: VehicleStation, vehicle_bus: can.BusABC, *,
                   cycles: int, lockstep: bool,
                   on_vehicle_cycle: Callable[[VehicleStation], None] | None = None,
-                  thread_scope: Callable[[str], ContextManager[object]] | None = None,
+                  thread_scope: Callable[[str], AbstractContextManager[object]] | None = None,
                   ) -> tuple[ControllerSummary, VehicleStats]:
     """Serve ``node`` in a thread while ``vehicle`` runs ``cycles`` cycles on
     ``vehicle_bus`` in the caller's thread; then stop the node and return both summaries.
@@ -148,7 +156,7 @@ def _joint_trajectory(vehicle: VehicleStation, rec: _EstimateRecorder, n: int) -
     k = min(len(truth), len(rec.slip), n)
     tab = truth.table()[:k]
     col = {name: i for i, name in enumerate(truth.header)}
-    wheels = WHEELS[:vehicle.n]
+    wheels = vehicle.proto.wheel_names
 
     def per_wheel(q: str) -> np.ndarray:
         return tab[:, [col[f"{q}_{w}"] for w in wheels]]

@@ -28,10 +28,10 @@ for the rounding), and so is the core's unrounded torque of every cycle (no tole
 a SAFE_STOP frame must carry zero on every wheel; CTRL_STATUS and CTRL_SLIP must pass
 their own CRC. Estimator poisoning (:class:`PoisonOracle`): in every cycle, a wheel the
 station uses without any fault latched must have a speed estimate within 3 rad/s (+5 %)
-of the model's true wheel speed (after the estimators' settling time), and every slip estimate must be finite;
-each stretch where that fails counts as one poisoned state. Prints frames/s and the
-counts by outcome. Exit code 1 if any exception
-escaped or any output broke the rule, else 0.
+of the model's true wheel speed (after the estimators' settling time), and every slip
+estimate must be finite; each stretch where that fails counts as one poisoned state.
+Prints frames/s and the counts by outcome. Exit code 1 if any exception escaped or any
+output broke the rule, else 0.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ import random
 import time
 import traceback
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,8 +52,7 @@ from fpev_can.core import MODE_SAFE_STOP
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import load_protocol
 from fpev_can.nodes.station import ControllerStation
-from fpev_can.safety import (LOAD_ENC, SENSOR_IMPLAUSIBLE, WHEEL_LOST,
-                             output_rule_violation)
+from fpev_can.safety import LOAD_ENC, SENSOR_IMPLAUSIBLE, WHEEL_LOST, output_rule_violation
 
 TWO_PI = 2.0 * math.pi
 
@@ -81,8 +81,8 @@ class FuzzResult:
                  "receive outcome: " + ", ".join(f"{k} {v}" for k, v in self.outcomes.items()),
                  "cycles: " + ", ".join(f"{k} {v}" for k, v in self.cycles.items()),
                  f"torque frames checked: {self.torque_frames}, max |T| {self.max_abs_torque:g} Nm",
-                 f"exceptions: {len(self.exceptions)}, rule violations: {len(self.violations)}"
-                 f", estimator states poisoned: {self.poisoned}"]
+                 (f"exceptions: {len(self.exceptions)}, rule violations: "
+                  f"{len(self.violations)}, estimator states poisoned: {self.poisoned}")]
         for what in (self.exceptions[:3], self.violations[:10]):
             lines += [f"  {w}" for w in what]
         return "\n".join(lines)
@@ -128,7 +128,8 @@ class SensorModel:
 
     def wheel(self, i: int) -> tuple[int, bytes]:
         a = self.angle[i]
-        load = self.stuck[i] if self.stuck[i] is not None else \
+        stuck = self.stuck[i]
+        load = stuck if stuck is not None else \
             math.floor(a * (1 << self.lb) / TWO_PI) + self.load_offset[i]
         motor = math.floor(a * self.gear * (1 << self.mb) / TWO_PI)
         load &= (1 << self.lb) - 1
@@ -146,14 +147,17 @@ class SensorModel:
         LOAD_POS (motor side genuine), a random MOTOR_POS, or both."""
         fid, data = self.wheel(i)
         mc, p, rng = self.p.wheels[i], self.p, self.rng
-        v = mc.decode(data)
-        load, motor = v[p.i_load], v[p.i_motor]
+        guard = p.guards[mc.name]
+        v = guard.decode(data)
+        pos, mot, i_counter = p.wheel_pos[i], p.wheel_motor[i], guard.i_counter
+        assert v is not None and pos is not None and mot is not None and i_counter is not None
+        load, motor = int(v[pos.index]), int(v[mot.index])
         kind = rng.random()
         if kind < 0.6 or kind >= 0.8:
             load = rng.randrange(1 << self.lb)
         if kind >= 0.6:
             motor = rng.randrange(1 << self.mb)
-        return fid, p.encode_wheel(i, load, motor, v[p.i_counter])
+        return fid, p.encode_wheel(i, load, motor, int(v[i_counter]))
 
     def stale_copy(self, i: int) -> tuple[int, bytes] | None:
         """A copy of wheel i's frame of 11-16 cycles ago (None if there is none yet)."""
@@ -302,7 +306,8 @@ class PoisonOracle:
         self.cycles_seen = st.stats.cycles
         word, out = st.fault_word, st.core.out
         for i in range(self.n):
-            used = not (word >> (LOAD_ENC + i) & 1 or word >> (WHEEL_LOST + i) & 1
+            b = st.wheel_bit[i]
+            used = not (word >> (LOAD_ENC + b) & 1 or word >> (WHEEL_LOST + b) & 1
                         or word >> SENSOR_IMPLAUSIBLE & 1) and st.mode != MODE_SAFE_STOP
             true = self.model.speed[i]
             off = used and abs(out.omega[i] - true) > 3.0 + 0.05 * abs(true)
@@ -353,6 +358,23 @@ def mutate(frame: tuple[int, bytes], rng: random.Random, injected: Counter, rate
     return frame
 
 
+def _sensor_cycle(model: SensorModel, rng: random.Random, inj: Counter, hostile: bool,
+                  feed: Callable[[int, bytes], None], deadline: Callable[[], None]) -> None:
+    """One cycle of sensor frames, each perhaps mutated or sent twice, then the simulated
+    time advances and the node's deadline perhaps fires."""
+    inj["sensor_cycles"] += 1
+    for frame in model.cycle_frames(hostile, inj):
+        f = mutate(frame, rng, inj, 1.0 if hostile else 0.02)
+        if f is not None:
+            feed(*f)
+            if rng.random() < 0.01:
+                inj["repeated"] += 1
+                feed(*f)
+    model.advance()
+    if rng.random() < (0.3 if hostile else 0.01):  # the node's deadline
+        deadline()
+
+
 def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
              proto: Protocol | None = None, max_violations: int = 50) -> FuzzResult:
     """Run the campaign for at least ``frames`` frames; see the module docstring."""
@@ -396,17 +418,7 @@ def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
         episode_left -= 1
         r = rng.random() if hostile else 0.6 * rng.random()
         if r < 0.62:
-            inj["sensor_cycles"] += 1
-            for frame in model.cycle_frames(hostile, inj):
-                f = mutate(frame, rng, inj, 1.0 if hostile else 0.02)
-                if f is not None:
-                    feed(*f)
-                    if rng.random() < 0.01:
-                        inj["repeated"] += 1
-                        feed(*f)
-            model.advance()
-            if rng.random() < (0.3 if hostile else 0.01):  # the node's deadline
-                deadline()
+            _sensor_cycle(model, rng, inj, hostile, feed, deadline)
         elif r < 0.72:
             inj["random_e2e"] += 1
             feed(*random_e2e_frame(proto, rng))
@@ -436,6 +448,14 @@ def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
             fid = rng.choice(rx_ids)
             model.counters[fid] = (model.counters[fid] + rng.randint(2, 15)) & 0xF
     res.seconds = time.perf_counter() - t0
+    _tally(st, checker, oracle, res)
+    return res
+
+
+def _tally(st: ControllerStation, checker: OutputChecker, oracle: PoisonOracle,
+           res: FuzzResult) -> None:
+    """Fill ``res`` with the station's receive outcomes, cycle counts and poisoned
+    estimator states, and flag outcomes that do not add up to the frames fed."""
     err = st.error_counts()
     total = sum(c.stats.frames for c in st.checks.values())
     accepted = sum(c.stats.accepted for c in st.checks.values())
@@ -454,7 +474,6 @@ def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
     res.cycles = {"total": s.cycles, "late": s.deadline_cycles,
                   "safe_stop": s.safe_stop_cycles, "degraded": s.degraded_cycles,
                   "normal": s.cycles - s.safe_stop_cycles - s.degraded_cycles}
-    return res
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -68,7 +68,7 @@ from typing import Any
 
 import numpy as np
 
-from fpev_can.config import Config, load_config, read_yaml, to_dict, with_overrides
+from fpev_can.config import PAPER_CONFIG, Config, load_config, read_yaml, to_dict, with_overrides
 from fpev_can.errors import ConfigError
 from fpev_can.studies.sweep import catalog
 
@@ -152,8 +152,7 @@ def _grid_values(key: str, spec: Any, where: str) -> list:
         return spec
     if isinstance(spec, dict) and len(spec) == 1 and next(iter(spec)) in GENERATORS:
         (gen, args), = spec.items()
-        nums = _numbers(args, f"{where}.{gen}", 2 if gen == "range" else 3,
-                        3 if gen == "range" else 3)
+        nums = _numbers(args, f"{where}.{gen}", 2 if gen == "range" else 3, 3)
         if gen == "range":
             start, stop = nums[0], nums[1]
             step = nums[2] if len(nums) > 2 else 1
@@ -256,7 +255,7 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
     base = data.get("base")
     if base is not None and not isinstance(base, str):
         raise ConfigError(f"{src}: base: must be a path, got {base!r}")
-    base_path = (path.parent / base) if base else None
+    base_path = (path.parent / base) if base else PAPER_CONFIG
     try:
         base_cfg = load_config(base_path)
     except ConfigError as exc:
@@ -315,11 +314,20 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
     spec = SweepSpec(path=path, name=str(name), base=base_path, base_cfg=base_cfg,
                      study=study, objective=objective, fixed=fixed, keys=keys)
     _check_count(math.prod(len(v) for v in grid.values()) * len(samples), f"{src}: grid")
+    _add_points(spec, st, study_cfg, grid, samples, src)
+    return spec
+
+
+def _add_points(spec: SweepSpec, st: catalog.Study, study_cfg: Config,
+                grid: dict[str, list[Any]], samples: list[dict[str, Any]], src: str) -> None:
+    """Append one checked :class:`Point` per grid combination and random sample; warn
+    about points that repeat an earlier configuration."""
+    study, fixed = spec.study, spec.fixed
     combos = itertools.product(*grid.values()) if grid else [()]
     index = 0
     seen: dict[str, int] = {}
     for combo in combos:
-        gvals = dict(zip(grid, combo))
+        gvals = dict(zip(grid, combo, strict=True))
         for sample in samples:
             shown = {**gvals, **sample}
             shown_txt = ", ".join(f"{k}={format_value(v)}" for k, v in shown.items())
@@ -338,7 +346,6 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
             seen.setdefault(key, index)
             spec.points.append(Point(index, shown, config, key))
             index += 1
-    return spec
 
 
 def _random_samples(raw: Any, tree: dict, where: str) -> tuple[list[dict], list[str]]:

@@ -1,0 +1,1 @@
+../../fpev_can/data/vehicles/fpev4.yaml
