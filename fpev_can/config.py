@@ -11,16 +11,13 @@ Units are SI throughout; the key names carry them (``_kg``, ``_m``, ``_s``, ``_h
 from __future__ import annotations
 
 import dataclasses
-import functools
-import re
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
 
+from fpev_can.dataclass_build import build_dataclass
 from fpev_can.errors import ConfigError
 
 PACKAGE_DATA = Path(__file__).parent / "data"
@@ -32,7 +29,6 @@ WHEELS = ("FL", "FR", "RL", "RR")
 SLIP_TARGET_DEFAULT = 0.2
 #: Largest slip ratio target the controller takes (config key and DRIVER_REQ.SLIP_TARGET).
 SLIP_TARGET_MAX = 0.9
-_FLOAT_RE = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
 
 
 def _rng(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
@@ -260,6 +256,12 @@ class ServiceConfig:
     encoder_margin_rad: float = num(0.001, 0, 1, doc="load/motor-side plausibility margin "
                                     "on top of backlash + 2 torque_max / stiffness")
     encoder_confirm_cycles: int = num(3, 1, 1000, doc="mismatching cycles before LOAD_ENC")
+    wheel_speed_max_radps: float = num(300.0, 0, 1e5, lo_open=True,
+                                       doc="a wheel sample (encoder step or wheel speed) "
+                                       "implying a faster wheel is implausible: dropped")
+    wheel_accel_max_radps2: float = num(2000.0, 0, 1e7, lo_open=True,
+                                        doc="a wheel sample implying a larger wheel "
+                                        "acceleration is implausible: dropped")
     reconnect_min_s: float = num(0.05, 0.001, 60, doc="first wait before reopening the bus")
     reconnect_max_s: float = num(2.0, 0.001, 600, doc="back-off ceiling, doubling from min")
     lockstep_deadline_s: float = num(0.5, 0.001, 60, doc="deadline in lockstep mode")
@@ -288,106 +290,6 @@ class Config:
 
 # --------------------------------------------------------------------------- loading
 
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", str(tp))
-
-
-def _convert(tp: Any, value: Any, where: str) -> Any:
-    """Check ``value`` against type ``tp`` and convert it; raise with ``where`` on error."""
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _convert(arg, value, where)
-            except ConfigError as exc:
-                errors.append(str(exc))
-        raise ConfigError(errors[0] if errors else f"{where}: unexpected value {value!r}")
-    if origin is Literal:
-        allowed = typing.get_args(tp)
-        if value not in allowed:
-            raise ConfigError(f"{where}: must be one of {', '.join(map(repr, allowed))}, "
-                              f"got {value!r}")
-        return value
-    if origin is tuple:
-        (item,) = typing.get_args(tp)[:1]
-        if not isinstance(value, list):
-            raise ConfigError(f"{where}: must be a list, got {type(value).__name__}")
-        return tuple(_convert(item, v, f"{where}[{i}]") for i, v in enumerate(value))
-    if origin is dict:
-        _, val_tp = typing.get_args(tp)
-        if not isinstance(value, dict):
-            raise ConfigError(f"{where}: must be a mapping, got {type(value).__name__}")
-        return {str(k): _convert(val_tp, v, f"{where}.{k}") for k, v in value.items()}
-    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
-        return _build(tp, value, where)
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where}: must be true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: must be an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, str) and _FLOAT_RE.fullmatch(value.strip()):
-            value = float(value)  # PyYAML (YAML 1.1) reads 2.0e5 as a string
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: must be a number, got {value!r}")
-        if value != value or value in (float("inf"), float("-inf")):
-            raise ConfigError(f"{where}: must be finite, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: must be a string, got {value!r}")
-        return value
-    raise ConfigError(f"{where}: unsupported type {_type_name(tp)}")
-
-
-def _check_range(f: dataclasses.Field, value: Any, where: str) -> None:
-    meta = f.metadata
-    if value is None or not meta:
-        return
-    lo, hi = meta.get("min"), meta.get("max")
-    if lo is not None and (value <= lo if meta.get("lo_open") else value < lo):
-        raise ConfigError(f"{where}: must be {'>' if meta.get('lo_open') else '>='} {lo}, "
-                          f"got {value!r}")
-    if hi is not None and (value >= hi if meta.get("hi_open") else value > hi):
-        raise ConfigError(f"{where}: must be {'<' if meta.get('hi_open') else '<='} {hi}, "
-                          f"got {value!r}")
-
-
-@functools.cache
-def _schema(cls: type) -> tuple[dict[str, Any], dict[str, dataclasses.Field]]:
-    """Type hints and fields of a config dataclass (resolving hints is slow: cached)."""
-    return typing.get_type_hints(cls), {f.name: f for f in dataclasses.fields(cls)}
-
-
-def _build(cls: type, data: Any, where: str) -> Any:
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"{where or 'top level'}: must be a mapping, got "
-                          f"{type(data).__name__}")
-    hints, fields = _schema(cls)
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        prefix = f"{where}." if where else ""
-        raise ConfigError(f"{prefix}{unknown[0]}: unknown key (known: {', '.join(fields)})")
-    kwargs = {}
-    for name, value in data.items():
-        key = f"{where}.{name}" if where else name
-        converted = _convert(hints[name], value, key)
-        _check_range(fields[name], converted, key)
-        kwargs[name] = converted
-    return cls(**kwargs)
-
-
 def _validate(cfg: Config) -> None:
     """Cross-field checks that single-key ranges cannot express."""
     reflected = cfg.drivetrain.motor_inertia_kgm2 * cfg.drivetrain.gear_ratio ** 2
@@ -395,6 +297,9 @@ def _validate(cfg: Config) -> None:
         raise ConfigError(
             f"drivetrain.motor_inertia_kgm2: reflected to the wheel ({reflected:.3g} kgm2) it "
             f"must stay below vehicle.wheel_inertia_kgm2 ({cfg.vehicle.wheel_inertia_kgm2})")
+    if not cfg.scenario.road:
+        raise ConfigError("scenario.road: needs at least one segment, e.g. "
+                          "[{surface: dry, from_s: 0.0}]")
     for i, seg in enumerate(cfg.scenario.road):
         where = f"scenario.road[{i}]"
         if seg.surface not in cfg.tire.surfaces:
@@ -433,7 +338,7 @@ def _validate(cfg: Config) -> None:
 def config_from_dict(data: dict, source: str = "<dict>") -> Config:
     """Build and validate a :class:`Config` from a plain mapping (as read from YAML)."""
     try:
-        cfg = _build(Config, data, "")
+        cfg = build_dataclass(Config, data, "")
         _validate(cfg)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
@@ -446,15 +351,23 @@ def read_yaml(path: str | Path) -> Any:
     """A YAML file's content; :class:`ConfigError` names the file (and line) on failure."""
     path = Path(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[:exc.start].count(b"\n") + 1
+        raise ConfigError(f"{path}: line {line}: not UTF-8 text (byte 0x{raw[exc.start]:02X} "
+                          f"at offset {exc.start}); save the file as UTF-8") from None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" line {mark.line + 1}" if mark else ""
         raise ConfigError(f"{path}:{at}: not valid YAML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: nested too deeply to be a configuration") from None
 
 
 #: The configuration the vehicle commands (run, sim, demo, replay, bench) use by default.

@@ -37,7 +37,8 @@ _KEY_USERS = {
 }
 #: Units by the end of the key's name, longest first.
 _UNITS = (("_nms_per_rad", "N m s/rad"), ("_nm_per_rad", "N m/rad"), ("_nm_per_s", "N m/s"),
-          ("_kgm2", "kg m²"), ("_kgm3", "kg/m³"), ("_mps2", "m/s²"), ("_radps", "rad/s"),
+          ("_kgm2", "kg m²"), ("_kgm3", "kg/m³"), ("_mps2", "m/s²"), ("_radps2", "rad/s²"),
+          ("_radps", "rad/s"),
           ("_mps", "m/s"), ("_rad", "rad"), ("_nm", "N m"), ("_m2", "m²"), ("_kg", "kg"),
           ("_hz", "Hz"), ("_bits", "bit"), ("_cycles", "cycles"), ("bitrate", "bit/s"),
           ("_s", "s"), ("_m", "m"), ("slip_target", "1"))

@@ -62,6 +62,9 @@ class CycleInput:
     wheel_fresh: list[bool] = field(default_factory=list)
     load_valid: list[bool] = field(default_factory=list)
     wheel_speed: list[float] = field(default_factory=list)  # rad/s, wheels with a speed source
+    #: Per wheel, sender periods since the reading before (the frame counter's step plus
+    #: the periods of readings dropped in between); 0: not known, count the cycles.
+    wheel_samples: list[int] = field(default_factory=list)
     accel_x: float = 0.0
     accel_valid: bool = True
     driver_torque: float = 0.0
@@ -76,6 +79,7 @@ class CycleInput:
         self.wheel_fresh = self.wheel_fresh or [True] * n
         self.load_valid = self.load_valid or [True] * n
         self.wheel_speed = self.wheel_speed or [0.0] * n
+        self.wheel_samples = self.wheel_samples or [0] * n
 
 
 @dataclass(frozen=True)
@@ -177,6 +181,13 @@ class ControllerCore:
             self.out.slip[i] = 0.0
         self.out.speed_est = self.r * sum(omegas) / self.n
 
+    def resync_slip(self, i: int, healthy: list[bool]) -> None:
+        """Wheel i's input fault cleared: restart its slip ratio estimate from the vehicle
+        speed the ``healthy`` wheels' estimators hold (kept as it is if none is healthy)."""
+        speeds = [self.sre[k].speed for k in range(self.n) if healthy[k] and k != i]
+        if speeds:
+            self.sre[i].resync(sum(speeds) / len(speeds), self.out.omega[i])
+
     def step(self, inp: CycleInput, *, forced_zero: list[bool] | None = None,
              safe_stop: bool = False) -> CycleOutput:
         """Run one cycle. ``forced_zero[i]`` ramps wheel i to zero at the rate limit;
@@ -190,7 +201,7 @@ class ControllerCore:
                 self._missed[i] += 1
                 w, wd = omegas[i], omega_dots[i]
             else:
-                k = self._missed[i] + 1
+                k = inp.wheel_samples[i] or self._missed[i] + 1
                 self._missed[i] = 0
                 if isinstance(load, SpeedSampleEstimator):  # a wheel-speed source
                     w, wd = load.step(inp.wheel_speed[i], k)
@@ -201,7 +212,8 @@ class ControllerCore:
                     w, wd = load.step(inp.load_counts[i], k)
                 else:
                     motor.step(inp.motor_counts[i], k)
-                    load.reset(motor.omega)  # restart unwrapping when the load side returns
+                    # re-synchronised to the motor side: the load side returns from there
+                    load.reset(motor.omega, motor.omega_dot)
                     w, wd = motor.omega, motor.omega_dot
             omegas[i], omega_dots[i] = w, wd
             force_sum += (self.last_torque[i] - j * wd) / r

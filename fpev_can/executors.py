@@ -9,7 +9,9 @@ exception text of a task that raised (the other tasks go on).
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import os
 import signal
 import time
 from collections.abc import Callable, Iterator
@@ -22,9 +24,48 @@ Task = tuple[str, tuple]
 Outcome = tuple[str, Any, str | None, float]   # key, result, error, seconds
 
 
-def _ignore_sigint() -> None:
-    # Ctrl-C goes to the whole process group: the parent handles it, workers finish quietly.
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _worker_init(parent_pid: int) -> None:
+    """In each pool worker: ignore Ctrl-C (it goes to the whole process group: the parent
+    handles it) and die with the parent, however it ends (SIGTERM, SIGKILL, a crash), so
+    no worker runs on holding the terminal's or a pipe's stdout open."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: the parent's SIGTERM handler remains
+        pass
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+def make_pool(workers: int) -> ProcessPoolExecutor:
+    """A local process pool: spawned workers that die with this process."""
+    ctx = multiprocessing.get_context("spawn")     # no fork of a threaded parent
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
+                               initargs=(os.getpid(),))
+
+
+class TermAsInterrupt:
+    """While tasks run in the main thread, SIGTERM stops them as Ctrl-C does: the pool's
+    workers are terminated and a sweep's folder stays resumable."""
+
+    def __enter__(self) -> TermAsInterrupt:
+        self.old: Any = None
+        with contextlib.suppress(ValueError):  # not the main thread: leave SIGTERM alone
+            self.old = signal.signal(signal.SIGTERM, self._raise)
+        return self
+
+    @staticmethod
+    def _raise(signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    def __exit__(self, *exc: object) -> None:
+        if self.old is not None:
+            signal.signal(signal.SIGTERM, self.old)
 
 
 def _timed(fn: Callable[..., Any], args: tuple) -> tuple[Any, float]:
@@ -74,8 +115,7 @@ def _outcome(key: str, future: Any) -> Outcome:
 
 
 def _pool(fn: Callable[..., Any], tasks: list[Task], workers: int) -> Iterator[Outcome]:
-    ctx = multiprocessing.get_context("spawn")     # no fork of a threaded parent
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_ignore_sigint)
+    ex = make_pool(workers)
     futures = {ex.submit(_timed, fn, args): key for key, args in tasks}
     pending = set(futures)
     try:

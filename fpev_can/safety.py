@@ -8,8 +8,9 @@ differ from the load-side angle by the gear's backlash plus the shaft's twist, T
 ``service.encoder_margin_rad``; beyond that for ``service.encoder_confirm_cycles`` cycles
 the load side is flagged.
 
-Fault bits (bits 0-15 are the ``FAULTS`` signal of ``CTRL_STATUS``; bit 16 is kept by the
-station and sent in ``FAULTS_EXT`` where the DBC has that signal) and reactions. Times in
+Fault bits (bits 0-15 are the ``FAULTS`` signal of ``CTRL_STATUS``; bits 16 and up are
+kept by the station and sent in ``FAULTS_EXT`` where the DBC has that signal) and
+reactions. Times in
 cycles (1 ms) with the defaults Nt = ``timeout_cycles`` = 5, Nr = ``recovery_cycles``
 = 50, Nc = ``encoder_confirm_cycles`` = 3; "+k" counts from the first faulty frame:
 
@@ -18,18 +19,21 @@ bit   fault              detected                             reaction
 ====  =================  ===================================  ==============================
 0-3   LOAD_ENC_<wheel>   load/motor side beyond the bound     that wheel runs on its motor-
                          for Nc cycles: +Nc-1 after a jump,   side encoder / gear ratio;
-                         +Nc + tol/(w Ts) for a stuck load    torque carries on (DEGRADED)
-                         side; with WHEEL_LOST on frame loss
+                         +0 for one no wheel can make (with   torque carries on (DEGRADED)
+                         SENSOR_IMPLAUSIBLE), +Nc + tol/(w Ts)
+                         for a stuck load side; with
+                         WHEEL_LOST on frame loss
 4-7   WHEEL_LOST_<w>     no valid frame for Nt cycles: +Nt    that wheel's torque ramps to
                                                               0 at the rate limit (DEGRADED)
 8     ACCEL_LOST         no valid ACCEL for Nt cycles: +Nt    resistance estimate held;
                                                               after accel_hold_max_s of it
                                                               every torque ramps to 0
 9     DRIVER_LOST        no valid DRIVER_REQ for              every torque 0 at once
-                         driver_timeout_s: <= 9 ms after      (SAFE_STOP)
-                         the last valid request
+                         driver_timeout_s: in the 9th cycle   (SAFE_STOP)
+                         after the last valid request's
 --    all sensors lost   every WHEEL_LOST and ACCEL_LOST:     every torque 0 at once
-                         +Nt (6 ms after the last frames)     (SAFE_STOP)
+                         +Nt (the 6th cycle after the last    (SAFE_STOP)
+                         frames'; live: 5.8 ms + wake-up)
 10    CRC_ERROR          the frame                            frame dropped
 11    COUNTER_ERROR      the frame: repeated, jumped, or      repeated or out of sequence
                          out of sequence (step >              (a stale copy): dropped;
@@ -45,6 +49,18 @@ bit   fault              detected                             reaction
                                                               was valid for Nr cycles
 16    RANGE_ERROR        the frame (valid CRC, implausible)   values dropped: the message
                                                               ages on towards its timeout
+17    SENSOR_IMPLAUSIBLE the cycle: an encoder step implies   the sample never reaches an
+                         a wheel speed or acceleration, or a  estimator: load side bad ->
+                         load/motor mismatch, that is         LOAD_ENC_<wheel> at once (runs
+                         physically impossible                on its motor side); motor side
+                         (:mod:`~fpev_can.estimation.         bad -> the sample is dropped
+                         plausibility`)                       as if lost (DEGRADED)
+18    STALL              the loop was held longer than the    every input is as old as its
+                         deadline (``recv`` blocked, process  last frame by its receive
+                         stopped): at its first cycle after   timestamp; frames older than
+                                                              Nt cycles by it are dropped,
+                                                              so an input silent through a
+                                                              stall past Nt is lost
 ====  =================  ===================================  ==============================
 
 Every bit stays set until ``recovery_cycles`` clean cycles (cycles in which its condition
@@ -80,9 +96,11 @@ TX_ID_CONFLICT = 13
 DEADLINE_MISS = 14
 BUS_ERROR = 15
 RANGE_ERROR = 16
+SENSOR_IMPLAUSIBLE = 17
+STALL = 18
 
 #: Fault bits the station keeps; the low 16 are CTRL_STATUS.FAULTS.
-FAULT_BITS = 17
+FAULT_BITS = 19
 STATUS_FAULT_MASK = 0xFFFF
 
 FAULT_NAMES = {LOAD_ENC + i: f"LOAD_ENC_{w}" for i, w in enumerate(WHEELS)}
@@ -91,7 +109,8 @@ FAULT_NAMES.update({ACCEL_LOST: "ACCEL_LOST", DRIVER_LOST: "DRIVER_LOST",
                     CRC_ERROR: "CRC_ERROR", COUNTER_ERROR: "COUNTER_ERROR",
                     DLC_ERROR: "DLC_ERROR", TX_ID_CONFLICT: "TX_ID_CONFLICT",
                     DEADLINE_MISS: "DEADLINE_MISS", BUS_ERROR: "BUS_ERROR",
-                    RANGE_ERROR: "RANGE_ERROR"})
+                    RANGE_ERROR: "RANGE_ERROR", SENSOR_IMPLAUSIBLE: "SENSOR_IMPLAUSIBLE",
+                    STALL: "STALL"})
 
 #: The fault bit each failed receive check (:meth:`~fpev_can.canbus.rx.RxCheck.verify`) raises.
 RX_FAULT_BIT = {RX_DLC: DLC_ERROR, RX_CRC: CRC_ERROR, RX_COUNTER: COUNTER_ERROR,
@@ -99,8 +118,9 @@ RX_FAULT_BIT = {RX_DLC: DLC_ERROR, RX_CRC: CRC_ERROR, RX_COUNTER: COUNTER_ERROR,
 
 #: Bits whose presence stops all torque at once.
 SAFE_STOP_BITS = (1 << DRIVER_LOST) | (1 << TX_ID_CONFLICT) | (1 << BUS_ERROR)
-#: Bits of the degraded modes (a wheel on its motor side, a wheel ramped out, accel held).
-DEGRADED_BITS = 0x1FF
+#: Bits of the degraded modes (a wheel on its motor side, a wheel ramped out, accel held,
+#: an estimator that held over a dropped, physically impossible sample).
+DEGRADED_BITS = 0x1FF | (1 << SENSOR_IMPLAUSIBLE)
 
 
 def fault_names(bits: int) -> list[str]:

@@ -11,7 +11,16 @@ from fpev_can.core import MODE_DEGRADED, MODE_OFF, MODE_SAFE_STOP, MODE_SLIP_CON
 from fpev_can.nodes.events import ServiceReport, fault_events, mode_event
 from fpev_can.nodes.setup import load_protocol
 from fpev_can.nodes.station import ControllerStation
-from fpev_can.safety import CRC_ERROR, DRIVER_LOST, LOAD_ENC, WHEEL_LOST
+from fpev_can.safety import (
+    CRC_ERROR,
+    DRIVER_LOST,
+    FAULT_BITS,
+    FAULT_NAMES,
+    LOAD_ENC,
+    SENSOR_IMPLAUSIBLE,
+    STALL,
+    WHEEL_LOST,
+)
 
 
 def test_fault_events_name_wheel_reason_and_level():
@@ -25,6 +34,17 @@ def test_fault_events_name_wheel_reason_and_level():
     assert [(e.kind, e.name, e.wheel, e.level, e.reason) for e in cleared] == [
         ("fault cleared", "LOAD_ENC_RR", "RR", logging.INFO, "gone for 50 cycles")]
     assert fault_events(0b1011, 0b1011, 50) == []
+
+
+def test_every_fault_bit_has_an_event():
+    """Each fault bit (SENSOR_IMPLAUSIBLE and STALL too) is logged with a reason, raised
+    and cleared; before, bit 18 stopped ``fpev-can run`` with a KeyError."""
+    for bit in range(FAULT_BITS):
+        (raised,) = fault_events(0, 1 << bit, 10)
+        (cleared,) = fault_events(1 << bit, 0, 10)
+        assert raised.kind == "fault raised" and raised.name == FAULT_NAMES[bit]
+        assert raised.reason and cleared.kind == "fault cleared"
+    assert {SENSOR_IMPLAUSIBLE, STALL} <= set(range(FAULT_BITS))
 
 
 def test_mode_events_fit_their_level_and_say_why():

@@ -29,6 +29,7 @@ LAYERS: dict[str, str] = {
     "__init__": "foundation",
     "errors": "foundation",
     "config": "foundation",
+    "dataclass_build": "foundation",
     "config_reference": "foundation",
     "physics": "core",
     "estimation": "core",

@@ -17,6 +17,7 @@ from fpev_can.errors import ConfigError, DbcError
 from fpev_can.estimation.speed_source import SpeedSampleEstimator
 from fpev_can.logio.reader import read_log
 from fpev_can.nodes.setup import load_protocol
+from fpev_can.safety import SENSOR_IMPLAUSIBLE
 from fpev_can.sim.lockstep import run_lockstep_loop
 from fpev_can.vehicles.integrity import CHECKERS, FrameGuard, toyota_checksum
 from fpev_can.vehicles.profile import DEFAULT_PROFILE, load_profile
@@ -154,6 +155,42 @@ def test_rear_wheel_drive_closes_the_loop_on_the_driven_wheels(short_sawyer, tmp
     torques = _torques(tmp_path / "rwd.log", tmp_path / "rwd.dbc",
                        {"TORQUE_CMD": ["TQ_FL", "TQ_FR", "TQ_RL", "TQ_RR"]})
     assert all(fl == fr == 0.0 for fl, fr, _, _ in torques)
+
+
+def test_an_impossible_wheel_speed_sample_never_reaches_the_estimator(short_sawyer, tmp_path):
+    """Issue 12 item 1 for wheel-speed sources: one ABS frame in sequence with a speed no
+    wheel can have (600 km/h) is dropped by the plausibility gate (SENSOR_IMPLAUSIBLE),
+    and the front wheels' estimates stay as in the clean run."""
+    cfg = with_overrides(short_sawyer, {"scenario.duration_s": 0.6})
+    proto = load_protocol(cfg, vehicle=_rwd_profile(tmp_path))
+    abs_mc = proto.wheels[0]
+    guard, index = proto.guards[abs_mc.name], proto.wheel_speed[0].index
+    glitched: list[int] = []
+
+    def tamper(cycle, frames):
+        out = []
+        for can_id, data in frames:
+            if can_id == abs_mc.frame_id and cycle >= 300 and not glitched:
+                values = list(guard.decode(data))
+                values[index] = 600.0
+                out.append((can_id, guard.encode(values, values[guard.i_counter])))
+                glitched.append(cycle)
+                continue
+            out.append((can_id, data))
+        return out
+
+    clean = run_lockstep_loop(cfg, proto).trajectory
+    log = tmp_path / "glitch.log"
+    tr = run_lockstep_loop(cfg, proto, tamper=tamper, log_path=log).trajectory
+    assert glitched
+    assert np.abs(tr.omega_est[:, :2] - clean.omega_est[:, :2]).max() < 0.05
+    assert np.abs(tr.slip_true[:, 2:] - clean.slip_true[:, 2:]).max() < 0.01
+    frames, _ = read_log(log)
+    status, seen = proto.status, 0
+    for can_id, data, dlc in zip(frames.can_id, frames.data, frames.dlc, strict=True):
+        if can_id == status.frame_id:
+            seen |= int(status.decode_dict(bytes(data[:dlc]))["FAULTS_EXT"]) << 16
+    assert seen >> SENSOR_IMPLAUSIBLE & 1
 
 
 def test_speed_samples_every_12_cycles_track_a_ramp():

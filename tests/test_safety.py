@@ -311,8 +311,9 @@ FAULTS = [
     Fault("load encoder RL stuck", load_stuck(RL), K0 + 30,
           {LOAD_ENC + RL: NC + 1}, {LOAD_ENC + RL: (R - 1, R + NC + 1)},
           runs_on_motor_side(RL)),
+    # a jump no wheel can make: the plausibility gate drops it in its own cycle (+0)
     Fault("load encoder FR offset (glitch)", load_offset(FR, 1 << 17), None,
-          {LOAD_ENC + FR: NC - 1}, {LOAD_ENC + FR: (R + NC - 1, R + NC - 1)},
+          {LOAD_ENC + FR: 0}, {LOAD_ENC + FR: (R, R)},
           runs_on_motor_side(FR), ref="k0"),
     Fault("accelerometer lost", drop(accel_id), K0 + 60,
           {ACCEL_LOST: NT}, {ACCEL_LOST: WINDOW}, accel_held(30),
@@ -381,6 +382,19 @@ def test_safe_stops_cut_within_10_ms(drive_cfg):
     last_driver = (K0 - 1) // 5 * 5
     stop = next(k for k, r in enumerate(h.recs) if r.mode == MODE_SAFE_STOP)
     assert stop - last_driver <= 10 and h.recs[stop].torque == [0.0] * 4
+
+
+def test_loss_reactions_at_the_documented_cycle(drive_cfg):
+    """docs/safety.md: all sensors lost -> zero torque in the (Nt + 1)th cycle after the
+    last frames' cycle; driver request lost -> in the (ceil(driver_timeout_s / Ts) + 1)th
+    cycle after the last valid request's (6 and 9 with the defaults)."""
+    h = Harness(drive_cfg).run(K0 + 20, all_sensors, K0)
+    stop = next(k for k, r in enumerate(h.recs) if r.mode == MODE_SAFE_STOP)
+    assert stop - (K0 - 1) == NT + 1 == 6
+    h = Harness(drive_cfg).run(K0 + 20, drop(driver_id), K0)
+    last_driver = (K0 - 1) // 5 * 5
+    stop = next(k for k, r in enumerate(h.recs) if r.mode == MODE_SAFE_STOP)
+    assert stop - last_driver == round(drive_cfg.service.driver_timeout_s / 0.001) + 1 == 9
 
 
 def test_a_fault_that_returns_restarts_its_recovery(drive_cfg):

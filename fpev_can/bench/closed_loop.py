@@ -162,7 +162,7 @@ def classify_misses(late_idx: np.ndarray, cyc_t: np.ndarray, cb: _ControllerBus,
 
 class CycleNotes:
     """The controller's ``on_cycle``: when each cycle ended and whether it was a deadline
-    cycle (called after ``node.latency`` got the cycle's entry)."""
+    cycle (called after ``node.cycle_latencies`` got the cycle's entry)."""
 
     def __init__(self) -> None:
         self.t = array.array("d")     # perf_counter at the end of each controller cycle
@@ -309,7 +309,7 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
         ctrl_bus = _ControllerBus(ctrl_raw)
         # The two wrappers are duck-typed buses (send/recv/shutdown of the wrapped one).
         node = ControllerNode(station, cast(can.BusABC, ctrl_bus), lockstep=False,
-                              on_cycle=cycles)
+                              on_cycle=cycles, keep_cycle_latencies=True)
         load = MachineLoad()
         try:
             sys.setswitchinterval(si)
@@ -350,7 +350,7 @@ def _figures(run: _LoopRun) -> dict[str, Any]:
     t = np.frombuffer(run.cycles.t, dtype=float)
     late = np.frombuffer(run.cycles.late, dtype=float)
     inside = (t >= t_a) & (t <= t_b)
-    lat = np.frombuffer(run.node.latency, dtype=float)
+    lat = np.frombuffer(run.node.cycle_latencies, dtype=float)
     m = min(len(lat), len(t))
     lat_in = lat[:m][inside[:m]]
     # TORQUE_CMD send times (bus timestamps, time.time()) inside the window

@@ -19,6 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
+from fpev_can.commands._outputs import check_output_file, positive_seconds
 
 NAME = "run"
 HELP = "run the controller service on a CAN bus"
@@ -27,7 +28,8 @@ log = logging.getLogger("fpev_can.run")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
-    p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    p.add_argument("--duration", type=positive_seconds, default=None,
+                   help="stop after S seconds")
     p.add_argument("--realtime", action="store_true",
                    help="SCHED_FIFO, CPU affinity, locked memory (warns if not permitted)")
     p.add_argument("--summary", type=Path, default=None, help="write the exit summary as JSON")
@@ -45,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.nodes.setup import bus_factory, bus_settings, load_protocol
     from fpev_can.nodes.station import ControllerStation
 
+    check_output_file(args.log, "--log")
+    check_output_file(args.summary, "--summary")
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc, args.vehicle)
     cfg = proto.cfg  # with the profile's config keys
@@ -70,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         on_cycle = cycle_with_notes
     node = ControllerNode(station, bus, lockstep=args.lockstep, bus_factory=factory,
                           log_writer=writer, channel_name=channel, on_cycle=on_cycle,
-                          on_idle=report.idle)
+                          on_idle=report.idle, keep_cycle_latencies=notes is not None)
 
     def _stop(signum, _frame):
         log.info("signal %d: stopping", signum)
@@ -97,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
     if args.summary:
         args.summary.write_text(json.dumps(d, indent=2) + "\n")
     if notes is not None:
-        notes.save(args.cycle_notes, node.latency)
+        assert node.cycle_latencies is not None  # kept for the notes
+        notes.save(args.cycle_notes, node.cycle_latencies)
     if summary.frames_valid == 0:
         log.error("no valid frame received during the whole run")
         return 1

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
+from fpev_can.commands._outputs import check_output_dir, positive_seconds
 from fpev_can.errors import FpevError
 
 NAME = "sim"
@@ -25,7 +26,7 @@ log = logging.getLogger("fpev_can.sim")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
-    p.add_argument("--duration", type=float, default=None,
+    p.add_argument("--duration", type=positive_seconds, default=None,
                    help="seconds of simulated time (default: scenario.duration_s)")
     p.add_argument("--out", type=Path, default=None,
                    help="folder for trajectory.csv and vehicle_summary.json")
@@ -44,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
     if args.log:
         raise FpevError("sim: --log is not written by the simulated vehicle; record the "
                          "traffic with `fpev-can run --log FILE` or `candump -L`")
+    check_output_dir(args.out, "--out")
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc, args.vehicle)
     cfg = proto.cfg  # with the profile's config keys

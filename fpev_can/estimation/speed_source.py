@@ -33,9 +33,9 @@ class SpeedSampleEstimator:
         """After a loss: the next sample starts the filter afresh at its value."""
         self.last = None
 
-    def reset(self, omega: float = 0.0) -> None:
+    def reset(self, omega: float = 0.0, omega_dot: float = 0.0) -> None:
         self.last = None
-        self.omega, self.omega_dot = omega, 0.0
+        self.omega, self.omega_dot = omega, omega_dot
 
     def step(self, speed_radps: float, samples: int = 1) -> tuple[float, float]:
         """Feed one sample taken ``samples`` control cycles after the previous one;

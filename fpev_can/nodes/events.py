@@ -36,6 +36,8 @@ from fpev_can.safety import (
     FAULT_NAMES,
     LOAD_ENC,
     RANGE_ERROR,
+    SENSOR_IMPLAUSIBLE,
+    STALL,
     TX_ID_CONFLICT,
     WHEEL_LOST,
     fault_names,
@@ -71,6 +73,11 @@ _FAULT_INFO: dict[int, tuple[int, str]] = {
     DEADLINE_MISS: (logging.WARNING, "a cycle ran at its deadline with the last values"),
     BUS_ERROR: (logging.ERROR, "CAN bus error; zero torque until the bus is back"),
     RANGE_ERROR: (logging.WARNING, "a value out of its plausible range was dropped"),
+    SENSOR_IMPLAUSIBLE: (logging.WARNING, ("a wheel sample implying an impossible speed, "
+                                          "acceleration or load/motor mismatch was dropped "
+                                          "before the estimators")),
+    STALL: (logging.ERROR, ("the control loop was held longer than its deadline; inputs "
+                            "aged by their last frame's receive time")),
 }
 
 

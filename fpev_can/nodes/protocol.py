@@ -28,6 +28,7 @@ from fpev_can.canbus.codec import Codec, MessageCodec, Value
 from fpev_can.config import Config
 from fpev_can.core import WheelSetup
 from fpev_can.errors import DbcError
+from fpev_can.nodes.dbc_checks import check_frames
 from fpev_can.nodes.protocol_checks import check_protocol
 from fpev_can.vehicles.integrity import FrameGuard
 from fpev_can.vehicles.profile import (
@@ -70,6 +71,21 @@ class TxMessage:
         return self.guard.encode(values, counter)
 
 
+def _bound_messages(p: VehicleProfile, wheels: tuple[str, ...]) -> list[str]:
+    """The DBC messages the profile binds for ``wheels``, inputs and outputs, in order."""
+    ins, outs = p.inputs, p.outputs
+    bindings: list[Binding | None] = []
+    for w in wheels:
+        src = ins.wheels.get(w)
+        if src is not None:
+            bindings += [src.position, src.motor_position, src.speed]
+    bindings += [ins.accel_x, ins.accel_y, ins.yaw_rate, ins.driver_torque, ins.slip_target,
+                 ins.enable, ins.reference_speed, *outs.torque.values(), *outs.mode,
+                 outs.speed_estimate, outs.state, outs.faults, outs.faults_ext,
+                 outs.deadline_misses, *outs.slip.values()]
+    return list(dict.fromkeys(b.message for b in bindings if b is not None))
+
+
 class Protocol:
     """Message codecs, guards and signal positions of one profile on one DBC."""
 
@@ -90,6 +106,7 @@ class Protocol:
                       "driven")
         self.guards: dict[str, FrameGuard] = {}
         self.ts = cfg.estimator.sample_time_s
+        check_frames(codec, _bound_messages(p, self.wheel_names), source)
         for name in p.messages:
             if name not in self.codec:
                 self.fail(f"messages.{name}", f"missing message {name}")

@@ -20,11 +20,19 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 from fpev_can.canbus.rx import NEVER, RangeCheck, RxCheck
 from fpev_can.config import SLIP_TARGET_MAX, WHEELS, Config, with_overrides
 from fpev_can.core import MODE_DEGRADED, MODE_SAFE_STOP, ControllerCore, CycleInput
+from fpev_can.estimation.plausibility import (
+    GATE_LOAD,
+    GATE_MOTOR,
+    SpeedSampleGate,
+    WheelSampleGate,
+)
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.safety import (
     ACCEL_LOST,
@@ -35,6 +43,8 @@ from fpev_can.safety import (
     LOAD_ENC,
     RX_FAULT_BIT,
     SAFE_STOP_BITS,
+    SENSOR_IMPLAUSIBLE,
+    STALL,
     TX_ID_CONFLICT,
     WHEEL_LOST,
     EncoderCheck,
@@ -55,6 +65,7 @@ class StationStats:
     unknown_frames: int = 0
     safe_stop_cycles: int = 0
     degraded_cycles: int = 0
+    stalls: int = 0
 
 
 class ControllerStation:
@@ -93,7 +104,8 @@ class ControllerStation:
         self.accel_timeout = self.timeouts[p.accel.frame_id]
         self.i_load = [b and b.index for b in p.wheel_pos]
         self.i_motor = [b and b.index for b in p.wheel_motor]
-        self.speed_in = [b and (b.index, b.factor) for b in p.wheel_speed]
+        self.speed_in: list[tuple[int, float] | None] = [
+            None if b is None else (b.index, b.factor) for b in p.wheel_speed]
         #: Fault bit offset of each wheel: its corner's (LOAD_ENC_FL is bit 0 whichever
         #: wheels the profile lists, in whichever order).
         self.wheel_bit = [WHEELS.index(w) for w in p.wheel_names]
@@ -107,6 +119,13 @@ class ControllerStation:
                                             drv.gear_ratio, tol, svc.encoder_confirm_cycles)
                                if p.wheel_motor[i] is not None else None
                                for i in range(n)] if svc.encoder_check else None
+        #: Control cycles per sender period of each wheel's message.
+        self.wheel_period = [p.periods[fid] for fid in p.wheel_ids]
+        self.gates = _sample_gates(cfg, p, self.wheel_period, tol)
+        self.enc_gap = [False] * n       # wheel i's last load side was dropped by its gate
+        self.gate_dropped = [0] * n      # sender periods of wheel i's samples the gate dropped
+        #: Per wheel, whether its input faults (LOAD_ENC, WHEEL_LOST) were latched last cycle.
+        self.input_faulted = [False] * n
         self.raised = 0
         self.stats = StationStats()
         self.unknown_ids: Counter[int] = Counter()
@@ -130,8 +149,9 @@ class ControllerStation:
         self.restart_wait = 0
 
     # ------------------------------------------------------------------ receive
-    def on_frame(self, can_id: int, data: bytes) -> list[Frame]:
-        """Take one received frame; return the frames to send now (often none)."""
+    def on_frame(self, can_id: int, data: bytes, t: float | None = None) -> list[Frame]:
+        """Take one received frame (``t``: its receive timestamp, if the shell has one);
+        return the frames to send now (often none)."""
         self.stats.frames_rx += 1
         if can_id in self.tx_ids:  # another node sends on our ID: spoofing or misconfig
             self.stats.tx_id_conflicts += 1
@@ -142,7 +162,7 @@ class ControllerStation:
             self.stats.unknown_frames += 1
             self.unknown_ids[can_id] += 1
             return []
-        verdict, values = chk.verify(data)
+        verdict, values = chk.verify(data, t)
         if verdict:
             self.raised |= 1 << RX_FAULT_BIT[verdict]
             return []
@@ -152,12 +172,31 @@ class ControllerStation:
         if can_id in self.pending:  # next cycle's frame before the set was complete
             out = self.run_cycle(late=True)
         assert values is not None  # RX_OK comes with the values
-        chk.accept(values)
+        chk.accept(values, t)
         if can_id in self.required:
             self.pending.add(can_id)
             if len(self.pending) == len(self.required):
                 out += self.run_cycle()
         return out
+
+    def drop_stale(self, can_id: int) -> None:
+        """A frame older than the timeout by its receive timestamp: counted, dropped."""
+        self.stats.frames_rx += 1
+        chk = self.checks.get(can_id)
+        if chk is not None:
+            chk.drop_stale()
+
+    def stalled(self, frame_age_s: Callable[[float], float]) -> None:
+        """The shell was held past a deadline (STALL). ``frame_age_s(t)`` is how old a frame
+        received at ``t`` is now: each input's age (in cycles) is brought up to its last
+        frame's, so one whose sender went silent during the stall is lost at the next
+        cycle, while frames that queued meanwhile (not older than the timeout) renew it."""
+        self.raised |= 1 << STALL
+        self.stats.stalls += 1
+        ts = self.cfg.estimator.sample_time_s
+        for chk in self.checks.values():  # (a frame not yet used by a cycle stays fresh)
+            if 0 < chk.age < NEVER and chk.last_t is not None:
+                chk.age = max(chk.age, int(frame_age_s(chk.last_t) / ts))
 
     def on_deadline(self) -> list[Frame]:
         """The cycle's deadline passed: run it with what arrived (or nothing). Without any
@@ -190,6 +229,8 @@ class ControllerStation:
         inp, p, core = self.inp, self.proto, self.core
         drv = self.driver_check
         fault_word = self.faults.update(raised)
+        if fault_word or any(self.input_faulted):
+            self._resync_cleared_wheels(fault_word)
         self._apply_degraded(fault_word)
         forced = self.forced_zero
         inp.driver_valid = not fault_word >> DRIVER_LOST & 1
@@ -233,49 +274,8 @@ class ControllerStation:
     def _take_inputs(self, raised: int) -> int:
         """Copy the fresh inputs into the core's input, check the encoders; ``raised`` plus
         the faults found (lost wheels, accelerometer, driver; encoder disagreement)."""
-        inp, p, core = self.inp, self.proto, self.core
-        shift = self.load_shift
-        enc_all = self.encoder_checks
-        missed, was_lost = self.missed, self.wheel_was_lost
-        i_load, i_motor, speed_in = self.i_load, self.i_motor, self.speed_in
-        wheel_bit = self.wheel_bit
-        fresh, loads, motors = inp.wheel_fresh, inp.load_counts, inp.motor_counts
-        for i, chk in enumerate(self.wheel_checks):
-            age = chk.age
-            if age == 0:
-                fresh[i] = True
-                v = chk.values
-                if speed_in[i] is not None:  # a wheel-speed signal
-                    index, factor = speed_in[i]
-                    inp.wheel_speed[i] = v[index] * factor
-                    if was_lost[i]:
-                        was_lost[i] = False
-                        core.restart_wheel(i)
-                    missed[i] = 0
-                    continue
-                load = v[i_load[i]] >> shift
-                motor = v[i_motor[i]] if i_motor[i] is not None else 0
-                loads[i] = load
-                motors[i] = motor
-                enc = enc_all[i] if enc_all is not None else None
-                if was_lost[i]:  # back after a loss: restart from this reading
-                    was_lost[i] = False
-                    core.restart_wheel(i)
-                    if enc is not None:
-                        enc.reset()
-                        enc.step(load, motor)
-                elif enc is not None:
-                    if missed[i]:  # a gap: the coarse motor side may alias over it
-                        enc.skip(load, motor)
-                    elif enc.step(load, motor):
-                        raised |= 1 << (LOAD_ENC + wheel_bit[i])
-                missed[i] = 0
-            else:
-                fresh[i] = False
-                missed[i] += 1
-                if age > self.wheel_timeout[i]:
-                    raised |= (1 << (WHEEL_LOST + wheel_bit[i])) | (1 << (LOAD_ENC + wheel_bit[i]))
-                    was_lost[i] = True
+        raised = self._take_wheels(raised)
+        inp, p = self.inp, self.proto
         acc = self.accel_check
         if acc.age == 0:
             inp.accel_x = acc.values[p.acc_x.index] * p.acc_x.factor
@@ -327,11 +327,114 @@ class ControllerStation:
             self.accel_held = 0
             self.hold_expired = False
 
+    def _take_wheels(self, raised: int) -> int:
+        """This cycle's wheel samples into the core's inputs, through the plausibility gate
+        and the encoder check; returns ``raised`` with the wheels' fault bits added."""
+        inp, core = self.inp, self.core
+        shift = self.load_shift
+        enc_all = self.encoder_checks
+        missed, was_lost = self.missed, self.wheel_was_lost
+        i_load, i_motor, speed_in = self.i_load, self.i_motor, self.speed_in
+        wheel_bit, period = self.wheel_bit, self.wheel_period
+        fresh, loads, motors = inp.wheel_fresh, inp.load_counts, inp.motor_counts
+        gates, enc_gap, dropped = self.gates, self.enc_gap, self.gate_dropped
+        samples = inp.wheel_samples
+        for i, chk in enumerate(self.wheel_checks):
+            age = chk.age
+            verdict = 0
+            speed = speed_in[i]
+            if age == 0 and speed is not None:  # a wheel-speed signal
+                raised = self._take_speed(i, chk.values[speed[0]] * speed[1], raised)
+                continue
+            if age == 0:
+                v = chk.values
+                load = v[i_load[i]] >> shift
+                motor = v[i_motor[i]] if i_motor[i] is not None else 0
+                if was_lost[i]:
+                    gates[i].restart()
+                # sender periods since the frame before: its counter's step, else the cycles
+                step = (chk.step or 1) if chk.i_counter is not None else \
+                    max(1, round((missed[i] + 1) / period[i]))
+                verdict = cast(WheelSampleGate, gates[i]).check(load, motor, step)
+                if verdict:
+                    raised |= 1 << SENSOR_IMPLAUSIBLE
+                    if i_motor[i] is None:  # no motor side to run on: drop the sample
+                        verdict |= GATE_MOTOR
+                if verdict & GATE_MOTOR:
+                    dropped[i] += step  # the core catches up over it with the next one
+                else:
+                    samples[i] = (dropped[i] + step) * period[i]
+                    dropped[i] = 0
+            if age == 0 and not verdict & GATE_MOTOR:
+                fresh[i] = True
+                loads[i] = load
+                motors[i] = motor
+                enc = enc_all[i] if enc_all is not None else None
+                if verdict & GATE_LOAD:  # impossible load side: this cycle on the motor side
+                    raised |= 1 << (LOAD_ENC + wheel_bit[i])
+                    enc_gap[i] = True  # the encoder check restarts after it, as after a gap
+                elif was_lost[i]:  # back after a loss: restart from this reading
+                    was_lost[i] = False
+                    core.restart_wheel(i)
+                    if enc is not None:
+                        enc.reset()
+                        enc.step(load, motor)
+                    missed[i] = 0
+                else:
+                    if enc is not None:
+                        if missed[i] or enc_gap[i]:  # a gap: the motor side may alias
+                            enc.skip(load, motor)
+                        elif enc.step(load, motor):
+                            raised |= 1 << (LOAD_ENC + wheel_bit[i])
+                    missed[i] = 0
+                    enc_gap[i] = False
+            else:  # no frame, or an impossible sample: hold, catch up on the next
+                raised = self._hold_wheel(i, age, raised)
+        return raised
+
+    def _take_speed(self, i: int, speed: float, raised: int) -> int:
+        """Wheel i's wheel-speed sample (rad/s) through its gate (speed and acceleration
+        bounds) into the core's input; an implausible one is held like a lost frame."""
+        gate = cast(SpeedSampleGate, self.gates[i])
+        if self.wheel_was_lost[i]:
+            gate.restart()
+        if gate.check(speed, self.missed[i] + 1):
+            return self._hold_wheel(i, 0, raised | 1 << SENSOR_IMPLAUSIBLE)
+        self.inp.wheel_fresh[i] = True
+        self.inp.wheel_speed[i] = speed
+        self.inp.wheel_samples[i] = 0  # not aligned to the cycle: the core counts cycles
+        if self.wheel_was_lost[i]:
+            self.wheel_was_lost[i] = False
+            self.core.restart_wheel(i)
+        self.missed[i] = 0
+        return raised
+
+    def _hold_wheel(self, i: int, age: int, raised: int) -> int:
+        """No usable sample of wheel i this cycle: hold its input; lost after its timeout."""
+        self.inp.wheel_fresh[i] = False
+        self.missed[i] += 1
+        timeout = self.wheel_timeout[i]
+        if age > timeout or self.missed[i] > timeout:
+            bit = self.wheel_bit[i]
+            raised |= (1 << (WHEEL_LOST + bit)) | (1 << (LOAD_ENC + bit))
+            self.wheel_was_lost[i] = True
+        return raised
+
+    def _resync_cleared_wheels(self, fault_word: int) -> None:
+        """A wheel whose input faults (LOAD_ENC, WHEEL_LOST) just cleared restarts its slip
+        estimate from the wheels that stayed healthy."""
+        faulted = [bool(fault_word >> (LOAD_ENC + b) & 1 or fault_word >> (WHEEL_LOST + b) & 1)
+                   for b in self.wheel_bit]
+        for i in range(self.n):
+            if self.input_faulted[i] and not faulted[i]:
+                self.core.resync_slip(i, [not f for f in faulted])
+        self.input_faulted = faulted
+
     # ------------------------------------------------------------------ reporting
     def error_counts(self) -> dict[str, int]:
         """Receive errors summed over all checked messages."""
         keys = ("dlc_errors", "crc_errors", "counter_repeated", "counter_jumps", "counter_wrong",
-                "frames_lost", "range_errors")
+                "frames_lost", "range_errors", "stale_frames")
         return {k: sum(getattr(c.stats, k) for c in self.checks.values()) for k in keys}
 
 
@@ -351,6 +454,31 @@ def _receive_checks(cfg: Config, p: Protocol) -> dict[int, RxCheck]:
     for mc in p.rx_messages:
         ranges = (RangeCheck(p.acc_x.index, -amax, amax, name=p.acc_x.signal),) \
             if mc is p.accel else tuple(driver_ranges) if mc is p.driver else ()
+        rate = p.profile.spec(mc.name)[1].rate_hz  # else the DBC's cycle time, if any
         checks[mc.frame_id] = RxCheck(mc, ranges, max_delta=svc.max_counter_delta,
-                                      guard=p.guards[mc.name])
+                                      guard=p.guards[mc.name],
+                                      period_s=1.0 / rate if rate else None)
     return checks
+
+
+def _sample_gates(cfg: Config, p: Protocol, periods: list[int], mismatch_max_rad: float
+                  ) -> list[WheelSampleGate | SpeedSampleGate]:
+    """The plausibility gate of each wheel's samples, judged before any estimator sees
+    them: position encoders (load side, motor side if bound; the mismatch bound only with
+    both and ``service.encoder_check``) or wheel-speed samples, each at its period."""
+    svc, enc = cfg.service, cfg.encoders
+    ts = cfg.estimator.sample_time_s
+    gates: list[WheelSampleGate | SpeedSampleGate] = []
+    for i in range(p.n):
+        spd = p.wheel_speed[i]
+        if spd is not None:
+            scale = spd.mc.message.get_signal_by_name(spd.signal).scale
+            gates.append(SpeedSampleGate(ts, svc.wheel_speed_max_radps,
+                                         svc.wheel_accel_max_radps2, abs(scale * spd.factor)))
+            continue
+        has_motor = p.wheel_motor[i] is not None
+        gates.append(WheelSampleGate(
+            enc.load_bits, enc.motor_bits, cfg.drivetrain.gear_ratio, ts * periods[i],
+            svc.wheel_speed_max_radps, svc.wheel_accel_max_radps2,
+            mismatch_max_rad if svc.encoder_check and has_motor else None))
+    return gates

@@ -19,7 +19,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fpev_can.config import PACKAGE_DATA, WHEELS, _build, read_yaml
+from fpev_can.config import PACKAGE_DATA, WHEELS, read_yaml
+from fpev_can.dataclass_build import build_dataclass
 from fpev_can.errors import ConfigError
 from fpev_can.vehicles.integrity import CHECKERS, NO_CHECKER
 
@@ -203,7 +204,7 @@ def _validate(p: VehicleProfile) -> None:
 def profile_from_dict(data: object, source: str = "<dict>") -> VehicleProfile:
     """Build and validate a profile from a plain mapping; errors name ``source`` and key."""
     try:
-        profile = _build(VehicleProfile, data, "")
+        profile = build_dataclass(VehicleProfile, data, "")
         _validate(profile)
     except (ConfigError, TypeError) as exc:
         raise ConfigError(f"{source}: {exc}") from None

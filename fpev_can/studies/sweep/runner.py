@@ -26,7 +26,7 @@ from typing import Any
 
 from fpev_can.config import config_from_dict
 from fpev_can.errors import FpevError
-from fpev_can.executors import run_tasks
+from fpev_can.executors import TermAsInterrupt, run_tasks
 from fpev_can.studies.sweep.catalog import STUDIES
 from fpev_can.studies.sweep.spec import Point, SweepSpec, format_value
 
@@ -190,7 +190,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    with _DirLock(out):
+    with _DirLock(out), TermAsInterrupt():
         with contextlib.suppress(OSError):
             (out / "spec.yaml").write_text(spec.path.read_text())
         store = PointStore(out / POINTS_FILE)
