@@ -31,12 +31,18 @@ import zlib
 from collections.abc import Callable, Iterator
 from datetime import datetime
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, Protocol
 
 import numpy as np
 
 from fpev_can.logio.candump_fast import CAN_EFF_MASK, CAN_ERR_FLAG, ID_FLAG_BITS, fast_log_lines
 from fpev_can.logio.frames import CLASSIC_WIDTH, FD_WIDTH, Frames, ReadReport
+
+
+class ByteStream(Protocol):
+    """What the chunk parser reads from: a binary file, a gzip stream, a pipe."""
+
+    def read(self, size: int = -1, /) -> bytes: ...
 
 # Reasons a line is rejected: a fixed vocabulary, so reports can be counted and tested.
 TRUNCATED = "truncated"
@@ -109,7 +115,7 @@ def parse_bytes(text: bytes, report: ReadReport | None = None) -> tuple[Frames, 
     return parse_stream(io.BytesIO(text), report), report
 
 
-def parse_stream(stream: BinaryIO | gzip.GzipFile, report: ReadReport, *,
+def parse_stream(stream: ByteStream, report: ReadReport, *,
                  progress: Callable[[int, int], None] | None = None,
                  position: Callable[[], int] | None = None,
                  chunk_bytes: int = CHUNK_BYTES) -> Frames:
@@ -120,7 +126,7 @@ def parse_stream(stream: BinaryIO | gzip.GzipFile, report: ReadReport, *,
     return frames
 
 
-def iter_stream(stream: BinaryIO | gzip.GzipFile, report: ReadReport, *,
+def iter_stream(stream: ByteStream, report: ReadReport, *,
                 progress: Callable[[int, int], None] | None = None,
                 position: Callable[[], int] | None = None,
                 chunk_bytes: int = CHUNK_BYTES) -> Iterator[Frames]:
@@ -165,7 +171,7 @@ def iter_stream(stream: BinaryIO | gzip.GzipFile, report: ReadReport, *,
         report.notes.append("default candump lines without timestamps: their t is NaN")
 
 
-def _read_block(stream: BinaryIO, size: int) -> tuple[bytes, Exception | None]:
+def _read_block(stream: ByteStream, size: int) -> tuple[bytes, Exception | None]:
     """Up to ``size`` bytes, and the error that stopped the read early (a cut ``.gz``):
     read piecewise where the stream allows, so the bytes before the error are kept."""
     read1 = getattr(stream, "read1", None)

@@ -102,8 +102,10 @@ class ControllerStation:
         self.timeouts = {fid: svc.timeout_cycles * p.periods[fid] for fid in self.checks}
         self.wheel_timeout = [self.timeouts[fid] for fid in p.wheel_ids]
         self.accel_timeout = self.timeouts[p.accel.frame_id]
-        self.i_load = [b and b.index for b in p.wheel_pos]
-        self.i_motor = [b and b.index for b in p.wheel_motor]
+        #: the position signal of each wheel (a speed wheel's is never read: its branch
+        #: returns first), the motor-side one where there is one
+        self.i_load = [b.index for b in p.wheel_source]
+        self.i_motor = [None if b is None else b.index for b in p.wheel_motor]
         self.speed_in: list[tuple[int, float] | None] = [
             None if b is None else (b.index, b.factor) for b in p.wheel_speed]
         #: Fault bit offset of each wheel: its corner's (LOAD_ENC_FL is bit 0 whichever
@@ -282,7 +284,7 @@ class ControllerStation:
         elif acc.age > self.accel_timeout:
             raised |= 1 << ACCEL_LOST
         drv = self.driver_check
-        if drv is None:  # observe only: no driver request, no torque, no fault
+        if drv is None or p.demand is None:  # observe only: no request, no torque, no fault
             inp.driver_torque = 0.0
         elif drv.age == 0:
             v = drv.values
@@ -349,7 +351,8 @@ class ControllerStation:
             if age == 0:
                 v = chk.values
                 load = v[i_load[i]] >> shift
-                motor = v[i_motor[i]] if i_motor[i] is not None else 0
+                mi = i_motor[i]
+                motor = v[mi] if mi is not None else 0
                 if was_lost[i]:
                     gates[i].restart()
                 # sender periods since the frame before: its counter's step, else the cycles

@@ -5,6 +5,7 @@ from __future__ import annotations
 import stat
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -38,7 +39,7 @@ class LogChunks:
         self.progress = progress
         self.head = b""
         self.missing = False
-        self.stream = None
+        self.stream: BinaryIO | None = None
         self._last_t: float | None = None
         if fmt is not None and fmt not in FORMATS:
             raise LogFormatError(f"unknown log format {fmt!r}; known: {', '.join(FORMATS)}")
