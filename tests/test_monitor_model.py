@@ -152,12 +152,12 @@ def test_bad_frames_count_and_do_not_change_the_values(proto):
     model.feed(T0 + 0.01, sl.frame_id, other[:-1])                             # DLC
     model.feed(T0 + 0.02, sl.frame_id, bytes((good[0] ^ 1,)) + good[1:])       # CRC
     model.feed(T0 + 0.03, sl.frame_id, good)                                   # repeated
-    model.feed(T0 + 0.04, 0x7FF, b"\x01\x02")                                  # not in the DBC
+    model.feed(T0 + 0.04, 0x7FF, b"\x01\x02")                                  # not in the profile
     fig = model.figures()
     assert [w.slip for w in fig.wheels] == [0.1, 0.2, 0.3, 0.4]
     m = {m.name: m for m in fig.messages}["CTRL_SLIP"]
     assert (m.frames, m.dlc_errors, m.crc_errors, m.counter_errors) == (4, 1, 1, 1)
-    assert fig.frames_unknown == 1 and fig.frames_total == 5
+    assert fig.frames_other == 1 and fig.frames_total == 5
     model.reset_counters()
     fig = model.figures()
     m = {m.name: m for m in fig.messages}["CTRL_SLIP"]

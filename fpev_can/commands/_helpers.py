@@ -16,9 +16,9 @@ BUS_OPTIONS = ("interface", "channel", "bitrate", "fd", "data_bitrate", "timing"
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of a node on a CAN bus: config, python-can's bus options (-i, -c, -b,
-    --fd, --data-bitrate, --timing, --bus-kwargs, as ``can.logger`` has them), DBC,
-    lockstep, log."""
+    """The options of anything on a CAN bus: config, python-can's bus options (-i, -c, -b,
+    --fd, --data-bitrate, --timing, --bus-kwargs, as ``can.logger`` has them), DBC and
+    vehicle profile. A node adds :func:`add_node_arguments`."""
     p.add_argument("--config", type=Path, default=None,
                    help="configuration YAML (default: the embedded fpev4_sawyer.yaml)")
     can.cli.add_bus_arguments(p)
@@ -27,6 +27,11 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dbc", type=Path, default=None,
                    help="DBC file (default: the vehicle profile's, else packaged fpev4.dbc)")
     add_vehicle_argument(p)
+
+
+def add_node_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of a node that takes part in the control loop (``run``, ``sim``):
+    lockstep pacing and the traffic log it writes."""
     p.add_argument("--lockstep", action="store_true",
                    help="cycles follow the simulated vehicle's frames, no wall-clock deadline")
     p.add_argument("--log", type=Path, default=None,

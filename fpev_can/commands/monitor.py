@@ -24,7 +24,7 @@ import socket
 import sys
 from pathlib import Path
 
-from fpev_can.commands._helpers import add_bus_arguments, default_config
+from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
 from fpev_can.errors import FpevError
 
 NAME = "monitor"
@@ -44,15 +44,9 @@ def _positive(text: str) -> float:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
-    # The bus helper's --log writes traffic and --lockstep paces a node; the monitor
-    # writes nothing and follows no one: --log names the log to play, --lockstep goes.
-    # argparse's "resolve" handler replaces them (set on the group that holds them).
-    p._optionals.conflict_handler = "resolve"
-    p.add_argument("--lockstep", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--log", type=Path, default=None, metavar="FILE",
                    help="play a recorded log (candump, .asc, .blf, .trc, .csv, ...) "
                         "instead of listening on a bus")
-    p._optionals.conflict_handler = "error"
     p.add_argument("--speed", type=_positive, default=1.0,
                    help="log playback speed, times the recorded pace (default: 1)")
     p.add_argument("--duration", type=_positive, default=None, metavar="S",
@@ -119,26 +113,30 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.monitor.model import MonitorModel
     from fpev_can.monitor.output import run_json, run_snapshot
     from fpev_can.monitor.sources import BusListener, LogPlayer
-    from fpev_can.nodes.setup import bus_factory, load_protocol
+    from fpev_can.nodes.setup import bus_factory, bus_settings, load_protocol
 
     if args.snapshot_svg and args.snapshot_after is None:
         raise FpevError("--snapshot-svg needs --snapshot-after S")
     cfg = default_config(args.config)
-    proto = load_protocol(cfg, args.dbc)
+    proto = load_protocol(cfg, args.dbc, args.vehicle)
     if args.web:
         if args.log is not None:
             LogPlayer.from_file(args.log)  # a bad log fails here, not in the browser
         return _serve(args)
+    bitrate, data_bitrate = args.bitrate, args.data_bitrate
     if args.log is not None:
         source: LogPlayer | BusListener = LogPlayer.from_file(args.log, args.speed)
     else:
-        # No filters: the monitor counts every frame on the bus for its load figure.
-        bus = bus_factory(cfg, [], interface=args.interface, channel=args.channel)()
-        source = BusListener(bus, f"{args.interface or cfg.bus.interface} "
-                                  f"{args.channel or cfg.bus.channel}")
+        settings = bus_settings(cfg, bus_options(args))
+        bitrate, data_bitrate = settings.get("bitrate"), settings.get("data_bitrate")
+        # No frame IDs (python-can: an empty filter list passes every frame): the monitor
+        # counts every frame on the bus for its load figure.
+        bus = bus_factory(cfg, [], settings=settings)()
+        source = BusListener(bus, f"{settings['interface']} {settings.get('channel') or ''}")
 
     def model() -> MonitorModel:
-        return MonitorModel(proto, cfg.bus.bitrate)
+        return MonitorModel(proto, bitrate or cfg.bus.bitrate,
+                            data_bitrate=data_bitrate or cfg.bus.data_bitrate)
 
     try:
         if args.json:

@@ -17,7 +17,12 @@ import signal
 import sys
 from pathlib import Path
 
-from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
+from fpev_can.commands._helpers import (
+    add_bus_arguments,
+    add_node_arguments,
+    bus_options,
+    default_config,
+)
 
 NAME = "run"
 HELP = "run the controller service on a CAN bus"
@@ -26,6 +31,7 @@ log = logging.getLogger("fpev_can.run")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
+    add_node_arguments(p)
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument("--realtime", action="store_true",
                    help="SCHED_FIFO, CPU affinity, locked memory (warns if not permitted)")

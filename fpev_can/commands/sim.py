@@ -15,7 +15,12 @@ import threading
 import time
 from pathlib import Path
 
-from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
+from fpev_can.commands._helpers import (
+    add_bus_arguments,
+    add_node_arguments,
+    bus_options,
+    default_config,
+)
 from fpev_can.errors import FpevError
 
 NAME = "sim"
@@ -25,6 +30,7 @@ log = logging.getLogger("fpev_can.sim")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
+    add_node_arguments(p)
     p.add_argument("--duration", type=float, default=None,
                    help="seconds of simulated time (default: scenario.duration_s)")
     p.add_argument("--out", type=Path, default=None,

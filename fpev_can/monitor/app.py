@@ -47,11 +47,13 @@ def clock(t: float | None) -> str:
 def format_wheel(w: WheelFigures) -> str:
     """The text of one wheel panel."""
     faults = ", ".join(w.faults) if w.faults else "none"
+    command = (_num(w.torque_cmd_nm, '6.1f', ' Nm') if w.commanded
+               else "   not driven" if not w.driven else "   no output")
     return (f"slip      {_num(w.slip, '6.3f')}\n"
             f"target    {_num(w.slip_target, '6.3f')}\n"
             f"speed     {_num(w.speed_radps, '6.1f', ' rad/s')}\n"
             f"driver    {_num(w.driver_torque_nm, '6.1f', ' Nm')}\n"
-            f"command   {_num(w.torque_cmd_nm, '6.1f', ' Nm')}\n"
+            f"command   {command}\n"
             f"faults    {faults}")
 
 
@@ -69,8 +71,15 @@ def format_vehicle(f: Figures) -> str:
             f"faults ({len(f.faults)}):\n{faults}")
 
 
+#: What an observe-only profile's screen says instead of the controller's silence.
+OBSERVE_ONLY = "no controller output in the profile (observe only): sensor figures only"
+
+
 def format_notice(f: Figures) -> str:
-    """"no frames from the controller since ..." when it is silent, else ""."""
+    """"no frames from the controller since ..." when it is silent, the observe-only
+    note when the profile has no controller output, else ""."""
+    if not f.controller_outputs:
+        return OBSERVE_ONLY
     if f.controller_silent_since is None:
         return ""
     since = clock(f.controller_silent_since)
@@ -79,8 +88,8 @@ def format_notice(f: Figures) -> str:
     return f"no frames from the controller since {since}"
 
 
-def message_table(messages: tuple[MessageFigures, ...], unknown: int) -> Table:
-    """Frames, rates and receive errors per message."""
+def message_table(messages: tuple[MessageFigures, ...], other: int) -> Table:
+    """Frames, rates and receive errors per message of the profile."""
     table = Table(box=None, padding=(0, 1), expand=True)
     for col in ("ID", "message", "frames", "rate Hz", "CRC err", "counter err", "DLC err",
                 "lost", "gaps"):
@@ -89,7 +98,7 @@ def message_table(messages: tuple[MessageFigures, ...], unknown: int) -> Table:
         table.add_row(f"0x{m.frame_id:03X}", m.name, str(m.frames), f"{m.rate_hz:.0f}",
                       str(m.crc_errors), str(m.counter_errors), str(m.dlc_errors),
                       str(m.frames_lost), str(m.gaps))
-    table.add_row("", "not in the DBC", str(unknown), "", "", "", "", "", "")
+    table.add_row("", "other IDs", str(other), "", "", "", "", "", "")
     return table
 
 
@@ -164,7 +173,7 @@ class MonitorApp(App):
         self.query_one("#vehicle").border_title = "vehicle"
         messages = self.query_one("#messages")
         messages.border_title = "messages"
-        messages.styles.height = len(self.model.tracks) + 4  # header, "not in the DBC", border
+        messages.styles.height = len(self.model.tracks) + 4  # header, "other IDs", border
         self._select(0)
         self.refresh_figures()
         self.set_interval(TICK_S, self._tick)
@@ -233,8 +242,8 @@ class MonitorApp(App):
                    f"torque {_num(sel.torque_cmd_nm, '.1f')} / "
                    f"{_num(sel.driver_torque_nm, '.1f')} Nm")
         self._show("#vehicle", format_vehicle(f))
-        self._show("#messages", message_table(f.messages, f.frames_unknown),
-                   key=(f.messages, f.frames_unknown))
+        self._show("#messages", message_table(f.messages, f.frames_other),
+                   key=(f.messages, f.frames_other))
         now = time.monotonic()
         if force_plot or now - self._plot_drawn >= PLOT_PERIOD_S:
             self._plot_drawn = now
@@ -265,7 +274,7 @@ class MonitorApp(App):
                 plt.plot([a for a, _ in targets], [b for _, b in targets], label="target",
                          color="red", marker="-")
             names = self.model.wheel_names
-            for i in sorted(range(len(names)), key=lambda i: i == self.wheel):  # selected last
+            for i in sorted(self.model.slip_wheels, key=lambda i: i == self.wheel):  # selected last
                 plt.plot(x, [h[1][i] for h in history], label=names[i],
                          color=WHEEL_COLOURS[i % len(WHEEL_COLOURS)],
                          marker="hd" if i == self.wheel else "braille")

@@ -1,24 +1,27 @@
 """What the dashboard shows, computed from the frames on the bus: pure, no clock, no Textual.
 
 :class:`MonitorModel` takes every frame (``feed``) with its timestamp and gives the
-figures at an input time (``figures(now)``). It decodes with the project's codec and
-checks each E2E-protected message as the controller does (DLC, CRC, rolling counter:
-:class:`~fpev_can.canbus.rx.RxCheck`); values come only from frames that pass.
+figures at an input time (``figures(now)``). It knows the bus through the vehicle
+profile's :class:`~fpev_can.nodes.protocol.Protocol`: the profile's wheels, messages and
+signals (any names, any DBC), each message checked as the controller checks it (DLC, the
+profile's checksum and rolling counter: :class:`~fpev_can.canbus.rx.RxCheck` with the
+message's guard); values come only from frames that pass.
 
-* per wheel: slip estimate (``CTRL_SLIP``), slip target and driver torque
-  (``DRIVER_REQ``), commanded torque (``TORQUE_CMD``), wheel speed from the load-side
-  encoder (position steps over the last :data:`SPEED_WINDOW` frames, each frame one DBC
-  cycle time apart as its counter says: the frame period, not the receive timestamps,
-  which jitter and in lockstep logs run faster than the cycle), the faults named for it;
-* for the vehicle: mode (``TORQUE_CMD.MODE``) and state (``CTRL_STATUS.STATE``) by the
-  DBC's value table, the fault word (``FAULTS`` bits 0-15, ``FAULTS_EXT`` above) by name,
-  speed estimate, deadline misses, per message frames, rate, CRC / counter / DLC errors,
-  frames lost (by the counter) and gaps (no good frame for :data:`GAP_PERIODS` cycles),
-  and the bus load of the last second (frame bits without stuffing) beside the DBC's
-  worst case (``fpev-can dbc-report``);
+* per wheel (the profile's): slip estimate and target, driver torque (driven wheels),
+  commanded torque (wheels with a torque output), wheel speed from the profile's source
+  (a speed signal, or the position steps over the last :data:`SPEED_WINDOW` frames, each
+  frame one message period apart as its counter says: the frame period, not the receive
+  timestamps, which jitter), the faults named for it;
+* for the vehicle: mode and state by the DBC's value tables, the fault word (the
+  ``faults`` output's bits 0-15, ``faults_ext`` above) by name, speed estimate, deadline
+  misses, per message frames, rate, checksum / counter / DLC errors, frames lost (by the
+  counter) and gaps (no good frame for :data:`GAP_PERIODS` periods), and the bus load of
+  the last second (frame bits without stuffing) beside the DBC's worst case
+  (``fpev-can dbc-report``);
 * the last :attr:`MonitorModel.history_s` seconds of slip per wheel and target, for the plot;
 * "no frames from the controller since ...": when none of the controller's frames came
-  for :data:`SILENCE_S` seconds.
+  for :data:`SILENCE_S` seconds. An observe-only profile has no controller output: the
+  figures say so (``controller_outputs`` false) and show the sensor figures.
 """
 
 from __future__ import annotations
@@ -30,9 +33,9 @@ from dataclasses import asdict, dataclass
 from fpev_can.canbus.busload import bus_load, fd_frame_time, frame_bits
 from fpev_can.canbus.codec import MessageCodec
 from fpev_can.canbus.rx import RxCheck
-from fpev_can.config import WHEELS
-from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.protocol import Bound, Protocol
 from fpev_can.safety import fault_names
+from fpev_can.vehicles.integrity import FrameGuard
 
 #: Seconds without a controller frame after which the controller counts as silent.
 SILENCE_S = 0.5
@@ -55,6 +58,8 @@ class WheelFigures:
     driver_torque_nm: float | None
     torque_cmd_nm: float | None
     faults: tuple[str, ...]
+    driven: bool = True     # the profile drives this wheel
+    commanded: bool = True  # the profile has a torque output for it
 
 
 @dataclass(frozen=True)
@@ -80,6 +85,7 @@ class Figures:
     t_first: float | None
     controller_silent_since: float | None  # None: the controller is sending
     controller_ever_seen: bool
+    controller_outputs: bool  # the profile has controller outputs (False: observe only)
     mode: str | None
     state: str | None
     faults: tuple[str, ...]
@@ -91,7 +97,7 @@ class Figures:
     bus_load_worst_case: float
     bitrate: int
     frames_total: int
-    frames_unknown: int
+    frames_other: int  # frames of messages the profile does not use (or not in the DBC)
     wheels: tuple[WheelFigures, ...]
     messages: tuple[MessageFigures, ...]
 
@@ -110,55 +116,53 @@ def _finite(value):
     return value
 
 
-def _value_names(mc: MessageCodec, signal: str) -> dict[int, str]:
-    choices = mc.message.get_signal_by_name(signal).choices or {}
+def _value_names(b: Bound | None) -> dict[int, str]:
+    """The DBC's value table of a bound signal (empty without one)."""
+    if b is None:
+        return {}
+    choices = b.mc.message.get_signal_by_name(b.signal).choices or {}
     return {int(k): str(v) for k, v in choices.items()}
 
 
-def _wire_bits(length: int, extended: bool, fd: bool, bitrate: int) -> float:
+def _wire_bits(length: int, extended: bool, fd: bool, bitrate: int,
+               data_bitrate: int | None) -> float:
     """Bits on the wire of one frame (no stuffing), in nominal bit times."""
     if fd or length > 8:
-        return fd_frame_time(length, bitrate, None, extended, worst_case=False) * bitrate
+        return fd_frame_time(length, bitrate, data_bitrate, extended,
+                             worst_case=False) * bitrate
     return frame_bits(length, extended, worst_case=False)
 
 
 class _Track:
-    """Receive state of one DBC message."""
+    """Receive state of one message of the profile."""
 
-    __slots__ = ("mc", "check", "times", "frames", "dlc_errors", "period", "t_ok", "gaps",
+    __slots__ = ("mc", "guard", "check", "times", "frames", "period", "t_ok", "gaps",
                  "resynced")
 
-    def __init__(self, mc: MessageCodec) -> None:
-        self.mc = mc
-        self.check = RxCheck(mc) if mc.has_e2e else None
-        self.period = (mc.cycle_time_ms or 0) * 1e-3 or None
+    def __init__(self, mc: MessageCodec, guard: FrameGuard, period_s: float | None) -> None:
+        self.mc, self.guard = mc, guard
+        self.check = RxCheck(mc, guard=guard)
+        self.period = period_s
         self.times: deque[float] = deque()
-        self.frames = self.dlc_errors = self.gaps = 0
+        self.frames = self.gaps = 0
         self.t_ok: float | None = None  # time of the last frame that passed
         self.resynced = False  # the last good frame came after a gap
 
     def take(self, t: float, data: bytes) -> tuple | None:
         """Values of a frame that passes the receive checks, else None (and counted).
 
-        A frame more than :data:`GAP_PERIODS` cycle times after the last good one ends a
-        gap (counted): the rolling counter, which wraps at 16, cannot say what was lost
-        in it, so it is forgotten, as the controller does after a timeout.
+        A frame more than :data:`GAP_PERIODS` periods after the last good one ends a gap
+        (counted): the rolling counter, which wraps at 16, cannot say what was lost in
+        it, so it is forgotten, as the controller does after a timeout.
         """
         gap = self.period is not None and self.t_ok is not None and \
             t - self.t_ok > GAP_PERIODS * self.period
-        values: tuple | None
-        if self.check is None:
-            if len(data) != self.mc.length:
-                self.dlc_errors += 1
-                return None
-            values = self.mc.decode(data)
-        else:
-            if gap:
-                self.check.resync()
-            values = self.check.verify(data)[1]
-            if values is None:
-                return None
-            self.check.accept(values)
+        if gap:
+            self.check.resync()
+        values = self.check.verify(data)[1]
+        if values is None:
+            return None
+        self.check.accept(values)
         self.gaps += gap
         self.resynced = gap
         self.t_ok = t
@@ -166,17 +170,16 @@ class _Track:
 
     def reset(self) -> None:
         self.times.clear()
-        self.frames = self.dlc_errors = self.gaps = 0
-        if self.check is not None:
-            self.check = RxCheck(self.mc)
+        self.frames = self.gaps = 0
+        self.check = RxCheck(self.mc, guard=self.guard)
         self.t_ok = None
 
 
 class _WheelSpeed:
-    """Load-side encoder position to wheel speed over the last few frames."""
+    """Encoder position (counts x ``factor``) to wheel speed over the last few frames."""
 
-    def __init__(self, bits: int, period_s: float | None) -> None:
-        self.rad_per_count = 2 * math.pi / (1 << bits)
+    def __init__(self, bits: int, factor: float, period_s: float | None) -> None:
+        self.rad_per_count = 2 * math.pi / (1 << bits) * factor
         self.modulo = 1 << bits
         self.period_s = period_s
         self.last: tuple[float, int] | None = None  # (timestamp, position)
@@ -201,32 +204,54 @@ class _WheelSpeed:
 
 
 class MonitorModel:
-    """Frames in, :class:`Figures` out, for the wheels and messages of ``protocol``."""
+    """Frames in, :class:`Figures` out, for the wheels and messages of ``protocol``.
+
+    Every value the profile binds lands in one table keyed by what it is (``("slip", i)``,
+    ``("torque", i)``, ``"state"``, ...) in the service's SI units, from the latest frame
+    of its message that passed the checks.
+    """
 
     def __init__(self, protocol: Protocol, bitrate: int = 1_000_000,
-                 history_s: float = 3.0) -> None:
+                 history_s: float = 3.0, data_bitrate: int | None = None) -> None:
         p = self.protocol = protocol
-        self.bitrate = bitrate
+        self.bitrate, self.data_bitrate = bitrate, data_bitrate
         self.history_s = history_s
-        self.wheel_names = WHEELS[:p.n]
-        self.worst_case_load = bus_load(p.codec.db, bitrate)["bus_load_worst_case"]
-        self.tracks = {mc.frame_id: _Track(mc) for mc in sorted(p.codec, key=lambda m: m.frame_id)}
+        self.wheel_names = tuple(p.wheel_names)
+        self.worst_case_load = bus_load(p.codec.db, bitrate, data_bitrate)["bus_load_worst_case"]
+        messages = [*p.rx_messages, *p.torque_msgs, *p.report_msgs]
+        self.tracks = {mc.frame_id: _Track(mc, p.guards[mc.name], self._period_s(mc))
+                       for mc in sorted(set(messages), key=lambda m: m.frame_id)}
         self.controller_ids = frozenset(p.tx_ids)
-        self._mode_names = _value_names(p.torque, "MODE")
-        self._state_names = _value_names(p.status, "STATE")
-        self._i = {name: {s: mc.signal_index(s) for s in mc.signal_names}
-                   for name, mc in (("torque", p.torque), ("status", p.status),
-                                    ("slip", p.slip), ("driver", p.driver))}
-        self._i_load = p.wheels[0].signal_index("LOAD_POS")
-        load_bits = p.wheels[0].message.get_signal_by_name("LOAD_POS").length
-        self._wheel_index = {mc.frame_id: i for i, mc in enumerate(p.wheels)}
-        self._speeds = [_WheelSpeed(load_bits, (mc.cycle_time_ms or 0) * 1e-3 or None)
-                        for mc in p.wheels]
-        #: (t, slip per wheel, slip target) of every accepted CTRL_SLIP frame.
+        self._mode_names = _value_names(p.mode[0] if p.mode else None)
+        self._state_names = _value_names(p.status_bound.get("state"))
+        #: frame ID -> [(key, signal index, factor)] of the values it carries.
+        self._sinks: dict[int, list[tuple[object, int, float]]] = {}
+        bindings: list[tuple[object, Bound | None]] = [
+            *((("torque", i), b) for i, b in enumerate(p.tq)),
+            *(("mode", b) for b in p.mode), *p.status_bound.items(),
+            *((("slip", i), b) for b, i in zip(p.slip_bound, p.slip_wheel, strict=True)),
+            *((("wheel_speed", i), b) for i, b in enumerate(p.wheel_speed)),
+            ("demand", p.demand), ("target", p.target), ("enable", p.enable)]
+        for key, b in bindings:
+            if b is not None:
+                self._sinks.setdefault(b.mc.frame_id, []).append((key, b.index, b.factor))
+        self._slip_ids = frozenset(b.mc.frame_id for b in p.slip_bound)
+        #: frame ID -> [(wheel, position signal index)] of the position sources.
+        self._positions: dict[int, list[tuple[int, int]]] = {}
+        self._speeds: list[_WheelSpeed | None] = []
+        for i, b in enumerate(p.wheel_pos):
+            if b is None:
+                self._speeds.append(None)
+                continue
+            bits = b.mc.message.get_signal_by_name(b.signal).length
+            self._speeds.append(_WheelSpeed(bits, b.factor, self._period_s(b.mc)))
+            self._positions.setdefault(b.mc.frame_id, []).append((i, b.index))
+        #: The slip target without a slip_target signal: the controller's configured one.
+        self._fixed_target = p.cfg.controller.slip_target if p.target is None else None
+        #: (t, slip per wheel (NaN: none), slip target) of every accepted slip frame.
         self.history: deque[tuple[float, tuple[float, ...], float | None]] = deque()
-        self._values: dict[str, tuple | None] = dict.fromkeys(self._i)
-        self._by_id = {p.torque.frame_id: "torque", p.status.frame_id: "status",
-                       p.slip.frame_id: "slip", p.driver.frame_id: "driver"}
+        self.slip_wheels = tuple(sorted(set(p.slip_wheel)))
+        self._values: dict[object, float] = {}
         self.t_first: float | None = None
         #: Input time the watching began (first frame, or first figures asked for).
         self.t_origin: float | None = None
@@ -234,7 +259,12 @@ class MonitorModel:
         self.t_controller: float | None = None
         self._load: deque[tuple[float, float]] = deque()
         self._pruned_at = -math.inf
-        self.frames_total = self.frames_unknown = 0
+        self.frames_total = self.frames_other = 0
+
+    def _period_s(self, mc: MessageCodec) -> float | None:
+        """Seconds between two frames of ``mc`` (profile rate, else GenMsgCycleTime)."""
+        cycles = self.protocol.period_cycles(mc)
+        return None if cycles is None else cycles * self.protocol.ts
 
     # ------------------------------------------------------------------ input
     def feed(self, t: float, can_id: int, data: bytes, is_extended: bool = False,
@@ -246,10 +276,11 @@ class MonitorModel:
         self.frames_total += 1
         if t - self._pruned_at > RATE_WINDOW_S:  # bounded memory even if nobody looks
             self._prune(t)
-        self._load.append((t, _wire_bits(len(data), is_extended, is_fd, self.bitrate)))
+        self._load.append((t, _wire_bits(len(data), is_extended, is_fd, self.bitrate,
+                                         self.data_bitrate)))
         track = self.tracks.get(can_id) if not is_extended else None
         if track is None:
-            self.frames_unknown += 1
+            self.frames_other += 1
             return
         track.frames += 1
         track.times.append(t)
@@ -258,18 +289,16 @@ class MonitorModel:
         values = track.take(t, data)
         if values is None:
             return
-        wheel = self._wheel_index.get(can_id)
-        if wheel is not None:
-            steps = 1 + track.check.jump if track.check is not None else 1
-            self._speeds[wheel].add(t, values[self._i_load], steps, restart=track.resynced)
-            return
-        kind = self._by_id.get(can_id)
-        if kind is None:
-            return
-        self._values[kind] = values
-        if kind == "slip":
-            i = self._i["slip"]
-            slips = tuple(values[i[f"SLIP_{w}"]] for w in self.wheel_names)
+        for wheel, index in self._positions.get(can_id, ()):
+            speed = self._speeds[wheel]
+            assert speed is not None
+            speed.add(t, values[index], 1 + track.check.jump, restart=track.resynced)
+        got = self._values
+        for key, index, factor in self._sinks.get(can_id, ()):
+            got[key] = values[index] * factor
+        if can_id in self._slip_ids:
+            nan = math.nan
+            slips = tuple(got.get(("slip", i), nan) for i in range(len(self.wheel_names)))
             self.history.append((t, slips, self._slip_target()))
             while self.history and self.history[0][0] < t - self.history_s:
                 self.history.popleft()
@@ -279,23 +308,20 @@ class MonitorModel:
         for track in self.tracks.values():
             track.reset()
         self._load.clear()
-        self.frames_total = self.frames_unknown = 0
+        self.frames_total = self.frames_other = 0
 
     # ------------------------------------------------------------------ output
-    def _get(self, kind: str, signal: str):
-        values = self._values[kind]
-        return None if values is None else values[self._i[kind][signal]]
-
     def _slip_target(self) -> float | None:
-        return self._get("driver", "SLIP_TARGET")
+        if self.protocol.driver is None:
+            return None  # observe only: nothing is controlled
+        return self._values.get("target", self._fixed_target)
 
     def fault_word(self) -> int | None:
-        """CTRL_STATUS FAULTS plus FAULTS_EXT << 16, or None before the first status."""
-        faults = self._get("status", "FAULTS")
+        """The faults output plus faults_ext << 16, or None before the first status."""
+        faults = self._values.get("faults")
         if faults is None:
             return None
-        ext = self._get("status", "FAULTS_EXT") if "FAULTS_EXT" in self._i["status"] else 0
-        return int(faults) | int(ext or 0) << 16
+        return int(faults) | int(self._values.get("faults_ext", 0)) << 16
 
     def figures(self, now: float | None = None) -> Figures:
         """The figures at input time ``now`` (default: the last frame's time); frames
@@ -303,13 +329,15 @@ class MonitorModel:
         now = self.t_last if now is None else now
         if self.t_origin is None:  # the start of watching: the first frame or figure
             self.t_origin = self.t_first if self.t_first is not None else now
+        got = self._values
         word = self.fault_word()
         names = tuple(fault_names(word)) if word is not None else ()
-        mode, state = self._get("torque", "MODE"), self._get("status", "STATE")
-        enable = self._get("driver", "ENABLE")
-        misses = self._get("status", "DEADLINE_MISSES")
-        silent = self.t_controller is None or (now is not None
-                                               and now - self.t_controller > SILENCE_S)
+        mode, state = got.get("mode"), got.get("state")
+        enable = got.get("enable", None if self.protocol.driver is None else 1.0)
+        misses = got.get("deadline_misses")
+        outputs = bool(self.controller_ids)
+        silent = outputs and (self.t_controller is None or (
+            now is not None and now - self.t_controller > SILENCE_S))
         span = self._window(now)
         if now is not None:
             self._prune(now)
@@ -319,15 +347,16 @@ class MonitorModel:
             controller_silent_since=(self.t_controller if self.t_controller is not None
                                      else self.t_origin) if silent else None,
             controller_ever_seen=self.t_controller is not None,
-            mode=None if mode is None else self._mode_names.get(int(mode), str(mode)),
-            state=None if state is None else self._state_names.get(int(state), str(state)),
+            controller_outputs=outputs,
+            mode=None if mode is None else self._mode_names.get(int(mode), f"{mode:g}"),
+            state=None if state is None else self._state_names.get(int(state), f"{state:g}"),
             faults=names, fault_word=word,
-            speed_est_mps=self._get("status", "SPEED_EST"),
+            speed_est_mps=got.get("speed_estimate"),
             deadline_misses=None if misses is None else int(misses),
             slip_control_enabled=None if enable is None else bool(enable),
             bus_load=load_bits / (span * self.bitrate) if span else 0.0,
             bus_load_worst_case=self.worst_case_load, bitrate=self.bitrate,
-            frames_total=self.frames_total, frames_unknown=self.frames_unknown,
+            frames_total=self.frames_total, frames_other=self.frames_other,
             wheels=tuple(self._wheel(i, w, names) for i, w in enumerate(self.wheel_names)),
             messages=tuple(self._message(track, span) for track in self.tracks.values()))
 
@@ -338,12 +367,18 @@ class MonitorModel:
         return min(RATE_WINDOW_S, max(now - self.t_first, 1e-3))
 
     def _wheel(self, i: int, w: str, faults: tuple[str, ...]) -> WheelFigures:
+        p, got = self.protocol, self._values
+        position = self._speeds[i]
+        driven, commanded = p.driven[i], p.tq[i] is not None
         return WheelFigures(
-            name=w, slip=self._get("slip", f"SLIP_{w}"), slip_target=self._slip_target(),
-            speed_radps=self._speeds[i].speed(),
-            driver_torque_nm=self._get("driver", "TORQUE_DEMAND"),
-            torque_cmd_nm=self._get("torque", f"TQ_{w}"),
-            faults=tuple(f for f in faults if f.endswith(f"_{w}")))
+            name=w, slip=got.get(("slip", i)),
+            slip_target=self._slip_target() if driven else None,
+            speed_radps=position.speed() if position is not None
+            else got.get(("wheel_speed", i)),
+            driver_torque_nm=got.get("demand") if driven else None,
+            torque_cmd_nm=got.get(("torque", i)),
+            faults=tuple(f for f in faults if f.endswith(f"_{w}")),
+            driven=driven, commanded=commanded)
 
     def _prune(self, now: float) -> None:
         """Drop the receive times that fell out of the rate window at ``now``."""
@@ -360,11 +395,9 @@ class MonitorModel:
     @staticmethod
     def _message(track: _Track, span: float) -> MessageFigures:
         times = track.times
-        st = track.check.stats if track.check is not None else None
+        st = track.check.stats
         return MessageFigures(
             name=track.mc.name, frame_id=track.mc.frame_id, frames=track.frames,
-            rate_hz=len(times) / span if span else 0.0,
-            crc_errors=st.crc_errors if st else 0,
-            counter_errors=st.counter_repeated + st.counter_wrong + st.counter_jumps if st else 0,
-            dlc_errors=st.dlc_errors if st else track.dlc_errors,
-            frames_lost=st.frames_lost if st else 0, gaps=track.gaps)
+            rate_hz=len(times) / span if span else 0.0, crc_errors=st.crc_errors,
+            counter_errors=st.counter_repeated + st.counter_wrong + st.counter_jumps,
+            dlc_errors=st.dlc_errors, frames_lost=st.frames_lost, gaps=track.gaps)
