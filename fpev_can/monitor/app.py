@@ -61,10 +61,13 @@ def format_vehicle(f: Figures) -> str:
     """The text of the vehicle panel: mode, faults by name, speed, misses, bus load."""
     faults = "\n".join(f"  {name}" for name in f.faults) if f.faults else "  none"
     enabled = {None: "--", True: "on", False: "off"}[f.slip_control_enabled]
+    car = ("" if f.reference_speed_mps is None
+           else f"car speed {_num(f.reference_speed_mps, '6.2f', ' m/s')}\n")
     return (f"mode      {f.mode or '--'}\n"
             f"state     {f.state or '--'}\n"
             f"slip ctl  {enabled}\n"
             f"speed est {_num(f.speed_est_mps, '6.2f', ' m/s')}\n"
+            f"{car}"
             f"deadline misses {_num(f.deadline_misses, 'd')}\n"
             f"bus load  {100 * f.bus_load:5.1f} % of {f.bitrate // 1000} kbit/s\n"
             f"DBC worst case {100 * f.bus_load_worst_case:5.1f} %\n"
@@ -265,7 +268,8 @@ class MonitorApp(App):
         span = self.model.history_s
         if history and f.t is not None:  # a short log or a fresh start fills the width
             span = min(span, max(f.t - history[0][0], 0.1))
-        plt.title(f"slip, last {span:.2g} s (target dashed)")
+        plt.title(f"slip, last {span:.2g} s (target dashed)" if self.model.slip_wheels
+                  else "slip: the profile has no slip output")
         plt.xlim(-span, 0.0)
         if history and f.t is not None:
             x = [h[0] - f.t for h in history]

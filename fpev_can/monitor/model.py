@@ -91,6 +91,7 @@ class Figures:
     faults: tuple[str, ...]
     fault_word: int | None
     speed_est_mps: float | None
+    reference_speed_mps: float | None  # the car's own speed, where the profile binds it
     deadline_misses: int | None
     slip_control_enabled: bool | None
     bus_load: float
@@ -218,7 +219,8 @@ class MonitorModel:
         self.history_s = history_s
         self.wheel_names = tuple(p.wheel_names)
         self.worst_case_load = bus_load(p.codec.db, bitrate, data_bitrate)["bus_load_worst_case"]
-        messages = [*p.rx_messages, *p.torque_msgs, *p.report_msgs]
+        messages = [*p.rx_messages, *p.torque_msgs, *p.report_msgs,
+                    *([p.reference.mc] if p.reference is not None else [])]
         self.tracks = {mc.frame_id: _Track(mc, p.guards[mc.name], self._period_s(mc))
                        for mc in sorted(set(messages), key=lambda m: m.frame_id)}
         self.controller_ids = frozenset(p.tx_ids)
@@ -231,7 +233,8 @@ class MonitorModel:
             *(("mode", b) for b in p.mode), *p.status_bound.items(),
             *((("slip", i), b) for b, i in zip(p.slip_bound, p.slip_wheel, strict=True)),
             *((("wheel_speed", i), b) for i, b in enumerate(p.wheel_speed)),
-            ("demand", p.demand), ("target", p.target), ("enable", p.enable)]
+            ("demand", p.demand), ("target", p.target), ("enable", p.enable),
+            ("reference_speed", p.reference)]
         for key, b in bindings:
             if b is not None:
                 self._sinks.setdefault(b.mc.frame_id, []).append((key, b.index, b.factor))
@@ -352,6 +355,7 @@ class MonitorModel:
             state=None if state is None else self._state_names.get(int(state), f"{state:g}"),
             faults=names, fault_word=word,
             speed_est_mps=got.get("speed_estimate"),
+            reference_speed_mps=got.get("reference_speed"),
             deadline_misses=None if misses is None else int(misses),
             slip_control_enabled=None if enable is None else bool(enable),
             bus_load=load_bits / (span * self.bitrate) if span else 0.0,
