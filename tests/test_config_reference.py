@@ -63,3 +63,28 @@ def test_one_copy_of_each_packaged_file():
                           ("configs/paper_sim.yaml", "paper_sim.yaml")):
         assert (REPO / top).resolve() == (PACKAGE_DATA / packaged).resolve(), top
         assert not (PACKAGE_DATA / packaged).is_symlink()  # the real file is packaged
+
+
+def test_config_show_with_a_vehicle_prints_the_profile_too(capsys):
+    """Two YAML documents: the configuration, then every key of the vehicle profile after
+    its defaults (here the renamed bus, which leaves out most optional keys)."""
+    import dataclasses
+
+    from fpev_can.vehicles.profile import Binding, VehicleProfile, load_profile, profile_from_dict
+
+    path = REPO / "tests" / "data" / "fpev4_renamed.yaml"
+    assert main(["-q", "config", "show", "--vehicle", str(path)]) == 0
+    out = capsys.readouterr().out
+    cfg, profile = yaml.safe_load_all(out)
+    assert config_from_dict(cfg) == load_config()
+    assert profile_from_dict(profile, "shown") == load_profile(path)
+    assert list(profile) == [f.name for f in dataclasses.fields(VehicleProfile)]
+    given = yaml.safe_load(path.read_text())
+    assert "integrity" in given and "messages" not in given and "accel_y" in given["inputs"]
+    assert profile["messages"] == {} and profile["dbc_strict"] is True  # defaults shown
+    assert profile["inputs"]["reference_speed"] is None
+    assert list(profile["inputs"]["accel_x"]) == [f.name for f in dataclasses.fields(Binding)]
+    assert profile["inputs"]["accel_x"]["scale"] == -1.0
+    assert "(DBC: " in out and "fpev4_renamed.dbc" in out
+    assert main(["-q", "config", "show"]) == 0
+    assert "---" not in capsys.readouterr().out  # without --vehicle: the configuration only

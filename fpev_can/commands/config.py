@@ -1,7 +1,9 @@
 """The configuration: ``show`` prints the effective one, ``reference`` documents every key.
 
-``fpev-can config show [--config F]`` prints, as YAML, every key after defaults (the
-packaged fpev4_sawyer.yaml when no --config is given, the commands' default).
+``fpev-can config show [--config F] [--vehicle F]`` prints, as YAML, every key after
+defaults (the packaged fpev4_sawyer.yaml when no --config is given, the commands'
+default); with ``--vehicle``, every key of that vehicle profile after its defaults
+follows as a second YAML document (``yaml.safe_load_all`` reads both).
 ``fpev-can config reference`` prints every key with type, unit, default, allowed range,
 the commands that read it and its meaning (docs/config.md is this output).
 """
@@ -10,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+
+from fpev_can.commands._helpers import add_vehicle_argument
 
 NAME = "config"
 HELP = "print the effective configuration or the reference of every key"
@@ -21,6 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                           description="Every key after defaults, as load_config gives it.")
     show.add_argument("--config", type=Path, default=None,
                       help="configuration YAML (default: the embedded fpev4_sawyer.yaml)")
+    add_vehicle_argument(show)
     sub.add_parser("reference", help="every key: type, unit, default, range, users, meaning",
                    description="The configuration reference as Markdown (docs/config.md).")
 
@@ -38,4 +43,12 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     print(f"# effective configuration from {args.config or DEFAULT_CONFIG} and the defaults")
     print(yaml.safe_dump(to_dict(cfg), sort_keys=False), end="")
+    if args.vehicle is not None:
+        from fpev_can.vehicles.profile import load_profile, profile_dbc
+
+        profile = load_profile(args.vehicle)
+        dbc = profile_dbc(profile, args.vehicle)
+        print(f"---\n# effective vehicle profile from {args.vehicle} and the defaults "
+              f"(DBC: {dbc or 'the packaged fpev4.dbc'})")
+        print(yaml.safe_dump(to_dict(profile), sort_keys=False), end="")
     return 0
