@@ -92,3 +92,38 @@ def test_chromium_draws_the_dashboard(server, web_tool, tmp_path):
     assert share(INTRO) < 0.1, "textual-serve's intro screen, not the dashboard"
     assert share(PRIMARY) > 0.002, "no panel borders drawn"
     assert share(ACCENT) > 0.002, "no selected-wheel border drawn"
+
+
+def test_sigterm_with_a_page_open_ends_its_app_processes(web_tool):
+    """SIGTERM to the server alone (as systemd or a supervisor sends it) while a page is
+    open: the server ends the page's shell and app process first, then closes the page
+    and exits 0. (textual-serve alone closes the page and then waits for the app to quit,
+    about 20 s here: a supervisor that kills it meanwhile leaves the app orphaned.)"""
+    import signal
+
+    import psutil
+
+    args = ["--interface", "virtual", "--channel", "monitor-web-sigterm"]
+    with web_tool.MonitorServer(args) as srv:
+        async def scenario():
+            url = f"ws://127.0.0.1:{srv.port}/ws?width=160&height=50"
+            async with aiohttp.ClientSession() as session, session.ws_connect(url) as ws:
+                while (await ws.receive(timeout=60)).type != aiohttp.WSMsgType.BINARY:
+                    pass  # the app's first bytes: its process runs
+                children = psutil.Process(srv.proc.pid).children(recursive=True)
+                commands = [" ".join(c.cmdline()) for c in children]
+                srv.proc.send_signal(signal.SIGTERM)
+                while (await ws.receive()).type not in (
+                        aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED,
+                        aiohttp.WSMsgType.CLOSING):
+                    pass  # read on, as a browser does, until the server closes the page
+                alive_at_close = [c.pid for c in children if c.is_running()]
+                return children, commands, alive_at_close, await asyncio.to_thread(
+                    srv.proc.wait, 60)
+
+        children, commands, alive_at_close, rc = asyncio.run(scenario())
+        assert any("-m fpev_can monitor" in c and "monitor-web-sigterm" in c for c in commands)
+        assert alive_at_close == [], "the page was closed before its app processes ended"
+        assert rc == 0
+        _gone, alive = psutil.wait_procs(children, timeout=5)
+        assert alive == [], f"left running: {[c.pid for c in alive]}"

@@ -17,6 +17,7 @@ on 127.0.0.1 unless ``--host`` names another address.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ipaddress
 import logging
 import shlex
@@ -31,6 +32,8 @@ NAME = "monitor"
 HELP = "live view of the controller (terminal or --web), from a bus or a --log"
 log = logging.getLogger("fpev_can.monitor")
 
+#: Seconds the app processes get to end on SIGTERM before SIGKILL.
+CHILD_STOP_S = 3.0
 #: Options of the parent that the browser's app process does not take again.
 _WEB_ONLY = ("web", "host", "port")
 
@@ -85,11 +88,41 @@ def _child_argv(args: argparse.Namespace) -> list[str]:
     return argv
 
 
+def stop_children(timeout_s: float = CHILD_STOP_S) -> int:
+    """Terminate every process this one started (textual-serve's shells and the app
+    processes under them), SIGKILL any still there after ``timeout_s``; how many."""
+    import psutil
+
+    children = psutil.Process().children(recursive=True)
+    for child in children:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            child.terminate()
+    _gone, alive = psutil.wait_procs(children, timeout=timeout_s)
+    for child in alive:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            child.kill()
+    return len(children)
+
+
 def _serve(args: argparse.Namespace) -> int:
     try:
         from textual_serve.server import Server
     except ImportError as exc:
         raise FpevError("--web needs textual-serve: pip install 'fpev-can[monitor]'") from exc
+
+    class _Server(Server):
+        """textual-serve's server that ends its app processes on SIGTERM and SIGINT.
+
+        Its own handler only asks aiohttp to shut down, which then waits for each open
+        page's app to quit; an app that does not (or a server killed while it waits)
+        leaves them orphaned, each spinning on its closed pipes.
+        """
+
+        def request_exit(self) -> None:
+            stopped = stop_children()
+            log.info("stopping: ended %d child process(es) of the open pages", stopped)
+            super().request_exit()
+
     # textual-serve runs the command through the shell, once per browser connection
     command = shlex.join([sys.executable, "-m", "fpev_can", "monitor", *_child_argv(args)])
     try:
@@ -100,7 +133,7 @@ def _serve(args: argparse.Namespace) -> int:
         log.warning("--host %s: the dashboard is served beyond this machine, without a login",
                     args.host)
     print(f"fpev-can monitor: serving on http://{args.host}:{args.port}", flush=True)
-    Server(command, host=args.host, port=args.port, title="fpev-can monitor").serve()
+    _Server(command, host=args.host, port=args.port, title="fpev-can monitor").serve()
     return 0
 
 
