@@ -181,3 +181,27 @@ def test_log_player_pace_pause_and_seek():
     assert p.finished and p.elapsed == pytest.approx(1.0)
     with pytest.raises(Exception, match="--speed"):
         LogPlayer(frames, "x", speed=0)
+
+
+def test_lockstep_log_at_simulated_time_reads_its_real_rates(sawyer_cfg, proto, tmp_path):
+    """A lockstep run's log is stamped with simulated time (1 kHz from a fixed epoch,
+    issue 14), however fast it ran: the monitor reads each message at its DBC rate and
+    the bus load at dbc-report's figure without stuffing, not the wall clock's."""
+    from fpev_can.canbus.busload import bus_load
+    from fpev_can.config import with_overrides
+    from fpev_can.sim.lockstep import run_lockstep_loop
+
+    cfg = with_overrides(sawyer_cfg, {"scenario.duration_s": 1.2})
+    log = tmp_path / "lockstep.log"
+    run_lockstep_loop(cfg, proto, log_path=log)
+    player = LogPlayer.from_file(log)
+    model = MonitorModel(proto)
+    for f in player.play_to(1.1):  # the last second before the controller's stop
+        model.feed(f.t, f.can_id, f.data)
+    fig = model.figures(player.position)
+    rates = {m.name: m.rate_hz for m in fig.messages}
+    dbc = {f["name"]: f for f in bus_load(proto.codec.db)["frames"]}
+    assert rates == pytest.approx({name: f["rate_hz"] for name, f in dbc.items()}, abs=1.0)
+    assert fig.bus_load == pytest.approx(bus_load(proto.codec.db)["bus_load_nominal"],
+                                         abs=0.002)
+    assert all(m.gaps == m.frames_lost == m.counter_errors == 0 for m in fig.messages)
