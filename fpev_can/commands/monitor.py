@@ -26,6 +26,7 @@ import sys
 from pathlib import Path
 
 from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
+from fpev_can.commands.dbc_report import DEFAULT_BITRATE
 from fpev_can.errors import FpevError
 
 NAME = "monitor"
@@ -168,7 +169,9 @@ def run(args: argparse.Namespace) -> int:
         source = BusListener(bus, f"{settings['interface']} {settings.get('channel') or ''}")
 
     def model() -> MonitorModel:
-        return MonitorModel(proto, bitrate or cfg.bus.bitrate,
+        # the bitrate the load is measured against: given, else the config's, else the
+        # one dbc-report assumes (classic CAN's 1 Mbit/s)
+        return MonitorModel(proto, int(bitrate or cfg.bus.bitrate or DEFAULT_BITRATE),
                             data_bitrate=data_bitrate or cfg.bus.data_bitrate)
 
     try:

@@ -220,7 +220,7 @@ class MonitorModel:
         self.wheel_names = tuple(p.wheel_names)
         self.worst_case_load = bus_load(p.codec.db, bitrate, data_bitrate)["bus_load_worst_case"]
         messages = [*p.rx_messages, *p.torque_msgs, *p.report_msgs,
-                    *([p.reference.mc] if p.reference is not None else [])]
+                    *([p.reference.mc] if isinstance(p.reference, Bound) else [])]
         self.tracks = {mc.frame_id: _Track(mc, p.guards[mc.name], self._period_s(mc))
                        for mc in sorted(set(messages), key=lambda m: m.frame_id)}
         self.controller_ids = frozenset(p.tx_ids)
@@ -228,7 +228,7 @@ class MonitorModel:
         self._state_names = _value_names(p.status_bound.get("state"))
         #: frame ID -> [(key, signal index, factor)] of the values it carries.
         self._sinks: dict[int, list[tuple[object, int, float]]] = {}
-        bindings: list[tuple[object, Bound | None]] = [
+        bindings: list[tuple[object, object]] = [
             *((("torque", i), b) for i, b in enumerate(p.tq)),
             *(("mode", b) for b in p.mode), *p.status_bound.items(),
             *((("slip", i), b) for b, i in zip(p.slip_bound, p.slip_wheel, strict=True)),
@@ -236,7 +236,7 @@ class MonitorModel:
             ("demand", p.demand), ("target", p.target), ("enable", p.enable),
             ("reference_speed", p.reference)]
         for key, b in bindings:
-            if b is not None:
+            if isinstance(b, Bound):  # None: the profile does not bind it
                 self._sinks.setdefault(b.mc.frame_id, []).append((key, b.index, b.factor))
         self._slip_ids = frozenset(b.mc.frame_id for b in p.slip_bound)
         #: frame ID -> [(wheel, position signal index)] of the position sources.
