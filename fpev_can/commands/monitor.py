@@ -3,10 +3,12 @@
 Per wheel: slip estimate and target, wheel speed, driver and commanded torque, its
 faults; for the vehicle: mode and state, the fault list by name, speed estimate, deadline
 misses, frames, rates and receive errors per message, bus load against the DBC's worst
-case, and a plot of the last seconds of slip. Source: a live bus (the bus options of
-``run``; it only listens, never sends) or a recorded log (``--log``, any format
-``replay`` reads) at its pace (``--speed``). Keys: q quit, space pause, r reset counters,
-w next wheel large, left/right seek a log by 1 s.
+case, and a plot of the last seconds of slip. Source: a live bus (python-can's bus
+options, as ``run`` takes them; it only listens, never sends) or a recorded log
+(``--log``, any format ``replay`` reads) at its pace (``--speed``); the bus is the
+packaged FPEV4 one or the vehicle profile's (``--vehicle``: its wheels, messages and
+signals; an observe-only profile shows the sensors). Keys: q quit, space pause, r reset
+counters, w next wheel large, left/right seek a log by 1 s.
 
 For scripts: ``--snapshot-after S`` prints the screen after S seconds of input as plain
 text (``--snapshot-svg FILE`` also as SVG) and exits 0; ``--json`` prints the figures as
