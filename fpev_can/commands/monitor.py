@@ -3,10 +3,12 @@
 Per wheel: slip estimate and target, wheel speed, driver and commanded torque, its
 faults; for the vehicle: mode and state, the fault list by name, speed estimate, deadline
 misses, frames, rates and receive errors per message, bus load against the DBC's worst
-case, and a plot of the last seconds of slip. Source: a live bus (the bus options of
-``run``; it only listens, never sends) or a recorded log (``--log``, any format
-``replay`` reads) at its pace (``--speed``). Keys: q quit, space pause, r reset counters,
-w next wheel large, left/right seek a log by 1 s.
+case, and a plot of the last seconds of slip. Source: a live bus (python-can's bus
+options, as ``run`` takes them; it only listens, never sends) or a recorded log
+(``--log``, any format ``replay`` reads) at its pace (``--speed``); the bus is the
+packaged FPEV4 one or the vehicle profile's (``--vehicle``: its wheels, messages and
+signals; an observe-only profile shows the sensors). Keys: q quit, space pause, r reset
+counters, w next wheel large, left/right seek a log by 1 s.
 
 For scripts: ``--snapshot-after S`` prints the screen after S seconds of input as plain
 text (``--snapshot-svg FILE`` also as SVG) and exits 0; ``--json`` prints the figures as
@@ -17,6 +19,7 @@ on 127.0.0.1 unless ``--host`` names another address.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import ipaddress
 import logging
 import shlex
@@ -24,13 +27,16 @@ import socket
 import sys
 from pathlib import Path
 
-from fpev_can.commands._helpers import add_bus_arguments, default_config
+from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
+from fpev_can.commands.dbc_report import DEFAULT_BITRATE
 from fpev_can.errors import FpevError
 
 NAME = "monitor"
 HELP = "live view of the controller (terminal or --web), from a bus or a --log"
 log = logging.getLogger("fpev_can.monitor")
 
+#: Seconds the app processes get to end on SIGTERM before SIGKILL.
+CHILD_STOP_S = 3.0
 #: Options of the parent that the browser's app process does not take again.
 _WEB_ONLY = ("web", "host", "port")
 
@@ -44,15 +50,9 @@ def _positive(text: str) -> float:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
-    # The bus helper's --log writes traffic and --lockstep paces a node; the monitor
-    # writes nothing and follows no one: --log names the log to play, --lockstep goes.
-    # argparse's "resolve" handler replaces them (set on the group that holds them).
-    p._optionals.conflict_handler = "resolve"
-    p.add_argument("--lockstep", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--log", type=Path, default=None, metavar="FILE",
                    help="play a recorded log (candump, .asc, .blf, .trc, .csv, ...) "
                         "instead of listening on a bus")
-    p._optionals.conflict_handler = "error"
     p.add_argument("--speed", type=_positive, default=1.0,
                    help="log playback speed, times the recorded pace (default: 1)")
     p.add_argument("--duration", type=_positive, default=None, metavar="S",
@@ -91,11 +91,41 @@ def _child_argv(args: argparse.Namespace) -> list[str]:
     return argv
 
 
+def stop_children(timeout_s: float = CHILD_STOP_S) -> int:
+    """Terminate every process this one started (textual-serve's shells and the app
+    processes under them), SIGKILL any still there after ``timeout_s``; how many."""
+    import psutil
+
+    children = psutil.Process().children(recursive=True)
+    for child in children:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            child.terminate()
+    _gone, alive = psutil.wait_procs(children, timeout=timeout_s)
+    for child in alive:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            child.kill()
+    return len(children)
+
+
 def _serve(args: argparse.Namespace) -> int:
     try:
         from textual_serve.server import Server
     except ImportError as exc:
         raise FpevError("--web needs textual-serve: pip install 'fpev-can[monitor]'") from exc
+
+    class _Server(Server):
+        """textual-serve's server that ends its app processes on SIGTERM and SIGINT.
+
+        Its own handler only asks aiohttp to shut down, which then waits for each open
+        page's app to quit; an app that does not (or a server killed while it waits)
+        leaves them orphaned, each spinning on its closed pipes.
+        """
+
+        def request_exit(self) -> None:
+            stopped = stop_children()
+            log.info("stopping: ended %d child process(es) of the open pages", stopped)
+            super().request_exit()
+
     # textual-serve runs the command through the shell, once per browser connection
     command = shlex.join([sys.executable, "-m", "fpev_can", "monitor", *_child_argv(args)])
     try:
@@ -106,7 +136,7 @@ def _serve(args: argparse.Namespace) -> int:
         log.warning("--host %s: the dashboard is served beyond this machine, without a login",
                     args.host)
     print(f"fpev-can monitor: serving on http://{args.host}:{args.port}", flush=True)
-    Server(command, host=args.host, port=args.port, title="fpev-can monitor").serve()
+    _Server(command, host=args.host, port=args.port, title="fpev-can monitor").serve()
     return 0
 
 
@@ -119,26 +149,32 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.monitor.model import MonitorModel
     from fpev_can.monitor.output import run_json, run_snapshot
     from fpev_can.monitor.sources import BusListener, LogPlayer
-    from fpev_can.nodes.setup import bus_factory, load_protocol
+    from fpev_can.nodes.setup import bus_factory, bus_settings, load_protocol
 
     if args.snapshot_svg and args.snapshot_after is None:
         raise FpevError("--snapshot-svg needs --snapshot-after S")
     cfg = default_config(args.config)
-    proto = load_protocol(cfg, args.dbc)
+    proto = load_protocol(cfg, args.dbc, args.vehicle)
     if args.web:
         if args.log is not None:
             LogPlayer.from_file(args.log)  # a bad log fails here, not in the browser
         return _serve(args)
+    bitrate, data_bitrate = args.bitrate, args.data_bitrate
     if args.log is not None:
         source: LogPlayer | BusListener = LogPlayer.from_file(args.log, args.speed)
     else:
-        # No filters: the monitor counts every frame on the bus for its load figure.
-        bus = bus_factory(cfg, [], interface=args.interface, channel=args.channel)()
-        source = BusListener(bus, f"{args.interface or cfg.bus.interface} "
-                                  f"{args.channel or cfg.bus.channel}")
+        settings = bus_settings(cfg, bus_options(args))
+        bitrate, data_bitrate = settings.get("bitrate"), settings.get("data_bitrate")
+        # No frame IDs (python-can: an empty filter list passes every frame): the monitor
+        # counts every frame on the bus for its load figure.
+        bus = bus_factory(cfg, [], settings=settings)()
+        source = BusListener(bus, f"{settings['interface']} {settings.get('channel') or ''}")
 
     def model() -> MonitorModel:
-        return MonitorModel(proto, cfg.bus.bitrate)
+        # the bitrate the load is measured against: given, else the config's, else the
+        # one dbc-report assumes (classic CAN's 1 Mbit/s)
+        return MonitorModel(proto, int(bitrate or cfg.bus.bitrate or DEFAULT_BITRATE),
+                            data_bitrate=data_bitrate or cfg.bus.data_bitrate)
 
     try:
         if args.json:

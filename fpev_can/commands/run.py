@@ -18,7 +18,12 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from fpev_can.commands._helpers import add_bus_arguments, bus_options, default_config
+from fpev_can.commands._helpers import (
+    add_bus_arguments,
+    add_node_arguments,
+    bus_options,
+    default_config,
+)
 from fpev_can.commands._outputs import check_output_file, positive_seconds
 
 NAME = "run"
@@ -28,6 +33,7 @@ log = logging.getLogger("fpev_can.run")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
+    add_node_arguments(p)
     p.add_argument("--duration", type=positive_seconds, default=None,
                    help="stop after S seconds")
     p.add_argument("--realtime", action="store_true",
