@@ -88,3 +88,20 @@ def test_duration_must_be_positive_and_finite(command, duration, capsys):
         main([command, "--duration", duration])
     assert exc.value.code == 2
     assert "finite number of seconds > 0" in capsys.readouterr().err
+
+
+def test_every_json_the_project_writes_is_strict(tmp_path):
+    """summary.json of demo holds NaN figures where nothing was measured; they are written
+    as null, never as the non-JSON literal NaN (jq and browsers refuse it)."""
+    import json
+
+    from fpev_can import jsonio
+
+    text = jsonio.dumps({"a": float("nan"), "b": [1.0, float("inf")], "c": (2, -float("inf"))})
+    assert json.loads(text) == {"a": None, "b": [1.0, None], "c": [2, None]}
+    from fpev_can.cli import main
+    assert main(["-q", "demo", "--duration", "0.05", "--out", str(tmp_path)]) == 0
+
+    def refuse(name):
+        raise ValueError(f"non-JSON literal {name} in summary.json")
+    json.loads((tmp_path / "summary.json").read_text(), parse_constant=refuse)

@@ -31,6 +31,7 @@ LAYERS: dict[str, str] = {
     "config": "foundation",
     "dataclass_build": "foundation",
     "config_reference": "foundation",
+    "jsonio": "foundation",
     "physics": "core",
     "estimation": "core",
     "control": "core",

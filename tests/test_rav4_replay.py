@@ -181,3 +181,24 @@ def test_shadow_mode_compares_every_inverters_torque_frame(sawyer_cfg, tmp_path)
     assert not pr["all_matched"] and pr["matched"] == pr["recorded"] - 1
     assert pr["first_mismatch"]["message"] == "INV_RR_CMD"
     assert pr["first_mismatch"]["signal"] == "TRQ"
+
+
+def test_a_fleet_of_car_logs_replays_with_the_profile(tmp_path):
+    """`replay DIR --vehicle F`: every log of the folder is replayed with the profile (not
+    the packaged FPEV4 bus), and the fleet table carries the reference-speed figures."""
+    import pandas as pd
+
+    lines = SLICE.read_text().splitlines(keepends=True)
+    logs = tmp_path / "drives"
+    logs.mkdir()
+    half = len(lines) // 2
+    (logs / "a.log").write_text("".join(lines[:half]))
+    (logs / "b.log").write_text("".join(lines[half:]))
+    out = tmp_path / "fleet"
+    assert main(["-q", "replay", str(logs), "--vehicle", str(PROFILE), "--workers", "1",
+                 "--out", str(out), "--no-progress"]) == 0
+    table = pd.read_parquet(out / "fleet.parquet").set_index("log")
+    assert sorted(table.index) == ["a.log", "b.log"]
+    assert table["error"].isna().all()
+    assert (table["frames_used"] > 1000).all()
+    assert (table["speed_ref_rmse_mps"] < GOAL_RMSE_MPS).all()

@@ -13,7 +13,6 @@ benchmark ran (whether or not the targets were met), 2 on bad usage.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from pathlib import Path
@@ -57,6 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from fpev_can.commands._outputs import check_output_file
     check_output_file(args.json, "--json")
+    from fpev_can import jsonio
     from fpev_can.bench import BenchOptions, format_table, run_all
     from fpev_can.bench.runner import BENCHMARKS, stages
     from fpev_can.commands._helpers import default_config, progress_bar
@@ -102,6 +102,6 @@ def run(args: argparse.Namespace) -> int:
     print("targets met: all" if not missed else f"targets missed: {', '.join(missed)}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        args.json.write_text(jsonio.dumps(result, indent=2) + "\n")
         print(f"wrote {args.json}")
     return 0

@@ -9,12 +9,12 @@ true against estimated slip ratio, speed and torque, writes DIR/summary.json.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from fpev_can import jsonio
 from fpev_can.commands._helpers import add_vehicle_argument
 from fpev_can.commands._outputs import check_output_dir, check_output_file, positive_seconds
 
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         "lambda_target": cfg.controller.slip_target,
         "speed_final_mps": float(tr.speed_true[-1]),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "summary.json").write_text(jsonio.dumps(summary, indent=2) + "\n")
     plot_slip_control(tr, cfg.encoders.load_bits,
                       f"demo over CAN: {cfg.name}, wheel FL, lockstep on a virtual bus",
                       out / "demo.png", cfg.controller.slip_target)

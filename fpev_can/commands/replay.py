@@ -168,7 +168,8 @@ def _warn_input(path: Path, s: dict) -> None:
 def _fleet(logs: list[Path], cfg, args: argparse.Namespace, opts, show: bool) -> int:
     from fpev_can.replay.fleet import run_fleet
 
-    res = run_fleet(logs, cfg, args.out, opts, dbc=args.dbc, workers=args.workers,
+    res = run_fleet(logs, cfg, args.out, opts, dbc=args.dbc, vehicle=args.vehicle,
+                    workers=args.workers,
                     scheduler=args.scheduler, progress=show)
     print(f"{len(logs)} logs: {res.ran} replayed, {res.skipped} already done, "
           f"{len(res.failed)} failed; wrote {', '.join(str(f) for f in res.files)}")

@@ -11,13 +11,13 @@ from its cycle (tools/fpev-can.service).
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from fpev_can import jsonio
 from fpev_can.commands._helpers import (
     add_bus_arguments,
     add_node_arguments,
@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     d = summary.as_dict()
     log.info("controller stopped: %s", human_summary(d))
     if args.summary:
-        args.summary.write_text(json.dumps(d, indent=2) + "\n")
+        args.summary.write_text(jsonio.dumps(d, indent=2) + "\n")
     if notes is not None:
         assert node.cycle_latencies is not None  # kept for the notes
         notes.save(args.cycle_notes, node.cycle_latencies)

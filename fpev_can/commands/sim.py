@@ -15,6 +15,7 @@ import threading
 import time
 from pathlib import Path
 
+from fpev_can import jsonio
 from fpev_can.commands._helpers import (
     add_bus_arguments,
     add_node_arguments,
@@ -84,5 +85,5 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         args.out.mkdir(parents=True, exist_ok=True)
         station.truth.write_csv(args.out / "trajectory.csv")
-        (args.out / "vehicle_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (args.out / "vehicle_summary.json").write_text(jsonio.dumps(summary, indent=2) + "\n")
     return 0 if stats.lockstep_timeouts == 0 or not args.lockstep else 1

@@ -30,6 +30,7 @@ import math
 from collections import deque
 from dataclasses import asdict, dataclass
 
+from fpev_can import jsonio
 from fpev_can.canbus.busload import bus_load, fd_frame_time, frame_bits
 from fpev_can.canbus.codec import MessageCodec
 from fpev_can.canbus.rx import RxCheck
@@ -104,17 +105,8 @@ class Figures:
 
     def as_dict(self) -> dict:
         """The figures as plain JSON-ready data (NaN becomes None)."""
-        return _finite(asdict(self))
+        return jsonio.finite(asdict(self))
 
-
-def _finite(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
 
 
 def _value_names(b: Bound | None) -> dict[int, str]:

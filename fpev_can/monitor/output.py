@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -11,6 +10,7 @@ from typing import IO
 
 from textual.pilot import Pilot
 
+from fpev_can import jsonio
 from fpev_can.monitor.app import MonitorApp
 from fpev_can.monitor.model import MonitorModel
 from fpev_can.monitor.sources import BusListener, LogPlayer
@@ -30,7 +30,7 @@ def run_json(source: LogPlayer | BusListener, model: MonitorModel, out: IO[str],
 
     def emit(now: float | None, elapsed: float) -> None:
         nonlocal emitted_at
-        out.write(json.dumps(model.figures(now).as_dict()) + "\n")
+        out.write(jsonio.dumps(model.figures(now).as_dict()) + "\n")
         out.flush()
         emitted_at = elapsed
 

@@ -74,22 +74,25 @@ def log_names(logs: list[Path]) -> list[str]:
             for b, p in zip(base, logs, strict=False)]
 
 
-def fleet_key(path: Path, opts: ReplayOptions, config: dict, dbc: str | None) -> str:
-    """What makes a log's result: the file (path, size, mtime), options, config, DBC."""
+def fleet_key(path: Path, opts: ReplayOptions, config: dict, dbc: str | None,
+              vehicle: str | None = None) -> str:
+    """What makes a log's result: the file (path, size, mtime), options, config, DBC and
+    vehicle profile."""
     st = path.stat() if path.exists() else None
     ident = {"path": str(path.resolve()), "size": st.st_size if st else None,
              "mtime_ns": st.st_mtime_ns if st else None, "options": asdict(opts),
-             "config": config, "dbc": dbc}
+             "config": config, "dbc": dbc, "vehicle": vehicle}
     return hashlib.sha1(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def replay_one(path: str, out: str, cycles_path: str, config: dict, dbc: str | None,
-               options: dict, key: str) -> dict:
-    """A fleet worker's job: one log replayed into ``out``; returns its table row."""
+               vehicle: str | None, options: dict, key: str) -> dict:
+    """A fleet worker's job: one log replayed into ``out`` with the vehicle profile at
+    ``vehicle`` (None: the packaged FPEV4 bus); returns its summary."""
     from fpev_can.nodes.setup import load_protocol
 
     cfg = config_from_dict(config, "fleet replay")
-    proto = load_protocol(cfg, dbc)
+    proto = load_protocol(cfg, dbc, vehicle)
     opts = ReplayOptions(**{**options, "cycles_path": cycles_path})
     return replay_log(path, cfg, proto, out, opts, annotate={"fleet_key": key})
 
@@ -151,7 +154,8 @@ class FleetResult:
 
 
 def run_fleet(logs: list[Path], cfg: Config, out: str | Path, opts: ReplayOptions, *,
-              dbc: str | Path | None = None, workers: int | None = None,
+              dbc: str | Path | None = None, vehicle: str | Path | None = None,
+              workers: int | None = None,
               scheduler: str | None = None, connect_timeout_s: float = 20.0,
               progress: bool = True) -> FleetResult:
     """Replay every log not done yet into ``out``; write the fleet table."""
@@ -161,20 +165,21 @@ def run_fleet(logs: list[Path], cfg: Config, out: str | Path, opts: ReplayOption
     out.mkdir(parents=True, exist_ok=True)
     config = to_dict(cfg)
     dbc_s = str(dbc) if dbc is not None else None
+    vehicle_s = str(Path(vehicle).resolve()) if vehicle is not None else None
     names = log_names(logs)
     options = {k: v for k, v in asdict(opts).items() if k != "cycles_path"}
     summaries: dict[str, dict] = {}
     errors: dict[str, str] = {}
     tasks = []
     for name, path in zip(names, logs, strict=False):
-        key = fleet_key(path, opts, config, dbc_s)
+        key = fleet_key(path, opts, config, dbc_s, vehicle_s)
         done = _done_summary(out / name, key)
         if done is not None:
             summaries[name] = done
             continue
         cycles = out / CYCLES_DIR / f"log={name}" / "part-0.parquet"
         tasks.append((name, (str(path), str(out / name), str(cycles), config, dbc_s,
-                             options, key)))
+                             vehicle_s, options, key)))
     skipped = len(logs) - len(tasks)
     if skipped:
         log.info("%s: %d of %d logs already done, %d to replay", out, skipped, len(logs),

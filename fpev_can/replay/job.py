@@ -8,13 +8,12 @@ replayed and written in chunks: memory stays flat with the log's length.
 
 from __future__ import annotations
 
-import json
-import math
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from fpev_can import jsonio
 from fpev_can.config import Config
 from fpev_can.logio.candump import CHUNK_BYTES
 from fpev_can.nodes.protocol import Protocol
@@ -120,8 +119,7 @@ def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
               cfg.estimator.sample_time_s)
         summary["outputs"].append(str(png))
     summary.update(annotate or {})
-    summary = _finite(summary)
-    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    (out / SUMMARY_FILE).write_text(jsonio.dumps(summary, indent=2) + "\n")
     return summary
 
 
@@ -140,13 +138,3 @@ def _plot(plots: list, png: Path, proto: Protocol, summary: dict, title: str,
     else:
         plot_replay(plots, png, title=title, sample_time_s=sample_time_s)
 
-
-def _finite(value):
-    """JSON without NaN/inf: they become null."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_finite(v) for v in value]
-    return value

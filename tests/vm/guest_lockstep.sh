@@ -20,7 +20,7 @@ for _ in $(seq 100); do
     ls -l "/proc/$dump/fd" 2>/dev/null | grep -q 'socket:' && break || sleep 0.1
 done
 
-fpev-can -v run --config "$cfg" --interface socketcan --channel vcan0 --lockstep \
+fpev-can -v run --config "$cfg" -i socketcan -c vcan0 --lockstep --log "$out/ctrl.blf" \
     --summary "$out/ctrl_summary.json" > "$out/ctrl.out" 2>&1 &
 ctrl=$!
 for _ in $(seq 600); do  # the interpreter starts slowly under emulation
@@ -30,7 +30,7 @@ for _ in $(seq 600); do  # the interpreter starts slowly under emulation
 done
 grep -q "controller up" "$out/ctrl.out"
 
-fpev-can -v sim --config "$cfg" --interface socketcan --channel vcan0 --lockstep \
+fpev-can -v sim --config "$cfg" -i socketcan -c vcan0 --lockstep \
     --duration "$(python -c "print($cycles / 1000)")" --out "$out/sim" > "$out/sim.out" 2>&1 &
 sim=$!
 

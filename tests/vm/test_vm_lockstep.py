@@ -135,3 +135,23 @@ def test_summary_table(run, capsys):
         print("\nvcan0 lockstep run (fpev-can run + fpev-can sim, candump -L):")
         for k, v in rows:
             print(f"  {k:<26} {v}")
+
+
+def test_controller_log_reads_back_and_replays_bit_for_bit(run, tmp_path):
+    """The controller's own --log (.blf, python-can's writer) in the VM run: python-can reads
+    it, and fpev-can replay in shadow mode reproduces every torque frame it sent."""
+    import can
+
+    from fpev_can.cli import main
+
+    blf = run["step"].out / "ctrl.blf"
+    with can.BLFReader(str(blf)) as reader:
+        messages = list(reader)
+    sent = [m for m in messages if m.arbitration_id == TORQUE and not m.is_rx]
+    assert len(sent) >= CYCLES
+    rc = main(["-q", "replay", str(blf), "--mode", "shadow", "--no-plot", "--out",
+               str(tmp_path)])
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    replay = summary["process_replay"]
+    assert rc == 0 and replay["all_matched"], replay
+    assert summary["crc_errors"] >= 1 and summary["dlc_errors"] >= 1  # the injected frames
