@@ -22,13 +22,9 @@ paper: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/fpev-can bench --json out/bench.json
 
-# Files held to `ruff format`; the rest of the tree joins once it has been formatted in one
-# commit (then check `.` and drop this list).
-FORMAT_CHECKED := tests/test_layout.py
-
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/ruff format --check $(FORMAT_CHECKED)
+	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
 # The VM test runs by default only in CI (CI=true); elsewhere it is skipped with a reason.

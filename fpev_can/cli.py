@@ -23,8 +23,11 @@ def _setup_logging(verbosity: int) -> None:
     level = logging.WARNING - 10 * verbosity
     under_journald = "JOURNAL_STREAM" in os.environ or "INVOCATION_ID" in os.environ
     # journald adds its own timestamps and unit names: print level and logger only.
-    fmt = "<%(levelno)s>%(name)s: %(message)s" if under_journald else (
-        "%(asctime)s %(levelname)-7s %(name)s: %(message)s")
+    fmt = (
+        "<%(levelno)s>%(name)s: %(message)s"
+        if under_journald
+        else ("%(asctime)s %(levelname)-7s %(name)s: %(message)s")
+    )
     handler = _StderrHandler()
     if under_journald:
         handler.setFormatter(_SyslogPrefixFormatter(fmt))
@@ -49,38 +52,65 @@ class _SyslogPrefixFormatter(logging.Formatter):
     """Prefix each line with ``<N>`` (sd-daemon priority) so journald keeps the level."""
 
     _PRIORITY: ClassVar[dict[int, int]] = {
-        logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3,
-        logging.CRITICAL: 2}
+        logging.DEBUG: 7,
+        logging.INFO: 6,
+        logging.WARNING: 4,
+        logging.ERROR: 3,
+        logging.CRITICAL: 2,
+    }
 
     def format(self, record: logging.LogRecord) -> str:
         priority = self._PRIORITY.get(record.levelno, 6)
         return f"<{priority}>{record.name}: {record.getMessage()}" + (
-            "\n" + self.formatException(record.exc_info) if record.exc_info else "")
+            "\n" + self.formatException(record.exc_info) if record.exc_info else ""
+        )
 
 
 def _discover() -> list:
     infos = sorted(pkgutil.iter_modules(commands.__path__), key=lambda i: i.name)
-    return [importlib.import_module(f"{commands.__name__}.{info.name}")
-            for info in infos if not info.name.startswith("_")]
+    return [
+        importlib.import_module(f"{commands.__name__}.{info.name}")
+        for info in infos
+        if not info.name.startswith("_")
+    ]
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fpev-can",
         description="Slip ratio estimation and control for in-wheel-motor EVs over CAN: "
-                    "simulation, live controller, simulated vehicle, log replay.")
+        "simulation, live controller, simulated vehicle, log replay.",
+    )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    parser.add_argument("-v", "--verbose", action="count", default=1,
-                        help="more log output (-v info is the default, -vv debug)")
-    parser.add_argument("-q", "--quiet", action="store_const", const=0, dest="verbose",
-                        help="warnings and errors only")
+    parser.add_argument(
+        "-v",
+        "--verbose",
+        action="count",
+        default=1,
+        help="more log output (-v info is the default, -vv debug)",
+    )
+    parser.add_argument(
+        "-q",
+        "--quiet",
+        action="store_const",
+        const=0,
+        dest="verbose",
+        help="warnings and errors only",
+    )
     # -v/-q after the subcommand too (their own destinations: a subparser's defaults would
     # overwrite the top-level counts)
     after = argparse.ArgumentParser(add_help=False)
-    after.add_argument("-v", "--verbose", action="count", default=0, dest="verbose_after",
-                       help="more log output (-vv debug)")
-    after.add_argument("-q", "--quiet", action="store_true", dest="quiet_after",
-                       help="warnings and errors only")
+    after.add_argument(
+        "-v",
+        "--verbose",
+        action="count",
+        default=0,
+        dest="verbose_after",
+        help="more log output (-vv debug)",
+    )
+    after.add_argument(
+        "-q", "--quiet", action="store_true", dest="quiet_after", help="warnings and errors only"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for mod in _discover():
         p = sub.add_parser(mod.NAME, help=mod.HELP, description=mod.__doc__, parents=[after])

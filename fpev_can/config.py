@@ -31,16 +31,28 @@ SLIP_TARGET_DEFAULT = 0.2
 SLIP_TARGET_MAX = 0.9
 
 
-def _rng(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
-         hi_open: bool = False, doc: str = "") -> dict:
+def _rng(
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    doc: str = "",
+) -> dict:
     return {"min": lo, "max": hi, "lo_open": lo_open, "hi_open": hi_open, "doc": doc}
 
 
-def num(default: Any, lo: float | None = None, hi: float | None = None, *,
-        lo_open: bool = False, hi_open: bool = False, doc: str = "") -> Any:
+def num(
+    default: Any,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    doc: str = "",
+) -> Any:
     """A numeric field with a default and an allowed range."""
-    return field(default=default, metadata=_rng(lo, hi, lo_open=lo_open, hi_open=hi_open,
-                                                 doc=doc))
+    return field(default=default, metadata=_rng(lo, hi, lo_open=lo_open, hi_open=hi_open, doc=doc))
 
 
 def opt(default: Any = None, doc: str = "", *, factory: Any = None) -> Any:
@@ -52,18 +64,22 @@ def opt(default: Any = None, doc: str = "", *, factory: Any = None) -> Any:
 
 # --------------------------------------------------------------------------- sections
 
+
 @dataclass(frozen=True)
 class VehicleConfig:
     """The car: body and wheels. Each simulated corner carries a quarter of ``mass_kg``."""
 
     mass_kg: float = num(1183.0, 0, 10000, lo_open=True, doc="whole vehicle mass M")
-    wheel_inertia_kgm2: float = num(2.25, 0, 100, lo_open=True,
-                                    doc="J of eq. 6: all inertia seen at the wheel")
-    tire_radius_m: float = num(0.287, 0.05, 2.0,
-                               doc="r; Table I's 0.574 m is the tyre's diameter")
-    wheels: int = num(len(WHEELS), 1, len(WHEELS),
-                      doc="corners in use (the vehicle profile's first n); 1 is the "
-                          "paper's quarter car")
+    wheel_inertia_kgm2: float = num(
+        2.25, 0, 100, lo_open=True, doc="J of eq. 6: all inertia seen at the wheel"
+    )
+    tire_radius_m: float = num(0.287, 0.05, 2.0, doc="r; Table I's 0.574 m is the tyre's diameter")
+    wheels: int = num(
+        len(WHEELS),
+        1,
+        len(WHEELS),
+        doc="corners in use (the vehicle profile's first n); 1 is the paper's quarter car",
+    )
     rolling_resistance: float = num(0.01, 0, 0.2, doc="rolling resistance coefficient")
     drag_area_m2: float = num(0.7, 0, 10, doc="Cd*A for aerodynamic drag")
     air_density_kgm3: float = num(1.2, 0, 2, doc="air density for aerodynamic drag")
@@ -85,8 +101,9 @@ class DrivetrainConfig:
     """Motor, reduction gear and output shaft between motor and wheel (two-mass model)."""
 
     gear_ratio: float = num(7.0, 1, 50, doc="motor turns per wheel turn")
-    motor_inertia_kgm2: float = num(0.002, 0, 1, lo_open=True,
-                                    doc="rotor inertia on the motor shaft")
+    motor_inertia_kgm2: float = num(
+        0.002, 0, 1, lo_open=True, doc="rotor inertia on the motor shaft"
+    )
     stiffness_nm_per_rad: float = num(2.0e5, 1e3, 1e8, doc="torsional stiffness, wheel side")
     damping_nms_per_rad: float = num(200.0, 0, 1e5, doc="torsional damping, wheel side")
     backlash_rad: float = num(0.0005, 0, 0.1, doc="total gear backlash, wheel side")
@@ -133,9 +150,11 @@ class TireConfig:
     """Tyre model: named surfaces and the slip-speed floor of eq. 3."""
 
     surfaces: dict[str, SurfaceConfig] = opt(  # noqa: RUF009 - opt() is field()
-        doc="named Magic Formula surfaces the road profile refers to", factory=_default_surfaces)
-    slip_speed_floor_mps: float = num(0.1, 0, 5, lo_open=True,
-                                      doc="epsilon of eq. 3, keeps the slip finite at rest")
+        doc="named Magic Formula surfaces the road profile refers to", factory=_default_surfaces
+    )
+    slip_speed_floor_mps: float = num(
+        0.1, 0, 5, lo_open=True, doc="epsilon of eq. 3, keeps the slip finite at rest"
+    )
 
 
 @dataclass(frozen=True)
@@ -143,38 +162,58 @@ class EstimatorConfig:
     """Pseudo-differentiator, driving force observer and slip ratio estimator (SRE)."""
 
     sample_time_s: float = num(0.001, 1e-5, 0.1, doc="Ts of the control cycle")
-    cutoff_hz: float = num(240.0, 0.1, 5000, lo_open=True,
-                           doc="fc of s/(1+tau s), tau = 1/(2 pi fc)")
+    cutoff_hz: float = num(
+        240.0, 0.1, 5000, lo_open=True, doc="fc of s/(1+tau s), tau = 1/(2 pi fc)"
+    )
     discretization: Literal["backward_euler", "tustin"] = opt(
-        "backward_euler", "of s/(1+tau s); backward Euler is always stable")
-    resistance_cutoff_hz: float = num(2.0, 0, 1000, lo_open=True,
-                                      doc="low-pass of the driving resistance observer, eq. 9")
-    min_wheel_speed_radps: float = num(0.5, 0, 100, lo_open=True,
-                                       doc="below it eq. 10 is singular: speed form is used")
+        "backward_euler", "of s/(1+tau s); backward Euler is always stable"
+    )
+    resistance_cutoff_hz: float = num(
+        2.0, 0, 1000, lo_open=True, doc="low-pass of the driving resistance observer, eq. 9"
+    )
+    min_wheel_speed_radps: float = num(
+        0.5, 0, 100, lo_open=True, doc="below it eq. 10 is singular: speed form is used"
+    )
     use_motor_encoder: bool = opt(False, "estimate from the motor-side encoder / gear ratio")
     sre_form: Literal["eq10", "speed"] = opt(
-        "eq10", "eq. 10 as written, or integrated in its speed form d/dt[(1-l) r w] = a")
-    reanchor_tau_s: float = num(0.0, 0, 1000, doc="time constant of the blend of the speed "
-                                "estimate toward the anchor wheels' speed while their slip is "
-                                "known to be small; 0: off (the paper's estimator)")
-    reanchor_torque_max_nm: float = num(20.0, 0, 5000, doc="re-anchoring on driven wheels only "
-                                        "while every driven wheel's |torque| is at most this")
-    reanchor_spread: float = num(0.02, 0, 1, doc="re-anchoring only while the anchor wheels' "
-                                 "speeds agree within this fraction")
+        "eq10", "eq. 10 as written, or integrated in its speed form d/dt[(1-l) r w] = a"
+    )
+    reanchor_tau_s: float = num(
+        0.0,
+        0,
+        1000,
+        doc="time constant of the blend of the speed "
+        "estimate toward the anchor wheels' speed while their slip is "
+        "known to be small; 0: off (the paper's estimator)",
+    )
+    reanchor_torque_max_nm: float = num(
+        20.0,
+        0,
+        5000,
+        doc="re-anchoring on driven wheels only "
+        "while every driven wheel's |torque| is at most this",
+    )
+    reanchor_spread: float = num(
+        0.02,
+        0,
+        1,
+        doc="re-anchoring only while the anchor wheels' speeds agree within this fraction",
+    )
 
 
 @dataclass(frozen=True)
 class ControllerConfig:
     """Slip ratio controller (eq. 13-14) with the wheel-speed PI minor loop (eq. 15)."""
 
-    slip_target: float = num(SLIP_TARGET_DEFAULT, 0, SLIP_TARGET_MAX, lo_open=True,
-                             doc="lambda*")
+    slip_target: float = num(SLIP_TARGET_DEFAULT, 0, SLIP_TARGET_MAX, lo_open=True, doc="lambda*")
     pole_hz: float = num(5.0, 0, 200, lo_open=True, doc="double closed-loop pole of the PI")
     torque_max_nm: float = num(500.0, 0, 5000, lo_open=True, doc="|T| limit per wheel")
-    torque_min_nm: float = num(0.0, -5000, 0,
-                               doc="lowest torque traction control may command (0: no regen)")
-    torque_rate_max_nm_per_s: float = num(50000.0, 0, 1e7, lo_open=True,
-                                          doc="|dT/dt| limit per wheel")
+    torque_min_nm: float = num(
+        0.0, -5000, 0, doc="lowest torque traction control may command (0: no regen)"
+    )
+    torque_rate_max_nm_per_s: float = num(
+        50000.0, 0, 1e7, lo_open=True, doc="|dT/dt| limit per wheel"
+    )
     enable_speed_mps: float = num(0.0, 0, 100, doc="slip control only above this speed est.")
 
 
@@ -210,11 +249,13 @@ class ScenarioConfig:
 
     duration_s: float = num(0.3, 0, 36000, lo_open=True, doc="simulated time")
     initial_speed_mps: float = num(0.0, 0, 100, doc="vehicle speed at t = 0")
-    road: tuple[Segment, ...] = opt((Segment("ice", from_s=0.0),),
-                                    "road profile: surface segments in order")
+    road: tuple[Segment, ...] = opt(
+        (Segment("ice", from_s=0.0),), "road profile: surface segments in order"
+    )
     driver: tuple[TorqueStep, ...] = opt(
         (TorqueStep(0.0, 300.0, False), TorqueStep(0.05, 300.0, True)),
-        "driver demand: torque steps in order")
+        "driver demand: torque steps in order",
+    )
 
 
 @dataclass(frozen=True)
@@ -226,17 +267,22 @@ class BusConfig:
     --data-bitrate) overrides the config.
     """
 
-    interface: str | None = opt(None, "python-can interface: socketcan, pcan, kvaser, vector, "
-                                      "virtual, ...")
+    interface: str | None = opt(
+        None, "python-can interface: socketcan, pcan, kvaser, vector, virtual, ..."
+    )
     channel: str | None = opt(None, "interface channel, e.g. can0 (SocketCAN) or PCAN_USBBUS1")
-    bitrate: int | None = num(None, 10_000, 8_000_000,
-                              doc="nominal bit rate in bit/s; SocketCAN sets it with ip link")
+    bitrate: int | None = num(
+        None, 10_000, 8_000_000, doc="nominal bit rate in bit/s; SocketCAN sets it with ip link"
+    )
     fd: bool = opt(False, "open the bus as CAN FD")
-    data_bitrate: int | None = num(None, 10_000, 16_000_000,
-                                   doc="CAN FD data-phase bit rate in bit/s")
+    data_bitrate: int | None = num(
+        None, 10_000, 16_000_000, doc="CAN FD data-phase bit rate in bit/s"
+    )
     dbc: str | None = opt(None, "DBC file of the bus; None: the packaged fpev4.dbc")
-    kernel_filters: bool = opt(True, "receive only the service's frame IDs (acceptance "
-                                     "filters where the interface has them)")
+    kernel_filters: bool = opt(
+        True,
+        "receive only the service's frame IDs (acceptance filters where the interface has them)",
+    )
 
 
 @dataclass(frozen=True)
@@ -250,18 +296,32 @@ class ServiceConfig:
     driver_timeout_s: float = num(0.008, 0.001, 10, doc="driver request age that stops torque")
     recovery_cycles: int = num(50, 1, 100000, doc="clean cycles before a fault clears")
     accel_hold_max_s: float = num(0.5, 0, 60, doc="slip control on a held Fdr at most this")
-    accel_max_mps2: float = num(20.0, 0, 1000, lo_open=True,
-                                doc="|ACC_X| above it is implausible: the frame is dropped")
+    accel_max_mps2: float = num(
+        20.0, 0, 1000, lo_open=True, doc="|ACC_X| above it is implausible: the frame is dropped"
+    )
     encoder_check: bool = opt(True, "check load side against motor side / gear ratio")
-    encoder_margin_rad: float = num(0.001, 0, 1, doc="load/motor-side plausibility margin "
-                                    "on top of backlash + 2 torque_max / stiffness")
+    encoder_margin_rad: float = num(
+        0.001,
+        0,
+        1,
+        doc="load/motor-side plausibility margin on top of backlash + 2 torque_max / stiffness",
+    )
     encoder_confirm_cycles: int = num(3, 1, 1000, doc="mismatching cycles before LOAD_ENC")
-    wheel_speed_max_radps: float = num(300.0, 0, 1e5, lo_open=True,
-                                       doc="a wheel sample (encoder step or wheel speed) "
-                                       "implying a faster wheel is implausible: dropped")
-    wheel_accel_max_radps2: float = num(2000.0, 0, 1e7, lo_open=True,
-                                        doc="a wheel sample implying a larger wheel "
-                                        "acceleration is implausible: dropped")
+    wheel_speed_max_radps: float = num(
+        300.0,
+        0,
+        1e5,
+        lo_open=True,
+        doc="a wheel sample (encoder step or wheel speed) "
+        "implying a faster wheel is implausible: dropped",
+    )
+    wheel_accel_max_radps2: float = num(
+        2000.0,
+        0,
+        1e7,
+        lo_open=True,
+        doc="a wheel sample implying a larger wheel acceleration is implausible: dropped",
+    )
     reconnect_min_s: float = num(0.05, 0.001, 60, doc="first wait before reopening the bus")
     reconnect_max_s: float = num(2.0, 0.001, 600, doc="back-off ceiling, doubling from min")
     lockstep_deadline_s: float = num(0.5, 0.001, 60, doc="deadline in lockstep mode")
@@ -290,29 +350,35 @@ class Config:
 
 # --------------------------------------------------------------------------- loading
 
+
 def _validate(cfg: Config) -> None:
     """Cross-field checks that single-key ranges cannot express."""
-    reflected = cfg.drivetrain.motor_inertia_kgm2 * cfg.drivetrain.gear_ratio ** 2
+    reflected = cfg.drivetrain.motor_inertia_kgm2 * cfg.drivetrain.gear_ratio**2
     if reflected >= cfg.vehicle.wheel_inertia_kgm2:
         raise ConfigError(
             f"drivetrain.motor_inertia_kgm2: reflected to the wheel ({reflected:.3g} kgm2) it "
-            f"must stay below vehicle.wheel_inertia_kgm2 ({cfg.vehicle.wheel_inertia_kgm2})")
+            f"must stay below vehicle.wheel_inertia_kgm2 ({cfg.vehicle.wheel_inertia_kgm2})"
+        )
     if not cfg.scenario.road:
-        raise ConfigError("scenario.road: needs at least one segment, e.g. "
-                          "[{surface: dry, from_s: 0.0}]")
+        raise ConfigError(
+            "scenario.road: needs at least one segment, e.g. [{surface: dry, from_s: 0.0}]"
+        )
     for i, seg in enumerate(cfg.scenario.road):
         where = f"scenario.road[{i}]"
         if seg.surface not in cfg.tire.surfaces:
-            raise ConfigError(f"{where}.surface: unknown surface {seg.surface!r} (known: "
-                              f"{', '.join(cfg.tire.surfaces)})")
+            raise ConfigError(
+                f"{where}.surface: unknown surface {seg.surface!r} (known: "
+                f"{', '.join(cfg.tire.surfaces)})"
+            )
         if (seg.from_s is None) == (seg.from_m is None) and i > 0:
             raise ConfigError(f"{where}: give exactly one of from_s or from_m")
     kinds = {"s" if seg.from_m is None else "m" for seg in cfg.scenario.road}
     if len(kinds) > 1:
         raise ConfigError("scenario.road: mix of from_s and from_m; use one kind")
-    for name, steps in (("road", [s.from_s if s.from_m is None else s.from_m
-                                  for s in cfg.scenario.road]),
-                        ("driver", [s.from_s for s in cfg.scenario.driver])):
+    for name, steps in (
+        ("road", [s.from_s if s.from_m is None else s.from_m for s in cfg.scenario.road]),
+        ("driver", [s.from_s for s in cfg.scenario.driver]),
+    ):
         starts = [x or 0.0 for x in steps]
         if starts != sorted(starts):
             raise ConfigError(f"scenario.{name}: segments must be in increasing order")
@@ -320,19 +386,27 @@ def _validate(cfg: Config) -> None:
         raise ConfigError("scenario.driver: needs at least one step")
     svc, ctl = cfg.service, cfg.controller
     if svc.reconnect_min_s > svc.reconnect_max_s:
-        raise ConfigError(f"service.reconnect_min_s: {svc.reconnect_min_s} s is above "
-                          f"service.reconnect_max_s ({svc.reconnect_max_s} s)")
+        raise ConfigError(
+            f"service.reconnect_min_s: {svc.reconnect_min_s} s is above "
+            f"service.reconnect_max_s ({svc.reconnect_max_s} s)"
+        )
     if ctl.torque_min_nm < -ctl.torque_max_nm:
-        raise ConfigError(f"controller.torque_min_nm: {ctl.torque_min_nm} Nm is below "
-                          f"-controller.torque_max_nm ({-ctl.torque_max_nm} Nm)")
+        raise ConfigError(
+            f"controller.torque_min_nm: {ctl.torque_min_nm} Nm is below "
+            f"-controller.torque_max_nm ({-ctl.torque_max_nm} Nm)"
+        )
     if svc.encoder_confirm_cycles >= svc.recovery_cycles:
-        raise ConfigError(f"service.encoder_confirm_cycles: {svc.encoder_confirm_cycles} must "
-                          f"be below service.recovery_cycles ({svc.recovery_cycles}), else a "
-                          "failed load-side encoder flickers between faulted and clear")
+        raise ConfigError(
+            f"service.encoder_confirm_cycles: {svc.encoder_confirm_cycles} must "
+            f"be below service.recovery_cycles ({svc.recovery_cycles}), else a "
+            "failed load-side encoder flickers between faulted and clear"
+        )
     fc, ts = cfg.estimator.cutoff_hz, cfg.estimator.sample_time_s
     if fc >= 0.5 / ts:
-        raise ConfigError(f"estimator.cutoff_hz: {fc} Hz is at or above Nyquist "
-                          f"({0.5 / ts:g} Hz for sample_time_s {ts})")
+        raise ConfigError(
+            f"estimator.cutoff_hz: {fc} Hz is at or above Nyquist "
+            f"({0.5 / ts:g} Hz for sample_time_s {ts})"
+        )
 
 
 def config_from_dict(data: dict, source: str = "<dict>") -> Config:
@@ -357,9 +431,11 @@ def read_yaml(path: str | Path) -> Any:
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        line = raw[:exc.start].count(b"\n") + 1
-        raise ConfigError(f"{path}: line {line}: not UTF-8 text (byte 0x{raw[exc.start]:02X} "
-                          f"at offset {exc.start}); save the file as UTF-8") from None
+        line = raw[: exc.start].count(b"\n") + 1
+        raise ConfigError(
+            f"{path}: line {line}: not UTF-8 text (byte 0x{raw[exc.start]:02X} "
+            f"at offset {exc.start}); save the file as UTF-8"
+        ) from None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:

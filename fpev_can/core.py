@@ -133,27 +133,57 @@ class ControllerCore:
         fcs = [s.cutoff_hz or est.cutoff_hz for s in setups]
         self.driven = [s.driven for s in setups]
         self.load: list[WheelMotionEstimator | SpeedSampleEstimator] = [
-            SpeedSampleEstimator(ts, fc, est.discretization) if s.source == "speed" else
-            WheelMotionEstimator(cfg.encoders.load_bits, ts, fc, est.discretization)
-            for s, fc in zip(setups, fcs, strict=False)]
-        self.motor = [WheelMotionEstimator(cfg.encoders.motor_bits, ts, fc, est.discretization,
-                                           scale=1.0 / cfg.drivetrain.gear_ratio)
-                      if s.source == "position" and s.motor else None
-                      for s, fc in zip(setups, fcs, strict=False)]
+            SpeedSampleEstimator(ts, fc, est.discretization)
+            if s.source == "speed"
+            else WheelMotionEstimator(cfg.encoders.load_bits, ts, fc, est.discretization)
+            for s, fc in zip(setups, fcs, strict=False)
+        ]
+        self.motor = [
+            WheelMotionEstimator(
+                cfg.encoders.motor_bits,
+                ts,
+                fc,
+                est.discretization,
+                scale=1.0 / cfg.drivetrain.gear_ratio,
+            )
+            if s.source == "position" and s.motor
+            else None
+            for s, fc in zip(setups, fcs, strict=False)
+        ]
         self.resistance = DrivingResistanceObserver(self.mass, ts, est.resistance_cutoff_hz)
         v0 = cfg.scenario.initial_speed_mps
-        self.sre = [SlipRatioEstimator(self.r, ts, est.min_wheel_speed_radps,
-                                       cfg.tire.slip_speed_floor_mps, v0, est.sre_form)
-                    for _ in range(n)]
-        self.src = [SlipRatioController(self.r, self.j, v.corner_mass_kg, ctl.pole_hz, ts)
-                    for _ in range(n)]
-        self.limit = [TorqueLimiter(ctl.torque_max_nm, ctl.torque_min_nm,
-                                    ctl.torque_rate_max_nm_per_s, ts) for _ in range(n)]
+        self.sre = [
+            SlipRatioEstimator(
+                self.r,
+                ts,
+                est.min_wheel_speed_radps,
+                cfg.tire.slip_speed_floor_mps,
+                v0,
+                est.sre_form,
+            )
+            for _ in range(n)
+        ]
+        self.src = [
+            SlipRatioController(self.r, self.j, v.corner_mass_kg, ctl.pole_hz, ts) for _ in range(n)
+        ]
+        self.limit = [
+            TorqueLimiter(ctl.torque_max_nm, ctl.torque_min_nm, ctl.torque_rate_max_nm_per_s, ts)
+            for _ in range(n)
+        ]
         #: Re-anchoring of the speed estimate (None: off, the paper's estimator).
-        self.anchor = SpeedAnchor(self.r, ts, est.reanchor_tau_s, self.driven,
-                                  est.reanchor_torque_max_nm, est.reanchor_spread,
-                                  cfg.tire.slip_speed_floor_mps) \
-            if est.reanchor_tau_s > 0.0 else None
+        self.anchor = (
+            SpeedAnchor(
+                self.r,
+                ts,
+                est.reanchor_tau_s,
+                self.driven,
+                est.reanchor_torque_max_nm,
+                est.reanchor_spread,
+                cfg.tire.slip_speed_floor_mps,
+            )
+            if est.reanchor_tau_s > 0.0
+            else None
+        )
         self.use_motor = est.use_motor_encoder
         self.slip_target_default = ctl.slip_target
         self.out = CycleOutput(n)
@@ -188,8 +218,9 @@ class ControllerCore:
         if speeds:
             self.sre[i].resync(sum(speeds) / len(speeds), self.out.omega[i])
 
-    def step(self, inp: CycleInput, *, forced_zero: list[bool] | None = None,
-             safe_stop: bool = False) -> CycleOutput:
+    def step(
+        self, inp: CycleInput, *, forced_zero: list[bool] | None = None, safe_stop: bool = False
+    ) -> CycleOutput:
         """Run one cycle. ``forced_zero[i]`` ramps wheel i to zero at the rate limit;
         ``safe_stop`` sets every wheel to zero at once (a cut of torque is always safe)."""
         out, n, r, j = self.out, self.n, self.r, self.j
@@ -256,7 +287,13 @@ class ControllerCore:
             self.last_torque[i] = torque
         out.speed_est = speed_sum / n
         out.resistance_est = fdr
-        out.mode = (MODE_SAFE_STOP if safe_stop else
-                    MODE_SLIP_CONTROL if any_active else
-                    MODE_PASS_THROUGH if driver != 0.0 else MODE_OFF)
+        out.mode = (
+            MODE_SAFE_STOP
+            if safe_stop
+            else MODE_SLIP_CONTROL
+            if any_active
+            else MODE_PASS_THROUGH
+            if driver != 0.0
+            else MODE_OFF
+        )
         return out

@@ -44,8 +44,9 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
     if origin is Literal:
         allowed = typing.get_args(tp)
         if value not in allowed:
-            raise ConfigError(f"{where}: must be one of {', '.join(map(repr, allowed))}, "
-                              f"got {value!r}")
+            raise ConfigError(
+                f"{where}: must be one of {', '.join(map(repr, allowed))}, got {value!r}"
+            )
         return value
     if origin is tuple:
         (item,) = typing.get_args(tp)[:1]
@@ -77,8 +78,9 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
         try:
             return float(value)
         except OverflowError:  # an integer of hundreds of digits
-            raise ConfigError(f"{where}: must be a finite number, got an integer of "
-                              f"{len(str(abs(value)))} digits") from None
+            raise ConfigError(
+                f"{where}: must be a finite number, got an integer of {len(str(abs(value)))} digits"
+            ) from None
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where}: must be a string, got {value!r}")
@@ -91,14 +93,19 @@ def _check_range(f: dataclasses.Field, value: Any, where: str) -> None:
     if value is None or not meta:
         return
     lo, hi = meta.get("min"), meta.get("max")
-    shown = f"an integer of {len(str(abs(value)))} digits" \
-        if isinstance(value, int) and abs(value) >= 10 ** 20 else repr(value)
+    shown = (
+        f"an integer of {len(str(abs(value)))} digits"
+        if isinstance(value, int) and abs(value) >= 10**20
+        else repr(value)
+    )
     if lo is not None and (value <= lo if meta.get("lo_open") else value < lo):
-        raise ConfigError(f"{where}: must be {'>' if meta.get('lo_open') else '>='} {lo}, "
-                          f"got {shown}")
+        raise ConfigError(
+            f"{where}: must be {'>' if meta.get('lo_open') else '>='} {lo}, got {shown}"
+        )
     if hi is not None and (value >= hi if meta.get("hi_open") else value > hi):
-        raise ConfigError(f"{where}: must be {'<' if meta.get('hi_open') else '<='} {hi}, "
-                          f"got {shown}")
+        raise ConfigError(
+            f"{where}: must be {'<' if meta.get('hi_open') else '<='} {hi}, got {shown}"
+        )
 
 
 @functools.cache
@@ -114,8 +121,7 @@ def build_dataclass(cls: type, data: Any, where: str) -> Any:
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{where or 'top level'}: must be a mapping, got "
-                          f"{type(data).__name__}")
+        raise ConfigError(f"{where or 'top level'}: must be a mapping, got {type(data).__name__}")
     hints, fields = _schema(cls)
     unknown = sorted(set(data) - set(fields))
     if unknown:

@@ -21,7 +21,7 @@ from typing import Any
 from fpev_can.errors import FpevError
 
 Task = tuple[str, tuple]
-Outcome = tuple[str, Any, str | None, float]   # key, result, error, seconds
+Outcome = tuple[str, Any, str | None, float]  # key, result, error, seconds
 
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -34,6 +34,7 @@ def _worker_init(parent_pid: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         import ctypes
+
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
     except (OSError, AttributeError):  # not Linux: the parent's SIGTERM handler remains
@@ -44,9 +45,10 @@ def _worker_init(parent_pid: int) -> None:
 
 def make_pool(workers: int) -> ProcessPoolExecutor:
     """A local process pool: spawned workers that die with this process."""
-    ctx = multiprocessing.get_context("spawn")     # no fork of a threaded parent
-    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                               initargs=(os.getpid(),))
+    ctx = multiprocessing.get_context("spawn")  # no fork of a threaded parent
+    return ProcessPoolExecutor(
+        max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+    )
 
 
 class TermAsInterrupt:
@@ -78,17 +80,24 @@ def _error(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
-def run_tasks(fn: Callable[..., Any], tasks: list[Task], *, workers: int = 1,
-              scheduler: str | None = None, connect_timeout_s: float = 20.0,
-              key_prefix: str = "fpev") -> tuple[str, Iterator[Outcome]]:
+def run_tasks(
+    fn: Callable[..., Any],
+    tasks: list[Task],
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    connect_timeout_s: float = 20.0,
+    key_prefix: str = "fpev",
+) -> tuple[str, Iterator[Outcome]]:
     """(where the tasks run, their outcomes as they finish).
 
     ``scheduler`` (a Dask address) wins over ``workers``; ``workers`` 1 runs in this
     process. Closing the iterator early (Ctrl-C) cancels what has not run.
     """
     if scheduler:
-        return f"Dask scheduler {scheduler}", _dask(fn, tasks, scheduler, connect_timeout_s,
-                                                     key_prefix)
+        return f"Dask scheduler {scheduler}", _dask(
+            fn, tasks, scheduler, connect_timeout_s, key_prefix
+        )
     n = max(1, min(workers, len(tasks)))
     if n == 1:
         return "this process", _serial(fn, tasks)
@@ -124,7 +133,7 @@ def _pool(fn: Callable[..., Any], tasks: list[Task], workers: int) -> Iterator[O
             for f in done:
                 yield _outcome(futures[f], f)
     finally:
-        if pending:            # stopped early (Ctrl-C): do not wait for the running tasks
+        if pending:  # stopped early (Ctrl-C): do not wait for the running tasks
             for f in pending:
                 f.cancel()
             # ProcessPoolExecutor has no public terminate; its workers are in _processes.
@@ -133,13 +142,15 @@ def _pool(fn: Callable[..., Any], tasks: list[Task], workers: int) -> Iterator[O
         ex.shutdown(wait=True, cancel_futures=True)
 
 
-def _dask(fn: Callable[..., Any], tasks: list[Task], address: str, timeout_s: float,
-          key_prefix: str) -> Iterator[Outcome]:
+def _dask(
+    fn: Callable[..., Any], tasks: list[Task], address: str, timeout_s: float, key_prefix: str
+) -> Iterator[Outcome]:
     try:
         from dask.distributed import Client, as_completed
     except ImportError:
-        raise FpevError("--scheduler needs dask.distributed: pip install 'fpev-can[sweep]'") \
-            from None
+        raise FpevError(
+            "--scheduler needs dask.distributed: pip install 'fpev-can[sweep]'"
+        ) from None
     try:
         client = Client(address, timeout=timeout_s)
     except (OSError, TimeoutError, ValueError) as exc:
@@ -155,6 +166,6 @@ def _dask(fn: Callable[..., Any], tasks: list[Task], address: str, timeout_s: fl
             left.discard(f)
             yield _outcome(futures[f], f)
     finally:
-        if left:               # stopped early (Ctrl-C): drop the tasks not yet run
+        if left:  # stopped early (Ctrl-C): drop the tasks not yet run
             client.cancel(list(left))
         client.close()

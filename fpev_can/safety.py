@@ -105,16 +105,29 @@ STATUS_FAULT_MASK = 0xFFFF
 
 FAULT_NAMES = {LOAD_ENC + i: f"LOAD_ENC_{w}" for i, w in enumerate(WHEELS)}
 FAULT_NAMES.update({WHEEL_LOST + i: f"WHEEL_LOST_{w}" for i, w in enumerate(WHEELS)})
-FAULT_NAMES.update({ACCEL_LOST: "ACCEL_LOST", DRIVER_LOST: "DRIVER_LOST",
-                    CRC_ERROR: "CRC_ERROR", COUNTER_ERROR: "COUNTER_ERROR",
-                    DLC_ERROR: "DLC_ERROR", TX_ID_CONFLICT: "TX_ID_CONFLICT",
-                    DEADLINE_MISS: "DEADLINE_MISS", BUS_ERROR: "BUS_ERROR",
-                    RANGE_ERROR: "RANGE_ERROR", SENSOR_IMPLAUSIBLE: "SENSOR_IMPLAUSIBLE",
-                    STALL: "STALL"})
+FAULT_NAMES.update(
+    {
+        ACCEL_LOST: "ACCEL_LOST",
+        DRIVER_LOST: "DRIVER_LOST",
+        CRC_ERROR: "CRC_ERROR",
+        COUNTER_ERROR: "COUNTER_ERROR",
+        DLC_ERROR: "DLC_ERROR",
+        TX_ID_CONFLICT: "TX_ID_CONFLICT",
+        DEADLINE_MISS: "DEADLINE_MISS",
+        BUS_ERROR: "BUS_ERROR",
+        RANGE_ERROR: "RANGE_ERROR",
+        SENSOR_IMPLAUSIBLE: "SENSOR_IMPLAUSIBLE",
+        STALL: "STALL",
+    }
+)
 
 #: The fault bit each failed receive check (:meth:`~fpev_can.canbus.rx.RxCheck.verify`) raises.
-RX_FAULT_BIT = {RX_DLC: DLC_ERROR, RX_CRC: CRC_ERROR, RX_COUNTER: COUNTER_ERROR,
-                RX_RANGE: RANGE_ERROR}
+RX_FAULT_BIT = {
+    RX_DLC: DLC_ERROR,
+    RX_CRC: CRC_ERROR,
+    RX_COUNTER: COUNTER_ERROR,
+    RX_RANGE: RANGE_ERROR,
+}
 
 #: Bits whose presence stops all torque at once.
 SAFE_STOP_BITS = (1 << DRIVER_LOST) | (1 << TX_ID_CONFLICT) | (1 << BUS_ERROR)
@@ -128,8 +141,9 @@ def fault_names(bits: int) -> list[str]:
     return [name for bit, name in sorted(FAULT_NAMES.items()) if bits >> bit & 1]
 
 
-def encoder_tolerance_rad(backlash_rad: float, torque_max_nm: float,
-                          stiffness_nm_per_rad: float, margin_rad: float) -> float:
+def encoder_tolerance_rad(
+    backlash_rad: float, torque_max_nm: float, stiffness_nm_per_rad: float, margin_rad: float
+) -> float:
     """The physical part of :class:`EncoderCheck`'s bound: backlash + 2 T_max / k + margin.
 
     The shaft's twist is T/k on either side of the backlash; the check compares against a
@@ -155,11 +169,25 @@ class EncoderCheck:
     ``tol / (w Ts) + confirm`` cycles at wheel speed w.
     """
 
-    __slots__ = ("l_half", "l_mask", "m_half", "m_mask", "k_load", "k_motor", "tol",
-                 "confirm", "last_load", "last_motor", "error", "count", "peak")
+    __slots__ = (
+        "l_half",
+        "l_mask",
+        "m_half",
+        "m_mask",
+        "k_load",
+        "k_motor",
+        "tol",
+        "confirm",
+        "last_load",
+        "last_motor",
+        "error",
+        "count",
+        "peak",
+    )
 
-    def __init__(self, load_bits: int, motor_bits: int, gear_ratio: float, tol_rad: float,
-                 confirm: int) -> None:
+    def __init__(
+        self, load_bits: int, motor_bits: int, gear_ratio: float, tol_rad: float, confirm: int
+    ) -> None:
         self.l_half, self.l_mask = 1 << (load_bits - 1), (1 << load_bits) - 1
         self.m_half, self.m_mask = 1 << (motor_bits - 1), (1 << motor_bits) - 1
         self.k_load = math.tau / (1 << load_bits)
@@ -192,8 +220,11 @@ class EncoderCheck:
             return False
         h = self.l_half
         h2 = self.m_half
-        e = self.error + (((motor - self.last_motor + h2) & self.m_mask) - h2) * self.k_motor \
+        e = (
+            self.error
+            + (((motor - self.last_motor + h2) & self.m_mask) - h2) * self.k_motor
             - (((load - ll + h) & self.l_mask) - h) * self.k_load
+        )
         self.last_load, self.last_motor = load, motor
         a = -e if e < 0.0 else e
         if a > self.peak:
@@ -252,8 +283,9 @@ class FaultMonitor:
         return self.clean[bit] if self.active >> bit & 1 else 0
 
 
-def output_rule_violation(prev: float, torque: float, driver: float, torque_max: float,
-                          step_max: float, tol: float = 0.0) -> str | None:
+def output_rule_violation(
+    prev: float, torque: float, driver: float, torque_max: float, step_max: float, tol: float = 0.0
+) -> str | None:
     """Check one wheel's torque against the output rule; a description if broken, else None.
 
     ``prev`` is the torque of the cycle before, ``driver`` the request the cycle ran

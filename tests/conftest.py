@@ -17,10 +17,12 @@ def repo() -> Path:
 @pytest.fixture(scope="session")
 def paper_cfg():
     from fpev_can.config import load_config
+
     return load_config(REPO / "configs" / "paper_sim.yaml")
 
 
 @pytest.fixture(scope="session")
 def sawyer_cfg():
     from fpev_can.config import load_config
+
     return load_config(REPO / "configs" / "fpev4_sawyer.yaml")

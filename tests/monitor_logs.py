@@ -16,17 +16,21 @@ from fpev_can.nodes.vehicle import VehicleStation
 T0 = 1_800_000_000.0
 FL, RL = 0, 2
 #: (first cycle, last cycle + 1) of each injection.
-RL_LOST = (100, 120)       # RL's encoder frames dropped: WHEEL_LOST_RL, LOAD_ENC_RL
-FL_CRC = (150, 153)        # FL's encoder frames with a wrong CRC: CRC_ERROR
+RL_LOST = (100, 120)  # RL's encoder frames dropped: WHEEL_LOST_RL, LOAD_ENC_RL
+FL_CRC = (150, 153)  # FL's encoder frames with a wrong CRC: CRC_ERROR
 CYCLES = 260
 
 
 def drive_cfg(sawyer_cfg):
     """Four wheels at 10 m/s on dry tarmac with 300 Nm each (tests/test_safety.py)."""
-    return with_overrides(sawyer_cfg, {
-        "scenario.initial_speed_mps": 10.0,
-        "scenario.road": [{"surface": "dry", "from_s": 0.0}],
-        "scenario.driver": [{"from_s": 0.0, "torque_nm": 300.0, "slip_control": True}]})
+    return with_overrides(
+        sawyer_cfg,
+        {
+            "scenario.initial_speed_mps": 10.0,
+            "scenario.road": [{"surface": "dry", "from_s": 0.0}],
+            "scenario.driver": [{"from_s": 0.0, "torque_nm": 300.0, "slip_control": True}],
+        },
+    )
 
 
 def write_fault_log(path: Path, sawyer_cfg) -> Path:
@@ -44,8 +48,10 @@ def write_fault_log(path: Path, sawyer_cfg) -> Path:
             if RL_LOST[0] <= k < RL_LOST[1]:
                 frames = [f for f in frames if f[0] != rl]
             if FL_CRC[0] <= k < FL_CRC[1]:
-                frames = [(cid, bytes((d[0] ^ 0x5A,)) + d[1:]) if cid == fl else (cid, d)
-                          for cid, d in frames]
+                frames = [
+                    (cid, bytes((d[0] ^ 0x5A,)) + d[1:]) if cid == fl else (cid, d)
+                    for cid, d in frames
+                ]
             out = []
             for j, (cid, data) in enumerate(frames):
                 writer.received(_message(cid, data), t + j * 1e-6)

@@ -34,20 +34,46 @@ def quick_result(tmp_path_factory):
     out = tmp / "x.json"
     env = dict(os.environ, TMPDIR=str(tmp))  # the stream cache goes here, not to /tmp
     proc = subprocess.run(  # noqa: PLW1510 - the test asserts the exit code
-        [sys.executable, "-m", "fpev_can", "bench", "--quick", "--duration", "1",
-         "--json", str(out)], capture_output=True, text=True, env=env, timeout=120)
+        [
+            sys.executable,
+            "-m",
+            "fpev_can",
+            "bench",
+            "--quick",
+            "--duration",
+            "1",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(out.read_text()), proc.stdout
 
 
 def test_quick_bench_writes_every_key(quick_result):
     r, stdout = quick_result
-    for key in ("codec_us_per_cycle", "cantools_us_per_cycle", "codec_speedup_vs_cantools",
-                "replay_frames_per_s", "replay_core_frames_per_s",
-                "replay_baseline_frames_per_s", "replay_speedup_vs_baseline"):
+    for key in (
+        "codec_us_per_cycle",
+        "cantools_us_per_cycle",
+        "codec_speedup_vs_cantools",
+        "replay_frames_per_s",
+        "replay_core_frames_per_s",
+        "replay_baseline_frames_per_s",
+        "replay_speedup_vs_baseline",
+    ):
         assert isinstance(r[key], (int, float)) and r[key] > 0, key
-    for key in ("cycle_compute_us", "cycle_station_us", "cycle_cantools_us",
-                "cycle_compute_cpu_us", "cycle_station_cpu_us", "cycle_cantools_cpu_us"):
+    for key in (
+        "cycle_compute_us",
+        "cycle_station_us",
+        "cycle_cantools_us",
+        "cycle_compute_cpu_us",
+        "cycle_station_cpu_us",
+        "cycle_cantools_cpu_us",
+    ):
         _ordered(r[key])
         assert r[key]["p50"] > 0
     for loop in ("closed_loop", "closed_loop_baseline"):
@@ -66,7 +92,8 @@ def test_quick_bench_writes_every_key(quick_result):
     assert r["closed_loop"]["switch_interval_s"] == pytest.approx(SWITCH_INTERVAL_S)
     if "closed_loop_baseline" in r:
         assert r["closed_loop_baseline"]["switch_interval_s"] == pytest.approx(
-            BASELINE_SWITCH_INTERVAL_S)
+            BASELINE_SWITCH_INTERVAL_S
+        )
     # --duration 1 (the baseline 0.5 s under --quick), each after its warm-up, is what
     # the vehicle ran: that many 1 ms cycles, not a wall-clock window
     ts = 0.001
@@ -100,14 +127,22 @@ def test_percentiles_and_targets():
     p = percentiles([3.0, 1.0, 2.0, 100.0])
     _ordered(p)
     assert p["max"] == 100.0 and p["n"] == 4
-    r = {"codec_speedup_vs_cantools": 6.0, "cycle_compute_us": {"p50": 60.0, "p999": 100.0},
-         "closed_loop": {"deadline_misses": 0}, "replay_frames_per_s": 1000.0}
+    r = {
+        "codec_speedup_vs_cantools": 6.0,
+        "cycle_compute_us": {"p50": 60.0, "p999": 100.0},
+        "closed_loop": {"deadline_misses": 0},
+        "replay_frames_per_s": 1000.0,
+    }
     met = targets_met(r)
-    assert met == {"codec_speedup_vs_cantools": True, "cycle_compute_us.p50": False,
-                   "cycle_compute_us.p999": True, "closed_loop.deadline_misses": True,
-                   "closed_loop_two_process.deadline_misses": None,
-                   "closed_loop_two_process.latency_us.p99": None,
-                   "replay_frames_per_s": False}
+    assert met == {
+        "codec_speedup_vs_cantools": True,
+        "cycle_compute_us.p50": False,
+        "cycle_compute_us.p999": True,
+        "closed_loop.deadline_misses": True,
+        "closed_loop_two_process.deadline_misses": None,
+        "closed_loop_two_process.latency_us.p99": None,
+        "replay_frames_per_s": False,
+    }
     assert targets_met({})["replay_frames_per_s"] is None
 
 

@@ -13,5 +13,8 @@ def test_run_all_announces_every_stage_in_order(sawyer_cfg, tmp_path, monkeypatc
     seen: list[str] = []
     run_all(sawyer_cfg, load_protocol(sawyer_cfg), opts, progress=seen.append)
     assert seen == stages(opts) == ["input stream", "codec", "cycle", "replay"]
-    assert stages(BenchOptions.make(1, True))[-3:] == ["closed loop", "closed loop baseline",
-                                                       "closed loop, two processes"]
+    assert stages(BenchOptions.make(1, True))[-3:] == [
+        "closed loop",
+        "closed loop baseline",
+        "closed loop, two processes",
+    ]

@@ -62,8 +62,7 @@ def test_short_run_gives_consistent_figures(short_run):
         assert cpu["wake_late_us"]["n"] > 0 and cpu["stalls"] >= 0
     assert r["machine"]["others_cpus"] >= 0
     assert sum(r["miss_causes"].values()) == r["deadline_misses"]
-    assert sum(r["miss_causes_with_a_stall"].values()) == \
-        r["machine_stalls"]["misses_with_a_stall"]
+    assert sum(r["miss_causes_with_a_stall"].values()) == r["machine_stalls"]["misses_with_a_stall"]
     assert 990 <= r["bursts"] <= 1100  # the 1,000 counted cycles, and warm-up ones if late
     s2t = r["sensor_to_torque_us"]
     assert 0 < s2t["p50"] <= s2t["p99"] <= s2t["max"] and s2t["n"] > 0
@@ -73,9 +72,25 @@ def test_short_run_gives_consistent_figures(short_run):
 def test_bench_only_runs_the_two_process_loop(tmp_path):
     out = tmp_path / "b.json"
     env = dict(os.environ, TMPDIR=str(tmp_path))
-    proc = subprocess.run([sys.executable, "-m", "fpev_can", "bench", "--only", KEY,
-                           "--duration", "0.5", "--json", str(out)], check=False,
-                          capture_output=True, text=True, env=env, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fpev_can",
+            "bench",
+            "--only",
+            KEY,
+            "--duration",
+            "0.5",
+            "--json",
+            str(out),
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(out.read_text())
     assert r[KEY]["vehicle_cycles"] == 1000  # 0.5 s + the 0.5 s warm-up
@@ -88,9 +103,13 @@ def test_bench_only_runs_the_two_process_loop(tmp_path):
 
 
 def test_bench_only_refuses_unknown_names():
-    proc = subprocess.run([sys.executable, "-m", "fpev_can", "bench", "--only",
-                           "closed_loop,warp_drive"], capture_output=True, text=True, check=False,
-                          timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "fpev_can", "bench", "--only", "closed_loop,warp_drive"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=60,
+    )
     assert proc.returncode == 2
     assert "'warp_drive'" in proc.stderr and KEY in proc.stderr
 
@@ -98,8 +117,9 @@ def test_bench_only_refuses_unknown_names():
 def test_a_node_that_fails_is_reported_with_its_error(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("estimator: {sample_time_s: -1}\n")
-    with pytest.raises(TwoProcessError,
-                       match=r"controller process exited \(2\)(.|\n)*estimator.sample_time_s"):
+    with pytest.raises(
+        TwoProcessError, match=r"controller process exited \(2\)(.|\n)*estimator.sample_time_s"
+    ):
         closed_loop_two_process(0.2, config=bad, startup_timeout_s=60)
 
 
@@ -112,6 +132,7 @@ def test_stall_probe_counts_late_wake_ups_and_the_misses_they_explain():
         probe.late[cpu].append(3000.0 if k == 50 else 40.0)
     misses = [10.0515, 10.090]  # the first during the stall, the second long after it
     import numpy as np
+
     res = probe.result(10.0, 10.1, np.array(misses), stall_us=STALL_US)
     assert res["per_cpu"][str(cpu)]["stalls"] == 1
     assert res["per_cpu"][str(cpu)]["wake_late_us"]["max"] == 3000.0
@@ -143,16 +164,26 @@ def test_frame_timing_sorts_the_misses_by_what_the_frames_show():
     frames = Frames.allocate(len(rows))
     frames.t[:] = [r[0] for r in rows]
     frames.can_id[:] = [r[1] for r in rows]
-    late = np.array([100.0 + 5 * period + deadline + 1e-5,    # burst 5, still arriving
-                     100.0 + 10 * period + deadline + 1e-5,  # nothing since burst 9
-                     100.0 + 15 * period + deadline + 1e-5])   # burst 15 was complete
-    r = frame_timing(frames, proto, (100.0, 100.1), late, deadline, period,
-                     stalled=np.array([False, True, True]))
-    assert r["miss_causes"] == {"no_sensor_frame": 1, "vehicle_stalled_mid_burst": 1,
-                                "controller_late": 1}
-    assert r["miss_causes_with_a_stall"] == {"no_sensor_frame": 1,
-                                             "vehicle_stalled_mid_burst": 0,
-                                             "controller_late": 1}
+    late = np.array(
+        [
+            100.0 + 5 * period + deadline + 1e-5,  # burst 5, still arriving
+            100.0 + 10 * period + deadline + 1e-5,  # nothing since burst 9
+            100.0 + 15 * period + deadline + 1e-5,
+        ]
+    )  # burst 15 was complete
+    r = frame_timing(
+        frames, proto, (100.0, 100.1), late, deadline, period, stalled=np.array([False, True, True])
+    )
+    assert r["miss_causes"] == {
+        "no_sensor_frame": 1,
+        "vehicle_stalled_mid_burst": 1,
+        "controller_late": 1,
+    }
+    assert r["miss_causes_with_a_stall"] == {
+        "no_sensor_frame": 1,
+        "vehicle_stalled_mid_burst": 0,
+        "controller_late": 1,
+    }
     assert set(r["miss_causes"]) == set(MISS_KINDS)
     assert r["bursts"] == 19
     assert r["burst_spread_us"]["max"] == pytest.approx(900.0)

@@ -8,10 +8,16 @@ from fpev_can.canbus.bus import NO_INTERFACE, BusOpenError, resolve_bus_settings
 from fpev_can.cli import build_parser, main
 from fpev_can.commands._helpers import bus_options
 
-NOT_GIVEN = {"interface": None, "channel": None, "bitrate": None, "fd": None,
-             "data_bitrate": None, "timing": None, "bus_kwargs": None}
-NO_CONFIG = {"interface": None, "channel": None, "bitrate": None, "fd": False,
-             "data_bitrate": None}
+NOT_GIVEN = {
+    "interface": None,
+    "channel": None,
+    "bitrate": None,
+    "fd": None,
+    "data_bitrate": None,
+    "timing": None,
+    "bus_kwargs": None,
+}
+NO_CONFIG = {"interface": None, "channel": None, "bitrate": None, "fd": False, "data_bitrate": None}
 
 
 @pytest.fixture(autouse=True)
@@ -27,12 +33,31 @@ def no_python_can_config(monkeypatch, tmp_path):
 @pytest.mark.parametrize("command", ["run", "sim"])
 def test_python_can_bus_options_on_every_bus_command(command):
     args = build_parser().parse_args(
-        [command, "-i", "pcan", "-c", "PCAN_USBBUS1", "-b", "500000", "--fd",
-         "--data-bitrate", "2000000", "--bus-kwargs", "auto_reset=True", "serial=12"])
+        [
+            command,
+            "-i",
+            "pcan",
+            "-c",
+            "PCAN_USBBUS1",
+            "-b",
+            "500000",
+            "--fd",
+            "--data-bitrate",
+            "2000000",
+            "--bus-kwargs",
+            "auto_reset=True",
+            "serial=12",
+        ]
+    )
     assert bus_options(args) == {
-        "interface": "pcan", "channel": "PCAN_USBBUS1", "bitrate": 500000, "fd": True,
-        "data_bitrate": 2000000, "timing": None,
-        "bus_kwargs": {"auto_reset": True, "serial": 12}}
+        "interface": "pcan",
+        "channel": "PCAN_USBBUS1",
+        "bitrate": 500000,
+        "fd": True,
+        "data_bitrate": 2000000,
+        "timing": None,
+        "bus_kwargs": {"auto_reset": True, "serial": 12},
+    }
     assert bus_options(build_parser().parse_args([command])) == NOT_GIVEN
 
 
@@ -40,7 +65,7 @@ def test_command_line_over_config_and_a_channel_belongs_to_its_interface():
     config = dict(NO_CONFIG, interface="virtual", channel="vcan0", bitrate=1_000_000)
     got = resolve_bus_settings(dict(NOT_GIVEN, interface="pcan"), config)
     assert got["interface"] == "pcan" and got["channel"] is None  # not the config's vcan0
-    assert got["bitrate"] == 1_000_000                             # the config's bit rate
+    assert got["bitrate"] == 1_000_000  # the config's bit rate
     got = resolve_bus_settings(dict(NOT_GIVEN, channel="vcan7", bitrate=500_000), config)
     assert (got["interface"], got["channel"], got["bitrate"]) == ("virtual", "vcan7", 500_000)
 
@@ -57,7 +82,8 @@ def test_python_can_environment_applies_where_neither_names_an_interface(monkeyp
 
 def test_canrc_in_home_applies(no_python_can_config):
     (no_python_can_config / ".canrc").write_text(
-        "[default]\ninterface = virtual\nchannel = from-canrc\n")
+        "[default]\ninterface = virtual\nchannel = from-canrc\n"
+    )
     got = resolve_bus_settings(NOT_GIVEN, NO_CONFIG)
     assert (got["interface"], got["channel"]) == ("virtual", "from-canrc")
 
@@ -75,8 +101,12 @@ def test_run_without_interface_exits_2_with_the_message(capsys):
 
 
 def test_bus_kwargs_reach_the_bus():
-    got = resolve_bus_settings(dict(NOT_GIVEN, interface="virtual", channel="k",
-                                    bus_kwargs={"receive_own_messages": True}), NO_CONFIG)
+    got = resolve_bus_settings(
+        dict(
+            NOT_GIVEN, interface="virtual", channel="k", bus_kwargs={"receive_own_messages": True}
+        ),
+        NO_CONFIG,
+    )
     assert got["receive_own_messages"] is True
 
 

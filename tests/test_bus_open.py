@@ -36,11 +36,14 @@ def test_two_virtual_buses_on_one_channel_see_each_others_frames(channel):
 
 
 def test_filters_pass_only_the_listed_ids(channel):
-    with open_bus("virtual", channel) as tx, \
-            open_bus("virtual", channel, can_filters=filters_for_ids([0x10, 0x18])) as rx:
+    with (
+        open_bus("virtual", channel) as tx,
+        open_bus("virtual", channel, can_filters=filters_for_ids([0x10, 0x18])) as rx,
+    ):
         for frame_id in (0x10, 0x11, 0x18, 0x20, 0x18 | 0x1000):
-            tx.send(can.Message(arbitration_id=frame_id, data=b"\x00",
-                                is_extended_id=frame_id > 0x7FF))
+            tx.send(
+                can.Message(arbitration_id=frame_id, data=b"\x00", is_extended_id=frame_id > 0x7FF)
+            )
         got = []
         while (msg := rx.recv(timeout=0.2)) is not None:
             got.append(msg.arbitration_id)
@@ -55,10 +58,15 @@ def test_receive_own_messages(channel):
 
 
 def test_virtual_can_fd(channel):
-    with open_bus("virtual", channel, fd=True, data_bitrate=5_000_000) as tx, \
-            open_bus("virtual", channel, fd=True) as rx:
-        tx.send(can.Message(arbitration_id=0x42, data=bytes(range(64)), is_fd=True,
-                            is_extended_id=False))
+    with (
+        open_bus("virtual", channel, fd=True, data_bitrate=5_000_000) as tx,
+        open_bus("virtual", channel, fd=True) as rx,
+    ):
+        tx.send(
+            can.Message(
+                arbitration_id=0x42, data=bytes(range(64)), is_fd=True, is_extended_id=False
+            )
+        )
         msg = rx.recv(timeout=1.0)
     assert msg is not None and msg.is_fd and bytes(msg.data) == bytes(range(64))
 
@@ -84,26 +92,48 @@ def test_udp_multicast_is_refused():
 
 def test_only_applicable_settings_are_passed():
     assert bus_kwargs("socketcan", "can0", bitrate=500_000) == {
-        "interface": "socketcan", "channel": "can0"}
+        "interface": "socketcan",
+        "channel": "can0",
+    }
     assert bus_kwargs("pcan", "PCAN_USBBUS1", bitrate=500_000) == {
-        "interface": "pcan", "channel": "PCAN_USBBUS1", "bitrate": 500_000}
+        "interface": "pcan",
+        "channel": "PCAN_USBBUS1",
+        "bitrate": 500_000,
+    }
     assert bus_kwargs("kvaser", 0, bitrate=1_000_000, fd=True, data_bitrate=4_000_000) == {
-        "interface": "kvaser", "channel": 0, "bitrate": 1_000_000, "fd": True,
-        "data_bitrate": 4_000_000}
+        "interface": "kvaser",
+        "channel": 0,
+        "bitrate": 1_000_000,
+        "fd": True,
+        "data_bitrate": 4_000_000,
+    }
     assert bus_kwargs("vector", 0, data_bitrate=2_000_000) == {"interface": "vector", "channel": 0}
     assert bus_kwargs("virtual", "v", fd=True)["protocol"] == can.CanProtocol.CAN_FD
-    assert bus_kwargs("socketcan", "vcan0", fd=True, receive_own_messages=True,
-                      can_filters=[{"can_id": 1, "can_mask": 0x7FF}], local_loopback=False) == {
-        "interface": "socketcan", "channel": "vcan0", "fd": True, "receive_own_messages": True,
-        "can_filters": [{"can_id": 1, "can_mask": 0x7FF}], "local_loopback": False}
+    assert bus_kwargs(
+        "socketcan",
+        "vcan0",
+        fd=True,
+        receive_own_messages=True,
+        can_filters=[{"can_id": 1, "can_mask": 0x7FF}],
+        local_loopback=False,
+    ) == {
+        "interface": "socketcan",
+        "channel": "vcan0",
+        "fd": True,
+        "receive_own_messages": True,
+        "can_filters": [{"can_id": 1, "can_mask": 0x7FF}],
+        "local_loopback": False,
+    }
 
 
 def test_filters_for_ids():
     assert filters_for_ids([0x20, 0x10, 0x10]) == [
         {"can_id": 0x10, "can_mask": 0x7FF, "extended": False},
-        {"can_id": 0x20, "can_mask": 0x7FF, "extended": False}]
+        {"can_id": 0x20, "can_mask": 0x7FF, "extended": False},
+    ]
     assert filters_for_ids([0x18DAF110]) == [
-        {"can_id": 0x18DAF110, "can_mask": 0x1FFFFFFF, "extended": True}]
+        {"can_id": 0x18DAF110, "can_mask": 0x1FFFFFFF, "extended": True}
+    ]
     assert filters_for_ids([0x10], extended=True)[0]["can_mask"] == 0x1FFFFFFF
     with pytest.raises(ValueError, match="11-bit"):
         filters_for_ids([0x800], extended=False)

@@ -27,13 +27,15 @@ def physical(signal, raw):
 
 
 def in_dbc_range(signal, value):
-    return ((signal.minimum is None or value >= signal.minimum)
-            and (signal.maximum is None or value <= signal.maximum))
+    return (signal.minimum is None or value >= signal.minimum) and (
+        signal.maximum is None or value <= signal.maximum
+    )
 
 
 def cantools_encode(message, values):
-    return message.encode(dict(zip([s.name for s in message.signals], values, strict=True)),
-                          scaling=True, strict=True)
+    return message.encode(
+        dict(zip([s.name for s in message.signals], values, strict=True)), scaling=True, strict=True
+    )
 
 
 def assert_same_values(ours, theirs, message):
@@ -89,9 +91,11 @@ def test_encode_equals_cantools_on_grid_values(name):
     def check(values):
         data = mc.encode(values)
         assert data == cantools_encode(message, values)
-        assert_same_values(mc.decode(data),
-                           [message.decode(data, decode_choices=False)[s.name]
-                            for s in message.signals], message)
+        assert_same_values(
+            mc.decode(data),
+            [message.decode(data, decode_choices=False)[s.name] for s in message.signals],
+            message,
+        )
         for got, want in zip(mc.decode(data), values, strict=True):
             assert math.isclose(got, want, rel_tol=1e-12, abs_tol=1e-12)
 
@@ -221,7 +225,7 @@ def test_from_dbc_errors_name_the_file(tmp_path):
         Codec.from_dbc(bad)
 
 
-OTHER_DBC = '''VERSION ""
+OTHER_DBC = """VERSION ""
 BU_: A B
 BO_ 291 MIXED: 8 A
  SG_ BE_SIGNED : 7|12@0- (0.5,-10) [-1034|1013.5] "" B
@@ -234,7 +238,7 @@ BO_ 2566914560 EXT_NO_E2E: 3 A
 BO_ 7 MUXED: 2 A
  SG_ SEL M : 0|8@1+ (1,0) [0|0] "" B
  SG_ V0 m0 : 8|8@1+ (1,0) [0|0] "" B
-'''
+"""
 
 
 def test_big_endian_offsets_and_integer_scales_equal_cantools():
@@ -265,15 +269,28 @@ def test_big_endian_offsets_and_integer_scales_equal_cantools():
 
 
 def test_message_codec_rejects_crc_that_is_not_a_whole_byte():
-    text = ('VERSION ""\nBU_: A\nBO_ 5 F: 2 A\n SG_ CRC : 4|8@1+ (1,0) [0|255] "" A\n'
-            ' SG_ COUNTER : 0|4@1+ (1,0) [0|15] "" A\n')
+    text = (
+        'VERSION ""\nBU_: A\nBO_ 5 F: 2 A\n SG_ CRC : 4|8@1+ (1,0) [0|255] "" A\n'
+        ' SG_ COUNTER : 0|4@1+ (1,0) [0|15] "" A\n'
+    )
     db = cantools.database.load_string(text, "dbc", strict=True)
     with pytest.raises(DbcError, match="whole byte"):
         MessageCodec(db.get_message_by_name("F"))
 
 
-@pytest.mark.parametrize(("length", "signed"), [(4, False), (12, True), (16, False), (16, True),
-                                           (20, False), (32, True), (32, False), (50, True)])
+@pytest.mark.parametrize(
+    ("length", "signed"),
+    [
+        (4, False),
+        (12, True),
+        (16, False),
+        (16, True),
+        (20, False),
+        (32, True),
+        (32, False),
+        (50, True),
+    ],
+)
 def test_bulk_rounding_equals_round_for_every_field_width(length, signed):
     """The encoder rounds through a biased double (``_Rounding``): equal to ``round``."""
     from fpev_can.canbus.codec import ROUNDING_BIAS
@@ -282,18 +299,24 @@ def test_bulk_rounding_equals_round_for_every_field_width(length, signed):
     width = max(1, (length + 7) // 8)
     db = cantools.database.load_string(
         f'VERSION ""\nBS_:\nBU_: X\nBO_ 1 M: {width} X\n'
-        f' SG_ S : 0|{length}@1{sign} (1,0) [0|0] "" X\n', database_format="dbc")
+        f' SG_ S : 0|{length}@1{sign} (1,0) [0|0] "" X\n',
+        database_format="dbc",
+    )
     mc = Codec(db)["M"]
     lo, hi = mc.limits[0]
     mask = (1 << length) - 1
 
     @settings(max_examples=300, deadline=None)
-    @given(st.one_of(st.floats(lo, hi, allow_nan=False),
-                     st.integers(int(lo), int(hi)).map(lambda k: k + 0.5),
-                     st.integers(int(lo), int(hi))))
+    @given(
+        st.one_of(
+            st.floats(lo, hi, allow_nan=False),
+            st.integers(int(lo), int(hi)).map(lambda k: k + 0.5),
+            st.integers(int(lo), int(hi)),
+        )
+    )
     def check(value):
         expected = (round(min(max(value, lo), hi)) & mask).to_bytes(width, "little")
         assert mc.encode([value]) == expected
-        assert 2.0 ** 52 <= abs(value) + ROUNDING_BIAS < 2.0 ** 53
+        assert 2.0**52 <= abs(value) + ROUNDING_BIAS < 2.0**53
 
     check()

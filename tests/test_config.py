@@ -13,8 +13,11 @@ def test_shipped_configs_load(repo):
         assert cfg.name == name
         assert cfg.vehicle.tire_radius_m == pytest.approx(0.287)
         # the package ships the same files as its embedded defaults
-        assert filecmp.cmp(repo / "configs" / f"{name}.yaml",
-                           repo / "fpev_can" / "data" / f"{name}.yaml", shallow=False)
+        assert filecmp.cmp(
+            repo / "configs" / f"{name}.yaml",
+            repo / "fpev_can" / "data" / f"{name}.yaml",
+            shallow=False,
+        )
 
 
 def test_default_is_the_command_line_default():
@@ -32,31 +35,44 @@ def test_table_values(paper_cfg, sawyer_cfg):
     assert sawyer_cfg.vehicle.wheel_inertia_kgm2 == 2.25
 
 
-@pytest.mark.parametrize(("text", "expected"), [
-    ("vehicle:\n  mass_kgg: 3\n", "x.yaml: vehicle.mass_kgg: unknown key"),
-    ("vehicle:\n  mass_kg: heavy\n", "x.yaml: vehicle.mass_kg: must be a number"),
-    ("vehicle:\n  mass_kg: -3\n", "x.yaml: vehicle.mass_kg: must be > 0"),
-    ("vehicle:\n  wheels: 5\n", "x.yaml: vehicle.wheels: must be <= 4"),
-    ("vehicle:\n  wheels: 2.5\n", "x.yaml: vehicle.wheels: must be an integer"),
-    ("estimator:\n  discretization: euler\n", "x.yaml: estimator.discretization: must be one of"),
-    ("estimator:\n  cutoff_hz: 600\n", "x.yaml: estimator.cutoff_hz: 600.0 Hz is at or above"),
-    ("scenario:\n  road:\n    - {surface: lava, from_s: 0}\n",
-     "x.yaml: scenario.road[0].surface: unknown surface 'lava'"),
-    ("scenario:\n  driver:\n    - {from_s: 0, torque: 3}\n",
-     "x.yaml: scenario.driver[0].torque: unknown key"),
-    ("drivetrain:\n  motor_inertia_kgm2: 0.1\n",
-     "x.yaml: drivetrain.motor_inertia_kgm2: reflected"),
-    ("vehicle: [1, 2]\n", "x.yaml: vehicle: must be a mapping"),
-    ("vehicle:\n  mass_kg: .nan\n", "x.yaml: vehicle.mass_kg: must be finite"),
-    ("vehicle: {mass_kg: 3\n", "x.yaml: line"),
-])
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("vehicle:\n  mass_kgg: 3\n", "x.yaml: vehicle.mass_kgg: unknown key"),
+        ("vehicle:\n  mass_kg: heavy\n", "x.yaml: vehicle.mass_kg: must be a number"),
+        ("vehicle:\n  mass_kg: -3\n", "x.yaml: vehicle.mass_kg: must be > 0"),
+        ("vehicle:\n  wheels: 5\n", "x.yaml: vehicle.wheels: must be <= 4"),
+        ("vehicle:\n  wheels: 2.5\n", "x.yaml: vehicle.wheels: must be an integer"),
+        (
+            "estimator:\n  discretization: euler\n",
+            "x.yaml: estimator.discretization: must be one of",
+        ),
+        ("estimator:\n  cutoff_hz: 600\n", "x.yaml: estimator.cutoff_hz: 600.0 Hz is at or above"),
+        (
+            "scenario:\n  road:\n    - {surface: lava, from_s: 0}\n",
+            "x.yaml: scenario.road[0].surface: unknown surface 'lava'",
+        ),
+        (
+            "scenario:\n  driver:\n    - {from_s: 0, torque: 3}\n",
+            "x.yaml: scenario.driver[0].torque: unknown key",
+        ),
+        (
+            "drivetrain:\n  motor_inertia_kgm2: 0.1\n",
+            "x.yaml: drivetrain.motor_inertia_kgm2: reflected",
+        ),
+        ("vehicle: [1, 2]\n", "x.yaml: vehicle: must be a mapping"),
+        ("vehicle:\n  mass_kg: .nan\n", "x.yaml: vehicle.mass_kg: must be finite"),
+        ("vehicle: {mass_kg: 3\n", "x.yaml: line"),
+    ],
+)
 def test_bad_config_names_file_and_key(tmp_path, text, expected):
     path = tmp_path / "x.yaml"
     path.write_text(text)
     with pytest.raises(ConfigError) as err:
         load_config(path)
-    assert str(err.value).startswith(str(tmp_path / expected)) or expected.split(": ", 1)[1] \
-        in str(err.value)
+    assert str(err.value).startswith(str(tmp_path / expected)) or expected.split(": ", 1)[1] in str(
+        err.value
+    )
     assert "x.yaml" in str(err.value)
 
 

@@ -33,8 +33,9 @@ def test_reference_covers_every_key_with_a_meaning_and_its_users():
     for r in rows:
         assert r.doc and r.type and r.users and set(r.users) <= set(BOTH), r
     by_key = {r.key: r for r in rows}
-    assert by_key["vehicle.mass_kg"].unit == "kg" and by_key["vehicle.mass_kg"].range == \
-        "(0, 10000]"
+    assert (
+        by_key["vehicle.mass_kg"].unit == "kg" and by_key["vehicle.mass_kg"].range == "(0, 10000]"
+    )
     assert by_key["bus.interface"].users == ("run", "sim")
     assert by_key["estimator.discretization"].type == "'backward_euler' | 'tustin'"
 
@@ -43,8 +44,9 @@ def test_docs_config_md_is_the_generated_reference(capsys):
     assert main(["-q", "config", "reference"]) == 0
     printed = capsys.readouterr().out
     assert printed == reference_markdown()
-    assert (REPO / "docs" / "config.md").read_text() == printed, \
+    assert (REPO / "docs" / "config.md").read_text() == printed, (
         "docs/config.md is stale: fpev-can config reference > docs/config.md"
+    )
 
 
 def test_config_show_prints_every_key_and_reads_back(capsys):
@@ -58,9 +60,11 @@ def test_config_show_prints_every_key_and_reads_back(capsys):
 
 
 def test_one_copy_of_each_packaged_file():
-    for top, packaged in (("dbc/fpev4.dbc", "fpev4.dbc"),
-                          ("configs/fpev4_sawyer.yaml", "fpev4_sawyer.yaml"),
-                          ("configs/paper_sim.yaml", "paper_sim.yaml")):
+    for top, packaged in (
+        ("dbc/fpev4.dbc", "fpev4.dbc"),
+        ("configs/fpev4_sawyer.yaml", "fpev4_sawyer.yaml"),
+        ("configs/paper_sim.yaml", "paper_sim.yaml"),
+    ):
         assert (REPO / top).resolve() == (PACKAGE_DATA / packaged).resolve(), top
         assert not (PACKAGE_DATA / packaged).is_symlink()  # the real file is packaged
 

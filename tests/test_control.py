@@ -75,9 +75,9 @@ def test_takeover_exactly_at_target_without_jump():
         torques.append(max(0.0, t))
     torques = np.array(torques)
     first_cut = np.argmax(torques < 300.0)
-    assert lams[first_cut] == pytest.approx(0.2, abs=0.002)   # not before the target
-    assert np.max(np.abs(np.diff(torques))) < 40.0             # and without a jump
-    assert torques[-1] < 100.0                                  # then it cuts hard
+    assert lams[first_cut] == pytest.approx(0.2, abs=0.002)  # not before the target
+    assert np.max(np.abs(np.diff(torques))) < 40.0  # and without a jump
+    assert torques[-1] < 100.0  # then it cuts hard
 
 
 def test_disabled_or_braking_passes_through():
@@ -88,12 +88,12 @@ def test_disabled_or_braking_passes_through():
 
 def test_limiter_bounds_rate_and_nan():
     lim = TorqueLimiter(500.0, 0.0, 50000.0, TS)
-    assert lim.command(1000.0, 1000.0) == 50.0        # rate limit from 0
+    assert lim.command(1000.0, 1000.0) == 50.0  # rate limit from 0
     for _ in range(20):
         t = lim.command(1000.0, 1000.0)
-    assert t == 500.0                                  # magnitude limit
-    assert lim.command(math.nan, 1000.0) == 450.0     # NaN request -> towards 0 at the rate
-    assert lim.command(400.0, math.inf) == 0.0        # non-finite driver = none: cut to 0
+    assert t == 500.0  # magnitude limit
+    assert lim.command(math.nan, 1000.0) == 450.0  # NaN request -> towards 0 at the rate
+    assert lim.command(400.0, math.inf) == 0.0  # non-finite driver = none: cut to 0
     lim2 = TorqueLimiter(500.0, 0.0, 1e9, TS)
-    assert lim2.command(300.0, 100.0) == 100.0        # never above the driver
-    assert lim2.command(-50.0, 100.0) == 0.0          # traction floor
+    assert lim2.command(300.0, 100.0) == 100.0  # never above the driver
+    assert lim2.command(-50.0, 100.0) == 0.0  # traction floor

@@ -56,8 +56,12 @@ def test_loads_strictly_with_exactly_the_expected_names():
         message = DB.get_message_by_name(name)
         assert {s.name for s in message.signals} == payload | {"COUNTER", "CRC"}, name
         assert message.cycle_time == cycle_ms, name
-    assert {n.name for n in DB.nodes} >= {"FPEV_CTRL", "IMU", "VCU",
-                                          *(f"WHEEL_{w}" for w in WHEELS)}
+    assert {n.name for n in DB.nodes} >= {
+        "FPEV_CTRL",
+        "IMU",
+        "VCU",
+        *(f"WHEEL_{w}" for w in WHEELS),
+    }
     assert DB.buses[0].baudrate == 1_000_000 and "fpev4" in DB.buses[0].comment
 
 
@@ -93,16 +97,19 @@ def test_encoder_positions_are_raw_counts():
         assert (motor.length, motor.is_signed, motor.scale, motor.offset) == (16, False, 1, 0)
 
 
-@pytest.mark.parametrize(("message", "signal", "lowest", "highest", "resolution"), [
-    ("ACCEL", "ACC_X", -20, 20, 0.005),
-    ("ACCEL", "ACC_Y", -10, 10, 0.005),
-    ("ACCEL", "YAW_RATE", -2, 2, 0.001),
-    *[("TORQUE_CMD", f"TQ_{w}", -500, 500, 0.25) for w in WHEELS],
-    ("CTRL_STATUS", "SPEED_EST", 0, 80, 0.01),
-    *[("CTRL_SLIP", f"SLIP_{w}", -1, 1, 0.002) for w in WHEELS],
-    ("DRIVER_REQ", "TORQUE_DEMAND", -500, 500, 0.1),
-    ("DRIVER_REQ", "SLIP_TARGET", 0, 1, 0.005),
-])
+@pytest.mark.parametrize(
+    ("message", "signal", "lowest", "highest", "resolution"),
+    [
+        ("ACCEL", "ACC_X", -20, 20, 0.005),
+        ("ACCEL", "ACC_Y", -10, 10, 0.005),
+        ("ACCEL", "YAW_RATE", -2, 2, 0.001),
+        *[("TORQUE_CMD", f"TQ_{w}", -500, 500, 0.25) for w in WHEELS],
+        ("CTRL_STATUS", "SPEED_EST", 0, 80, 0.01),
+        *[("CTRL_SLIP", f"SLIP_{w}", -1, 1, 0.002) for w in WHEELS],
+        ("DRIVER_REQ", "TORQUE_DEMAND", -500, 500, 0.1),
+        ("DRIVER_REQ", "SLIP_TARGET", 0, 1, 0.005),
+    ],
+)
 def test_physical_ranges_and_resolutions(message, signal, lowest, highest, resolution):
     s = sig(message, signal)
     lo, hi = physical_span(s)
@@ -119,10 +126,24 @@ def test_mode_state_enable_faults():
     assert sig("DRIVER_REQ", "ENABLE").length == 1
     faults = sig("CTRL_STATUS", "FAULTS")
     assert faults.length == 16 and not faults.is_signed
-    names = ["LOAD_ENC_FL", "LOAD_ENC_FR", "LOAD_ENC_RL", "LOAD_ENC_RR", "WHEEL_LOST_FL",
-             "WHEEL_LOST_FR", "WHEEL_LOST_RL", "WHEEL_LOST_RR", "ACCEL_LOST", "DRIVER_LOST",
-             "CRC_ERROR", "COUNTER_ERROR", "DLC_ERROR", "TX_ID_CONFLICT", "DEADLINE_MISS",
-             "BUS_ERROR"]
+    names = [
+        "LOAD_ENC_FL",
+        "LOAD_ENC_FR",
+        "LOAD_ENC_RL",
+        "LOAD_ENC_RR",
+        "WHEEL_LOST_FL",
+        "WHEEL_LOST_FR",
+        "WHEEL_LOST_RL",
+        "WHEEL_LOST_RR",
+        "ACCEL_LOST",
+        "DRIVER_LOST",
+        "CRC_ERROR",
+        "COUNTER_ERROR",
+        "DLC_ERROR",
+        "TX_ID_CONFLICT",
+        "DEADLINE_MISS",
+        "BUS_ERROR",
+    ]
     for bit, name in enumerate(names):
         assert re.search(rf"\b{bit} {name}\b", faults.comment), name
     misses = sig("CTRL_STATUS", "DEADLINE_MISSES")
@@ -135,8 +156,10 @@ def test_cycle_time_attribute_is_defined_with_a_default():
     assert re.search(r'BA_DEF_DEF_\s+"GenMsgCycleTime" \d+;', text)
 
 
-@pytest.mark.parametrize(("n", "nominal", "worst"), [(0, 47, 55), (1, 55, 65), (6, 95, 115),
-                                               (7, 103, 125), (8, 111, 135)])
+@pytest.mark.parametrize(
+    ("n", "nominal", "worst"),
+    [(0, 47, 55), (1, 55, 65), (6, 95, 115), (7, 103, 125), (8, 111, 135)],
+)
 def test_classic_standard_frame_bits(n, nominal, worst):
     assert frame_bits(n, worst_case=False) == nominal
     assert frame_bits(n) == worst

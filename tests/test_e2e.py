@@ -30,10 +30,18 @@ def test_check_value():
     assert crc8_j1850(b"123456789") == 0x4B
 
 
-@pytest.mark.parametrize(("data", "crc"), [  # AUTOSAR CRC library spec, SAE J1850 examples
-    ("00000000", 0x59), ("F20183", 0x37), ("0FAA0055", 0x79), ("00FF5511", 0xB8),
-    ("332255AABBCCDDEEFF", 0xCB), ("926B55", 0x8C), ("FFFFFFFF", 0x74),
-])
+@pytest.mark.parametrize(
+    ("data", "crc"),
+    [  # AUTOSAR CRC library spec, SAE J1850 examples
+        ("00000000", 0x59),
+        ("F20183", 0x37),
+        ("0FAA0055", 0x79),
+        ("00FF5511", 0xB8),
+        ("332255AABBCCDDEEFF", 0xCB),
+        ("926B55", 0x8C),
+        ("FFFFFFFF", 0x74),
+    ],
+)
 def test_autosar_vectors(data, crc):
     assert crc8_j1850(bytes.fromhex(data)) == crc
 
@@ -95,8 +103,10 @@ def test_next_counter_wraps():
     assert [next_counter(c) for c in (0, 1, 14, 15)] == [1, 2, 15, 0]
 
 
-@pytest.mark.parametrize(("prev", "cur", "delta"), [
-    (5, 5, 0), (5, 6, 1), (15, 0, 1), (14, 1, 3), (0, 15, 15), (3, 2, 15)])
+@pytest.mark.parametrize(
+    ("prev", "cur", "delta"),
+    [(5, 5, 0), (5, 6, 1), (15, 0, 1), (14, 1, 3), (0, 15, 15), (3, 2, 15)],
+)
 def test_counter_delta(prev, cur, delta):
     assert counter_delta(prev, cur) == delta
 

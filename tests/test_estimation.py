@@ -30,9 +30,14 @@ def _measured_response(f_hz: float, fc: float, method: str) -> complex:
     tail = slice(n // 2, n)  # steady state
     ref = np.exp(1j * 2 * math.pi * f_hz * k[tail] * TS)
     # y = Im(H e^{jwt}) -> H from the complex projection
-    return 2j * np.mean(y[tail] * np.conj(ref)) * -1 if False else complex(
-        2 * np.mean(y[tail] * np.sin(2 * math.pi * f_hz * k[tail] * TS)),
-        2 * np.mean(y[tail] * np.cos(2 * math.pi * f_hz * k[tail] * TS)))
+    return (
+        2j * np.mean(y[tail] * np.conj(ref)) * -1
+        if False
+        else complex(
+            2 * np.mean(y[tail] * np.sin(2 * math.pi * f_hz * k[tail] * TS)),
+            2 * np.mean(y[tail] * np.cos(2 * math.pi * f_hz * k[tail] * TS)),
+        )
+    )
 
 
 @pytest.mark.parametrize("method", ["backward_euler", "tustin"])
@@ -88,13 +93,16 @@ def test_inline_wheel_estimator_equals_the_reference_filters(method):
     bits = 20
     est = WheelMotionEstimator(bits, TS, 240.0, method)
     d1, d2 = PseudoDifferentiator(TS, 240.0, method), PseudoDifferentiator(TS, 240.0, method)
-    q = 2 * math.pi / 2 ** bits
+    q = 2 * math.pi / 2**bits
     readings = [counts(0.4 * (k * TS) ** 2 * 50 + math.sin(k * 0.01), bits) for k in range(3000)]
     w_prev = 0.0
     for k, c in enumerate(readings):
         w, wd = est.step(c)
-        dx = 0.0 if k == 0 else ((((c - readings[k - 1] + (1 << 19)) & ((1 << 20) - 1))
-                                  - (1 << 19)) * q)
+        dx = (
+            0.0
+            if k == 0
+            else ((((c - readings[k - 1] + (1 << 19)) & ((1 << 20) - 1)) - (1 << 19)) * q)
+        )
         w_ref = d1.step(dx)
         wd_ref = d2.step(w_ref - w_prev)
         w_prev = w_ref
@@ -120,12 +128,15 @@ def test_core_feeds_eq6_driving_force_to_the_resistance_observer(sawyer_cfg):
             inp.motor_counts[i] = counts(theta * cfg.drivetrain.gear_ratio, enc.motor_bits)
         torque_prev = list(core.out.torque)
         out = core.step(inp)
-        force_sum = sum((tp - v.wheel_inertia_kgm2 * wd) / v.tire_radius_m
-                        for tp, wd in zip(torque_prev, out.omega_dot, strict=True))
-        assert out.resistance_est == pytest.approx(ref.step(force_sum, inp.accel_x), rel=1e-9,
-                                                   abs=1e-9)
+        force_sum = sum(
+            (tp - v.wheel_inertia_kgm2 * wd) / v.tire_radius_m
+            for tp, wd in zip(torque_prev, out.omega_dot, strict=True)
+        )
+        assert out.resistance_est == pytest.approx(
+            ref.step(force_sum, inp.accel_x), rel=1e-9, abs=1e-9
+        )
         j_wd.append(v.wheel_inertia_kgm2 * out.omega_dot[0])
-    assert out.torque == [300.0] * 4                  # the driver's torque, passed through
+    assert out.torque == [300.0] * 4  # the driver's torque, passed through
     assert j_wd[-1] == pytest.approx(v.wheel_inertia_kgm2 * alpha[0], rel=0.05)  # a real term
 
 

@@ -27,12 +27,14 @@ def test_fault_events_name_wheel_reason_and_level():
     raised = fault_events(0, 1 << (WHEEL_LOST + 1) | 1 << CRC_ERROR, recovery_cycles=50)
     assert [(e.kind, e.name, e.wheel, e.level) for e in raised] == [
         ("fault raised", "WHEEL_LOST_FR", "FR", logging.ERROR),
-        ("fault raised", "CRC_ERROR", None, logging.WARNING)]
+        ("fault raised", "CRC_ERROR", None, logging.WARNING),
+    ]
     assert "torque ramps to 0" in raised[0].reason
     assert raised[0].message().startswith("fault raised WHEEL_LOST_FR: wheel FR: no valid")
     cleared = fault_events(1 << (LOAD_ENC + 3) | 1 << CRC_ERROR, 1 << CRC_ERROR, 50)
     assert [(e.kind, e.name, e.wheel, e.level, e.reason) for e in cleared] == [
-        ("fault cleared", "LOAD_ENC_RR", "RR", logging.INFO, "gone for 50 cycles")]
+        ("fault cleared", "LOAD_ENC_RR", "RR", logging.INFO, "gone for 50 cycles")
+    ]
     assert fault_events(0b1011, 0b1011, 50) == []
 
 
@@ -77,7 +79,9 @@ def test_each_change_logged_once_and_flapping_is_summarised(station, caplog):
     for _ in range(3):  # the same state for three cycles: one line each
         report.cycle(station)
     assert [r.getMessage().split(":")[0] for r in caplog.records] == [
-        "fault raised CRC_ERROR", "state OFF -> DEGRADED"]
+        "fault raised CRC_ERROR",
+        "state OFF -> DEGRADED",
+    ]
     caplog.clear()
     for _ in range(4):  # CRC_ERROR clears and comes back 4 times within a second
         clock.t += 0.1
@@ -89,7 +93,8 @@ def test_each_change_logged_once_and_flapping_is_summarised(station, caplog):
     station.fault_word = 0
     report.cycle(station)
     assert [r.getMessage() for r in caplog.records] == [
-        "fault cleared CRC_ERROR: gone for 50 cycles (8 more changes since the last report)"]
+        "fault cleared CRC_ERROR: gone for 50 cycles (8 more changes since the last report)"
+    ]
 
 
 def test_the_last_line_about_a_fault_tells_its_present_state(station, caplog):
@@ -100,12 +105,12 @@ def test_the_last_line_about_a_fault_tells_its_present_state(station, caplog):
     report.cycle(station)
     clock.t += 0.1
     station.fault_word = 0
-    report.cycle(station)        # cleared 0.1 s after it was raised: held back
+    report.cycle(station)  # cleared 0.1 s after it was raised: held back
     assert len(caplog.records) == 1
     clock.t += 0.5
     report.idle()
     assert len(caplog.records) == 1
-    clock.t += 0.5               # the second is over: the clear is logged
+    clock.t += 0.5  # the second is over: the clear is logged
     report.idle()
     assert caplog.records[-1].getMessage() == "fault cleared CRC_ERROR: gone for 50 cycles"
 
@@ -124,8 +129,14 @@ def test_silence_warns_within_a_second_then_at_a_low_rate(station, caplog):
 
 def test_status_line_and_watchdog(station, caplog):
     clock, out, pets = FakeClock(), io.StringIO(), []
-    report = ServiceReport(station, clock=clock, status=out, silence_s=1e9,
-                           watchdog=lambda: pets.append(clock.t), watchdog_every_s=0.5)
+    report = ServiceReport(
+        station,
+        clock=clock,
+        status=out,
+        silence_s=1e9,
+        watchdog=lambda: pets.append(clock.t),
+        watchdog_every_s=0.5,
+    )
     for _ in range(20):  # 2 s in 0.1 s steps
         clock.t += 0.1
         report.idle()
@@ -138,8 +149,7 @@ def test_status_line_and_watchdog(station, caplog):
 
 
 def test_run_on_a_silent_bus_warns_and_exits_1(capsys):
-    rc = main(["-q", "run", "-i", "virtual", "-c", f"silent-{time.time_ns()}",
-               "--duration", "1.3"])
+    rc = main(["-q", "run", "-i", "virtual", "-c", f"silent-{time.time_ns()}", "--duration", "1.3"])
     assert rc == 1
     text = capsys.readouterr().err
     assert text.count("no valid frame received in") == 1
@@ -157,4 +167,10 @@ def test_progress_bar_and_numbers_only_for_people(monkeypatch):
     assert not bar.disable
     bar.close()
     assert [human_number(v) for v in (12345, 0.0123456, 1817.4, True, "ice", None)] == [
-        "12,345", "0.0123", "1,817", "True", "ice", "None"]
+        "12,345",
+        "0.0123",
+        "1,817",
+        "True",
+        "ice",
+        "None",
+    ]

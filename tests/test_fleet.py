@@ -16,7 +16,7 @@ from fpev_can.config import PACKAGE_DATA, load_config
 from fpev_can.nodes.setup import load_protocol
 from fpev_can.replay import ReplayOptions, replay_log
 
-FIXTURE = "demo_lockstep.log"   # 300 lockstep cycles of the packaged demo, 1921 frames
+FIXTURE = "demo_lockstep.log"  # 300 lockstep cycles of the packaged demo, 1921 frames
 
 
 @pytest.fixture(scope="module")
@@ -39,16 +39,18 @@ def repeated_log(lines: list[str], times: int, path: Path) -> Path:
     return path
 
 
-def peak_bytes(log: Path, cfg, out: Path, chunk_bytes: int = 32 << 10,
-               flush_cycles: int = 256) -> tuple[int, dict]:
+def peak_bytes(
+    log: Path, cfg, out: Path, chunk_bytes: int = 32 << 10, flush_cycles: int = 256
+) -> tuple[int, dict]:
     proto = load_protocol(cfg)
     opts = ReplayOptions(csv=False, plot=False)
-    replay_log(log, cfg, proto, out, opts)     # first use: imports, caches
+    replay_log(log, cfg, proto, out, opts)  # first use: imports, caches
     gc.collect()
     tracemalloc.start()
     try:
-        summary = replay_log(log, cfg, proto, out, opts, chunk_bytes=chunk_bytes,
-                             flush_cycles=flush_cycles)
+        summary = replay_log(
+            log, cfg, proto, out, opts, chunk_bytes=chunk_bytes, flush_cycles=flush_cycles
+        )
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
@@ -77,14 +79,15 @@ def test_chunked_replay_equals_one_chunk(demo_lines, cfg, tmp_path):
     log = repeated_log(demo_lines, 2, tmp_path / "two.log")
     proto = load_protocol(cfg)
     opts = ReplayOptions(mode="shadow", csv=False, plot=False)
-    small = replay_log(log, cfg, proto, tmp_path / "a", opts, chunk_bytes=4 << 10,
-                       flush_cycles=7)
+    small = replay_log(log, cfg, proto, tmp_path / "a", opts, chunk_bytes=4 << 10, flush_cycles=7)
     whole = replay_log(log, cfg, proto, tmp_path / "b", opts)
     drop = ("outputs",)
-    assert {k: v for k, v in small.items() if k not in drop} == \
-        {k: v for k, v in whole.items() if k not in drop}
+    assert {k: v for k, v in small.items() if k not in drop} == {
+        k: v for k, v in whole.items() if k not in drop
+    }
     assert pq.read_table(tmp_path / "a" / "cycles.parquet").equals(
-        pq.read_table(tmp_path / "b" / "cycles.parquet"))
+        pq.read_table(tmp_path / "b" / "cycles.parquet")
+    )
 
 
 def fleet_folder(demo_lines: list[str], folder: Path) -> list[Path]:
@@ -103,23 +106,49 @@ def test_fleet_on_a_pool_and_on_dask_gives_the_same_table(demo_lines, tmp_path):
     distributed = pytest.importorskip("distributed")
     fleet_folder(demo_lines, tmp_path / "logs")
     pool = tmp_path / "pool"
-    assert main(["-q", "replay", str(tmp_path / "logs"), "--out", str(pool),
-                 "--workers", "2", "--no-plot"]) == 0
+    assert (
+        main(
+            [
+                "-q",
+                "replay",
+                str(tmp_path / "logs"),
+                "--out",
+                str(pool),
+                "--workers",
+                "2",
+                "--no-plot",
+            ]
+        )
+        == 0
+    )
     table = pq.read_table(pool / "fleet.parquet").to_pylist()
     assert len(table) == 20 and not any(r["error"] for r in table)
     assert [r["path"] for r in table] == sorted(r["path"] for r in table)
-    assert len({r["frames_read"] for r in table}) == 20       # 20 different drives
+    assert len({r["frames_read"] for r in table}) == 20  # 20 different drives
     assert all(r["crc_errors"] == 0 and r["cycles"] > 50 for r in table)
-    cycles = pq.read_table(pool / "cycles")                    # partitioned by log
+    cycles = pq.read_table(pool / "cycles")  # partitioned by log
     assert set(cycles.column("log").to_pylist()) == {r["log"] for r in table}
     assert cycles.num_rows == sum(r["cycles"] for r in table)
     assert (pool / "drive_03.log" / "summary.json").exists()
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=":0") as cluster:
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
+    ) as cluster:
         dask_out = tmp_path / "dask"
-        assert main(["-q", "replay", str(tmp_path / "logs" / "**" / "drive_*.log"),
-                     "--out", str(dask_out), "--scheduler", cluster.scheduler_address,
-                     "--no-plot"]) == 0
+        assert (
+            main(
+                [
+                    "-q",
+                    "replay",
+                    str(tmp_path / "logs" / "**" / "drive_*.log"),
+                    "--out",
+                    str(dask_out),
+                    "--scheduler",
+                    cluster.scheduler_address,
+                    "--no-plot",
+                ]
+            )
+            == 0
+        )
     assert pq.read_table(dask_out / "fleet.parquet").to_pylist() == table
 
 
@@ -130,8 +159,16 @@ def test_failed_log_is_a_row_and_a_rerun_skips_the_done(demo_lines, tmp_path, ca
     broken = tmp_path / "logs" / "broken.log"
     broken.write_bytes(b"\x00\x01garbage\xff" * 100)
     out = tmp_path / "out"
-    args = ["-q", "replay", str(tmp_path / "logs"), "--out", str(out), "--workers", "1",
-            "--no-plot"]
+    args = [
+        "-q",
+        "replay",
+        str(tmp_path / "logs"),
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+        "--no-plot",
+    ]
     assert main(args) == 1
     assert "broken.log: failed:" in capsys.readouterr().err
     rows = pq.read_table(out / "fleet.parquet").to_pylist()
@@ -139,12 +176,15 @@ def test_failed_log_is_a_row_and_a_rerun_skips_the_done(demo_lines, tmp_path, ca
     bad = [r for r in rows if r["log"] == "broken.log"]
     assert bad and "no CAN frames" in bad[0]["error"] and bad[0]["frames_read"] is None
     assert all(r["error"] is None and r["frames_used"] > 0 for r in rows if r is not bad[0])
-    first = {r["log"]: json.loads((out / r["log"] / "summary.json").read_text())["fleet_key"]
-             for r in rows if not r["error"]}
+    first = {
+        r["log"]: json.loads((out / r["log"] / "summary.json").read_text())["fleet_key"]
+        for r in rows
+        if not r["error"]
+    }
     assert main(args) == 1
     assert "4 already done" in capsys.readouterr().out.replace("replayed, ", "")
     assert pq.read_table(out / "fleet.parquet").to_pylist() == rows
-    logs[0].write_text("\n".join(demo_lines[:900]) + "\n")   # a changed log runs again
+    logs[0].write_text("\n".join(demo_lines[:900]) + "\n")  # a changed log runs again
     assert main(args) == 1
     assert "3 already done" in capsys.readouterr().out.replace("replayed, ", "")
     again = json.loads((out / "drive_00.log" / "summary.json").read_text())
@@ -157,8 +197,23 @@ def test_shadow_gate_over_a_folder_names_log_cycle_and_signal(repo, cfg, tmp_pat
     src = repo / "tests" / "data" / FIXTURE
     for name in ("a.log", "b.log", "c.log"):
         shutil.copy(src, folder / name)
-    assert main(["-q", "replay", str(folder), "--mode", "shadow", "--out",
-                 str(tmp_path / "ok"), "--workers", "1", "--no-plot"]) == 0
+    assert (
+        main(
+            [
+                "-q",
+                "replay",
+                str(folder),
+                "--mode",
+                "shadow",
+                "--out",
+                str(tmp_path / "ok"),
+                "--workers",
+                "1",
+                "--no-plot",
+            ]
+        )
+        == 0
+    )
     # b.log: the 120th recorded torque command says 7 Nm more on FR (valid CRC)
     proto = load_protocol(cfg)
     lines = (folder / "b.log").read_text().splitlines()
@@ -170,8 +225,20 @@ def test_shadow_gate_over_a_folder_names_log_cycle_and_signal(repo, cfg, tmp_pat
     counter = values[proto.torque.signal_index("COUNTER")]
     lines[at] = f"{head}#{proto.torque.encode_e2e(payload, counter).hex().upper()}"
     (folder / "b.log").write_text("\n".join(lines) + "\n")
-    code = main(["-q", "replay", str(folder), "--mode", "shadow", "--out",
-                 str(tmp_path / "gate"), "--workers", "1", "--no-plot"])
+    code = main(
+        [
+            "-q",
+            "replay",
+            str(folder),
+            "--mode",
+            "shadow",
+            "--out",
+            str(tmp_path / "gate"),
+            "--workers",
+            "1",
+            "--no-plot",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 1
     assert "b.log: torque frames differ: 299/300 match; first at cycle 120" in err

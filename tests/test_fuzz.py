@@ -20,13 +20,20 @@ def test_fuzz_campaign_short(fuzz, sawyer_cfg):
     assert res.frames >= 40_000
     o = res.outcomes
     # every outcome of the receive path was reached, and so was every kind of cycle
-    for key in ("accepted", "dlc_error", "crc_error", "counter_repeated", "range_error",
-                "unknown_id", "tx_id_conflict"):
+    for key in (
+        "accepted",
+        "dlc_error",
+        "crc_error",
+        "counter_repeated",
+        "range_error",
+        "unknown_id",
+        "tx_id_conflict",
+    ):
         assert o[key] > 0, key
     c = res.cycles
     assert c["normal"] > 1000 and c["degraded"] > 100 and c["safe_stop"] > 100
     assert res.torque_frames == c["total"]
-    assert res.max_abs_torque == sawyer_cfg.controller.torque_max_nm   # the limit was reached
+    assert res.max_abs_torque == sawyer_cfg.controller.torque_max_nm  # the limit was reached
 
 
 def test_fuzz_campaign_quarter_car_with_braking(fuzz, paper_cfg):
@@ -39,10 +46,11 @@ def test_fuzz_campaign_quarter_car_with_braking(fuzz, paper_cfg):
 def test_fuzz_finds_a_broken_limit(fuzz, sawyer_cfg, monkeypatch):
     """The oracle is not blind: without the driver cap the campaign reports violations."""
     from fpev_can.control.limits import TorqueLimiter
+
     command = TorqueLimiter.command
 
     def without_driver_cap(self, request, driver_torque):
-        return command(self, request, self.t_max)   # the request alone, limited
+        return command(self, request, self.t_max)  # the request alone, limited
 
     monkeypatch.setattr(TorqueLimiter, "command", without_driver_cap)
     res = fuzz.campaign(20_000, seed=2, cfg=sawyer_cfg)
@@ -63,7 +71,7 @@ def test_fuzz_command_is_the_engines_main(repo):
     lines = run.stdout.splitlines()
     assert lines[0].startswith("frames: ") and "rule violations: 0" in run.stdout
     res = fuzz_rx.campaign(2000, seed=5)
-    assert lines[1:] == res.report().splitlines()[1:]      # line 0 carries the timing
+    assert lines[1:] == res.report().splitlines()[1:]  # line 0 carries the timing
 
 
 def test_fuzz_covers_impossible_values_and_stale_replays(fuzz, sawyer_cfg):
@@ -76,6 +84,7 @@ def test_fuzz_poison_oracle_is_not_blind(fuzz, sawyer_cfg, monkeypatch):
     """Without the plausibility gate, impossible samples reach the estimators and the
     campaign reports poisoned states."""
     from fpev_can.estimation.plausibility import GATE_OK, WheelSampleGate
+
     monkeypatch.setattr(WheelSampleGate, "check", lambda self, load, motor, samples=1: GATE_OK)
     res = fuzz.campaign(40_000, seed=2, cfg=sawyer_cfg)
     assert res.poisoned > 0 and not res.ok

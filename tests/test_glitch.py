@@ -42,12 +42,21 @@ def random_load_pos(proto, wheels, cycles, seed=7):
                 i = ids[can_id]
                 v = proto.wheels[i].decode_e2e(data)
                 guard = proto.guards[proto.wheels[i].name]
-                out.append((can_id, proto.encode_wheel(
-                    i, rng.randrange(1 << 20), v[proto.wheel_motor[i].index],
-                    v[guard.i_counter])))
+                out.append(
+                    (
+                        can_id,
+                        proto.encode_wheel(
+                            i,
+                            rng.randrange(1 << 20),
+                            v[proto.wheel_motor[i].index],
+                            v[guard.i_counter],
+                        ),
+                    )
+                )
                 continue
             out.append((can_id, data))
         return out
+
     return tamper
 
 
@@ -63,14 +72,19 @@ def clean(setup):
     return tracking_error(run_lockstep_loop(cfg, proto))
 
 
-@pytest.mark.parametrize(("wheels", "cycles"), [
-    ([0], {GLITCH_CYCLE}), ([0], {GLITCH_CYCLE, GLITCH_CYCLE + 1, GLITCH_CYCLE + 2}),
-    ([0, 1, 2, 3], {GLITCH_CYCLE})], ids=["one frame", "three frames", "four wheels"])
+@pytest.mark.parametrize(
+    ("wheels", "cycles"),
+    [
+        ([0], {GLITCH_CYCLE}),
+        ([0], {GLITCH_CYCLE, GLITCH_CYCLE + 1, GLITCH_CYCLE + 2}),
+        ([0, 1, 2, 3], {GLITCH_CYCLE}),
+    ],
+    ids=["one frame", "three frames", "four wheels"],
+)
 def test_glitch_frames_leave_slip_tracking_intact(setup, clean, tmp_path, wheels, cycles):
     cfg, proto = setup
     log = tmp_path / "run.log"
-    res = run_lockstep_loop(cfg, proto, tamper=random_load_pos(proto, wheels, cycles),
-                            log_path=log)
+    res = run_lockstep_loop(cfg, proto, tamper=random_load_pos(proto, wheels, cycles), log_path=log)
     assert clean < 0.05  # the clean run tracks the target
     assert abs(tracking_error(res) - clean) < 0.01
     # the status frames report the dropped samples and the wheels on their motor side
@@ -91,8 +105,15 @@ def test_glitch_frames_leave_slip_tracking_intact(setup, clean, tmp_path, wheels
 
 
 def gate(**kw):
-    args = {"load_bits": 20, "motor_bits": 16, "gear_ratio": 7.0, "sample_time_s": 0.001,
-            "speed_max_radps": 300.0, "accel_max_radps2": 2000.0, "mismatch_max_rad": 0.0065}
+    args = {
+        "load_bits": 20,
+        "motor_bits": 16,
+        "gear_ratio": 7.0,
+        "sample_time_s": 0.001,
+        "speed_max_radps": 300.0,
+        "accel_max_radps2": 2000.0,
+        "mismatch_max_rad": 0.0065,
+    }
     args.update(kw)
     return WheelSampleGate(**args)
 
@@ -101,8 +122,10 @@ def wheel_counts(speed_radps, n, start=1000.0):
     """(load, motor) readings of a wheel at constant speed (20-bit, 16-bit behind 7:1)."""
     for k in range(n):
         theta = start + speed_radps * 0.001 * k
-        yield (int(theta / (2 * np.pi) * (1 << 20)) & 0xFFFFF,
-               int(theta * 7 / (2 * np.pi) * (1 << 16)) & 0xFFFF)
+        yield (
+            int(theta / (2 * np.pi) * (1 << 20)) & 0xFFFFF,
+            int(theta * 7 / (2 * np.pi) * (1 << 16)) & 0xFFFF,
+        )
 
 
 def test_gate_passes_genuine_motion_and_judges_each_side():
@@ -112,7 +135,7 @@ def test_gate_passes_genuine_motion_and_judges_each_side():
     load, motor = pairs[10]
     assert g.check((load + 5000) & 0xFFFFF, motor) == GATE_LOAD  # 30 mrad load-side jump
     assert g.check(*pairs[11]) == GATE_LOAD  # the jump back is as impossible ...
-    assert g.check(*pairs[12]) == GATE_OK    # ... then the load side is consistent again
+    assert g.check(*pairs[12]) == GATE_OK  # ... then the load side is consistent again
     load, motor = pairs[13]
     assert g.check(load, (motor + 3000) & 0xFFFF) == GATE_MOTOR | GATE_LOAD
     assert all(g.check(*p) == GATE_OK for p in pairs[14:])  # judged over the gap: passes
@@ -141,9 +164,12 @@ def test_late_frames_are_judged_over_the_time_they_cover(setup):
     from fpev_can.config import with_overrides
     from fpev_can.nodes.station import ControllerStation
     from fpev_can.nodes.vehicle import VehicleStation
+
     cfg, _ = setup
-    cfg = with_overrides(cfg, {"scenario.initial_speed_mps": 1.2,
-                               "scenario.road": [{"surface": "dry", "from_s": 0.0}]})
+    cfg = with_overrides(
+        cfg,
+        {"scenario.initial_speed_mps": 1.2, "scenario.road": [{"surface": "dry", "from_s": 0.0}]},
+    )
     proto = load_protocol(cfg)
     st, vs = ControllerStation(cfg, proto), VehicleStation(cfg, proto)
     fl = proto.wheel_ids[0]

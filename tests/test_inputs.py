@@ -12,10 +12,14 @@ CONFIGS = {
     "binary": (b"\xff\xfe\x00\x01binary\x00\x80", "not UTF-8 text (byte 0xFF at offset 0)"),
     "latin-1": ("name: café\n".encode("latin-1"), "line 1: not UTF-8 text (byte 0xE9"),
     "deeply nested": (b"a: " + b"[" * 5000 + b"]" * 5000 + b"\n", "nested too deeply"),
-    "400-digit float": (b"vehicle:\n  mass_kg: " + b"9" * 400 + b"\n",
-                        "vehicle.mass_kg: must be a finite number, got an integer of 400"),
-    "400-digit int": (b"service:\n  timeout_cycles: " + b"9" * 400 + b"\n",
-                      "service.timeout_cycles: must be <= 10000, got an integer of 400"),
+    "400-digit float": (
+        b"vehicle:\n  mass_kg: " + b"9" * 400 + b"\n",
+        "vehicle.mass_kg: must be a finite number, got an integer of 400",
+    ),
+    "400-digit int": (
+        b"service:\n  timeout_cycles: " + b"9" * 400 + b"\n",
+        "service.timeout_cycles: must be <= 10000, got an integer of 400",
+    ),
     "no road": (b"scenario:\n  road: []\n", "scenario.road: needs at least one segment"),
 }
 
@@ -32,6 +36,7 @@ def test_bad_config_exits_2(case, tmp_path, capsys):
 
 def test_utf8_bom_config_is_read(tmp_path):
     from fpev_can.config import load_config
+
     cfg = tmp_path / "bom.yaml"
     cfg.write_bytes(b"\xef\xbb\xbfname: with_bom\n")
     assert load_config(cfg).name == "with_bom"
@@ -45,24 +50,35 @@ def outputs(tmp_path: Path) -> dict[str, Path]:
     return {"file": afile, "under a file": afile / "sub" / "x.json", "folder": folder}
 
 
-@pytest.mark.parametrize(("args", "kind", "reason"), [
-    (["demo", "--out", "{file}"], "file", "it is a file, not a folder"),
-    (["demo", "--out", "{under a file}"], "under a file", "is a file, not a folder"),
-    (["demo", "--log", "{folder}"], "folder", "is a folder, not a file"),
-    (["demo", "--log", "{under a file}"], "under a file", "is a file, not a folder"),
-    (["run", "--interface", "virtual", "--duration", "0.01", "--summary", "{folder}"],
-     "folder", "--summary"),
-    (["run", "--interface", "virtual", "--duration", "0.01", "--log", "{under a file}"],
-     "under a file", "--log"),
-    (["sim", "--interface", "virtual", "--duration", "0.01", "--out", "{file}"], "file",
-     "--out"),
-    (["paper", "--out", "{file}"], "file", "--out"),
-    (["bench", "--json", "{folder}"], "folder", "--json"),
-])
+@pytest.mark.parametrize(
+    ("args", "kind", "reason"),
+    [
+        (["demo", "--out", "{file}"], "file", "it is a file, not a folder"),
+        (["demo", "--out", "{under a file}"], "under a file", "is a file, not a folder"),
+        (["demo", "--log", "{folder}"], "folder", "is a folder, not a file"),
+        (["demo", "--log", "{under a file}"], "under a file", "is a file, not a folder"),
+        (
+            ["run", "--interface", "virtual", "--duration", "0.01", "--summary", "{folder}"],
+            "folder",
+            "--summary",
+        ),
+        (
+            ["run", "--interface", "virtual", "--duration", "0.01", "--log", "{under a file}"],
+            "under a file",
+            "--log",
+        ),
+        (
+            ["sim", "--interface", "virtual", "--duration", "0.01", "--out", "{file}"],
+            "file",
+            "--out",
+        ),
+        (["paper", "--out", "{file}"], "file", "--out"),
+        (["bench", "--json", "{folder}"], "folder", "--json"),
+    ],
+)
 def test_unwritable_output_exits_2_before_any_work(args, kind, reason, tmp_path, capsys):
     paths = outputs(tmp_path)
-    argv = [a.format(**{k: str(v) for k, v in paths.items()}) if "{" in a else a
-            for a in args]
+    argv = [a.format(**{k: str(v) for k, v in paths.items()}) if "{" in a else a for a in args]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert reason in err and "Traceback" not in err

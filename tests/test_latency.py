@@ -24,8 +24,8 @@ def test_memory_is_constant():
     size = h.counts.nbytes
     for k in range(200_000):
         h.add(10.0 + (k % 1000))
-    h.add(0.0)        # below the range: the first bin
-    h.add(1e12)       # above it: the last
+    h.add(0.0)  # below the range: the first bin
+    h.add(1e12)  # above it: the last
     assert h.counts.nbytes == size < 16_000 and h.counts.sum() == 200_002
 
 
@@ -35,6 +35,7 @@ def test_controller_node_keeps_no_per_cycle_list_unless_asked(sawyer_cfg):
     from fpev_can.nodes.controller import ControllerNode
     from fpev_can.nodes.setup import load_protocol
     from fpev_can.nodes.station import ControllerStation
+
     bus = can.Bus(interface="virtual", channel="latency-hist")
     try:
         st = ControllerStation(sawyer_cfg, load_protocol(sawyer_cfg))

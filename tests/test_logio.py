@@ -23,15 +23,22 @@ needs_rav4 = pytest.mark.skipif(not RAV4.exists(), reason=f"{RAV4} not present")
 
 def columns(frames: Frames) -> dict:
     """Every column as plain Python values, payloads cut to their length."""
-    return {"t": frames.t.tolist(), "can_id": frames.can_id.tolist(),
-            "is_extended": frames.is_extended.tolist(), "is_remote": frames.is_remote.tolist(),
-            "is_error": frames.is_error.tolist(), "is_fd": frames.is_fd.tolist(),
-            "fd_flags": frames.fd_flags.tolist(), "dlc": frames.dlc.tolist(),
-            "payload": frames.payloads(),
-            "channel": [frames.channel_name(i) for i in range(len(frames))]}
+    return {
+        "t": frames.t.tolist(),
+        "can_id": frames.can_id.tolist(),
+        "is_extended": frames.is_extended.tolist(),
+        "is_remote": frames.is_remote.tolist(),
+        "is_error": frames.is_error.tolist(),
+        "is_fd": frames.is_fd.tolist(),
+        "fd_flags": frames.fd_flags.tolist(),
+        "dlc": frames.dlc.tolist(),
+        "payload": frames.payloads(),
+        "channel": [frames.channel_name(i) for i in range(len(frames))],
+    }
 
 
 # --- the real RAV4 log ------------------------------------------------------------------
+
 
 @needs_rav4
 def test_rav4_log_matches_python_can_reader():
@@ -88,9 +95,17 @@ SYNTHETIC = b"""\
 (1436509052.243000) vcan0 123#11
 """
 
-SYNTHETIC_BAD = {9: "truncated", 10: "truncated", 11: "garbage", 12: "bad hex",
-                 13: "odd hex digits", 14: "ID too large", 15: "ID too large",
-                 16: "ID too large", 20: "data too long"}
+SYNTHETIC_BAD = {
+    9: "truncated",
+    10: "truncated",
+    11: "garbage",
+    12: "bad hex",
+    13: "odd hex digits",
+    14: "ID too large",
+    15: "ID too large",
+    16: "ID too large",
+    20: "data too long",
+}
 
 
 def test_synthetic_log_frames_and_report(tmp_path):
@@ -106,8 +121,7 @@ def test_synthetic_log_frames_and_report(tmp_path):
     assert report.out_of_order == 1 and report.repeated_timestamps == 1
     assert not frames.is_time_sorted()
     got = columns(frames)
-    assert got["can_id"] == [0x044, 0x12345678, 0x123, 0x123, 0x123, 0x80, 0x55, 0x56, 0x123,
-                             0x123]
+    assert got["can_id"] == [0x044, 0x12345678, 0x123, 0x123, 0x123, 0x80, 0x55, 0x56, 0x123, 0x123]
     assert got["is_extended"] == [False, True] + [False] * 8
     assert got["is_remote"] == [False, False, True, True] + [False] * 6
     assert got["is_error"] == [False] * 5 + [True] + [False] * 4
@@ -123,8 +137,9 @@ def test_synthetic_log_frames_and_report(tmp_path):
 
 
 def test_sort_by_time_is_stable_and_reports_order():
-    text = b"".join(f"({t:.6f}) can0 {i:03X}#\n".encode()
-                    for i, t in enumerate([3.0, 1.0, 2.0, 1.0, 1.0, 0.5]))
+    text = b"".join(
+        f"({t:.6f}) can0 {i:03X}#\n".encode() for i, t in enumerate([3.0, 1.0, 2.0, 1.0, 1.0, 0.5])
+    )
     frames, report = parse_bytes(text)
     assert report.out_of_order == 3 and frames.out_of_order_count() == 3
     ordered = frames.sort_by_time()
@@ -133,23 +148,26 @@ def test_sort_by_time_is_stable_and_reports_order():
     assert ordered.line.tolist() == [6, 2, 4, 5, 3, 1]
 
 
-@pytest.mark.parametrize(("line", "reason"), [
-    (b"(1436509052.249713) vcan0 123#R9", "bad DLC"),
-    (b"(1436509052.249713) vcan0 123##G00", "bad FD flags"),
-    (b"(1436509052.249713) vcan0 123##", "truncated"),
-    (b"(1436509052.249713) vcan0 123###00", "CAN XL not supported"),
-    (b"(1436509052.249713) vcan0 12#00", "bad ID"),
-    (b"(1436509052.249713) vcan0 XYZ#00", "bad ID"),
-    (b"(1436509052.249713) vcan0 #00", "bad ID"),
-    (b"(abc) vcan0 123#00", "bad timestamp"),
-    (b"(1e5) vcan0 123#00", "bad timestamp"),
-    (b"(nan) vcan0 123#00", "bad timestamp"),
-    (b"(1.0) 123#00", "garbage"),
-    (b"(1.0) vcan0 123#00 extra words", "trailing garbage"),
-    (b"(1.0) vcan0", "truncated"),
-    (b"(1.0) vcan0 123#1122334455667788_3", "bad DLC"),
-    (b"vcan0 123#00", "garbage"),
-])
+@pytest.mark.parametrize(
+    ("line", "reason"),
+    [
+        (b"(1436509052.249713) vcan0 123#R9", "bad DLC"),
+        (b"(1436509052.249713) vcan0 123##G00", "bad FD flags"),
+        (b"(1436509052.249713) vcan0 123##", "truncated"),
+        (b"(1436509052.249713) vcan0 123###00", "CAN XL not supported"),
+        (b"(1436509052.249713) vcan0 12#00", "bad ID"),
+        (b"(1436509052.249713) vcan0 XYZ#00", "bad ID"),
+        (b"(1436509052.249713) vcan0 #00", "bad ID"),
+        (b"(abc) vcan0 123#00", "bad timestamp"),
+        (b"(1e5) vcan0 123#00", "bad timestamp"),
+        (b"(nan) vcan0 123#00", "bad timestamp"),
+        (b"(1.0) 123#00", "garbage"),
+        (b"(1.0) vcan0 123#00 extra words", "trailing garbage"),
+        (b"(1.0) vcan0", "truncated"),
+        (b"(1.0) vcan0 123#1122334455667788_3", "bad DLC"),
+        (b"vcan0 123#00", "garbage"),
+    ],
+)
 def test_bad_line_reasons(line, reason):
     with pytest.raises(candump.LineError) as caught:
         parse_line(line)
@@ -159,15 +177,18 @@ def test_bad_line_reasons(line, reason):
     assert report.bad_lines[0].reason == reason
 
 
-@pytest.mark.parametrize(("line", "expected"), [
-    (b"(1.5) vcan0 123#1122 R", (0x123, b"\x11\x22")),  # python-can's direction column
-    (b"(1.5) vcan0 123#1122 T", (0x123, b"\x11\x22")),
-    (b"(1.5) vcan0 123#11.22.33", (0x123, b"\x11\x22\x33")),  # can-utils dot separators
-    (b"(1.5) vcan0 123#1122334455667788_E", (0x123, bytes(range(0x11, 0x99, 0x11)))),
-    (b"(1.5)\tvcan0\t123#aa", (0x123, b"\xaa")),
-    (b"(0000000001.500000)  vcan0 7FF#", (0x7FF, b"")),
-    (b"(1.5) vcan0 1FFFFFFF#FF", (0x1FFFFFFF, b"\xff")),
-])
+@pytest.mark.parametrize(
+    ("line", "expected"),
+    [
+        (b"(1.5) vcan0 123#1122 R", (0x123, b"\x11\x22")),  # python-can's direction column
+        (b"(1.5) vcan0 123#1122 T", (0x123, b"\x11\x22")),
+        (b"(1.5) vcan0 123#11.22.33", (0x123, b"\x11\x22\x33")),  # can-utils dot separators
+        (b"(1.5) vcan0 123#1122334455667788_E", (0x123, bytes(range(0x11, 0x99, 0x11)))),
+        (b"(1.5)\tvcan0\t123#aa", (0x123, b"\xaa")),
+        (b"(0000000001.500000)  vcan0 7FF#", (0x7FF, b"")),
+        (b"(1.5) vcan0 1FFFFFFF#FF", (0x1FFFFFFF, b"\xff")),
+    ],
+)
 def test_accepted_log_variants(line, expected):
     frames, report = parse_bytes(line + b"\r\n")
     assert report.bad_count == 0, report.bad_lines
@@ -186,8 +207,9 @@ def test_chunk_boundaries_do_not_change_the_result():
     pieces = parse_stream(io.BytesIO(SYNTHETIC), small, chunk_bytes=37)
     assert columns(pieces) == columns(whole)
     assert pieces.line.tolist() == whole.line.tolist()
-    assert [(b.line, b.reason) for b in small.bad_lines] == \
-        [(b.line, b.reason) for b in report.bad_lines]
+    assert [(b.line, b.reason) for b in small.bad_lines] == [
+        (b.line, b.reason) for b in report.bad_lines
+    ]
 
 
 def test_bad_line_examples_are_capped_but_all_counted():
@@ -214,21 +236,25 @@ def fast_path_share(text: bytes) -> float:
 
 
 def test_vectorised_path_takes_the_plain_lines():
-    plain = (b"(1436509052.249713) vcan0 044#2A366C2BBA\n"
-             b"(1436509052.249714) vcan0 12345678#\n"
-             b"(1436509052.249715) can1 20000080#0000000000000000\n"
-             b"(1436509052.249716)  can1 7FF#0102030405060708 R\n"
-             b"(99.5) vcan0 001#01 T\n"
-             b"(99.5) vcan0 001##100\n"
-             b"(99.5) vcan0 001##3" + b"A5" * 64 + b"\n"
-             b"(99.5) vcan0 001#R\n(99.5) vcan0 12345678#R8\n")
+    plain = (
+        b"(1436509052.249713) vcan0 044#2A366C2BBA\n"
+        b"(1436509052.249714) vcan0 12345678#\n"
+        b"(1436509052.249715) can1 20000080#0000000000000000\n"
+        b"(1436509052.249716)  can1 7FF#0102030405060708 R\n"
+        b"(99.5) vcan0 001#01 T\n"
+        b"(99.5) vcan0 001##100\n"
+        b"(99.5) vcan0 001##3" + b"A5" * 64 + b"\n"
+        b"(99.5) vcan0 001#R\n(99.5) vcan0 12345678#R8\n"
+    )
     assert fast_path_share(plain) == 1.0
     frames, _report = parse_bytes(plain)
     assert frames.payload(6) == b"\xa5" * 64 and frames.fd_flags.tolist()[5:7] == [1, 3]
     assert frames.is_remote.tolist() == [False] * 7 + [True, True]
     assert frames.dlc.tolist()[-2:] == [0, 8] and frames.payloads()[-2:] == [b"", b""]
-    odd = (b"(1.0) vcan0 123#R9\n(1.0) vcan0 123#1.2\n(1.0) c 1#\n(1.0) vcan0 123###00\n"
-           b"(1.0) vcan0 123#1122334455667788_E\n(1.0) vcan0 123##" + b"00" * 65 + b"\n")
+    odd = (
+        b"(1.0) vcan0 123#R9\n(1.0) vcan0 123#1.2\n(1.0) c 1#\n(1.0) vcan0 123###00\n"
+        b"(1.0) vcan0 123#1122334455667788_E\n(1.0) vcan0 123##" + b"00" * 65 + b"\n"
+    )
     assert fast_path_share(odd) == 0.0
     if RAV4.exists():
         assert fast_path_share(RAV4.read_bytes()) == 1.0
@@ -259,15 +285,23 @@ def test_vectorised_path_equals_line_parser(rows):
     assert fast_path_share(text) > 0  # at least the first prefix shape is vectorised
     for i, line in enumerate(lines):
         t, channel, can_id, ext, _remote, error, _fd, _flags, dlc, data = parse_line(line.encode())
-        assert (frames.t[i], frames.channel_name(i), frames.can_id[i], frames.is_extended[i],
-                frames.is_error[i], frames.dlc[i], frames.payload(i)) == \
-            (t, channel, can_id, ext, error, dlc, data)
-        assert frames.t[i] == float(line[1:line.index(")")])
+        assert (
+            frames.t[i],
+            frames.channel_name(i),
+            frames.can_id[i],
+            frames.is_extended[i],
+            frames.is_error[i],
+            frames.dlc[i],
+            frames.payload(i),
+        ) == (t, channel, can_id, ext, error, dlc, data)
+        assert frames.t[i] == float(line[1 : line.index(")")])
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.binary(max_size=60) | st.text("()#[]. 0123456789ABCDEFRrx-:_'vcan\t", max_size=60)
-       .map(str.encode))
+@given(
+    st.binary(max_size=60)
+    | st.text("()#[]. 0123456789ABCDEFRrx-:_'vcan\t", max_size=60).map(str.encode)
+)
 def test_line_parser_never_raises_anything_but_line_error(line):
     try:
         parse_line(line.replace(b"\n", b""))
@@ -277,30 +311,40 @@ def test_line_parser_never_raises_anything_but_line_error(line):
         reason = None
     assert reason is None or reason in candump.REASONS
     frames, report = parse_bytes(line)  # the chunk parser never raises at all
-    assert report.bad_count + report.empty_lines + report.comment_lines + len(frames) == \
-        report.lines_read
+    assert (
+        report.bad_count + report.empty_lines + report.comment_lines + len(frames)
+        == report.lines_read
+    )
 
 
 # --- writer -----------------------------------------------------------------------------
+
 
 def random_messages(n: int, seed: int = 1) -> list[can.Message]:
     """Data frames of every kind python-can's writers carry (standard, extended, CAN FD)."""
     rng = np.random.default_rng(seed)
     out = []
     for i in range(n):
-        kind = rng.choice(["std", "ext", "fd"], p=[.6, .25, .15])
+        kind = rng.choice(["std", "ext", "fd"], p=[0.6, 0.25, 0.15])
         fd = kind == "fd"
         length = int(rng.choice([0, 1, 8, 12, 16, 64])) if fd else int(rng.integers(0, 9))
-        out.append(can.Message(
-            timestamp=round(1_767_225_600 + i * 0.001 + rng.random() * 1e-4, 6),
-            arbitration_id=int(rng.integers(0, 0x1FFFFFFF if kind == "ext" else 0x7FF)),
-            data=rng.bytes(length), is_extended_id=kind == "ext", is_fd=fd,
-            bitrate_switch=fd and bool(rng.integers(0, 2)), is_rx=bool(rng.integers(0, 2))))
+        out.append(
+            can.Message(
+                timestamp=round(1_767_225_600 + i * 0.001 + rng.random() * 1e-4, 6),
+                arbitration_id=int(rng.integers(0, 0x1FFFFFFF if kind == "ext" else 0x7FF)),
+                data=rng.bytes(length),
+                is_extended_id=kind == "ext",
+                is_fd=fd,
+                bitrate_switch=fd and bool(rng.integers(0, 2)),
+                is_rx=bool(rng.integers(0, 2)),
+            )
+        )
     return out
 
 
-@pytest.mark.parametrize("suffix", [".log", ".log.gz", ".asc", ".blf", ".trc", ".csv", ".db",
-                                    ".mf4"])
+@pytest.mark.parametrize(
+    "suffix", [".log", ".log.gz", ".asc", ".blf", ".trc", ".csv", ".db", ".mf4"]
+)
 def test_every_writer_format_reads_back_with_ours_and_python_can(tmp_path, suffix):
     if suffix == ".mf4":
         pytest.importorskip("asammdf", reason="the mf4 extra (asammdf) is not installed")
@@ -318,9 +362,14 @@ def test_every_writer_format_reads_back_with_ours_and_python_can(tmp_path, suffi
     offset = written[0].timestamp if suffix.startswith(".asc") else 0.0  # ASC: relative
     assert got["t"] == pytest.approx([m.timestamp - offset for m in written], abs=1e-6)
     assert got["t"] == pytest.approx([m.timestamp for m in theirs], abs=1e-6)
-    for values in (got, {"can_id": [m.arbitration_id for m in theirs],
-                         "payload": [bytes(m.data) for m in theirs],
-                         "is_extended": [m.is_extended_id for m in theirs]}):
+    for values in (
+        got,
+        {
+            "can_id": [m.arbitration_id for m in theirs],
+            "payload": [bytes(m.data) for m in theirs],
+            "is_extended": [m.is_extended_id for m in theirs],
+        },
+    ):
         assert values["can_id"] == [m.arbitration_id for m in written]
         assert values["payload"] == [bytes(m.data) for m in written]
         assert values["is_extended"] == [m.is_extended_id for m in written]
@@ -331,11 +380,17 @@ def test_every_writer_format_reads_back_with_ours_and_python_can(tmp_path, suffi
 def test_candump_log_lines_carry_the_direction_and_read_back(tmp_path):
     path = tmp_path / "dir.log"
     with TrafficLog(path, channel="vcan0") as log:
-        log.received(can.Message(arbitration_id=0x12, data=b"\xde\xad", is_extended_id=False,
-                                 channel="fpev-demo-1"), 1.5)
+        log.received(
+            can.Message(
+                arbitration_id=0x12, data=b"\xde\xad", is_extended_id=False, channel="fpev-demo-1"
+            ),
+            1.5,
+        )
         log.sent(can.Message(arbitration_id=0x1ABCDE, data=b"\x01", is_extended_id=True), 2.0)
-    assert path.read_text().splitlines() == ["(1.500000) vcan0 012#DEAD R",
-                                             "(2.000000) vcan0 001ABCDE#01 T"]
+    assert path.read_text().splitlines() == [
+        "(1.500000) vcan0 012#DEAD R",
+        "(2.000000) vcan0 001ABCDE#01 T",
+    ]
     frames, report = read_log(path)
     assert report.bad_count == 0 and frames.can_id.tolist() == [0x12, 0x1ABCDE]
     assert frames.payloads() == [b"\xde\xad", b"\x01"]
@@ -370,8 +425,11 @@ def test_default_candump_format_untimed(tmp_path):
     path.write_bytes(DEFAULT_TEXT)
     frames, report = read_log(path)
     assert report.fmt == "candump"
-    assert {b.line: b.reason for b in report.bad_lines} == {5: "DLC mismatch", 10: "bad DLC",
-                                                           11: "bad hex"}
+    assert {b.line: b.reason for b in report.bad_lines} == {
+        5: "DLC mismatch",
+        10: "bad DLC",
+        11: "bad hex",
+    }
     assert report.comment_lines == 1
     got = columns(frames)
     assert frames.line.tolist() == [1, 2, 3, 4, 6, 7, 9]
@@ -387,9 +445,11 @@ def test_default_candump_format_untimed(tmp_path):
 
 
 def test_default_candump_format_with_absolute_timestamps():
-    text = (b"(1436509052.249713)  vcan0  123   [4]  DE AD BE EF\n"
-            b"(1436509052.249813)  vcan0  124   [0] \n"
-            b"(2015-07-10 08:17:32.249713)  vcan0  125   [1]  01\n")
+    text = (
+        b"(1436509052.249713)  vcan0  123   [4]  DE AD BE EF\n"
+        b"(1436509052.249813)  vcan0  124   [0] \n"
+        b"(2015-07-10 08:17:32.249713)  vcan0  125   [1]  01\n"
+    )
     frames, report = parse_bytes(text)
     assert report.bad_count == 0
     assert frames.t[:2].tolist() == [1436509052.249713, 1436509052.249813]
@@ -398,6 +458,7 @@ def test_default_candump_format_with_absolute_timestamps():
 
 
 # --- whole-file conditions ------------------------------------------------------------------
+
 
 def test_empty_file(tmp_path):
     path = tmp_path / "empty.log"
@@ -457,18 +518,41 @@ def test_format_sniffing(tmp_path):
 
 # --- python-can formats -------------------------------------------------------------------
 
+
 def python_can_messages() -> list[can.Message]:
-    return [can.Message(timestamp=100.0 + i * 0.01, arbitration_id=0x100 + i,
-                        is_extended_id=i % 3 == 0, data=bytes(range(i % 9)), channel=0)
-            for i in range(30)] + [
-        can.Message(timestamp=100.5, arbitration_id=0x7AB, is_remote_frame=True, dlc=3,
-                    is_extended_id=False, channel=0),
-        can.Message(timestamp=100.6, arbitration_id=0x123, is_fd=True, bitrate_switch=True,
-                    data=bytes(range(24)), is_extended_id=False, channel=0)]
+    return [
+        can.Message(
+            timestamp=100.0 + i * 0.01,
+            arbitration_id=0x100 + i,
+            is_extended_id=i % 3 == 0,
+            data=bytes(range(i % 9)),
+            channel=0,
+        )
+        for i in range(30)
+    ] + [
+        can.Message(
+            timestamp=100.5,
+            arbitration_id=0x7AB,
+            is_remote_frame=True,
+            dlc=3,
+            is_extended_id=False,
+            channel=0,
+        ),
+        can.Message(
+            timestamp=100.6,
+            arbitration_id=0x123,
+            is_fd=True,
+            bitrate_switch=True,
+            data=bytes(range(24)),
+            is_extended_id=False,
+            channel=0,
+        ),
+    ]
 
 
-@pytest.mark.parametrize(("suffix", "writer_class"), [(".asc", can.ASCWriter),
-                                                  (".blf", can.BLFWriter)])
+@pytest.mark.parametrize(
+    ("suffix", "writer_class"), [(".asc", can.ASCWriter), (".blf", can.BLFWriter)]
+)
 def test_python_can_formats_via_read_log(tmp_path, suffix, writer_class):
     path = tmp_path / f"trace{suffix}"
     sent = python_can_messages()
@@ -512,6 +596,7 @@ def test_garbage_blf_is_reported_not_raised(tmp_path):
 
 
 # --- container ----------------------------------------------------------------------------
+
 
 def test_frames_container_helpers():
     a, _ = parse_bytes(b"(1.0) can0 0AA#0102\n(2.0) can1 0B4#03\n(3.0) can0 0AA#R\n")

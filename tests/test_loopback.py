@@ -53,6 +53,7 @@ def _bus(channel: str = "t0", **kw) -> can.BusABC:
 
 def test_the_interface_is_registered_with_python_can():
     from can.interfaces import BACKENDS
+
     assert BACKENDS[INTERFACE] == ("fpev_can.canbus.loopback", "LoopbackBus")
     with _bus() as bus:
         assert isinstance(bus, LoopbackBus)
@@ -75,7 +76,8 @@ def test_two_processes_exchange_frames_both_ways():
                 child.kill()
     assert all(m is not None for m in got)
     assert [(m.arbitration_id, bytes(m.data), m.is_extended_id) for m in got] == [
-        (i + 1, d[::-1], e) for i, d, e in sent]
+        (i + 1, d[::-1], e) for i, d, e in sent
+    ]
     assert all(m.channel == "echo" and m.is_rx for m in got)
     stamps = [m.timestamp for m in got]
     assert stamps == sorted(stamps) and stamps[0] > 1e9  # the sender's time.time()
@@ -93,7 +95,7 @@ def test_frames_reach_every_other_bus_and_not_the_sender():
 
 def test_receive_own_messages():
     with _bus(receive_own_messages=True) as a, _bus() as b:
-        a.send(can.Message(arbitration_id=0x42, data=b"\xAA", is_extended_id=False))
+        a.send(can.Message(arbitration_id=0x42, data=b"\xaa", is_extended_id=False))
         own = a.recv(1.0)
         assert own is not None and own.arbitration_id == 0x42 and not own.is_rx
         assert b.recv(1.0).arbitration_id == 0x42
@@ -103,8 +105,11 @@ def test_filters_pass_only_the_matching_ids():
     flt = [{"can_id": 0x200, "can_mask": 0x7FF, "extended": False}]
     with _bus() as tx, _bus(can_filters=flt) as rx:
         for can_id in (0x100, 0x200, 0x201, 0x200):
-            tx.send(can.Message(arbitration_id=can_id, data=bytes([can_id & 0xFF]),
-                                is_extended_id=False))
+            tx.send(
+                can.Message(
+                    arbitration_id=can_id, data=bytes([can_id & 0xFF]), is_extended_id=False
+                )
+            )
         got = []
         while (m := rx.recv(0.2)) is not None:
             got.append(m.arbitration_id)
@@ -117,8 +122,15 @@ def test_filters_pass_only_the_matching_ids():
 def test_fd_frames_need_an_fd_bus():
     with _bus(fd=True) as a, _bus(fd=True) as b, _bus() as classic:
         data = bytes(range(64))
-        a.send(can.Message(arbitration_id=0x300, data=data, is_fd=True, bitrate_switch=True,
-                           is_extended_id=False))
+        a.send(
+            can.Message(
+                arbitration_id=0x300,
+                data=data,
+                is_fd=True,
+                bitrate_switch=True,
+                is_extended_id=False,
+            )
+        )
         m = b.recv(1.0)
         assert m.is_fd and m.bitrate_switch and bytes(m.data) == data and m.dlc == 64
         assert classic.recv(1.0).is_fd
@@ -160,8 +172,9 @@ def test_a_peer_that_stops_reading_loses_frames_without_blocking_the_sender():
     with _bus() as tx, _bus() as stuck, _bus() as reader:
         n = 30_000
         for k in range(n):
-            tx.send(can.Message(arbitration_id=0x10, data=k.to_bytes(2, "little"),
-                                is_extended_id=False))
+            tx.send(
+                can.Message(arbitration_id=0x10, data=k.to_bytes(2, "little"), is_extended_id=False)
+            )
             assert reader.recv(1.0) is not None
         assert 0 < tx.frames_dropped < n
         assert stuck.recv(0.0) is not None  # what was queued is still there
@@ -177,8 +190,18 @@ def test_binds_unix_sockets_only(loopback_root):
     assert oct((loopback_root).stat().st_mode & 0o777) == "0o700"
 
 
-@pytest.mark.parametrize("channel", ["192.168.1.20", "10.0.0.1:29536", "[::1]:5000", "::1",
-                                     "127.0.0.1", "localhost:8080", "tcp://host:1"])
+@pytest.mark.parametrize(
+    "channel",
+    [
+        "192.168.1.20",
+        "10.0.0.1:29536",
+        "[::1]:5000",
+        "::1",
+        "127.0.0.1",
+        "localhost:8080",
+        "tcp://host:1",
+    ],
+)
 def test_network_addresses_are_refused(channel):
     with pytest.raises(can.CanInitializationError, match="network address"):
         _bus(channel)

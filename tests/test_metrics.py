@@ -15,18 +15,23 @@ def test_rms_and_abs_max():
 
 
 def _trajectory() -> Trajectory:
-    t = np.arange(6) * 0.1                              # 0.0 .. 0.5 s
+    t = np.arange(6) * 0.1  # 0.0 .. 0.5 s
     true = np.array([0.9, 0.25, 0.15, 0.3, 0.2, 0.6])[:, None]
     est = true - np.array([0.0, 0.1, 0.0, -0.1, 0.0, 0.0])[:, None]
     return Trajectory({"t": t, "slip_true": true, "slip_est": est}, [])
 
 
 def test_settled_metrics_window_is_inclusive_and_keys_in_order():
-    m = settled_metrics(_trajectory(), 0.2, (0.1, 0.4))   # rows 1-4: 0.25 0.15 0.3 0.2
-    assert list(m) == ["lambda_target", "lambda_peak", "lambda_mean_settled",
-                       "lambda_pp_settled", "lambda_err_max_settled",
-                       "lambda_est_err_rms_settled"]
-    assert m["lambda_peak"] == 0.9                        # over the whole run
+    m = settled_metrics(_trajectory(), 0.2, (0.1, 0.4))  # rows 1-4: 0.25 0.15 0.3 0.2
+    assert list(m) == [
+        "lambda_target",
+        "lambda_peak",
+        "lambda_mean_settled",
+        "lambda_pp_settled",
+        "lambda_err_max_settled",
+        "lambda_est_err_rms_settled",
+    ]
+    assert m["lambda_peak"] == 0.9  # over the whole run
     assert math.isclose(m["lambda_mean_settled"], 0.225)
     assert math.isclose(m["lambda_pp_settled"], 0.15)
     assert math.isclose(m["lambda_err_max_settled"], 0.1)
@@ -36,7 +41,6 @@ def test_settled_metrics_window_is_inclusive_and_keys_in_order():
 def test_settled_metrics_with_err_rms_adds_one_key_before_the_estimate():
     m = settled_metrics(_trajectory(), 0.2, (0.1, 0.4), with_err_rms=True)
     assert list(m)[-2:] == ["lambda_err_rms_settled", "lambda_est_err_rms_settled"]
-    assert math.isclose(m["lambda_err_rms_settled"],
-                        math.sqrt((0.05 ** 2 + 0.05 ** 2 + 0.1 ** 2) / 4))
+    assert math.isclose(m["lambda_err_rms_settled"], math.sqrt((0.05**2 + 0.05**2 + 0.1**2) / 4))
     plain = settled_metrics(_trajectory(), 0.2, (0.1, 0.4))
     assert {k: m[k] for k in plain} == plain

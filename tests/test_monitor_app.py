@@ -179,8 +179,9 @@ class _AdapterClockBus(can.BusABC):
 
     def __init__(self) -> None:
         super().__init__(channel="fake")
-        self.left = [can.Message(timestamp=12.5, arbitration_id=0x100, data=b"\0" * 7,
-                                 is_extended_id=False)]
+        self.left = [
+            can.Message(timestamp=12.5, arbitration_id=0x100, data=b"\0" * 7, is_extended_id=False)
+        ]
 
     def _recv_internal(self, timeout):
         if self.left:

@@ -15,8 +15,10 @@ WHEELS = ("FL", "FR", "RL", "RR")
 def test_snapshot_prints_wheels_mode_and_faults(repo, capsys, tmp_path):
     log = repo / "tests" / "data" / DEMO_LOG
     svg = tmp_path / "shot.svg"
-    assert main(["monitor", "--log", str(log), "--snapshot-after", "1",
-                 "--snapshot-svg", str(svg)]) == 0
+    assert (
+        main(["monitor", "--log", str(log), "--snapshot-after", "1", "--snapshot-svg", str(svg)])
+        == 0
+    )
     out = capsys.readouterr().out
     # the log is 0.55 s long: the snapshot shows its end
     last = reference(log, "CTRL_SLIP")[-1][1]
@@ -42,8 +44,21 @@ def test_json_one_object_per_second_of_input(repo, capsys):
 
 
 def test_json_on_a_silent_bus(capsys):
-    assert main(["monitor", "--interface", "virtual", "--channel", "monitor-cli-silent",
-                 "--json", "--duration", "1.2"]) == 0
+    assert (
+        main(
+            [
+                "monitor",
+                "--interface",
+                "virtual",
+                "--channel",
+                "monitor-cli-silent",
+                "--json",
+                "--duration",
+                "1.2",
+            ]
+        )
+        == 0
+    )
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert len(lines) == 2
     assert not any(f["controller_ever_seen"] for f in lines)
@@ -52,19 +67,34 @@ def test_json_on_a_silent_bus(capsys):
 
 
 def test_snapshot_of_a_silent_bus_says_so(capsys):
-    assert main(["monitor", "--interface", "virtual", "--channel", "monitor-cli-silent2",
-                 "--snapshot-after", "0.3"]) == 0
+    assert (
+        main(
+            [
+                "monitor",
+                "--interface",
+                "virtual",
+                "--channel",
+                "monitor-cli-silent2",
+                "--snapshot-after",
+                "0.3",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "no frames from the controller since start" in out
     assert "LIVE" in out and "bus virtual monitor-cli-silent2" in out
 
 
-@pytest.mark.parametrize(("argv", "message"), [
-    (["--interface", "udp_multicast"], "refused"),
-    (["--interface", "socketcan", "--channel", "fpev-no-such-can9"], "cannot open CAN bus"),
-    (["--log", "nowhere.log"], "file not found"),
-    (["--snapshot-svg", "x.svg"], "--snapshot-svg needs --snapshot-after"),
-])
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--interface", "udp_multicast"], "refused"),
+        (["--interface", "socketcan", "--channel", "fpev-no-such-can9"], "cannot open CAN bus"),
+        (["--log", "nowhere.log"], "file not found"),
+        (["--snapshot-svg", "x.svg"], "--snapshot-svg needs --snapshot-after"),
+    ],
+)
 def test_bad_input_exits_2_naming_it(argv, message, capsys):
     runs = "--snapshot-svg" not in argv  # that one fails before running
     assert main(["monitor", *argv, *(["--snapshot-after", "0"] if runs else [])]) == 2
@@ -81,8 +111,20 @@ def test_the_browser_app_gets_the_same_options_but_web():
     from fpev_can.cli import build_parser
     from fpev_can.commands.monitor import _child_argv
 
-    args = build_parser().parse_args(["monitor", "--web", "--port", "9000", "--log", "x.log",
-                                      "--speed", "2", "--interface", "virtual"])
+    args = build_parser().parse_args(
+        [
+            "monitor",
+            "--web",
+            "--port",
+            "9000",
+            "--log",
+            "x.log",
+            "--speed",
+            "2",
+            "--interface",
+            "virtual",
+        ]
+    )
     child = _child_argv(args)
     assert child[child.index("--log") + 1] == "x.log"
     assert child[child.index("--speed") + 1] == "2.0"

@@ -38,8 +38,11 @@ def reference(path, name):
     db = cantools.database.load_file(str(DEFAULT_DBC))
     msg = db.get_message_by_name(name)
     frames, _ = read_log(path)
-    return [(t, msg.decode(d, decode_choices=False)) for t, cid, d in frames.iter_frames()
-            if cid == msg.frame_id]
+    return [
+        (t, msg.decode(d, decode_choices=False))
+        for t, cid, d in frames.iter_frames()
+        if cid == msg.frame_id
+    ]
 
 
 def test_wheels_show_the_recorded_slip_at_the_recorded_time(repo, demo, proto):
@@ -62,8 +65,9 @@ def test_wheels_show_the_recorded_slip_at_the_recorded_time(repo, demo, proto):
     assert fig.state == "SLIP_CONTROL" and fig.faults == () and fig.fault_word == 0
     assert fig.controller_silent_since is None
     assert [m.frames for m in fig.messages] == [300, 300, 300, 300, 300, 301, 60, 30, 30]
-    assert all(m.crc_errors == m.counter_errors == m.dlc_errors == m.frames_lost == 0
-               for m in fig.messages)  # though the recording's clock has pauses of 6 ms
+    assert all(
+        m.crc_errors == m.counter_errors == m.dlc_errors == m.frames_lost == 0 for m in fig.messages
+    )  # though the recording's clock has pauses of 6 ms
     # the controller's last command (zero torque at its stop) came 54 ms after the one before
     assert [m.gaps for m in fig.messages] == [0, 0, 0, 0, 0, 1, 0, 0, 0]
     assert fig.bus_load_worst_case == pytest.approx(0.767, abs=5e-4)  # dbc-report's figure
@@ -105,8 +109,9 @@ def test_wheel_speed_from_load_positions_across_the_wrap(proto):
     want = step * 2 * math.pi / (1 << 20) / 1e-3
     assert model.figures().wheels[0].speed_radps == pytest.approx(want, rel=1e-12)
     # a lost frame (counter jumps by 2) spans two periods
-    model.feed(T0 + 13 * 0.0007, mc.frame_id,
-               mc.encode_e2e([(start + 13 * step) % (1 << 20), 0], 13))
+    model.feed(
+        T0 + 13 * 0.0007, mc.frame_id, mc.encode_e2e([(start + 13 * step) % (1 << 20), 0], 13)
+    )
     assert model.figures().wheels[0].speed_radps == pytest.approx(want, rel=1e-12)
     assert model.figures().wheels[1].speed_radps is None
     assert model.figures().messages[0].frames_lost == 1
@@ -149,10 +154,10 @@ def test_bad_frames_count_and_do_not_change_the_values(proto):
     good = dict(proto.report_frames(0.0, 2, 0, 0, [0.1, 0.2, 0.3, 0.4], 0))[sl.frame_id]
     other = dict(proto.report_frames(0.0, 2, 0, 0, [0.5] * 4, 1))[sl.frame_id]
     model.feed(T0, sl.frame_id, good)
-    model.feed(T0 + 0.01, sl.frame_id, other[:-1])                             # DLC
-    model.feed(T0 + 0.02, sl.frame_id, bytes((good[0] ^ 1,)) + good[1:])       # CRC
-    model.feed(T0 + 0.03, sl.frame_id, good)                                   # repeated
-    model.feed(T0 + 0.04, 0x7FF, b"\x01\x02")                                  # not in the profile
+    model.feed(T0 + 0.01, sl.frame_id, other[:-1])  # DLC
+    model.feed(T0 + 0.02, sl.frame_id, bytes((good[0] ^ 1,)) + good[1:])  # CRC
+    model.feed(T0 + 0.03, sl.frame_id, good)  # repeated
+    model.feed(T0 + 0.04, 0x7FF, b"\x01\x02")  # not in the profile
     fig = model.figures()
     assert [w.slip for w in fig.wheels] == [0.1, 0.2, 0.3, 0.4]
     m = {m.name: m for m in fig.messages}["CTRL_SLIP"]
@@ -202,6 +207,5 @@ def test_lockstep_log_at_simulated_time_reads_its_real_rates(sawyer_cfg, proto, 
     rates = {m.name: m.rate_hz for m in fig.messages}
     dbc = {f["name"]: f for f in bus_load(proto.codec.db)["frames"]}
     assert rates == pytest.approx({name: f["rate_hz"] for name, f in dbc.items()}, abs=1.0)
-    assert fig.bus_load == pytest.approx(bus_load(proto.codec.db)["bus_load_nominal"],
-                                         abs=0.002)
+    assert fig.bus_load == pytest.approx(bus_load(proto.codec.db)["bus_load_nominal"], abs=0.002)
     assert all(m.gaps == m.frames_lost == m.counter_errors == 0 for m in fig.messages)

@@ -39,26 +39,41 @@ def test_renamed_bus_shows_its_own_messages_and_values(short_cfg, tmp_path, caps
     proto = load_protocol(short_cfg, vehicle=RENAMED)
     log = tmp_path / "renamed.log"
     run_lockstep_loop(short_cfg, proto, log_path=log)
-    assert main(["monitor", "--vehicle", str(RENAMED), "--log", str(log), "--json",
-                 "--speed", "10"]) == 0
+    assert (
+        main(["monitor", "--vehicle", str(RENAMED), "--log", str(log), "--json", "--speed", "10"])
+        == 0
+    )
     fig = json.loads(capsys.readouterr().out.splitlines()[-1])
     db = cantools.database.load_file(str(RENAMED.parent / "fpev4_renamed.dbc"))
     frames, _ = read_log(log)
-    decoded = {name: [db.get_message_by_name(name).decode(d, decode_choices=False)
-                      for _, cid, d in frames.iter_frames()
-                      if cid == db.get_message_by_name(name).frame_id]
-               for name in ("TC_SLIP", "INV_RR_CMD", "TC_STATUS")}
+    decoded = {
+        name: [
+            db.get_message_by_name(name).decode(d, decode_choices=False)
+            for _, cid, d in frames.iter_frames()
+            if cid == db.get_message_by_name(name).frame_id
+        ]
+        for name in ("TC_SLIP", "INV_RR_CMD", "TC_STATUS")
+    }
     slip, rr, status = (decoded[n][-1] for n in ("TC_SLIP", "INV_RR_CMD", "TC_STATUS"))
     assert [w["slip"] for w in fig["wheels"]] == pytest.approx(
-        [slip[f"S_{w}"] for w in ("FL", "FR", "RL", "RR")], abs=1e-9)
+        [slip[f"S_{w}"] for w in ("FL", "FR", "RL", "RR")], abs=1e-9
+    )
     assert fig["wheels"][3]["torque_cmd_nm"] == pytest.approx(rr["TRQ"], abs=1e-9)
     assert fig["speed_est_mps"] == pytest.approx(status["VEH_SPD"], abs=1e-9)
     msgs = {m["name"]: m for m in fig["messages"]}
-    assert {"ENC_FL", "IMU_DATA", "VCU_REQ", "INV_FL_CMD", "INV_RR_CMD", "TC_STATUS",
-            "TC_SLIP"} <= set(msgs)
+    assert {
+        "ENC_FL",
+        "IMU_DATA",
+        "VCU_REQ",
+        "INV_FL_CMD",
+        "INV_RR_CMD",
+        "TC_STATUS",
+        "TC_SLIP",
+    } <= set(msgs)
     assert msgs["INV_FL_CMD"]["frames"] == len(decoded["INV_RR_CMD"])  # one per cycle each
-    assert all(m["crc_errors"] == m["counter_errors"] == m["dlc_errors"] == 0
-               for m in msgs.values())
+    assert all(
+        m["crc_errors"] == m["counter_errors"] == m["dlc_errors"] == 0 for m in msgs.values()
+    )
     assert fig["frames_other"] == 0 and fig["controller_outputs"]
     assert fig["wheels"][0]["speed_radps"] > 0  # from the big-endian POS_LOAD steps
 
@@ -81,18 +96,30 @@ def test_rear_wheel_drive_shows_its_wheels(short_cfg, tmp_path, capsys):
     model = _feed(MonitorModel(proto), log)
     fig = model.figures()
     fl, _, rl, _ = fig.wheels
-    assert (fl.driven, fl.commanded, fl.torque_cmd_nm, fl.driver_torque_nm) == \
-        (False, False, None, None)
+    assert (fl.driven, fl.commanded, fl.torque_cmd_nm, fl.driver_torque_nm) == (
+        False,
+        False,
+        None,
+        None,
+    )
     assert rl.commanded and rl.torque_cmd_nm == 0.0  # the zero torque sent on exit
     # the front wheel's speed: the last ABS_SPEEDS sample (0.01 km/h steps) in rad/s
     r = short_cfg.vehicle.tire_radius_m
     abs_mc = proto.codec["ABS_SPEEDS"]
-    last = [v for _, v in ((t, abs_mc.decode_dict(d)) for t, cid, d in
-                           read_log(log)[0].iter_frames() if cid == abs_mc.frame_id)][-1]
+    last = [
+        v
+        for _, v in (
+            (t, abs_mc.decode_dict(d))
+            for t, cid, d in read_log(log)[0].iter_frames()
+            if cid == abs_mc.frame_id
+        )
+    ][-1]
     assert fl.speed_radps == pytest.approx(last["WS_FL"] / 3.6 / r, rel=1e-9)
     assert {m.name: m.rate_hz for m in fig.messages}["ABS_SPEEDS"] == pytest.approx(100, abs=1)
-    assert main(["monitor", "--vehicle", str(vehicle), "--log", str(log),
-                 "--snapshot-after", "1"]) == 0
+    assert (
+        main(["monitor", "--vehicle", str(vehicle), "--log", str(log), "--snapshot-after", "1"])
+        == 0
+    )
     screen = capsys.readouterr().out
     assert screen.count("command      not driven") == 2
     assert "ABS_SPEEDS" in screen and "no output" not in screen
@@ -110,8 +137,7 @@ def _observe_only(tmp_path):
     return path
 
 
-def test_observe_only_profile_shows_the_sensors_and_says_so(repo, sawyer_cfg, tmp_path,
-                                                            capsys):
+def test_observe_only_profile_shows_the_sensors_and_says_so(repo, sawyer_cfg, tmp_path, capsys):
     vehicle = _observe_only(tmp_path)
     demo = repo / "tests" / "data" / DEMO_LOG
     model = _feed(MonitorModel(load_protocol(sawyer_cfg, vehicle=vehicle)), demo)
@@ -120,11 +146,17 @@ def test_observe_only_profile_shows_the_sensors_and_says_so(repo, sawyer_cfg, tm
     assert fig.mode is fig.state is fig.slip_control_enabled is None and fig.faults == ()
     assert all(w.slip is None and w.speed_radps > 0 and not w.commanded for w in fig.wheels)
     # the controller's and the driver's frames are not the profile's: counted apart
-    others = len(reference(demo, "TORQUE_CMD")) + len(reference(demo, "CTRL_SLIP")) + \
-        len(reference(demo, "CTRL_STATUS")) + len(reference(demo, "DRIVER_REQ"))
+    others = (
+        len(reference(demo, "TORQUE_CMD"))
+        + len(reference(demo, "CTRL_SLIP"))
+        + len(reference(demo, "CTRL_STATUS"))
+        + len(reference(demo, "DRIVER_REQ"))
+    )
     assert fig.frames_other == others
-    assert main(["monitor", "--vehicle", str(vehicle), "--log", str(demo),
-                 "--snapshot-after", "1"]) == 0
+    assert (
+        main(["monitor", "--vehicle", str(vehicle), "--log", str(demo), "--snapshot-after", "1"])
+        == 0
+    )
     screen = capsys.readouterr().out
     assert OBSERVE_ONLY in screen and "no frames from the controller" not in screen
     assert screen.count("command      no output") == 4 and "rad/s" in screen
@@ -137,8 +169,22 @@ def test_observe_only_on_the_real_rav4_log(repo, sawyer_cfg, tmp_path, capsys):
     config = yaml.safe_load((repo / "configs" / "fpev4_sawyer.yaml").read_text())
     config.setdefault("service", {})["accel_max_mps2"] = 15.0  # the DBC's ACCEL_X range
     (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(config))
-    assert main(["monitor", "--config", str(tmp_path / "cfg.yaml"), "--vehicle", str(vehicle),
-                 "--log", str(RAV4_LOG), "--snapshot-after", "5"]) == 0
+    assert (
+        main(
+            [
+                "monitor",
+                "--config",
+                str(tmp_path / "cfg.yaml"),
+                "--vehicle",
+                str(vehicle),
+                "--log",
+                str(RAV4_LOG),
+                "--snapshot-after",
+                "5",
+            ]
+        )
+        == 0
+    )
     screen = capsys.readouterr().out
     assert OBSERVE_ONLY in screen and "WHEEL_SPEEDS" in screen and "car speed" in screen
     cfg = with_overrides(sawyer_cfg, {"service.accel_max_mps2": 15.0})
@@ -152,15 +198,35 @@ def test_observe_only_on_the_real_rav4_log(repo, sawyer_cfg, tmp_path, capsys):
     assert msgs["WHEEL_SPEEDS"].rate_hz == pytest.approx(83, abs=3)
     assert msgs["SPEED"].crc_errors == 0 and msgs["SPEED"].frames > 150  # Toyota checksum
     assert all(8.0 / 0.287 < w.speed_radps < 21.0 / 0.287 for w in fig.wheels)
-    speed = [v for t, v in ((t, proto.codec["SPEED"].decode_dict(d)) for t, cid, d in
-                            read_log(RAV4_LOG)[0].iter_frames()
-                            if cid == 0xB4 and t <= player.position)][-1]["SPEED"]
+    speed = [
+        v
+        for t, v in (
+            (t, proto.codec["SPEED"].decode_dict(d))
+            for t, cid, d in read_log(RAV4_LOG)[0].iter_frames()
+            if cid == 0xB4 and t <= player.position
+        )
+    ][-1]["SPEED"]
     assert fig.reference_speed_mps == pytest.approx(speed / 3.6)
 
 
 def test_monitor_takes_bus_options_and_no_node_options(capsys):
-    assert main(["monitor", "-i", "virtual", "-c", "monitor-opts", "-b", "500000",
-                 "--json", "--duration", "0.2"]) == 0
+    assert (
+        main(
+            [
+                "monitor",
+                "-i",
+                "virtual",
+                "-c",
+                "monitor-opts",
+                "-b",
+                "500000",
+                "--json",
+                "--duration",
+                "0.2",
+            ]
+        )
+        == 0
+    )
     fig = json.loads(capsys.readouterr().out.splitlines()[-1])
     assert fig["bitrate"] == 500_000
     assert fig["bus_load_worst_case"] == pytest.approx(2 * 0.767, abs=1e-3)  # half the rate
@@ -168,9 +234,22 @@ def test_monitor_takes_bus_options_and_no_node_options(capsys):
     for node_option in ("--lockstep",):
         with pytest.raises(SystemExit):
             parser.parse_args(["monitor", node_option])
-    args = parser.parse_args(["monitor", "--log", "x.log", "--fd", "--data-bitrate", "2000000",
-                              "--bus-kwargs", "receive_own_messages=True"])
-    assert (args.fd, args.data_bitrate, args.bus_kwargs) == \
-        (True, 2_000_000, {"receive_own_messages": True})
+    args = parser.parse_args(
+        [
+            "monitor",
+            "--log",
+            "x.log",
+            "--fd",
+            "--data-bitrate",
+            "2000000",
+            "--bus-kwargs",
+            "receive_own_messages=True",
+        ]
+    )
+    assert (args.fd, args.data_bitrate, args.bus_kwargs) == (
+        True,
+        2_000_000,
+        {"receive_own_messages": True},
+    )
     run = parser.parse_args(["run", "--lockstep", "--log", "out.asc", "-i", "virtual"])
     assert run.lockstep and str(run.log) == "out.asc"  # run keeps both kinds

@@ -27,14 +27,29 @@ class Tmux:
         self.socket = str(tmp_path / "tmux.sock")
         self.exit_file = tmp_path / "exit"
         script = f"{shlex.join(command)}; echo $? > {shlex.quote(str(self.exit_file))}"
-        self.tmux("new-session", "-d", "-x", "160", "-y", "50", "-s", "monitor",
-                  f"sh -c {shlex.quote(script)}")
+        self.tmux(
+            "new-session",
+            "-d",
+            "-x",
+            "160",
+            "-y",
+            "50",
+            "-s",
+            "monitor",
+            f"sh -c {shlex.quote(script)}",
+        )
 
     def tmux(self, *args: str) -> subprocess.CompletedProcess:
         # COLUMNS/LINES (pytest's terminal) would override the pane's size for Textual
         env = {k: v for k, v in os.environ.items() if k not in ("COLUMNS", "LINES")}
-        return subprocess.run([TMUX, "-S", self.socket, *args], capture_output=True,
-                              text=True, timeout=30, env=env, check=False)
+        return subprocess.run(
+            [TMUX, "-S", self.socket, *args],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            env=env,
+            check=False,
+        )
 
     def screen(self) -> str:
         return self.tmux("capture-pane", "-p", "-t", "monitor").stdout
@@ -52,7 +67,6 @@ class Tmux:
     def wait_for(self, *texts: str, timeout: float = 30.0) -> str:
         """The screen once every one of ``texts`` is on it."""
         return self.wait_until(lambda s: all(t in s for t in texts), repr(texts), timeout)
-
 
     def keys(self, *keys: str) -> None:
         self.tmux("send-keys", "-t", "monitor", *keys)
@@ -76,8 +90,9 @@ def cells(screen: str, message: str) -> list[str]:
 def test_monitor_in_tmux(repo, tmp_path):
     log = repo / "tests" / "data" / DEMO_LOG
     last = reference(log, "CTRL_SLIP")[-1][1]
-    term = Tmux(tmp_path, [sys.executable, "-m", "fpev_can", "monitor", "--log", str(log),
-                           "--speed", "0.5"])
+    term = Tmux(
+        tmp_path, [sys.executable, "-m", "fpev_can", "monitor", "--log", str(log), "--speed", "0.5"]
+    )
     try:
         help_line = "q quit   space pause   r reset counters   w next wheel large"
         screen = term.wait_for("PLAYING", help_line)  # laid out at the terminal's size

@@ -30,8 +30,9 @@ PRIMARY, ACCENT, INTRO = (1, 120, 212), (254, 166, 43), (12, 24, 31)  # border, 
 
 @pytest.fixture(scope="module")
 def web_tool(repo):
-    spec = importlib.util.spec_from_file_location("web_screenshot",
-                                                  repo / "tools" / "web_screenshot.py")
+    spec = importlib.util.spec_from_file_location(
+        "web_screenshot", repo / "tools" / "web_screenshot.py"
+    )
     mod = importlib.util.module_from_spec(spec)
     sys.modules.setdefault("web_screenshot", mod)
     spec.loader.exec_module(mod)
@@ -40,8 +41,9 @@ def web_tool(repo):
 
 @pytest.fixture
 def server(repo, web_tool):
-    with web_tool.MonitorServer(["--log", str(repo / "tests" / "data" / DEMO_LOG),
-                                 "--speed", "0.2"]) as srv:
+    with web_tool.MonitorServer(
+        ["--log", str(repo / "tests" / "data" / DEMO_LOG), "--speed", "0.2"]
+    ) as srv:
         yield srv
 
 
@@ -72,15 +74,16 @@ def test_page_and_websocket_carry_the_dashboard(server):
     assert "fpev-can monitor" in html
     assert f'data-session-websocket-url="ws://127.0.0.1:{server.port}/ws"' in html
     needles = ("WHEEL_FL_ENC", "CTRL_SLIP", "DBC worst case", "r reset counters")
-    text = asyncio.run(_app_text(f"ws://127.0.0.1:{server.port}/ws?width=160&height=50",
-                                 needles))
+    text = asyncio.run(_app_text(f"ws://127.0.0.1:{server.port}/ws?width=160&height=50", needles))
     for needle in needles:
         assert needle in text, f"{needle!r} not in what the app sent:\n{text[-2000:]}"
     assert "Traceback" not in text and "Error" not in text
 
 
-@pytest.mark.skipif(CHROMIUM is None and os.environ.get("CI") != "true",
-                    reason="chromium is not installed (.ci/run installs it in CI)")
+@pytest.mark.skipif(
+    CHROMIUM is None and os.environ.get("CI") != "true",
+    reason="chromium is not installed (.ci/run installs it in CI)",
+)
 def test_chromium_draws_the_dashboard(server, web_tool, tmp_path):
     png = web_tool.screenshot(server.url, tmp_path / "monitor-web.png", settle_s=2.0)
     rgb = (mpimg.imread(png)[:, :, :3] * 255).round().astype(int)
@@ -105,6 +108,7 @@ def test_sigterm_with_a_page_open_ends_its_app_processes(web_tool):
 
     args = ["--interface", "virtual", "--channel", "monitor-web-sigterm"]
     with web_tool.MonitorServer(args) as srv:
+
         async def scenario():
             url = f"ws://127.0.0.1:{srv.port}/ws?width=160&height=50"
             async with aiohttp.ClientSession() as session, session.ws_connect(url) as ws:
@@ -114,12 +118,18 @@ def test_sigterm_with_a_page_open_ends_its_app_processes(web_tool):
                 commands = [" ".join(c.cmdline()) for c in children]
                 srv.proc.send_signal(signal.SIGTERM)
                 while (await ws.receive()).type not in (
-                        aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED,
-                        aiohttp.WSMsgType.CLOSING):
+                    aiohttp.WSMsgType.CLOSE,
+                    aiohttp.WSMsgType.CLOSED,
+                    aiohttp.WSMsgType.CLOSING,
+                ):
                     pass  # read on, as a browser does, until the server closes the page
                 alive_at_close = [c.pid for c in children if c.is_running()]
-                return children, commands, alive_at_close, await asyncio.to_thread(
-                    srv.proc.wait, 60)
+                return (
+                    children,
+                    commands,
+                    alive_at_close,
+                    await asyncio.to_thread(srv.proc.wait, 60),
+                )
 
         children, commands, alive_at_close, rc = asyncio.run(scenario())
         assert any("-m fpev_can monitor" in c and "monitor-web-sigterm" in c for c in commands)

@@ -37,8 +37,9 @@ def proto(short_cfg):
 
 @pytest.mark.parametrize("which", ["sawyer", "paper"])
 def test_lockstep_over_can_equals_direct_simulation(which, sawyer_cfg, paper_cfg):
-    cfg = with_overrides(sawyer_cfg if which == "sawyer" else paper_cfg,
-                         {"scenario.duration_s": 0.4})
+    cfg = with_overrides(
+        sawyer_cfg if which == "sawyer" else paper_cfg, {"scenario.duration_s": 0.4}
+    )
     res = run_lockstep_loop(cfg, load_protocol(cfg))
     assert res.controller.deadline_misses == 0 and res.vehicle.lockstep_timeouts == 0
     assert res.vehicle.torque_frames == 400
@@ -68,9 +69,9 @@ def test_station_counts_and_drops_bad_frames(short_cfg, proto):
     wheel_id, wheel_data = frames[1]
     bad_crc = bytes([wheel_data[0] ^ 0xFF]) + wheel_data[1:]
     assert st.on_frame(wheel_id, bad_crc) == []
-    assert st.on_frame(wheel_id, wheel_data[:-1]) == []            # wrong DLC
-    assert st.on_frame(0x7FF, b"\x00") == []                         # unknown ID
-    assert st.on_frame(proto.torque.frame_id, bytes(8)) == []        # our own TX ID
+    assert st.on_frame(wheel_id, wheel_data[:-1]) == []  # wrong DLC
+    assert st.on_frame(0x7FF, b"\x00") == []  # unknown ID
+    assert st.on_frame(proto.torque.frame_id, bytes(8)) == []  # our own TX ID
     sent = []
     for cid, data in frames:
         sent += st.on_frame(cid, data)
@@ -81,7 +82,7 @@ def test_station_counts_and_drops_bad_frames(short_cfg, proto):
     assert st.stats.tx_id_conflicts == 1
     names = fault_names(st.fault_word)
     assert {"CRC_ERROR", "DLC_ERROR", "TX_ID_CONFLICT"} <= set(names)
-    assert st.mode == MODE_SAFE_STOP                                 # a TX conflict stops torque
+    assert st.mode == MODE_SAFE_STOP  # a TX conflict stops torque
     # repeated counter: the same wheel frame again is rejected as stale
     vs.advance()
     frames = vs.sensor_frames()
@@ -132,10 +133,14 @@ def test_driver_lost_stops_torque_within_10_ms(short_cfg, proto):
 
 
 def test_dbc_disagreeing_with_config_fails_at_start(short_cfg):
-    with pytest.raises(DbcError, match=r"LOAD_POS has 20 bits but the configuration's "
-                                       r"encoders\.load_bits is 18"):
+    with pytest.raises(
+        DbcError,
+        match=r"LOAD_POS has 20 bits but the configuration's "
+        r"encoders\.load_bits is 18",
+    ):
         load_protocol(with_overrides(short_cfg, {"encoders.load_bits": 18}))
     from fpev_can.canbus.codec import Codec
+
     db = cantools.database.load_file(str(DEFAULT_DBC))
     db.messages.remove(db.get_message_by_name("ACCEL"))
     with pytest.raises(DbcError, match="missing message ACCEL"):
@@ -168,8 +173,15 @@ def test_demo_cli_frames_decode_identically_with_cantools(tmp_path):
     out, log = tmp_path / "demo", tmp_path / "demo.log"
     assert main(["-q", "demo", "--out", str(out), "--log", str(log), "--duration", "0.3"]) == 0
     summary = json.loads((out / "summary.json").read_text())
-    for key in ("frames_rx", "frames_tx", "crc_errors", "deadline_misses", "latency_us_p50",
-                "latency_us_p99", "lambda_rmse"):
+    for key in (
+        "frames_rx",
+        "frames_tx",
+        "crc_errors",
+        "deadline_misses",
+        "latency_us_p50",
+        "latency_us_p99",
+        "lambda_rmse",
+    ):
         assert key in summary
     assert summary["crc_errors"] == 0 and summary["deadline_misses"] == 0
     assert summary["frames_tx"] == 300 + 2 * 30

@@ -33,26 +33,31 @@ def test_metrics_schema(metrics):
     for b in ("12", "16", "20"):
         assert {"omega_err_max", "omega_dot_err_max"} <= set(metrics["fig4"][b])
     for b in ("12", "20"):
-        assert {"lambda_err_rms_adhesion", "lambda_err_max_adhesion",
-                "lambda_err_rms_slip"} <= set(metrics["fig9"][b])
-        assert {"lambda_target", "lambda_peak", "lambda_mean_settled",
-                "lambda_pp_settled"} <= set(metrics["fig10_11"][b])
+        assert {"lambda_err_rms_adhesion", "lambda_err_max_adhesion", "lambda_err_rms_slip"} <= set(
+            metrics["fig9"][b]
+        )
+        assert {"lambda_target", "lambda_peak", "lambda_mean_settled", "lambda_pp_settled"} <= set(
+            metrics["fig10_11"][b]
+        )
     assert metrics["config"]["base"]["vehicle"]["mass_kg"] == 1300
 
 
 def test_fig2_20bit_over_100_counts_at_start(metrics):
     f2 = metrics["fig2"]
     i = f2["speed_mps"].index(0.5)
-    assert f2["counts_per_sample"]["20"][i] > 100     # "more than 100 pulses even in start"
-    assert f2["counts_per_sample"]["12"][i] <= 2      # "only a few pulses"
+    assert f2["counts_per_sample"]["20"][i] > 100  # "more than 100 pulses even in start"
+    assert f2["counts_per_sample"]["12"][i] <= 2  # "only a few pulses"
 
 
 def test_fig4_quantization_noise(metrics):
     f4 = metrics["fig4"]
-    assert f4["12"]["omega_dot_err_max"] > 10.0       # "over 10 rad/s^2, unacceptable"
-    assert f4["20"]["omega_dot_err_max"] < 0.2        # "under 0.2 rad/s^2"
-    assert f4["12"]["omega_dot_err_max"] > f4["16"]["omega_dot_err_max"] > \
-        f4["20"]["omega_dot_err_max"]
+    assert f4["12"]["omega_dot_err_max"] > 10.0  # "over 10 rad/s^2, unacceptable"
+    assert f4["20"]["omega_dot_err_max"] < 0.2  # "under 0.2 rad/s^2"
+    assert (
+        f4["12"]["omega_dot_err_max"]
+        > f4["16"]["omega_dot_err_max"]
+        > f4["20"]["omega_dot_err_max"]
+    )
 
 
 def test_fig9_adhesion_error(metrics):
@@ -77,7 +82,10 @@ def test_fig10_study_reports_variants(metrics):
     assert "base" in rows and len(rows) >= 6
     # the four-corner car is four quarter cars: same slip trajectory
     assert rows["four corners (whole car)"]["lambda_mean_settled"] == pytest.approx(
-        rows["base"]["lambda_mean_settled"], abs=1e-6)
+        rows["base"]["lambda_mean_settled"], abs=1e-6
+    )
     # the speed-form SRE removes most of eq. 10's estimation error (see README)
-    assert rows["speed form + Fdr 20 Hz"]["lambda_est_err_rms_settled"] < \
-        0.5 * rows["base"]["lambda_est_err_rms_settled"]
+    assert (
+        rows["speed form + Fdr 20 Hz"]["lambda_est_err_rms_settled"]
+        < 0.5 * rows["base"]["lambda_est_err_rms_settled"]
+    )

@@ -9,10 +9,16 @@ from fpev_can.physics.tire import magic_formula, peak, slip_ratio
 from fpev_can.physics.vehicle import VehiclePlant
 
 
-@pytest.mark.parametrize(("bits", "speed", "expected"), [
-    (20, 1.0, math.floor(2 ** 19 * 1.0 * 0.001 / (math.pi * 0.287))),  # 581
-    (12, 1.0, 2), (12, 0.5, 1), (8, 10.0, 1), (16, 0.0, 0),
-])
+@pytest.mark.parametrize(
+    ("bits", "speed", "expected"),
+    [
+        (20, 1.0, math.floor(2**19 * 1.0 * 0.001 / (math.pi * 0.287))),  # 581
+        (12, 1.0, 2),
+        (12, 0.5, 1),
+        (8, 10.0, 1),
+        (16, 0.0, 0),
+    ],
+)
 def test_eq1_counts_per_sample(bits, speed, expected):
     assert counts_per_sample(speed, bits, 0.001, 0.287) == expected
 
@@ -23,7 +29,7 @@ def test_eq1_matches_quantized_encoder():
     for bits in (8, 12, 16, 20):
         for v in (0.3, 1.0, 7.5, 27.0):
             dtheta = v * ts / r
-            want = math.floor(dtheta * 2 ** bits / (2 * math.pi))
+            want = math.floor(dtheta * 2**bits / (2 * math.pi))
             assert counts_per_sample(v, bits, ts, r) == want
 
 
@@ -31,13 +37,14 @@ def test_counts_wrap_and_unwrap():
     bits = 12
     assert counts(2 * math.pi, bits) == 0
     assert counts(-1e-9, bits) == 4095
-    q = 2 * math.pi / 2 ** bits
+    q = 2 * math.pi / 2**bits
 
     def delta(previous, current):
         est = WheelMotionEstimator(bits, 0.001, 240.0)
         est.step(previous)
         est.step(current)
         return round(est.angle / q)
+
     assert delta(4090, 5) == 11
     assert delta(5, 4090) == -11
     est = WheelMotionEstimator(bits, 0.001, 240.0)
@@ -62,9 +69,9 @@ def test_magic_formula_peak_closed_form():
 
 
 def test_slip_ratio_eq3_eq4():
-    assert slip_ratio(10.0, 8.0, 0.1) == pytest.approx(0.2)        # eq. 4
-    assert slip_ratio(8.0, 10.0, 0.1) == pytest.approx(-0.2)       # braking
-    assert slip_ratio(0.0, 0.0, 0.1) == 0.0                         # standstill
+    assert slip_ratio(10.0, 8.0, 0.1) == pytest.approx(0.2)  # eq. 4
+    assert slip_ratio(8.0, 10.0, 0.1) == pytest.approx(-0.2)  # braking
+    assert slip_ratio(0.0, 0.0, 0.1) == 0.0  # standstill
 
 
 def _dry(cfg, **kw):
@@ -72,8 +79,14 @@ def _dry(cfg, **kw):
 
 
 def test_adhesion_acceleration_matches_rigid_body(paper_cfg):
-    cfg = _dry(paper_cfg, **{"vehicle.rolling_resistance": 0.0, "vehicle.drag_area_m2": 0.0,
-                             "scenario.initial_speed_mps": 5.0})
+    cfg = _dry(
+        paper_cfg,
+        **{
+            "vehicle.rolling_resistance": 0.0,
+            "vehicle.drag_area_m2": 0.0,
+            "scenario.initial_speed_mps": 5.0,
+        },
+    )
     plant = VehiclePlant(cfg)
     for _ in range(300):
         plant.step([100.0])
@@ -85,8 +98,14 @@ def test_adhesion_acceleration_matches_rigid_body(paper_cfg):
 
 
 def test_free_rolling_keeps_speed_without_resistance(paper_cfg):
-    cfg = _dry(paper_cfg, **{"vehicle.rolling_resistance": 0.0, "vehicle.drag_area_m2": 0.0,
-                             "scenario.initial_speed_mps": 10.0})
+    cfg = _dry(
+        paper_cfg,
+        **{
+            "vehicle.rolling_resistance": 0.0,
+            "vehicle.drag_area_m2": 0.0,
+            "scenario.initial_speed_mps": 10.0,
+        },
+    )
     plant = VehiclePlant(cfg)
     for _ in range(1000):
         plant.step([0.0])
@@ -111,7 +130,7 @@ def test_sensors_deterministic_and_quantized(paper_cfg):
         a.step([300.0]), b.step([300.0])
     sa, sb = a.sensors(), b.sensors()
     assert sa == sb
-    assert 0 <= sa.load_counts[0] < 2 ** 20 and 0 <= sa.motor_counts[0] < 2 ** 16
+    assert 0 <= sa.load_counts[0] < 2**20 and 0 <= sa.motor_counts[0] < 2**16
     assert round(sa.accel_x_mps2 / 0.001) == pytest.approx(sa.accel_x_mps2 / 0.001)
 
 
@@ -127,17 +146,22 @@ def test_motor_encoder_sees_gear_and_shaft(paper_cfg):
 
 
 def test_accelerometer_offset(paper_cfg):
-    cfg = with_overrides(paper_cfg, {"accelerometer.offset_mps2": 0.5,
-                                     "accelerometer.noise_std_mps2": 0.0})
+    cfg = with_overrides(
+        paper_cfg, {"accelerometer.offset_mps2": 0.5, "accelerometer.noise_std_mps2": 0.0}
+    )
     plant = VehiclePlant(cfg)
     plant.step([0.0])
     assert plant.sensors().accel_x_mps2 == pytest.approx(0.5, abs=1e-3)
 
 
 def test_road_profile_by_distance(paper_cfg):
-    cfg = with_overrides(paper_cfg, {
-        "scenario.initial_speed_mps": 10.0,
-        "scenario.road": [{"surface": "dry", "from_m": 0.0}, {"surface": "ice", "from_m": 1.0}]})
+    cfg = with_overrides(
+        paper_cfg,
+        {
+            "scenario.initial_speed_mps": 10.0,
+            "scenario.road": [{"surface": "dry", "from_m": 0.0}, {"surface": "ice", "from_m": 1.0}],
+        },
+    )
     plant = VehiclePlant(cfg)
     assert plant.true_state().surface == "dry"
     for _ in range(150):

@@ -19,7 +19,7 @@ from fpev_can.vehicles.profile import DEFAULT_PROFILE
 REPO = Path(__file__).resolve().parents[1]
 SLICE = REPO / "tests" / "data" / "rav4_2018-08-02_seg40_20-32s.log"
 PROFILE = REPO / "configs" / "vehicles" / "rav4_2018.yaml"
-GOAL_RMSE_MPS = 0.5   # issue 13: speed_ref_rmse_mps under 0.5 m/s against the car's SPEED
+GOAL_RMSE_MPS = 0.5  # issue 13: speed_ref_rmse_mps under 0.5 m/s against the car's SPEED
 
 
 @pytest.fixture(scope="module")
@@ -32,17 +32,18 @@ def setup():
 def test_profile_is_packaged_and_linked_with_its_dbc():
     packaged = DEFAULT_PROFILE.parent / "rav4_2018.yaml"
     assert PROFILE.read_text() == packaged.read_text()
-    for folder in (PROFILE.parent, packaged.parent):   # dbc: relative to either copy
-        assert (folder / "toyota_2017.dbc").read_bytes() == \
-            (packaged.parent / "toyota_2017.dbc").read_bytes()
+    for folder in (PROFILE.parent, packaged.parent):  # dbc: relative to either copy
+        assert (folder / "toyota_2017.dbc").read_bytes() == (
+            packaged.parent / "toyota_2017.dbc"
+        ).read_bytes()
 
 
 def test_the_profile_sets_the_cars_configuration(setup):
     proto, _, _ = setup
     cfg = proto.cfg
     assert cfg.estimator.reanchor_tau_s > 0 and cfg.vehicle.tire_radius_m == 0.362
-    assert load_config().estimator.reanchor_tau_s == 0.0          # off by default
-    assert proto.torque is None and proto.driver is None          # observe only
+    assert load_config().estimator.reanchor_tau_s == 0.0  # off by default
+    assert proto.torque is None and proto.driver is None  # observe only
     assert proto.reference is not None and proto.reference.mc.name == "SPEED"
 
 
@@ -65,12 +66,12 @@ def test_accel_x_counts_backward_on_the_log(setup):
             ta.append(t)
             ax.append(kin.decode_dict(data)["ACCEL_X"])
     tw, v, ta = np.asarray(tw), np.asarray(v), np.asarray(ta)
-    dv = (v[83:] - v[:-83]) / (tw[83:] - tw[:-83])      # 83 samples: about 1 s
+    dv = (v[83:] - v[:-83]) / (tw[83:] - tw[:-83])  # 83 samples: about 1 s
     csum = np.concatenate(([0.0], np.cumsum(ax)))
     i0, i1 = np.searchsorted(ta, tw[:-83]), np.searchsorted(ta, tw[83:])
     a = (csum[i1] - csum[i0]) / (i1 - i0)
     a0, dv0 = a - a.mean(), dv - dv.mean()
-    slope = float(a0 @ dv0 / (a0 @ a0))     # -0.50 on this slice (correlation -0.56)
+    slope = float(a0 @ dv0 / (a0 @ a0))  # -0.50 on this slice (correlation -0.56)
     assert slope < 0.0 and np.corrcoef(a, dv)[0, 1] < 0.0
     assert proto.acc_x.factor == -1.0
 
@@ -86,21 +87,20 @@ def test_real_log_replays_with_the_shipped_profile(tmp_path, setup):
     bound = {proto.codec[m].frame_id for m in ("WHEEL_SPEEDS", "KINEMATICS", "SPEED")}
     assert s["frames_used"] == int(np.isin(ids, list(bound)).sum()) > 2000
     assert s["speed_ref_frames"] == int((ids == proto.codec["SPEED"].frame_id).sum())
-    assert s["crc_errors"] == s["speed_ref_crc_errors"] == 0    # every Toyota checksum holds
+    assert s["crc_errors"] == s["speed_ref_crc_errors"] == 0  # every Toyota checksum holds
     duration = float(frames.t[-1] - frames.t[0])
-    assert abs(s["cycles"] - duration / 1e-3) <= 2              # a cycle per ms of log time
+    assert abs(s["cycles"] - duration / 1e-3) <= 2  # a cycle per ms of log time
     assert s["speed_ref_cycles"] > 0.99 * s["cycles"]
     assert s["speed_ref_rmse_mps"] < GOAL_RMSE_MPS
     assert s["speed_ref_rmse_mps"] <= s["speed_ref_max_err_mps"]
     assert s["speed_ref_scale"] == proto.profile.inputs.reference_speed.scale
     header = (out / "replay.csv").read_text().split("\n", 1)[0].split(",")
-    for col in ("t", "speed_est_mps", "speed_ref_mps", "slip_FL", "slip_FR", "slip_RL",
-                "slip_RR"):
+    for col in ("t", "speed_est_mps", "speed_ref_mps", "slip_FL", "slip_FR", "slip_RL", "slip_RR"):
         assert col in header, col
     table = np.genfromtxt(out / "replay.csv", delimiter=",", names=True)
     ok = np.isfinite(table["speed_ref_mps"])
     err = table["speed_est_mps"][ok] - table["speed_ref_mps"][ok]
-    assert np.sqrt(np.mean(err ** 2)) == pytest.approx(s["speed_ref_rmse_mps"], rel=1e-3)
+    assert np.sqrt(np.mean(err**2)) == pytest.approx(s["speed_ref_rmse_mps"], rel=1e-3)
 
 
 def test_a_bad_toyota_checksum_is_counted(tmp_path):
@@ -111,15 +111,41 @@ def test_a_bad_toyota_checksum_is_counted(tmp_path):
     lines[at] = f"{head}#{data[:10]}{flipped}{data[12:]}\n"
     log = tmp_path / "bad.log"
     log.write_text("".join(lines))
-    assert main(["replay", str(log), "--vehicle", str(PROFILE), "--out", str(tmp_path / "o"),
-                 "--no-csv", "--no-plot"]) == 0
+    assert (
+        main(
+            [
+                "replay",
+                str(log),
+                "--vehicle",
+                str(PROFILE),
+                "--out",
+                str(tmp_path / "o"),
+                "--no-csv",
+                "--no-plot",
+            ]
+        )
+        == 0
+    )
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert s["speed_ref_crc_errors"] == 1 and s["crc_errors"] == 1
 
 
 def test_shadow_mode_of_an_observe_only_profile_is_a_usage_error(tmp_path, capsys):
-    assert main(["replay", str(SLICE), "--vehicle", str(PROFILE), "--mode", "shadow",
-                 "--out", str(tmp_path)]) == 2
+    assert (
+        main(
+            [
+                "replay",
+                str(SLICE),
+                "--vehicle",
+                str(PROFILE),
+                "--mode",
+                "shadow",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 2
+    )
     assert "rav4_2018.yaml: the profile has no torque outputs" in capsys.readouterr().err
 
 
@@ -137,7 +163,7 @@ def test_reanchoring_holds_the_speed_the_paper_estimator_lets_drift(setup):
     proto, _, _ = setup
     on = _errors(proto.cfg, setup)
     off = _errors(with_overrides(proto.cfg, {"estimator.reanchor_tau_s": 0.0}), setup)
-    rms = {k: float(np.sqrt(np.mean(e ** 2))) for k, e in (("on", on), ("off", off))}
+    rms = {k: float(np.sqrt(np.mean(e**2))) for k, e in (("on", on), ("off", off))}
     assert rms["on"] < GOAL_RMSE_MPS < rms["off"]
     quarter = len(off) // 4
     drift_off = np.abs(off[-quarter:]).mean() - np.abs(off[:quarter]).mean()
@@ -160,13 +186,13 @@ def test_shadow_mode_compares_every_inverters_torque_frame(sawyer_cfg, tmp_path)
     cycles = int((frames.can_id == proto.torque.frame_id).sum())
     assert len(proto.torque_msgs) == 4 and cycles > 50
     assert pr["all_matched"] and pr["recorded"] == pr["replayed"] == pr["matched"]
-    assert pr["recorded"] in (4 * cycles, 4 * (cycles - 1))   # (the exit command aside)
+    assert pr["recorded"] in (4 * cycles, 4 * (cycles - 1))  # (the exit command aside)
     rr = proto.codec["INV_RR_CMD"]
     lines = log.read_text().splitlines(keepends=True)
     hits = [i for i, line in enumerate(lines) if f" {rr.frame_id:03X}#" in line]
     at = hits[len(hits) // 2]
     head, rest = lines[at].rstrip("\n").split("#")
-    data, *marker = rest.split()                            # python-can's R/T marker
+    data, *marker = rest.split()  # python-can's R/T marker
     payload = bytearray.fromhex(data)
     values = rr.decode_dict(bytes(payload))
     values["TRQ"] += 1.0

@@ -74,9 +74,9 @@ def test_monitor_time_never_sleeps_and_takes_the_callers_now():
     assert rk.remaining(now=5.0004) == pytest.approx(0.0006)
     assert rk.monitor_time(now=5.0008) is False  # early: closed, but no sleep
     assert clock.slept == [] and rk.next_deadline == pytest.approx(5.002)
-    assert rk.monitor_time(now=5.0025) is True   # 0.5 ms late: stays on the grid
+    assert rk.monitor_time(now=5.0025) is True  # 0.5 ms late: stays on the grid
     assert rk.next_deadline == pytest.approx(5.003)
-    assert rk.monitor_time(now=5.010) is True    # 7 ms late: restarts from now
+    assert rk.monitor_time(now=5.010) is True  # 7 ms late: restarts from now
     assert rk.next_deadline == pytest.approx(5.011)
 
 

@@ -41,6 +41,7 @@ def test_process_replay_reproduces_recorded_torque_bit_for_bit(fixture_log, tmp_
 
 def test_changed_behaviour_is_caught(fixture_log, cfg):
     from fpev_can.config import with_overrides
+
     frames, report = read_log(fixture_log)
     other = with_overrides(cfg, {"controller.pole_hz": 6.0})
     res = replay_frames(frames, report, other, load_protocol(other), mode="shadow")
@@ -50,8 +51,7 @@ def test_changed_behaviour_is_caught(fixture_log, cfg):
 
 
 def _replay_csvs(log, out, *extra):
-    assert main(["-q", "replay", str(log), "--emulate-bits", "12", "--out", str(out),
-                 *extra]) == 0
+    assert main(["-q", "replay", str(log), "--emulate-bits", "12", "--out", str(out), *extra]) == 0
     full = np.genfromtxt(out / "replay.csv", delimiter=",", names=True)
     low = np.genfromtxt(out / "replay_12bit.csv", delimiter=",", names=True)
     assert len(full) == len(low) == 300
@@ -71,8 +71,9 @@ def test_emulated_12_bit_at_the_paper_cutoff_lags(fixture_log, tmp_path):
 def test_emulated_12_bit_at_the_same_cutoff_is_noisy(fixture_log, tmp_path):
     full, low = _replay_csvs(fixture_log, tmp_path / "n", "--emulate-cutoff", "240")
     late = slice(150, 300)
-    assert np.std(np.diff(low["omega_dot_FL"][late])) > \
-        10 * np.std(np.diff(full["omega_dot_FL"][late]))
+    assert np.std(np.diff(low["omega_dot_FL"][late])) > 10 * np.std(
+        np.diff(full["omega_dot_FL"][late])
+    )
 
 
 def test_estimate_mode_uses_recorded_torque(fixture_log, cfg):
@@ -91,21 +92,21 @@ def _corrupt(src: str, path) -> list[int]:
     for i, line in enumerate(lines[:600], start=1):
         n = len(out) + 1
         if i == 10:
-            out.append(line[: len(line) // 2])           # truncated
+            out.append(line[: len(line) // 2])  # truncated
             bad.append(n)
             continue
         if i == 20:
-            out.append("this is not a frame")             # garbage
+            out.append("this is not a frame")  # garbage
             bad.append(n)
             continue
         if i == 30:
-            out.append(line.replace("#", "#Z"))          # bad hex
+            out.append(line.replace("#", "#Z"))  # bad hex
             bad.append(n)
             continue
         out.append(line)
-    out.insert(41, out[40])                               # repeated frame and timestamp
-    out.insert(50, "(0.000001) vcan0 7AB#0102")           # unknown ID, out of order
-    out.insert(60, out[61].split("#")[0] + "#0102")       # a short frame of a known ID
+    out.insert(41, out[40])  # repeated frame and timestamp
+    out.insert(50, "(0.000001) vcan0 7AB#0102")  # unknown ID, out of order
+    out.insert(60, out[61].split("#")[0] + "#0102")  # a short frame of a known ID
     path.write_text("\n".join(out) + "\n")
     return bad
 
@@ -146,12 +147,14 @@ def test_missing_and_empty_logs(tmp_path, capsys):
 
 def test_other_formats_via_python_can(fixture_log, tmp_path):
     import can
+
     frames, _ = read_log(fixture_log)
     asc = tmp_path / "demo.asc"
     with can.ASCWriter(str(asc)) as w:
         for t, cid, data in frames.iter_frames():
-            w.on_message_received(can.Message(timestamp=t, arbitration_id=cid, data=data,
-                                              is_extended_id=False))
+            w.on_message_received(
+                can.Message(timestamp=t, arbitration_id=cid, data=data, is_extended_id=False)
+            )
     out = tmp_path / "asc"
     assert main(["-q", "replay", str(asc), "--mode", "shadow", "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())

@@ -36,8 +36,20 @@ def _write(path, lines):
 
 
 def _shadow(log, out, *extra):
-    rc = main(["-q", "replay", str(log), "--mode", "shadow", "--out", str(out), "--no-plot",
-               "--no-csv", *extra])
+    rc = main(
+        [
+            "-q",
+            "replay",
+            str(log),
+            "--mode",
+            "shadow",
+            "--out",
+            str(out),
+            "--no-plot",
+            "--no-csv",
+            *extra,
+        ]
+    )
     summary = out / "summary.json"
     return rc, (json.loads(summary.read_text()) if summary.exists() else None)
 
@@ -48,10 +60,13 @@ def _stamp(line):
 
 # ---------------------------------------------------------------- frame flags (item 5)
 
+
 def test_no_ack_error_frame_is_counted_not_read_as_torque_cmd(lines, tmp_path):
     # CAN_ERR_ACK is 0x020, TORQUE_CMD's ID: the class bits once read as a torque frame
-    log = _write(tmp_path / "err.log",
-                 [*lines[:99], f"{_stamp(lines[99])} vcan0 20000020#0000000000000000", *lines[99:]])
+    log = _write(
+        tmp_path / "err.log",
+        [*lines[:99], f"{_stamp(lines[99])} vcan0 20000020#0000000000000000", *lines[99:]],
+    )
     rc, s = _shadow(log, tmp_path / "o")
     assert rc == 0 and s["process_replay"]["matched"] == 300
     assert s["process_replay"]["all_matched"]
@@ -70,18 +85,20 @@ def test_remote_frames_are_counted_not_replayed(lines, tmp_path):
 
 def test_unknown_29_bit_ids_are_named_with_8_digits(lines, tmp_path):
     t = _stamp(lines[50])
-    log = _write(tmp_path / "x.log",
-                 [*lines[:50], f"{t} vcan0 00000005#01", f"{t} vcan0 005#01", *lines[50:]])
+    log = _write(
+        tmp_path / "x.log",
+        [*lines[:50], f"{t} vcan0 00000005#01", f"{t} vcan0 005#01", *lines[50:]],
+    )
     rc, s = _shadow(log, tmp_path / "o")
     assert rc == 0 and s["process_replay"]["all_matched"]
     assert s["unknown_ids"] == {"0x005": 1, "0x00000005": 1}
     assert s["frames_by_kind"]["extended"] == 1
 
 
-@pytest.mark.parametrize("copy", [r"\g<1>00000\g<2>#", r"\g<1>\g<2>##0"],
-                         ids=["29-bit", "CAN FD"])
+@pytest.mark.parametrize("copy", [r"\g<1>00000\g<2>#", r"\g<1>\g<2>##0"], ids=["29-bit", "CAN FD"])
 def test_ids_in_another_frame_format_are_not_the_dbc_messages(lines, tmp_path, capsys, copy):
     import re
+
     converted = [re.sub(r"^(\(\S+\) vcan0 )([0-9A-F]{3})#", copy, line) for line in lines]
     assert converted != lines
     rc, s = _shadow(_write(tmp_path / "copy.log", converted), tmp_path / "o")
@@ -92,8 +109,9 @@ def test_ids_in_another_frame_format_are_not_the_dbc_messages(lines, tmp_path, c
 
 
 def test_two_channels_need_channel(lines, tmp_path, capsys):
-    log = _write(tmp_path / "two.log", lines + [line.replace(" vcan0 ", " vcan1 ")
-                                                for line in lines[:40]])
+    log = _write(
+        tmp_path / "two.log", lines + [line.replace(" vcan0 ", " vcan1 ") for line in lines[:40]]
+    )
     rc, s = _shadow(log, tmp_path / "o")
     err = capsys.readouterr().err
     assert rc == 2 and "vcan0" in err and "vcan1" in err and "--channel" in err
@@ -114,8 +132,7 @@ def _rerecord(fixture_log, path, spoof_after: int | None = None, spoof: bytes = 
     station = ControllerStation(cfg, proto)
     frames, _ = read_log(fixture_log)
     out = []
-    inputs = [(t, cid, data) for t, cid, data in frames.iter_frames()
-              if cid not in proto.tx_ids]
+    inputs = [(t, cid, data) for t, cid, data in frames.iter_frames() if cid not in proto.tx_ids]
     if spoof_after is not None:
         t = inputs[spoof_after][0]
         inputs.insert(spoof_after + 1, (t, proto.torque.frame_id, spoof))
@@ -127,8 +144,7 @@ def _rerecord(fixture_log, path, spoof_after: int | None = None, spoof: bytes = 
 
 
 @pytest.mark.parametrize("kind", ["bad CRC", "valid CRC, foreign counter"])
-def test_foreign_torque_frame_the_controller_saw_replays_bit_for_bit(fixture_log, tmp_path,
-                                                                     kind):
+def test_foreign_torque_frame_the_controller_saw_replays_bit_for_bit(fixture_log, tmp_path, kind):
     cfg = load_config(PACKAGE_DATA / "fpev4_sawyer.yaml")
     proto = load_protocol(cfg)
     clean, _ = _rerecord(fixture_log, tmp_path / "clean.log")
@@ -146,6 +162,7 @@ def test_foreign_torque_frame_the_controller_saw_replays_bit_for_bit(fixture_log
 
 
 # ---------------------------------------------------------------- output and input paths
+
 
 def test_bad_out_is_refused_before_any_work(fixture_log, tmp_path, monkeypatch, capsys):
     import fpev_can.replay.job as job
@@ -165,11 +182,26 @@ def test_bad_out_is_refused_before_any_work(fixture_log, tmp_path, monkeypatch, 
 
 def test_replay_from_a_pipe_on_stdin(fixture_log, tmp_path):
     out = tmp_path / "o"
-    proc = subprocess.run([sys.executable, "-m", "fpev_can", "-q", "replay", "/dev/stdin",
-                           "--mode", "shadow", "--no-plot", "--out", str(out)],
-                          input=fixture_log.read_bytes(), capture_output=True, timeout=120,
-                          check=False,
-                          cwd=tmp_path)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fpev_can",
+            "-q",
+            "replay",
+            "/dev/stdin",
+            "--mode",
+            "shadow",
+            "--no-plot",
+            "--out",
+            str(out),
+        ],
+        input=fixture_log.read_bytes(),
+        capture_output=True,
+        timeout=120,
+        check=False,
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr.decode()
     s = json.loads((out / "summary.json").read_text())
     assert s["process_replay"]["all_matched"] and s["frames_read"] == 1921
@@ -193,9 +225,11 @@ def test_replay_from_a_fifo(fixture_log, tmp_path):
 def test_binary_format_from_a_pipe_is_a_clear_error(fixture_log, tmp_path, capsys):
     fifo = tmp_path / "log.fifo"
     os.mkfifo(fifo)
+
     def feed() -> None:
         with open(fifo, "wb") as f:
             f.write(b"LOGG" + bytes(200))
+
     threading.Thread(target=feed, daemon=True).start()
     assert main(["-q", "replay", str(fifo), "--out", str(tmp_path / "o")]) == 2
     assert "regular file" in capsys.readouterr().err
@@ -203,10 +237,16 @@ def test_binary_format_from_a_pipe_is_a_clear_error(fixture_log, tmp_path, capsy
 
 # ---------------------------------------------------------------- options and odd input
 
-@pytest.mark.parametrize("extra", [["--emulate-bits", "12", "--emulate-cutoff", "0"],
-                                   ["--emulate-bits", "12", "--emulate-cutoff", "nan"],
-                                   ["--emulate-bits", "12", "--emulate-cutoff", "900"],
-                                   ["--emulate-cutoff", "40"]])
+
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ["--emulate-bits", "12", "--emulate-cutoff", "0"],
+        ["--emulate-bits", "12", "--emulate-cutoff", "nan"],
+        ["--emulate-bits", "12", "--emulate-cutoff", "900"],
+        ["--emulate-cutoff", "40"],
+    ],
+)
 def test_bad_emulate_cutoff_is_an_error(fixture_log, tmp_path, capsys, extra):
     assert main(["-q", "replay", str(fixture_log), "--out", str(tmp_path), *extra]) == 2
     assert "--emulate-cutoff" in capsys.readouterr().err
@@ -215,25 +255,37 @@ def test_bad_emulate_cutoff_is_an_error(fixture_log, tmp_path, capsys, extra):
 def _strict(text):
     def refuse(name):
         raise ValueError(f"not JSON: {name}")
+
     return json.loads(text, parse_constant=refuse)
 
 
 def test_summary_is_strict_json_without_timestamps(lines, tmp_path):
     # default candump output without -t: no timestamps, t is NaN
-    plain = [f"  vcan0  {f.split()[2][:3]}   [{len(f.split('#')[1]) // 2}]  "
-             + " ".join(f.split("#")[1][i:i + 2] for i in range(0, len(f.split("#")[1]), 2))
-             for f in lines]
+    plain = [
+        f"  vcan0  {f.split()[2][:3]}   [{len(f.split('#')[1]) // 2}]  "
+        + " ".join(f.split("#")[1][i : i + 2] for i in range(0, len(f.split("#")[1]), 2))
+        for f in lines
+    ]
     out = tmp_path / "o"
-    main(["-q", "replay", str(_write(tmp_path / "plain.log", plain)), "--out", str(out),
-          "--no-plot"])
+    main(
+        ["-q", "replay", str(_write(tmp_path / "plain.log", plain)), "--out", str(out), "--no-plot"]
+    )
     s = _strict((out / "summary.json").read_text())
     assert s["frames_read"] == len(lines) and s["duration_s"] == 0.0
 
 
 def test_backwards_log_has_no_negative_duration(lines, tmp_path, capsys):
     out = tmp_path / "o"
-    main(["-q", "replay", str(_write(tmp_path / "back.log", lines[::-1])), "--out", str(out),
-          "--no-plot"])
+    main(
+        [
+            "-q",
+            "replay",
+            str(_write(tmp_path / "back.log", lines[::-1])),
+            "--out",
+            str(out),
+            "--no-plot",
+        ]
+    )
     s = _strict((out / "summary.json").read_text())
     forward = float(_stamp(lines[-1])[1:-1]) - float(_stamp(lines[0])[1:-1])
     assert s["duration_s"] == pytest.approx(forward)

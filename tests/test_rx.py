@@ -33,8 +33,8 @@ def test_repeated_and_jumped_counters(sawyer_cfg, proto):
     data = [proto.encode_wheel(0, 1000 + k, 10, k & 0xF) for k in range(6)]
     assert taken(st, w0, data[0])
     assert not taken(st, w0, data[0]) and raised(st, COUNTER_ERROR)  # repeated: dropped
-    assert taken(st, w0, data[3])                                     # jumped: taken, 2 lost
-    assert st.fault_word >> COUNTER_ERROR & 1                         # latched by its cycle
+    assert taken(st, w0, data[3])  # jumped: taken, 2 lost
+    assert st.fault_word >> COUNTER_ERROR & 1  # latched by its cycle
     assert stats.counter_repeated == 1 and stats.counter_jumps == 1
     assert stats.frames_lost == 2
     assert not taken(st, w0, data[4][:3]) and raised(st, DLC_ERROR)
@@ -57,7 +57,7 @@ def test_stale_copy_of_an_older_frame_is_rejected(sawyer_cfg, proto):
     assert taken(st, w0, frames[0]) and taken(st, w0, frames[1])
     assert not taken(st, w0, frames[0]) and raised(st, COUNTER_ERROR)  # step 15: stale
     assert chk.stats.counter_wrong == 1 and chk.values[proto.wheel_pos[0].index] == 1050
-    assert taken(st, w0, frames[5])                                     # step 4: 3 lost
+    assert taken(st, w0, frames[5])  # step 4: 3 lost
     assert taken(st, w0, frames[7]) and chk.stats.frames_lost == 4
     assert not taken(st, w0, frames[7 - 4]) and raised(st, COUNTER_ERROR)  # step 12
     assert chk.stats.counter_wrong == 2 and chk.values[proto.wheel_pos[0].index] == 1350
@@ -77,6 +77,6 @@ def test_slip_target_range_is_open_below_and_closed_at_the_maximum(sawyer_cfg, p
     assert st.driver_check.values[proto.target.index] == SLIP_TARGET_MAX
     assert not request(0.0, 2) and raised(st, RANGE_ERROR) and stats.range_errors == 1
     assert not request(0.95, 3) and stats.range_errors == 2
-    assert request(0.1, 4)                          # counters 2 and 3 were taken: in sequence
+    assert request(0.1, 4)  # counters 2 and 3 were taken: in sequence
     assert stats.counter_repeated == stats.counter_jumps == 0
     assert st.driver_check.values[proto.target.index] == pytest.approx(0.1)

@@ -55,13 +55,18 @@ K0 = 100  # first faulty cycle of every injection
 def drive_cfg(sawyer_cfg):
     """Four wheels at 10 m/s on dry tarmac, 300 Nm each, slip control on (it passes the
     driver's torque: the slip stays below target), so every wheel carries 300 Nm."""
-    return with_overrides(sawyer_cfg, {
-        "scenario.initial_speed_mps": 10.0,
-        "scenario.road": [{"surface": "dry", "from_s": 0.0}],
-        "scenario.driver": [{"from_s": 0.0, "torque_nm": 300.0, "slip_control": True}]})
+    return with_overrides(
+        sawyer_cfg,
+        {
+            "scenario.initial_speed_mps": 10.0,
+            "scenario.road": [{"surface": "dry", "from_s": 0.0}],
+            "scenario.driver": [{"from_s": 0.0, "torque_nm": 300.0, "slip_control": True}],
+        },
+    )
 
 
 # --------------------------------------------------------------------------- harness
+
 
 @dataclass
 class Rec:
@@ -90,8 +95,9 @@ class Harness:
         self.prev: dict[int, bytes] = {}
         self.state: dict = {}
 
-    def run(self, cycles: int, inject: Inject | None = None, k0: int = K0,
-            until: int | None = None) -> Harness:
+    def run(
+        self, cycles: int, inject: Inject | None = None, k0: int = K0, until: int | None = None
+    ) -> Harness:
         p, st, vs = self.p, self.st, self.vs
         tq_id = p.torque.frame_id
         for k in range(cycles):
@@ -111,9 +117,18 @@ class Harness:
             torques, mode, _ = p.decode_torque(tq[0])
             assert mode == st.mode
             true = vs.plant.true_state()
-            self.recs.append(Rec(st.fault_word, mode, torques, list(st.inp.load_valid),
-                                 st.inp.accel_valid, st.core.out.resistance_est,
-                                 list(st.core.out.omega), list(true.wheel_speed_radps)))
+            self.recs.append(
+                Rec(
+                    st.fault_word,
+                    mode,
+                    torques,
+                    list(st.inp.load_valid),
+                    st.inp.accel_valid,
+                    st.core.out.resistance_est,
+                    list(st.core.out.omega),
+                    list(true.wheel_speed_radps),
+                )
+            )
             self.prev.update(original)
             vs.advance()
         return self
@@ -134,6 +149,7 @@ def drop(*ids_of):
     def inject(h, k, frames):
         ids = {f(h.p) for f in ids_of}
         return [f for f in frames if f[0] not in ids]
+
     return inject
 
 
@@ -157,8 +173,10 @@ def all_sensors(h, k, frames):
 def corrupt_crc(i):
     def inject(h, k, frames):
         wid = h.p.wheel_ids[i]
-        return [(cid, bytes((d[0] ^ 0x5A,)) + d[1:]) if cid == wid else (cid, d)
-                for cid, d in frames]
+        return [
+            (cid, bytes((d[0] ^ 0x5A,)) + d[1:]) if cid == wid else (cid, d) for cid, d in frames
+        ]
+
     return inject
 
 
@@ -166,6 +184,7 @@ def truncate(i):
     def inject(h, k, frames):
         wid = h.p.wheel_ids[i]
         return [(cid, d[:-1]) if cid == wid else (cid, d) for cid, d in frames]
+
     return inject
 
 
@@ -180,6 +199,7 @@ def load_stuck(i):
             else:
                 out.append((cid, d))
         return out
+
     return inject
 
 
@@ -194,23 +214,26 @@ def load_offset(i, counts):
             else:
                 out.append((cid, d))
         return out
+
     return inject
 
 
 def repeat_last(i):
     """A stuck sender: wheel i's frame of cycle K0 - 1 over and over (same counter)."""
+
     def inject(h, k, frames):
         wid = h.p.wheel_ids[i]
         stale = h.state.setdefault("stale", h.prev[wid])
         return [(cid, stale if cid == wid else d) for cid, d in frames]
+
     return inject
 
 
 def signal(msg_of, **changes):
     def inject(h, k, frames):
         mc = msg_of(h.p)
-        return [(cid, reencode(mc, d, **changes) if cid == mc.frame_id else d)
-                for cid, d in frames]
+        return [(cid, reencode(mc, d, **changes) if cid == mc.frame_id else d) for cid, d in frames]
+
     return inject
 
 
@@ -237,9 +260,10 @@ def wheel_ramps_out(w):
             assert r.mode == MODE_DEGRADED
             assert r.torque[w] <= max(0.0, t0 - (k - start + 1) * step) + 0.125
             if k >= start + ramp - 1:
-                assert r.torque[w] == 0.0, (k, r.torque)        # zero until the fault clears
+                assert r.torque[w] == 0.0, (k, r.torque)  # zero until the fault clears
             assert all(r.torque[j] > 200 for j in range(4) if j != w)  # the others drive on
-        assert h.recs[end + 8].torque[w] > 200                  # back after recovery
+        assert h.recs[end + 8].torque[w] > 200  # back after recovery
+
     return check
 
 
@@ -249,9 +273,10 @@ def runs_on_motor_side(w):
         for k in range(start, end):
             r = h.recs[k]
             assert not r.load_valid[w] and r.mode == MODE_DEGRADED
-            assert r.torque[w] > 200                            # torque carries on
+            assert r.torque[w] > 200  # torque carries on
             assert abs(r.omega_est[w] - r.omega_true[w]) < 0.03 * r.omega_true[w]
         assert h.recs[end].load_valid[w] and h.recs[end].mode != MODE_DEGRADED
+
     return check
 
 
@@ -263,11 +288,12 @@ def accel_held(hold_cycles):
             r = h.recs[k]
             assert not r.accel_valid and r.resistance == held and r.mode == MODE_DEGRADED
             if k < start + hold_cycles:
-                assert min(r.torque) > 200                      # slip control on held Fdr
+                assert min(r.torque) > 200  # slip control on held Fdr
             elif k >= start + hold_cycles + 7:
-                assert max(r.torque) == 0.0                     # held too long: ramped out
+                assert max(r.torque) == 0.0  # held too long: ramped out
         assert h.recs[end].accel_valid
         assert min(h.recs[end + 8].torque) > 200
+
     return check
 
 
@@ -276,8 +302,9 @@ def safe_stop(bit):
         start, end = first[bit], clear[bit]
         for k in range(start, end):
             assert h.recs[k].mode == MODE_SAFE_STOP and h.recs[k].torque == [0.0] * 4, k
-        assert h.recs[start - 1].torque != [0.0] * 4            # cut at once, no ramp
+        assert h.recs[start - 1].torque != [0.0] * 4  # cut at once, no ramp
         assert min(h.recs[end + 8].torque) > 200
+
     return check
 
 
@@ -290,63 +317,148 @@ def info_only(h, first, clear):
 class Fault:
     name: str
     inject: Inject
-    until: int | None            # last faulty cycle + 1 (None: from K0 on, for good)
-    detect: dict[int, int]       # bit -> set no later than K0 + this
+    until: int | None  # last faulty cycle + 1 (None: from K0 on, for good)
+    detect: dict[int, int]  # bit -> set no later than K0 + this
     clear: dict[int, tuple[int, int]]  # bit -> clears at ref + lo .. ref + hi
     react: Callable
-    ref: str = "until"           # the cycle clear windows count from: "until" or "k0"
+    ref: str = "until"  # the cycle clear windows count from: "until" or "k0"
     overrides: dict = field(default_factory=dict)
 
 
 R, NT, NC = 50, 5, 3
 WINDOW = (R - 1, R - 1)
 FAULTS = [
-    Fault("wheel RL lost", drop(wheel_id(RL)), K0 + 20,
-          {WHEEL_LOST + RL: NT, LOAD_ENC + RL: NT, DEADLINE_MISS: 0},
-          {WHEEL_LOST + RL: WINDOW, LOAD_ENC + RL: WINDOW, DEADLINE_MISS: WINDOW},
-          wheel_ramps_out(RL)),
-    Fault("wheel FL stuck counter (repeated frame)", repeat_last(FL), K0 + 20,
-          {COUNTER_ERROR: 0, WHEEL_LOST + FL: NT},
-          {COUNTER_ERROR: WINDOW, WHEEL_LOST + FL: WINDOW}, wheel_ramps_out(FL)),
-    Fault("load encoder RL stuck", load_stuck(RL), K0 + 30,
-          {LOAD_ENC + RL: NC + 1}, {LOAD_ENC + RL: (R - 1, R + NC + 1)},
-          runs_on_motor_side(RL)),
+    Fault(
+        "wheel RL lost",
+        drop(wheel_id(RL)),
+        K0 + 20,
+        {WHEEL_LOST + RL: NT, LOAD_ENC + RL: NT, DEADLINE_MISS: 0},
+        {WHEEL_LOST + RL: WINDOW, LOAD_ENC + RL: WINDOW, DEADLINE_MISS: WINDOW},
+        wheel_ramps_out(RL),
+    ),
+    Fault(
+        "wheel FL stuck counter (repeated frame)",
+        repeat_last(FL),
+        K0 + 20,
+        {COUNTER_ERROR: 0, WHEEL_LOST + FL: NT},
+        {COUNTER_ERROR: WINDOW, WHEEL_LOST + FL: WINDOW},
+        wheel_ramps_out(FL),
+    ),
+    Fault(
+        "load encoder RL stuck",
+        load_stuck(RL),
+        K0 + 30,
+        {LOAD_ENC + RL: NC + 1},
+        {LOAD_ENC + RL: (R - 1, R + NC + 1)},
+        runs_on_motor_side(RL),
+    ),
     # a jump no wheel can make: the plausibility gate drops it in its own cycle (+0)
-    Fault("load encoder FR offset (glitch)", load_offset(FR, 1 << 17), None,
-          {LOAD_ENC + FR: 0}, {LOAD_ENC + FR: (R, R)},
-          runs_on_motor_side(FR), ref="k0"),
-    Fault("accelerometer lost", drop(accel_id), K0 + 60,
-          {ACCEL_LOST: NT}, {ACCEL_LOST: WINDOW}, accel_held(30),
-          overrides={"service.accel_hold_max_s": 0.03}),
-    Fault("ACC_X implausible (valid CRC)", signal(lambda p: p.accel, ACC_X=25.0), K0 + 20,
-          {RANGE_ERROR: 0, ACCEL_LOST: NT}, {RANGE_ERROR: WINDOW, ACCEL_LOST: WINDOW},
-          accel_held(500)),
-    Fault("all sensors lost", all_sensors, K0 + 20,
-          {**{WHEEL_LOST + i: NT for i in range(4)}, ACCEL_LOST: NT},
-          {**{WHEEL_LOST + i: WINDOW for i in range(4)}, ACCEL_LOST: WINDOW},
-          safe_stop(ACCEL_LOST)),
-    Fault("driver request lost", drop(driver_id), K0 + 40,
-          {DRIVER_LOST: 5}, {DRIVER_LOST: WINDOW}, safe_stop(DRIVER_LOST)),
-    Fault("TORQUE_DEMAND above torque_max",
-          signal(lambda p: p.driver, TORQUE_DEMAND=520.0), K0 + 40,
-          {RANGE_ERROR: 0, DRIVER_LOST: 5}, {RANGE_ERROR: (R - 5, R - 5),
-                                             DRIVER_LOST: WINDOW}, safe_stop(DRIVER_LOST)),
-    Fault("SLIP_TARGET 0.95", signal(lambda p: p.driver, SLIP_TARGET=0.95), K0 + 40,
-          {RANGE_ERROR: 0, DRIVER_LOST: 5}, {DRIVER_LOST: WINDOW}, safe_stop(DRIVER_LOST)),
-    Fault("SLIP_TARGET 0", signal(lambda p: p.driver, SLIP_TARGET=0.0), K0 + 40,
-          {RANGE_ERROR: 0, DRIVER_LOST: 5}, {DRIVER_LOST: WINDOW}, safe_stop(DRIVER_LOST)),
-    Fault("CRC errors on FL, 3 cycles", corrupt_crc(FL), K0 + 3,
-          {CRC_ERROR: 0, DEADLINE_MISS: 0}, {CRC_ERROR: WINDOW, DEADLINE_MISS: WINDOW},
-          info_only),
-    Fault("DLC errors on RR, 2 cycles", truncate(RR), K0 + 2,
-          {DLC_ERROR: 0}, {DLC_ERROR: WINDOW}, info_only),
-    Fault("counter jump on FR (2 frames lost)", drop(wheel_id(FR)), K0 + 2,
-          {COUNTER_ERROR: 2, DEADLINE_MISS: 0}, {COUNTER_ERROR: (R, R),
-                                                 DEADLINE_MISS: WINDOW}, info_only),
-    Fault("frame on our TX ID", tx_conflict, K0 + 1,
-          {TX_ID_CONFLICT: 0}, {TX_ID_CONFLICT: WINDOW}, safe_stop(TX_ID_CONFLICT)),
-    Fault("bus error (reopened at once)", bus_error, K0 + 1,
-          {BUS_ERROR: 0}, {BUS_ERROR: WINDOW}, safe_stop(BUS_ERROR)),
+    Fault(
+        "load encoder FR offset (glitch)",
+        load_offset(FR, 1 << 17),
+        None,
+        {LOAD_ENC + FR: 0},
+        {LOAD_ENC + FR: (R, R)},
+        runs_on_motor_side(FR),
+        ref="k0",
+    ),
+    Fault(
+        "accelerometer lost",
+        drop(accel_id),
+        K0 + 60,
+        {ACCEL_LOST: NT},
+        {ACCEL_LOST: WINDOW},
+        accel_held(30),
+        overrides={"service.accel_hold_max_s": 0.03},
+    ),
+    Fault(
+        "ACC_X implausible (valid CRC)",
+        signal(lambda p: p.accel, ACC_X=25.0),
+        K0 + 20,
+        {RANGE_ERROR: 0, ACCEL_LOST: NT},
+        {RANGE_ERROR: WINDOW, ACCEL_LOST: WINDOW},
+        accel_held(500),
+    ),
+    Fault(
+        "all sensors lost",
+        all_sensors,
+        K0 + 20,
+        {**{WHEEL_LOST + i: NT for i in range(4)}, ACCEL_LOST: NT},
+        {**{WHEEL_LOST + i: WINDOW for i in range(4)}, ACCEL_LOST: WINDOW},
+        safe_stop(ACCEL_LOST),
+    ),
+    Fault(
+        "driver request lost",
+        drop(driver_id),
+        K0 + 40,
+        {DRIVER_LOST: 5},
+        {DRIVER_LOST: WINDOW},
+        safe_stop(DRIVER_LOST),
+    ),
+    Fault(
+        "TORQUE_DEMAND above torque_max",
+        signal(lambda p: p.driver, TORQUE_DEMAND=520.0),
+        K0 + 40,
+        {RANGE_ERROR: 0, DRIVER_LOST: 5},
+        {RANGE_ERROR: (R - 5, R - 5), DRIVER_LOST: WINDOW},
+        safe_stop(DRIVER_LOST),
+    ),
+    Fault(
+        "SLIP_TARGET 0.95",
+        signal(lambda p: p.driver, SLIP_TARGET=0.95),
+        K0 + 40,
+        {RANGE_ERROR: 0, DRIVER_LOST: 5},
+        {DRIVER_LOST: WINDOW},
+        safe_stop(DRIVER_LOST),
+    ),
+    Fault(
+        "SLIP_TARGET 0",
+        signal(lambda p: p.driver, SLIP_TARGET=0.0),
+        K0 + 40,
+        {RANGE_ERROR: 0, DRIVER_LOST: 5},
+        {DRIVER_LOST: WINDOW},
+        safe_stop(DRIVER_LOST),
+    ),
+    Fault(
+        "CRC errors on FL, 3 cycles",
+        corrupt_crc(FL),
+        K0 + 3,
+        {CRC_ERROR: 0, DEADLINE_MISS: 0},
+        {CRC_ERROR: WINDOW, DEADLINE_MISS: WINDOW},
+        info_only,
+    ),
+    Fault(
+        "DLC errors on RR, 2 cycles",
+        truncate(RR),
+        K0 + 2,
+        {DLC_ERROR: 0},
+        {DLC_ERROR: WINDOW},
+        info_only,
+    ),
+    Fault(
+        "counter jump on FR (2 frames lost)",
+        drop(wheel_id(FR)),
+        K0 + 2,
+        {COUNTER_ERROR: 2, DEADLINE_MISS: 0},
+        {COUNTER_ERROR: (R, R), DEADLINE_MISS: WINDOW},
+        info_only,
+    ),
+    Fault(
+        "frame on our TX ID",
+        tx_conflict,
+        K0 + 1,
+        {TX_ID_CONFLICT: 0},
+        {TX_ID_CONFLICT: WINDOW},
+        safe_stop(TX_ID_CONFLICT),
+    ),
+    Fault(
+        "bus error (reopened at once)",
+        bus_error,
+        K0 + 1,
+        {BUS_ERROR: 0},
+        {BUS_ERROR: WINDOW},
+        safe_stop(BUS_ERROR),
+    ),
 ]
 
 
@@ -365,9 +477,10 @@ def test_fault_reaction_and_recovery(fault, drive_cfg):
         first[bit], clear[bit] = ks[0], ks[-1] + 1
         assert ks[0] - K0 <= bound, f"{fault_names(1 << bit)} set at +{ks[0] - K0}"
         assert ks == list(range(ks[0], ks[-1] + 1)), "latched without gaps"
-        lo, hi = fault.clear.get(bit, (0, 10 ** 6))
-        assert lo <= clear[bit] - ref <= hi, \
+        lo, hi = fault.clear.get(bit, (0, 10**6))
+        assert lo <= clear[bit] - ref <= hi, (
             f"{fault_names(1 << bit)} cleared at ref+{clear[bit] - ref}, expected {lo}..{hi}"
+        )
     assert h.recs[-1].fault == 0, fault_names(h.recs[-1].fault)
     fault.react(h, first, clear)
 
@@ -399,9 +512,10 @@ def test_loss_reactions_at_the_documented_cycle(drive_cfg):
 
 def test_a_fault_that_returns_restarts_its_recovery(drive_cfg):
     """Recovery needs Nr clean cycles in a row: a second loss in between starts it over."""
+
     def twice(h, k, frames):
-        return drop(wheel_id(RL))(h, k, frames) if k < K0 + 10 or K0 + 40 <= k < K0 + 50 \
-            else frames
+        return drop(wheel_id(RL))(h, k, frames) if k < K0 + 10 or K0 + 40 <= k < K0 + 50 else frames
+
     h = Harness(drive_cfg).run(K0 + 50 + R + 20, twice, K0)
     ks = h.set_cycles(WHEEL_LOST + RL)
     assert ks[-1] + 1 == K0 + 50 - 1 + R and ks == list(range(ks[0], ks[-1] + 1))
@@ -409,18 +523,29 @@ def test_a_fault_that_returns_restarts_its_recovery(drive_cfg):
 
 # --------------------------------------------------------------------------- encoders
 
+
 def _scan(cfg):
     """Peak |load - motor/N| change and alarms of EncoderCheck over a closed-loop run."""
     from fpev_can.physics.vehicle import VehiclePlant
     from fpev_can.sim.scenario import DriverProfile
+
     ts = cfg.estimator.sample_time_s
     plant, core = VehiclePlant(cfg), ControllerCore(cfg)
     driver, inp = DriverProfile(cfg.scenario.driver), CycleInput(cfg.vehicle.wheels)
     d, svc = cfg.drivetrain, cfg.service
-    tol = encoder_tolerance_rad(d.backlash_rad, cfg.controller.torque_max_nm,
-                                d.stiffness_nm_per_rad, svc.encoder_margin_rad)
-    checks = [EncoderCheck(cfg.encoders.load_bits, cfg.encoders.motor_bits, d.gear_ratio, tol,
-                           svc.encoder_confirm_cycles) for _ in range(cfg.vehicle.wheels)]
+    tol = encoder_tolerance_rad(
+        d.backlash_rad, cfg.controller.torque_max_nm, d.stiffness_nm_per_rad, svc.encoder_margin_rad
+    )
+    checks = [
+        EncoderCheck(
+            cfg.encoders.load_bits,
+            cfg.encoders.motor_bits,
+            d.gear_ratio,
+            tol,
+            svc.encoder_confirm_cycles,
+        )
+        for _ in range(cfg.vehicle.wheels)
+    ]
     alarms = 0
     for k in range(int(round(cfg.scenario.duration_s / ts))):
         sens, step = plant.sensors(), driver.at(k * ts)
@@ -435,15 +560,26 @@ def _scan(cfg):
 
 def _paper_scenarios(paper_cfg, sawyer_cfg):
     from fpev_can.studies import paper
+
     yield "demo", sawyer_cfg
     for bits in (12, 16, 20):
         yield f"fig10 {bits} bit", paper.fig10_config(paper_cfg, bits)
     yield "fig9 20 bit", paper.fig9_config(paper_cfg, 20)
-    yield "500 Nm dry/ice/dry", with_overrides(sawyer_cfg, {
-        "scenario.duration_s": 1.5,
-        "scenario.road": [{"surface": "dry", "from_s": 0.0}, {"surface": "ice", "from_s": 0.5},
-                          {"surface": "dry", "from_s": 1.0}],
-        "scenario.driver": [{"from_s": 0.0, "torque_nm": 500.0, "slip_control": False}]})
+    yield (
+        "500 Nm dry/ice/dry",
+        with_overrides(
+            sawyer_cfg,
+            {
+                "scenario.duration_s": 1.5,
+                "scenario.road": [
+                    {"surface": "dry", "from_s": 0.0},
+                    {"surface": "ice", "from_s": 0.5},
+                    {"surface": "dry", "from_s": 1.0},
+                ],
+                "scenario.driver": [{"from_s": 0.0, "torque_nm": 500.0, "slip_control": False}],
+            },
+        ),
+    )
 
 
 def test_encoder_check_has_no_false_alarms_in_the_scenarios(paper_cfg, sawyer_cfg):
@@ -459,23 +595,23 @@ def test_encoder_check_units():
     tol = encoder_tolerance_rad(0.0005, 500.0, 2.0e5, 0.001)
     assert tol == pytest.approx(0.0065)
     c = EncoderCheck(20, 16, 7.0, tol, 3)
-    rad_l, rad_m = 2 * math.pi / 2 ** 20, 2 * math.pi / (2 ** 16 * 7)
+    rad_l, rad_m = 2 * math.pi / 2**20, 2 * math.pi / (2**16 * 7)
     angle = 0.0
     for _ in range(50):  # 30 rad/s, both sides consistent, wrapping many times
         angle += 0.03
-        assert not c.step(math.floor(angle / rad_l) % 2 ** 20,
-                          math.floor(angle / rad_m) % 2 ** 16)
-    stuck = math.floor(angle / rad_l) % 2 ** 20
+        assert not c.step(math.floor(angle / rad_l) % 2**20, math.floor(angle / rad_m) % 2**16)
+    stuck = math.floor(angle / rad_l) % 2**20
     hits = []
     for _k in range(10):  # load side stuck: 0.03 rad per cycle > tol -> 3 cycles to confirm
         angle += 0.03
-        hits.append(c.step(stuck, math.floor(angle / rad_m) % 2 ** 16))
+        hits.append(c.step(stuck, math.floor(angle / rad_m) % 2**16))
     assert hits[:3] == [False, False, True] and hits[3:6] == [False, False, True]
     c.reset()
-    assert not c.step(0, 0) and not c.step(1000, 1000 * 2 ** 16 * 7 // 2 ** 20)
+    assert not c.step(0, 0) and not c.step(1000, 1000 * 2**16 * 7 // 2**20)
 
 
 # --------------------------------------------------------------------------- units
+
 
 def test_fault_monitor_latches_for_recovery_cycles():
     fm = FaultMonitor(3)
@@ -490,18 +626,18 @@ def test_limiter_command_rule():
     for _ in range(10):
         t = lim.command(1000.0, 1000.0)
     assert t == 500.0
-    assert lim.command(1000.0, 120.0) == 120.0       # driver lowered: cut to it at once
-    assert lim.command(1000.0, 500.0) == 170.0       # up again only at the rate
-    assert lim.command(math.nan, math.nan) == 0.0    # no valid request: cut to zero
-    assert lim.command(-400.0, -400.0) == -50.0      # braking request: ramps
+    assert lim.command(1000.0, 120.0) == 120.0  # driver lowered: cut to it at once
+    assert lim.command(1000.0, 500.0) == 170.0  # up again only at the rate
+    assert lim.command(math.nan, math.nan) == 0.0  # no valid request: cut to zero
+    assert lim.command(-400.0, -400.0) == -50.0  # braking request: ramps
     assert lim.cut() == 0.0 and lim.last == 0.0
 
 
 def test_output_rule_checker():
     assert output_rule_violation(0.0, 50.0, 300.0, 500.0, 50.0) is None
     assert "rate" in output_rule_violation(0.0, 60.0, 300.0, 500.0, 50.0)
-    assert output_rule_violation(300.0, 0.0, 300.0, 500.0, 50.0) is None       # cut
-    assert output_rule_violation(300.0, 100.0, 100.0, 500.0, 50.0) is None     # cut to D
+    assert output_rule_violation(300.0, 0.0, 300.0, 500.0, 50.0) is None  # cut
+    assert output_rule_violation(300.0, 100.0, 100.0, 500.0, 50.0) is None  # cut to D
     assert "neither" in output_rule_violation(300.0, 120.0, 200.0, 500.0, 50.0)
     assert "above the driver" in output_rule_violation(0.0, 10.0, math.nan, 500.0, 50.0)
     assert "finite" in output_rule_violation(0.0, math.inf, 0.0, 500.0, 50.0)
@@ -510,20 +646,28 @@ def test_output_rule_checker():
 
 # --------------------------------------------------------------------------- properties
 
-WILD = hs.one_of(hs.floats(allow_nan=True, allow_infinity=True),
-                 hs.sampled_from([0.0, 300.0, 500.0, 1e308, -1e308, 5e3, -5e3]),
-                 hs.floats(-700, 700))
-CYCLE = hs.fixed_dictionaries({
-    "driver": WILD, "driver_valid": hs.booleans(), "accel": WILD, "accel_valid": hs.booleans(),
-    "target": hs.one_of(WILD, hs.floats(0, 1)), "enable": hs.booleans(),
-    "fresh": hs.lists(hs.booleans(), min_size=4, max_size=4),
-    "load_valid": hs.lists(hs.booleans(), min_size=4, max_size=4),
-    "forced": hs.lists(hs.sampled_from([False] * 5 + [True]), min_size=4, max_size=4),
-    "safe_stop": hs.sampled_from([False] * 9 + [True]),
-    "dload": hs.lists(hs.integers(-2 ** 21, 2 ** 21), min_size=4, max_size=4),
-    "dmotor": hs.lists(hs.integers(-2 ** 17, 2 ** 17), min_size=4, max_size=4),
-    "repeat": hs.integers(1, 20),
-})
+WILD = hs.one_of(
+    hs.floats(allow_nan=True, allow_infinity=True),
+    hs.sampled_from([0.0, 300.0, 500.0, 1e308, -1e308, 5e3, -5e3]),
+    hs.floats(-700, 700),
+)
+CYCLE = hs.fixed_dictionaries(
+    {
+        "driver": WILD,
+        "driver_valid": hs.booleans(),
+        "accel": WILD,
+        "accel_valid": hs.booleans(),
+        "target": hs.one_of(WILD, hs.floats(0, 1)),
+        "enable": hs.booleans(),
+        "fresh": hs.lists(hs.booleans(), min_size=4, max_size=4),
+        "load_valid": hs.lists(hs.booleans(), min_size=4, max_size=4),
+        "forced": hs.lists(hs.sampled_from([False] * 5 + [True]), min_size=4, max_size=4),
+        "safe_stop": hs.sampled_from([False] * 9 + [True]),
+        "dload": hs.lists(hs.integers(-(2**21), 2**21), min_size=4, max_size=4),
+        "dmotor": hs.lists(hs.integers(-(2**17), 2**17), min_size=4, max_size=4),
+        "repeat": hs.integers(1, 20),
+    }
+)
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -545,8 +689,8 @@ def test_core_output_rule_under_any_input(cycles, which, sawyer_cfg, paper_cfg):
             inp.accel_x, inp.accel_valid = c["accel"], c["accel_valid"]
             inp.slip_target, inp.slip_enable = c["target"], c["enable"]
             for i in range(n):
-                load[i] = (load[i] + c["dload"][i] // c["repeat"]) % 2 ** 20
-                motor[i] = (motor[i] + c["dmotor"][i] // c["repeat"]) % 2 ** 16
+                load[i] = (load[i] + c["dload"][i] // c["repeat"]) % 2**20
+                motor[i] = (motor[i] + c["dmotor"][i] // c["repeat"]) % 2**16
                 inp.wheel_fresh[i], inp.load_valid[i] = c["fresh"][i], c["load_valid"][i]
             inp.load_counts, inp.motor_counts = list(load), list(motor)
             out = core.step(inp, forced_zero=c["forced"][:n], safe_stop=c["safe_stop"])
@@ -560,23 +704,35 @@ def test_core_output_rule_under_any_input(cycles, which, sawyer_cfg, paper_cfg):
 
 
 EVENT = hs.one_of(
-    hs.tuples(hs.just("cycle"), hs.lists(hs.floats(-20, 150), min_size=4, max_size=4),
-              hs.integers(0, 31), hs.floats(-40, 40), hs.integers(-1, 3)),
-    hs.tuples(hs.just("driver"),
-              hs.one_of(hs.floats(-700, 700),
-                        hs.sampled_from([500.0, 500.02, -500.0, 655.34, -655.36, 0.0])),
-              hs.one_of(hs.floats(-0.1, 1.1), hs.sampled_from([0.0, 0.004, 0.9, 0.904, 1.0])),
-              hs.booleans()),
+    hs.tuples(
+        hs.just("cycle"),
+        hs.lists(hs.floats(-20, 150), min_size=4, max_size=4),
+        hs.integers(0, 31),
+        hs.floats(-40, 40),
+        hs.integers(-1, 3),
+    ),
+    hs.tuples(
+        hs.just("driver"),
+        hs.one_of(
+            hs.floats(-700, 700), hs.sampled_from([500.0, 500.02, -500.0, 655.34, -655.36, 0.0])
+        ),
+        hs.one_of(hs.floats(-0.1, 1.1), hs.sampled_from([0.0, 0.004, 0.9, 0.904, 1.0])),
+        hs.booleans(),
+    ),
     hs.tuples(hs.just("raw"), hs.integers(0, 0x7FF), hs.binary(max_size=8)),
     hs.tuples(hs.just("e2e"), hs.integers(0, 5), hs.binary(min_size=7, max_size=7)),
     hs.tuples(hs.just("counter"), hs.integers(0, 5), hs.integers(0, 15)),
     hs.tuples(hs.just("silence"), hs.integers(1, 12)),
-    hs.just(("deadline",)), hs.just(("bus",)), hs.just(("tx",)))
+    hs.just(("deadline",)),
+    hs.just(("bus",)),
+    hs.just(("tx",)),
+)
 
 
 @pytest.fixture(scope="module")
 def fuzz_tool():
     from fpev_can.studies import fuzz_rx
+
     return fuzz_rx
 
 
@@ -614,9 +770,9 @@ def test_station_frames_obey_output_rule(events, sawyer_cfg, saw_proto, fuzz_too
                 feed(p.driver.frame_id, p.encode_driver(*demand, next_counter(5)))
             for i in range(4):
                 angle[i] += speeds[i] * 0.001
-                load = math.floor(angle[i] * 2 ** 20 / two_pi) + (12345 if i == bad_wheel else 0)
-                motor = math.floor(angle[i] * 7 * 2 ** 16 / two_pi)
-                data = p.encode_wheel(i, load % 2 ** 20, motor % 2 ** 16, next_counter(i))
+                load = math.floor(angle[i] * 2**20 / two_pi) + (12345 if i == bad_wheel else 0)
+                motor = math.floor(angle[i] * 7 * 2**16 / two_pi)
+                data = p.encode_wheel(i, load % 2**20, motor % 2**16, next_counter(i))
                 if not lost >> i & 1:
                     feed(p.wheel_ids[i], data)
             if not lost >> 4 & 1:
@@ -629,7 +785,7 @@ def test_station_frames_obey_output_rule(events, sawyer_cfg, saw_proto, fuzz_too
             feed(ev[1], ev[2])
         elif kind == "e2e":  # random values with a valid CRC and a random counter
             mc = msgs[ev[1]]
-            body = ev[2][:mc.length - 1]
+            body = ev[2][: mc.length - 1]
             feed(mc.frame_id, bytes((e2e_crc(mc.frame_id, body),)) + body)
         elif kind == "counter":
             counters[ev[1]] = ev[2]
@@ -646,6 +802,7 @@ def test_station_frames_obey_output_rule(events, sawyer_cfg, saw_proto, fuzz_too
 
 
 # --------------------------------------------------------------------------- bus faults
+
 
 class FakeBus(can.BusABC):
     """A bus whose recv/send raise CanOperationError on demand; frames come from a queue."""
@@ -685,10 +842,14 @@ class Rig:
         self.failures_left = factory_failures
         self.bus = FakeBus(self.rx, self.sent, self.fail)
         self.buses = [self.bus]
-        self.node = ControllerNode(ControllerStation(cfg, self.p), self.bus, lockstep=True,
-                                   bus_factory=self.factory if with_factory else None)
+        self.node = ControllerNode(
+            ControllerStation(cfg, self.p),
+            self.bus,
+            lockstep=True,
+            bus_factory=self.factory if with_factory else None,
+        )
         self.vs = VehicleStation(cfg, self.p)
-        self.seen = 0          # frames of self.sent looked at
+        self.seen = 0  # frames of self.sent looked at
         self.log: list[tuple[list[float], int, int]] = []  # torques, mode, last FAULTS
         self.faults = 0
         self.thread = threading.Thread(target=self.node.run, daemon=True)
@@ -749,7 +910,7 @@ def test_interface_down_reconnects_with_backoff_and_restarts_from_zero(rig_cfg):
         assert min(rig.log[-1][0]) > 200 and rig.log[-1][2] == 0
         n_sent = len(rig.sent)
         calls_before = rig.fail["recv_calls"]
-        rig.fail["recv"] = True                       # the interface goes down
+        rig.fail["recv"] = True  # the interface goes down
         t_fault = time.monotonic()
         deadline = t_fault + 10
         while rig.node.reconnects == 0 and time.monotonic() < deadline:
@@ -761,25 +922,24 @@ def test_interface_down_reconnects_with_backoff_and_restarts_from_zero(rig_cfg):
         assert rig.node.backoff_waits == pytest.approx([0.05, 0.1, 0.2, 0.4])
         gaps = [b - a for a, b in zip([t_fault, *calls], calls, strict=False)]
         for gap, want in zip(gaps, (0.05, 0.1, 0.2, 0.4), strict=False):
-            assert gap >= want * 0.9, gaps                # it really waited (a lower bound)
-        assert rig.fail["recv_calls"] - calls_before <= 2    # no busy loop while down
+            assert gap >= want * 0.9, gaps  # it really waited (a lower bound)
+        assert rig.fail["recv_calls"] - calls_before <= 2  # no busy loop while down
         assert [ok for _, ok in rig.node.reopen_attempts] == [False, False, False, True]
         # a best-effort zero torque went out as the fault was seen
         zero = [m for m in rig.sent[n_sent:] if m.arbitration_id == rig.p.torque.frame_id]
-        assert zero and rig.p.decode_torque(bytes(zero[0].data))[:2] == ([0.0] * 4,
-                                                                         MODE_SAFE_STOP)
+        assert zero and rig.p.decode_torque(bytes(zero[0].data))[:2] == ([0.0] * 4, MODE_SAFE_STOP)
         # after the reopen: the accelerometer is still silent for 10 cycles -> zero torque
         start = len(rig.log)
         rig.drive(10, drop=frozenset({rig.p.accel.frame_id}))
         rig.drive(R + 15)
         after = rig.log[start:]
         zero_cycles = next(k for k, (t, _, _) in enumerate(after) if min(t) > 0)
-        assert zero_cycles >= 10 + R                      # sensors valid for Nr cycles first
+        assert zero_cycles >= 10 + R  # sensors valid for Nr cycles first
         assert zero_cycles <= 10 + R + 2
         for t, mode, _ in after[:zero_cycles]:
             assert t == [0.0] * 4 and mode == MODE_SAFE_STOP
         assert any(f >> BUS_ERROR & 1 for _, _, f in after[:zero_cycles])
-        assert min(after[-1][0]) > 200                    # driving again
+        assert min(after[-1][0]) > 200  # driving again
         s = rig.node.summary()
         assert s.bus_errors == 1 and s.reconnects == 1
     finally:
@@ -791,14 +951,14 @@ def test_send_failure_and_repeated_faults_keep_the_backoff(rig_cfg):
     try:
         rig.drive(20)
         t0 = time.monotonic()
-        rig.fail["send"] = 1                              # one send fails: fault, reopen
+        rig.fail["send"] = 1  # one send fails: fault, reopen
         for cid, data in rig.vs.sensor_frames():
             rig.rx.put(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
         rig.vs.advance()
         while rig.node.reconnects < 1 and time.monotonic() < t0 + 5:
             time.sleep(0.005)
         first = rig.factory_calls[-1] - t0
-        rig.fail["send"] = 1                              # at once again: the wait doubles
+        rig.fail["send"] = 1  # at once again: the wait doubles
         t1 = time.monotonic()
         for cid, data in rig.vs.sensor_frames():
             rig.rx.put(can.Message(arbitration_id=cid, data=data, is_extended_id=False))
@@ -807,7 +967,7 @@ def test_send_failure_and_repeated_faults_keep_the_backoff(rig_cfg):
             time.sleep(0.005)
         second = rig.factory_calls[-1] - t1
         assert rig.node.backoff_waits == pytest.approx([0.05, 0.1])  # doubled
-        assert first >= 0.045 and second >= 0.09          # it really waited (lower bounds)
+        assert first >= 0.045 and second >= 0.09  # it really waited (lower bounds)
         rig.drive(R + 10)
         assert min(rig.log[-1][0]) > 200
     finally:
@@ -827,7 +987,7 @@ def test_error_frames_and_bus_off(rig_cfg):
         t0 = time.monotonic()
         while rig.node.reconnects < 1 and time.monotonic() < t0 + 5:
             time.sleep(0.005)
-        assert rig.node.reconnects == 1                   # bus-off: reopened
+        assert rig.node.reconnects == 1  # bus-off: reopened
         rig.drive(R + 10)
         assert min(rig.log[-1][0]) > 200
     finally:
@@ -841,8 +1001,8 @@ def test_no_factory_backs_off_without_busy_loop(rig_cfg):
         before = rig.fail["recv_calls"]
         rig.fail["recv"] = True
         time.sleep(1.0)
-        calls = rig.fail["recv_calls"] - before           # at 0, 0.05, 0.15, 0.35, 0.75 s
-        assert 4 <= calls <= 6, calls                     # waits 0.05, 0.1, 0.2, 0.4, 0.8 s
+        calls = rig.fail["recv_calls"] - before  # at 0, 0.05, 0.15, 0.35, 0.75 s
+        assert 4 <= calls <= 6, calls  # waits 0.05, 0.1, 0.2, 0.4, 0.8 s
         assert calls - 1 <= rig.node.bus_errors <= calls
     finally:
         rig.close()
@@ -850,10 +1010,12 @@ def test_no_factory_backs_off_without_busy_loop(rig_cfg):
 
 # --------------------------------------------------------------------------- start-up
 
+
 @pytest.fixture
 def keep_logging():
     """main() points the root logger at this test's captured stderr: put it back after."""
     import logging
+
     root = logging.getLogger()
     handlers, level = root.handlers[:], root.level
     yield
@@ -863,6 +1025,7 @@ def keep_logging():
 
 def _bad_dbc(tmp_path, old: str, new: str):
     from fpev_can.canbus import DEFAULT_DBC
+
     text = DEFAULT_DBC.read_text()
     assert old in text
     path = tmp_path / "bad.dbc"
@@ -871,51 +1034,82 @@ def _bad_dbc(tmp_path, old: str, new: str):
 
 
 BAD_DBCS = [
-    ("SG_ TQ_FL : 12|12@1- (0.25,0) [-512|511.75]", "SG_ TQ_FL : 12|12@1- (0.1,0) [-204.8|204.7]",
-     "TORQUE_CMD.TQ_FL covers -204.8 to 204.7 Nm, but controller.torque_max_nm is 500"),
-    ("SG_ SLIP_TARGET : 28|8@1+ (0.004,0) [0|1]", "SG_ SLIP_TARGET : 28|8@1+ (0.02,0) [0|5.1]",
-     "DRIVER_REQ.SLIP_TARGET scale 0.02 is coarser than 0.01"),
-    ("SG_ SLIP_FL : 12|12@1- (0.001,0) [-2.048|2.047]",
-     "SG_ SLIP_FL : 12|12@1- (0.0001,0) [-0.2048|0.2047]", "CTRL_SLIP.SLIP_FL covers"),
-    ("SG_ TORQUE_DEMAND : 12|16@1- (0.02,0) [-655.36|655.34]",
-     "SG_ TORQUE_DEMAND : 12|16@1- (0.002,0) [-65.536|65.534]",
-     "DRIVER_REQ.TORQUE_DEMAND covers"),
-    ("SG_ MOTOR_POS : 32|16@1+ (1,0) [0|65535] \"count\" FPEV_CTRL\n\nBO_ 17",
-     "SG_ MOTOR_POS : 32|16@1- (1,0) [-32768|32767] \"count\" FPEV_CTRL\n\nBO_ 17",
-     "WHEEL_FL_ENC.MOTOR_POS must be raw unsigned counts"),
-    ("SG_ ACC_X : 12|16@1- (0.001,0) [-32.768|32.767]",
-     "SG_ ACC_X : 12|16@1- (0.0001,0) [-3.2768|3.2767]",
-     "ACCEL.ACC_X covers"),
-    ('BA_ "GenMsgCycleTime" BO_ 64 5;', 'BA_ "GenMsgCycleTime" BO_ 64 10;',
-     "DRIVER_REQ is sent every 10 ms"),
+    (
+        "SG_ TQ_FL : 12|12@1- (0.25,0) [-512|511.75]",
+        "SG_ TQ_FL : 12|12@1- (0.1,0) [-204.8|204.7]",
+        "TORQUE_CMD.TQ_FL covers -204.8 to 204.7 Nm, but controller.torque_max_nm is 500",
+    ),
+    (
+        "SG_ SLIP_TARGET : 28|8@1+ (0.004,0) [0|1]",
+        "SG_ SLIP_TARGET : 28|8@1+ (0.02,0) [0|5.1]",
+        "DRIVER_REQ.SLIP_TARGET scale 0.02 is coarser than 0.01",
+    ),
+    (
+        "SG_ SLIP_FL : 12|12@1- (0.001,0) [-2.048|2.047]",
+        "SG_ SLIP_FL : 12|12@1- (0.0001,0) [-0.2048|0.2047]",
+        "CTRL_SLIP.SLIP_FL covers",
+    ),
+    (
+        "SG_ TORQUE_DEMAND : 12|16@1- (0.02,0) [-655.36|655.34]",
+        "SG_ TORQUE_DEMAND : 12|16@1- (0.002,0) [-65.536|65.534]",
+        "DRIVER_REQ.TORQUE_DEMAND covers",
+    ),
+    (
+        'SG_ MOTOR_POS : 32|16@1+ (1,0) [0|65535] "count" FPEV_CTRL\n\nBO_ 17',
+        'SG_ MOTOR_POS : 32|16@1- (1,0) [-32768|32767] "count" FPEV_CTRL\n\nBO_ 17',
+        "WHEEL_FL_ENC.MOTOR_POS must be raw unsigned counts",
+    ),
+    (
+        "SG_ ACC_X : 12|16@1- (0.001,0) [-32.768|32.767]",
+        "SG_ ACC_X : 12|16@1- (0.0001,0) [-3.2768|3.2767]",
+        "ACCEL.ACC_X covers",
+    ),
+    (
+        'BA_ "GenMsgCycleTime" BO_ 64 5;',
+        'BA_ "GenMsgCycleTime" BO_ 64 10;',
+        "DRIVER_REQ is sent every 10 ms",
+    ),
     ("SG_ FAULTS : 29|16@1+", "SG_ FAULTS : 29|12@1+", "CTRL_STATUS.FAULTS has 12 bits"),
-    (("SG_ LOAD_POS : 12|20@1+ (1,0) [0|1048575] \"count\" FPEV_CTRL\n SG_ MOTOR_POS : 32|16@1+ "
-     "(1,0) [0|65535] \"count\" FPEV_CTRL\n\nBO_ 19"),
-     ("SG_ LOAD_POS : 12|18@1+ (1,0) [0|262143] \"count\" FPEV_CTRL\n SG_ MOTOR_POS : 32|16@1+ "
-     "(1,0) [0|65535] \"count\" FPEV_CTRL\n\nBO_ 19"),
-     "WHEEL_RL_ENC.LOAD_POS has 18 bits but the configuration's encoders.load_bits is 20"),
+    (
+        (
+            'SG_ LOAD_POS : 12|20@1+ (1,0) [0|1048575] "count" FPEV_CTRL\n SG_ MOTOR_POS : '
+            '32|16@1+ (1,0) [0|65535] "count" FPEV_CTRL\n\nBO_ 19'
+        ),
+        (
+            'SG_ LOAD_POS : 12|18@1+ (1,0) [0|262143] "count" FPEV_CTRL\n SG_ MOTOR_POS : 32|16@1+ '
+            '(1,0) [0|65535] "count" FPEV_CTRL\n\nBO_ 19'
+        ),
+        "WHEEL_RL_ENC.LOAD_POS has 18 bits but the configuration's encoders.load_bits is 20",
+    ),
 ]
 
 
-@pytest.mark.parametrize(("old", "new", "message"), BAD_DBCS,
-                         ids=[m.split()[0] for *_, m in BAD_DBCS])
-def test_run_with_bad_dbc_exits_2_naming_file_and_signal(old, new, message, tmp_path, capsys,
-                                                         keep_logging):
+@pytest.mark.parametrize(
+    ("old", "new", "message"), BAD_DBCS, ids=[m.split()[0] for *_, m in BAD_DBCS]
+)
+def test_run_with_bad_dbc_exits_2_naming_file_and_signal(
+    old, new, message, tmp_path, capsys, keep_logging
+):
     path = _bad_dbc(tmp_path, old, new)
     assert main(["-q", "run", "--dbc", str(path), "--duration", "0.01"]) == 2
     err = capsys.readouterr().err
     assert str(path) in err and message in err, err
 
 
-@pytest.mark.parametrize(("key", "value", "message"), [
-    ("reconnect_min_s", 5.0, "service.reconnect_min_s: 5.0 s is above"),
-    ("encoder_confirm_cycles", 50, "service.encoder_confirm_cycles: 50 must be below"),
-    ("accel_max_mps2", -1, "service.accel_max_mps2: must be > 0"),
-    ("encoder_check", "yes", "service.encoder_check: must be true or false"),
-])
-def test_run_with_bad_config_exits_2_naming_file_and_key(key, value, message, tmp_path, capsys,
-                                                         repo, keep_logging):
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("reconnect_min_s", 5.0, "service.reconnect_min_s: 5.0 s is above"),
+        ("encoder_confirm_cycles", 50, "service.encoder_confirm_cycles: 50 must be below"),
+        ("accel_max_mps2", -1, "service.accel_max_mps2: must be > 0"),
+        ("encoder_check", "yes", "service.encoder_check: must be true or false"),
+    ],
+)
+def test_run_with_bad_config_exits_2_naming_file_and_key(
+    key, value, message, tmp_path, capsys, repo, keep_logging
+):
     import yaml
+
     data = yaml.safe_load((repo / "configs" / "fpev4_sawyer.yaml").read_text())
     data["service"][key] = value
     path = tmp_path / "bad.yaml"
@@ -933,7 +1127,8 @@ def test_torque_min_below_minus_max_is_a_config_error(sawyer_cfg):
 def test_fault_bits_above_15_never_garble_faults(saw_proto):
     """RANGE_ERROR (bit 16) is masked out of the 16-bit FAULTS and sent in FAULTS_EXT."""
     word = 1 << RANGE_ERROR | 1 << (LOAD_ENC + 3)
-    got = saw_proto.status.decode_dict(saw_proto.report_frames(math.nan, 3, word, 300,
-                                                             [0.0] * 4, 0)[0][1])
+    got = saw_proto.status.decode_dict(
+        saw_proto.report_frames(math.nan, 3, word, 300, [0.0] * 4, 0)[0][1]
+    )
     assert (got["FAULTS"], got["FAULTS_EXT"], got["DEADLINE_MISSES"]) == (8, 1, 255)
-    assert got["SPEED_EST"] == 0.0                                 # NaN speed sent as 0
+    assert got["SPEED_EST"] == 0.0  # NaN speed sent as 0

@@ -38,14 +38,20 @@ def test_unit_is_a_notify_service_that_does_not_restart_on_bad_config():
     assert " -i socketcan -c can0" in s["ExecStart"][0]
 
 
-@pytest.mark.skipif(shutil.which("systemd-analyze") is None,
-                    reason="systemd-analyze is not installed")
+@pytest.mark.skipif(
+    shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed"
+)
 def test_systemd_analyze_verify_accepts_the_unit(tmp_path):
     exe = Path(sys.executable).with_name("fpev-can")
     unit = tmp_path / "fpev-can.service"  # ExecStart must exist: point it at this install
     unit.write_text(UNIT.read_text().replace("/opt/fpev-can/.venv/bin/fpev-can", str(exe)))
-    proc = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True,
-                          text=True, timeout=60, check=False)
+    proc = subprocess.run(
+        ["systemd-analyze", "verify", str(unit)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
     assert proc.returncode == 0 and proc.stderr.strip() == "", proc.stderr
 
 
@@ -55,8 +61,9 @@ def test_notifier_reads_the_environment():
     n = SystemdNotifier({"NOTIFY_SOCKET": "@fpev-test", "WATCHDOG_USEC": "2000000"})
     assert n.address == "\0fpev-test" and n.watchdog_every_s == 1.0
     n.close()
-    other = SystemdNotifier({"NOTIFY_SOCKET": "/x", "WATCHDOG_USEC": "2000000",
-                             "WATCHDOG_PID": str(os.getpid() + 1)})
+    other = SystemdNotifier(
+        {"NOTIFY_SOCKET": "/x", "WATCHDOG_USEC": "2000000", "WATCHDOG_PID": str(os.getpid() + 1)}
+    )
     assert other.watchdog_every_s is None  # the watchdog is another process's
     other.close()
 
@@ -69,8 +76,7 @@ def test_run_under_a_fake_notify_socket_sends_ready_and_watchdog(tmp_path, monke
     monkeypatch.setenv("WATCHDOG_USEC", "200000")  # WatchdogSec=0.2: a pet every 0.1 s
     monkeypatch.delenv("WATCHDOG_PID", raising=False)
     try:
-        main(["-q", "run", "-i", "virtual", "-c", f"notify-{time.time_ns()}",
-              "--duration", "0.8"])
+        main(["-q", "run", "-i", "virtual", "-c", f"notify-{time.time_ns()}", "--duration", "0.8"])
         manager.setblocking(False)
         got = []
         while True:

@@ -25,12 +25,18 @@ from fpev_can.safety import STALL
 def live_cfg(sawyer_cfg):
     """The drive of the fault matrix, with a deadline and timeout loose enough for a
     test thread on a busy machine (the stall below is far longer than both)."""
-    return with_overrides(sawyer_cfg, {
-        "scenario.initial_speed_mps": 10.0,
-        "scenario.road": [{"surface": "dry", "from_s": 0.0}],
-        "scenario.driver": [{"from_s": 0.0, "torque_nm": 300.0, "slip_control": True}],
-        "service.deadline_s": 0.05, "service.timeout_cycles": 20,
-        "service.driver_timeout_s": 0.02, "service.max_counter_delta": 15})
+    return with_overrides(
+        sawyer_cfg,
+        {
+            "scenario.initial_speed_mps": 10.0,
+            "scenario.road": [{"surface": "dry", "from_s": 0.0}],
+            "scenario.driver": [{"from_s": 0.0, "torque_nm": 300.0, "slip_control": True}],
+            "service.deadline_s": 0.05,
+            "service.timeout_cycles": 20,
+            "service.driver_timeout_s": 0.02,
+            "service.max_counter_delta": 15,
+        },
+    )
 
 
 class ScriptedBus(can.BusABC):
@@ -53,8 +59,12 @@ class ScriptedBus(can.BusABC):
             self.hold_s = 0.0
             self.held.set()
         if self.flood is not None:
-            return can.Message(arbitration_id=self.flood.arbitration_id, data=self.flood.data,
-                               timestamp=time.time(), is_extended_id=False), False
+            return can.Message(
+                arbitration_id=self.flood.arbitration_id,
+                data=self.flood.data,
+                timestamp=time.time(),
+                is_extended_id=False,
+            ), False
         try:
             return self.rx.get(timeout=timeout if timeout is not None else 1.0), False
         except queue.Empty:
@@ -66,13 +76,17 @@ class ScriptedBus(can.BusABC):
 
 def put_frames(bus, frames, stamp):
     for cid, data in frames:
-        bus.rx.put(can.Message(arbitration_id=cid, data=data, timestamp=stamp,
-                               is_extended_id=False))
+        bus.rx.put(
+            can.Message(arbitration_id=cid, data=data, timestamp=stamp, is_extended_id=False)
+        )
 
 
 def torque_frames(bus, proto, start=0):
-    return [proto.decode_torque(bytes(m.data)) for m in bus.sent[start:]
-            if m.arbitration_id == proto.torque.frame_id]
+    return [
+        proto.decode_torque(bytes(m.data))
+        for m in bus.sent[start:]
+        if m.arbitration_id == proto.torque.frame_id
+    ]
 
 
 def wait_for(cond, timeout=10.0):
@@ -115,8 +129,12 @@ def test_a_stall_never_turns_old_queued_frames_into_torque(live_cfg):
             vs.advance()
         assert bus.held.wait(5)
         assert wait_for(lambda: node.station.error_counts()["stale_frames"] >= queued)
-        assert wait_for(lambda: torque_frames(bus, proto, sent_before) and
-                        torque_frames(bus, proto, sent_before)[-1][1] == MODE_SAFE_STOP)
+        assert wait_for(
+            lambda: (
+                torque_frames(bus, proto, sent_before)
+                and torque_frames(bus, proto, sent_before)[-1][1] == MODE_SAFE_STOP
+            )
+        )
         after = torque_frames(bus, proto, sent_before)
         assert all(t == [0.0] * 4 for t, _, _ in after), after[:5]
         assert node.station.fault_word >> STALL & 1 or node.station.faults.active >> STALL & 1

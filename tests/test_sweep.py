@@ -23,11 +23,14 @@ from fpev_can.studies.sweep import (
 
 REPO = Path(__file__).resolve().parents[1]
 
-DIFF = {"study": {"name": "differentiation", "duration_s": 2.0},
-        "grid": {"encoders.load_bits": [12, 16, 20],
-                 "estimator.cutoff_hz": {"logspace": [5, 480, 4]}}}
-CONTROL = {"study": "control",
-           "grid": {"scenario.road": ["snow", "ice"], "simulation.seed": [1, 2, 3]}}
+DIFF = {
+    "study": {"name": "differentiation", "duration_s": 2.0},
+    "grid": {"encoders.load_bits": [12, 16, 20], "estimator.cutoff_hz": {"logspace": [5, 480, 4]}},
+}
+CONTROL = {
+    "study": "control",
+    "grid": {"scenario.road": ["snow", "ice"], "simulation.seed": [1, 2, 3]},
+}
 
 
 def write_spec(tmp_path: Path, data: dict, name: str = "spec.yaml") -> Path:
@@ -38,18 +41,27 @@ def write_spec(tmp_path: Path, data: dict, name: str = "spec.yaml") -> Path:
 
 # --------------------------------------------------------------------------- spec format
 
+
 def test_grid_generators_and_order(tmp_path):
     spec = load_spec(write_spec(tmp_path, DIFF))
     assert len(spec) == 12 and spec.keys == ["encoders.load_bits", "estimator.cutoff_hz"]
-    assert [p.overrides["estimator.cutoff_hz"] for p in spec.points[:4]] == \
-        [5.0, 22.89, 104.8, 480.0]
+    assert [p.overrides["estimator.cutoff_hz"] for p in spec.points[:4]] == [
+        5.0,
+        22.89,
+        104.8,
+        480.0,
+    ]
     assert [p.overrides["encoders.load_bits"] for p in spec.points[::4]] == [12, 16, 20]
     assert [p.index for p in spec.points] == list(range(12))
     assert spec.objective == "omega_dot_err_max"
     assert spec.points[5].config["encoders"]["load_bits"] == 16
     assert spec.points[5].config["estimator"]["cutoff_hz"] == 22.89
-    r = load_spec(write_spec(tmp_path, {"study": "differentiation",
-                                        "grid": {"encoders.load_bits": {"range": [8, 24, 4]}}}))
+    r = load_spec(
+        write_spec(
+            tmp_path,
+            {"study": "differentiation", "grid": {"encoders.load_bits": {"range": [8, 24, 4]}}},
+        )
+    )
     assert [p.overrides["encoders.load_bits"] for p in r.points] == [8, 12, 16, 20, 24]
 
 
@@ -65,32 +77,47 @@ def test_keys_stable_and_config_sensitive(tmp_path):
 def test_road_presets(tmp_path):
     assert road_preset("ice", "x") == [{"surface": "ice", "from_s": 0.0}]
     assert road_preset("dry/ice@2/dry@4", "x") == [
-        {"surface": "dry", "from_s": 0.0}, {"surface": "ice", "from_s": 2.0},
-        {"surface": "dry", "from_s": 4.0}]
-    assert road_preset("dry/ice@20m", "x") == [{"surface": "dry", "from_m": 0.0},
-                                               {"surface": "ice", "from_m": 20.0}]
+        {"surface": "dry", "from_s": 0.0},
+        {"surface": "ice", "from_s": 2.0},
+        {"surface": "dry", "from_s": 4.0},
+    ]
+    assert road_preset("dry/ice@20m", "x") == [
+        {"surface": "dry", "from_m": 0.0},
+        {"surface": "ice", "from_m": 20.0},
+    ]
     seg = [{"surface": "wet", "from_s": 0.0}, {"surface": "snow", "from_s": 0.1}]
-    spec = load_spec(write_spec(tmp_path, {"study": "control",
-                                           "grid": {"scenario.road": ["dry/ice@0.1", seg]}}))
-    assert spec.points[0].config["scenario"]["road"][1] == {"surface": "ice", "from_s": 0.1,
-                                                            "from_m": None}
+    spec = load_spec(
+        write_spec(tmp_path, {"study": "control", "grid": {"scenario.road": ["dry/ice@0.1", seg]}})
+    )
+    assert spec.points[0].config["scenario"]["road"][1] == {
+        "surface": "ice",
+        "from_s": 0.1,
+        "from_m": None,
+    }
     assert spec.points[1].config["scenario"]["road"][1]["surface"] == "snow"
     assert spec.points[0].overrides["scenario.road"] == "dry/ice@0.1"
 
 
 def test_random_sample_deterministic_and_crossed_with_grid(tmp_path):
-    data = {"study": "control", "grid": {"controller.pole_hz": [5.0, 10.0]},
-            "random": {"samples": 3, "seed": 7, "keys": {
+    data = {
+        "study": "control",
+        "grid": {"controller.pole_hz": [5.0, 10.0]},
+        "random": {
+            "samples": 3,
+            "seed": 7,
+            "keys": {
                 "accelerometer.offset_mps2": {"uniform": [-0.5, 0.5]},
                 "accelerometer.noise_std_mps2": {"loguniform": [0.001, 0.1]},
                 "simulation.seed": {"randint": [0, 1000]},
-                "scenario.road": {"choice": ["snow", "ice", "dry/ice@0.1"]}}}}
+                "scenario.road": {"choice": ["snow", "ice", "dry/ice@0.1"]},
+            },
+        },
+    }
     a = load_spec(write_spec(tmp_path, data, "a.yaml"))
     b = load_spec(write_spec(tmp_path, data, "b.yaml"))
     assert len(a) == 6 and [p.overrides for p in a.points] == [p.overrides for p in b.points]
     first = [p.overrides for p in a.points[:3]]
-    assert [p.overrides for p in a.points[3:]] == [{**o, "controller.pole_hz": 10.0}
-                                                  for o in first]
+    assert [p.overrides for p in a.points[3:]] == [{**o, "controller.pole_hz": 10.0} for o in first]
     for o in first:
         assert -0.5 <= o["accelerometer.offset_mps2"] <= 0.5
         assert 0.001 <= o["accelerometer.noise_std_mps2"] <= 0.1
@@ -100,42 +127,94 @@ def test_random_sample_deterministic_and_crossed_with_grid(tmp_path):
     assert [p.overrides for p in c.points] != [p.overrides for p in a.points]
 
 
-@pytest.mark.parametrize(("data", "message"), [
-    ({"study": "differentiation", "grid": {"encoders.load_bitz": [12]}},
-     "grid: encoders.load_bitz: unknown config key (encoders has: load_bits, motor_bits)"),
-    ({"study": "control", "fixed": {"controler.pole_hz": 5}, "grid": {"simulation.seed": [1]}},
-     "fixed: controler.pole_hz: unknown config key"),
-    ({"study": "control",
-      "random": {"samples": 2, "keys": {"vehicle.mas_kg": {"uniform": [1, 2]}}}},
-     "random: keys: vehicle.mas_kg: unknown config key"),
-    ({"study": "differentiation", "grid": {"estimator.cutoff_hz": [240, 500]}},
-     "point 1 (estimator.cutoff_hz=500): estimator.cutoff_hz: 500.0 Hz is at or above Nyquist"),
-    ({"study": "differentiation", "grid": {"encoders.load_bits": [12, 2]}},
-     "point 1 (encoders.load_bits=2): encoders.load_bits: must be >= 4, got 2"),
-    ({"study": "control", "grid": {"scenario.road": ["dry", "gravel"]}},
-     "scenario.road[0].surface: unknown surface 'gravel'"),
-    ({"study": "control", "grid": {"scenario.road": ["dry/ice"]}}, "bad road preset 'dry/ice'"),
-    ({"study": "fig12", "grid": {"simulation.seed": [1]}}, "study: unknown study 'fig12'"),
-    ({"study": {"name": "estimation", "slip_phase": [2, 4]}, "grid": {"simulation.seed": [1]}},
-     "study.slip_phase: unknown option of the estimation study (known: slip_s, adhesion_s)"),
-    ({"study": {"name": "control", "settled_s": [0.5, 0.6]}, "grid": {"simulation.seed": [1]}},
-     "point 0 (simulation.seed=1): study.settled_s: [0.5, 0.6] must start inside the run"),
-    ({"study": "control", "objective": "omega_err_max", "grid": {"simulation.seed": [1]}},
-     "objective: 'omega_err_max' is not a metric of the control study"),
-    ({"study": "control"}, "give grid: and/or random:"),
-    ({"study": "control", "grid": {"simulation.seed": []}}, "grid: simulation.seed: empty list"),
-    ({"study": "control", "grid": {"simulation.seed": {"logspace": [1, 2]}}},
-     "grid: simulation.seed.logspace: must be a list of 3 numbers"),
-    ({"study": "control", "gird": {"simulation.seed": [1]}}, "gird: unknown key"),
-    ({"study": "control", "random": {"samples": 2, "keys": {
-        "encoders.load_bits": {"uniform": [12, 20]}}}}, "encoders.load_bits: must be an integer"),
-    ({"study": "control", "random": {"samples": 2, "keys": {
-        "simulation.seed": {"normal": [0, 1]}}}}, "random: keys: simulation.seed: give one of"),
-    ({"study": "control", "fixed": {"simulation.seed": 1}, "grid": {"simulation.seed": [1]}},
-     "simulation.seed: both fixed and swept"),
-    ({"study": "control", "base": "nope.yaml", "grid": {"simulation.seed": [1]}},
-     "base: "),
-])
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        (
+            {"study": "differentiation", "grid": {"encoders.load_bitz": [12]}},
+            "grid: encoders.load_bitz: unknown config key (encoders has: load_bits, motor_bits)",
+        ),
+        (
+            {
+                "study": "control",
+                "fixed": {"controler.pole_hz": 5},
+                "grid": {"simulation.seed": [1]},
+            },
+            "fixed: controler.pole_hz: unknown config key",
+        ),
+        (
+            {
+                "study": "control",
+                "random": {"samples": 2, "keys": {"vehicle.mas_kg": {"uniform": [1, 2]}}},
+            },
+            "random: keys: vehicle.mas_kg: unknown config key",
+        ),
+        (
+            {"study": "differentiation", "grid": {"estimator.cutoff_hz": [240, 500]}},
+            (
+                "point 1 (estimator.cutoff_hz=500): estimator.cutoff_hz: 500.0 Hz is at or above "
+                "Nyquist"
+            ),
+        ),
+        (
+            {"study": "differentiation", "grid": {"encoders.load_bits": [12, 2]}},
+            "point 1 (encoders.load_bits=2): encoders.load_bits: must be >= 4, got 2",
+        ),
+        (
+            {"study": "control", "grid": {"scenario.road": ["dry", "gravel"]}},
+            "scenario.road[0].surface: unknown surface 'gravel'",
+        ),
+        ({"study": "control", "grid": {"scenario.road": ["dry/ice"]}}, "bad road preset 'dry/ice'"),
+        ({"study": "fig12", "grid": {"simulation.seed": [1]}}, "study: unknown study 'fig12'"),
+        (
+            {
+                "study": {"name": "estimation", "slip_phase": [2, 4]},
+                "grid": {"simulation.seed": [1]},
+            },
+            "study.slip_phase: unknown option of the estimation study (known: slip_s, adhesion_s)",
+        ),
+        (
+            {
+                "study": {"name": "control", "settled_s": [0.5, 0.6]},
+                "grid": {"simulation.seed": [1]},
+            },
+            "point 0 (simulation.seed=1): study.settled_s: [0.5, 0.6] must start inside the run",
+        ),
+        (
+            {"study": "control", "objective": "omega_err_max", "grid": {"simulation.seed": [1]}},
+            "objective: 'omega_err_max' is not a metric of the control study",
+        ),
+        ({"study": "control"}, "give grid: and/or random:"),
+        (
+            {"study": "control", "grid": {"simulation.seed": []}},
+            "grid: simulation.seed: empty list",
+        ),
+        (
+            {"study": "control", "grid": {"simulation.seed": {"logspace": [1, 2]}}},
+            "grid: simulation.seed.logspace: must be a list of 3 numbers",
+        ),
+        ({"study": "control", "gird": {"simulation.seed": [1]}}, "gird: unknown key"),
+        (
+            {
+                "study": "control",
+                "random": {"samples": 2, "keys": {"encoders.load_bits": {"uniform": [12, 20]}}},
+            },
+            "encoders.load_bits: must be an integer",
+        ),
+        (
+            {
+                "study": "control",
+                "random": {"samples": 2, "keys": {"simulation.seed": {"normal": [0, 1]}}},
+            },
+            "random: keys: simulation.seed: give one of",
+        ),
+        (
+            {"study": "control", "fixed": {"simulation.seed": 1}, "grid": {"simulation.seed": [1]}},
+            "simulation.seed: both fixed and swept",
+        ),
+        ({"study": "control", "base": "nope.yaml", "grid": {"simulation.seed": [1]}}, "base: "),
+    ],
+)
 def test_bad_specs_name_file_and_key(tmp_path, data, message):
     path = write_spec(tmp_path, data, "bad.yaml")
     with pytest.raises(ConfigError) as exc:
@@ -145,25 +224,31 @@ def test_bad_specs_name_file_and_key(tmp_path, data, message):
 
 
 def test_bad_spec_cli_exit_2_and_nothing_run(tmp_path, capsys):
-    data = {"study": "differentiation",
-            "grid": {"encoders.load_bits": [12, 16], "estimator.cutoff_hz": [100, 480, 500]}}
+    data = {
+        "study": "differentiation",
+        "grid": {"encoders.load_bits": [12, 16], "estimator.cutoff_hz": [100, 480, 500]},
+    }
     path = write_spec(tmp_path, data, "bad.yaml")
     out = tmp_path / "out"
     assert main(["-q", "sweep", str(path), "--out", str(out)]) == 2
-    assert not out.exists()          # the last point is bad: no point may have run
+    assert not out.exists()  # the last point is bad: no point may have run
     assert main(["-q", "sweep", str(tmp_path / "missing.yaml")]) == 2
 
 
 def test_spec_warns_of_unused_keys_and_duplicate_points(tmp_path, caplog):
-    data = {"study": "differentiation",
-            "grid": {"estimator.cutoff_hz": [20, 20.0], "vehicle.mass_kg": [1300]}}
+    data = {
+        "study": "differentiation",
+        "grid": {"estimator.cutoff_hz": [20, 20.0], "vehicle.mass_kg": [1300]},
+    }
     with caplog.at_level("WARNING", logger="fpev_can.sweep"):
         spec = load_spec(write_spec(tmp_path, data))
     assert len({p.key for p in spec.points}) == 1
     text = caplog.text
     assert "vehicle.mass_kg has no effect on the differentiation study" in text
-    assert ("point 1 (estimator.cutoff_hz=20.0, vehicle.mass_kg=1300): same configuration "
-            "as point 0; it is run once") in text
+    assert (
+        "point 1 (estimator.cutoff_hz=20.0, vehicle.mass_kg=1300): same configuration "
+        "as point 0; it is run once"
+    ) in text
 
 
 def test_shipped_specs_load():
@@ -171,7 +256,7 @@ def test_shipped_specs_load():
     for path in sorted((REPO / "configs" / "sweeps").glob("*.yaml")):
         sizes[path.stem] = len(load_spec(path))
     assert sizes["fig4_resolution_cutoff"] >= 17 * 20
-    assert 20 <= sizes["fig9_resolution_cutoff"] <= 200      # ~1.1 s a point
+    assert 20 <= sizes["fig9_resolution_cutoff"] <= 200  # ~1.1 s a point
     assert sizes["control_roads"] <= 100
     spec = load_spec(REPO / "configs" / "sweeps" / "fig4_resolution_cutoff.yaml")
     cut = {p.overrides["estimator.cutoff_hz"] for p in spec.points}
@@ -181,12 +266,16 @@ def test_shipped_specs_load():
 
 # --------------------------------------------------------------------------- studies
 
+
 def test_differentiation_matches_paper_fig4(paper_cfg):
-    spec_data = {"study": "differentiation",
-                 "grid": {"encoders.load_bits": [12, 20], "estimator.cutoff_hz": [20.0]}}
+    spec_data = {
+        "study": "differentiation",
+        "grid": {"encoders.load_bits": [12, 20], "estimator.cutoff_hz": [20.0]},
+    }
     from fpev_can.studies.sweep import spec_from_dict
+
     spec = spec_from_dict(spec_data, REPO / "configs" / "sweeps" / "x.yaml")
-    ref, _ = paper.fig4(load_config(PAPER_CONFIG))      # tau 1/(40 pi): fc = 20 Hz
+    ref, _ = paper.fig4(load_config(PAPER_CONFIG))  # tau 1/(40 pi): fc = 20 Hz
     for p in spec.points:
         m = run_point(spec.study, p.config)
         r = ref[str(p.overrides["encoders.load_bits"])]
@@ -198,8 +287,11 @@ def test_differentiation_matches_paper_fig4(paper_cfg):
 def test_control_and_estimation_match_paper(paper_cfg):
     from fpev_can.studies.metrics import rms, settled_metrics
     from fpev_can.studies.sweep import spec_from_dict
-    ctl = spec_from_dict({"study": "control", "grid": {"encoders.load_bits": [20]}},
-                         REPO / "configs" / "sweeps" / "x.yaml")
+
+    ctl = spec_from_dict(
+        {"study": "control", "grid": {"encoders.load_bits": [20]}},
+        REPO / "configs" / "sweeps" / "x.yaml",
+    )
     m = run_point(ctl.study, ctl.points[0].config)
     tr = run_closed_loop(paper.fig10_config(load_config(PAPER_CONFIG), 20))
     ref = settled_metrics(tr, 0.2, paper.SETTLED_WINDOW_S)
@@ -208,8 +300,10 @@ def test_control_and_estimation_match_paper(paper_cfg):
     win = (tr.t >= 0.15) & (tr.t <= 0.3)
     assert m["lambda_err_rms_settled"] == rms(tr.slip_true[win, 0] - 0.2) > 0
 
-    est = spec_from_dict({"study": "estimation", "grid": {"encoders.load_bits": [20]}},
-                         REPO / "configs" / "sweeps" / "x.yaml")
+    est = spec_from_dict(
+        {"study": "estimation", "grid": {"encoders.load_bits": [20]}},
+        REPO / "configs" / "sweeps" / "x.yaml",
+    )
     m = run_point(est.study, est.points[0].config)
     tr = run_closed_loop(paper.fig9_config(load_config(PAPER_CONFIG), 20))
     err = tr.slip_true[:, 0] - tr.slip_est[:, 0]
@@ -219,6 +313,7 @@ def test_control_and_estimation_match_paper(paper_cfg):
 
 
 # --------------------------------------------------------------------------- running
+
 
 def _lines(out: Path) -> list[str]:
     return (out / POINTS_FILE).read_text().splitlines()
@@ -241,8 +336,9 @@ def test_resume_runs_only_missing_points(tmp_path):
     # ... and a last line cut short, as by a kill in the middle of a write
     (out / POINTS_FILE).write_text("\n".join(kept) + "\n" + lines[1][:30])
     ran = []
-    res = run_sweep(spec, out, workers=1, progress=False, plots=False,
-                    on_result=lambda p, m: ran.append(p.key))
+    res = run_sweep(
+        spec, out, workers=1, progress=False, plots=False, on_result=lambda p, m: ran.append(p.key)
+    )
     assert set(ran) == removed and (res.ran, res.skipped) == (3, 9)
     assert (out / TABLE_FILE).read_text() == table
     res = run_sweep(spec, out, workers=1, progress=False, plots=False)
@@ -263,8 +359,9 @@ def test_interrupt_leaves_resumable_folder(tmp_path):
         run_sweep(spec, out, workers=2, progress=False, plots=False, on_result=stop_after_4)
     assert len(_lines(out)) == 4 and not (out / TABLE_FILE).exists()
     ran = []
-    res = run_sweep(spec, out, workers=2, progress=False, plots=False,
-                    on_result=lambda p, m: ran.append(p.key))
+    res = run_sweep(
+        spec, out, workers=2, progress=False, plots=False, on_result=lambda p, m: ran.append(p.key)
+    )
     assert res.skipped == 4 and res.ran == 8 and not set(ran) & set(seen)
     ref = tmp_path / "ref"
     run_sweep(spec, ref, workers=1, progress=False, plots=False)
@@ -276,22 +373,39 @@ def test_dask_cluster_gives_the_same_table_as_the_pool(tmp_path):
     path = write_spec(tmp_path, CONTROL)
     pool = tmp_path / "pool"
     assert main(["-q", "sweep", str(path), "--out", str(pool), "--workers", "2"]) == 0
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
         dask_out = tmp_path / "dask"
-        assert main(["-q", "sweep", str(path), "--out", str(dask_out),
-                     "--scheduler", cluster.scheduler_address]) == 0
+        assert (
+            main(
+                [
+                    "-q",
+                    "sweep",
+                    str(path),
+                    "--out",
+                    str(dask_out),
+                    "--scheduler",
+                    cluster.scheduler_address,
+                ]
+            )
+            == 0
+        )
     a, b = (pool / TABLE_FILE).read_text(), (dask_out / TABLE_FILE).read_text()
     assert a == b and len(a.splitlines()) == 7
     assert (dask_out / "slip_by_road.png").read_bytes()[:4] == b"\x89PNG"
     seeds = [json.loads(ln)["metrics"]["lambda_pp_settled"] for ln in _lines(dask_out)]
-    assert len(set(seeds)) > 1      # the seeds matter: the runs really differ
+    assert len(set(seeds)) > 1  # the seeds matter: the runs really differ
 
 
 def test_scheduler_unreachable_is_a_user_error(tmp_path):
     pytest.importorskip("distributed")
-    spec = load_spec(write_spec(tmp_path, {"study": "control",
-                                           "grid": {"simulation.seed": [1]}}))
+    spec = load_spec(write_spec(tmp_path, {"study": "control", "grid": {"simulation.seed": [1]}}))
     with pytest.raises(FpevError, match=r"--scheduler tcp://127\.0\.0\.1:9: cannot connect"):
-        run_sweep(spec, tmp_path / "o", scheduler="tcp://127.0.0.1:9", connect_timeout_s=1.0,
-                  progress=False)
+        run_sweep(
+            spec,
+            tmp_path / "o",
+            scheduler="tcp://127.0.0.1:9",
+            connect_timeout_s=1.0,
+            progress=False,
+        )

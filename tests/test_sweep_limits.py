@@ -22,13 +22,16 @@ def spec(tmp_path, grid: str):
     return path
 
 
-@pytest.mark.parametrize(("grid", "reason"), [
-    ("controller.pole_hz: {range: [0, 100000000]}", "100,000,001 points, more than"),
-    ("controller.pole_hz: {linspace: [1, 20, 50000000]}", "50,000,000 points, more than"),
-    ("controller.pole_hz: {range: [1, .nan]}", "must be finite numbers"),
-    ("controller.pole_hz: {linspace: [1, .inf, 3]}", "must be finite numbers"),
-    ("controller.pole_hz: {logspace: [-.inf, 1, 3]}", "must be finite numbers"),
-])
+@pytest.mark.parametrize(
+    ("grid", "reason"),
+    [
+        ("controller.pole_hz: {range: [0, 100000000]}", "100,000,001 points, more than"),
+        ("controller.pole_hz: {linspace: [1, 20, 50000000]}", "50,000,000 points, more than"),
+        ("controller.pole_hz: {range: [1, .nan]}", "must be finite numbers"),
+        ("controller.pole_hz: {linspace: [1, .inf, 3]}", "must be finite numbers"),
+        ("controller.pole_hz: {logspace: [-.inf, 1, 3]}", "must be finite numbers"),
+    ],
+)
 @pytest.mark.parametrize("dry_run", [True, False])
 def test_bad_grid_exits_2_before_any_work(tmp_path, capsys, grid, reason, dry_run):
     args = ["sweep", str(spec(tmp_path, grid)), "--out", str(tmp_path / "out")]
@@ -39,9 +42,8 @@ def test_bad_grid_exits_2_before_any_work(tmp_path, capsys, grid, reason, dry_ru
 
 
 def test_product_of_grid_keys_is_bounded(tmp_path, capsys):
-    n = int(MAX_POINTS ** 0.5) + 1
-    grid = (f"controller.pole_hz: {{linspace: [1, 20, {n}]}}\n"
-            f"  simulation.seed: {{range: [1, {n}]}}")
+    n = int(MAX_POINTS**0.5) + 1
+    grid = f"controller.pole_hz: {{linspace: [1, 20, {n}]}}\n  simulation.seed: {{range: [1, {n}]}}"
     assert main(["sweep", str(spec(tmp_path, grid)), "--dry-run"]) == 2
     assert f"{n * n:,} points" in capsys.readouterr().err
 
@@ -77,8 +79,7 @@ def test_pool_workers_die_with_a_killed_parent(tmp_path):
         print(" ".join(str(p) for p in pool._processes), flush=True)
         time.sleep(60)
     """)
-    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
-                              text=True)
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     try:
         pids = [int(p) for p in parent.stdout.readline().split()]
         assert len(pids) == 2 and all(_alive(p) for p in pids)

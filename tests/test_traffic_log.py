@@ -60,8 +60,7 @@ def test_lockstep_log_is_written_the_same_twice(tmp_path, lockstep_log, sawyer_c
 def test_can_utils_log2asc_reads_the_candump_log(tmp_path, lockstep_log):
     path, _ = lockstep_log
     out = tmp_path / "from_log2asc.asc"
-    subprocess.run(["log2asc", "-I", str(path), "-O", str(out), "vcan0"], check=True,
-                   timeout=60)
+    subprocess.run(["log2asc", "-I", str(path), "-O", str(out), "vcan0"], check=True, timeout=60)
     frames, _ = read_log(path)
     converted, report = read_log(out)
     assert report.bad_count == 0 and len(converted) == len(frames)
@@ -77,28 +76,46 @@ def _has_socketcan() -> bool:
     return True
 
 
-@pytest.mark.skipif(shutil.which("canplayer") is None or not _has_socketcan(),
-                    reason="canplayer needs can-utils and a kernel with SocketCAN (none here)")
+@pytest.mark.skipif(
+    shutil.which("canplayer") is None or not _has_socketcan(),
+    reason="canplayer needs can-utils and a kernel with SocketCAN (none here)",
+)
 def test_can_utils_canplayer_accepts_the_log(lockstep_log):
     path, _ = lockstep_log
     # -n 1: one frame; an error in the file makes canplayer exit non-zero before sending
-    subprocess.run(["canplayer", "-n", "1", "-I", str(path), "vcan0=vcan0"], check=True,
-                   timeout=60)
+    subprocess.run(["canplayer", "-n", "1", "-I", str(path), "vcan0=vcan0"], check=True, timeout=60)
 
 
 @pytest.mark.parametrize("suffix", [".asc", ".blf"])
 def test_demo_log_in_the_format_its_suffix_names(tmp_path, suffix):
     log = tmp_path / f"demo{suffix}"
-    assert main(["-q", "demo", "--out", str(tmp_path / "out"), "--log", str(log),
-                 "--duration", "0.05"]) == 0
+    assert (
+        main(
+            ["-q", "demo", "--out", str(tmp_path / "out"), "--log", str(log), "--duration", "0.05"]
+        )
+        == 0
+    )
     frames, report = read_log(log)
     assert report.fmt == suffix[1:] and report.ok and len(frames) > 300
     assert len(list(can.LogReader(log))) == len(frames)
 
 
 def test_bad_log_suffix_and_sim_log_exit_2(tmp_path, capsys):
-    assert main(["-q", "demo", "--out", str(tmp_path), "--log", str(tmp_path / "x.pcap"),
-                 "--duration", "0.05"]) == 2
+    assert (
+        main(
+            [
+                "-q",
+                "demo",
+                "--out",
+                str(tmp_path),
+                "--log",
+                str(tmp_path / "x.pcap"),
+                "--duration",
+                "0.05",
+            ]
+        )
+        == 2
+    )
     assert "unknown log format '.pcap'" in capsys.readouterr().err
     assert main(["-q", "sim", "-i", "virtual", "-c", "x", "--log", str(tmp_path / "v.log")]) == 2
     assert "sim: --log" in capsys.readouterr().err
@@ -110,8 +127,13 @@ def test_cantools_plot_reads_the_candump_log(tmp_path, lockstep_log):
     if cantools is None:
         pytest.skip("the cantools command is not installed next to this Python")
     png = tmp_path / "plot.png"
-    proc = subprocess.run([cantools, "plot", str(DEFAULT_DBC), "TORQUE_CMD.TQ_FL", "-o", str(png)],
-                          input=path.read_bytes(), capture_output=True, timeout=120, check=False,
-                          env={**os.environ, "MPLBACKEND": "Agg"})
+    proc = subprocess.run(
+        [cantools, "plot", str(DEFAULT_DBC), "TORQUE_CMD.TQ_FL", "-o", str(png)],
+        input=path.read_bytes(),
+        capture_output=True,
+        timeout=120,
+        check=False,
+        env={**os.environ, "MPLBACKEND": "Agg"},
+    )
     assert proc.returncode == 0, proc.stderr
     assert b"not plotted" not in proc.stdout + proc.stderr and png.stat().st_size > 10_000

@@ -42,6 +42,7 @@ def core_job(cfg, stream: Stream, passes: int) -> Callable[[], None]:
             for rec in stream.inputs:
                 fill_input(inp, rec)
                 core.step(inp, forced_zero=forced, safe_stop=False)
+
     return job
 
 
@@ -54,6 +55,7 @@ def station_job(cfg, proto, stream: Stream, passes: int) -> Callable[[], None]:
             for group in stream.cycles:
                 for cid, data in group:
                     st.on_frame(cid, data)
+
     return job
 
 
@@ -66,6 +68,7 @@ def replay_job(path, cfg, proto, passes: int) -> Callable[[], None]:
     def job() -> None:
         for _ in range(passes):
             replay_frames(frames, report, cfg, proto, mode="estimate")
+
     return job
 
 
@@ -97,8 +100,10 @@ def loop_ab(cfg, proto, seconds: float, repeats: int, variants: list[str]) -> No
     from fpev_can.bench import closed_loop
 
     print(f"\n=== closed loop, {seconds:g} s per run, {repeats} x {', '.join(variants)} ===")
-    print("misses by cause: nf no sensor frame, vs vehicle stalled mid-burst, cs controller "
-          "starved, gc: misses with a collection; s2t sensor burst -> TORQUE_CMD")
+    print(
+        "misses by cause: nf no sensor frame, vs vehicle stalled mid-burst, cs controller "
+        "starved, gc: misses with a collection; s2t sensor burst -> TORQUE_CMD"
+    )
     for _ in range(repeats):
         for v in variants:
             si = None if v.split(":")[0] == "default" else float(v.split(":")[0])
@@ -106,17 +111,21 @@ def loop_ab(cfg, proto, seconds: float, repeats: int, variants: list[str]) -> No
             r = closed_loop(cfg, proto, seconds, switch_interval_s=si, realtime_priority=prio)
             m, c, lat = r["machine"], r["miss_causes"], r["latency_us"]
             s2t = r["sensor_to_torque_us"]
-            print(f"{v:>14}: misses {r['deadline_misses']:4d} (nf {c['no_sensor_frame']} "
-                  f"vs {c['vehicle_stalled_mid_burst']} cs {c['controller_starved']} "
-                  f"gc {c['with_gc']})  node latency p99 {lat['p99']:6.0f} us  s2t p50 "
-                  f"{s2t['p50']:5.0f} p99 {s2t['p99']:6.0f} us  others {m['others_cpus']} "
-                  f"(steal {m['steal_cpus']}) own {m['own_cpus']} CPUs", flush=True)
+            print(
+                f"{v:>14}: misses {r['deadline_misses']:4d} (nf {c['no_sensor_frame']} "
+                f"vs {c['vehicle_stalled_mid_burst']} cs {c['controller_starved']} "
+                f"gc {c['with_gc']})  node latency p99 {lat['p99']:6.0f} us  s2t p50 "
+                f"{s2t['p50']:5.0f} p99 {s2t['p99']:6.0f} us  others {m['others_cpus']} "
+                f"(steal {m['steal_cpus']}) own {m['own_cpus']} CPUs",
+                flush=True,
+            )
 
 
 def profile(name: str, job: Callable[[], None], profiler: str, top: int, tree: bool) -> None:
     print(f"\n=== {name} ===")
     if profiler == "pyinstrument":
         from pyinstrument import Profiler
+
         p = Profiler(interval=0.0001)
         t0 = time.perf_counter()
         p.start()
@@ -126,8 +135,10 @@ def profile(name: str, job: Callable[[], None], profiler: str, top: int, tree: b
         root = p.last_session.root_frame()
         rows = flat_profile(root)
         total = root.time or 1.0
-        print(f"wall {wall:.2f} s under the profiler, {p.last_session.sample_count} samples; "
-              f"top {top} by self time (% of the profiled time):")
+        print(
+            f"wall {wall:.2f} s under the profiler, {p.last_session.sample_count} samples; "
+            f"top {top} by self time (% of the profiled time):"
+        )
         print(f"{'self %':>7} {'total %':>8}  function")
         for (func, where), (self_t, incl) in rows[:top]:
             print(f"{100 * self_t / total:7.1f} {100 * incl / total:8.1f}  {func}  {where}")
@@ -148,23 +159,34 @@ def profile(name: str, job: Callable[[], None], profiler: str, top: int, tree: b
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--what", default="core,replay",
-                    help="comma-separated: core, replay, station (default: core,replay)")
+    ap.add_argument(
+        "--what",
+        default="core,replay",
+        help="comma-separated: core, replay, station (default: core,replay)",
+    )
     ap.add_argument("--profiler", choices=("pyinstrument", "cprofile"), default=None)
     ap.add_argument("--top", type=int, default=25)
-    ap.add_argument("--stream", type=float, default=20.0,
-                    help="simulated seconds of the input stream (default 20)")
+    ap.add_argument(
+        "--stream",
+        type=float,
+        default=20.0,
+        help="simulated seconds of the input stream (default 20)",
+    )
     ap.add_argument("--passes", type=int, default=3, help="passes over the stream")
     ap.add_argument("--tree", action="store_true", help="also print pyinstrument's call tree")
     ap.add_argument("--loop-seconds", type=float, default=10.0)
     ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--switch-intervals", default="0.0002,0.001,default",
-                    help="comma-separated seconds, 'default', each optionally ':fifo'")
+    ap.add_argument(
+        "--switch-intervals",
+        default="0.0002,0.001,default",
+        help="comma-separated seconds, 'default', each optionally ':fifo'",
+    )
     args = ap.parse_args()
     profiler = args.profiler
     if profiler is None:
         try:
             import pyinstrument  # noqa: F401
+
             profiler = "pyinstrument"
         except ImportError:
             profiler = "cprofile"
@@ -172,26 +194,43 @@ def main() -> int:
     proto = load_protocol(cfg)
     what = [w.strip() for w in args.what.split(",") if w.strip()]
     if "loop" in what:
-        loop_ab(cfg, proto, args.loop_seconds, args.repeats,
-                [v.strip() for v in args.switch_intervals.split(",") if v.strip()])
+        loop_ab(
+            cfg,
+            proto,
+            args.loop_seconds,
+            args.repeats,
+            [v.strip() for v in args.switch_intervals.split(",") if v.strip()],
+        )
         what.remove("loop")
         if not what:
             return 0
     path, cached = stream_log(cfg, proto, int(round(args.stream / cfg.estimator.sample_time_s)))
     stream = load_stream(path, cfg, proto)
-    print(f"stream {path} ({'cached' if cached else 'new'}): {len(stream)} cycles, "
-          f"{stream.frames_in_log} frames; profiler {profiler}; {args.passes} passes")
-    jobs = {"core": lambda: core_job(cfg, stream, args.passes),
-            "station": lambda: station_job(cfg, proto, stream, args.passes),
-            "replay": lambda: replay_job(path, cfg, proto, args.passes)}
+    print(
+        f"stream {path} ({'cached' if cached else 'new'}): {len(stream)} cycles, "
+        f"{stream.frames_in_log} frames; profiler {profiler}; {args.passes} passes"
+    )
+    jobs = {
+        "core": lambda: core_job(cfg, stream, args.passes),
+        "station": lambda: station_job(cfg, proto, stream, args.passes),
+        "replay": lambda: replay_job(path, cfg, proto, args.passes),
+    }
     for name in what:
         if name not in jobs:
             print(f"unknown --what {name!r}: {', '.join(jobs)}, loop", file=sys.stderr)
             return 2
-        label = {"core": "(a) ControllerCore.step", "replay": "(b) replay_frames, estimate",
-                 "station": "(c) ControllerStation.on_frame"}[name]
-        profile(f"{label}, {args.passes} x {len(stream)} cycles", jobs[name](), profiler,
-                args.top, args.tree)
+        label = {
+            "core": "(a) ControllerCore.step",
+            "replay": "(b) replay_frames, estimate",
+            "station": "(c) ControllerStation.on_frame",
+        }[name]
+        profile(
+            f"{label}, {args.passes} x {len(stream)} cycles",
+            jobs[name](),
+            profiler,
+            args.top,
+            args.tree,
+        )
     return 0
 
 

@@ -31,11 +31,19 @@ from pathlib import Path
 
 import aiohttp
 
-CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                  "--no-first-run", "--disable-background-networking",
-                  "--disable-component-update", "--disable-sync",
-                  "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
-                  "--remote-debugging-port=0", "--remote-allow-origins=*")
+CHROMIUM_FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
+    "--remote-debugging-port=0",
+    "--remote-allow-origins=*",
+)
 
 
 def free_port() -> int:
@@ -65,11 +73,25 @@ class MonitorServer:
         self.port = port or free_port()
         self.url = f"http://127.0.0.1:{self.port}/"
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "fpev_can", "-q", "monitor", "--web", "--host", "127.0.0.1",
-             "--port", str(self.port), *monitor_args],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            [
+                sys.executable,
+                "-m",
+                "fpev_can",
+                "-q",
+                "monitor",
+                "--web",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                *monitor_args,
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
             env={**os.environ, "COLUMNS": "", "LINES": ""},
-            start_new_session=True)  # with the app processes it starts per page, one group
+            start_new_session=True,
+        )  # with the app processes it starts per page, one group
 
     def __enter__(self) -> MonitorServer:
         try:
@@ -89,10 +111,15 @@ class MonitorServer:
         self.close()
 
 
-async def _cdp_screenshot(ws_url: str, page_url: str, size: tuple[int, int], ready_js: str,
-                          settle_s: float, timeout: float) -> bytes:
-    async with aiohttp.ClientSession() as session, session.ws_connect(ws_url,
-                                                                      max_msg_size=0) as ws:
+async def _cdp_screenshot(
+    ws_url: str,
+    page_url: str,
+    size: tuple[int, int],
+    ready_js: str,
+    settle_s: float,
+    timeout: float,
+) -> bytes:
+    async with aiohttp.ClientSession() as session, session.ws_connect(ws_url, max_msg_size=0) as ws:
         ids = iter(range(1, 1 << 30))
 
         async def call(method: str, **params) -> dict:
@@ -107,8 +134,13 @@ async def _cdp_screenshot(ws_url: str, page_url: str, size: tuple[int, int], rea
             raise RuntimeError("DevTools connection closed")
 
         await call("Page.enable")
-        await call("Emulation.setDeviceMetricsOverride", width=size[0], height=size[1],
-                   deviceScaleFactor=1, mobile=False)
+        await call(
+            "Emulation.setDeviceMetricsOverride",
+            width=size[0],
+            height=size[1],
+            deviceScaleFactor=1,
+            mobile=False,
+        )
         await call("Page.navigate", url=page_url)
         deadline = time.monotonic() + timeout
         while True:
@@ -141,19 +173,33 @@ def _stop_group(proc: subprocess.Popen, timeout: float = 10.0) -> None:
     proc.wait()
 
 
-def screenshot(page_url: str, out: Path, *, size: tuple[int, int] = (1600, 1000),
-               ready_js: str = "document.body.classList.contains('-first-byte')",
-               settle_s: float = 3.0, timeout: float = 90.0) -> Path:
+def screenshot(
+    page_url: str,
+    out: Path,
+    *,
+    size: tuple[int, int] = (1600, 1000),
+    ready_js: str = "document.body.classList.contains('-first-byte')",
+    settle_s: float = 3.0,
+    timeout: float = 90.0,
+) -> Path:
     """Open ``page_url`` in headless Chromium, wait for ``ready_js`` and ``settle_s``,
     write the PNG to ``out``."""
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     if chromium is None:
         raise FileNotFoundError("chromium is not installed (apt-get install chromium)")
     with tempfile.TemporaryDirectory(prefix="fpev-chromium-") as profile:
-        proc = subprocess.Popen([chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
-                                 f"--window-size={size[0]},{size[1]}", "about:blank"],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                start_new_session=True)  # its helpers in one group
+        proc = subprocess.Popen(
+            [
+                chromium,
+                *CHROMIUM_FLAGS,
+                f"--user-data-dir={profile}",
+                f"--window-size={size[0]},{size[1]}",
+                "about:blank",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )  # its helpers in one group
         try:
             port_file = Path(profile) / "DevToolsActivePort"
             deadline = time.monotonic() + 60
@@ -164,8 +210,11 @@ def screenshot(page_url: str, out: Path, *, size: tuple[int, int] = (1600, 1000)
             port = int(port_file.read_text().splitlines()[0])
             targets = json.loads(wait_http(f"http://127.0.0.1:{port}/json/list"))
             page = next(t for t in targets if t.get("type") == "page")
-            png = asyncio.run(_cdp_screenshot(page["webSocketDebuggerUrl"], page_url, size,
-                                              ready_js, settle_s, timeout))
+            png = asyncio.run(
+                _cdp_screenshot(
+                    page["webSocketDebuggerUrl"], page_url, size, ready_js, settle_s, timeout
+                )
+            )
         finally:
             _stop_group(proc)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -183,16 +232,29 @@ def svg_size(path: Path) -> tuple[int, int]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="PNG to write")
-    parser.add_argument("--settle", type=float, default=3.0,
-                        help="seconds to wait after the first bytes (default: 3)")
-    parser.add_argument("--svg", type=Path, default=None,
-                        help="draw this SVG (e.g. from --snapshot-svg) instead of the web page")
+    parser.add_argument(
+        "--settle",
+        type=float,
+        default=3.0,
+        help="seconds to wait after the first bytes (default: 3)",
+    )
+    parser.add_argument(
+        "--svg",
+        type=Path,
+        default=None,
+        help="draw this SVG (e.g. from --snapshot-svg) instead of the web page",
+    )
     parser.add_argument("monitor_args", nargs="*", help="options for fpev-can monitor")
     args = parser.parse_args()
     if args.svg is not None:
         width, height = svg_size(args.svg)
-        screenshot(args.svg.resolve().as_uri(), args.out, size=(width, height),
-                   ready_js="true", settle_s=1.0)
+        screenshot(
+            args.svg.resolve().as_uri(),
+            args.out,
+            size=(width, height),
+            ready_js="true",
+            settle_s=1.0,
+        )
     else:
         with MonitorServer(args.monitor_args) as server:
             screenshot(server.url, args.out, settle_s=args.settle)

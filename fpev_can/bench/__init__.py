@@ -40,7 +40,24 @@ from fpev_can.bench.stats import percentiles
 from fpev_can.bench.stream import Stream, fill_input, load_stream, stream_log
 from fpev_can.bench.table import format_table, table_rows
 
-__all__ = ["BASELINE_SWITCH_INTERVAL_S", "BUS_FRAMES_PER_S", "MISS_KINDS", "SWITCH_INTERVAL_S",
-           "TARGETS", "BenchOptions", "Stream", "bench_codec", "bench_cycle", "bench_replay",
-           "closed_loop", "fill_input", "format_table", "load_stream", "percentiles",
-           "run_all", "stream_log", "table_rows", "targets_met"]
+__all__ = [
+    "BASELINE_SWITCH_INTERVAL_S",
+    "BUS_FRAMES_PER_S",
+    "MISS_KINDS",
+    "SWITCH_INTERVAL_S",
+    "TARGETS",
+    "BenchOptions",
+    "Stream",
+    "bench_codec",
+    "bench_cycle",
+    "bench_replay",
+    "closed_loop",
+    "fill_input",
+    "format_table",
+    "load_stream",
+    "percentiles",
+    "run_all",
+    "stream_log",
+    "table_rows",
+    "targets_met",
+]

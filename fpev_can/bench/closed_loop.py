@@ -50,7 +50,7 @@ class _VehicleBus:
         self.bus = bus
         self.torque_id = torque_id
         self.first_id = first_sensor_id
-        self.burst_t = array.array("d")    # time.time() of each burst's first wheel frame
+        self.burst_t = array.array("d")  # time.time() of each burst's first wheel frame
         self.torque_t = array.array("d")
         self.sent_t = array.array("d")
         self.sent_id = array.array("l")
@@ -93,13 +93,23 @@ class _ControllerBus:
 
 
 #: Why a counted cycle ran on its deadline (see :func:`classify_misses`).
-MISS_KINDS = ("no_sensor_frame", "vehicle_stalled_mid_burst", "controller_starved",
-              "next_cycle_frame_first")
+MISS_KINDS = (
+    "no_sensor_frame",
+    "vehicle_stalled_mid_burst",
+    "controller_starved",
+    "next_cycle_frame_first",
+)
 
 
-def classify_misses(late_idx: np.ndarray, cyc_t: np.ndarray, cb: _ControllerBus,
-                    vb: _VehicleBus, sensor_ids: list[int], deadline_s: float,
-                    gc_spans: np.ndarray) -> dict[str, Any]:
+def classify_misses(
+    late_idx: np.ndarray,
+    cyc_t: np.ndarray,
+    cb: _ControllerBus,
+    vb: _VehicleBus,
+    sensor_ids: list[int],
+    deadline_s: float,
+    gc_spans: np.ndarray,
+) -> dict[str, Any]:
     """Sort each deadline cycle by what the frame notes show.
 
     The frames of a cycle are those the controller read after the previous cycle ran:
@@ -110,10 +120,14 @@ def classify_misses(late_idx: np.ndarray, cyc_t: np.ndarray, cb: _ControllerBus,
     the set was complete (a frame of the next burst came before the set was). ``with_gc``
     counts those during which a garbage collection ran.
     """
-    read_t, read_id = np.frombuffer(cb.read_t, dtype=float), np.frombuffer(cb.read_id,
-                                                                          dtype=np.int64)
-    sent_t, sent_id = np.frombuffer(vb.sent_t, dtype=float), np.frombuffer(vb.sent_id,
-                                                                          dtype=np.int64)
+    read_t, read_id = (
+        np.frombuffer(cb.read_t, dtype=float),
+        np.frombuffer(cb.read_id, dtype=np.int64),
+    )
+    sent_t, sent_id = (
+        np.frombuffer(vb.sent_t, dtype=float),
+        np.frombuffer(vb.sent_id, dtype=np.int64),
+    )
     sensor = set(sensor_ids)
     sent_of: dict[int, np.ndarray] = {fid: sent_t[sent_id == fid] for fid in sensor}
     read_of: dict[int, np.ndarray] = {fid: np.where(read_id == fid)[0] for fid in sensor}
@@ -149,8 +163,11 @@ def classify_misses(late_idx: np.ndarray, cyc_t: np.ndarray, cb: _ControllerBus,
                     snd = sent_of[fid]
                     k = np.searchsorted(snd, first_sent - 1e-4)
                     last = max(last, snd[k] if k < len(snd) else np.inf)
-                kinds["vehicle_stalled_mid_burst" if last > start + deadline_s
-                      else "controller_starved"] += 1
+                kinds[
+                    "vehicle_stalled_mid_burst"
+                    if last > start + deadline_s
+                    else "controller_starved"
+                ] += 1
         if len(g0) and bool(((g1 >= start) & (g0 <= hi)).any()):
             with_gc += 1
     out: dict[str, Any] = dict(kinds)
@@ -159,13 +176,12 @@ def classify_misses(late_idx: np.ndarray, cyc_t: np.ndarray, cb: _ControllerBus,
     return out
 
 
-
 class CycleNotes:
     """The controller's ``on_cycle``: when each cycle ended and whether it was a deadline
     cycle (called after ``node.cycle_latencies`` got the cycle's entry)."""
 
     def __init__(self) -> None:
-        self.t = array.array("d")     # perf_counter at the end of each controller cycle
+        self.t = array.array("d")  # perf_counter at the end of each controller cycle
         self.late = array.array("d")  # 1.0 where the cycle was a deadline cycle
         self._last = 0
 
@@ -179,9 +195,12 @@ class CycleNotes:
         """Write the notes and the node's per-cycle latencies as ``.npz`` (arrays
         ``cycle_end_s``, ``late``, ``latency_us``; read back by :meth:`load`)."""
         with open(path, "wb") as f:
-            np.savez(f, cycle_end_s=np.frombuffer(self.t, dtype=float),
-                     late=np.frombuffer(self.late, dtype=float),
-                     latency_us=np.frombuffer(latency_us, dtype=float))
+            np.savez(
+                f,
+                cycle_end_s=np.frombuffer(self.t, dtype=float),
+                late=np.frombuffer(self.late, dtype=float),
+                latency_us=np.frombuffer(latency_us, dtype=float),
+            )
 
     @staticmethod
     def load(path: Path) -> dict[str, np.ndarray]:
@@ -243,6 +262,7 @@ class _ThreadNotes:
                 os.sched_setscheduler(0, *old)
             except OSError as exc:
                 log.warning("could not restore the %s thread's scheduling: %s", name, exc)
+
         return restore
 
 
@@ -267,10 +287,17 @@ class _LoopRun:
     cpu_fraction: float | None
 
 
-def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
-                switch_interval_s: float | None = SWITCH_INTERVAL_S, warmup_s: float = 0.1,
-                progress_every_s: float = 10.0, label: str = "closed loop",
-                realtime_priority: int | None = None) -> dict[str, Any]:
+def closed_loop(
+    cfg: Config,
+    proto: Protocol,
+    duration_s: float,
+    *,
+    switch_interval_s: float | None = SWITCH_INTERVAL_S,
+    warmup_s: float = 0.1,
+    progress_every_s: float = 10.0,
+    label: str = "closed loop",
+    realtime_priority: int | None = None,
+) -> dict[str, Any]:
     """Controller node and wall-clock vehicle node, each in a thread of this process, on
     python-can's virtual bus for ``duration_s`` (plus ``warmup_s`` not counted).
 
@@ -298,9 +325,14 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
     watch = GcWatch()
 
     def progress(elapsed_s: float) -> None:
-        log.info("%s: %.0f / %.0f s, %d controller cycles, %d deadline cycles so far",
-                 label, elapsed_s, duration_s + warmup_s, station.stats.cycles,
-                 station.stats.deadline_cycles)
+        log.info(
+            "%s: %.0f / %.0f s, %d controller cycles, %d deadline cycles so far",
+            label,
+            elapsed_s,
+            duration_s + warmup_s,
+            station.stats.cycles,
+            station.stats.deadline_cycles,
+        )
 
     sampler = LoadSampler(progress, progress_every_s=progress_every_s)
     channel = f"fpev-bench-{os.getpid()}-{time.monotonic_ns()}"
@@ -308,37 +340,65 @@ def closed_loop(cfg: Config, proto: Protocol, duration_s: float, *,
         veh_bus = _VehicleBus(veh_raw, proto.torque_message.frame_id, proto.wheel_ids[0])
         ctrl_bus = _ControllerBus(ctrl_raw)
         # The two wrappers are duck-typed buses (send/recv/shutdown of the wrapped one).
-        node = ControllerNode(station, cast(can.BusABC, ctrl_bus), lockstep=False,
-                              on_cycle=cycles, keep_cycle_latencies=True)
+        node = ControllerNode(
+            station,
+            cast(can.BusABC, ctrl_bus),
+            lockstep=False,
+            on_cycle=cycles,
+            keep_cycle_latencies=True,
+        )
         load = MachineLoad()
         try:
             sys.setswitchinterval(si)
             frozen_gc()
             gc.callbacks.append(watch)
-            log.info("%s: %.0f s at 1 kHz wall clock, switch interval %g s", label,
-                     duration_s, si)
+            log.info("%s: %.0f s at 1 kHz wall clock, switch interval %g s", label, duration_s, si)
             cpu0, wall0 = time.process_time(), time.perf_counter()
             sampler.start()
-            csum, vs = run_node_pair(node, vehicle, cast(can.BusABC, veh_bus), cycles=n_cycles,
-                                     lockstep=False,
-                                     on_vehicle_cycle=threads.vehicle_cycle,
-                                     thread_scope=threads.scope)
+            csum, vs = run_node_pair(
+                node,
+                vehicle,
+                cast(can.BusABC, veh_bus),
+                cycles=n_cycles,
+                lockstep=False,
+                on_vehicle_cycle=threads.vehicle_cycle,
+                thread_scope=threads.scope,
+            )
             cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
         finally:
             sampler.stop()
             if watch in gc.callbacks:
                 gc.callbacks.remove(watch)
             sys.setswitchinterval(old_si)
-    return _figures(_LoopRun(
-        cfg, proto, node, csum, vs, cycles, threads, ctrl_bus, veh_bus, watch,
-        sampler.samples, load.result(), si, warmup_s, round(cpu / wall, 3) if wall > 0 else None))
+    return _figures(
+        _LoopRun(
+            cfg,
+            proto,
+            node,
+            csum,
+            vs,
+            cycles,
+            threads,
+            ctrl_bus,
+            veh_bus,
+            watch,
+            sampler.samples,
+            load.result(),
+            si,
+            warmup_s,
+            round(cpu / wall, 3) if wall > 0 else None,
+        )
+    )
 
 
 def _jitter(period_us: np.ndarray) -> dict[str, Any]:
     a = np.abs(period_us)
-    return {"std": round(float(np.std(period_us)), 2),
-            "p99_abs": round(float(np.percentile(a, 99)), 2),
-            "max_abs": round(float(np.max(a)), 2), "n": int(len(period_us))}
+    return {
+        "std": round(float(np.std(period_us)), 2),
+        "p99_abs": round(float(np.percentile(a, 99)), 2),
+        "max_abs": round(float(np.max(a)), 2),
+        "n": int(len(period_us)),
+    }
 
 
 def _figures(run: _LoopRun) -> dict[str, Any]:
@@ -367,12 +427,20 @@ def _figures(run: _LoopRun) -> dict[str, Any]:
         ok = idx < len(tq)
         s2t = (tq[idx[ok]] - bursts[ok]) * 1e6
     late_idx = np.where(inside & (late > 0))[0]
-    causes = classify_misses(late_idx, t, run.ctrl_bus, run.veh_bus, run.proto.sensor_ids,
-                             run.node.deadline_s, np.frombuffer(run.gc_watch.spans, dtype=float))
+    causes = classify_misses(
+        late_idx,
+        t,
+        run.ctrl_bus,
+        run.veh_bus,
+        run.proto.sensor_ids,
+        run.node.deadline_s,
+        np.frombuffer(run.gc_watch.spans, dtype=float),
+    )
     miss_abs = t[late_idx]
     miss_t = miss_abs - t_a
     return {
-        "duration_s": round(t_b - t_a, 3), "cycles": int(inside.sum()),
+        "duration_s": round(t_b - t_a, 3),
+        "cycles": int(inside.sum()),
         "deadline_misses": int(late[inside].sum()),
         "vehicle_cycles": vs.cycles,
         "latency_us": percentiles(lat_in),
@@ -381,20 +449,26 @@ def _figures(run: _LoopRun) -> dict[str, Any]:
         "vehicle_overruns": vs.overruns,
         "vehicle_max_lag_us": round(vs.max_lag_s * 1e6, 1),
         "vehicle_burst_period_jitter_us": _jitter(bperiod),
-        "torque_frames_applied": vs.torque_frames, "torque_rejected": vs.torque_rejected,
-        "crc_errors": csum.crc_errors, "counter_errors": csum.counter_errors,
+        "torque_frames_applied": vs.torque_frames,
+        "torque_rejected": vs.torque_rejected,
+        "crc_errors": csum.crc_errors,
+        "counter_errors": csum.counter_errors,
         "deadline_cycles_outside_window": int(late[~inside].sum()),
-        "switch_interval_s": run.switch_interval_s, "warmup_s": run.warmup_s,
+        "switch_interval_s": run.switch_interval_s,
+        "warmup_s": run.warmup_s,
         "scheduling": run.threads.sched,
         "vehicle_substeps": run.cfg.simulation.substeps,
         "process_cpu_fraction": run.cpu_fraction,
         "gc": run.gc_watch.result(),
-        "context_switches": {k: {"voluntary": v[0], "involuntary": v[1]}
-                             for k, v in run.threads.switches.items()},
+        "context_switches": {
+            k: {"voluntary": v[0], "involuntary": v[1]} for k, v in run.threads.switches.items()
+        },
         "miss_times_s": [round(float(x), 4) for x in miss_t[:200]],
-        "miss_seconds_histogram": np.bincount(miss_t.astype(int),
-                                              minlength=int(t_b - t_a) + 1).tolist()
-        if len(miss_t) else [],
+        "miss_seconds_histogram": np.bincount(
+            miss_t.astype(int), minlength=int(t_b - t_a) + 1
+        ).tolist()
+        if len(miss_t)
+        else [],
         "machine": run.machine,
         "misses_by_machine_load": misses_by_load(run.samples, miss_abs, t_a, t_b),
         "miss_causes": causes,

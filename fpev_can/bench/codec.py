@@ -12,8 +12,14 @@ from fpev_can.bench.stream import Stream
 from fpev_can.nodes.protocol import Protocol
 
 
-def bench_codec(stream: Stream, proto: Protocol, *, repeat: int = 5, block: int = 500,
-                max_cycles: int | None = None) -> dict[str, Any]:
+def bench_codec(
+    stream: Stream,
+    proto: Protocol,
+    *,
+    repeat: int = 5,
+    block: int = 500,
+    max_cycles: int | None = None,
+) -> dict[str, Any]:
     """Per cycle: decode four wheel frames and ACCEL, encode TORQUE_CMD; ours vs cantools.
 
     The stream is cut into blocks of ``block`` cycles; the three variants run block by
@@ -36,8 +42,7 @@ def bench_codec(stream: Stream, proto: Protocol, *, repeat: int = 5, block: int 
         dec = tq.decode(stream.torque[k])
         payload = [dec[tq.signal_index(n)] for n in tq.payload_names]
         ours_in.append((sensors, payload, dec[i_ctr]))
-        theirs_in.append((sensors, db.decode_message(tid, stream.torque[k],
-                                                      decode_choices=False)))
+        theirs_in.append((sensors, db.decode_message(tid, stream.torque[k], decode_choices=False)))
 
     def ours(cycles_in: list) -> None:
         for sensors, payload, counter in cycles_in:
@@ -63,8 +68,11 @@ def bench_codec(stream: Stream, proto: Protocol, *, repeat: int = 5, block: int 
             data = bytearray(encode_message(tid, values))
             data[0] = e2e_crc(tid, bytes(data[1:]))
 
-    variants = (("ours", ours, ours_in), ("cantools", cantools_plain, theirs_in),
-                ("cantools_e2e", cantools_e2e, theirs_in))
+    variants = (
+        ("ours", ours, ours_in),
+        ("cantools", cantools_plain, theirs_in),
+        ("cantools_e2e", cantools_e2e, theirs_in),
+    )
     starts = list(range(0, len(cycles), block))
     best = {name: [float("inf")] * len(starts) for name, _, _ in variants}
     clock = time.perf_counter_ns
@@ -72,7 +80,7 @@ def bench_codec(stream: Stream, proto: Protocol, *, repeat: int = 5, block: int 
     for _ in range(max(1, repeat)):
         for b, s0 in enumerate(starts):
             for name, fn, data in variants:
-                chunk = data[s0:s0 + block]
+                chunk = data[s0 : s0 + block]
                 t0 = clock()
                 fn(chunk)
                 best[name][b] = min(best[name][b], (clock() - t0) / 1e3 / len(chunk))
@@ -83,6 +91,7 @@ def bench_codec(stream: Stream, proto: Protocol, *, repeat: int = 5, block: int 
         "codec_speedup_vs_cantools": round(res["cantools"] / res["ours"], 2),
         "cantools_e2e_us_per_cycle": round(res["cantools_e2e"], 3),
         "codec_speedup_vs_cantools_e2e": round(res["cantools_e2e"] / res["ours"], 2),
-        "codec_cycles": len(cycles), "codec_block_cycles": block, "codec_repeat": repeat,
+        "codec_cycles": len(cycles),
+        "codec_block_cycles": block,
+        "codec_repeat": repeat,
     }
-

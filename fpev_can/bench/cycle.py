@@ -64,8 +64,7 @@ def time_station(cfg: Config, proto: Protocol, stream: Stream, passes: int = 1) 
     return sm
 
 
-def time_cantools_cycle(cfg: Config, proto: Protocol, stream: Stream,
-                        passes: int = 1) -> Samples:
+def time_cantools_cycle(cfg: Config, proto: Protocol, stream: Stream, passes: int = 1) -> Samples:
     """Baseline per cycle: cantools ``decode_message`` of the cycle's frames into a
     :class:`CycleInput`, ``core.step``, cantools ``encode_message`` of TORQUE_CMD. No
     CRC, counter, age or fault checks (the station does those)."""
@@ -120,12 +119,16 @@ def bench_cycle(cfg: Config, proto: Protocol, stream: Stream, passes: int) -> di
     machine is shared)."""
     out: dict[str, Any] = {}
     load = MachineLoad()
-    for key, sm in (("cycle_compute", time_core(cfg, stream, passes)),
-                    ("cycle_station", time_station(cfg, proto, stream, passes)),
-                    ("cycle_cantools", time_cantools_cycle(cfg, proto, stream, passes))):
+    for key, sm in (
+        ("cycle_compute", time_core(cfg, stream, passes)),
+        ("cycle_station", time_station(cfg, proto, stream, passes)),
+        ("cycle_cantools", time_cantools_cycle(cfg, proto, stream, passes)),
+    ):
         out[f"{key}_us"], out[f"{key}_cpu_us"] = sm.result()
-    out["cycle_stream"] = {"cycles": len(stream), "passes": passes,
-                           "timer_overhead_ns": round(timer_overhead_ns(), 1),
-                           "machine": load.result()}
+    out["cycle_stream"] = {
+        "cycles": len(stream),
+        "passes": passes,
+        "timer_overhead_ns": round(timer_overhead_ns(), 1),
+        "machine": load.result(),
+    }
     return out
-

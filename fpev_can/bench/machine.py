@@ -23,12 +23,15 @@ from fpev_can.nodes.realtime import RateKeeper
 def machine_info() -> dict[str, Any]:
     """Interpreter, platform, CPUs, library versions and load average of this machine."""
     info: dict[str, Any] = {
-        "python": platform.python_version(), "implementation": platform.python_implementation(),
-        "platform": platform.platform(), "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "implementation": platform.python_implementation(),
+        "platform": platform.platform(),
+        "cpus": os.cpu_count(),
         "python_can": can.__version__,
     }
     try:
         import cantools
+
         info["cantools"] = cantools.__version__
     except (ImportError, AttributeError):
         pass
@@ -49,12 +52,15 @@ class MachineLoad:
         wall = time.perf_counter() - self.t0
         own = time.process_time() - self.own0
         stat = proc_stat()
-        out: dict[str, Any] = {"wall_s": round(wall, 2), "own_cpus": round(own / wall, 2)
-                               if wall > 0 else None, "loadavg": loadavg()}
+        out: dict[str, Any] = {
+            "wall_s": round(wall, 2),
+            "own_cpus": round(own / wall, 2) if wall > 0 else None,
+            "loadavg": loadavg(),
+        }
         if stat and self.stat0:
             hz = os.sysconf("SC_CLK_TCK")
             d = [b - a for a, b in zip(self.stat0, stat, strict=True)]
-            busy = (sum(d[:3]) + sum(d[5:8])) / hz   # user nice system, irq softirq steal
+            busy = (sum(d[:3]) + sum(d[5:8])) / hz  # user nice system, irq softirq steal
             out["machine_busy_cpus"] = round(busy / wall, 2)
             out["others_cpus"] = round(max(0.0, busy - own) / wall, 2)
             out["steal_cpus"] = round(d[7] / hz / wall, 3) if len(d) > 7 else None
@@ -76,15 +82,19 @@ class LoadSampler:
     :meth:`start`, the last at :meth:`stop`), and ``progress(elapsed_s)`` called every
     ``progress_every_s``."""
 
-    def __init__(self, progress: Callable[[float], None] | None = None, *,
-                 progress_every_s: float = 10.0, period_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        progress: Callable[[float], None] | None = None,
+        *,
+        progress_every_s: float = 10.0,
+        period_s: float = 1.0,
+    ) -> None:
         self.samples: list[tuple[float, list[int] | None, float]] = []
         self._progress = progress
         self._progress_every_s = progress_every_s
         self._period_s = period_s
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="bench-load-sampler",
-                                        daemon=True)
+        self._thread = threading.Thread(target=self._run, name="bench-load-sampler", daemon=True)
 
     @staticmethod
     def sample() -> tuple[float, list[int] | None, float]:
@@ -123,14 +133,28 @@ def source_state() -> dict[str, Any]:
     belong to the working tree, not necessarily to the commit)."""
     root = Path(__file__).resolve().parents[2]
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, check=False,
-                                capture_output=True, text=True, timeout=5).stdout.strip()
-        status = subprocess.run(["git", "status", "--porcelain", "--", "fpev_can"], cwd=root,
-                                check=False, capture_output=True, text=True, timeout=5).stdout
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=root,
+            check=False,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--", "fpev_can"],
+            cwd=root,
+            check=False,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout
     except (OSError, subprocess.SubprocessError):
         return {}
-    return {"commit": commit or None,
-            "modified": sorted(line[3:] for line in status.splitlines() if line[3:])}
+    return {
+        "commit": commit or None,
+        "modified": sorted(line[3:] for line in status.splitlines() if line[3:]),
+    }
 
 
 def loadavg() -> list[float]:
@@ -139,7 +163,6 @@ def loadavg() -> list[float]:
         return [round(x, 2) for x in os.getloadavg()]
     except OSError:
         return []
-
 
 
 class GcWatch:
@@ -163,13 +186,12 @@ class GcWatch:
             self.spans.append(t1)
 
     def result(self) -> dict[str, Any]:
-        return {"collections": list(self.count), "max_pause_us": [round(x, 1)
-                                                                   for x in self.max_us]}
+        return {"collections": list(self.count), "max_pause_us": [round(x, 1) for x in self.max_us]}
 
 
-
-def misses_by_load(samples: list, miss_abs: np.ndarray, t_a: float, t_b: float,
-                    quiet: float = 0.25) -> dict[str, Any]:
+def misses_by_load(
+    samples: list, miss_abs: np.ndarray, t_a: float, t_b: float, quiet: float = 0.25
+) -> dict[str, Any]:
     """Deadline misses in the seconds when other processes and the hypervisor (steal)
     took less than ``quiet`` CPUs together, and in the others; one /proc/stat sample a
     second."""
@@ -182,7 +204,7 @@ def misses_by_load(samples: list, miss_abs: np.ndarray, t_a: float, t_b: float,
         if hi <= lo or not s0 or not s1:
             continue
         d = [b - a for a, b in zip(s0, s1, strict=True)]
-        busy = (sum(d[:3]) + sum(d[5:8])) / hz   # steal (d[7]) included
+        busy = (sum(d[:3]) + sum(d[5:8])) / hz  # steal (d[7]) included
         o = max(0.0, busy - (c1 - c0)) / (t1 - t0)
         others.append(round(o, 2))
         m = int(((miss_abs >= t0) & (miss_abs < t1)).sum())
@@ -192,15 +214,21 @@ def misses_by_load(samples: list, miss_abs: np.ndarray, t_a: float, t_b: float,
         else:
             loaded_s += hi - lo
             loaded_m += m
-    return {"quiet_threshold_cpus": quiet, "quiet_s": round(quiet_s, 1), "quiet_misses": quiet_m,
-            "loaded_s": round(loaded_s, 1), "loaded_misses": loaded_m,
-            "others_cpus_per_s": others}
+    return {
+        "quiet_threshold_cpus": quiet,
+        "quiet_s": round(quiet_s, 1),
+        "quiet_misses": quiet_m,
+        "loaded_s": round(loaded_s, 1),
+        "loaded_misses": loaded_m,
+        "others_cpus_per_s": others,
+    }
 
 
 def thread_switches() -> tuple[int, int]:
     """(voluntary, involuntary) context switches of the calling thread so far."""
     try:
         import resource
+
         ru = resource.getrusage(resource.RUSAGE_THREAD)
         return ru.ru_nvcsw, ru.ru_nivcsw
     except (ImportError, AttributeError, OSError):

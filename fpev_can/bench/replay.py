@@ -57,7 +57,5 @@ def bench_replay(path: Path, cfg: Config, proto: Protocol, *, repeat: int = 2) -
         "replay_baseline_frames_per_s": round(base),
         "replay_speedup_vs_baseline": round(per_s / base, 2),
         "replay_realtime_factor": round(per_s / BUS_FRAMES_PER_S, 1),
-        "replay_log": {"path": str(path), "frames": n, "baseline_frames": count,
-                       "repeat": repeat},
+        "replay_log": {"path": str(path), "frames": n, "baseline_frames": count, "repeat": repeat},
     }
-

@@ -30,13 +30,13 @@ STREAM_BENCHMARKS = ("codec", "cycle", "replay")
 
 #: Targets, by JSON key (see docs/bench.md).
 TARGETS = {
-    "codec_speedup_vs_cantools": 5.0,          # at least
-    "cycle_compute_us.p50": 50.0,              # at most
-    "cycle_compute_us.p999": 250.0,            # at most
-    "closed_loop.deadline_misses": 0,          # at most, in 60 s
-    "closed_loop_two_process.deadline_misses": 0,   # at most, in 60 s
+    "codec_speedup_vs_cantools": 5.0,  # at least
+    "cycle_compute_us.p50": 50.0,  # at most
+    "cycle_compute_us.p999": 250.0,  # at most
+    "closed_loop.deadline_misses": 0,  # at most, in 60 s
+    "closed_loop_two_process.deadline_misses": 0,  # at most, in 60 s
     "closed_loop_two_process.latency_us.p99": 300.0,  # at most
-    "replay_frames_per_s": 300_000.0,          # at least
+    "replay_frames_per_s": 300_000.0,  # at least
 }
 
 
@@ -67,8 +67,14 @@ class BenchOptions:
     def make(cls, duration_s: float | None, quick: bool, **kw: Any) -> BenchOptions:
         """Defaults (short ones with ``quick``), then every keyword that is not None."""
         if quick:
-            o = cls(duration_s=duration_s if duration_s is not None else 1.0, quick=True,
-                    stream_s=2.0, baseline_loop_s=0.5, passes=1, repeat=2)
+            o = cls(
+                duration_s=duration_s if duration_s is not None else 1.0,
+                quick=True,
+                stream_s=2.0,
+                baseline_loop_s=0.5,
+                passes=1,
+                repeat=2,
+            )
         else:
             o = cls(duration_s=duration_s if duration_s is not None else 60.0)
         for k, v in kw.items():
@@ -78,8 +84,9 @@ class BenchOptions:
         return o
 
 
-def run_all(cfg: Config, proto: Protocol, opts: BenchOptions,
-            progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+def run_all(
+    cfg: Config, proto: Protocol, opts: BenchOptions, progress: Callable[[str], None] | None = None
+) -> dict[str, Any]:
     """Every benchmark (or those of ``opts.only``), the targets and which were met, as
     one JSON-ready dict.
 
@@ -87,28 +94,42 @@ def run_all(cfg: Config, proto: Protocol, opts: BenchOptions,
     """
     stage = progress or (lambda _name: None)
     t_all = time.perf_counter()
-    result: dict[str, Any] = {"machine": machine_info(), "source": source_state(),
-                              "options": {k: getattr(opts, k) for k in opts.__dataclass_fields__}}
+    result: dict[str, Any] = {
+        "machine": machine_info(),
+        "source": source_state(),
+        "options": {k: getattr(opts, k) for k in opts.__dataclass_fields__},
+    }
     if any(opts.wants(b) for b in STREAM_BENCHMARKS):
         _stream_benchmarks(cfg, proto, opts, result, stage)
     if opts.wants("closed_loop"):
         prio = cfg.service.rt_priority if opts.realtime else None
         stage("closed loop")
-        result["closed_loop"] = closed_loop(cfg, proto, opts.duration_s,
-                                            switch_interval_s=opts.switch_interval_s,
-                                            realtime_priority=prio)
+        result["closed_loop"] = closed_loop(
+            cfg,
+            proto,
+            opts.duration_s,
+            switch_interval_s=opts.switch_interval_s,
+            realtime_priority=prio,
+        )
         if opts.baseline_loop_s > 0:
             stage("closed loop baseline")
             result["closed_loop_baseline"] = closed_loop(
-                cfg, proto, opts.baseline_loop_s,
+                cfg,
+                proto,
+                opts.baseline_loop_s,
                 switch_interval_s=BASELINE_SWITCH_INTERVAL_S,
                 label=f"closed loop baseline (switch interval {BASELINE_SWITCH_INTERVAL_S} s)",
-                realtime_priority=prio)
+                realtime_priority=prio,
+            )
     if opts.wants("closed_loop_two_process"):
         stage("closed loop, two processes")
         result["closed_loop_two_process"] = closed_loop_two_process(
-            opts.duration_s, config=Path(opts.config_path) if opts.config_path else None,
-            warmup_s=0.1 if opts.quick else 0.5, realtime=opts.realtime, pin=opts.realtime)
+            opts.duration_s,
+            config=Path(opts.config_path) if opts.config_path else None,
+            warmup_s=0.1 if opts.quick else 0.5,
+            realtime=opts.realtime,
+            pin=opts.realtime,
+        )
     result["targets"] = dict(TARGETS)
     result["met"] = targets_met(result)
     result["machine"]["loadavg_after"] = loadavg()
@@ -128,26 +149,38 @@ def stages(opts: BenchOptions) -> list[str]:
     return names
 
 
-def _stream_benchmarks(cfg: Config, proto: Protocol, opts: BenchOptions,
-                       result: dict[str, Any], stage: Callable[[str], None]) -> None:
+def _stream_benchmarks(
+    cfg: Config,
+    proto: Protocol,
+    opts: BenchOptions,
+    result: dict[str, Any],
+    stage: Callable[[str], None],
+) -> None:
     """Codec, cycle and replay, over one recorded input stream (generated or cached)."""
     ts = cfg.estimator.sample_time_s
     stage("input stream")
     log.info("input stream: %.0f s of the lockstep closed loop (%s)", opts.stream_s, cfg.name)
     path, cached = stream_log(cfg, proto, int(round(opts.stream_s / ts)), use_cache=opts.use_cache)
     stream = load_stream(path, cfg, proto)
-    result["stream"] = {"path": str(path), "cached": cached, "cycles": len(stream),
-                        "frames": stream.frames_in_log,
-                        "scenario": "launch on ice, 300 Nm per wheel, slip control "
-                                    "from 0.05 s (the config's scenario, extended)"}
+    result["stream"] = {
+        "path": str(path),
+        "cached": cached,
+        "cycles": len(stream),
+        "frames": stream.frames_in_log,
+        "scenario": "launch on ice, 300 Nm per wheel, slip control "
+        "from 0.05 s (the config's scenario, extended)",
+    }
     if opts.wants("codec"):
         stage("codec")
         log.info("codec")
         result.update(bench_codec(stream, proto, repeat=opts.repeat))
     if opts.wants("cycle"):
         stage("cycle")
-        log.info("cycle: core.step, station, cantools baseline (%d cycles x %d)", len(stream),
-                 opts.passes)
+        log.info(
+            "cycle: core.step, station, cantools baseline (%d cycles x %d)",
+            len(stream),
+            opts.passes,
+        )
         result.update(bench_cycle(cfg, proto, stream, opts.passes))
     if opts.wants("replay"):
         stage("replay")
@@ -176,4 +209,3 @@ def targets_met(result: dict) -> dict[str, bool | None]:
         else:
             met[key] = v <= target
     return met
-

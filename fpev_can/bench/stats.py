@@ -15,9 +15,14 @@ def percentiles(values_us: np.ndarray | list[float]) -> dict[str, float]:
     if not len(a):
         a = np.zeros(1)
     p50, p99, p999 = np.percentile(a, (50, 99, 99.9))
-    return {"p50": round(float(p50), 2), "p99": round(float(p99), 2),
-            "p999": round(float(p999), 2), "max": round(float(a.max()), 2),
-            "mean": round(float(a.mean()), 2), "n": int(len(a))}
+    return {
+        "p50": round(float(p50), 2),
+        "p99": round(float(p99), 2),
+        "p999": round(float(p999), 2),
+        "max": round(float(a.max()), 2),
+        "mean": round(float(a.mean()), 2),
+        "n": int(len(a)),
+    }
 
 
 def frozen_gc() -> None:
@@ -51,7 +56,7 @@ class Samples:
         self.k = 0
 
     def result(self) -> tuple[dict[str, Any], dict[str, Any]]:
-        wall, cpu = self.wall[:self.k] / 1e3, self.cpu[:self.k] / 1e3
+        wall, cpu = self.wall[: self.k] / 1e3, self.cpu[: self.k] / 1e3
         off = wall - cpu
         w = percentiles(wall)
         w["preempted"] = int((off > self.PREEMPT_US).sum())

@@ -20,8 +20,14 @@ log = logging.getLogger(__name__)
 Frame = tuple[int, bytes]
 
 
-def stream_log(cfg: Config, proto: Protocol, cycles: int, *, cache_dir: Path | None = None,
-               use_cache: bool = True) -> tuple[Path, bool]:
+def stream_log(
+    cfg: Config,
+    proto: Protocol,
+    cycles: int,
+    *,
+    cache_dir: Path | None = None,
+    use_cache: bool = True,
+) -> tuple[Path, bool]:
     """A candump -L log of ``cycles`` lockstep closed-loop cycles; (path, taken from cache).
 
     The log is the controller's view of the virtual bus (sensor and driver frames in,
@@ -36,8 +42,9 @@ def stream_log(cfg: Config, proto: Protocol, cycles: int, *, cache_dir: Path | N
     cache_dir.mkdir(parents=True, exist_ok=True)
     h = hashlib.sha256()
     h.update(json.dumps(to_dict(cfg), sort_keys=True, default=str).encode())
-    h.update(repr(sorted((m.frame_id, m.name, tuple(m.signal_names)) for m in proto.codec))
-             .encode())
+    h.update(
+        repr(sorted((m.frame_id, m.name, tuple(m.signal_names)) for m in proto.codec)).encode()
+    )
     h.update(f"{cycles}:{__version__}".encode())
     path = cache_dir / f"stream-{cfg.name}-{cycles}-{h.hexdigest()[:12]}.log"
     if use_cache and path.exists() and path.stat().st_size > 0:
@@ -48,8 +55,9 @@ def stream_log(cfg: Config, proto: Protocol, cycles: int, *, cache_dir: Path | N
     if res.vehicle.lockstep_timeouts:
         log.warning("stream log: %d lockstep timeouts", res.vehicle.lockstep_timeouts)
     os.replace(tmp, path)
-    log.info("wrote the input stream %s (%d cycles) in %.1f s", path, cycles,
-             time.perf_counter() - t0)
+    log.info(
+        "wrote the input stream %s (%d cycles) in %.1f s", path, cycles, time.perf_counter() - t0
+    )
     return path, False
 
 
@@ -57,8 +65,8 @@ def stream_log(cfg: Config, proto: Protocol, cycles: int, *, cache_dir: Path | N
 class Stream:
     """A recorded run cut into controller cycles."""
 
-    cycles: list[list[Frame]]              #: received frames of each cycle, in order
-    torque: list[bytes]                    #: the TORQUE_CMD payload sent after each cycle
+    cycles: list[list[Frame]]  #: received frames of each cycle, in order
+    torque: list[bytes]  #: the TORQUE_CMD payload sent after each cycle
     inputs: list[tuple] = field(default_factory=list)  #: the core's input of each cycle
     frames_in_log: int = 0
 
@@ -93,17 +101,34 @@ def load_stream(path: Path, cfg: Config, proto: Protocol) -> Stream:
             ran += sum(1 for fid, _ in st.on_frame(cid, data) if fid == torque_id)
         if ran != 1:
             raise RuntimeError(f"stream cycle {k}: {ran} cycles ran instead of 1")
-        stream.inputs.append((list(inp.load_counts), list(inp.motor_counts),
-                              list(inp.wheel_fresh), list(inp.load_valid), inp.accel_x,
-                              inp.accel_valid, inp.driver_torque, inp.slip_target,
-                              inp.slip_enable, inp.driver_valid))
+        stream.inputs.append(
+            (
+                list(inp.load_counts),
+                list(inp.motor_counts),
+                list(inp.wheel_fresh),
+                list(inp.load_valid),
+                inp.accel_x,
+                inp.accel_valid,
+                inp.driver_torque,
+                inp.slip_target,
+                inp.slip_enable,
+                inp.driver_valid,
+            )
+        )
     return stream
-
 
 
 def fill_input(inp: CycleInput, rec: tuple) -> None:
     """Set ``inp`` to one recorded cycle input of :attr:`Stream.inputs`."""
-    (inp.load_counts, inp.motor_counts, inp.wheel_fresh, inp.load_valid, inp.accel_x,
-     inp.accel_valid, inp.driver_torque, inp.slip_target, inp.slip_enable,
-     inp.driver_valid) = rec
-
+    (
+        inp.load_counts,
+        inp.motor_counts,
+        inp.wheel_fresh,
+        inp.load_valid,
+        inp.accel_x,
+        inp.accel_valid,
+        inp.driver_torque,
+        inp.slip_target,
+        inp.slip_enable,
+        inp.driver_valid,
+    ) = rec

@@ -35,44 +35,88 @@ def _yes(r: dict, key: str) -> str:
 def _codec_rows(r: dict) -> list[Row]:
     f = _f
     rows = []
-    rows.append(("codec, us per cycle (5 decode_e2e + 1 encode_e2e)", ">= 5x faster",
-                 f(r.get("codec_us_per_cycle"), "{:.2f}"),
-                 f(r.get("cantools_us_per_cycle"), "{:.2f}") + " (cantools, no CRC)",
-                 f(r.get("codec_speedup_vs_cantools"), "{:.1f}x"),
-                 _yes(r, "codec_speedup_vs_cantools")))
-    rows.append(("codec vs cantools + CRC, us per cycle", "-",
-                 f(r.get("codec_us_per_cycle"), "{:.2f}"),
-                 f(r.get("cantools_e2e_us_per_cycle"), "{:.2f}") + " (cantools + e2e_crc)",
-                 f(r.get("codec_speedup_vs_cantools_e2e"), "{:.1f}x"), "-"))
+    rows.append(
+        (
+            "codec, us per cycle (5 decode_e2e + 1 encode_e2e)",
+            ">= 5x faster",
+            f(r.get("codec_us_per_cycle"), "{:.2f}"),
+            f(r.get("cantools_us_per_cycle"), "{:.2f}") + " (cantools, no CRC)",
+            f(r.get("codec_speedup_vs_cantools"), "{:.1f}x"),
+            _yes(r, "codec_speedup_vs_cantools"),
+        )
+    )
+    rows.append(
+        (
+            "codec vs cantools + CRC, us per cycle",
+            "-",
+            f(r.get("codec_us_per_cycle"), "{:.2f}"),
+            f(r.get("cantools_e2e_us_per_cycle"), "{:.2f}") + " (cantools + e2e_crc)",
+            f(r.get("codec_speedup_vs_cantools_e2e"), "{:.1f}x"),
+            "-",
+        )
+    )
     return rows
 
 
 def _cycle_rows(r: dict) -> list[Row]:
     f = _f
     rows: list[Row] = []
-    cc, cs, cb = (r.get(k, {}) for k in ("cycle_compute_us", "cycle_station_us",
-                                         "cycle_cantools_us"))
-    for q, tgt, key in (("p50", "<= 50", "cycle_compute_us.p50"), ("p99", "-", None),
-                        ("p999", "<= 250", "cycle_compute_us.p999"), ("max", "-", None)):
-        rows.append((f"core.step, 4 wheels, us {q}", tgt, f(cc.get(q)),
-                     f(cb.get(q)) + " (cantools + step)",
-                     f(cb[q] / cc[q] if cc.get(q) and cb.get(q) else None, "{:.1f}x"),
-                     _yes(r, key) if key else "-"))
+    cc, cs, cb = (
+        r.get(k, {}) for k in ("cycle_compute_us", "cycle_station_us", "cycle_cantools_us")
+    )
+    for q, tgt, key in (
+        ("p50", "<= 50", "cycle_compute_us.p50"),
+        ("p99", "-", None),
+        ("p999", "<= 250", "cycle_compute_us.p999"),
+        ("max", "-", None),
+    ):
+        rows.append(
+            (
+                f"core.step, 4 wheels, us {q}",
+                tgt,
+                f(cc.get(q)),
+                f(cb.get(q)) + " (cantools + step)",
+                f(cb[q] / cc[q] if cc.get(q) and cb.get(q) else None, "{:.1f}x"),
+                _yes(r, key) if key else "-",
+            )
+        )
     for q in ("p50", "p99", "p999", "max"):
-        rows.append((f"station cycle (on_frame x frames, encode), us {q}", "-", f(cs.get(q)),
-                     f(cb.get(q)) + " (cantools + step)",
-                     f(cb[q] / cs[q] if cs.get(q) and cb.get(q) else None, "{:.1f}x"), "-"))
+        rows.append(
+            (
+                f"station cycle (on_frame x frames, encode), us {q}",
+                "-",
+                f(cs.get(q)),
+                f(cb.get(q)) + " (cantools + step)",
+                f(cb[q] / cs[q] if cs.get(q) and cb.get(q) else None, "{:.1f}x"),
+                "-",
+            )
+        )
+
     def quad(d: dict) -> str:
         return " / ".join(f(d.get(q)) for q in ("p50", "p99", "p999", "max")) if d else "-"
 
     bcpu = r.get("cycle_cantools_cpu_us", {})
     for name, key in (("core.step", "cycle_compute"), ("station cycle", "cycle_station")):
-        rows.append((f"{name}, thread CPU time, us p50 / p99 / p999 / max", "-",
-                     quad(r.get(f"{key}_cpu_us", {})), quad(bcpu) + " (cantools + step)",
-                     "-", "-"))
-    rows.append(("cycle samples preempted (wall - CPU > 20 us): core / station", "-",
-                 f"{cc.get('preempted', '-')} / {cs.get('preempted', '-')} of {cc.get('n', '-')}",
-                 f"{cb.get('preempted', '-')} of {cb.get('n', '-')}", "-", "-"))
+        rows.append(
+            (
+                f"{name}, thread CPU time, us p50 / p99 / p999 / max",
+                "-",
+                quad(r.get(f"{key}_cpu_us", {})),
+                quad(bcpu) + " (cantools + step)",
+                "-",
+                "-",
+            )
+        )
+    rows.append(
+        (
+            "cycle samples preempted (wall - CPU > 20 us): core / station",
+            "-",
+            f"{cc.get('preempted', '-')} / {cs.get('preempted', '-')} of {cc.get('n', '-')}",
+            f"{cb.get('preempted', '-')} of {cb.get('n', '-')}",
+            "-",
+            "-",
+        )
+    )
     return rows
 
 
@@ -82,36 +126,76 @@ def _loop_rows(r: dict) -> list[Row]:
     rows: list[Row] = []
     cl, cb2 = r["closed_loop"], r.get("closed_loop_baseline")
     b = cb2 or {}
-    si = (f"switch interval {b.get('switch_interval_s', 0.005):g} s, "
-          f"{b.get('duration_s', 0):.3g} s")
+    si = f"switch interval {b.get('switch_interval_s', 0.005):g} s, {b.get('duration_s', 0):.3g} s"
     fifo = str(cl.get("scheduling", {}).get("controller", "")).startswith("SCHED_FIFO")
-    rows.append(((f"closed loop {cl['duration_s']:.3g} s, switch interval "
-                  f"{cl['switch_interval_s']:g} s{', SCHED_FIFO' if fifo else ''}: "
-                  f"deadline misses (of {cl['cycles']:,} cycles)"), "0",
-                 f"{cl['deadline_misses']}",
-                 f"{b.get('deadline_misses', '-')} (of {b.get('cycles', 0):,}; {si})", "-",
-                 _yes(r, "closed_loop.deadline_misses")))
+    rows.append(
+        (
+            (
+                f"closed loop {cl['duration_s']:.3g} s, switch interval "
+                f"{cl['switch_interval_s']:g} s{', SCHED_FIFO' if fifo else ''}: "
+                f"deadline misses (of {cl['cycles']:,} cycles)"
+            ),
+            "0",
+            f"{cl['deadline_misses']}",
+            f"{b.get('deadline_misses', '-')} (of {b.get('cycles', 0):,}; {si})",
+            "-",
+            _yes(r, "closed_loop.deadline_misses"),
+        )
+    )
     for q in ("p50", "p99", "p999", "max"):
-        rows.append((f"closed loop: node latency, us {q}", "-", f(cl["latency_us"][q]),
-                     f(b.get("latency_us", {}).get(q)), "-", "-"))
+        rows.append(
+            (
+                f"closed loop: node latency, us {q}",
+                "-",
+                f(cl["latency_us"][q]),
+                f(b.get("latency_us", {}).get(q)),
+                "-",
+                "-",
+            )
+        )
     for q in ("p50", "p99", "max"):
-        rows.append((f"closed loop: sensor burst -> TORQUE_CMD, us {q}", "-",
-                     f(cl["sensor_to_torque_us"][q]),
-                     f(b.get("sensor_to_torque_us", {}).get(q)), "-", "-"))
+        rows.append(
+            (
+                f"closed loop: sensor burst -> TORQUE_CMD, us {q}",
+                "-",
+                f(cl["sensor_to_torque_us"][q]),
+                f(b.get("sensor_to_torque_us", {}).get(q)),
+                "-",
+                "-",
+            )
+        )
     j, bj = cl["torque_period_jitter_us"], b.get("torque_period_jitter_us", {})
-    rows.append(("closed loop: TORQUE_CMD period jitter, us std / p99 / max",
-                 "-", f"{j['std']:.1f} / {j['p99_abs']:.1f} / {j['max_abs']:.1f}",
-                 (f"{bj['std']:.1f} / {bj['p99_abs']:.1f} / {bj['max_abs']:.1f}"
-                  if bj else "-"), "-", "-"))
+    rows.append(
+        (
+            "closed loop: TORQUE_CMD period jitter, us std / p99 / max",
+            "-",
+            f"{j['std']:.1f} / {j['p99_abs']:.1f} / {j['max_abs']:.1f}",
+            (f"{bj['std']:.1f} / {bj['p99_abs']:.1f} / {bj['max_abs']:.1f}" if bj else "-"),
+            "-",
+            "-",
+        )
+    )
     vj, vbj = cl["vehicle_burst_period_jitter_us"], b.get("vehicle_burst_period_jitter_us")
-    rows.append(("closed loop: vehicle sensor-burst period jitter, us std / p99 / max", "-",
-                 f"{vj['std']:.1f} / {vj['p99_abs']:.1f} / {vj['max_abs']:.1f}",
-                 (f"{vbj['std']:.1f} / {vbj['p99_abs']:.1f} / {vbj['max_abs']:.1f}"
-                  if vbj else "-"), "-", "-"))
-    rows.append(("closed loop: vehicle overruns / max lag us (warm-up included)", "-",
-                 f"{cl['vehicle_overruns']} / {cl['vehicle_max_lag_us']:,.0f}",
-                 (f"{b['vehicle_overruns']} / {b['vehicle_max_lag_us']:,.0f}" if b else "-"),
-                 "-", "-"))
+    rows.append(
+        (
+            "closed loop: vehicle sensor-burst period jitter, us std / p99 / max",
+            "-",
+            f"{vj['std']:.1f} / {vj['p99_abs']:.1f} / {vj['max_abs']:.1f}",
+            (f"{vbj['std']:.1f} / {vbj['p99_abs']:.1f} / {vbj['max_abs']:.1f}" if vbj else "-"),
+            "-",
+            "-",
+        )
+    )
+    rows.append(
+        (
+            "closed loop: vehicle overruns / max lag us (warm-up included)",
+            "-",
+            f"{cl['vehicle_overruns']} / {cl['vehicle_max_lag_us']:,.0f}",
+            (f"{b['vehicle_overruns']} / {b['vehicle_max_lag_us']:,.0f}" if b else "-"),
+            "-",
+            "-",
+        )
+    )
     return rows
 
 
@@ -121,37 +205,73 @@ def _loop_machine_rows(r: dict) -> list[Row]:
     rows: list[Row] = []
     cl, cb2 = r["closed_loop"], r.get("closed_loop_baseline")
     b = cb2 or {}
+
     def mach(d: dict) -> str:
         m = d.get("machine", {}) if d else {}
         cs_ = d.get("context_switches", {}) if d else {}
         if not m:
             return "-"
-        return (f"{m.get('others_cpus', '-')} others, {m.get('steal_cpus', '-')} steal, "
-                f"{m.get('own_cpus', '-')} own; invol. switches ctrl "
-                f"{cs_.get('controller', {}).get('involuntary', '-')}, veh "
-                f"{cs_.get('vehicle', {}).get('involuntary', '-')}")
-    rows.append(("closed loop: CPUs taken by others (incl. steal) / steal / this process", "-",
-                 mach(cl), mach(cb2 or {}), "-", "-"))
+        return (
+            f"{m.get('others_cpus', '-')} others, {m.get('steal_cpus', '-')} steal, "
+            f"{m.get('own_cpus', '-')} own; invol. switches ctrl "
+            f"{cs_.get('controller', {}).get('involuntary', '-')}, veh "
+            f"{cs_.get('vehicle', {}).get('involuntary', '-')}"
+        )
+
+    rows.append(
+        (
+            "closed loop: CPUs taken by others (incl. steal) / steal / this process",
+            "-",
+            mach(cl),
+            mach(cb2 or {}),
+            "-",
+            "-",
+        )
+    )
 
     def split(d: dict) -> str:
         m = (d or {}).get("misses_by_machine_load")
         if not m:
             return "-"
-        return (f"{m['quiet_misses']} in {m['quiet_s']:g} s quiet, "
-                f"{m['loaded_misses']} in {m['loaded_s']:g} s loaded")
-    rows.append(("closed loop: misses when others + steal < 0.25 CPU (quiet) / more", "-",
-                 split(cl), split(cb2 or {}), "-", "-"))
+        return (
+            f"{m['quiet_misses']} in {m['quiet_s']:g} s quiet, "
+            f"{m['loaded_misses']} in {m['loaded_s']:g} s loaded"
+        )
+
+    rows.append(
+        (
+            "closed loop: misses when others + steal < 0.25 CPU (quiet) / more",
+            "-",
+            split(cl),
+            split(cb2 or {}),
+            "-",
+            "-",
+        )
+    )
 
     def causes(d: dict) -> str:
         c = (d or {}).get("miss_causes")
         if not c:
             return "-"
-        return (f"{c['no_sensor_frame']} / {c['vehicle_stalled_mid_burst']} / "
-                f"{c['controller_starved']} / {c['next_cycle_frame_first']} "
-                f"({c['with_gc']} with GC)")
-    rows.append((("closed loop: misses by cause: no frame / vehicle stalled mid-burst / "
-                  "controller starved / next burst first"), "-", causes(cl), causes(cb2 or {}),
-                 "-", "-"))
+        return (
+            f"{c['no_sensor_frame']} / {c['vehicle_stalled_mid_burst']} / "
+            f"{c['controller_starved']} / {c['next_cycle_frame_first']} "
+            f"({c['with_gc']} with GC)"
+        )
+
+    rows.append(
+        (
+            (
+                "closed loop: misses by cause: no frame / vehicle stalled mid-burst / "
+                "controller starved / next burst first"
+            ),
+            "-",
+            causes(cl),
+            causes(cb2 or {}),
+            "-",
+            "-",
+        )
+    )
 
     def gcs(d: dict) -> str:
         g = (d or {}).get("gc")
@@ -159,13 +279,28 @@ def _loop_machine_rows(r: dict) -> list[Row]:
             return "-"
         c, m = g["collections"], g["max_pause_us"]
         return f"{c[0]}/{c[1]}/{c[2]}, max {m[0]:,.0f}/{m[1]:,.0f}/{m[2]:,.0f} us"
-    rows.append(("closed loop: GC collections gen 0/1/2, longest pause", "-", gcs(cl),
-                 gcs(cb2 or {}), "-", "-"))
+
+    rows.append(
+        (
+            "closed loop: GC collections gen 0/1/2, longest pause",
+            "-",
+            gcs(cl),
+            gcs(cb2 or {}),
+            "-",
+            "-",
+        )
+    )
     for q in ("p50", "p99", "max"):
-        rows.append((f"closed loop: frame sent -> read by the controller, us {q}", "-",
-                     f(cl.get("miss_causes", {}).get("send_to_read_us", {}).get(q)),
-                     f(b.get("miss_causes", {}).get("send_to_read_us", {}).get(q)),
-                     "-", "-"))
+        rows.append(
+            (
+                f"closed loop: frame sent -> read by the controller, us {q}",
+                "-",
+                f(cl.get("miss_causes", {}).get("send_to_read_us", {}).get(q)),
+                f(b.get("miss_causes", {}).get("send_to_read_us", {}).get(q)),
+                "-",
+                "-",
+            )
+        )
     return rows
 
 
@@ -173,75 +308,176 @@ def _two_process_rows(r: dict) -> list[Row]:
     """The two-process closed loop beside the one-process one (when it ran too)."""
     f = _f
     tp, one = r["closed_loop_two_process"], r.get("closed_loop") or {}
-    head = (f"closed loop, two processes over {tp['transport']} {tp['duration_s']:.3g} s, "
-            f"{tp['scheduling']}")
-    rows: list[Row] = [(
-        f"{head}: deadline misses (of {tp['cycles']:,} cycles)", "0", f"{tp['deadline_misses']}",
-        f"{one['deadline_misses']} (of {one['cycles']:,}; one process)" if one else "-", "-",
-        _yes(r, "closed_loop_two_process.deadline_misses"))]
+    head = (
+        f"closed loop, two processes over {tp['transport']} {tp['duration_s']:.3g} s, "
+        f"{tp['scheduling']}"
+    )
+    rows: list[Row] = [
+        (
+            f"{head}: deadline misses (of {tp['cycles']:,} cycles)",
+            "0",
+            f"{tp['deadline_misses']}",
+            f"{one['deadline_misses']} (of {one['cycles']:,}; one process)" if one else "-",
+            "-",
+            _yes(r, "closed_loop_two_process.deadline_misses"),
+        )
+    ]
     for q in ("p50", "p99", "p999", "max"):
-        rows.append((f"closed loop, two processes: node latency, us {q}",
-                     "<= 300" if q == "p99" else "-", f(tp["latency_us"][q]),
-                     f(one.get("latency_us", {}).get(q)) + (" (one process)" if one else ""),
-                     "-", _yes(r, "closed_loop_two_process.latency_us.p99") if q == "p99"
-                     else "-"))
+        rows.append(
+            (
+                f"closed loop, two processes: node latency, us {q}",
+                "<= 300" if q == "p99" else "-",
+                f(tp["latency_us"][q]),
+                f(one.get("latency_us", {}).get(q)) + (" (one process)" if one else ""),
+                "-",
+                _yes(r, "closed_loop_two_process.latency_us.p99") if q == "p99" else "-",
+            )
+        )
     s2t, one_s2t = tp.get("sensor_to_torque_us", {}), one.get("sensor_to_torque_us", {})
     for q in ("p50", "p99", "max"):
-        rows.append((f"closed loop, two processes: sensor burst -> TORQUE_CMD, us {q}", "-",
-                     f(s2t.get(q)), f(one_s2t.get(q)) + (" (one process)" if one else ""),
-                     "-", "-"))
+        rows.append(
+            (
+                f"closed loop, two processes: sensor burst -> TORQUE_CMD, us {q}",
+                "-",
+                f(s2t.get(q)),
+                f(one_s2t.get(q)) + (" (one process)" if one else ""),
+                "-",
+                "-",
+            )
+        )
     c, oc = tp.get("miss_causes"), one.get("miss_causes")
     if c:
         ws = tp.get("miss_causes_with_a_stall")
-        rows.append((("closed loop, two processes: misses by cause: no sensor frame / vehicle "
-                     "stalled mid-burst / controller late"), "-",
-                     f"{c['no_sensor_frame']} / {c['vehicle_stalled_mid_burst']} / "
-                     f"{c['controller_late']}" + (
-                         f" ({ws['no_sensor_frame']} / {ws['vehicle_stalled_mid_burst']} / "
-                         f"{ws['controller_late']} with a machine stall)" if ws else ""),
-                     f"{oc['no_sensor_frame']} / {oc['vehicle_stalled_mid_burst']} / "
-                     f"{oc['controller_starved'] + oc['next_cycle_frame_first']} (one process)"
-                     if oc else "-", "-", "-"))
-    rows.append((("closed loop, two processes: vehicle overruns / max lag us (warm-up "
-                 "included)"), "-", f"{tp['vehicle_overruns']} / {tp['vehicle_max_lag_us']:,.0f}",
-                 f"{one['vehicle_overruns']} / {one['vehicle_max_lag_us']:,.0f}" if one else "-",
-                 "-", "-"))
+        rows.append(
+            (
+                (
+                    "closed loop, two processes: misses by cause: no sensor frame / vehicle "
+                    "stalled mid-burst / controller late"
+                ),
+                "-",
+                f"{c['no_sensor_frame']} / {c['vehicle_stalled_mid_burst']} / "
+                f"{c['controller_late']}"
+                + (
+                    f" ({ws['no_sensor_frame']} / {ws['vehicle_stalled_mid_burst']} / "
+                    f"{ws['controller_late']} with a machine stall)"
+                    if ws
+                    else ""
+                ),
+                f"{oc['no_sensor_frame']} / {oc['vehicle_stalled_mid_burst']} / "
+                f"{oc['controller_starved'] + oc['next_cycle_frame_first']} (one process)"
+                if oc
+                else "-",
+                "-",
+                "-",
+            )
+        )
+    rows.append(
+        (
+            ("closed loop, two processes: vehicle overruns / max lag us (warm-up included)"),
+            "-",
+            f"{tp['vehicle_overruns']} / {tp['vehicle_max_lag_us']:,.0f}",
+            f"{one['vehicle_overruns']} / {one['vehicle_max_lag_us']:,.0f}" if one else "-",
+            "-",
+            "-",
+        )
+    )
     p = tp["processes"]
-    rows.append((("closed loop, two processes: CPU fraction / involuntary switches, "
-                 "controller; vehicle"), "-",
-                 (f"{p['controller']['cpu_fraction_of_window']} / "
-                 f"{p['controller']['involuntary_switches']:,}; "
-                 f"{p['vehicle']['cpu_fraction_of_window']} / "
-                 f"{p['vehicle']['involuntary_switches']:,}"), "-", "-", "-"))
+    rows.append(
+        (
+            (
+                "closed loop, two processes: CPU fraction / involuntary switches, "
+                "controller; vehicle"
+            ),
+            "-",
+            (
+                f"{p['controller']['cpu_fraction_of_window']} / "
+                f"{p['controller']['involuntary_switches']:,}; "
+                f"{p['vehicle']['cpu_fraction_of_window']} / "
+                f"{p['vehicle']['involuntary_switches']:,}"
+            ),
+            "-",
+            "-",
+            "-",
+        )
+    )
     m = tp.get("machine", {})
-    rows.append((("closed loop, two processes: CPUs taken by others (incl. steal) / steal; "
-                 "load average before, after"), "-",
-                 (f"{m.get('others_cpus', '-')} / {m.get('steal_cpus', '-')}; "
-                 f"{m.get('loadavg_before')}, {m.get('loadavg_after')}"), "-", "-", "-"))
+    rows.append(
+        (
+            (
+                "closed loop, two processes: CPUs taken by others (incl. steal) / steal; "
+                "load average before, after"
+            ),
+            "-",
+            (
+                f"{m.get('others_cpus', '-')} / {m.get('steal_cpus', '-')}; "
+                f"{m.get('loadavg_before')}, {m.get('loadavg_after')}"
+            ),
+            "-",
+            "-",
+            "-",
+        )
+    )
     st = tp.get("machine_stalls", {})
     per = st.get("per_cpu", {})
-    rows.append(((f"closed loop, two processes: machine stalls (an idle probe thread woke "
-                 f"> {st.get('stall_threshold_us', 0):,.0f} us late), per CPU; misses with one"),
-                 "-", "; ".join(f"CPU {c}: {v['stalls']}, max {v['wake_late_us']['max']:,.0f} us"
-                                for c, v in per.items()) + f"; {st.get('misses_with_a_stall')} "
-                 f"of {tp['deadline_misses']} misses", "-", "-", "-"))
+    rows.append(
+        (
+            (
+                f"closed loop, two processes: machine stalls (an idle probe thread woke "
+                f"> {st.get('stall_threshold_us', 0):,.0f} us late), per CPU; misses with one"
+            ),
+            "-",
+            "; ".join(
+                f"CPU {c}: {v['stalls']}, max {v['wake_late_us']['max']:,.0f} us"
+                for c, v in per.items()
+            )
+            + f"; {st.get('misses_with_a_stall')} "
+            f"of {tp['deadline_misses']} misses",
+            "-",
+            "-",
+            "-",
+        )
+    )
     return rows
 
 
 def _replay_rows(r: dict) -> list[Row]:
     f = _f
     rows: list[Row] = []
-    rows.append(("replay, frames/s (read_log + replay_frames)", ">= 300,000",
-                 f(r.get("replay_frames_per_s"), "{:,.0f}"),
-                 f(r.get("replay_baseline_frames_per_s"), "{:,.0f}") + " (LogReader + cantools)",
-                 f(r.get("replay_speedup_vs_baseline"), "{:.1f}x"), _yes(r, "replay_frames_per_s")))
-    rows.append(("replay_frames alone, frames/s", "-",
-                 f(r.get("replay_core_frames_per_s"), "{:,.0f}"),
-                 f(r.get("replay_baseline_frames_per_s"), "{:,.0f}"),
-                 f(r["replay_core_frames_per_s"] / r["replay_baseline_frames_per_s"]
-                   if r.get("replay_baseline_frames_per_s") else None, "{:.1f}x"), "-"))
-    rows.append(("read_log alone, frames/s", "-", f(r.get("read_log_frames_per_s"), "{:,.0f}"),
-                 "-", "-", "-"))
+    rows.append(
+        (
+            "replay, frames/s (read_log + replay_frames)",
+            ">= 300,000",
+            f(r.get("replay_frames_per_s"), "{:,.0f}"),
+            f(r.get("replay_baseline_frames_per_s"), "{:,.0f}") + " (LogReader + cantools)",
+            f(r.get("replay_speedup_vs_baseline"), "{:.1f}x"),
+            _yes(r, "replay_frames_per_s"),
+        )
+    )
+    rows.append(
+        (
+            "replay_frames alone, frames/s",
+            "-",
+            f(r.get("replay_core_frames_per_s"), "{:,.0f}"),
+            f(r.get("replay_baseline_frames_per_s"), "{:,.0f}"),
+            f(
+                r["replay_core_frames_per_s"] / r["replay_baseline_frames_per_s"]
+                if r.get("replay_baseline_frames_per_s")
+                else None,
+                "{:.1f}x",
+            ),
+            "-",
+        )
+    )
+    rows.append(
+        (
+            "read_log alone, frames/s",
+            "-",
+            f(r.get("read_log_frames_per_s"), "{:,.0f}"),
+            "-",
+            "-",
+            "-",
+        )
+    )
     return rows
 
 
@@ -258,4 +494,3 @@ def format_table(r: dict, markdown: bool = False) -> str:
     lines = [fmt.format(*header), fmt.format(*("-" * w for w in widths))]
     lines += [fmt.format(*row) for row in rows]
     return "\n".join(lines)
-

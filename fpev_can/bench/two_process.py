@@ -96,8 +96,12 @@ class StallProbe:
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [None]
         self.late: dict[Any, array.array] = {c: array.array("d") for c in cpus}
         self.at: dict[Any, array.array] = {c: array.array("d") for c in cpus}
-        self._threads = [threading.Thread(target=self._run, args=(c,), daemon=True,
-                                          name=f"bench-stall-probe-{c}") for c in cpus]
+        self._threads = [
+            threading.Thread(
+                target=self._run, args=(c,), daemon=True, name=f"bench-stall-probe-{c}"
+            )
+            for c in cpus
+        ]
 
     def start(self) -> None:
         for t in self._threads:
@@ -131,19 +135,25 @@ class StallProbe:
             late.append((now - due) * 1e6)
             at.append(due)
 
-    def result(self, t_a: float, t_b: float, miss_abs: np.ndarray,
-               stall_us: float) -> dict[str, Any]:
+    def result(
+        self, t_a: float, t_b: float, miss_abs: np.ndarray, stall_us: float
+    ) -> dict[str, Any]:
         """Wake-up lateness per CPU in the window [t_a, t_b], the stalls longer than
         ``stall_us`` and how many of the misses had one (on any CPU) in the cycle
         before them."""
-        out: dict[str, Any] = {"period_s": self.period_s, "stall_threshold_us": stall_us,
-                               "per_cpu": {}}
+        out: dict[str, Any] = {
+            "period_s": self.period_s,
+            "stall_threshold_us": stall_us,
+            "per_cpu": {},
+        }
         for cpu in self.late:
             late = np.frombuffer(self.late[cpu], dtype=float)
-            at = np.frombuffer(self.at[cpu], dtype=float)[:len(late)]
+            at = np.frombuffer(self.at[cpu], dtype=float)[: len(late)]
             lw = late[(at >= t_a) & (at <= t_b)]
-            out["per_cpu"][str(cpu)] = {"wake_late_us": percentiles(lw),
-                                        "stalls": int((lw > stall_us).sum())}
+            out["per_cpu"][str(cpu)] = {
+                "wake_late_us": percentiles(lw),
+                "stalls": int((lw > stall_us).sum()),
+            }
         out["misses_with_a_stall"] = int(self.stalled(miss_abs, stall_us).sum())
         return out
 
@@ -153,13 +163,14 @@ class StallProbe:
         starts, ends = [], []
         for cpu in self.late:
             late = np.frombuffer(self.late[cpu], dtype=float)
-            at = np.frombuffer(self.at[cpu], dtype=float)[:len(late)]
+            at = np.frombuffer(self.at[cpu], dtype=float)[: len(late)]
             big = late > stall_us
             starts.append(at[big])
             ends.append(at[big] + late[big] * 1e-6)
         s0, s1 = np.concatenate(starts), np.concatenate(ends)
-        return np.array([bool(((s0 <= m) & (s1 >= m - 2 * self.period_s)).any())
-                         for m in miss_abs], dtype=bool)
+        return np.array(
+            [bool(((s0 <= m) & (s1 >= m - 2 * self.period_s)).any()) for m in miss_abs], dtype=bool
+        )
 
 
 #: Why a counted cycle ran on its deadline, from the frames' send times (see
@@ -167,9 +178,15 @@ class StallProbe:
 MISS_KINDS = ("no_sensor_frame", "vehicle_stalled_mid_burst", "controller_late")
 
 
-def frame_timing(frames: Frames, proto: Protocol, window: tuple[float, float],
-                 late_wall: np.ndarray, deadline_s: float, period_s: float,
-                 stalled: np.ndarray | None = None) -> dict[str, Any]:
+def frame_timing(
+    frames: Frames,
+    proto: Protocol,
+    window: tuple[float, float],
+    late_wall: np.ndarray,
+    deadline_s: float,
+    period_s: float,
+    stalled: np.ndarray | None = None,
+) -> dict[str, Any]:
     """Timing of the traffic in the controller's log (``fpev-can run --log``): a received
     frame carries its sender's ``time.time()`` at send (fpev-loopback), a sent one the
     controller's. Per burst of sensor frames (first wheel frame to ACCEL) inside
@@ -209,12 +226,17 @@ def frame_timing(frames: Frames, proto: Protocol, window: tuple[float, float],
     out: dict[str, Any] = {"miss_causes": kinds}
     if stalled is not None:
         out["miss_causes_with_a_stall"] = with_stall
-    return {**out, "bursts": int(inw.sum()),
-            "burst_spread_us": percentiles((last - first)[inw] * 1e6),
-            "sensor_to_torque_us": percentiles(s2t),
-            "burst_period_jitter_us": {"std": round(float(np.std(period)), 2),
-                                       "p99_abs": round(float(np.percentile(a, 99)), 2),
-                                       "max_abs": round(float(a.max()), 2)}}
+    return {
+        **out,
+        "bursts": int(inw.sum()),
+        "burst_spread_us": percentiles((last - first)[inw] * 1e6),
+        "sensor_to_torque_us": percentiles(s2t),
+        "burst_period_jitter_us": {
+            "std": round(float(np.std(period)), 2),
+            "p99_abs": round(float(np.percentile(a, 99)), 2),
+            "max_abs": round(float(a.max()), 2),
+        },
+    }
 
 
 def _machine(samples: list) -> dict[str, Any]:
@@ -225,10 +247,13 @@ def _machine(samples: list) -> dict[str, Any]:
     wall, hz = t1 - t0, os.sysconf("SC_CLK_TCK")
     d = [b - a for a, b in zip(s0, s1, strict=False)]
     busy = (sum(d[:3]) + sum(d[5:8])) / hz
-    return {"wall_s": round(wall, 2), "own_cpus": round((c1 - c0) / wall, 2),
-            "machine_busy_cpus": round(busy / wall, 2),
-            "others_cpus": round(max(0.0, busy - (c1 - c0)) / wall, 2),
-            "steal_cpus": round(d[7] / hz / wall, 3) if len(d) > 7 else None}
+    return {
+        "wall_s": round(wall, 2),
+        "own_cpus": round((c1 - c0) / wall, 2),
+        "machine_busy_cpus": round(busy / wall, 2),
+        "others_cpus": round(max(0.0, busy - (c1 - c0)) / wall, 2),
+        "steal_cpus": round(d[7] / hz / wall, 3) if len(d) > 7 else None,
+    }
 
 
 def _wait(proc: subprocess.Popen, timeout_s: float, name: str) -> dict[str, Any]:
@@ -245,9 +270,13 @@ def _wait(proc: subprocess.Popen, timeout_s: float, name: str) -> dict[str, Any]
             break
         time.sleep(0.05)
     proc.returncode = os.waitstatus_to_exitcode(status)
-    return {"exit_code": proc.returncode, "cpu_s": round(ru.ru_utime + ru.ru_stime, 3),
-            "voluntary_switches": ru.ru_nvcsw, "involuntary_switches": ru.ru_nivcsw,
-            "max_rss_mb": round(ru.ru_maxrss / 1024, 1)}
+    return {
+        "exit_code": proc.returncode,
+        "cpu_s": round(ru.ru_utime + ru.ru_stime, 3),
+        "voluntary_switches": ru.ru_nvcsw,
+        "involuntary_switches": ru.ru_nivcsw,
+        "max_rss_mb": round(ru.ru_maxrss / 1024, 1),
+    }
 
 
 def _tail(path: Path, chars: int = 2000) -> str:
@@ -257,15 +286,18 @@ def _tail(path: Path, chars: int = 2000) -> str:
         return ""
 
 
-def _wait_until_listening(channel: str, proc: subprocess.Popen, stderr: Path,
-                          timeout_s: float) -> None:
+def _wait_until_listening(
+    channel: str, proc: subprocess.Popen, stderr: Path, timeout_s: float
+) -> None:
     """Until the controller's bus is on the channel (its socket file is there)."""
     folder = root_dir() / channel
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         if proc.poll() is not None:
-            raise TwoProcessError(f"the controller process exited ({proc.returncode}) "
-                                  f"before opening {INTERFACE} {channel}:\n{_tail(stderr)}")
+            raise TwoProcessError(
+                f"the controller process exited ({proc.returncode}) "
+                f"before opening {INTERFACE} {channel}:\n{_tail(stderr)}"
+            )
         try:
             if any(not e.name.startswith(".") for e in os.scandir(folder)):
                 return
@@ -273,8 +305,10 @@ def _wait_until_listening(channel: str, proc: subprocess.Popen, stderr: Path,
             pass
         time.sleep(0.02)
     proc.kill()
-    raise TwoProcessError(f"the controller did not open {INTERFACE} {channel} within "
-                          f"{timeout_s:.0f} s:\n{_tail(stderr)}")
+    raise TwoProcessError(
+        f"the controller did not open {INTERFACE} {channel} within "
+        f"{timeout_s:.0f} s:\n{_tail(stderr)}"
+    )
 
 
 def _node_cpus(pin: bool) -> dict[str, list[int] | None]:
@@ -295,10 +329,16 @@ def _start(cmd: list[str], err: Any, cpus: list[int] | None) -> subprocess.Popen
     return proc
 
 
-def closed_loop_two_process(duration_s: float, *, config: Path | None = None,
-                            warmup_s: float = 0.5, realtime: bool = False, pin: bool = False,
-                            progress_every_s: float = 10.0,
-                            startup_timeout_s: float = 60.0) -> dict[str, Any]:
+def closed_loop_two_process(
+    duration_s: float,
+    *,
+    config: Path | None = None,
+    warmup_s: float = 0.5,
+    realtime: bool = False,
+    pin: bool = False,
+    progress_every_s: float = 10.0,
+    startup_timeout_s: float = 60.0,
+) -> dict[str, Any]:
     """``fpev-can run`` and ``fpev-can sim`` as two processes on a fresh ``fpev-loopback``
     channel for ``duration_s`` (plus the vehicle's ``warmup_s``, not counted); the
     controller's deadline misses and latency in that window, and what the machine did.
@@ -315,55 +355,105 @@ def closed_loop_two_process(duration_s: float, *, config: Path | None = None,
         common = ["--interface", INTERFACE, "--channel", channel]
         if config is not None:
             common += ["--config", str(config)]
-        ctrl_cmd = [*base, "run", *common, "--summary", str(tmp / "controller.json"),
-                    "--cycle-notes", str(tmp / "cycles.npz"), "--log", str(tmp / "ctrl.log"),
-                    *(["--realtime"] * realtime)]
-        veh_cmd = [*base, "sim", *common, "--duration", repr(warmup_s + duration_s),
-                   "--out", str(tmp / "vehicle"), *(["--realtime"] * realtime)]
+        ctrl_cmd = [
+            *base,
+            "run",
+            *common,
+            "--summary",
+            str(tmp / "controller.json"),
+            "--cycle-notes",
+            str(tmp / "cycles.npz"),
+            "--log",
+            str(tmp / "ctrl.log"),
+            *(["--realtime"] * realtime),
+        ]
+        veh_cmd = [
+            *base,
+            "sim",
+            *common,
+            "--duration",
+            repr(warmup_s + duration_s),
+            "--out",
+            str(tmp / "vehicle"),
+            *(["--realtime"] * realtime),
+        ]
         cpus = _node_cpus(pin)
-        log.info("%s: %s and %s on %s %s, %.0f s + %.1f s warm-up", KEY, "fpev-can run",
-                 "fpev-can sim", INTERFACE, channel, duration_s, warmup_s)
+        log.info(
+            "%s: %s and %s on %s %s, %.0f s + %.1f s warm-up",
+            KEY,
+            "fpev-can run",
+            "fpev-can sim",
+            INTERFACE,
+            channel,
+            duration_s,
+            warmup_s,
+        )
         load_before = loadavg()
         wall_minus_mono = time.time() - time.perf_counter()
         probe = StallProbe(realtime)
-        samples, use = _run_nodes(ctrl_cmd, veh_cmd, channel, cpus, probe, tmp,
-                                  startup_timeout_s + warmup_s + duration_s + 30,
-                                  startup_timeout_s, progress_every_s)
+        samples, use = _run_nodes(
+            ctrl_cmd,
+            veh_cmd,
+            channel,
+            cpus,
+            probe,
+            tmp,
+            startup_timeout_s + warmup_s + duration_s + 30,
+            startup_timeout_s,
+            progress_every_s,
+        )
         notes = CycleNotes.load(tmp / "cycles.npz")
         vehicle = json.loads((tmp / "vehicle" / "vehicle_summary.json").read_text())
         controller = json.loads((tmp / "controller.json").read_text())
         frames, _report = read_log(tmp / "ctrl.log")
-    result = _figures(notes, vehicle, controller, use, samples, probe, warmup_s, load_before,
-                      realtime, cpus)
+    result = _figures(
+        notes, vehicle, controller, use, samples, probe, warmup_s, load_before, realtime, cpus
+    )
     # the log's times are time.time(), the notes' CLOCK_MONOTONIC: one offset for both
     t_a, t_b = vehicle["started_s"] + warmup_s, vehicle["ended_s"]
     late = notes["cycle_end_s"][notes["late"] > 0]
     late = late[(late >= t_a) & (late <= t_b)]
     cfg = load_config(config)
-    result.update(frame_timing(frames, load_protocol(cfg),
-                               (t_a + wall_minus_mono, t_b + wall_minus_mono),
-                               late + wall_minus_mono, cfg.service.deadline_s,
-                               cfg.estimator.sample_time_s, probe.stalled(late, STALL_US)))
+    result.update(
+        frame_timing(
+            frames,
+            load_protocol(cfg),
+            (t_a + wall_minus_mono, t_b + wall_minus_mono),
+            late + wall_minus_mono,
+            cfg.service.deadline_s,
+            cfg.estimator.sample_time_s,
+            probe.stalled(late, STALL_US),
+        )
+    )
     return result
 
 
-def _run_nodes(ctrl_cmd: list[str], veh_cmd: list[str], channel: str,
-               cpus: dict[str, list[int] | None], probe: StallProbe, tmp: Path,
-               vehicle_timeout_s: float, startup_timeout_s: float,
-               progress_every_s: float) -> tuple[list, dict[str, dict]]:
+def _run_nodes(
+    ctrl_cmd: list[str],
+    veh_cmd: list[str],
+    channel: str,
+    cpus: dict[str, list[int] | None],
+    probe: StallProbe,
+    tmp: Path,
+    vehicle_timeout_s: float,
+    startup_timeout_s: float,
+    progress_every_s: float,
+) -> tuple[list, dict[str, dict]]:
     """Start the controller, once it is on the channel the vehicle; wait for the vehicle
     to end, stop the controller (SIGTERM). The load samples and each process's resource
     use; :class:`TwoProcessError` with its stderr when one failed."""
-    with open(tmp / "controller.err", "wb") as ctrl_err, \
-            open(tmp / "vehicle.err", "wb") as veh_err:
+    with open(tmp / "controller.err", "wb") as ctrl_err, open(tmp / "vehicle.err", "wb") as veh_err:
         ctrl = _start(ctrl_cmd, ctrl_err, cpus["controller"])
         veh = None
         sampler = None
         try:
             _wait_until_listening(channel, ctrl, tmp / "controller.err", startup_timeout_s)
             veh = _start(veh_cmd, veh_err, cpus["vehicle"])
-            sampler = _TreeSampler([ctrl.pid, veh.pid], progress=lambda s: log.info(
-                "%s: %.0f s", KEY, s), progress_every_s=progress_every_s)
+            sampler = _TreeSampler(
+                [ctrl.pid, veh.pid],
+                progress=lambda s: log.info("%s: %.0f s", KEY, s),
+                progress_every_s=progress_every_s,
+            )
             sampler.start()
             probe.start()
             use = {"vehicle": _wait(veh, vehicle_timeout_s, "vehicle")}
@@ -381,47 +471,60 @@ def _run_nodes(ctrl_cmd: list[str], veh_cmd: list[str], channel: str,
                     p.wait()
     for name in ("vehicle", "controller"):
         if use[name]["exit_code"] != 0:
-            raise TwoProcessError(f"the {name} process exited {use[name]['exit_code']}:\n"
-                                  f"{_tail(tmp / f'{name}.err')}")
+            raise TwoProcessError(
+                f"the {name} process exited {use[name]['exit_code']}:\n{_tail(tmp / f'{name}.err')}"
+            )
     return sampler.samples, {"controller": use["controller"], "vehicle": use["vehicle"]}
 
 
-def _figures(notes: dict[str, np.ndarray], vehicle: dict, controller: dict,
-             use: dict[str, dict], samples: list, probe: StallProbe, warmup_s: float,
-             load_before: list[float],
-             realtime: bool, cpus: dict[str, list[int] | None]) -> dict[str, Any]:
+def _figures(
+    notes: dict[str, np.ndarray],
+    vehicle: dict,
+    controller: dict,
+    use: dict[str, dict],
+    samples: list,
+    probe: StallProbe,
+    warmup_s: float,
+    load_before: list[float],
+    realtime: bool,
+    cpus: dict[str, list[int] | None],
+) -> dict[str, Any]:
     """The figures over the counted window: the vehicle's cycles after its warm-up."""
     t_a, t_b = vehicle["started_s"] + warmup_s, vehicle["ended_s"]
     t, late = notes["cycle_end_s"], notes["late"]
-    lat = notes["latency_us"][:len(t)]
+    lat = notes["latency_us"][: len(t)]
     inside = (t >= t_a) & (t <= t_b)
     miss_abs = t[inside & (late > 0)]
     miss_t = miss_abs - t_a
     wall = t_b - t_a
     for name in use:
-        use[name]["cpu_fraction_of_window"] = round(use[name]["cpu_s"] / wall, 3) \
-            if wall > 0 else None
+        use[name]["cpu_fraction_of_window"] = (
+            round(use[name]["cpu_s"] / wall, 3) if wall > 0 else None
+        )
     return {
-        "transport": INTERFACE, "duration_s": round(wall, 3), "cycles": int(inside.sum()),
+        "transport": INTERFACE,
+        "duration_s": round(wall, 3),
+        "cycles": int(inside.sum()),
         "deadline_misses": int(late[inside].sum()),
-        "latency_us": percentiles(lat[inside[:len(lat)]]),
-        "vehicle_cycles": vehicle["cycles"], "vehicle_overruns": vehicle["overruns"],
+        "latency_us": percentiles(lat[inside[: len(lat)]]),
+        "vehicle_cycles": vehicle["cycles"],
+        "vehicle_overruns": vehicle["overruns"],
         "vehicle_max_lag_us": round(vehicle["max_lag_s"] * 1e6, 1),
         "torque_frames_applied": vehicle["torque_frames"],
         "torque_rejected": vehicle["torque_rejected"],
         "controller_frames_rx": controller["frames_rx"],
-        "crc_errors": controller["crc_errors"], "counter_errors": controller["counter_errors"],
+        "crc_errors": controller["crc_errors"],
+        "counter_errors": controller["counter_errors"],
         "deadline_cycles_outside_window": int(late[~inside].sum()),
         "warmup_s": warmup_s,
         "scheduling": "SCHED_FIFO (--realtime)" if realtime else "SCHED_OTHER",
         "cpus": cpus,
         "processes": use,
         "miss_times_s": [round(float(x), 4) for x in miss_t[:200]],
-        "miss_seconds_histogram": np.bincount(miss_t.astype(int),
-                                              minlength=int(wall) + 1).tolist()
-        if len(miss_t) else [],
-        "machine": {**_machine(samples), "loadavg_before": load_before,
-                    "loadavg_after": loadavg()},
+        "miss_seconds_histogram": np.bincount(miss_t.astype(int), minlength=int(wall) + 1).tolist()
+        if len(miss_t)
+        else [],
+        "machine": {**_machine(samples), "loadavg_before": load_before, "loadavg_after": loadavg()},
         "misses_by_machine_load": misses_by_load(samples, miss_abs, t_a, t_b),
         "machine_stalls": probe.result(t_a, t_b, miss_abs, stall_us=STALL_US),
     }

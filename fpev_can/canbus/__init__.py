@@ -17,7 +17,20 @@ from fpev_can.canbus.e2e import counter_delta, crc8_j1850, e2e_crc, next_counter
 from fpev_can.canbus.rx import RangeCheck, RxCheck, RxStats  # noqa: E402
 
 __all__ = [
-    "DEFAULT_DBC", "BusOpenError", "Codec", "FrameLengthError", "MessageCodec", "RangeCheck",
-    "RxCheck", "RxStats", "bus_load", "counter_delta", "crc8_j1850", "e2e_crc",
-    "filters_for_ids", "frame_bits", "next_counter", "open_bus",
+    "DEFAULT_DBC",
+    "BusOpenError",
+    "Codec",
+    "FrameLengthError",
+    "MessageCodec",
+    "RangeCheck",
+    "RxCheck",
+    "RxStats",
+    "bus_load",
+    "counter_delta",
+    "crc8_j1850",
+    "e2e_crc",
+    "filters_for_ids",
+    "frame_bits",
+    "next_counter",
+    "open_bus",
 ]

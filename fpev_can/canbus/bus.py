@@ -18,8 +18,10 @@ log = logging.getLogger(__name__)
 LINK_CONFIGURED = frozenset({"socketcan", "socketcand", "virtual", "fpev-loopback"})
 
 #: Interfaces refused: python-can's ``udp_multicast`` sends to the local network.
-REFUSED = {"udp_multicast": "it sends frames to the local network; use 'virtual' in one "
-                            "process, 'fpev-loopback' or SocketCAN vcan across processes"}
+REFUSED = {
+    "udp_multicast": "it sends frames to the local network; use 'virtual' in one "
+    "process, 'fpev-loopback' or SocketCAN vcan across processes"
+}
 
 STANDARD_MASK, EXTENDED_MASK = 0x7FF, 0x1FFFFFFF
 
@@ -38,16 +40,24 @@ def filters_for_ids(ids: Iterable[int], extended: bool | None = None) -> list[di
         is_ext = frame_id > STANDARD_MASK if extended is None else extended
         limit = EXTENDED_MASK if is_ext else STANDARD_MASK
         if not 0 <= frame_id <= limit:
-            raise ValueError(f"frame ID 0x{frame_id:X} does not fit a "
-                             f"{'29' if is_ext else '11'}-bit identifier")
+            raise ValueError(
+                f"frame ID 0x{frame_id:X} does not fit a {'29' if is_ext else '11'}-bit identifier"
+            )
         filters.append({"can_id": frame_id, "can_mask": limit, "extended": is_ext})
     return filters
 
 
-def bus_kwargs(interface: str, channel: str | int, *, bitrate: int | None = None,
-               fd: bool = False, data_bitrate: int | None = None,
-               receive_own_messages: bool = False, can_filters: list[dict] | None = None,
-               **extra: Any) -> dict[str, Any]:
+def bus_kwargs(
+    interface: str,
+    channel: str | int,
+    *,
+    bitrate: int | None = None,
+    fd: bool = False,
+    data_bitrate: int | None = None,
+    receive_own_messages: bool = False,
+    can_filters: list[dict] | None = None,
+    **extra: Any,
+) -> dict[str, Any]:
     """The keyword arguments :func:`open_bus` passes to ``can.Bus`` (only those that apply)."""
     kwargs: dict[str, Any] = {"interface": interface, "channel": channel}
     if bitrate is not None:
@@ -72,20 +82,31 @@ def bus_kwargs(interface: str, channel: str | int, *, bitrate: int | None = None
 
 def _hint(interface: str, exc: BaseException) -> str:
     if isinstance(exc, OSError) and exc.errno == errno.EAFNOSUPPORT:
-        return ("this kernel has no SocketCAN (AF_CAN); use interface 'virtual', "
-                "or a Linux (VM) whose kernel has the can and vcan modules")
+        return (
+            "this kernel has no SocketCAN (AF_CAN); use interface 'virtual', "
+            "or a Linux (VM) whose kernel has the can and vcan modules"
+        )
     if isinstance(exc, OSError) and exc.errno == errno.ENODEV:
         return "no such network device; create it, e.g. 'ip link add dev vcan0 type vcan'"
     if isinstance(exc, can.CanInterfaceNotImplementedError):
-        return (f"python-can cannot use interface {interface!r} here "
-                "(unknown name, missing driver library or wrong platform)")
+        return (
+            f"python-can cannot use interface {interface!r} here "
+            "(unknown name, missing driver library or wrong platform)"
+        )
     return f"check the channel and that the driver library for {interface!r} is installed"
 
 
-def open_bus(interface: str, channel: str | int, *, bitrate: int | None = None,
-             fd: bool = False, data_bitrate: int | None = None,
-             receive_own_messages: bool = False, can_filters: list[dict] | None = None,
-             **extra: Any) -> can.BusABC:
+def open_bus(
+    interface: str,
+    channel: str | int,
+    *,
+    bitrate: int | None = None,
+    fd: bool = False,
+    data_bitrate: int | None = None,
+    receive_own_messages: bool = False,
+    can_filters: list[dict] | None = None,
+    **extra: Any,
+) -> can.BusABC:
     """Open a python-can bus (socketcan, virtual, pcan, kvaser, vector, ...).
 
     Only the settings that apply to ``interface`` are passed on (the bitrate of
@@ -95,18 +116,31 @@ def open_bus(interface: str, channel: str | int, *, bitrate: int | None = None,
     """
     if interface in REFUSED:
         raise BusOpenError(f"CAN interface {interface!r} is refused: {REFUSED[interface]}")
-    kwargs = bus_kwargs(interface, channel, bitrate=bitrate, fd=fd, data_bitrate=data_bitrate,
-                        receive_own_messages=receive_own_messages, can_filters=can_filters,
-                        **extra)
+    kwargs = bus_kwargs(
+        interface,
+        channel,
+        bitrate=bitrate,
+        fd=fd,
+        data_bitrate=data_bitrate,
+        receive_own_messages=receive_own_messages,
+        can_filters=can_filters,
+        **extra,
+    )
     try:
         bus = can.Bus(**kwargs)
     except Exception as exc:  # drivers raise OSError, CanError, ImportError, NameError, ...
-        raise BusOpenError(f"cannot open CAN bus interface={interface!r} channel={channel!r}: "
-                           f"{type(exc).__name__}: {exc} -- {_hint(interface, exc)}") from exc
+        raise BusOpenError(
+            f"cannot open CAN bus interface={interface!r} channel={channel!r}: "
+            f"{type(exc).__name__}: {exc} -- {_hint(interface, exc)}"
+        ) from exc
     if can_filters:
         pass_error_frames(bus)
-    log.info("opened CAN bus %s %s%s", interface, channel,
-             f" ({len(can_filters)} filters)" if can_filters else "")
+    log.info(
+        "opened CAN bus %s %s%s",
+        interface,
+        channel,
+        f" ({len(can_filters)} filters)" if can_filters else "",
+    )
     return bus
 
 
@@ -129,10 +163,12 @@ def pass_error_frames(bus: can.BusABC) -> can.BusABC:
 
 
 #: Where a user can name the interface, for the message when none is named anywhere.
-NO_INTERFACE = ("no CAN interface given: pass -i/--interface and -c/--channel "
-                "(e.g. -i socketcan -c can0), set bus.interface and bus.channel in the "
-                "config, or use python-can's configuration (CAN_INTERFACE and CAN_CHANNEL in "
-                "the environment, or an [default] section in ~/.canrc)")
+NO_INTERFACE = (
+    "no CAN interface given: pass -i/--interface and -c/--channel "
+    "(e.g. -i socketcan -c can0), set bus.interface and bus.channel in the "
+    "config, or use python-can's configuration (CAN_INTERFACE and CAN_CHANNEL in "
+    "the environment, or an [default] section in ~/.canrc)"
+)
 
 _SETTING_KEYS = ("interface", "channel", "bitrate", "fd", "data_bitrate")
 
@@ -165,10 +201,16 @@ def resolve_bus_settings(command_line: dict[str, Any], config: dict[str, Any]) -
     try:
         settings = dict(can.util.load_config(config=given))
     except can.CanInterfaceNotImplementedError as exc:
-        where = ("--interface" if command_line.get("interface") else "bus.interface"
-                 if config.get("interface") else "python-can's configuration")
-        raise BusOpenError(f"{where}: {exc}; python-can knows "
-                           f"{', '.join(sorted(can.VALID_INTERFACES))}") from None
+        where = (
+            "--interface"
+            if command_line.get("interface")
+            else "bus.interface"
+            if config.get("interface")
+            else "python-can's configuration"
+        )
+        raise BusOpenError(
+            f"{where}: {exc}; python-can knows {', '.join(sorted(can.VALID_INTERFACES))}"
+        ) from None
     settings.update(command_line.get("bus_kwargs") or {})
     settings["fd"] = bool(settings.get("fd", False))
     return settings

@@ -42,8 +42,13 @@ def fd_padded_length(data_bytes: int) -> int:
     raise ValueError(f"CAN FD carries at most 64 data bytes, not {data_bytes}")
 
 
-def fd_frame_time(data_bytes: int, bitrate: int, data_bitrate: int | None = None,
-                  extended: bool = False, worst_case: bool = True) -> float:
+def fd_frame_time(
+    data_bytes: int,
+    bitrate: int,
+    data_bitrate: int | None = None,
+    extended: bool = False,
+    worst_case: bool = True,
+) -> float:
     """Seconds on the wire of a CAN FD frame (estimate); ``data_bitrate=None``: no rate switch."""
     n = fd_padded_length(data_bytes)
     arbitration = 36 if extended else 17
@@ -56,12 +61,15 @@ def fd_frame_time(data_bytes: int, bitrate: int, data_bitrate: int | None = None
     return (arbitration + stuff_arbitration + 13) / bitrate + (data_phase + stuff_data) / fast
 
 
-def _frame_bit_times(message: Any, bitrate: int, data_bitrate: int | None,
-                     worst_case: bool) -> float:
+def _frame_bit_times(
+    message: Any, bitrate: int, data_bitrate: int | None, worst_case: bool
+) -> float:
     if not message.is_fd:
         return frame_bits(message.length, message.is_extended_frame, worst_case)
-    return fd_frame_time(message.length, bitrate, data_bitrate,
-                         message.is_extended_frame, worst_case) * bitrate
+    return (
+        fd_frame_time(message.length, bitrate, data_bitrate, message.is_extended_frame, worst_case)
+        * bitrate
+    )
 
 
 def bus_load(db: Any, bitrate: int = 1_000_000, data_bitrate: int | None = None) -> dict:
@@ -82,18 +90,28 @@ def bus_load(db: Any, bitrate: int = 1_000_000, data_bitrate: int | None = None)
         rate = 1000.0 / cycle_ms
         nominal = _frame_bit_times(message, bitrate, data_bitrate, worst_case=False)
         worst = _frame_bit_times(message, bitrate, data_bitrate, worst_case=True)
-        frames.append({
-            "name": message.name, "frame_id": message.frame_id,
-            "extended": message.is_extended_frame, "fd": bool(message.is_fd),
-            "dlc": message.length, "cycle_time_ms": cycle_ms, "rate_hz": rate,
-            "bits_nominal": nominal, "bits_worst_case": worst,
-            "load_nominal": rate * nominal / bitrate, "load_worst_case": rate * worst / bitrate,
-        })
+        frames.append(
+            {
+                "name": message.name,
+                "frame_id": message.frame_id,
+                "extended": message.is_extended_frame,
+                "fd": bool(message.is_fd),
+                "dlc": message.length,
+                "cycle_time_ms": cycle_ms,
+                "rate_hz": rate,
+                "bits_nominal": nominal,
+                "bits_worst_case": worst,
+                "load_nominal": rate * nominal / bitrate,
+                "load_worst_case": rate * worst / bitrate,
+            }
+        )
     total_worst = sum(f["load_worst_case"] for f in frames)
     for f in frames:
         f["share"] = f["load_worst_case"] / total_worst if total_worst else 0.0
     return {
-        "bitrate": bitrate, "data_bitrate": data_bitrate, "frames": frames,
+        "bitrate": bitrate,
+        "data_bitrate": data_bitrate,
+        "frames": frames,
         "frames_per_second": sum(f["rate_hz"] for f in frames),
         "bus_load_nominal": sum(f["load_nominal"] for f in frames),
         "bus_load_worst_case": total_worst,

@@ -60,12 +60,14 @@ COUNTER_SIGNAL, CRC_SIGNAL = "COUNTER", "CRC"
 
 Value = int | float
 
+
 class FrameLengthError(ValueError):
     """A payload's length differs from the DBC length of its frame."""
 
     def __init__(self, frame_id: int, name: str, expected: int, actual: int) -> None:
-        super().__init__(f"frame 0x{frame_id:03X} ({name}): {actual} data bytes, "
-                         f"expected DLC {expected}")
+        super().__init__(
+            f"frame 0x{frame_id:03X} ({name}): {actual} data bytes, expected DLC {expected}"
+        )
         self.frame_id, self.name, self.expected, self.actual = frame_id, name, expected, actual
 
 
@@ -97,8 +99,9 @@ class MessageCodec:
 
     def __init__(self, message: Any) -> None:
         if message.is_container or message.is_multiplexed():
-            raise DbcError(f"message {message.name}: multiplexed or container frames "
-                           "are not supported")
+            raise DbcError(
+                f"message {message.name}: multiplexed or container frames are not supported"
+            )
         floats = [s.name for s in message.signals if s.conversion.is_float]
         if floats:
             raise DbcError(f"message {message.name}: float signals {floats} are not supported")
@@ -112,7 +115,8 @@ class MessageCodec:
         self._fields = [Field(i, s, self.length) for i, s in enumerate(message.signals)]
         self.signal_names: tuple[str, ...] = tuple(f.name for f in self._fields)
         self.payload_names: tuple[str, ...] = tuple(
-            n for n in self.signal_names if n not in (COUNTER_SIGNAL, CRC_SIGNAL))
+            n for n in self.signal_names if n not in (COUNTER_SIGNAL, CRC_SIGNAL)
+        )
         #: Encoder clamp limits per signal (physical units), in ``signal_names`` order.
         self.limits: tuple[tuple[Value, Value], ...] = tuple((f.lo, f.hi) for f in self._fields)
         self.has_e2e = COUNTER_SIGNAL in self.signal_names and CRC_SIGNAL in self.signal_names
@@ -134,8 +138,9 @@ class MessageCodec:
         try:
             return self.signal_names.index(name)
         except ValueError:
-            raise DbcError(f"message {self.name} has no signal {name}; "
-                           f"it has {', '.join(self.signal_names)}") from None
+            raise DbcError(
+                f"message {self.name} has no signal {name}; it has {', '.join(self.signal_names)}"
+            ) from None
 
     def decode_dict(self, data: bytes) -> dict[str, Value]:
         """Like :meth:`decode`, as a name -> value dict (convenience, not for the hot path)."""
@@ -166,12 +171,16 @@ class MessageCodec:
         n = self.length
         values: dict[str, Any] = {
             "_unpack": struct.Struct(self._layout.fmt).unpack,
-            "_pack": struct.Struct(self._layout.fmt).pack, "_struct_error": struct.error,
-            "_T": CRC8_TABLE, "_U": CRC16_STEP, "_BIAS": ROUNDING_BIAS,
+            "_pack": struct.Struct(self._layout.fmt).pack,
+            "_struct_error": struct.error,
+            "_T": CRC8_TABLE,
+            "_U": CRC16_STEP,
+            "_BIAS": ROUNDING_BIAS,
             "_P": crc_preset(self.frame_id) if self.has_e2e else 0,
-            "_length_error": lambda actual: FrameLengthError(self.frame_id, self.name, n,
-                                                             actual),
-            "_encode_error": self._encode_error, "_clamp": clamp}
+            "_length_error": lambda actual: FrameLengthError(self.frame_id, self.name, n, actual),
+            "_encode_error": self._encode_error,
+            "_clamp": clamp,
+        }
         for f in self._fields:
             f.bind(values)
         for func, rounding in self._rounding.items():
@@ -191,17 +200,27 @@ class MessageCodec:
             names += ["encode_e2e", "check_e2e", "decode_e2e"]
         result = ", ".join(f'"{name}": {name}' for name in names)
         params = ", ".join(self._bound_values())
-        return "\n".join([f"def _factory({params}):",
-                          *("    " + line if line else "" for line in body),
-                          f"    return {{{result}}}", ""])
+        return "\n".join(
+            [
+                f"def _factory({params}):",
+                *("    " + line if line else "" for line in body),
+                f"    return {{{result}}}",
+                "",
+            ]
+        )
 
     def _unpack_lines(self) -> list[str]:
         """Source lines binding the payload pieces, or raising on a bad length."""
-        return ["    try:", f"        {self._layout.targets()} = _unpack(data)",
-                "    except _struct_error:", "        raise _length_error(len(data)) from None"]
+        return [
+            "    try:",
+            f"        {self._layout.targets()} = _unpack(data)",
+            "    except _struct_error:",
+            "        raise _length_error(len(data)) from None",
+        ]
 
-    def _encoder(self, func: str, fields: list[Field], extra: str = "",
-                 counter: Field | None = None) -> list[str]:
+    def _encoder(
+        self, func: str, fields: list[Field], extra: str = "", counter: Field | None = None
+    ) -> list[str]:
         """Source of an encoder up to the raw values ``r<i>`` of ``fields`` (and of the
         ``counter`` argument)."""
         targets = "".join(f"v{f.i}, " for f in fields)
@@ -216,10 +235,13 @@ class MessageCodec:
             body += rounding.lines(f"_doubles_{func}", f"_low_bits_{func}")
         if counter is not None:
             body.append(f"r{counter.i} = counter & {lit(counter.mask)}")
-        return [f"def {func}(values{extra}):", "    try:",
-                *("        " + line for line in body),
-                "    except (ValueError, TypeError) as exc:",
-                f"        raise _encode_error(values, exc, {func == 'encode_e2e'}) from exc"]
+        return [
+            f"def {func}(values{extra}):",
+            "    try:",
+            *("        " + line for line in body),
+            "    except (ValueError, TypeError) as exc:",
+            f"        raise _encode_error(values, exc, {func == 'encode_e2e'}) from exc",
+        ]
 
     def _pieces(self, fields: list[Field]) -> list[str]:
         """One expression per unpack piece, ORing the raw values ``r<i>`` of ``fields``."""
@@ -227,8 +249,7 @@ class MessageCodec:
         for name in self._layout.names:
             terms = []
             for f in fields:
-                _, lo, width = next(sp for sp in self._layout.spans[f.big_endian]
-                                    if sp[0] == name)
+                _, lo, width = next(sp for sp in self._layout.spans[f.big_endian] if sp[0] == name)
                 term = f.piece_term(f"r{f.i}", lo, width)
                 if term is not None:
                     terms.append(term)
@@ -246,14 +267,22 @@ class MessageCodec:
         for name, expr in zip(lay.names, self._pieces(payload + [counter])):
             if name != crc_var:
                 lines.append(f"    {name} = {expr}")
-        lines.append("    return _pack(" + ", ".join(crc if n == crc_var else n
-                                               for n in lay.names) + ")")
+        lines.append(
+            "    return _pack(" + ", ".join(crc if n == crc_var else n for n in lay.names) + ")"
+        )
         exprs = ", ".join(f.decode_expr(lay.spans[f.big_endian]) for f in self._fields)
-        return lines + ["", "def check_e2e(data):", *self._unpack_lines(),
-                        f"    return {crc_var} == {crc}", "",
-                        "def decode_e2e(data):", *self._unpack_lines(),
-                        f"    if {crc_var} != {crc}: return None",
-                        f"    return ({exprs},)", ""]
+        return lines + [
+            "",
+            "def check_e2e(data):",
+            *self._unpack_lines(),
+            f"    return {crc_var} == {crc}",
+            "",
+            "def decode_e2e(data):",
+            *self._unpack_lines(),
+            f"    if {crc_var} != {crc}: return None",
+            f"    return ({exprs},)",
+            "",
+        ]
 
     def _encode_error(self, values: Any, exc: Exception, e2e: bool) -> ValueError:
         names = self.payload_names if e2e else self.signal_names
@@ -262,10 +291,15 @@ class MessageCodec:
         except TypeError:
             return ValueError(f"message {self.name}: values must be a sequence of {names}")
         if len(given) != len(names):
-            return ValueError(f"message {self.name}: {len(given)} values given, "
-                              f"expected {len(names)} ({', '.join(names)})")
-        bad = [n for n, v in zip(names, given)
-               if not isinstance(v, (int, float)) or (isinstance(v, float) and math.isnan(v))]
+            return ValueError(
+                f"message {self.name}: {len(given)} values given, "
+                f"expected {len(names)} ({', '.join(names)})"
+            )
+        bad = [
+            n
+            for n, v in zip(names, given)
+            if not isinstance(v, (int, float)) or (isinstance(v, float) and math.isnan(v))
+        ]
         return ValueError(f"message {self.name}: cannot encode {bad or names}: {exc}")
 
 
@@ -292,6 +326,7 @@ class Codec:
         """Load a DBC (default: the packaged ``fpev4.dbc``); :class:`DbcError` names the file."""
         if path is None:
             from fpev_can.canbus import DEFAULT_DBC
+
             path = DEFAULT_DBC
         try:
             db = cantools.database.load_file(str(path), strict=strict)

@@ -19,12 +19,18 @@ Value = int | float
 
 #: CRC-8 over two bytes at once: ``CRC16_STEP[c ^ (lo | hi << 8)]`` equals
 #: ``CRC8_TABLE[CRC8_TABLE[c ^ lo] ^ hi]`` for a register ``c`` (a little-endian word).
-CRC16_STEP: tuple[int, ...] = tuple(CRC8_TABLE[CRC8_TABLE[i & 0xFF] ^ (i >> 8)]
-                                    for i in range(1 << 16))
+CRC16_STEP: tuple[int, ...] = tuple(
+    CRC8_TABLE[CRC8_TABLE[i & 0xFF] ^ (i >> 8)] for i in range(1 << 16)
+)
 
 #: The only builtins the generated code can reach.
-BUILTINS = {"round": round, "len": len, "bytes": bytes, "ValueError": ValueError,
-            "TypeError": TypeError}
+BUILTINS = {
+    "round": round,
+    "len": len,
+    "bytes": bytes,
+    "ValueError": ValueError,
+    "TypeError": TypeError,
+}
 
 Piece = tuple[int, int]  # (first payload byte, width in bytes: 1 or 2)
 
@@ -57,8 +63,11 @@ class Field:
         self.conversion = conv
         self.kind = type(getattr(conv, "_conversion", conv)).__name__
         self.scale, self.offset = conv.scale, conv.offset
-        self.inverse = 1.0 / self.scale if isinstance(self.scale, float) and \
-            self.scale > 0 and math.frexp(self.scale)[0] == 0.5 else None
+        self.inverse = (
+            1.0 / self.scale
+            if isinstance(self.scale, float) and self.scale > 0 and math.frexp(self.scale)[0] == 0.5
+            else None
+        )
         ends = (raw_lo * self.scale + self.offset, raw_hi * self.scale + self.offset)
         self.lo, self.hi = min(ends), max(ends)
         if signal.minimum is not None:
@@ -84,8 +93,13 @@ class Field:
             if lo + width <= self.shift or lo >= end:
                 continue
             move = lo - self.shift
-            parts.append(f"{var} << {lit(move)}" if move > 0 else
-                         f"{var} >> {lit(-move)}" if move < 0 else var)
+            parts.append(
+                f"{var} << {lit(move)}"
+                if move > 0
+                else f"{var} >> {lit(-move)}"
+                if move < 0
+                else var
+            )
             top = max(top, lo + width)
         return parts, top > end
 
@@ -132,8 +146,9 @@ class Field:
         if lo + width <= self.shift or lo >= end:
             return None
         move = self.shift - lo
-        term = f"{raw} << {lit(move)}" if move > 0 else \
-            f"{raw} >> {lit(-move)}" if move < 0 else raw
+        term = (
+            f"{raw} << {lit(move)}" if move > 0 else f"{raw} >> {lit(-move)}" if move < 0 else raw
+        )
         if end > lo + width:  # the field goes on in the next piece
             term = f"({term}) & {lit((1 << width) - 1)}"
         return term
@@ -142,7 +157,7 @@ class Field:
 #: ``f + ROUNDING_BIAS`` is a double in [2**52, 2**53) whose 52-bit significand holds
 #: ``2**51 + round(f)`` for ``|f| < 2**51``: the addition rounds to an integer, half to
 #: even, exactly as ``round(f)`` does (the bias is even).
-ROUNDING_BIAS = 1.5 * 2.0 ** 52
+ROUNDING_BIAS = 1.5 * 2.0**52
 
 
 class Rounding:
@@ -157,13 +172,16 @@ class Rounding:
 
     def __init__(self, fields: list[Field]) -> None:
         self.fields = fields
-        self.formats = ["H6x" if f.length <= 16 else "I4x" if f.length <= 32 else "Q"
-                        for f in fields]
+        self.formats = [
+            "H6x" if f.length <= 16 else "I4x" if f.length <= 32 else "Q" for f in fields
+        ]
 
     def structs(self) -> tuple[Callable[..., bytes], Callable[[bytes], tuple[int, ...]]]:
         n = len(self.fields)
-        return (struct.Struct("<" + "d" * n).pack,
-                struct.Struct("<" + "".join(self.formats)).unpack)
+        return (
+            struct.Struct("<" + "d" * n).pack,
+            struct.Struct("<" + "".join(self.formats)).unpack,
+        )
 
     def lines(self, pack: str, unpack: str) -> list[str]:
         doubles = ", ".join(f"{f.scaled(f'v{f.i}')} + _BIAS" for f in self.fields)
@@ -192,9 +210,15 @@ class Layout:
         self.names = [f"{'b' if w == 1 else 'h'}{s}" for s, w in pieces]
         le = [(name, 8 * s, 8 * w) for name, (s, w) in zip(self.names, pieces, strict=False)]
         # a big-endian field reads byte s at bit 8 (n-1-s) of the big-endian integer
-        be = [(name, 8 * (length - 1 - s), 8)
-              for name, (s, w) in zip(self.names, pieces, strict=False)
-              if w == 1] if big_endian else []
+        be = (
+            [
+                (name, 8 * (length - 1 - s), 8)
+                for name, (s, w) in zip(self.names, pieces, strict=False)
+                if w == 1
+            ]
+            if big_endian
+            else []
+        )
         self.spans = {False: le, True: be}
 
     @classmethod

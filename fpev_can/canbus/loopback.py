@@ -73,11 +73,13 @@ def check_channel(channel: Any) -> str:
         raise CanInitializationError(
             f"{INTERFACE} channel {name!r} looks like a network address: this interface "
             "connects processes on this machine only (Unix-domain sockets); give a "
-            "channel name such as 'fpev0'")
+            "channel name such as 'fpev0'"
+        )
     if not _CHANNEL.match(name):
         raise CanInitializationError(
             f"{INTERFACE} channel {name!r}: a name of 1-32 letters, digits, '_', '.' or "
-            "'-', starting with a letter or digit, e.g. 'fpev0'")
+            "'-', starting with a letter or digit, e.g. 'fpev0'"
+        )
     return name
 
 
@@ -98,32 +100,55 @@ def _private_dir(path: Path) -> None:
         raise CanInitializationError(
             f"{INTERFACE}: folder {path} must belong to this user with mode 0700 "
             f"(owner uid {st.st_uid}, mode {stat.S_IMODE(st.st_mode):o}); remove it or set "
-            f"{ROOT_ENV}")
+            f"{ROOT_ENV}"
+        )
 
 
 def encode_frame(msg: Message, timestamp: float) -> bytes:
     """One frame as a packet: timestamp, ID, flags, DLC, data."""
-    flags = ((_EXT if msg.is_extended_id else 0) | (_RTR if msg.is_remote_frame else 0)
-             | (_ERR if msg.is_error_frame else 0) | (_FD if msg.is_fd else 0)
-             | (_BRS if msg.bitrate_switch else 0) | (_ESI if msg.error_state_indicator else 0))
+    flags = (
+        (_EXT if msg.is_extended_id else 0)
+        | (_RTR if msg.is_remote_frame else 0)
+        | (_ERR if msg.is_error_frame else 0)
+        | (_FD if msg.is_fd else 0)
+        | (_BRS if msg.bitrate_switch else 0)
+        | (_ESI if msg.error_state_indicator else 0)
+    )
     return _HEADER.pack(timestamp, msg.arbitration_id, flags, msg.dlc) + bytes(msg.data)
 
 
 def decode_frame(packet: bytes, channel: str) -> Message:
     """The :class:`can.Message` of a packet made by :func:`encode_frame`."""
     ts, can_id, flags, dlc = _HEADER.unpack_from(packet)
-    return Message(timestamp=ts, arbitration_id=can_id, is_extended_id=bool(flags & _EXT),
-                   is_remote_frame=bool(flags & _RTR), is_error_frame=bool(flags & _ERR),
-                   is_fd=bool(flags & _FD), bitrate_switch=bool(flags & _BRS),
-                   error_state_indicator=bool(flags & _ESI), dlc=dlc,
-                   data=packet[_HEADER.size:], channel=channel, is_rx=True, check=False)
+    return Message(
+        timestamp=ts,
+        arbitration_id=can_id,
+        is_extended_id=bool(flags & _EXT),
+        is_remote_frame=bool(flags & _RTR),
+        is_error_frame=bool(flags & _ERR),
+        is_fd=bool(flags & _FD),
+        bitrate_switch=bool(flags & _BRS),
+        error_state_indicator=bool(flags & _ESI),
+        dlc=dlc,
+        data=packet[_HEADER.size :],
+        channel=channel,
+        is_rx=True,
+        check=False,
+    )
 
 
 class LoopbackBus(BusABC):
     """One node on a loopback channel shared by the processes of this machine."""
 
-    def __init__(self, channel: Any = "fpev0", can_filters: Any = None, *,
-                 receive_own_messages: bool = False, fd: bool = False, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        channel: Any = "fpev0",
+        can_filters: Any = None,
+        *,
+        receive_own_messages: bool = False,
+        fd: bool = False,
+        **kwargs: Any,
+    ) -> None:
         name = check_channel(channel)
         self.channel = name
         self.channel_info = f"{INTERFACE} channel {name}"
@@ -171,7 +196,8 @@ class LoopbackBus(BusABC):
             if len(str(tmp)) > _UNIX_PATH_MAX:
                 raise CanInitializationError(
                     f"{INTERFACE}: socket path {tmp} is longer than {_UNIX_PATH_MAX} bytes; "
-                    f"set {ROOT_ENV} to a shorter folder")
+                    f"set {ROOT_ENV} to a shorter folder"
+                )
             sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
             _unlink(tmp)  # left by a process of the same ID that died while opening
             try:
@@ -246,9 +272,11 @@ class LoopbackBus(BusABC):
         if self._is_shutdown:
             raise CanOperationError(f"{self.channel_info}: the bus is shut down")
         if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:
-            raise CanOperationError(f"{self.channel_info}: a CAN FD frame "
-                                    f"(0x{msg.arbitration_id:X}) on a classic CAN bus "
-                                    "(open it with fd=True)")
+            raise CanOperationError(
+                f"{self.channel_info}: a CAN FD frame "
+                f"(0x{msg.arbitration_id:X}) on a classic CAN bus "
+                "(open it with fd=True)"
+            )
         self._accept()
         ts = time.time()
         packet = encode_frame(msg, ts)
@@ -269,9 +297,12 @@ class LoopbackBus(BusABC):
         now = time.monotonic()
         if now - self._drop_logged_at >= 1.0:
             self._drop_logged_at = now
-            log.warning("%s: a peer's queue is full, frame 0x%X not delivered to it "
-                        "(%d dropped so far)", self.channel_info, msg.arbitration_id,
-                        self.frames_dropped)
+            log.warning(
+                "%s: a peer's queue is full, frame 0x%X not delivered to it (%d dropped so far)",
+                self.channel_info,
+                msg.arbitration_id,
+                self.frames_dropped,
+            )
 
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         if self._own:
@@ -346,8 +377,11 @@ class LoopbackBus(BusABC):
     def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
         """The channels that have a bus open on this machine now."""
         try:
-            return [{"interface": INTERFACE, "channel": d.name}
-                    for d in os.scandir(root_dir()) if d.is_dir()]
+            return [
+                {"interface": INTERFACE, "channel": d.name}
+                for d in os.scandir(root_dir())
+                if d.is_dir()
+            ]
         except OSError:
             return []
 

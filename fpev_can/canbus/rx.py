@@ -46,9 +46,18 @@ NEVER = 1 << 30  # the age of a message never received (or invalidated)
 class RxStats:
     """Counts of one message's receive path."""
 
-    __slots__ = ("frames", "accepted", "dlc_errors", "crc_errors", "counter_repeated",
-                 "counter_jumps", "counter_wrong", "frames_lost", "range_errors",
-                 "stale_frames")
+    __slots__ = (
+        "frames",
+        "accepted",
+        "dlc_errors",
+        "crc_errors",
+        "counter_repeated",
+        "counter_jumps",
+        "counter_wrong",
+        "frames_lost",
+        "range_errors",
+        "stale_frames",
+    )
 
     def __init__(self) -> None:
         self.frames = self.accepted = self.dlc_errors = self.crc_errors = 0
@@ -69,8 +78,9 @@ class RangeCheck:
 
     __slots__ = ("index", "lo", "hi", "lo_open", "name")
 
-    def __init__(self, index: int, lo: float, hi: float, *, lo_open: bool = False,
-                 name: str = "") -> None:
+    def __init__(
+        self, index: int, lo: float, hi: float, *, lo_open: bool = False, name: str = ""
+    ) -> None:
         self.index, self.lo, self.hi, self.lo_open, self.name = index, lo, hi, lo_open, name
 
     def ok(self, values: tuple) -> bool:
@@ -83,12 +93,31 @@ class RangeCheck:
 class RxCheck:
     """DLC, CRC, rolling-counter and range check of one E2E-protected message."""
 
-    __slots__ = ("mc", "i_counter", "last_counter", "stats", "age", "values", "ranges",
-                 "jump", "max_delta", "decode", "period_s", "last_t", "before_jump", "step")
+    __slots__ = (
+        "mc",
+        "i_counter",
+        "last_counter",
+        "stats",
+        "age",
+        "values",
+        "ranges",
+        "jump",
+        "max_delta",
+        "decode",
+        "period_s",
+        "last_t",
+        "before_jump",
+        "step",
+    )
 
-    def __init__(self, mc: MessageCodec, ranges: tuple[RangeCheck, ...] = (),
-                 max_delta: int = 5, guard: FrameGuard | None = None,
-                 period_s: float | None = None) -> None:
+    def __init__(
+        self,
+        mc: MessageCodec,
+        ranges: tuple[RangeCheck, ...] = (),
+        max_delta: int = 5,
+        guard: FrameGuard | None = None,
+        period_s: float | None = None,
+    ) -> None:
         self.mc = mc
         #: Checksum check and decoding: the message's guard (its profile's checker and
         #: counter), or this project's E2E CRC and COUNTER.
@@ -106,16 +135,18 @@ class RxCheck:
         #: Frames lost before the last verified one (its counter jumped by jump + 1).
         self.jump = 0
         #: The message's cycle time (the DBC's, else None: no timestamp check of jumps).
-        self.period_s = period_s if period_s is not None else (
-            mc.cycle_time_ms * 1e-3 if mc.cycle_time_ms else None)
-        self.last_t: float | None = None      # receive time of the last frame taken
-        self.before_jump: int | None = None   # the counter before the last jump taken
+        self.period_s = (
+            period_s
+            if period_s is not None
+            else (mc.cycle_time_ms * 1e-3 if mc.cycle_time_ms else None)
+        )
+        self.last_t: float | None = None  # receive time of the last frame taken
+        self.before_jump: int | None = None  # the counter before the last jump taken
         #: Sender periods between the last two frames taken (the counter's step), None
         #: when the one before is unknown (the first frame, or after a timeout).
         self.step: int | None = None
 
-    def verify(self, data: bytes, t: float | None = None
-               ) -> tuple[int, tuple[Any, ...] | None]:
+    def verify(self, data: bytes, t: float | None = None) -> tuple[int, tuple[Any, ...] | None]:
         """Check one payload without taking it: ``(RX_OK, values)`` if good, else
         ``(verdict, None)`` naming the check that failed. ``t`` is the receive timestamp
         (seconds, any clock base), None where there is none.
@@ -150,8 +181,13 @@ class RxCheck:
                 # it continues the sequence from before the last jump: that jump was a
                 # stale copy (12-16 frames old); take this frame in the restored sequence
                 last, delta = prior, (counter - prior) & 0xF
-            elif delta > 1 and t is not None and self.last_t is not None and \
-                    self.period_s is not None and t - self.last_t < (delta - 1.5) * self.period_s:
+            elif (
+                delta > 1
+                and t is not None
+                and self.last_t is not None
+                and self.period_s is not None
+                and t - self.last_t < (delta - 1.5) * self.period_s
+            ):
                 st.counter_wrong += 1  # a jump with no time for the frames it says were lost
                 return RX_COUNTER, None
             if delta > 1:

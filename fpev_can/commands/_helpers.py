@@ -19,24 +19,39 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     """The options of anything on a CAN bus: config, python-can's bus options (-i, -c, -b,
     --fd, --data-bitrate, --timing, --bus-kwargs, as ``can.logger`` has them), DBC and
     vehicle profile. A node adds :func:`add_node_arguments`."""
-    p.add_argument("--config", type=Path, default=None,
-                   help="configuration YAML (default: the embedded fpev4_sawyer.yaml)")
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="configuration YAML (default: the embedded fpev4_sawyer.yaml)",
+    )
     can.cli.add_bus_arguments(p)
     # not given: None (python-can's defaults are SUPPRESS, which leaves no attribute)
     p.set_defaults(**dict.fromkeys(BUS_OPTIONS))
-    p.add_argument("--dbc", type=Path, default=None,
-                   help="DBC file (default: the vehicle profile's, else packaged fpev4.dbc)")
+    p.add_argument(
+        "--dbc",
+        type=Path,
+        default=None,
+        help="DBC file (default: the vehicle profile's, else packaged fpev4.dbc)",
+    )
     add_vehicle_argument(p)
 
 
 def add_node_arguments(p: argparse.ArgumentParser) -> None:
     """The options of a node that takes part in the control loop (``run``, ``sim``):
     lockstep pacing and the traffic log it writes."""
-    p.add_argument("--lockstep", action="store_true",
-                   help="cycles follow the simulated vehicle's frames, no wall-clock deadline")
-    p.add_argument("--log", type=Path, default=None,
-                   help="write all traffic seen and sent; the suffix names the format: "
-                        ".log (candump -L), .asc, .blf, .trc, .csv, .mf4, .db (+ .gz)")
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="cycles follow the simulated vehicle's frames, no wall-clock deadline",
+    )
+    p.add_argument(
+        "--log",
+        type=Path,
+        default=None,
+        help="write all traffic seen and sent; the suffix names the format: "
+        ".log (candump -L), .asc, .blf, .trc, .csv, .mf4, .db (+ .gz)",
+    )
 
 
 def bus_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -63,12 +78,22 @@ def progress_bar(total: int, desc: str, **kwargs: Any) -> Any:
     """A tqdm bar on stderr when stdout is a terminal; a bar that shows nothing otherwise."""
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, disable=not sys.stdout.isatty(), mininterval=0.5,
-                leave=False, **kwargs)
+    return tqdm(
+        total=total,
+        desc=desc,
+        disable=not sys.stdout.isatty(),
+        mininterval=0.5,
+        leave=False,
+        **kwargs,
+    )
 
 
 def add_vehicle_argument(p: argparse.ArgumentParser) -> None:
     """``--vehicle FILE``: the vehicle profile that binds the service to the car's DBC."""
-    p.add_argument("--vehicle", type=Path, default=None, metavar="FILE",
-                   help="vehicle profile YAML (default: the packaged FPEV4 bus, "
-                        "configs/vehicles/fpev4.yaml)")
+    p.add_argument(
+        "--vehicle",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="vehicle profile YAML (default: the packaged FPEV4 bus, configs/vehicles/fpev4.yaml)",
+    )

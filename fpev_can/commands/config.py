@@ -21,13 +21,23 @@ HELP = "print the effective configuration or the reference of every key"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     sub = p.add_subparsers(dest="config_command", metavar="ACTION", required=True)
-    show = sub.add_parser("show", help="the effective configuration, every key, as YAML",
-                          description="Every key after defaults, as load_config gives it.")
-    show.add_argument("--config", type=Path, default=None,
-                      help="configuration YAML (default: the embedded fpev4_sawyer.yaml)")
+    show = sub.add_parser(
+        "show",
+        help="the effective configuration, every key, as YAML",
+        description="Every key after defaults, as load_config gives it.",
+    )
+    show.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="configuration YAML (default: the embedded fpev4_sawyer.yaml)",
+    )
     add_vehicle_argument(show)
-    sub.add_parser("reference", help="every key: type, unit, default, range, users, meaning",
-                   description="The configuration reference as Markdown (docs/config.md).")
+    sub.add_parser(
+        "reference",
+        help="every key: type, unit, default, range, users, meaning",
+        description="The configuration reference as Markdown (docs/config.md).",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,7 +58,9 @@ def run(args: argparse.Namespace) -> int:
 
         profile = load_profile(args.vehicle)
         dbc = profile_dbc(profile, args.vehicle)
-        print(f"---\n# effective vehicle profile from {args.vehicle} and the defaults "
-              f"(DBC: {dbc or 'the packaged fpev4.dbc'})")
+        print(
+            f"---\n# effective vehicle profile from {args.vehicle} and the defaults "
+            f"(DBC: {dbc or 'the packaged fpev4.dbc'})"
+        )
         print(yaml.safe_dump(to_dict(profile), sort_keys=False), end="")
     return 0

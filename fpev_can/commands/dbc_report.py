@@ -28,35 +28,61 @@ def _positive_int(text: str) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--dbc", metavar="FILE", default=None,
-                        help=f"DBC file (default: the packaged {DEFAULT_DBC.name})")
-    parser.add_argument("--bitrate", metavar="N", type=_positive_int, default=DEFAULT_BITRATE,
-                        help="nominal bitrate in bit/s (default: %(default)s)")
-    parser.add_argument("--data-bitrate", metavar="N", type=_positive_int, default=None,
-                        help="CAN FD data-phase bitrate for FD frames (default: no rate switch)")
-    parser.add_argument("--max-load", metavar="FRACTION", type=float, default=MAX_WORST_CASE_LOAD,
-                        help="worst-case load above which the exit status is 1 "
-                             "(default: %(default)s)")
-    parser.add_argument("--json", action="store_true",
-                        help="machine-readable output; the total is key 'bus_load_worst_case'")
+    parser.add_argument(
+        "--dbc",
+        metavar="FILE",
+        default=None,
+        help=f"DBC file (default: the packaged {DEFAULT_DBC.name})",
+    )
+    parser.add_argument(
+        "--bitrate",
+        metavar="N",
+        type=_positive_int,
+        default=DEFAULT_BITRATE,
+        help="nominal bitrate in bit/s (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--data-bitrate",
+        metavar="N",
+        type=_positive_int,
+        default=None,
+        help="CAN FD data-phase bitrate for FD frames (default: no rate switch)",
+    )
+    parser.add_argument(
+        "--max-load",
+        metavar="FRACTION",
+        type=float,
+        default=MAX_WORST_CASE_LOAD,
+        help="worst-case load above which the exit status is 1 (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="machine-readable output; the total is key 'bus_load_worst_case'",
+    )
 
 
 def format_report(report: dict, dbc: str) -> str:
     """The human-readable frame table and totals of a :func:`bus_load` report."""
-    header = (f"{'ID':>10}  {'name':<16} {'DLC':>3} {'rate Hz':>8} {'bits':>6} {'worst':>6} "
-              f"{'load %':>7}")
+    header = (
+        f"{'ID':>10}  {'name':<16} {'DLC':>3} {'rate Hz':>8} {'bits':>6} {'worst':>6} {'load %':>7}"
+    )
     lines = [f"{dbc} at {report['bitrate']} bit/s", header, "-" * len(header)]
     for f in report["frames"]:
         fid = f"0x{f['frame_id']:08X}" if f["extended"] else f"0x{f['frame_id']:03X}"
         name = f["name"] + (" (FD)" if f["fd"] else "")
-        lines.append(f"{fid:>10}  {name:<16} {f['dlc']:>3} {f['rate_hz']:>8.1f} "
-                     f"{f['bits_nominal']:>6.0f} {f['bits_worst_case']:>6.0f} "
-                     f"{100 * f['load_worst_case']:>7.2f}")
+        lines.append(
+            f"{fid:>10}  {name:<16} {f['dlc']:>3} {f['rate_hz']:>8.1f} "
+            f"{f['bits_nominal']:>6.0f} {f['bits_worst_case']:>6.0f} "
+            f"{100 * f['load_worst_case']:>7.2f}"
+        )
     lines.append("-" * len(header))
-    lines.append(f"{report['frames_per_second']:.0f} frames/s; bus load "
-                 f"{100 * report['bus_load_nominal']:.1f} % without stuffing, "
-                 f"{100 * report['bus_load_worst_case']:.1f} % worst case "
-                 f"(limit {100 * report['max_worst_case_load']:.0f} %)")
+    lines.append(
+        f"{report['frames_per_second']:.0f} frames/s; bus load "
+        f"{100 * report['bus_load_nominal']:.1f} % without stuffing, "
+        f"{100 * report['bus_load_worst_case']:.1f} % worst case "
+        f"(limit {100 * report['max_worst_case_load']:.0f} %)"
+    )
     if report["event_driven"]:
         lines.append("not counted (no GenMsgCycleTime): " + ", ".join(report["event_driven"]))
     return "\n".join(lines)

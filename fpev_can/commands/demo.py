@@ -23,15 +23,28 @@ HELP = "closed loop over CAN frames on a virtual bus (the embedded default)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=Path, default=Path("out/demo"),
-                   help="output folder (default: %(default)s)")
-    p.add_argument("--log", type=Path, default=None,
-                   help="also write the traffic; the suffix names the format: .log (candump -L), "
-                        ".asc, .blf, .trc, .csv, .mf4, .db (+ .gz)")
-    p.add_argument("--config", type=Path, default=None,
-                   help="configuration (default: the embedded fpev4_sawyer.yaml)")
-    p.add_argument("--duration", type=positive_seconds, default=None,
-                   help="simulated seconds (default: scenario.duration_s)")
+    p.add_argument(
+        "--out", type=Path, default=Path("out/demo"), help="output folder (default: %(default)s)"
+    )
+    p.add_argument(
+        "--log",
+        type=Path,
+        default=None,
+        help="also write the traffic; the suffix names the format: .log (candump -L), "
+        ".asc, .blf, .trc, .csv, .mf4, .db (+ .gz)",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="configuration (default: the embedded fpev4_sawyer.yaml)",
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_seconds,
+        default=None,
+        help="simulated seconds (default: scenario.duration_s)",
+    )
     add_vehicle_argument(p)
 
 
@@ -54,33 +67,47 @@ def run(args: argparse.Namespace) -> int:
     n_cycles = int(round(cfg.scenario.duration_s / cfg.estimator.sample_time_s))
     t0 = time.monotonic()
     with progress_bar(n_cycles, "demo", unit="cycle") as bar:
-        res = run_lockstep_loop(cfg, proto, log_path=args.log,
-                                on_vehicle_cycle=lambda _vehicle: bar.update())
+        res = run_lockstep_loop(
+            cfg, proto, log_path=args.log, on_vehicle_cycle=lambda _vehicle: bar.update()
+        )
     wall = time.monotonic() - t0
     tr, c, v = res.trajectory, res.controller, res.vehicle
     err = tr.slip_true - tr.slip_est
     settled = tr.t >= 0.15
     summary = {
-        "config": cfg.name, "wheels": proto.n, "cycles": c.cycles, "wall_time_s": wall,
-        "frames_rx": c.frames_rx, "frames_tx": c.frames_tx, "crc_errors": c.crc_errors,
-        "counter_errors": c.counter_errors, "dlc_errors": c.dlc_errors,
-        "deadline_misses": c.deadline_misses, "lockstep_timeouts": v.lockstep_timeouts,
+        "config": cfg.name,
+        "wheels": proto.n,
+        "cycles": c.cycles,
+        "wall_time_s": wall,
+        "frames_rx": c.frames_rx,
+        "frames_tx": c.frames_tx,
+        "crc_errors": c.crc_errors,
+        "counter_errors": c.counter_errors,
+        "dlc_errors": c.dlc_errors,
+        "deadline_misses": c.deadline_misses,
+        "lockstep_timeouts": v.lockstep_timeouts,
         "torque_frames_applied": v.torque_frames,
         "latency_us_p50": c.latency_us["p50"],
         "latency_us_p99": c.latency_us["p99"],
-        "lambda_rmse": float(np.sqrt(np.mean(err ** 2))),
-        "lambda_true_mean_after_0_15s": (float(tr.slip_true[settled].mean())
-                                         if settled.any() else None),
+        "lambda_rmse": float(np.sqrt(np.mean(err**2))),
+        "lambda_true_mean_after_0_15s": (
+            float(tr.slip_true[settled].mean()) if settled.any() else None
+        ),
         "lambda_target": cfg.controller.slip_target,
         "speed_final_mps": float(tr.speed_true[-1]),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    plot_slip_control(tr, cfg.encoders.load_bits,
-                      f"demo over CAN: {cfg.name}, wheel FL, lockstep on a virtual bus",
-                      out / "demo.png", cfg.controller.slip_target)
+    plot_slip_control(
+        tr,
+        cfg.encoders.load_bits,
+        f"demo over CAN: {cfg.name}, wheel FL, lockstep on a virtual bus",
+        out / "demo.png",
+        cfg.controller.slip_target,
+    )
     width = max(len(k) for k in summary)
     for k, val in summary.items():
         print(f"{k:<{width}}  {human_number(val)}")
-    print(f"wrote {out / 'summary.json'}, {out / 'demo.png'}"
-          + (f", {args.log}" if args.log else ""))
+    print(
+        f"wrote {out / 'summary.json'}, {out / 'demo.png'}" + (f", {args.log}" if args.log else "")
+    )
     return 0 if c.crc_errors == 0 and v.lockstep_timeouts == 0 else 1

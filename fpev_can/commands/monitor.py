@@ -50,24 +50,55 @@ def _positive(text: str) -> float:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
-    p.add_argument("--log", type=Path, default=None, metavar="FILE",
-                   help="play a recorded log (candump, .asc, .blf, .trc, .csv, ...) "
-                        "instead of listening on a bus")
-    p.add_argument("--speed", type=_positive, default=1.0,
-                   help="log playback speed, times the recorded pace (default: 1)")
-    p.add_argument("--duration", type=_positive, default=None, metavar="S",
-                   help="stop after S seconds of input")
+    p.add_argument(
+        "--log",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="play a recorded log (candump, .asc, .blf, .trc, .csv, ...) "
+        "instead of listening on a bus",
+    )
+    p.add_argument(
+        "--speed",
+        type=_positive,
+        default=1.0,
+        help="log playback speed, times the recorded pace (default: 1)",
+    )
+    p.add_argument(
+        "--duration",
+        type=_positive,
+        default=None,
+        metavar="S",
+        help="stop after S seconds of input",
+    )
     out = p.add_mutually_exclusive_group()
-    out.add_argument("--snapshot-after", type=float, default=None, metavar="S",
-                     help="print the screen as plain text after S seconds of input, exit 0")
-    out.add_argument("--json", action="store_true",
-                     help="print the figures as one JSON object per second instead of drawing")
-    out.add_argument("--web", action="store_true",
-                     help="serve the dashboard as a web page (textual-serve)")
-    p.add_argument("--snapshot-svg", type=Path, default=None, metavar="FILE",
-                   help="with --snapshot-after: also write the screen as SVG")
-    p.add_argument("--host", default="127.0.0.1",
-                   help="--web: address to listen on (default: %(default)s, loopback only)")
+    out.add_argument(
+        "--snapshot-after",
+        type=float,
+        default=None,
+        metavar="S",
+        help="print the screen as plain text after S seconds of input, exit 0",
+    )
+    out.add_argument(
+        "--json",
+        action="store_true",
+        help="print the figures as one JSON object per second instead of drawing",
+    )
+    out.add_argument(
+        "--web", action="store_true", help="serve the dashboard as a web page (textual-serve)"
+    )
+    p.add_argument(
+        "--snapshot-svg",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="with --snapshot-after: also write the screen as SVG",
+    )
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="--web: address to listen on (default: %(default)s, loopback only)",
+    )
     p.add_argument("--port", type=int, default=8000, help="--web: port (default: %(default)s)")
     p.set_defaults(_monitor_parser=p)
 
@@ -133,8 +164,9 @@ def _serve(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise FpevError(f"--host {args.host}: not an address of this machine ({exc})") from exc
     if not address.is_loopback:
-        log.warning("--host %s: the dashboard is served beyond this machine, without a login",
-                    args.host)
+        log.warning(
+            "--host %s: the dashboard is served beyond this machine, without a login", args.host
+        )
     print(f"fpev-can monitor: serving on http://{args.host}:{args.port}", flush=True)
     _Server(command, host=args.host, port=args.port, title="fpev-can monitor").serve()
     return 0
@@ -144,8 +176,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         from fpev_can.monitor.app import MonitorApp
     except ImportError as exc:
-        raise FpevError(f"fpev-can monitor needs Textual ({exc.name} is missing): "
-                        "pip install 'fpev-can[monitor]'") from exc
+        raise FpevError(
+            f"fpev-can monitor needs Textual ({exc.name} is missing): "
+            "pip install 'fpev-can[monitor]'"
+        ) from exc
     from fpev_can.monitor.model import MonitorModel
     from fpev_can.monitor.output import run_json, run_snapshot
     from fpev_can.monitor.sources import BusListener, LogPlayer
@@ -173,8 +207,11 @@ def run(args: argparse.Namespace) -> int:
     def model() -> MonitorModel:
         # the bitrate the load is measured against: given, else the config's, else the
         # one dbc-report assumes (classic CAN's 1 Mbit/s)
-        return MonitorModel(proto, int(bitrate or cfg.bus.bitrate or DEFAULT_BITRATE),
-                            data_bitrate=data_bitrate or cfg.bus.data_bitrate)
+        return MonitorModel(
+            proto,
+            int(bitrate or cfg.bus.bitrate or DEFAULT_BITRATE),
+            data_bitrate=data_bitrate or cfg.bus.data_bitrate,
+        )
 
     try:
         if args.json:

@@ -16,10 +16,15 @@ log = logging.getLogger("fpev_can.paper")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", type=Path, default=Path("out/paper"),
-                   help="output folder (default: %(default)s)")
-    p.add_argument("--config", type=Path, default=None,
-                   help="base configuration (default: the embedded configs/paper_sim.yaml)")
+    p.add_argument(
+        "--out", type=Path, default=Path("out/paper"), help="output folder (default: %(default)s)"
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="base configuration (default: the embedded configs/paper_sim.yaml)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -39,28 +44,43 @@ def run(args: argparse.Namespace) -> int:
         plots.plot_fig2(m["fig2"], out / "fig2.png"),
         plots.plot_fig4(tr["fig4"], out / "fig4.png"),
         plots.plot_fig9(tr["fig9"], out / "fig9.png"),
-        plots.plot_slip_control(tr["fig10_11"][20], 20, "Fig. 10: slip ratio control, 20 bit, "
-                                f"{paper.CUTOFF_HZ[20]:g} Hz", out / "fig10.png", target),
-        plots.plot_slip_control(tr["fig10_11"][12], 12, "Fig. 11: slip ratio control, 12 bit, "
-                                f"{paper.CUTOFF_HZ[12]:g} Hz", out / "fig11.png", target),
+        plots.plot_slip_control(
+            tr["fig10_11"][20],
+            20,
+            f"Fig. 10: slip ratio control, 20 bit, {paper.CUTOFF_HZ[20]:g} Hz",
+            out / "fig10.png",
+            target,
+        ),
+        plots.plot_slip_control(
+            tr["fig10_11"][12],
+            12,
+            f"Fig. 11: slip ratio control, 12 bit, {paper.CUTOFF_HZ[12]:g} Hz",
+            out / "fig11.png",
+            target,
+        ),
     ]
     (out / "metrics.json").write_text(json.dumps(m, indent=2) + "\n")
     elapsed = time.monotonic() - t0
     print(_summary(m))
-    print(f"wrote {', '.join(str(f) for f in files)} and {out / 'metrics.json'} "
-          f"in {elapsed:.1f} s")
+    print(f"wrote {', '.join(str(f) for f in files)} and {out / 'metrics.json'} in {elapsed:.1f} s")
     return 0
 
 
 def _summary(m: dict) -> str:
-    lines = [("bits | fig4 w err max | fig4 w' err max | fig9 rms adh | fig9 max adh | "
-              "fig9 rms slip | fig10 peak | mean settled | pp settled | max|err| settled")]
+    lines = [
+        (
+            "bits | fig4 w err max | fig4 w' err max | fig9 rms adh | fig9 max adh | "
+            "fig9 rms slip | fig10 peak | mean settled | pp settled | max|err| settled"
+        )
+    ]
     for b in ("12", "16", "20"):
         f4, f9, f10 = m["fig4"][b], m["fig9"][b], m["fig10_11"][b]
-        lines.append(f"{b:>4} | {f4['omega_err_max']:14.4f} | {f4['omega_dot_err_max']:15.3f} | "
-                     f"{f9['lambda_err_rms_adhesion']:12.4f} | "
-                     f"{f9['lambda_err_max_adhesion']:12.4f} | "
-                     f"{f9['lambda_err_rms_slip']:13.4f} | {f10['lambda_peak']:10.3f} | "
-                     f"{f10['lambda_mean_settled']:12.3f} | {f10['lambda_pp_settled']:10.3f} | "
-                     f"{f10['lambda_err_max_settled']:.3f}")
+        lines.append(
+            f"{b:>4} | {f4['omega_err_max']:14.4f} | {f4['omega_dot_err_max']:15.3f} | "
+            f"{f9['lambda_err_rms_adhesion']:12.4f} | "
+            f"{f9['lambda_err_max_adhesion']:12.4f} | "
+            f"{f9['lambda_err_rms_slip']:13.4f} | {f10['lambda_peak']:10.3f} | "
+            f"{f10['lambda_mean_settled']:12.3f} | {f10['lambda_pp_settled']:10.3f} | "
+            f"{f10['lambda_err_max_settled']:.3f}"
+        )
     return "\n".join(lines)

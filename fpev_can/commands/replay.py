@@ -26,37 +26,84 @@ log = logging.getLogger("fpev_can.replay")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("logs", nargs="+", metavar="LOG",
-                   help="log files (candump -L, candump, .asc, .blf, .trc, ...), folders "
-                        "or glob patterns; more than one log replays a fleet")
-    p.add_argument("--config", type=Path, default=None,
-                   help="configuration (default: the embedded fpev4_sawyer.yaml)")
+    p.add_argument(
+        "logs",
+        nargs="+",
+        metavar="LOG",
+        help="log files (candump -L, candump, .asc, .blf, .trc, ...), folders "
+        "or glob patterns; more than one log replays a fleet",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="configuration (default: the embedded fpev4_sawyer.yaml)",
+    )
     p.add_argument("--dbc", type=Path, default=None, help="DBC (default: packaged fpev4.dbc)")
     p.add_argument("--vehicle", type=Path, default=None, help="vehicle profile (default: FPEV4)")
-    p.add_argument("--mode", choices=("estimate", "shadow"), default="estimate",
-                   help="estimate: estimator only; shadow: controller too, its torque "
-                        "frames compared with the recorded ones (default: %(default)s)")
-    p.add_argument("--emulate-bits", type=int, default=None, metavar="N",
-                   help="also run on the load-side encoder reduced to N bits, side by side")
-    p.add_argument("--emulate-cutoff", type=float, default=None, metavar="HZ",
-                   help="cutoff for the emulated resolution (default: the paper's for 12 bit, "
-                        "else scaled as 2^(n/2))")
-    p.add_argument("--channel", default=None, metavar="NAME",
-                   help="replay the frames of this channel (e.g. can0) only; needed when a "
-                        "log holds more than one")
-    p.add_argument("--format", dest="fmt", default=None,
-                   help="force the log format (default: from suffix and content)")
-    p.add_argument("--out", type=Path, default=Path("out/replay"),
-                   help="output folder (default: %(default)s)")
-    p.add_argument("--csv", action=argparse.BooleanOptionalAction, default=None,
-                   help="write replay.csv beside cycles.parquet (default: yes for one log, "
-                        "no for a fleet)")
-    p.add_argument("--plot", action=argparse.BooleanOptionalAction, default=True,
-                   help="write replay.png (default: yes)")
-    p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="fleet: local worker processes (default: CPU count; 1: this process)")
-    p.add_argument("--scheduler", default=None, metavar="ADDR",
-                   help="fleet: a Dask scheduler address, e.g. tcp://host:8786")
+    p.add_argument(
+        "--mode",
+        choices=("estimate", "shadow"),
+        default="estimate",
+        help="estimate: estimator only; shadow: controller too, its torque "
+        "frames compared with the recorded ones (default: %(default)s)",
+    )
+    p.add_argument(
+        "--emulate-bits",
+        type=int,
+        default=None,
+        metavar="N",
+        help="also run on the load-side encoder reduced to N bits, side by side",
+    )
+    p.add_argument(
+        "--emulate-cutoff",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="cutoff for the emulated resolution (default: the paper's for 12 bit, "
+        "else scaled as 2^(n/2))",
+    )
+    p.add_argument(
+        "--channel",
+        default=None,
+        metavar="NAME",
+        help="replay the frames of this channel (e.g. can0) only; needed when a "
+        "log holds more than one",
+    )
+    p.add_argument(
+        "--format",
+        dest="fmt",
+        default=None,
+        help="force the log format (default: from suffix and content)",
+    )
+    p.add_argument(
+        "--out", type=Path, default=Path("out/replay"), help="output folder (default: %(default)s)"
+    )
+    p.add_argument(
+        "--csv",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="write replay.csv beside cycles.parquet (default: yes for one log, no for a fleet)",
+    )
+    p.add_argument(
+        "--plot",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="write replay.png (default: yes)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="fleet: local worker processes (default: CPU count; 1: this process)",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDR",
+        help="fleet: a Dask scheduler address, e.g. tcp://host:8786",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -72,17 +119,24 @@ def run(args: argparse.Namespace) -> int:
     proto = load_protocol(cfg, args.dbc, args.vehicle)
     cfg = proto.cfg  # with the profile's config keys
     if args.emulate_bits is not None and not 4 <= args.emulate_bits <= cfg.encoders.load_bits:
-        raise FpevError(f"--emulate-bits {args.emulate_bits}: must be 4 to "
-                        f"{cfg.encoders.load_bits} (the log's load-side resolution)")
+        raise FpevError(
+            f"--emulate-bits {args.emulate_bits}: must be 4 to "
+            f"{cfg.encoders.load_bits} (the log's load-side resolution)"
+        )
     _check_cutoff(args, cfg)
     if args.workers is not None and args.workers < 1:
         raise FpevError(f"--workers {args.workers}: must be at least 1")
     logs, single = find_logs(args.logs)
     check_output_dir(args.out, "--out")
-    opts = ReplayOptions(mode=args.mode, emulate_bits=args.emulate_bits,
-                         emulate_cutoff_hz=args.emulate_cutoff, fmt=args.fmt,
-                         channel=args.channel,
-                         csv=single if args.csv is None else args.csv, plot=args.plot)
+    opts = ReplayOptions(
+        mode=args.mode,
+        emulate_bits=args.emulate_bits,
+        emulate_cutoff_hz=args.emulate_cutoff,
+        fmt=args.fmt,
+        channel=args.channel,
+        csv=single if args.csv is None else args.csv,
+        plot=args.plot,
+    )
     show = not args.no_progress and sys.stderr.isatty()
     if single:
         return _one(logs[0], cfg, proto, args, opts, show)
@@ -102,9 +156,11 @@ def _check_cutoff(args: argparse.Namespace, cfg) -> None:
         raise FpevError(f"--emulate-cutoff {hz:g}: needs --emulate-bits")
     nyquist = 0.5 / cfg.estimator.sample_time_s
     if not (math.isfinite(hz) and 0 < hz < nyquist):
-        raise FpevError(f"--emulate-cutoff {hz:g}: must be above 0 and below "
-                        f"{nyquist:g} Hz (half the {1 / cfg.estimator.sample_time_s:g} Hz "
-                        f"sample rate)")
+        raise FpevError(
+            f"--emulate-cutoff {hz:g}: must be above 0 and below "
+            f"{nyquist:g} Hz (half the {1 / cfg.estimator.sample_time_s:g} Hz "
+            f"sample rate)"
+        )
 
 
 def _one(path: Path, cfg, proto, args: argparse.Namespace, opts, show: bool) -> int:
@@ -112,38 +168,50 @@ def _one(path: Path, cfg, proto, args: argparse.Namespace, opts, show: bool) -> 
 
     from fpev_can.replay import replay_log
 
-    with tqdm(total=None, unit="B", unit_scale=True, desc="replay", disable=not show,
-              leave=False) as bar:
+    with tqdm(
+        total=None, unit="B", unit_scale=True, desc="replay", disable=not show, leave=False
+    ) as bar:
+
         def on_read(done: int, total: int) -> None:
             bar.total = total
             bar.update(done - bar.n)
+
         s = replay_log(path, cfg, proto, args.out, opts, read_progress=on_read)
     for b in s["bad_lines"][:10]:
         log.warning("%s:%d: %s: %r", path, b["line"], b["reason"], b["text"])
     if s["bad_line_count"] > 10:
         log.warning("%s: %d more bad lines (see summary.json)", path, s["bad_line_count"] - 10)
-    print(f"{path}: {s['frames_read']} frames read, {s['frames_used']} used, "
-          f"{s['cycles']} cycles, {s['bad_line_count']} bad lines, "
-          f"{len(s['unknown_ids'])} unknown IDs, {s['crc_errors']} CRC errors, "
-          f"{s['counter_errors']} counter errors, {s['gap_count']} gaps, "
-          f"{s['duration_s']:.3f} s")
+    print(
+        f"{path}: {s['frames_read']} frames read, {s['frames_used']} used, "
+        f"{s['cycles']} cycles, {s['bad_line_count']} bad lines, "
+        f"{len(s['unknown_ids'])} unknown IDs, {s['crc_errors']} CRC errors, "
+        f"{s['counter_errors']} counter errors, {s['gap_count']} gaps, "
+        f"{s['duration_s']:.3f} s"
+    )
     _warn_input(path, s)
     if s["frames_used"] == 0:
         wrong = s["ignored_frames"].get("wrong_format", 0)
         if wrong:
-            print(f"{path}: {wrong} frames carry the DBC's IDs in another frame format "
-                  f"(29-bit or CAN FD, not the DBC's); none was replayed", file=sys.stderr)
+            print(
+                f"{path}: {wrong} frames carry the DBC's IDs in another frame format "
+                f"(29-bit or CAN FD, not the DBC's); none was replayed",
+                file=sys.stderr,
+            )
         seen = ", ".join(f"{k} ({v})" for k, v in list(s["unknown_ids"].items())[:8])
-        print(f"{path}: nothing usable: none of the DBC's messages "
-              f"({', '.join(f'0x{i:03X}' for i in proto.rx_ids)}) is in the log; "
-              f"IDs seen: {seen}{' ...' if len(s['unknown_ids']) > 8 else ''}",
-              file=sys.stderr)
+        print(
+            f"{path}: nothing usable: none of the DBC's messages "
+            f"({', '.join(f'0x{i:03X}' for i in proto.rx_ids)}) is in the log; "
+            f"IDs seen: {seen}{' ...' if len(s['unknown_ids']) > 8 else ''}",
+            file=sys.stderr,
+        )
         return 1
     print(f"wrote {', '.join(s['outputs'])}, {args.out / 'summary.json'}")
     if args.mode == "shadow":
         pr = s["process_replay"]
-        print(f"process replay: {pr['matched']}/{pr['recorded']} torque frames match"
-              + ("" if pr["all_matched"] else f"; first mismatch: {pr['first_mismatch']}"))
+        print(
+            f"process replay: {pr['matched']}/{pr['recorded']} torque frames match"
+            + ("" if pr["all_matched"] else f"; first mismatch: {pr['first_mismatch']}")
+        )
         return 0 if pr["all_matched"] else 1
     return 0
 
@@ -154,24 +222,43 @@ def _warn_input(path: Path, s: dict) -> None:
         log.warning("%s: %s (the replay covers the frames before)", path, s["read_error"])
     ignored = s["ignored_frames"]
     if ignored:
-        log.warning("%s: frames not replayed: %s", path,
-                    ", ".join(f"{n} {kind.replace('_', ' ')}" for kind, n in ignored.items()))
+        log.warning(
+            "%s: frames not replayed: %s",
+            path,
+            ", ".join(f"{n} {kind.replace('_', ' ')}" for kind, n in ignored.items()),
+        )
     if s["out_of_order"]:
-        log.warning("%s: %d timestamps go backwards (frames replayed in file order)", path,
-                    s["out_of_order"])
+        log.warning(
+            "%s: %d timestamps go backwards (frames replayed in file order)",
+            path,
+            s["out_of_order"],
+        )
     if s["foreign_torque_frames"]:
-        log.warning("%s: %d TORQUE_CMD frames the controller did not send (bad CRC or "
-                    "counter): replayed as another node's frames", path,
-                    s["foreign_torque_frames"])
+        log.warning(
+            "%s: %d TORQUE_CMD frames the controller did not send (bad CRC or "
+            "counter): replayed as another node's frames",
+            path,
+            s["foreign_torque_frames"],
+        )
 
 
 def _fleet(logs: list[Path], cfg, args: argparse.Namespace, opts, show: bool) -> int:
     from fpev_can.replay.fleet import run_fleet
 
-    res = run_fleet(logs, cfg, args.out, opts, dbc=args.dbc, workers=args.workers,
-                    scheduler=args.scheduler, progress=show)
-    print(f"{len(logs)} logs: {res.ran} replayed, {res.skipped} already done, "
-          f"{len(res.failed)} failed; wrote {', '.join(str(f) for f in res.files)}")
+    res = run_fleet(
+        logs,
+        cfg,
+        args.out,
+        opts,
+        dbc=args.dbc,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        progress=show,
+    )
+    print(
+        f"{len(logs)} logs: {res.ran} replayed, {res.skipped} already done, "
+        f"{len(res.failed)} failed; wrote {', '.join(str(f) for f in res.files)}"
+    )
     for name, err in res.failed[:10]:
         print(f"{name}: failed: {err}", file=sys.stderr)
     code = 0 if not res.failed else 1
@@ -180,7 +267,6 @@ def _fleet(logs: list[Path], cfg, args: argparse.Namespace, opts, show: bool) ->
             print(line, file=sys.stderr)
             code = 1
     for name in res.unusable():
-        print(f"{name}: nothing usable: none of the DBC's messages is in the log",
-              file=sys.stderr)
+        print(f"{name}: nothing usable: none of the DBC's messages is in the log", file=sys.stderr)
         code = 1
     return code

@@ -34,14 +34,21 @@ log = logging.getLogger("fpev_can.run")
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
     add_node_arguments(p)
-    p.add_argument("--duration", type=positive_seconds, default=None,
-                   help="stop after S seconds")
-    p.add_argument("--realtime", action="store_true",
-                   help="SCHED_FIFO, CPU affinity, locked memory (warns if not permitted)")
+    p.add_argument("--duration", type=positive_seconds, default=None, help="stop after S seconds")
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="SCHED_FIFO, CPU affinity, locked memory (warns if not permitted)",
+    )
     p.add_argument("--summary", type=Path, default=None, help="write the exit summary as JSON")
-    p.add_argument("--cycle-notes", type=Path, default=None, metavar="FILE",
-                   help="on exit, write when each cycle ended, its latency and whether it "
-                        "ran on its deadline (.npz, for fpev-can bench)")
+    p.add_argument(
+        "--cycle-notes",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="on exit, write when each cycle ended, its latency and whether it "
+        "ran on its deadline (.npz, for fpev-can bench)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -65,22 +72,35 @@ def run(args: argparse.Namespace) -> int:
     channel = str(settings["channel"] or settings["interface"])  # names the log's lines
     writer = TrafficLog(args.log, channel=channel) if args.log else None
     notifier = SystemdNotifier()
-    report = ServiceReport(station, status=sys.stdout if sys.stdout.isatty() else None,
-                           watchdog=notifier.watchdog if notifier.watchdog_every_s else None,
-                           watchdog_every_s=notifier.watchdog_every_s or 1.0)
+    report = ServiceReport(
+        station,
+        status=sys.stdout if sys.stdout.isatty() else None,
+        watchdog=notifier.watchdog if notifier.watchdog_every_s else None,
+        watchdog_every_s=notifier.watchdog_every_s or 1.0,
+    )
     on_cycle: Callable[[ControllerStation], None] = report.cycle
     notes = None
     if args.cycle_notes:
         from fpev_can.bench.closed_loop import CycleNotes
+
         notes = CycleNotes()
 
         def cycle_with_notes(st: ControllerStation) -> None:
             report.cycle(st)
             notes(st)
+
         on_cycle = cycle_with_notes
-    node = ControllerNode(station, bus, lockstep=args.lockstep, bus_factory=factory,
-                          log_writer=writer, channel_name=channel, on_cycle=on_cycle,
-                          on_idle=report.idle, keep_cycle_latencies=notes is not None)
+    node = ControllerNode(
+        station,
+        bus,
+        lockstep=args.lockstep,
+        bus_factory=factory,
+        log_writer=writer,
+        channel_name=channel,
+        on_cycle=on_cycle,
+        on_idle=report.idle,
+        keep_cycle_latencies=notes is not None,
+    )
 
     def _stop(signum, _frame):
         log.info("signal %d: stopping", signum)
@@ -91,8 +111,13 @@ def run(args: argparse.Namespace) -> int:
     if args.realtime or cfg.service.realtime:
         apply_realtime(cfg.service.rt_priority, cfg.service.cpu)
     freeze_gc()
-    log.info("controller up: %d wheels, %s %s, %s", proto.n, settings["interface"], channel,
-             "lockstep" if args.lockstep else "wall clock")
+    log.info(
+        "controller up: %d wheels, %s %s, %s",
+        proto.n,
+        settings["interface"],
+        channel,
+        "lockstep" if args.lockstep else "wall clock",
+    )
     notifier.ready(f"controller on {settings['interface']} {channel}")
     try:
         summary = node.run(args.duration)
@@ -120,9 +145,11 @@ def human_summary(d: dict) -> str:
     from fpev_can.safety import fault_names
 
     lat = d["latency_us"]
-    return (f"{d['cycles']:,} cycles, {d['frames_rx']:,} frames received "
-            f"({d['frames_valid']:,} valid), {d['frames_tx']:,} sent, "
-            f"{d['deadline_misses']:,} deadline misses, {d['crc_errors']:,} CRC and "
-            f"{d['counter_errors']:,} counter errors, {d['bus_errors']:,} bus errors, "
-            f"latency p50 {lat['p50']:.0f} us p99 {lat['p99']:.0f} us max {lat['max']:.0f} us, "
-            f"faults at exit: {', '.join(fault_names(d['fault_word'])) or 'none'}")
+    return (
+        f"{d['cycles']:,} cycles, {d['frames_rx']:,} frames received "
+        f"({d['frames_valid']:,} valid), {d['frames_tx']:,} sent, "
+        f"{d['deadline_misses']:,} deadline misses, {d['crc_errors']:,} CRC and "
+        f"{d['counter_errors']:,} counter errors, {d['bus_errors']:,} bus errors, "
+        f"latency p50 {lat['p50']:.0f} us p99 {lat['p99']:.0f} us max {lat['max']:.0f} us, "
+        f"faults at exit: {', '.join(fault_names(d['fault_word'])) or 'none'}"
+    )

@@ -32,16 +32,28 @@ log = logging.getLogger("fpev_can.sim")
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
     add_node_arguments(p)
-    p.add_argument("--duration", type=positive_seconds, default=None,
-                   help="seconds of simulated time (default: scenario.duration_s)")
-    p.add_argument("--out", type=Path, default=None,
-                   help="folder for trajectory.csv and vehicle_summary.json")
-    p.add_argument("--start-delay", type=float, default=0.0,
-                   help="wait S seconds before the first cycle (lets the controller start)")
-    p.add_argument("--realtime", action="store_true",
-                   help="SCHED_FIFO at service.rt_priority and locked memory, so the "
-                        "simulated vehicle keeps its 1 kHz on a busy machine as hardware "
-                        "would (warns if not permitted)")
+    p.add_argument(
+        "--duration",
+        type=positive_seconds,
+        default=None,
+        help="seconds of simulated time (default: scenario.duration_s)",
+    )
+    p.add_argument(
+        "--out", type=Path, default=None, help="folder for trajectory.csv and vehicle_summary.json"
+    )
+    p.add_argument(
+        "--start-delay",
+        type=float,
+        default=0.0,
+        help="wait S seconds before the first cycle (lets the controller start)",
+    )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="SCHED_FIFO at service.rt_priority and locked memory, so the "
+        "simulated vehicle keeps its 1 kHz on a busy machine as hardware "
+        "would (warns if not permitted)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,8 +61,10 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.nodes.vehicle import VehicleStation, run_vehicle
 
     if args.log:
-        raise FpevError("sim: --log is not written by the simulated vehicle; record the "
-                         "traffic with `fpev-can run --log FILE` or `candump -L`")
+        raise FpevError(
+            "sim: --log is not written by the simulated vehicle; record the "
+            "traffic with `fpev-can run --log FILE` or `candump -L`"
+        )
     check_output_dir(args.out, "--out")
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc, args.vehicle)
@@ -66,11 +80,16 @@ def run(args: argparse.Namespace) -> int:
     if args.start_delay:
         stop.wait(args.start_delay)
     from fpev_can.nodes.realtime import apply_realtime, freeze_gc
+
     if args.realtime:
         apply_realtime(cfg.service.rt_priority, None)
     freeze_gc()  # as the controller does: no collection walks the start-up objects
-    log.info("vehicle up: %d wheels, %d cycles, %s", proto.n, cycles,
-             "lockstep" if args.lockstep else "wall clock")
+    log.info(
+        "vehicle up: %d wheels, %d cycles, %s",
+        proto.n,
+        cycles,
+        "lockstep" if args.lockstep else "wall clock",
+    )
     started = time.perf_counter()
     try:
         stats = run_vehicle(station, bus, cycles=cycles, lockstep=args.lockstep, stop=stop)

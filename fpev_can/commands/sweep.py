@@ -23,14 +23,27 @@ log = logging.getLogger("fpev_can.sweep")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("spec", type=Path, metavar="SPEC.yaml", help="sweep specification")
-    p.add_argument("--out", type=Path, default=None,
-                   help="output folder (default: out/sweep/<spec name>); rerun to resume")
-    p.add_argument("--workers", type=int, default=None,
-                   help="local worker processes (default: os.cpu_count(); 1: in process)")
-    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                   help="Dask scheduler address (tcp://host:8786): run the points there")
-    p.add_argument("--dry-run", action="store_true",
-                   help="check the spec and list the points; run nothing")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder (default: out/sweep/<spec name>); rerun to resume",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="local worker processes (default: os.cpu_count(); 1: in process)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        default=None,
+        help="Dask scheduler address (tcp://host:8786): run the points there",
+    )
+    p.add_argument(
+        "--dry-run", action="store_true", help="check the spec and list the points; run nothing"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,21 +60,25 @@ def run(args: argparse.Namespace) -> int:
         check_output_dir(out, "--out")
     spec = load_spec(args.spec)
     if args.dry_run:
-        print(f"{args.spec}: study {spec.study['name']}, {len(spec)} points over "
-              f"{', '.join(spec.keys)}")
+        print(
+            f"{args.spec}: study {spec.study['name']}, {len(spec)} points over "
+            f"{', '.join(spec.keys)}"
+        )
         for p in spec.points:
             print(f"{p.index:5d} {p.key}  {p.label()}")
         return 0
-    res = run_sweep(spec, out, workers=args.workers, scheduler=args.scheduler,
-                    progress=args.verbose > 0)
-    print(f"{spec.name}: {len(spec)} points ({res.ran} run, {res.skipped} already done, "
-          f"{len(res.failed)} failed) in {res.elapsed_s:.1f} s")
+    res = run_sweep(
+        spec, out, workers=args.workers, scheduler=args.scheduler, progress=args.verbose > 0
+    )
+    print(
+        f"{spec.name}: {len(spec)} points ({res.ran} run, {res.skipped} already done, "
+        f"{len(res.failed)} failed) in {res.elapsed_s:.1f} s"
+    )
     if "estimator.cutoff_hz" in spec.keys and "encoders.load_bits" in spec.keys and res.rows:
         print(f"best cutoff per resolution ({spec.objective}):")
         for b in best_per(res.rows, spec.objective):
             edge = "  (at the grid's edge)" if b["at_edge"] else ""
-            print(f"  {b['series']:>3} bit: {b['best_x']:8.4g} Hz  "
-                  f"{b['best_value']:.4g}{edge}")
+            print(f"  {b['series']:>3} bit: {b['best_x']:8.4g} Hz  {b['best_value']:.4g}{edge}")
     print("wrote " + ", ".join(str(f) for f in res.files))
     if res.failed:
         log.error("%d point(s) failed; rerun to retry them", len(res.failed))

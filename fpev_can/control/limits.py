@@ -20,8 +20,9 @@ class TorqueLimiter:
 
     __slots__ = ("t_max", "t_min", "step_max", "last")
 
-    def __init__(self, torque_max_nm: float, torque_min_nm: float, rate_nm_per_s: float,
-                 sample_time_s: float) -> None:
+    def __init__(
+        self, torque_max_nm: float, torque_min_nm: float, rate_nm_per_s: float, sample_time_s: float
+    ) -> None:
         self.t_max = torque_max_nm
         self.t_min = torque_min_nm
         self.step_max = rate_nm_per_s * sample_time_s

@@ -24,8 +24,14 @@ class SlipRatioController:
 
     __slots__ = ("r", "j", "m", "pi", "active")
 
-    def __init__(self, radius_m: float, inertia_kgm2: float, corner_mass_kg: float,
-                 pole_hz: float, sample_time_s: float) -> None:
+    def __init__(
+        self,
+        radius_m: float,
+        inertia_kgm2: float,
+        corner_mass_kg: float,
+        pole_hz: float,
+        sample_time_s: float,
+    ) -> None:
         self.r, self.j, self.m = radius_m, inertia_kgm2, corner_mass_kg
         self.pi = WheelSpeedPI(pole_hz, sample_time_s)
         self.active = False
@@ -34,8 +40,9 @@ class SlipRatioController:
         """Eq. 15's J + r^2 M (1 - lambda)."""
         return self.j + self.r * self.r * self.m * (1.0 - lam)
 
-    def step(self, omega: float, lam_est: float, slip_target: float, driver_torque: float,
-             enabled: bool) -> float:
+    def step(
+        self, omega: float, lam_est: float, slip_target: float, driver_torque: float, enabled: bool
+    ) -> float:
         """Torque request for this sample (call :meth:`applied` with the final command)."""
         v_est = self.r * omega * (1.0 - lam_est)
         omega_ref = v_est / (self.r * (1.0 - slip_target))

@@ -34,9 +34,16 @@ class SpeedAnchor:
 
     __slots__ = ("r", "gain", "anchors", "gated", "torque_max", "spread", "floor")
 
-    def __init__(self, radius_m: float, sample_time_s: float, tau_s: float,
-                 driven: Sequence[bool], torque_max_nm: float, spread: float,
-                 speed_floor_mps: float) -> None:
+    def __init__(
+        self,
+        radius_m: float,
+        sample_time_s: float,
+        tau_s: float,
+        driven: Sequence[bool],
+        torque_max_nm: float,
+        spread: float,
+        speed_floor_mps: float,
+    ) -> None:
         if tau_s <= 0.0:
             raise ValueError(f"re-anchoring needs tau_s > 0, got {tau_s}")
         self.r = radius_m
@@ -59,7 +66,7 @@ class SpeedAnchor:
         r = self.r
         speeds = [r * omegas[i] for i in self.anchors]
         mean = sum(speeds) / len(speeds)
-        if not -math.inf < mean < math.inf:   # a reading that is not a number: never
+        if not -math.inf < mean < math.inf:  # a reading that is not a number: never
             return None
         hi, lo = max(speeds), min(speeds)
         if hi - lo > self.spread * max(hi, self.floor):

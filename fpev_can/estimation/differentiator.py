@@ -50,8 +50,9 @@ def coefficients(sample_time_s: float, cutoff_hz: float, method: str) -> tuple[f
     raise ValueError(f"unknown discretization {method!r} (backward_euler or tustin)")
 
 
-def frequency_response(freq_hz: float, sample_time_s: float, cutoff_hz: float,
-                       method: str) -> complex:
+def frequency_response(
+    freq_hz: float, sample_time_s: float, cutoff_hz: float, method: str
+) -> complex:
     """The discrete filter's response at ``freq_hz``: g (1 - z^-1) / (1 - p z^-1)."""
     p, g = coefficients(sample_time_s, cutoff_hz, method)
     zinv = cmath.exp(-1j * math.tau * freq_hz * sample_time_s)
@@ -67,8 +68,9 @@ class PseudoDifferentiator:
 
     __slots__ = ("p", "g", "y")
 
-    def __init__(self, sample_time_s: float, cutoff_hz: float,
-                 method: str = "backward_euler") -> None:
+    def __init__(
+        self, sample_time_s: float, cutoff_hz: float, method: str = "backward_euler"
+    ) -> None:
         self.p, self.g = coefficients(sample_time_s, cutoff_hz, method)
         self.y = 0.0
 

@@ -62,12 +62,30 @@ class _Side:
 class WheelSampleGate:
     """Speed, acceleration and load/motor-mismatch bounds on one wheel's raw readings."""
 
-    __slots__ = ("load", "motor", "ts", "speed_max", "accel_max", "mismatch_max",
-                 "gear_ratio", "load_age", "motor_age", "motor_at_load", "rejected")
+    __slots__ = (
+        "load",
+        "motor",
+        "ts",
+        "speed_max",
+        "accel_max",
+        "mismatch_max",
+        "gear_ratio",
+        "load_age",
+        "motor_age",
+        "motor_at_load",
+        "rejected",
+    )
 
-    def __init__(self, load_bits: int, motor_bits: int, gear_ratio: float,
-                 sample_time_s: float, speed_max_radps: float, accel_max_radps2: float,
-                 mismatch_max_rad: float | None) -> None:
+    def __init__(
+        self,
+        load_bits: int,
+        motor_bits: int,
+        gear_ratio: float,
+        sample_time_s: float,
+        speed_max_radps: float,
+        accel_max_radps2: float,
+        mismatch_max_rad: float | None,
+    ) -> None:
         self.load = _Side(load_bits, 1.0)
         self.motor = _Side(motor_bits, 1.0 / gear_ratio)
         self.gear_ratio = gear_ratio
@@ -78,7 +96,7 @@ class WheelSampleGate:
         self.mismatch_max = mismatch_max_rad
         #: Samples between each side's last accepted reading and the last one judged.
         self.load_age = self.motor_age = 0
-        self.motor_at_load = 0              # motor reading when the load side was last taken
+        self.motor_at_load = 0  # motor reading when the load side was last taken
         #: Samples rejected so far (load or motor side).
         self.rejected = 0
 
@@ -111,8 +129,9 @@ class WheelSampleGate:
         ld, mt = self.load, self.motor
         k_motor, k_load = self.motor_age + samples, self.load_age + samples
         # the motor side may have wrapped over the gap: its checks cannot judge then
-        motor_judged = mt.last is not None and \
-            self.speed_max * k_motor * self.ts * self.gear_ratio < math.pi
+        motor_judged = (
+            mt.last is not None and self.speed_max * k_motor * self.ts * self.gear_ratio < math.pi
+        )
         m_step = mt.step_rad(motor)
         m_ok, m_speed = self._side_ok(mt, m_step, k_motor) if motor_judged else (True, None)
         if not m_ok:
@@ -121,8 +140,12 @@ class WheelSampleGate:
             return GATE_MOTOR | GATE_LOAD
         l_step = ld.step_rad(load)
         l_ok, l_speed = self._side_ok(ld, l_step, k_load)
-        if l_ok and self.mismatch_max is not None and ld.last is not None and \
-                self.speed_max * k_load * self.ts * self.gear_ratio < math.pi:
+        if (
+            l_ok
+            and self.mismatch_max is not None
+            and ld.last is not None
+            and self.speed_max * k_load * self.ts * self.gear_ratio < math.pi
+        ):
             h = mt.half
             m_span = (((motor - self.motor_at_load + h) & mt.mask) - h) * mt.rad
             l_ok = abs(m_span - l_step) <= self.mismatch_max + 2.0 * (ld.rad + mt.rad)
@@ -148,8 +171,13 @@ class SpeedSampleGate:
 
     __slots__ = ("ts", "speed_max", "accel_max", "resolution", "last", "rejected")
 
-    def __init__(self, sample_time_s: float, speed_max_radps: float,
-                 accel_max_radps2: float, resolution_radps: float) -> None:
+    def __init__(
+        self,
+        sample_time_s: float,
+        speed_max_radps: float,
+        accel_max_radps2: float,
+        resolution_radps: float,
+    ) -> None:
         self.ts = sample_time_s
         self.speed_max, self.accel_max = speed_max_radps, accel_max_radps2
         self.resolution = resolution_radps

@@ -43,9 +43,15 @@ class SlipRatioEstimator:
 
     __slots__ = ("r", "ts", "min_speed", "eps", "lam", "speed", "eq10")
 
-    def __init__(self, radius_m: float, sample_time_s: float, min_speed_radps: float,
-                 slip_floor_mps: float, initial_speed_mps: float = 0.0,
-                 form: str = "eq10") -> None:
+    def __init__(
+        self,
+        radius_m: float,
+        sample_time_s: float,
+        min_speed_radps: float,
+        slip_floor_mps: float,
+        initial_speed_mps: float = 0.0,
+        form: str = "eq10",
+    ) -> None:
         if form not in ("eq10", "speed"):
             raise ValueError(f"unknown SRE form {form!r} (eq10 or speed)")
         self.r = radius_m
@@ -77,8 +83,9 @@ class SlipRatioEstimator:
         """Restart from a trusted vehicle speed at wheel speed ``omega`` (eq. 3's lambda)."""
         self.speed = max(0.0, speed_mps)
         vw = self.r * omega
-        self.lam = min(LAMBDA_BOUND, max(-LAMBDA_BOUND,
-                                         (vw - self.speed) / max(abs(vw), self.speed, self.eps)))
+        self.lam = min(
+            LAMBDA_BOUND, max(-LAMBDA_BOUND, (vw - self.speed) / max(abs(vw), self.speed, self.eps))
+        )
 
     def step(self, omega: float, omega_dot: float, accel_est: float) -> float:
         """Advance one sample with w, w' of this wheel and the body acceleration estimate."""

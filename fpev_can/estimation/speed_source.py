@@ -21,8 +21,9 @@ class SpeedSampleEstimator:
 
     __slots__ = ("ts", "cutoff_hz", "method", "last", "omega", "omega_dot", "_coef")
 
-    def __init__(self, sample_time_s: float, cutoff_hz: float,
-                 method: str = "backward_euler") -> None:
+    def __init__(
+        self, sample_time_s: float, cutoff_hz: float, method: str = "backward_euler"
+    ) -> None:
         self.ts, self.cutoff_hz, self.method = sample_time_s, cutoff_hz, method
         self.last: float | None = None
         self.omega = 0.0
@@ -47,8 +48,9 @@ class SpeedSampleEstimator:
             return self.omega, 0.0
         coef = self._coef.get(samples)
         if coef is None:
-            coef = self._coef[samples] = coefficients(samples * self.ts, self.cutoff_hz,
-                                                      self.method)
+            coef = self._coef[samples] = coefficients(
+                samples * self.ts, self.cutoff_hz, self.method
+            )
         p, g = coef
         dtheta = 0.5 * samples * self.ts * (speed_radps + last)
         w = self.omega

@@ -16,11 +16,27 @@ class WheelMotionEstimator:
     :mod:`fpev_can.estimation.differentiator` run inline: this is the 1 kHz hot path.
     """
 
-    __slots__ = ("half", "mask", "rad_per_count", "last", "p", "g", "scale", "omega",
-                 "omega_dot", "angle")
+    __slots__ = (
+        "half",
+        "mask",
+        "rad_per_count",
+        "last",
+        "p",
+        "g",
+        "scale",
+        "omega",
+        "omega_dot",
+        "angle",
+    )
 
-    def __init__(self, bits: int, sample_time_s: float, cutoff_hz: float,
-                 method: str = "backward_euler", scale: float = 1.0) -> None:
+    def __init__(
+        self,
+        bits: int,
+        sample_time_s: float,
+        cutoff_hz: float,
+        method: str = "backward_euler",
+        scale: float = 1.0,
+    ) -> None:
         self.half = 1 << (bits - 1)
         self.mask = (1 << bits) - 1
         self.rad_per_count = math.tau / (1 << bits)
@@ -52,8 +68,7 @@ class WheelMotionEstimator:
         if last is None:
             return self.omega, self.omega_dot
         half = self.half
-        dtheta = ((((reading - last + half) & self.mask) - half) * self.rad_per_count
-                  * self.scale)
+        dtheta = (((reading - last + half) & self.mask) - half) * self.rad_per_count * self.scale
         self.angle += dtheta
         p, g = self.p, self.g
         w, wd = self.omega, self.omega_dot

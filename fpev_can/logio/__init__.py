@@ -10,5 +10,14 @@ from fpev_can.logio.frames import BadLine, Frames, ReadReport
 from fpev_can.logio.reader import FORMATS, read_log, sniff_format
 from fpev_can.logio.writer import LOG_SUFFIXES, TrafficLog, open_log_writer
 
-__all__ = ["FORMATS", "LOG_SUFFIXES", "BadLine", "Frames", "ReadReport", "TrafficLog",
-           "open_log_writer", "read_log", "sniff_format"]
+__all__ = [
+    "FORMATS",
+    "LOG_SUFFIXES",
+    "BadLine",
+    "Frames",
+    "ReadReport",
+    "TrafficLog",
+    "open_log_writer",
+    "read_log",
+    "sniff_format",
+]

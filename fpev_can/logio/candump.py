@@ -44,6 +44,7 @@ class ByteStream(Protocol):
 
     def read(self, size: int = -1, /) -> bytes: ...
 
+
 # Reasons a line is rejected: a fixed vocabulary, so reports can be counted and tested.
 TRUNCATED = "truncated"
 GARBAGE = "garbage"
@@ -58,8 +59,21 @@ DLC_MISMATCH = "DLC mismatch"
 BAD_FD_FLAGS = "bad FD flags"
 TRAILING = "trailing garbage"
 CAN_XL = "CAN XL not supported"
-REASONS = (TRUNCATED, GARBAGE, BAD_TIMESTAMP, BAD_ID, ID_TOO_LARGE, BAD_HEX, ODD_HEX,
-           DATA_TOO_LONG, BAD_DLC, DLC_MISMATCH, BAD_FD_FLAGS, TRAILING, CAN_XL)
+REASONS = (
+    TRUNCATED,
+    GARBAGE,
+    BAD_TIMESTAMP,
+    BAD_ID,
+    ID_TOO_LARGE,
+    BAD_HEX,
+    ODD_HEX,
+    DATA_TOO_LONG,
+    BAD_DLC,
+    DLC_MISMATCH,
+    BAD_FD_FLAGS,
+    TRAILING,
+    CAN_XL,
+)
 
 CHUNK_BYTES = 4 << 20
 _UTF8_BOM = b"\xef\xbb\xbf"
@@ -70,7 +84,6 @@ _TS_PREFIX = frozenset(b"0123456789.")
 _DATETIME = re.compile(rb"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d(?:\.\d+)?")
 
 
-
 class LineError(Exception):
     """A line that cannot be parsed; ``args[0]`` is one of the reason constants."""
 
@@ -79,8 +92,9 @@ Parsed = tuple[float, str, int, bool, bool, bool, bool, int, int, bytes]
 """(t, channel, can_id, is_extended, is_remote, is_error, is_fd, fd_flags, dlc, data)"""
 
 
-def read_candump(path: str | Path, *, progress: Callable[[int, int], None] | None = None,
-                 max_examples: int = 100) -> tuple[Frames, ReadReport]:
+def read_candump(
+    path: str | Path, *, progress: Callable[[int, int], None] | None = None, max_examples: int = 100
+) -> tuple[Frames, ReadReport]:
     """Read a ``candump -L`` or default ``candump`` text file (``.gz`` too).
 
     Frames keep the file order; see ``ReadReport.out_of_order`` and ``Frames.sort_by_time``.
@@ -92,9 +106,13 @@ def read_candump(path: str | Path, *, progress: Callable[[int, int], None] | Non
     return frames, report
 
 
-def iter_candump(path: str | Path, report: ReadReport, *,
-                 progress: Callable[[int, int], None] | None = None,
-                 chunk_bytes: int = CHUNK_BYTES) -> Iterator[Frames]:
+def iter_candump(
+    path: str | Path,
+    report: ReadReport,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    chunk_bytes: int = CHUNK_BYTES,
+) -> Iterator[Frames]:
     """The frames of a candump text file (``.gz`` too), one chunk of lines at a time.
 
     Fills ``report`` as it goes (all but the timing counts, which need the whole file:
@@ -103,10 +121,12 @@ def iter_candump(path: str | Path, report: ReadReport, *,
     path = Path(path)
     with open(path, "rb") as raw:
         report.bytes_total = path.stat().st_size
-        stream: BinaryIO | gzip.GzipFile = (gzip.GzipFile(fileobj=raw) if path.suffix == ".gz"
-                                            else raw)
-        yield from iter_stream(stream, report, progress=progress, position=raw.tell,
-                               chunk_bytes=chunk_bytes)
+        stream: BinaryIO | gzip.GzipFile = (
+            gzip.GzipFile(fileobj=raw) if path.suffix == ".gz" else raw
+        )
+        yield from iter_stream(
+            stream, report, progress=progress, position=raw.tell, chunk_bytes=chunk_bytes
+        )
 
 
 def parse_bytes(text: bytes, report: ReadReport | None = None) -> tuple[Frames, ReadReport]:
@@ -115,21 +135,30 @@ def parse_bytes(text: bytes, report: ReadReport | None = None) -> tuple[Frames, 
     return parse_stream(io.BytesIO(text), report), report
 
 
-def parse_stream(stream: ByteStream, report: ReadReport, *,
-                 progress: Callable[[int, int], None] | None = None,
-                 position: Callable[[], int] | None = None,
-                 chunk_bytes: int = CHUNK_BYTES) -> Frames:
+def parse_stream(
+    stream: ByteStream,
+    report: ReadReport,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    position: Callable[[], int] | None = None,
+    chunk_bytes: int = CHUNK_BYTES,
+) -> Frames:
     """Parse a binary stream chunk by chunk; fills ``report`` and returns the frames."""
-    frames = Frames.concat(iter_stream(stream, report, progress=progress, position=position,
-                                       chunk_bytes=chunk_bytes))
+    frames = Frames.concat(
+        iter_stream(stream, report, progress=progress, position=position, chunk_bytes=chunk_bytes)
+    )
     report.note_timing(frames)
     return frames
 
 
-def iter_stream(stream: ByteStream, report: ReadReport, *,
-                progress: Callable[[int, int], None] | None = None,
-                position: Callable[[], int] | None = None,
-                chunk_bytes: int = CHUNK_BYTES) -> Iterator[Frames]:
+def iter_stream(
+    stream: ByteStream,
+    report: ReadReport,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    position: Callable[[], int] | None = None,
+    chunk_bytes: int = CHUNK_BYTES,
+) -> Iterator[Frames]:
     """Yield the frames of each chunk of whole lines; fills ``report`` but for timing."""
     styles: set[str] = set()
     carry = b""
@@ -142,7 +171,7 @@ def iter_stream(stream: ByteStream, report: ReadReport, *,
         else:
             block = b""
         if consumed == 0 and block.startswith(_UTF8_BOM):
-            block = block[len(_UTF8_BOM):]
+            block = block[len(_UTF8_BOM) :]
             report.notes.append("UTF-8 byte order mark at the start skipped")
         consumed += len(block)
         text = carry + block
@@ -191,8 +220,9 @@ def _read_block(stream: ByteStream, size: int) -> tuple[bytes, Exception | None]
     return b"".join(parts), None
 
 
-def _parse_chunk(text: bytes, first_line: int, report: ReadReport,
-                 styles: set[str]) -> tuple[Frames, int]:
+def _parse_chunk(
+    text: bytes, first_line: int, report: ReadReport, styles: set[str]
+) -> tuple[Frames, int]:
     """Parse whole lines; returns the frames and the number of lines consumed."""
     a = np.frombuffer(text, np.uint8)
     ends = np.flatnonzero(a == 10)
@@ -208,8 +238,9 @@ def _parse_chunk(text: bytes, first_line: int, report: ReadReport,
     slow_index = np.flatnonzero(~ok)
     rows: list[Parsed] = []
     lines: list[int] = []
-    for i, start, end in zip(slow_index.tolist(), starts[slow_index].tolist(),
-                             ends[slow_index].tolist(), strict=True):
+    for i, start, end in zip(
+        slow_index.tolist(), starts[slow_index].tolist(), ends[slow_index].tolist(), strict=True
+    ):
         raw = text[start:end]
         number = first_line + i
         try:
@@ -239,6 +270,7 @@ def _is_log_line(raw: bytes) -> bool:
 
 # --- line-by-line path --------------------------------------------------------------------
 
+
 def parse_line(raw: bytes) -> Parsed | None:
     """Parse one line of either candump format; ``None`` for empty and comment lines.
 
@@ -256,8 +288,11 @@ def parse_line(raw: bytes) -> Parsed | None:
     raise LineError(GARBAGE)
 
 
-_QUICK_LOG = re.compile(rb"\((\d+\.\d+)\)[ \t]+(\S+)[ \t]+([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})"
-                        rb"#(?:#([0-9A-Fa-f]))?([0-9A-Fa-f]*)(?:[ \t]+[RrTt])?")
+_QUICK_LOG = re.compile(
+    rb"\((\d+\.\d+)\)[ \t]+(\S+)[ \t]+([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})"
+    rb"#(?:#([0-9A-Fa-f]))?([0-9A-Fa-f]*)(?:[ \t]+[RrTt])?"
+)
+
 
 def _quick_log_line(line: bytes) -> Parsed | None:
     """Common ``-L`` shapes by one regular expression; ``None`` leaves the line to the
@@ -268,13 +303,27 @@ def _quick_log_line(line: bytes) -> Parsed | None:
     stamp, channel, ident, flags, hex_data = match.groups()
     frame_id = _quick_id(ident)
     t = float(stamp)
-    if (frame_id is None or len(hex_data) % 2 or not math.isfinite(t)
-            or len(hex_data) > (16 if flags is None else 128)):
+    if (
+        frame_id is None
+        or len(hex_data) % 2
+        or not math.isfinite(t)
+        or len(hex_data) > (16 if flags is None else 128)
+    ):
         return None
     data = binascii.unhexlify(hex_data)
     can_id, extended, error = frame_id
-    return (t, channel.decode("ascii"), can_id, extended, False, error, flags is not None,
-            0 if flags is None else int(flags, 16), len(data), data)
+    return (
+        t,
+        channel.decode("ascii"),
+        can_id,
+        extended,
+        False,
+        error,
+        flags is not None,
+        0 if flags is None else int(flags, 16),
+        len(data),
+        data,
+    )
 
 
 def _quick_id(ident: bytes) -> tuple[int, bool, bool] | None:
@@ -294,7 +343,7 @@ def _parse_log_line(line: bytes) -> Parsed:
     if close < 0:
         raise LineError(TRUNCATED if _TS_PREFIX.issuperset(line[1:]) else BAD_TIMESTAMP)
     t = _timestamp(line[1:close])
-    fields = line[close + 1:].split()
+    fields = line[close + 1 :].split()
     if len(fields) == 3 and fields[2] in (b"R", b"T", b"r", b"t"):
         fields.pop()
     if len(fields) < 2:
@@ -321,8 +370,18 @@ def _parse_log_line(line: bytes) -> Parsed:
             raise LineError(BAD_FD_FLAGS)
         fd_flags, rest = int(rest[1:2], 16), rest[2:]
     elif rest[:1] in (b"R", b"r"):
-        return (t, channel.decode("ascii", "replace"), can_id, extended, True, error, False,
-                0, _remote_dlc(rest[1:]), b"")
+        return (
+            t,
+            channel.decode("ascii", "replace"),
+            can_id,
+            extended,
+            True,
+            error,
+            False,
+            0,
+            _remote_dlc(rest[1:]),
+            b"",
+        )
     if b"." in rest:  # can-utils accepts dots between bytes: 11.22.33
         rest = rest.replace(b".", b"")
     if not is_fd and b"_" in rest:  # raw DLC 9..F of an 8-byte classical frame: 1122..88_E
@@ -332,8 +391,18 @@ def _parse_log_line(line: bytes) -> Parsed:
     data = _hex(rest)
     if len(data) > (64 if is_fd else 8):
         raise LineError(DATA_TOO_LONG)
-    return (t, channel.decode("ascii", "replace"), can_id, extended, False, error, is_fd,
-            fd_flags, len(data), data)
+    return (
+        t,
+        channel.decode("ascii", "replace"),
+        can_id,
+        extended,
+        False,
+        error,
+        is_fd,
+        fd_flags,
+        len(data),
+        data,
+    )
 
 
 def _parse_text_line(line: bytes) -> Parsed:
@@ -343,7 +412,7 @@ def _parse_text_line(line: bytes) -> Parsed:
         if close < 0:
             raise LineError(TRUNCATED)
         t = _timestamp(line[1:close], allow_datetime=True)
-        line = line[close + 1:]
+        line = line[close + 1 :]
     for marker in (b"'", b"ERRORFRAME"):  # candump -a ASCII column, error frame label
         cut = line.find(marker)
         if cut >= 0:
@@ -362,18 +431,38 @@ def _parse_text_line(line: bytes) -> Parsed:
     if dlc > (64 if is_fd else 8):
         raise LineError(BAD_DLC)
     can_id, extended, error = _parse_id(id_text)
-    rest = fields[i + 2:]
+    rest = fields[i + 2 :]
     if rest == [b"remote", b"request"]:
-        return (t, channel.decode("ascii", "replace"), can_id, extended, True, error, False,
-                0, dlc, b"")
+        return (
+            t,
+            channel.decode("ascii", "replace"),
+            can_id,
+            extended,
+            True,
+            error,
+            False,
+            0,
+            dlc,
+            b"",
+        )
     hex_text = b"".join(rest)
     if len(hex_text) != 2 * len(rest):
         raise LineError(BAD_HEX)  # not space-separated byte pairs
     data = _hex(hex_text)
     if len(data) != dlc:
         raise LineError(DLC_MISMATCH)
-    return (t, channel.decode("ascii", "replace"), can_id, extended, False, error, is_fd,
-            fd_flags if is_fd else 0, dlc, data)
+    return (
+        t,
+        channel.decode("ascii", "replace"),
+        can_id,
+        extended,
+        False,
+        error,
+        is_fd,
+        fd_flags if is_fd else 0,
+        dlc,
+        data,
+    )
 
 
 def _timestamp(text: bytes, allow_datetime: bool = False) -> float:
@@ -411,9 +500,14 @@ def _remote_dlc(text: bytes) -> int:
     """DLC after ``R``: empty, one digit 0-8, or ``8_X`` with a raw DLC."""
     if not text:
         return 0
-    if text[:1].isdigit() and int(text[:1]) <= 8 and (
-            len(text) == 1 or (text[:2] == b"8_" and len(text) == 3
-                               and text[2:] in b"9ABCDEFabcdef")):
+    if (
+        text[:1].isdigit()
+        and int(text[:1]) <= 8
+        and (
+            len(text) == 1
+            or (text[:2] == b"8_" and len(text) == 3 and text[2:] in b"9ABCDEFabcdef")
+        )
+    ):
         return int(text[:1])
     raise LineError(BAD_DLC)
 

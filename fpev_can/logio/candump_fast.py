@@ -60,19 +60,31 @@ class _Layout:
         if not 4 <= close <= _TS_WIDTH + 1 or not close + 2 < id_space < hsh <= _MAX_PREFIX:
             return None
         dot = line.find(b".", 0, close)
-        middle = line[close + 1: id_space + 1]
+        middle = line[close + 1 : id_space + 1]
         name = middle.strip(b" ")
-        if (not 2 <= dot <= close - 2 or not line[1:dot].isdigit()
-                or not line[dot + 1: close].isdigit() or hsh - id_space - 1 not in (3, 8)
-                or not name or not all(33 <= c < 127 for c in name)
-                or line[hsh + 1: hsh + 3] == b"##"):  # CAN XL
+        if (
+            not 2 <= dot <= close - 2
+            or not line[1:dot].isdigit()
+            or not line[dot + 1 : close].isdigit()
+            or hsh - id_space - 1 not in (3, 8)
+            or not name
+            or not all(33 <= c < 127 for c in name)
+            or line[hsh + 1 : hsh + 3] == b"##"
+        ):  # CAN XL
             return None
-        return cls(close, dot, middle, hsh - id_space - 1, name.decode("ascii"),
-                   line[hsh + 1: hsh + 2] == b"#")
+        return cls(
+            close,
+            dot,
+            middle,
+            hsh - id_space - 1,
+            name.decode("ascii"),
+            line[hsh + 1 : hsh + 2] == b"#",
+        )
 
 
-def fast_log_lines(a: np.ndarray, starts: np.ndarray, ends: np.ndarray
-                    ) -> tuple[np.ndarray, Frames]:
+def fast_log_lines(
+    a: np.ndarray, starts: np.ndarray, ends: np.ndarray
+) -> tuple[np.ndarray, Frames]:
     """Parse the lines that are plain ``candump -L`` at once; returns (done mask, frames).
 
     Lines sharing the prefix shape of a sample line are checked and decoded at fixed
@@ -82,7 +94,8 @@ def fast_log_lines(a: np.ndarray, starts: np.ndarray, ends: np.ndarray
     windows = sliding_window_view(padded, _WINDOW)  # row k: the bytes from offset k on
     last = padded[np.maximum(ends - 1, 0)] | 0x20  # lowercase
     direction = (padded[np.maximum(ends - 2, 0)] == ord(" ")) & (
-        (last == ord("r")) | (last == ord("t")))  # python-can's " R"/" T" column
+        (last == ord("r")) | (last == ord("t"))
+    )  # python-can's " R"/" T" column
     data_ends = ends - 2 * direction
     pending = (ends - starts >= 9) & (padded[starts] == ord("("))
     done = np.zeros(len(starts), bool)
@@ -93,14 +106,17 @@ def fast_log_lines(a: np.ndarray, starts: np.ndarray, ends: np.ndarray
         if not len(candidates):
             break
         sample = candidates[0]
-        layout = _Layout.of(a[starts[sample]: ends[sample]].tobytes())
+        layout = _Layout.of(a[starts[sample] : ends[sample]].tobytes())
         if layout is None:
             pending[sample] = False
             continue
         s = starts[candidates]
-        same = ((padded[s + layout.close] == ord(")")) & (padded[s + layout.hash] == ord("#"))
-                & ((padded[s + layout.hash + 1] == ord("#")) == layout.fd)
-                & _matches(windows, s + layout.close + 1, layout.middle))
+        same = (
+            (padded[s + layout.close] == ord(")"))
+            & (padded[s + layout.hash] == ord("#"))
+            & ((padded[s + layout.hash + 1] == ord("#")) == layout.fd)
+            & _matches(windows, s + layout.close + 1, layout.middle)
+        )
         rows = candidates[same]
         pending[rows] = False
         if layout.channel not in names:
@@ -115,8 +131,14 @@ def fast_log_lines(a: np.ndarray, starts: np.ndarray, ends: np.ndarray
     return done, frames
 
 
-def _decode(work: Frames, rows: np.ndarray, layout: _Layout, windows: np.ndarray,
-            s: np.ndarray, data_ends: np.ndarray) -> np.ndarray:
+def _decode(
+    work: Frames,
+    rows: np.ndarray,
+    layout: _Layout,
+    windows: np.ndarray,
+    s: np.ndarray,
+    data_ends: np.ndarray,
+) -> np.ndarray:
     """Fill ``work`` at ``rows`` (lines starting at ``s``); returns which rows are valid."""
     padded = windows[:, 0]
     work.t[rows], good = _timestamps(windows, s + 1, layout.close - 1, layout.dot - 1)
@@ -133,8 +155,9 @@ def _decode(work: Frames, rows: np.ndarray, layout: _Layout, windows: np.ndarray
         work.fd_flags[rows], work.is_fd[rows] = flags, True
         if work.data.shape[1] < FD_WIDTH:
             work.data = np.pad(work.data, ((0, 0), (0, FD_WIDTH - work.data.shape[1])))
-    payload, work.dlc[rows], ok_data = _payloads(windows, s + layout.data, length,
-                                                 FD_WIDTH if layout.fd else CLASSIC_WIDTH)
+    payload, work.dlc[rows], ok_data = _payloads(
+        windows, s + layout.data, length, FD_WIDTH if layout.fd else CLASSIC_WIDTH
+    )
     work.data[rows, : payload.shape[1]] = payload
     maybe = np.flatnonzero(~ok_data) if not layout.fd else ()
     if len(maybe):  # remote frames: "ID#R" or "ID#R<dlc digit>"
@@ -147,17 +170,25 @@ def _decode(work: Frames, rows: np.ndarray, layout: _Layout, windows: np.ndarray
 
 _ASCII_DIGIT_HIGH, _ASCII_ZEROS, _SIXES = (np.uint64(int(b * 8, 16)) for b in ("F0", "30", "06"))
 _PAIR_INVALID = np.uint64(0x0100010001000100)  # bit 8 of each uint16 in _HEX_PAIR results
-_PAIR_MASKS = {width: np.array([np.frombuffer((b"\xff\xff" * d).ljust(2 * width, b"\0"),
-                                              np.uint64) for d in range(width + 1)])
-               for width in (CLASSIC_WIDTH, FD_WIDTH)}  # [dlc] -> keep the first dlc pairs
+_PAIR_MASKS = {
+    width: np.array(
+        [
+            np.frombuffer((b"\xff\xff" * d).ljust(2 * width, b"\0"), np.uint64)
+            for d in range(width + 1)
+        ]
+    )
+    for width in (CLASSIC_WIDTH, FD_WIDTH)
+}  # [dlc] -> keep the first dlc pairs
 
 
-def _remote_frames(padded: np.ndarray, start: np.ndarray, length: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def _remote_frames(
+    padded: np.ndarray, start: np.ndarray, length: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Which data fields are ``R`` or ``R0``..``R8``, and the requested DLC."""
     digit = padded[start + 1] - np.uint8(48)
     remote = ((padded[start] | 0x20) == ord("r")) & (
-        (length == 1) | ((length == 2) & (digit <= CLASSIC_WIDTH)))
+        (length == 1) | ((length == 2) & (digit <= CLASSIC_WIDTH))
+    )
     return remote, np.where(length == 2, digit, 0)
 
 
@@ -173,8 +204,9 @@ def _matches(windows: np.ndarray, start: np.ndarray, pattern: bytes) -> np.ndarr
     return same
 
 
-def _timestamps(windows: np.ndarray, start: np.ndarray, width: int, dot: int
-                ) -> tuple[np.ndarray, np.ndarray]:
+def _timestamps(
+    windows: np.ndarray, start: np.ndarray, width: int, dot: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Seconds from ``digits.digits`` fields of a fixed ``width`` with "." at ``dot``."""
     span = -(-width // 8) * 8
     chars = windows[start, :span]
@@ -182,7 +214,8 @@ def _timestamps(windows: np.ndarray, start: np.ndarray, width: int, dot: int
     chars[:, dot] = chars[:, width:] = ord("0")
     for word in chars.view(np.uint64).T:  # all ASCII digits: 0x30..0x39 in every byte
         good &= ((word & _ASCII_DIGIT_HIGH) == _ASCII_ZEROS) & (
-            ((word + _SIXES) & _ASCII_DIGIT_HIGH) == _ASCII_ZEROS)
+            ((word + _SIXES) & _ASCII_DIGIT_HIGH) == _ASCII_ZEROS
+        )
     numerator: np.ndarray = np.zeros(len(start), np.int64)
     for column in range(width):
         if column != dot:
@@ -192,8 +225,7 @@ def _timestamps(windows: np.ndarray, start: np.ndarray, width: int, dot: int
     return numerator / 10.0 ** (width - 1 - dot), good
 
 
-def _ids(windows: np.ndarray, start: np.ndarray, width: int
-         ) -> tuple[np.ndarray, np.ndarray]:
+def _ids(windows: np.ndarray, start: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
     """Values of fixed-width hex ID fields, and which are valid CAN IDs."""
     nibbles = _NIBBLE[windows[start, :width]]
     value = np.zeros(len(start), np.int64)

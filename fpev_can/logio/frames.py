@@ -40,8 +40,19 @@ class Frames:
     channel: np.ndarray
     channel_names: tuple[str, ...] = ()
 
-    _COLUMNS = ("t", "can_id", "is_extended", "is_remote", "is_error", "is_fd", "fd_flags",
-                "dlc", "data", "line", "channel")
+    _COLUMNS = (
+        "t",
+        "can_id",
+        "is_extended",
+        "is_remote",
+        "is_error",
+        "is_fd",
+        "fd_flags",
+        "dlc",
+        "data",
+        "line",
+        "channel",
+    )
 
     @classmethod
     def empty(cls, width: int = CLASSIC_WIDTH) -> Frames:
@@ -49,15 +60,24 @@ class Frames:
         return cls.allocate(0, width)
 
     @classmethod
-    def allocate(cls, n: int, width: int = CLASSIC_WIDTH,
-                 channel_names: tuple[str, ...] = ()) -> Frames:
+    def allocate(
+        cls, n: int, width: int = CLASSIC_WIDTH, channel_names: tuple[str, ...] = ()
+    ) -> Frames:
         """A zero-filled container of ``n`` frames, for readers to fill in place."""
-        return cls(t=np.zeros(n, np.float64), can_id=np.zeros(n, np.uint32),
-                   is_extended=np.zeros(n, bool), is_remote=np.zeros(n, bool),
-                   is_error=np.zeros(n, bool), is_fd=np.zeros(n, bool),
-                   fd_flags=np.zeros(n, np.uint8), dlc=np.zeros(n, np.uint8),
-                   data=np.zeros((n, width), np.uint8), line=np.zeros(n, np.int32),
-                   channel=np.zeros(n, np.int16), channel_names=channel_names)
+        return cls(
+            t=np.zeros(n, np.float64),
+            can_id=np.zeros(n, np.uint32),
+            is_extended=np.zeros(n, bool),
+            is_remote=np.zeros(n, bool),
+            is_error=np.zeros(n, bool),
+            is_fd=np.zeros(n, bool),
+            fd_flags=np.zeros(n, np.uint8),
+            dlc=np.zeros(n, np.uint8),
+            data=np.zeros((n, width), np.uint8),
+            line=np.zeros(n, np.int32),
+            channel=np.zeros(n, np.int16),
+            channel_names=channel_names,
+        )
 
     @classmethod
     def concat(cls, parts: Iterable[Frames]) -> Frames:
@@ -72,13 +92,20 @@ class Frames:
             names += [n for n in p.channel_names if n not in names]
         code = {n: i for i, n in enumerate(names)}
         width = max(p.data.shape[1] for p in parts)
-        cols = {c: np.concatenate([getattr(p, c) for p in parts])
-                for c in cls._COLUMNS if c not in ("data", "channel")}
+        cols = {
+            c: np.concatenate([getattr(p, c) for p in parts])
+            for c in cls._COLUMNS
+            if c not in ("data", "channel")
+        }
         cols["data"] = np.concatenate(
-            [np.pad(p.data, ((0, 0), (0, width - p.data.shape[1]))) for p in parts])
+            [np.pad(p.data, ((0, 0), (0, width - p.data.shape[1]))) for p in parts]
+        )
         cols["channel"] = np.concatenate(
-            [np.array([code[n] for n in p.channel_names] or [0], np.int16)[p.channel]
-             for p in parts])
+            [
+                np.array([code[n] for n in p.channel_names] or [0], np.int16)[p.channel]
+                for p in parts
+            ]
+        )
         return cls(**cols, channel_names=tuple(names))
 
     def __len__(self) -> int:
@@ -86,11 +113,13 @@ class Frames:
 
     def take(self, index: np.ndarray | slice) -> Frames:
         """A new container with the rows picked by a boolean mask, index array or slice."""
-        return Frames(**{c: getattr(self, c)[index] for c in self._COLUMNS},
-                      channel_names=self.channel_names)
+        return Frames(
+            **{c: getattr(self, c)[index] for c in self._COLUMNS}, channel_names=self.channel_names
+        )
 
-    def select_ids(self, ids: Iterable[int], *, extended: bool | None = None,
-                   data_only: bool = True) -> Frames:
+    def select_ids(
+        self, ids: Iterable[int], *, extended: bool | None = None, data_only: bool = True
+    ) -> Frames:
         """Frames whose ``can_id`` is in ``ids``; by default without remote and error frames.
 
         ``extended`` restricts to 29-bit (True) or 11-bit (False) identifiers.
@@ -113,7 +142,7 @@ class Frames:
         width = self.data.shape[1]
         raw = np.ascontiguousarray(self.data).tobytes()
         lengths = np.where(self.is_remote, 0, self.dlc).tolist()
-        return [raw[k: k + n] for k, n in zip(range(0, len(raw), width), lengths, strict=True)]
+        return [raw[k : k + n] for k, n in zip(range(0, len(raw), width), lengths, strict=True)]
 
     def iter_frames(self) -> Iterator[tuple[float, int, bytes]]:
         """Yield ``(t, can_id, payload)`` per frame without per-row numpy indexing."""
@@ -202,11 +231,12 @@ class ReadReport:
 
     def summary(self) -> str:
         """One paragraph for a log message or a CLI."""
-        head = (f"{self.path}: {self.fmt or 'unknown format'}, {self.lines_read} lines, "
-                f"{self.frames} frames, {self.bad_count} bad")
+        head = (
+            f"{self.path}: {self.fmt or 'unknown format'}, {self.lines_read} lines, "
+            f"{self.frames} frames, {self.bad_count} bad"
+        )
         if self.bad_by_reason:
-            head += " (" + ", ".join(f"{r}: {n}" for r, n in
-                                     self.bad_by_reason.most_common()) + ")"
+            head += " (" + ", ".join(f"{r}: {n}" for r, n in self.bad_by_reason.most_common()) + ")"
         if self.out_of_order:
             head += f", {self.out_of_order} out of time order"
         if self.repeated_timestamps:

@@ -20,9 +20,13 @@ PYCAN_FORMATS = ("asc", "blf", "csv", "db", "mf4", "trc")
 _PROGRESS_EVERY = 4096
 
 
-def read_with_python_can(path: str | Path, fmt: str, *,
-                         progress: Callable[[int, int], None] | None = None,
-                         max_examples: int = 100) -> tuple[Frames, ReadReport]:
+def read_with_python_can(
+    path: str | Path,
+    fmt: str,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    max_examples: int = 100,
+) -> tuple[Frames, ReadReport]:
     """Read ``path`` with python-can's reader for ``fmt`` (``"asc"``, ``"blf"``, ...).
 
     An exception raised by the reader mid-file ends the read: the frames read so far are
@@ -36,9 +40,14 @@ def read_with_python_can(path: str | Path, fmt: str, *,
     return frames, report
 
 
-def iter_python_can(path: str | Path, fmt: str, report: ReadReport, *,
-                    progress: Callable[[int, int], None] | None = None,
-                    chunk_frames: int = 1 << 16) -> Iterator[Frames]:
+def iter_python_can(
+    path: str | Path,
+    fmt: str,
+    report: ReadReport,
+    *,
+    progress: Callable[[int, int], None] | None = None,
+    chunk_frames: int = 1 << 16,
+) -> Iterator[Frames]:
     """The frames of ``path`` through python-can's reader, ``chunk_frames`` at a time.
 
     Fills ``report`` as it goes, all but the timing counts (see :func:`read_with_python_can`).
@@ -69,8 +78,10 @@ def iter_python_can(path: str | Path, fmt: str, report: ReadReport, *,
     except Exception as exc:  # noqa: BLE001 - keep what was read, report where it stopped
         index = count + 1
         report.add_bad(index, "reader error", _describe(exc))
-        report.error = (f"{reader_class.__name__} stopped at record {index}: {_describe(exc)}"
-                        f"; {count} frames before it are kept")
+        report.error = (
+            f"{reader_class.__name__} stopped at record {index}: {_describe(exc)}"
+            f"; {count} frames before it are kept"
+        )
     finally:
         reader.stop()
         _close(source)
@@ -87,8 +98,7 @@ def frames_from_messages(messages: list[can.Message], first_line: int = 1) -> Fr
     """Pack python-can messages into a :class:`Frames` (``line`` = 1-based index, the
     first message's being ``first_line``)."""
     n = len(messages)
-    width = FD_WIDTH if any(len(m.data or b"") > CLASSIC_WIDTH for m in messages) \
-        else CLASSIC_WIDTH
+    width = FD_WIDTH if any(len(m.data or b"") > CLASSIC_WIDTH for m in messages) else CLASSIC_WIDTH
     names = tuple(dict.fromkeys("" if m.channel is None else str(m.channel) for m in messages))
     code = {name: i for i, name in enumerate(names)}
     frames = Frames.allocate(n, width, names)
@@ -100,13 +110,16 @@ def frames_from_messages(messages: list[can.Message], first_line: int = 1) -> Fr
     frames.is_remote[:] = [m.is_remote_frame for m in messages]
     frames.is_error[:] = [m.is_error_frame for m in messages]
     frames.is_fd[:] = [m.is_fd for m in messages]
-    frames.fd_flags[:] = [m.bitrate_switch | (m.error_state_indicator << 1) if m.is_fd else 0
-                          for m in messages]
+    frames.fd_flags[:] = [
+        m.bitrate_switch | (m.error_state_indicator << 1) if m.is_fd else 0 for m in messages
+    ]
     frames.dlc[:] = [m.dlc if m.is_remote_frame else len(m.data or b"") for m in messages]
     frames.line[:] = np.arange(first_line, first_line + n)
     frames.channel[:] = [code["" if m.channel is None else str(m.channel)] for m in messages]
-    padded = b"".join(bytes(m.data or b"").ljust(width, b"\0")[:width]
-                      if not m.is_remote_frame else bytes(width) for m in messages)
+    padded = b"".join(
+        bytes(m.data or b"").ljust(width, b"\0")[:width] if not m.is_remote_frame else bytes(width)
+        for m in messages
+    )
     frames.data[:] = np.frombuffer(padded, np.uint8).reshape(n, width)
     return frames
 

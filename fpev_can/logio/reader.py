@@ -25,8 +25,9 @@ _SNIFF_BYTES = 64 << 10
 _MAGIC = {b"LOGG": "blf", b"MDF     ": "mf4", b"SQLite format 3\0": "db"}
 
 
-def read_log(path: str | Path, *, fmt: str | None = None, progress: Any = None,
-             max_examples: int = 100) -> tuple[Frames, ReadReport]:
+def read_log(
+    path: str | Path, *, fmt: str | None = None, progress: Any = None, max_examples: int = 100
+) -> tuple[Frames, ReadReport]:
     """Read a CAN log of any supported format into (frames in file order, report).
 
     ``fmt`` overrides detection (one of :data:`FORMATS`).  ``progress`` is a callable
@@ -41,8 +42,9 @@ def read_log(path: str | Path, *, fmt: str | None = None, progress: Any = None,
         with open(path, "rb") as file:
             head = file.read(_SNIFF_BYTES)
     except FileNotFoundError:
-        return Frames.empty(), ReadReport(path=str(path), fmt=fmt or "",
-                                          error=f"file not found: {path}")
+        return Frames.empty(), ReadReport(
+            path=str(path), fmt=fmt or "", error=f"file not found: {path}"
+        )
     except OSError as exc:
         raise LogFormatError(f"cannot open log {path}: {exc.strerror or exc}") from exc
     if fmt is not None and fmt not in FORMATS:
@@ -52,8 +54,7 @@ def read_log(path: str | Path, *, fmt: str | None = None, progress: Any = None,
     if fmt == "candump":
         frames, report = read_candump(path, progress=hook, max_examples=max_examples)
     else:
-        frames, report = read_with_python_can(path, fmt, progress=hook,
-                                              max_examples=max_examples)
+        frames, report = read_with_python_can(path, fmt, progress=hook, max_examples=max_examples)
     explain_unreadable(report, decompressed_head(path, head), fmt)
     return frames, report
 
@@ -113,8 +114,7 @@ def explain_unreadable(report: ReadReport, head: bytes, fmt: str) -> None:
         elif binary:
             report.error = f"no CAN frames: the file looks binary, not a {fmt} text log"
         else:
-            report.error = (f"no CAN frames in {report.lines_read} lines "
-                            f"({report.bad_count} bad)")
+            report.error = f"no CAN frames in {report.lines_read} lines ({report.bad_count} bad)"
     elif binary:
         report.notes.append("the file contains binary data")
 

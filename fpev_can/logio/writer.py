@@ -29,11 +29,16 @@ def open_log_writer(path: str | Path, channel: str = "can0") -> MessageWriter:
     """
     path = Path(path)
     suffixes = [s.lower() for s in path.suffixes]
-    suffix = suffixes[-2] if suffixes[-1:] == [".gz"] and len(suffixes) > 1 else \
-        (suffixes[-1] if suffixes else "")
+    suffix = (
+        suffixes[-2]
+        if suffixes[-1:] == [".gz"] and len(suffixes) > 1
+        else (suffixes[-1] if suffixes else "")
+    )
     if suffix not in MESSAGE_WRITERS:
-        raise LogFormatError(f"--log {path}: unknown log format {suffix or '(no suffix)'!r}; "
-                             f"give one of {', '.join(LOG_SUFFIXES)} (optionally + .gz)")
+        raise LogFormatError(
+            f"--log {path}: unknown log format {suffix or '(no suffix)'!r}; "
+            f"give one of {', '.join(LOG_SUFFIXES)} (optionally + .gz)"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     kwargs = {"channel": channel} if suffix == ".log" else {}
     try:

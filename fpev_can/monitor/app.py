@@ -25,8 +25,9 @@ from textual_plotext import PlotextPlot
 from fpev_can.monitor.model import Figures, MessageFigures, MonitorModel, WheelFigures
 from fpev_can.monitor.sources import BusListener, Frame, LogPlayer
 
-HELP_LINE = ("q quit   space pause   r reset counters   w next wheel large   "
-             "\u2190/\u2192 seek 1 s (log)")
+HELP_LINE = (
+    "q quit   space pause   r reset counters   w next wheel large   \u2190/\u2192 seek 1 s (log)"
+)
 TICK_S = 0.1
 #: Least wall time between two redraws of the plot while playing.
 PLOT_PERIOD_S = 0.5
@@ -47,31 +48,43 @@ def clock(t: float | None) -> str:
 def format_wheel(w: WheelFigures) -> str:
     """The text of one wheel panel."""
     faults = ", ".join(w.faults) if w.faults else "none"
-    command = (_num(w.torque_cmd_nm, '6.1f', ' Nm') if w.commanded
-               else "   not driven" if not w.driven else "   no output")
-    return (f"slip      {_num(w.slip, '6.3f')}\n"
-            f"target    {_num(w.slip_target, '6.3f')}\n"
-            f"speed     {_num(w.speed_radps, '6.1f', ' rad/s')}\n"
-            f"driver    {_num(w.driver_torque_nm, '6.1f', ' Nm')}\n"
-            f"command   {command}\n"
-            f"faults    {faults}")
+    command = (
+        _num(w.torque_cmd_nm, "6.1f", " Nm")
+        if w.commanded
+        else "   not driven"
+        if not w.driven
+        else "   no output"
+    )
+    return (
+        f"slip      {_num(w.slip, '6.3f')}\n"
+        f"target    {_num(w.slip_target, '6.3f')}\n"
+        f"speed     {_num(w.speed_radps, '6.1f', ' rad/s')}\n"
+        f"driver    {_num(w.driver_torque_nm, '6.1f', ' Nm')}\n"
+        f"command   {command}\n"
+        f"faults    {faults}"
+    )
 
 
 def format_vehicle(f: Figures) -> str:
     """The text of the vehicle panel: mode, faults by name, speed, misses, bus load."""
     faults = "\n".join(f"  {name}" for name in f.faults) if f.faults else "  none"
     enabled = {None: "--", True: "on", False: "off"}[f.slip_control_enabled]
-    car = ("" if f.reference_speed_mps is None
-           else f"car speed {_num(f.reference_speed_mps, '6.2f', ' m/s')}\n")
-    return (f"mode      {f.mode or '--'}\n"
-            f"state     {f.state or '--'}\n"
-            f"slip ctl  {enabled}\n"
-            f"speed est {_num(f.speed_est_mps, '6.2f', ' m/s')}\n"
-            f"{car}"
-            f"deadline misses {_num(f.deadline_misses, 'd')}\n"
-            f"bus load  {100 * f.bus_load:5.1f} % of {f.bitrate // 1000} kbit/s\n"
-            f"DBC worst case {100 * f.bus_load_worst_case:5.1f} %\n"
-            f"faults ({len(f.faults)}):\n{faults}")
+    car = (
+        ""
+        if f.reference_speed_mps is None
+        else f"car speed {_num(f.reference_speed_mps, '6.2f', ' m/s')}\n"
+    )
+    return (
+        f"mode      {f.mode or '--'}\n"
+        f"state     {f.state or '--'}\n"
+        f"slip ctl  {enabled}\n"
+        f"speed est {_num(f.speed_est_mps, '6.2f', ' m/s')}\n"
+        f"{car}"
+        f"deadline misses {_num(f.deadline_misses, 'd')}\n"
+        f"bus load  {100 * f.bus_load:5.1f} % of {f.bitrate // 1000} kbit/s\n"
+        f"DBC worst case {100 * f.bus_load_worst_case:5.1f} %\n"
+        f"faults ({len(f.faults)}):\n{faults}"
+    )
 
 
 #: What an observe-only profile's screen says instead of the controller's silence.
@@ -79,7 +92,7 @@ OBSERVE_ONLY = "no controller output in the profile (observe only): sensor figur
 
 
 def format_notice(f: Figures) -> str:
-    """"no frames from the controller since ..." when it is silent, the observe-only
+    """ "no frames from the controller since ..." when it is silent, the observe-only
     note when the profile has no controller output, else ""."""
     if not f.controller_outputs:
         return OBSERVE_ONLY
@@ -94,13 +107,30 @@ def format_notice(f: Figures) -> str:
 def message_table(messages: tuple[MessageFigures, ...], other: int) -> Table:
     """Frames, rates and receive errors per message of the profile."""
     table = Table(box=None, padding=(0, 1), expand=True)
-    for col in ("ID", "message", "frames", "rate Hz", "CRC err", "counter err", "DLC err",
-                "lost", "gaps"):
+    for col in (
+        "ID",
+        "message",
+        "frames",
+        "rate Hz",
+        "CRC err",
+        "counter err",
+        "DLC err",
+        "lost",
+        "gaps",
+    ):
         table.add_column(col, justify="left" if col == "message" else "right")
     for m in messages:
-        table.add_row(f"0x{m.frame_id:03X}", m.name, str(m.frames), f"{m.rate_hz:.0f}",
-                      str(m.crc_errors), str(m.counter_errors), str(m.dlc_errors),
-                      str(m.frames_lost), str(m.gaps))
+        table.add_row(
+            f"0x{m.frame_id:03X}",
+            m.name,
+            str(m.frames),
+            f"{m.rate_hz:.0f}",
+            str(m.crc_errors),
+            str(m.counter_errors),
+            str(m.dlc_errors),
+            str(m.frames_lost),
+            str(m.gaps),
+        )
     table.add_row("", "other IDs", str(other), "", "", "", "", "", "")
     return table
 
@@ -135,9 +165,14 @@ class MonitorApp(App):
         Binding("right", "seek(1)", "forward 1 s", show=False),
     ]
 
-    def __init__(self, source: LogPlayer | BusListener,
-                 model_factory: Callable[[], MonitorModel], *, autoplay: bool = True,
-                 duration_s: float | None = None) -> None:
+    def __init__(
+        self,
+        source: LogPlayer | BusListener,
+        model_factory: Callable[[], MonitorModel],
+        *,
+        autoplay: bool = True,
+        duration_s: float | None = None,
+    ) -> None:
         super().__init__()
         self.source = source
         self.model_factory = model_factory
@@ -227,9 +262,11 @@ class MonitorApp(App):
         f = self._figures = self.model.figures(self.now)
         src = self.source
         if isinstance(src, LogPlayer):
-            where = (f"log {src.name}  t {src.elapsed:6.2f} / {src.t_end - src.t_start:.2f} s"
-                     f"  x{src.speed:g}  " + ("PAUSED" if src.paused else
-                                             "END" if src.finished else "PLAYING"))
+            where = (
+                f"log {src.name}  t {src.elapsed:6.2f} / {src.t_end - src.t_start:.2f} s"
+                f"  x{src.speed:g}  "
+                + ("PAUSED" if src.paused else "END" if src.finished else "PLAYING")
+            )
         else:
             where = f"bus {src.name}  {clock(f.t)}  " + ("PAUSED" if src.paused else "LIVE")
         self._show("#source", f"{where}   mode {f.mode or '--'}   faults {len(f.faults)}")
@@ -239,14 +276,17 @@ class MonitorApp(App):
         sel = f.wheels[self.wheel]
         self._show("#big-label", f"{sel.name} slip (w: next wheel)")
         self.query_one("#big-slip", Digits).update(_num(sel.slip, ".3f"))
-        self._show("#big-detail",
-                   f"target {_num(sel.slip_target, '.3f')}\n"
-                   f"speed  {_num(sel.speed_radps, '.1f', ' rad/s')}\n"
-                   f"torque {_num(sel.torque_cmd_nm, '.1f')} / "
-                   f"{_num(sel.driver_torque_nm, '.1f')} Nm")
+        self._show(
+            "#big-detail",
+            f"target {_num(sel.slip_target, '.3f')}\n"
+            f"speed  {_num(sel.speed_radps, '.1f', ' rad/s')}\n"
+            f"torque {_num(sel.torque_cmd_nm, '.1f')} / "
+            f"{_num(sel.driver_torque_nm, '.1f')} Nm",
+        )
         self._show("#vehicle", format_vehicle(f))
-        self._show("#messages", message_table(f.messages, f.frames_other),
-                   key=(f.messages, f.frames_other))
+        self._show(
+            "#messages", message_table(f.messages, f.frames_other), key=(f.messages, f.frames_other)
+        )
         now = time.monotonic()
         if force_plot or now - self._plot_drawn >= PLOT_PERIOD_S:
             self._plot_drawn = now
@@ -268,20 +308,32 @@ class MonitorApp(App):
         span = self.model.history_s
         if history and f.t is not None:  # a short log or a fresh start fills the width
             span = min(span, max(f.t - history[0][0], 0.1))
-        plt.title(f"slip, last {span:.2g} s (target dashed)" if self.model.slip_wheels
-                  else "slip: the profile has no slip output")
+        plt.title(
+            f"slip, last {span:.2g} s (target dashed)"
+            if self.model.slip_wheels
+            else "slip: the profile has no slip output"
+        )
         plt.xlim(-span, 0.0)
         if history and f.t is not None:
             x = [h[0] - f.t for h in history]
             targets = [(xi, h[2]) for xi, h in zip(x, history, strict=True) if h[2] is not None]
             if targets:  # first, so that a slip held on target stays visible over it
-                plt.plot([a for a, _ in targets], [b for _, b in targets], label="target",
-                         color="red", marker="-")
+                plt.plot(
+                    [a for a, _ in targets],
+                    [b for _, b in targets],
+                    label="target",
+                    color="red",
+                    marker="-",
+                )
             names = self.model.wheel_names
             for i in sorted(self.model.slip_wheels, key=lambda i: i == self.wheel):  # selected last
-                plt.plot(x, [h[1][i] for h in history], label=names[i],
-                         color=WHEEL_COLOURS[i % len(WHEEL_COLOURS)],
-                         marker="hd" if i == self.wheel else "braille")
+                plt.plot(
+                    x,
+                    [h[1][i] for h in history],
+                    label=names[i],
+                    color=WHEEL_COLOURS[i % len(WHEEL_COLOURS)],
+                    marker="hd" if i == self.wheel else "braille",
+                )
         widget.refresh()
 
     def _select(self, wheel: int) -> None:
@@ -311,8 +363,15 @@ class MonitorApp(App):
     def screen_text(self) -> str:
         """The screen as plain text, as a person sees it (what ``--snapshot-after`` prints)."""
         width, height = self.size
-        console = Console(width=width, height=height, file=io.StringIO(), record=True,
-                          force_terminal=True, color_system="truecolor", legacy_windows=False)
+        console = Console(
+            width=width,
+            height=height,
+            file=io.StringIO(),
+            record=True,
+            force_terminal=True,
+            color_system="truecolor",
+            legacy_windows=False,
+        )
         # The same render as App.export_screenshot (SVG), exported as text instead.
         console.print(self.screen._compositor.render_update(full=True))
         return "\n".join(line.rstrip() for line in console.export_text().splitlines())

@@ -58,7 +58,7 @@ class WheelFigures:
     driver_torque_nm: float | None
     torque_cmd_nm: float | None
     faults: tuple[str, ...]
-    driven: bool = True     # the profile drives this wheel
+    driven: bool = True  # the profile drives this wheel
     commanded: bool = True  # the profile has a torque output for it
 
 
@@ -125,20 +125,19 @@ def _value_names(b: Bound | None) -> dict[int, str]:
     return {int(k): str(v) for k, v in choices.items()}
 
 
-def _wire_bits(length: int, extended: bool, fd: bool, bitrate: int,
-               data_bitrate: int | None) -> float:
+def _wire_bits(
+    length: int, extended: bool, fd: bool, bitrate: int, data_bitrate: int | None
+) -> float:
     """Bits on the wire of one frame (no stuffing), in nominal bit times."""
     if fd or length > 8:
-        return fd_frame_time(length, bitrate, data_bitrate, extended,
-                             worst_case=False) * bitrate
+        return fd_frame_time(length, bitrate, data_bitrate, extended, worst_case=False) * bitrate
     return frame_bits(length, extended, worst_case=False)
 
 
 class _Track:
     """Receive state of one message of the profile."""
 
-    __slots__ = ("mc", "guard", "check", "times", "frames", "period", "t_ok", "gaps",
-                 "resynced")
+    __slots__ = ("mc", "guard", "check", "times", "frames", "period", "t_ok", "gaps", "resynced")
 
     def __init__(self, mc: MessageCodec, guard: FrameGuard, period_s: float | None) -> None:
         self.mc, self.guard = mc, guard
@@ -156,8 +155,11 @@ class _Track:
         (counted): the rolling counter, which wraps at 16, cannot say what was lost in
         it, so it is forgotten, as the controller does after a timeout.
         """
-        gap = self.period is not None and self.t_ok is not None and \
-            t - self.t_ok > GAP_PERIODS * self.period
+        gap = (
+            self.period is not None
+            and self.t_ok is not None
+            and t - self.t_ok > GAP_PERIODS * self.period
+        )
         if gap:
             self.check.resync()
         values = self.check.verify(data)[1]
@@ -212,17 +214,28 @@ class MonitorModel:
     of its message that passed the checks.
     """
 
-    def __init__(self, protocol: Protocol, bitrate: int = 1_000_000,
-                 history_s: float = 3.0, data_bitrate: int | None = None) -> None:
+    def __init__(
+        self,
+        protocol: Protocol,
+        bitrate: int = 1_000_000,
+        history_s: float = 3.0,
+        data_bitrate: int | None = None,
+    ) -> None:
         p = self.protocol = protocol
         self.bitrate, self.data_bitrate = bitrate, data_bitrate
         self.history_s = history_s
         self.wheel_names = tuple(p.wheel_names)
         self.worst_case_load = bus_load(p.codec.db, bitrate, data_bitrate)["bus_load_worst_case"]
-        messages = [*p.rx_messages, *p.torque_msgs, *p.report_msgs,
-                    *([p.reference.mc] if isinstance(p.reference, Bound) else [])]
-        self.tracks = {mc.frame_id: _Track(mc, p.guards[mc.name], self._period_s(mc))
-                       for mc in sorted(set(messages), key=lambda m: m.frame_id)}
+        messages = [
+            *p.rx_messages,
+            *p.torque_msgs,
+            *p.report_msgs,
+            *([p.reference.mc] if isinstance(p.reference, Bound) else []),
+        ]
+        self.tracks = {
+            mc.frame_id: _Track(mc, p.guards[mc.name], self._period_s(mc))
+            for mc in sorted(set(messages), key=lambda m: m.frame_id)
+        }
         self.controller_ids = frozenset(p.tx_ids)
         self._mode_names = _value_names(p.mode[0] if p.mode else None)
         self._state_names = _value_names(p.status_bound.get("state"))
@@ -230,11 +243,15 @@ class MonitorModel:
         self._sinks: dict[int, list[tuple[object, int, float]]] = {}
         bindings: list[tuple[object, object]] = [
             *((("torque", i), b) for i, b in enumerate(p.tq)),
-            *(("mode", b) for b in p.mode), *p.status_bound.items(),
+            *(("mode", b) for b in p.mode),
+            *p.status_bound.items(),
             *((("slip", i), b) for b, i in zip(p.slip_bound, p.slip_wheel, strict=True)),
             *((("wheel_speed", i), b) for i, b in enumerate(p.wheel_speed)),
-            ("demand", p.demand), ("target", p.target), ("enable", p.enable),
-            ("reference_speed", p.reference)]
+            ("demand", p.demand),
+            ("target", p.target),
+            ("enable", p.enable),
+            ("reference_speed", p.reference),
+        ]
         for key, b in bindings:
             if isinstance(b, Bound):  # None: the profile does not bind it
                 self._sinks.setdefault(b.mc.frame_id, []).append((key, b.index, b.factor))
@@ -270,8 +287,9 @@ class MonitorModel:
         return None if cycles is None else cycles * self.protocol.ts
 
     # ------------------------------------------------------------------ input
-    def feed(self, t: float, can_id: int, data: bytes, is_extended: bool = False,
-             is_fd: bool = False) -> None:
+    def feed(
+        self, t: float, can_id: int, data: bytes, is_extended: bool = False, is_fd: bool = False
+    ) -> None:
         """Take one frame received at ``t`` (seconds)."""
         if self.t_first is None:
             self.t_first = t
@@ -279,8 +297,9 @@ class MonitorModel:
         self.frames_total += 1
         if t - self._pruned_at > RATE_WINDOW_S:  # bounded memory even if nobody looks
             self._prune(t)
-        self._load.append((t, _wire_bits(len(data), is_extended, is_fd, self.bitrate,
-                                         self.data_bitrate)))
+        self._load.append(
+            (t, _wire_bits(len(data), is_extended, is_fd, self.bitrate, self.data_bitrate))
+        )
         track = self.tracks.get(can_id) if not is_extended else None
         if track is None:
             self.frames_other += 1
@@ -339,30 +358,39 @@ class MonitorModel:
         enable = got.get("enable", None if self.protocol.driver is None else 1.0)
         misses = got.get("deadline_misses")
         outputs = bool(self.controller_ids)
-        silent = outputs and (self.t_controller is None or (
-            now is not None and now - self.t_controller > SILENCE_S))
+        silent = outputs and (
+            self.t_controller is None or (now is not None and now - self.t_controller > SILENCE_S)
+        )
         span = self._window(now)
         if now is not None:
             self._prune(now)
         load_bits = sum(b for _, b in self._load)
         return Figures(
-            t=now, t_first=self.t_first,
-            controller_silent_since=(self.t_controller if self.t_controller is not None
-                                     else self.t_origin) if silent else None,
+            t=now,
+            t_first=self.t_first,
+            controller_silent_since=(
+                self.t_controller if self.t_controller is not None else self.t_origin
+            )
+            if silent
+            else None,
             controller_ever_seen=self.t_controller is not None,
             controller_outputs=outputs,
             mode=None if mode is None else self._mode_names.get(int(mode), f"{mode:g}"),
             state=None if state is None else self._state_names.get(int(state), f"{state:g}"),
-            faults=names, fault_word=word,
+            faults=names,
+            fault_word=word,
             speed_est_mps=got.get("speed_estimate"),
             reference_speed_mps=got.get("reference_speed"),
             deadline_misses=None if misses is None else int(misses),
             slip_control_enabled=None if enable is None else bool(enable),
             bus_load=load_bits / (span * self.bitrate) if span else 0.0,
-            bus_load_worst_case=self.worst_case_load, bitrate=self.bitrate,
-            frames_total=self.frames_total, frames_other=self.frames_other,
+            bus_load_worst_case=self.worst_case_load,
+            bitrate=self.bitrate,
+            frames_total=self.frames_total,
+            frames_other=self.frames_other,
             wheels=tuple(self._wheel(i, w, names) for i, w in enumerate(self.wheel_names)),
-            messages=tuple(self._message(track, span) for track in self.tracks.values()))
+            messages=tuple(self._message(track, span) for track in self.tracks.values()),
+        )
 
     def _window(self, now: float | None) -> float:
         """Length of the rate window at ``now``: one second, less right after the start."""
@@ -375,14 +403,16 @@ class MonitorModel:
         position = self._speeds[i]
         driven, commanded = p.driven[i], p.tq[i] is not None
         return WheelFigures(
-            name=w, slip=got.get(("slip", i)),
+            name=w,
+            slip=got.get(("slip", i)),
             slip_target=self._slip_target() if driven else None,
-            speed_radps=position.speed() if position is not None
-            else got.get(("wheel_speed", i)),
+            speed_radps=position.speed() if position is not None else got.get(("wheel_speed", i)),
             driver_torque_nm=got.get("demand") if driven else None,
             torque_cmd_nm=got.get(("torque", i)),
             faults=tuple(f for f in faults if f.endswith(f"_{w}")),
-            driven=driven, commanded=commanded)
+            driven=driven,
+            commanded=commanded,
+        )
 
     def _prune(self, now: float) -> None:
         """Drop the receive times that fell out of the rate window at ``now``."""
@@ -401,7 +431,13 @@ class MonitorModel:
         times = track.times
         st = track.check.stats
         return MessageFigures(
-            name=track.mc.name, frame_id=track.mc.frame_id, frames=track.frames,
-            rate_hz=len(times) / span if span else 0.0, crc_errors=st.crc_errors,
+            name=track.mc.name,
+            frame_id=track.mc.frame_id,
+            frames=track.frames,
+            rate_hz=len(times) / span if span else 0.0,
+            crc_errors=st.crc_errors,
             counter_errors=st.counter_repeated + st.counter_wrong + st.counter_jumps,
-            dlc_errors=st.dlc_errors, frames_lost=st.frames_lost, gaps=track.gaps)
+            dlc_errors=st.dlc_errors,
+            frames_lost=st.frames_lost,
+            gaps=track.gaps,
+        )

@@ -20,8 +20,14 @@ SNAPSHOT_SIZE = (160, 50)
 POLL_S = 0.05
 
 
-def run_json(source: LogPlayer | BusListener, model: MonitorModel, out: IO[str], *,
-             duration_s: float | None = None, stop: Callable[[], bool] = lambda: False) -> int:
+def run_json(
+    source: LogPlayer | BusListener,
+    model: MonitorModel,
+    out: IO[str],
+    *,
+    duration_s: float | None = None,
+    stop: Callable[[], bool] = lambda: False,
+) -> int:
     """Print the figures as one JSON object per second of input, until the log ends,
     ``duration_s`` seconds of input have passed or ``stop()`` is true."""
     is_log = isinstance(source, LogPlayer)

@@ -63,10 +63,16 @@ class LogPlayer:
             raise FpevError(f"{path}: {report.error}")
         data = frames.payloads()
         keep = (~(frames.is_error | frames.is_remote)).tolist()
-        rows = zip(frames.t.tolist(), frames.can_id.tolist(), data,
-                   frames.is_extended.tolist(), frames.is_fd.tolist(), keep, strict=True)
-        return cls([Frame(t, i, d, e, fd) for t, i, d, e, fd, k in rows if k],
-                   str(path), speed)
+        rows = zip(
+            frames.t.tolist(),
+            frames.can_id.tolist(),
+            data,
+            frames.is_extended.tolist(),
+            frames.is_fd.tolist(),
+            keep,
+            strict=True,
+        )
+        return cls([Frame(t, i, d, e, fd) for t, i, d, e, fd, k in rows if k], str(path), speed)
 
     @property
     def finished(self) -> bool:
@@ -99,7 +105,7 @@ class LogPlayer:
 
     def _due(self) -> list[Frame]:
         end = bisect.bisect_right(self.times, self.position)
-        due = self.frames[self.index:end]
+        due = self.frames[self.index : end]
         self.index = max(self.index, end)
         return due
 
@@ -137,8 +143,9 @@ class BusListener:
             # Some adapters stamp with their own clock (time since power-on): then the
             # receive time, so that "since" and rates are on the wall clock.
             t = msg.timestamp if abs(msg.timestamp - now) < CLOCK_TOLERANCE_S else now
-            self._queue.append(Frame(t, msg.arbitration_id, bytes(msg.data),
-                                     msg.is_extended_id, msg.is_fd))
+            self._queue.append(
+                Frame(t, msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.is_fd)
+            )
 
     def poll(self, wall_dt: float = 0.0) -> list[Frame]:
         """Every frame received since the last call."""

@@ -90,11 +90,19 @@ class ControllerSummary:
 class ControllerNode:
     """Shell around a :class:`ControllerStation` on a python-can bus."""
 
-    def __init__(self, station: ControllerStation, bus: can.BusABC, *, lockstep: bool,
-                 bus_factory: BusFactory | None = None, log_writer: TrafficLog | None = None,
-                 on_cycle: Callable[[ControllerStation], None] | None = None,
-                 on_idle: Callable[[], None] | None = None,
-                 channel_name: str = "can0", keep_cycle_latencies: bool = False) -> None:
+    def __init__(
+        self,
+        station: ControllerStation,
+        bus: can.BusABC,
+        *,
+        lockstep: bool,
+        bus_factory: BusFactory | None = None,
+        log_writer: TrafficLog | None = None,
+        on_cycle: Callable[[ControllerStation], None] | None = None,
+        on_idle: Callable[[], None] | None = None,
+        channel_name: str = "can0",
+        keep_cycle_latencies: bool = False,
+    ) -> None:
         self.station = station
         self.bus = bus
         self.bus_factory = bus_factory
@@ -109,8 +117,9 @@ class ControllerNode:
         #: Per-cycle latency (us), in constant memory whatever the run's length.
         self.latency = LatencyHistogram()
         #: Every cycle's latency in order, only if asked (benchmarks: it grows).
-        self.cycle_latencies: array.array | None = array.array("d") \
-            if keep_cycle_latencies else None
+        self.cycle_latencies: array.array | None = (
+            array.array("d") if keep_cycle_latencies else None
+        )
         self.bus_errors = 0
         self.error_frames = 0
         self.reconnects = 0
@@ -147,9 +156,16 @@ class ControllerNode:
         self._cycle_deadline = float("inf")
         # timer cycles: a period plus the deadline after the last sensor cycle, then at the
         # period while no sensor frame comes (restarting from now when a period behind)
-        timer = None if self.lockstep else RateKeeper(
-            self.period, start_s=clock() + self.deadline_s, resync_after_s=self.period,
-            clock=clock)
+        timer = (
+            None
+            if self.lockstep
+            else RateKeeper(
+                self.period,
+                start_s=clock() + self.deadline_s,
+                resync_after_s=self.period,
+                clock=clock,
+            )
+        )
         ages = None if self.lockstep else FrameAge()
         max_age = st.timeout * self.period
         writer = self.log_writer
@@ -190,8 +206,7 @@ class ControllerNode:
                     if not st.pending and can_id in required:
                         self._cycle_deadline = now + self.deadline_s
                     t = msg.timestamp if ages is not None else None
-                    self._cycle_done(st.on_frame(can_id, bytes(msg.data), t), now,
-                                     timer, False)
+                    self._cycle_done(st.on_frame(can_id, bytes(msg.data), t), now, timer, False)
             # the cycle clock: whatever arrived, a cycle whose deadline passed runs now
             timer_at = timer.next_deadline if timer is not None else float("inf")
             if now >= self._cycle_deadline or now >= timer_at:
@@ -200,8 +215,7 @@ class ControllerNode:
         self._send_zero_torque()
         return self.summary()
 
-    def _cycle_done(self, frames, now: float, timer: RateKeeper | None,
-                    timer_cycle: bool) -> None:
+    def _cycle_done(self, frames, now: float, timer: RateKeeper | None, timer_cycle: bool) -> None:
         """Send a cycle's frames (if one ran), record its latency, re-arm the clocks."""
         if not frames:
             return
@@ -237,8 +251,9 @@ class ControllerNode:
         :data:`LOCKSTEP_EPOCH_S`; answers half a period after their inputs), else the
         bus's timestamp or now."""
         if self.lockstep:
-            cycle = max(self.station.stats.cycles - 1, 0) + 0.5 if sent else \
-                self.station.stats.cycles
+            cycle = (
+                max(self.station.stats.cycles - 1, 0) + 0.5 if sent else self.station.stats.cycles
+            )
             return LOCKSTEP_EPOCH_S + cycle * self.period
         return bus_time or time.time()
 
@@ -259,9 +274,12 @@ class ControllerNode:
         self.station.raised |= 1 << BUS_ERROR
         if now - self._error_log_at >= 1.0:
             n = self.error_frames - self._error_frames_logged
-            log.warning("error frame on the bus (0x%X, data %s)%s", msg.arbitration_id,
-                        bytes(msg.data).hex() or "-",
-                        f"; {n - 1} more since the last report" if n > 1 else "")
+            log.warning(
+                "error frame on the bus (0x%X, data %s)%s",
+                msg.arbitration_id,
+                bytes(msg.data).hex() or "-",
+                f"; {n - 1} more since the last report" if n > 1 else "",
+            )
             self._error_log_at = now
             self._error_frames_logged = self.error_frames
 
@@ -275,8 +293,12 @@ class ControllerNode:
         if clock() - self._last_reopen > self.backoff_max:
             self._backoff = self.backoff_min  # the last fault is long past: start low again
         delay = self._backoff
-        log.error("CAN bus fault: %s; torque stopped, %s in %.2f s", what,
-                  "reopening the bus" if self.bus_factory else "retrying", delay)
+        log.error(
+            "CAN bus fault: %s; torque stopped, %s in %.2f s",
+            what,
+            "reopening the bus" if self.bus_factory else "retrying",
+            delay,
+        )
         self._try_zero_torque()
         while True:
             self.backoff_waits.append(delay)
@@ -295,9 +317,12 @@ class ControllerNode:
                 continue
             self.reopen_attempts.append((clock(), True))
             self.reconnects += 1
-            log.warning("CAN bus reopened after fault (reconnect %d); zero torque until "
-                        "the sensors are valid for %d cycles", self.reconnects,
-                        st.cfg.service.recovery_cycles)
+            log.warning(
+                "CAN bus reopened after fault (reconnect %d); zero torque until "
+                "the sensors are valid for %d cycles",
+                self.reconnects,
+                st.cfg.service.recovery_cycles,
+            )
             break
         self._backoff = min(self.backoff_max, delay * 2.0)
         self._last_reopen = clock()
@@ -306,10 +331,11 @@ class ControllerNode:
         """Best effort on a failing bus: tell the inverters zero torque, ignore errors."""
         st = self.station
         try:
-            for can_id, data in st.proto.torque_frames([0.0] * st.n, MODE_SAFE_STOP,
-                                                       st.tx_counter):
-                self.bus.send(can.Message(arbitration_id=can_id, data=data,
-                                          is_extended_id=False), timeout=0.005)
+            for can_id, data in st.proto.torque_frames([0.0] * st.n, MODE_SAFE_STOP, st.tx_counter):
+                self.bus.send(
+                    can.Message(arbitration_id=can_id, data=data, is_extended_id=False),
+                    timeout=0.005,
+                )
             st.tx_counter = (st.tx_counter + 1) & 0xF
         except Exception:  # noqa: BLE001 - the bus is failing; the reopen follows
             pass
@@ -320,13 +346,23 @@ class ControllerNode:
         err = st.error_counts()
         pct = self.latency.summary()
         return ControllerSummary(
-            cycles=st.stats.cycles, frames_rx=st.stats.frames_rx, frames_tx=st.stats.frames_tx,
-            deadline_misses=st.stats.deadline_cycles, crc_errors=err["crc_errors"],
+            cycles=st.stats.cycles,
+            frames_rx=st.stats.frames_rx,
+            frames_tx=st.stats.frames_tx,
+            deadline_misses=st.stats.deadline_cycles,
+            crc_errors=err["crc_errors"],
             counter_errors=err["counter_repeated"] + err["counter_jumps"] + err["counter_wrong"],
-            dlc_errors=err["dlc_errors"], unknown_frames=st.stats.unknown_frames,
-            tx_id_conflicts=st.stats.tx_id_conflicts, bus_errors=self.bus_errors,
-            reconnects=self.reconnects, latency_us=pct, fault_word=st.fault_word,
-            range_errors=err["range_errors"], stale_frames=err["stale_frames"],
-            stalls=st.stats.stalls, safe_stop_cycles=st.stats.safe_stop_cycles,
+            dlc_errors=err["dlc_errors"],
+            unknown_frames=st.stats.unknown_frames,
+            tx_id_conflicts=st.stats.tx_id_conflicts,
+            bus_errors=self.bus_errors,
+            reconnects=self.reconnects,
+            latency_us=pct,
+            fault_word=st.fault_word,
+            range_errors=err["range_errors"],
+            stale_frames=err["stale_frames"],
+            stalls=st.stats.stalls,
+            safe_stop_cycles=st.stats.safe_stop_cycles,
             degraded_cycles=st.stats.degraded_cycles,
-            frames_valid=sum(check.stats.accepted for check in st.checks.values()))
+            frames_valid=sum(check.stats.accepted for check in st.checks.values()),
+        )

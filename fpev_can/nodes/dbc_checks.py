@@ -45,8 +45,10 @@ def check_frames(codec: Codec, required: Iterable[str], source: str) -> None:
     needed = set(required)
     for (frame_id, _ext), names in sorted(by_id.items()):
         if len(names) > 1 and needed.intersection(names):
-            fail(f"messages {' and '.join(names)} share frame ID 0x{frame_id:X}: their "
-                 "frames could not be told apart")
+            fail(
+                f"messages {' and '.join(names)} share frame ID 0x{frame_id:X}: their "
+                "frames could not be told apart"
+            )
     messages = {m.name: m for m in codec.db.messages}
     for name in required:
         message = messages.get(name)
@@ -55,14 +57,20 @@ def check_frames(codec: Codec, required: Iterable[str], source: str) -> None:
         fid = message.frame_id
         if message.is_extended_frame or fid > STANDARD_ID_MAX:
             kind = "29-bit (extended)" if message.is_extended_frame else "out-of-range"
-            fail(f"message {name} has the {kind} ID 0x{fid:X}, but the nodes send and "
-                 "filter 11-bit IDs (0 to 0x7FF)")
+            fail(
+                f"message {name} has the {kind} ID 0x{fid:X}, but the nodes send and "
+                "filter 11-bit IDs (0 to 0x7FF)"
+            )
         if message.length > CLASSIC_MAX_LENGTH or message.is_fd:
-            fail(f"message {name} is {message.length} bytes"
-                 f"{' (CAN FD)' if message.is_fd else ''}, but the nodes send classic CAN "
-                 f"frames of at most {CLASSIC_MAX_LENGTH} bytes")
+            fail(
+                f"message {name} is {message.length} bytes"
+                f"{' (CAN FD)' if message.is_fd else ''}, but the nodes send classic CAN "
+                f"frames of at most {CLASSIC_MAX_LENGTH} bytes"
+            )
         for sig in message.signals:
             scale, offset = sig.scale, sig.offset
             if not (math.isfinite(scale) and math.isfinite(offset)) or scale == 0:
-                fail(f"{name}.{sig.name} has scale {scale!r} and offset {offset!r}: both "
-                     "must be finite and the scale not 0")
+                fail(
+                    f"{name}.{sig.name} has scale {scale!r} and offset {offset!r}: both "
+                    "must be finite and the scale not 0"
+                )

@@ -45,27 +45,52 @@ from fpev_can.safety import (
 
 log = logging.getLogger("fpev_can.controller")
 
-MODE_NAMES = {MODE_OFF: "OFF", MODE_PASS_THROUGH: "PASS_THROUGH",
-              MODE_SLIP_CONTROL: "SLIP_CONTROL", MODE_DEGRADED: "DEGRADED",
-              MODE_SAFE_STOP: "SAFE_STOP"}
-_MODE_LEVEL = {MODE_OFF: logging.INFO, MODE_PASS_THROUGH: logging.INFO,
-               MODE_SLIP_CONTROL: logging.INFO, MODE_DEGRADED: logging.WARNING,
-               MODE_SAFE_STOP: logging.ERROR}
-_MODE_MEANING = {MODE_OFF: "no torque requested", MODE_PASS_THROUGH: "driver torque passed on",
-                 MODE_SLIP_CONTROL: "slip ratio control holds the target",
-                 MODE_DEGRADED: "running on reduced inputs",
-                 MODE_SAFE_STOP: "zero torque on every wheel"}
+MODE_NAMES = {
+    MODE_OFF: "OFF",
+    MODE_PASS_THROUGH: "PASS_THROUGH",
+    MODE_SLIP_CONTROL: "SLIP_CONTROL",
+    MODE_DEGRADED: "DEGRADED",
+    MODE_SAFE_STOP: "SAFE_STOP",
+}
+_MODE_LEVEL = {
+    MODE_OFF: logging.INFO,
+    MODE_PASS_THROUGH: logging.INFO,
+    MODE_SLIP_CONTROL: logging.INFO,
+    MODE_DEGRADED: logging.WARNING,
+    MODE_SAFE_STOP: logging.ERROR,
+}
+_MODE_MEANING = {
+    MODE_OFF: "no torque requested",
+    MODE_PASS_THROUGH: "driver torque passed on",
+    MODE_SLIP_CONTROL: "slip ratio control holds the target",
+    MODE_DEGRADED: "running on reduced inputs",
+    MODE_SAFE_STOP: "zero torque on every wheel",
+}
 
 #: Per fault bit kind: (level when raised, what it means and what the service does).
 _FAULT_INFO: dict[int, tuple[int, str]] = {
-    LOAD_ENC: (logging.WARNING, ("load-side encoder disagrees with the motor side beyond "
-                                "backlash and twist; the wheel runs on its motor-side encoder")),
-    WHEEL_LOST: (logging.ERROR, ("no valid encoder frame for service.timeout_cycles cycles; "
-                                "the wheel's torque ramps to 0")),
-    ACCEL_LOST: (logging.WARNING, ("no valid ACCEL frame; resistance estimate held, torque "
-                                  "ramps to 0 after service.accel_hold_max_s")),
-    DRIVER_LOST: (logging.ERROR, ("no valid DRIVER_REQ within service.driver_timeout_s; "
-                                 "zero torque on every wheel")),
+    LOAD_ENC: (
+        logging.WARNING,
+        (
+            "load-side encoder disagrees with the motor side beyond "
+            "backlash and twist; the wheel runs on its motor-side encoder"
+        ),
+    ),
+    WHEEL_LOST: (
+        logging.ERROR,
+        ("no valid encoder frame for service.timeout_cycles cycles; the wheel's torque ramps to 0"),
+    ),
+    ACCEL_LOST: (
+        logging.WARNING,
+        (
+            "no valid ACCEL frame; resistance estimate held, torque "
+            "ramps to 0 after service.accel_hold_max_s"
+        ),
+    ),
+    DRIVER_LOST: (
+        logging.ERROR,
+        ("no valid DRIVER_REQ within service.driver_timeout_s; zero torque on every wheel"),
+    ),
     CRC_ERROR: (logging.WARNING, "a frame with a wrong CRC was dropped"),
     COUNTER_ERROR: (logging.WARNING, "a frame with a wrong rolling counter was dropped"),
     DLC_ERROR: (logging.WARNING, "a frame with a wrong length was dropped"),
@@ -73,11 +98,21 @@ _FAULT_INFO: dict[int, tuple[int, str]] = {
     DEADLINE_MISS: (logging.WARNING, "a cycle ran at its deadline with the last values"),
     BUS_ERROR: (logging.ERROR, "CAN bus error; zero torque until the bus is back"),
     RANGE_ERROR: (logging.WARNING, "a value out of its plausible range was dropped"),
-    SENSOR_IMPLAUSIBLE: (logging.WARNING, ("a wheel sample implying an impossible speed, "
-                                          "acceleration or load/motor mismatch was dropped "
-                                          "before the estimators")),
-    STALL: (logging.ERROR, ("the control loop was held longer than its deadline; inputs "
-                            "aged by their last frame's receive time")),
+    SENSOR_IMPLAUSIBLE: (
+        logging.WARNING,
+        (
+            "a wheel sample implying an impossible speed, "
+            "acceleration or load/motor mismatch was dropped "
+            "before the estimators"
+        ),
+    ),
+    STALL: (
+        logging.ERROR,
+        (
+            "the control loop was held longer than its deadline; inputs "
+            "aged by their last frame's receive time"
+        ),
+    ),
 }
 
 
@@ -86,8 +121,8 @@ class Event:
     """One thing worth a log line: a fault raised or cleared, or a mode change."""
 
     level: int
-    kind: str            # "fault raised", "fault cleared", "state"
-    name: str            # fault or mode name
+    kind: str  # "fault raised", "fault cleared", "state"
+    name: str  # fault or mode name
     wheel: str | None
     reason: str
 
@@ -123,8 +158,11 @@ def fault_events(before: int, after: int, recovery_cycles: int) -> list[Event]:
         if after >> bit & 1:
             events.append(Event(level, "fault raised", name, wheel, reason))
         else:
-            events.append(Event(logging.INFO, "fault cleared", name, wheel,
-                                f"gone for {recovery_cycles} cycles"))
+            events.append(
+                Event(
+                    logging.INFO, "fault cleared", name, wheel, f"gone for {recovery_cycles} cycles"
+                )
+            )
     return events
 
 
@@ -135,8 +173,9 @@ def mode_event(before: int, after: int, fault_word: int) -> Event | None:
     reason = _MODE_MEANING[after]
     if after in (MODE_DEGRADED, MODE_SAFE_STOP) and fault_word:
         reason += f" ({', '.join(fault_names(fault_word))})"
-    return Event(_MODE_LEVEL[after], "state", f"{MODE_NAMES[before]} -> {MODE_NAMES[after]}",
-                 None, reason)
+    return Event(
+        _MODE_LEVEL[after], "state", f"{MODE_NAMES[before]} -> {MODE_NAMES[after]}", None, reason
+    )
 
 
 class ServiceReport:
@@ -150,18 +189,24 @@ class ServiceReport:
     ``watchdog_every_s``.
     """
 
-    def __init__(self, station: ControllerStation, *,
-                 clock: Callable[[], float] = time.monotonic, status: TextIO | None = None,
-                 watchdog: Callable[[], None] | None = None,
-                 watchdog_every_s: float = 1.0, silence_s: float = 1.0,
-                 repeat_silence_s: float = 10.0, repeat_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        station: ControllerStation,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        status: TextIO | None = None,
+        watchdog: Callable[[], None] | None = None,
+        watchdog_every_s: float = 1.0,
+        silence_s: float = 1.0,
+        repeat_silence_s: float = 10.0,
+        repeat_s: float = 1.0,
+    ) -> None:
         self.station = station
         self.clock = clock
         self.status = status
         self.watchdog = watchdog
         self.watchdog_every_s = watchdog_every_s
-        self.silence_s, self.repeat_silence_s, self.repeat_s = \
-            silence_s, repeat_silence_s, repeat_s
+        self.silence_s, self.repeat_silence_s, self.repeat_s = silence_s, repeat_silence_s, repeat_s
         self.started = clock()
         self.mode = MODE_OFF
         self.fault_word = 0
@@ -183,8 +228,9 @@ class ServiceReport:
     def cycle(self, station: ControllerStation) -> None:
         """Compare this cycle's mode and fault word with the last; log what changed."""
         if station.fault_word != self.fault_word:
-            for event in fault_events(self.fault_word, station.fault_word,
-                                      station.faults.recovery_cycles):
+            for event in fault_events(
+                self.fault_word, station.fault_word, station.faults.recovery_cycles
+            ):
                 self._emit(event)
             self.fault_word = station.fault_word
         if station.mode != self.mode:
@@ -222,13 +268,17 @@ class ServiceReport:
                 self._log(logging.INFO, f"first valid frame after {now - self.started:.1f} s")
             self.heard = True
             return
-        if self._silence_warned_at is None or \
-                now - self._silence_warned_at >= self.repeat_silence_s:
+        if (
+            self._silence_warned_at is None
+            or now - self._silence_warned_at >= self.repeat_silence_s
+        ):
             st = self.station.stats
-            self._log(logging.WARNING,
-                      f"no valid frame received in {now - self.started:.1f} s "
-                      f"({st.frames_rx} frames seen, {st.unknown_frames} unknown): check the "
-                      "interface, the channel and that the vehicle's ECUs are sending")
+            self._log(
+                logging.WARNING,
+                f"no valid frame received in {now - self.started:.1f} s "
+                f"({st.frames_rx} frames seen, {st.unknown_frames} unknown): check the "
+                "interface, the channel and that the vehicle's ECUs are sending",
+            )
             self._silence_warned_at = now
 
     def _emit(self, event: Event) -> None:
@@ -251,8 +301,7 @@ class ServiceReport:
                 self._write(event, now, count - 1)
 
     def _write(self, event: Event, now: float, earlier_changes: int) -> None:
-        more = f" ({earlier_changes} more changes since the last report)" \
-            if earlier_changes else ""
+        more = f" ({earlier_changes} more changes since the last report)" if earlier_changes else ""
         self._last_logged[event.name_key] = now
         self._log(event.level, event.message() + more)
 
@@ -265,9 +314,11 @@ class ServiceReport:
     def _show_status(self, status: TextIO) -> None:
         st = self.station
         faults = ",".join(fault_names(st.fault_word)) or "-"
-        line = (f"cycles {st.stats.cycles:,}  rx {st.stats.frames_rx:,}  "
-                f"tx {st.stats.frames_tx:,}  {MODE_NAMES.get(st.mode, st.mode)}  "
-                f"misses {st.stats.deadline_cycles:,}  faults {faults}")
+        line = (
+            f"cycles {st.stats.cycles:,}  rx {st.stats.frames_rx:,}  "
+            f"tx {st.stats.frames_tx:,}  {MODE_NAMES.get(st.mode, st.mode)}  "
+            f"misses {st.stats.deadline_cycles:,}  faults {faults}"
+        )
         status.write("\r\x1b[K" + line)
         status.flush()
         self._status_shown = True

@@ -44,7 +44,7 @@ class LatencyHistogram:
             return 0.0
         rank = max(1, math.ceil(q / 100.0 * self.n))
         k = int(np.searchsorted(np.cumsum(self.counts), rank))
-        return min(self.max, self.lo * self.ratio ** k)
+        return min(self.max, self.lo * self.ratio**k)
 
     def summary(self) -> dict[str, float]:
         """p50, p99, p99.9 and max, as the controller's summary reports them."""

@@ -79,31 +79,51 @@ def _bound_messages(p: VehicleProfile, wheels: tuple[str, ...]) -> list[str]:
         src = ins.wheels.get(w)
         if src is not None:
             bindings += [src.position, src.motor_position, src.speed]
-    bindings += [ins.accel_x, ins.accel_y, ins.yaw_rate, ins.driver_torque, ins.slip_target,
-                 ins.enable, ins.reference_speed, *outs.torque.values(), *outs.mode,
-                 outs.speed_estimate, outs.state, outs.faults, outs.faults_ext,
-                 outs.deadline_misses, *outs.slip.values()]
+    bindings += [
+        ins.accel_x,
+        ins.accel_y,
+        ins.yaw_rate,
+        ins.driver_torque,
+        ins.slip_target,
+        ins.enable,
+        ins.reference_speed,
+        *outs.torque.values(),
+        *outs.mode,
+        outs.speed_estimate,
+        outs.state,
+        outs.faults,
+        outs.faults_ext,
+        outs.deadline_misses,
+        *outs.slip.values(),
+    ]
     return list(dict.fromkeys(b.message for b in bindings if b is not None))
 
 
 class Protocol:
     """Message codecs, guards and signal positions of one profile on one DBC."""
 
-    def __init__(self, codec: Codec, cfg: Config, source: str = "DBC",
-                 profile: VehicleProfile | None = None,
-                 profile_source: str = "packaged fpev4.yaml") -> None:
+    def __init__(
+        self,
+        codec: Codec,
+        cfg: Config,
+        source: str = "DBC",
+        profile: VehicleProfile | None = None,
+        profile_source: str = "packaged fpev4.yaml",
+    ) -> None:
         self.codec, self.cfg, self.source = codec, cfg, source
         self.profile = p = profile if profile is not None else load_profile()
         self.profile_source = profile_source
         n = self.n = cfg.vehicle.wheels
         if n > len(p.wheels):
-            self.fail("wheels", f"the configuration's vehicle.wheels is {n}, the profile "
-                      f"has {len(p.wheels)} wheels")
+            self.fail(
+                "wheels",
+                f"the configuration's vehicle.wheels is {n}, the profile "
+                f"has {len(p.wheels)} wheels",
+            )
         self.wheel_names = p.wheels[:n]
         self.driven = [w in p.driven for w in self.wheel_names]
         if not any(self.driven):
-            self.fail("driven", f"none of the wheels in use ({list(self.wheel_names)}) is "
-                      "driven")
+            self.fail("driven", f"none of the wheels in use ({list(self.wheel_names)}) is driven")
         self.guards: dict[str, FrameGuard] = {}
         self.ts = cfg.estimator.sample_time_s
         check_frames(codec, _bound_messages(p, self.wheel_names), source)
@@ -126,17 +146,26 @@ class Protocol:
             self.fail(key, f"missing message {b.message}" + (f" ({reason})" if reason else ""))
         mc = self.codec[b.message]
         if b.signal not in mc.signal_names:
-            self.fail(key, f"missing signal {b.message}.{b.signal} (the message has "
-                      f"{', '.join(mc.signal_names)})")
+            self.fail(
+                key,
+                f"missing signal {b.message}.{b.signal} (the message has "
+                f"{', '.join(mc.signal_names)})",
+            )
         dbc_unit = mc.message.get_signal_by_name(b.signal).unit or ""
         unit = dbc_unit if b.unit is None else b.unit
         units = UNITS[quantity]
         if unit not in units:
-            self.fail(key, f"unit {unit!r} of {b.message}.{b.signal} is not a unit of "
-                      f"{quantity.replace('_', ' ')} (use one of {', '.join(map(repr, units))})")
+            self.fail(
+                key,
+                f"unit {unit!r} of {b.message}.{b.signal} is not a unit of "
+                f"{quantity.replace('_', ' ')} (use one of {', '.join(map(repr, units))})",
+            )
         if b.unit is not None and dbc_unit and dbc_unit != b.unit:
-            self.fail(key, f"the profile says {b.unit!r}, the DBC gives "
-                      f"{b.message}.{b.signal} in {dbc_unit!r}")
+            self.fail(
+                key,
+                f"the profile says {b.unit!r}, the DBC gives "
+                f"{b.message}.{b.signal} in {dbc_unit!r}",
+            )
         factor = units[unit] * b.scale
         if quantity == "wheel_speed" and unit in SURFACE_SPEED_UNITS:
             factor /= self.cfg.vehicle.tire_radius_m
@@ -177,8 +206,9 @@ class Protocol:
             pos = self.bind_optional(f"{key}.position", src.position, "position")
             spd = self.bind_optional(f"{key}.speed", src.speed, "wheel_speed")
             self.wheel_pos.append(pos)
-            self.wheel_motor.append(self.bind_optional(f"{key}.motor_position",
-                                                       src.motor_position, "position"))
+            self.wheel_motor.append(
+                self.bind_optional(f"{key}.motor_position", src.motor_position, "position")
+            )
             self.wheel_speed.append(spd)
             self.wheel_cutoff_hz.append(src.cutoff_hz or self.cfg.estimator.cutoff_hz)
             source = pos if pos is not None else spd
@@ -190,9 +220,14 @@ class Protocol:
             self.fail("inputs.accel_x", "required (message and signal)")
         self.acc_x = self.bind("inputs.accel_x", ins.accel_x, "acceleration")
         self.accel = self.acc_x.mc
-        self.acc_extra = [self.bind(f"inputs.{k}", b, q) for k, b, q in
-                          (("accel_y", ins.accel_y, "acceleration"),
-                           ("yaw_rate", ins.yaw_rate, "yaw_rate")) if b is not None]
+        self.acc_extra = [
+            self.bind(f"inputs.{k}", b, q)
+            for k, b, q in (
+                ("accel_y", ins.accel_y, "acceleration"),
+                ("yaw_rate", ins.yaw_rate, "yaw_rate"),
+            )
+            if b is not None
+        ]
         self.demand = self.bind_optional("inputs.driver_torque", ins.driver_torque, "torque")
         #: The driver request message; None for an observe-only profile.
         self.driver = self.demand.mc if self.demand is not None else None
@@ -200,39 +235,54 @@ class Protocol:
         self.enable = self.bind_optional("inputs.enable", ins.enable, "count")
         for b in (self.target, self.enable):
             if b is not None and b.mc is not self.driver:
-                where = (self.driver.name if self.driver is not None
-                         else "(none: the profile binds no inputs.driver_torque)")
-                self.fail(b.key, f"must be in the driver torque's message {where}, "
-                          f"not {b.mc.name}")
-        self.reference = self.bind_optional("inputs.reference_speed", ins.reference_speed,
-                                            "speed")
-        rx = list(dict.fromkeys([*self.wheels, self.accel,
-                                 *([self.driver] if self.driver is not None else [])]))
+                where = (
+                    self.driver.name
+                    if self.driver is not None
+                    else "(none: the profile binds no inputs.driver_torque)"
+                )
+                self.fail(b.key, f"must be in the driver torque's message {where}, not {b.mc.name}")
+        self.reference = self.bind_optional("inputs.reference_speed", ins.reference_speed, "speed")
+        rx = list(
+            dict.fromkeys(
+                [*self.wheels, self.accel, *([self.driver] if self.driver is not None else [])]
+            )
+        )
         self.rx_messages = rx
         self.rx_ids = [mc.frame_id for mc in rx]
         self.wheel_ids = [mc.frame_id for mc in self.wheels]
         self.periods = {mc.frame_id: self.period_cycles(mc) or 1 for mc in rx}
-        self.sensor_ids = list(dict.fromkeys(
-            mc.frame_id for mc in (*self.wheels, self.accel) if self.periods[mc.frame_id] == 1))
+        self.sensor_ids = list(
+            dict.fromkeys(
+                mc.frame_id for mc in (*self.wheels, self.accel) if self.periods[mc.frame_id] == 1
+            )
+        )
 
     def _bind_outputs(self, p: VehicleProfile) -> None:
         outs = p.outputs
         self.tq: list[Bound | None] = [
             self.bind(f"outputs.torque.{w}", outs.torque[w], "torque")
-            if drv and w in outs.torque else None
-            for w, drv in zip(self.wheel_names, self.driven, strict=False)]
-        self.mode = [self.bind(f"outputs.mode[{i}]", b, "count")
-                     for i, b in enumerate(outs.mode)]
+            if drv and w in outs.torque
+            else None
+            for w, drv in zip(self.wheel_names, self.driven, strict=False)
+        ]
+        self.mode = [self.bind(f"outputs.mode[{i}]", b, "count") for i, b in enumerate(outs.mode)]
         self.torque_msgs = list(dict.fromkeys(b.mc for b in self.tq if b is not None))
         #: The (first) torque message; None for an observe-only profile.
         self.torque = self.torque_msgs[0] if self.torque_msgs else None
-        status = {name: getattr(outs, name) for name in
-                  ("speed_estimate", "state", "faults", "faults_ext", "deadline_misses")}
-        self.status_bound = {name: self.bind(f"outputs.{name}", b,
-                                             "speed" if name == "speed_estimate" else "count")
-                             for name, b in status.items() if b is not None}
-        self.slip_bound = [self.bind(f"outputs.slip.{w}", outs.slip[w], "ratio")
-                           for w in self.wheel_names if w in outs.slip]
+        status = {
+            name: getattr(outs, name)
+            for name in ("speed_estimate", "state", "faults", "faults_ext", "deadline_misses")
+        }
+        self.status_bound = {
+            name: self.bind(f"outputs.{name}", b, "speed" if name == "speed_estimate" else "count")
+            for name, b in status.items()
+            if b is not None
+        }
+        self.slip_bound = [
+            self.bind(f"outputs.slip.{w}", outs.slip[w], "ratio")
+            for w in self.wheel_names
+            if w in outs.slip
+        ]
         self.slip_wheel = [self.wheel_names.index(w) for w in self.wheel_names if w in outs.slip]
         report = [*self.status_bound.values(), *self.slip_bound]
         self.report_msgs = list(dict.fromkeys(b.mc for b in report))
@@ -241,10 +291,17 @@ class Protocol:
         self.tx_ids = list(self.tx)
         #: Per torque message: (tx, [(wheel, signal index, factor)], [mode signal indices]).
         self._torque_plan = [
-            (self.tx[mc.frame_id],
-             [(i, b.index, b.factor) for i, b in enumerate(self.tq)
-              if b is not None and b.mc is mc],
-             [b.index for b in self.mode if b.mc is mc]) for mc in self.torque_msgs]
+            (
+                self.tx[mc.frame_id],
+                [
+                    (i, b.index, b.factor)
+                    for i, b in enumerate(self.tq)
+                    if b is not None and b.mc is mc
+                ],
+                [b.index for b in self.mode if b.mc is mc],
+            )
+            for mc in self.torque_msgs
+        ]
         self.status = self.status_bound["state"].mc if "state" in self.status_bound else None
         self.slip = self.slip_bound[0].mc if self.slip_bound else None
 
@@ -285,10 +342,17 @@ class Protocol:
         """Each wheel's source, motor-side encoder, driven flag and the profile's cutoff
         (None: the configuration's ``estimator.cutoff_hz``), for the core."""
         sources = self.profile.inputs.wheels
-        return tuple(WheelSetup("speed" if spd is not None else "position", mot is not None,
-                                drv, sources[w].cutoff_hz)
-                     for w, spd, mot, drv in zip(self.wheel_names, self.wheel_speed,
-                                                 self.wheel_motor, self.driven, strict=False))
+        return tuple(
+            WheelSetup(
+                "speed" if spd is not None else "position",
+                mot is not None,
+                drv,
+                sources[w].cutoff_hz,
+            )
+            for w, spd, mot, drv in zip(
+                self.wheel_names, self.wheel_speed, self.wheel_motor, self.driven, strict=False
+            )
+        )
 
     # ------------------------------------------------------------------ the controller's frames
     def torque_frames(self, torques: list[float], mode: int, counter: int) -> list[Frame]:
@@ -305,13 +369,18 @@ class Protocol:
             frames.append((tx.frame_id, tx.guard.encode(values, counter)))
         return frames
 
-    def report_frames(self, speed: float, state: int, faults: int, misses: int,
-                      slips: list[float], counter: int) -> list[Frame]:
+    def report_frames(
+        self, speed: float, state: int, faults: int, misses: int, slips: list[float], counter: int
+    ) -> list[Frame]:
         """Status and slip frames: ``faults`` bits 0-15 go to the faults signal, the bits
         above to faults_ext; a speed that is not finite is sent as 0."""
-        values = {"speed_estimate": speed if 0.0 < speed < math.inf else 0.0, "state": state,
-                  "faults": faults & 0xFFFF, "faults_ext": faults >> 16,
-                  "deadline_misses": min(misses, 255)}
+        values = {
+            "speed_estimate": speed if 0.0 < speed < math.inf else 0.0,
+            "state": state,
+            "faults": faults & 0xFFFF,
+            "faults_ext": faults >> 16,
+            "deadline_misses": min(misses, 255),
+        }
         fields: dict[int, list[tuple[int, float]]] = {mc.frame_id: [] for mc in self.report_msgs}
         for name, b in self.status_bound.items():
             fields[b.mc.frame_id].append((b.index, values[name] / b.factor))
@@ -320,15 +389,24 @@ class Protocol:
         return [(fid, self.tx[fid].encode(f, counter)) for fid, f in fields.items()]
 
     # ------------------------------------------------------------------ the vehicle's frames
-    def encode_sensor_message(self, mc: MessageCodec, loads: list[int], motors: list[int],
-                              speeds: list[float], accel: list[float],
-                              counter: int) -> bytes:
+    def encode_sensor_message(
+        self,
+        mc: MessageCodec,
+        loads: list[int],
+        motors: list[int],
+        speeds: list[float],
+        accel: list[float],
+        counter: int,
+    ) -> bytes:
         """Payload of sensor message ``mc`` from the plant's readings (per wheel: load and
         motor counts, speed in rad/s; accel: x, y, yaw rate in SI)."""
         fields: list[tuple[int, Value]] = []
         for i in range(self.n):
-            for b, v in ((self.wheel_pos[i], loads[i]), (self.wheel_motor[i], motors[i]),
-                         (self.wheel_speed[i], speeds[i])):
+            for b, v in (
+                (self.wheel_pos[i], loads[i]),
+                (self.wheel_motor[i], motors[i]),
+                (self.wheel_speed[i], speeds[i]),
+            ):
                 if b is not None and b.mc is mc:
                     fields.append((b.index, v / b.factor if b.factor != 1.0 else v))
         for b, v in zip((self.acc_x, *self.acc_extra), accel, strict=False):
@@ -338,18 +416,22 @@ class Protocol:
 
     def encode_wheel(self, wheel: int, load: int, motor: int, counter: int) -> bytes:
         """Wheel ``wheel``'s position message with its load and motor counts."""
-        fields = [(b.index, v) for b, v in ((self.wheel_pos[wheel], load),
-                                            (self.wheel_motor[wheel], motor)) if b is not None]
+        fields = [
+            (b.index, v)
+            for b, v in ((self.wheel_pos[wheel], load), (self.wheel_motor[wheel], motor))
+            if b is not None
+        ]
         return self._rx_encode(self.wheels[wheel], fields, counter)
 
     def encode_accel(self, ax: float, ay: float, yaw: float, counter: int) -> bytes:
         """The acceleration message (ACC_Y and yaw rate where the profile binds them)."""
-        fields = [(b.index, v / b.factor) for b, v in zip((self.acc_x, *self.acc_extra),
-                                                           (ax, ay, yaw), strict=False)]
+        fields = [
+            (b.index, v / b.factor)
+            for b, v in zip((self.acc_x, *self.acc_extra), (ax, ay, yaw), strict=False)
+        ]
         return self._rx_encode(self.accel, fields, counter)
 
-    def encode_driver(self, torque: float, slip_target: float, enable: bool,
-                      counter: int) -> bytes:
+    def encode_driver(self, torque: float, slip_target: float, enable: bool, counter: int) -> bytes:
         """The driver request message (a profile that binds one)."""
         demand = self.demand
         if demand is None:
@@ -361,15 +443,17 @@ class Protocol:
             fields.append((self.enable.index, 1 if enable else 0))
         return self._rx_encode(demand.mc, fields, counter)
 
-    def _rx_encode(self, mc: MessageCodec, fields: Sequence[tuple[int, Value]],
-                   counter: int) -> bytes:
+    def _rx_encode(
+        self, mc: MessageCodec, fields: Sequence[tuple[int, Value]], counter: int
+    ) -> bytes:
         values: list[Value] = [0] * len(mc.signal_names)
         for i, v in fields:
             values[i] = v
         return self.guards[mc.name].encode(values, counter)
 
-    def decode_torque_frame(self, frame_id: int, data: bytes
-                            ) -> tuple[dict[int, float], Value, int | None] | None:
+    def decode_torque_frame(
+        self, frame_id: int, data: bytes
+    ) -> tuple[dict[int, float], Value, int | None] | None:
         """({wheel: torque in Nm}, mode, counter) of a torque frame with a valid length and
         checksum, else None (mode 0 if the message carries none)."""
         tx = self.tx.get(frame_id)
@@ -378,8 +462,11 @@ class Protocol:
         vals = tx.guard.decode(data)
         if vals is None:
             return None
-        torques = {i: vals[b.index] * b.factor for i, b in enumerate(self.tq)
-                   if b is not None and b.mc is tx.mc}
+        torques = {
+            i: vals[b.index] * b.factor
+            for i, b in enumerate(self.tq)
+            if b is not None and b.mc is tx.mc
+        }
         mode = next((vals[b.index] for b in self.mode if b.mc is tx.mc), 0)
         i_c = tx.guard.i_counter
         return torques, mode, None if i_c is None else int(vals[i_c])  # a 4-bit count

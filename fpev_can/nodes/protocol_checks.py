@@ -38,8 +38,11 @@ def _field_range(b: Bound) -> tuple[float, float]:
     """The SI range a received signal's bit field can carry: what the sender's saturation
     can reach, whatever the DBC's minimum and maximum attributes say."""
     s = b.mc.message.get_signal_by_name(b.signal)
-    raw_lo, raw_hi = ((-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1) if s.is_signed
-                      else (0, (1 << s.length) - 1))
+    raw_lo, raw_hi = (
+        (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1)
+        if s.is_signed
+        else (0, (1 << s.length) - 1)
+    )
     ends = [(raw * s.scale + s.offset) * b.factor for raw in (raw_lo, raw_hi)]
     return min(ends), max(ends)
 
@@ -59,8 +62,9 @@ def check_protocol(p: Protocol, cfg: Config) -> None:
     _check_rates(p, cfg)
 
 
-def _covers(p: Protocol, b: Bound, lo: float, hi: float, unit: str, why: str,
-            received: bool = False) -> None:
+def _covers(
+    p: Protocol, b: Bound, lo: float, hi: float, unit: str, why: str, received: bool = False
+) -> None:
     have_lo, have_hi = _field_range(b) if received else _range(b)
     if have_lo > lo + 1e-9 or have_hi < hi - 1e-9:
         p.fail(b.key, f"{_name(b)} covers {have_lo:g} to {have_hi:g}{unit}, but {why}")
@@ -68,19 +72,25 @@ def _covers(p: Protocol, b: Bound, lo: float, hi: float, unit: str, why: str,
 
 def _check_positions(p: Protocol, cfg: Config) -> None:
     enc = cfg.encoders
-    for bound, bits, key in ((p.wheel_pos, enc.load_bits, "encoders.load_bits"),
-                             (p.wheel_motor, enc.motor_bits, "encoders.motor_bits")):
+    for bound, bits, key in (
+        (p.wheel_pos, enc.load_bits, "encoders.load_bits"),
+        (p.wheel_motor, enc.motor_bits, "encoders.motor_bits"),
+    ):
         for b in bound:
             if b is None:
                 continue
             s = b.mc.message.get_signal_by_name(b.signal)
             if s.is_signed or s.scale != 1 or s.offset != 0 or b.factor != 1.0:
-                p.fail(b.key, f"{_name(b)} must be raw unsigned counts (scale 1, offset 0, "
-                       f"profile scale 1), got {'signed' if s.is_signed else 'unsigned'} "
-                       f"scale {s.scale:g} offset {s.offset:g}")
+                p.fail(
+                    b.key,
+                    f"{_name(b)} must be raw unsigned counts (scale 1, offset 0, "
+                    f"profile scale 1), got {'signed' if s.is_signed else 'unsigned'} "
+                    f"scale {s.scale:g} offset {s.offset:g}",
+                )
             if s.length != bits:
-                p.fail(b.key, f"{_name(b)} has {s.length} bits but the configuration's "
-                       f"{key} is {bits}")
+                p.fail(
+                    b.key, f"{_name(b)} has {s.length} bits but the configuration's {key} is {bits}"
+                )
 
 
 def _check_ranges(p: Protocol, cfg: Config) -> None:
@@ -89,27 +99,56 @@ def _check_ranges(p: Protocol, cfg: Config) -> None:
     for b in p.tq:
         if b is None:
             continue
-        _covers(p, b, -tmax, tmax, " Nm",
-                f"controller.torque_max_nm is {tmax:g}: the command could not carry it")
+        _covers(
+            p,
+            b,
+            -tmax,
+            tmax,
+            " Nm",
+            f"controller.torque_max_nm is {tmax:g}: the command could not carry it",
+        )
         if _step(b) > step:
-            p.fail(b.key, f"{_name(b)} scale {_step(b):g} Nm is coarser than one cycle's rate "
-                   f"limit ({step:g} Nm, controller.torque_rate_max_nm_per_s)")
+            p.fail(
+                b.key,
+                f"{_name(b)} scale {_step(b):g} Nm is coarser than one cycle's rate "
+                f"limit ({step:g} Nm, controller.torque_rate_max_nm_per_s)",
+            )
     if p.demand is not None:
-        _covers(p, p.demand, 0.0, tmax, " Nm",
-                f"controller.torque_max_nm is {tmax:g}: the driver could not request it")
+        _covers(
+            p,
+            p.demand,
+            0.0,
+            tmax,
+            " Nm",
+            f"controller.torque_max_nm is {tmax:g}: the driver could not request it",
+        )
     if p.target is not None and p.target.factor <= 0:
         p.fail(p.target.key, f"{_name(p.target)}: the slip target's scale must be positive")
     if p.target is not None:
-        _covers(p, p.target, ctl.slip_target, ctl.slip_target, "",
-                f"controller.slip_target is {ctl.slip_target:g}")
+        _covers(
+            p,
+            p.target,
+            ctl.slip_target,
+            ctl.slip_target,
+            "",
+            f"controller.slip_target is {ctl.slip_target:g}",
+        )
     for b in ([p.target] if p.target is not None else []) + p.slip_bound:
         if _step(b) > 0.01:
             p.fail(b.key, f"{_name(b)} scale {_step(b):g} is coarser than 0.01 of slip")
     for b in p.slip_bound:
         _covers(p, b, -1.0, 1.0, "", "slip ratio estimates span -1 to 1")
     amax = svc.accel_max_mps2
-    _covers(p, p.acc_x, -amax, amax, " m/s^2", f"service.accel_max_mps2 is {amax:g}: "
-            "implausible readings would saturate into the plausible range", received=True)
+    _covers(
+        p,
+        p.acc_x,
+        -amax,
+        amax,
+        " m/s^2",
+        f"service.accel_max_mps2 is {amax:g}: "
+        "implausible readings would saturate into the plausible range",
+        received=True,
+    )
     for b in [*p.mode, p.status_bound.get("state")]:
         if b is not None and _range(b)[1] < 4:
             p.fail(b.key, f"{_name(b)} cannot hold the modes 0..4 (up to {_range(b)[1]:g})")
@@ -125,9 +164,12 @@ def _check_rates(p: Protocol, cfg: Config) -> None:
     demand = p.demand  # the driver request message is demand.mc
     drv_cycles = p.period_cycles(demand.mc) if demand is not None else None
     if demand is not None and drv_cycles and drv_cycles * ts >= svc.driver_timeout_s:
-        p.fail(demand.key, f"{demand.mc.name} is sent every {drv_cycles * ts * 1e3:g} ms, "
-               f"not less than service.driver_timeout_s ({svc.driver_timeout_s:g} s): it "
-               "would always be lost")
+        p.fail(
+            demand.key,
+            f"{demand.mc.name} is sent every {drv_cycles * ts * 1e3:g} ms, "
+            f"not less than service.driver_timeout_s ({svc.driver_timeout_s:g} s): it "
+            "would always be lost",
+        )
     src = p.profile.inputs.wheels
     for i, w in enumerate(p.wheel_names):
         b = p.wheel_source[i]
@@ -140,8 +182,14 @@ def _check_rates(p: Protocol, cfg: Config) -> None:
         fs = 1.0 / (cycles * ts)
         fc = p.wheel_cutoff_hz[i]
         if fc >= fs / 2:
-            key = (f"inputs.wheels.{w}.cutoff_hz" if src[w].cutoff_hz is not None
-                   else "estimator.cutoff_hz")
-            p.fail(b.key, f"{key} {fc:g} Hz is at or above half the sample rate of "
-                   f"{_name(b)} ({fs:g} Hz, one frame every {cycles} cycles of {ts:g} s; "
-                   f"{where} or GenMsgCycleTime): lower the cutoff")
+            key = (
+                f"inputs.wheels.{w}.cutoff_hz"
+                if src[w].cutoff_hz is not None
+                else "estimator.cutoff_hz"
+            )
+            p.fail(
+                b.key,
+                f"{key} {fc:g} Hz is at or above half the sample rate of "
+                f"{_name(b)} ({fs:g} Hz, one frame every {cycles} cycles of {ts:g} s; "
+                f"{where} or GenMsgCycleTime): lower the cutoff",
+            )

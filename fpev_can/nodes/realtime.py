@@ -42,6 +42,7 @@ def _lock_memory() -> list[str]:
     refused = []
     try:
         import ctypes
+
         libc = ctypes.CDLL(None, use_errno=True)
         if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
             refused.append(f"mlockall: {os.strerror(ctypes.get_errno())}")
@@ -69,10 +70,15 @@ class RateKeeper:
     use it instead of reading the clock (a loop that has just read it passes it on).
     """
 
-    def __init__(self, period_s: float, *, start_s: float | None = None,
-                 resync_after_s: float = math.inf,
-                 clock: Callable[[], float] = time.perf_counter,
-                 sleep: Callable[[float], object] = time.sleep) -> None:
+    def __init__(
+        self,
+        period_s: float,
+        *,
+        start_s: float | None = None,
+        resync_after_s: float = math.inf,
+        clock: Callable[[], float] = time.perf_counter,
+        sleep: Callable[[float], object] = time.sleep,
+    ) -> None:
         if not period_s > 0:
             raise ValueError(f"rate keeper period {period_s!r} s: must be positive")
         self.period_s = period_s
@@ -81,11 +87,11 @@ class RateKeeper:
         self._sleep = sleep
         #: When the current frame should end.
         self.next_deadline = (clock() if start_s is None else start_s) + period_s
-        self.frame = 0            #: frames closed so far
-        self.missed = 0           #: frames closed after their deadline
-        self.resyncs = 0          #: times the schedule restarted from now
-        self.max_lag_s = 0.0      #: the latest any frame closed
-        self.remaining_s = 0.0    #: time left before the deadline at the last close
+        self.frame = 0  #: frames closed so far
+        self.missed = 0  #: frames closed after their deadline
+        self.resyncs = 0  #: times the schedule restarted from now
+        self.max_lag_s = 0.0  #: the latest any frame closed
+        self.remaining_s = 0.0  #: time left before the deadline at the last close
 
     def remaining(self, now: float | None = None) -> float:
         """Seconds until the current deadline (negative when it has passed)."""

@@ -15,8 +15,9 @@ from fpev_can.nodes.protocol import Protocol
 from fpev_can.vehicles.profile import DEFAULT_PROFILE, load_profile, profile_dbc
 
 
-def load_protocol(cfg: Config, dbc: str | Path | None = None,
-                  vehicle: str | Path | None = None) -> Protocol:
+def load_protocol(
+    cfg: Config, dbc: str | Path | None = None, vehicle: str | Path | None = None
+) -> Protocol:
     """The vehicle profile at ``vehicle`` (default: the packaged FPEV4 one) on its DBC,
     checked against ``cfg`` with the profile's ``config`` keys applied over it (the
     result's ``cfg`` is the configuration to run with). The DBC is ``dbc`` if given, else
@@ -25,9 +26,13 @@ def load_protocol(cfg: Config, dbc: str | Path | None = None,
     if profile.config:
         cfg = with_overrides(cfg, profile.config, f"{vehicle}: config")
     path = dbc or profile_dbc(profile, vehicle) or cfg.bus.dbc
-    return Protocol(Codec.from_dbc(path, strict=profile.dbc_strict), cfg,
-                    source=str(path or "packaged fpev4.dbc"),
-                    profile=profile, profile_source=str(vehicle or DEFAULT_PROFILE.name))
+    return Protocol(
+        Codec.from_dbc(path, strict=profile.dbc_strict),
+        cfg,
+        source=str(path or "packaged fpev4.dbc"),
+        profile=profile,
+        profile_source=str(vehicle or DEFAULT_PROFILE.name),
+    )
 
 
 def bus_settings(cfg: Config, command_line: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -35,14 +40,26 @@ def bus_settings(cfg: Config, command_line: dict[str, Any] | None = None) -> dic
     :func:`fpev_can.commands._helpers.bus_options`), then ``cfg.bus``, then python-can's
     own configuration (:func:`~fpev_can.canbus.bus.resolve_bus_settings`)."""
     b = cfg.bus
-    return resolve_bus_settings(command_line or {}, {
-        "interface": b.interface, "channel": b.channel, "bitrate": b.bitrate, "fd": b.fd,
-        "data_bitrate": b.data_bitrate})
+    return resolve_bus_settings(
+        command_line or {},
+        {
+            "interface": b.interface,
+            "channel": b.channel,
+            "bitrate": b.bitrate,
+            "fd": b.fd,
+            "data_bitrate": b.data_bitrate,
+        },
+    )
 
 
-def bus_factory(cfg: Config, ids: list[int], *, interface: str | None = None,
-                channel: str | None = None, settings: dict[str, Any] | None = None,
-                ) -> Callable[[], can.BusABC]:
+def bus_factory(
+    cfg: Config,
+    ids: list[int],
+    *,
+    interface: str | None = None,
+    channel: str | None = None,
+    settings: dict[str, Any] | None = None,
+) -> Callable[[], can.BusABC]:
     """A function that opens the bus with kernel filters for ``ids``.
 
     ``settings`` from :func:`bus_settings`; without them, ``interface`` and ``channel``
@@ -54,4 +71,5 @@ def bus_factory(cfg: Config, ids: list[int], *, interface: str | None = None,
 
     def factory() -> can.BusABC:
         return open_bus(can_filters=filters, **settings)
+
     return factory

@@ -71,17 +71,19 @@ class StationStats:
 class ControllerStation:
     """Receive checks, cycle assembly, estimation and control, frame encoding."""
 
-    def __init__(self, cfg: Config, protocol: Protocol, *,
-                 emulate_load_bits: int | None = None) -> None:
+    def __init__(
+        self, cfg: Config, protocol: Protocol, *, emulate_load_bits: int | None = None
+    ) -> None:
         self.proto = protocol
         self.load_shift = 0
         if emulate_load_bits is not None:
             self.load_shift = cfg.encoders.load_bits - emulate_load_bits
             if self.load_shift < 0:
-                raise ValueError(f"cannot emulate {emulate_load_bits} bits from "
-                                 f"{cfg.encoders.load_bits}-bit positions")
-            cfg = with_overrides(cfg, {"encoders.load_bits": emulate_load_bits},
-                                 "--emulate-bits")
+                raise ValueError(
+                    f"cannot emulate {emulate_load_bits} bits from "
+                    f"{cfg.encoders.load_bits}-bit positions"
+                )
+            cfg = with_overrides(cfg, {"encoders.load_bits": emulate_load_bits}, "--emulate-bits")
         self.cfg = cfg
         ts = cfg.estimator.sample_time_s
         svc, ctl, drv = cfg.service, cfg.controller, cfg.drivetrain
@@ -107,7 +109,8 @@ class ControllerStation:
         self.i_load = [b.index for b in p.wheel_source]
         self.i_motor = [None if b is None else b.index for b in p.wheel_motor]
         self.speed_in: list[tuple[int, float] | None] = [
-            None if b is None else (b.index, b.factor) for b in p.wheel_speed]
+            None if b is None else (b.index, b.factor) for b in p.wheel_speed
+        ]
         #: Fault bit offset of each wheel: its corner's (LOAD_ENC_FL is bit 0 whichever
         #: wheels the profile lists, in whichever order).
         self.wheel_bit = [WHEELS.index(w) for w in p.wheel_names]
@@ -115,17 +118,30 @@ class ControllerStation:
         self.accel_hold_max = int(round(svc.accel_hold_max_s / ts))
         self.status_every = max(1, int(round(svc.status_period_s / ts)))
         self.faults = FaultMonitor(svc.recovery_cycles)
-        tol = encoder_tolerance_rad(drv.backlash_rad, ctl.torque_max_nm,
-                                    drv.stiffness_nm_per_rad, svc.encoder_margin_rad)
-        self.encoder_checks = [EncoderCheck(cfg.encoders.load_bits, cfg.encoders.motor_bits,
-                                            drv.gear_ratio, tol, svc.encoder_confirm_cycles)
-                               if p.wheel_motor[i] is not None else None
-                               for i in range(n)] if svc.encoder_check else None
+        tol = encoder_tolerance_rad(
+            drv.backlash_rad, ctl.torque_max_nm, drv.stiffness_nm_per_rad, svc.encoder_margin_rad
+        )
+        self.encoder_checks = (
+            [
+                EncoderCheck(
+                    cfg.encoders.load_bits,
+                    cfg.encoders.motor_bits,
+                    drv.gear_ratio,
+                    tol,
+                    svc.encoder_confirm_cycles,
+                )
+                if p.wheel_motor[i] is not None
+                else None
+                for i in range(n)
+            ]
+            if svc.encoder_check
+            else None
+        )
         #: Control cycles per sender period of each wheel's message.
         self.wheel_period = [p.periods[fid] for fid in p.wheel_ids]
         self.gates = _sample_gates(cfg, p, self.wheel_period, tol)
-        self.enc_gap = [False] * n       # wheel i's last load side was dropped by its gate
-        self.gate_dropped = [0] * n      # sender periods of wheel i's samples the gate dropped
+        self.enc_gap = [False] * n  # wheel i's last load side was dropped by its gate
+        self.gate_dropped = [0] * n  # sender periods of wheel i's samples the gate dropped
         #: Per wheel, whether its input faults (LOAD_ENC, WHEEL_LOST) were latched last cycle.
         self.input_faulted = [False] * n
         self.raised = 0
@@ -137,9 +153,9 @@ class ControllerStation:
         self.mode = 0
         self.last_out = self.core.out
         self.forced_zero = [False] * n
-        self.missed = [0] * n            # consecutive cycles without wheel i's frame
+        self.missed = [0] * n  # consecutive cycles without wheel i's frame
         self.wheel_was_lost = [False] * n
-        self.accel_held = 0              # cycles the resistance estimate has been held
+        self.accel_held = 0  # cycles the resistance estimate has been held
         self.hold_expired = False
         self.degraded_inputs = False
         lost_mask = 0
@@ -236,11 +252,16 @@ class ControllerStation:
         self._apply_degraded(fault_word)
         forced = self.forced_zero
         inp.driver_valid = not fault_word >> DRIVER_LOST & 1
-        safe_stop = bool(fault_word & SAFE_STOP_BITS) or \
-            fault_word & self.all_sensors_lost == self.all_sensors_lost
+        safe_stop = (
+            bool(fault_word & SAFE_STOP_BITS)
+            or fault_word & self.all_sensors_lost == self.all_sensors_lost
+        )
         if self.restart_wait:  # restarted: zero torque until every input was valid for Nr
-            self.restart_wait = self.faults.recovery_cycles \
-                if raised & self.inputs_lost_bits else self.restart_wait - 1
+            self.restart_wait = (
+                self.faults.recovery_cycles
+                if raised & self.inputs_lost_bits
+                else self.restart_wait - 1
+            )
             safe_stop = True
         out = core.step(inp, forced_zero=forced, safe_stop=safe_stop)
         mode = out.mode
@@ -255,8 +276,9 @@ class ControllerStation:
         self.tx_counter = (self.tx_counter + 1) & 0xF
         if st.cycles % self.status_every == 0:
             c = self.status_counter
-            frames += p.report_frames(out.speed_est, mode, fault_word, st.deadline_cycles,
-                                      out.slip, c)
+            frames += p.report_frames(
+                out.speed_est, mode, fault_word, st.deadline_cycles, out.slip, c
+            )
             self.status_counter = (c + 1) & 0xF
         st.frames_tx += len(frames)
         # end of cycle: age every input, resynchronise counters of lost ones
@@ -356,8 +378,11 @@ class ControllerStation:
                 if was_lost[i]:
                     gates[i].restart()
                 # sender periods since the frame before: its counter's step, else the cycles
-                step = (chk.step or 1) if chk.i_counter is not None else \
-                    max(1, round((missed[i] + 1) / period[i]))
+                step = (
+                    (chk.step or 1)
+                    if chk.i_counter is not None
+                    else max(1, round((missed[i] + 1) / period[i]))
+                )
                 verdict = cast(WheelSampleGate, gates[i]).check(load, motor, step)
                 if verdict:
                     raised |= 1 << SENSOR_IMPLAUSIBLE
@@ -426,8 +451,10 @@ class ControllerStation:
     def _resync_cleared_wheels(self, fault_word: int) -> None:
         """A wheel whose input faults (LOAD_ENC, WHEEL_LOST) just cleared restarts its slip
         estimate from the wheels that stayed healthy."""
-        faulted = [bool(fault_word >> (LOAD_ENC + b) & 1 or fault_word >> (WHEEL_LOST + b) & 1)
-                   for b in self.wheel_bit]
+        faulted = [
+            bool(fault_word >> (LOAD_ENC + b) & 1 or fault_word >> (WHEEL_LOST + b) & 1)
+            for b in self.wheel_bit
+        ]
         for i in range(self.n):
             if self.input_faulted[i] and not faulted[i]:
                 self.core.resync_slip(i, [not f for f in faulted])
@@ -436,8 +463,16 @@ class ControllerStation:
     # ------------------------------------------------------------------ reporting
     def error_counts(self) -> dict[str, int]:
         """Receive errors summed over all checked messages."""
-        keys = ("dlc_errors", "crc_errors", "counter_repeated", "counter_jumps", "counter_wrong",
-                "frames_lost", "range_errors", "stale_frames")
+        keys = (
+            "dlc_errors",
+            "crc_errors",
+            "counter_repeated",
+            "counter_jumps",
+            "counter_wrong",
+            "frames_lost",
+            "range_errors",
+            "stale_frames",
+        )
         return {k: sum(getattr(c.stats, k) for c in self.checks.values()) for k in keys}
 
 
@@ -451,21 +486,38 @@ def _receive_checks(cfg: Config, p: Protocol) -> dict[int, RxCheck]:
         tmax = ctl.torque_max_nm / abs(p.demand.factor)
         driver_ranges.append(RangeCheck(p.demand.index, -tmax, tmax, name=p.demand.signal))
     if p.target is not None:
-        driver_ranges.append(RangeCheck(p.target.index, 0.0, SLIP_TARGET_MAX / p.target.factor,
-                                        lo_open=True, name=p.target.signal))
+        driver_ranges.append(
+            RangeCheck(
+                p.target.index,
+                0.0,
+                SLIP_TARGET_MAX / p.target.factor,
+                lo_open=True,
+                name=p.target.signal,
+            )
+        )
     checks: dict[int, RxCheck] = {}
     for mc in p.rx_messages:
-        ranges = (RangeCheck(p.acc_x.index, -amax, amax, name=p.acc_x.signal),) \
-            if mc is p.accel else tuple(driver_ranges) if mc is p.driver else ()
+        ranges = (
+            (RangeCheck(p.acc_x.index, -amax, amax, name=p.acc_x.signal),)
+            if mc is p.accel
+            else tuple(driver_ranges)
+            if mc is p.driver
+            else ()
+        )
         rate = p.profile.spec(mc.name)[1].rate_hz  # else the DBC's cycle time, if any
-        checks[mc.frame_id] = RxCheck(mc, ranges, max_delta=svc.max_counter_delta,
-                                      guard=p.guards[mc.name],
-                                      period_s=1.0 / rate if rate else None)
+        checks[mc.frame_id] = RxCheck(
+            mc,
+            ranges,
+            max_delta=svc.max_counter_delta,
+            guard=p.guards[mc.name],
+            period_s=1.0 / rate if rate else None,
+        )
     return checks
 
 
-def _sample_gates(cfg: Config, p: Protocol, periods: list[int], mismatch_max_rad: float
-                  ) -> list[WheelSampleGate | SpeedSampleGate]:
+def _sample_gates(
+    cfg: Config, p: Protocol, periods: list[int], mismatch_max_rad: float
+) -> list[WheelSampleGate | SpeedSampleGate]:
     """The plausibility gate of each wheel's samples, judged before any estimator sees
     them: position encoders (load side, motor side if bound; the mismatch bound only with
     both and ``service.encoder_check``) or wheel-speed samples, each at its period."""
@@ -476,12 +528,25 @@ def _sample_gates(cfg: Config, p: Protocol, periods: list[int], mismatch_max_rad
         spd = p.wheel_speed[i]
         if spd is not None:
             scale = spd.mc.message.get_signal_by_name(spd.signal).scale
-            gates.append(SpeedSampleGate(ts, svc.wheel_speed_max_radps,
-                                         svc.wheel_accel_max_radps2, abs(scale * spd.factor)))
+            gates.append(
+                SpeedSampleGate(
+                    ts,
+                    svc.wheel_speed_max_radps,
+                    svc.wheel_accel_max_radps2,
+                    abs(scale * spd.factor),
+                )
+            )
             continue
         has_motor = p.wheel_motor[i] is not None
-        gates.append(WheelSampleGate(
-            enc.load_bits, enc.motor_bits, cfg.drivetrain.gear_ratio, ts * periods[i],
-            svc.wheel_speed_max_radps, svc.wheel_accel_max_radps2,
-            mismatch_max_rad if svc.encoder_check and has_motor else None))
+        gates.append(
+            WheelSampleGate(
+                enc.load_bits,
+                enc.motor_bits,
+                cfg.drivetrain.gear_ratio,
+                ts * periods[i],
+                svc.wheel_speed_max_radps,
+                svc.wheel_accel_max_radps2,
+                mismatch_max_rad if svc.encoder_check and has_motor else None,
+            )
+        )
     return gates

@@ -80,9 +80,11 @@ class VehicleStation:
 
     def __init__(self, cfg: Config, protocol: Protocol) -> None:
         if protocol.torque is None or protocol.driver is None:
-            raise DbcError(f"{protocol.profile_source}: outputs.torque, inputs.driver_torque: "
-                           "the simulated vehicle needs a driver request and torque commands "
-                           "(this profile is observe only)")
+            raise DbcError(
+                f"{protocol.profile_source}: outputs.torque, inputs.driver_torque: "
+                "the simulated vehicle needs a driver request and torque commands "
+                "(this profile is observe only)"
+            )
         self.cfg = cfg
         self.proto = protocol
         self.plant = VehiclePlant(cfg)
@@ -97,15 +99,17 @@ class VehicleStation:
         self.counters = {mc.frame_id: 0 for mc in self.sensor_msgs}
         self.any_speed = any(b is not None for b in protocol.wheel_speed)
         self.driver_counter = 0
-        self.driver_every = protocol.period_cycles(protocol.driver) or \
-            max(1, int(round(5e-3 / self.ts)))
+        self.driver_every = protocol.period_cycles(protocol.driver) or max(
+            1, int(round(5e-3 / self.ts))
+        )
         self.torque_ids = frozenset(mc.frame_id for mc in protocol.torque_msgs)
         self.last_counter: dict[int, int | None] = dict.fromkeys(self.torque_ids)
         self.torque_seen: set[int] = set()
         self.stats = VehicleStats()
         names = [f"{q}_{w}" for q in ("omega", "slip", "torque") for w in protocol.wheel_names]
-        self.truth = TruthRecord(["t", "speed", "distance", "accel", *names, "driver_torque",
-                                  "surface"])
+        self.truth = TruthRecord(
+            ["t", "speed", "distance", "accel", *names, "driver_torque", "surface"]
+        )
         self._got_torque = False
 
     @property
@@ -120,9 +124,17 @@ class VehicleStation:
         frames = []
         if self.cycle % self.driver_every == 0:  # the VCU's request leads the sensor set
             step = self.driver.at(self.cycle * self.ts)
-            frames.append((p.driver_message.frame_id, p.encode_driver(
-                step.torque_nm, self.cfg.controller.slip_target, step.slip_control,
-                self.driver_counter)))
+            frames.append(
+                (
+                    p.driver_message.frame_id,
+                    p.encode_driver(
+                        step.torque_nm,
+                        self.cfg.controller.slip_target,
+                        step.slip_control,
+                        self.driver_counter,
+                    ),
+                )
+            )
             self.driver_counter = (self.driver_counter + 1) & 0xF
         speeds = self.plant.true_state().wheel_speed_radps if self.any_speed else [0.0] * self.n
         accel = [sens.accel_x_mps2, sens.accel_y_mps2, sens.yaw_rate_radps]
@@ -131,8 +143,14 @@ class VehicleStation:
             if self.cycle % self.periods[fid]:
                 continue
             c = self.counters[fid]
-            frames.append((fid, p.encode_sensor_message(mc, sens.load_counts, sens.motor_counts,
-                                                        speeds, accel, c)))
+            frames.append(
+                (
+                    fid,
+                    p.encode_sensor_message(
+                        mc, sens.load_counts, sens.motor_counts, speeds, accel, c
+                    ),
+                )
+            )
             self.counters[fid] = (c + 1) & 0xF
         self.stats.frames_tx += len(frames)
         self._got_torque = False
@@ -145,8 +163,7 @@ class VehicleStation:
         if can_id not in self.torque_ids:
             return False
         decoded = self.proto.decode_torque_frame(can_id, data)
-        if decoded is None or (decoded[2] is not None
-                               and decoded[2] == self.last_counter[can_id]):
+        if decoded is None or (decoded[2] is not None and decoded[2] == self.last_counter[can_id]):
             self.stats.torque_rejected += 1  # the inverters check checksum and counter too
             return False
         torques, _mode, counter = decoded
@@ -164,16 +181,34 @@ class VehicleStation:
         """Record the true state of this cycle, then step the plant under the torque."""
         st = self.plant.true_state()
         step = self.driver.at(self.cycle * self.ts)
-        self.truth.add([st.time_s, st.speed_mps, st.distance_m, st.accel_mps2,
-                        *st.wheel_speed_radps, *st.slip, *self.torque, step.torque_nm],
-                       st.surface)
+        self.truth.add(
+            [
+                st.time_s,
+                st.speed_mps,
+                st.distance_m,
+                st.accel_mps2,
+                *st.wheel_speed_radps,
+                *st.slip,
+                *self.torque,
+                step.torque_nm,
+            ],
+            st.surface,
+        )
         self.plant.step(self.torque)
         self.cycle += 1
         self.stats.cycles += 1
 
 
-def run_vehicle(station: VehicleStation, bus: can.BusABC, *, cycles: int, lockstep: bool,
-                lockstep_timeout_s: float = 2.0, stop=None, on_cycle=None) -> VehicleStats:
+def run_vehicle(
+    station: VehicleStation,
+    bus: can.BusABC,
+    *,
+    cycles: int,
+    lockstep: bool,
+    lockstep_timeout_s: float = 2.0,
+    stop=None,
+    on_cycle=None,
+) -> VehicleStats:
     """Drive ``station`` on ``bus`` for ``cycles`` cycles (wall clock or lockstep)."""
     ts = station.ts
     st = station.stats
@@ -192,8 +227,11 @@ def run_vehicle(station: VehicleStation, bus: can.BusABC, *, cycles: int, lockst
                 left = deadline - time.perf_counter()
                 if left <= 0:
                     st.lockstep_timeouts += 1
-                    log.warning("cycle %d: no torque command within %.1f s, keeping the last",
-                                station.cycle, lockstep_timeout_s)
+                    log.warning(
+                        "cycle %d: no torque command within %.1f s, keeping the last",
+                        station.cycle,
+                        lockstep_timeout_s,
+                    )
                     break
                 msg = bus.recv(timeout=left)
                 if msg is not None and not msg.is_error_frame:

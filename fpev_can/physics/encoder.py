@@ -13,8 +13,9 @@ def counts(angle_rad: float, bits: int) -> int:
     return math.floor(angle_rad * (1 << bits) / math.tau) % (1 << bits)
 
 
-def counts_per_sample(speed_mps: float, bits: int, sample_time_s: float,
-                      tire_radius_m: float) -> int:
+def counts_per_sample(
+    speed_mps: float, bits: int, sample_time_s: float, tire_radius_m: float
+) -> int:
     """Eq. 1: counts per sample at vehicle speed V, Nc = floor(2^(n-1) V Ts / (pi r))."""
     half_range: int = 2 ** (bits - 1)
     return math.floor(half_range * speed_mps * sample_time_s / (math.pi * tire_radius_m))

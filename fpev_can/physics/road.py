@@ -14,7 +14,8 @@ class RoadProfile:
         if not segments:
             raise ValueError("a road profile needs at least one segment")
         self.by_distance = segments[0].from_m is not None or any(
-            s.from_m is not None for s in segments)
+            s.from_m is not None for s in segments
+        )
         starts = [(s.from_m if self.by_distance else s.from_s) or 0.0 for s in segments]
         starts[0] = float("-inf")
         self._starts = starts

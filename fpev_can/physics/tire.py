@@ -29,5 +29,6 @@ def peak(s: SurfaceConfig, lo: float = 0.0, hi: float = 1.0) -> tuple[float, flo
 
 def slip_ratio(wheel_speed_mps: float, vehicle_speed_mps: float, floor_mps: float) -> float:
     """Eq. 3: (r w - V) / max(r w, V, eps); eq. 4 when accelerating above eps."""
-    return (wheel_speed_mps - vehicle_speed_mps) / max(abs(wheel_speed_mps),
-                                                       abs(vehicle_speed_mps), floor_mps)
+    return (wheel_speed_mps - vehicle_speed_mps) / max(
+        abs(wheel_speed_mps), abs(vehicle_speed_mps), floor_mps
+    )

@@ -65,7 +65,7 @@ class VehiclePlant:
         self.r = v.tire_radius_m
         self.fz = v.gravity_mps2 * v.corner_mass_kg
         self.mb = v.body_mass_kg
-        self.jm = d.motor_inertia_kgm2 * d.gear_ratio ** 2
+        self.jm = d.motor_inertia_kgm2 * d.gear_ratio**2
         self.jw = v.wheel_inertia_kgm2 - self.jm
         self.k = d.stiffness_nm_per_rad
         self.c = d.damping_nms_per_rad
@@ -82,7 +82,10 @@ class VehiclePlant:
         self.motor_bits = cfg.encoders.motor_bits
         acc = cfg.accelerometer
         self.acc_offset, self.acc_noise, self.acc_res = (
-            acc.offset_mps2, acc.noise_std_mps2, acc.resolution_mps2)
+            acc.offset_mps2,
+            acc.noise_std_mps2,
+            acc.resolution_mps2,
+        )
         v0 = cfg.scenario.initial_speed_mps
         w0 = v0 / self.r
         # Per corner: motor angle, motor speed, wheel angle, wheel speed (wheel side).
@@ -161,8 +164,7 @@ class VehiclePlant:
         scale_m = (1 << self.motor_bits) / math.tau
         mask_l, mask_m = (1 << self.load_bits) - 1, (1 << self.motor_bits) - 1
         load = [math.floor(self.x[4 * i + 2] * scale_l) & mask_l for i in range(self.n)]
-        motor = [math.floor(self.x[4 * i] * self.gear * scale_m) & mask_m
-                 for i in range(self.n)]
+        motor = [math.floor(self.x[4 * i] * self.gear * scale_m) & mask_m for i in range(self.n)]
         ax = self._accel + self.acc_offset + self.rng.gauss(0.0, self.acc_noise)
         ay = self.rng.gauss(0.0, self.acc_noise)
         if self.acc_res > 0:
@@ -174,6 +176,13 @@ class VehiclePlant:
         v = self.x[-1]
         ws = [self.x[4 * i + 3] for i in range(self.n)]
         slips = [(self.r * w - v) / max(abs(self.r * w), abs(v), self.eps) for w in ws]
-        return TrueState(self.time_s, v, self.x[-2], self._accel, ws,
-                         list(self._wheel_accel), slips,
-                         self.road.name_at(self.time_s, self.x[-2]))
+        return TrueState(
+            self.time_s,
+            v,
+            self.x[-2],
+            self._accel,
+            ws,
+            list(self._wheel_accel),
+            slips,
+            self.road.name_at(self.time_s, self.x[-2]),
+        )

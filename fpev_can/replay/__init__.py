@@ -22,8 +22,16 @@ from fpev_can.replay.engine import MODES, LogReplay
 from fpev_can.replay.job import ReplayOptions, replay_log
 from fpev_can.replay.output import Series, write_csv
 
-__all__ = ["MODES", "LogReplay", "ReplayOptions", "ReplayResult", "Series",
-           "replay_frames", "replay_log", "write_csv"]
+__all__ = [
+    "MODES",
+    "LogReplay",
+    "ReplayOptions",
+    "ReplayResult",
+    "Series",
+    "replay_frames",
+    "replay_log",
+    "write_csv",
+]
 
 
 @dataclass
@@ -32,20 +40,34 @@ class ReplayResult:
     series: list[Series]
 
 
-def replay_frames(frames: Frames, report: ReadReport, cfg: Config, proto: Protocol, *,
-                  mode: str = "estimate", emulate_bits: int | None = None,
-                  emulate_cutoff_hz: float | None = None,
-                  progress: Callable[[int], None] | None = None,
-                  channel: str | None = None) -> ReplayResult:
+def replay_frames(
+    frames: Frames,
+    report: ReadReport,
+    cfg: Config,
+    proto: Protocol,
+    *,
+    mode: str = "estimate",
+    emulate_bits: int | None = None,
+    emulate_cutoff_hz: float | None = None,
+    progress: Callable[[int], None] | None = None,
+    channel: str | None = None,
+) -> ReplayResult:
     """Replay frames already in memory (file order); per-cycle results kept in memory."""
     n = proto.n
     series = [Series("", n), Series("", n)]
-    replay = LogReplay(cfg, proto, mode=mode, sinks=series, emulate_bits=emulate_bits,
-                       emulate_cutoff_hz=emulate_cutoff_hz, progress=progress,
-                       channel=channel)
+    replay = LogReplay(
+        cfg,
+        proto,
+        mode=mode,
+        sinks=series,
+        emulate_bits=emulate_bits,
+        emulate_cutoff_hz=emulate_cutoff_hz,
+        progress=progress,
+        channel=channel,
+    )
     replay.feed(frames)
     summary = replay.finish(report)
     lanes = replay.lanes
     for s, lane in zip(series, lanes, strict=False):
         s.label = lane.label
-    return ReplayResult(summary, series[:len(lanes)])
+    return ReplayResult(summary, series[: len(lanes)])

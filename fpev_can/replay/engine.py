@@ -72,8 +72,7 @@ class CycleSink(TypingProtocol):
 class CycleBuffer:
     """Per-cycle results of one station, in flat lists until :meth:`take`."""
 
-    FIELDS = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode",
-              "faults")
+    FIELDS = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode", "faults")
 
     def __init__(self, n: int, reference: bool = False) -> None:
         self.n = n
@@ -87,21 +86,22 @@ class CycleBuffer:
         self.slip: list[float] = []
         self.torque: list[float] = []
         self.speed: list[float] = []
-        self.speed_ref: list[float] = []   # the car's own speed (NaN: no reference)
+        self.speed_ref: list[float] = []  # the car's own speed (NaN: no reference)
         self.mode: list[int] = []
         self.faults: list[int] = []
 
     def __len__(self) -> int:
         return len(self.t)
 
-    def record(self, t: float, st: ControllerStation, torque: list[float],
-               speed_ref: float = math.nan) -> None:
+    def record(
+        self, t: float, st: ControllerStation, torque: list[float], speed_ref: float = math.nan
+    ) -> None:
         out = st.core.out
         self.t.append(t)
         self.omega += out.omega
         self.omega_dot += out.omega_dot
         self.slip += out.slip
-        self.torque += torque[:self.n]
+        self.torque += torque[: self.n]
         self.speed.append(out.speed_est)
         self.speed_ref.append(speed_ref)
         self.mode.append(st.mode)
@@ -110,8 +110,10 @@ class CycleBuffer:
     def take(self, first_cycle: int) -> dict[str, np.ndarray]:
         """The buffered cycles as arrays (per-wheel ones ``[cycles, n]``); empties the buffer."""
         n = self.n
-        block = {"cycle": np.arange(first_cycle, first_cycle + len(self.t), dtype=np.int64),
-                 "t": np.asarray(self.t, float)}
+        block = {
+            "cycle": np.arange(first_cycle, first_cycle + len(self.t), dtype=np.int64),
+            "t": np.asarray(self.t, float),
+        }
         for k in ("omega", "omega_dot", "slip", "torque"):
             block[k] = np.asarray(getattr(self, k), float).reshape(-1, n)
         block["speed"] = np.asarray(self.speed, float)
@@ -126,8 +128,14 @@ class CycleBuffer:
 class Lane:
     """One station fed from the log, with its label and results."""
 
-    def __init__(self, cfg: Config, proto: Protocol, label: str, sink: CycleSink,
-                 emulate_bits: int | None = None) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        proto: Protocol,
+        label: str,
+        sink: CycleSink,
+        emulate_bits: int | None = None,
+    ) -> None:
         self.station = ControllerStation(cfg, proto, emulate_load_bits=emulate_bits)
         self.label = label
         self.emulate_bits = emulate_bits
@@ -158,25 +166,39 @@ class Lane:
 class LogReplay:
     """Replay one log chunk by chunk: :meth:`feed` each :class:`Frames`, then :meth:`finish`."""
 
-    def __init__(self, cfg: Config, proto: Protocol, *, mode: str = "estimate",
-                 sinks: Sequence[CycleSink], emulate_bits: int | None = None,
-                 emulate_cutoff_hz: float | None = None, flush_cycles: int = 1 << 13,
-                 progress: Callable[[int], None] | None = None,
-                 channel: str | None = None) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        proto: Protocol,
+        *,
+        mode: str = "estimate",
+        sinks: Sequence[CycleSink],
+        emulate_bits: int | None = None,
+        emulate_cutoff_hz: float | None = None,
+        flush_cycles: int = 1 << 13,
+        progress: Callable[[int], None] | None = None,
+        channel: str | None = None,
+    ) -> None:
         if mode not in MODES:
             raise ValueError(f"unknown replay mode {mode!r} (estimate or shadow)")
         if mode == "shadow" and proto.torque is None:
-            raise ConfigError(f"{proto.profile_source}: the profile has no torque outputs "
-                              "(observe only): shadow mode has nothing to compare; replay "
-                              "it in estimate mode")
+            raise ConfigError(
+                f"{proto.profile_source}: the profile has no torque outputs "
+                "(observe only): shadow mode has nothing to compare; replay "
+                "it in estimate mode"
+            )
         self.cfg, self.proto, self.mode = cfg, proto, mode
         self.lanes = [Lane(cfg, proto, f"{cfg.encoders.load_bits} bit", sinks[0])]
         if emulate_bits is not None:
-            fc = emulate_cutoff_hz or cutoff_for_bits(emulate_bits, cfg.encoders.load_bits,
-                                                      cfg.estimator.cutoff_hz)
+            fc = emulate_cutoff_hz or cutoff_for_bits(
+                emulate_bits, cfg.encoders.load_bits, cfg.estimator.cutoff_hz
+            )
             ecfg = with_overrides(cfg, {"estimator.cutoff_hz": fc}, "--emulate-cutoff")
-            self.lanes.append(Lane(ecfg, proto, f"{emulate_bits} bit (emulated, {fc:g} Hz)",
-                                   sinks[1], emulate_bits))
+            self.lanes.append(
+                Lane(
+                    ecfg, proto, f"{emulate_bits} bit (emulated, {fc:g} Hz)", sinks[1], emulate_bits
+                )
+            )
         self.flush_cycles = flush_cycles
         self.progress = progress
         self.torque_id = proto.torque.frame_id if proto.torque is not None else -1
@@ -197,8 +219,8 @@ class LogReplay:
         self.last_sensor_t: float | None = None
         self.t_min: float | None = None
         self.t_max: float | None = None
-        self.held: Frames | None = None   # frames from a possible exit command on
-        self.done = 0                     # frames run through the stations
+        self.held: Frames | None = None  # frames from a possible exit command on
+        self.done = 0  # frames run through the stations
 
     def _init_reference_and_clock(self, proto: Protocol) -> None:
         """The car's own speed (profile ``inputs.reference_speed``), compared with the
@@ -207,8 +229,7 @@ class LogReplay:
         self.ref_id = self.reference.frame_id if self.reference is not None else -1
         #: the reference goes to the stations too only if it is one of their inputs
         self.ref_is_input = self.ref_id in proto.rx_ids
-        self.extra_rx_ids = [self.ref_id] if self.ref_id >= 0 and not self.ref_is_input \
-            else []
+        self.extra_rx_ids = [self.ref_id] if self.ref_id >= 0 and not self.ref_is_input else []
         if self.reference is not None:
             ref = self.reference
             self.lanes[0].on_block = lambda b: ref.accumulate(b["speed"], b["speed_ref"])
@@ -280,8 +301,9 @@ class LogReplay:
         where = np.flatnonzero(dt > GAP_CYCLES * self.period) + 1
         self.gap_count += len(where)
         for i in where[: max(0, MAX_GAPS - len(self.gaps))].tolist():
-            self.gaps.append({"line": int(lines[i]), "t": float(t[i]),
-                              "duration_s": float(dt[i - 1])})
+            self.gaps.append(
+                {"line": int(lines[i]), "t": float(t[i]), "duration_s": float(dt[i - 1])}
+            )
 
     def _exit_candidate(self, data: bytes) -> bool:
         return _is_exit_command(self.proto.decode_torque(data))
@@ -293,8 +315,12 @@ class LogReplay:
         n = len(frames)
         if not n:
             return
-        proto, lanes, torque_id, torque_ids = self.proto, self.lanes, self.torque_id, \
-            self.torque_ids
+        proto, lanes, torque_id, torque_ids = (
+            self.proto,
+            self.lanes,
+            self.torque_id,
+            self.torque_ids,
+        )
         shadow = self.shadow
         estimate = self.mode == "estimate"
         is_tx = np.isin(frames.can_id, self.tx_ids).tolist()
@@ -318,10 +344,11 @@ class LogReplay:
                 if cycle is None:  # another node on our ID: an input, as it was live
                     pass
                 elif cid == torque_id:
-                    self._recorded_torque(cycle, int(line_list[k]), data, dec,
-                                          k == last_torque, t_list[k])
+                    self._recorded_torque(
+                        cycle, int(line_list[k]), data, dec, k == last_torque, t_list[k]
+                    )
                     continue
-                else:              # another inverter's frame
+                else:  # another inverter's frame
                     self._other_torque(cycle, cid, data, dec, int(line_list[k]))
                     continue
             if clocked:
@@ -363,12 +390,16 @@ class LogReplay:
                 if not estimate and lane is self.lanes[0]:
                     lane.replayed.append((st.stats.cycles - 1, cid, data))
             if cid == self.torque_id:
-                torque = (self.recorded_torque if estimate and self.recorded_torque is not None
-                          else st.core.out.torque)
+                torque = (
+                    self.recorded_torque
+                    if estimate and self.recorded_torque is not None
+                    else st.core.out.torque
+                )
                 self._record(lane, t, torque)
 
-    def _recorded_torque(self, cycle: int, line: int, data: bytes, dec, last: bool,
-                         t: float) -> None:
+    def _recorded_torque(
+        self, cycle: int, line: int, data: bytes, dec, last: bool, t: float
+    ) -> None:
         """An own recorded frame of the first torque message, of ``cycle``: run that cycle
         if the replay has not (a deadline cycle, but for the exit command), take its torque."""
         if self.mode != "estimate":
@@ -382,7 +413,7 @@ class LogReplay:
         self.recorded_torque = torques
         if self.mode == "estimate":
             for lane in self.lanes:
-                lane.station.core.last_torque[:] = self.recorded_torque[:p.n]
+                lane.station.core.last_torque[:] = self.recorded_torque[: p.n]
 
     def _other_torque(self, cycle: int, cid: int, data: bytes, dec, line: int) -> None:
         """An own recorded frame of a torque message other than the first (one per
@@ -394,13 +425,16 @@ class LogReplay:
                 self.recorded_torque[i] = torque
             if self.mode == "estimate":
                 for lane in self.lanes:
-                    lane.station.core.last_torque[:] = self.recorded_torque[:self.proto.n]
+                    lane.station.core.last_torque[:] = self.recorded_torque[: self.proto.n]
 
     def _record(self, lane: Lane, t: float, torque: list[float]) -> None:
         self._start_rolling(lane)
         # compared from the first cycle on which every wheel has given a reading
-        ref = self.reference.value if self.reference is not None and lane.rolling_checked \
+        ref = (
+            self.reference.value
+            if self.reference is not None and lane.rolling_checked
             else math.nan
+        )
         lane.buffer.record(t, lane.station, torque, ref)
         if len(lane.buffer) >= self.flush_cycles:
             lane.flush()
@@ -434,41 +468,59 @@ class LogReplay:
     # ------------------------------------------------------------------ summary
     def _summary(self, report: ReadReport) -> dict:
         known = set(self.proto.codec.by_id)
-        unknown = {f"0x{key & 0xFFFFFFFF:08X}" if key >> 32 else f"0x{key:03X}": c
-                   for key, c in sorted(self.ids_seen.items()) if key not in known}
+        unknown = {
+            f"0x{key & 0xFFFFFFFF:08X}" if key >> 32 else f"0x{key:03X}": c
+            for key, c in sorted(self.ids_seen.items())
+            if key not in known
+        }
         st = self.lanes[0].station
         err = st.error_counts()
-        duration = (self.t_max - self.t_min) \
-            if self.t_min is not None and self.t_max is not None else 0.0
+        duration = (
+            (self.t_max - self.t_min) if self.t_min is not None and self.t_max is not None else 0.0
+        )
         s = {
-            "log": report.path, "format": report.fmt, "mode": self.mode,
-            "lines_read": report.lines_read, "frames_read": self.frames_read,
-            "frames_used": self.used, "unknown_ids": unknown,
-            "bad_lines": [{"line": b.line, "reason": b.reason, "text": b.text}
-                          for b in report.bad_lines],
-            "bad_line_count": report.bad_count, "bad_by_reason": dict(report.bad_by_reason),
-            "crc_errors": err["crc_errors"], "dlc_errors": err["dlc_errors"],
-            "counter_errors": err["counter_repeated"] + err["counter_jumps"]
-            + err["counter_wrong"],
+            "log": report.path,
+            "format": report.fmt,
+            "mode": self.mode,
+            "lines_read": report.lines_read,
+            "frames_read": self.frames_read,
+            "frames_used": self.used,
+            "unknown_ids": unknown,
+            "bad_lines": [
+                {"line": b.line, "reason": b.reason, "text": b.text} for b in report.bad_lines
+            ],
+            "bad_line_count": report.bad_count,
+            "bad_by_reason": dict(report.bad_by_reason),
+            "crc_errors": err["crc_errors"],
+            "dlc_errors": err["dlc_errors"],
+            "counter_errors": err["counter_repeated"] + err["counter_jumps"] + err["counter_wrong"],
             "frames_lost_by_counter": err["frames_lost"],
-            "out_of_order": report.out_of_order, "repeated_timestamps": report.repeated_timestamps,
-            "gaps": self.gaps, "gap_count": self.gap_count, "duration_s": float(duration),
-            "cycles": st.stats.cycles, "deadline_cycles": st.stats.deadline_cycles,
+            "out_of_order": report.out_of_order,
+            "repeated_timestamps": report.repeated_timestamps,
+            "gaps": self.gaps,
+            "gap_count": self.gap_count,
+            "duration_s": float(duration),
+            "cycles": st.stats.cycles,
+            "deadline_cycles": st.stats.deadline_cycles,
             "tx_id_conflicts": st.stats.tx_id_conflicts,
             "foreign_torque_frames": self.shadow.foreign,
             "safe_stop_cycles": st.stats.safe_stop_cycles,
             "degraded_cycles": st.stats.degraded_cycles,
             "fault_cycles": self.lanes[0].fault_cycles,
-            "faults_by_bit": {FAULT_NAMES.get(b, f"bit{b}"): int(c)
-                              for b, c in enumerate(self.lanes[0].faults_by_bit.tolist()) if c},
+            "faults_by_bit": {
+                FAULT_NAMES.get(b, f"bit{b}"): int(c)
+                for b, c in enumerate(self.lanes[0].faults_by_bit.tolist())
+                if c
+            },
             **self.select.summary(),
         }
         if self.reference is not None:
             s.update(self._reference_summary(s))
         if self.mode == "shadow":
             lane = self.lanes[0]
-            s["process_replay"] = self.shadow.finish(lane.replayed, lane.replayed_count,
-                                                     lane.station.stats.cycles)
+            s["process_replay"] = self.shadow.finish(
+                lane.replayed, lane.replayed_count, lane.station.stats.cycles
+            )
         return s
 
     def _reference_summary(self, s: dict) -> dict:

@@ -44,8 +44,10 @@ def find_logs(args: list[str]) -> tuple[list[Path], bool]:
         if path.is_dir():
             hits = sorted(p for p in path.rglob("*") if p.is_file() and _is_log_name(p))
             if not hits:
-                raise FpevError(f"{arg}: no log files in this folder "
-                                f"({', '.join(LOG_SUFFIXES)}, or .gz of them)")
+                raise FpevError(
+                    f"{arg}: no log files in this folder "
+                    f"({', '.join(LOG_SUFFIXES)}, or .gz of them)"
+                )
         elif not path.exists() and _GLOB_CHARS.search(arg):
             hits = sorted(Path(p) for p in glob.glob(arg, recursive=True) if Path(p).is_file())
             if not hits:
@@ -69,22 +71,29 @@ def log_names(logs: list[Path]) -> list[str]:
     ``_``), with a short hash of the full path where two logs share one."""
     base = [re.sub(r"[^A-Za-z0-9._-]", "_", p.name) or "log" for p in logs]
     counts = {b: base.count(b) for b in base}
-    return [b if counts[b] == 1 else
-            f"{b}-{hashlib.sha1(str(p.resolve()).encode()).hexdigest()[:8]}"
-            for b, p in zip(base, logs, strict=False)]
+    return [
+        b if counts[b] == 1 else f"{b}-{hashlib.sha1(str(p.resolve()).encode()).hexdigest()[:8]}"
+        for b, p in zip(base, logs, strict=False)
+    ]
 
 
 def fleet_key(path: Path, opts: ReplayOptions, config: dict, dbc: str | None) -> str:
     """What makes a log's result: the file (path, size, mtime), options, config, DBC."""
     st = path.stat() if path.exists() else None
-    ident = {"path": str(path.resolve()), "size": st.st_size if st else None,
-             "mtime_ns": st.st_mtime_ns if st else None, "options": asdict(opts),
-             "config": config, "dbc": dbc}
+    ident = {
+        "path": str(path.resolve()),
+        "size": st.st_size if st else None,
+        "mtime_ns": st.st_mtime_ns if st else None,
+        "options": asdict(opts),
+        "config": config,
+        "dbc": dbc,
+    }
     return hashlib.sha1(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def replay_one(path: str, out: str, cycles_path: str, config: dict, dbc: str | None,
-               options: dict, key: str) -> dict:
+def replay_one(
+    path: str, out: str, cycles_path: str, config: dict, dbc: str | None, options: dict, key: str
+) -> dict:
     """A fleet worker's job: one log replayed into ``out``; returns its table row."""
     from fpev_can.nodes.setup import load_protocol
 
@@ -121,10 +130,10 @@ def table_row(name: str, path: Path, summary: dict | None, error: str | None = N
 
 @dataclass
 class FleetResult:
-    rows: list[dict]                  # one per log, in the order given
+    rows: list[dict]  # one per log, in the order given
     ran: int
     skipped: int
-    failed: list[tuple[str, str]] = field(default_factory=list)   # (log name, error)
+    failed: list[tuple[str, str]] = field(default_factory=list)  # (log name, error)
     files: list[Path] = field(default_factory=list)
 
     def shadow_failures(self) -> list[str]:
@@ -133,27 +142,41 @@ class FleetResult:
         for r in self.rows:
             if r.get("error") or r.get("process_replay.all_matched") in (None, True):
                 continue
-            head = (f"{r['log']}: torque frames differ: {r.get('process_replay.matched')}/"
-                    f"{r.get('process_replay.recorded')} match")
+            head = (
+                f"{r['log']}: torque frames differ: {r.get('process_replay.matched')}/"
+                f"{r.get('process_replay.recorded')} match"
+            )
             cycle = r.get("process_replay.first_mismatch.index")
-            if cycle is None:   # every pair matched: the counts differ
-                lines.append(f"{head}; {r.get('process_replay.replayed')} cycles replayed "
-                             f"against {r.get('process_replay.recorded')} recorded")
+            if cycle is None:  # every pair matched: the counts differ
+                lines.append(
+                    f"{head}; {r.get('process_replay.replayed')} cycles replayed "
+                    f"against {r.get('process_replay.recorded')} recorded"
+                )
                 continue
-            lines.append(f"{head}; first at cycle {cycle} "
-                         f"(line {r.get('process_replay.first_mismatch.line')}), "
-                         f"first differing signal "
-                         f"{r.get('process_replay.first_mismatch.signal')}")
+            lines.append(
+                f"{head}; first at cycle {cycle} "
+                f"(line {r.get('process_replay.first_mismatch.line')}), "
+                f"first differing signal "
+                f"{r.get('process_replay.first_mismatch.signal')}"
+            )
         return lines
 
     def unusable(self) -> list[str]:
         return [r["log"] for r in self.rows if not r.get("error") and not r.get("frames_used")]
 
 
-def run_fleet(logs: list[Path], cfg: Config, out: str | Path, opts: ReplayOptions, *,
-              dbc: str | Path | None = None, workers: int | None = None,
-              scheduler: str | None = None, connect_timeout_s: float = 20.0,
-              progress: bool = True) -> FleetResult:
+def run_fleet(
+    logs: list[Path],
+    cfg: Config,
+    out: str | Path,
+    opts: ReplayOptions,
+    *,
+    dbc: str | Path | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    connect_timeout_s: float = 20.0,
+    progress: bool = True,
+) -> FleetResult:
     """Replay every log not done yet into ``out``; write the fleet table."""
     from tqdm import tqdm
 
@@ -173,20 +196,31 @@ def run_fleet(logs: list[Path], cfg: Config, out: str | Path, opts: ReplayOption
             summaries[name] = done
             continue
         cycles = out / CYCLES_DIR / f"log={name}" / "part-0.parquet"
-        tasks.append((name, (str(path), str(out / name), str(cycles), config, dbc_s,
-                             options, key)))
+        tasks.append((name, (str(path), str(out / name), str(cycles), config, dbc_s, options, key)))
     skipped = len(logs) - len(tasks)
     if skipped:
-        log.info("%s: %d of %d logs already done, %d to replay", out, skipped, len(logs),
-                 len(tasks))
+        log.info(
+            "%s: %d of %d logs already done, %d to replay", out, skipped, len(logs), len(tasks)
+        )
     ran = 0
     if tasks:
-        where, outcomes = run_tasks(replay_one, tasks, workers=workers or os.cpu_count() or 1,
-                                    scheduler=scheduler, connect_timeout_s=connect_timeout_s,
-                                    key_prefix="fpev-replay")
+        where, outcomes = run_tasks(
+            replay_one,
+            tasks,
+            workers=workers or os.cpu_count() or 1,
+            scheduler=scheduler,
+            connect_timeout_s=connect_timeout_s,
+            key_prefix="fpev-replay",
+        )
         log.info("replaying %d logs on %s", len(tasks), where)
-        bar = tqdm(total=len(logs), initial=skipped, desc="logs", unit="log",
-                   disable=None if progress else True, dynamic_ncols=True)
+        bar = tqdm(
+            total=len(logs),
+            initial=skipped,
+            desc="logs",
+            unit="log",
+            disable=None if progress else True,
+            dynamic_ncols=True,
+        )
         frames = sum(s.get("frames_read", 0) for s in summaries.values())
         try:
             for name, summary, err, _dt in outcomes:
@@ -204,8 +238,10 @@ def run_fleet(logs: list[Path], cfg: Config, out: str | Path, opts: ReplayOption
             if close:
                 close()
             bar.close()
-    rows = [table_row(name, path, summaries.get(name), errors.get(name))
-            for name, path in zip(names, logs, strict=False)]
+    rows = [
+        table_row(name, path, summaries.get(name), errors.get(name))
+        for name, path in zip(names, logs, strict=False)
+    ]
     files = write_fleet_table(rows, out)
     return FleetResult(rows, ran, skipped, sorted(errors.items()), files)
 

@@ -64,12 +64,19 @@ def check_output_dir(out: str | Path, what: str) -> None:
         raise FpevError(f"{what} {out}: cannot write there: {exc.strerror or exc}") from exc
 
 
-def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
-               opts: ReplayOptions | None = None, *,
-               read_progress: Callable[[int, int], None] | None = None,
-               frame_progress: Callable[[int], None] | None = None,
-               annotate: dict | None = None, chunk_bytes: int = CHUNK_BYTES,
-               flush_cycles: int = 1 << 13) -> dict:
+def replay_log(
+    path: str | Path,
+    cfg: Config,
+    proto: Protocol,
+    out: str | Path,
+    opts: ReplayOptions | None = None,
+    *,
+    read_progress: Callable[[int, int], None] | None = None,
+    frame_progress: Callable[[int], None] | None = None,
+    annotate: dict | None = None,
+    chunk_bytes: int = CHUNK_BYTES,
+    flush_cycles: int = 1 << 13,
+) -> dict:
     """Replay the log at ``path`` into ``out``; returns the summary (also in summary.json),
     with the entries of ``annotate`` added. The log is read ``chunk_bytes`` at a time
     (text formats; others 65536 frames) and results written every ``flush_cycles`` cycles.
@@ -88,8 +95,11 @@ def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
     files: list[Path] = []
     sinks, plots, closers = [], [], []
     for i, suffix in enumerate(output_names(opts)):
-        parquet = Path(opts.cycles_path) if (i == 0 and opts.cycles_path) \
+        parquet = (
+            Path(opts.cycles_path)
+            if (i == 0 and opts.cycles_path)
             else out / f"cycles{suffix}.parquet"
+        )
         csv = CsvSink(out / f"replay{suffix}.csv") if opts.csv else None
         plot = Downsampled("", n) if opts.plot else None
         tee = Tee(ParquetSink(parquet), csv, plot)
@@ -97,9 +107,17 @@ def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
         plots.append(plot)
         closers.append(tee)
         files += [parquet] + ([csv.path] if csv else [])
-    replay = LogReplay(cfg, proto, mode=opts.mode, sinks=sinks, emulate_bits=opts.emulate_bits,
-                       emulate_cutoff_hz=opts.emulate_cutoff_hz, flush_cycles=flush_cycles,
-                       progress=frame_progress, channel=opts.channel)
+    replay = LogReplay(
+        cfg,
+        proto,
+        mode=opts.mode,
+        sinks=sinks,
+        emulate_bits=opts.emulate_bits,
+        emulate_cutoff_hz=opts.emulate_cutoff_hz,
+        flush_cycles=flush_cycles,
+        progress=frame_progress,
+        channel=opts.channel,
+    )
     for frames in chunks:
         replay.feed(frames)
     report = chunks.report
@@ -116,8 +134,14 @@ def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
             if plot is not None:
                 plot.label = lane.label
         png = out / "replay.png"
-        _plot(plots, png, proto, summary, f"replay of {Path(path).name} ({opts.mode})",
-              cfg.estimator.sample_time_s)
+        _plot(
+            plots,
+            png,
+            proto,
+            summary,
+            f"replay of {Path(path).name} ({opts.mode})",
+            cfg.estimator.sample_time_s,
+        )
         summary["outputs"].append(str(png))
     summary.update(annotate or {})
     summary = _finite(summary)
@@ -125,18 +149,22 @@ def replay_log(path: str | Path, cfg: Config, proto: Protocol, out: str | Path,
     return summary
 
 
-def _plot(plots: list, png: Path, proto: Protocol, summary: dict, title: str,
-          sample_time_s: float) -> None:
+def _plot(
+    plots: list, png: Path, proto: Protocol, summary: dict, title: str, sample_time_s: float
+) -> None:
     """replay.png: against the car's own speed where the profile binds it, else the
     wheel's estimates of every lane."""
     from fpev_can.report.plots import plot_replay, plot_speed_reference
 
     if proto.reference is not None and plots[0] is not None:
         rmse = summary.get("speed_ref_rmse_mps")
-        plot_speed_reference(plots[0], png, proto.wheel_names,
-                             title + (f", speed rmse {rmse:.3f} m/s" if rmse is not None else ""),
-                             ref_label=f"{summary['speed_ref_signal']} x "
-                                       f"{summary['speed_ref_scale']:g}")
+        plot_speed_reference(
+            plots[0],
+            png,
+            proto.wheel_names,
+            title + (f", speed rmse {rmse:.3f} m/s" if rmse is not None else ""),
+            ref_label=f"{summary['speed_ref_signal']} x {summary['speed_ref_scale']:g}",
+        )
     else:
         plot_replay(plots, png, title=title, sample_time_s=sample_time_s)
 

@@ -79,8 +79,9 @@ class Downsampled(Series):
         self.blocks.append({k: v[keep] for k, v in block.items()})
         while len(self) > self.points:
             self.stride *= 2
-            self.blocks = [{k: v[b["cycle"] % self.stride == 0] for k, v in b.items()}
-                           for b in self.blocks]
+            self.blocks = [
+                {k: v[b["cycle"] % self.stride == 0] for k, v in b.items()} for b in self.blocks
+            ]
 
 
 class ParquetSink:

@@ -31,7 +31,7 @@ class ReferenceSpeed:
         self.scale = proto.profile.inputs.reference_speed.scale  # type: ignore[union-attr]
         self.check = RxCheck(ref.mc, guard=proto.guards[ref.mc.name])
         self.signal = f"{ref.mc.name}.{ref.signal}"
-        self.value = math.nan       # m/s, the last valid frame's
+        self.value = math.nan  # m/s, the last valid frame's
         self.frames = 0
         self.errors = 0
         self.cycles = 0
@@ -66,9 +66,12 @@ class ReferenceSpeed:
         n = self.cycles
         stats = self.check.stats
         return {
-            "speed_ref_signal": self.signal, "speed_ref_scale": self.scale,
-            "speed_ref_frames": self.frames, "speed_ref_errors": self.errors,
-            "speed_ref_crc_errors": stats.crc_errors, "speed_ref_dlc_errors": stats.dlc_errors,
+            "speed_ref_signal": self.signal,
+            "speed_ref_scale": self.scale,
+            "speed_ref_frames": self.frames,
+            "speed_ref_errors": self.errors,
+            "speed_ref_crc_errors": stats.crc_errors,
+            "speed_ref_dlc_errors": stats.dlc_errors,
             "speed_ref_cycles": n,
             "speed_ref_rmse_mps": math.sqrt(self.sq_sum / n) if n else None,
             "speed_ref_max_err_mps": self.max_err if n else None,

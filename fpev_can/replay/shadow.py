@@ -24,22 +24,28 @@ Decoded = tuple[dict[int, float], object, int | None] | None
 class ShadowCompare:
     """Recorded against replayed torque frames, per message and cycle, as both arrive."""
 
-    def __init__(self, torque_msgs: Sequence[MessageCodec],
-                 guards: dict[str, FrameGuard] | None = None) -> None:
+    def __init__(
+        self, torque_msgs: Sequence[MessageCodec], guards: dict[str, FrameGuard] | None = None
+    ) -> None:
         self.codecs = {mc.frame_id: mc for mc in torque_msgs}
         #: Per message, its counter and checksum signals: compared after the values.
-        self.seals = {mc.frame_id: [n for n in mc.signal_names if n not in mc.payload_names
-                                    or _is_seal(guards, mc, n)] for mc in torque_msgs}
+        self.seals = {
+            mc.frame_id: [
+                n for n in mc.signal_names if n not in mc.payload_names or _is_seal(guards, mc, n)
+            ]
+            for mc in torque_msgs
+        }
         self.modulus = {mc.frame_id: _counter_modulus(guards, mc) for mc in torque_msgs}
         #: per message: (cycle, line, payload) recorded, (cycle, payload) replayed
-        self.recorded: dict[int, deque[tuple[int, int, bytes]]] = \
-            {cid: deque() for cid in self.codecs}
+        self.recorded: dict[int, deque[tuple[int, int, bytes]]] = {
+            cid: deque() for cid in self.codecs
+        }
         self.mine: dict[int, deque[tuple[int, bytes]]] = {cid: deque() for cid in self.codecs}
         self.last_cycle = dict.fromkeys(self.codecs, -1)
         self.last_counter: dict[int, int | None] = dict.fromkeys(self.codecs)
-        self.recorded_frames = 0   # own recorded frames
-        self.foreign = 0           # frames on a torque ID the live controller did not send
-        self.unrecorded = 0        # replayed frames whose recorded frame is not in the log
+        self.recorded_frames = 0  # own recorded frames
+        self.foreign = 0  # frames on a torque ID the live controller did not send
+        self.unrecorded = 0  # replayed frames whose recorded frame is not in the log
         self.matched = 0
         self.compared = 0
         self.first: dict | None = None
@@ -55,8 +61,12 @@ class ShadowCompare:
         last = self.last_cycle[cid]
         cycle = cycles_done - 1 if cycles_done - 1 > last else last + 1
         counter, before, modulus = dec[2], self.last_counter[cid], self.modulus[cid]
-        if counter is not None and before is not None and modulus and \
-                counter != (before + cycle - last) % modulus:
+        if (
+            counter is not None
+            and before is not None
+            and modulus
+            and counter != (before + cycle - last) % modulus
+        ):
             self.foreign += 1
             return None
         self.last_cycle[cid], self.last_counter[cid] = cycle, counter
@@ -78,7 +88,7 @@ class ShadowCompare:
             while mine and len(rec) > keep:
                 cycle, line, data = rec[0]
                 mine_cycle, ours = mine[0]
-                if mine_cycle < cycle:    # the recording lost this cycle's frame
+                if mine_cycle < cycle:  # the recording lost this cycle's frame
                     mine.popleft()
                     self.unrecorded += 1
                     continue
@@ -93,10 +103,14 @@ class ShadowCompare:
         if mine == data:
             self.matched += 1
         elif self.first is None:
-            self.first = {"index": cycle, "line": line, "message": self.codecs[cid].name,
-                          "recorded": data.hex().upper(),
-                          "replayed": mine.hex().upper() if mine is not None else None,
-                          "signal": self._first_signal(cid, data, mine)}
+            self.first = {
+                "index": cycle,
+                "line": line,
+                "message": self.codecs[cid].name,
+                "recorded": data.hex().upper(),
+                "replayed": mine.hex().upper() if mine is not None else None,
+                "signal": self._first_signal(cid, data, mine),
+            }
         self.compared += 1
 
     def _first_signal(self, cid: int, recorded: bytes, replayed: bytes | None) -> str | None:
@@ -113,8 +127,9 @@ class ShadowCompare:
         order = [*(n for n in mc.payload_names if n not in seal), *seal]
         return next((name for name in order if a[name] != b[name]), None)
 
-    def finish(self, replayed: deque[tuple[int, int, bytes]], replayed_frames: int,
-               cycles: int) -> dict:
+    def finish(
+        self, replayed: deque[tuple[int, int, bytes]], replayed_frames: int, cycles: int
+    ) -> dict:
         """The comparison, in frames, after ``cycles`` replayed cycles; the exit command (a
         recorded frame of each message after the last cycle) aside."""
         recorded = self.recorded_frames
@@ -130,10 +145,15 @@ class ShadowCompare:
             while rec:
                 cycle, line, data = rec.popleft()
                 self._pair(cycle, line, cid, data, None)
-        return {"recorded": recorded, "replayed": replayed_frames, "matched": self.matched,
-                "all_matched": bool(recorded) and self.matched == recorded == replayed_frames,
-                "foreign_frames": self.foreign, "unrecorded_cycles": self.unrecorded,
-                "first_mismatch": self.first}
+        return {
+            "recorded": recorded,
+            "replayed": replayed_frames,
+            "matched": self.matched,
+            "all_matched": bool(recorded) and self.matched == recorded == replayed_frames,
+            "foreign_frames": self.foreign,
+            "unrecorded_cycles": self.unrecorded,
+            "first_mismatch": self.first,
+        }
 
 
 def _is_seal(guards: dict[str, FrameGuard] | None, mc: MessageCodec, name: str) -> bool:

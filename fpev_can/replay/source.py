@@ -29,10 +29,16 @@ class LogChunks:
     only (python-can's readers need a file they can seek in).
     """
 
-    def __init__(self, path: str | Path, *, fmt: str | None = None,
-                 progress: Callable[[int, int], None] | None = None,
-                 max_examples: int = 100, chunk_bytes: int = CHUNK_BYTES,
-                 chunk_frames: int = 1 << 16) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        fmt: str | None = None,
+        progress: Callable[[int, int], None] | None = None,
+        max_examples: int = 100,
+        chunk_bytes: int = CHUNK_BYTES,
+        chunk_frames: int = 1 << 16,
+    ) -> None:
         self.path = Path(path)
         self.chunk_bytes, self.chunk_frames = chunk_bytes, chunk_frames
         self.report = ReadReport(path=str(self.path), fmt=fmt or "", max_examples=max_examples)
@@ -59,8 +65,10 @@ class LogChunks:
         self.report.fmt = self.fmt
         if self.stream is not None and self.fmt != "candump":
             self.stream.close()
-            raise LogFormatError(f"{self.path}: not a regular file; a {self.fmt} log must be "
-                                 f"a file (only candump text can be read from a pipe)")
+            raise LogFormatError(
+                f"{self.path}: not a regular file; a {self.fmt} log must be "
+                f"a file (only candump text can be read from a pipe)"
+            )
 
     def _open_stream(self) -> None:
         """A pipe or FIFO: opened once and kept open, its first bytes read as ``head``."""
@@ -71,14 +79,21 @@ class LogChunks:
         if self.missing:
             return
         if self.stream is not None:
-            chunks = iter_stream(_Prefixed(self.head, self.stream), self.report,
-                                 chunk_bytes=self.chunk_bytes)
+            chunks = iter_stream(
+                _Prefixed(self.head, self.stream), self.report, chunk_bytes=self.chunk_bytes
+            )
         elif self.fmt == "candump":
-            chunks = iter_candump(self.path, self.report, progress=self.progress,
-                                  chunk_bytes=self.chunk_bytes)
+            chunks = iter_candump(
+                self.path, self.report, progress=self.progress, chunk_bytes=self.chunk_bytes
+            )
         else:
-            chunks = iter_python_can(self.path, self.fmt, self.report, progress=self.progress,
-                                     chunk_frames=self.chunk_frames)
+            chunks = iter_python_can(
+                self.path,
+                self.fmt,
+                self.report,
+                progress=self.progress,
+                chunk_frames=self.chunk_frames,
+            )
         try:
             for frames in chunks:
                 self._note_timing(frames)

@@ -17,9 +17,11 @@ def plot_fig2(m: dict, path: Path) -> Path:
     for bits, counts in m["counts_per_sample"].items():
         nc = np.asarray(counts, dtype=float)
         ax.semilogy(v[nc > 0], nc[nc > 0], label=f"{bits} bit")
-    ax.set(xlabel="vehicle speed [m/s]", ylabel="counts per sample",
-           title=f"Fig. 2: eq. 1, Ts = {m['sample_time_s'] * 1e3:g} ms, "
-                 f"r = {m['tire_radius_m']} m")
+    ax.set(
+        xlabel="vehicle speed [m/s]",
+        ylabel="counts per sample",
+        title=f"Fig. 2: eq. 1, Ts = {m['sample_time_s'] * 1e3:g} ms, r = {m['tire_radius_m']} m",
+    )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     return save_png(fig, path)
@@ -39,8 +41,9 @@ def plot_fig4(traces: dict, path: Path) -> Path:
     axes[0, 0].set(ylabel="w [rad/s]", title="(a) angular velocity")
     axes[1, 0].set(ylabel="w' [rad/s^2]", xlabel="time [s]", title="(b) angular acceleration")
     axes[0, 1].set(ylabel="w error [rad/s]", title="velocity error")
-    axes[1, 1].set(ylabel="w' error [rad/s^2]", xlabel="time [s]",
-                   title="acceleration error (symlog)")
+    axes[1, 1].set(
+        ylabel="w' error [rad/s^2]", xlabel="time [s]", title="acceleration error (symlog)"
+    )
     axes[1, 1].set_yscale("symlog", linthresh=0.1)
     axes[1, 0].set_ylim(-20, 40)
     for ax in axes.flat:
@@ -52,8 +55,7 @@ def plot_fig4(traces: dict, path: Path) -> Path:
 
 def plot_fig9(traces: dict, path: Path) -> Path:
     shown = [b for b in (12, 20) if b in traces]
-    fig, axes = plt.subplots(3, len(shown), figsize=(5 * len(shown), 8), sharex=True,
-                             squeeze=False)
+    fig, axes = plt.subplots(3, len(shown), figsize=(5 * len(shown), 8), sharex=True, squeeze=False)
     for col, bits in enumerate(shown):
         tr = traces[bits]
         t = tr.t
@@ -64,8 +66,11 @@ def plot_fig9(traces: dict, path: Path) -> Path:
         axes[1, col].plot(t, tr.slip_true[:, 0] - tr.slip_est[:, 0], color=COLORS[bits], lw=0.8)
         axes[1, col].set(ylabel="estimation error", ylim=(-0.15, 0.15))
         with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(np.abs(tr.omega_est[:, 0]) > 0.5,
-                             tr.omega_dot_est[:, 0] / tr.omega_est[:, 0], np.nan)
+            ratio = np.where(
+                np.abs(tr.omega_est[:, 0]) > 0.5,
+                tr.omega_dot_est[:, 0] / tr.omega_est[:, 0],
+                np.nan,
+            )
             ratio_true = tr.omega_dot_true[:, 0] / tr.omega_true[:, 0]
         axes[2, col].plot(t, ratio_true, "k", lw=1, label="true")
         axes[2, col].plot(t, ratio, color=COLORS[bits], lw=0.6, label="estimate")
@@ -117,8 +122,9 @@ def plot_slip_control(tr, bits: int, title: str, path: Path, target: float) -> P
     return save_png(fig, path)
 
 
-def plot_replay(series: list, path: Path, wheel: int = 0, title: str = "",
-                sample_time_s: float = 0.001) -> Path:
+def plot_replay(
+    series: list, path: Path, wheel: int = 0, title: str = "", sample_time_s: float = 0.001
+) -> Path:
     """Replay results of one or more stations (e.g. 20 bit against emulated 12 bit)."""
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
     colors = ["tab:blue", "tab:red", "tab:green", "tab:orange"]
@@ -142,8 +148,9 @@ def plot_replay(series: list, path: Path, wheel: int = 0, title: str = "",
     return save_png(fig, path)
 
 
-def plot_speed_reference(series, path: Path, wheel_names: tuple[str, ...], title: str = "",
-                         ref_label: str = "reference") -> Path:
+def plot_speed_reference(
+    series, path: Path, wheel_names: tuple[str, ...], title: str = "", ref_label: str = "reference"
+) -> Path:
     """Replay against the car's own speed: estimate and reference speed, their difference,
     and the slip estimate of every wheel, over log time."""
     a = series.arrays()

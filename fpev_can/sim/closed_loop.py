@@ -12,11 +12,27 @@ from fpev_can.physics.vehicle import VehiclePlant
 from fpev_can.sim.scenario import DriverProfile
 
 #: Per-wheel columns of a :class:`Trajectory`, shape (cycles, wheels).
-WHEEL_COLUMNS = ("omega_true", "omega_dot_true", "slip_true", "omega_est", "omega_dot_est",
-                 "slip_est", "torque")
+WHEEL_COLUMNS = (
+    "omega_true",
+    "omega_dot_true",
+    "slip_true",
+    "omega_est",
+    "omega_dot_est",
+    "slip_est",
+    "torque",
+)
 #: Scalar columns, shape (cycles,).
-SCALAR_COLUMNS = ("t", "speed_true", "speed_est", "accel_true", "accel_meas",
-                  "driver_torque", "resistance_est", "mode", "surface")
+SCALAR_COLUMNS = (
+    "t",
+    "speed_true",
+    "speed_est",
+    "accel_true",
+    "accel_meas",
+    "driver_torque",
+    "resistance_est",
+    "mode",
+    "surface",
+)
 
 
 @dataclass
@@ -60,8 +76,9 @@ class TrajectoryRecorder:
         return Trajectory({c: a[: self.k] for c, a in self.cols.items()}, self.surfaces)
 
 
-def run_closed_loop(cfg: Config, *, cycles: int | None = None,
-                    torque_step_nm: float | None = None) -> Trajectory:
+def run_closed_loop(
+    cfg: Config, *, cycles: int | None = None, torque_step_nm: float | None = None
+) -> Trajectory:
     """Simulate ``cfg.scenario`` with the controller in the loop; deterministic for a seed.
 
     ``torque_step_nm`` rounds the command to that step before the plant (half to even),
@@ -82,16 +99,30 @@ def run_closed_loop(cfg: Config, *, cycles: int | None = None,
         inp.load_counts, inp.motor_counts = sens.load_counts, sens.motor_counts
         inp.accel_x = sens.accel_x_mps2
         inp.driver_torque, inp.slip_enable, inp.slip_target = (
-            step.torque_nm, step.slip_control, slip_target)
+            step.torque_nm,
+            step.slip_control,
+            slip_target,
+        )
         out = core.step(inp)
         true = plant.true_state()
-        rec.add(t=t, speed_true=true.speed_mps, speed_est=out.speed_est,
-                accel_true=true.accel_mps2, accel_meas=sens.accel_x_mps2,
-                driver_torque=step.torque_nm, resistance_est=out.resistance_est,
-                mode=out.mode, surface=true.surface,
-                omega_true=true.wheel_speed_radps, omega_dot_true=true.wheel_accel_radps2,
-                slip_true=true.slip, omega_est=out.omega, omega_dot_est=out.omega_dot,
-                slip_est=out.slip, torque=out.torque)
+        rec.add(
+            t=t,
+            speed_true=true.speed_mps,
+            speed_est=out.speed_est,
+            accel_true=true.accel_mps2,
+            accel_meas=sens.accel_x_mps2,
+            driver_torque=step.torque_nm,
+            resistance_est=out.resistance_est,
+            mode=out.mode,
+            surface=true.surface,
+            omega_true=true.wheel_speed_radps,
+            omega_dot_true=true.wheel_accel_radps2,
+            slip_true=true.slip,
+            omega_est=out.omega,
+            omega_dot_est=out.omega_dot,
+            slip_est=out.slip,
+            torque=out.torque,
+        )
         if torque_step_nm:
             plant.step([round(t / torque_step_nm) * torque_step_nm for t in out.torque])
         else:

@@ -71,11 +71,16 @@ class _TamperedVehicle(VehicleStation):
         return self.tamper(self.cycle, super().sensor_frames())
 
 
-def run_lockstep_loop(cfg: Config, protocol: Protocol, *, cycles: int | None = None,
-                      log_path: Path | None = None, channel: str | None = None,
-                      tamper: FrameTamper | None = None,
-                      on_vehicle_cycle: Callable[[VehicleStation], None] | None = None,
-                      ) -> LoopResult:
+def run_lockstep_loop(
+    cfg: Config,
+    protocol: Protocol,
+    *,
+    cycles: int | None = None,
+    log_path: Path | None = None,
+    channel: str | None = None,
+    tamper: FrameTamper | None = None,
+    on_vehicle_cycle: Callable[[VehicleStation], None] | None = None,
+) -> LoopResult:
     """Run the closed loop over a virtual bus; return summaries and the joint trajectory.
 
     ``tamper``, if given, rewrites the vehicle's sensor frames of each cycle (fault
@@ -87,13 +92,27 @@ def run_lockstep_loop(cfg: Config, protocol: Protocol, *, cycles: int | None = N
     with virtual_bus_pair(channel) as (ctrl_bus, veh_bus):
         writer = TrafficLog(log_path, channel="vcan0") if log_path else None
         recorder = _EstimateRecorder()
-        node = ControllerNode(ControllerStation(cfg, protocol), ctrl_bus, lockstep=True,
-                              log_writer=writer, on_cycle=recorder)
-        vehicle = (VehicleStation(cfg, protocol) if tamper is None
-                   else _TamperedVehicle(cfg, protocol, tamper))
+        node = ControllerNode(
+            ControllerStation(cfg, protocol),
+            ctrl_bus,
+            lockstep=True,
+            log_writer=writer,
+            on_cycle=recorder,
+        )
+        vehicle = (
+            VehicleStation(cfg, protocol)
+            if tamper is None
+            else _TamperedVehicle(cfg, protocol, tamper)
+        )
         try:
-            summary, vstats = run_node_pair(node, vehicle, veh_bus, cycles=n_cycles,
-                                            lockstep=True, on_vehicle_cycle=on_vehicle_cycle)
+            summary, vstats = run_node_pair(
+                node,
+                vehicle,
+                veh_bus,
+                cycles=n_cycles,
+                lockstep=True,
+                on_vehicle_cycle=on_vehicle_cycle,
+            )
         finally:
             if writer is not None:
                 writer.close()
@@ -114,11 +133,16 @@ def virtual_bus_pair(channel: str | None = None) -> Iterator[tuple[can.BusABC, c
         veh_bus.shutdown()
 
 
-def run_node_pair(node: ControllerNode, vehicle: VehicleStation, vehicle_bus: can.BusABC, *,
-                  cycles: int, lockstep: bool,
-                  on_vehicle_cycle: Callable[[VehicleStation], None] | None = None,
-                  thread_scope: Callable[[str], AbstractContextManager[object]] | None = None,
-                  ) -> tuple[ControllerSummary, VehicleStats]:
+def run_node_pair(
+    node: ControllerNode,
+    vehicle: VehicleStation,
+    vehicle_bus: can.BusABC,
+    *,
+    cycles: int,
+    lockstep: bool,
+    on_vehicle_cycle: Callable[[VehicleStation], None] | None = None,
+    thread_scope: Callable[[str], AbstractContextManager[object]] | None = None,
+) -> tuple[ControllerSummary, VehicleStats]:
     """Serve ``node`` in a thread while ``vehicle`` runs ``cycles`` cycles on
     ``vehicle_bus`` in the caller's thread; then stop the node and return both summaries.
 
@@ -141,8 +165,9 @@ def run_node_pair(node: ControllerNode, vehicle: VehicleStation, vehicle_bus: ca
     node.started.wait(timeout=5)  # the node is in its receive loop before the first frame
     try:
         with scope("vehicle"):
-            vstats = run_vehicle(vehicle, vehicle_bus, cycles=cycles, lockstep=lockstep,
-                                 on_cycle=on_vehicle_cycle)
+            vstats = run_vehicle(
+                vehicle, vehicle_bus, cycles=cycles, lockstep=lockstep, on_cycle=on_vehicle_cycle
+            )
     finally:
         node.stop.set()
         thread.join(timeout=10)
@@ -163,13 +188,18 @@ def _joint_trajectory(vehicle: VehicleStation, rec: _EstimateRecorder, n: int) -
 
     omega = per_wheel("omega")
     cols = {
-        "t": tab[:, col["t"]], "speed_true": tab[:, col["speed"]],
-        "accel_true": tab[:, col["accel"]], "omega_true": omega,
+        "t": tab[:, col["t"]],
+        "speed_true": tab[:, col["speed"]],
+        "accel_true": tab[:, col["accel"]],
+        "omega_true": omega,
         "slip_true": per_wheel("slip"),
         "omega_dot_true": np.gradient(omega, vehicle.ts, axis=0),
-        "slip_est": np.array(rec.slip[:k]), "omega_est": np.array(rec.omega[:k]),
-        "omega_dot_est": np.array(rec.omega_dot[:k]), "speed_est": np.array(rec.speed[:k]),
-        "torque": np.array(rec.torque[:k]), "driver_torque": tab[:, col["driver_torque"]],
+        "slip_est": np.array(rec.slip[:k]),
+        "omega_est": np.array(rec.omega[:k]),
+        "omega_dot_est": np.array(rec.omega_dot[:k]),
+        "speed_est": np.array(rec.speed[:k]),
+        "torque": np.array(rec.torque[:k]),
+        "driver_torque": tab[:, col["driver_torque"]],
         "surface": tab[:, col["surface"]],
     }
     return Trajectory(cols, list(truth.surfaces))

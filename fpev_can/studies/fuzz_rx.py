@@ -76,13 +76,17 @@ class FuzzResult:
 
     def report(self) -> str:
         rate = self.frames / self.seconds if self.seconds else float("nan")
-        lines = [f"frames: {self.frames}  in {self.seconds:.1f} s  ({rate:,.0f} frames/s)",
-                 "injected: " + ", ".join(f"{k} {v}" for k, v in sorted(self.injected.items())),
-                 "receive outcome: " + ", ".join(f"{k} {v}" for k, v in self.outcomes.items()),
-                 "cycles: " + ", ".join(f"{k} {v}" for k, v in self.cycles.items()),
-                 f"torque frames checked: {self.torque_frames}, max |T| {self.max_abs_torque:g} Nm",
-                 (f"exceptions: {len(self.exceptions)}, rule violations: "
-                  f"{len(self.violations)}, estimator states poisoned: {self.poisoned}")]
+        lines = [
+            f"frames: {self.frames}  in {self.seconds:.1f} s  ({rate:,.0f} frames/s)",
+            "injected: " + ", ".join(f"{k} {v}" for k, v in sorted(self.injected.items())),
+            "receive outcome: " + ", ".join(f"{k} {v}" for k, v in self.outcomes.items()),
+            "cycles: " + ", ".join(f"{k} {v}" for k, v in self.cycles.items()),
+            f"torque frames checked: {self.torque_frames}, max |T| {self.max_abs_torque:g} Nm",
+            (
+                f"exceptions: {len(self.exceptions)}, rule violations: "
+                f"{len(self.violations)}, estimator states poisoned: {self.poisoned}"
+            ),
+        ]
         for what in (self.exceptions[:3], self.violations[:10]):
             lines += [f"  {w}" for w in what]
         return "\n".join(lines)
@@ -100,7 +104,7 @@ class SensorModel:
         self.angle = [rng.uniform(0, 100) for _ in range(self.n)]
         self.speed = [rng.uniform(0, 30) for _ in range(self.n)]
         self.counters: Counter[int] = Counter()
-        self.load_offset = [0] * self.n     # load side off by this many counts
+        self.load_offset = [0] * self.n  # load side off by this many counts
         self.stuck: list[int | None] = [None] * self.n
         self.cycle = 0
         self.demand = 200.0
@@ -129,8 +133,11 @@ class SensorModel:
     def wheel(self, i: int) -> tuple[int, bytes]:
         a = self.angle[i]
         stuck = self.stuck[i]
-        load = stuck if stuck is not None else \
-            math.floor(a * (1 << self.lb) / TWO_PI) + self.load_offset[i]
+        load = (
+            stuck
+            if stuck is not None
+            else math.floor(a * (1 << self.lb) / TWO_PI) + self.load_offset[i]
+        )
         motor = math.floor(a * self.gear * (1 << self.mb) / TWO_PI)
         load &= (1 << self.lb) - 1
         motor &= (1 << self.mb) - 1
@@ -170,8 +177,7 @@ class SensorModel:
         rng = self.rng
         ax = rng.uniform(-32.0, 32.0) if implausible else rng.gauss(0.0, 2.0)
         fid = self.p.accel.frame_id
-        return fid, self.p.encode_accel(ax, rng.gauss(0, 1), rng.gauss(0, 0.1),
-                                        self._counter(fid))
+        return fid, self.p.encode_accel(ax, rng.gauss(0, 1), rng.gauss(0, 0.1), self._counter(fid))
 
     def driver(self, implausible: bool = False) -> tuple[int, bytes]:
         rng = self.rng
@@ -184,8 +190,7 @@ class SensorModel:
             else:
                 target = rng.choice((0.0, 0.95, 1.0, rng.uniform(0.9, 1.0)))
         fid = self.p.driver_message.frame_id
-        return fid, self.p.encode_driver(demand, target, rng.random() < 0.8,
-                                         self._counter(fid))
+        return fid, self.p.encode_driver(demand, target, rng.random() < 0.8, self._counter(fid))
 
     def cycle_frames(self, hostile: bool, injected: Counter) -> list[tuple[int, bytes]]:
         frames = []
@@ -224,8 +229,7 @@ class OutputChecker:
         self.tmax = cfg.controller.torque_max_nm
         self.step = cfg.controller.torque_rate_max_nm_per_s * cfg.estimator.sample_time_s
         self.q = abs(p.torque_message.message.get_signal_by_name("TQ_FL").scale)
-        self.ids = (p.torque_message.frame_id, p.status_message.frame_id,
-                    p.slip_message.frame_id)
+        self.ids = (p.torque_message.frame_id, p.status_message.frame_id, p.slip_message.frame_id)
         self.prev_core = [0.0] * self.n
         self.prev_frame = [0.0] * self.n
         self.last_counter: int | None = None
@@ -265,12 +269,14 @@ class OutputChecker:
             driver = inp.driver_torque if inp.driver_valid else 0.0
             core_t = st.core.out.torque
             for i in range(self.n):
-                bad = output_rule_violation(self.prev_core[i], core_t[i], driver, self.tmax,
-                                            self.step)
+                bad = output_rule_violation(
+                    self.prev_core[i], core_t[i], driver, self.tmax, self.step
+                )
                 if bad:
                     self._bad(where, f"core wheel {i}: {bad}")
-                bad = output_rule_violation(self.prev_frame[i], torques[i], driver,
-                                            self.tmax, self.step, self.q)
+                bad = output_rule_violation(
+                    self.prev_frame[i], torques[i], driver, self.tmax, self.step, self.q
+                )
                 if bad:
                     self._bad(where, f"frame wheel {i}: {bad}")
                 if mode == MODE_SAFE_STOP and (torques[i] != 0.0 or core_t[i] != 0.0):
@@ -278,8 +284,8 @@ class OutputChecker:
                 a = abs(torques[i])
                 if a > self.max_abs_torque:
                     self.max_abs_torque = a
-            self.prev_core[:] = core_t[:self.n]
-            self.prev_frame[:] = torques[:self.n]
+            self.prev_core[:] = core_t[: self.n]
+            self.prev_frame[:] = torques[: self.n]
 
 
 class PoisonOracle:
@@ -308,8 +314,14 @@ class PoisonOracle:
         word, out = st.fault_word, st.core.out
         for i in range(self.n):
             b = st.wheel_bit[i]
-            used = not (word >> (LOAD_ENC + b) & 1 or word >> (WHEEL_LOST + b) & 1
-                        or word >> SENSOR_IMPLAUSIBLE & 1) and st.mode != MODE_SAFE_STOP
+            used = (
+                not (
+                    word >> (LOAD_ENC + b) & 1
+                    or word >> (WHEEL_LOST + b) & 1
+                    or word >> SENSOR_IMPLAUSIBLE & 1
+                )
+                and st.mode != MODE_SAFE_STOP
+            )
             true = self.model.speed[i]
             off = used and abs(out.omega[i] - true) > 3.0 + 0.05 * abs(true)
             lam = out.slip[i]
@@ -318,9 +330,11 @@ class PoisonOracle:
             if off and not self.bad[i]:
                 self.count += 1
                 if len(self.examples) < 5:
-                    self.examples.append(f"cycle {st.stats.cycles}, wheel {i}: estimate "
-                                         f"{out.omega[i]:.3g} rad/s, true {true:.3g}, "
-                                         f"slip {lam:.3g}")
+                    self.examples.append(
+                        f"cycle {st.stats.cycles}, wheel {i}: estimate "
+                        f"{out.omega[i]:.3g} rad/s, true {true:.3g}, "
+                        f"slip {lam:.3g}"
+                    )
             self.bad[i] = off
 
 
@@ -331,16 +345,16 @@ def random_e2e_frame(proto: Protocol, rng: random.Random) -> tuple[int, bytes]:
         values = []
         for name in mc.payload_names:
             lo, hi = mc.limits[mc.signal_index(name)]
-            values.append(rng.choice((lo, hi, 0)) if rng.random() < 0.2 else
-                          rng.uniform(lo, hi))
+            values.append(rng.choice((lo, hi, 0)) if rng.random() < 0.2 else rng.uniform(lo, hi))
         return mc.frame_id, mc.encode_e2e(values, rng.randrange(16))
     body = bytes(rng.randrange(256) for _ in range(mc.length - 1))
     data = bytes((e2e_crc(mc.frame_id, body),)) + body  # fpev4: the CRC is byte 0
     return mc.frame_id, data
 
 
-def mutate(frame: tuple[int, bytes], rng: random.Random, injected: Counter, rate: float
-           ) -> tuple[int, bytes] | None:
+def mutate(
+    frame: tuple[int, bytes], rng: random.Random, injected: Counter, rate: float
+) -> tuple[int, bytes] | None:
     """The frame, or a mutation of it (``rate`` 1: 6 % of the frames), or None (dropped)."""
     r = rng.random() / rate
     cid, data = frame
@@ -350,17 +364,24 @@ def mutate(frame: tuple[int, bytes], rng: random.Random, injected: Counter, rate
     if r < 0.05:
         injected["byte_flipped"] += 1
         k = rng.randrange(len(data))
-        return cid, data[:k] + bytes((data[k] ^ (1 << rng.randrange(8)),)) + data[k + 1:]
+        return cid, data[:k] + bytes((data[k] ^ (1 << rng.randrange(8)),)) + data[k + 1 :]
     if r < 0.06:
         injected["dlc_changed"] += 1
-        return cid, data[:rng.randrange(len(data))] if rng.random() < 0.5 else \
-            data + bytes(rng.randrange(256) for _ in range(rng.randint(1, 8 - len(data))))
+        return cid, data[: rng.randrange(len(data))] if rng.random() < 0.5 else data + bytes(
+            rng.randrange(256) for _ in range(rng.randint(1, 8 - len(data)))
+        )
     injected["valid"] += 1
     return frame
 
 
-def _sensor_cycle(model: SensorModel, rng: random.Random, inj: Counter, hostile: bool,
-                  feed: Callable[[int, bytes], None], deadline: Callable[[], None]) -> None:
+def _sensor_cycle(
+    model: SensorModel,
+    rng: random.Random,
+    inj: Counter,
+    hostile: bool,
+    feed: Callable[[int, bytes], None],
+    deadline: Callable[[], None],
+) -> None:
     """One cycle of sensor frames, each perhaps mutated or sent twice, then the simulated
     time advances and the node's deadline perhaps fires."""
     inj["sensor_cycles"] += 1
@@ -376,8 +397,13 @@ def _sensor_cycle(model: SensorModel, rng: random.Random, inj: Counter, hostile:
         deadline()
 
 
-def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
-             proto: Protocol | None = None, max_violations: int = 50) -> FuzzResult:
+def campaign(
+    frames: int = 100_000,
+    seed: int = 1,
+    cfg: Config | None = None,
+    proto: Protocol | None = None,
+    max_violations: int = 50,
+) -> FuzzResult:
     """Run the campaign for at least ``frames`` frames; see the module docstring."""
     cfg = cfg or load_config(PACKAGE_DATA / "fpev4_sawyer.yaml")
     proto = proto or load_protocol(cfg)
@@ -401,8 +427,9 @@ def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
         try:
             check(st.on_frame(cid, data))
         except Exception:  # noqa: BLE001 - the campaign's point: nothing may escape
-            res.exceptions.append(f"on_frame(0x{cid:X}, {data.hex()}): "
-                                  + traceback.format_exc(limit=3))
+            res.exceptions.append(
+                f"on_frame(0x{cid:X}, {data.hex()}): " + traceback.format_exc(limit=3)
+            )
 
     def deadline() -> None:
         try:
@@ -453,36 +480,50 @@ def campaign(frames: int = 100_000, seed: int = 1, cfg: Config | None = None,
     return res
 
 
-def _tally(st: ControllerStation, checker: OutputChecker, oracle: PoisonOracle,
-           res: FuzzResult) -> None:
+def _tally(
+    st: ControllerStation, checker: OutputChecker, oracle: PoisonOracle, res: FuzzResult
+) -> None:
     """Fill ``res`` with the station's receive outcomes, cycle counts and poisoned
     estimator states, and flag outcomes that do not add up to the frames fed."""
     err = st.error_counts()
     total = sum(c.stats.frames for c in st.checks.values())
     accepted = sum(c.stats.accepted for c in st.checks.values())
     res.outcomes = {
-        "accepted": accepted, "dlc_error": err["dlc_errors"], "crc_error": err["crc_errors"],
-        "counter_repeated": err["counter_repeated"], "range_error": err["range_errors"],
-        "unknown_id": st.stats.unknown_frames, "tx_id_conflict": st.stats.tx_id_conflicts,
+        "accepted": accepted,
+        "dlc_error": err["dlc_errors"],
+        "crc_error": err["crc_errors"],
+        "counter_repeated": err["counter_repeated"],
+        "range_error": err["range_errors"],
+        "unknown_id": st.stats.unknown_frames,
+        "tx_id_conflict": st.stats.tx_id_conflicts,
         "counter_jumps (taken)": err["counter_jumps"],
-        "checked_total": total}
+        "checked_total": total,
+    }
     if total + st.stats.unknown_frames + st.stats.tx_id_conflicts != res.frames:
         res.violations.append("receive outcomes do not add up to the frames fed")
     res.torque_frames, res.max_abs_torque = checker.torque_frames, checker.max_abs_torque
     res.poisoned = oracle.count
     res.violations += [f"poisoned: {e}" for e in oracle.examples]
     s = st.stats
-    res.cycles = {"total": s.cycles, "late": s.deadline_cycles,
-                  "safe_stop": s.safe_stop_cycles, "degraded": s.degraded_cycles,
-                  "normal": s.cycles - s.safe_stop_cycles - s.degraded_cycles}
+    res.cycles = {
+        "total": s.cycles,
+        "late": s.deadline_cycles,
+        "safe_stop": s.safe_stop_cycles,
+        "degraded": s.degraded_cycles,
+        "normal": s.cycles - s.safe_stop_cycles - s.degraded_cycles,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=1_000_000)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--config", type=Path, default=None,
-                    help="configuration (default: the packaged fpev4_sawyer.yaml)")
+    ap.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="configuration (default: the packaged fpev4_sawyer.yaml)",
+    )
     args = ap.parse_args(argv)
     cfg = load_config(args.config or PACKAGE_DATA / "fpev4_sawyer.yaml")
     res = campaign(args.frames, args.seed, cfg)

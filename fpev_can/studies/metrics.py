@@ -17,8 +17,9 @@ def abs_max(x: np.ndarray) -> float:
     return float(np.abs(x).max()) if len(x) else float("nan")
 
 
-def settled_metrics(tr: Trajectory, target: float, window_s: tuple[float, float], *,
-                    with_err_rms: bool = False) -> dict[str, float]:
+def settled_metrics(
+    tr: Trajectory, target: float, window_s: tuple[float, float], *, with_err_rms: bool = False
+) -> dict[str, float]:
     """How well wheel 0's true slip ratio holds ``target`` in ``window_s`` = (lo, hi), inclusive.
 
     Peak slip over the whole run; mean, peak-to-peak and largest ``|lambda - target|`` in
@@ -28,10 +29,13 @@ def settled_metrics(tr: Trajectory, target: float, window_s: tuple[float, float]
     lo, hi = window_s
     win = (tr.t >= lo) & (tr.t <= hi)
     lam = tr.slip_true[win, 0]
-    out = {"lambda_target": target, "lambda_peak": float(tr.slip_true[:, 0].max()),
-           "lambda_mean_settled": float(lam.mean()),
-           "lambda_pp_settled": float(np.ptp(lam)),
-           "lambda_err_max_settled": float(np.abs(lam - target).max())}
+    out = {
+        "lambda_target": target,
+        "lambda_peak": float(tr.slip_true[:, 0].max()),
+        "lambda_mean_settled": float(lam.mean()),
+        "lambda_pp_settled": float(np.ptp(lam)),
+        "lambda_err_max_settled": float(np.abs(lam - target).max()),
+    }
     if with_err_rms:
         out["lambda_err_rms_settled"] = rms(lam - target)
     out["lambda_est_err_rms_settled"] = rms(lam - tr.slip_est[win, 0])

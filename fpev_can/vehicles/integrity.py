@@ -35,16 +35,18 @@ NO_CHECKER = "none"
 
 def register(name: str) -> Callable[[Checker], Checker]:
     """Decorator: make ``checker`` available to profiles as ``name``."""
+
     def add(checker: Checker) -> Checker:
         CHECKERS[name] = checker
         return checker
+
     return add
 
 
 @register("crc8_j1850")
 def crc8_j1850_checksum(frame_id: int, payload: bytes, byte: int) -> int:
     """This project's E2E CRC-8 SAE J1850 over data ID and payload without the CRC byte."""
-    return e2e_crc(frame_id, payload[:byte] + payload[byte + 1:])
+    return e2e_crc(frame_id, payload[:byte] + payload[byte + 1 :])
 
 
 @register("toyota")
@@ -62,8 +64,10 @@ def checksum_byte(mc: MessageCodec, signal: str) -> int:
     whole, byte-aligned byte."""
     sig = mc.message.get_signal_by_name(signal)
     if sig.length != 8 or sig.start % 8 != (7 if sig.byte_order == "big_endian" else 0):
-        raise DbcError(f"{mc.name}.{signal} must be one whole byte to hold a checksum "
-                       f"(it is {sig.length} bits from bit {sig.start})")
+        raise DbcError(
+            f"{mc.name}.{signal} must be one whole byte to hold a checksum "
+            f"(it is {sig.length} bits from bit {sig.start})"
+        )
     return sig.start // 8
 
 
@@ -82,29 +86,37 @@ class FrameGuard:
     i_checksum: int | None
     decode: Callable[[bytes], tuple[Value, ...] | None]
 
-    def __init__(self, mc: MessageCodec, checker: str, checksum: str | None,
-                 counter: str | None) -> None:
+    def __init__(
+        self, mc: MessageCodec, checker: str, checksum: str | None, counter: str | None
+    ) -> None:
         self.mc = mc
         self._payload: list[int] | None = None  # fast path: payload signals' indices
         self.i_counter = mc.signal_index(counter) if counter else None
         if counter and mc.message.get_signal_by_name(counter).length != 4:
-            raise DbcError(f"{mc.name}.{counter} has "
-                           f"{mc.message.get_signal_by_name(counter).length} bits; the rolling "
-                           f"counter is 4 bits (0..{COUNTER_MODULO - 1})")
+            raise DbcError(
+                f"{mc.name}.{counter} has "
+                f"{mc.message.get_signal_by_name(counter).length} bits; the rolling "
+                f"counter is 4 bits (0..{COUNTER_MODULO - 1})"
+            )
         if checker == NO_CHECKER:
             self.checker, self.byte, self.i_checksum = None, None, None
             self.decode = mc.decode
             return
         if checker not in CHECKERS:
-            raise DbcError(f"{mc.name}: unknown checker {checker!r} (known: "
-                           f"{', '.join([NO_CHECKER, *CHECKERS])})")
+            raise DbcError(
+                f"{mc.name}: unknown checker {checker!r} (known: "
+                f"{', '.join([NO_CHECKER, *CHECKERS])})"
+            )
         if not checksum:
             raise DbcError(f"{mc.name}: checker {checker} needs the checksum signal")
         self.checker = CHECKERS[checker]
         self.i_checksum = mc.signal_index(checksum)
         self.byte = checksum_byte(mc, checksum)
-        if (checker, checksum, counter) == ("crc8_j1850", CRC_SIGNAL, COUNTER_SIGNAL) \
-                and mc.has_e2e:
+        if (checker, checksum, counter) == (
+            "crc8_j1850",
+            CRC_SIGNAL,
+            COUNTER_SIGNAL,
+        ) and mc.has_e2e:
             self.decode = mc.decode_e2e  # the codec's generated CRC check: the fast path
             self._payload = [mc.signal_index(n) for n in mc.payload_names]
         else:
@@ -112,8 +124,7 @@ class FrameGuard:
 
     def _checked_decode(self, data: bytes) -> tuple[Value, ...] | None:
         checker, b = self.checker, self.byte
-        if checker is not None and b is not None and data[b] != checker(self.mc.frame_id,
-                                                                         data, b):
+        if checker is not None and b is not None and data[b] != checker(self.mc.frame_id, data, b):
             return None
         return self.mc.decode(data)
 
@@ -129,4 +140,4 @@ class FrameGuard:
         values[self.i_checksum] = 0
         data = self.mc.encode(values)
         b = self.byte
-        return data[:b] + bytes((self.checker(self.mc.frame_id, data, b),)) + data[b + 1:]
+        return data[:b] + bytes((self.checker(self.mc.frame_id, data, b),)) + data[b + 1 :]

@@ -30,8 +30,7 @@ DEFAULT_PROFILE = PACKAGE_DATA / "vehicles" / "fpev4.yaml"
 #: ``m/s`` is the tyre's surface speed: the factor is further divided by the tyre radius.
 UNITS: dict[str, dict[str, float]] = {
     "position": {"count": 1.0, "counts": 1.0, "": 1.0},
-    "wheel_speed": {"rad/s": 1.0, "rpm": math.tau / 60.0,
-                    "km/h": 1.0 / 3.6, "m/s": 1.0},
+    "wheel_speed": {"rad/s": 1.0, "rpm": math.tau / 60.0, "km/h": 1.0 / 3.6, "m/s": 1.0},
     "acceleration": {"m/s^2": 1.0, "m/s2": 1.0, "m/s²": 1.0, "g": 9.80665},
     "torque": {"Nm": 1.0, "N.m": 1.0, "N·m": 1.0, "kNm": 1000.0},
     "speed": {"m/s": 1.0, "km/h": 1.0 / 3.6},
@@ -73,11 +72,11 @@ class Inputs:
     wheels: dict[str, WheelSource] = field(default_factory=dict)
     accel_x: Binding | None = None
     driver_torque: Binding | None = None
-    slip_target: Binding | None = None       # absent: controller.slip_target
-    enable: Binding | None = None            # absent: slip control always enabled
-    reference_speed: Binding | None = None   # the car's own speed, for comparison only
-    accel_y: Binding | None = None           # not used by the estimator: the simulated
-    yaw_rate: Binding | None = None          # vehicle fills them in the acceleration frame
+    slip_target: Binding | None = None  # absent: controller.slip_target
+    enable: Binding | None = None  # absent: slip control always enabled
+    reference_speed: Binding | None = None  # the car's own speed, for comparison only
+    accel_y: Binding | None = None  # not used by the estimator: the simulated
+    yaw_rate: Binding | None = None  # vehicle fills them in the acceleration frame
 
 
 @dataclass(frozen=True)
@@ -152,14 +151,16 @@ def _validate(p: VehicleProfile) -> None:
     for key, names in (("wheels", p.wheels), ("driven", p.driven)):
         bad = [w for w in names if w not in WHEELS]
         if bad or len(set(names)) != len(names) or not names:
-            raise ConfigError(f"{key}: must be distinct wheels of {', '.join(WHEELS)}, "
-                              f"got {list(names)}")
+            raise ConfigError(
+                f"{key}: must be distinct wheels of {', '.join(WHEELS)}, got {list(names)}"
+            )
     if not set(p.driven) <= set(p.wheels):
         raise ConfigError(f"driven: {sorted(set(p.driven) - set(p.wheels))} not in wheels")
     ins, outs = p.inputs, p.outputs
     if set(ins.wheels) != set(p.wheels):
-        raise ConfigError(f"inputs.wheels: needs exactly the wheels {list(p.wheels)}, "
-                          f"got {list(ins.wheels)}")
+        raise ConfigError(
+            f"inputs.wheels: needs exactly the wheels {list(p.wheels)}, got {list(ins.wheels)}"
+        )
     for w, src in ins.wheels.items():
         key = f"inputs.wheels.{w}"
         if (src.position is None) == (src.speed is None):
@@ -176,9 +177,11 @@ def _validate(p: VehicleProfile) -> None:
     for name in ("slip_target", "enable", "reference_speed", "accel_y", "yaw_rate"):
         _check_binding(getattr(ins, name), f"inputs.{name}", required=False)
     if not observe_only and set(outs.torque) != set(p.driven):
-        raise ConfigError(f"outputs.torque: needs exactly the driven wheels "
-                          f"{list(p.driven)}, got {list(outs.torque)} (or none at all: "
-                          "observe only)")
+        raise ConfigError(
+            f"outputs.torque: needs exactly the driven wheels "
+            f"{list(p.driven)}, got {list(outs.torque)} (or none at all: "
+            "observe only)"
+        )
     for w, b in outs.torque.items():
         _check_binding(b, f"outputs.torque.{w}")
     for i, b in enumerate(outs.mode):
@@ -189,14 +192,19 @@ def _validate(p: VehicleProfile) -> None:
         if w not in p.wheels:
             raise ConfigError(f"outputs.slip.{w}: not one of the wheels {list(p.wheels)}")
         _check_binding(b, f"outputs.slip.{w}")
-    for key, spec in (("integrity", p.integrity),
-                      *((f"messages.{m}", s) for m, s in p.messages.items())):
+    for key, spec in (
+        ("integrity", p.integrity),
+        *((f"messages.{m}", s) for m, s in p.messages.items()),
+    ):
         if spec.checker != NO_CHECKER and spec.checker not in CHECKERS:
-            raise ConfigError(f"{key}.checker: unknown checker {spec.checker!r} (known: "
-                              f"{', '.join([NO_CHECKER, *CHECKERS])})")
+            raise ConfigError(
+                f"{key}.checker: unknown checker {spec.checker!r} (known: "
+                f"{', '.join([NO_CHECKER, *CHECKERS])})"
+            )
         if spec.checker != NO_CHECKER and not spec.checksum:
-            raise ConfigError(f"{key}.checksum: checker {spec.checker} needs the signal "
-                              "that holds the checksum")
+            raise ConfigError(
+                f"{key}.checksum: checker {spec.checker} needs the signal that holds the checksum"
+            )
         if spec.rate_hz is not None and spec.rate_hz <= 0:
             raise ConfigError(f"{key}.rate_hz: must be > 0, got {spec.rate_hz}")
 

@@ -35,11 +35,13 @@ Adding the two-process fpev-can test (``sim`` and ``run`` in lockstep on vcan0)
     2. ``tests/vm/test_vm_lockstep.py`` (the host side)::
 
            import pytest
+
            pytestmark = [pytest.mark.vm, pytest.mark.vm_step("lockstep")]
+
 
            def test_lockstep_run(vm_session):
                step = vm_session.step("lockstep")
-               step.check()                       # fails with the step's log if rc != 0
+               step.check()  # fails with the step's log if rc != 0
                frames = (step.out / "candump.log").read_text().splitlines()
                ...
 
@@ -79,7 +81,8 @@ def vm_out_dir() -> Path:
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line(
-        "markers", "vm_step(name): the VM test needs tests/vm/guest_<name>.sh run in the VM")
+        "markers", "vm_step(name): the VM test needs tests/vm/guest_<name>.sh run in the VM"
+    )
 
 
 def _in_vm_dir(item: pytest.Item) -> bool:
@@ -88,9 +91,14 @@ def _in_vm_dir(item: pytest.Item) -> bool:
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    skip = None if vm_tests_enabled() else pytest.mark.skip(
-        reason="VM test (boots a Linux VM with vcan, ~1-3 min): runs with CI=true or "
-               "FPEV_VM_TEST=1; run it with `make test-vm`")
+    skip = (
+        None
+        if vm_tests_enabled()
+        else pytest.mark.skip(
+            reason="VM test (boots a Linux VM with vcan, ~1-3 min): runs with CI=true or "
+            "FPEV_VM_TEST=1; run it with `make test-vm`"
+        )
+    )
     for item in items:
         if not _in_vm_dir(item):
             continue
@@ -110,7 +118,7 @@ class Step:
 def discover_steps() -> dict[str, Step]:
     steps = {}
     for script in sorted(VM_DIR.glob("guest_*.sh")):
-        name = script.stem[len("guest_"):]
+        name = script.stem[len("guest_") :]
         m = re.search(r"^#\s*vm-timeout:\s*([0-9.]+)", script.read_text(), re.M)
         steps[name] = Step(name, script, float(m.group(1)) if m else DEFAULT_STEP_TIMEOUT)
     return steps
@@ -155,13 +163,19 @@ class StepResult:
     vm_report: str = ""
 
     def describe(self, tail: int = 60) -> str:
-        status = ("did not finish" if self.returncode is None else
-                  "timed out in the guest" if self.returncode == 124 else
-                  f"exit {self.returncode}")
+        status = (
+            "did not finish"
+            if self.returncode is None
+            else "timed out in the guest"
+            if self.returncode == 124
+            else f"exit {self.returncode}"
+        )
         text = [f"VM step {self.name}: {status}; files in {self.out}"]
         if self.log.strip():
-            text += [f"--- {self.name}/log (last {tail} lines) ---",
-                     *self.log.rstrip().splitlines()[-tail:]]
+            text += [
+                f"--- {self.name}/log (last {tail} lines) ---",
+                *self.log.rstrip().splitlines()[-tail:],
+            ]
         if self.returncode is None and self.vm_report:
             text += ["--- VM ---", self.vm_report]
         return "\n".join(text)
@@ -190,16 +204,26 @@ class VmSession:
     def step(self, name: str, must_finish: bool = True) -> StepResult:
         """The finished step ``name``; fails the test if it never finished."""
         if name not in self.steps_run:
-            pytest.fail(f"VM step {name!r} was not run: is there a tests/vm/guest_{name}.sh, "
-                        f"and does the test carry @pytest.mark.vm_step({name!r})?", pytrace=False)
+            pytest.fail(
+                f"VM step {name!r} was not run: is there a tests/vm/guest_{name}.sh, "
+                f"and does the test carry @pytest.mark.vm_step({name!r})?",
+                pytrace=False,
+            )
         d = self.out / "steps" / name
         rc = self._read(d / "rc").strip()
         times = self._read(d / "times").split()
         seconds = float(times[1]) - float(times[0]) if len(times) == 2 else None
-        step = StepResult(name, d, int(rc) if re.fullmatch(r"-?\d+", rc) else None,
-                          self._read(d / "log"), seconds, self.result.describe()
-                          + ("\n(set FPEV_VM_TIMEOUT=<seconds> to allow longer)"
-                             if self.result.timed_out else ""))
+        step = StepResult(
+            name,
+            d,
+            int(rc) if re.fullmatch(r"-?\d+", rc) else None,
+            self._read(d / "log"),
+            seconds,
+            self.result.describe()
+            + (
+                "\n(set FPEV_VM_TIMEOUT=<seconds> to allow longer)" if self.result.timed_out else ""
+            ),
+        )
         if step.returncode is None and must_finish:
             pytest.fail(step.describe(), pytrace=False)
         return step
@@ -208,10 +232,21 @@ class VmSession:
 def _summary(session: VmSession) -> str:
     r = session.result
     boot = f"{r.boot_s:.0f} s" if r.boot_s is not None else "?"
-    setup = ("ok" if r.returncode == 0 else "FAILED" if r.returncode is not None else
-             "timed out" if r.timed_out else "did not finish")
-    lines = [(f"VM: {r.elapsed:.0f} s in all (boot+shutdown {boot}), "
-             f"vcan0 setup {setup}; files in {session.out}")]
+    setup = (
+        "ok"
+        if r.returncode == 0
+        else "FAILED"
+        if r.returncode is not None
+        else "timed out"
+        if r.timed_out
+        else "did not finish"
+    )
+    lines = [
+        (
+            f"VM: {r.elapsed:.0f} s in all (boot+shutdown {boot}), "
+            f"vcan0 setup {setup}; files in {session.out}"
+        )
+    ]
     for name in session.steps_run:
         s = session.step(name, must_finish=False)
         status = "did not finish" if s.returncode is None else f"exit {s.returncode}"
@@ -234,24 +269,33 @@ def vm_session(request: pytest.FixtureRequest) -> VmSession:
         pytest.skip(reason)
 
     available = discover_steps()
-    wanted = sorted({name for item in request.session.items
-                     for mark in item.iter_markers("vm_step") for name in mark.args},
-                    key=lambda n: (n != "smoke", n))  # smoke first: it checks the bus itself
+    wanted = sorted(
+        {
+            name
+            for item in request.session.items
+            for mark in item.iter_markers("vm_step")
+            for name in mark.args
+        },
+        key=lambda n: (n != "smoke", n),
+    )  # smoke first: it checks the bus itself
     steps = [available[n] for n in wanted if n in available]
 
     out = vm_out_dir()
     out.mkdir(parents=True, exist_ok=True)
     shutil.rmtree(out / "steps", ignore_errors=True)
-    timeout = float(os.environ.get("FPEV_VM_TIMEOUT") or
-                    BOOT_ALLOWANCE + sum(s.timeout_s + 15 for s in steps))
+    timeout = float(
+        os.environ.get("FPEV_VM_TIMEOUT") or BOOT_ALLOWANCE + sum(s.timeout_s + 15 for s in steps)
+    )
     result = harness.run_in_vm(guest_driver(steps), out, timeout)
     session = VmSession(out, result, [s.name for s in steps])
     summary = _summary(session)
     (out / "summary.txt").write_text(summary + "\n")
     request.config.stash[_SUMMARY] = summary  # printed at the end of the run
     if result.returncode is not None and result.returncode != 0:
-        pytest.fail("VM setup failed: tools/vcan-up.sh vcan0 in the guest:\n"
-                    + session.setup_log(), pytrace=False)
+        pytest.fail(
+            "VM setup failed: tools/vcan-up.sh vcan0 in the guest:\n" + session.setup_log(),
+            pytrace=False,
+        )
     return session
 
 

@@ -58,8 +58,17 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["VmResult", "VmUnavailable", "KernelImage", "find_kernel", "find_vng",
-           "missing_prerequisites", "unavailable_reason", "run_in_vm", "vng_command"]
+__all__ = [
+    "VmResult",
+    "VmUnavailable",
+    "KernelImage",
+    "find_kernel",
+    "find_vng",
+    "missing_prerequisites",
+    "unavailable_reason",
+    "run_in_vm",
+    "vng_command",
+]
 
 REPO = Path(__file__).resolve().parents[2]
 PACKAGE_DIR = REPO / "fpev_can"
@@ -72,7 +81,10 @@ SETUP_LOG_FILE, LOCK_FILE = "vm-setup.log", "vm.lock"
 #: Host tools the guest uses (it sees the host's /usr); virtme-ng needs busybox for its
 #: initramfs.
 GUEST_TOOLS = {
-    "candump": "can-utils", "cansend": "can-utils", "ip": "iproute2", "modprobe": "kmod",
+    "candump": "can-utils",
+    "cansend": "can-utils",
+    "ip": "iproute2",
+    "modprobe": "kmod",
     "timeout": "coreutils",
 }
 BUSYBOX_NAMES = ("busybox-static", "busybox.static", "busybox")
@@ -86,7 +98,8 @@ GUEST_MODULE_BLACKLIST = (
     "ghash_clmulni_intel,sha512_ssse3,sha256_ssse3,sha1_ssse3,aesni_intel,crypto_simd,"
     "cryptd,sr_mod,cdrom,sg,iTCO_wdt,intel_pmc_bxt,iTCO_vendor_support,ahci,libahci,"
     "libata,psmouse,evdev,serio_raw,i2c_i801,i2c_smbus,lpc_ich,pcspkr,intel_rapl_msr,"
-    "intel_rapl_common,powernow_k8,joydev,floppy")
+    "intel_rapl_common,powernow_k8,joydev,floppy"
+)
 
 
 class VmUnavailable(RuntimeError):
@@ -135,19 +148,30 @@ class VmResult:
     def describe(self, tail: int = 40) -> str:
         """A failure report: status, timings, the last lines of the log and the console."""
         if self.returncode is None:
-            status = ("timed out (QEMU killed)" if self.timed_out else
-                      f"the guest script did not finish (vng exit {self.vng_returncode})")
+            status = (
+                "timed out (QEMU killed)"
+                if self.timed_out
+                else f"the guest script did not finish (vng exit {self.vng_returncode})"
+            )
         else:
             status = f"guest script exit {self.returncode}"
         boot = f"{self.boot_s:.1f} s" if self.boot_s is not None else "?"
-        lines = [(f"VM run: {status}; {self.elapsed:.1f} s in all, boot+shutdown {boot}; "
-                 f"files in {self.rwdir}")]
+        lines = [
+            (
+                f"VM run: {status}; {self.elapsed:.1f} s in all, boot+shutdown {boot}; "
+                f"files in {self.rwdir}"
+            )
+        ]
         if self.stdout.strip():
-            lines += [f"--- {LOG_FILE} (last {tail} lines) ---",
-                      *self.stdout.rstrip().splitlines()[-tail:]]
+            lines += [
+                f"--- {LOG_FILE} (last {tail} lines) ---",
+                *self.stdout.rstrip().splitlines()[-tail:],
+            ]
         if self.console.strip() and not self.ok:
-            lines += [f"--- console (last {tail} lines; may be incomplete) ---",
-                      *self.console.rstrip().splitlines()[-tail:]]
+            lines += [
+                f"--- console (last {tail} lines; may be incomplete) ---",
+                *self.console.rstrip().splitlines()[-tail:],
+            ]
         return "\n".join(lines)
 
 
@@ -155,12 +179,13 @@ def _version_key(version: str) -> list:
     return [(0, int(p), "") if p.isdigit() else (1, 0, p) for p in re.split(r"(\d+)", version) if p]
 
 
-def find_kernel(boot: Path = Path("/boot"), modules_root: Path = Path("/lib/modules")
-                ) -> KernelImage | None:
+def find_kernel(
+    boot: Path = Path("/boot"), modules_root: Path = Path("/lib/modules")
+) -> KernelImage | None:
     """The newest ``boot/vmlinuz-<version>`` that has ``/lib/modules/<version>``."""
     found = []
     for image in boot.glob("vmlinuz-*"):
-        version = image.name[len("vmlinuz-"):]
+        version = image.name[len("vmlinuz-") :]
         if (modules_root / version).is_dir():
             found.append(KernelImage(image, version, modules_root / version))
     return max(found, key=lambda k: _version_key(k.version), default=None)
@@ -179,7 +204,7 @@ def _has_vcan_module(kernel: KernelImage) -> bool:
 def find_vng() -> Path | None:
     """``vng`` next to this interpreter (the venv), else on PATH, with ``virtme-run`` beside it."""
     candidates = [Path(sys.executable).parent / "vng"]
-    if (on_path := shutil.which("vng")):
+    if on_path := shutil.which("vng"):
         candidates.append(Path(on_path))
     for vng in candidates:
         if vng.is_file() and os.access(vng, os.X_OK) and (vng.parent / "virtme-run").exists():
@@ -198,29 +223,41 @@ def missing_prerequisites(kernel: KernelImage | None = None) -> list[str]:
     """
     missing = []
     if sys.platform != "linux" or platform.machine() != "x86_64":
-        return [(f"the VM harness supports x86_64 Linux hosts only (this is "
-                f"{sys.platform}/{platform.machine()})")]
+        return [
+            (
+                f"the VM harness supports x86_64 Linux hosts only (this is "
+                f"{sys.platform}/{platform.machine()})"
+            )
+        ]
     if find_vng() is None:
-        missing.append(f"vng (virtme-ng) with virtme-run beside it: "
-                       f"{Path(sys.executable).parent}/pip install 'virtme-ng>=1.30' "
-                       "(the project's `vm` extra)")
+        missing.append(
+            f"vng (virtme-ng) with virtme-run beside it: "
+            f"{Path(sys.executable).parent}/pip install 'virtme-ng>=1.30' "
+            "(the project's `vm` extra)"
+        )
     if _which("qemu-system-x86_64") is None:
         missing.append("qemu-system-x86_64: apt-get install qemu-system-x86")
     kernel = kernel or find_kernel()
     if kernel is None:
-        missing.append("a kernel image /boot/vmlinuz-<version> with /lib/modules/<version>: "
-                       "apt-get install linux-image-amd64")
+        missing.append(
+            "a kernel image /boot/vmlinuz-<version> with /lib/modules/<version>: "
+            "apt-get install linux-image-amd64"
+        )
     else:
         if not os.access(kernel.path, os.R_OK):
-            missing.append(f"{kernel.path} is not readable by this user "
-                           f"(e.g. sudo chmod 0644 {kernel.path})")
+            missing.append(
+                f"{kernel.path} is not readable by this user (e.g. sudo chmod 0644 {kernel.path})"
+            )
         if not _has_vcan_module(kernel):
-            missing.append(f"the vcan module for kernel {kernel.version} "
-                           f"({kernel.modules}/kernel/drivers/net/can/vcan.ko*): install "
-                           "Debian's linux-image-amd64")
+            missing.append(
+                f"the vcan module for kernel {kernel.version} "
+                f"({kernel.modules}/kernel/drivers/net/can/vcan.ko*): install "
+                "Debian's linux-image-amd64"
+            )
     if not any(_which(n) for n in BUSYBOX_NAMES):
-        missing.append("busybox (virtme-ng builds its initramfs with it): "
-                       "apt-get install busybox-static")
+        missing.append(
+            "busybox (virtme-ng builds its initramfs with it): apt-get install busybox-static"
+        )
     by_package: dict[str, list[str]] = {}
     for tool, package in GUEST_TOOLS.items():
         if _which(tool) is None:
@@ -270,7 +307,7 @@ def _wrapper(rwdir: Path, cached: list[str], env: dict[str, str], cwd: Path) -> 
         f"out={out}",
         'echo "start $(cut -d" " -f1 /proc/uptime)" > "$out/vm-times"',
         f"export PATH={venv_bin}:{_SBIN_PATH}",
-        f"export VIRTUAL_ENV={q(sys.prefix)} FPEV_VM_OUT=\"$out\" FPEV_REPO={q(str(REPO))}",
+        f'export VIRTUAL_ENV={q(sys.prefix)} FPEV_VM_OUT="$out" FPEV_REPO={q(str(REPO))}',
         "export FPEV_IN_VM=1 LANG=C.UTF-8 PYTHONUNBUFFERED=1 PYTHONDONTWRITEBYTECODE=1",
         # Only the overlays (/tmp, ...) are writable outside rwdir.
         "export HOME=/tmp/vm-home MPLCONFIGDIR=/tmp/vm-home/mpl XDG_CACHE_HOME=/tmp/vm-home/cache",
@@ -281,10 +318,14 @@ def _wrapper(rwdir: Path, cached: list[str], env: dict[str, str], cwd: Path) -> 
     if cached:
         lines += [
             "  mkdir -p /run/fpev-host",
-            (f"  if mount -t 9p -o ro,trans=virtio,version=9p2000.L,access=any,msize=524288,"
-            f"cache=loose {_GUEST_9P_TAG} /run/fpev-host; then"),
-            *[f"    mount --bind /run/fpev-host{q(d)} {q(d)} && echo cached {q(d)}"
-              for d in cached],
+            (
+                f"  if mount -t 9p -o ro,trans=virtio,version=9p2000.L,access=any,msize=524288,"
+                f"cache=loose {_GUEST_9P_TAG} /run/fpev-host; then"
+            ),
+            *[
+                f"    mount --bind /run/fpev-host{q(d)} {q(d)} && echo cached {q(d)}"
+                for d in cached
+            ],
             "  else echo 'no cached mount; Python will be slower'; fi",
         ]
     lines += [
@@ -302,18 +343,40 @@ def _wrapper(rwdir: Path, cached: list[str], env: dict[str, str], cwd: Path) -> 
     return "\n".join(lines) + "\n"
 
 
-def vng_command(kernel: KernelImage, vng: Path, rwdir: Path, wrapper: Path, *,
-                cpus: int = 2, memory: str = "2G", cached: bool = True) -> list[str]:
+def vng_command(
+    kernel: KernelImage,
+    vng: Path,
+    rwdir: Path,
+    wrapper: Path,
+    *,
+    cpus: int = 2,
+    memory: str = "2G",
+    cached: bool = True,
+) -> list[str]:
     """The vng invocation (without the PATH it needs: vng's own folder first)."""
-    cmd = [str(vng), "-r", str(kernel.path), "--disable-kvm", "--force-9p",
-           "--cpus", str(cpus), "--memory", memory, "--user", "root",
-           f"--rwdir={rwdir}",
-           # Kernel log on the console (console.log) to debug boots that fail.
-           "--verbose", f"--append=module_blacklist={GUEST_MODULE_BLACKLIST}"]
+    cmd = [
+        str(vng),
+        "-r",
+        str(kernel.path),
+        "--disable-kvm",
+        "--force-9p",
+        "--cpus",
+        str(cpus),
+        "--memory",
+        memory,
+        "--user",
+        "root",
+        f"--rwdir={rwdir}",
+        # Kernel log on the console (console.log) to debug boots that fail.
+        "--verbose",
+        f"--append=module_blacklist={GUEST_MODULE_BLACKLIST}",
+    ]
     if cached:
-        cmd.append(f"--qemu-opts=-fsdev local,id=fpevhost,path=/,security_model=none,"
-                   f"readonly=on,multidevs=remap -device virtio-9p-pci,fsdev=fpevhost,"
-                   f"mount_tag={_GUEST_9P_TAG}")
+        cmd.append(
+            f"--qemu-opts=-fsdev local,id=fpevhost,path=/,security_model=none,"
+            f"readonly=on,multidevs=remap -device virtio-9p-pci,fsdev=fpevhost,"
+            f"mount_tag={_GUEST_9P_TAG}"
+        )
     cmd += ["--exec", f"/bin/bash {wrapper}"]
     return cmd
 
@@ -350,10 +413,18 @@ def _kill_group(proc: subprocess.Popen) -> None:
             continue
 
 
-def run_in_vm(script: str, rwdir: Path, timeout_s: float, *, cpus: int = 2,
-              memory: str = "2G", env: dict[str, str] | None = None,
-              cwd: Path = REPO, kernel: KernelImage | None = None,
-              cached: bool = True) -> VmResult:
+def run_in_vm(
+    script: str,
+    rwdir: Path,
+    timeout_s: float,
+    *,
+    cpus: int = 2,
+    memory: str = "2G",
+    env: dict[str, str] | None = None,
+    cwd: Path = REPO,
+    kernel: KernelImage | None = None,
+    cached: bool = True,
+) -> VmResult:
     """Boot the VM, run ``script`` with bash as root in ``cwd``, return its result.
 
     ``rwdir`` (created if needed; absolute path without spaces, commas or '=') is the
@@ -371,24 +442,30 @@ def run_in_vm(script: str, rwdir: Path, timeout_s: float, *, cpus: int = 2,
     rwdir = _check_rwdir(rwdir)
     with open(rwdir / LOCK_FILE, "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        for name in (LOG_FILE, RC_FILE, RC_FILE + ".tmp", TIMES_FILE, CONSOLE_FILE,
-                     SETUP_LOG_FILE):
+        for name in (LOG_FILE, RC_FILE, RC_FILE + ".tmp", TIMES_FILE, CONSOLE_FILE, SETUP_LOG_FILE):
             (rwdir / name).unlink(missing_ok=True)
         cached_dirs = _cached_dirs(rwdir) if cached else []
         (rwdir / SCRIPT_FILE).write_text(script if script.endswith("\n") else script + "\n")
         wrapper = rwdir / WRAPPER_FILE
         wrapper.write_text(_wrapper(rwdir, cached_dirs, dict(env or {}), Path(cwd)))
         _precompile()
-        cmd = vng_command(kernel, vng, rwdir, wrapper, cpus=cpus, memory=memory,
-                          cached=bool(cached_dirs))
+        cmd = vng_command(
+            kernel, vng, rwdir, wrapper, cpus=cpus, memory=memory, cached=bool(cached_dirs)
+        )
         host_env = dict(os.environ, PATH=f"{vng.parent}:{os.environ.get('PATH', _SBIN_PATH)}")
         t0 = time.monotonic()
         timed_out = False
         # Own session: on timeout the whole group (vng, QEMU) is killed, nothing else.
         with open(rwdir / CONSOLE_FILE, "wb") as console:
-            proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=console,
-                                    stderr=subprocess.STDOUT, cwd=str(cwd), env=host_env,
-                                    start_new_session=True)
+            proc = subprocess.Popen(
+                cmd,
+                stdin=subprocess.DEVNULL,
+                stdout=console,
+                stderr=subprocess.STDOUT,
+                cwd=str(cwd),
+                env=host_env,
+                start_new_session=True,
+            )
             try:
                 proc.wait(timeout=timeout_s)
             except subprocess.TimeoutExpired:
@@ -409,11 +486,11 @@ def run_in_vm(script: str, rwdir: Path, timeout_s: float, *, cpus: int = 2,
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="tests/vm/harness.py",
-                                description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="tests/vm/harness.py", description=__doc__.split("\n")[0])
     p.add_argument("--check", action="store_true", help="only report missing prerequisites")
-    p.add_argument("--rwdir", type=Path,
-                   default=Path(os.environ.get("FPEV_VM_OUT") or REPO / "vm-out"))
+    p.add_argument(
+        "--rwdir", type=Path, default=Path(os.environ.get("FPEV_VM_OUT") or REPO / "vm-out")
+    )
     p.add_argument("--timeout", type=float, default=300.0)
     p.add_argument("--no-cache", action="store_true", help="do not use the page-cached 9p mount")
     g = p.add_mutually_exclusive_group()

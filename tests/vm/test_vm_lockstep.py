@@ -38,10 +38,15 @@ def run(vm_session):
     with open(step.out / "sim" / "trajectory.csv") as f:
         truth = list(csv.DictReader(f))
     injections = [line.split() for line in (step.out / "injections.txt").read_text().splitlines()]
-    return {"step": step, "frames": list(frames.iter_frames()), "db": db, "truth": truth,
-            "ctrl": json.loads((step.out / "ctrl_summary.json").read_text()),
-            "sim": json.loads((step.out / "sim" / "vehicle_summary.json").read_text()),
-            "injections": injections}
+    return {
+        "step": step,
+        "frames": list(frames.iter_frames()),
+        "db": db,
+        "truth": truth,
+        "ctrl": json.loads((step.out / "ctrl_summary.json").read_text()),
+        "sim": json.loads((step.out / "sim" / "vehicle_summary.json").read_text()),
+        "injections": injections,
+    }
 
 
 def _controller_torque(run):
@@ -51,7 +56,7 @@ def _controller_torque(run):
 def test_every_torque_frame_has_right_crc_and_counter_and_no_cycle_lost(run):
     db = run["db"]
     torque = _controller_torque(run)
-    assert len(torque) == CYCLES + 1            # one per cycle, and zero torque on exit
+    assert len(torque) == CYCLES + 1  # one per cycle, and zero torque on exit
     counters = []
     for _, data in torque:
         sig = db.decode_message(TORQUE, data, decode_choices=False)
@@ -67,7 +72,7 @@ def test_every_torque_frame_has_right_crc_and_counter_and_no_cycle_lost(run):
 def test_slip_reached_and_held_its_target(run):
     t = np.array([float(r["t"]) for r in run["truth"]])
     slip = np.array([float(r["slip_FL"]) for r in run["truth"]])
-    held = (t >= 0.3) & (t < 0.74)             # before the spoofed frame forces zero torque
+    held = (t >= 0.3) & (t < 0.74)  # before the spoofed frame forces zero torque
     assert abs(slip[held].mean() - 0.2) < 0.05 and slip[held].max() < 0.3
     # the controller's own estimate, as CTRL_SLIP carried it on the bus
     db = run["db"]
@@ -79,7 +84,7 @@ def test_slip_reached_and_held_its_target(run):
 def _status_after(run, index, within_cycles=20):
     """Fault names of the CTRL_STATUS frames in the next ``within_cycles`` torque frames."""
     db, seen, torques = run["db"], set(), 0
-    for _, cid, d in run["frames"][index + 1:]:
+    for _, cid, d in run["frames"][index + 1 :]:
         if cid == TORQUE:
             torques += 1
             if torques > within_cycles:
@@ -89,18 +94,24 @@ def _status_after(run, index, within_cycles=20):
     return seen
 
 
-@pytest.mark.parametrize(("name", "fault", "counter"), [
-    ("bad_crc", "CRC_ERROR", "crc_errors"),
-    ("stale_counter", "COUNTER_ERROR", "counter_errors"),
-    ("wrong_dlc", "DLC_ERROR", "dlc_errors"),
-    ("tx_id_spoof", "TX_ID_CONFLICT", "tx_id_conflicts"),
-])
+@pytest.mark.parametrize(
+    ("name", "fault", "counter"),
+    [
+        ("bad_crc", "CRC_ERROR", "crc_errors"),
+        ("stale_counter", "COUNTER_ERROR", "counter_errors"),
+        ("wrong_dlc", "DLC_ERROR", "dlc_errors"),
+        ("tx_id_spoof", "TX_ID_CONFLICT", "tx_id_conflicts"),
+    ],
+)
 def test_injected_fault_is_counted_reported_and_survived(run, name, fault, counter):
     frames = run["frames"]
     line = next(x for x in run["injections"] if x[0] == name)
     cid, data = int(line[1].split("#")[0], 16), bytes.fromhex(line[1].split("#")[1])
-    index = next(i for i, (_, c, d) in enumerate(frames) if c == cid and d == data
-                 and (name != "stale_counter" or i > 0.4 * len(frames)))
+    index = next(
+        i
+        for i, (_, c, d) in enumerate(frames)
+        if c == cid and d == data and (name != "stale_counter" or i > 0.4 * len(frames))
+    )
     assert fault in _status_after(run, index)
     assert run["ctrl"][counter] >= 1
     # it kept running: torque commands continue to the end of the run
@@ -110,8 +121,11 @@ def test_injected_fault_is_counted_reported_and_survived(run, name, fault, count
 def test_spoofed_torque_id_gives_safe_torque_then_recovers(run):
     db, frames = run["db"], run["frames"]
     index = next(i for i, (_, c, d) in enumerate(frames) if c == TORQUE and d == SPOOF)
-    after = [db.decode_message(TORQUE, d, decode_choices=False)
-             for _, c, d in frames[index + 1:] if c == TORQUE][:200]
+    after = [
+        db.decode_message(TORQUE, d, decode_choices=False)
+        for _, c, d in frames[index + 1 :]
+        if c == TORQUE
+    ][:200]
     modes = [m["MODE"] for m in after]
     assert modes[1] == MODE_SAFE_STOP
     assert all(m["TQ_FL"] == 0 for m in after[1:40])
@@ -124,13 +138,19 @@ def test_summary_table(run, capsys):
     t = np.array([float(r["t"]) for r in run["truth"]])
     slip = np.array([float(r["slip_FL"]) for r in run["truth"]])
     held = (t >= 0.3) & (t < 0.74)
-    rows = [("frames captured", len(run["frames"])), ("torque commands", len(torque)),
-            ("controller cycles", c["cycles"]), ("deadline misses", c["deadline_misses"]),
-            ("CRC errors", c["crc_errors"]), ("counter errors", c["counter_errors"]),
-            ("DLC errors", c["dlc_errors"]), ("TX ID conflicts", c["tx_id_conflicts"]),
-            ("lockstep timeouts", s["lockstep_timeouts"]),
-            ("slip FL mean 0.3-0.74 s", round(float(slip[held].mean()), 4)),
-            ("capture", str(run["step"].out / "candump.log"))]
+    rows = [
+        ("frames captured", len(run["frames"])),
+        ("torque commands", len(torque)),
+        ("controller cycles", c["cycles"]),
+        ("deadline misses", c["deadline_misses"]),
+        ("CRC errors", c["crc_errors"]),
+        ("counter errors", c["counter_errors"]),
+        ("DLC errors", c["dlc_errors"]),
+        ("TX ID conflicts", c["tx_id_conflicts"]),
+        ("lockstep timeouts", s["lockstep_timeouts"]),
+        ("slip FL mean 0.3-0.74 s", round(float(slip[held].mean()), 4)),
+        ("capture", str(run["step"].out / "candump.log")),
+    ]
     with capsys.disabled():
         print("\nvcan0 lockstep run (fpev-can run + fpev-can sim, candump -L):")
         for k, v in rows:

@@ -14,7 +14,8 @@ pytestmark = [pytest.mark.vm, pytest.mark.vm_step("smoke")]
 
 # candump -L: "(1700000000.123456) vcan0 123#DEADBEEF"
 _CANDUMP_L = re.compile(
-    r"^\((\d+\.\d+)\)\s+(\S+)\s+([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#([0-9A-Fa-f]*)$")
+    r"^\((\d+\.\d+)\)\s+(\S+)\s+([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#([0-9A-Fa-f]*)$"
+)
 
 
 def parse_candump_l(text: str) -> list[tuple[str, int, bool, str]]:
@@ -57,9 +58,11 @@ def test_vcan0_is_a_vcan_link_and_up(smoke):
 
 
 def test_candump_captures_cansend(candump):
-    for frame in [("vcan0", 0x123, False, "DEADBEEF"),
-                  ("vcan0", 0x1F334455, True, "1122334455667788"),
-                  ("vcan0", 0x7FF, False, "")]:
+    for frame in [
+        ("vcan0", 0x123, False, "DEADBEEF"),
+        ("vcan0", 0x1F334455, True, "1122334455667788"),
+        ("vcan0", 0x7FF, False, ""),
+    ]:
         assert frame in candump, f"{frame} missing from candump -L capture {candump}"
 
 
@@ -81,4 +84,3 @@ def test_capture_order_matches_send_order(candump):
     ids = [ident for _, ident, _, _ in candump]
     expected = [0x123, 0x1F334455, 0x7FF, 0x321, 0x18FF50E5, 0x0A0, 0x456, 0x1ABCDE00]
     assert ids == expected, f"candump order {[hex(i) for i in ids]}"
-

@@ -32,16 +32,17 @@ class Study:
     name: str
     doc: str
     metrics: tuple[str, ...]
-    objective: str                       # default metric that "best" minimises
-    plot_metrics: tuple[str, ...]        # the panels of the error-vs-cutoff plot
-    options: dict[str, Any]              # option -> default
+    objective: str  # default metric that "best" minimises
+    plot_metrics: tuple[str, ...]  # the panels of the error-vs-cutoff plot
+    options: dict[str, Any]  # option -> default
     run: Callable[[Config, dict], dict]
     prepare: Callable[[Config, dict], Config] = lambda cfg, _opts: cfg
     check: Callable[[Config, dict], None] = lambda _cfg, _opts: None
-    used_keys: tuple[str, ...] | None = None   # None: every key can matter
+    used_keys: tuple[str, ...] | None = None  # None: every key can matter
 
 
 # --------------------------------------------------------------------------- differentiation
+
 
 def _diff_run(cfg: Config, opts: dict) -> dict:
     tau = 1.0 / (2.0 * math.pi * cfg.estimator.cutoff_hz)
@@ -49,17 +50,23 @@ def _diff_run(cfg: Config, opts: dict) -> dict:
     after = tr["t"] >= opts["from_s"]
     ew = (tr["omega_est"] - tr["omega_true"])[after]
     ewd = (tr["omega_dot_est"] - tr["omega_dot_true"])[after]
-    return {"omega_err_max": abs_max(ew), "omega_err_rms": rms(ew),
-            "omega_dot_err_max": abs_max(ewd), "omega_dot_err_rms": rms(ewd)}
+    return {
+        "omega_err_max": abs_max(ew),
+        "omega_err_rms": rms(ew),
+        "omega_dot_err_max": abs_max(ewd),
+        "omega_dot_err_rms": rms(ewd),
+    }
 
 
 def _diff_check(cfg: Config, opts: dict) -> None:
     if not 0.0 <= opts["from_s"] < opts["duration_s"]:
-        raise ConfigError(f"study.from_s: must be in [0, duration_s {opts['duration_s']}), "
-                          f"got {opts['from_s']}")
+        raise ConfigError(
+            f"study.from_s: must be in [0, duration_s {opts['duration_s']}), got {opts['from_s']}"
+        )
 
 
 # --------------------------------------------------------------------------- estimation
+
 
 def _phase(opts: dict, name: str, duration: float) -> tuple[float, float]:
     lo, hi = opts[name]
@@ -68,12 +75,19 @@ def _phase(opts: dict, name: str, duration: float) -> tuple[float, float]:
 
 def _est_prepare(cfg: Config, opts: dict) -> Config:
     low = cfg.scenario.road[0].surface
-    return with_overrides(cfg, {
-        "scenario.duration_s": paper.FIG9_DURATION_S,
-        "scenario.road": [{"surface": "dry", "from_s": 0.0}, {"surface": low, "from_s": 2.0},
-                          {"surface": "dry", "from_s": 4.0}],
-        "scenario.driver": [{"from_s": 0.0, "torque_nm": 300.0, "slip_control": False}],
-    }, "estimation study scenario")
+    return with_overrides(
+        cfg,
+        {
+            "scenario.duration_s": paper.FIG9_DURATION_S,
+            "scenario.road": [
+                {"surface": "dry", "from_s": 0.0},
+                {"surface": low, "from_s": 2.0},
+                {"surface": "dry", "from_s": 4.0},
+            ],
+            "scenario.driver": [{"from_s": 0.0, "torque_nm": 300.0, "slip_control": False}],
+        },
+        "estimation study scenario",
+    )
 
 
 def _est_check(cfg: Config, opts: dict) -> None:
@@ -81,8 +95,10 @@ def _est_check(cfg: Config, opts: dict) -> None:
     for name in ("slip_s", "adhesion_s"):
         lo, hi = _phase(opts, name, d)
         if not 0.0 <= lo < hi <= d:
-            raise ConfigError(f"study.{name}: [{lo}, {hi}] must lie inside the run "
-                              f"(scenario.duration_s {d}) with start < end")
+            raise ConfigError(
+                f"study.{name}: [{lo}, {hi}] must lie inside the run "
+                f"(scenario.duration_s {d}) with start < end"
+            )
 
 
 def _est_run(cfg: Config, opts: dict) -> dict:
@@ -100,42 +116,84 @@ def _est_run(cfg: Config, opts: dict) -> dict:
 
 # --------------------------------------------------------------------------- control
 
+
 def _ctl_check(cfg: Config, opts: dict) -> None:
     lo, hi = opts["settled_s"]
     if hi is None:
         hi = cfg.scenario.duration_s
     if not 0.0 <= lo < hi or lo >= cfg.scenario.duration_s:
-        raise ConfigError(f"study.settled_s: [{lo}, {hi}] must start inside the run "
-                          f"(scenario.duration_s {cfg.scenario.duration_s}) with start < end")
+        raise ConfigError(
+            f"study.settled_s: [{lo}, {hi}] must start inside the run "
+            f"(scenario.duration_s {cfg.scenario.duration_s}) with start < end"
+        )
 
 
 def _ctl_run(cfg: Config, opts: dict) -> dict:
     lo, hi = opts["settled_s"]
     tr = run_closed_loop(cfg)
-    return settled_metrics(tr, cfg.controller.slip_target,
-                           (lo, cfg.scenario.duration_s if hi is None else hi), with_err_rms=True)
+    return settled_metrics(
+        tr,
+        cfg.controller.slip_target,
+        (lo, cfg.scenario.duration_s if hi is None else hi),
+        with_err_rms=True,
+    )
 
 
-STUDIES: dict[str, Study] = {s.name: s for s in (
-    Study("differentiation", "Fig. 4 kinematic w and w-dot detection (section III-B)",
-          ("omega_err_max", "omega_err_rms", "omega_dot_err_max", "omega_dot_err_rms"),
-          "omega_dot_err_max", ("omega_err_max", "omega_dot_err_max"),
-          {"from_s": 1.0, "duration_s": paper.FIG4_DURATION_S}, _diff_run,
-          check=_diff_check,
-          used_keys=("encoders.load_bits", "estimator.cutoff_hz", "estimator.discretization",
-                     "vehicle.tire_radius_m")),
-    Study("estimation", "Fig. 9 slip ratio estimation, adhesion and slip phases (section V-A)",
-          ("lambda_err_rms_adhesion", "lambda_err_max_adhesion", "lambda_err_rms_slip",
-           "lambda_err_max_slip"),
-          "lambda_err_rms_adhesion", ("lambda_err_rms_adhesion", "lambda_err_rms_slip"),
-          {"slip_s": [2.0, 4.0], "adhesion_s": [4.0, None]}, _est_run,
-          prepare=_est_prepare, check=_est_check),
-    Study("control", "Fig. 10/11 slip ratio control, settled metrics (section V-B)",
-          ("lambda_target", "lambda_peak", "lambda_mean_settled", "lambda_pp_settled",
-           "lambda_err_max_settled", "lambda_err_rms_settled", "lambda_est_err_rms_settled"),
-          "lambda_err_max_settled", ("lambda_err_max_settled", "lambda_pp_settled"),
-          {"settled_s": list(paper.SETTLED_WINDOW_S)}, _ctl_run, check=_ctl_check),
-)}
+STUDIES: dict[str, Study] = {
+    s.name: s
+    for s in (
+        Study(
+            "differentiation",
+            "Fig. 4 kinematic w and w-dot detection (section III-B)",
+            ("omega_err_max", "omega_err_rms", "omega_dot_err_max", "omega_dot_err_rms"),
+            "omega_dot_err_max",
+            ("omega_err_max", "omega_dot_err_max"),
+            {"from_s": 1.0, "duration_s": paper.FIG4_DURATION_S},
+            _diff_run,
+            check=_diff_check,
+            used_keys=(
+                "encoders.load_bits",
+                "estimator.cutoff_hz",
+                "estimator.discretization",
+                "vehicle.tire_radius_m",
+            ),
+        ),
+        Study(
+            "estimation",
+            "Fig. 9 slip ratio estimation, adhesion and slip phases (section V-A)",
+            (
+                "lambda_err_rms_adhesion",
+                "lambda_err_max_adhesion",
+                "lambda_err_rms_slip",
+                "lambda_err_max_slip",
+            ),
+            "lambda_err_rms_adhesion",
+            ("lambda_err_rms_adhesion", "lambda_err_rms_slip"),
+            {"slip_s": [2.0, 4.0], "adhesion_s": [4.0, None]},
+            _est_run,
+            prepare=_est_prepare,
+            check=_est_check,
+        ),
+        Study(
+            "control",
+            "Fig. 10/11 slip ratio control, settled metrics (section V-B)",
+            (
+                "lambda_target",
+                "lambda_peak",
+                "lambda_mean_settled",
+                "lambda_pp_settled",
+                "lambda_err_max_settled",
+                "lambda_err_rms_settled",
+                "lambda_est_err_rms_settled",
+            ),
+            "lambda_err_max_settled",
+            ("lambda_err_max_settled", "lambda_pp_settled"),
+            {"settled_s": list(paper.SETTLED_WINDOW_S)},
+            _ctl_run,
+            check=_ctl_check,
+        ),
+    )
+}
 
 
 def resolve_study(value: Any, where: str) -> dict:
@@ -143,8 +201,10 @@ def resolve_study(value: Any, where: str) -> dict:
     if isinstance(value, str):
         value = {"name": value}
     if not isinstance(value, dict) or "name" not in value:
-        raise ConfigError(f"{where}: give a study name ({', '.join(STUDIES)}) or a mapping "
-                          f"with name: and options, got {value!r}")
+        raise ConfigError(
+            f"{where}: give a study name ({', '.join(STUDIES)}) or a mapping "
+            f"with name: and options, got {value!r}"
+        )
     name = value["name"]
     if name not in STUDIES:
         raise ConfigError(f"{where}: unknown study {name!r} (known: {', '.join(STUDIES)})")
@@ -156,8 +216,9 @@ def resolve_study(value: Any, where: str) -> dict:
     unknown = sorted(set(value) - {"name"} - set(st.options))
     if unknown:
         known = ", ".join(st.options) or "none"
-        raise ConfigError(f"{where}.{unknown[0]}: unknown option of the {name} study "
-                          f"(known: {known})")
+        raise ConfigError(
+            f"{where}.{unknown[0]}: unknown option of the {name} study (known: {known})"
+        )
     return out
 
 
@@ -167,10 +228,16 @@ def _is_num(v: Any) -> bool:
 
 def _check_option(v: Any, default: Any, where: str) -> Any:
     if isinstance(default, list):
-        if not (isinstance(v, list) and len(v) == 2 and _is_num(v[0])
-                and (v[1] is None or _is_num(v[1]))):
-            raise ConfigError(f"{where}: must be [start_s, end_s] (end may be null: to the "
-                              f"end of the run), got {v!r}")
+        if not (
+            isinstance(v, list)
+            and len(v) == 2
+            and _is_num(v[0])
+            and (v[1] is None or _is_num(v[1]))
+        ):
+            raise ConfigError(
+                f"{where}: must be [start_s, end_s] (end may be null: to the "
+                f"end of the run), got {v!r}"
+            )
         return [float(v[0]), None if v[1] is None else float(v[1])]
     if not _is_num(v) or v < 0:
         raise ConfigError(f"{where}: must be a number >= 0, got {v!r}")

@@ -36,8 +36,12 @@ from fpev_can.studies.sweep.spec import SweepSpec
 CUTOFF = "estimator.cutoff_hz"
 BITS = "encoders.load_bits"
 ROAD = "scenario.road"
-UNITS = {"omega_err_max": "rad/s", "omega_err_rms": "rad/s", "omega_dot_err_max": "rad/s²",
-         "omega_dot_err_rms": "rad/s²"}
+UNITS = {
+    "omega_err_max": "rad/s",
+    "omega_err_rms": "rad/s",
+    "omega_dot_err_max": "rad/s²",
+    "omega_dot_err_rms": "rad/s²",
+}
 
 
 def _label(metric: str) -> str:
@@ -55,8 +59,9 @@ def mean_by(rows: list[dict], keys: list[str], metric: str) -> dict[tuple, float
     return {k: float(np.mean(v)) for k, v in acc.items() if v}
 
 
-def best_per(rows: list[dict], metric: str, x: str = CUTOFF, series: str | None = BITS
-             ) -> list[dict]:
+def best_per(
+    rows: list[dict], metric: str, x: str = CUTOFF, series: str | None = BITS
+) -> list[dict]:
     """Per value of ``series``: the ``x`` that minimises the mean ``metric``.
 
     ``at_edge`` tells that the minimum lies on the first or last grid value, i.e. the grid
@@ -71,8 +76,15 @@ def best_per(rows: list[dict], metric: str, x: str = CUTOFF, series: str | None 
     for s in sorted(groups, key=lambda v: (v is None, v)):
         pts = sorted(groups[s])
         i = int(np.argmin([v for _, v in pts]))
-        out.append({"series": s, "best_x": pts[i][0], "best_value": pts[i][1],
-                    "n_x": len(pts), "at_edge": len(pts) > 1 and i in (0, len(pts) - 1)})
+        out.append(
+            {
+                "series": s,
+                "best_x": pts[i][0],
+                "best_value": pts[i][1],
+                "n_x": len(pts),
+                "at_edge": len(pts) > 1 and i in (0, len(pts) - 1),
+            }
+        )
     return out
 
 
@@ -104,8 +116,7 @@ def plot_error_vs_cutoff(spec: SweepSpec, rows: list[dict], path: Path) -> Path:
         ax.set_xscale("log")
         if positive:
             ax.set_yscale("log")
-        ax.set(xlabel="pseudo-differentiator cutoff fc [Hz]", ylabel=_label(metric),
-               title=metric)
+        ax.set(xlabel="pseudo-differentiator cutoff fc [Hz]", ylabel=_label(metric), title=metric)
         ax.grid(True, which="both", alpha=0.3)
     if series:
         axes[0][-1].legend(fontsize=7, ncol=2 if len(svals) > 8 else 1, loc="best")
@@ -124,18 +135,32 @@ def plot_best_cutoff(spec: SweepSpec, best: list[dict], path: Path) -> Path:
         ax.semilogy(*zip(*edge, strict=True), "x", color="k", ms=9, label="at the grid's edge")
     ref = np.array(sorted(bits), dtype=float)
     if len(ref):
-        ax.semilogy(ref, 240.0 * 2.0 ** ((ref - 20.0) / 2.0), ":", color="tab:gray",
-                    label="fc ∝ 2^(n/2) through 20 bit, 240 Hz")
+        ax.semilogy(
+            ref,
+            240.0 * 2.0 ** ((ref - 20.0) / 2.0),
+            ":",
+            color="tab:gray",
+            label="fc ∝ 2^(n/2) through 20 bit, 240 Hz",
+        )
     pb = [b for b in sorted(CUTOFF_HZ) if min(bits) <= b <= max(bits)]
     if pb:
-        ax.semilogy(pb, [CUTOFF_HZ[b] for b in pb], "s", mfc="none", color="tab:red",
-                    ms=9, label="the paper's Fig. 9-11 cutoffs")
-    ax.set(xlabel="encoder resolution [bit]", ylabel="best cutoff fc [Hz]",
-           title=f"{spec.name}: cutoff minimising {spec.objective}")
+        ax.semilogy(
+            pb,
+            [CUTOFF_HZ[b] for b in pb],
+            "s",
+            mfc="none",
+            color="tab:red",
+            ms=9,
+            label="the paper's Fig. 9-11 cutoffs",
+        )
+    ax.set(
+        xlabel="encoder resolution [bit]",
+        ylabel="best cutoff fc [Hz]",
+        title=f"{spec.name}: cutoff minimising {spec.objective}",
+    )
     ax.grid(True, which="both", alpha=0.3)
     ax2 = ax.twinx()
-    ax2.semilogy(bits, err, "d--", color="tab:green", ms=4, lw=1,
-                 label=f"{spec.objective} at best")
+    ax2.semilogy(bits, err, "d--", color="tab:green", ms=4, lw=1, label=f"{spec.objective} at best")
     ax2.set_ylabel(_label(spec.objective), color="tab:green")
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
@@ -157,22 +182,50 @@ def plot_map(spec: SweepSpec, rows: list[dict], best: list[dict], path: Path) ->
     ye = _edges(np.array(bits, dtype=float), log=False)
     mesh = ax.pcolormesh(xe, ye, z, norm=norm, cmap="magma_r", shading="flat")
     fig.colorbar(mesh, ax=ax, label=_label(spec.objective))
-    ax.plot([b["best_x"] for b in best], [b["series"] for b in best], "o-", color="cyan",
-            ms=4, lw=1, label="best cutoff per resolution")
+    ax.plot(
+        [b["best_x"] for b in best],
+        [b["series"] for b in best],
+        "o-",
+        color="cyan",
+        ms=4,
+        lw=1,
+        label="best cutoff per resolution",
+    )
     edge = [b for b in best if b["at_edge"]]
     if edge:
-        ax.plot([b["best_x"] for b in edge], [b["series"] for b in edge], "x", color="k",
-                ms=7, label="best at the grid's edge")
+        ax.plot(
+            [b["best_x"] for b in edge],
+            [b["series"] for b in edge],
+            "x",
+            color="k",
+            ms=7,
+            label="best at the grid's edge",
+        )
     pb = [b for b in sorted(CUTOFF_HZ) if bits[0] <= b <= bits[-1]]
     if pb:
-        ax.plot([CUTOFF_HZ[b] for b in pb], pb, "s", mfc="none", mec="tab:blue", ms=8,
-                label="the paper's Fig. 9-11 cutoffs")
+        ax.plot(
+            [CUTOFF_HZ[b] for b in pb],
+            pb,
+            "s",
+            mfc="none",
+            mec="tab:blue",
+            ms=8,
+            label="the paper's Fig. 9-11 cutoffs",
+        )
     if spec.study["name"] == "differentiation":
-        ax.axvline(1.0 / (2.0 * math.pi * paper.FIG4_TAU_S), color="tab:blue", ls=":", lw=1,
-                   label="the paper's Fig. 4: τd = 1/40π (20 Hz)")
+        ax.axvline(
+            1.0 / (2.0 * math.pi * paper.FIG4_TAU_S),
+            color="tab:blue",
+            ls=":",
+            lw=1,
+            label="the paper's Fig. 4: τd = 1/40π (20 Hz)",
+        )
     ax.set_xscale("log")
-    ax.set(xlabel="pseudo-differentiator cutoff fc [Hz]", ylabel="encoder resolution [bit]",
-           title=f"{spec.name}: {spec.objective}")
+    ax.set(
+        xlabel="pseudo-differentiator cutoff fc [Hz]",
+        ylabel="encoder resolution [bit]",
+        title=f"{spec.name}: {spec.objective}",
+    )
     ax.legend(fontsize=8, loc="lower right")
     return save_png(fig, path)
 
@@ -188,8 +241,11 @@ def _edges(v: np.ndarray, log: bool) -> np.ndarray:
 
 def plot_roads(spec: SweepSpec, rows: list[dict], path: Path) -> Path:
     roads = list(dict.fromkeys(r[ROAD] for r in rows))
-    others = [k for k in spec.keys if k != ROAD and k != "simulation.seed"
-              and len({r[k] for r in rows}) > 1]
+    others = [
+        k
+        for k in spec.keys
+        if k != ROAD and k != "simulation.seed" and len({r[k] for r in rows}) > 1
+    ]
     series = others[0] if others else None
     svals = sorted({r[series] for r in rows}) if series else [None]
     colors = _colors(svals)
@@ -231,8 +287,7 @@ def plot_roads(spec: SweepSpec, rows: list[dict], path: Path) -> Path:
         ax.set_ylabel(spec.objective)
         title = f"{spec.objective} across roads"
     ax.set_xticks(range(len(roads)))
-    ax.set_xticklabels([str(r) for r in roads], rotation=20 if len(roads) > 5 else 0,
-                       fontsize=8)
+    ax.set_xticklabels([str(r) for r in roads], rotation=20 if len(roads) > 5 else 0, fontsize=8)
     ax.set_title(f"{spec.name}: {title}")
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize=8)
@@ -244,8 +299,15 @@ def write_best(best: list[dict], spec: SweepSpec, path: Path) -> Path:
         w = csv.writer(f, lineterminator="\n")
         w.writerow([BITS, "best_" + CUTOFF, spec.objective, "cutoffs_tried", "at_grid_edge"])
         for b in best:
-            w.writerow([b["series"], repr(float(b["best_x"])), repr(b["best_value"]), b["n_x"],
-                        b["at_edge"]])
+            w.writerow(
+                [
+                    b["series"],
+                    repr(float(b["best_x"])),
+                    repr(b["best_value"]),
+                    b["n_x"],
+                    b["at_edge"],
+                ]
+            )
     return path
 
 

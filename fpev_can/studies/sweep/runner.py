@@ -45,9 +45,9 @@ def run_point(study: dict, config: dict) -> dict:
 
 @dataclass
 class SweepResult:
-    rows: list[dict]                    # one per point, in spec order (done points only)
-    ran: int                            # points run by this call
-    skipped: int                        # points found done in points.jsonl
+    rows: list[dict]  # one per point, in spec order (done points only)
+    ran: int  # points run by this call
+    skipped: int  # points found done in points.jsonl
     failed: list[tuple[Point, str]] = field(default_factory=list)
     elapsed_s: float = 0.0
     files: list[Path] = field(default_factory=list)
@@ -69,7 +69,7 @@ class PointStore:
         if not self.path.exists():
             return
         raw = self.path.read_bytes()
-        if raw and not raw.endswith(b"\n"):      # a write cut short: drop the partial line
+        if raw and not raw.endswith(b"\n"):  # a write cut short: drop the partial line
             cut = raw.rfind(b"\n") + 1
             log.warning("%s: dropping an incomplete last line", self.path)
             with open(self.path, "r+b") as f:
@@ -110,7 +110,7 @@ class _DirLock:
     def __enter__(self) -> _DirLock:
         try:
             import fcntl
-        except ImportError:                       # not POSIX: no lock
+        except ImportError:  # not POSIX: no lock
             return self
         self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
@@ -119,7 +119,8 @@ class _DirLock:
             os.close(self.fd)
             self.fd = None
             raise FpevError(
-                f"{self.path.parent}: another sweep is writing to this folder") from None
+                f"{self.path.parent}: another sweep is writing to this folder"
+            ) from None
         return self
 
     def __exit__(self, *exc) -> None:
@@ -168,17 +169,23 @@ def write_table(rows: list[dict], out: Path) -> list[Path]:
     try:
         pq.write_table(pa.Table.from_pylist(rows), out / PARQUET_FILE)
     except (pa.ArrowException, ValueError, TypeError) as exc:
-        log.warning("%s not written (%s); %s has the same table", PARQUET_FILE, exc,
-                    TABLE_FILE)
+        log.warning("%s not written (%s); %s has the same table", PARQUET_FILE, exc, TABLE_FILE)
         return files
     files.append(out / PARQUET_FILE)
     return files
 
 
-def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
-              scheduler: str | None = None, connect_timeout_s: float = 20.0,
-              progress: bool = True, plots: bool = True,
-              on_result: Callable[[Point, dict], None] | None = None) -> SweepResult:
+def run_sweep(
+    spec: SweepSpec,
+    out: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    connect_timeout_s: float = 20.0,
+    progress: bool = True,
+    plots: bool = True,
+    on_result: Callable[[Point, dict], None] | None = None,
+) -> SweepResult:
     """Run the points of ``spec`` not yet in ``out/points.jsonl``; write table and plots.
 
     ``workers`` sizes the local process pool (default ``os.cpu_count()``; 1 runs in this
@@ -202,18 +209,33 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
         n_unique = len({p.key for p in spec.points})
         skipped = n_unique - len(pending)
         if skipped:
-            log.info("%s: %d of %d points already done, %d to run", out / POINTS_FILE,
-                     skipped, n_unique, len(pending))
+            log.info(
+                "%s: %d of %d points already done, %d to run",
+                out / POINTS_FILE,
+                skipped,
+                n_unique,
+                len(pending),
+            )
         failed: list[tuple[Point, str]] = []
         ran = 0
         if pending:
             where, outcomes = run_tasks(
-                run_point, [(p.key, (spec.study, p.config)) for p in pending],
-                workers=workers or os.cpu_count() or 1, scheduler=scheduler,
-                connect_timeout_s=connect_timeout_s, key_prefix="fpev-sweep")
+                run_point,
+                [(p.key, (spec.study, p.config)) for p in pending],
+                workers=workers or os.cpu_count() or 1,
+                scheduler=scheduler,
+                connect_timeout_s=connect_timeout_s,
+                key_prefix="fpev-sweep",
+            )
             log.info("running %d points on %s", len(pending), where)
-            bar = tqdm(total=n_unique, initial=skipped, desc=spec.name, unit="pt",
-                       disable=None if progress else True, dynamic_ncols=True)
+            bar = tqdm(
+                total=n_unique,
+                initial=skipped,
+                desc=spec.name,
+                unit="pt",
+                disable=None if progress else True,
+                dynamic_ncols=True,
+            )
             try:
                 for key, metrics, err, dt in outcomes:
                     p = todo[key]
@@ -224,17 +246,28 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
                             log.error("point %d (%s) failed: %s", p.index, p.label(), err)
                         continue
                     assert metrics is not None  # a point without an error has metrics
-                    store.add({"key": p.key, "point": p.index, "overrides": p.overrides,
-                               "study": spec.study["name"], "metrics": metrics,
-                               "elapsed_s": round(dt, 6)})
+                    store.add(
+                        {
+                            "key": p.key,
+                            "point": p.index,
+                            "overrides": p.overrides,
+                            "study": spec.study["name"],
+                            "metrics": metrics,
+                            "elapsed_s": round(dt, 6),
+                        }
+                    )
                     ran += 1
                     if on_result is not None:
                         on_result(p, metrics)
             except KeyboardInterrupt:
                 bar.close()
-                log.warning("interrupted: %d of %d points done, kept in %s; run the same "
-                            "command again to resume", len(store.done.keys() & todo.keys())
-                            + skipped, n_unique, out / POINTS_FILE)
+                log.warning(
+                    "interrupted: %d of %d points done, kept in %s; run the same "
+                    "command again to resume",
+                    len(store.done.keys() & todo.keys()) + skipped,
+                    n_unique,
+                    out / POINTS_FILE,
+                )
                 raise
             finally:
                 close = getattr(outcomes, "close", None)
@@ -244,10 +277,14 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, workers: int | None = None,
         if len(failed) > 5:
             log.error("... and %d more failed points", len(failed) - 5)
 
-        rows = [table_row(spec, p, store.done[p.key]["metrics"]) for p in spec.points
-                if p.key in store.done]
+        rows = [
+            table_row(spec, p, store.done[p.key]["metrics"])
+            for p in spec.points
+            if p.key in store.done
+        ]
         files = write_table(rows, out)
         if plots and rows:
             from fpev_can.studies.sweep.plots import write_plots
+
             files += write_plots(spec, rows, out)
     return SweepResult(rows, ran, skipped, failed, time.monotonic() - t0, files)

@@ -86,9 +86,9 @@ class Point:
     """One run of a sweep: its position in spec order, the swept values and its config."""
 
     index: int
-    overrides: dict[str, Any]   # the swept keys' values as written (road presets unexpanded)
-    config: dict                # the whole resolved configuration, plain data
-    key: str                    # stable hash of study + resolved configuration
+    overrides: dict[str, Any]  # the swept keys' values as written (road presets unexpanded)
+    config: dict  # the whole resolved configuration, plain data
+    key: str  # stable hash of study + resolved configuration
 
     def label(self) -> str:
         return ", ".join(f"{k}={format_value(v)}" for k, v in self.overrides.items())
@@ -100,10 +100,10 @@ class SweepSpec:
     name: str
     base: Path | None
     base_cfg: Config
-    study: dict                 # {"name": ..., **options with defaults}
+    study: dict  # {"name": ..., **options with defaults}
     objective: str
     fixed: dict[str, Any]
-    keys: list[str]             # swept keys: grid keys in order, then random keys
+    keys: list[str]  # swept keys: grid keys in order, then random keys
     points: list[Point] = field(default_factory=list)
 
     def __len__(self) -> int:
@@ -123,11 +123,16 @@ def road_preset(text: str, where: str) -> list[dict]:
     parts = text.split("/")
     for i, part in enumerate(parts):
         m = _SEGMENT_RE.match(part)
-        if not m or (i > 0 and m.group(2) is None) or (i == 0 and m.group(2) is not None
-                                                       and float(m.group(2)) != 0.0):
-            raise ConfigError(f"{where}: bad road preset {text!r}: write SURFACE or "
-                              f"SURFACE/SURFACE@T[s|m]/... (e.g. dry/ice@2/dry@4), "
-                              f"segment {i + 1} is {part!r}")
+        if (
+            not m
+            or (i > 0 and m.group(2) is None)
+            or (i == 0 and m.group(2) is not None and float(m.group(2)) != 0.0)
+        ):
+            raise ConfigError(
+                f"{where}: bad road preset {text!r}: write SURFACE or "
+                f"SURFACE/SURFACE@T[s|m]/... (e.g. dry/ice@2/dry@4), "
+                f"segment {i + 1} is {part!r}"
+            )
         surface, at, unit = m.group(1), m.group(2), m.group(3) or "s"
         if i == 0:
             segments.append({"surface": surface, "from_s": 0.0})
@@ -151,7 +156,7 @@ def _grid_values(key: str, spec: Any, where: str) -> list:
             raise ConfigError(f"{where}: empty list of values")
         return spec
     if isinstance(spec, dict) and len(spec) == 1 and next(iter(spec)) in GENERATORS:
-        (gen, args), = spec.items()
+        ((gen, args),) = spec.items()
         nums = _numbers(args, f"{where}.{gen}", 2 if gen == "range" else 3, 3)
         if gen == "range":
             start, stop = nums[0], nums[1]
@@ -173,13 +178,18 @@ def _grid_values(key: str, spec: Any, where: str) -> list:
                 raise ConfigError(f"{where}.logspace: bounds must be > 0, got {args}")
             return [float(f"{v:.4g}") for v in np.geomspace(lo, hi, n)]
         return [float(f"{v:.10g}") for v in np.linspace(lo, hi, n)]
-    raise ConfigError(f"{where}: give a list of values or one of "
-                      f"{{{', '.join(g + ': [...]' for g in GENERATORS)}}}, got {spec!r}")
+    raise ConfigError(
+        f"{where}: give a list of values or one of "
+        f"{{{', '.join(g + ': [...]' for g in GENERATORS)}}}, got {spec!r}"
+    )
 
 
 def _numbers(args: Any, where: str, lo_n: int, hi_n: int) -> list:
-    if (not isinstance(args, list) or not lo_n <= len(args) <= hi_n
-            or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in args)):
+    if (
+        not isinstance(args, list)
+        or not lo_n <= len(args) <= hi_n
+        or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in args)
+    ):
         want = f"{lo_n}" if lo_n == hi_n else f"{lo_n} or {hi_n}"
         raise ConfigError(f"{where}: must be a list of {want} numbers, got {args!r}")
     if not all(math.isfinite(a) for a in args):
@@ -190,15 +200,16 @@ def _numbers(args: Any, where: str, lo_n: int, hi_n: int) -> list:
 def _check_count(n: int, where: str) -> None:
     """Refuse a sweep of more than :data:`MAX_POINTS` points before building any of it."""
     if n > MAX_POINTS:
-        raise ConfigError(f"{where}: {n:,} points, more than the {MAX_POINTS:,} a sweep may "
-                          "have; split it, coarsen the grid, or sample it with random:")
+        raise ConfigError(
+            f"{where}: {n:,} points, more than the {MAX_POINTS:,} a sweep may "
+            "have; split it, coarsen the grid, or sample it with random:"
+        )
 
 
 def _draw(dist: Any, rng: np.random.Generator, where: str) -> Any:
     if not (isinstance(dist, dict) and len(dist) == 1 and next(iter(dist)) in DISTRIBUTIONS):
-        raise ConfigError(f"{where}: give one of {{{', '.join(DISTRIBUTIONS)}: ...}}, "
-                          f"got {dist!r}")
-    (kind, args), = dist.items()
+        raise ConfigError(f"{where}: give one of {{{', '.join(DISTRIBUTIONS)}: ...}}, got {dist!r}")
+    ((kind, args),) = dist.items()
     if kind == "choice":
         if not isinstance(args, list) or not args:
             raise ConfigError(f"{where}.choice: must be a non-empty list, got {args!r}")
@@ -231,8 +242,12 @@ def _check_key(key: Any, tree: dict, where: str) -> None:
 
 def point_key(study: dict, config: dict) -> str:
     """Stable hash of what a point computes: metrics version, study, whole configuration."""
-    blob = json.dumps({"v": catalog.METRICS_VERSION, "study": study, "config": config},
-                      sort_keys=True, separators=(",", ":"), allow_nan=True)
+    blob = json.dumps(
+        {"v": catalog.METRICS_VERSION, "study": study, "config": config},
+        sort_keys=True,
+        separators=(",", ":"),
+        allow_nan=True,
+    )
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 
@@ -265,8 +280,10 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
     st = catalog.STUDIES[study["name"]]
     objective = data.get("objective", st.objective)
     if objective not in st.metrics:
-        raise ConfigError(f"{src}: objective: {objective!r} is not a metric of the "
-                          f"{study['name']} study (known: {', '.join(st.metrics)})")
+        raise ConfigError(
+            f"{src}: objective: {objective!r} is not a metric of the "
+            f"{study['name']} study (known: {', '.join(st.metrics)})"
+        )
 
     tree = to_dict(base_cfg)
     fixed_raw = data.get("fixed") or {}
@@ -305,21 +322,41 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
     except ConfigError as exc:
         raise ConfigError(f"{src}: study: {exc}") from None
     for k in keys:
-        if st.used_keys is not None and not any(k == u or k.startswith(u + ".")
-                                                for u in st.used_keys):
-            catalog.log.warning("%s: %s has no effect on the %s study (it uses %s)", src, k,
-                                study["name"], ", ".join(st.used_keys))
+        if st.used_keys is not None and not any(
+            k == u or k.startswith(u + ".") for u in st.used_keys
+        ):
+            catalog.log.warning(
+                "%s: %s has no effect on the %s study (it uses %s)",
+                src,
+                k,
+                study["name"],
+                ", ".join(st.used_keys),
+            )
 
     name = data.get("name") or path.stem
-    spec = SweepSpec(path=path, name=str(name), base=base_path, base_cfg=base_cfg,
-                     study=study, objective=objective, fixed=fixed, keys=keys)
+    spec = SweepSpec(
+        path=path,
+        name=str(name),
+        base=base_path,
+        base_cfg=base_cfg,
+        study=study,
+        objective=objective,
+        fixed=fixed,
+        keys=keys,
+    )
     _check_count(math.prod(len(v) for v in grid.values()) * len(samples), f"{src}: grid")
     _add_points(spec, st, study_cfg, grid, samples, src)
     return spec
 
 
-def _add_points(spec: SweepSpec, st: catalog.Study, study_cfg: Config,
-                grid: dict[str, list[Any]], samples: list[dict[str, Any]], src: str) -> None:
+def _add_points(
+    spec: SweepSpec,
+    st: catalog.Study,
+    study_cfg: Config,
+    grid: dict[str, list[Any]],
+    samples: list[dict[str, Any]],
+    src: str,
+) -> None:
     """Append one checked :class:`Point` per grid combination and random sample; warn
     about points that repeat an earlier configuration."""
     study, fixed = spec.study, spec.fixed
@@ -341,8 +378,9 @@ def _add_points(spec: SweepSpec, st: catalog.Study, study_cfg: Config,
             config = to_dict(cfg)
             key = point_key(study, config)
             if key in seen:
-                catalog.log.warning("%s: same configuration as point %d; it is run once",
-                                    where, seen[key])
+                catalog.log.warning(
+                    "%s: same configuration as point %d; it is run once", where, seen[key]
+                )
             seen.setdefault(key, index)
             spec.points.append(Point(index, shown, config, key))
             index += 1
@@ -365,6 +403,7 @@ def _random_samples(raw: Any, tree: dict, where: str) -> tuple[list[dict], list[
     for k in keys:
         _check_key(k, tree, f"{where}: keys")
     rng = np.random.Generator(np.random.PCG64(seed))
-    out = [{k: _draw(dist, rng, f"{where}: keys: {k}") for k, dist in keys.items()}
-           for _ in range(n)]
+    out = [
+        {k: _draw(dist, rng, f"{where}: keys: {k}") for k, dist in keys.items()} for _ in range(n)
+    ]
     return out, list(keys)
