@@ -24,8 +24,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import cast
 
-from fpev_can.canbus.rx import NEVER, RangeCheck, RxCheck
-from fpev_can.config import SLIP_TARGET_MAX, WHEELS, Config, with_overrides
+from fpev_can.canbus.rx import NEVER, RxCheck
+from fpev_can.config import WHEELS, Config, with_overrides
 from fpev_can.core import MODE_DEGRADED, MODE_SAFE_STOP, ControllerCore, CycleInput
 from fpev_can.estimation.plausibility import (
     GATE_LOAD,
@@ -34,6 +34,7 @@ from fpev_can.estimation.plausibility import (
     WheelSampleGate,
 )
 from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.station_checks import encoder_checks, receive_checks, sample_gates
 from fpev_can.safety import (
     ACCEL_LOST,
     COUNTER_ERROR,
@@ -47,7 +48,6 @@ from fpev_can.safety import (
     STALL,
     TX_ID_CONFLICT,
     WHEEL_LOST,
-    EncoderCheck,
     FaultMonitor,
     encoder_tolerance_rad,
 )
@@ -91,7 +91,7 @@ class ControllerStation:
         self.core = ControllerCore(cfg, protocol.core_wheels())
         self.inp = CycleInput(n, slip_target=ctl.slip_target)  # kept if no signal carries it
         p = protocol
-        self.checks: dict[int, RxCheck] = _receive_checks(cfg, p)
+        self.checks: dict[int, RxCheck] = receive_checks(cfg, p)
         self.wheel_checks = [self.checks[mc.frame_id] for mc in p.wheels]
         self.accel_check = self.checks[p.accel.frame_id]
         #: None for an observe-only profile: no request, so never any torque.
@@ -121,25 +121,10 @@ class ControllerStation:
         tol = encoder_tolerance_rad(
             drv.backlash_rad, ctl.torque_max_nm, drv.stiffness_nm_per_rad, svc.encoder_margin_rad
         )
-        self.encoder_checks = (
-            [
-                EncoderCheck(
-                    cfg.encoders.load_bits,
-                    cfg.encoders.motor_bits,
-                    drv.gear_ratio,
-                    tol,
-                    svc.encoder_confirm_cycles,
-                )
-                if p.wheel_motor[i] is not None
-                else None
-                for i in range(n)
-            ]
-            if svc.encoder_check
-            else None
-        )
+        self.encoder_checks = encoder_checks(cfg, p, tol)
         #: Control cycles per sender period of each wheel's message.
         self.wheel_period = [p.periods[fid] for fid in p.wheel_ids]
-        self.gates = _sample_gates(cfg, p, self.wheel_period, tol)
+        self.gates = sample_gates(cfg, p, self.wheel_period, tol)
         self.enc_gap = [False] * n  # wheel i's last load side was dropped by its gate
         self.gate_dropped = [0] * n  # sender periods of wheel i's samples the gate dropped
         #: Per wheel, whether its input faults (LOAD_ENC, WHEEL_LOST) were latched last cycle.
@@ -158,10 +143,7 @@ class ControllerStation:
         self.accel_held = 0  # cycles the resistance estimate has been held
         self.hold_expired = False
         self.degraded_inputs = False
-        lost_mask = 0
-        for i in range(n):
-            lost_mask |= 1 << (WHEEL_LOST + self.wheel_bit[i])
-        self.all_sensors_lost = lost_mask | (1 << ACCEL_LOST)
+        self.all_sensors_lost = _all_sensors_lost_bits(self.wheel_bit)
         self.inputs_lost_bits = self.all_sensors_lost | (1 << DRIVER_LOST)
         #: After :meth:`inputs_lost`: cycles every input must still be valid before torque.
         self.restart_wait = 0
@@ -476,77 +458,9 @@ class ControllerStation:
         return {k: sum(getattr(c.stats, k) for c in self.checks.values()) for k in keys}
 
 
-def _receive_checks(cfg: Config, p: Protocol) -> dict[int, RxCheck]:
-    """One receive check per received message, by CAN ID, with the plausible ranges of the
-    acceleration and the driver request in DBC units."""
-    svc, ctl = cfg.service, cfg.controller
-    amax = svc.accel_max_mps2 / abs(p.acc_x.factor)
-    driver_ranges = []
-    if p.demand is not None:
-        tmax = ctl.torque_max_nm / abs(p.demand.factor)
-        driver_ranges.append(RangeCheck(p.demand.index, -tmax, tmax, name=p.demand.signal))
-    if p.target is not None:
-        driver_ranges.append(
-            RangeCheck(
-                p.target.index,
-                0.0,
-                SLIP_TARGET_MAX / p.target.factor,
-                lo_open=True,
-                name=p.target.signal,
-            )
-        )
-    checks: dict[int, RxCheck] = {}
-    for mc in p.rx_messages:
-        ranges = (
-            (RangeCheck(p.acc_x.index, -amax, amax, name=p.acc_x.signal),)
-            if mc is p.accel
-            else tuple(driver_ranges)
-            if mc is p.driver
-            else ()
-        )
-        rate = p.profile.spec(mc.name)[1].rate_hz  # else the DBC's cycle time, if any
-        checks[mc.frame_id] = RxCheck(
-            mc,
-            ranges,
-            max_delta=svc.max_counter_delta,
-            guard=p.guards[mc.name],
-            period_s=1.0 / rate if rate else None,
-        )
-    return checks
-
-
-def _sample_gates(
-    cfg: Config, p: Protocol, periods: list[int], mismatch_max_rad: float
-) -> list[WheelSampleGate | SpeedSampleGate]:
-    """The plausibility gate of each wheel's samples, judged before any estimator sees
-    them: position encoders (load side, motor side if bound; the mismatch bound only with
-    both and ``service.encoder_check``) or wheel-speed samples, each at its period."""
-    svc, enc = cfg.service, cfg.encoders
-    ts = cfg.estimator.sample_time_s
-    gates: list[WheelSampleGate | SpeedSampleGate] = []
-    for i in range(p.n):
-        spd = p.wheel_speed[i]
-        if spd is not None:
-            scale = spd.mc.message.get_signal_by_name(spd.signal).scale
-            gates.append(
-                SpeedSampleGate(
-                    ts,
-                    svc.wheel_speed_max_radps,
-                    svc.wheel_accel_max_radps2,
-                    abs(scale * spd.factor),
-                )
-            )
-            continue
-        has_motor = p.wheel_motor[i] is not None
-        gates.append(
-            WheelSampleGate(
-                enc.load_bits,
-                enc.motor_bits,
-                cfg.drivetrain.gear_ratio,
-                ts * periods[i],
-                svc.wheel_speed_max_radps,
-                svc.wheel_accel_max_radps2,
-                mismatch_max_rad if svc.encoder_check and has_motor else None,
-            )
-        )
-    return gates
+def _all_sensors_lost_bits(wheel_bit: list[int]) -> int:
+    """The fault word with every wheel's WHEEL_LOST bit and ACCEL_LOST set."""
+    lost_mask = 0
+    for bit in wheel_bit:
+        lost_mask |= 1 << (WHEEL_LOST + bit)
+    return lost_mask | (1 << ACCEL_LOST)
