@@ -31,18 +31,10 @@ def bench_codec(
 
     db = proto.codec.db
     by_id = proto.codec.by_id
-    sensor_ids = set(proto.sensor_ids)
     tq = proto.torque_message
     tid = tq.frame_id
-    i_ctr = tq.signal_index("COUNTER")
     cycles = stream.cycles[:max_cycles] if max_cycles else stream.cycles
-    ours_in, theirs_in = [], []
-    for k, group in enumerate(cycles):
-        sensors = [(cid, data) for cid, data in group if cid in sensor_ids]
-        dec = tq.decode(stream.torque[k])
-        payload = [dec[tq.signal_index(n)] for n in tq.payload_names]
-        ours_in.append((sensors, payload, dec[i_ctr]))
-        theirs_in.append((sensors, db.decode_message(tid, stream.torque[k], decode_choices=False)))
+    ours_in, theirs_in = _codec_inputs(stream, proto, len(cycles))
 
     def ours(cycles_in: list) -> None:
         for sensors, payload, counter in cycles_in:
@@ -95,3 +87,22 @@ def bench_codec(
         "codec_block_cycles": block,
         "codec_repeat": repeat,
     }
+
+
+def _codec_inputs(stream: Stream, proto: Protocol, n_cycles: int) -> tuple[list, list]:
+    """Per cycle of the first ``n_cycles``: the sensor frames and the torque frame's
+    content, as our codec takes it (payload values, counter) and as cantools does (a
+    signal dict)."""
+    db = proto.codec.db
+    sensor_ids = set(proto.sensor_ids)
+    tq = proto.torque_message
+    tid = tq.frame_id
+    i_ctr = tq.signal_index("COUNTER")
+    ours_in, theirs_in = [], []
+    for k, group in enumerate(stream.cycles[:n_cycles]):
+        sensors = [(cid, data) for cid, data in group if cid in sensor_ids]
+        dec = tq.decode(stream.torque[k])
+        payload = [dec[tq.signal_index(n)] for n in tq.payload_names]
+        ours_in.append((sensors, payload, dec[i_ctr]))
+        theirs_in.append((sensors, db.decode_message(tid, stream.torque[k], decode_choices=False)))
+    return ours_in, theirs_in

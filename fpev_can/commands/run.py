@@ -17,6 +17,7 @@ import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fpev_can.commands._helpers import (
     add_bus_arguments,
@@ -25,6 +26,12 @@ from fpev_can.commands._helpers import (
     default_config,
 )
 from fpev_can.commands._outputs import check_output_file, positive_seconds
+
+if TYPE_CHECKING:
+    from fpev_can.bench.closed_loop import CycleNotes
+    from fpev_can.nodes.controller import ControllerNode, ControllerSummary
+    from fpev_can.nodes.events import ServiceReport
+    from fpev_can.nodes.station import ControllerStation
 
 NAME = "run"
 HELP = "run the controller service on a CAN bus"
@@ -78,18 +85,7 @@ def run(args: argparse.Namespace) -> int:
         watchdog=notifier.watchdog if notifier.watchdog_every_s else None,
         watchdog_every_s=notifier.watchdog_every_s or 1.0,
     )
-    on_cycle: Callable[[ControllerStation], None] = report.cycle
-    notes = None
-    if args.cycle_notes:
-        from fpev_can.bench.closed_loop import CycleNotes
-
-        notes = CycleNotes()
-
-        def cycle_with_notes(st: ControllerStation) -> None:
-            report.cycle(st)
-            notes(st)
-
-        on_cycle = cycle_with_notes
+    on_cycle, notes = _cycle_hook(report, bool(args.cycle_notes))
     node = ControllerNode(
         station,
         bus,
@@ -127,6 +123,35 @@ def run(args: argparse.Namespace) -> int:
         if writer is not None:
             writer.close()
         node.bus.shutdown()
+    return _report_exit(args, summary, node, notes)
+
+
+def _cycle_hook(
+    report: ServiceReport, with_notes: bool
+) -> tuple[Callable[[ControllerStation], None], CycleNotes | None]:
+    """What the node calls after each cycle: the service report, and the cycle notes of
+    ``--cycle-notes`` (returned too, to be saved on exit) when asked for."""
+    if not with_notes:
+        return report.cycle, None
+    from fpev_can.bench.closed_loop import CycleNotes
+
+    notes = CycleNotes()
+
+    def cycle_with_notes(st: ControllerStation) -> None:
+        report.cycle(st)
+        notes(st)
+
+    return cycle_with_notes, notes
+
+
+def _report_exit(
+    args: argparse.Namespace,
+    summary: ControllerSummary,
+    node: ControllerNode,
+    notes: CycleNotes | None,
+) -> int:
+    """Log and write the exit summary, save the cycle notes; the exit code (1: no valid
+    frame during the whole run)."""
     d = summary.as_dict()
     log.info("controller stopped: %s", human_summary(d))
     if args.summary:

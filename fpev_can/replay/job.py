@@ -92,21 +92,7 @@ def replay_log(
     if chunks.missing:
         raise FpevError(f"{path}: {chunks.report.error}")
     n = proto.n
-    files: list[Path] = []
-    sinks, plots, closers = [], [], []
-    for i, suffix in enumerate(output_names(opts)):
-        parquet = (
-            Path(opts.cycles_path)
-            if (i == 0 and opts.cycles_path)
-            else out / f"cycles{suffix}.parquet"
-        )
-        csv = CsvSink(out / f"replay{suffix}.csv") if opts.csv else None
-        plot = Downsampled("", n) if opts.plot else None
-        tee = Tee(ParquetSink(parquet), csv, plot)
-        sinks.append(tee)
-        plots.append(plot)
-        closers.append(tee)
-        files += [parquet] + ([csv.path] if csv else [])
+    sinks, plots, files = _open_sinks(opts, out, n)
     replay = LogReplay(
         cfg,
         proto,
@@ -126,7 +112,7 @@ def replay_log(
     summary = replay.finish(report)
     summary["read_error"] = report.error
     summary["notes"] = list(report.notes)
-    for tee in closers:
+    for tee in sinks:
         tee.close(n)
     summary["outputs"] = [str(f) for f in files]
     if opts.plot and summary["frames_used"]:
@@ -147,6 +133,28 @@ def replay_log(
     summary = _finite(summary)
     (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return summary
+
+
+def _open_sinks(
+    opts: ReplayOptions, out: Path, n: int
+) -> tuple[list[Tee], list[Downsampled | None], list[Path]]:
+    """One output per replay lane (see :func:`output_names`): its Parquet table, its CSV
+    and its plot buffer when asked for; also the files written, in order."""
+    files: list[Path] = []
+    sinks: list[Tee] = []
+    plots: list[Downsampled | None] = []
+    for i, suffix in enumerate(output_names(opts)):
+        parquet = (
+            Path(opts.cycles_path)
+            if (i == 0 and opts.cycles_path)
+            else out / f"cycles{suffix}.parquet"
+        )
+        csv = CsvSink(out / f"replay{suffix}.csv") if opts.csv else None
+        plot = Downsampled("", n) if opts.plot else None
+        sinks.append(Tee(ParquetSink(parquet), csv, plot))
+        plots.append(plot)
+        files += [parquet] + ([csv.path] if csv else [])
+    return sinks, plots, files
 
 
 def _plot(
