@@ -175,6 +175,103 @@ def write_table(rows: list[dict], out: Path) -> list[Path]:
     return files
 
 
+def _points_to_run(spec: SweepSpec, store: PointStore) -> tuple[dict[str, Point], int]:
+    """The points of ``spec`` not yet in ``store``, one per key, in spec order; and how
+    many distinct points are already done (logged)."""
+    todo: dict[str, Point] = {}
+    for p in spec.points:
+        if p.key not in store.done:
+            todo.setdefault(p.key, p)
+    n_unique = len({p.key for p in spec.points})
+    skipped = n_unique - len(todo)
+    if skipped:
+        log.info(
+            "%s: %d of %d points already done, %d to run",
+            store.path,
+            skipped,
+            n_unique,
+            len(todo),
+        )
+    return todo, skipped
+
+
+def _run_points(
+    spec: SweepSpec,
+    todo: dict[str, Point],
+    store: PointStore,
+    skipped: int,
+    *,
+    workers: int | None,
+    scheduler: str | None,
+    connect_timeout_s: float,
+    progress: bool,
+    on_result: Callable[[Point, dict], None] | None,
+) -> tuple[int, list[tuple[Point, str]]]:
+    """Run the points of ``todo`` (on the pool or the Dask scheduler) and add each result
+    to ``store`` as it comes, with a progress bar; how many ran and which failed, why."""
+    from tqdm import tqdm
+
+    pending = list(todo.values())
+    n_unique = len({p.key for p in spec.points})
+    failed: list[tuple[Point, str]] = []
+    ran = 0
+    where, outcomes = run_tasks(
+        run_point,
+        [(p.key, (spec.study, p.config)) for p in pending],
+        workers=workers or os.cpu_count() or 1,
+        scheduler=scheduler,
+        connect_timeout_s=connect_timeout_s,
+        key_prefix="fpev-sweep",
+    )
+    log.info("running %d points on %s", len(pending), where)
+    bar = tqdm(
+        total=n_unique,
+        initial=skipped,
+        desc=spec.name,
+        unit="pt",
+        disable=None if progress else True,
+        dynamic_ncols=True,
+    )
+    try:
+        for key, metrics, err, dt in outcomes:
+            p = todo[key]
+            bar.update(1)
+            if err is not None:
+                failed.append((p, err))
+                if len(failed) <= 5:
+                    log.error("point %d (%s) failed: %s", p.index, p.label(), err)
+                continue
+            assert metrics is not None  # a point without an error has metrics
+            store.add(
+                {
+                    "key": p.key,
+                    "point": p.index,
+                    "overrides": p.overrides,
+                    "study": spec.study["name"],
+                    "metrics": metrics,
+                    "elapsed_s": round(dt, 6),
+                }
+            )
+            ran += 1
+            if on_result is not None:
+                on_result(p, metrics)
+    except KeyboardInterrupt:
+        bar.close()
+        log.warning(
+            "interrupted: %d of %d points done, kept in %s; run the same command again to resume",
+            len(store.done.keys() & todo.keys()) + skipped,
+            n_unique,
+            store.path,
+        )
+        raise
+    finally:
+        close = getattr(outcomes, "close", None)
+        if close:
+            close()
+        bar.close()
+    return ran, failed
+
+
 def run_sweep(
     spec: SweepSpec,
     out: str | Path,
@@ -192,8 +289,6 @@ def run_sweep(
     process); ``scheduler`` is a Dask scheduler address and replaces the pool. Ctrl-C stops
     the sweep and leaves ``out`` resumable (KeyboardInterrupt is re-raised).
     """
-    from tqdm import tqdm
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
@@ -201,79 +296,21 @@ def run_sweep(
         with contextlib.suppress(OSError):
             (out / "spec.yaml").write_text(spec.path.read_text())
         store = PointStore(out / POINTS_FILE)
-        todo: dict[str, Point] = {}
-        for p in spec.points:
-            if p.key not in store.done:
-                todo.setdefault(p.key, p)
-        pending = list(todo.values())
-        n_unique = len({p.key for p in spec.points})
-        skipped = n_unique - len(pending)
-        if skipped:
-            log.info(
-                "%s: %d of %d points already done, %d to run",
-                out / POINTS_FILE,
-                skipped,
-                n_unique,
-                len(pending),
-            )
+        todo, skipped = _points_to_run(spec, store)
         failed: list[tuple[Point, str]] = []
         ran = 0
-        if pending:
-            where, outcomes = run_tasks(
-                run_point,
-                [(p.key, (spec.study, p.config)) for p in pending],
-                workers=workers or os.cpu_count() or 1,
+        if todo:
+            ran, failed = _run_points(
+                spec,
+                todo,
+                store,
+                skipped,
+                workers=workers,
                 scheduler=scheduler,
                 connect_timeout_s=connect_timeout_s,
-                key_prefix="fpev-sweep",
+                progress=progress,
+                on_result=on_result,
             )
-            log.info("running %d points on %s", len(pending), where)
-            bar = tqdm(
-                total=n_unique,
-                initial=skipped,
-                desc=spec.name,
-                unit="pt",
-                disable=None if progress else True,
-                dynamic_ncols=True,
-            )
-            try:
-                for key, metrics, err, dt in outcomes:
-                    p = todo[key]
-                    bar.update(1)
-                    if err is not None:
-                        failed.append((p, err))
-                        if len(failed) <= 5:
-                            log.error("point %d (%s) failed: %s", p.index, p.label(), err)
-                        continue
-                    assert metrics is not None  # a point without an error has metrics
-                    store.add(
-                        {
-                            "key": p.key,
-                            "point": p.index,
-                            "overrides": p.overrides,
-                            "study": spec.study["name"],
-                            "metrics": metrics,
-                            "elapsed_s": round(dt, 6),
-                        }
-                    )
-                    ran += 1
-                    if on_result is not None:
-                        on_result(p, metrics)
-            except KeyboardInterrupt:
-                bar.close()
-                log.warning(
-                    "interrupted: %d of %d points done, kept in %s; run the same "
-                    "command again to resume",
-                    len(store.done.keys() & todo.keys()) + skipped,
-                    n_unique,
-                    out / POINTS_FILE,
-                )
-                raise
-            finally:
-                close = getattr(outcomes, "close", None)
-                if close:
-                    close()
-                bar.close()
         if len(failed) > 5:
             log.error("... and %d more failed points", len(failed) - 5)
 

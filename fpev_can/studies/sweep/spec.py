@@ -62,6 +62,7 @@ import itertools
 import json
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -267,14 +268,7 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
     if unknown:
         raise ConfigError(f"{src}: {unknown[0]}: unknown key (known: {', '.join(TOP_KEYS)})")
 
-    base = data.get("base")
-    if base is not None and not isinstance(base, str):
-        raise ConfigError(f"{src}: base: must be a path, got {base!r}")
-    base_path = (path.parent / base) if base else PAPER_CONFIG
-    try:
-        base_cfg = load_config(base_path)
-    except ConfigError as exc:
-        raise ConfigError(f"{src}: base: {exc}") from None
+    base_path, base_cfg = _base_config(data.get("base"), path, src)
 
     study = catalog.resolve_study(data.get("study"), f"{src}: study")
     st = catalog.STUDIES[study["name"]]
@@ -286,13 +280,7 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
         )
 
     tree = to_dict(base_cfg)
-    fixed_raw = data.get("fixed") or {}
-    if not isinstance(fixed_raw, dict):
-        raise ConfigError(f"{src}: fixed: must be a mapping of config keys to values")
-    fixed = {}
-    for k, v in fixed_raw.items():
-        _check_key(k, tree, f"{src}: fixed")
-        fixed[k] = _expand(k, v, f"{src}: fixed: {k}")
+    fixed = _fixed_values(data.get("fixed") or {}, tree, src)
 
     grid_raw = data.get("grid")
     rand_raw = data.get("random")
@@ -321,17 +309,7 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
         study_cfg = st.prepare(base_cfg, study)
     except ConfigError as exc:
         raise ConfigError(f"{src}: study: {exc}") from None
-    for k in keys:
-        if st.used_keys is not None and not any(
-            k == u or k.startswith(u + ".") for u in st.used_keys
-        ):
-            catalog.log.warning(
-                "%s: %s has no effect on the %s study (it uses %s)",
-                src,
-                k,
-                study["name"],
-                ", ".join(st.used_keys),
-            )
+    _warn_unused_keys(keys, st.used_keys, study["name"], src)
 
     name = data.get("name") or path.stem
     spec = SweepSpec(
@@ -347,6 +325,45 @@ def spec_from_dict(data: Any, path: str | Path = "<spec>") -> SweepSpec:
     _check_count(math.prod(len(v) for v in grid.values()) * len(samples), f"{src}: grid")
     _add_points(spec, st, study_cfg, grid, samples, src)
     return spec
+
+
+def _base_config(base: Any, path: Path, src: str) -> tuple[Path, Config]:
+    """The spec's ``base`` configuration (a path relative to the spec; the paper's if
+    absent): its path and the loaded configuration."""
+    if base is not None and not isinstance(base, str):
+        raise ConfigError(f"{src}: base: must be a path, got {base!r}")
+    base_path = (path.parent / base) if base else PAPER_CONFIG
+    try:
+        return base_path, load_config(base_path)
+    except ConfigError as exc:
+        raise ConfigError(f"{src}: base: {exc}") from None
+
+
+def _fixed_values(fixed_raw: Any, tree: dict, src: str) -> dict:
+    """The spec's ``fixed`` config keys, each checked against the base tree, with their
+    values expanded."""
+    if not isinstance(fixed_raw, dict):
+        raise ConfigError(f"{src}: fixed: must be a mapping of config keys to values")
+    fixed = {}
+    for k, v in fixed_raw.items():
+        _check_key(k, tree, f"{src}: fixed")
+        fixed[k] = _expand(k, v, f"{src}: fixed: {k}")
+    return fixed
+
+
+def _warn_unused_keys(
+    keys: list[str], used_keys: Sequence[str] | None, study_name: str, src: str
+) -> None:
+    """Warn for each swept key the study never reads (when the study lists its keys)."""
+    for k in keys:
+        if used_keys is not None and not any(k == u or k.startswith(u + ".") for u in used_keys):
+            catalog.log.warning(
+                "%s: %s has no effect on the %s study (it uses %s)",
+                src,
+                k,
+                study_name,
+                ", ".join(used_keys),
+            )
 
 
 def _add_points(
