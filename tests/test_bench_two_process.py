@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
+from fpev_can.bench.stall_probe import StallProbe
 from fpev_can.bench.two_process import (
     KEY,
     STALL_US,
-    StallProbe,
     TwoProcessError,
     closed_loop_two_process,
 )

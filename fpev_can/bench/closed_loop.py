@@ -13,12 +13,12 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, cast
 
 import can
 import numpy as np
 
+from fpev_can.bench.cycle_notes import CycleNotes
 from fpev_can.bench.machine import (
     GcWatch,
     LoadSampler,
@@ -176,39 +176,6 @@ def classify_misses(
     return out
 
 
-class CycleNotes:
-    """The controller's ``on_cycle``: when each cycle ended and whether it was a deadline
-    cycle (called after ``node.cycle_latencies`` got the cycle's entry)."""
-
-    def __init__(self) -> None:
-        self.t = array.array("d")  # perf_counter at the end of each controller cycle
-        self.late = array.array("d")  # 1.0 where the cycle was a deadline cycle
-        self._last = 0
-
-    def __call__(self, st: Any) -> None:
-        self.t.append(time.perf_counter())
-        d = st.stats.deadline_cycles
-        self.late.append(1.0 if d != self._last else 0.0)
-        self._last = d
-
-    def save(self, path: Path, latency_us: array.array) -> None:
-        """Write the notes and the node's per-cycle latencies as ``.npz`` (arrays
-        ``cycle_end_s``, ``late``, ``latency_us``; read back by :meth:`load`)."""
-        with open(path, "wb") as f:
-            np.savez(
-                f,
-                cycle_end_s=np.frombuffer(self.t, dtype=float),
-                late=np.frombuffer(self.late, dtype=float),
-                latency_us=np.frombuffer(latency_us, dtype=float),
-            )
-
-    @staticmethod
-    def load(path: Path) -> dict[str, np.ndarray]:
-        """The arrays :meth:`save` wrote."""
-        with np.load(path) as z:
-            return {k: z[k] for k in ("cycle_end_s", "late", "latency_us")}
-
-
 class _ThreadNotes:
     """Per node thread: its scheduling (SCHED_FIFO when asked, restored after), its
     context switches; and when the vehicle began, ended its warm-up and ended."""
@@ -312,7 +279,7 @@ def closed_loop(
     from fpev_can.nodes.controller import ControllerNode
     from fpev_can.nodes.station import ControllerStation
     from fpev_can.nodes.vehicle import VehicleStation
-    from fpev_can.sim.lockstep import run_node_pair, virtual_bus_pair
+    from fpev_can.sim.lockstep import virtual_bus_pair
 
     ts = cfg.estimator.sample_time_s
     warm = int(round(warmup_s / ts))
@@ -320,20 +287,9 @@ def closed_loop(
     station = ControllerStation(cfg, proto)
     cycles, threads = CycleNotes(), _ThreadNotes(realtime_priority, warm)
     vehicle = VehicleStation(cfg, proto)
-    old_si = sys.getswitchinterval()
-    si = switch_interval_s if switch_interval_s is not None else old_si
+    si = switch_interval_s if switch_interval_s is not None else sys.getswitchinterval()
     watch = GcWatch()
-
-    def progress(elapsed_s: float) -> None:
-        log.info(
-            "%s: %.0f / %.0f s, %d controller cycles, %d deadline cycles so far",
-            label,
-            elapsed_s,
-            duration_s + warmup_s,
-            station.stats.cycles,
-            station.stats.deadline_cycles,
-        )
-
+    progress = _progress_logger(label, duration_s + warmup_s, station)
     sampler = LoadSampler(progress, progress_every_s=progress_every_s)
     channel = f"fpev-bench-{os.getpid()}-{time.monotonic_ns()}"
     with virtual_bus_pair(channel) as (ctrl_raw, veh_raw):
@@ -348,28 +304,10 @@ def closed_loop(
             keep_cycle_latencies=True,
         )
         load = MachineLoad()
-        try:
-            sys.setswitchinterval(si)
-            frozen_gc()
-            gc.callbacks.append(watch)
-            log.info("%s: %.0f s at 1 kHz wall clock, switch interval %g s", label, duration_s, si)
-            cpu0, wall0 = time.process_time(), time.perf_counter()
-            sampler.start()
-            csum, vs = run_node_pair(
-                node,
-                vehicle,
-                cast(can.BusABC, veh_bus),
-                cycles=n_cycles,
-                lockstep=False,
-                on_vehicle_cycle=threads.vehicle_cycle,
-                thread_scope=threads.scope,
-            )
-            cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-        finally:
-            sampler.stop()
-            if watch in gc.callbacks:
-                gc.callbacks.remove(watch)
-            sys.setswitchinterval(old_si)
+        log.info("%s: %.0f s at 1 kHz wall clock, switch interval %g s", label, duration_s, si)
+        csum, vs, cpu, wall = _run_pair(
+            node, vehicle, veh_bus, n_cycles, threads, sampler, watch, switch_interval_s=si
+        )
     return _figures(
         _LoopRun(
             cfg,
@@ -389,6 +327,63 @@ def closed_loop(
             round(cpu / wall, 3) if wall > 0 else None,
         )
     )
+
+
+def _progress_logger(label: str, total_s: float, station: Any) -> Callable[[float], None]:
+    """The load sampler's progress callback: logs the elapsed time and the station's cycle
+    and deadline-cycle counts."""
+
+    def progress(elapsed_s: float) -> None:
+        log.info(
+            "%s: %.0f / %.0f s, %d controller cycles, %d deadline cycles so far",
+            label,
+            elapsed_s,
+            total_s,
+            station.stats.cycles,
+            station.stats.deadline_cycles,
+        )
+
+    return progress
+
+
+def _run_pair(
+    node: Any,
+    vehicle: Any,
+    veh_bus: _VehicleBus,
+    n_cycles: int,
+    threads: _ThreadNotes,
+    sampler: LoadSampler,
+    watch: GcWatch,
+    *,
+    switch_interval_s: float,
+) -> tuple[Any, Any, float, float]:
+    """Run the node pair for ``n_cycles`` at the given switch interval, GC frozen and
+    watched, the load sampled; the two summaries, the process CPU time and the wall time
+    it took. The switch interval and the GC callbacks are restored after."""
+    from fpev_can.sim.lockstep import run_node_pair
+
+    old_si = sys.getswitchinterval()
+    try:
+        sys.setswitchinterval(switch_interval_s)
+        frozen_gc()
+        gc.callbacks.append(watch)
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        sampler.start()
+        csum, vs = run_node_pair(
+            node,
+            vehicle,
+            cast(can.BusABC, veh_bus),
+            cycles=n_cycles,
+            lockstep=False,
+            on_vehicle_cycle=threads.vehicle_cycle,
+            thread_scope=threads.scope,
+        )
+        return csum, vs, time.process_time() - cpu0, time.perf_counter() - wall0
+    finally:
+        sampler.stop()
+        if watch in gc.callbacks:
+            gc.callbacks.remove(watch)
+        sys.setswitchinterval(old_si)
 
 
 def _jitter(period_us: np.ndarray) -> dict[str, Any]:
