@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any
-
-Row = tuple[str, str, str, str, str, str]
+from fpev_can.bench.table_cells import Row, cell, met_cell
+from fpev_can.bench.table_two_process import two_process_rows
 
 
 def table_rows(r: dict) -> list[Row]:
@@ -15,25 +14,16 @@ def table_rows(r: dict) -> list[Row]:
     if "cycle_compute_us" in r:
         rows += _cycle_rows(r)
     if r.get("closed_loop"):
-        rows += _loop_rows(r) + _loop_machine_rows(r)
+        rows += _loop_rows(r) + _loop_machine_rows(r) + _loop_miss_rows(r)
     if r.get("closed_loop_two_process"):
-        rows += _two_process_rows(r)
+        rows += two_process_rows(r)
     if "replay_frames_per_s" in r:
         rows += _replay_rows(r)
     return rows
 
 
-def _f(x: Any, fmt: str = "{:,.1f}") -> str:
-    return "-" if x is None else fmt.format(x)
-
-
-def _yes(r: dict, key: str) -> str:
-    v = r.get("met", {}).get(key)
-    return "-" if v is None else "yes" if v else "NO"
-
-
 def _codec_rows(r: dict) -> list[Row]:
-    f = _f
+    f = cell
     rows = []
     rows.append(
         (
@@ -42,7 +32,7 @@ def _codec_rows(r: dict) -> list[Row]:
             f(r.get("codec_us_per_cycle"), "{:.2f}"),
             f(r.get("cantools_us_per_cycle"), "{:.2f}") + " (cantools, no CRC)",
             f(r.get("codec_speedup_vs_cantools"), "{:.1f}x"),
-            _yes(r, "codec_speedup_vs_cantools"),
+            met_cell(r, "codec_speedup_vs_cantools"),
         )
     )
     rows.append(
@@ -59,7 +49,7 @@ def _codec_rows(r: dict) -> list[Row]:
 
 
 def _cycle_rows(r: dict) -> list[Row]:
-    f = _f
+    f = cell
     rows: list[Row] = []
     cc, cs, cb = (
         r.get(k, {}) for k in ("cycle_compute_us", "cycle_station_us", "cycle_cantools_us")
@@ -77,7 +67,7 @@ def _cycle_rows(r: dict) -> list[Row]:
                 f(cc.get(q)),
                 f(cb.get(q)) + " (cantools + step)",
                 f(cb[q] / cc[q] if cc.get(q) and cb.get(q) else None, "{:.1f}x"),
-                _yes(r, key) if key else "-",
+                met_cell(r, key) if key else "-",
             )
         )
     for q in ("p50", "p99", "p999", "max"):
@@ -122,7 +112,7 @@ def _cycle_rows(r: dict) -> list[Row]:
 
 def _loop_rows(r: dict) -> list[Row]:
     """Deadline misses, latencies and jitter of the closed loop beside its baseline."""
-    f = _f
+    f = cell
     rows: list[Row] = []
     cl, cb2 = r["closed_loop"], r.get("closed_loop_baseline")
     b = cb2 or {}
@@ -139,7 +129,7 @@ def _loop_rows(r: dict) -> list[Row]:
             f"{cl['deadline_misses']}",
             f"{b.get('deadline_misses', '-')} (of {b.get('cycles', 0):,}; {si})",
             "-",
-            _yes(r, "closed_loop.deadline_misses"),
+            met_cell(r, "closed_loop.deadline_misses"),
         )
     )
     for q in ("p50", "p99", "p999", "max"):
@@ -200,11 +190,9 @@ def _loop_rows(r: dict) -> list[Row]:
 
 
 def _loop_machine_rows(r: dict) -> list[Row]:
-    """The machine's load, the misses' causes, GC and read delays during the loop."""
-    f = _f
+    """The machine's load during the loop, and the misses when it was quiet or loaded."""
     rows: list[Row] = []
     cl, cb2 = r["closed_loop"], r.get("closed_loop_baseline")
-    b = cb2 or {}
 
     def mach(d: dict) -> str:
         m = d.get("machine", {}) if d else {}
@@ -248,6 +236,15 @@ def _loop_machine_rows(r: dict) -> list[Row]:
             "-",
         )
     )
+    return rows
+
+
+def _loop_miss_rows(r: dict) -> list[Row]:
+    """What the loop's misses had to do with: their causes, GC, frame read delays."""
+    f = cell
+    rows: list[Row] = []
+    cl, cb2 = r["closed_loop"], r.get("closed_loop_baseline")
+    b = cb2 or {}
 
     def causes(d: dict) -> str:
         c = (d or {}).get("miss_causes")
@@ -304,144 +301,8 @@ def _loop_machine_rows(r: dict) -> list[Row]:
     return rows
 
 
-def _two_process_rows(r: dict) -> list[Row]:
-    """The two-process closed loop beside the one-process one (when it ran too)."""
-    f = _f
-    tp, one = r["closed_loop_two_process"], r.get("closed_loop") or {}
-    head = (
-        f"closed loop, two processes over {tp['transport']} {tp['duration_s']:.3g} s, "
-        f"{tp['scheduling']}"
-    )
-    rows: list[Row] = [
-        (
-            f"{head}: deadline misses (of {tp['cycles']:,} cycles)",
-            "0",
-            f"{tp['deadline_misses']}",
-            f"{one['deadline_misses']} (of {one['cycles']:,}; one process)" if one else "-",
-            "-",
-            _yes(r, "closed_loop_two_process.deadline_misses"),
-        )
-    ]
-    for q in ("p50", "p99", "p999", "max"):
-        rows.append(
-            (
-                f"closed loop, two processes: node latency, us {q}",
-                "<= 300" if q == "p99" else "-",
-                f(tp["latency_us"][q]),
-                f(one.get("latency_us", {}).get(q)) + (" (one process)" if one else ""),
-                "-",
-                _yes(r, "closed_loop_two_process.latency_us.p99") if q == "p99" else "-",
-            )
-        )
-    s2t, one_s2t = tp.get("sensor_to_torque_us", {}), one.get("sensor_to_torque_us", {})
-    for q in ("p50", "p99", "max"):
-        rows.append(
-            (
-                f"closed loop, two processes: sensor burst -> TORQUE_CMD, us {q}",
-                "-",
-                f(s2t.get(q)),
-                f(one_s2t.get(q)) + (" (one process)" if one else ""),
-                "-",
-                "-",
-            )
-        )
-    c, oc = tp.get("miss_causes"), one.get("miss_causes")
-    if c:
-        ws = tp.get("miss_causes_with_a_stall")
-        rows.append(
-            (
-                (
-                    "closed loop, two processes: misses by cause: no sensor frame / vehicle "
-                    "stalled mid-burst / controller late"
-                ),
-                "-",
-                f"{c['no_sensor_frame']} / {c['vehicle_stalled_mid_burst']} / "
-                f"{c['controller_late']}"
-                + (
-                    f" ({ws['no_sensor_frame']} / {ws['vehicle_stalled_mid_burst']} / "
-                    f"{ws['controller_late']} with a machine stall)"
-                    if ws
-                    else ""
-                ),
-                f"{oc['no_sensor_frame']} / {oc['vehicle_stalled_mid_burst']} / "
-                f"{oc['controller_starved'] + oc['next_cycle_frame_first']} (one process)"
-                if oc
-                else "-",
-                "-",
-                "-",
-            )
-        )
-    rows.append(
-        (
-            ("closed loop, two processes: vehicle overruns / max lag us (warm-up included)"),
-            "-",
-            f"{tp['vehicle_overruns']} / {tp['vehicle_max_lag_us']:,.0f}",
-            f"{one['vehicle_overruns']} / {one['vehicle_max_lag_us']:,.0f}" if one else "-",
-            "-",
-            "-",
-        )
-    )
-    p = tp["processes"]
-    rows.append(
-        (
-            (
-                "closed loop, two processes: CPU fraction / involuntary switches, "
-                "controller; vehicle"
-            ),
-            "-",
-            (
-                f"{p['controller']['cpu_fraction_of_window']} / "
-                f"{p['controller']['involuntary_switches']:,}; "
-                f"{p['vehicle']['cpu_fraction_of_window']} / "
-                f"{p['vehicle']['involuntary_switches']:,}"
-            ),
-            "-",
-            "-",
-            "-",
-        )
-    )
-    m = tp.get("machine", {})
-    rows.append(
-        (
-            (
-                "closed loop, two processes: CPUs taken by others (incl. steal) / steal; "
-                "load average before, after"
-            ),
-            "-",
-            (
-                f"{m.get('others_cpus', '-')} / {m.get('steal_cpus', '-')}; "
-                f"{m.get('loadavg_before')}, {m.get('loadavg_after')}"
-            ),
-            "-",
-            "-",
-            "-",
-        )
-    )
-    st = tp.get("machine_stalls", {})
-    per = st.get("per_cpu", {})
-    rows.append(
-        (
-            (
-                f"closed loop, two processes: machine stalls (an idle probe thread woke "
-                f"> {st.get('stall_threshold_us', 0):,.0f} us late), per CPU; misses with one"
-            ),
-            "-",
-            "; ".join(
-                f"CPU {c}: {v['stalls']}, max {v['wake_late_us']['max']:,.0f} us"
-                for c, v in per.items()
-            )
-            + f"; {st.get('misses_with_a_stall')} "
-            f"of {tp['deadline_misses']} misses",
-            "-",
-            "-",
-            "-",
-        )
-    )
-    return rows
-
-
 def _replay_rows(r: dict) -> list[Row]:
-    f = _f
+    f = cell
     rows: list[Row] = []
     rows.append(
         (
@@ -450,7 +311,7 @@ def _replay_rows(r: dict) -> list[Row]:
             f(r.get("replay_frames_per_s"), "{:,.0f}"),
             f(r.get("replay_baseline_frames_per_s"), "{:,.0f}") + " (LogReader + cantools)",
             f(r.get("replay_speedup_vs_baseline"), "{:.1f}x"),
-            _yes(r, "replay_frames_per_s"),
+            met_cell(r, "replay_frames_per_s"),
         )
     )
     rows.append(

@@ -14,7 +14,7 @@ from typing import IO
 import numpy as np
 
 from fpev_can.config import WHEELS
-from fpev_can.replay.engine import CycleBuffer
+from fpev_can.replay.lane import CycleBuffer
 
 #: Cycles a plot keeps at most; longer replays are decimated to this (every k-th cycle).
 PLOT_POINTS = 20_000
