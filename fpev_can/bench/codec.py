@@ -12,8 +12,14 @@ from fpev_can.bench.stream import Stream
 from fpev_can.nodes.protocol import Protocol
 
 
-def bench_codec(stream: Stream, proto: Protocol, *, repeat: int = 5, block: int = 500,
-                max_cycles: int | None = None) -> dict[str, Any]:
+def bench_codec(
+    stream: Stream,
+    proto: Protocol,
+    *,
+    repeat: int = 5,
+    block: int = 500,
+    max_cycles: int | None = None,
+) -> dict[str, Any]:
     """Per cycle: decode four wheel frames and ACCEL, encode TORQUE_CMD; ours vs cantools.
 
     The stream is cut into blocks of ``block`` cycles; the three variants run block by
@@ -25,19 +31,10 @@ def bench_codec(stream: Stream, proto: Protocol, *, repeat: int = 5, block: int 
 
     db = proto.codec.db
     by_id = proto.codec.by_id
-    sensor_ids = set(proto.sensor_ids)
     tq = proto.torque_message
     tid = tq.frame_id
-    i_ctr = tq.signal_index("COUNTER")
     cycles = stream.cycles[:max_cycles] if max_cycles else stream.cycles
-    ours_in, theirs_in = [], []
-    for k, group in enumerate(cycles):
-        sensors = [(cid, data) for cid, data in group if cid in sensor_ids]
-        dec = tq.decode(stream.torque[k])
-        payload = [dec[tq.signal_index(n)] for n in tq.payload_names]
-        ours_in.append((sensors, payload, dec[i_ctr]))
-        theirs_in.append((sensors, db.decode_message(tid, stream.torque[k],
-                                                      decode_choices=False)))
+    ours_in, theirs_in = _codec_inputs(stream, proto, len(cycles))
 
     def ours(cycles_in: list) -> None:
         for sensors, payload, counter in cycles_in:
@@ -63,8 +60,11 @@ def bench_codec(stream: Stream, proto: Protocol, *, repeat: int = 5, block: int 
             data = bytearray(encode_message(tid, values))
             data[0] = e2e_crc(tid, bytes(data[1:]))
 
-    variants = (("ours", ours, ours_in), ("cantools", cantools_plain, theirs_in),
-                ("cantools_e2e", cantools_e2e, theirs_in))
+    variants = (
+        ("ours", ours, ours_in),
+        ("cantools", cantools_plain, theirs_in),
+        ("cantools_e2e", cantools_e2e, theirs_in),
+    )
     starts = list(range(0, len(cycles), block))
     best = {name: [float("inf")] * len(starts) for name, _, _ in variants}
     clock = time.perf_counter_ns
@@ -72,7 +72,7 @@ def bench_codec(stream: Stream, proto: Protocol, *, repeat: int = 5, block: int 
     for _ in range(max(1, repeat)):
         for b, s0 in enumerate(starts):
             for name, fn, data in variants:
-                chunk = data[s0:s0 + block]
+                chunk = data[s0 : s0 + block]
                 t0 = clock()
                 fn(chunk)
                 best[name][b] = min(best[name][b], (clock() - t0) / 1e3 / len(chunk))
@@ -83,6 +83,26 @@ def bench_codec(stream: Stream, proto: Protocol, *, repeat: int = 5, block: int 
         "codec_speedup_vs_cantools": round(res["cantools"] / res["ours"], 2),
         "cantools_e2e_us_per_cycle": round(res["cantools_e2e"], 3),
         "codec_speedup_vs_cantools_e2e": round(res["cantools_e2e"] / res["ours"], 2),
-        "codec_cycles": len(cycles), "codec_block_cycles": block, "codec_repeat": repeat,
+        "codec_cycles": len(cycles),
+        "codec_block_cycles": block,
+        "codec_repeat": repeat,
     }
 
+
+def _codec_inputs(stream: Stream, proto: Protocol, n_cycles: int) -> tuple[list, list]:
+    """Per cycle of the first ``n_cycles``: the sensor frames and the torque frame's
+    content, as our codec takes it (payload values, counter) and as cantools does (a
+    signal dict)."""
+    db = proto.codec.db
+    sensor_ids = set(proto.sensor_ids)
+    tq = proto.torque_message
+    tid = tq.frame_id
+    i_ctr = tq.signal_index("COUNTER")
+    ours_in, theirs_in = [], []
+    for k, group in enumerate(stream.cycles[:n_cycles]):
+        sensors = [(cid, data) for cid, data in group if cid in sensor_ids]
+        dec = tq.decode(stream.torque[k])
+        payload = [dec[tq.signal_index(n)] for n in tq.payload_names]
+        ours_in.append((sensors, payload, dec[i_ctr]))
+        theirs_in.append((sensors, db.decode_message(tid, stream.torque[k], decode_choices=False)))
+    return ours_in, theirs_in

@@ -14,7 +14,7 @@ from typing import IO
 import numpy as np
 
 from fpev_can.config import WHEELS
-from fpev_can.replay.engine import CycleBuffer
+from fpev_can.replay.lane import CycleBuffer
 
 #: Cycles a plot keeps at most; longer replays are decimated to this (every k-th cycle).
 PLOT_POINTS = 20_000
@@ -79,8 +79,9 @@ class Downsampled(Series):
         self.blocks.append({k: v[keep] for k, v in block.items()})
         while len(self) > self.points:
             self.stride *= 2
-            self.blocks = [{k: v[b["cycle"] % self.stride == 0] for k, v in b.items()}
-                           for b in self.blocks]
+            self.blocks = [
+                {k: v[b["cycle"] % self.stride == 0] for k, v in b.items()} for b in self.blocks
+            ]
 
 
 class ParquetSink:
