@@ -36,9 +36,9 @@ from __future__ import annotations
 import math
 import operator
 import struct
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from os import PathLike
-from typing import Any, Callable
+from typing import Any
 
 import cantools
 
@@ -144,7 +144,7 @@ class MessageCodec:
 
     def decode_dict(self, data: bytes) -> dict[str, Value]:
         """Like :meth:`decode`, as a name -> value dict (convenience, not for the hot path)."""
-        return dict(zip(self.signal_names, self.decode(data)))
+        return dict(zip(self.signal_names, self.decode(data), strict=False))
 
     def encode_dict(self, values: Mapping[str, Value]) -> bytes:
         """Like :meth:`encode` from a name -> value mapping; every signal must be given."""
@@ -264,14 +264,15 @@ class MessageCodec:
         counter = self._fields[self.signal_names.index(COUNTER_SIGNAL)]
         lines = self._encoder("encode_e2e", payload, ", counter", counter)
         crc_var = lay.names[[s for s, _ in lay.pieces].index(k)]
-        for name, expr in zip(lay.names, self._pieces(payload + [counter])):
+        for name, expr in zip(lay.names, self._pieces([*payload, counter]), strict=False):
             if name != crc_var:
                 lines.append(f"    {name} = {expr}")
         lines.append(
             "    return _pack(" + ", ".join(crc if n == crc_var else n for n in lay.names) + ")"
         )
         exprs = ", ".join(f.decode_expr(lay.spans[f.big_endian]) for f in self._fields)
-        return lines + [
+        return [
+            *lines,
             "",
             "def check_e2e(data):",
             *self._unpack_lines(),
@@ -297,7 +298,7 @@ class MessageCodec:
             )
         bad = [
             n
-            for n, v in zip(names, given)
+            for n, v in zip(names, given, strict=False)
             if not isinstance(v, (int, float)) or (isinstance(v, float) and math.isnan(v))
         ]
         return ValueError(f"message {self.name}: cannot encode {bad or names}: {exc}")
