@@ -43,21 +43,23 @@ RX_OK, RX_DLC, RX_CRC, RX_COUNTER, RX_RANGE = range(5)
 NEVER = 1 << 30  # the age of a message never received (or invalidated)
 
 
+#: The counts of :class:`RxStats` that are receive errors.
+ERROR_COUNTS = (
+    "dlc_errors",
+    "crc_errors",
+    "counter_repeated",
+    "counter_jumps",
+    "counter_wrong",
+    "frames_lost",
+    "range_errors",
+    "stale_frames",
+)
+
+
 class RxStats:
     """Counts of one message's receive path."""
 
-    __slots__ = (
-        "frames",
-        "accepted",
-        "dlc_errors",
-        "crc_errors",
-        "counter_repeated",
-        "counter_jumps",
-        "counter_wrong",
-        "frames_lost",
-        "range_errors",
-        "stale_frames",
-    )
+    __slots__ = ("frames", "accepted", *ERROR_COUNTS)
 
     def __init__(self) -> None:
         self.frames = self.accepted = self.dlc_errors = self.crc_errors = 0

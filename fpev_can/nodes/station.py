@@ -24,7 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import cast
 
-from fpev_can.canbus.rx import NEVER, RxCheck
+from fpev_can.canbus.rx import ERROR_COUNTS, NEVER, RxCheck
 from fpev_can.config import WHEELS, Config, with_overrides
 from fpev_can.core import MODE_DEGRADED, MODE_SAFE_STOP, ControllerCore, CycleInput
 from fpev_can.estimation.plausibility import (
@@ -445,17 +445,7 @@ class ControllerStation:
     # ------------------------------------------------------------------ reporting
     def error_counts(self) -> dict[str, int]:
         """Receive errors summed over all checked messages."""
-        keys = (
-            "dlc_errors",
-            "crc_errors",
-            "counter_repeated",
-            "counter_jumps",
-            "counter_wrong",
-            "frames_lost",
-            "range_errors",
-            "stale_frames",
-        )
-        return {k: sum(getattr(c.stats, k) for c in self.checks.values()) for k in keys}
+        return {k: sum(getattr(c.stats, k) for c in self.checks.values()) for k in ERROR_COUNTS}
 
 
 def _all_sensors_lost_bits(wheel_bit: list[int]) -> int:
