@@ -110,7 +110,12 @@ def test_monitor_in_tmux(repo, tmp_path):
         screen = term.wait_for("END", timeout=30)
         assert screen.count(f"slip       {last['SLIP_FL']:.3f}") == 4
         assert "state     SLIP_CONTROL" in screen and "faults (0):" in screen
-        assert cells(screen, "WHEEL_FL_ENC")[:4] == ["0x010", "WHEEL_FL_ENC", "300", "548"]
+        row = cells(screen, "WHEEL_FL_ENC")
+        assert row[:3] == ["0x010", "WHEEL_FL_ENC", "300"]  # every frame of the log counted
+        # the rate: 300 frames over the log's 0.547 s is 548 Hz; the table may be drawn one
+        # refresh (a fraction of a second of log time) apart from the header, so only its
+        # magnitude is a property of the log here (the model's test holds the exact figure)
+        assert 500 <= int(row[3]) <= 650, row
         term.keys("r")
         term.wait_until(lambda s: cells(s, "WHEEL_FL_ENC")[2:] == ["0"] * 7, "counters reset")
         term.keys("q")
