@@ -12,7 +12,7 @@ import io
 import time
 from collections.abc import Callable
 from datetime import datetime
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from rich.console import Console
 from rich.table import Table
@@ -239,8 +239,13 @@ class MonitorApp(App):
             self.feed(self.source.play_to(elapsed_s))
         self.refresh_figures()
 
+    def exit(self, *args: Any, **kwargs: Any) -> None:
+        """Stop the input clock first: a tick must not draw into widgets being removed."""
+        self.ticking = False
+        super().exit(*args, **kwargs)
+
     def _tick(self) -> None:
-        if not self.ticking:
+        if not self.ticking or not self.is_running:
             return
         t = time.monotonic()
         dt, self._last_tick = t - self._last_tick, t
