@@ -19,6 +19,7 @@ from rich.table import Table
 from textual.app import App, ComposeResult
 from textual.binding import Binding
 from textual.containers import Horizontal, Vertical
+from textual.css.query import NoMatches
 from textual.widgets import Digits, Static
 from textual_plotext import PlotextPlot
 
@@ -251,7 +252,11 @@ class MonitorApp(App):
         dt, self._last_tick = t - self._last_tick, t
         self.feed(self.source.poll(dt))
         if not self.source.paused or isinstance(self.source, LogPlayer):
-            self.refresh_figures(force_plot=False)
+            try:
+                self.refresh_figures(force_plot=False)
+            except NoMatches:  # the screen is being taken down (shutdown): nothing to draw
+                self.ticking = False
+                return
         if self.duration_s is not None and self._input_elapsed() >= self.duration_s:
             self.exit()
 
