@@ -19,12 +19,7 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     """The options of anything on a CAN bus: config, python-can's bus options (-i, -c, -b,
     --fd, --data-bitrate, --timing, --bus-kwargs, as ``can.logger`` has them), DBC and
     vehicle profile. A node adds :func:`add_node_arguments`."""
-    p.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        help="configuration YAML (default: the embedded fpev4_sawyer.yaml)",
-    )
+    add_config_argument(p)
     can.cli.add_bus_arguments(p)
     # not given: None (python-can's defaults are SUPPRESS, which leaves no attribute)
     p.set_defaults(**dict.fromkeys(BUS_OPTIONS))
@@ -85,6 +80,16 @@ def progress_bar(total: int, desc: str, **kwargs: Any) -> Any:
         mininterval=0.5,
         leave=False,
         **kwargs,
+    )
+
+
+def add_config_argument(p: argparse.ArgumentParser) -> None:
+    """``--config FILE``: the configuration YAML (default: the packaged fpev4_sawyer.yaml)."""
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="configuration YAML (default: the embedded fpev4_sawyer.yaml)",
     )
 
 

@@ -17,6 +17,8 @@ import logging
 import sys
 from pathlib import Path
 
+from fpev_can.commands._helpers import add_config_argument
+
 NAME = "bench"
 HELP = "benchmark codec, cycle, closed loop and replay, each beside a baseline"
 log = logging.getLogger("fpev_can.bench")
@@ -39,12 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--json", type=Path, default=None, metavar="FILE", help="write all figures as JSON"
     )
-    p.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        help="configuration (default: the embedded fpev4_sawyer.yaml)",
-    )
+    add_config_argument(p)
     p.add_argument(
         "--stream",
         type=float,

@@ -11,9 +11,8 @@ the commands that read it and its meaning (docs/config.md is this output).
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from fpev_can.commands._helpers import add_vehicle_argument
+from fpev_can.commands._helpers import add_config_argument, add_vehicle_argument
 
 NAME = "config"
 HELP = "print the effective configuration or the reference of every key"
@@ -26,12 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="the effective configuration, every key, as YAML",
         description="Every key after defaults, as load_config gives it.",
     )
-    show.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        help="configuration YAML (default: the embedded fpev4_sawyer.yaml)",
-    )
+    add_config_argument(show)
     add_vehicle_argument(show)
     sub.add_parser(
         "reference",

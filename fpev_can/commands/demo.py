@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from fpev_can import jsonio
-from fpev_can.commands._helpers import add_vehicle_argument
+from fpev_can.commands._helpers import add_config_argument, add_vehicle_argument
 from fpev_can.commands._outputs import check_output_dir, check_output_file, positive_seconds
 
 NAME = "demo"
@@ -33,12 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="also write the traffic; the suffix names the format: .log (candump -L), "
         ".asc, .blf, .trc, .csv, .mf4, .db (+ .gz)",
     )
-    p.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        help="configuration (default: the embedded fpev4_sawyer.yaml)",
-    )
+    add_config_argument(p)
     p.add_argument(
         "--duration",
         type=positive_seconds,

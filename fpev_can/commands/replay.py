@@ -20,6 +20,8 @@ import logging
 import sys
 from pathlib import Path
 
+from fpev_can.commands._helpers import add_config_argument
+
 NAME = "replay"
 HELP = "replay CAN logs offline: estimation, resolution emulation, process replay, fleets"
 log = logging.getLogger("fpev_can.replay")
@@ -33,12 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="log files (candump -L, candump, .asc, .blf, .trc, ...), folders "
         "or glob patterns; more than one log replays a fleet",
     )
-    p.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        help="configuration (default: the embedded fpev4_sawyer.yaml)",
-    )
+    add_config_argument(p)
     p.add_argument("--dbc", type=Path, default=None, help="DBC (default: packaged fpev4.dbc)")
     p.add_argument("--vehicle", type=Path, default=None, help="vehicle profile (default: FPEV4)")
     p.add_argument(
