@@ -1,0 +1,125 @@
+"""Which modules are compiled with mypyc, and whether this process runs them compiled.
+
+The per-cycle path (the functional core, the station and its receive checks, the plant of
+the simulated car) is built into C extensions by mypyc at install (``setup.py``), from the
+very source files that run interpreted: one source of truth, about three times faster.
+:func:`install` (called by ``fpev_can/__init__.py`` before anything else is imported)
+decides, once per process, which of the two runs:
+
+* ``FPEV_CAN_PURE=1`` in the environment: every module runs from its source;
+* in a source checkout, a compiled module older than its source file is stale (the
+  source was edited, checked out or pulled since the build): then *all* of them run from
+  source, with a warning, until the package is built again (``make`` rebuilds it), since
+  compiled modules call each other directly and cannot be mixed with interpreted ones;
+* a module that was never compiled (no compiler at install, or ``FPEV_CAN_PURE=1`` at
+  build time) runs from source, and so do the others.
+
+This file is also read by ``setup.py`` and, run as a script, prints the source files for
+the Makefile: it imports nothing from the package.
+"""
+
+from __future__ import annotations
+
+import importlib.abc
+import importlib.machinery
+import importlib.util
+import logging
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from types import ModuleType
+
+#: The compiled sources, as globs relative to the repository (package ``__init__`` files
+#: are left interpreted).
+SOURCES = (
+    "fpev_can/core.py",
+    "fpev_can/physics/*.py",
+    "fpev_can/estimation/*.py",
+    "fpev_can/control/*.py",
+    "fpev_can/safety.py",
+    "fpev_can/canbus/rx.py",
+    "fpev_can/nodes/station.py",
+)
+PURE_ENV = "FPEV_CAN_PURE"
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+log = logging.getLogger(__name__)
+
+#: Set by :func:`install`: whether the compiled modules are in use, and why not.
+active = False
+reason = "not decided yet"
+
+
+def source_files(root: Path = PACKAGE_DIR.parent) -> list[Path]:
+    """The compiled modules' source files under ``root``, sorted."""
+    files = {p for pattern in SOURCES for p in root.glob(pattern) if p.name != "__init__.py"}
+    return sorted(files)
+
+
+def module_names(root: Path = PACKAGE_DIR.parent) -> list[str]:
+    """The compiled modules' dotted names."""
+    return [".".join(p.relative_to(root).with_suffix("").parts) for p in source_files(root)]
+
+
+def pure_requested(environ: dict[str, str] | None = None) -> bool:
+    """Whether ``FPEV_CAN_PURE`` asks for interpreted modules (1, true, yes)."""
+    value = (environ if environ is not None else os.environ).get(PURE_ENV, "")
+    return value.strip().lower() in ("1", "true", "yes")
+
+
+def extension_of(source: Path) -> Path | None:
+    """The compiled module built from ``source`` (next to it), if there is one."""
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        candidate = source.with_name(source.stem + suffix)
+        if candidate.exists():
+            return candidate
+    return None
+
+
+def why_not_compiled(root: Path = PACKAGE_DIR.parent, checkout: bool | None = None) -> str | None:
+    """None if every compiled module is there and (in a source checkout) not older than
+    its source; else why the modules must run from source."""
+    if checkout is None:
+        checkout = (root / "pyproject.toml").exists()
+    for src in source_files(root):
+        ext = extension_of(src)
+        if ext is None:
+            return f"{src.relative_to(root)} is not compiled"
+        if checkout and ext.stat().st_mtime < src.stat().st_mtime:
+            return f"{src.relative_to(root)} is newer than its compiled module (stale build)"
+    return None
+
+
+class _SourceFinder(importlib.abc.MetaPathFinder):
+    """Finds the compiled modules' source files ahead of their extensions."""
+
+    def __init__(self, sources: dict[str, Path]) -> None:
+        self.sources = sources
+
+    def find_spec(
+        self, fullname: str, path: Sequence[str] | None = None, target: ModuleType | None = None
+    ) -> importlib.machinery.ModuleSpec | None:
+        src = self.sources.get(fullname)
+        return None if src is None else importlib.util.spec_from_file_location(fullname, src)
+
+
+def install() -> None:
+    """Decide, once, whether the compiled modules run; if not, route their imports to
+    the source files (a warning if a build exists but is stale)."""
+    global active, reason
+    if any(isinstance(f, _SourceFinder) for f in sys.meta_path):
+        return
+    root = PACKAGE_DIR.parent
+    why = "FPEV_CAN_PURE is set" if pure_requested() else why_not_compiled(root)
+    active, reason = why is None, why or "compiled"
+    if why is None:
+        return
+    if "stale" in why:
+        log.warning("%s: running the core interpreted until the package is rebuilt", why)
+    names = dict(zip(module_names(root), source_files(root), strict=True))
+    sys.meta_path.insert(0, _SourceFinder(names))
+
+
+if __name__ == "__main__":  # the Makefile's list of sources the build depends on
+    print(" ".join(str(p.relative_to(Path.cwd())) for p in source_files()))
