@@ -7,8 +7,12 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test lint test-vm paper bench vcan clean
 
-$(STAMP): pyproject.toml
-	$(PY) -m venv $(VENV)
+# The install compiles the per-cycle modules with mypyc (setup.py, fpev_can/compiled.py,
+# about a minute), so it is redone when one of their sources changes.
+COMPILED_SOURCES := $(shell $(PY) fpev_can/compiled.py)
+
+$(STAMP): pyproject.toml setup.py mypyc.ini $(COMPILED_SOURCES)
+	[ -x $(BIN)/pip ] || $(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test,lint,sweep,bench,vm,mf4,monitor]'
 	touch $(STAMP)

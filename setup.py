@@ -1,7 +1,8 @@
 """The build's one step beyond pyproject.toml: the per-cycle modules compiled with mypyc.
 
 Which modules: ``fpev_can/compiled.py`` (read here by path). ``FPEV_CAN_PURE=1`` at build
-time installs them uncompiled (they then run interpreted, about three times slower).
+time installs them uncompiled (they then run interpreted, about three times slower), and so
+does a machine without a C compiler (the extensions are optional).
 """
 
 import importlib.util
@@ -28,9 +29,14 @@ def _extensions():
 
     sources = [str(p.relative_to(HERE)) for p in policy.source_files(HERE)]
     # mypyc type-checks with its own minimal configuration, not the lint settings
-    return mypycify(
-        ["--config-file", str(HERE / "mypyc.ini"), *sources], opt_level="3", group_name="fpev_can"
+    extensions = mypycify(
+        ["--config-file", str(HERE / "mypyc.ini"), *sources],
+        opt_level="3",
+        group_name=policy.GROUP,
     )
+    for ext in extensions:  # no C compiler: the install goes on, the modules run interpreted
+        ext.optional = True
+    return extensions
 
 
 setup(ext_modules=_extensions())

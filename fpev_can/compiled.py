@@ -40,8 +40,15 @@ SOURCES = (
     "fpev_can/safety.py",
     "fpev_can/canbus/rx.py",
     "fpev_can/nodes/station.py",
+    "fpev_can/nodes/protocol.py",
+    "fpev_can/vehicles/integrity.py",
+    "fpev_can/replay/engine.py",
+    "fpev_can/replay/lane.py",
+    "fpev_can/replay/shadow.py",
 )
 PURE_ENV = "FPEV_CAN_PURE"
+#: mypyc's group: the shared library ``fpev_can__mypyc`` beside the package holds the code.
+GROUP = "fpev_can"
 PACKAGE_DIR = Path(__file__).resolve().parent
 
 log = logging.getLogger(__name__)
@@ -82,12 +89,15 @@ def why_not_compiled(root: Path = PACKAGE_DIR.parent, checkout: bool | None = No
     its source; else why the modules must run from source."""
     if checkout is None:
         checkout = (root / "pyproject.toml").exists()
+    library = extension_of(root / f"{GROUP}__mypyc.py")  # the code; a module's own is a shim
+    if library is None:
+        return f"the shared library {GROUP}__mypyc is not built"
+    built = library.stat().st_mtime
     for src in source_files(root):
-        ext = extension_of(src)
-        if ext is None:
+        if extension_of(src) is None:
             return f"{src.relative_to(root)} is not compiled"
-        if checkout and ext.stat().st_mtime < src.stat().st_mtime:
-            return f"{src.relative_to(root)} is newer than its compiled module (stale build)"
+        if checkout and built < src.stat().st_mtime:
+            return f"{src.relative_to(root)} is newer than its compiled build (stale build)"
     return None
 
 

@@ -43,18 +43,47 @@ def test_fuzz_campaign_quarter_car_with_braking(fuzz, paper_cfg):
     assert res.ok, res.report()
 
 
-def test_fuzz_finds_a_broken_limit(fuzz, sawyer_cfg, monkeypatch):
+# A broken build of the station, made by patching a class: the compiled modules call each
+# other directly, so the patch only takes in a process that runs them from source.
+_CAMPAIGN = """
+import json, sys
+from fpev_can.config import load_config
+from fpev_can.studies import fuzz_rx
+{patch}
+res = fuzz_rx.campaign(int(sys.argv[1]), seed=2, cfg=load_config(sys.argv[2]))
+print(json.dumps({{"ok": res.ok, "poisoned": res.poisoned, "violations": res.violations[:3]}}))
+"""
+
+
+def _broken_campaign(repo, patch: str, frames: int) -> dict:
+    """The campaign's result in a child process running from source, ``patch`` applied."""
+    import json
+    import os
+
+    code = _CAMPAIGN.format(patch=patch)
+    env = {**os.environ, "FPEV_CAN_PURE": "1"}
+    cfg = str(repo / "configs" / "fpev4_sawyer.yaml")
+    run = subprocess.run(
+        [sys.executable, "-c", code, str(frames), cfg],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        env=env,
+    )
+    assert run.returncode == 0, run.stderr
+    return json.loads(run.stdout.splitlines()[-1])
+
+
+def test_fuzz_finds_a_broken_limit(repo):
     """The oracle is not blind: without the driver cap the campaign reports violations."""
-    from fpev_can.control.limits import TorqueLimiter
-
-    command = TorqueLimiter.command
-
-    def without_driver_cap(self, request, driver_torque):
-        return command(self, request, self.t_max)  # the request alone, limited
-
-    monkeypatch.setattr(TorqueLimiter, "command", without_driver_cap)
-    res = fuzz.campaign(20_000, seed=2, cfg=sawyer_cfg)
-    assert not res.ok and "above the driver" in res.violations[0]
+    patch = (
+        "from fpev_can.control.limits import TorqueLimiter\n"
+        "command = TorqueLimiter.command\n"
+        "TorqueLimiter.command = lambda self, request, driver: command(self, request, self.t_max)"
+    )
+    res = _broken_campaign(repo, patch, 20_000)
+    assert not res["ok"] and "above the driver" in res["violations"][0]
 
 
 def test_fuzz_tool_exit_code(fuzz, capsys):
@@ -80,13 +109,13 @@ def test_fuzz_covers_impossible_values_and_stale_replays(fuzz, sawyer_cfg):
     assert res.poisoned == 0, res.report()
 
 
-def test_fuzz_poison_oracle_is_not_blind(fuzz, sawyer_cfg, monkeypatch):
+def test_fuzz_poison_oracle_is_not_blind(fuzz, sawyer_cfg, repo):
     """Without the plausibility gate, impossible samples reach the estimators and the
     campaign reports poisoned states."""
-    from fpev_can.estimation.plausibility import GATE_OK, WheelSampleGate
-
-    monkeypatch.setattr(WheelSampleGate, "check", lambda self, load, motor, samples=1: GATE_OK)
-    res = fuzz.campaign(40_000, seed=2, cfg=sawyer_cfg)
-    assert res.poisoned > 0 and not res.ok
-    monkeypatch.undo()
+    patch = (
+        "from fpev_can.estimation.plausibility import GATE_OK, WheelSampleGate\n"
+        "WheelSampleGate.check = lambda self, load, motor, samples=1: GATE_OK"
+    )
+    res = _broken_campaign(repo, patch, 40_000)
+    assert res["poisoned"] > 0 and not res["ok"]
     assert fuzz.campaign(40_000, seed=2, cfg=sawyer_cfg).poisoned == 0

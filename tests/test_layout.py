@@ -32,6 +32,7 @@ LAYERS: dict[str, str] = {
     "dataclass_build": "foundation",
     "config_reference": "foundation",
     "jsonio": "foundation",
+    "compiled": "foundation",
     "physics": "core",
     "estimation": "core",
     "control": "core",

@@ -16,6 +16,10 @@ closed loop of ``fpev-can bench`` for ``--loop-seconds`` at each switch interval
 (``default`` is CPython's 5 ms; suffix ``:fifo`` runs both threads SCHED_FIFO), repeated
 ``--repeats`` times interleaved so a change in the machine's load hits every variant,
 and prints the misses by cause with the load the other processes put on the machine.
+
+The per-cycle modules run compiled (``fpev_can/compiled.py``), and a profiler sees a
+compiled function as one opaque call: run this with ``FPEV_CAN_PURE=1`` to see inside
+them (interpreted, about three times slower).
 """
 
 from __future__ import annotations

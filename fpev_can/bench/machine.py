@@ -17,6 +17,7 @@ from typing import Any
 import can
 import numpy as np
 
+from fpev_can import compiled
 from fpev_can.nodes.realtime import RateKeeper
 
 
@@ -28,6 +29,9 @@ def machine_info() -> dict[str, Any]:
         "platform": platform.platform(),
         "cpus": os.cpu_count(),
         "python_can": can.__version__,
+        # the per-cycle modules compiled with mypyc, or why they run interpreted
+        "compiled": compiled.active,
+        "compiled_reason": compiled.reason,
     }
     try:
         import cantools

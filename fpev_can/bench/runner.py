@@ -9,6 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from fpev_can import compiled
 from fpev_can.bench.closed_loop import BASELINE_SWITCH_INTERVAL_S, SWITCH_INTERVAL_S, closed_loop
 from fpev_can.bench.codec import bench_codec
 from fpev_can.bench.cycle import bench_cycle
@@ -94,6 +95,8 @@ def run_all(
     """
     stage = progress or (lambda _name: None)
     t_all = time.perf_counter()
+    if not compiled.active:
+        log.warning("the per-cycle modules run interpreted (%s): slower figures", compiled.reason)
     result: dict[str, Any] = {
         "machine": machine_info(),
         "source": source_state(),

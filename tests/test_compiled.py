@@ -1,0 +1,130 @@
+"""The compiled per-cycle modules (mypyc, fpev_can/compiled.py): built, used, and the same
+bits as the interpreted source."""
+
+import importlib
+import importlib.machinery
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from fpev_can import compiled
+
+DEMO_LOG = Path(__file__).parent / "data" / "demo_lockstep.log"
+
+
+@pytest.mark.skipif(compiled.pure_requested(), reason="FPEV_CAN_PURE is set")
+def test_the_per_cycle_modules_run_compiled():
+    """The install built every listed module and this process runs them (a stale build
+    names the file: `make` rebuilds)."""
+    assert compiled.active, compiled.reason
+    for name in compiled.module_names():
+        path = importlib.import_module(name).__file__
+        assert path is not None
+        assert path.endswith(tuple(importlib.machinery.EXTENSION_SUFFIXES)), name
+
+
+def test_the_list_covers_the_hot_path():
+    names = set(compiled.module_names())
+    for name in (
+        "fpev_can.core",
+        "fpev_can.estimation.slip",
+        "fpev_can.nodes.station",
+        "fpev_can.canbus.rx",
+        "fpev_can.replay.engine",
+        "fpev_can.physics.vehicle",
+    ):
+        assert name in names
+    assert not any(n.endswith("__init__") for n in names)
+
+
+def _layout(root: Path, *, library: bool = True) -> list[Path]:
+    """A fake package under ``root`` with every listed source and its extension."""
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    sources = [root / p.relative_to(compiled.PACKAGE_DIR.parent) for p in compiled.source_files()]
+    for src in sources:
+        src.parent.mkdir(parents=True, exist_ok=True)
+        src.write_text("")
+        src.with_name(src.stem + suffix).write_bytes(b"")
+    if library:
+        (root / f"{compiled.GROUP}__mypyc{suffix}").write_bytes(b"")
+    return sources
+
+
+def test_a_fresh_build_is_used_a_stale_or_missing_one_is_not(tmp_path):
+    sources = _layout(tmp_path)
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    library = tmp_path / f"{compiled.GROUP}__mypyc{suffix}"
+    os.utime(library, (2000, 2000))
+    for src in sources:
+        os.utime(src, (1000, 1000))
+    assert compiled.why_not_compiled(tmp_path, checkout=True) is None
+    core = next(s for s in sources if s.name == "core.py")
+    os.utime(core, (3000, 3000))  # edited after the build
+    why = compiled.why_not_compiled(tmp_path, checkout=True)
+    assert why is not None and "fpev_can/core.py" in why and "stale" in why
+    # an installed package (no checkout) is consistent by construction: times not compared
+    assert compiled.why_not_compiled(tmp_path, checkout=False) is None
+    core.with_name("core" + suffix).unlink()
+    assert "fpev_can/core.py is not compiled" in str(compiled.why_not_compiled(tmp_path, True))
+
+
+def test_without_the_shared_library_nothing_runs_compiled(tmp_path):
+    _layout(tmp_path, library=False)
+    assert "fpev_can__mypyc is not built" in str(compiled.why_not_compiled(tmp_path, True))
+
+
+def test_pure_is_asked_for_by_the_environment():
+    assert compiled.pure_requested({"FPEV_CAN_PURE": "1"})
+    assert compiled.pure_requested({"FPEV_CAN_PURE": " True "})
+    assert not compiled.pure_requested({"FPEV_CAN_PURE": "0"})
+    assert not compiled.pure_requested({})
+
+
+def test_pure_runs_every_module_from_source():
+    code = (
+        "import json, importlib, fpev_can.compiled as c\n"
+        "print(json.dumps([c.active, c.reason, "
+        "[importlib.import_module(n).__file__ for n in c.module_names()]]))"
+    )
+    env = {**os.environ, "FPEV_CAN_PURE": "1"}
+    run = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    active, reason, files = json.loads(run.stdout)
+    assert not active and reason == "FPEV_CAN_PURE is set"
+    assert files and all(f.endswith(".py") for f in files)
+
+
+def _replay(out: Path, mode: str, pure: bool) -> dict:
+    env = {**os.environ, "FPEV_CAN_PURE": "1" if pure else "0"}
+    cmd = [sys.executable, "-m", "fpev_can", "replay", str(DEMO_LOG), "--mode", mode]
+    cmd += ["--out", str(out), "--no-plot", "--no-progress"]
+    run = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300, check=False)
+    assert run.returncode == 0, run.stderr
+    return json.loads((out / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("mode", ["estimate", "shadow"])
+def test_compiled_and_interpreted_replays_agree_bit_for_bit(tmp_path, mode):
+    """One source of truth: the compiled build and the source give the same cycles."""
+    a = _replay(tmp_path / "compiled", mode, pure=False)
+    b = _replay(tmp_path / "pure", mode, pure=True)
+    for s in (a, b):
+        s.pop("log", None), s.pop("outputs", None)
+    assert a == b
+    ta = pq.read_table(tmp_path / "compiled" / "cycles.parquet")
+    tb = pq.read_table(tmp_path / "pure" / "cycles.parquet")
+    assert ta.num_rows == tb.num_rows > 200
+    assert ta.column_names == tb.column_names
+    for name in ta.column_names:
+        x, y = ta[name].to_numpy(), tb[name].to_numpy()
+        if x.dtype.kind == "f":  # bit for bit, NaN where NaN
+            assert np.array_equal(x.view(np.int64), y.view(np.int64)), name
+        else:
+            assert np.array_equal(x, y), name
