@@ -19,9 +19,9 @@ Value = int | float
 
 #: CRC-8 over two bytes at once: ``CRC16_STEP[c ^ (lo | hi << 8)]`` equals
 #: ``CRC8_TABLE[CRC8_TABLE[c ^ lo] ^ hi]`` for a register ``c`` (a little-endian word).
-CRC16_STEP: tuple[int, ...] = tuple(
-    CRC8_TABLE[CRC8_TABLE[i & 0xFF] ^ (i >> 8)] for i in range(1 << 16)
-)
+#: A ``bytes`` of 64 KiB, not a tuple of 512 KiB of pointers: the lookups are random, and
+#: the smaller table stays in the CPU cache between frames (indexing gives the same ints).
+CRC16_STEP: bytes = bytes(CRC8_TABLE[CRC8_TABLE[i & 0xFF] ^ (i >> 8)] for i in range(1 << 16))
 
 #: The only builtins the generated code can reach.
 BUILTINS = {
