@@ -44,6 +44,8 @@ import cantools
 
 from fpev_can.canbus.codegen import (
     BUILTINS,
+    CRC8_LAST,
+    CRC16_LAST,
     CRC16_STEP,
     ROUNDING_BIAS,
     Field,
@@ -169,14 +171,20 @@ class MessageCodec:
     def _bound_values(self) -> dict[str, Any]:
         """The factory's arguments: every value the generated code uses, by fixed name."""
         n = self.length
+        preset = crc_preset(self.frame_id) if self.has_e2e else 0
         values: dict[str, Any] = {
             "_unpack": struct.Struct(self._layout.fmt).unpack,
             "_pack": struct.Struct(self._layout.fmt).pack,
             "_struct_error": struct.error,
             "_T": CRC8_TABLE,
             "_U": CRC16_STEP,
+            "_TX": CRC8_LAST,
+            "_UX": CRC16_LAST,
+            "_F": self._layout.crc_first_table(self._crc_byte, preset)
+            if self._crc_byte is not None
+            else None,
             "_BIAS": ROUNDING_BIAS,
-            "_P": crc_preset(self.frame_id) if self.has_e2e else 0,
+            "_P": preset,
             "_length_error": lambda actual: FrameLengthError(self.frame_id, self.name, n, actual),
             "_encode_error": self._encode_error,
             "_clamp": clamp,

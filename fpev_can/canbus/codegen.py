@@ -22,6 +22,17 @@ Value = int | float
 #: A ``bytes`` of 64 KiB, not a tuple of 512 KiB of pointers: the lookups are random, and
 #: the smaller table stays in the CPU cache between frames (indexing gives the same ints).
 CRC16_STEP: bytes = bytes(CRC8_TABLE[CRC8_TABLE[i & 0xFF] ^ (i >> 8)] for i in range(1 << 16))
+#: The last step of a CRC with the final XOR folded in: ``CRC8_LAST[i] == CRC8_TABLE[i] ^
+#: CRC8_XOR_OUT``, ``CRC16_LAST[i] == CRC16_STEP[i] ^ CRC8_XOR_OUT`` (one ``^`` less a frame).
+CRC8_LAST: tuple[int, ...] = tuple(t ^ CRC8_XOR_OUT for t in CRC8_TABLE)
+CRC16_LAST: bytes = bytes(t ^ CRC8_XOR_OUT for t in CRC16_STEP)
+
+
+def crc8_first_step(preset: int, last: bool) -> tuple[int, ...]:
+    """``CRC8_TABLE[preset ^ b]`` for every byte ``b`` (and ``^ CRC8_XOR_OUT`` if it is the
+    ``last`` step too): a message's first CRC step with its preset folded in."""
+    out = CRC8_XOR_OUT if last else 0
+    return tuple(CRC8_TABLE[preset ^ b] ^ out for b in range(256))
 
 #: The only builtins the generated code can reach.
 BUILTINS = {
@@ -251,10 +262,31 @@ class Layout:
     def targets(self) -> str:
         return "(" + "".join(f"{n}, " for n in self.names) + ")"
 
+    def crc_steps(self, crc_byte: int) -> list[tuple[str, int]]:
+        """``(variable, width)`` of every piece but the CRC byte, in CRC order."""
+        return [(n, w) for n, (s, w) in zip(self.names, self.pieces, strict=False) if s != crc_byte]
+
     def crc_expr(self, crc_byte: int) -> str:
-        """The E2E CRC over every piece but the CRC byte, from the preset ``_P``."""
+        """The E2E CRC over every piece but the CRC byte, from the preset ``_P``.
+
+        A first byte-wide step looks up ``_F`` (:func:`crc8_first_step` of the preset); the
+        last step looks up a table with the final XOR folded in (``_TX``, ``_UX``)."""
+        steps = self.crc_steps(crc_byte)
+        if not steps:
+            return f"(_P ^ {lit(CRC8_XOR_OUT)})"
         expr = "_P"
-        for name, (s, w) in zip(self.names, self.pieces, strict=False):
-            if s != crc_byte:
-                expr = f"{'_T' if w == 1 else '_U'}[{expr} ^ {name}]"
-        return f"({expr} ^ {lit(CRC8_XOR_OUT)})"
+        for k, (name, w) in enumerate(steps):
+            last = k == len(steps) - 1
+            if k == 0 and w == 1:
+                expr = f"_F[{name}]"
+                continue
+            table = ("_TX" if w == 1 else "_UX") if last else ("_T" if w == 1 else "_U")
+            expr = f"{table}[{expr} ^ {name}]"
+        return expr
+
+    def crc_first_table(self, crc_byte: int, preset: int) -> tuple[int, ...] | None:
+        """The ``_F`` table of :meth:`crc_expr` (None if the first step is a word)."""
+        steps = self.crc_steps(crc_byte)
+        if not steps or steps[0][1] != 1:
+            return None
+        return crc8_first_step(preset, last=len(steps) == 1)
