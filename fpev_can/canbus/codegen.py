@@ -34,6 +34,7 @@ def crc8_first_step(preset: int, last: bool) -> tuple[int, ...]:
     out = CRC8_XOR_OUT if last else 0
     return tuple(CRC8_TABLE[preset ^ b] ^ out for b in range(256))
 
+
 #: The only builtins the generated code can reach.
 BUILTINS = {
     "round": round,
