@@ -3,8 +3,10 @@
 For every message the codec generates Python source once and compiles it: the decoder
 unpacks the payload with one ``struct`` call into byte- and 16-bit-word-sized ints and
 assembles each signal with shifts, ORs, a mask, sign extension, scale and offset; the
-encoder ORs the rounded raw values into one int and calls ``int.to_bytes``; the E2E
-functions run a CRC table chain that takes two payload bytes per lookup where it can.
+encoder ORs the rounded raw values into pieces and packs them with one ``struct`` call; the
+E2E functions run a CRC table chain that takes two payload bytes per lookup where it can
+(a 64 KiB ``bytes`` table that stays in cache), with the message's preset folded into its
+first step's table and the final XOR into the last step's.
 Results equal cantools' ``decode(..., decode_choices=False)`` and ``encode(...,
 scaling=True)`` bit for bit (same formulas, same ``round``, which is round-half-to-even),
 several times faster; ``tests/test_codec.py`` checks every message.
