@@ -3,8 +3,10 @@
 For every message the codec generates Python source once and compiles it: the decoder
 unpacks the payload with one ``struct`` call into byte- and 16-bit-word-sized ints and
 assembles each signal with shifts, ORs, a mask, sign extension, scale and offset; the
-encoder ORs the rounded raw values into one int and calls ``int.to_bytes``; the E2E
-functions run a CRC table chain that takes two payload bytes per lookup where it can.
+encoder ORs the rounded raw values into pieces and packs them with one ``struct`` call; the
+E2E functions run a CRC table chain that takes two payload bytes per lookup where it can
+(a 64 KiB ``bytes`` table that stays in cache), with the message's preset folded into its
+first step's table and the final XOR into the last step's.
 Results equal cantools' ``decode(..., decode_choices=False)`` and ``encode(...,
 scaling=True)`` bit for bit (same formulas, same ``round``, which is round-half-to-even),
 several times faster; ``tests/test_codec.py`` checks every message.
@@ -44,6 +46,8 @@ import cantools
 
 from fpev_can.canbus.codegen import (
     BUILTINS,
+    CRC8_LAST,
+    CRC16_LAST,
     CRC16_STEP,
     ROUNDING_BIAS,
     Field,
@@ -169,14 +173,20 @@ class MessageCodec:
     def _bound_values(self) -> dict[str, Any]:
         """The factory's arguments: every value the generated code uses, by fixed name."""
         n = self.length
+        preset = crc_preset(self.frame_id) if self.has_e2e else 0
         values: dict[str, Any] = {
             "_unpack": struct.Struct(self._layout.fmt).unpack,
             "_pack": struct.Struct(self._layout.fmt).pack,
             "_struct_error": struct.error,
             "_T": CRC8_TABLE,
             "_U": CRC16_STEP,
+            "_TX": CRC8_LAST,
+            "_UX": CRC16_LAST,
+            "_F": self._layout.crc_first_table(self._crc_byte, preset)
+            if self._crc_byte is not None
+            else None,
             "_BIAS": ROUNDING_BIAS,
-            "_P": crc_preset(self.frame_id) if self.has_e2e else 0,
+            "_P": preset,
             "_length_error": lambda actual: FrameLengthError(self.frame_id, self.name, n, actual),
             "_encode_error": self._encode_error,
             "_clamp": clamp,
