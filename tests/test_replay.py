@@ -159,3 +159,25 @@ def test_other_formats_via_python_can(fixture_log, tmp_path):
     assert main(["-q", "replay", str(asc), "--mode", "shadow", "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["process_replay"]["all_matched"]
+
+
+def test_a_station_without_encoding_runs_the_same_cycles(fixture_log, cfg):
+    """Estimate mode's stations encode nothing: the same cycles, states and frame IDs as
+    a station that encodes, only the payloads left empty."""
+    from fpev_can.nodes.station import ControllerStation
+
+    proto = load_protocol(cfg)
+    frames, _ = read_log(fixture_log)
+    encoding = ControllerStation(cfg, proto)
+    silent = ControllerStation(cfg, proto, encode_outputs=False)
+    sent = quiet = 0
+    for cid, data in zip(frames.can_id.tolist(), frames.payloads(), strict=True):
+        if cid in proto.tx_ids:
+            continue
+        a, b = encoding.on_frame(cid, data), silent.on_frame(cid, data)
+        assert [f[0] for f in a] == [f[0] for f in b]
+        assert all(f[1] for f in a) and not any(f[1] for f in b)
+        sent, quiet = sent + len(a), quiet + len(b)
+        assert encoding.core.out == silent.core.out
+        assert (encoding.mode, encoding.fault_word) == (silent.mode, silent.fault_word)
+    assert sent == quiet > 300 and encoding.stats == silent.stats

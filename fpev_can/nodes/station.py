@@ -72,9 +72,19 @@ class ControllerStation:
     """Receive checks, cycle assembly, estimation and control, frame encoding."""
 
     def __init__(
-        self, cfg: Config, protocol: Protocol, *, emulate_load_bits: int | None = None
+        self,
+        cfg: Config,
+        protocol: Protocol,
+        *,
+        emulate_load_bits: int | None = None,
+        encode_outputs: bool = True,
     ) -> None:
         self.proto = protocol
+        #: False (estimate replay, whose outputs go nowhere): each cycle returns its frames'
+        #: IDs with empty payloads, the same frames in the same order, none encoded.
+        self.encode_outputs = encode_outputs
+        self.unencoded_torque: list[Frame] = [(m.frame_id, b"") for m in protocol.torque_msgs]
+        self.unencoded_report: list[Frame] = [(m.frame_id, b"") for m in protocol.report_msgs]
         self.load_shift = 0
         if emulate_load_bits is not None:
             self.load_shift = cfg.encoders.load_bits - emulate_load_bits
@@ -254,13 +264,20 @@ class ControllerStation:
             mode = MODE_DEGRADED
             st.degraded_cycles += 1
         self.fault_word = fault_word
-        frames = p.torque_frames(out.torque, mode, self.tx_counter)
+        encode = self.encode_outputs
+        if encode:
+            frames = p.torque_frames(out.torque, mode, self.tx_counter)
+        else:
+            frames = self.unencoded_torque[:]
         self.tx_counter = (self.tx_counter + 1) & 0xF
         if st.cycles % self.status_every == 0:
             c = self.status_counter
-            frames += p.report_frames(
-                out.speed_est, mode, fault_word, st.deadline_cycles, out.slip, c
-            )
+            if encode:
+                frames += p.report_frames(
+                    out.speed_est, mode, fault_word, st.deadline_cycles, out.slip, c
+                )
+            else:
+                frames += self.unencoded_report
             self.status_counter = (c + 1) & 0xF
         st.frames_tx += len(frames)
         # end of cycle: age every input, resynchronise counters of lost ones

@@ -4,7 +4,8 @@ Modes:
 
 * ``estimate``: the estimator runs on the recorded sensor frames; the torque it feeds the
   force observer is the recorded TORQUE_CMD (what the live controller sent), or the
-  driver's TORQUE_DEMAND when the log has no torque commands.
+  driver's TORQUE_DEMAND when the log has no torque commands. Its stations encode no
+  output frames (they would go nowhere): only which frames each cycle sends.
 * ``shadow``: the controller runs too and its torque frames are compared, bit for bit,
   with the recorded ones (process replay). Cycle boundaries follow the recording: when a
   recorded TORQUE_CMD shows the live controller ran a cycle the replay has not (a
@@ -87,7 +88,10 @@ class LogReplay:
                 "it in estimate mode"
             )
         self.cfg, self.proto, self.mode = cfg, proto, mode
-        self.lanes = [Lane(cfg, proto, f"{cfg.encoders.load_bits} bit", sinks[0])]
+        encode = mode != "estimate"  # estimate mode's stations send nothing: no encoding
+        self.lanes = [
+            Lane(cfg, proto, f"{cfg.encoders.load_bits} bit", sinks[0], encode_outputs=encode)
+        ]
         if emulate_bits is not None:
             fc = emulate_cutoff_hz or cutoff_for_bits(
                 emulate_bits, cfg.encoders.load_bits, cfg.estimator.cutoff_hz
@@ -95,7 +99,12 @@ class LogReplay:
             ecfg = with_overrides(cfg, {"estimator.cutoff_hz": fc}, "--emulate-cutoff")
             self.lanes.append(
                 Lane(
-                    ecfg, proto, f"{emulate_bits} bit (emulated, {fc:g} Hz)", sinks[1], emulate_bits
+                    ecfg,
+                    proto,
+                    f"{emulate_bits} bit (emulated, {fc:g} Hz)",
+                    sinks[1],
+                    emulate_bits,
+                    encode_outputs=encode,
                 )
             )
         self.flush_cycles = flush_cycles

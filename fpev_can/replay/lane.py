@@ -88,8 +88,11 @@ class Lane:
         label: str,
         sink: CycleSink,
         emulate_bits: int | None = None,
+        encode_outputs: bool = True,
     ) -> None:
-        self.station = ControllerStation(cfg, proto, emulate_load_bits=emulate_bits)
+        self.station = ControllerStation(
+            cfg, proto, emulate_load_bits=emulate_bits, encode_outputs=encode_outputs
+        )
         self.label = label
         self.emulate_bits = emulate_bits
         self.buffer = CycleBuffer(proto.n, proto.reference is not None)
