@@ -180,3 +180,26 @@ def test_load_sampler_samples_from_start_to_stop_and_reports_progress():
     never = LoadSampler()
     never.stop()  # never started: nothing to join, no sample
     assert never.samples == []
+
+
+def test_cpu_gaps_tool_reports_every_cpu(repo):
+    """tools/cpu_gaps.py: one JSON line per CPU with the gaps it counted."""
+    tool = repo / "tools" / "cpu_gaps.py"
+    cmd = [sys.executable, str(tool), "--seconds", "0.2", "--threshold-us", "1"]
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=60, check=False)
+    assert run.returncode == 0, run.stderr
+    lines = [json.loads(line) for line in run.stdout.splitlines()]
+    assert sorted(r["cpu"] for r in lines) == sorted(os.sched_getaffinity(0))
+    for r in lines:
+        assert r["seconds"] >= 0.2 and not r["realtime"]
+        assert r["gaps"] >= 0 and 0 <= r["held_fraction"] < 1
+    bad = subprocess.run([*cmd[:2], "--seconds", "0"], capture_output=True, text=True, check=False)
+    assert bad.returncode == 2 and "--seconds" in bad.stderr
+
+
+def test_bench_says_whether_it_ran_compiled():
+    from fpev_can import compiled
+    from fpev_can.bench.machine import machine_info
+
+    info = machine_info()
+    assert info["compiled"] is compiled.active and info["compiled_reason"] == compiled.reason

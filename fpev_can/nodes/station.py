@@ -80,11 +80,7 @@ class ControllerStation:
         encode_outputs: bool = True,
     ) -> None:
         self.proto = protocol
-        #: False (estimate replay, whose outputs go nowhere): each cycle returns its frames'
-        #: IDs with empty payloads, the same frames in the same order, none encoded.
-        self.encode_outputs = encode_outputs
-        self.unencoded_torque: list[Frame] = [(m.frame_id, b"") for m in protocol.torque_msgs]
-        self.unencoded_report: list[Frame] = [(m.frame_id, b"") for m in protocol.report_msgs]
+        self._init_outputs(protocol, encode_outputs)
         self.load_shift = 0
         if emulate_load_bits is not None:
             self.load_shift = cfg.encoders.load_bits - emulate_load_bits
@@ -142,8 +138,6 @@ class ControllerStation:
         self.raised = 0
         self.stats = StationStats()
         self.unknown_ids: Counter[int] = Counter()
-        self.tx_counter = 0
-        self.status_counter = 0
         self.fault_word = 0
         self.mode = 0
         self.last_out = self.core.out
@@ -157,6 +151,16 @@ class ControllerStation:
         self.inputs_lost_bits = self.all_sensors_lost | (1 << DRIVER_LOST)
         #: After :meth:`inputs_lost`: cycles every input must still be valid before torque.
         self.restart_wait = 0
+
+    def _init_outputs(self, protocol: Protocol, encode: bool) -> None:
+        """The output side. ``encode`` False (estimate replay, whose outputs go nowhere):
+        each cycle returns its frames' IDs with empty payloads, the same frames in the
+        same order, none encoded."""
+        self.encode_outputs = encode
+        self.unencoded_torque: list[Frame] = [(m.frame_id, b"") for m in protocol.torque_msgs]
+        self.unencoded_report: list[Frame] = [(m.frame_id, b"") for m in protocol.report_msgs]
+        self.tx_counter = 0
+        self.status_counter = 0
 
     # ------------------------------------------------------------------ receive
     def on_frame(self, can_id: int, data: bytes, t: float | None = None) -> list[Frame]:
