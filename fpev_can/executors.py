@@ -32,6 +32,12 @@ def _worker_init(parent_pid: int) -> None:
     handles it) and die with the parent, however it ends (SIGTERM, SIGKILL, a crash), so
     no worker runs on holding the terminal's or a pipe's stdout open."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent(parent_pid)
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """This process gets SIGKILL when its parent ``parent_pid`` ends, however it ends
+    (Linux's PR_SET_PDEATHSIG); exits at once if that parent is already gone."""
     try:
         import ctypes
 

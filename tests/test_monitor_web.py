@@ -7,6 +7,7 @@ intro screen."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import importlib.util
 import os
 import re
@@ -137,3 +138,39 @@ def test_sigterm_with_a_page_open_ends_its_app_processes(web_tool):
         assert rc == 0
         _gone, alive = psutil.wait_procs(children, timeout=5)
         assert alive == [], f"left running: {[c.pid for c in alive]}"
+
+
+def test_sigkill_of_the_server_ends_its_app_processes(web_tool):
+    """A server killed outright (SIGKILL, the OOM killer) cannot end its pages' apps; each
+    app process ends with it instead (it replaced its shell, and dies with its parent)."""
+    import signal
+
+    import psutil
+
+    args = ["--interface", "virtual", "--channel", "monitor-web-sigkill"]
+    with web_tool.MonitorServer(args) as srv:
+
+        async def scenario():
+            url = f"ws://127.0.0.1:{srv.port}/ws?width=160&height=50"
+            async with aiohttp.ClientSession() as session, session.ws_connect(url) as ws:
+                while (await ws.receive(timeout=60)).type != aiohttp.WSMsgType.BINARY:
+                    pass  # the app's first bytes: its process runs
+                children = psutil.Process(srv.proc.pid).children(recursive=True)
+                commands = [" ".join(c.cmdline()) for c in children]
+                srv.proc.send_signal(signal.SIGKILL)
+                await asyncio.to_thread(srv.proc.wait, 60)
+                return children, commands
+
+        children, commands = asyncio.run(scenario())
+        assert commands and all("-m fpev_can monitor" in c for c in commands)
+        assert any("monitor-web-sigkill" in c for c in commands)
+
+        def running(proc: psutil.Process) -> bool:  # a zombie has ended, not yet reaped
+            with contextlib.suppress(psutil.NoSuchProcess):
+                return proc.status() != psutil.STATUS_ZOMBIE
+            return False
+
+        deadline = time.monotonic() + 10
+        while any(running(c) for c in children) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [c.pid for c in children if running(c)], "app processes left running"

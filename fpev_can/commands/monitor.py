@@ -22,6 +22,7 @@ import argparse
 import contextlib
 import ipaddress
 import logging
+import os
 import shlex
 import socket
 import sys
@@ -100,6 +101,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="--web: address to listen on (default: %(default)s, loopback only)",
     )
     p.add_argument("--port", type=int, default=8000, help="--web: port (default: %(default)s)")
+    # a page's app process, started by --web: it ends with the server, even a SIGKILLed one
+    p.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
     p.set_defaults(_monitor_parser=p)
 
 
@@ -123,8 +126,8 @@ def _child_argv(args: argparse.Namespace) -> list[str]:
 
 
 def stop_children(timeout_s: float = CHILD_STOP_S) -> int:
-    """Terminate every process this one started (textual-serve's shells and the app
-    processes under them), SIGKILL any still there after ``timeout_s``; how many."""
+    """Terminate every process this one started (the open pages' app processes, each
+    having replaced its shell), SIGKILL any still there after ``timeout_s``; how many."""
     import psutil
 
     children = psutil.Process().children(recursive=True)
@@ -157,8 +160,10 @@ def _serve(args: argparse.Namespace) -> int:
             log.info("stopping: ended %d child process(es) of the open pages", stopped)
             super().request_exit()
 
-    # textual-serve runs the command through the shell, once per browser connection
-    command = shlex.join([sys.executable, "-m", "fpev_can", "monitor", *_child_argv(args)])
+    # textual-serve runs the command through the shell, once per browser connection;
+    # `exec`: the app replaces the shell, so its parent is this server, which it dies with
+    app = [sys.executable, "-m", "fpev_can", "monitor", *_child_argv(args)]
+    command = "exec " + shlex.join([*app, "--parent-pid", str(os.getpid())])
     try:
         address = ipaddress.ip_address(socket.gethostbyname(args.host))
     except OSError as exc:
@@ -187,6 +192,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.snapshot_svg and args.snapshot_after is None:
         raise FpevError("--snapshot-svg needs --snapshot-after S")
+    if args.parent_pid is not None:
+        from fpev_can.executors import die_with_parent
+
+        die_with_parent(args.parent_pid)
     cfg = default_config(args.config)
     proto = load_protocol(cfg, args.dbc, args.vehicle)
     if args.web:
