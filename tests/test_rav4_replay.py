@@ -243,3 +243,24 @@ def test_a_fleet_of_car_logs_replays_with_the_profile(tmp_path):
     assert table["error"].isna().all()
     assert (table["frames_used"] > 1000).all()
     assert (table["speed_ref_rmse_mps"] < GOAL_RMSE_MPS).all()
+
+
+def _cut(frames, t0: float, seconds: float):
+    """The frames without those stamped in [t0, t0 + seconds): a recording that paused."""
+    keep = (frames.t < t0) | (frames.t >= t0 + seconds)
+    return frames.take(keep)
+
+
+def test_a_pause_in_the_wheel_speeds_is_a_gap(setup):
+    """No sensor set at the cycle rate (83 Hz wheel speeds): gaps count on the wheels'
+    frames against their own period (three periods, 36 ms), not never."""
+    proto, frames, report = setup
+    clean = replay_frames(frames, report, proto.cfg, proto).summary
+    assert clean["gap_count"] == 0, clean["gaps"][:3]
+    t0 = float(frames.t[0]) + 5.0
+    cut = replay_frames(_cut(frames, t0, 0.2), report, proto.cfg, proto).summary
+    assert cut["gap_count"] == 1
+    (gap,) = cut["gaps"]
+    assert gap["t"] >= t0 + 0.2 and 0.2 <= gap["duration_s"] < 0.25
+    short = replay_frames(_cut(frames, t0, 0.02), report, proto.cfg, proto).summary
+    assert short["gap_count"] == 0  # under three periods: not a gap

@@ -181,3 +181,20 @@ def test_a_station_without_encoding_runs_the_same_cycles(fixture_log, cfg):
         assert encoding.core.out == silent.core.out
         assert (encoding.mode, encoding.fault_word) == (silent.mode, silent.fault_word)
     assert sent == quiet > 300 and encoding.stats == silent.stats
+
+
+def test_a_pause_in_the_sensor_frames_is_a_gap(fixture_log, cfg):
+    """More than three cycle periods without a frame of the sensor set: a gap, listed with
+    the line and time of the frame after it and its length."""
+    proto = load_protocol(cfg)
+    frames, report = read_log(fixture_log)
+    before = replay_frames(frames, report, cfg, proto).summary
+    t0 = float(frames.t[len(frames) // 2])
+    keep = (frames.t < t0) | (frames.t >= t0 + 0.05)
+    after = replay_frames(frames.take(keep), report, cfg, proto).summary
+    new = [g for g in after["gaps"] if g not in before["gaps"]]
+    assert len(new) == 1 and after["gap_count"] <= before["gap_count"] + 1
+    (gap,) = new
+    first_after = int(np.flatnonzero(frames.t >= t0 + 0.05)[0])
+    assert gap["t"] == float(frames.t[first_after]) and gap["duration_s"] >= 0.05
+    assert gap["line"] >= int(frames.line[first_after])

@@ -55,7 +55,9 @@ from fpev_can.replay.reference import ReferenceSpeed
 from fpev_can.replay.shadow import ShadowCompare
 from fpev_can.safety import FAULT_NAMES
 
-GAP_CYCLES = 3  # a pause of more than this many periods between sensor frames is a gap
+#: A pause of more than this many sender periods between the frames of the cycle's sensor
+#: set (or, for a profile without one, of the wheels' messages) is a gap.
+GAP_CYCLES = 3
 MAX_GAPS = 100  # gaps listed in the summary (all are counted)
 #: Frames held back at most while waiting to learn whether a zero-torque command is the
 #: log's last (the exit command); beyond it, the command counts as not the last.
@@ -113,8 +115,10 @@ class LogReplay:
         self._init_reference_and_clock(proto)
         self.tx_ids = np.asarray(proto.tx_ids, np.uint32)
         self.rx_ids = np.asarray(proto.rx_ids + self.extra_rx_ids, np.uint32)
-        self.sensor_ids = np.asarray(proto.sensor_ids, np.uint32)
         self.period = cfg.estimator.sample_time_s
+        gap_ids = proto.sensor_ids or proto.wheel_ids  # a clocked profile: its wheels' frames
+        self.gap_ids = np.asarray(gap_ids, np.uint32)
+        self.gap_s = GAP_CYCLES * self.period * max([proto.periods[f] for f in gap_ids] or [1])
         self.shadow = ShadowCompare(proto.torque_msgs, proto.guards)
         self.torque_ids = frozenset(self.shadow.codecs)
         self.select = FrameSelect(proto, channel)
@@ -194,7 +198,7 @@ class LogReplay:
         uniq, counts = np.unique(keys, return_counts=True)
         self.ids_seen.update(dict(zip(uniq.tolist(), counts.tolist(), strict=True)))
         self.used += int(np.count_nonzero(np.isin(ids, self.rx_ids)))
-        idx = np.flatnonzero(np.isin(ids, self.sensor_ids))
+        idx = np.flatnonzero(np.isin(ids, self.gap_ids))
         if not len(idx):
             return
         t = frames.t[idx]
@@ -206,7 +210,7 @@ class LogReplay:
         else:
             lines = frames.line[idx]
         dt = np.diff(t)
-        where = np.flatnonzero(dt > GAP_CYCLES * self.period) + 1
+        where = np.flatnonzero(dt > self.gap_s) + 1
         self.gap_count += len(where)
         for i in where[: max(0, MAX_GAPS - len(self.gaps))].tolist():
             self.gaps.append(
