@@ -198,3 +198,28 @@ def test_a_pause_in_the_sensor_frames_is_a_gap(fixture_log, cfg):
     first_after = int(np.flatnonzero(frames.t >= t0 + 0.05)[0])
     assert gap["t"] == float(frames.t[first_after]) and gap["duration_s"] >= 0.05
     assert gap["line"] >= int(frames.line[first_after])
+
+
+def test_a_decimated_plot_keeps_each_cycle_at_its_own_time():
+    """A long replay's plot keeps every k-th cycle; each stays at its cycle's time, so the
+    axis spans the whole log (not 1/k of it)."""
+    from fpev_can.replay.output import Downsampled
+    from fpev_can.report.plots import cycle_time
+
+    n, cycles = 1, 10_000
+    s = Downsampled("x", n, points=1000)
+    for first in range(0, cycles, 500):
+        c = np.arange(first, first + 500)
+        s.write(
+            {
+                "cycle": c,
+                "t": c * 1.7e-3,  # wall-clock stamps of a lockstep log: not the cycle time
+                **{k: np.zeros((500, n)) for k in ("omega", "omega_dot", "slip", "torque")},
+                **{k: np.zeros(500) for k in ("speed", "mode", "faults")},
+            }
+        )
+    a = s.arrays()
+    assert s.stride == 16 and len(a["t"]) == cycles // 16
+    t = cycle_time(a, 0.001)
+    assert t[0] == 0.0 and t[-1] == pytest.approx((cycles - 16) * 0.001)
+    assert np.allclose(np.diff(t), 0.016)

@@ -122,6 +122,15 @@ def plot_slip_control(tr, bits: int, title: str, path: Path, target: float) -> P
     return save_png(fig, path)
 
 
+def cycle_time(arrays: dict, sample_time_s: float) -> np.ndarray:
+    """Each plotted cycle's time from the first, by its cycle number (lockstep logs stamp
+    wall time; a decimated series keeps every k-th cycle, each at its own time)."""
+    if "cycle" in arrays:
+        cycles = np.asarray(arrays["cycle"], float)
+        return (cycles - (cycles[0] if len(cycles) else 0.0)) * sample_time_s
+    return np.arange(len(arrays["t"])) * sample_time_s
+
+
 def plot_replay(
     series: list, path: Path, wheel: int = 0, title: str = "", sample_time_s: float = 0.001
 ) -> Path:
@@ -132,7 +141,7 @@ def plot_replay(
         a = s.arrays()
         if not len(a["t"]):
             continue
-        t = np.arange(len(a["t"])) * sample_time_s  # cycle time: lockstep logs stamp wall time
+        t = cycle_time(a, sample_time_s)
         axes[0, 0].plot(t, a["slip"][:, wheel], color=c, lw=0.8, label=s.label)
         axes[0, 1].plot(t, a["omega_dot"][:, wheel], color=c, lw=0.6, label=s.label)
         axes[1, 0].plot(t, a["omega"][:, wheel], color=c, lw=0.8, label=s.label)
