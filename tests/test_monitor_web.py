@@ -98,6 +98,20 @@ def test_chromium_draws_the_dashboard(server, web_tool, tmp_path):
     assert share(ACCENT) > 0.002, "no selected-wheel border drawn"
 
 
+async def _with_open_page(srv, then):
+    """Open a page of ``srv``, wait for its app's first bytes (its process runs), then
+    ``await then(ws, children, commands)`` with the server's child processes and their
+    command lines."""
+    import psutil
+
+    url = f"ws://127.0.0.1:{srv.port}/ws?width=160&height=50"
+    async with aiohttp.ClientSession() as session, session.ws_connect(url) as ws:
+        while (await ws.receive(timeout=60)).type != aiohttp.WSMsgType.BINARY:
+            pass
+        children = psutil.Process(srv.proc.pid).children(recursive=True)
+        return await then(ws, children, [" ".join(c.cmdline()) for c in children])
+
+
 def test_sigterm_with_a_page_open_ends_its_app_processes(web_tool):
     """SIGTERM to the server alone (as systemd or a supervisor sends it) while a page is
     open: the server ends the page's shell and app process first, then closes the page
@@ -110,29 +124,18 @@ def test_sigterm_with_a_page_open_ends_its_app_processes(web_tool):
     args = ["--interface", "virtual", "--channel", "monitor-web-sigterm"]
     with web_tool.MonitorServer(args) as srv:
 
-        async def scenario():
-            url = f"ws://127.0.0.1:{srv.port}/ws?width=160&height=50"
-            async with aiohttp.ClientSession() as session, session.ws_connect(url) as ws:
-                while (await ws.receive(timeout=60)).type != aiohttp.WSMsgType.BINARY:
-                    pass  # the app's first bytes: its process runs
-                children = psutil.Process(srv.proc.pid).children(recursive=True)
-                commands = [" ".join(c.cmdline()) for c in children]
-                srv.proc.send_signal(signal.SIGTERM)
-                while (await ws.receive()).type not in (
-                    aiohttp.WSMsgType.CLOSE,
-                    aiohttp.WSMsgType.CLOSED,
-                    aiohttp.WSMsgType.CLOSING,
-                ):
-                    pass  # read on, as a browser does, until the server closes the page
-                alive_at_close = [c.pid for c in children if c.is_running()]
-                return (
-                    children,
-                    commands,
-                    alive_at_close,
-                    await asyncio.to_thread(srv.proc.wait, 60),
-                )
+        async def after_sigterm(ws, children, commands):
+            srv.proc.send_signal(signal.SIGTERM)
+            while (await ws.receive()).type not in (
+                aiohttp.WSMsgType.CLOSE,
+                aiohttp.WSMsgType.CLOSED,
+                aiohttp.WSMsgType.CLOSING,
+            ):
+                pass  # read on, as a browser does, until the server closes the page
+            alive_at_close = [c.pid for c in children if c.is_running()]
+            return children, commands, alive_at_close, await asyncio.to_thread(srv.proc.wait, 60)
 
-        children, commands, alive_at_close, rc = asyncio.run(scenario())
+        children, commands, alive_at_close, rc = asyncio.run(_with_open_page(srv, after_sigterm))
         assert any("-m fpev_can monitor" in c and "monitor-web-sigterm" in c for c in commands)
         assert alive_at_close == [], "the page was closed before its app processes ended"
         assert rc == 0
@@ -150,18 +153,12 @@ def test_sigkill_of_the_server_ends_its_app_processes(web_tool):
     args = ["--interface", "virtual", "--channel", "monitor-web-sigkill"]
     with web_tool.MonitorServer(args) as srv:
 
-        async def scenario():
-            url = f"ws://127.0.0.1:{srv.port}/ws?width=160&height=50"
-            async with aiohttp.ClientSession() as session, session.ws_connect(url) as ws:
-                while (await ws.receive(timeout=60)).type != aiohttp.WSMsgType.BINARY:
-                    pass  # the app's first bytes: its process runs
-                children = psutil.Process(srv.proc.pid).children(recursive=True)
-                commands = [" ".join(c.cmdline()) for c in children]
-                srv.proc.send_signal(signal.SIGKILL)
-                await asyncio.to_thread(srv.proc.wait, 60)
-                return children, commands
+        async def after_sigkill(_ws, children, commands):
+            srv.proc.send_signal(signal.SIGKILL)
+            await asyncio.to_thread(srv.proc.wait, 60)
+            return children, commands
 
-        children, commands = asyncio.run(scenario())
+        children, commands = asyncio.run(_with_open_page(srv, after_sigkill))
         assert commands and all("-m fpev_can monitor" in c for c in commands)
         assert any("monitor-web-sigkill" in c for c in commands)
 
