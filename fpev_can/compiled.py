@@ -64,9 +64,14 @@ def source_files(root: Path = PACKAGE_DIR.parent) -> list[Path]:
     return sorted(files)
 
 
+def module_sources(root: Path = PACKAGE_DIR.parent) -> dict[str, Path]:
+    """The compiled modules' dotted names and their source files."""
+    return {".".join(p.relative_to(root).with_suffix("").parts): p for p in source_files(root)}
+
+
 def module_names(root: Path = PACKAGE_DIR.parent) -> list[str]:
     """The compiled modules' dotted names."""
-    return [".".join(p.relative_to(root).with_suffix("").parts) for p in source_files(root)]
+    return list(module_sources(root))
 
 
 def pure_requested(environ: dict[str, str] | None = None) -> bool:
@@ -84,12 +89,17 @@ def extension_of(source: Path) -> Path | None:
     return None
 
 
+def library_of(root: Path) -> Path | None:
+    """The group's shared library (the compiled code; each module's own is a shim)."""
+    return extension_of(root / f"{GROUP}__mypyc.py")
+
+
 def why_not_compiled(root: Path = PACKAGE_DIR.parent, checkout: bool | None = None) -> str | None:
     """None if every compiled module is there and (in a source checkout) not older than
     its source; else why the modules must run from source."""
     if checkout is None:
         checkout = (root / "pyproject.toml").exists()
-    library = extension_of(root / f"{GROUP}__mypyc.py")  # the code; a module's own is a shim
+    library = library_of(root)
     if library is None:
         return f"the shared library {GROUP}__mypyc is not built"
     built = library.stat().st_mtime
@@ -125,10 +135,9 @@ def install() -> None:
     active, reason = why is None, why or "compiled"
     if why is None:
         return
-    if "stale" in why:
+    if not pure_requested() and library_of(root) is not None:  # a build, stale or partial
         log.warning("%s: running the core interpreted until the package is rebuilt", why)
-    names = dict(zip(module_names(root), source_files(root), strict=True))
-    sys.meta_path.insert(0, _SourceFinder(names))
+    sys.meta_path.insert(0, _SourceFinder(module_sources(root)))
 
 
 if __name__ == "__main__":  # the Makefile's list of sources the build depends on

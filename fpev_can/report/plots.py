@@ -125,10 +125,8 @@ def plot_slip_control(tr, bits: int, title: str, path: Path, target: float) -> P
 def cycle_time(arrays: dict, sample_time_s: float) -> np.ndarray:
     """Each plotted cycle's time from the first, by its cycle number (lockstep logs stamp
     wall time; a decimated series keeps every k-th cycle, each at its own time)."""
-    if "cycle" in arrays:
-        cycles = np.asarray(arrays["cycle"], float)
-        return (cycles - (cycles[0] if len(cycles) else 0.0)) * sample_time_s
-    return np.arange(len(arrays["t"])) * sample_time_s
+    cycles = np.asarray(arrays["cycle"], float)
+    return (cycles - (cycles[0] if len(cycles) else 0.0)) * sample_time_s
 
 
 def plot_replay(
