@@ -23,7 +23,7 @@ from fpev_can.core import MODE_SAFE_STOP
 from fpev_can.errors import DbcError
 from fpev_can.logio import read_log
 from fpev_can.nodes.protocol import Protocol
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.sim.lockstep import run_lockstep_loop
 from fpev_can.studies.braking.stops import (
@@ -58,7 +58,7 @@ def _profile(**changes):
 
 # ---------------------------------------------------------------- 1. targets from signals
 def test_station_requests_no_target_until_a_signal_carries_one(sawyer_cfg):
-    st = ControllerStation(sawyer_cfg, load_protocol(sawyer_cfg))
+    st = ControllerStation(Setup(load_protocol(sawyer_cfg)))
     assert st.inp.slip_target == NO_SLIP_TARGET and st.inp.brake_slip_target == NO_SLIP_TARGET
     assert st.inp.brake_valid and not st.brake_seen  # none yet: no request, not lost
 
@@ -239,7 +239,7 @@ def test_lost_brake_request_while_braking(braking_cfg):
     last_valid, lost = 480, 480 + 20 + 8  # its period, then service.driver_timeout_s late
     assert np.all(tr.torque[lost:] == 0.0) and np.all(tr.mode[lost:] == MODE_SAFE_STOP)
     assert np.any(tr.torque[:last_valid] != 0.0)
-    st = ControllerStation(cfg, proto)
+    st = ControllerStation(Setup(proto))
     request = 9.80 * st.core.decel_torque  # 1 g as BRAKE_DECEL carries it
     assert np.allclose(tr.friction_cmd[lost:], request) and np.allclose(
         tr.driver_request[lost:], -request

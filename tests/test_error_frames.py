@@ -8,7 +8,7 @@ import can
 import pytest
 
 from fpev_can.nodes.controller import ControllerNode
-from fpev_can.nodes.setup import bus_factory, load_protocol
+from fpev_can.nodes.setup import Setup, bus_factory, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.safety import BUS_ERROR
 
@@ -52,7 +52,7 @@ def test_error_frame_raises_bus_error_in_the_status(sawyer_cfg):
     factory = bus_factory(
         sawyer_cfg, proto.rx_ids + proto.tx_ids, interface="virtual", channel=channel
     )
-    node = ControllerNode(ControllerStation(sawyer_cfg, proto), factory(), lockstep=False)
+    node = ControllerNode(ControllerStation(Setup(proto)), factory(), lockstep=False)
     other = can.Bus(interface="virtual", channel=channel)
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()

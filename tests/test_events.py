@@ -9,7 +9,7 @@ import pytest
 from fpev_can.cli import main
 from fpev_can.core import MODE_DEGRADED, MODE_OFF, MODE_SAFE_STOP, MODE_SLIP_CONTROL
 from fpev_can.nodes.events import ServiceReport, fault_events, mode_event
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.safety import (
     CRC_ERROR,
@@ -68,7 +68,7 @@ class FakeClock:
 
 @pytest.fixture
 def station(sawyer_cfg):
-    return ControllerStation(sawyer_cfg, load_protocol(sawyer_cfg))
+    return ControllerStation(Setup(load_protocol(sawyer_cfg)))
 
 
 def test_each_change_logged_once_and_flapping_is_summarised(station, caplog):

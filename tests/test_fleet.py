@@ -14,7 +14,7 @@ import pytest
 
 from fpev_can.cli import main
 from fpev_can.config import PACKAGE_DATA, load_config
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.replay import ReplayOptions, replay_log
 
 FIXTURE = "demo_lockstep.log"  # 300 lockstep cycles of the packaged demo, 1921 frames
@@ -45,12 +45,12 @@ def peak_bytes(
 ) -> tuple[int, dict]:
     proto = load_protocol(cfg)
     opts = ReplayOptions(csv=False, plot=False)
-    replay_log(log, cfg, proto, out, opts)  # first use: imports, caches
+    replay_log(log, Setup(proto), out, opts)  # first use: imports, caches
     gc.collect()
     tracemalloc.start()
     try:
         summary = replay_log(
-            log, cfg, proto, out, opts, chunk_bytes=chunk_bytes, flush_cycles=flush_cycles
+            log, Setup(proto), out, opts, chunk_bytes=chunk_bytes, flush_cycles=flush_cycles
         )
         _, peak = tracemalloc.get_traced_memory()
     finally:
@@ -80,8 +80,8 @@ def test_chunked_replay_equals_one_chunk(demo_lines, cfg, tmp_path):
     log = repeated_log(demo_lines, 2, tmp_path / "two.log")
     proto = load_protocol(cfg)
     opts = ReplayOptions(mode="shadow", csv=False, plot=False)
-    small = replay_log(log, cfg, proto, tmp_path / "a", opts, chunk_bytes=4 << 10, flush_cycles=7)
-    whole = replay_log(log, cfg, proto, tmp_path / "b", opts)
+    small = replay_log(log, Setup(proto), tmp_path / "a", opts, chunk_bytes=4 << 10, flush_cycles=7)
+    whole = replay_log(log, Setup(proto), tmp_path / "b", opts)
     drop = ("outputs",)
     assert {k: v for k, v in small.items() if k not in drop} == {
         k: v for k, v in whole.items() if k not in drop

@@ -162,6 +162,7 @@ def test_late_frames_are_judged_over_the_time_they_cover(setup):
     frames. The gate counts the sender's samples (the frame counter), not the receiver's
     cycles, so the late frame is not mistaken for a jump in speed (a 4 rad/s wheel)."""
     from fpev_can.config import with_overrides
+    from fpev_can.nodes.setup import Setup
     from fpev_can.nodes.station import ControllerStation
     from fpev_can.nodes.vehicle import VehicleStation
 
@@ -171,7 +172,7 @@ def test_late_frames_are_judged_over_the_time_they_cover(setup):
         {"scenario.initial_speed_mps": 1.2, "scenario.road": [{"surface": "dry", "from_s": 0.0}]},
     )
     proto = load_protocol(cfg)
-    st, vs = ControllerStation(cfg, proto), VehicleStation(cfg, proto)
+    st, vs = ControllerStation(Setup(proto)), VehicleStation(cfg, proto)
     fl = proto.wheel_ids[0]
     late = None
     words = []

@@ -33,12 +33,12 @@ def test_controller_node_keeps_no_per_cycle_list_unless_asked(sawyer_cfg):
     import can
 
     from fpev_can.nodes.controller import ControllerNode
-    from fpev_can.nodes.setup import load_protocol
+    from fpev_can.nodes.setup import Setup, load_protocol
     from fpev_can.nodes.station import ControllerStation
 
     bus = can.Bus(interface="virtual", channel="latency-hist")
     try:
-        st = ControllerStation(sawyer_cfg, load_protocol(sawyer_cfg))
+        st = ControllerStation(Setup(load_protocol(sawyer_cfg)))
         node = ControllerNode(st, bus, lockstep=False)
         assert node.cycle_latencies is None and isinstance(node.latency, LatencyHistogram)
         node.run(duration_s=0.05)  # timer cycles with no sensors

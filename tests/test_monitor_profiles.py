@@ -16,7 +16,7 @@ from fpev_can.monitor.app import OBSERVE_ONLY
 from fpev_can.monitor.model import MonitorModel
 from fpev_can.monitor.sources import LogPlayer
 from fpev_can.nodes.events import MODE_NAMES
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.replay import replay_frames
 from fpev_can.sim.lockstep import run_lockstep_loop
 from fpev_can.vehicles.profile import DEFAULT_PROFILE
@@ -156,7 +156,7 @@ def test_observe_only_profile_estimates_here_as_replay_does(repo, sawyer_cfg, tm
     assert fig.estimated_here and model.slip_wheels == (0, 1, 2, 3)
     assert all(w.speed_radps > 0 and not w.commanded for w in fig.wheels)
     frames, report = read_log(demo)
-    replayed = replay_frames(frames, report, proto.cfg, proto).series[0].arrays()
+    replayed = replay_frames(frames, report, Setup(proto)).series[0].arrays()
     assert len(replayed["t"]) > 200
     assert [w.slip for w in fig.wheels] == replayed["slip"][-1].tolist()
     assert fig.speed_est_mps == replayed["speed"][-1]

@@ -15,7 +15,7 @@ from fpev_can.config import with_overrides
 from fpev_can.core import MODE_OFF
 from fpev_can.nodes.controller import IDLE_EVERY_S, ControllerNode
 from fpev_can.nodes.events import ServiceReport
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.safety import WHEEL_LOST
 
@@ -49,7 +49,7 @@ class BrokenBus(can.BusABC):
 def test_any_exception_in_the_loop_ends_with_zero_torque(error, sawyer_cfg, caplog):
     proto = load_protocol(sawyer_cfg)
     bus = BrokenBus(error, after=20)
-    node = ControllerNode(ControllerStation(sawyer_cfg, proto), bus, lockstep=False)
+    node = ControllerNode(ControllerStation(Setup(proto)), bus, lockstep=False)
     with caplog.at_level(logging.INFO, logger="fpev_can.controller"), pytest.raises(type(error)):
         node.run(5.0)
     torque = [m for m in bus.sent if m.arbitration_id == proto.torque.frame_id]
@@ -68,7 +68,7 @@ def test_an_observe_only_node_cycles_on_its_clock(sawyer_cfg):
     proto = load_protocol(sawyer_cfg, vehicle=RAV4)
     chan = f"observe-{time.time_ns()}"
     ctrl, car = (can.Bus(interface="virtual", channel=chan) for _ in range(2))
-    node = ControllerNode(ControllerStation(proto.cfg, proto), ctrl, lockstep=False)
+    node = ControllerNode(ControllerStation(Setup(proto)), ctrl, lockstep=False)
     done = threading.Event()
 
     def send() -> None:
@@ -119,7 +119,7 @@ class FailingBus(can.BusABC):
 def test_the_watchdog_is_fed_during_the_reconnect_back_off(sawyer_cfg):
     cfg = with_overrides(sawyer_cfg, {"service.reconnect_min_s": 0.2, "service.reconnect_max_s": 2})
     proto = load_protocol(cfg)
-    station = ControllerStation(cfg, proto)
+    station = ControllerStation(Setup(proto))
     pets: list[float] = []
     opened = threading.Event()
     failures = [3]

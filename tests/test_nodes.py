@@ -17,7 +17,7 @@ from fpev_can.errors import DbcError
 from fpev_can.logio import read_log
 from fpev_can.nodes.controller import ControllerNode
 from fpev_can.nodes.protocol import Protocol
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
 from fpev_can.safety import DRIVER_LOST, WHEEL_LOST, fault_names
@@ -58,7 +58,7 @@ def _frames_for_cycle(vs: VehicleStation):
 
 
 def test_station_counts_and_drops_bad_frames(short_cfg, proto):
-    st = ControllerStation(short_cfg, proto)
+    st = ControllerStation(Setup(proto))
     vs = VehicleStation(short_cfg, proto)
     for _ in range(3):  # a few good cycles
         for cid, data in vs.sensor_frames():
@@ -93,7 +93,7 @@ def test_station_counts_and_drops_bad_frames(short_cfg, proto):
 
 
 def test_missing_wheel_frame_runs_cycle_late_then_times_out(short_cfg, proto):
-    st = ControllerStation(short_cfg, proto)
+    st = ControllerStation(Setup(proto))
     vs = VehicleStation(short_cfg, proto)
     lost_id = proto.wheel_ids[2]
     sent_per_cycle = []
@@ -112,7 +112,7 @@ def test_missing_wheel_frame_runs_cycle_late_then_times_out(short_cfg, proto):
 
 
 def test_driver_lost_stops_torque_within_10_ms(short_cfg, proto):
-    st = ControllerStation(short_cfg, proto)
+    st = ControllerStation(Setup(proto))
     vs = VehicleStation(short_cfg, proto)
     last_driver = None
     for k in range(60):
@@ -151,7 +151,7 @@ def test_zero_torque_on_stop(short_cfg, proto):
     chan = f"stop-test-{time.time_ns()}"
     ctrl = can.Bus(interface="virtual", channel=chan)
     peer = can.Bus(interface="virtual", channel=chan)
-    node = ControllerNode(ControllerStation(short_cfg, proto), ctrl, lockstep=False)
+    node = ControllerNode(ControllerStation(Setup(proto)), ctrl, lockstep=False)
     t = threading.Thread(target=node.run, daemon=True)
     t.start()
     time.sleep(0.1)

@@ -21,7 +21,7 @@ from fpev_can.canbus.tx_check import (
 )
 from fpev_can.core import MODE_SAFE_STOP
 from fpev_can.errors import DbcError
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
 from fpev_can.vehicles.profile import DEFAULT_PROFILE
@@ -139,7 +139,7 @@ def test_a_refused_frame_is_not_sent_and_the_station_stays_in_safe_stop(sawyer_c
     p = load_protocol(sawyer_cfg)
     strict = p.output_check
     p.output_check = TorqueOutputCheck(list(strict.messages.values()), 100.0)
-    st = ControllerStation(sawyer_cfg, p)
+    st = ControllerStation(Setup(p))
     with caplog.at_level(logging.ERROR, logger="fpev_can.station"):
         sent = _run(sawyer_cfg, p, st, 200)
     torque = [data for fid, data in sent if fid == p.torque.frame_id]
@@ -156,7 +156,7 @@ def test_a_refused_frame_is_not_sent_and_the_station_stays_in_safe_stop(sawyer_c
 
 def test_the_packaged_run_never_trips_its_own_check(sawyer_cfg):
     p = load_protocol(sawyer_cfg)
-    st = ControllerStation(sawyer_cfg, p)
+    st = ControllerStation(Setup(p))
     sent = _run(sawyer_cfg, p, st, 300)
     assert st.stats.frames_refused == 0 and st.output_refused is None
     assert max(p.decode_torque(d)[0][0] for fid, d in sent if fid == p.torque.frame_id) > 250

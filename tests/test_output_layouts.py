@@ -18,6 +18,7 @@ from fpev_can.canbus import DEFAULT_DBC
 from fpev_can.canbus.codec import Codec
 from fpev_can.canbus.tx_check import bit_positions
 from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.safety import output_rule_violation
 from fpev_can.vehicles.profile import DEFAULT_PROFILE, profile_from_dict
@@ -120,7 +121,7 @@ def test_every_frame_of_any_legal_layout_obeys_the_rule(layout, cycles, sawyer_c
     db = cantools.database.load_string(text, database_format="dbc", strict=True)
     profile = profile_from_dict(profile_data, "random layout")
     p = Protocol(Codec(db), sawyer_cfg, "random.dbc", profile, "random layout")
-    st_ = ControllerStation(sawyer_cfg, p)
+    st_ = ControllerStation(Setup(p))
     step_max = sawyer_cfg.controller.torque_rate_max_nm_per_s * sawyer_cfg.estimator.sample_time_s
     torque_ids = {mc.frame_id for mc in p.torque_msgs}
     counters = [0] * 6
@@ -232,7 +233,7 @@ def test_a_fixed_layout_drives_torque(n, sawyer_cfg):
     }
     data["outputs"]["mode"] = [{"message": f"TQ{k}", "signal": "MODE"} for k in range(n)]
     p = Protocol(Codec(db), sawyer_cfg, "fixed.dbc", profile_from_dict(data), "fixed")
-    st_, vs = ControllerStation(sawyer_cfg, p), VehicleStation(sawyer_cfg, p)
+    st_, vs = ControllerStation(Setup(p)), VehicleStation(sawyer_cfg, p)
     peak = 0.0
     for _ in range(100):
         for cid, payload in vs.sensor_frames():

@@ -16,7 +16,7 @@ from fpev_can.config import with_overrides
 from fpev_can.errors import ConfigError, DbcError
 from fpev_can.estimation.speed_source import SpeedSampleEstimator
 from fpev_can.logio.reader import read_log
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.safety import SENSOR_IMPLAUSIBLE
 from fpev_can.sim.lockstep import run_lockstep_loop
 from fpev_can.vehicles.integrity import CHECKERS, FrameGuard, toyota_checksum
@@ -492,6 +492,7 @@ def test_observe_only_profile_on_the_real_rav4_log(sawyer_cfg, tmp_path):
     SPEED frames pass their Toyota checksum through the profile's guard."""
     if not RAV4_LOG.exists():
         pytest.skip(f"{RAV4_LOG} not here")
+    from fpev_can.nodes.setup import Setup
     from fpev_can.nodes.station import ControllerStation
 
     cfg = with_overrides(sawyer_cfg, {"service.accel_max_mps2": 15.0})
@@ -504,7 +505,7 @@ def test_observe_only_profile_on_the_real_rav4_log(sawyer_cfg, tmp_path):
     frames = _frames(RAV4_LOG)
     speed = [d for cid, d in frames if cid == 0xB4 and len(d) == 8]
     assert all(proto.guards["SPEED"].decode(d) is not None for d in speed)
-    st = ControllerStation(cfg, proto)
+    st = ControllerStation(Setup(proto))
     wheel_mc, ts = proto.codec["WHEEL_SPEEDS"], cfg.estimator.sample_time_s
     log, _ = read_log(RAV4_LOG)
     t0, cycle, errors = float(log.t[0]), 0, []
@@ -537,7 +538,7 @@ def test_fault_bits_name_the_corner_whatever_the_wheel_list(sawyer_cfg, tmp_path
             del data["outputs"][key][w]
     cfg = with_overrides(sawyer_cfg, {"vehicle.wheels": 2})
     proto = load_protocol(cfg, vehicle=_write(tmp_path, data))
-    st = ControllerStation(cfg, proto)
+    st = ControllerStation(Setup(proto))
     for k in range(20):
         c = k & 0xF
         if k % 5 == 0:
@@ -580,7 +581,7 @@ def test_without_slip_target_and_enable_signals(sawyer_cfg, tmp_path):
     del data["inputs"]["slip_target"], data["inputs"]["enable"]
     cfg = with_overrides(sawyer_cfg, {"controller.slip_target": 0.15})
     proto = load_protocol(cfg, vehicle=_write(tmp_path, data))
-    st = ControllerStation(cfg, proto)
+    st = ControllerStation(Setup(proto))
     st.on_frame(proto.driver.frame_id, proto.encode_driver(120.0, 0.5, False, 0))
     for i, fid in enumerate(proto.wheel_ids):
         st.on_frame(fid, proto.encode_wheel(i, 100, 10, 0))

@@ -7,7 +7,7 @@ from pathlib import Path
 from fpev_can.config import load_config
 from fpev_can.logio.reader import read_log
 from fpev_can.nodes.events import fault_events, fault_reasons
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.replay import replay_frames
 from fpev_can.safety import ACCEL_LOST, DRIVER_LOST, LOAD_ENC, WHEEL_LOST
 
@@ -46,6 +46,6 @@ def test_no_encoder_faults_on_a_car_without_encoders():
     (which the replay of the 2017-18 RAV4 counted 53 times)."""
     proto = load_protocol(load_config(), vehicle=RAV4_2019)
     frames, report = read_log(SLICE_2019)
-    faults = replay_frames(frames, report, proto.cfg, proto).summary["faults_by_bit"]
+    faults = replay_frames(frames, report, Setup(proto)).summary["faults_by_bit"]
     assert faults.get("WHEEL_LOST_FL", 0) > 0
     assert not [name for name in faults if name.startswith("LOAD_ENC")]

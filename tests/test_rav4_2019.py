@@ -16,7 +16,7 @@ from fpev_can.cli import main
 from fpev_can.config import load_config
 from fpev_can.errors import ConfigError
 from fpev_can.logio.reader import read_log
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.replay import replay_frames
 from fpev_can.vehicles.profile import DEFAULT_PROFILE, load_profile
 
@@ -60,7 +60,7 @@ def test_the_profile_extends_its_sibling_and_binds_on_the_published_dbc(caplog):
 def _replay(log: Path, vehicle: Path, channel: str | None) -> tuple[dict, dict]:
     proto = load_protocol(load_config(), vehicle=vehicle)
     frames, report = read_log(log)
-    res = replay_frames(frames, report, proto.cfg, proto, channel=channel)
+    res = replay_frames(frames, report, Setup(proto), channel=channel)
     return res.summary, res.series[0].arrays()
 
 

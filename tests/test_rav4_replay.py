@@ -13,7 +13,7 @@ from fpev_can.cli import main
 from fpev_can.config import load_config, with_overrides
 from fpev_can.logio.reader import read_log
 from fpev_can.nodes.protocol import Protocol
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.replay import replay_frames
 from fpev_can.vehicles.profile import DEFAULT_PROFILE
 
@@ -154,7 +154,7 @@ def _errors(cfg, setup) -> np.ndarray:
     proto, frames, report = setup
     if cfg is not proto.cfg:  # the same profile on the same DBC, built for this configuration
         proto = Protocol(proto.codec, cfg, proto.source, proto.profile, proto.profile_source)
-    res = replay_frames(frames, report, cfg, proto)
+    res = replay_frames(frames, report, Setup(proto))
     a = res.series[0].arrays()
     ok = np.isfinite(a["speed_ref"])
     return (a["speed"] - a["speed_ref"])[ok]
@@ -185,7 +185,7 @@ def test_shadow_mode_compares_every_inverters_torque_frame(sawyer_cfg, tmp_path)
     log = tmp_path / "renamed.log"
     run_lockstep_loop(cfg, proto, log_path=log)
     frames, report = read_log(log)
-    pr = replay_frames(frames, report, cfg, proto, mode="shadow").summary["process_replay"]
+    pr = replay_frames(frames, report, Setup(proto), mode="shadow").summary["process_replay"]
     cycles = int((frames.can_id == proto.torque.frame_id).sum())
     assert len(proto.torque_msgs) == 4 and cycles > 50
     assert pr["all_matched"] and pr["recorded"] == pr["replayed"] == pr["matched"]
@@ -206,7 +206,7 @@ def test_shadow_mode_compares_every_inverters_torque_frame(sawyer_cfg, tmp_path)
     lines[at] = " ".join([f"{head}#{new.hex().upper()}", *marker]) + "\n"
     log.write_text("".join(lines))
     frames, report = read_log(log)
-    pr = replay_frames(frames, report, cfg, proto, mode="shadow").summary["process_replay"]
+    pr = replay_frames(frames, report, Setup(proto), mode="shadow").summary["process_replay"]
     assert not pr["all_matched"] and pr["matched"] == pr["recorded"] - 1
     assert pr["first_mismatch"]["message"] == "INV_RR_CMD"
     assert pr["first_mismatch"]["signal"] == "TRQ"
@@ -258,12 +258,12 @@ def test_a_pause_in_the_wheel_speeds_is_a_gap(setup):
     """No sensor set at the cycle rate (83 Hz wheel speeds): gaps count on the wheels'
     frames against their own period (three periods, 36 ms), not never."""
     proto, frames, report = setup
-    clean = replay_frames(frames, report, proto.cfg, proto).summary
+    clean = replay_frames(frames, report, Setup(proto)).summary
     assert clean["gap_count"] == 0, clean["gaps"][:3]
     t0 = float(frames.t[0]) + 5.0
-    cut = replay_frames(_cut(frames, t0, 0.2), report, proto.cfg, proto).summary
+    cut = replay_frames(_cut(frames, t0, 0.2), report, Setup(proto)).summary
     assert cut["gap_count"] == 1
     (gap,) = cut["gaps"]
     assert gap["t"] >= t0 + 0.2 and 0.2 <= gap["duration_s"] < 0.25
-    short = replay_frames(_cut(frames, t0, 0.02), report, proto.cfg, proto).summary
+    short = replay_frames(_cut(frames, t0, 0.02), report, Setup(proto)).summary
     assert short["gap_count"] == 0  # under three periods: not a gap

@@ -155,7 +155,7 @@ class _HeldBus:
 def test_stalls_and_stale_frames_replay_as_the_live_node_took_them(tmp_path, sawyer_cfg):
     from fpev_can.logio.writer import TrafficLog
     from fpev_can.nodes.controller import ControllerNode
-    from fpev_can.nodes.setup import load_protocol
+    from fpev_can.nodes.setup import Setup, load_protocol
     from fpev_can.nodes.station import ControllerStation
     from fpev_can.nodes.vehicle import VehicleStation, run_vehicle
     from fpev_can.sim.lockstep import virtual_bus_pair
@@ -164,7 +164,7 @@ def test_stalls_and_stale_frames_replay_as_the_live_node_took_them(tmp_path, saw
     path = tmp_path / "held.log"
     with virtual_bus_pair() as (ctrl_bus, veh_bus), TrafficLog(path, "vcan0") as log:
         node = ControllerNode(
-            ControllerStation(sawyer_cfg, proto), _HeldBus(ctrl_bus), lockstep=False, log_writer=log
+            ControllerStation(Setup(proto)), _HeldBus(ctrl_bus), lockstep=False, log_writer=log
         )
         thread = threading.Thread(target=node.run)
         thread.start()

@@ -9,7 +9,7 @@ from fpev_can.cli import main
 from fpev_can.config import PACKAGE_DATA, load_config
 from fpev_can.estimation.differentiator import cutoff_for_bits
 from fpev_can.logio import read_log
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.replay import replay_frames
 
 FIXTURE = "demo_lockstep.log"
@@ -44,7 +44,7 @@ def test_changed_behaviour_is_caught(fixture_log, cfg):
 
     frames, report = read_log(fixture_log)
     other = with_overrides(cfg, {"controller.pole_hz": 6.0})
-    res = replay_frames(frames, report, other, load_protocol(other), mode="shadow")
+    res = replay_frames(frames, report, Setup(load_protocol(other)), mode="shadow")
     pr = res.summary["process_replay"]
     assert not pr["all_matched"] and pr["first_mismatch"]["index"] >= 50  # after open loop
     assert pr["first_mismatch"]["line"] > 0
@@ -78,7 +78,7 @@ def test_emulated_12_bit_at_the_same_cutoff_is_noisy(fixture_log, tmp_path):
 
 def test_estimate_mode_uses_recorded_torque(fixture_log, cfg):
     frames, report = read_log(fixture_log)
-    res = replay_frames(frames, report, cfg, load_protocol(cfg), mode="estimate")
+    res = replay_frames(frames, report, Setup(load_protocol(cfg)), mode="estimate")
     a = res.series[0].arrays()
     # the recorded commands: 300 Nm open loop, then slip control cutting it
     assert a["torque"][10, 0] == 300.0 and a["torque"][120, 0] < 200.0
@@ -164,12 +164,13 @@ def test_other_formats_via_python_can(fixture_log, tmp_path):
 def test_a_station_without_encoding_runs_the_same_cycles(fixture_log, cfg):
     """Estimate mode's stations encode nothing: the same cycles, states and frame IDs as
     a station that encodes, only the payloads left empty."""
+    from fpev_can.nodes.setup import Setup
     from fpev_can.nodes.station import ControllerStation
 
     proto = load_protocol(cfg)
     frames, _ = read_log(fixture_log)
-    encoding = ControllerStation(cfg, proto)
-    silent = ControllerStation(cfg, proto, encode_outputs=False)
+    encoding = ControllerStation(Setup(proto))
+    silent = ControllerStation(Setup(proto), encode_outputs=False)
     sent = quiet = 0
     for cid, data in zip(frames.can_id.tolist(), frames.payloads(), strict=True):
         if cid in proto.tx_ids:
@@ -188,10 +189,10 @@ def test_a_pause_in_the_sensor_frames_is_a_gap(fixture_log, cfg):
     the line and time of the frame after it and its length."""
     proto = load_protocol(cfg)
     frames, report = read_log(fixture_log)
-    before = replay_frames(frames, report, cfg, proto).summary
+    before = replay_frames(frames, report, Setup(proto)).summary
     t0 = float(frames.t[len(frames) // 2])
     keep = (frames.t < t0) | (frames.t >= t0 + 0.05)
-    after = replay_frames(frames.take(keep), report, cfg, proto).summary
+    after = replay_frames(frames.take(keep), report, Setup(proto)).summary
     new = [g for g in after["gaps"] if g not in before["gaps"]]
     assert len(new) == 1 and after["gap_count"] <= before["gap_count"] + 1
     (gap,) = new

@@ -14,7 +14,7 @@ import pytest
 from fpev_can.cli import main
 from fpev_can.config import PACKAGE_DATA, load_config
 from fpev_can.logio import read_log
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 
 FIXTURE = "demo_lockstep.log"
@@ -129,7 +129,7 @@ def _rerecord(fixture_log, path, spoof_after: int | None = None, spoof: bytes = 
     completed it, and optionally a foreign TORQUE_CMD frame that the controller saw."""
     cfg = load_config(PACKAGE_DATA / "fpev4_sawyer.yaml")
     proto = load_protocol(cfg)
-    station = ControllerStation(cfg, proto)
+    station = ControllerStation(Setup(proto))
     frames, _ = read_log(fixture_log)
     out = []
     inputs = [(t, cid, data) for t, cid, data in frames.iter_frames() if cid not in proto.tx_ids]

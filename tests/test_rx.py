@@ -7,7 +7,7 @@ import pytest
 
 from fpev_can.canbus.e2e import COUNTER_MODULO
 from fpev_can.config import SLIP_TARGET_MAX
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.safety import COUNTER_ERROR, CRC_ERROR, DLC_ERROR, RANGE_ERROR
 
@@ -31,7 +31,7 @@ def raised(st: ControllerStation, bit: int) -> bool:
 
 
 def test_repeated_and_jumped_counters(sawyer_cfg, proto):
-    st = ControllerStation(sawyer_cfg, proto)
+    st = ControllerStation(Setup(proto))
     w0, w1 = proto.wheel_ids[0], proto.wheel_ids[1]
     stats = st.wheels[0].check.stats
     data = [proto.encode_wheel(0, 1000 + k, 10, k & 0xF) for k in range(6)]
@@ -54,7 +54,7 @@ def test_repeated_and_jumped_counters(sawyer_cfg, proto):
 def test_stale_copy_of_an_older_frame_is_rejected(sawyer_cfg, proto):
     """A frame sent again after newer ones (counter step 15) must not be taken: its old
     position would make the wheel run backwards for one sample (found in the VM test)."""
-    st = ControllerStation(sawyer_cfg, proto)
+    st = ControllerStation(Setup(proto))
     w0 = proto.wheel_ids[0]
     chk = st.wheels[0].check
     frames = [proto.encode_wheel(0, 1000 + 50 * k, 10, k & 0xF) for k in range(8)]
@@ -70,7 +70,7 @@ def test_stale_copy_of_an_older_frame_is_rejected(sawyer_cfg, proto):
 def _stale_copy_verdict(cfg, proto, frames_old: int) -> str:
     """What the receive check does with a copy of the wheel frame sent ``frames_old``
     frames before the last one it took (no receive timestamps, as in a replay)."""
-    st = ControllerStation(cfg, proto)
+    st = ControllerStation(Setup(proto))
     w0, chk = proto.wheel_ids[0], st.wheels[0].check
     frames = [proto.encode_wheel(0, 1000 + k, 10, k & 0xF) for k in range(40)]
     for data in frames[:33]:
@@ -118,7 +118,7 @@ def test_slip_target_range_is_closed_at_0_for_none_and_at_the_maximum(sawyer_cfg
     """DRIVER_REQ.SLIP_TARGET in [0, SLIP_TARGET_MAX]: 0 is no request (the core's own
     target), the bound itself is taken, anything above it is implausible (RANGE_ERROR);
     the counter goes on either way."""
-    st = ControllerStation(sawyer_cfg, proto)
+    st = ControllerStation(Setup(proto))
     drv = proto.driver.frame_id
     stats = st.driver_check.stats
 

@@ -25,7 +25,7 @@ from fpev_can.control.limits import TorqueLimiter
 from fpev_can.core import MODE_DEGRADED, MODE_SAFE_STOP, ControllerCore, CycleInput
 from fpev_can.errors import ConfigError
 from fpev_can.nodes.controller import ControllerNode
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
 from fpev_can.safety import (
@@ -89,7 +89,7 @@ class Harness:
     def __init__(self, cfg) -> None:
         self.cfg = cfg
         self.p = load_protocol(cfg)
-        self.st = ControllerStation(cfg, self.p)
+        self.st = ControllerStation(Setup(self.p))
         self.vs = VehicleStation(cfg, self.p)
         self.recs: list[Rec] = []
         self.prev: dict[int, bytes] = {}
@@ -747,7 +747,7 @@ def test_station_frames_obey_output_rule(events, sawyer_cfg, saw_proto, fuzz_too
     """Random frame streams (valid-CRC frames with random counters and values, garbage,
     losses, deadlines, bus faults): every decoded TORQUE_CMD obeys the rule."""
     p = saw_proto
-    st = ControllerStation(sawyer_cfg, p)
+    st = ControllerStation(Setup(p))
     chk = fuzz_tool.OutputChecker(st)
     msgs = [*p.wheels, p.accel, p.driver]
     counters = [0] * 6
@@ -843,7 +843,7 @@ class Rig:
         self.bus = FakeBus(self.rx, self.sent, self.fail)
         self.buses = [self.bus]
         self.node = ControllerNode(
-            ControllerStation(cfg, self.p),
+            ControllerStation(Setup(self.p)),
             self.bus,
             lockstep=True,
             bus_factory=self.factory if with_factory else None,

@@ -380,11 +380,11 @@ def test_rx_stats_as_dict_names_every_count(sawyer_cfg):
 
 def test_stale_frames_are_counted_and_a_bus_fault_forgets_everything(sawyer_cfg):
     from fpev_can.canbus.rx import NEVER
-    from fpev_can.nodes.setup import load_protocol
+    from fpev_can.nodes.setup import Setup, load_protocol
     from fpev_can.nodes.station import ControllerStation
 
     p = load_protocol(sawyer_cfg)
-    st = ControllerStation(sawyer_cfg, p)
+    st = ControllerStation(Setup(p))
     fid = p.wheel_ids[0]
     chk = st.checks[fid]
     st.drop_stale(fid)

@@ -15,7 +15,7 @@ from fpev_can.canbus.rx import FrameAge
 from fpev_can.config import with_overrides
 from fpev_can.core import MODE_SAFE_STOP
 from fpev_can.nodes.controller import ControllerNode
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
 from fpev_can.safety import STALL
@@ -103,7 +103,7 @@ def test_a_stall_never_turns_old_queued_frames_into_torque(live_cfg):
     (before: 105 torque frames of 300 Nm built from them)."""
     proto = load_protocol(live_cfg)
     bus = ScriptedBus()
-    node = ControllerNode(ControllerStation(live_cfg, proto), bus, lockstep=False)
+    node = ControllerNode(ControllerStation(Setup(proto)), bus, lockstep=False)
     vs = VehicleStation(live_cfg, proto)
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()
@@ -153,7 +153,7 @@ def test_the_cycle_clock_runs_through_a_flood(live_cfg):
     proto = load_protocol(live_cfg)
     bus = ScriptedBus()
     bus.flood = can.Message(arbitration_id=0x123, data=bytes(8), is_extended_id=False)
-    node = ControllerNode(ControllerStation(live_cfg, proto), bus, lockstep=False)
+    node = ControllerNode(ControllerStation(Setup(proto)), bus, lockstep=False)
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()
     try:
@@ -176,7 +176,7 @@ def test_stale_copy_passing_the_counter_is_caught_by_its_timestamp(sawyer_cfg, o
     jump of 16 - old (5 .. 2); by the receive timestamps there was no time for the frames
     the jump says were lost: it is dropped, and every genuine frame after it is taken."""
     proto = load_protocol(sawyer_cfg)
-    st = ControllerStation(sawyer_cfg, proto)
+    st = ControllerStation(Setup(proto))
     acc, fid = st.accel_check, proto.accel.frame_id
     frames = accel_frames(proto)
     for k in range(20):
@@ -199,7 +199,7 @@ def test_stale_copy_without_timestamps_restores_the_sequence(sawyer_cfg, old):
     but the genuine frame after it continues the sequence from before that jump: it is
     taken, and so is every later one (before: dropped for up to 4 cycles)."""
     proto = load_protocol(sawyer_cfg)
-    st = ControllerStation(sawyer_cfg, proto)
+    st = ControllerStation(Setup(proto))
     acc, fid = st.accel_check, proto.accel.frame_id
     frames = accel_frames(proto)
     for k in range(20):

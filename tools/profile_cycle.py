@@ -36,7 +36,7 @@ from collections.abc import Callable
 from fpev_can.bench import Stream, fill_input, load_stream, stream_log
 from fpev_can.config import PACKAGE_DATA, load_config
 from fpev_can.core import ControllerCore, CycleInput
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 
 
 def core_job(cfg, stream: Stream, passes: int) -> Callable[[], None]:
@@ -52,11 +52,12 @@ def core_job(cfg, stream: Stream, passes: int) -> Callable[[], None]:
 
 
 def station_job(cfg, proto, stream: Stream, passes: int) -> Callable[[], None]:
+    from fpev_can.nodes.setup import Setup
     from fpev_can.nodes.station import ControllerStation
 
     def job() -> None:
         for _ in range(passes):
-            st = ControllerStation(cfg, proto)
+            st = ControllerStation(Setup(proto))
             for group in stream.cycles:
                 for cid, data in group:
                     st.on_frame(cid, data)
@@ -72,7 +73,7 @@ def replay_job(path, cfg, proto, passes: int) -> Callable[[], None]:
 
     def job() -> None:
         for _ in range(passes):
-            replay_frames(frames, report, cfg, proto, mode="estimate")
+            replay_frames(frames, report, Setup(proto), mode="estimate")
 
     return job
 

@@ -277,6 +277,7 @@ def closed_loop(
     ``--realtime`` does for its process); refused, the run goes on and says so.
     """
     from fpev_can.nodes.controller import ControllerNode
+    from fpev_can.nodes.setup import Setup
     from fpev_can.nodes.station import ControllerStation
     from fpev_can.nodes.vehicle import VehicleStation
     from fpev_can.sim.lockstep import virtual_bus_pair
@@ -284,7 +285,7 @@ def closed_loop(
     ts = cfg.estimator.sample_time_s
     warm = int(round(warmup_s / ts))
     n_cycles = warm + int(round(duration_s / ts))
-    station = ControllerStation(cfg, proto)
+    station = ControllerStation(Setup(proto))
     cycles, threads = CycleNotes(), _ThreadNotes(realtime_priority, warm)
     vehicle = VehicleStation(cfg, proto)
     si = switch_interval_s if switch_interval_s is not None else sys.getswitchinterval()

@@ -47,6 +47,7 @@ def time_cores(cfgs: list[Config], stream: Stream, passes: int = 1) -> list[Samp
 def time_station(cfg: Config, proto: Protocol, stream: Stream, passes: int = 1) -> Samples:
     """``station.on_frame`` over each cycle's frames (the last one runs the cycle and
     encodes its frames), one sample per cycle; a fresh station per pass."""
+    from fpev_can.nodes.setup import Setup
     from fpev_can.nodes.station import ControllerStation
 
     clock, cpu = time.perf_counter_ns, time.thread_time_ns
@@ -54,7 +55,7 @@ def time_station(cfg: Config, proto: Protocol, stream: Stream, passes: int = 1) 
     wall_s, cpu_s = sm.wall, sm.cpu
     j = 0
     for _ in range(passes):
-        st = ControllerStation(cfg, proto)
+        st = ControllerStation(Setup(proto))
         on_frame = st.on_frame
         frozen_gc()
         for group in stream.cycles:

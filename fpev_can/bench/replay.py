@@ -21,6 +21,7 @@ BUS_FRAMES_PER_S = 6400.0
 def bench_replay(path: Path, cfg: Config, proto: Protocol, *, repeat: int = 2) -> dict[str, Any]:
     """read_log + replay_frames (estimate) against python-can LogReader + cantools."""
     from fpev_can.logio import read_log
+    from fpev_can.nodes.setup import Setup
     from fpev_can.replay import replay_frames
 
     best_read = best_replay = best_total = float("inf")
@@ -31,7 +32,7 @@ def bench_replay(path: Path, cfg: Config, proto: Protocol, *, repeat: int = 2) -
         t0 = clock()
         frames, report = read_log(path)
         t1 = clock()
-        res = replay_frames(frames, report, cfg, proto, mode="estimate")
+        res = replay_frames(frames, report, Setup(proto), mode="estimate")
         t2 = clock()
         best_read, best_replay = min(best_read, t1 - t0), min(best_replay, t2 - t1)
         best_total = min(best_total, t2 - t0)

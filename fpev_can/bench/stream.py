@@ -78,6 +78,7 @@ def load_stream(path: Path, cfg: Config, proto: Protocol) -> Stream:
     """Cut the log into cycles (rx frames up to each TORQUE_CMD) and record the core's
     inputs by running a station over them once."""
     from fpev_can.logio import read_log
+    from fpev_can.nodes.setup import Setup
     from fpev_can.nodes.station import ControllerStation
 
     frames, _report = read_log(path)
@@ -93,7 +94,7 @@ def load_stream(path: Path, cfg: Config, proto: Protocol) -> Stream:
             torque.append(data)
             cur = []
     stream = Stream(cycles, torque, frames_in_log=len(frames))
-    st = ControllerStation(cfg, proto)
+    st = ControllerStation(Setup(proto))
     inp = st.inp
     for k, group in enumerate(cycles):
         ran = 0

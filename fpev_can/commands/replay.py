@@ -127,10 +127,12 @@ def run(args: argparse.Namespace) -> int:
     from fpev_can.replay.job import check_options, check_output_dir
 
     setup = load_setup(
-        args.config, vehicle=args.vehicle, dbc=args.dbc, emulate_bits=args.emulate_bits
+        args.config,
+        vehicle=args.vehicle,
+        dbc=args.dbc,
+        emulate_bits=args.emulate_bits,
+        emulate_cutoff_hz=args.emulate_cutoff,
     )
-    cfg, proto = setup.cfg, setup.protocol
-    _check_cutoff(args, cfg)
     if args.workers is not None and args.workers < 1:
         raise FpevError(f"--workers {args.workers}: must be at least 1")
     if args.log_timeout is not None and not (
@@ -141,41 +143,21 @@ def run(args: argparse.Namespace) -> int:
     check_output_dir(args.out, "--out")
     opts = ReplayOptions(
         mode=args.mode,
-        emulate_bits=args.emulate_bits,
-        emulate_cutoff_hz=args.emulate_cutoff,
+        emulate_bits=setup.emulate_bits,
+        emulate_cutoff_hz=setup.emulate_cutoff_hz,
         fmt=args.fmt,
         channel=args.channel,
         csv=single if args.csv is None else args.csv,
         plot=args.plot,
     )
-    check_options(cfg, proto, opts)  # once, before any work: exit 2
+    check_options(setup, opts)  # once, before any work: exit 2
     show = not args.no_progress and sys.stderr.isatty()
     if single:
-        return _one(logs[0], cfg, proto, args, opts, show)
-    return _fleet(logs, cfg, args, opts, show)
+        return _one(logs[0], setup, args, opts, show)
+    return _fleet(logs, setup, args, opts, show)
 
 
-def _check_cutoff(args: argparse.Namespace, cfg) -> None:
-    """``--emulate-cutoff`` needs ``--emulate-bits`` and a frequency in (0, Nyquist)."""
-    import math
-
-    from fpev_can.errors import FpevError
-
-    hz = args.emulate_cutoff
-    if hz is None:
-        return
-    if args.emulate_bits is None:
-        raise FpevError(f"--emulate-cutoff {hz:g}: needs --emulate-bits")
-    nyquist = 0.5 / cfg.estimator.sample_time_s
-    if not (math.isfinite(hz) and 0 < hz < nyquist):
-        raise FpevError(
-            f"--emulate-cutoff {hz:g}: must be above 0 and below "
-            f"{nyquist:g} Hz (half the {1 / cfg.estimator.sample_time_s:g} Hz "
-            f"sample rate)"
-        )
-
-
-def _one(path: Path, cfg, proto, args: argparse.Namespace, opts, show: bool) -> int:
+def _one(path: Path, setup, args: argparse.Namespace, opts, show: bool) -> int:
     from tqdm import tqdm
 
     from fpev_can.replay import replay_log
@@ -188,7 +170,7 @@ def _one(path: Path, cfg, proto, args: argparse.Namespace, opts, show: bool) -> 
             bar.total = total
             bar.update(done - bar.n)
 
-        s = replay_log(path, cfg, proto, args.out, opts, read_progress=on_read)
+        s = replay_log(path, setup, args.out, opts, read_progress=on_read)
     for b in s["bad_lines"][:10]:
         log.warning("%s:%d: %s: %r", path, b["line"], b["reason"], b["text"])
     if s["bad_line_count"] > 10:
@@ -201,7 +183,7 @@ def _one(path: Path, cfg, proto, args: argparse.Namespace, opts, show: bool) -> 
         f"{s['duration_s']:.3f} s"
     )
     _warn_input(path, s)
-    _warn_accel(path, proto, args.channel)
+    _warn_accel(path, setup.protocol, args.channel)
     if s["frames_used"] == 0:
         wrong = s["ignored_frames"].get("wrong_format", 0)
         if wrong:
@@ -213,7 +195,7 @@ def _one(path: Path, cfg, proto, args: argparse.Namespace, opts, show: bool) -> 
         seen = ", ".join(f"{k} ({v})" for k, v in list(s["unknown_ids"].items())[:8])
         print(
             f"{path}: nothing usable: none of the DBC's messages "
-            f"({', '.join(f'0x{i:03X}' for i in proto.rx_ids)}) is in the log; "
+            f"({', '.join(f'0x{i:03X}' for i in setup.protocol.rx_ids)}) is in the log; "
             f"IDs seen: {seen}{' ...' if len(s['unknown_ids']) > 8 else ''}",
             file=sys.stderr,
         )
@@ -273,13 +255,13 @@ def _warn_input(path: Path, s: dict) -> None:
         )
 
 
-def _fleet(logs: list[Path], cfg, args: argparse.Namespace, opts, show: bool) -> int:
+def _fleet(logs: list[Path], setup, args: argparse.Namespace, opts, show: bool) -> int:
     from fpev_can.replay.fleet import LOG_TIMEOUT_S, run_fleet
 
     limit = LOG_TIMEOUT_S if args.log_timeout is None else args.log_timeout or None
     res = run_fleet(
         logs,
-        cfg,
+        setup,
         args.out,
         opts,
         dbc=args.dbc,

@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     cfg, proto = setup.cfg, setup.protocol
     if args.lockstep:
         check_lockstep(proto, "run --lockstep")
-    station = ControllerStation(cfg, proto)
+    station = ControllerStation(setup)
     settings = bus_settings(cfg, bus_options(args))
     factory = bus_factory(cfg, proto.rx_ids + proto.tx_ids, settings=settings)
     channel = str(settings["channel"] or settings["interface"])  # names the log's lines

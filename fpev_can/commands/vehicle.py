@@ -146,7 +146,7 @@ def _check_log(args: argparse.Namespace, setup: Setup) -> list[Finding]:
     if not args.no_replay:
         from fpev_can.replay import replay_frames
 
-        summary = replay_frames(frames, report, setup.cfg, proto).summary
+        summary = replay_frames(frames, report, setup).summary
         rmse = summary.get("speed_ref_rmse_mps")
         print(
             f"  replay: {summary['cycles']} cycles"

@@ -18,6 +18,7 @@ import numpy as np
 
 from fpev_can.logio.frames import Frames
 from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.setup import Setup
 from fpev_can.replay.engine import LogReplay
 
 #: Cycles between two points of the slip history (1 kHz cycles: 100 points a second).
@@ -58,7 +59,7 @@ class LiveEstimate:
         self.proto = proto
         self.sink = _Latest(proto.n, history_s)
         self.replay = LogReplay(
-            proto.cfg, proto, mode="estimate", sinks=[self.sink], flush_cycles=1 << 10
+            Setup(proto), mode="estimate", sinks=[self.sink], flush_cycles=1 << 10
         )
 
     def feed(

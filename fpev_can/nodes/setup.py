@@ -10,8 +10,9 @@ a coarser load-side encoder (``replay --emulate-bits``).
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -72,17 +73,62 @@ def load_protocol(
 
 @dataclass(frozen=True)
 class Setup:
-    """What a command runs with: the protocol of one vehicle profile on its DBC, built and
-    checked from the effective configuration, which it carries (:attr:`cfg`: the file's,
-    the command's overrides, the profile's keys). Made by :func:`load_setup`; there is
-    no second configuration to get out of step with the protocol."""
+    """What a command, a station, a replay and the fleet run with: the protocol of one
+    vehicle profile on its DBC, built and checked from the effective configuration, which
+    it carries (:attr:`cfg`: the file's, the command's overrides, the profile's keys), and
+    the station's configuration built from it (:attr:`station_cfg`: the same, or that of
+    a coarser emulated load-side encoder, ``replay --emulate-bits``). Made by
+    :func:`load_setup`; it takes no configuration of its own, so a station can never be
+    given one that does not belong to its protocol."""
 
     protocol: Protocol
+    #: Load-side bits the station emulates (None: the log's own resolution).
+    emulate_bits: int | None = None
+    #: The emulated station's differentiator cutoff (None: the paper's for those bits).
+    emulate_cutoff_hz: float | None = None
+    #: The configuration the station runs with: :attr:`cfg`, or its emulated one.
+    station_cfg: Config = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        cfg, bits, hz = self.protocol.cfg, self.emulate_bits, self.emulate_cutoff_hz
+        if hz is not None:
+            _check_emulated_cutoff(cfg, bits, hz)
+        if bits is None:
+            object.__setattr__(self, "station_cfg", cfg)
+            return
+        native = cfg.encoders.load_bits
+        if not 4 <= bits <= native:
+            raise FpevError(
+                f"--emulate-bits {bits}: must be 4 to {native} (the log's load-side resolution)"
+            )
+        object.__setattr__(self, "station_cfg", emulated_config(cfg, bits, self.emulate_cutoff_hz))
 
     @property
     def cfg(self) -> Config:
         """The effective configuration: the one the protocol was built and checked with."""
         return self.protocol.cfg
+
+    @property
+    def load_shift(self) -> int:
+        """Bits the station drops from each load-side position (0: none emulated)."""
+        bits = self.emulate_bits
+        return 0 if bits is None else self.cfg.encoders.load_bits - bits
+
+    def native(self) -> Setup:
+        """This setup at the log's own resolution (itself when it emulates nothing)."""
+        return self if self.emulate_bits is None else Setup(self.protocol)
+
+
+def _check_emulated_cutoff(cfg: Config, bits: int | None, hz: float) -> None:
+    """``--emulate-cutoff`` needs ``--emulate-bits`` and a frequency in (0, Nyquist)."""
+    if bits is None:
+        raise FpevError(f"--emulate-cutoff {hz:g}: needs --emulate-bits")
+    rate = 1 / cfg.estimator.sample_time_s
+    if not (math.isfinite(hz) and 0 < hz < rate / 2):
+        raise FpevError(
+            f"--emulate-cutoff {hz:g}: must be above 0 and below {rate / 2:g} Hz "
+            f"(half the {rate:g} Hz sample rate)"
+        )
 
 
 def load_setup(
@@ -93,23 +139,20 @@ def load_setup(
     overrides: Mapping[str, Any] | None = None,
     overrides_source: str = "command line",
     emulate_bits: int | None = None,
+    emulate_cutoff_hz: float | None = None,
 ) -> Setup:
     """The :class:`Setup` for a command: the configuration at ``config`` (a file, or the
     packaged fpev4_sawyer.yaml when None; a :class:`Config` is taken as it is), the
     command's ``overrides`` (dotted keys, errors naming ``overrides_source``), then the
     vehicle profile at ``vehicle`` with its ``config`` keys on its DBC (or ``dbc``):
-    :func:`load_protocol`. ``emulate_bits`` (``replay --emulate-bits``) is checked against
-    the effective load-side resolution here, before any work."""
+    :func:`load_protocol`. ``emulate_bits`` (``replay --emulate-bits``) and
+    ``emulate_cutoff_hz`` give the station's emulated encoder
+    (:func:`emulated_config`), the bits checked against the effective load-side
+    resolution here, before any work."""
     cfg = config if isinstance(config, Config) else load_config(config)
     if overrides:
         cfg = with_overrides(cfg, dict(overrides), overrides_source)
-    setup = Setup(load_protocol(cfg, dbc, vehicle))
-    bits = setup.cfg.encoders.load_bits
-    if emulate_bits is not None and not 4 <= emulate_bits <= bits:
-        raise FpevError(
-            f"--emulate-bits {emulate_bits}: must be 4 to {bits} (the log's load-side resolution)"
-        )
-    return setup
+    return Setup(load_protocol(cfg, dbc, vehicle), emulate_bits, emulate_cutoff_hz)
 
 
 def emulated_config(cfg: Config, bits: int, cutoff_hz: float | None = None) -> Config:

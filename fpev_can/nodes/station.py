@@ -24,10 +24,8 @@ from collections import Counter
 from collections.abc import Callable
 
 from fpev_can.canbus.rx import ERROR_COUNTS, NEVER, RxCheck
-from fpev_can.config import Config
 from fpev_can.core import MODE_DEGRADED, MODE_SAFE_STOP, ControllerCore, CycleInput
-from fpev_can.nodes.protocol import Protocol
-from fpev_can.nodes.setup import emulated_config
+from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.station_checks import WheelChannel, receive_checks, wheel_channels
 from fpev_can.nodes.station_io import StationIO, StationStats
 from fpev_can.safety import (
@@ -52,33 +50,16 @@ log = logging.getLogger("fpev_can.station")
 class ControllerStation(StationIO):
     """Receive checks, cycle assembly, estimation and control, frame encoding."""
 
-    def __init__(
-        self,
-        cfg: Config,
-        protocol: Protocol,
-        *,
-        emulate_load_bits: int | None = None,
-        encode_outputs: bool = True,
-    ) -> None:
+    def __init__(self, setup: Setup, *, encode_outputs: bool = True) -> None:
+        """The station of ``setup``'s protocol, run with its :attr:`~Setup.station_cfg`
+        (an emulated encoder's when the setup emulates one; ``encode_outputs`` False: no
+        frames encoded, replay's estimate mode)."""
+        protocol = setup.protocol
+        cfg = self.cfg = setup.station_cfg
         self.proto = protocol
         self._init_outputs(protocol, encode_outputs, cfg)
-        self.load_shift = 0
-        native = protocol.cfg
-        if emulate_load_bits is not None:
-            self.load_shift = native.encoders.load_bits - emulate_load_bits
-            if self.load_shift < 0:
-                raise ValueError(
-                    f"cannot emulate {emulate_load_bits} bits from "
-                    f"{native.encoders.load_bits}-bit positions"
-                )
-            native = emulated_config(native, emulate_load_bits, cfg.estimator.cutoff_hz)
-        if cfg != native:
-            raise ValueError(
-                "the configuration is not the one the protocol was built with (build both "
-                "with fpev_can.nodes.setup.load_setup; an emulated encoder's with "
-                "emulated_config)"
-            )
-        self.cfg = cfg
+        #: Bits dropped from each load-side position (an emulated coarser encoder).
+        self.load_shift = setup.load_shift
         ts = cfg.estimator.sample_time_s
         svc, ctl, drv = cfg.service, cfg.controller, cfg.drivetrain
         self.n = n = protocol.n

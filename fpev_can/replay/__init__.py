@@ -15,9 +15,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from fpev_can.config import Config
 from fpev_can.logio.frames import Frames, ReadReport
-from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.setup import Setup
 from fpev_can.replay.engine import MODES, LogReplay
 from fpev_can.replay.job import ReplayOptions, replay_log
 from fpev_can.replay.output import Series, write_csv
@@ -43,25 +42,20 @@ class ReplayResult:
 def replay_frames(
     frames: Frames,
     report: ReadReport,
-    cfg: Config,
-    proto: Protocol,
+    setup: Setup,
     *,
     mode: str = "estimate",
-    emulate_bits: int | None = None,
-    emulate_cutoff_hz: float | None = None,
     progress: Callable[[int], None] | None = None,
     channel: str | None = None,
 ) -> ReplayResult:
-    """Replay frames already in memory (file order); per-cycle results kept in memory."""
-    n = proto.n
+    """Replay frames already in memory (file order) with ``setup`` (two lanes when it
+    emulates a coarser encoder); per-cycle results kept in memory."""
+    n = setup.protocol.n
     series = [Series("", n), Series("", n)]
     replay = LogReplay(
-        cfg,
-        proto,
+        setup,
         mode=mode,
         sinks=series,
-        emulate_bits=emulate_bits,
-        emulate_cutoff_hz=emulate_cutoff_hz,
         progress=progress,
         channel=channel,
     )

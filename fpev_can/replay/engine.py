@@ -27,7 +27,8 @@ are taken in file order (the order the live controller read them); out-of-order 
 repeated timestamps are counted, not reordered. Only data frames of one channel in the
 DBC's frame format are replayed (:mod:`~fpev_can.replay.kinds`).
 
-``emulate_bits`` runs a second station on the load-side positions reduced to N bits (the
+A setup that emulates a coarser encoder (:class:`~fpev_can.nodes.setup.Setup`'s
+``emulate_bits``) runs a second station on the load-side positions reduced to N bits (the
 lower bits dropped, as the paper's experiment decimated its 20-bit encoder), with the
 cutoff of that resolution, side by side with the full one.
 
@@ -49,13 +50,12 @@ from typing import Protocol as TypingProtocol
 import numpy as np
 
 from fpev_can.canbus.rx import NEVER
-from fpev_can.config import Config
 from fpev_can.core import MODE_OFF
 from fpev_can.errors import ConfigError
 from fpev_can.logio.frames import DIR_TX, Frames, ReadReport
 from fpev_can.nodes.controller import LOCKSTEP_EPOCH_S, ages_at, stall_gap_s
 from fpev_can.nodes.protocol import Protocol
-from fpev_can.nodes.setup import emulated_config
+from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.replay.kinds import FrameSelect
 from fpev_can.replay.reference import ReferenceSpeed
@@ -129,19 +129,12 @@ class Lane:
     """One station fed from the log, with its label and results."""
 
     def __init__(
-        self,
-        cfg: Config,
-        proto: Protocol,
-        label: str,
-        sink: CycleSink,
-        emulate_bits: int | None = None,
-        encode_outputs: bool = True,
+        self, setup: Setup, label: str, sink: CycleSink, encode_outputs: bool = True
     ) -> None:
-        self.station = ControllerStation(
-            cfg, proto, emulate_load_bits=emulate_bits, encode_outputs=encode_outputs
-        )
+        self.station = ControllerStation(setup, encode_outputs=encode_outputs)
+        proto = setup.protocol
         self.label = label
-        self.emulate_bits = emulate_bits
+        self.emulate_bits = setup.emulate_bits
         self.buffer = CycleBuffer(proto.n, proto.reference is not None)
         self.sink = sink
         self.flushed = 0
@@ -181,17 +174,15 @@ class LogReplay:
 
     def __init__(
         self,
-        cfg: Config,
-        proto: Protocol,
+        setup: Setup,
         *,
         mode: str = "estimate",
         sinks: Sequence[CycleSink],
-        emulate_bits: int | None = None,
-        emulate_cutoff_hz: float | None = None,
         flush_cycles: int = 1 << 13,
         progress: Callable[[int], None] | None = None,
         channel: str | None = None,
     ) -> None:
+        cfg, proto = setup.cfg, setup.protocol
         if mode not in MODES:
             raise ValueError(f"unknown replay mode {mode!r} (estimate or shadow)")
         if mode == "shadow" and proto.torque is None:
@@ -202,19 +193,17 @@ class LogReplay:
             )
         self.cfg, self.proto, self.mode = cfg, proto, mode
         encode = mode != "estimate"  # estimate mode's stations send nothing: no encoding
+        native = setup.native()
         self.lanes = [
-            Lane(cfg, proto, f"{cfg.encoders.load_bits} bit", sinks[0], encode_outputs=encode)
+            Lane(native, f"{cfg.encoders.load_bits} bit", sinks[0], encode_outputs=encode)
         ]
-        if emulate_bits is not None:
-            ecfg = emulated_config(cfg, emulate_bits, emulate_cutoff_hz)
-            fc = ecfg.estimator.cutoff_hz
+        if setup is not native:
+            fc = setup.station_cfg.estimator.cutoff_hz
             self.lanes.append(
                 Lane(
-                    ecfg,
-                    proto,
-                    f"{emulate_bits} bit (emulated, {fc:g} Hz)",
+                    setup,
+                    f"{setup.emulate_bits} bit (emulated, {fc:g} Hz)",
                     sinks[1],
-                    emulate_bits,
                     encode_outputs=encode,
                 )
             )

@@ -33,9 +33,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from fpev_can import __version__, jsonio
-from fpev_can.config import Config, config_from_dict, to_dict
+from fpev_can.config import config_from_dict, to_dict
 from fpev_can.errors import FpevError
 from fpev_can.executors import run_tasks
+from fpev_can.nodes.setup import Setup
 from fpev_can.replay.fleet_table import FLEET_CSV, FLEET_PARQUET, table_row, write_fleet_table
 from fpev_can.replay.job import SUMMARY_FILE, ReplayOptions, replay_log
 from fpev_can.replay.source import LogTimeout
@@ -174,17 +175,20 @@ def replay_one(
             raise FpevError(f"{p}: not found on worker {where}: every worker must see the files")
     if inputs_digest(Path(dbc), Path(vehicle) if vehicle else None) != ident["inputs"]:
         raise FpevError(f"the profile or DBC on worker {where} differs from the client's")
-    setup = load_setup(config_from_dict(config, "fleet replay"), vehicle=vehicle, dbc=dbc)
-    cfg, proto = setup.cfg, setup.protocol
+    setup = load_setup(
+        config_from_dict(config, "fleet replay"),
+        vehicle=vehicle,
+        dbc=dbc,
+        emulate_bits=options.get("emulate_bits"),
+        emulate_cutoff_hz=options.get("emulate_cutoff_hz"),
+    )
     final, cycles = Path(out), Path(cycles_path)
     stage = final.parent / STAGING_DIR / final.name
     shutil.rmtree(stage, ignore_errors=True)
     opts = ReplayOptions(**{**options, "cycles_path": str(stage / "cycles.parquet")})
     annotate = {"fleet_key": ident["fleet_key"], "log_sha256": ident["log_sha256"]}
     try:
-        summary = replay_log(
-            path, cfg, proto, stage, opts, annotate=annotate, time_limit_s=time_limit_s
-        )
+        summary = replay_log(path, setup, stage, opts, annotate=annotate, time_limit_s=time_limit_s)
     except LogTimeout as exc:
         shutil.rmtree(stage, ignore_errors=True)
         raise LogTimeout(f"{exc} (--log-timeout {time_limit_s:g} s)") from None
@@ -261,7 +265,7 @@ class _Plan:
 
 def run_fleet(
     logs: list[Path],
-    cfg: Config,
+    setup: Setup,
     out: str | Path,
     opts: ReplayOptions,
     *,
@@ -273,12 +277,15 @@ def run_fleet(
     progress: bool = True,
     log_timeout_s: float | None = LOG_TIMEOUT_S,
 ) -> FleetResult:
-    """Replay every log not done yet into ``out``; write the fleet table.
+    """Replay every log not done yet into ``out`` with ``setup`` (built from ``dbc`` and
+    ``vehicle``, which each worker loads again: its configuration is sent, its emulated
+    encoder is ``opts``'); write the fleet table.
 
     Paths are made absolute here and checked to exist before anything is sent.
     """
     from fpev_can.nodes.setup import dbc_path
 
+    cfg = setup.cfg
     out = Path(os.path.abspath(out))
     logs = [Path(os.path.abspath(p)) for p in logs]
     missing = [str(p) for p in logs if not p.exists()]

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fpev_can import jsonio
-from fpev_can.config import Config
 from fpev_can.logio.candump import CHUNK_BYTES
 from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.setup import Setup
 from fpev_can.replay.engine import LogReplay
 from fpev_can.replay.output import CsvSink, Downsampled, ParquetSink, Tee
 from fpev_can.replay.source import LogChunks
@@ -30,6 +30,8 @@ class ReplayOptions:
     """What to replay and what to write; plain data, so a worker process can take it."""
 
     mode: str = "estimate"
+    #: The emulated encoder a fleet worker builds its setup with
+    #: (:func:`~fpev_can.nodes.setup.load_setup`); a replay itself takes the setup's.
     emulate_bits: int | None = None
     emulate_cutoff_hz: float | None = None
     fmt: str | None = None
@@ -41,9 +43,10 @@ class ReplayOptions:
     channel: str | None = None
 
 
-def output_names(opts: ReplayOptions) -> list[str]:
+def output_names(setup: Setup) -> list[str]:
     """File name suffixes of the lanes' outputs (full resolution first)."""
-    return [""] + ([f"_{opts.emulate_bits}bit"] if opts.emulate_bits is not None else [])
+    bits = setup.emulate_bits
+    return [""] + ([f"_{bits}bit"] if bits is not None else [])
 
 
 def check_output_dir(out: str | Path, what: str) -> None:
@@ -64,27 +67,19 @@ def check_output_dir(out: str | Path, what: str) -> None:
         raise FpevError(f"{what} {out}: cannot write there: {exc.strerror or exc}") from exc
 
 
-def check_options(cfg: Config, proto: Protocol, opts: ReplayOptions) -> None:
+def check_options(setup: Setup, opts: ReplayOptions) -> None:
     """Refuse options the profile cannot take (shadow mode on an observe-only profile,
     an emulated resolution it has no encoder for, ...), before any log is read: the
     replay's own set-up, on no log. Raises :class:`~fpev_can.errors.ConfigError`."""
     from fpev_can.replay.output import Series
 
-    LogReplay(
-        cfg,
-        proto,
-        mode=opts.mode,
-        sinks=[Series("", proto.n), Series("", proto.n)],
-        emulate_bits=opts.emulate_bits,
-        emulate_cutoff_hz=opts.emulate_cutoff_hz,
-        channel=opts.channel,
-    )
+    n = setup.protocol.n
+    LogReplay(setup, mode=opts.mode, sinks=[Series("", n), Series("", n)], channel=opts.channel)
 
 
 def replay_log(
     path: str | Path,
-    cfg: Config,
-    proto: Protocol,
+    setup: Setup,
     out: str | Path,
     opts: ReplayOptions | None = None,
     *,
@@ -114,15 +109,12 @@ def replay_log(
     )
     if chunks.missing:
         raise FpevError(f"{path}: {chunks.report.error}")
-    n = proto.n
-    sinks, plots, files = _open_sinks(opts, out, n)
+    n = setup.protocol.n
+    sinks, plots, files = _open_sinks(opts, output_names(setup), out, n)
     replay = LogReplay(
-        cfg,
-        proto,
+        setup,
         mode=opts.mode,
         sinks=sinks,
-        emulate_bits=opts.emulate_bits,
-        emulate_cutoff_hz=opts.emulate_cutoff_hz,
         flush_cycles=flush_cycles,
         progress=frame_progress,
         channel=opts.channel,
@@ -146,10 +138,10 @@ def replay_log(
         _plot(
             plots,
             png,
-            proto,
+            setup.protocol,
             summary,
             f"replay of {Path(path).name} ({opts.mode})",
-            cfg.estimator.sample_time_s,
+            setup.cfg.estimator.sample_time_s,
         )
         summary["outputs"].append(str(png))
     summary.update(annotate or {})
@@ -158,14 +150,14 @@ def replay_log(
 
 
 def _open_sinks(
-    opts: ReplayOptions, out: Path, n: int
+    opts: ReplayOptions, names: list[str], out: Path, n: int
 ) -> tuple[list[Tee], list[Downsampled | None], list[Path]]:
     """One output per replay lane (see :func:`output_names`): its Parquet table, its CSV
     and its plot buffer when asked for; also the files written, in order."""
     files: list[Path] = []
     sinks: list[Tee] = []
     plots: list[Downsampled | None] = []
-    for i, suffix in enumerate(output_names(opts)):
+    for i, suffix in enumerate(names):
         parquet = (
             Path(opts.cycles_path)
             if (i == 0 and opts.cycles_path)

@@ -22,7 +22,7 @@ from fpev_can.config import Config
 from fpev_can.logio.writer import TrafficLog
 from fpev_can.nodes.controller import ControllerNode, ControllerSummary
 from fpev_can.nodes.protocol import Protocol
-from fpev_can.nodes.setup import check_lockstep
+from fpev_can.nodes.setup import Setup, check_lockstep
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation, VehicleStats, run_vehicle
 from fpev_can.sim.closed_loop import Trajectory
@@ -107,7 +107,7 @@ def run_lockstep_loop(
         )
         recorder = _EstimateRecorder()
         node = ControllerNode(
-            ControllerStation(cfg, protocol),
+            ControllerStation(Setup(protocol)),
             ctrl_bus,
             lockstep=True,
             log_writer=writer,

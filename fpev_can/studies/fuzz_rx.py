@@ -51,7 +51,7 @@ from fpev_can.canbus.e2e import e2e_crc
 from fpev_can.config import PACKAGE_DATA, Config, load_config
 from fpev_can.core import MODE_SAFE_STOP
 from fpev_can.nodes.protocol import Protocol
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.safety import SENSOR_IMPLAUSIBLE, output_rule_violation
 
@@ -336,7 +336,7 @@ def campaign(
     cfg = cfg or load_config(PACKAGE_DATA / "fpev4_sawyer.yaml")
     proto = proto or load_protocol(cfg)
     rng = random.Random(seed)
-    st = ControllerStation(cfg, proto)
+    st = ControllerStation(Setup(proto))
     model = SensorModel(cfg, proto, rng, braking)
     res = FuzzResult()
     checker = OutputChecker(st, max_violations)
