@@ -53,6 +53,7 @@ SOURCES = (
     "fpev_can/nodes/station_checks.py",
     "fpev_can/nodes/protocol.py",
     "fpev_can/nodes/vehicle_frames.py",
+    "fpev_can/vehicles/bound.py",
     "fpev_can/vehicles/integrity.py",
     "fpev_can/replay/engine.py",
     "fpev_can/replay/shadow.py",

@@ -25,6 +25,7 @@ from fpev_can.logio import read_log
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
+from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.sim.lockstep import run_lockstep_loop
 from fpev_can.studies.braking.stops import (
     run_stop,
@@ -109,7 +110,7 @@ def test_a_requested_target_still_wins(sawyer_cfg, tmp_path):
             if fid == drv.frame_id:
                 d = msg.decode(data, decode_choices=False)
                 torque, enable, counter = d["TORQUE_DEMAND"], bool(d["ENABLE"]), d["COUNTER"]
-                out.append((fid, proto.encode_driver(torque, 0.3, enable, counter)))
+                out.append((fid, VehicleFrames(proto).encode_driver(torque, 0.3, enable, counter)))
             else:
                 out.append((fid, data))
         return out
@@ -279,7 +280,12 @@ def test_regenerative_limit_over_the_bus(braking_cfg):
         if cycle < 300:
             return frames
         return [
-            (f, proto.encode_regen(0.0, (cycle // 100) & 0xF) if f == regen_id else d)
+            (
+                f,
+                VehicleFrames(proto).encode_regen(0.0, (cycle // 100) & 0xF)
+                if f == regen_id
+                else d,
+            )
             for f, d in frames
         ]
 

@@ -15,6 +15,7 @@ from fpev_can.config import load_config
 from fpev_can.estimation.plausibility import GATE_LOAD, GATE_MOTOR, GATE_OK, WheelSampleGate
 from fpev_can.logio.reader import read_log
 from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import LOAD_ENC, SENSOR_IMPLAUSIBLE
 from fpev_can.sim.lockstep import run_lockstep_loop
 
@@ -45,7 +46,7 @@ def random_load_pos(proto, wheels, cycles, seed=7):
                 out.append(
                     (
                         can_id,
-                        proto.encode_wheel(
+                        VehicleFrames(proto).encode_wheel(
                             i,
                             rng.randrange(1 << 20),
                             v[proto.wheel_motor[i].index],

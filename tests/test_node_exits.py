@@ -17,7 +17,9 @@ from fpev_can.nodes.controller import IDLE_EVERY_S, ControllerNode
 from fpev_can.nodes.events import ServiceReport
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
+from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import WHEEL_LOST
+from vehicle_side import torque_command
 
 RAV4 = Path(__file__).resolve().parents[1] / "configs" / "vehicles" / "rav4_2018.yaml"
 
@@ -54,7 +56,7 @@ def test_any_exception_in_the_loop_ends_with_zero_torque(error, sawyer_cfg, capl
         node.run(5.0)
     torque = [m for m in bus.sent if m.arbitration_id == proto.torque.frame_id]
     assert torque, "no zero-torque frame on the way out"
-    torques, mode, _ = proto.decode_torque(bytes(torque[-1].data))
+    torques, mode, _ = torque_command(proto, bytes(torque[-1].data))
     assert torques == [0.0] * 4 and mode == MODE_OFF
     messages = [r.getMessage() for r in caplog.records]
     assert "sent zero torque on exit" in messages
@@ -75,7 +77,7 @@ def test_an_observe_only_node_cycles_on_its_clock(sawyer_cfg):
         counter = 0
         while not done.is_set():
             for mc in dict.fromkeys([*proto.wheels, proto.accel]):
-                data = proto.encode_sensor_message(
+                data = VehicleFrames(proto).encode_sensor_message(
                     mc, [0] * 4, [0] * 4, [10.0] * 4, [0.0] * 3, counter
                 )
                 car.send(can.Message(arbitration_id=mc.frame_id, data=data, is_extended_id=False))

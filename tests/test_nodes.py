@@ -23,6 +23,7 @@ from fpev_can.nodes.vehicle import VehicleStation
 from fpev_can.safety import DRIVER_LOST, WHEEL_LOST, fault_names
 from fpev_can.sim.closed_loop import run_closed_loop
 from fpev_can.sim.lockstep import run_lockstep_loop
+from vehicle_side import torque_command
 
 
 @pytest.fixture(scope="module")
@@ -123,7 +124,7 @@ def test_driver_lost_stops_torque_within_10_ms(short_cfg, proto):
                 last_driver = k
             for tx_id, tx in st.on_frame(cid, data):
                 if tx_id == proto.torque.frame_id:
-                    torques, mode, _ = proto.decode_torque(tx)
+                    torques, mode, _ = torque_command(proto, tx)
                     if mode == MODE_SAFE_STOP:
                         assert k - last_driver <= 10
                         assert all(t == 0 for t in torques)
@@ -163,7 +164,7 @@ def test_zero_torque_on_stop(short_cfg, proto):
             last = msg
     ctrl.shutdown(), peer.shutdown()
     assert last is not None
-    torques, mode, _ = proto.decode_torque(bytes(last.data))
+    torques, mode, _ = torque_command(proto, bytes(last.data))
     assert mode == MODE_OFF and torques == [0.0] * 4
     # with no sensors at all, timer cycles ran and reported the loss
     assert node.station.stats.cycles > 10

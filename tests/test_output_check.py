@@ -25,6 +25,7 @@ from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
 from fpev_can.vehicles.profile import DEFAULT_PROFILE
+from vehicle_side import torque_command
 
 REPO = Path(__file__).resolve().parents[1]
 TQ_FL = "SG_ TQ_FL : 12|12@1- (0.25,0) [-512|511.75]"
@@ -143,7 +144,7 @@ def test_a_refused_frame_is_not_sent_and_the_station_stays_in_safe_stop(sawyer_c
     with caplog.at_level(logging.ERROR, logger="fpev_can.station"):
         sent = _run(sawyer_cfg, p, st, 200)
     torque = [data for fid, data in sent if fid == p.torque.frame_id]
-    decoded = [p.decode_torque(d) for d in torque]
+    decoded = [torque_command(p, d) for d in torque]
     assert all(max(abs(t) for t in d[0]) <= 100.0 for d in decoded if d is not None)
     first = next(k for k, d in enumerate(decoded) if d is not None and d[1] == MODE_SAFE_STOP)
     assert first > 0 and all(d is not None and d[0] == [0.0] * 4 for d in decoded[first:])
@@ -159,7 +160,7 @@ def test_the_packaged_run_never_trips_its_own_check(sawyer_cfg):
     st = ControllerStation(Setup(p))
     sent = _run(sawyer_cfg, p, st, 300)
     assert st.stats.frames_refused == 0 and st.output_refused is None
-    assert max(p.decode_torque(d)[0][0] for fid, d in sent if fid == p.torque.frame_id) > 250
+    assert max(torque_command(p, d)[0][0] for fid, d in sent if fid == p.torque.frame_id) > 250
 
 
 # --------------------------------------------------------------------------- start-up proof

@@ -20,6 +20,7 @@ from fpev_can.canbus.tx_check import bit_positions
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.station import ControllerStation
+from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import output_rule_violation
 from fpev_can.vehicles.profile import DEFAULT_PROFILE, profile_from_dict
 
@@ -163,7 +164,7 @@ def test_every_frame_of_any_legal_layout_obeys_the_rule(layout, cycles, sawyer_c
 
     for speeds, lost, request, extra in cycles:
         if request is not None:
-            payload = p.encode_driver(request, 0.2, True, count(5))
+            payload = VehicleFrames(p).encode_driver(request, 0.2, True, count(5))
             # the request as the frame carries it (DRIVER_REQ's own 0.02 Nm grid)
             driver[0] = db.decode_message(p.driver.frame_id, payload)["TORQUE_DEMAND"]
             feed(p.driver.frame_id, payload)
@@ -172,9 +173,9 @@ def test_every_frame_of_any_legal_layout_obeys_the_rule(layout, cycles, sawyer_c
             load = math.floor(angle[i] * 2**20 / math.tau) % 2**20
             motor = math.floor(angle[i] * 7 * 2**16 / math.tau) % 2**16
             if not lost >> i & 1:
-                feed(p.wheel_ids[i], p.encode_wheel(i, load, motor, count(i)))
+                feed(p.wheel_ids[i], VehicleFrames(p).encode_wheel(i, load, motor, count(i)))
         if not lost >> 4 & 1:
-            feed(p.accel.frame_id, p.encode_accel(0.5, 0.0, 0.0, count(4)))
+            feed(p.accel.frame_id, VehicleFrames(p).encode_accel(0.5, 0.0, 0.0, count(4)))
         if extra == "silence":
             for _ in range(12):
                 check(st_.on_deadline())

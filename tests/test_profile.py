@@ -17,6 +17,7 @@ from fpev_can.errors import ConfigError, DbcError
 from fpev_can.estimation.speed_source import SpeedSampleEstimator
 from fpev_can.logio.reader import read_log
 from fpev_can.nodes.setup import Setup, load_protocol
+from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import SENSOR_IMPLAUSIBLE
 from fpev_can.sim.lockstep import run_lockstep_loop
 from fpev_can.vehicles.integrity import CHECKERS, FrameGuard, toyota_checksum
@@ -542,11 +543,13 @@ def test_fault_bits_name_the_corner_whatever_the_wheel_list(sawyer_cfg, tmp_path
     for k in range(20):
         c = k & 0xF
         if k % 5 == 0:
-            st.on_frame(proto.driver.frame_id, proto.encode_driver(100.0, 0.2, True, k // 5))
+            st.on_frame(
+                proto.driver.frame_id, VehicleFrames(proto).encode_driver(100.0, 0.2, True, k // 5)
+            )
         if k < 5:  # RL goes silent after 5 cycles
-            st.on_frame(proto.wheel_ids[0], proto.encode_wheel(0, 1000 + k, 10, c))
-        st.on_frame(proto.wheel_ids[1], proto.encode_wheel(1, 1000 + k, 10, c))
-        st.on_frame(proto.accel.frame_id, proto.encode_accel(0.0, 0.0, 0.0, c))
+            st.on_frame(proto.wheel_ids[0], VehicleFrames(proto).encode_wheel(0, 1000 + k, 10, c))
+        st.on_frame(proto.wheel_ids[1], VehicleFrames(proto).encode_wheel(1, 1000 + k, 10, c))
+        st.on_frame(proto.accel.frame_id, VehicleFrames(proto).encode_accel(0.0, 0.0, 0.0, c))
         # without RL the set never completes: the next cycle's frames run each cycle late
     lost = [FAULT_NAMES[b] for b in range(WHEEL_LOST, WHEEL_LOST + 4) if st.fault_word >> b & 1]
     assert lost == ["WHEEL_LOST_RL"]
@@ -582,10 +585,10 @@ def test_without_slip_target_and_enable_signals(sawyer_cfg, tmp_path):
     cfg = with_overrides(sawyer_cfg, {"controller.slip_target": 0.15})
     proto = load_protocol(cfg, vehicle=_write(tmp_path, data))
     st = ControllerStation(Setup(proto))
-    st.on_frame(proto.driver.frame_id, proto.encode_driver(120.0, 0.5, False, 0))
+    st.on_frame(proto.driver.frame_id, VehicleFrames(proto).encode_driver(120.0, 0.5, False, 0))
     for i, fid in enumerate(proto.wheel_ids):
-        st.on_frame(fid, proto.encode_wheel(i, 100, 10, 0))
-    st.on_frame(proto.accel.frame_id, proto.encode_accel(0.0, 0.0, 0.0, 0))
+        st.on_frame(fid, VehicleFrames(proto).encode_wheel(i, 100, 10, 0))
+    st.on_frame(proto.accel.frame_id, VehicleFrames(proto).encode_accel(0.0, 0.0, 0.0, 0))
     assert st.stats.cycles == 1
     assert (st.inp.driver_torque, st.inp.slip_target, st.inp.slip_enable) == (120.0, 0.0, True)
     assert st.core.out.slip_target == [0.15] * 4 and st.core.out.target_source == [0] * 4
@@ -606,7 +609,7 @@ def test_observe_only_profile_names_what_a_driving_caller_needs(short_sawyer, tm
     with pytest.raises(DbcError, match=r"inputs\.driver_torque: .*no driver request"):
         _ = proto.driver_message
     with pytest.raises(DbcError, match=r"inputs\.driver_torque: .*no driver request"):
-        proto.encode_driver(100.0, 0.2, True, 0)
+        VehicleFrames(proto).encode_driver(100.0, 0.2, True, 0)
     assert proto.status is not None and proto.status_message is proto.status
     assert proto.slip is not None and proto.slip_message is proto.slip
 

@@ -9,6 +9,7 @@ from fpev_can.canbus.e2e import COUNTER_MODULO
 from fpev_can.config import SLIP_TARGET_MAX
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
+from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import COUNTER_ERROR, CRC_ERROR, DLC_ERROR, RANGE_ERROR
 
 
@@ -34,7 +35,7 @@ def test_repeated_and_jumped_counters(sawyer_cfg, proto):
     st = ControllerStation(Setup(proto))
     w0, w1 = proto.wheel_ids[0], proto.wheel_ids[1]
     stats = st.wheels[0].check.stats
-    data = [proto.encode_wheel(0, 1000 + k, 10, k & 0xF) for k in range(6)]
+    data = [VehicleFrames(proto).encode_wheel(0, 1000 + k, 10, k & 0xF) for k in range(6)]
     assert taken(st, w0, data[0])
     assert not taken(st, w0, data[0]) and raised(st, COUNTER_ERROR)  # repeated: dropped
     assert taken(st, w0, data[3])  # jumped: taken, 2 lost
@@ -57,7 +58,7 @@ def test_stale_copy_of_an_older_frame_is_rejected(sawyer_cfg, proto):
     st = ControllerStation(Setup(proto))
     w0 = proto.wheel_ids[0]
     chk = st.wheels[0].check
-    frames = [proto.encode_wheel(0, 1000 + 50 * k, 10, k & 0xF) for k in range(8)]
+    frames = [VehicleFrames(proto).encode_wheel(0, 1000 + 50 * k, 10, k & 0xF) for k in range(8)]
     assert taken(st, w0, frames[0]) and taken(st, w0, frames[1])
     assert not taken(st, w0, frames[0]) and raised(st, COUNTER_ERROR)  # step 15: stale
     assert chk.stats.counter_wrong == 1 and chk.values[proto.wheel_pos[0].index] == 1050
@@ -72,7 +73,7 @@ def _stale_copy_verdict(cfg, proto, frames_old: int) -> str:
     frames before the last one it took (no receive timestamps, as in a replay)."""
     st = ControllerStation(Setup(proto))
     w0, chk = proto.wheel_ids[0], st.wheels[0].check
-    frames = [proto.encode_wheel(0, 1000 + k, 10, k & 0xF) for k in range(40)]
+    frames = [VehicleFrames(proto).encode_wheel(0, 1000 + k, 10, k & 0xF) for k in range(40)]
     for data in frames[:33]:
         assert taken(st, w0, data)
     s = chk.stats
@@ -123,7 +124,7 @@ def test_slip_target_range_is_closed_at_0_for_none_and_at_the_maximum(sawyer_cfg
     stats = st.driver_check.stats
 
     def request(target, counter):
-        return taken(st, drv, proto.encode_driver(100.0, target, True, counter))
+        return taken(st, drv, VehicleFrames(proto).encode_driver(100.0, target, True, counter))
 
     assert request(0.2, 0) and request(SLIP_TARGET_MAX, 1) and not raised(st, RANGE_ERROR)
     assert st.driver_check.values[proto.target.index] == SLIP_TARGET_MAX

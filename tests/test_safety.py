@@ -28,6 +28,7 @@ from fpev_can.nodes.controller import ControllerNode
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
+from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import (
     ACCEL_LOST,
     BUS_ERROR,
@@ -46,6 +47,7 @@ from fpev_can.safety import (
     fault_names,
     output_rule_violation,
 )
+from vehicle_side import torque_command
 
 FL, FR, RL, RR = range(4)
 K0 = 100  # first faulty cycle of every injection
@@ -114,7 +116,7 @@ class Harness:
             assert len(tq) == 1, f"cycle {k}: {len(tq)} torque frames"
             for cid, data in out:
                 vs.on_frame(cid, data)
-            torques, mode, _ = p.decode_torque(tq[0])
+            torques, mode, _ = torque_command(p, tq[0])
             assert mode == st.mode
             true = vs.plant.true_state()
             self.recs.append(
@@ -767,20 +769,22 @@ def test_station_frames_obey_output_rule(events, sawyer_cfg, saw_proto, fuzz_too
         if kind == "cycle":
             _, speeds, lost, ax, bad_wheel = ev
             if cycle % 5 == 0:
-                feed(p.driver.frame_id, p.encode_driver(*demand, next_counter(5)))
+                feed(p.driver.frame_id, VehicleFrames(p).encode_driver(*demand, next_counter(5)))
             for i in range(4):
                 angle[i] += speeds[i] * 0.001
                 load = math.floor(angle[i] * 2**20 / two_pi) + (12345 if i == bad_wheel else 0)
                 motor = math.floor(angle[i] * 7 * 2**16 / two_pi)
-                data = p.encode_wheel(i, load % 2**20, motor % 2**16, next_counter(i))
+                data = VehicleFrames(p).encode_wheel(
+                    i, load % 2**20, motor % 2**16, next_counter(i)
+                )
                 if not lost >> i & 1:
                     feed(p.wheel_ids[i], data)
             if not lost >> 4 & 1:
-                feed(p.accel.frame_id, p.encode_accel(ax, 0.0, 0.0, next_counter(4)))
+                feed(p.accel.frame_id, VehicleFrames(p).encode_accel(ax, 0.0, 0.0, next_counter(4)))
             cycle += 1
         elif kind == "driver":
             demand = ev[1:]
-            feed(p.driver.frame_id, p.encode_driver(*demand, next_counter(5)))
+            feed(p.driver.frame_id, VehicleFrames(p).encode_driver(*demand, next_counter(5)))
         elif kind == "raw":
             feed(ev[1], ev[2])
         elif kind == "e2e":  # random values with a valid CRC and a random counter
@@ -886,7 +890,7 @@ class Rig:
             msg = self._torque_frame(5.0)
             assert msg is not None, "no torque command"
             self.vs.on_frame(msg.arbitration_id, bytes(msg.data))
-            torques, mode, _ = self.p.decode_torque(bytes(msg.data))
+            torques, mode, _ = torque_command(self.p, bytes(msg.data))
             self.log.append((torques, mode, self.faults))
             self.vs.advance()
 
@@ -927,7 +931,10 @@ def test_interface_down_reconnects_with_backoff_and_restarts_from_zero(rig_cfg):
         assert [ok for _, ok in rig.node.reopen_attempts] == [False, False, False, True]
         # a best-effort zero torque went out as the fault was seen
         zero = [m for m in rig.sent[n_sent:] if m.arbitration_id == rig.p.torque.frame_id]
-        assert zero and rig.p.decode_torque(bytes(zero[0].data))[:2] == ([0.0] * 4, MODE_SAFE_STOP)
+        assert zero and torque_command(rig.p, bytes(zero[0].data))[:2] == (
+            [0.0] * 4,
+            MODE_SAFE_STOP,
+        )
         # after the reopen: the accelerometer is still silent for 10 cycles -> zero torque
         start = len(rig.log)
         rig.drive(10, drop=frozenset({rig.p.accel.frame_id}))

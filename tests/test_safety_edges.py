@@ -10,6 +10,7 @@ import pytest
 from fpev_can.canbus.rx import RX_COUNTER, RangeCheck, RxCheck
 from fpev_can.canbus.tx_check import SignalBits, TorqueMessageCheck, TorqueOutputCheck
 from fpev_can.estimation.plausibility import GATE_LOAD, GATE_MOTOR, GATE_OK, WheelSampleGate
+from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import EncoderCheck, FaultMonitor
 
 
@@ -46,7 +47,7 @@ def test_rx_check_defaults(fpev4):
 def test_rx_counts_repeats_after_a_timeout_one_by_one(fpev4):
     p = fpev4
     chk = RxCheck(p.wheels[0], max_delta=5, period_s=0.001)
-    data = p.encode_wheel(0, 5, 0, 3)
+    data = VehicleFrames(p).encode_wheel(0, 5, 0, 3)
     _, values = chk.verify(data)
     chk.accept(values)
     chk.resync()  # a timeout: the counter forgotten
@@ -54,17 +55,19 @@ def test_rx_counts_repeats_after_a_timeout_one_by_one(fpev4):
     assert chk.verify(data) == (RX_COUNTER, None)  # the very frame taken last
     assert chk.verify(data) == (RX_COUNTER, None)
     assert chk.stats.counter_repeated == 2
-    chk.accept(chk.verify(p.encode_wheel(0, 6, 0, 9))[1])  # another frame: taken anew
+    chk.accept(
+        chk.verify(VehicleFrames(p).encode_wheel(0, 6, 0, 9))[1]
+    )  # another frame: taken anew
     assert chk.last_counter == 9 and chk.step is None
 
 
 def test_rx_counts_jumps_refused_for_want_of_time(fpev4):
     p = fpev4
     chk = RxCheck(p.wheels[0], max_delta=5, period_s=0.001)
-    _, values = chk.verify(p.encode_wheel(0, 0, 0, 0), 0.0)
+    _, values = chk.verify(VehicleFrames(p).encode_wheel(0, 0, 0, 0), 0.0)
     chk.accept(values, 0.0)
     for _ in range(2):
-        assert chk.verify(p.encode_wheel(0, 0, 0, 3), 0.0001)[0] == RX_COUNTER
+        assert chk.verify(VehicleFrames(p).encode_wheel(0, 0, 0, 3), 0.0001)[0] == RX_COUNTER
     assert chk.stats.counter_wrong == 2
 
 

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from fpev_can.canbus.tx_check import SAFE_STOP_MODE, SignalBits, bit_positions, torque_window
 from fpev_can.control.limits import TorqueLimiter
+from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import (
     FAULT_NAMES,
     EncoderCheck,
@@ -394,11 +395,13 @@ def test_stale_frames_are_counted_and_a_bus_fault_forgets_everything(sawyer_cfg)
     st.drop_stale(0x7AB)  # not ours: counted as received only
     assert st.stats.frames_rx == 3
     for c in range(3):
-        st.on_frame(fid, p.encode_wheel(0, 100 * c, 10 * c, c))
+        st.on_frame(fid, VehicleFrames(p).encode_wheel(0, 100 * c, 10 * c, c))
     assert chk.last_counter == 2 and chk.age == 0
     st.inputs_lost()
     assert chk.last_counter is None and chk.before_jump is None and chk.age == NEVER
-    st.on_frame(fid, p.encode_wheel(0, 400, 40, 2))  # the counter of before: taken anew
+    st.on_frame(
+        fid, VehicleFrames(p).encode_wheel(0, 400, 40, 2)
+    )  # the counter of before: taken anew
     assert chk.age == 0 and chk.stats.counter_repeated == 0
 
 
@@ -569,7 +572,7 @@ def _rx(p, **kw):
 def _feed(chk, p, counter, load=0, t=None):
     from fpev_can.canbus.rx import RX_OK
 
-    verdict, values = chk.verify(p.encode_wheel(0, load, 0, counter), t)
+    verdict, values = chk.verify(VehicleFrames(p).encode_wheel(0, load, 0, counter), t)
     if verdict == RX_OK:
         chk.accept(values, t)
     return verdict
@@ -579,7 +582,7 @@ def test_rx_counts_every_error_of_each_kind(fpev4):
     from fpev_can.canbus.rx import RX_COUNTER, RX_CRC, RX_DLC, RX_OK
 
     p, chk = fpev4, _rx(fpev4)
-    good = p.encode_wheel(0, 5, 0, 0)
+    good = VehicleFrames(p).encode_wheel(0, 5, 0, 0)
     for _ in range(2):
         assert chk.verify(good[:-1]) == (RX_DLC, None)
         assert chk.verify(bytes([good[0] ^ 1]) + good[1:]) == (RX_CRC, None)
@@ -659,7 +662,7 @@ def test_rx_a_range_refused_frame_still_advances_the_counter(fpev4, sawyer_cfg):
     chk = RxCheck(mc, (RangeCheck(i, -20.0, 20.0),), max_delta=5, period_s=0.001)
 
     def feed(counter, ax):
-        verdict, values = chk.verify(p.encode_accel(ax, 0.0, 0.0, counter))
+        verdict, values = chk.verify(VehicleFrames(p).encode_accel(ax, 0.0, 0.0, counter))
         if verdict == RX_OK:
             chk.accept(values)
         return verdict

@@ -18,7 +18,9 @@ from fpev_can.nodes.controller import ControllerNode
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
+from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import STALL
+from vehicle_side import torque_command
 
 
 @pytest.fixture
@@ -83,7 +85,7 @@ def put_frames(bus, frames, stamp):
 
 def torque_frames(bus, proto, start=0):
     return [
-        proto.decode_torque(bytes(m.data))
+        torque_command(proto, bytes(m.data))
         for m in bus.sent[start:]
         if m.arbitration_id == proto.torque.frame_id
     ]
@@ -167,7 +169,7 @@ def test_the_cycle_clock_runs_through_a_flood(live_cfg):
 
 
 def accel_frames(proto, n=40):
-    return [proto.encode_accel(0.01 * k, 0, 0, k & 0xF) for k in range(n)]
+    return [VehicleFrames(proto).encode_accel(0.01 * k, 0, 0, k & 0xF) for k in range(n)]
 
 
 @pytest.mark.parametrize("old", [11, 12, 13, 14])

@@ -38,8 +38,9 @@ from fpev_can.config import SLIP_TARGET_MAX
 from fpev_can.monitor.estimate import LiveEstimate
 from fpev_can.monitor.figures import TARGET_SOURCES, Figures, MessageFigures, WheelFigures
 from fpev_can.nodes.events import MODE_NAMES
-from fpev_can.nodes.protocol import Bound, Protocol
+from fpev_can.nodes.protocol import Protocol
 from fpev_can.safety import fault_names
+from fpev_can.vehicles.bound import Bound
 from fpev_can.vehicles.integrity import FrameGuard
 from fpev_can.vehicles.profile import UNITS
 

@@ -4,7 +4,7 @@ a log of the car says about the profile (``fpev-can vehicle check``).
 :func:`check_startup` runs what ``run`` runs at start-up (:func:`~fpev_can.nodes.setup.
 load_protocol`) but collects the failures instead of stopping at the first: the
 profile's keys and types section by section, each ``config:`` key, every binding against
-the DBC (:func:`~fpev_can.nodes.binding.resolve_binding`), each message's integrity, then
+the DBC (:func:`~fpev_can.vehicles.bound.resolve_binding`), each message's integrity, then
 the whole protocol (ranges, rates, encodings), going on past each wheel's cutoff. Each
 :class:`Finding` names its profile key and the fix.
 
@@ -22,9 +22,9 @@ from fpev_can.canbus.codec import Codec
 from fpev_can.config import Config
 from fpev_can.dataclass_build import build_dataclass
 from fpev_can.errors import ConfigError, DbcError, FpevError
-from fpev_can.nodes.binding import BindingError, resolve_binding
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import dbc_choice
+from fpev_can.vehicles.bound import BindingError, resolve_binding
 from fpev_can.vehicles.integrity import FrameGuard
 from fpev_can.vehicles.profile import (
     DEFAULT_PROFILE,

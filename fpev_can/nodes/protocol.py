@@ -33,9 +33,8 @@ from fpev_can.canbus.tx_check import (
 from fpev_can.config import Config
 from fpev_can.core import WheelSetup
 from fpev_can.errors import DbcError
-from fpev_can.nodes.binding import BindingError, resolve_binding
 from fpev_can.nodes.dbc_checks import check_frames
-from fpev_can.nodes.vehicle_frames import Bound, Frame, TxMessage, VehicleFrames
+from fpev_can.vehicles.bound import BindingError, Bound, Frame, TxMessage, resolve_binding
 from fpev_can.vehicles.integrity import FrameGuard
 from fpev_can.vehicles.profile import (
     WHEEL_STATUS_OUTPUTS,
@@ -79,7 +78,7 @@ def _bound_messages(p: VehicleProfile, wheels: tuple[str, ...]) -> list[str]:
     return list(dict.fromkeys(b.message for b in bindings if b is not None))
 
 
-class Protocol(VehicleFrames):
+class Protocol:
     """Message codecs, guards and signal positions of one profile on one DBC."""
 
     output_check: TorqueOutputCheck
@@ -125,7 +124,7 @@ class Protocol(VehicleFrames):
         raise DbcError(f"{self.profile_source}: {key}: {msg} (DBC: {self.source})")
 
     def bind(self, key: str, b: Binding, quantity: str) -> Bound:
-        """Resolve one binding (:func:`~fpev_can.nodes.binding.resolve_binding`) and build
+        """Resolve one binding (:func:`~fpev_can.vehicles.bound.resolve_binding`) and build
         its message's guard."""
         try:
             bound = resolve_binding(self.codec, key, b, quantity, self.cfg.vehicle.tire_radius_m)

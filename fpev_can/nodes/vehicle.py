@@ -24,6 +24,7 @@ from fpev_can.control.slip_target import NO_SLIP_TARGET
 from fpev_can.errors import DbcError
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.realtime import RateKeeper
+from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.physics.vehicle import VehiclePlant
 from fpev_can.sim.scenario import DriverProfile
 from fpev_can.vehicles.integrity import COUNTER_WRAP
@@ -90,6 +91,8 @@ class VehicleStation:
             )
         self.cfg = cfg
         self.proto = protocol
+        #: The frames this node sends and reads, on the controller's protocol.
+        self.vehicle_frames = VehicleFrames(protocol)
         self.plant = VehiclePlant(cfg)
         self.driver = DriverProfile(cfg.scenario.driver)
         self.ts = cfg.estimator.sample_time_s
@@ -145,7 +148,7 @@ class VehicleStation:
             frames.append(
                 (
                     p.driver_message.frame_id,
-                    p.encode_driver(
+                    self.vehicle_frames.encode_driver(
                         step.torque_nm, NO_SLIP_TARGET, step.slip_control, self.driver_counter
                     ),
                 )
@@ -162,7 +165,7 @@ class VehicleStation:
             frames.append(
                 (
                     fid,
-                    p.encode_sensor_message(
+                    self.vehicle_frames.encode_sensor_message(
                         mc, sens.load_counts, sens.motor_counts, speeds, accel, c
                     ),
                 )
@@ -179,13 +182,17 @@ class VehicleStation:
         p, frames = self.proto, []
         if self.brake_every and self.cycle % self.brake_every == 0:
             assert p.brake is not None
-            data = p.encode_brake(step.brake_decel_mps2, 0.0, NO_SLIP_TARGET, self.brake_counter)
+            data = self.vehicle_frames.encode_brake(
+                step.brake_decel_mps2, 0.0, NO_SLIP_TARGET, self.brake_counter
+            )
             frames.append((p.brake.frame_id, data))
             self.brake_counter = (self.brake_counter + 1) & COUNTER_WRAP
         if self.regen_every and self.cycle % self.regen_every == 0:
             assert p.regen_msg is not None
             limit = math.inf if step.regen_limit_nm is None else step.regen_limit_nm
-            frames.append((p.regen_msg.frame_id, p.encode_regen(limit, self.regen_counter)))
+            frames.append(
+                (p.regen_msg.frame_id, self.vehicle_frames.encode_regen(limit, self.regen_counter))
+            )
             self.regen_counter = (self.regen_counter + 1) & COUNTER_WRAP
         return frames
 
@@ -195,7 +202,7 @@ class VehicleStation:
         valid checksum sets the brakes' requests (the brake unit holds them until the
         next)."""
         if can_id in self.friction_ids:
-            friction = self.proto.decode_friction_frame(can_id, data)
+            friction = self.vehicle_frames.decode_friction(can_id, data)
             if friction is None:
                 self.stats.torque_rejected += 1
             else:
@@ -204,7 +211,7 @@ class VehicleStation:
             return False
         if can_id not in self.torque_ids:
             return False
-        decoded = self.proto.decode_torque_frame(can_id, data)
+        decoded = self.vehicle_frames.decode_torque(can_id, data)
         if decoded is None or (decoded[2] is not None and decoded[2] == self.last_counter[can_id]):
             self.stats.torque_rejected += 1  # the inverters check checksum and counter too
             return False

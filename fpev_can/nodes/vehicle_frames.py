@@ -1,82 +1,25 @@
-"""The frame-level building blocks of a :class:`~fpev_can.nodes.protocol.Protocol`, and
-the frames the other nodes send and read: the simulated vehicle's sensor frames, driver
-and brake requests, regenerative limit, and its reading of the torque and friction brake
-commands (:class:`VehicleFrames`, which the protocol is; the tests and the fuzz campaign
-use it too)."""
+"""The vehicle's side of a protocol: the frames the simulated vehicle sends and reads.
+
+:class:`VehicleFrames` is built on a :class:`~fpev_can.nodes.protocol.Protocol` (the
+controller's side: its bindings, guards and frames) and gives the frames of the other
+nodes: the sensor frames, the driver and brake requests, the regenerative limit, and
+the reading of the torque and friction brake commands. The simulated vehicle node
+(:mod:`fpev_can.nodes.vehicle`), the fuzz campaign and the tests use it.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import NoReturn
 
 from fpev_can.canbus.codec import MessageCodec, Value
-from fpev_can.vehicles.integrity import FrameGuard
-
-Frame = tuple[int, bytes]
-
-
-@dataclass(frozen=True)
-class Bound:
-    """A resolved binding: its profile key, message, signal index, the factor from the
-    DBC's physical value to the service's SI value, and that physical value's unit (the
-    DBC's, else the profile's, in its canonical spelling)."""
-
-    key: str
-    mc: MessageCodec
-    signal: str
-    index: int
-    factor: float
-    unit: str = ""
-
-
-class TxMessage:
-    """One message a node sends: a value template and the guard that seals it."""
-
-    __slots__ = ("mc", "guard", "frame_id", "template")
-
-    def __init__(self, mc: MessageCodec, guard: FrameGuard) -> None:
-        self.mc, self.guard, self.frame_id = mc, guard, mc.frame_id
-        self.template: list[Value] = [0] * len(mc.signal_names)
-
-    def encode(self, fields: list[tuple[int, float]], counter: int) -> bytes:
-        """Payload with ``(index, DBC value)`` fields set, the rest 0; NaN is sent as 0."""
-        values = list(self.template)
-        for i, v in fields:
-            values[i] = v if v == v else 0.0
-        return self.guard.encode(values, counter)
+from fpev_can.nodes.protocol import Protocol
 
 
 class VehicleFrames:
-    """The other side of the protocol: frames from the bindings the protocol resolved."""
+    """The frames of the nodes around the controller, from its protocol's bindings."""
 
-    n: int
-    guards: dict[str, FrameGuard]
-    wheel_pos: list[Bound | None]
-    wheel_motor: list[Bound | None]
-    wheel_speed: list[Bound | None]
-    wheels: list[MessageCodec]
-    acc_x: Bound
-    acc_extra: list[Bound]
-    accel: MessageCodec
-    demand: Bound | None
-    target: Bound | None
-    enable: Bound | None
-    brake: MessageCodec | None
-    brake_decel: Bound | None
-    brake_torque: Bound | None
-    brake_target: Bound | None
-    regen: Bound | None
-    tx: dict[int, TxMessage]
-    torque: MessageCodec | None
-    torque_msgs: list[MessageCodec]
-    tq: list[Bound | None]
-    mode: list[Bound]
-    friction: list[Bound | None]
-    friction_msgs: list[MessageCodec]
-
-    def fail(self, key: str, msg: str) -> NoReturn:
-        raise NotImplementedError
+    def __init__(self, protocol: Protocol) -> None:
+        self.protocol = protocol
 
     def encode_sensor_message(
         self,
@@ -89,121 +32,117 @@ class VehicleFrames:
     ) -> bytes:
         """Payload of sensor message ``mc`` from the plant's readings (per wheel: load and
         motor counts, speed in rad/s; accel: x, y, yaw rate in SI)."""
+        p = self.protocol
         fields: list[tuple[int, Value]] = []
-        for i in range(self.n):
+        for i in range(p.n):
             for b, v in (
-                (self.wheel_pos[i], loads[i]),
-                (self.wheel_motor[i], motors[i]),
-                (self.wheel_speed[i], speeds[i]),
+                (p.wheel_pos[i], loads[i]),
+                (p.wheel_motor[i], motors[i]),
+                (p.wheel_speed[i], speeds[i]),
             ):
                 if b is not None and b.mc is mc:
                     fields.append((b.index, v / b.factor if b.factor != 1.0 else v))
-        for b, v in zip((self.acc_x, *self.acc_extra), accel, strict=False):
+        for b, v in zip((p.acc_x, *p.acc_extra), accel, strict=False):
             if b.mc is mc:
                 fields.append((b.index, v / b.factor))
-        return self._rx_encode(mc, fields, counter)
+        return self._encode(mc, fields, counter)
 
     def encode_wheel(self, wheel: int, load: int, motor: int, counter: int) -> bytes:
-        """Wheel ``wheel``'s position message with its load and motor counts."""
+        """Wheel ``wheel``'s position message with its load and motor counts (the rest 0)."""
+        p = self.protocol
         fields = [
             (b.index, v)
-            for b, v in ((self.wheel_pos[wheel], load), (self.wheel_motor[wheel], motor))
+            for b, v in ((p.wheel_pos[wheel], load), (p.wheel_motor[wheel], motor))
             if b is not None
         ]
-        return self._rx_encode(self.wheels[wheel], fields, counter)
+        return self._encode(p.wheels[wheel], fields, counter)
 
     def encode_accel(self, ax: float, ay: float, yaw: float, counter: int) -> bytes:
         """The acceleration message (ACC_Y and yaw rate where the profile binds them)."""
+        p = self.protocol
         fields = [
             (b.index, v / b.factor)
-            for b, v in zip((self.acc_x, *self.acc_extra), (ax, ay, yaw), strict=False)
+            for b, v in zip((p.acc_x, *p.acc_extra), (ax, ay, yaw), strict=False)
         ]
-        return self._rx_encode(self.accel, fields, counter)
+        return self._encode(p.accel, fields, counter)
 
     def encode_driver(self, torque: float, slip_target: float, enable: bool, counter: int) -> bytes:
         """The driver request message (a profile that binds one)."""
-        demand = self.demand
+        p = self.protocol
+        demand = p.demand
         if demand is None:
-            self.fail("inputs.driver_torque", "the profile binds no driver request")
+            p.fail("inputs.driver_torque", "the profile binds no driver request")
         fields: list[tuple[int, Value]] = [(demand.index, torque / demand.factor)]
-        if self.target is not None:
-            fields.append((self.target.index, slip_target / self.target.factor))
-        if self.enable is not None:
-            fields.append((self.enable.index, 1 if enable else 0))
-        return self._rx_encode(demand.mc, fields, counter)
+        if p.target is not None:
+            fields.append((p.target.index, slip_target / p.target.factor))
+        if p.enable is not None:
+            fields.append((p.enable.index, 1 if enable else 0))
+        return self._encode(demand.mc, fields, counter)
 
     def encode_brake(self, decel: float, torque: float, slip_target: float, counter: int) -> bytes:
         """The brake request message (a profile that binds one): the deceleration
         (m/s^2) and/or torque per wheel (N m) it binds, the braking target (0: none)."""
-        if self.brake is None:
-            self.fail("inputs.brake_decel", "the profile binds no brake request")
+        p = self.protocol
+        if p.brake is None:
+            p.fail("inputs.brake_decel", "the profile binds no brake request")
         fields: list[tuple[int, Value]] = [
             (b.index, v / b.factor)
             for b, v in (
-                (self.brake_decel, decel),
-                (self.brake_torque, torque),
-                (self.brake_target, slip_target),
+                (p.brake_decel, decel),
+                (p.brake_torque, torque),
+                (p.brake_target, slip_target),
             )
             if b is not None
         ]
-        return self._rx_encode(self.brake, fields, counter)
+        return self._encode(p.brake, fields, counter)
 
     def encode_regen(self, limit: float, counter: int) -> bytes:
         """The regenerative limit message (N m per wheel; saturates to the DBC's range)."""
-        if self.regen is None:
-            self.fail("inputs.regen_limit", "the profile binds no regenerative limit")
-        return self._rx_encode(
-            self.regen.mc, [(self.regen.index, limit / self.regen.factor)], counter
-        )
+        p = self.protocol
+        if p.regen is None:
+            p.fail("inputs.regen_limit", "the profile binds no regenerative limit")
+        return self._encode(p.regen.mc, [(p.regen.index, limit / p.regen.factor)], counter)
 
-    def decode_friction_frame(self, frame_id: int, data: bytes) -> dict[int, float] | None:
+    def decode_friction(self, frame_id: int, data: bytes) -> dict[int, float] | None:
         """{wheel: friction brake request in N m} of a friction frame with a valid length
         and checksum, else None."""
-        tx = self.tx.get(frame_id)
-        if tx is None or tx.mc not in self.friction_msgs or len(data) != tx.mc.length:
+        p = self.protocol
+        tx = p.tx.get(frame_id)
+        if tx is None or tx.mc not in p.friction_msgs or len(data) != tx.mc.length:
             return None
         vals = tx.guard.decode(data)
         if vals is None:
             return None
         return {
             i: vals[b.index] * b.factor
-            for i, b in enumerate(self.friction)
+            for i, b in enumerate(p.friction)
             if b is not None and b.mc is tx.mc
         }
 
-    def _rx_encode(
-        self, mc: MessageCodec, fields: Sequence[tuple[int, Value]], counter: int
-    ) -> bytes:
-        values: list[Value] = [0] * len(mc.signal_names)
-        for i, v in fields:
-            values[i] = v
-        return self.guards[mc.name].encode(values, counter)
-
-    def decode_torque_frame(
+    def decode_torque(
         self, frame_id: int, data: bytes
     ) -> tuple[dict[int, float], Value, int | None] | None:
-        """({wheel: torque in Nm}, mode, counter) of a torque frame with a valid length and
-        checksum, else None (mode 0 if the message carries none)."""
-        tx = self.tx.get(frame_id)
-        if tx is None or tx.mc not in self.torque_msgs or len(data) != tx.mc.length:
+        """({wheel: torque in Nm} of the wheels the frame carries, mode, counter) of a
+        torque frame with a valid length and checksum, else None (mode 0 if the message
+        carries none)."""
+        p = self.protocol
+        tx = p.tx.get(frame_id)
+        if tx is None or tx.mc not in p.torque_msgs or len(data) != tx.mc.length:
             return None
         vals = tx.guard.decode(data)
         if vals is None:
             return None
         torques = {
             i: vals[b.index] * b.factor
-            for i, b in enumerate(self.tq)
+            for i, b in enumerate(p.tq)
             if b is not None and b.mc is tx.mc
         }
-        mode = next((vals[b.index] for b in self.mode if b.mc is tx.mc), 0)
+        mode = next((vals[b.index] for b in p.mode if b.mc is tx.mc), 0)
         i_c = tx.guard.i_counter
         return torques, mode, None if i_c is None else int(vals[i_c])  # a 4-bit count
 
-    def decode_torque(self, data: bytes) -> tuple[list[float], Value, int | None] | None:
-        """(torques of every wheel, mode, counter) of a one-frame torque command with a
-        valid checksum, else None; wheels it does not carry read 0."""
-        dec = self.decode_torque_frame(self.torque.frame_id, data) if self.torque else None
-        if dec is None:
-            return None
-        torques, mode, counter = dec
-        return [torques.get(i, 0.0) for i in range(self.n)], mode, counter
+    def _encode(self, mc: MessageCodec, fields: Sequence[tuple[int, Value]], counter: int) -> bytes:
+        values: list[Value] = [0] * len(mc.signal_names)
+        for i, v in fields:
+            values[i] = v
+        return self.protocol.guards[mc.name].encode(values, counter)

@@ -57,6 +57,7 @@ from fpev_can.nodes.controller import LOCKSTEP_EPOCH_S, ages_at, stall_gap_s
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.station import ControllerStation
+from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.replay.kinds import FrameSelect
 from fpev_can.replay.reference import ReferenceSpeed
 from fpev_can.replay.shadow import ShadowCompare
@@ -192,6 +193,8 @@ class LogReplay:
                 "it in estimate mode"
             )
         self.cfg, self.proto, self.mode = cfg, proto, mode
+        #: The recorded torque frames read as the vehicle's inverters read them.
+        self.vehicle_frames = VehicleFrames(proto)
         encode = mode != "estimate"  # estimate mode's stations send nothing: no encoding
         native = setup.native()
         self.lanes = [
@@ -327,7 +330,7 @@ class LogReplay:
             )
 
     def _exit_candidate(self, data: bytes) -> bool:
-        return _is_exit_command(self.proto.decode_torque(data))
+        return _is_exit_command(self.vehicle_frames.decode_torque(self.torque_id, data))
 
     # ------------------------------------------------------------------ the loop
     def _run(self, frames: Frames, last_torque: int) -> None:
@@ -408,7 +411,7 @@ class LogReplay:
         """A frame the controller sent on one of its torque IDs: taken as its output
         (True), or, when it is another node's on our ID, left to be fed as an input, as
         it was live (False)."""
-        dec = self.proto.decode_torque_frame(cid, data)
+        dec = self.vehicle_frames.decode_torque(cid, data)
         cycle = self.shadow.own_cycle(cid, dec, self.lanes[0].station.stats.cycles, self.marked)
         if cycle is None:
             return False
@@ -459,7 +462,7 @@ class LogReplay:
         if self.mode != "estimate":
             self.shadow.record(cycle, line, self.torque_id, data)
         p = self.proto
-        exit_cmd = last and dec is not None and _is_exit_command((list(dec[0].values()), dec[1]))
+        exit_cmd = last and dec is not None and _is_exit_command(dec)
         for lane in self.lanes:  # the live controller ran a cycle here: so does the replay
             if lane.station.stats.cycles <= cycle and not exit_cmd:
                 self._emit(lane, lane.station.on_deadline(), t)
@@ -591,4 +594,4 @@ class LogReplay:
 
 def _is_exit_command(dec) -> bool:
     """The zero-torque command the service sends on exit (when it is the log's last)."""
-    return dec is not None and dec[1] == MODE_OFF and not any(dec[0])
+    return dec is not None and dec[1] == MODE_OFF and not any(dec[0].values())

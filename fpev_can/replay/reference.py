@@ -17,7 +17,8 @@ import math
 import numpy as np
 
 from fpev_can.canbus.rx import RxCheck
-from fpev_can.nodes.protocol import Bound, Protocol
+from fpev_can.nodes.protocol import Protocol
+from fpev_can.vehicles.bound import Bound
 
 
 class ReferenceSpeed:

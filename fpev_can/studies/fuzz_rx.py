@@ -53,6 +53,7 @@ from fpev_can.core import MODE_SAFE_STOP
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
+from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import SENSOR_IMPLAUSIBLE, output_rule_violation
 
 TWO_PI = 2.0 * math.pi
@@ -107,6 +108,8 @@ class SensorModel:
         self, cfg: Config, proto: Protocol, rng: random.Random, braking: bool = True
     ) -> None:
         self.p, self.rng, self.n = proto, rng, proto.n
+        #: The frames of the vehicle's nodes on the protocol.
+        self.vehicle_frames = VehicleFrames(proto)
         self.ts = cfg.estimator.sample_time_s
         self.gear = cfg.drivetrain.gear_ratio
         self.lb, self.mb = cfg.encoders.load_bits, cfg.encoders.motor_bits
@@ -160,7 +163,7 @@ class SensorModel:
         load &= (1 << self.lb) - 1
         motor &= (1 << self.mb) - 1
         fid = self.p.wheel_ids[i]
-        data = self.p.encode_wheel(i, load, motor, self._counter(fid))
+        data = self.vehicle_frames.encode_wheel(i, load, motor, self._counter(fid))
         past = self.history[fid]
         past.append(data)
         if len(past) > 17:
@@ -182,7 +185,7 @@ class SensorModel:
             load = rng.randrange(1 << self.lb)
         if kind >= 0.6:
             motor = rng.randrange(1 << self.mb)
-        return fid, p.encode_wheel(i, load, motor, int(v[i_counter]))
+        return fid, self.vehicle_frames.encode_wheel(i, load, motor, int(v[i_counter]))
 
     def stale_copy(self, i: int) -> tuple[int, bytes] | None:
         """A copy of wheel i's frame of 11-16 cycles ago (None if there is none yet)."""
@@ -195,7 +198,9 @@ class SensorModel:
         rng = self.rng
         ax = rng.uniform(-32.0, 32.0) if implausible else rng.gauss(0.0, 2.0)
         fid = self.p.accel.frame_id
-        return fid, self.p.encode_accel(ax, rng.gauss(0, 1), rng.gauss(0, 0.1), self._counter(fid))
+        return fid, self.vehicle_frames.encode_accel(
+            ax, rng.gauss(0, 1), rng.gauss(0, 0.1), self._counter(fid)
+        )
 
     def driver(self, implausible: bool = False) -> tuple[int, bytes]:
         rng = self.rng
@@ -208,7 +213,9 @@ class SensorModel:
             else:
                 target = rng.choice((0.0, 0.95, 1.0, rng.uniform(0.9, 1.0)))
         fid = self.p.driver_message.frame_id
-        return fid, self.p.encode_driver(demand, target, rng.random() < 0.8, self._counter(fid))
+        return fid, self.vehicle_frames.encode_driver(
+            demand, target, rng.random() < 0.8, self._counter(fid)
+        )
 
     def brake_request(self, implausible: bool = False) -> tuple[int, bytes]:
         """The brake request: braking phases of a random length (a 1 g stop, a light or a
@@ -222,7 +229,7 @@ class SensorModel:
         if implausible:
             decel, target = rng.choice(((25.0, target), (decel, -0.95), (-1.0, target)))
         torque = decel * 100.0  # where the profile binds the request as a torque
-        return p.brake.frame_id, p.encode_brake(
+        return p.brake.frame_id, self.vehicle_frames.encode_brake(
             decel, torque, target, self._counter(p.brake.frame_id)
         )
 
@@ -231,7 +238,9 @@ class SensorModel:
         p = self.p
         assert p.regen_msg is not None
         limit = self.rng.choice((math.inf, 300.0, 50.0, 0.0))
-        return p.regen_msg.frame_id, p.encode_regen(limit, self._counter(p.regen_msg.frame_id))
+        return p.regen_msg.frame_id, self.vehicle_frames.encode_regen(
+            limit, self._counter(p.regen_msg.frame_id)
+        )
 
     def cycle_frames(self, hostile: bool, injected: Counter) -> list[tuple[int, bytes]]:
         frames = []
@@ -491,6 +500,7 @@ class OutputChecker:
     def __init__(self, station: ControllerStation, max_violations: int = 50) -> None:
         self.st = station
         self.p = p = station.proto
+        self.vehicle_frames = VehicleFrames(p)  #: reads the torque frames as the inverters do
         cfg = station.cfg
         self.n = p.n
         self.tmax = cfg.controller.torque_max_nm
@@ -518,7 +528,7 @@ class OutputChecker:
             self.violations.append(f"{where}, cycle {self.st.stats.cycles}: {msg}")
 
     def check(self, frames: list[tuple[int, bytes]], where: str = "") -> None:
-        st, p = self.st, self.p
+        st = self.st
         cycles = st.stats.cycles - self.cycles_seen
         self.cycles_seen = st.stats.cycles
         n_tq = sum(1 for cid, _ in frames if cid == self.ids[0])
@@ -539,11 +549,12 @@ class OutputChecker:
                 continue
             self.torque_frames += 1
             self.braking_frames += driver < 0.0
-            dec = p.decode_torque(data)
+            dec = self.vehicle_frames.decode_torque(cid, data)
             if dec is None:
                 self._bad(where, f"TORQUE_CMD fails its own CRC: {data.hex()}")
                 continue
-            torques, mode, counter = dec
+            carried, mode, counter = dec
+            torques = [carried.get(i, 0.0) for i in range(self.n)]
             if self.last_counter is not None and counter != (self.last_counter + 1) & 0xF:
                 self._bad(where, f"TORQUE_CMD counter {self.last_counter} -> {counter}")
             self.last_counter = counter

@@ -1,16 +1,55 @@
-"""One profile binding resolved against a DBC: message, signal, unit, factor to SI.
+"""A profile's bindings resolved against one DBC: what each is, where it sits, its factor.
 
-:func:`resolve_binding` is what :meth:`fpev_can.nodes.protocol.Protocol.bind` does for each
-binding at start-up, as a function of its own so that ``fpev-can vehicle check`` can try
-every binding of a profile and report each failure (:mod:`fpev_can.nodes.profile_check`).
+:func:`resolve_binding` resolves one :class:`~fpev_can.vehicles.profile.Binding` (message,
+signal, unit, factor to SI) into a :class:`Bound`; the protocol
+(:class:`fpev_can.nodes.protocol.Protocol`) does it for each binding at start-up, and
+``fpev-can vehicle check`` for every binding of a profile, reporting each failure
+(:mod:`fpev_can.nodes.profile_check`). :class:`TxMessage` is one message a node sends:
+a value template and the guard that seals it.
 """
 
 from __future__ import annotations
 
-from fpev_can.canbus.codec import Codec
+from dataclasses import dataclass
+
+from fpev_can.canbus.codec import Codec, MessageCodec, Value
 from fpev_can.errors import DbcError
-from fpev_can.nodes.vehicle_frames import Bound
+from fpev_can.vehicles.integrity import FrameGuard
 from fpev_can.vehicles.profile import SURFACE_SPEED_UNITS, UNITS, Binding, canonical_unit
+
+#: One CAN frame: its ID and payload.
+Frame = tuple[int, bytes]
+
+
+@dataclass(frozen=True)
+class Bound:
+    """A resolved binding: its profile key, message, signal index, the factor from the
+    DBC's physical value to the service's SI value, and that physical value's unit (the
+    DBC's, else the profile's, in its canonical spelling)."""
+
+    key: str
+    mc: MessageCodec
+    signal: str
+    index: int
+    factor: float
+    unit: str = ""
+
+
+class TxMessage:
+    """One message a node sends: a value template and the guard that seals it."""
+
+    __slots__ = ("mc", "guard", "frame_id", "template")
+
+    def __init__(self, mc: MessageCodec, guard: FrameGuard) -> None:
+        self.mc, self.guard, self.frame_id = mc, guard, mc.frame_id
+        self.template: list[Value] = [0] * len(mc.signal_names)
+
+    def encode(self, fields: list[tuple[int, float]], counter: int) -> bytes:
+        """Payload with ``(index, DBC value)`` fields set, the rest 0; NaN is sent as 0."""
+        values = list(self.template)
+        for i, v in fields:
+            values[i] = v if v == v else 0.0
+        return self.guard.encode(values, counter)
 
 
 class BindingError(DbcError):

@@ -1,0 +1,19 @@
+"""Test helpers on the vehicle's side of a protocol (fpev_can.nodes.vehicle_frames)."""
+
+from __future__ import annotations
+
+from fpev_can.canbus.codec import Value
+from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.vehicle_frames import VehicleFrames
+
+
+def torque_command(p: Protocol, data: bytes) -> tuple[list[float], Value, int | None] | None:
+    """(every wheel's torque, 0 where the frame carries none; mode; counter) of a frame
+    of ``p``'s first torque message, as the inverters read it; None for a wrong length or
+    checksum."""
+    assert p.torque is not None, "the profile binds no torque command"
+    dec = VehicleFrames(p).decode_torque(p.torque.frame_id, data)
+    if dec is None:
+        return None
+    torques, mode, counter = dec
+    return [torques.get(i, 0.0) for i in range(p.n)], mode, counter
