@@ -133,7 +133,8 @@ def test_packaged_profile_binds_the_braking_messages(braking_cfg):
     )
     assert p.regen.mc.name == "BMS_LIMITS" and p.regen.unit == "Nm"
     assert [b.signal for b in p.friction] == ["FB_FL"]  # braking.yaml: one corner
-    assert p.friction_every == {DBC.get_message_by_name("BRAKE_CMD").frame_id: 20}
+    assert [mc.name for mc in p.friction_msgs] == ["BRAKE_CMD"]
+    assert p.periods[DBC.get_message_by_name("BRAKE_CMD").frame_id] == 20
     names = {name: [b.signal for _, b in pairs] for name, pairs in p.wheel_status.items()}
     assert names == {
         "slip_target": ["TARGET_FL"],

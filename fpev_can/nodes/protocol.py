@@ -11,8 +11,9 @@ profile key and the DBC signal.
 
 Wheels: the profile's first ``vehicle.wheels`` wheels; only the driven ones get torque.
 A wheel's motion comes from an n-bit position (and optionally a motor-side one) or a
-wheel-speed signal. A message comes every ``period_cycles`` control cycles (its
-``rate_hz`` in the profile, else GenMsgCycleTime, else every cycle); a cycle waits for the
+wheel-speed signal. A message comes every :meth:`Protocol.period_cycles` control cycles
+(its ``rate_hz`` in the profile, else GenMsgCycleTime; :attr:`Protocol.periods` holds it
+for every message received or sent, every cycle where neither says); a cycle waits for the
 sensor messages that come every cycle (:attr:`Protocol.sensor_ids`), the slower ones are
 used whenever they arrive. A message counts as lost after ``service.timeout_cycles`` of
 its own periods.
@@ -31,7 +32,6 @@ from fpev_can.canbus.tx_check import (
     TorqueOutputCheck,
 )
 from fpev_can.config import Config
-from fpev_can.core import WheelSetup
 from fpev_can.errors import DbcError
 from fpev_can.nodes.dbc_checks import check_frames
 from fpev_can.vehicles.bound import BindingError, Bound, Frame, TxMessage, resolve_binding
@@ -113,6 +113,18 @@ class Protocol:
                 self.fail(f"messages.{name}", f"missing message {name}")
         self._bind_inputs(p)
         self._bind_outputs(p)
+        #: Control cycles between two frames of each message received or sent: its
+        #: :meth:`period_cycles`, every cycle where neither the profile nor the DBC says.
+        self.periods: dict[int, int] = {
+            mc.frame_id: self.period_cycles(mc) or 1
+            for mc in (*self.rx_messages, *(tx.mc for tx in self.tx.values()))
+        }
+        #: The sensor messages that come every cycle: a cycle waits for them.
+        self.sensor_ids = list(
+            dict.fromkeys(
+                mc.frame_id for mc in (*self.wheels, self.accel) if self.periods[mc.frame_id] == 1
+            )
+        )
         check_protocol(self, cfg)
         #: The output rule on the bytes of every torque frame (a reader of its own).
         self.output_check = output_check(self)
@@ -216,12 +228,6 @@ class Protocol:
         self.rx_messages = rx
         self.rx_ids = [mc.frame_id for mc in rx]
         self.wheel_ids = [mc.frame_id for mc in self.wheels]
-        self.periods = {mc.frame_id: self.period_cycles(mc) or 1 for mc in rx}
-        self.sensor_ids = list(
-            dict.fromkeys(
-                mc.frame_id for mc in (*self.wheels, self.accel) if self.periods[mc.frame_id] == 1
-            )
-        )
 
     def _bind_brake_inputs(self, p: VehicleProfile) -> None:
         """The brake request (torque and/or deceleration, its braking target: one
@@ -315,24 +321,13 @@ class Protocol:
         self.slip = self.slip_bound[0].mc if self.slip_bound else None
 
     def _bind_friction(self, friction: dict[str, Binding]) -> None:
-        """The friction brake requests: per wheel its bound (None: not bound), the
-        messages and each one's period in cycles (its rate, else every cycle)."""
+        """The friction brake requests: per wheel its bound (None: not bound), and the
+        messages."""
         self.friction: list[Bound | None] = [
             self.bind(f"outputs.friction.{w}", friction[w], "torque") if w in friction else None
             for w in self.wheel_names
         ]
         self.friction_msgs = list(dict.fromkeys(b.mc for b in self.friction if b is not None))
-        #: Control cycles between two frames of each friction message.
-        self.friction_every = {
-            mc.frame_id: self.period_cycles(mc) or 1 for mc in self.friction_msgs
-        }
-
-    def report_every(self, mc: MessageCodec, status_cycles: int) -> int:
-        """Status periods (of ``status_cycles`` control cycles) between two frames of the
-        report message ``mc``: its rate (rate_hz, GenMsgCycleTime) in whole status
-        periods, at least one; every status period if neither says."""
-        cycles = self.period_cycles(mc)
-        return max(1, round(cycles / status_cycles)) if cycles else 1
 
     # ------------------------------------------------------------------ required messages
     @property
@@ -366,22 +361,6 @@ class Protocol:
         if self.slip is None:
             self.fail("outputs.slip", "the profile binds no slip estimate")
         return self.slip
-
-    def core_wheels(self) -> tuple[WheelSetup, ...]:
-        """Each wheel's source, motor-side encoder, driven flag and the profile's cutoff
-        (None: the configuration's ``estimator.cutoff_hz``), for the core."""
-        sources = self.profile.inputs.wheels
-        return tuple(
-            WheelSetup(
-                "speed" if spd is not None else "position",
-                mot is not None,
-                drv,
-                sources[w].cutoff_hz,
-            )
-            for w, spd, mot, drv in zip(
-                self.wheel_names, self.wheel_speed, self.wheel_motor, self.driven, strict=False
-            )
-        )
 
     # ------------------------------------------------------------------ the controller's frames
     def torque_frames(self, torques: list[float], mode: int, counter: int) -> list[Frame]:

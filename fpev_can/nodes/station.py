@@ -24,7 +24,14 @@ from collections import Counter
 from collections.abc import Callable
 
 from fpev_can.canbus.rx import ERROR_COUNTS, NEVER, RxCheck
-from fpev_can.core import MODE_DEGRADED, MODE_SAFE_STOP, ControllerCore, CycleInput
+from fpev_can.core import (
+    MODE_DEGRADED,
+    MODE_SAFE_STOP,
+    ControllerCore,
+    CycleInput,
+    WheelSetup,
+)
+from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.station_checks import WheelChannel, receive_checks, wheel_channels
 from fpev_can.nodes.station_io import StationIO, StationStats
@@ -63,7 +70,7 @@ class ControllerStation(StationIO):
         ts = cfg.estimator.sample_time_s
         svc, ctl, drv = cfg.service, cfg.controller, cfg.drivetrain
         self.n = n = protocol.n
-        self.core = ControllerCore(cfg, protocol.core_wheels())
+        self.core = ControllerCore(cfg, core_wheels(protocol))
         self.inp = CycleInput(n)  # no signal carries a target: none, the core's own in use
         p = protocol
         self.checks: dict[int, RxCheck] = receive_checks(cfg, p)
@@ -324,6 +331,24 @@ class ControllerStation(StationIO):
     def error_counts(self) -> dict[str, int]:
         """Receive errors summed over all checked messages."""
         return {k: sum(getattr(c.stats, k) for c in self.checks.values()) for k in ERROR_COUNTS}
+
+
+def core_wheels(p: Protocol) -> tuple[WheelSetup, ...]:
+    """The core's setup of each of ``p``'s wheels: its source (position or speed), whether
+    it has a motor-side encoder, whether it is driven, and the profile's cutoff (None:
+    the configuration's ``estimator.cutoff_hz``)."""
+    sources = p.profile.inputs.wheels
+    return tuple(
+        WheelSetup(
+            "speed" if spd is not None else "position",
+            mot is not None,
+            drv,
+            sources[w].cutoff_hz,
+        )
+        for w, spd, mot, drv in zip(
+            p.wheel_names, p.wheel_speed, p.wheel_motor, p.driven, strict=False
+        )
+    )
 
 
 def _all_sensors_lost_bits(wheels: list[WheelChannel]) -> int:

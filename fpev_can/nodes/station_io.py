@@ -104,12 +104,17 @@ class StationIO:
         self.tx_counter = 0
         self.status_counter = 0
         self.status_periods = 0  # status periods so far
-        #: Per report message: status periods between its frames, its own counter.
+        periods = protocol.periods
+        #: Per report message: status periods between its frames (its period in whole
+        #: status periods, at least one), its own counter.
         self.report_every = {
-            m.frame_id: protocol.report_every(m, self.status_every) for m in protocol.report_msgs
+            m.frame_id: max(1, round(periods[m.frame_id] / self.status_every))
+            for m in protocol.report_msgs
         }
         self.report_counters = dict.fromkeys(self.report_every, 0)
-        self.friction_counters = dict.fromkeys(protocol.friction_every, 0)
+        #: Per friction message: control cycles between its frames, its own counter.
+        self.friction_every = {m.frame_id: periods[m.frame_id] for m in protocol.friction_msgs}
+        self.friction_counters = dict.fromkeys(self.friction_every, 0)
         self.friction_check = friction_check(protocol)
         #: Why the output check refused a torque frame (None: never): safe stop from then on.
         self.output_refused: str | None = None
@@ -117,7 +122,7 @@ class StationIO:
     def _friction_frames(self, friction: list[float], request: float, cycle: int) -> list[Frame]:
         """The friction brake frames due in ``cycle`` (each message at its rate), checked
         on their bytes (a frame that fails is not sent, the station goes to safe stop)."""
-        every, counters = self.proto.friction_every, self.friction_counters
+        every, counters = self.friction_every, self.friction_counters
         due = {fid: c for fid, c in counters.items() if cycle % every[fid] == 0}
         if not due:
             return []

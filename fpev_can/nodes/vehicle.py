@@ -131,7 +131,7 @@ class VehicleStation:
         self._got_torque = False
 
     def _every(self, mc) -> int:
-        return 0 if mc is None else self.proto.period_cycles(mc) or 1
+        return 0 if mc is None else self.periods[mc.frame_id]
 
     @property
     def got_torque(self) -> bool:

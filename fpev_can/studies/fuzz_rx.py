@@ -124,9 +124,9 @@ class SensorModel:
         #: Braking phases: the brake request (m/s^2 or N m per wheel) and its target.
         self.brake, self.brake_target = 0.0, 0.0
         #: Cycles between brake requests, regenerative limits (0: none sent).
-        self.brake_every = proto.period_cycles(proto.brake) or 1 if braking and proto.brake else 0
+        self.brake_every = proto.periods[proto.brake.frame_id] if braking and proto.brake else 0
         self.regen_every = (
-            proto.period_cycles(proto.regen_msg) or 1 if braking and proto.regen_msg else 0
+            proto.periods[proto.regen_msg.frame_id] if braking and proto.regen_msg else 0
         )
         self.brake_cycles = 0  # cycles the campaign asked to brake
         self.history: dict[int, list[bytes]] = {fid: [] for fid in proto.wheel_ids}
@@ -518,7 +518,7 @@ class OutputChecker:
         self.torque_frames = 0
         self.braking_frames = 0  # torque frames of cycles run with D < 0
         self.friction_frames = 0
-        self.friction_ids = frozenset(p.friction_every)
+        self.friction_ids = frozenset(mc.frame_id for mc in p.friction_msgs)
         self.max_abs_torque = 0.0
         self.max_violations = max_violations
         self.violations: list[str] = []
