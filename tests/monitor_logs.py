@@ -56,7 +56,7 @@ def write_fault_log(path: Path, sawyer_cfg) -> Path:
             for j, (cid, data) in enumerate(frames):
                 writer.received(_message(cid, data), t + j * 1e-6)
                 out += st.on_frame(cid, data)
-            if not any(cid == p.torque.frame_id for cid, _ in out):
+            if not any(cid == p.torque_message.frame_id for cid, _ in out):
                 out += st.on_deadline()
             for j, (cid, data) in enumerate(out):
                 writer.sent(_message(cid, data), t + 2e-4 + j * 1e-6)

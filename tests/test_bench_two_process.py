@@ -159,7 +159,7 @@ def test_frame_timing_sorts_the_misses_by_what_the_frames_show():
         ids = proto.sensor_ids
         for j, fid in enumerate(ids):
             rows.append((t0 + spread * j / (len(ids) - 1), fid))
-        rows.append((t0 + spread + 150e-6, proto.torque.frame_id))
+        rows.append((t0 + spread + 150e-6, proto.torque_message.frame_id))
     rows.sort()
     frames = Frames.allocate(len(rows))
     frames.t[:] = [r[0] for r in rows]

@@ -33,7 +33,7 @@ from fpev_can.studies.braking.stops import (
     stop_config,
     stop_metrics,
 )
-from fpev_can.vehicles.profile import load_profile, profile_from_dict
+from fpev_can.vehicles.profile import WHEEL_STATUS_OUTPUTS, load_profile, profile_from_dict
 
 DBC = cantools.database.load_file(str(PACKAGE_DATA / "fpev4.dbc"))
 
@@ -126,16 +126,25 @@ def test_a_requested_target_still_wins(sawyer_cfg, tmp_path):
 # ---------------------------------------------------------------- 2. DBC, profile, proof
 def test_packaged_profile_binds_the_braking_messages(braking_cfg):
     p = load_protocol(braking_cfg)
-    assert (p.brake.name, p.brake_decel.signal, p.brake_target.signal) == (
+    assert (
+        p.inputs.brake_message.name,
+        p.inputs.brake_decel.signal,
+        p.inputs.brake_slip_target.signal,
+    ) == (
         "BRAKE_REQ",
         "BRAKE_DECEL",
         "BRAKE_SLIP_TARGET",
     )
-    assert p.regen.mc.name == "BMS_LIMITS" and p.regen.unit == "Nm"
-    assert [b.signal for b in p.friction] == ["FB_FL"]  # braking.yaml: one corner
-    assert [mc.name for mc in p.friction_msgs] == ["BRAKE_CMD"]
+    assert p.inputs.regen_limit.mc.name == "BMS_LIMITS" and p.inputs.regen_limit.unit == "Nm"
+    assert [w.friction.signal for w in p.wheels if w.friction] == [
+        "FB_FL"
+    ]  # braking.yaml: one corner
+    assert [mc.name for mc in p.outputs.friction_messages] == ["BRAKE_CMD"]
     assert p.periods[DBC.get_message_by_name("BRAKE_CMD").frame_id] == 20
-    names = {name: [b.signal for _, b in pairs] for name, pairs in p.wheel_status.items()}
+    names = {
+        name: [w.status[name].signal for w in p.wheels if name in w.status]
+        for name in WHEEL_STATUS_OUTPUTS
+    }
     assert names == {
         "slip_target": ["TARGET_FL"],
         "target_source": ["SOURCE_FL"],
@@ -232,7 +241,7 @@ def test_lost_brake_request_while_braking(braking_cfg):
     (safe stop), and the friction brake gets the last valid request unmodulated."""
     cfg = stop_config(braking_cfg, "wet", 20)
     proto = load_protocol(cfg)
-    brake_id = proto.brake.frame_id
+    brake_id = proto.inputs.brake_message.frame_id
 
     def lose_brake(cycle, frames):
         return [f for f in frames if cycle < 500 or f[0] != brake_id]
@@ -275,7 +284,7 @@ def test_regenerative_limit_over_the_bus(braking_cfg):
     periods) counts as 0 too."""
     cfg = stop_config(braking_cfg, "dry", 20)
     proto = load_protocol(cfg)
-    regen_id = proto.regen_msg.frame_id
+    regen_id = proto.inputs.regen_limit.mc.frame_id
 
     def limit_0(cycle, frames):
         if cycle < 300:

@@ -85,8 +85,8 @@ def test_profile_unit_spelled_otherwise_than_the_dbc_binds(sawyer_cfg, tmp_path,
 
     plain = load_protocol(sawyer_cfg, vehicle=RAV4_2018)
     spelled = load_protocol(sawyer_cfg, vehicle=_rav4_2018_with(tmp_path, edit))
-    assert [b.factor for b in spelled.wheel_speed] == [b.factor for b in plain.wheel_speed]
-    assert {b.unit for b in spelled.wheel_speed} == {"km/h"}
+    assert [w.speed.factor for w in spelled.wheels] == [w.speed.factor for w in plain.wheels]
+    assert {w.speed.unit for w in spelled.wheels} == {"km/h"}
 
 
 def test_a_different_unit_is_still_refused(sawyer_cfg, tmp_path):

@@ -235,11 +235,13 @@ def test_shadow_gate_over_a_folder_names_log_cycle_and_signal(repo, cfg, tmp_pat
     lines = (folder / "b.log").read_text().splitlines()
     at = [i for i, ln in enumerate(lines) if " 020#" in ln][120]
     head, data = lines[at].split("#")
-    values = list(proto.torque.decode(bytes.fromhex(data)))
-    values[proto.torque.signal_index("TQ_FR")] += 7.0
-    payload = [values[proto.torque.signal_index(n)] for n in proto.torque.payload_names]
-    counter = values[proto.torque.signal_index("COUNTER")]
-    lines[at] = f"{head}#{proto.torque.encode_e2e(payload, counter).hex().upper()}"
+    values = list(proto.torque_message.decode(bytes.fromhex(data)))
+    values[proto.torque_message.signal_index("TQ_FR")] += 7.0
+    payload = [
+        values[proto.torque_message.signal_index(n)] for n in proto.torque_message.payload_names
+    ]
+    counter = values[proto.torque_message.signal_index("COUNTER")]
+    lines[at] = f"{head}#{proto.torque_message.encode_e2e(payload, counter).hex().upper()}"
     (folder / "b.log").write_text("\n".join(lines) + "\n")
     code = main(
         [

@@ -41,15 +41,15 @@ def random_load_pos(proto, wheels, cycles, seed=7):
         for can_id, data in frames:
             if can_id in ids:
                 i = ids[can_id]
-                v = proto.wheels[i].decode_e2e(data)
-                guard = proto.guards[proto.wheels[i].name]
+                v = proto.wheel_messages[i].decode_e2e(data)
+                guard = proto.guards[proto.wheel_messages[i].name]
                 out.append(
                     (
                         can_id,
                         VehicleFrames(proto).encode_wheel(
                             i,
                             rng.randrange(1 << 20),
-                            v[proto.wheel_motor[i].index],
+                            v[proto.wheels[i].motor_position.index],
                             v[guard.i_counter],
                         ),
                     )
@@ -90,7 +90,7 @@ def test_glitch_frames_leave_slip_tracking_intact(setup, clean, tmp_path, wheels
     assert abs(tracking_error(res) - clean) < 0.01
     # the status frames report the dropped samples and the wheels on their motor side
     frames, _ = read_log(log)
-    status = proto.status
+    status = proto.status_message
     faults = []
     for can_id, data, dlc in zip(frames.can_id, frames.data, frames.dlc, strict=True):
         if can_id == status.frame_id:
@@ -188,7 +188,7 @@ def test_late_frames_are_judged_over_the_time_they_cover(setup):
                 late = (cid, data)  # misses this cycle
                 continue
             out += st.on_frame(cid, data)
-        if not any(cid == proto.torque.frame_id for cid, _ in out):
+        if not any(cid == proto.torque_message.frame_id for cid, _ in out):
             out += st.on_deadline()
         for cid, data in out:
             vs.on_frame(cid, data)

@@ -54,7 +54,7 @@ def test_any_exception_in_the_loop_ends_with_zero_torque(error, sawyer_cfg, capl
     node = ControllerNode(ControllerStation(Setup(proto)), bus, lockstep=False)
     with caplog.at_level(logging.INFO, logger="fpev_can.controller"), pytest.raises(type(error)):
         node.run(5.0)
-    torque = [m for m in bus.sent if m.arbitration_id == proto.torque.frame_id]
+    torque = [m for m in bus.sent if m.arbitration_id == proto.torque_message.frame_id]
     assert torque, "no zero-torque frame on the way out"
     torques, mode, _ = torque_command(proto, bytes(torque[-1].data))
     assert torques == [0.0] * 4 and mode == MODE_OFF
@@ -76,7 +76,7 @@ def test_an_observe_only_node_cycles_on_its_clock(sawyer_cfg):
     def send() -> None:
         counter = 0
         while not done.is_set():
-            for mc in dict.fromkeys([*proto.wheels, proto.accel]):
+            for mc in dict.fromkeys([*proto.wheel_messages, proto.accel_message]):
                 data = VehicleFrames(proto).encode_sensor_message(
                     mc, [0] * 4, [0] * 4, [10.0] * 4, [0.0] * 3, counter
                 )
@@ -95,7 +95,10 @@ def test_an_observe_only_node_cycles_on_its_clock(sawyer_cfg):
         sender.join(2)
         ctrl.shutdown(), car.shutdown()
     cycles = node.station.stats.cycles
-    assert cycles <= elapsed / proto.ts * 1.2 + 20, (cycles, elapsed)  # no spinning
+    assert cycles <= elapsed / proto.cfg.estimator.sample_time_s * 1.2 + 20, (
+        cycles,
+        elapsed,
+    )  # no spinning
     assert cycles >= 50  # and it does cycle
     lost = [
         w

@@ -72,11 +72,11 @@ def test_station_counts_and_drops_bad_frames(short_cfg, proto):
     assert st.on_frame(wheel_id, bad_crc) == []
     assert st.on_frame(wheel_id, wheel_data[:-1]) == []  # wrong DLC
     assert st.on_frame(0x7FF, b"\x00") == []  # unknown ID
-    assert st.on_frame(proto.torque.frame_id, bytes(8)) == []  # our own TX ID
+    assert st.on_frame(proto.torque_message.frame_id, bytes(8)) == []  # our own TX ID
     sent = []
     for cid, data in frames:
         sent += st.on_frame(cid, data)
-    assert [cid for cid, _ in sent] == [proto.torque.frame_id]
+    assert [cid for cid, _ in sent] == [proto.torque_message.frame_id]
     err = st.error_counts()
     assert err["crc_errors"] == 1 and err["dlc_errors"] == 1
     assert st.stats.unknown_frames == 1 and st.unknown_ids[0x7FF] == 1
@@ -118,12 +118,12 @@ def test_driver_lost_stops_torque_within_10_ms(short_cfg, proto):
     last_driver = None
     for k in range(60):
         for cid, data in vs.sensor_frames():
-            if cid == proto.driver.frame_id:
+            if cid == proto.driver_message.frame_id:
                 if k > 20:
                     continue
                 last_driver = k
             for tx_id, tx in st.on_frame(cid, data):
-                if tx_id == proto.torque.frame_id:
+                if tx_id == proto.torque_message.frame_id:
                     torques, mode, _ = torque_command(proto, tx)
                     if mode == MODE_SAFE_STOP:
                         assert k - last_driver <= 10
@@ -160,7 +160,7 @@ def test_zero_torque_on_stop(short_cfg, proto):
     t.join(5)
     last = None
     while (msg := peer.recv(timeout=0.2)) is not None:
-        if msg.arbitration_id == proto.torque.frame_id:
+        if msg.arbitration_id == proto.torque_message.frame_id:
             last = msg
     ctrl.shutdown(), peer.shutdown()
     assert last is not None

@@ -95,7 +95,7 @@ def _frame(p, torques, mode=2):
 
 def test_the_check_passes_a_legal_frame_and_names_what_is_wrong(fpev4):
     p, check = fpev4, fpev4.output_check
-    fid = p.torque.frame_id
+    fid = p.torque_message.frame_id
     assert check.check(_frame(p, [300.0, 300.0, 0.0, -100.0]), 300.0, False) is None
     assert check.check(_frame(p, [300.1, 0.0, 0.0, 0.0]), 300.0, False) is None  # rounding
     above = check.check(_frame(p, [300.25, 0.0, 0.0, 0.0]), 300.0, False)
@@ -114,7 +114,7 @@ def test_the_check_passes_a_legal_frame_and_names_what_is_wrong(fpev4):
 
 
 def test_the_check_bounds_the_magnitude_whatever_the_request(fpev4):
-    tq = fpev4.tq[0]
+    tq = fpev4.wheels[0].torque
     reader = SignalBits.of(tq.mc.message.get_signal_by_name(tq.signal))
     check = TorqueOutputCheck([TorqueMessageCheck(tq.mc.frame_id, 8, [(0, reader)], [])], 100.0)
     why = check.check(_frame(fpev4, [200.0, 0.0, 0.0, 0.0]), 1e9, False)
@@ -143,7 +143,7 @@ def test_a_refused_frame_is_not_sent_and_the_station_stays_in_safe_stop(sawyer_c
     st = ControllerStation(Setup(p))
     with caplog.at_level(logging.ERROR, logger="fpev_can.station"):
         sent = _run(sawyer_cfg, p, st, 200)
-    torque = [data for fid, data in sent if fid == p.torque.frame_id]
+    torque = [data for fid, data in sent if fid == p.torque_message.frame_id]
     decoded = [torque_command(p, d) for d in torque]
     assert all(max(abs(t) for t in d[0]) <= 100.0 for d in decoded if d is not None)
     first = next(k for k, d in enumerate(decoded) if d is not None and d[1] == MODE_SAFE_STOP)
@@ -160,7 +160,9 @@ def test_the_packaged_run_never_trips_its_own_check(sawyer_cfg):
     st = ControllerStation(Setup(p))
     sent = _run(sawyer_cfg, p, st, 300)
     assert st.stats.frames_refused == 0 and st.output_refused is None
-    assert max(torque_command(p, d)[0][0] for fid, d in sent if fid == p.torque.frame_id) > 250
+    assert (
+        max(torque_command(p, d)[0][0] for fid, d in sent if fid == p.torque_message.frame_id) > 250
+    )
 
 
 # --------------------------------------------------------------------------- start-up proof

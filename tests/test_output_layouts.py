@@ -124,7 +124,7 @@ def test_every_frame_of_any_legal_layout_obeys_the_rule(layout, cycles, sawyer_c
     p = Protocol(Codec(db), sawyer_cfg, "random.dbc", profile, "random layout")
     st_ = ControllerStation(Setup(p))
     step_max = sawyer_cfg.controller.torque_rate_max_nm_per_s * sawyer_cfg.estimator.sample_time_s
-    torque_ids = {mc.frame_id for mc in p.torque_msgs}
+    torque_ids = {mc.frame_id for mc in p.outputs.torque_messages}
     counters = [0] * 6
     angle = [0.0] * 4
     driver = [0.0]  # the request the station has (the last one sent, as decoded)
@@ -166,8 +166,8 @@ def test_every_frame_of_any_legal_layout_obeys_the_rule(layout, cycles, sawyer_c
         if request is not None:
             payload = VehicleFrames(p).encode_driver(request, 0.2, True, count(5))
             # the request as the frame carries it (DRIVER_REQ's own 0.02 Nm grid)
-            driver[0] = db.decode_message(p.driver.frame_id, payload)["TORQUE_DEMAND"]
-            feed(p.driver.frame_id, payload)
+            driver[0] = db.decode_message(p.driver_message.frame_id, payload)["TORQUE_DEMAND"]
+            feed(p.driver_message.frame_id, payload)
         for i in range(4):
             angle[i] += speeds[i] * 0.001
             load = math.floor(angle[i] * 2**20 / math.tau) % 2**20
@@ -175,7 +175,7 @@ def test_every_frame_of_any_legal_layout_obeys_the_rule(layout, cycles, sawyer_c
             if not lost >> i & 1:
                 feed(p.wheel_ids[i], VehicleFrames(p).encode_wheel(i, load, motor, count(i)))
         if not lost >> 4 & 1:
-            feed(p.accel.frame_id, VehicleFrames(p).encode_accel(0.5, 0.0, 0.0, count(4)))
+            feed(p.accel_message.frame_id, VehicleFrames(p).encode_accel(0.5, 0.0, 0.0, count(4)))
         if extra == "silence":
             for _ in range(12):
                 check(st_.on_deadline())

@@ -88,7 +88,7 @@ def test_renamed_rearranged_bus_gives_the_same_closed_loop(short_sawyer, tmp_pat
         short_sawyer, load_protocol(short_sawyer), log_path=tmp_path / "base.log"
     )
     proto = load_protocol(short_sawyer, vehicle=RENAMED)
-    assert len(proto.torque_msgs) == 4 and proto.codec["ENC_FL"].frame_id == 0x101
+    assert len(proto.outputs.torque_messages) == 4 and proto.codec["ENC_FL"].frame_id == 0x101
     renamed = run_lockstep_loop(short_sawyer, proto, log_path=tmp_path / "renamed.log")
     assert renamed.controller.crc_errors == 0 and renamed.vehicle.lockstep_timeouts == 0
     for col in ("slip_est", "slip_true", "speed_est", "torque", "omega_est"):
@@ -152,7 +152,7 @@ def _rwd_profile(tmp_path: Path) -> Path:
 def test_rear_wheel_drive_closes_the_loop_on_the_driven_wheels(short_sawyer, tmp_path):
     cfg = with_overrides(short_sawyer, {"scenario.duration_s": 0.6})
     proto = load_protocol(cfg, vehicle=_rwd_profile(tmp_path))
-    assert proto.driven == [False, False, True, True]
+    assert [w.driven for w in proto.wheels] == [False, False, True, True]
     assert proto.sensor_ids == [0x12, 0x13, 0x18]  # ABS_SPEEDS (100 Hz) is not waited for
     res = run_lockstep_loop(cfg, proto, log_path=tmp_path / "rwd.log")
     tr = res.trajectory
@@ -184,8 +184,8 @@ def test_an_impossible_wheel_speed_sample_never_reaches_the_estimator(short_sawy
     and the front wheels' estimates stay as in the clean run."""
     cfg = with_overrides(short_sawyer, {"scenario.duration_s": 0.6})
     proto = load_protocol(cfg, vehicle=_rwd_profile(tmp_path))
-    abs_mc = proto.wheels[0]
-    guard, index = proto.guards[abs_mc.name], proto.wheel_speed[0].index
+    abs_mc = proto.wheel_messages[0]
+    guard, index = proto.guards[abs_mc.name], proto.wheels[0].speed.index
     glitched: list[int] = []
 
     def tamper(cycle, frames):
@@ -207,7 +207,7 @@ def test_an_impossible_wheel_speed_sample_never_reaches_the_estimator(short_sawy
     assert np.abs(tr.omega_est[:, :2] - clean.omega_est[:, :2]).max() < 0.05
     assert np.abs(tr.slip_true[:, 2:] - clean.slip_true[:, 2:]).max() < 0.01
     frames, _ = read_log(log)
-    status, seen = proto.status, 0
+    status, seen = proto.status_message, 0
     for can_id, data, dlc in zip(frames.can_id, frames.data, frames.dlc, strict=True):
         if can_id == status.frame_id:
             seen |= int(status.decode_dict(bytes(data[:dlc]))["FAULTS_EXT"]) << 16
@@ -499,10 +499,14 @@ def test_observe_only_profile_on_the_real_rav4_log(sawyer_cfg, tmp_path):
     cfg = with_overrides(sawyer_cfg, {"service.accel_max_mps2": 15.0})
     proto = load_protocol(cfg, vehicle=_rav4_profile(tmp_path))
     r = cfg.vehicle.tire_radius_m
-    assert proto.torque is None and proto.driver is None and proto.tx_ids == []
+    assert (
+        not proto.outputs.torque_messages
+        and proto.inputs.driver_torque is None
+        and proto.tx_ids == []
+    )
     assert proto.periods[0xAA] == 12 and proto.sensor_ids == []  # cycles on the clock
-    assert proto.wheel_speed[0].factor == pytest.approx(1 / 3.6 / r)
-    assert proto.acc_x.factor == -1.0
+    assert proto.wheels[0].speed.factor == pytest.approx(1 / 3.6 / r)
+    assert proto.inputs.accel_x.factor == -1.0
     frames = _frames(RAV4_LOG)
     speed = [d for cid, d in frames if cid == 0xB4 and len(d) == 8]
     assert all(proto.guards["SPEED"].decode(d) is not None for d in speed)
@@ -544,12 +548,15 @@ def test_fault_bits_name_the_corner_whatever_the_wheel_list(sawyer_cfg, tmp_path
         c = k & 0xF
         if k % 5 == 0:
             st.on_frame(
-                proto.driver.frame_id, VehicleFrames(proto).encode_driver(100.0, 0.2, True, k // 5)
+                proto.driver_message.frame_id,
+                VehicleFrames(proto).encode_driver(100.0, 0.2, True, k // 5),
             )
         if k < 5:  # RL goes silent after 5 cycles
             st.on_frame(proto.wheel_ids[0], VehicleFrames(proto).encode_wheel(0, 1000 + k, 10, c))
         st.on_frame(proto.wheel_ids[1], VehicleFrames(proto).encode_wheel(1, 1000 + k, 10, c))
-        st.on_frame(proto.accel.frame_id, VehicleFrames(proto).encode_accel(0.0, 0.0, 0.0, c))
+        st.on_frame(
+            proto.accel_message.frame_id, VehicleFrames(proto).encode_accel(0.0, 0.0, 0.0, c)
+        )
         # without RL the set never completes: the next cycle's frames run each cycle late
     lost = [FAULT_NAMES[b] for b in range(WHEEL_LOST, WHEEL_LOST + 4) if st.fault_word >> b & 1]
     assert lost == ["WHEEL_LOST_RL"]
@@ -585,10 +592,12 @@ def test_without_slip_target_and_enable_signals(sawyer_cfg, tmp_path):
     cfg = with_overrides(sawyer_cfg, {"controller.slip_target": 0.15})
     proto = load_protocol(cfg, vehicle=_write(tmp_path, data))
     st = ControllerStation(Setup(proto))
-    st.on_frame(proto.driver.frame_id, VehicleFrames(proto).encode_driver(120.0, 0.5, False, 0))
+    st.on_frame(
+        proto.driver_message.frame_id, VehicleFrames(proto).encode_driver(120.0, 0.5, False, 0)
+    )
     for i, fid in enumerate(proto.wheel_ids):
         st.on_frame(fid, VehicleFrames(proto).encode_wheel(i, 100, 10, 0))
-    st.on_frame(proto.accel.frame_id, VehicleFrames(proto).encode_accel(0.0, 0.0, 0.0, 0))
+    st.on_frame(proto.accel_message.frame_id, VehicleFrames(proto).encode_accel(0.0, 0.0, 0.0, 0))
     assert st.stats.cycles == 1
     assert (st.inp.driver_torque, st.inp.slip_target, st.inp.slip_enable) == (120.0, 0.0, True)
     assert st.core.out.slip_target == [0.15] * 4 and st.core.out.target_source == [0] * 4
@@ -603,15 +612,19 @@ def test_observe_only_profile_names_what_a_driving_caller_needs(short_sawyer, tm
     for key in ("driver_torque", "slip_target", "enable"):
         del data["inputs"][key]
     proto = load_protocol(short_sawyer, vehicle=_write(tmp_path, data))
-    assert proto.torque is None and proto.driver is None and proto.demand is None
+    assert (
+        not proto.outputs.torque_messages
+        and proto.inputs.driver_torque is None
+        and proto.inputs.driver_torque is None
+    )
     with pytest.raises(DbcError, match=r"outputs\.torque: .*observe only"):
         _ = proto.torque_message
     with pytest.raises(DbcError, match=r"inputs\.driver_torque: .*no driver request"):
         _ = proto.driver_message
     with pytest.raises(DbcError, match=r"inputs\.driver_torque: .*no driver request"):
         VehicleFrames(proto).encode_driver(100.0, 0.2, True, 0)
-    assert proto.status is not None and proto.status_message is proto.status
-    assert proto.slip is not None and proto.slip_message is proto.slip
+    assert proto.status_message is proto.outputs.status["state"].mc
+    assert proto.slip_message is next(w.slip for w in proto.wheels if w.slip is not None).mc
 
 
 def test_slip_target_without_a_driver_request_is_a_clear_error(short_sawyer, tmp_path):

@@ -34,11 +34,15 @@ def test_a_renamed_bus_hears_of_its_names():
     reasons = fault_reasons(proto)
     events = fault_events(0, (1 << LOAD_ENC) | (1 << DRIVER_LOST), 100, reasons)
     text = " | ".join(e.message() for e in events)
-    fl = proto.wheel_pos[0]
-    assert fl is not None and proto.wheel_motor[0] is not None and proto.demand is not None
+    fl = proto.wheels[0].position
+    assert (
+        fl is not None
+        and proto.wheels[0].motor_position is not None
+        and proto.inputs.driver_torque is not None
+    )
     assert f"{fl.mc.name}.{fl.signal}" in text
-    assert f"no valid {proto.demand.mc.name} frame" in text
-    assert "DRIVER_REQ" not in text and proto.demand.mc.name != "DRIVER_REQ"
+    assert f"no valid {proto.inputs.driver_torque.mc.name} frame" in text
+    assert "DRIVER_REQ" not in text and proto.inputs.driver_torque.mc.name != "DRIVER_REQ"
 
 
 def test_no_encoder_faults_on_a_car_without_encoders():

@@ -53,7 +53,7 @@ def test_the_profile_extends_its_sibling_and_binds_on_the_published_dbc(caplog):
     proto = load_protocol(load_config(), vehicle=PROFILE)
     assert "VAL_ 295 GEAR" in caplog.text  # the orphan line left out, named
     assert [line.line for line in proto.codec.dropped] == [710, 723, 724, 735, 753, 781]
-    assert {b.unit for b in proto.wheel_speed} == {"km/h"}  # the DBC says kph
+    assert {w.speed.unit for w in proto.wheels} == {"km/h"}  # the DBC says kph
     assert proto.cfg.vehicle.tire_radius_m == 0.362 and proto.cfg.vehicle.mass_kg == 1600
 
 

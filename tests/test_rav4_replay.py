@@ -44,8 +44,10 @@ def test_the_profile_sets_the_cars_configuration(setup):
     cfg = proto.cfg
     assert cfg.estimator.reanchor_tau_s > 0 and cfg.vehicle.tire_radius_m == 0.362
     assert load_config().estimator.reanchor_tau_s == 0.0  # off by default
-    assert proto.torque is None and proto.driver is None  # observe only
-    assert proto.reference is not None and proto.reference.mc.name == "SPEED"
+    assert not proto.outputs.torque_messages and proto.inputs.driver_torque is None  # observe only
+    assert (
+        proto.inputs.reference_speed is not None and proto.inputs.reference_speed.mc.name == "SPEED"
+    )
 
 
 def test_accel_x_counts_backward_on_the_log(setup):
@@ -74,7 +76,7 @@ def test_accel_x_counts_backward_on_the_log(setup):
     a0, dv0 = a - a.mean(), dv - dv.mean()
     slope = float(a0 @ dv0 / (a0 @ a0))  # -0.50 on this slice (correlation -0.56)
     assert slope < 0.0 and np.corrcoef(a, dv)[0, 1] < 0.0
-    assert proto.acc_x.factor == -1.0
+    assert proto.inputs.accel_x.factor == -1.0
 
 
 def test_real_log_replays_with_the_shipped_profile(tmp_path, setup):
@@ -186,8 +188,8 @@ def test_shadow_mode_compares_every_inverters_torque_frame(sawyer_cfg, tmp_path)
     run_lockstep_loop(cfg, proto, log_path=log)
     frames, report = read_log(log)
     pr = replay_frames(frames, report, Setup(proto), mode="shadow").summary["process_replay"]
-    cycles = int((frames.can_id == proto.torque.frame_id).sum())
-    assert len(proto.torque_msgs) == 4 and cycles > 50
+    cycles = int((frames.can_id == proto.torque_message.frame_id).sum())
+    assert len(proto.outputs.torque_messages) == 4 and cycles > 50
     assert pr["all_matched"] and pr["recorded"] == pr["replayed"] == pr["matched"]
     assert pr["recorded"] in (4 * cycles, 4 * (cycles - 1))  # (the exit command aside)
     rr = proto.codec["INV_RR_CMD"]

@@ -135,7 +135,7 @@ def _rerecord(fixture_log, path, spoof_after: int | None = None, spoof: bytes = 
     inputs = [(t, cid, data) for t, cid, data in frames.iter_frames() if cid not in proto.tx_ids]
     if spoof_after is not None:
         t = inputs[spoof_after][0]
-        inputs.insert(spoof_after + 1, (t, proto.torque.frame_id, spoof))
+        inputs.insert(spoof_after + 1, (t, proto.torque_message.frame_id, spoof))
     for t, cid, data in inputs:
         out.append(f"({t:.6f}) vcan0 {cid:03X}#{data.hex().upper()}")
         for ocid, odata in station.on_frame(cid, data):

@@ -49,7 +49,7 @@ def test_repeated_and_jumped_counters(sawyer_cfg, proto):
     # a frame copied to another wheel's ID fails: the CRC covers the data ID
     assert not taken(st, w1, data[5]) and st.wheels[1].check.stats.crc_errors == 1
     # the last one taken
-    assert st.wheels[0].check.values[proto.wheel_pos[0].index] == 1003
+    assert st.wheels[0].check.values[proto.wheels[0].position.index] == 1003
 
 
 def test_stale_copy_of_an_older_frame_is_rejected(sawyer_cfg, proto):
@@ -61,11 +61,11 @@ def test_stale_copy_of_an_older_frame_is_rejected(sawyer_cfg, proto):
     frames = [VehicleFrames(proto).encode_wheel(0, 1000 + 50 * k, 10, k & 0xF) for k in range(8)]
     assert taken(st, w0, frames[0]) and taken(st, w0, frames[1])
     assert not taken(st, w0, frames[0]) and raised(st, COUNTER_ERROR)  # step 15: stale
-    assert chk.stats.counter_wrong == 1 and chk.values[proto.wheel_pos[0].index] == 1050
+    assert chk.stats.counter_wrong == 1 and chk.values[proto.wheels[0].position.index] == 1050
     assert taken(st, w0, frames[5])  # step 4: 3 lost
     assert taken(st, w0, frames[7]) and chk.stats.frames_lost == 4
     assert not taken(st, w0, frames[7 - 4]) and raised(st, COUNTER_ERROR)  # step 12
-    assert chk.stats.counter_wrong == 2 and chk.values[proto.wheel_pos[0].index] == 1350
+    assert chk.stats.counter_wrong == 2 and chk.values[proto.wheels[0].position.index] == 1350
 
 
 def _stale_copy_verdict(cfg, proto, frames_old: int) -> str:
@@ -120,18 +120,18 @@ def test_slip_target_range_is_closed_at_0_for_none_and_at_the_maximum(sawyer_cfg
     target), the bound itself is taken, anything above it is implausible (RANGE_ERROR);
     the counter goes on either way."""
     st = ControllerStation(Setup(proto))
-    drv = proto.driver.frame_id
+    drv = proto.driver_message.frame_id
     stats = st.driver_check.stats
 
     def request(target, counter):
         return taken(st, drv, VehicleFrames(proto).encode_driver(100.0, target, True, counter))
 
     assert request(0.2, 0) and request(SLIP_TARGET_MAX, 1) and not raised(st, RANGE_ERROR)
-    assert st.driver_check.values[proto.target.index] == SLIP_TARGET_MAX
+    assert st.driver_check.values[proto.inputs.slip_target.index] == SLIP_TARGET_MAX
     assert request(0.0, 2) and not raised(st, RANGE_ERROR)
-    assert st.driver_check.values[proto.target.index] == 0.0
+    assert st.driver_check.values[proto.inputs.slip_target.index] == 0.0
     assert not request(0.95, 3) and raised(st, RANGE_ERROR) and stats.range_errors == 1
     assert not request(1.0, 4) and stats.range_errors == 2
     assert request(0.1, 5)  # counters 3 and 4 were taken: in sequence
     assert stats.counter_repeated == stats.counter_jumps == 0
-    assert st.driver_check.values[proto.target.index] == pytest.approx(0.1)
+    assert st.driver_check.values[proto.inputs.slip_target.index] == pytest.approx(0.1)

@@ -101,7 +101,7 @@ class Harness:
         self, cycles: int, inject: Inject | None = None, k0: int = K0, until: int | None = None
     ) -> Harness:
         p, st, vs = self.p, self.st, self.vs
-        tq_id = p.torque.frame_id
+        tq_id = p.torque_message.frame_id
         for k in range(cycles):
             frames = vs.sensor_frames()
             original = dict(frames)
@@ -160,11 +160,11 @@ def wheel_id(i):
 
 
 def accel_id(p):
-    return p.accel.frame_id
+    return p.accel_message.frame_id
 
 
 def driver_id(p):
-    return p.driver.frame_id
+    return p.driver_message.frame_id
 
 
 def all_sensors(h, k, frames):
@@ -192,7 +192,7 @@ def truncate(i):
 
 def load_stuck(i):
     def inject(h, k, frames):
-        mc = h.p.wheels[i]
+        mc = h.p.wheel_messages[i]
         out = []
         for cid, d in frames:
             if cid == mc.frame_id:
@@ -207,7 +207,7 @@ def load_stuck(i):
 
 def load_offset(i, counts):
     def inject(h, k, frames):
-        mc = h.p.wheels[i]
+        mc = h.p.wheel_messages[i]
         out = []
         for cid, d in frames:
             if cid == mc.frame_id:
@@ -240,7 +240,7 @@ def signal(msg_of, **changes):
 
 
 def tx_conflict(h, k, frames):
-    return [(h.p.torque.frame_id, bytes(8)), *frames]
+    return [(h.p.torque_message.frame_id, bytes(8)), *frames]
 
 
 def bus_error(h, k, frames):
@@ -375,7 +375,7 @@ FAULTS = [
     ),
     Fault(
         "ACC_X implausible (valid CRC)",
-        signal(lambda p: p.accel, ACC_X=25.0),
+        signal(lambda p: p.accel_message, ACC_X=25.0),
         K0 + 20,
         {RANGE_ERROR: 0, ACCEL_LOST: NT},
         {RANGE_ERROR: WINDOW, ACCEL_LOST: WINDOW},
@@ -399,7 +399,7 @@ FAULTS = [
     ),
     Fault(
         "TORQUE_DEMAND above torque_max",
-        signal(lambda p: p.driver, TORQUE_DEMAND=520.0),
+        signal(lambda p: p.driver_message, TORQUE_DEMAND=520.0),
         K0 + 40,
         {RANGE_ERROR: 0, DRIVER_LOST: 5},
         {RANGE_ERROR: (R - 5, R - 5), DRIVER_LOST: WINDOW},
@@ -407,7 +407,7 @@ FAULTS = [
     ),
     Fault(
         "SLIP_TARGET 0.95",
-        signal(lambda p: p.driver, SLIP_TARGET=0.95),
+        signal(lambda p: p.driver_message, SLIP_TARGET=0.95),
         K0 + 40,
         {RANGE_ERROR: 0, DRIVER_LOST: 5},
         {DRIVER_LOST: WINDOW},
@@ -415,7 +415,7 @@ FAULTS = [
     ),
     Fault(
         "SLIP_TARGET 1.0",  # 0 is no request (the core's own target), not a fault
-        signal(lambda p: p.driver, SLIP_TARGET=1.0),
+        signal(lambda p: p.driver_message, SLIP_TARGET=1.0),
         K0 + 40,
         {RANGE_ERROR: 0, DRIVER_LOST: 5},
         {DRIVER_LOST: WINDOW},
@@ -751,7 +751,7 @@ def test_station_frames_obey_output_rule(events, sawyer_cfg, saw_proto, fuzz_too
     p = saw_proto
     st = ControllerStation(Setup(p))
     chk = fuzz_tool.OutputChecker(st)
-    msgs = [*p.wheels, p.accel, p.driver]
+    msgs = [*p.wheel_messages, p.accel_message, p.driver_message]
     counters = [0] * 6
     angle, cycle = [0.0] * 4, 0
     demand = (300.0, 0.2, True)
@@ -769,7 +769,10 @@ def test_station_frames_obey_output_rule(events, sawyer_cfg, saw_proto, fuzz_too
         if kind == "cycle":
             _, speeds, lost, ax, bad_wheel = ev
             if cycle % 5 == 0:
-                feed(p.driver.frame_id, VehicleFrames(p).encode_driver(*demand, next_counter(5)))
+                feed(
+                    p.driver_message.frame_id,
+                    VehicleFrames(p).encode_driver(*demand, next_counter(5)),
+                )
             for i in range(4):
                 angle[i] += speeds[i] * 0.001
                 load = math.floor(angle[i] * 2**20 / two_pi) + (12345 if i == bad_wheel else 0)
@@ -780,11 +783,16 @@ def test_station_frames_obey_output_rule(events, sawyer_cfg, saw_proto, fuzz_too
                 if not lost >> i & 1:
                     feed(p.wheel_ids[i], data)
             if not lost >> 4 & 1:
-                feed(p.accel.frame_id, VehicleFrames(p).encode_accel(ax, 0.0, 0.0, next_counter(4)))
+                feed(
+                    p.accel_message.frame_id,
+                    VehicleFrames(p).encode_accel(ax, 0.0, 0.0, next_counter(4)),
+                )
             cycle += 1
         elif kind == "driver":
             demand = ev[1:]
-            feed(p.driver.frame_id, VehicleFrames(p).encode_driver(*demand, next_counter(5)))
+            feed(
+                p.driver_message.frame_id, VehicleFrames(p).encode_driver(*demand, next_counter(5))
+            )
         elif kind == "raw":
             feed(ev[1], ev[2])
         elif kind == "e2e":  # random values with a valid CRC and a random counter
@@ -801,7 +809,7 @@ def test_station_frames_obey_output_rule(events, sawyer_cfg, saw_proto, fuzz_too
         elif kind == "bus":
             st.inputs_lost()
         else:
-            feed(p.torque.frame_id, bytes(8))
+            feed(p.torque_message.frame_id, bytes(8))
     assert not chk.violations, chk.violations
 
 
@@ -875,9 +883,9 @@ class Rig:
             while self.seen < len(self.sent):
                 msg = self.sent[self.seen]
                 self.seen += 1
-                if msg.arbitration_id == self.p.status.frame_id:
-                    self.faults = self.p.status.decode_dict(bytes(msg.data))["FAULTS"]
-                if msg.arbitration_id == self.p.torque.frame_id:
+                if msg.arbitration_id == self.p.status_message.frame_id:
+                    self.faults = self.p.status_message.decode_dict(bytes(msg.data))["FAULTS"]
+                if msg.arbitration_id == self.p.torque_message.frame_id:
                     return msg
             time.sleep(0.0005)
         return None
@@ -930,14 +938,14 @@ def test_interface_down_reconnects_with_backoff_and_restarts_from_zero(rig_cfg):
         assert rig.fail["recv_calls"] - calls_before <= 2  # no busy loop while down
         assert [ok for _, ok in rig.node.reopen_attempts] == [False, False, False, True]
         # a best-effort zero torque went out as the fault was seen
-        zero = [m for m in rig.sent[n_sent:] if m.arbitration_id == rig.p.torque.frame_id]
+        zero = [m for m in rig.sent[n_sent:] if m.arbitration_id == rig.p.torque_message.frame_id]
         assert zero and torque_command(rig.p, bytes(zero[0].data))[:2] == (
             [0.0] * 4,
             MODE_SAFE_STOP,
         )
         # after the reopen: the accelerometer is still silent for 10 cycles -> zero torque
         start = len(rig.log)
-        rig.drive(10, drop=frozenset({rig.p.accel.frame_id}))
+        rig.drive(10, drop=frozenset({rig.p.accel_message.frame_id}))
         rig.drive(R + 15)
         after = rig.log[start:]
         zero_cycles = next(k for k, (t, _, _) in enumerate(after) if min(t) > 0)
@@ -1134,7 +1142,7 @@ def test_torque_min_below_minus_max_is_a_config_error(sawyer_cfg):
 def test_fault_bits_above_15_never_garble_faults(saw_proto):
     """RANGE_ERROR (bit 16) is masked out of the 16-bit FAULTS and sent in FAULTS_EXT."""
     word = 1 << RANGE_ERROR | 1 << (LOAD_ENC + 3)
-    got = saw_proto.status.decode_dict(
+    got = saw_proto.status_message.decode_dict(
         saw_proto.report_frames(math.nan, 3, word, 300, [0.0] * 4, 0)[0][1]
     )
     assert (got["FAULTS"], got["FAULTS_EXT"], got["DEADLINE_MISSES"]) == (8, 1, 255)

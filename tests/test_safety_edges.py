@@ -22,7 +22,7 @@ def fpev4(sawyer_cfg):
 
 
 def test_range_check_bounds_are_inclusive_unless_open(fpev4):
-    i = fpev4.accel.signal_index("ACC_X")
+    i = fpev4.accel_message.signal_index("ACC_X")
     rc = RangeCheck(i, -20.0, 20.0, name="ACC_X")
     assert rc.name == "ACC_X" and not rc.lo_open
     values = [0.0] * 8
@@ -35,18 +35,18 @@ def test_range_check_bounds_are_inclusive_unless_open(fpev4):
 
 
 def test_rx_check_defaults(fpev4):
-    chk = RxCheck(fpev4.wheels[0])
+    chk = RxCheck(fpev4.wheel_messages[0])
     assert chk.max_delta == 5 and chk.jump == 0 and chk.values == ()
     assert chk.period_s == pytest.approx(0.001)  # the DBC's GenMsgCycleTime
-    assert chk.i_counter == fpev4.wheels[0].signal_index("COUNTER")
-    assert RxCheck(fpev4.wheels[0], period_s=0.004).period_s == 0.004
-    guard = fpev4.guards[fpev4.wheels[0].name]
-    assert RxCheck(fpev4.wheels[0], guard=guard).decode is guard.decode
+    assert chk.i_counter == fpev4.wheel_messages[0].signal_index("COUNTER")
+    assert RxCheck(fpev4.wheel_messages[0], period_s=0.004).period_s == 0.004
+    guard = fpev4.guards[fpev4.wheel_messages[0].name]
+    assert RxCheck(fpev4.wheel_messages[0], guard=guard).decode is guard.decode
 
 
 def test_rx_counts_repeats_after_a_timeout_one_by_one(fpev4):
     p = fpev4
-    chk = RxCheck(p.wheels[0], max_delta=5, period_s=0.001)
+    chk = RxCheck(p.wheel_messages[0], max_delta=5, period_s=0.001)
     data = VehicleFrames(p).encode_wheel(0, 5, 0, 3)
     _, values = chk.verify(data)
     chk.accept(values)
@@ -63,7 +63,7 @@ def test_rx_counts_repeats_after_a_timeout_one_by_one(fpev4):
 
 def test_rx_counts_jumps_refused_for_want_of_time(fpev4):
     p = fpev4
-    chk = RxCheck(p.wheels[0], max_delta=5, period_s=0.001)
+    chk = RxCheck(p.wheel_messages[0], max_delta=5, period_s=0.001)
     _, values = chk.verify(VehicleFrames(p).encode_wheel(0, 0, 0, 0), 0.0)
     chk.accept(values, 0.0)
     for _ in range(2):

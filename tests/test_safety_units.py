@@ -566,7 +566,7 @@ def fpev4(sawyer_cfg):
 def _rx(p, **kw):
     from fpev_can.canbus.rx import RxCheck
 
-    return RxCheck(p.wheels[0], max_delta=5, period_s=0.001, **kw)
+    return RxCheck(p.wheel_messages[0], max_delta=5, period_s=0.001, **kw)
 
 
 def _feed(chk, p, counter, load=0, t=None):
@@ -657,7 +657,7 @@ def test_rx_a_range_refused_frame_still_advances_the_counter(fpev4, sawyer_cfg):
     from fpev_can.canbus.rx import RX_COUNTER, RX_OK, RX_RANGE, RangeCheck, RxCheck
 
     p = fpev4
-    mc = p.accel
+    mc = p.accel_message
     i = mc.signal_index("ACC_X")
     chk = RxCheck(mc, (RangeCheck(i, -20.0, 20.0),), max_delta=5, period_s=0.001)
 

@@ -41,7 +41,7 @@ def test_shipped_profile_loads_replays_and_checks(profile, tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames_used"] > 0 and summary["cycles"] > 100
     assert summary["crc_errors"] == 0
-    if proto.reference is not None:
+    if proto.inputs.reference_speed is not None:
         assert summary["speed_ref_rmse_mps"] < 0.3
     capsys.readouterr()
     code = main(["-q", "vehicle", "check", "--vehicle", str(profile), str(log), "--no-replay"])

@@ -87,7 +87,7 @@ def torque_frames(bus, proto, start=0):
     return [
         torque_command(proto, bytes(m.data))
         for m in bus.sent[start:]
-        if m.arbitration_id == proto.torque.frame_id
+        if m.arbitration_id == proto.torque_message.frame_id
     ]
 
 
@@ -179,12 +179,12 @@ def test_stale_copy_passing_the_counter_is_caught_by_its_timestamp(sawyer_cfg, o
     the jump says were lost: it is dropped, and every genuine frame after it is taken."""
     proto = load_protocol(sawyer_cfg)
     st = ControllerStation(Setup(proto))
-    acc, fid = st.accel_check, proto.accel.frame_id
+    acc, fid = st.accel_check, proto.accel_message.frame_id
     frames = accel_frames(proto)
     for k in range(20):
         st.on_frame(fid, frames[k], 100.0 + 0.001 * k)
     st.on_frame(fid, frames[19 - old], 100.0195)  # between two genuine frames
-    assert acc.values[proto.acc_x.index] == pytest.approx(0.19)  # not taken
+    assert acc.values[proto.inputs.accel_x.index] == pytest.approx(0.19)  # not taken
     assert acc.stats.counter_wrong == 1
     before = acc.stats.accepted
     for k in range(20, 40):
@@ -192,7 +192,7 @@ def test_stale_copy_passing_the_counter_is_caught_by_its_timestamp(sawyer_cfg, o
     assert acc.stats.accepted - before == 20
     # a genuine jump (frames really lost, and the time for them passed) is still taken
     st.on_frame(fid, accel_frames(proto, 44)[43], 100.0 + 0.043)
-    assert acc.values[proto.acc_x.index] == pytest.approx(0.43) and acc.jump == 3
+    assert acc.values[proto.inputs.accel_x.index] == pytest.approx(0.43) and acc.jump == 3
 
 
 @pytest.mark.parametrize("old", [11, 12, 13, 14])
@@ -202,7 +202,7 @@ def test_stale_copy_without_timestamps_restores_the_sequence(sawyer_cfg, old):
     taken, and so is every later one (before: dropped for up to 4 cycles)."""
     proto = load_protocol(sawyer_cfg)
     st = ControllerStation(Setup(proto))
-    acc, fid = st.accel_check, proto.accel.frame_id
+    acc, fid = st.accel_check, proto.accel_message.frame_id
     frames = accel_frames(proto)
     for k in range(20):
         st.on_frame(fid, frames[k])
@@ -211,7 +211,7 @@ def test_stale_copy_without_timestamps_restores_the_sequence(sawyer_cfg, old):
     for k in range(20, 40):
         st.on_frame(fid, frames[k])
     assert acc.stats.accepted - before == 20
-    assert acc.values[proto.acc_x.index] == pytest.approx(0.39)
+    assert acc.values[proto.inputs.accel_x.index] == pytest.approx(0.39)
 
 
 def test_frame_age_on_the_host_clock_and_on_an_adapter_clock():

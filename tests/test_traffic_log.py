@@ -41,7 +41,7 @@ def test_lockstep_log_is_stamped_with_simulated_time(lockstep_log):
         t = frames.t[frames.can_id == frame_id] - LOCKSTEP_EPOCH_S
         assert len(t) == CYCLES
         np.testing.assert_allclose(t, np.arange(CYCLES) * 1e-3, atol=1e-6)
-    torque = frames.t[frames.can_id == proto.torque.frame_id] - LOCKSTEP_EPOCH_S
+    torque = frames.t[frames.can_id == proto.torque_message.frame_id] - LOCKSTEP_EPOCH_S
     # each answer half a period after its inputs (and one zero-torque frame on exit)
     np.testing.assert_allclose(torque[:CYCLES], np.arange(CYCLES) * 1e-3 + 5e-4, atol=1e-6)
     # python-can reads the same frames at the same times

@@ -11,8 +11,8 @@ def torque_command(p: Protocol, data: bytes) -> tuple[list[float], Value, int | 
     """(every wheel's torque, 0 where the frame carries none; mode; counter) of a frame
     of ``p``'s first torque message, as the inverters read it; None for a wrong length or
     checksum."""
-    assert p.torque is not None, "the profile binds no torque command"
-    dec = VehicleFrames(p).decode_torque(p.torque.frame_id, data)
+    assert bool(p.outputs.torque_messages), "the profile binds no torque command"
+    dec = VehicleFrames(p).decode_torque(p.torque_message.frame_id, data)
     if dec is None:
         return None
     torques, mode, counter = dec

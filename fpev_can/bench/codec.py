@@ -126,7 +126,11 @@ def _output_check_variants(stream: Stream, proto: Protocol, n: int) -> list[Vari
     request = min(r for r in requests if r > 0.0)  # the cap every frame is checked under
     if any(check(frames, request, False) for frames in frames_in):
         raise AssertionError("the stream's torque frames fail the output check")
-    wheel_signals = [(b.signal, b.factor) for b in proto.tq if b is not None and b.mc is tq]
+    wheel_signals = [
+        (w.torque.signal, w.torque.factor)
+        for w in proto.wheels
+        if w.torque is not None and w.torque.mc is tq
+    ]
     lo, hi = torque_window(request, proto.cfg.controller.torque_max_nm)
 
     def output_check(frames_list: list) -> None:

@@ -79,7 +79,7 @@ def time_cantools_cycle(cfg: Config, proto: Protocol, stream: Stream, passes: in
     decode_message, encode_message = db.decode_message, db.encode_message
     n = proto.n
     wheel_of = {cid: i for i, cid in enumerate(proto.wheel_ids)}
-    accel_id, driver_id = proto.accel.frame_id, proto.driver_message.frame_id
+    accel_id, driver_id = proto.accel_message.frame_id, proto.driver_message.frame_id
     tid = proto.torque_message.frame_id
     tq_names = [f"TQ_{w}" for w in WHEELS]
     clock, cpu = time.perf_counter_ns, time.thread_time_ns

@@ -106,7 +106,7 @@ def frame_timing(
     CPU or read late). With ``stalled`` (per deadline cycle: a machine stall before it),
     ``miss_causes_with_a_stall`` counts those per cause."""
     t, ids = frames.t, frames.can_id
-    first, last = t[ids == proto.wheel_ids[0]], t[ids == proto.accel.frame_id]
+    first, last = t[ids == proto.wheel_ids[0]], t[ids == proto.accel_message.frame_id]
     n = min(len(first), len(last))
     first, last = first[:n], last[:n]
     torque = t[ids == proto.torque_message.frame_id]

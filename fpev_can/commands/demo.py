@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     tr, c, v = res.trajectory, res.controller, res.vehicle
     err = tr.slip_true - tr.slip_est
     settled = tr.t >= 0.15
-    driven = [w for w, d in zip(proto.wheel_names, proto.driven, strict=True) if d]
+    driven = [w.name for w in proto.wheels if w.driven]
     plotted = proto.wheel_names.index(driven[0])  # the first driven wheel
     summary = {
         "vehicle": proto.profile.name,

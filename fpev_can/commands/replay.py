@@ -215,7 +215,7 @@ def _warn_accel(path: Path, proto, channel: str | None) -> None:
     """The acceleration signal against the wheels' own acceleration (a wheel-speed profile,
     a log file): a wrong sign or scale of ``inputs.accel_x`` is a warning naming the key.
     The file is read once more for it (:func:`fpev_can.nodes.log_check.accel_fit`)."""
-    if not path.is_file() or not proto.wheel_speed or None in proto.wheel_speed:
+    if not path.is_file() or any(w.speed is None for w in proto.wheels):
         return
     import numpy as np
 

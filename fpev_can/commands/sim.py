@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         stats = run_vehicle(station, bus, cycles=cycles, lockstep=args.lockstep, stop=stop)
     finally:
         bus.shutdown()
-    driven = [w for w, d in zip(proto.wheel_names, proto.driven, strict=True) if d]
+    driven = [w.name for w in proto.wheels if w.driven]
     summary = {"vehicle": proto.profile.name, "driven": ",".join(driven), **stats.__dict__}
     # when the cycles ran, on CLOCK_MONOTONIC (time.perf_counter on Linux), which every
     # process of the machine shares: fpev-can bench lines them up with the controller's

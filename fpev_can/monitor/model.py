@@ -40,9 +40,9 @@ from fpev_can.monitor.figures import TARGET_SOURCES, Figures, MessageFigures, Wh
 from fpev_can.nodes.events import MODE_NAMES
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.safety import fault_names
-from fpev_can.vehicles.bound import Bound
+from fpev_can.vehicles.bound import Bound, period_cycles
 from fpev_can.vehicles.integrity import FrameGuard
-from fpev_can.vehicles.profile import UNITS
+from fpev_can.vehicles.profile import UNITS, WHEEL_STATUS_OUTPUTS
 
 #: Seconds without a controller frame after which the controller counts as silent.
 SILENCE_S = 0.5
@@ -68,8 +68,8 @@ def _value_names(b: Bound | None) -> dict[int, str]:
 def _speed_unit(p: Protocol) -> str:
     """The unit of the profile's first speed in km/h or m/s (speed estimate output,
     reference speed, a wheel's surface speed), else m/s."""
-    ref = p.reference if isinstance(p.reference, Bound) else None
-    for b in (p.status_bound.get("speed_estimate"), ref, *p.wheel_speed):
+    ref = p.inputs.reference_speed if isinstance(p.inputs.reference_speed, Bound) else None
+    for b in (p.outputs.status.get("speed_estimate"), ref, *(w.speed for w in p.wheels)):
         if b is not None and b.unit in UNITS["speed"]:
             return b.unit
     return "m/s"
@@ -182,47 +182,51 @@ class MonitorModel:
         #: The estimator run here: by default when the profile has no slip outputs.
         self.estimate = (
             LiveEstimate(p, history_s)
-            if (not p.slip_bound if estimate is None else estimate)
+            if (all(w.slip is None for w in p.wheels) if estimate is None else estimate)
             else None
         )
         self._pending: tuple[list, list, list, list, list] = ([], [], [], [], [])
         messages = [
             *p.rx_messages,
-            *p.torque_msgs,
-            *p.friction_msgs,
-            *p.report_msgs,
-            *([p.reference.mc] if isinstance(p.reference, Bound) else []),
+            *p.outputs.torque_messages,
+            *p.outputs.friction_messages,
+            *p.outputs.report_messages,
+            *([p.inputs.reference_speed.mc] if isinstance(p.inputs.reference_speed, Bound) else []),
         ]
         self.tracks = {
             mc.frame_id: _Track(mc, p.guards[mc.name], self._period_s(mc))
             for mc in sorted(set(messages), key=lambda m: m.frame_id)
         }
         self.controller_ids = frozenset(p.tx_ids)
-        self._mode_names = _value_names(p.mode[0] if p.mode else None)
-        self._state_names = _value_names(p.status_bound.get("state"))
+        self._mode_names = _value_names(p.outputs.mode[0] if p.outputs.mode else None)
+        self._state_names = _value_names(p.outputs.status.get("state"))
         #: frame ID -> [(key, signal index, factor)] of the values it carries.
         self._sinks: dict[int, list[tuple[object, int, float]]] = {}
         bindings: list[tuple[object, object]] = [
-            *((("torque", i), b) for i, b in enumerate(p.tq)),
-            *(("mode", b) for b in p.mode),
-            *p.status_bound.items(),
-            *((("slip", i), b) for b, i in zip(p.slip_bound, p.slip_wheel, strict=True)),
-            *((("wheel_speed", i), b) for i, b in enumerate(p.wheel_speed)),
-            *(((name, i), b) for name, pairs in p.wheel_status.items() for i, b in pairs),
-            *((("friction", i), b) for i, b in enumerate(p.friction)),
-            ("demand", p.demand),
-            ("target", p.target),
-            ("enable", p.enable),
-            ("reference_speed", p.reference),
+            *((("torque", i), w.torque) for i, w in enumerate(p.wheels)),
+            *(("mode", b) for b in p.outputs.mode),
+            *p.outputs.status.items(),
+            *((("slip", i), w.slip) for i, w in enumerate(p.wheels)),
+            *((("wheel_speed", i), w.speed) for i, w in enumerate(p.wheels)),
+            *(
+                ((name, i), w.status.get(name))
+                for name in WHEEL_STATUS_OUTPUTS
+                for i, w in enumerate(p.wheels)
+            ),
+            *((("friction", i), w.friction) for i, w in enumerate(p.wheels)),
+            ("demand", p.inputs.driver_torque),
+            ("target", p.inputs.slip_target),
+            ("enable", p.inputs.enable),
+            ("reference_speed", p.inputs.reference_speed),
         ]
         for key, b in bindings:
             if isinstance(b, Bound):  # None: the profile does not bind it
                 self._sinks.setdefault(b.mc.frame_id, []).append((key, b.index, b.factor))
-        self._slip_ids = frozenset(b.mc.frame_id for b in p.slip_bound)
+        self._slip_ids = frozenset(w.slip.mc.frame_id for w in p.wheels if w.slip is not None)
         #: frame ID -> [(wheel, position signal index)] of the position sources.
         self._positions: dict[int, list[tuple[int, int]]] = {}
         self._speeds: list[_WheelSpeed | None] = []
-        for i, b in enumerate(p.wheel_pos):
+        for i, b in enumerate(w.position for w in p.wheels):
             if b is None:
                 self._speeds.append(None)
                 continue
@@ -232,7 +236,9 @@ class MonitorModel:
         #: (t, slip per wheel (NaN: none), slip target) of every accepted slip frame.
         self.history: deque[tuple[float, tuple[float, ...], float | None]] = deque()
         self.slip_wheels = (
-            tuple(range(p.n)) if self.estimate is not None else tuple(sorted(set(p.slip_wheel)))
+            tuple(range(p.n))
+            if self.estimate is not None
+            else tuple(i for i, w in enumerate(p.wheels) if w.slip is not None)
         )
         self._values: dict[object, float] = {}
         self.t_first: float | None = None
@@ -246,8 +252,9 @@ class MonitorModel:
 
     def _period_s(self, mc: MessageCodec) -> float | None:
         """Seconds between two frames of ``mc`` (profile rate, else GenMsgCycleTime)."""
-        cycles = self.protocol.period_cycles(mc)
-        return None if cycles is None else cycles * self.protocol.ts
+        ts = self.protocol.cfg.estimator.sample_time_s
+        cycles = period_cycles(self.protocol.profile, ts, mc)
+        return None if cycles is None else cycles * ts
 
     # ------------------------------------------------------------------ input
     def feed(
@@ -316,7 +323,7 @@ class MonitorModel:
     def _slip_target(self, i: int = 0) -> float | None:
         """Wheel i's target: the controller's status where it is bound and has come,
         else the driver's request where it is one (0: none), else the fixed target."""
-        if self.protocol.driver is None:
+        if self.protocol.inputs.driver_torque is None:
             return None  # observe only: nothing is controlled
         status = self._values.get(("slip_target", i))
         if status is not None:
@@ -327,7 +334,7 @@ class MonitorModel:
         return self.protocol.cfg.controller.slip_target
 
     def _target_source(self, i: int) -> str | None:
-        if self.protocol.driver is None:
+        if self.protocol.inputs.driver_torque is None:
             return None
         source = self._values.get(("target_source", i))
         if source is not None:
@@ -353,7 +360,7 @@ class MonitorModel:
         word = self.fault_word()
         names = tuple(fault_names(word)) if word is not None else ()
         mode, state = got.get("mode"), got.get("state")
-        enable = got.get("enable", None if self.protocol.driver is None else 1.0)
+        enable = got.get("enable", None if self.protocol.inputs.driver_torque is None else 1.0)
         misses = got.get("deadline_misses")
         outputs = bool(self.controller_ids)
         silent = outputs and (
@@ -401,9 +408,9 @@ class MonitorModel:
     def _wheel(self, i: int, w: str, faults: tuple[str, ...]) -> WheelFigures:
         p, got = self.protocol, self._values
         position = self._speeds[i]
-        driven, commanded = p.driven[i], p.tq[i] is not None
+        driven, commanded = p.wheels[i].driven, p.wheels[i].torque is not None
         radps = position.speed() if position is not None else got.get(("wheel_speed", i))
-        bound = p.wheel_speed[i]
+        bound = p.wheels[i].speed
         speed, unit = radps, "rad/s"
         if position is None and bound is not None:  # the signal's value, in the DBC's unit
             speed, unit = None if radps is None else radps / bound.factor, bound.unit

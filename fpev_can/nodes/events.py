@@ -153,7 +153,11 @@ def fault_reasons(proto: Protocol) -> dict[int, str]:
     reasons: dict[int, str] = {}
     for i, w in enumerate(proto.wheel_names):
         bit = WHEELS.index(w)
-        pos, motor, source = proto.wheel_pos[i], proto.wheel_motor[i], proto.wheel_source[i]
+        pos, motor, source = (
+            proto.wheels[i].position,
+            proto.wheels[i].motor_position,
+            proto.wheels[i].source,
+        )
         reasons[WHEEL_LOST + bit] = (
             f"no valid {source.mc.name} frame ({source.mc.name}.{source.signal}) for {svc} "
             "of its periods; the wheel's torque ramps to 0"
@@ -169,13 +173,13 @@ def fault_reasons(proto: Protocol) -> dict[int, str]:
                 f"encoder {pos.mc.name}.{pos.signal} gave an impossible sample or was lost; "
                 "its load side is not trusted until it is back"
             )
-    acc = proto.acc_x
+    acc = proto.inputs.accel_x
     reasons[ACCEL_LOST] = (
         f"no valid {acc.mc.name} frame ({acc.mc.name}.{acc.signal}); resistance estimate held, "
         "torque ramps to 0 after service.accel_hold_max_s"
     )
-    if proto.demand is not None:
-        d = proto.demand
+    if proto.inputs.driver_torque is not None:
+        d = proto.inputs.driver_torque
         reasons[DRIVER_LOST] = (
             f"no valid {d.mc.name} frame ({d.mc.name}.{d.signal}) within "
             "service.driver_timeout_s; zero torque on every wheel"

@@ -86,11 +86,11 @@ def wheel_speeds(p: Protocol, frames: Frames) -> list[tuple[np.ndarray, np.ndarr
     position unwrapped (modulo 2^n) and differenced over 20 ms. None if a wheel has no
     frame (or fewer than 10)."""
     out = []
-    for i, source in enumerate(p.wheel_source):
+    for i, source in enumerate(w.source for w in p.wheels):
         t, v = _series(p, frames, source)
         if len(t) < 10:
             return None
-        if p.wheel_speed[i] is None:  # a position in counts
+        if p.wheels[i].speed is None:  # a position in counts
             modulus = float(1 << source.mc.message.get_signal_by_name(source.signal).length)
             angle = np.unwrap(v, period=modulus) * (2 * np.pi / modulus)
             h = 0.01
@@ -112,7 +112,7 @@ def accel_fit(
     if found is None:
         return None
     speeds = found
-    ta, ax = _series(p, frames, p.acc_x)
+    ta, ax = _series(p, frames, p.inputs.accel_x)
     if len(ta) < 10 or any(len(t) < 10 for t, _ in speeds):
         return None
     lo = max(*(t[0] for t, _ in speeds), ta[0]) + window_s
@@ -137,11 +137,11 @@ def accel_fit(
 def check_log(p: Protocol, frames: Frames) -> LogCheck:
     """Presence, rates and gaps of the bound messages; the acceleration, reference and
     wheels against each other (wheel speeds, or positions differenced)."""
-    bound = [*p.wheel_source, p.acc_x]
-    if p.reference is not None:
-        bound.append(p.reference)
-    if p.demand is not None:
-        bound.append(p.demand)
+    bound = [*(w.source for w in p.wheels), p.inputs.accel_x]
+    if p.inputs.reference_speed is not None:
+        bound.append(p.inputs.reference_speed)
+    if p.inputs.driver_torque is not None:
+        bound.append(p.inputs.driver_torque)
     mcs = list(dict.fromkeys(b.mc for b in bound))
     result = LogCheck([])
     duration = float(frames.t[-1] - frames.t[0]) if len(frames.t) > 1 else 0.0
@@ -189,8 +189,8 @@ def _compare_speeds(p: Protocol, frames: Frames, result: LogCheck) -> None:
             if moving.any():
                 for w, row in zip(p.wheel_names, v, strict=True):
                     result.wheel_ratios[w] = float(np.sum(row[moving]) / np.sum(mean[moving]))
-                if p.reference is not None:
-                    tr, ref = _series(p, frames, p.reference)
+                if p.inputs.reference_speed is not None:
+                    tr, ref = _series(p, frames, p.inputs.reference_speed)
                     if len(tr) > 1:
                         at_ref = np.interp(tr, grid, mean)
                         ok = at_ref > 1.0

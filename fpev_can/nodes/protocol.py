@@ -32,10 +32,15 @@ from fpev_can.canbus.tx_check import (
     TorqueOutputCheck,
 )
 from fpev_can.config import Config
-from fpev_can.errors import DbcError
 from fpev_can.nodes.dbc_checks import check_frames
-from fpev_can.vehicles.bound import BindingError, Bound, Frame, TxMessage, resolve_binding
-from fpev_can.vehicles.integrity import FrameGuard
+from fpev_can.vehicles.bound import (
+    Bound,
+    Frame,
+    TxMessage,
+    bind_vehicle,
+    binding_error,
+    period_cycles,
+)
 from fpev_can.vehicles.profile import (
     WHEEL_STATUS_OUTPUTS,
     Binding,
@@ -79,7 +84,9 @@ def _bound_messages(p: VehicleProfile, wheels: tuple[str, ...]) -> list[str]:
 
 
 class Protocol:
-    """Message codecs, guards and signal positions of one profile on one DBC."""
+    """The controller's frames of one profile bound on one DBC (:attr:`wheels`,
+    :attr:`inputs`, :attr:`outputs`: the records of
+    :func:`~fpev_can.vehicles.bound.bind_vehicle`), checked at start-up."""
 
     output_check: TorqueOutputCheck
 
@@ -101,207 +108,41 @@ class Protocol:
                 f"the configuration's vehicle.wheels is {n}, the profile "
                 f"has {len(p.wheels)} wheels",
             )
+        #: The names of the wheels in use: the profile's first ``vehicle.wheels``.
         self.wheel_names = p.wheels[:n]
-        self.driven = [w in p.driven for w in self.wheel_names]
-        if not any(self.driven):
+        if not any(w in p.driven for w in self.wheel_names):
             self.fail("driven", f"none of the wheels in use ({list(self.wheel_names)}) is driven")
-        self.guards: dict[str, FrameGuard] = {}
-        self.ts = cfg.estimator.sample_time_s
         check_frames(codec, _bound_messages(p, self.wheel_names), source)
         for name in p.messages:
             if name not in self.codec:
                 self.fail(f"messages.{name}", f"missing message {name}")
-        self._bind_inputs(p)
-        self._bind_outputs(p)
-        #: Control cycles between two frames of each message received or sent: its
-        #: :meth:`period_cycles`, every cycle where neither the profile nor the DBC says.
-        self.periods: dict[int, int] = {
-            mc.frame_id: self.period_cycles(mc) or 1
-            for mc in (*self.rx_messages, *(tx.mc for tx in self.tx.values()))
-        }
+        bound = bind_vehicle(codec, p, cfg, profile_source, source)
+        #: Per wheel in use: its sources and outputs.
+        self.wheels = bound.wheels
+        #: The car's inputs and outputs besides the wheels'.
+        self.inputs, self.outputs = bound.inputs, bound.outputs
+        #: Each bound message's guard, by message name.
+        self.guards = bound.guards
+        #: Control cycles between two frames of each message received or sent
+        #: (:func:`~fpev_can.vehicles.bound.period_cycles`, else every cycle).
+        self.periods = bound.periods
+        self.rx_messages = list(bound.rx_messages)
+        self.rx_ids = [mc.frame_id for mc in self.rx_messages]
+        #: Per wheel: the message its motion comes from, and that message's ID.
+        self.wheel_messages = [w.source.mc for w in self.wheels]
+        self.wheel_ids = [mc.frame_id for mc in self.wheel_messages]
+        #: The acceleration message.
+        self.accel_message = self.inputs.accel_x.mc
         #: The sensor messages that come every cycle: a cycle waits for them.
         self.sensor_ids = list(
             dict.fromkeys(
-                mc.frame_id for mc in (*self.wheels, self.accel) if self.periods[mc.frame_id] == 1
+                mc.frame_id
+                for mc in (*self.wheel_messages, self.accel_message)
+                if self.periods[mc.frame_id] == 1
             )
         )
-        check_protocol(self, cfg)
-        #: The output rule on the bytes of every torque frame (a reader of its own).
-        self.output_check = output_check(self)
-        check_encoding(self, cfg)
-
-    # ------------------------------------------------------------------ building
-    def fail(self, key: str, msg: str) -> NoReturn:
-        """Raise :class:`DbcError` naming the profile file and key, then the DBC file."""
-        raise DbcError(f"{self.profile_source}: {key}: {msg} (DBC: {self.source})")
-
-    def bind(self, key: str, b: Binding, quantity: str) -> Bound:
-        """Resolve one binding (:func:`~fpev_can.vehicles.bound.resolve_binding`) and build
-        its message's guard."""
-        try:
-            bound = resolve_binding(self.codec, key, b, quantity, self.cfg.vehicle.tire_radius_m)
-        except BindingError as exc:
-            self.fail(exc.key, exc.reason)
-        self.guard(bound.mc)
-        return bound
-
-    def bind_optional(self, key: str, b: Binding | None, quantity: str) -> Bound | None:
-        """:meth:`bind` for a binding the profile may leave out (None stays None)."""
-        return None if b is None else self.bind(key, b, quantity)
-
-    def guard(self, mc: MessageCodec) -> FrameGuard:
-        """The message's guard, built once from its profile entry."""
-        if mc.name not in self.guards:
-            key, spec = self.profile.spec(mc.name)
-            try:
-                self.guards[mc.name] = FrameGuard(mc, spec.checker, spec.checksum, spec.counter)
-            except DbcError as exc:
-                self.fail(key, str(exc))
-        return self.guards[mc.name]
-
-    def period_cycles(self, mc: MessageCodec) -> int | None:
-        """Control cycles between two frames of ``mc`` (profile rate_hz, else
-        GenMsgCycleTime), or None if neither says."""
-        rate = self.profile.spec(mc.name)[1].rate_hz
-        period_s = 1.0 / rate if rate else (mc.cycle_time_ms or 0) * 1e-3
-        return max(1, round(period_s / self.ts)) if period_s else None
-
-    def _bind_inputs(self, p: VehicleProfile) -> None:
-        ins = p.inputs
-        self.wheel_pos: list[Bound | None] = []
-        self.wheel_motor: list[Bound | None] = []
-        self.wheel_speed: list[Bound | None] = []
-        self.wheel_cutoff_hz: list[float] = []
-        #: Per wheel: the bound its motion comes from (the position, else the speed).
-        self.wheel_source: list[Bound] = []
-        for w in self.wheel_names:
-            src, key = ins.wheels[w], f"inputs.wheels.{w}"
-            pos = self.bind_optional(f"{key}.position", src.position, "position")
-            spd = self.bind_optional(f"{key}.speed", src.speed, "wheel_speed")
-            self.wheel_pos.append(pos)
-            self.wheel_motor.append(
-                self.bind_optional(f"{key}.motor_position", src.motor_position, "position")
-            )
-            self.wheel_speed.append(spd)
-            self.wheel_cutoff_hz.append(src.cutoff_hz or self.cfg.estimator.cutoff_hz)
-            source = pos if pos is not None else spd
-            if source is None:
-                self.fail(key, "give exactly one of position or speed")
-            self.wheel_source.append(source)
-        self.wheels = [b.mc for b in self.wheel_source]
-        if ins.accel_x is None:
-            self.fail("inputs.accel_x", "required (message and signal)")
-        self.acc_x = self.bind("inputs.accel_x", ins.accel_x, "acceleration")
-        self.accel = self.acc_x.mc
-        self.acc_extra = [
-            self.bind(f"inputs.{k}", b, q)
-            for k, b, q in (
-                ("accel_y", ins.accel_y, "acceleration"),
-                ("yaw_rate", ins.yaw_rate, "yaw_rate"),
-            )
-            if b is not None
-        ]
-        self.demand = self.bind_optional("inputs.driver_torque", ins.driver_torque, "torque")
-        #: The driver request message; None for an observe-only profile.
-        self.driver = self.demand.mc if self.demand is not None else None
-        self.target = self.bind_optional("inputs.slip_target", ins.slip_target, "ratio")
-        self.enable = self.bind_optional("inputs.enable", ins.enable, "count")
-        for b in (self.target, self.enable):
-            if b is not None and b.mc is not self.driver:
-                where = (
-                    self.driver.name
-                    if self.driver is not None
-                    else "(none: the profile binds no inputs.driver_torque)"
-                )
-                self.fail(b.key, f"must be in the driver torque's message {where}, not {b.mc.name}")
-        self.reference = self.bind_optional("inputs.reference_speed", ins.reference_speed, "speed")
-        self._bind_brake_inputs(p)
-        rx = list(
-            dict.fromkeys(
-                [
-                    *self.wheels,
-                    self.accel,
-                    *(mc for mc in (self.driver, self.brake, self.regen_msg) if mc is not None),
-                ]
-            )
-        )
-        self.rx_messages = rx
-        self.rx_ids = [mc.frame_id for mc in rx]
-        self.wheel_ids = [mc.frame_id for mc in self.wheels]
-
-    def _bind_brake_inputs(self, p: VehicleProfile) -> None:
-        """The brake request (torque and/or deceleration, its braking target: one
-        message, :attr:`brake`) and the regenerative limit (:attr:`regen_msg`)."""
-        ins = p.inputs
-        self.brake_torque = self.bind_optional("inputs.brake_torque", ins.brake_torque, "torque")
-        self.brake_decel = self.bind_optional("inputs.brake_decel", ins.brake_decel, "acceleration")
-        self.brake_target = self.bind_optional(
-            "inputs.brake_slip_target", ins.brake_slip_target, "ratio"
-        )
-        request = self.brake_torque or self.brake_decel
-        #: The brake request message; None: the profile binds none.
-        self.brake = request.mc if request is not None else None
-        if self.brake is not None and self.brake is self.driver:
-            self.fail(
-                request.key if request is not None else "inputs",
-                f"the brake request must have its own message, not the driver torque's "
-                f"{self.brake.name} (its loss has a reaction of its own)",
-            )
-        self.regen = self.bind_optional("inputs.regen_limit", ins.regen_limit, "torque")
-        #: The regenerative limit's message; None: the profile binds none.
-        self.regen_msg = self.regen.mc if self.regen is not None else None
-        if self.regen_msg is not None and self.regen_msg in (self.driver, self.brake):
-            self.fail(
-                "inputs.regen_limit",
-                f"the regenerative limit must have its own message, not {self.regen_msg.name}",
-            )
-
-    def _bind_outputs(self, p: VehicleProfile) -> None:
-        outs = p.outputs
-        self.tq: list[Bound | None] = [
-            self.bind(f"outputs.torque.{w}", outs.torque[w], "torque")
-            if drv and w in outs.torque
-            else None
-            for w, drv in zip(self.wheel_names, self.driven, strict=False)
-        ]
-        self.mode = [self.bind(f"outputs.mode[{i}]", b, "count") for i, b in enumerate(outs.mode)]
-        self.torque_msgs = list(dict.fromkeys(b.mc for b in self.tq if b is not None))
-        #: The (first) torque message; None for an observe-only profile.
-        self.torque = self.torque_msgs[0] if self.torque_msgs else None
-        status = {
-            name: getattr(outs, name)
-            for name in ("speed_estimate", "state", "faults", "faults_ext", "deadline_misses")
-        }
-        self.status_bound = {
-            name: self.bind(f"outputs.{name}", b, "speed" if name == "speed_estimate" else "count")
-            for name, b in status.items()
-            if b is not None
-        }
-        self.slip_bound = [
-            self.bind(f"outputs.slip.{w}", outs.slip[w], "ratio")
-            for w in self.wheel_names
-            if w in outs.slip
-        ]
-        self.slip_wheel = [self.wheel_names.index(w) for w in self.wheel_names if w in outs.slip]
-        #: Per wheel status output (WHEEL_STATUS_OUTPUTS): [(wheel, bound)] of the wheels.
-        self.wheel_status: dict[str, list[tuple[int, Bound]]] = {
-            name: [
-                (i, self.bind(f"outputs.{name}.{w}", getattr(outs, name)[w], quantity))
-                for i, w in enumerate(self.wheel_names)
-                if w in getattr(outs, name)
-            ]
-            for name, quantity in zip(
-                WHEEL_STATUS_OUTPUTS, ("ratio", "count", "ratio", "ratio"), strict=True
-            )
-        }
-        self._bind_friction(outs.friction)
-        report = [
-            *self.status_bound.values(),
-            *self.slip_bound,
-            *(b for pairs in self.wheel_status.values() for _, b in pairs),
-        ]
-        self.report_msgs = list(dict.fromkeys(b.mc for b in report))
-        tx = [*self.torque_msgs, *self.friction_msgs, *self.report_msgs]
+        outs = self.outputs
+        tx = [*outs.torque_messages, *outs.friction_messages, *outs.report_messages]
         self.tx = {mc.frame_id: TxMessage(mc, self.guards[mc.name]) for mc in tx}
         self.tx_ids = list(self.tx)
         #: Per torque message: (tx, [(wheel, signal index, factor)], [mode signal indices]).
@@ -309,58 +150,58 @@ class Protocol:
             (
                 self.tx[mc.frame_id],
                 [
-                    (i, b.index, b.factor)
-                    for i, b in enumerate(self.tq)
-                    if b is not None and b.mc is mc
+                    (i, w.torque.index, w.torque.factor)
+                    for i, w in enumerate(self.wheels)
+                    if w.torque is not None and w.torque.mc is mc
                 ],
-                [b.index for b in self.mode if b.mc is mc],
+                [b.index for b in outs.mode if b.mc is mc],
             )
-            for mc in self.torque_msgs
+            for mc in outs.torque_messages
         ]
-        self.status = self.status_bound["state"].mc if "state" in self.status_bound else None
-        self.slip = self.slip_bound[0].mc if self.slip_bound else None
+        check_protocol(self, cfg)
+        #: The output rule on the bytes of every torque frame (a reader of its own).
+        self.output_check = output_check(self)
+        check_encoding(self, cfg)
 
-    def _bind_friction(self, friction: dict[str, Binding]) -> None:
-        """The friction brake requests: per wheel its bound (None: not bound), and the
-        messages."""
-        self.friction: list[Bound | None] = [
-            self.bind(f"outputs.friction.{w}", friction[w], "torque") if w in friction else None
-            for w in self.wheel_names
-        ]
-        self.friction_msgs = list(dict.fromkeys(b.mc for b in self.friction if b is not None))
+    def fail(self, key: str, msg: str) -> NoReturn:
+        """Raise :class:`DbcError` naming the profile file and key, then the DBC file."""
+        raise binding_error(self.profile_source, self.source, key, msg)
 
     # ------------------------------------------------------------------ required messages
     @property
     def torque_message(self) -> MessageCodec:
         """The (first) torque command message; :class:`DbcError` for an observe-only
         profile (one that binds no ``outputs.torque``)."""
-        if self.torque is None:
+        if not self.outputs.torque_messages:
             self.fail("outputs.torque", "the profile binds no torque command (observe only)")
-        return self.torque
+        return self.outputs.torque_messages[0]
 
     @property
     def driver_message(self) -> MessageCodec:
         """The driver request message; :class:`DbcError` if the profile binds no
         ``inputs.driver_torque``."""
-        if self.driver is None:
+        demand = self.inputs.driver_torque
+        if demand is None:
             self.fail("inputs.driver_torque", "the profile binds no driver request")
-        return self.driver
+        return demand.mc
 
     @property
     def status_message(self) -> MessageCodec:
         """The status message (the one with ``outputs.state``); :class:`DbcError` if the
         profile binds no state."""
-        if self.status is None:
+        state = self.outputs.status.get("state")
+        if state is None:
             self.fail("outputs.state", "the profile binds no controller state")
-        return self.status
+        return state.mc
 
     @property
     def slip_message(self) -> MessageCodec:
         """The (first) slip estimate message; :class:`DbcError` if the profile binds no
         ``outputs.slip``."""
-        if self.slip is None:
+        slips = [w.slip for w in self.wheels if w.slip is not None]
+        if not slips:
             self.fail("outputs.slip", "the profile binds no slip estimate")
-        return self.slip
+        return slips[0].mc
 
     # ------------------------------------------------------------------ the controller's frames
     def torque_frames(self, torques: list[float], mode: int, counter: int) -> list[Frame]:
@@ -399,16 +240,22 @@ class Protocol:
             "faults_ext": faults >> 16,
             "deadline_misses": min(misses, 255),
         }
-        fields: dict[int, list[tuple[int, float]]] = {mc.frame_id: [] for mc in self.report_msgs}
-        for name, b in self.status_bound.items():
+        fields: dict[int, list[tuple[int, float]]] = {
+            mc.frame_id: [] for mc in self.outputs.report_messages
+        }
+        for name, b in self.outputs.status.items():
             fields[b.mc.frame_id].append((b.index, values[name] / b.factor))
-        for b, i in zip(self.slip_bound, self.slip_wheel, strict=False):
-            fields[b.mc.frame_id].append((b.index, slips[i] / b.factor))
+        for i, w in enumerate(self.wheels):
+            sb = w.slip
+            if sb is not None:
+                fields[sb.mc.frame_id].append((sb.index, slips[i] / sb.factor))
         if wheel_status is not None:
-            for name, pairs in self.wheel_status.items():
+            for name in WHEEL_STATUS_OUTPUTS:
                 got = wheel_status[name]
-                for i, b in pairs:
-                    fields[b.mc.frame_id].append((b.index, got[i] / b.factor))
+                for i, w in enumerate(self.wheels):
+                    ws = w.status.get(name)
+                    if ws is not None:
+                        fields[ws.mc.frame_id].append((ws.index, got[i] / ws.factor))
         if due is None:
             return [(fid, self.tx[fid].encode(f, counter)) for fid, f in fields.items()]
         return [(fid, self.tx[fid].encode(f, due[fid])) for fid, f in fields.items() if fid in due]
@@ -419,7 +266,8 @@ class Protocol:
         [0, brake.friction_torque_max_nm]; NaN is sent as 0."""
         fmax = self.cfg.brake.friction_torque_max_nm
         fields: dict[int, list[tuple[int, float]]] = {fid: [] for fid in counters}
-        for i, b in enumerate(self.friction):
+        for i, w in enumerate(self.wheels):
+            b = w.friction
             if b is not None and b.mc.frame_id in fields:
                 f = friction[i]
                 f = 0.0 if not f > 0.0 else fmax if f > fmax else f
@@ -493,8 +341,8 @@ def _covers(
 def _check_positions(p: Protocol, cfg: Config) -> None:
     enc = cfg.encoders
     for bound, bits, key in (
-        (p.wheel_pos, enc.load_bits, "encoders.load_bits"),
-        (p.wheel_motor, enc.motor_bits, "encoders.motor_bits"),
+        ([w.position for w in p.wheels], enc.load_bits, "encoders.load_bits"),
+        ([w.motor_position for w in p.wheels], enc.motor_bits, "encoders.motor_bits"),
     ):
         for b in bound:
             if b is None:
@@ -516,7 +364,7 @@ def _check_positions(p: Protocol, cfg: Config) -> None:
 def _check_ranges(p: Protocol, cfg: Config) -> None:
     ctl, svc, ts = cfg.controller, cfg.service, cfg.estimator.sample_time_s
     tmax, step = ctl.torque_max_nm, ctl.torque_rate_max_nm_per_s * ts
-    for b in p.tq:
+    for b in (w.torque for w in p.wheels):
         if b is None:
             continue
         _covers(
@@ -533,36 +381,40 @@ def _check_ranges(p: Protocol, cfg: Config) -> None:
                 f"{_name(b)} scale {_step(b):g} Nm is coarser than one cycle's rate "
                 f"limit ({step:g} Nm, controller.torque_rate_max_nm_per_s)",
             )
-    if p.demand is not None:
+    if p.inputs.driver_torque is not None:
         _covers(
             p,
-            p.demand,
+            p.inputs.driver_torque,
             0.0,
             tmax,
             " Nm",
             f"controller.torque_max_nm is {tmax:g}: the driver could not request it",
         )
-    if p.target is not None and p.target.factor <= 0:
-        p.fail(p.target.key, f"{_name(p.target)}: the slip target's scale must be positive")
-    if p.target is not None:
+    if p.inputs.slip_target is not None and p.inputs.slip_target.factor <= 0:
+        p.fail(
+            p.inputs.slip_target.key,
+            f"{_name(p.inputs.slip_target)}: the slip target's scale must be positive",
+        )
+    if p.inputs.slip_target is not None:
         _covers(
             p,
-            p.target,
+            p.inputs.slip_target,
             ctl.slip_target,
             ctl.slip_target,
             "",
             f"controller.slip_target is {ctl.slip_target:g}",
         )
     _check_braking_ranges(p, cfg)
-    for b in ([p.target] if p.target is not None else []) + p.slip_bound:
+    slips = [w.slip for w in p.wheels if w.slip is not None]
+    for b in ([p.inputs.slip_target] if p.inputs.slip_target is not None else []) + slips:
         if _step(b) > 0.01:
             p.fail(b.key, f"{_name(b)} scale {_step(b):g} is coarser than 0.01 of slip")
-    for b in p.slip_bound:
+    for b in slips:
         _covers(p, b, -1.0, 1.0, "", "slip ratio estimates span -1 to 1")
     amax = svc.accel_max_mps2
     _covers(
         p,
-        p.acc_x,
+        p.inputs.accel_x,
         -amax,
         amax,
         " m/s^2",
@@ -570,10 +422,10 @@ def _check_ranges(p: Protocol, cfg: Config) -> None:
         "implausible readings would saturate into the plausible range",
         received=True,
     )
-    for b in [*p.mode, p.status_bound.get("state")]:
+    for b in [*p.outputs.mode, p.outputs.status.get("state")]:
         if b is not None and _range(b)[1] < 4:
             p.fail(b.key, f"{_name(b)} cannot hold the modes 0..4 (up to {_range(b)[1]:g})")
-    faults = p.status_bound.get("faults")
+    faults = p.outputs.status.get("faults")
     if faults is not None:
         bits = faults.mc.message.get_signal_by_name(faults.signal).length
         if bits < 16:
@@ -582,14 +434,15 @@ def _check_ranges(p: Protocol, cfg: Config) -> None:
 
 def _check_braking_ranges(p: Protocol, cfg: Config) -> None:
     """The braking target's sign, the friction brake outputs' reach."""
-    if p.brake_target is not None and p.brake_target.factor <= 0:
+    target = p.inputs.brake_slip_target
+    if target is not None and target.factor <= 0:
         p.fail(
-            p.brake_target.key,
-            f"{_name(p.brake_target)}: the braking slip target's scale must be positive "
+            target.key,
+            f"{_name(target)}: the braking slip target's scale must be positive "
             "(the target is negative)",
         )
     fmax = cfg.brake.friction_torque_max_nm
-    for b in p.friction:
+    for b in (w.friction for w in p.wheels):
         if b is not None:
             _covers(
                 p,
@@ -603,8 +456,8 @@ def _check_braking_ranges(p: Protocol, cfg: Config) -> None:
 
 def _check_rates(p: Protocol, cfg: Config) -> None:
     svc, ts = cfg.service, cfg.estimator.sample_time_s
-    demand = p.demand  # the driver request message is demand.mc
-    drv_cycles = p.period_cycles(demand.mc) if demand is not None else None
+    demand = p.inputs.driver_torque  # the driver request message is demand.mc
+    drv_cycles = period_cycles(p.profile, ts, demand.mc) if demand is not None else None
     if demand is not None and drv_cycles and drv_cycles * ts >= svc.driver_timeout_s:
         p.fail(
             demand.key,
@@ -614,15 +467,15 @@ def _check_rates(p: Protocol, cfg: Config) -> None:
         )
     src = p.profile.inputs.wheels
     for i, w in enumerate(p.wheel_names):
-        b = p.wheel_source[i]
-        cycles = p.period_cycles(b.mc)
+        b = p.wheels[i].source
+        cycles = period_cycles(p.profile, ts, b.mc)
         where = f"messages.{b.mc.name}.rate_hz"
         if cycles is None:
-            if p.wheel_speed[i] is not None:
+            if p.wheels[i].speed is not None:
                 p.fail(b.key, f"{b.mc.name} has no GenMsgCycleTime: give its rate in {where}")
             cycles = 1
         fs = 1.0 / (cycles * ts)
-        fc = p.wheel_cutoff_hz[i]
+        fc = p.wheels[i].cutoff_hz
         if fc >= fs / 2:
             given = "" if src[w].cutoff_hz is not None else " (estimator.cutoff_hz, not set here)"
             p.fail(
@@ -645,26 +498,26 @@ RANGE_POINTS = 41
 
 def _bound(p: Protocol) -> list[Bound]:
     """Every binding the protocol resolved, inputs and outputs."""
+    wheels = p.wheels
     found: list[Bound | None] = [
-        *p.wheel_pos,
-        *p.wheel_motor,
-        *p.wheel_speed,
-        p.acc_x,
-        *p.acc_extra,
-        p.demand,
-        p.target,
-        p.enable,
-        p.reference,
-        *p.tq,
-        *p.mode,
-        *p.status_bound.values(),
-        *p.slip_bound,
-        p.brake_torque,
-        p.brake_decel,
-        p.brake_target,
-        p.regen,
-        *p.friction,
-        *(b for pairs in p.wheel_status.values() for _, b in pairs),
+        *(w.position for w in wheels),
+        *(w.motor_position for w in wheels),
+        *(w.speed for w in wheels),
+        *p.inputs.accel_signals,
+        p.inputs.driver_torque,
+        p.inputs.slip_target,
+        p.inputs.enable,
+        p.inputs.reference_speed,
+        *(w.torque for w in wheels),
+        *p.outputs.mode,
+        *p.outputs.status.values(),
+        *(w.slip for w in wheels),
+        p.inputs.brake_torque,
+        p.inputs.brake_decel,
+        p.inputs.brake_slip_target,
+        p.inputs.regen_limit,
+        *(w.friction for w in wheels),
+        *(w.status.get(name) for name in WHEEL_STATUS_OUTPUTS for w in wheels),
     ]
     return [b for b in found if b is not None]
 
@@ -681,10 +534,14 @@ def output_check(p: Protocol) -> TorqueOutputCheck:
             TorqueMessageCheck(
                 mc.frame_id,
                 mc.length,
-                [(i, reader(b, b.factor)) for i, b in enumerate(p.tq) if b and b.mc is mc],
-                [reader(b, 1.0) for b in p.mode if b.mc is mc],
+                [
+                    (i, reader(w.torque, w.torque.factor))
+                    for i, w in enumerate(p.wheels)
+                    if w.torque is not None and w.torque.mc is mc
+                ],
+                [reader(b, 1.0) for b in p.outputs.mode if b.mc is mc],
             )
-            for mc in p.torque_msgs
+            for mc in p.outputs.torque_messages
         ],
         p.cfg.controller.torque_max_nm,
         p.cfg.controller.respin_torque_max_nm,
@@ -699,12 +556,12 @@ def friction_check(p: Protocol) -> FrictionOutputCheck:
             mc.frame_id: (
                 mc.length,
                 [
-                    (i, SignalBits.of(_sig(b), b.factor))
-                    for i, b in enumerate(p.friction)
-                    if b and b.mc is mc
+                    (i, SignalBits.of(_sig(w.friction), w.friction.factor))
+                    for i, w in enumerate(p.wheels)
+                    if w.friction is not None and w.friction.mc is mc
                 ],
             )
-            for mc in p.friction_msgs
+            for mc in p.outputs.friction_messages
         },
         p.cfg.brake.friction_torque_max_nm,
     )
@@ -789,16 +646,16 @@ def _check_overlaps(p: Protocol, bound: list[Bound]) -> None:
 
 
 def _check_placement(p: Protocol) -> None:
-    torque = set(p.torque_msgs)
-    for b in [*p.status_bound.values(), *p.slip_bound]:
+    torque = set(p.outputs.torque_messages)
+    for b in [*p.outputs.status.values(), *(w.slip for w in p.wheels if w.slip is not None)]:
         if b.mc in torque:
             p.fail(
                 b.key,
                 f"{_name(b)} is in the torque message {b.mc.name}: its frames would go out "
                 "on the torque command's ID beside the commands; bind it to another message",
             )
-    report = set(p.report_msgs)
-    for fb in p.friction:
+    report = set(p.outputs.report_messages)
+    for fb in (w.friction for w in p.wheels):
         if fb is not None and (fb.mc in torque or fb.mc in report):
             p.fail(
                 fb.key,
@@ -806,7 +663,7 @@ def _check_placement(p: Protocol) -> None:
                 f"{fb.mc.name}: the friction brake's frames have their own rate and counter; "
                 "bind it to a message of its own",
             )
-    for b in p.mode:
+    for b in p.outputs.mode:
         if b.mc not in torque:
             p.fail(
                 b.key, f"{_name(b)} is not in a torque message (the mode goes beside the torque)"
@@ -824,7 +681,7 @@ def _torque_values(step: float, torque_max: float) -> list[float]:
 def _check_torque_round_trip(p: Protocol, torque_max: float) -> None:
     """Encode the commandable range with the real encoder, read it back from the bytes."""
     check = p.output_check
-    wheels = [i for i, b in enumerate(p.tq) if b is not None]
+    wheels = [i for i, w in enumerate(p.wheels) if w.torque is not None]
     if not wheels:
         return
     step = min(r.half_step * 2 for m in check.messages.values() for _, r in m.wheels)
@@ -837,11 +694,11 @@ def _check_torque_round_trip(p: Protocol, torque_max: float) -> None:
             mode = MODES[j % len(MODES)]
             for frame_id, data in p.torque_frames(torques, mode, j):
                 m = check.messages[frame_id]
-                modes = [b for b in p.mode if b.mc.frame_id == frame_id]
+                modes = [b for b in p.outputs.mode if b.mc.frame_id == frame_id]
                 for mb, reader in zip(modes, m.modes, strict=True):
                     _expect_exact(p, mb, reader, data, mode)
                 for i, reader in m.wheels:
-                    tb = p.tq[i]
+                    tb = p.wheels[i].torque
                     assert tb is not None
                     _expect_torque(p, tb, reader, data, torques[i], torque_max)
                     if with_cantools:
@@ -887,8 +744,7 @@ def _agree_with_cantools(p: Protocol, b: Bound, reader: SignalBits, data: bytes)
 def _check_target_round_trip(p: Protocol) -> None:
     """Each wheel's target source (fixed, adaptive, requested) comes back exactly, each
     its own; a target of either sign within half a step."""
-    sources, targets = p.wheel_status["target_source"], p.wheel_status["slip_target"]
-    if not sources and not targets:
+    if not any("target_source" in w.status or "slip_target" in w.status for w in p.wheels):
         return
     for k in range(3):
         status = {
@@ -899,7 +755,7 @@ def _check_target_round_trip(p: Protocol) -> None:
         }
         frames = dict(p.report_frames(0.0, 0, 0, 0, [0.0] * p.n, k, wheel_status=status))
         for name, exact in (("target_source", True), ("slip_target", False)):
-            for i, b in p.wheel_status[name]:
+            for i, b in ((i, w.status[name]) for i, w in enumerate(p.wheels) if name in w.status):
                 reader = SignalBits.of(_sig(b), b.factor)
                 meant, got = status[name][i], reader.value(frames[b.mc.frame_id])
                 if got != meant if exact else abs(got - meant) > reader.slack:
@@ -908,8 +764,8 @@ def _check_target_round_trip(p: Protocol) -> None:
 
 def _check_status_round_trip(p: Protocol) -> None:
     """The state (each mode value) and the fault word come back exactly."""
-    state = p.status_bound.get("state")
-    faults = p.status_bound.get("faults")
+    state = p.outputs.status.get("state")
+    faults = p.outputs.status.get("faults")
     if state is None and faults is None:
         return
     for k, mode in enumerate(MODES):
@@ -922,7 +778,7 @@ def _check_status_round_trip(p: Protocol) -> None:
 
 def _check_friction_round_trip(p: Protocol, friction_max: float) -> None:
     """Encode 0 .. friction_max (and beyond it) with the real encoder, read it back."""
-    wheels = [i for i, b in enumerate(p.friction) if b is not None]
+    wheels = [i for i, w in enumerate(p.wheels) if w.friction is not None]
     if not wheels:
         return
     check = friction_check(p)
@@ -939,7 +795,7 @@ def _check_friction_round_trip(p: Protocol, friction_max: float) -> None:
                 friction[i] = values[(j + shift * k) % len(values)]
             for frame_id, data in p.friction_frames(friction, counters):
                 for i, reader in check.messages[frame_id][1]:
-                    b = p.friction[i]
+                    b = p.wheels[i].friction
                     assert b is not None
                     meant = min(friction[i], friction_max)
                     got = reader.value(data)

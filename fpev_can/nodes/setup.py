@@ -170,12 +170,12 @@ def check_lockstep(proto: Protocol, what: str = "lockstep") -> None:
     controller's cycles follow the vehicle's sensor frames (no clock), so one sensor
     message must come every control cycle; a car whose wheel speeds and acceleration
     all come slower (the RAV4's 83 Hz, a 50 Hz ABS) runs on the wall clock only."""
-    if proto.sensor_ids or proto.torque is None:
+    if proto.sensor_ids or not proto.outputs.torque_messages:
         return
     ts = proto.cfg.estimator.sample_time_s
     rates = ", ".join(
         f"{mc.name} every {proto.periods[mc.frame_id]} cycles"
-        for mc in dict.fromkeys([*proto.wheels, proto.accel])
+        for mc in dict.fromkeys([*proto.wheel_messages, proto.accel_message])
     )
     raise ConfigError(
         f"{proto.profile_source}: {what} needs a sensor message every control cycle "

@@ -74,16 +74,18 @@ class ControllerStation(StationIO):
         self.inp = CycleInput(n)  # no signal carries a target: none, the core's own in use
         p = protocol
         self.checks: dict[int, RxCheck] = receive_checks(cfg, p)
-        self.accel_check = self.checks[p.accel.frame_id]
+        self.accel_check = self.checks[p.accel_message.frame_id]
         #: None for an observe-only profile: no request, so never any torque.
-        self.driver_check = self.checks[p.driver.frame_id] if p.driver is not None else None
+        self.driver_check = (
+            self.checks[p.driver_message.frame_id] if p.inputs.driver_torque is not None else None
+        )
         self.required = frozenset(p.sensor_ids)
         self.tx_ids = frozenset(p.tx_ids)
         self.pending: set[int] = set()
         #: A message is lost after timeout_cycles of its own periods.
         self.timeout = svc.timeout_cycles
         self.timeouts = {fid: svc.timeout_cycles * p.periods[fid] for fid in self.checks}
-        self.accel_timeout = self.timeouts[p.accel.frame_id]
+        self.accel_timeout = self.timeouts[p.accel_message.frame_id]
         self.driver_timeout = max(1, math.ceil(svc.driver_timeout_s / ts - 1e-9))
         self._init_brake_inputs(p)
         self.accel_hold_max = int(round(svc.accel_hold_max_s / ts))
@@ -256,19 +258,21 @@ class ControllerStation(StationIO):
         inp, p = self.inp, self.proto
         acc = self.accel_check
         if acc.age == 0:
-            inp.accel_x = acc.values[p.acc_x.index] * p.acc_x.factor
+            inp.accel_x = acc.values[p.inputs.accel_x.index] * p.inputs.accel_x.factor
         elif acc.age > self.accel_timeout:
             raised |= 1 << ACCEL_LOST
         drv = self.driver_check
-        if drv is None or p.demand is None:  # observe only: no request, no torque, no fault
+        if (
+            drv is None or p.inputs.driver_torque is None
+        ):  # observe only: no request, no torque, no fault
             inp.driver_torque = 0.0
         elif drv.age == 0:
             v = drv.values
-            inp.driver_torque = v[p.demand.index] * p.demand.factor
-            if p.target is not None:
-                inp.slip_target = v[p.target.index] * p.target.factor
-            if p.enable is not None:
-                inp.slip_enable = bool(v[p.enable.index])
+            inp.driver_torque = v[p.inputs.driver_torque.index] * p.inputs.driver_torque.factor
+            if p.inputs.slip_target is not None:
+                inp.slip_target = v[p.inputs.slip_target.index] * p.inputs.slip_target.factor
+            if p.inputs.enable is not None:
+                inp.slip_enable = bool(v[p.inputs.enable.index])
         elif drv.age > self.driver_timeout:
             raised |= 1 << DRIVER_LOST
         if self.brake_check is not None:
@@ -340,14 +344,12 @@ def core_wheels(p: Protocol) -> tuple[WheelSetup, ...]:
     sources = p.profile.inputs.wheels
     return tuple(
         WheelSetup(
-            "speed" if spd is not None else "position",
-            mot is not None,
-            drv,
-            sources[w].cutoff_hz,
+            "speed" if w.speed is not None else "position",
+            w.motor_position is not None,
+            w.driven,
+            sources[w.name].cutoff_hz,
         )
-        for w, spd, mot, drv in zip(
-            p.wheel_names, p.wheel_speed, p.wheel_motor, p.driven, strict=False
-        )
+        for w in p.wheels
     )
 
 

@@ -160,33 +160,58 @@ def receive_checks(cfg: Config, p: Protocol) -> dict[int, RxCheck]:
     """One receive check per received message, by CAN ID, with the plausible ranges of the
     acceleration and the driver request in DBC units."""
     svc, ctl = cfg.service, cfg.controller
-    amax = svc.accel_max_mps2 / abs(p.acc_x.factor)
+    amax = svc.accel_max_mps2 / abs(p.inputs.accel_x.factor)
     driver_ranges = []
-    if p.demand is not None:
-        tmax = ctl.torque_max_nm / abs(p.demand.factor)
-        driver_ranges.append(RangeCheck(p.demand.index, -tmax, tmax, name=p.demand.signal))
-    if p.target is not None:  # 0: none (the core's own target)
+    if p.inputs.driver_torque is not None:
+        tmax = ctl.torque_max_nm / abs(p.inputs.driver_torque.factor)
         driver_ranges.append(
-            RangeCheck(p.target.index, 0.0, SLIP_TARGET_MAX / p.target.factor, name=p.target.signal)
+            RangeCheck(
+                p.inputs.driver_torque.index, -tmax, tmax, name=p.inputs.driver_torque.signal
+            )
+        )
+    if p.inputs.slip_target is not None:  # 0: none (the core's own target)
+        driver_ranges.append(
+            RangeCheck(
+                p.inputs.slip_target.index,
+                0.0,
+                SLIP_TARGET_MAX / p.inputs.slip_target.factor,
+                name=p.inputs.slip_target.signal,
+            )
         )
     brake_ranges = []
-    if p.brake_decel is not None:
-        hi = amax * abs(p.acc_x.factor) / abs(p.brake_decel.factor)
-        brake_ranges.append(RangeCheck(p.brake_decel.index, 0.0, hi, name=p.brake_decel.signal))
-    if p.brake_torque is not None:
+    if p.inputs.brake_decel is not None:
+        hi = amax * abs(p.inputs.accel_x.factor) / abs(p.inputs.brake_decel.factor)
+        brake_ranges.append(
+            RangeCheck(p.inputs.brake_decel.index, 0.0, hi, name=p.inputs.brake_decel.signal)
+        )
+    if p.inputs.brake_torque is not None:
         hi = cfg.brake.friction_torque_max_nm + ctl.torque_max_nm
-        hi /= abs(p.brake_torque.factor)
-        brake_ranges.append(RangeCheck(p.brake_torque.index, 0.0, hi, name=p.brake_torque.signal))
-    if p.brake_target is not None:  # 0: none
-        lo = -SLIP_TARGET_MAX / p.brake_target.factor
-        brake_ranges.append(RangeCheck(p.brake_target.index, lo, 0.0, name=p.brake_target.signal))
+        hi /= abs(p.inputs.brake_torque.factor)
+        brake_ranges.append(
+            RangeCheck(p.inputs.brake_torque.index, 0.0, hi, name=p.inputs.brake_torque.signal)
+        )
+    if p.inputs.brake_slip_target is not None:  # 0: none
+        lo = -SLIP_TARGET_MAX / p.inputs.brake_slip_target.factor
+        brake_ranges.append(
+            RangeCheck(
+                p.inputs.brake_slip_target.index, lo, 0.0, name=p.inputs.brake_slip_target.signal
+            )
+        )
     ranges_of = {
-        p.accel: (RangeCheck(p.acc_x.index, -amax, amax, name=p.acc_x.signal),),
-        p.driver: tuple(driver_ranges),
-        p.brake: tuple(brake_ranges),
+        p.accel_message: (
+            RangeCheck(p.inputs.accel_x.index, -amax, amax, name=p.inputs.accel_x.signal),
+        ),
+        p.inputs.driver_torque.mc if p.inputs.driver_torque is not None else None: tuple(
+            driver_ranges
+        ),
+        p.inputs.brake_message: tuple(brake_ranges),
     }
-    if p.regen is not None:
-        ranges_of[p.regen.mc] = (RangeCheck(p.regen.index, 0.0, float("inf"), name=p.regen.signal),)
+    if p.inputs.regen_limit is not None:
+        ranges_of[p.inputs.regen_limit.mc] = (
+            RangeCheck(
+                p.inputs.regen_limit.index, 0.0, float("inf"), name=p.inputs.regen_limit.signal
+            ),
+        )
     checks: dict[int, RxCheck] = {}
     for mc in p.rx_messages:
         ranges = ranges_of.get(mc, ())
@@ -213,7 +238,7 @@ def wheel_channels(
     encoders = encoder_checks(cfg, p, mismatch_max_rad)
     channels = []
     for i, fid in enumerate(p.wheel_ids):
-        motor, spd = p.wheel_motor[i], p.wheel_speed[i]
+        motor, spd = p.wheels[i].motor_position, p.wheels[i].speed
         channels.append(
             WheelChannel(
                 i,
@@ -221,7 +246,7 @@ def wheel_channels(
                 WHEELS.index(p.wheel_names[i]),
                 timeout * periods[i],
                 periods[i],
-                p.wheel_source[i].index,
+                p.wheels[i].source.index,
                 None if motor is None else motor.index,
                 None if spd is None else (spd.index, spd.factor),
                 gates[i],
@@ -241,7 +266,7 @@ def sample_gates(
     ts = cfg.estimator.sample_time_s
     gates: list[WheelSampleGate | SpeedSampleGate] = []
     for i in range(p.n):
-        spd = p.wheel_speed[i]
+        spd = p.wheels[i].speed
         if spd is not None:
             scale = spd.mc.message.get_signal_by_name(spd.signal).scale
             gates.append(
@@ -253,7 +278,7 @@ def sample_gates(
                 )
             )
             continue
-        has_motor = p.wheel_motor[i] is not None
+        has_motor = p.wheels[i].motor_position is not None
         gates.append(
             WheelSampleGate(
                 enc.load_bits,
@@ -284,7 +309,7 @@ def encoder_checks(
             tolerance_rad,
             svc.encoder_confirm_cycles,
         )
-        if p.wheel_motor[i] is not None
+        if p.wheels[i].motor_position is not None
         else None
         for i in range(p.n)
     ]

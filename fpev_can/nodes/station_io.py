@@ -53,11 +53,21 @@ class StationIO:
     def _init_brake_inputs(self, p: Protocol) -> None:
         """The brake request's and the regenerative limit's checks (None: not bound).
         A brake request is lost only once one has arrived (:meth:`_take_brake`)."""
-        self.brake_check = self.checks[p.brake.frame_id] if p.brake is not None else None
-        self.regen_check = self.checks[p.regen_msg.frame_id] if p.regen_msg is not None else None
+        self.brake_check = (
+            self.checks[p.inputs.brake_message.frame_id]
+            if p.inputs.brake_message is not None
+            else None
+        )
+        self.regen_check = (
+            self.checks[p.inputs.regen_limit.mc.frame_id]
+            if p.inputs.regen_limit is not None
+            else None
+        )
         #: Lost when a frame is driver_timeout_s late (in cycles after the last).
         self.brake_timeout = (
-            p.periods[p.brake.frame_id] - 1 + self.driver_timeout if p.brake is not None else 0
+            p.periods[p.inputs.brake_message.frame_id] - 1 + self.driver_timeout
+            if p.inputs.brake_message is not None
+            else 0
         )
         #: A valid brake request has arrived since the start.
         self.brake_seen = False
@@ -74,19 +84,21 @@ class StationIO:
         if chk.age == 0:
             v = chk.values
             self.brake_seen = True
-            if p.brake_decel is not None:
-                inp.brake_decel = v[p.brake_decel.index] * p.brake_decel.factor
-            if p.brake_torque is not None:
-                inp.brake_torque = v[p.brake_torque.index] * p.brake_torque.factor
-            if p.brake_target is not None:
-                inp.brake_slip_target = v[p.brake_target.index] * p.brake_target.factor
+            if p.inputs.brake_decel is not None:
+                inp.brake_decel = v[p.inputs.brake_decel.index] * p.inputs.brake_decel.factor
+            if p.inputs.brake_torque is not None:
+                inp.brake_torque = v[p.inputs.brake_torque.index] * p.inputs.brake_torque.factor
+            if p.inputs.brake_slip_target is not None:
+                inp.brake_slip_target = (
+                    v[p.inputs.brake_slip_target.index] * p.inputs.brake_slip_target.factor
+                )
         elif chk.age > self.brake_timeout and self.brake_seen:
             raised |= 1 << DRIVER_LOST
         return raised
 
     def _take_regen(self) -> None:
         """The battery's regenerative limit; lost (Nt of its periods) or none yet: 0."""
-        reg, b = self.regen_check, self.proto.regen
+        reg, b = self.regen_check, self.proto.inputs.regen_limit
         assert reg is not None and b is not None
         if reg.age == 0:
             self.inp.regen_limit = reg.values[b.index] * b.factor
@@ -100,7 +112,9 @@ class StationIO:
         ts = cfg.estimator.sample_time_s
         self.status_every = max(1, int(round(cfg.service.status_period_s / ts)))
         self.encode_outputs = encode
-        self.unencoded_torque: list[Frame] = [(m.frame_id, b"") for m in protocol.torque_msgs]
+        self.unencoded_torque: list[Frame] = [
+            (m.frame_id, b"") for m in protocol.outputs.torque_messages
+        ]
         self.tx_counter = 0
         self.status_counter = 0
         self.status_periods = 0  # status periods so far
@@ -109,11 +123,13 @@ class StationIO:
         #: status periods, at least one), its own counter.
         self.report_every = {
             m.frame_id: max(1, round(periods[m.frame_id] / self.status_every))
-            for m in protocol.report_msgs
+            for m in protocol.outputs.report_messages
         }
         self.report_counters = dict.fromkeys(self.report_every, 0)
         #: Per friction message: control cycles between its frames, its own counter.
-        self.friction_every = {m.frame_id: periods[m.frame_id] for m in protocol.friction_msgs}
+        self.friction_every = {
+            m.frame_id: periods[m.frame_id] for m in protocol.outputs.friction_messages
+        }
         self.friction_counters = dict.fromkeys(self.friction_every, 0)
         self.friction_check = friction_check(protocol)
         #: Why the output check refused a torque frame (None: never): safe stop from then on.

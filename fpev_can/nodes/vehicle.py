@@ -27,6 +27,7 @@ from fpev_can.nodes.realtime import RateKeeper
 from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.physics.vehicle import VehiclePlant
 from fpev_can.sim.scenario import DriverProfile
+from fpev_can.vehicles.bound import period_cycles
 from fpev_can.vehicles.integrity import COUNTER_WRAP
 
 log = logging.getLogger("fpev_can.vehicle")
@@ -83,7 +84,7 @@ class VehicleStation:
     """Plant plus frame encoding of its sensors and decoding of torque commands."""
 
     def __init__(self, cfg: Config, protocol: Protocol) -> None:
-        if protocol.torque is None or protocol.driver is None:
+        if not protocol.outputs.torque_messages or protocol.inputs.driver_torque is None:
             raise DbcError(
                 f"{protocol.profile_source}: outputs.torque, inputs.driver_torque: "
                 "the simulated vehicle needs a driver request and torque commands "
@@ -102,21 +103,22 @@ class VehicleStation:
         self.friction = [0.0] * self.n
         self.cycle = 0
         #: The sensor messages the profile binds, each sent every ``periods[id]`` cycles.
-        self.sensor_msgs = list(dict.fromkeys([*protocol.wheels, protocol.accel]))
+        self.sensor_msgs = list(dict.fromkeys([*protocol.wheel_messages, protocol.accel_message]))
         self.periods = protocol.periods
         self.counters = {mc.frame_id: 0 for mc in self.sensor_msgs}
-        self.any_speed = any(b is not None for b in protocol.wheel_speed)
+        self.any_speed = any(w.speed is not None for w in protocol.wheels)
         self.driver_counter = 0
-        self.driver_every = protocol.period_cycles(protocol.driver) or max(
-            1, int(round(5e-3 / self.ts))
-        )
+        self.driver_every = period_cycles(
+            protocol.profile, self.ts, protocol.driver_message
+        ) or max(1, int(round(5e-3 / self.ts)))
         #: The brake request's and the regenerative limit's messages (None: not bound),
         #: each sent every ``*_every`` cycles with its own counter.
-        self.brake_every = self._every(protocol.brake)
-        self.regen_every = self._every(protocol.regen_msg)
+        self.brake_every = self._every(protocol.inputs.brake_message)
+        regen = protocol.inputs.regen_limit
+        self.regen_every = self._every(regen.mc if regen is not None else None)
         self.brake_counter = self.regen_counter = 0
-        self.friction_ids = frozenset(mc.frame_id for mc in protocol.friction_msgs)
-        self.torque_ids = frozenset(mc.frame_id for mc in protocol.torque_msgs)
+        self.friction_ids = frozenset(mc.frame_id for mc in protocol.outputs.friction_messages)
+        self.torque_ids = frozenset(mc.frame_id for mc in protocol.outputs.torque_messages)
         self.last_counter: dict[int, int | None] = dict.fromkeys(self.torque_ids)
         self.torque_seen: set[int] = set()
         self.stats = VehicleStats()
@@ -181,17 +183,20 @@ class VehicleStation:
         (none: the top of its range) on the cycles they are due."""
         p, frames = self.proto, []
         if self.brake_every and self.cycle % self.brake_every == 0:
-            assert p.brake is not None
+            assert p.inputs.brake_message is not None
             data = self.vehicle_frames.encode_brake(
                 step.brake_decel_mps2, 0.0, NO_SLIP_TARGET, self.brake_counter
             )
-            frames.append((p.brake.frame_id, data))
+            frames.append((p.inputs.brake_message.frame_id, data))
             self.brake_counter = (self.brake_counter + 1) & COUNTER_WRAP
         if self.regen_every and self.cycle % self.regen_every == 0:
-            assert p.regen_msg is not None
+            assert p.inputs.regen_limit is not None
             limit = math.inf if step.regen_limit_nm is None else step.regen_limit_nm
             frames.append(
-                (p.regen_msg.frame_id, self.vehicle_frames.encode_regen(limit, self.regen_counter))
+                (
+                    p.inputs.regen_limit.mc.frame_id,
+                    self.vehicle_frames.encode_regen(limit, self.regen_counter),
+                )
             )
             self.regen_counter = (self.regen_counter + 1) & COUNTER_WRAP
         return frames

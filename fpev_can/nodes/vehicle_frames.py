@@ -34,15 +34,15 @@ class VehicleFrames:
         motor counts, speed in rad/s; accel: x, y, yaw rate in SI)."""
         p = self.protocol
         fields: list[tuple[int, Value]] = []
-        for i in range(p.n):
+        for i, w in enumerate(p.wheels):
             for b, v in (
-                (p.wheel_pos[i], loads[i]),
-                (p.wheel_motor[i], motors[i]),
-                (p.wheel_speed[i], speeds[i]),
+                (w.position, loads[i]),
+                (w.motor_position, motors[i]),
+                (w.speed, speeds[i]),
             ):
                 if b is not None and b.mc is mc:
                     fields.append((b.index, v / b.factor if b.factor != 1.0 else v))
-        for b, v in zip((p.acc_x, *p.acc_extra), accel, strict=False):
+        for b, v in zip(p.inputs.accel_signals, accel, strict=False):
             if b.mc is mc:
                 fields.append((b.index, v / b.factor))
         return self._encode(mc, fields, counter)
@@ -52,71 +52,75 @@ class VehicleFrames:
         p = self.protocol
         fields = [
             (b.index, v)
-            for b, v in ((p.wheel_pos[wheel], load), (p.wheel_motor[wheel], motor))
+            for b, v in ((p.wheels[wheel].position, load), (p.wheels[wheel].motor_position, motor))
             if b is not None
         ]
-        return self._encode(p.wheels[wheel], fields, counter)
+        return self._encode(p.wheel_messages[wheel], fields, counter)
 
     def encode_accel(self, ax: float, ay: float, yaw: float, counter: int) -> bytes:
         """The acceleration message (ACC_Y and yaw rate where the profile binds them)."""
         p = self.protocol
         fields = [
             (b.index, v / b.factor)
-            for b, v in zip((p.acc_x, *p.acc_extra), (ax, ay, yaw), strict=False)
+            for b, v in zip(p.inputs.accel_signals, (ax, ay, yaw), strict=False)
         ]
-        return self._encode(p.accel, fields, counter)
+        return self._encode(p.accel_message, fields, counter)
 
     def encode_driver(self, torque: float, slip_target: float, enable: bool, counter: int) -> bytes:
         """The driver request message (a profile that binds one)."""
         p = self.protocol
-        demand = p.demand
+        demand = p.inputs.driver_torque
         if demand is None:
             p.fail("inputs.driver_torque", "the profile binds no driver request")
         fields: list[tuple[int, Value]] = [(demand.index, torque / demand.factor)]
-        if p.target is not None:
-            fields.append((p.target.index, slip_target / p.target.factor))
-        if p.enable is not None:
-            fields.append((p.enable.index, 1 if enable else 0))
+        if p.inputs.slip_target is not None:
+            fields.append((p.inputs.slip_target.index, slip_target / p.inputs.slip_target.factor))
+        if p.inputs.enable is not None:
+            fields.append((p.inputs.enable.index, 1 if enable else 0))
         return self._encode(demand.mc, fields, counter)
 
     def encode_brake(self, decel: float, torque: float, slip_target: float, counter: int) -> bytes:
         """The brake request message (a profile that binds one): the deceleration
         (m/s^2) and/or torque per wheel (N m) it binds, the braking target (0: none)."""
         p = self.protocol
-        if p.brake is None:
+        if p.inputs.brake_message is None:
             p.fail("inputs.brake_decel", "the profile binds no brake request")
         fields: list[tuple[int, Value]] = [
             (b.index, v / b.factor)
             for b, v in (
-                (p.brake_decel, decel),
-                (p.brake_torque, torque),
-                (p.brake_target, slip_target),
+                (p.inputs.brake_decel, decel),
+                (p.inputs.brake_torque, torque),
+                (p.inputs.brake_slip_target, slip_target),
             )
             if b is not None
         ]
-        return self._encode(p.brake, fields, counter)
+        return self._encode(p.inputs.brake_message, fields, counter)
 
     def encode_regen(self, limit: float, counter: int) -> bytes:
         """The regenerative limit message (N m per wheel; saturates to the DBC's range)."""
         p = self.protocol
-        if p.regen is None:
+        if p.inputs.regen_limit is None:
             p.fail("inputs.regen_limit", "the profile binds no regenerative limit")
-        return self._encode(p.regen.mc, [(p.regen.index, limit / p.regen.factor)], counter)
+        return self._encode(
+            p.inputs.regen_limit.mc,
+            [(p.inputs.regen_limit.index, limit / p.inputs.regen_limit.factor)],
+            counter,
+        )
 
     def decode_friction(self, frame_id: int, data: bytes) -> dict[int, float] | None:
         """{wheel: friction brake request in N m} of a friction frame with a valid length
         and checksum, else None."""
         p = self.protocol
         tx = p.tx.get(frame_id)
-        if tx is None or tx.mc not in p.friction_msgs or len(data) != tx.mc.length:
+        if tx is None or tx.mc not in p.outputs.friction_messages or len(data) != tx.mc.length:
             return None
         vals = tx.guard.decode(data)
         if vals is None:
             return None
         return {
-            i: vals[b.index] * b.factor
-            for i, b in enumerate(p.friction)
-            if b is not None and b.mc is tx.mc
+            i: vals[w.friction.index] * w.friction.factor
+            for i, w in enumerate(p.wheels)
+            if w.friction is not None and w.friction.mc is tx.mc
         }
 
     def decode_torque(
@@ -127,17 +131,17 @@ class VehicleFrames:
         carries none)."""
         p = self.protocol
         tx = p.tx.get(frame_id)
-        if tx is None or tx.mc not in p.torque_msgs or len(data) != tx.mc.length:
+        if tx is None or tx.mc not in p.outputs.torque_messages or len(data) != tx.mc.length:
             return None
         vals = tx.guard.decode(data)
         if vals is None:
             return None
         torques = {
-            i: vals[b.index] * b.factor
-            for i, b in enumerate(p.tq)
-            if b is not None and b.mc is tx.mc
+            i: vals[w.torque.index] * w.torque.factor
+            for i, w in enumerate(p.wheels)
+            if w.torque is not None and w.torque.mc is tx.mc
         }
-        mode = next((vals[b.index] for b in p.mode if b.mc is tx.mc), 0)
+        mode = next((vals[b.index] for b in p.outputs.mode if b.mc is tx.mc), 0)
         i_c = tx.guard.i_counter
         return torques, mode, None if i_c is None else int(vals[i_c])  # a 4-bit count
 

@@ -136,7 +136,7 @@ class Lane:
         proto = setup.protocol
         self.label = label
         self.emulate_bits = setup.emulate_bits
-        self.buffer = CycleBuffer(proto.n, proto.reference is not None)
+        self.buffer = CycleBuffer(proto.n, proto.inputs.reference_speed is not None)
         self.sink = sink
         self.flushed = 0
         #: (cycle, CAN ID, payload) of replayed torque frames not yet compared
@@ -186,7 +186,7 @@ class LogReplay:
         cfg, proto = setup.cfg, setup.protocol
         if mode not in MODES:
             raise ValueError(f"unknown replay mode {mode!r} (estimate or shadow)")
-        if mode == "shadow" and proto.torque is None:
+        if mode == "shadow" and not proto.outputs.torque_messages:
             raise ConfigError(
                 f"{proto.profile_source}: the profile has no torque outputs "
                 "(observe only): shadow mode has nothing to compare; replay "
@@ -212,7 +212,9 @@ class LogReplay:
             )
         self.flush_cycles = flush_cycles
         self.progress = progress
-        self.torque_id = proto.torque.frame_id if proto.torque is not None else -1
+        self.torque_id = (
+            proto.torque_message.frame_id if bool(proto.outputs.torque_messages) else -1
+        )
         self._init_reference_and_clock(proto)
         self.tx_ids = np.asarray(proto.tx_ids, np.uint32)
         self.rx_ids = np.asarray(proto.rx_ids + self.extra_rx_ids, np.uint32)
@@ -220,7 +222,7 @@ class LogReplay:
         gap_ids = proto.sensor_ids or proto.wheel_ids  # a clocked profile: its wheels' frames
         self.gap_ids = np.asarray(gap_ids, np.uint32)
         self.gap_s = GAP_CYCLES * self.period * max([proto.periods[f] for f in gap_ids] or [1])
-        self.shadow = ShadowCompare(proto.torque_msgs, proto.guards)
+        self.shadow = ShadowCompare(proto.outputs.torque_messages, proto.guards)
         self.torque_ids = frozenset(self.shadow.codecs)
         self.select = FrameSelect(proto, channel)
         self.recorded_torque: list[float] | None = None
@@ -243,7 +245,7 @@ class LogReplay:
     def _init_reference_and_clock(self, proto: Protocol) -> None:
         """The car's own speed (profile ``inputs.reference_speed``), compared with the
         estimate; and the clock of a profile without sensors at the cycle rate."""
-        self.reference = ReferenceSpeed(proto) if proto.reference is not None else None
+        self.reference = ReferenceSpeed(proto) if proto.inputs.reference_speed is not None else None
         self.ref_id = self.reference.frame_id if self.reference is not None else -1
         #: the reference goes to the stations too only if it is one of their inputs
         self.ref_is_input = self.ref_id in proto.rx_ids
@@ -501,7 +503,7 @@ class LogReplay:
         """A clocked profile: run every cycle the log's clock has reached by time ``t``."""
         if self.clock_t0 is None:
             self.clock_t0 = t
-        period, observe_only = self.period, self.proto.torque is None
+        period, observe_only = self.period, not self.proto.outputs.torque_messages
         while t - self.clock_t0 >= (self.clock_cycles + 1) * period:
             self.clock_cycles += 1
             tc = self.clock_t0 + self.clock_cycles * period

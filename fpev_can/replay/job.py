@@ -178,7 +178,7 @@ def _plot(
     wheel's estimates of every lane."""
     from fpev_can.report.plots import plot_replay, plot_speed_reference
 
-    if proto.reference is not None and plots[0] is not None:
+    if proto.inputs.reference_speed is not None and plots[0] is not None:
         rmse = summary.get("speed_ref_rmse_mps")
         plot_speed_reference(
             plots[0],

@@ -25,7 +25,7 @@ class ReferenceSpeed:
     """Decode the reference frames, hold the value, accumulate the error statistics."""
 
     def __init__(self, proto: Protocol) -> None:
-        ref = proto.reference
+        ref = proto.inputs.reference_speed
         assert isinstance(ref, Bound)
         self.frame_id = ref.mc.frame_id
         self.index, self.factor = ref.index, ref.factor

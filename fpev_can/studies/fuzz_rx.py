@@ -124,10 +124,9 @@ class SensorModel:
         #: Braking phases: the brake request (m/s^2 or N m per wheel) and its target.
         self.brake, self.brake_target = 0.0, 0.0
         #: Cycles between brake requests, regenerative limits (0: none sent).
-        self.brake_every = proto.periods[proto.brake.frame_id] if braking and proto.brake else 0
-        self.regen_every = (
-            proto.periods[proto.regen_msg.frame_id] if braking and proto.regen_msg else 0
-        )
+        brake, regen = proto.inputs.brake_message, proto.inputs.regen_limit
+        self.brake_every = proto.periods[brake.frame_id] if braking and brake else 0
+        self.regen_every = proto.periods[regen.mc.frame_id] if braking and regen else 0
         self.brake_cycles = 0  # cycles the campaign asked to brake
         self.history: dict[int, list[bytes]] = {fid: [] for fid in proto.wheel_ids}
 
@@ -174,10 +173,10 @@ class SensorModel:
         """Wheel i's frame of this cycle, in sequence with a valid CRC, but a random
         LOAD_POS (motor side genuine), a random MOTOR_POS, or both."""
         fid, data = self.wheel(i)
-        mc, p, rng = self.p.wheels[i], self.p, self.rng
+        mc, p, rng = self.p.wheel_messages[i], self.p, self.rng
         guard = p.guards[mc.name]
         v = guard.decode(data)
-        pos, mot, i_counter = p.wheel_pos[i], p.wheel_motor[i], guard.i_counter
+        pos, mot, i_counter = p.wheels[i].position, p.wheels[i].motor_position, guard.i_counter
         assert v is not None and pos is not None and mot is not None and i_counter is not None
         load, motor = int(v[pos.index]), int(v[mot.index])
         kind = rng.random()
@@ -197,7 +196,7 @@ class SensorModel:
     def accel(self, implausible: bool = False) -> tuple[int, bytes]:
         rng = self.rng
         ax = rng.uniform(-32.0, 32.0) if implausible else rng.gauss(0.0, 2.0)
-        fid = self.p.accel.frame_id
+        fid = self.p.accel_message.frame_id
         return fid, self.vehicle_frames.encode_accel(
             ax, rng.gauss(0, 1), rng.gauss(0, 0.1), self._counter(fid)
         )
@@ -221,7 +220,7 @@ class SensorModel:
         """The brake request: braking phases of a random length (a 1 g stop, a light or a
         random one, a requested braking target or none), released in between."""
         rng, p = self.rng, self.p
-        assert p.brake is not None
+        assert p.inputs.brake_message is not None
         if rng.random() < 0.03:
             self.brake = rng.choice((0.0, 0.0, 9.81, 3.0, rng.uniform(0.0, 15.0)))
             self.brake_target = rng.choice((0.0, 0.0, -0.15, -0.1, -0.3))
@@ -229,17 +228,17 @@ class SensorModel:
         if implausible:
             decel, target = rng.choice(((25.0, target), (decel, -0.95), (-1.0, target)))
         torque = decel * 100.0  # where the profile binds the request as a torque
-        return p.brake.frame_id, self.vehicle_frames.encode_brake(
-            decel, torque, target, self._counter(p.brake.frame_id)
+        return p.inputs.brake_message.frame_id, self.vehicle_frames.encode_brake(
+            decel, torque, target, self._counter(p.inputs.brake_message.frame_id)
         )
 
     def regen_limit(self) -> tuple[int, bytes]:
         """The battery's limit: none (top of the range), full, low or 0."""
         p = self.p
-        assert p.regen_msg is not None
+        assert p.inputs.regen_limit is not None
         limit = self.rng.choice((math.inf, 300.0, 50.0, 0.0))
-        return p.regen_msg.frame_id, self.vehicle_frames.encode_regen(
-            limit, self._counter(p.regen_msg.frame_id)
+        return p.inputs.regen_limit.mc.frame_id, self.vehicle_frames.encode_regen(
+            limit, self._counter(p.inputs.regen_limit.mc.frame_id)
         )
 
     def cycle_frames(self, hostile: bool, injected: Counter) -> list[tuple[int, bytes]]:
@@ -274,8 +273,13 @@ def random_e2e_frame(
 ) -> tuple[int, bytes]:
     """A frame on a received ID with a valid CRC, random counter and random values (on
     the brake request's and regenerative limit's IDs too if ``braking``)."""
-    extra = [mc for mc in (proto.brake, proto.regen_msg) if mc is not None and braking]
-    mc = rng.choice([*proto.wheels, proto.accel, proto.driver_message, *extra])
+    regen = proto.inputs.regen_limit
+    extra = [
+        mc
+        for mc in (proto.inputs.brake_message, regen.mc if regen is not None else None)
+        if mc is not None and braking
+    ]
+    mc = rng.choice([*proto.wheel_messages, proto.accel_message, proto.driver_message, *extra])
     if rng.random() < 0.5:
         values = []
         for name in mc.payload_names:
@@ -518,7 +522,7 @@ class OutputChecker:
         self.torque_frames = 0
         self.braking_frames = 0  # torque frames of cycles run with D < 0
         self.friction_frames = 0
-        self.friction_ids = frozenset(mc.frame_id for mc in p.friction_msgs)
+        self.friction_ids = frozenset(mc.frame_id for mc in p.outputs.friction_messages)
         self.max_abs_torque = 0.0
         self.max_violations = max_violations
         self.violations: list[str] = []

@@ -11,11 +11,21 @@ a value template and the guard that seals it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NoReturn
 
 from fpev_can.canbus.codec import Codec, MessageCodec, Value
+from fpev_can.config import Config
 from fpev_can.errors import DbcError
 from fpev_can.vehicles.integrity import FrameGuard
-from fpev_can.vehicles.profile import SURFACE_SPEED_UNITS, UNITS, Binding, canonical_unit
+from fpev_can.vehicles.profile import (
+    SURFACE_SPEED_UNITS,
+    UNITS,
+    WHEEL_STATUS_OUTPUTS,
+    Binding,
+    Inputs,
+    VehicleProfile,
+    canonical_unit,
+)
 
 #: One CAN frame: its ID and payload.
 Frame = tuple[int, bytes]
@@ -97,3 +107,289 @@ def resolve_binding(
     if quantity == "wheel_speed" and unit in SURFACE_SPEED_UNITS:
         factor /= tire_radius_m
     return Bound(key, mc, b.signal, mc.signal_index(b.signal), factor, unit)
+
+
+def period_cycles(profile: VehicleProfile, sample_time_s: float, mc: MessageCodec) -> int | None:
+    """Control cycles between two frames of ``mc``: the profile's ``rate_hz``, else the
+    DBC's GenMsgCycleTime, in whole cycles (at least one); None if neither says."""
+    rate = profile.spec(mc.name)[1].rate_hz
+    period_s = 1.0 / rate if rate else (mc.cycle_time_ms or 0) * 1e-3
+    return max(1, round(period_s / sample_time_s)) if period_s else None
+
+
+@dataclass(frozen=True)
+class BoundWheel:
+    """One wheel in use, bound: its sources, its outputs, whether it is driven."""
+
+    name: str
+    driven: bool
+    #: Its n-bit load-side position, motor-side position, wheel speed (None: not bound).
+    position: Bound | None
+    motor_position: Bound | None
+    speed: Bound | None
+    #: The source its motion comes from: the position, else the speed.
+    source: Bound
+    #: Its differentiator cutoff (the profile's, else ``estimator.cutoff_hz``).
+    cutoff_hz: float
+    #: Its torque command (a driven wheel the profile binds one for), friction brake
+    #: request and slip estimate outputs.
+    torque: Bound | None
+    friction: Bound | None
+    slip: Bound | None
+    #: Its status outputs by name of WHEEL_STATUS_OUTPUTS (the ones the profile binds).
+    status: dict[str, Bound]
+
+
+@dataclass(frozen=True)
+class BoundInputs:
+    """The car's inputs besides the wheels, bound (None: the profile binds none)."""
+
+    accel_x: Bound
+    accel_y: Bound | None
+    yaw_rate: Bound | None
+    driver_torque: Bound | None
+    slip_target: Bound | None
+    enable: Bound | None
+    reference_speed: Bound | None
+    brake_torque: Bound | None
+    brake_decel: Bound | None
+    brake_slip_target: Bound | None
+    regen_limit: Bound | None
+    #: The brake request's message (its torque's or deceleration's; None: none bound).
+    brake_message: MessageCodec | None
+
+    @property
+    def accel_signals(self) -> list[Bound]:
+        """ACC_X, then ACC_Y and the yaw rate where bound (in that order, as sent)."""
+        return [self.accel_x, *(b for b in (self.accel_y, self.yaw_rate) if b is not None)]
+
+
+@dataclass(frozen=True)
+class BoundOutputs:
+    """The car's outputs besides the wheels' own, bound."""
+
+    #: The messages the torque commands go in (none: an observe-only profile).
+    torque_messages: tuple[MessageCodec, ...]
+    #: The mode signals (each in a torque message).
+    mode: tuple[Bound, ...]
+    #: speed_estimate, state, faults, faults_ext, deadline_misses: those bound.
+    status: dict[str, Bound]
+    friction_messages: tuple[MessageCodec, ...]
+    #: The messages of the status, slip and per-wheel status outputs.
+    report_messages: tuple[MessageCodec, ...]
+
+
+@dataclass(frozen=True)
+class BoundVehicle:
+    """A vehicle profile bound onto a DBC: per wheel, per car, each message's guard and
+    rate. Made by :func:`bind_vehicle`."""
+
+    wheels: tuple[BoundWheel, ...]
+    inputs: BoundInputs
+    outputs: BoundOutputs
+    #: Each bound message's guard (checksum, counter), by message name.
+    guards: dict[str, FrameGuard]
+    #: The messages received: the wheels', the acceleration's, the driver's, brake's,
+    #: regenerative limit's (each once, in that order).
+    rx_messages: tuple[MessageCodec, ...]
+    #: Control cycles between two frames of each message received or sent
+    #: (:func:`period_cycles`; every cycle where neither the profile nor the DBC says).
+    periods: dict[int, int]
+
+
+def binding_error(profile_source: str, dbc_source: str, key: str, msg: str) -> DbcError:
+    """The error of a profile ``key`` that does not fit: the profile file and key, then
+    the DBC file."""
+    return DbcError(f"{profile_source}: {key}: {msg} (DBC: {dbc_source})")
+
+
+class _Binder:
+    """Resolves a profile's bindings one by one, building each message's guard once."""
+
+    def __init__(
+        self, codec: Codec, profile: VehicleProfile, cfg: Config, profile_source: str, dbc: str
+    ) -> None:
+        self.codec, self.profile, self.cfg = codec, profile, cfg
+        self.profile_source, self.dbc = profile_source, dbc
+        self.guards: dict[str, FrameGuard] = {}
+
+    def fail(self, key: str, msg: str) -> NoReturn:
+        raise binding_error(self.profile_source, self.dbc, key, msg)
+
+    def bind(self, key: str, b: Binding, quantity: str) -> Bound:
+        try:
+            bound = resolve_binding(self.codec, key, b, quantity, self.cfg.vehicle.tire_radius_m)
+        except BindingError as exc:
+            self.fail(exc.key, exc.reason)
+        mc = bound.mc
+        if mc.name not in self.guards:
+            spec_key, spec = self.profile.spec(mc.name)
+            try:
+                self.guards[mc.name] = FrameGuard(mc, spec.checker, spec.checksum, spec.counter)
+            except DbcError as exc:
+                self.fail(spec_key, str(exc))
+        return bound
+
+    def optional(self, key: str, b: Binding | None, quantity: str) -> Bound | None:
+        return None if b is None else self.bind(key, b, quantity)
+
+
+#: The quantity of each per-wheel status output (WHEEL_STATUS_OUTPUTS).
+_WHEEL_STATUS_QUANTITIES = dict(
+    zip(WHEEL_STATUS_OUTPUTS, ("ratio", "count", "ratio", "ratio"), strict=True)
+)
+#: The car's status outputs, in order.
+CAR_STATUS_OUTPUTS = ("speed_estimate", "state", "faults", "faults_ext", "deadline_misses")
+
+
+def bind_vehicle(
+    codec: Codec, profile: VehicleProfile, cfg: Config, profile_source: str, dbc_source: str
+) -> BoundVehicle:
+    """Bind ``profile``'s first ``cfg.vehicle.wheels`` wheels and the car's inputs and
+    outputs onto ``codec``: each binding resolved (:func:`resolve_binding`), each
+    message's guard built, the messages' placement checked (the slip target and enable
+    in the driver's message, the brake request and the regenerative limit each in its
+    own), each message's period. A binding that does not fit raises
+    :class:`~fpev_can.errors.DbcError` naming the profile key and the DBC signal."""
+    bd = _Binder(codec, profile, cfg, profile_source, dbc_source)
+    names = profile.wheels[: cfg.vehicle.wheels]
+    ins, outs = profile.inputs, profile.outputs
+    sources = []
+    for w in names:
+        src, key = ins.wheels[w], f"inputs.wheels.{w}"
+        pos = bd.optional(f"{key}.position", src.position, "position")
+        spd = bd.optional(f"{key}.speed", src.speed, "wheel_speed")
+        mot = bd.optional(f"{key}.motor_position", src.motor_position, "position")
+        source = pos if pos is not None else spd
+        if source is None:
+            bd.fail(key, "give exactly one of position or speed")
+        sources.append((pos, mot, spd, source, src.cutoff_hz or cfg.estimator.cutoff_hz))
+    inputs = _bind_inputs(bd, ins)
+    driven = [w in profile.driven for w in names]
+    torque = [
+        bd.bind(f"outputs.torque.{w}", outs.torque[w], "torque")
+        if drv and w in outs.torque
+        else None
+        for w, drv in zip(names, driven, strict=True)
+    ]
+    mode = tuple(bd.bind(f"outputs.mode[{i}]", b, "count") for i, b in enumerate(outs.mode))
+    status: dict[str, Bound] = {}
+    for name in CAR_STATUS_OUTPUTS:
+        b = getattr(outs, name)
+        if b is not None:
+            quantity = "speed" if name == "speed_estimate" else "count"
+            status[name] = bd.bind(f"outputs.{name}", b, quantity)
+    slip = [
+        bd.bind(f"outputs.slip.{w}", outs.slip[w], "ratio") if w in outs.slip else None
+        for w in names
+    ]
+    wheel_status: list[dict[str, Bound]] = [{} for _ in names]
+    for name, quantity in _WHEEL_STATUS_QUANTITIES.items():
+        bindings = getattr(outs, name)
+        for i, w in enumerate(names):
+            if w in bindings:
+                wheel_status[i][name] = bd.bind(f"outputs.{name}.{w}", bindings[w], quantity)
+    friction = [
+        bd.bind(f"outputs.friction.{w}", outs.friction[w], "torque") if w in outs.friction else None
+        for w in names
+    ]
+    wheels = tuple(
+        BoundWheel(w, drv, pos, mot, spd, source, fc, tq, fr, sl, st)
+        for w, drv, (pos, mot, spd, source, fc), tq, fr, sl, st in zip(
+            names, driven, sources, torque, friction, slip, wheel_status, strict=True
+        )
+    )
+    reported = [
+        *status.values(),
+        *(b for b in slip if b is not None),
+        *(ws[name] for name in WHEEL_STATUS_OUTPUTS for ws in wheel_status if name in ws),
+    ]
+    outputs = BoundOutputs(
+        _messages(torque),
+        mode,
+        status,
+        _messages(friction),
+        _messages(reported),
+    )
+    driver = inputs.driver_torque
+    regen = inputs.regen_limit
+    rx = tuple(
+        dict.fromkeys(
+            [
+                *(s.mc for *_, s, _ in sources),
+                inputs.accel_x.mc,
+                *(
+                    mc
+                    for mc in (
+                        driver.mc if driver is not None else None,
+                        inputs.brake_message,
+                        regen.mc if regen is not None else None,
+                    )
+                    if mc is not None
+                ),
+            ]
+        )
+    )
+    ts = cfg.estimator.sample_time_s
+    tx = (*outputs.torque_messages, *outputs.friction_messages, *outputs.report_messages)
+    periods = {mc.frame_id: period_cycles(profile, ts, mc) or 1 for mc in (*rx, *tx)}
+    return BoundVehicle(wheels, inputs, outputs, bd.guards, rx, periods)
+
+
+def _messages(bound: list[Bound | None] | list[Bound]) -> tuple[MessageCodec, ...]:
+    """The messages of ``bound`` (None left out), each once, in order."""
+    return tuple(dict.fromkeys(b.mc for b in bound if b is not None))
+
+
+def _bind_inputs(bd: _Binder, ins: Inputs) -> BoundInputs:
+    """The car's inputs; the slip target and enable in the driver's message, the brake
+    request and the regenerative limit each in its own."""
+    if ins.accel_x is None:
+        bd.fail("inputs.accel_x", "required (message and signal)")
+    accel_x = bd.bind("inputs.accel_x", ins.accel_x, "acceleration")
+    accel_y = bd.optional("inputs.accel_y", ins.accel_y, "acceleration")
+    yaw_rate = bd.optional("inputs.yaw_rate", ins.yaw_rate, "yaw_rate")
+    demand = bd.optional("inputs.driver_torque", ins.driver_torque, "torque")
+    driver = demand.mc if demand is not None else None
+    target = bd.optional("inputs.slip_target", ins.slip_target, "ratio")
+    enable = bd.optional("inputs.enable", ins.enable, "count")
+    for b in (target, enable):
+        if b is not None and b.mc is not driver:
+            where = (
+                driver.name
+                if driver is not None
+                else "(none: the profile binds no inputs.driver_torque)"
+            )
+            bd.fail(b.key, f"must be in the driver torque's message {where}, not {b.mc.name}")
+    reference = bd.optional("inputs.reference_speed", ins.reference_speed, "speed")
+    brake_torque = bd.optional("inputs.brake_torque", ins.brake_torque, "torque")
+    brake_decel = bd.optional("inputs.brake_decel", ins.brake_decel, "acceleration")
+    brake_target = bd.optional("inputs.brake_slip_target", ins.brake_slip_target, "ratio")
+    request = brake_torque or brake_decel
+    brake = request.mc if request is not None else None
+    if brake is not None and brake is driver:
+        bd.fail(
+            request.key if request is not None else "inputs",
+            f"the brake request must have its own message, not the driver torque's "
+            f"{brake.name} (its loss has a reaction of its own)",
+        )
+    regen = bd.optional("inputs.regen_limit", ins.regen_limit, "torque")
+    if regen is not None and regen.mc in (driver, brake):
+        bd.fail(
+            "inputs.regen_limit",
+            f"the regenerative limit must have its own message, not {regen.mc.name}",
+        )
+    return BoundInputs(
+        accel_x,
+        accel_y,
+        yaw_rate,
+        demand,
+        target,
+        enable,
+        reference,
+        brake_torque,
+        brake_decel,
+        brake_target,
+        regen,
+        brake,
+    )
