@@ -52,7 +52,30 @@ def _readers() -> dict[str, set[str]]:
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, ast.Attribute):
                 readers.setdefault(node.attr, set()).add(module_name(path))
+    # a configuration property (corner_mass_kg) reads the fields it is computed from
+    derived = _config_properties()
+    changed = True
+    while changed:
+        changed = False
+        for prop, fields in derived.items():
+            for f in fields:
+                before = len(readers.setdefault(f, set()))
+                readers[f] |= readers.get(prop, set())
+                changed |= len(readers[f]) != before
     return readers
+
+
+def _config_properties() -> dict[str, set[str]]:
+    """Each property of the configuration's dataclasses and the attributes it reads."""
+    tree = ast.parse((REPO / "fpev_can" / "config.py").read_text(encoding="utf-8"))
+    return {
+        fn.name: {n.attr for n in ast.walk(fn) if isinstance(n, ast.Attribute)}
+        for cls in tree.body
+        if isinstance(cls, ast.ClassDef)
+        for fn in cls.body
+        if isinstance(fn, ast.FunctionDef)
+        and any(getattr(d, "id", "") == "property" for d in fn.decorator_list)
+    }
 
 
 def _field(key: str) -> str:

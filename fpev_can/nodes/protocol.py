@@ -1,22 +1,23 @@
-"""The frames the nodes exchange, built from a vehicle profile's bindings and one DBC.
+"""The controller's frames, built on a vehicle profile bound onto one DBC.
 
-Nothing here names a message or signal: :class:`Protocol` resolves every binding of a
+Nothing here names a message or signal: :class:`Protocol` binds a
 :class:`~fpev_can.vehicles.profile.VehicleProfile` (the packaged FPEV4 one by default)
-to a DBC message, a signal index and a factor to SI units, builds each message's
-:class:`~fpev_can.vehicles.integrity.FrameGuard` (checksum, counter) and checks the lot
-against the configuration at start-up (:func:`check_protocol`, then the proof of the
-output encoding, :func:`check_encoding`; both at the end of this module): a wrong profile
-or DBC fails before the first cycle with a :class:`~fpev_can.errors.DbcError` naming the
-profile key and the DBC signal.
+onto the DBC with :func:`~fpev_can.vehicles.bound.bind_vehicle` (per wheel a
+:class:`~fpev_can.vehicles.bound.BoundWheel`; the car's inputs and outputs; each
+message's :class:`~fpev_can.vehicles.integrity.FrameGuard` and period), encodes the torque,
+report and friction brake frames from them, and checks the lot against the configuration
+at start-up (:func:`check_protocol`, then the proof of the output encoding,
+:func:`check_encoding`; both at the end of this module): a wrong profile or DBC fails
+before the first cycle with a :class:`~fpev_can.errors.DbcError` naming the profile key
+and the DBC signal.
 
 Wheels: the profile's first ``vehicle.wheels`` wheels; only the driven ones get torque.
 A wheel's motion comes from an n-bit position (and optionally a motor-side one) or a
-wheel-speed signal. A message comes every :meth:`Protocol.period_cycles` control cycles
-(its ``rate_hz`` in the profile, else GenMsgCycleTime; :attr:`Protocol.periods` holds it
-for every message received or sent, every cycle where neither says); a cycle waits for the
-sensor messages that come every cycle (:attr:`Protocol.sensor_ids`), the slower ones are
-used whenever they arrive. A message counts as lost after ``service.timeout_cycles`` of
-its own periods.
+wheel-speed signal. A message comes every :attr:`Protocol.periods` control cycles (its
+``rate_hz`` in the profile, else GenMsgCycleTime, else every cycle:
+:func:`~fpev_can.vehicles.bound.period_cycles`); a cycle waits for the sensor messages
+that come every cycle (:attr:`Protocol.sensor_ids`), the slower ones are used whenever
+they arrive. A message counts as lost after ``service.timeout_cycles`` of its own periods.
 """
 
 from __future__ import annotations
