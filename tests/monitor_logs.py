@@ -37,7 +37,7 @@ def write_fault_log(path: Path, sawyer_cfg) -> Path:
     """Write a closed-loop log with the RL_LOST and FL_CRC injections; return ``path``."""
     cfg = drive_cfg(sawyer_cfg)
     p = load_protocol(cfg)
-    st, vs = ControllerStation(Setup(p)), VehicleStation(cfg, p)
+    st, vs = ControllerStation(Setup(p)), VehicleStation(Setup(p))
     ts = cfg.estimator.sample_time_s
     rl, fl = p.wheel_ids[RL], p.wheel_ids[FL]
     writer = TrafficLog(path, channel="vcan0")

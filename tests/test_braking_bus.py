@@ -84,7 +84,7 @@ def test_adaptive_target_is_used_over_the_bus(sawyer_cfg, tmp_path):
     )
     proto = load_protocol(cfg)
     log = tmp_path / "adaptive.log"
-    res = run_lockstep_loop(cfg, proto, log_path=log)
+    res = run_lockstep_loop(Setup(proto), log_path=log)
     assert res.controller.crc_errors == 0
     sent = _sources_sent(log, proto)
     assert len(sent) == 60  # every 10 ms
@@ -116,7 +116,7 @@ def test_a_requested_target_still_wins(sawyer_cfg, tmp_path):
         return out
 
     log = tmp_path / "requested.log"
-    run_lockstep_loop(cfg, proto, log_path=log, tamper=request_0_3)
+    run_lockstep_loop(Setup(proto), log_path=log, tamper=request_0_3)
     sent = _sources_sent(log, proto)
     assert sent and all(
         s == TARGET_REQUESTED and t == pytest.approx(0.3) for r in sent for t, s in r
@@ -246,7 +246,7 @@ def test_lost_brake_request_while_braking(braking_cfg):
     def lose_brake(cycle, frames):
         return [f for f in frames if cycle < 500 or f[0] != brake_id]
 
-    tr = run_lockstep_loop(cfg, proto, tamper=lose_brake, cycles=1200).trajectory
+    tr = run_lockstep_loop(Setup(proto), tamper=lose_brake, cycles=1200).trajectory
     last_valid, lost = 480, 480 + 20 + 8  # its period, then service.driver_timeout_s late
     assert np.all(tr.torque[lost:] == 0.0) and np.all(tr.mode[lost:] == MODE_SAFE_STOP)
     assert np.any(tr.torque[:last_valid] != 0.0)
@@ -302,11 +302,11 @@ def test_regenerative_limit_over_the_bus(braking_cfg):
     def silent(cycle, frames):
         return [f for f in frames if cycle < 300 or f[0] != regen_id]
 
-    zero = run_lockstep_loop(cfg, proto, tamper=limit_0, cycles=1000).trajectory
+    zero = run_lockstep_loop(Setup(proto), tamper=limit_0, cycles=1000).trajectory
     assert zero.torque[250, 0] < -250.0  # regenerating before
     # the motor's braking ramps out at the rate limit (50 N m a cycle), then none
     assert np.all(zero.torque[310:, 0] == 0.0) and zero.friction_cmd[-1, 0] > 900.0
-    lost = run_lockstep_loop(cfg, proto, tamper=silent, cycles=1000).trajectory
+    lost = run_lockstep_loop(Setup(proto), tamper=silent, cycles=1000).trajectory
     timeout = cfg.service.timeout_cycles * 100  # after the last frame, at cycle 200
     assert lost.torque[200 + timeout - 5, 0] < -250.0
     assert np.all(lost.torque[200 + timeout + 10 :, 0] == 0.0)

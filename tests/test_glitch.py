@@ -14,7 +14,7 @@ import pytest
 from fpev_can.config import load_config
 from fpev_can.estimation.plausibility import GATE_LOAD, GATE_MOTOR, GATE_OK, WheelSampleGate
 from fpev_can.logio.reader import read_log
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import LOAD_ENC, SENSOR_IMPLAUSIBLE
 from fpev_can.sim.lockstep import run_lockstep_loop
@@ -69,8 +69,8 @@ def tracking_error(res) -> float:
 
 @pytest.fixture(scope="module")
 def clean(setup):
-    cfg, proto = setup
-    return tracking_error(run_lockstep_loop(cfg, proto))
+    _, proto = setup
+    return tracking_error(run_lockstep_loop(Setup(proto)))
 
 
 @pytest.mark.parametrize(
@@ -83,9 +83,11 @@ def clean(setup):
     ids=["one frame", "three frames", "four wheels"],
 )
 def test_glitch_frames_leave_slip_tracking_intact(setup, clean, tmp_path, wheels, cycles):
-    cfg, proto = setup
+    _, proto = setup
     log = tmp_path / "run.log"
-    res = run_lockstep_loop(cfg, proto, tamper=random_load_pos(proto, wheels, cycles), log_path=log)
+    res = run_lockstep_loop(
+        Setup(proto), tamper=random_load_pos(proto, wheels, cycles), log_path=log
+    )
     assert clean < 0.05  # the clean run tracks the target
     assert abs(tracking_error(res) - clean) < 0.01
     # the status frames report the dropped samples and the wheels on their motor side
@@ -173,7 +175,7 @@ def test_late_frames_are_judged_over_the_time_they_cover(setup):
         {"scenario.initial_speed_mps": 1.2, "scenario.road": [{"surface": "dry", "from_s": 0.0}]},
     )
     proto = load_protocol(cfg)
-    st, vs = ControllerStation(Setup(proto)), VehicleStation(cfg, proto)
+    st, vs = ControllerStation(Setup(proto)), VehicleStation(Setup(proto))
     fl = proto.wheel_ids[0]
     late = None
     words = []

@@ -13,7 +13,7 @@ from fpev_can.logio import read_log
 from fpev_can.monitor.app import HELP_LINE, MonitorApp
 from fpev_can.monitor.model import MonitorModel
 from fpev_can.monitor.sources import BusListener, LogPlayer
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.sim.lockstep import run_lockstep_loop
 from monitor_logs import write_fault_log
 from test_monitor_model import DEMO_LOG, reference
@@ -147,7 +147,7 @@ def test_live_slip_beside_the_demo_on_the_virtual_bus(tmp_path, sawyer_cfg, prot
 
     def demo():
         try:
-            run_lockstep_loop(sawyer_cfg, proto, cycles=600, log_path=log, channel=channel)
+            run_lockstep_loop(Setup(proto), cycles=600, log_path=log, channel=channel)
         finally:
             done.set()
 

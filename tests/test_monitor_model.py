@@ -12,7 +12,7 @@ from fpev_can.canbus.busload import frame_bits
 from fpev_can.logio import read_log
 from fpev_can.monitor.model import SILENCE_S, MonitorModel
 from fpev_can.monitor.sources import Frame, LogPlayer
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from monitor_logs import FL_CRC, RL_LOST, T0, write_fault_log
 
 DEMO_LOG = "demo_lockstep.log"
@@ -202,7 +202,7 @@ def test_lockstep_log_at_simulated_time_reads_its_real_rates(sawyer_cfg, proto, 
 
     cfg = with_overrides(sawyer_cfg, {"scenario.duration_s": 1.2})
     log = tmp_path / "lockstep.log"
-    run_lockstep_loop(cfg, load_protocol(cfg), log_path=log)  # a protocol of its own config
+    run_lockstep_loop(Setup(load_protocol(cfg)), log_path=log)  # a protocol of its own config
     player = LogPlayer.from_file(log)
     model = MonitorModel(proto)
     for f in player.play_to(1.1):  # the last second before the controller's stop
@@ -226,7 +226,7 @@ def test_status_target_source_and_peak_when_bound(sawyer_cfg, proto, tmp_path):
         sawyer_cfg, {"scenario.duration_s": 0.6, "controller.slip_target_mode": "adaptive"}
     )
     log = tmp_path / "adaptive.log"
-    run_lockstep_loop(cfg, load_protocol(cfg), log_path=log)  # a protocol of its own config
+    run_lockstep_loop(Setup(load_protocol(cfg)), log_path=log)  # a protocol of its own config
     targets = reference(log, "CTRL_TARGET")
     peaks = reference(log, "CTRL_PEAK")
     player = LogPlayer.from_file(log)

@@ -40,7 +40,7 @@ def test_renamed_bus_shows_its_own_messages_and_values(short_cfg, tmp_path, caps
     the profile's signals (checked against cantools on the renamed DBC)."""
     proto = load_protocol(short_cfg, vehicle=RENAMED)
     log = tmp_path / "renamed.log"
-    run_lockstep_loop(short_cfg, proto, log_path=log)
+    run_lockstep_loop(Setup(proto), log_path=log)
     assert (
         main(["monitor", "--vehicle", str(RENAMED), "--log", str(log), "--json", "--speed", "10"])
         == 0
@@ -90,7 +90,7 @@ def test_rear_wheel_drive_shows_its_wheels(short_cfg, tmp_path, capsys):
     vehicle = _rwd_profile(tmp_path)
     proto = load_protocol(short_cfg, vehicle=vehicle)
     log = tmp_path / "rwd.log"
-    res = run_lockstep_loop(short_cfg, proto, log_path=log)
+    res = run_lockstep_loop(Setup(proto), log_path=log)
     player, model = LogPlayer.from_file(log), MonitorModel(proto)
     for f in player.play_to(0.2):  # mid-run: the controller holds RL's slip
         model.feed(f.t, f.can_id, f.data)

@@ -41,7 +41,7 @@ def test_lockstep_over_can_equals_direct_simulation(which, sawyer_cfg, paper_cfg
     cfg = with_overrides(
         sawyer_cfg if which == "sawyer" else paper_cfg, {"scenario.duration_s": 0.4}
     )
-    res = run_lockstep_loop(cfg, load_protocol(cfg))
+    res = run_lockstep_loop(Setup(load_protocol(cfg)))
     assert res.controller.deadline_misses == 0 and res.vehicle.lockstep_timeouts == 0
     assert res.vehicle.torque_frames == 400
     # The bus quantizes the torque to the DBC's 0.25 Nm; with the same rounding the
@@ -60,7 +60,7 @@ def _frames_for_cycle(vs: VehicleStation):
 
 def test_station_counts_and_drops_bad_frames(short_cfg, proto):
     st = ControllerStation(Setup(proto))
-    vs = VehicleStation(short_cfg, proto)
+    vs = VehicleStation(Setup(proto))
     for _ in range(3):  # a few good cycles
         for cid, data in vs.sensor_frames():
             st.on_frame(cid, data)
@@ -95,7 +95,7 @@ def test_station_counts_and_drops_bad_frames(short_cfg, proto):
 
 def test_missing_wheel_frame_runs_cycle_late_then_times_out(short_cfg, proto):
     st = ControllerStation(Setup(proto))
-    vs = VehicleStation(short_cfg, proto)
+    vs = VehicleStation(Setup(proto))
     lost_id = proto.wheel_ids[2]
     sent_per_cycle = []
     for k in range(20):
@@ -114,7 +114,7 @@ def test_missing_wheel_frame_runs_cycle_late_then_times_out(short_cfg, proto):
 
 def test_driver_lost_stops_torque_within_10_ms(short_cfg, proto):
     st = ControllerStation(Setup(proto))
-    vs = VehicleStation(short_cfg, proto)
+    vs = VehicleStation(Setup(proto))
     last_driver = None
     for k in range(60):
         for cid, data in vs.sensor_frames():

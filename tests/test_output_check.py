@@ -122,7 +122,7 @@ def test_the_check_bounds_the_magnitude_whatever_the_request(fpev4):
 
 
 def _run(cfg, p, station, cycles):
-    vs = VehicleStation(cfg, p)
+    vs = VehicleStation(Setup(p))
     sent = []
     for _ in range(cycles):
         for cid, data in vs.sensor_frames():

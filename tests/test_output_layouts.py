@@ -234,7 +234,7 @@ def test_a_fixed_layout_drives_torque(n, sawyer_cfg):
     }
     data["outputs"]["mode"] = [{"message": f"TQ{k}", "signal": "MODE"} for k in range(n)]
     p = Protocol(Codec(db), sawyer_cfg, "fixed.dbc", profile_from_dict(data), "fixed")
-    st_, vs = ControllerStation(Setup(p)), VehicleStation(sawyer_cfg, p)
+    st_, vs = ControllerStation(Setup(p)), VehicleStation(Setup(p))
     peak = 0.0
     for _ in range(100):
         for cid, payload in vs.sensor_frames():

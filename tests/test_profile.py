@@ -84,12 +84,10 @@ def _torques(log: Path, db_path: Path, messages: dict[str, list[str]]) -> list[l
 def test_renamed_rearranged_bus_gives_the_same_closed_loop(short_sawyer, tmp_path):
     """Other names and IDs, big-endian signals, one torque frame per inverter and an
     accelerometer with the opposite sign: the same slip, bit for bit, as the FPEV4 bus."""
-    base = run_lockstep_loop(
-        short_sawyer, load_protocol(short_sawyer), log_path=tmp_path / "base.log"
-    )
+    base = run_lockstep_loop(Setup(load_protocol(short_sawyer)), log_path=tmp_path / "base.log")
     proto = load_protocol(short_sawyer, vehicle=RENAMED)
     assert len(proto.outputs.torque_messages) == 4 and proto.codec["ENC_FL"].frame_id == 0x101
-    renamed = run_lockstep_loop(short_sawyer, proto, log_path=tmp_path / "renamed.log")
+    renamed = run_lockstep_loop(Setup(proto), log_path=tmp_path / "renamed.log")
     assert renamed.controller.crc_errors == 0 and renamed.vehicle.lockstep_timeouts == 0
     for col in ("slip_est", "slip_true", "speed_est", "torque", "omega_est"):
         np.testing.assert_array_equal(
@@ -154,7 +152,7 @@ def test_rear_wheel_drive_closes_the_loop_on_the_driven_wheels(short_sawyer, tmp
     proto = load_protocol(cfg, vehicle=_rwd_profile(tmp_path))
     assert [w.driven for w in proto.wheels] == [False, False, True, True]
     assert proto.sensor_ids == [0x12, 0x13, 0x18]  # ABS_SPEEDS (100 Hz) is not waited for
-    res = run_lockstep_loop(cfg, proto, log_path=tmp_path / "rwd.log")
+    res = run_lockstep_loop(Setup(proto), log_path=tmp_path / "rwd.log")
     tr = res.trajectory
     assert res.controller.crc_errors == 0 and res.vehicle.lockstep_timeouts == 0
     assert res.controller.fault_word == 0
@@ -200,9 +198,9 @@ def test_an_impossible_wheel_speed_sample_never_reaches_the_estimator(short_sawy
             out.append((can_id, data))
         return out
 
-    clean = run_lockstep_loop(cfg, proto).trajectory
+    clean = run_lockstep_loop(Setup(proto)).trajectory
     log = tmp_path / "glitch.log"
-    tr = run_lockstep_loop(cfg, proto, tamper=tamper, log_path=log).trajectory
+    tr = run_lockstep_loop(Setup(proto), tamper=tamper, log_path=log).trajectory
     assert glitched
     assert np.abs(tr.omega_est[:, :2] - clean.omega_est[:, :2]).max() < 0.05
     assert np.abs(tr.slip_true[:, 2:] - clean.slip_true[:, 2:]).max() < 0.01

@@ -185,7 +185,7 @@ def test_shadow_mode_compares_every_inverters_torque_frame(sawyer_cfg, tmp_path)
     cfg = with_overrides(sawyer_cfg, {"scenario.duration_s": 0.1})
     proto = load_protocol(cfg, vehicle=renamed)
     log = tmp_path / "renamed.log"
-    run_lockstep_loop(cfg, proto, log_path=log)
+    run_lockstep_loop(Setup(proto), log_path=log)
     frames, report = read_log(log)
     pr = replay_frames(frames, report, Setup(proto), mode="shadow").summary["process_replay"]
     cycles = int((frames.can_id == proto.torque_message.frame_id).sum())

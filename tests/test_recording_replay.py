@@ -169,7 +169,7 @@ def test_stalls_and_stale_frames_replay_as_the_live_node_took_them(tmp_path, saw
         thread = threading.Thread(target=node.run)
         thread.start()
         try:
-            run_vehicle(VehicleStation(sawyer_cfg, proto), veh_bus, cycles=800, lockstep=False)
+            run_vehicle(VehicleStation(Setup(proto)), veh_bus, cycles=800, lockstep=False)
             time.sleep(0.05)
         finally:
             node.stop.set()

@@ -92,7 +92,7 @@ class Harness:
         self.cfg = cfg
         self.p = load_protocol(cfg)
         self.st = ControllerStation(Setup(self.p))
-        self.vs = VehicleStation(cfg, self.p)
+        self.vs = VehicleStation(Setup(self.p))
         self.recs: list[Rec] = []
         self.prev: dict[int, bytes] = {}
         self.state: dict = {}
@@ -860,7 +860,7 @@ class Rig:
             lockstep=True,
             bus_factory=self.factory if with_factory else None,
         )
-        self.vs = VehicleStation(cfg, self.p)
+        self.vs = VehicleStation(Setup(self.p))
         self.seen = 0  # frames of self.sent looked at
         self.log: list[tuple[list[float], int, int]] = []  # torques, mode, last FAULTS
         self.faults = 0

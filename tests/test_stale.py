@@ -106,7 +106,7 @@ def test_a_stall_never_turns_old_queued_frames_into_torque(live_cfg):
     proto = load_protocol(live_cfg)
     bus = ScriptedBus()
     node = ControllerNode(ControllerStation(Setup(proto)), bus, lockstep=False)
-    vs = VehicleStation(live_cfg, proto)
+    vs = VehicleStation(Setup(proto))
     thread = threading.Thread(target=node.run, daemon=True)
     thread.start()
     try:

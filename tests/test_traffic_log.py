@@ -18,7 +18,7 @@ from fpev_can.config import with_overrides
 from fpev_can.logio import read_log
 from fpev_can.logio.frames import DIR_RX, DIR_TX
 from fpev_can.nodes.controller import LOCKSTEP_EPOCH_S
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.sim.lockstep import run_lockstep_loop
 
 CYCLES = 200
@@ -29,7 +29,7 @@ def lockstep_log(tmp_path_factory, sawyer_cfg):
     cfg = with_overrides(sawyer_cfg, {"scenario.duration_s": 0.4})
     proto = load_protocol(cfg)
     path = tmp_path_factory.mktemp("lockstep") / "lockstep.log"
-    run_lockstep_loop(cfg, proto, cycles=CYCLES, log_path=path)
+    run_lockstep_loop(Setup(proto), cycles=CYCLES, log_path=path)
     return path, proto
 
 
@@ -53,8 +53,7 @@ def test_lockstep_log_is_stamped_with_simulated_time(lockstep_log):
 def test_lockstep_log_is_written_the_same_twice(tmp_path, lockstep_log, sawyer_cfg):
     path, proto = lockstep_log
     again = tmp_path / "again.log"
-    cfg = with_overrides(sawyer_cfg, {"scenario.duration_s": 0.4})
-    run_lockstep_loop(cfg, proto, cycles=CYCLES, log_path=again)
+    run_lockstep_loop(Setup(proto), cycles=CYCLES, log_path=again)
     assert again.read_bytes() == path.read_bytes()
 
 

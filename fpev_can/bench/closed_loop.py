@@ -287,7 +287,7 @@ def closed_loop(
     n_cycles = warm + int(round(duration_s / ts))
     station = ControllerStation(Setup(proto))
     cycles, threads = CycleNotes(), _ThreadNotes(realtime_priority, warm)
-    vehicle = VehicleStation(cfg, proto)
+    vehicle = VehicleStation(Setup(proto))
     si = switch_interval_s if switch_interval_s is not None else sys.getswitchinterval()
     watch = GcWatch()
     progress = _progress_logger(label, duration_s + warmup_s, station)

@@ -14,6 +14,7 @@ from pathlib import Path
 from fpev_can.config import Config, to_dict
 from fpev_can.core import CycleInput
 from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.setup import Setup
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +52,7 @@ def stream_log(
         return path, True
     tmp = path.with_name(f"{path.stem}.tmp{os.getpid()}{path.suffix}")  # keeps .log
     t0 = time.perf_counter()
-    res = run_lockstep_loop(cfg, proto, cycles=cycles, log_path=tmp)
+    res = run_lockstep_loop(Setup(proto), cycles=cycles, log_path=tmp)
     if res.vehicle.lockstep_timeouts:
         log.warning("stream log: %d lockstep timeouts", res.vehicle.lockstep_timeouts)
     os.replace(tmp, path)

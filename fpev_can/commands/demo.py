@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     with progress_bar(n_cycles, "demo", unit="cycle") as bar:
         res = run_lockstep_loop(
-            cfg, proto, log_path=args.log, on_vehicle_cycle=lambda _vehicle: bar.update()
+            setup, log_path=args.log, on_vehicle_cycle=lambda _vehicle: bar.update()
         )
     wall = time.monotonic() - t0
     tr, c, v = res.trajectory, res.controller, res.vehicle

@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     cfg, proto = setup.cfg, setup.protocol
     if args.lockstep:
         check_lockstep(proto, "sim --lockstep")
-    station = VehicleStation(cfg, proto)
+    station = VehicleStation(setup)
     settings = bus_settings(cfg, bus_options(args))
     bus = bus_factory(cfg, [proto.torque_message.frame_id], settings=settings)()
     stop = threading.Event()

@@ -19,11 +19,11 @@ from pathlib import Path
 import can
 import numpy as np
 
-from fpev_can.config import Config, TorqueStep
+from fpev_can.config import TorqueStep
 from fpev_can.control.slip_target import NO_SLIP_TARGET
 from fpev_can.errors import DbcError
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.realtime import RateKeeper
+from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.physics.vehicle import VehiclePlant
 from fpev_can.sim.scenario import DriverProfile
@@ -83,7 +83,10 @@ class TruthRecord:
 class VehicleStation:
     """Plant plus frame encoding of its sensors and decoding of torque commands."""
 
-    def __init__(self, cfg: Config, protocol: Protocol) -> None:
+    def __init__(self, setup: Setup) -> None:
+        """The simulated car of ``setup``: its plant and scenario from the setup's
+        configuration, its frames on the setup's protocol."""
+        cfg, protocol = setup.cfg, setup.protocol
         if not protocol.outputs.torque_messages or protocol.inputs.driver_torque is None:
             raise DbcError(
                 f"{protocol.profile_source}: outputs.torque, inputs.driver_torque: "

@@ -18,10 +18,8 @@ from pathlib import Path
 import can
 import numpy as np
 
-from fpev_can.config import Config
 from fpev_can.logio.writer import TrafficLog
 from fpev_can.nodes.controller import ControllerNode, ControllerSummary
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup, check_lockstep
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation, VehicleStats, run_vehicle
@@ -72,8 +70,8 @@ class _EstimateRecorder:
 class _TamperedVehicle(VehicleStation):
     """A vehicle whose sensor frames pass through ``tamper`` before they are sent."""
 
-    def __init__(self, cfg: Config, protocol: Protocol, tamper: FrameTamper) -> None:
-        super().__init__(cfg, protocol)
+    def __init__(self, setup: Setup, tamper: FrameTamper) -> None:
+        super().__init__(setup)
         self.tamper = tamper
 
     def sensor_frames(self) -> list[Frame]:
@@ -81,8 +79,7 @@ class _TamperedVehicle(VehicleStation):
 
 
 def run_lockstep_loop(
-    cfg: Config,
-    protocol: Protocol,
+    setup: Setup,
     *,
     cycles: int | None = None,
     log_path: Path | None = None,
@@ -91,13 +88,15 @@ def run_lockstep_loop(
     on_vehicle_cycle: Callable[[VehicleStation], None] | None = None,
     until: Callable[[VehicleStation], bool] | None = None,
 ) -> LoopResult:
-    """Run the closed loop over a virtual bus; return summaries and the joint trajectory.
+    """Run the closed loop of ``setup`` (the controller and the simulated car on its
+    protocol) over a virtual bus; return summaries and the joint trajectory.
 
     ``tamper``, if given, rewrites the vehicle's sensor frames of each cycle (fault
     injection: glitches, stale copies, drops); ``on_vehicle_cycle`` is called after each
     vehicle cycle (e.g. to move a progress bar); the run ends early after the first
     vehicle cycle for which ``until`` is true (e.g. the car stopped).
     """
+    cfg, protocol = setup.cfg, setup.protocol
     check_lockstep(protocol, "the lockstep loop (demo)")
     ts = cfg.estimator.sample_time_s
     n_cycles = cycles if cycles is not None else int(round(cfg.scenario.duration_s / ts))
@@ -107,17 +106,13 @@ def run_lockstep_loop(
         )
         recorder = _EstimateRecorder()
         node = ControllerNode(
-            ControllerStation(Setup(protocol)),
+            ControllerStation(setup),
             ctrl_bus,
             lockstep=True,
             log_writer=writer,
             on_cycle=recorder,
         )
-        vehicle = (
-            VehicleStation(cfg, protocol)
-            if tamper is None
-            else _TamperedVehicle(cfg, protocol, tamper)
-        )
+        vehicle = VehicleStation(setup) if tamper is None else _TamperedVehicle(setup, tamper)
         stop = threading.Event()
 
         def after_cycle(v: VehicleStation) -> None:

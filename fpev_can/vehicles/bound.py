@@ -226,8 +226,8 @@ class _Binder:
             spec_key, spec = self.profile.spec(mc.name)
             try:
                 self.guards[mc.name] = FrameGuard(mc, spec.checker, spec.checksum, spec.counter)
-            except DbcError as exc:
-                self.fail(spec_key, str(exc))
+            except DbcError as guard_error:  # (a name of its own: mypyc types each name once)
+                self.fail(spec_key, str(guard_error))
         return bound
 
     def optional(self, key: str, b: Binding | None, quantity: str) -> Bound | None:

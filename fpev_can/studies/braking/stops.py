@@ -39,6 +39,7 @@ import numpy as np
 from fpev_can.config import Config, to_dict, with_overrides
 from fpev_can.core import MODE_SLIP_CONTROL
 from fpev_can.estimation.differentiator import CUTOFF_HZ
+from fpev_can.nodes.setup import Setup
 from fpev_can.physics.tire import magic_formula, peak
 from fpev_can.sim.closed_loop import Trajectory, run_closed_loop
 
@@ -148,8 +149,7 @@ def run_stop_over_can(
 
     proto = load_protocol(cfg, vehicle=vehicle)
     res = run_lockstep_loop(
-        proto.cfg,
-        proto,
+        Setup(proto),
         on_vehicle_cycle=on_cycle,
         log_path=log_path,
         until=lambda v: v.truth.column("speed")[-1] <= STOP_SPEED_MPS,
