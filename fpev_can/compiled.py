@@ -46,6 +46,7 @@ SOURCES = (
     "fpev_can/estimation/*.py",
     "fpev_can/control/*.py",
     "fpev_can/safety.py",
+    "fpev_can/canbus/frame_table.py",
     "fpev_can/canbus/rx.py",
     "fpev_can/canbus/tx_check.py",
     "fpev_can/nodes/station.py",

@@ -299,8 +299,9 @@ def test_message_codec_without_a_whole_byte_crc_has_no_e2e_fast_path():
     ],
 )
 def test_bulk_rounding_equals_round_for_every_field_width(length, signed):
-    """The encoder rounds through a biased double (``_Rounding``): equal to ``round``."""
-    from fpev_can.canbus.codec import ROUNDING_BIAS
+    """The encoder rounds through a biased double (``frame_table.ROUNDING_BIAS``): equal
+    to ``round``."""
+    from fpev_can.canbus.frame_table import ROUNDING_BIAS
 
     sign = "-" if signed else "+"
     width = max(1, (length + 7) // 8)

@@ -1,7 +1,7 @@
-"""The generated codec against the references on whole DBCs: cantools' decode on every
+"""The table-driven codec against the references on whole DBCs: cantools' decode on every
 message of the packaged FPEV4 DBC, the renamed FPEV4 DBC and the packaged RAV4 (Toyota)
 DBC; the E2E functions against :func:`fpev_can.canbus.e2e.e2e_crc` wherever the CRC byte
-sits and however the payload is cut into CRC steps (one byte, one word, byte or word first)."""
+sits (first, last, in the middle; little or big endian; extended ID)."""
 
 import random
 from pathlib import Path
@@ -12,8 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fpev_can.canbus import DEFAULT_DBC, Codec
-from fpev_can.canbus.codegen import CRC8_LAST, CRC16_LAST, CRC16_STEP, crc8_first_step
-from fpev_can.canbus.e2e import CRC8_TABLE, CRC8_XOR_OUT, e2e_crc
+from fpev_can.canbus.e2e import e2e_crc
 
 ROOT = Path(__file__).resolve().parents[1]
 RAV4_DBC = ROOT / "fpev_can" / "data" / "vehicles" / "toyota_2017.dbc"
@@ -78,18 +77,8 @@ def test_rav4_dbc_covers_signed_big_endian_scaled_and_choice_signals():
     assert any(s.length > 16 for s in big)
 
 
-def test_crc_tables_are_the_byte_table_composed():
-    for i in range(1 << 16):
-        step = CRC8_TABLE[CRC8_TABLE[i & 0xFF] ^ (i >> 8)]
-        assert CRC16_STEP[i] == step and CRC16_LAST[i] == step ^ CRC8_XOR_OUT
-    assert all(CRC8_LAST[i] == CRC8_TABLE[i] ^ CRC8_XOR_OUT for i in range(256))
-    first = crc8_first_step(0x5A, last=False)
-    assert first == tuple(CRC8_TABLE[0x5A ^ b] for b in range(256))
-    assert crc8_first_step(0x5A, last=True) == tuple(t ^ CRC8_XOR_OUT for t in first)
-
-
-# CRC byte first, last and in the middle; one CRC step of one byte or one word; byte or
-# word first; a big-endian message (bytes only); an extended ID; a CAN FD frame.
+# CRC byte first, last and in the middle; a message of one or two payload bytes; a
+# big-endian message; an extended ID.
 E2E_DBC = """VERSION ""
 BU_: A B
 BO_ 5 ONE_BYTE: 2 A

@@ -2,9 +2,9 @@
 
 ``cantools.load_file`` picks the format by suffix; KCD, SYM and ARXML names can hold any
 text. Each test writes a small file in one format whose message and signal names would
-create a file (or break the generated source) if they were pasted into code, builds the
-codec, and checks that nothing ran, that the names are absent from the generated
-source, and that decode and encode still equal cantools.
+create a file if they were pasted into code, builds the codec, and checks that nothing
+ran and that decode and encode still equal cantools. The codec generates no code at all:
+:func:`test_the_codec_compiles_and_evaluates_nothing` checks its modules for it.
 """
 
 from __future__ import annotations
@@ -17,8 +17,9 @@ import pytest
 
 from fpev_can.canbus import Codec
 
-#: Valid Python identifiers the generated code itself uses: harmless text, but pasted into
-#: the source they would shadow its variables. A DBC name can only be of this kind.
+#: Valid Python identifiers that a code generator would use for its own variables (the
+#: codec generated code until issue 21): harmless text, but pasted into source they would
+#: shadow its variables. A DBC name can only be of this kind.
 COLLIDING = ["data", "values", "round", "r0", "b1", "_P", "counter", "_factory"]
 
 
@@ -35,7 +36,7 @@ def payloads(tmp_path: Path) -> list[str]:
 
 
 def assert_inert(codec: Codec, db, names: list[str], tmp_path: Path) -> None:
-    """Built, decode and encode equal cantools, nothing ran, no name in the source."""
+    """Built, decode and encode equal cantools, nothing ran."""
     assert len(codec) == len(db.messages) and not codec.skipped
     for message in db.messages:
         mc = codec[message.name]
@@ -50,10 +51,25 @@ def assert_inert(codec: Codec, db, names: list[str], tmp_path: Path) -> None:
             ours = mc.encode_dict(theirs)
             assert not (tmp_path / "PWNED").exists(), "a name from the file ran as code"
             assert ours == message.encode(theirs, scaling=True, strict=False)
-    for mc in codec:
-        for name in names:
-            if name not in COLLIDING:  # our own short variables may share a DBC name
-                assert name not in mc.source
+    assert names  # each test passes the names its file holds
+
+
+def test_the_codec_compiles_and_evaluates_nothing():
+    """The codec's modules call none of exec, eval, compile (or import them by name)."""
+    import ast
+
+    import fpev_can.canbus
+
+    package = Path(fpev_can.canbus.__file__).parent
+    for module in (package / "codec.py", package / "frame_table.py"):  # sources, if compiled
+        tree = ast.parse(module.read_text())
+        called = {
+            node.func.id
+            for node in ast.walk(tree)
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+        }
+        named = {node.id for node in ast.walk(tree) if isinstance(node, ast.Name)}
+        assert not {"exec", "eval", "compile", "__import__"} & (called | named), module
 
 
 def test_dbc_names_that_collide_with_generated_variables(tmp_path):

@@ -1,22 +1,19 @@
 """Hot-path frame codec built once from a cantools database; cantools stays the authority.
 
-For every message the codec generates Python source once and compiles it: the decoder
-unpacks the payload with one ``struct`` call into byte- and 16-bit-word-sized ints and
-assembles each signal with shifts, ORs, a mask, sign extension, scale and offset; the
-encoder ORs the rounded raw values into pieces and packs them with one ``struct`` call; the
-E2E functions run a CRC table chain that takes two payload bytes per lookup where it can
-(a 64 KiB ``bytes`` table that stays in cache), with the message's preset folded into its
-first step's table and the final XOR into the last step's.
+Every message becomes a table of numbers (:mod:`fpev_can.canbus.frame_table`): per
+signal its payload bytes, bit offset, mask, sign bit, scale, offset and limits, built here
+from the cantools ``Message``. One decoder and one encoder, the same for every message,
+walk the table; mypyc compiles them (``make fast``) to native integer and float
+arithmetic. The E2E functions check or fill the CRC in the same pass over the bytes.
 Results equal cantools' ``decode(..., decode_choices=False)`` and ``encode(...,
-scaling=True)`` bit for bit (same formulas, same ``round``, which is round-half-to-even),
-several times faster; ``tests/test_codec.py`` checks every message.
+scaling=True)`` bit for bit (same formulas, same round-half-to-even rounding);
+``tests/test_codec.py`` and ``tests/test_codec_fast_paths.py`` check every message of the
+packaged and the real DBCs, and property tests random payloads and values.
 
-Nothing read from the database becomes source text: the generated code names its
-variables by position (``v0``, ``b3``, ``_s2``), writes only integers this module computed
-(bit shifts and masks, checked to be ``int``), and receives every other value (scales,
-offsets, limits, the CRC preset, tables, error helpers) as an argument of the factory it
-is compiled into. A signal or message name, whatever the DBC/KCD/SYM/ARXML file holds,
-only ever appears in Python strings at run time (error messages, ``signal_names``).
+Nothing read from the database becomes code: no source is generated, nothing is
+compiled or evaluated at run time. A signal or message name, whatever the
+DBC/KCD/SYM/ARXML file holds, only ever appears in Python strings (error messages,
+``signal_names``).
 
 Where the two differ on purpose:
 
@@ -40,7 +37,6 @@ import logging
 import math
 import operator
 import os
-import struct
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from os import PathLike
 from pathlib import Path
@@ -48,20 +44,9 @@ from typing import Any
 
 import cantools
 
-from fpev_can.canbus.codegen import (
-    BUILTINS,
-    CRC8_LAST,
-    CRC16_LAST,
-    CRC16_STEP,
-    ROUNDING_BIAS,
-    Field,
-    Layout,
-    Rounding,
-    clamp,
-    lit,
-)
 from fpev_can.canbus.dbc_repair import DroppedEntry, drop_orphans
 from fpev_can.canbus.e2e import CRC8_TABLE, crc_preset
+from fpev_can.canbus.frame_table import BitField, FrameTable, Value
 from fpev_can.errors import DbcError
 from fpev_can.inputfiles import MAX_DBC_BYTES, read_bounded
 
@@ -73,7 +58,8 @@ DEFAULT_DBC: Path = Path(__file__).resolve().parent.parent / "data" / "fpev4.dbc
 #: Names of the E2E signals; a message with both is E2E protected.
 COUNTER_SIGNAL, CRC_SIGNAL = "COUNTER", "CRC"
 
-Value = int | float
+#: The CRC-8 table as ``bytes`` (indexing gives the same ints, natively when compiled).
+CRC8_BYTES = bytes(CRC8_TABLE)
 
 
 class FrameLengthError(ValueError):
@@ -89,7 +75,8 @@ class FrameLengthError(ValueError):
 class MessageCodec:
     """Fast decode/encode of one DBC message; built from a ``cantools`` ``Message``.
 
-    The codec functions are generated per message and bound as attributes:
+    The codec functions are the methods of the message's :class:`FrameTable`, bound as
+    attributes:
 
     * ``decode(data) -> tuple``: physical values in ``signal_names`` order (ints for
       unscaled integer signals); :class:`FrameLengthError` if ``len(data) != length``;
@@ -127,28 +114,37 @@ class MessageCodec:
         self.is_fd: bool = bool(message.is_fd)
         self.length: int = operator.index(message.length)
         self.cycle_time_ms: int | None = message.cycle_time or None
-        self._fields = [Field(i, s, self.length) for i, s in enumerate(message.signals)]
-        self.signal_names: tuple[str, ...] = tuple(f.name for f in self._fields)
+        self.signal_names: tuple[str, ...] = tuple(s.name for s in message.signals)
         self.payload_names: tuple[str, ...] = tuple(
             n for n in self.signal_names if n not in (COUNTER_SIGNAL, CRC_SIGNAL)
         )
+        fields = [bit_field(s, self.length) for s in message.signals]
         #: Encoder clamp limits per signal (physical units), in ``signal_names`` order.
-        self.limits: tuple[tuple[Value, Value], ...] = tuple((f.lo, f.hi) for f in self._fields)
+        self.limits: tuple[tuple[Value, Value], ...] = tuple(
+            (f.lo_value, f.hi_value) for f in fields
+        )
         #: The project's E2E layout: a 4-bit COUNTER and a one-byte CRC (another car's
         #: CRC or COUNTER of any width is its profile's, checked by a FrameGuard).
-        self._crc_byte = self._find_crc_byte()
-        self.has_e2e = self._crc_byte is not None
-        self._layout = Layout.best(self._fields, self.length, self._crc_byte)
-        #: The generated source: positional names and computed integers only.
-        self.source = self._generate()
-        values = self._bound_values()
-        namespace: dict[str, Any] = {"__builtins__": BUILTINS}
-        exec(compile(self.source, f"<codec 0x{self.frame_id:X}>", "exec"), namespace)
-        functions = namespace["_factory"](**values)
-        self.decode, self.encode = functions["decode"], functions["encode"]
-        self.encode_e2e = functions.get("encode_e2e", self._not_protected)
-        self.check_e2e = functions.get("check_e2e", self._not_protected)
-        self.decode_e2e = functions.get("decode_e2e", self._not_protected)
+        crc_byte = self._find_crc_byte(fields)
+        self.has_e2e = crc_byte is not None
+        names = self.signal_names
+        table = FrameTable(
+            self.length,
+            fields,
+            CRC8_BYTES,
+            -1 if crc_byte is None else crc_byte,
+            names.index(CRC_SIGNAL) if self.has_e2e else -1,
+            names.index(COUNTER_SIGNAL) if self.has_e2e else -1,
+            crc_preset(self.frame_id) if self.has_e2e else 0,
+            self._length_error,
+            self._encode_error,
+        )
+        #: The message's table (:mod:`fpev_can.canbus.frame_table`).
+        self.table = table
+        self.decode, self.encode = table.decode, table.encode
+        self.encode_e2e = table.encode_e2e if self.has_e2e else self._not_protected
+        self.check_e2e = table.check_e2e if self.has_e2e else self._not_protected
+        self.decode_e2e = table.decode_e2e if self.has_e2e else self._not_protected
 
     def signal_index(self, name: str) -> int:
         """Position of signal ``name`` in ``signal_names``; :class:`DbcError` if absent."""
@@ -176,142 +172,19 @@ class MessageCodec:
     def _not_protected(self, *args: Any) -> Any:
         raise DbcError(f"message {self.name} has no {COUNTER_SIGNAL} and {CRC_SIGNAL} signals")
 
-    def _find_crc_byte(self) -> int | None:
+    def _length_error(self, actual: int) -> FrameLengthError:
+        return FrameLengthError(self.frame_id, self.name, self.length, actual)
+
+    def _find_crc_byte(self, fields: list[BitField]) -> int | None:
         """The E2E CRC's byte, or None if the message has no one-byte CRC and 4-bit COUNTER."""
         names = self.signal_names
         if COUNTER_SIGNAL not in names or CRC_SIGNAL not in names:
             return None
-        crc = self._fields[names.index(CRC_SIGNAL)]
-        counter = self._fields[names.index(COUNTER_SIGNAL)]
-        if crc.mask != 0xFF or crc.shift % 8 or counter.mask != 0xF:
+        crc = fields[names.index(CRC_SIGNAL)]
+        counter = fields[names.index(COUNTER_SIGNAL)]
+        if crc.length != 8 or crc.bit != 0 or crc.sign_bit or counter.length != 4:
             return None
-        return crc.shift // 8 if not crc.big_endian else self.length - 1 - crc.shift // 8
-
-    # ------------------------------------------------------------------ generation
-    def _bound_values(self) -> dict[str, Any]:
-        """The factory's arguments: every value the generated code uses, by fixed name."""
-        n = self.length
-        preset = crc_preset(self.frame_id) if self.has_e2e else 0
-        values: dict[str, Any] = {
-            "_unpack": struct.Struct(self._layout.fmt).unpack,
-            "_pack": struct.Struct(self._layout.fmt).pack,
-            "_struct_error": struct.error,
-            "_T": CRC8_TABLE,
-            "_U": CRC16_STEP,
-            "_TX": CRC8_LAST,
-            "_UX": CRC16_LAST,
-            "_F": self._layout.crc_first_table(self._crc_byte, preset)
-            if self._crc_byte is not None
-            else None,
-            "_BIAS": ROUNDING_BIAS,
-            "_P": preset,
-            "_length_error": lambda actual: FrameLengthError(self.frame_id, self.name, n, actual),
-            "_encode_error": self._encode_error,
-            "_clamp": clamp,
-        }
-        for f in self._fields:
-            f.bind(values)
-        for func, rounding in self._rounding.items():
-            values[f"_doubles_{func}"], values[f"_low_bits_{func}"] = rounding.structs()
-        return values
-
-    def _generate(self) -> str:
-        self._rounding: dict[str, Rounding] = {}
-        lay = self._layout
-        exprs = ", ".join(f.decode_expr(lay.spans[f.big_endian]) for f in self._fields)
-        body = ["def decode(data):", *self._unpack_lines(), f"    return ({exprs},)", ""]
-        body += self._encoder("encode", self._fields)
-        body += [f"    return _pack({', '.join(self._pieces(self._fields))})", ""]
-        names = ["decode", "encode"]
-        if self.has_e2e:
-            body += self._e2e_functions()
-            names += ["encode_e2e", "check_e2e", "decode_e2e"]
-        result = ", ".join(f'"{name}": {name}' for name in names)
-        params = ", ".join(self._bound_values())
-        return "\n".join(
-            [
-                f"def _factory({params}):",
-                *("    " + line if line else "" for line in body),
-                f"    return {{{result}}}",
-                "",
-            ]
-        )
-
-    def _unpack_lines(self) -> list[str]:
-        """Source lines binding the payload pieces, or raising on a bad length."""
-        return [
-            "    try:",
-            f"        {self._layout.targets()} = _unpack(data)",
-            "    except _struct_error:",
-            "        raise _length_error(len(data)) from None",
-        ]
-
-    def _encoder(
-        self, func: str, fields: list[Field], extra: str = "", counter: Field | None = None
-    ) -> list[str]:
-        """Source of an encoder up to the raw values ``r<i>`` of ``fields`` (and of the
-        ``counter`` argument)."""
-        targets = "".join(f"v{f.i}, " for f in fields)
-        unpack = f"({targets}) = values" if fields else "if len(values): raise ValueError"
-        body = [unpack]
-        for f in fields:
-            body += f.encode_lines(f"v{f.i}")
-        bulk = [f for f in fields if f.rounds_in_bulk]
-        if bulk:
-            rounding = Rounding(bulk)
-            self._rounding[func] = rounding
-            body += rounding.lines(f"_doubles_{func}", f"_low_bits_{func}")
-        if counter is not None:
-            body.append(f"r{counter.i} = counter & {lit(counter.mask)}")
-        return [
-            f"def {func}(values{extra}):",
-            "    try:",
-            *("        " + line for line in body),
-            "    except (ValueError, TypeError) as exc:",
-            f"        raise _encode_error(values, exc, {func == 'encode_e2e'}) from exc",
-        ]
-
-    def _pieces(self, fields: list[Field]) -> list[str]:
-        """One expression per unpack piece, ORing the raw values ``r<i>`` of ``fields``."""
-        exprs = []
-        for name in self._layout.names:
-            terms = []
-            for f in fields:
-                _, lo, width = next(sp for sp in self._layout.spans[f.big_endian] if sp[0] == name)
-                term = f.piece_term(f"r{f.i}", lo, width)
-                if term is not None:
-                    terms.append(term)
-            exprs.append(" | ".join(terms) or "0")
-        return exprs
-
-    def _e2e_functions(self) -> list[str]:
-        k, lay = self._crc_byte, self._layout
-        assert k is not None
-        crc = lay.crc_expr(k)
-        payload = [f for f in self._fields if f.name not in (COUNTER_SIGNAL, CRC_SIGNAL)]
-        counter = self._fields[self.signal_names.index(COUNTER_SIGNAL)]
-        lines = self._encoder("encode_e2e", payload, ", counter", counter)
-        crc_var = lay.names[[s for s, _ in lay.pieces].index(k)]
-        for name, expr in zip(lay.names, self._pieces([*payload, counter]), strict=False):
-            if name != crc_var:
-                lines.append(f"    {name} = {expr}")
-        lines.append(
-            "    return _pack(" + ", ".join(crc if n == crc_var else n for n in lay.names) + ")"
-        )
-        exprs = ", ".join(f.decode_expr(lay.spans[f.big_endian]) for f in self._fields)
-        return [
-            *lines,
-            "",
-            "def check_e2e(data):",
-            *self._unpack_lines(),
-            f"    return {crc_var} == {crc}",
-            "",
-            "def decode_e2e(data):",
-            *self._unpack_lines(),
-            f"    if {crc_var} != {crc}: return None",
-            f"    return ({exprs},)",
-            "",
-        ]
+        return crc.first
 
     def _encode_error(self, values: Any, exc: Exception, e2e: bool) -> ValueError:
         names = self.payload_names if e2e else self.signal_names
@@ -330,6 +203,48 @@ class MessageCodec:
             if not isinstance(v, (int, float)) or (isinstance(v, float) and math.isnan(v))
         ]
         return ValueError(f"message {self.name}: cannot encode {bad or names}: {exc}")
+
+
+def bit_field(signal: Any, length_bytes: int) -> BitField:
+    """The :class:`BitField` of a cantools ``Signal`` in a payload of ``length_bytes``."""
+    start, length = operator.index(signal.start), operator.index(signal.length)
+    if length < 1:
+        raise DbcError(f"signal {signal.name}: length {length} bits")
+    if signal.byte_order == "big_endian":
+        # cantools' sawtooth numbering: the MSB is bit `start % 8` of byte `start // 8`;
+        # in the payload read as a big-endian integer it is bit `msb`
+        msb = (length_bytes - 1 - start // 8) * 8 + start % 8
+        lsb = msb - length + 1
+        first, last = length_bytes - 1 - lsb // 8, length_bytes - 1 - msb // 8
+        step, nbytes = -1, first - last + 1
+    else:
+        lsb = start
+        first, step, nbytes = lsb // 8, 1, (lsb + length - 1) // 8 - lsb // 8 + 1
+    conversion = getattr(signal.conversion, "_conversion", signal.conversion)  # choices off
+    scale, offset = conversion.scale, conversion.offset
+    mask = (1 << length) - 1
+    raw_lo = -(1 << (length - 1)) if signal.is_signed else 0
+    raw_hi = mask >> 1 if signal.is_signed else mask
+    ends = (raw_lo * scale + offset, raw_hi * scale + offset)
+    lo, hi = min(ends), max(ends)
+    if signal.minimum is not None:
+        lo = max(lo, signal.minimum)
+    if signal.maximum is not None:
+        hi = min(hi, signal.maximum)
+    integer = type(conversion).__name__ == "LinearIntegerConversion"
+    return BitField(
+        first,
+        step,
+        nbytes,
+        lsb % 8,
+        length,
+        bool(signal.is_signed),
+        scale,
+        offset,
+        lo,
+        hi,
+        conversion.numeric_scaled_to_raw if integer else None,  # cantools' exact divmod
+    )
 
 
 class Codec:

@@ -1,7 +1,7 @@
 """The output check: every torque frame read back from its bytes before it is sent.
 
 As panda checks what openpilot sends, the controller does not trust the encoder that
-wrote a torque frame (:mod:`fpev_can.canbus.codec`, generated from the DBC). Before a
+wrote a torque frame (:mod:`fpev_can.canbus.codec`, a table built from the DBC). Before a
 frame leaves, :class:`TorqueOutputCheck` reads each bound torque signal and the mode
 straight from the payload with :class:`SignalBits`, a second, independent reader: it
 walks the signal's bits as the DBC format defines them (start bit, length, byte order,

@@ -188,7 +188,7 @@ class FrameGuard:
             CRC_SIGNAL,
             COUNTER_SIGNAL,
         ) and mc.has_e2e:
-            self.decode = mc.decode_e2e  # the codec's generated CRC check: the fast path
+            self.decode = mc.decode_e2e  # the codec table's CRC check: the fast path
             self._payload = [mc.signal_index(n) for n in mc.payload_names]
         else:
             self.decode = self._checked_decode
