@@ -31,7 +31,7 @@ STREAM_BENCHMARKS = ("codec", "cycle", "replay")
 
 #: Targets, by JSON key (see docs/bench.md).
 TARGETS = {
-    "codec_speedup_vs_cantools": 5.0,  # at least
+    "codec_speedup_vs_cantools": 8.0,  # at least (issue 21)
     "cycle_compute_us.p50": 50.0,  # at most
     "cycle_compute_us.p999": 250.0,  # at most
     "cycle_adaptive_target_us.p50": 50.0,  # at most

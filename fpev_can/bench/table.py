@@ -41,7 +41,7 @@ def _codec_rows(r: dict) -> list[Row]:
     rows.append(
         (
             "codec, us per cycle (5 decode_e2e + 1 encode_e2e)",
-            ">= 5x faster",
+            ">= 8x faster",
             f(r.get("codec_us_per_cycle"), "{:.2f}"),
             f(r.get("cantools_us_per_cycle"), "{:.2f}") + " (cantools, no CRC)",
             f(r.get("codec_speedup_vs_cantools"), "{:.1f}x"),
