@@ -188,3 +188,56 @@ def test_frame_timing_sorts_the_misses_by_what_the_frames_show():
     assert r["bursts"] == 19
     assert r["burst_spread_us"]["max"] == pytest.approx(900.0)
     assert r["sensor_to_torque_us"]["p50"] == pytest.approx(200.0)
+
+
+def test_late_cycle_notes_tell_gc_busy_and_waiting_apart():
+    """Each late cycle's window (from the cycle before it): a collection overlapping it,
+    the thread's CPU share, its run-queue wait share; the reasons follow that order."""
+    import numpy as np
+
+    from fpev_can.bench.two_process import LATE_REASONS, gc_figures, late_cycle_notes
+
+    ms = 1e-3
+    notes = {
+        "cycle_end_s": np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0]) * ms,
+        "cycle_cpu_s": np.array([0.0, 0.1, 0.9, 1.0, 1.1, 1.2]) * ms,  # cycle 2: busy
+        "cycle_wait_s": np.array([0.0, 0.0, 0.0, 0.0, 0.6, 0.6]) * ms,  # cycle 4: waited
+        "gc_start_s": np.array([0.5, 2.9]) * ms,  # overlaps cycles 1 and 3
+        "gc_end_s": np.array([0.6, 2.95]) * ms,
+        "gc_generation": np.array([0.0, 2.0]),
+    }
+    late_idx = np.array([1, 2, 3, 4, 5])
+    gc_during, busy, waiting = late_cycle_notes(notes, late_idx)
+    assert gc_during.tolist() == [True, False, True, False, False]
+    assert busy.tolist() == [False, True, False, False, False]
+    assert waiting.tolist() == [False, False, False, True, False]
+    g = gc_figures(notes, 0.0, 5 * ms, late_idx)
+    assert g["collections"] == 2 and g["by_generation"] == [1, 0, 1]
+    assert g["late_cycles_with_a_collection"] == 2
+    assert g["duration_us"]["max"] == pytest.approx(100.0)
+    assert LATE_REASONS[0] == "machine_stall" and LATE_REASONS[-1] == "asleep"
+
+
+def test_cycle_notes_record_collections_cpu_and_wait(tmp_path):
+    import gc
+    from types import SimpleNamespace
+
+    from fpev_can.nodes.latency import CycleNotes
+
+    notes = CycleNotes()
+    st = SimpleNamespace(stats=SimpleNamespace(deadline_cycles=0))
+    notes(st)
+    notes.start_gc_notes()
+    gc.collect(1)
+    st.stats.deadline_cycles = 1
+    notes(st)
+    import array
+
+    notes.save(tmp_path / "n.npz", array.array("d", [10.0, 20.0]))
+    assert notes._on_gc not in gc.callbacks  # saved: no longer noting
+    back = CycleNotes.load(tmp_path / "n.npz")
+    assert back["late"].tolist() == [0.0, 1.0]
+    assert back["gc_generation"].tolist() == [1.0]
+    assert back["gc_start_s"][0] <= back["gc_end_s"][0] <= back["cycle_end_s"][1]
+    assert back["cycle_cpu_s"][1] >= back["cycle_cpu_s"][0] > 0.0
+    assert back["cycle_wait_s"][1] >= back["cycle_wait_s"][0] >= 0.0

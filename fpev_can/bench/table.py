@@ -486,6 +486,36 @@ def _headline_rows(r: dict) -> list[Row]:
                 "-",
             )
         )
+    why, g = tp.get("controller_late_reasons"), tp.get("controller_gc")
+    if why:
+        rows.append(
+            (
+                (
+                    "closed loop, two processes: controller late with: machine stall / "
+                    "GC / controller busy / waiting for a CPU / asleep"
+                ),
+                "-",
+                " / ".join(str(n) for n in why.values()),  # in LATE_REASONS order
+                "-",
+                "-",
+                "-",
+            )
+        )
+    if g:
+        d = g.get("duration_us") or {}
+        rows.append(
+            (
+                "closed loop, two processes: controller GC: collections (gen 0/1/2), us p99 / max",
+                "-",
+                (
+                    f"{g['collections']} ({'/'.join(map(str, g['by_generation']))}), "
+                    f"{cell(d.get('p99'))} / {cell(d.get('max'))}"
+                ),
+                "-",
+                "-",
+                "-",
+            )
+        )
     return rows
 
 

@@ -83,6 +83,18 @@ class _TreeSampler(LoadSampler):
 #: Why a counted cycle ran on its deadline, from the frames' send times (see
 #: :func:`frame_timing`).
 MISS_KINDS = ("no_sensor_frame", "vehicle_stalled_mid_burst", "controller_late")
+#: What a ``controller_late`` miss coincided with, the first that applies, in this order:
+#: a machine stall (the stall probe), a garbage collection in the controller, the
+#: controller on the CPU for most of the cycle (its own work: the receive path, the
+#: cycle), the controller ready to run but without a CPU for a good part of it (the run
+#: queue: the machine's other work), else the controller asleep (in ``recv``: the
+#: wake-up, or the frames reached its socket late).
+LATE_REASONS = ("machine_stall", "gc", "controller_busy", "waiting_for_a_cpu", "asleep")
+#: A late cycle's window (from the end of the cycle before it) with more thread CPU time
+#: than this share of it is ``controller_busy``.
+BUSY_SHARE = 0.5
+#: ... with more run-queue wait than this share of it, ``waiting_for_a_cpu``.
+WAIT_SHARE = 0.25
 
 
 def frame_timing(
@@ -93,6 +105,9 @@ def frame_timing(
     deadline_s: float,
     period_s: float,
     stalled: np.ndarray | None = None,
+    gc_during: np.ndarray | None = None,
+    busy: np.ndarray | None = None,
+    waiting: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Timing of the traffic in the controller's log (``fpev-can run --log``): a received frame
     carries the wall-clock time the controller took it from the bus, a sent one the time of
@@ -104,7 +119,10 @@ def frame_timing(
     took longer than the deadline to send the burst; ``controller_late``, the burst was on
     the bus in time, the controller did not run the cycle by its deadline (it was off the
     CPU or read late). With ``stalled`` (per deadline cycle: a machine stall before it),
-    ``miss_causes_with_a_stall`` counts those per cause."""
+    ``miss_causes_with_a_stall`` counts those per cause; with ``gc_during``, ``busy`` and
+    ``waiting`` too (per deadline cycle, :func:`late_cycle_notes`),
+    ``controller_late_reasons`` gives each controller-late miss one of
+    :data:`LATE_REASONS`."""
     t, ids = frames.t, frames.can_id
     first, last = t[ids == proto.wheel_ids[0]], t[ids == proto.accel.frame_id]
     n = min(len(first), len(last))
@@ -118,6 +136,7 @@ def frame_timing(
     s2t = (torque[idx[ok]] - f_in[ok]) * 1e6
     period = np.diff(f_in) * 1e6 - period_s * 1e6 if len(f_in) > 2 else np.zeros(1)
     kinds, with_stall = dict.fromkeys(MISS_KINDS, 0), dict.fromkeys(MISS_KINDS, 0)
+    reasons = dict.fromkeys(LATE_REASONS, 0)
     for j, m in enumerate(late_wall):
         k = int(np.searchsorted(first, m, "right")) - 1
         if k < 0 or m - first[k] > period_s + deadline_s:
@@ -129,10 +148,23 @@ def frame_timing(
         kinds[kind] += 1
         if stalled is not None and stalled[j]:
             with_stall[kind] += 1
+        if kind == "controller_late" and stalled is not None:
+            if stalled[j]:
+                reasons["machine_stall"] += 1
+            elif gc_during is not None and gc_during[j]:
+                reasons["gc"] += 1
+            elif busy is not None and busy[j]:
+                reasons["controller_busy"] += 1
+            elif waiting is not None and waiting[j]:
+                reasons["waiting_for_a_cpu"] += 1
+            else:
+                reasons["asleep"] += 1
     a = np.abs(period)
     out: dict[str, Any] = {"miss_causes": kinds}
     if stalled is not None:
         out["miss_causes_with_a_stall"] = with_stall
+    if stalled is not None and gc_during is not None and busy is not None and waiting is not None:
+        out["controller_late_reasons"] = reasons
     return {
         **out,
         "bursts": int(inw.sum()),
@@ -329,8 +361,11 @@ def closed_loop_two_process(
     )
     # the log's times are time.time(), the notes' CLOCK_MONOTONIC: one offset for both
     t_a, t_b = vehicle["started_s"] + warmup_s, vehicle["ended_s"]
-    late = notes["cycle_end_s"][notes["late"] > 0]
-    late = late[(late >= t_a) & (late <= t_b)]
+    t = notes["cycle_end_s"]
+    late_idx = np.flatnonzero((notes["late"] > 0) & (t >= t_a) & (t <= t_b))
+    late = t[late_idx]
+    gc_during, busy, waiting = late_cycle_notes(notes, late_idx)
+    result["controller_gc"] = gc_figures(notes, t_a, t_b, late_idx)
     cfg = load_config(config)
     timeout_s = cfg.service.timeout_cycles * cfg.estimator.sample_time_s
     result.update(
@@ -344,9 +379,50 @@ def closed_loop_two_process(
             cfg.service.deadline_s,
             cfg.estimator.sample_time_s,
             probe.stalled(late, STALL_US),
+            gc_during,
+            busy,
+            waiting,
         )
     )
     return result
+
+
+def late_cycle_notes(
+    notes: dict[str, np.ndarray], late_idx: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per late cycle (``late_idx`` into the notes): whether a collection in the
+    controller overlapped it (from the end of the cycle before it to its own end),
+    whether the controller's thread was on the CPU for more than :data:`BUSY_SHARE` of
+    that span, and whether it waited in the run queue for more than :data:`WAIT_SHARE`
+    of it."""
+    t, cpu, wait = notes["cycle_end_s"], notes["cycle_cpu_s"], notes["cycle_wait_s"]
+    prev = np.maximum(late_idx - 1, 0)
+    a, b = t[prev], t[late_idx]
+    g0, g1 = notes["gc_start_s"], notes["gc_end_s"]  # in time order, one at a time
+    # a collection overlaps [a, b] if it began before b and ended after a
+    gc_during = np.searchsorted(g0, b) > np.searchsorted(g1, a, "right")
+    span = np.maximum(b - a, 1e-9)
+    busy = (cpu[late_idx] - cpu[prev]) / span > BUSY_SHARE
+    waiting = (wait[late_idx] - wait[prev]) / span > WAIT_SHARE
+    return gc_during, busy, waiting
+
+
+def gc_figures(
+    notes: dict[str, np.ndarray], t_a: float, t_b: float, late_idx: np.ndarray
+) -> dict[str, Any]:
+    """The controller's collections in the counted window: how many of each generation,
+    their durations, and how many late cycles one overlapped."""
+    g0, g1, gen = notes["gc_start_s"], notes["gc_end_s"], notes["gc_generation"]
+    inw = (g0 >= t_a) & (g0 <= t_b)
+    us = (g1 - g0)[inw] * 1e6
+    gc_during = late_cycle_notes(notes, late_idx)[0]
+    return {
+        "collections": int(inw.sum()),
+        "by_generation": [int((gen[inw] == g).sum()) for g in (0, 1, 2)],
+        "duration_us": percentiles(us) if len(us) else None,
+        "total_ms": round(float(us.sum()) / 1e3, 3),
+        "late_cycles_with_a_collection": int(gc_during.sum()),
+    }
 
 
 def _run_nodes(

@@ -123,6 +123,8 @@ def run(args: argparse.Namespace) -> int:
     if args.realtime or cfg.service.realtime:
         apply_realtime(cfg.service.rt_priority, cfg.service.cpu)
     freeze_gc()
+    if notes is not None:
+        notes.start_gc_notes()  # the collections of the run, not the start-up's
     log.info(
         "controller up: %d wheels, %s %s, %s",
         proto.n,

@@ -6,14 +6,19 @@ to within 2 %, the maximum exactly. ``add`` is one ``log`` and one increment, so
 costs no more per cycle than appending to a list did, and nothing grows (under
 ``--realtime`` the process's memory is locked: a growing list was locked memory too).
 
-:class:`CycleNotes` (``fpev-can run --cycle-notes``) records when each cycle ended and
-whether it ran on its deadline, for the benchmarks to read back.
+:class:`CycleNotes` (``fpev-can run --cycle-notes``) records when each cycle ended, the
+thread's CPU time and run-queue wait by then (``/proc/thread-self/schedstat``: the time
+it was ready to run but had no CPU; one read of about 6 us a cycle) and whether it ran
+on its deadline, and every garbage collection (its start, end and generation, from
+``gc.callbacks``), for the benchmarks to read back and attribute each late cycle.
 """
 
 from __future__ import annotations
 
 import array
+import gc
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -62,33 +67,95 @@ class LatencyHistogram:
 
 
 class CycleNotes:
-    """The controller's ``on_cycle``: when each cycle ended and whether it was a deadline
-    cycle (called after ``node.cycle_latencies`` got the cycle's entry)."""
+    """The controller's ``on_cycle``: when each cycle ended, the thread's CPU time then
+    and whether it was a deadline cycle (called after ``node.cycle_latencies`` got the
+    cycle's entry); and, from :meth:`start_gc_notes` on, each garbage collection's span."""
 
     def __init__(self) -> None:
         self.t = array.array("d")  # perf_counter at the end of each controller cycle
+        self.cpu = array.array("d")  # time.thread_time then
+        self.wait = array.array("d")  # the thread's run-queue wait so far, s (0: unknown)
         self.late = array.array("d")  # 1.0 where the cycle was a deadline cycle
+        self.gc_start = array.array("d")  # perf_counter when each collection began
+        self.gc_end = array.array("d")  # ... and ended
+        self.gc_generation = array.array("d")
         self._last = 0
+        self._gc_began = 0.0
+        self._schedstat: int | None = None  # fd of the cycle thread's schedstat
+        self._schedstat_tried = False
 
     def __call__(self, st: Any) -> None:
         self.t.append(time.perf_counter())
+        self.cpu.append(time.thread_time())
+        self.wait.append(self._run_queue_wait())
         d = st.stats.deadline_cycles
         self.late.append(1.0 if d != self._last else 0.0)
         self._last = d
 
+    def _run_queue_wait(self) -> float:
+        """Seconds this thread has waited for a CPU while ready to run (0.0 where the
+        kernel does not say: no schedstat)."""
+        if not self._schedstat_tried:  # opened by the thread that runs the cycles
+            self._schedstat_tried = True
+            try:
+                self._schedstat = os.open("/proc/thread-self/schedstat", os.O_RDONLY)
+            except OSError:
+                self._schedstat = None
+        if self._schedstat is None:
+            return 0.0
+        try:
+            return int(os.pread(self._schedstat, 64, 0).split()[1]) / 1e9
+        except (OSError, IndexError, ValueError):
+            return 0.0
+
+    def start_gc_notes(self) -> None:
+        """Note every collection from now on (``gc.callbacks``), until :meth:`save`."""
+        if self._on_gc not in gc.callbacks:
+            gc.callbacks.append(self._on_gc)
+
+    def _on_gc(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._gc_began = time.perf_counter()
+        else:
+            self.gc_start.append(self._gc_began)
+            self.gc_end.append(time.perf_counter())
+            self.gc_generation.append(float(info["generation"]))
+
     def save(self, path: Path, latency_us: array.array) -> None:
-        """Write the notes and the node's per-cycle latencies as ``.npz`` (arrays
-        ``cycle_end_s``, ``late``, ``latency_us``; read back by :meth:`load`)."""
+        """Write the notes and the node's per-cycle latencies as ``.npz`` (read back by
+        :meth:`load`); the collections are no longer noted after it."""
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
+        if self._schedstat is not None:
+            os.close(self._schedstat)
+            self._schedstat = None
         with open(path, "wb") as f:
             np.savez(
                 f,
                 cycle_end_s=np.frombuffer(self.t, dtype=float),
+                cycle_cpu_s=np.frombuffer(self.cpu, dtype=float),
+                cycle_wait_s=np.frombuffer(self.wait, dtype=float),
                 late=np.frombuffer(self.late, dtype=float),
                 latency_us=np.frombuffer(latency_us, dtype=float),
+                gc_start_s=np.frombuffer(self.gc_start, dtype=float),
+                gc_end_s=np.frombuffer(self.gc_end, dtype=float),
+                gc_generation=np.frombuffer(self.gc_generation, dtype=float),
             )
+
+    #: The arrays :meth:`save` writes.
+    KEYS = (
+        "cycle_end_s",
+        "cycle_cpu_s",
+        "cycle_wait_s",
+        "late",
+        "latency_us",
+        "gc_start_s",
+        "gc_end_s",
+        "gc_generation",
+    )
 
     @staticmethod
     def load(path: Path) -> dict[str, np.ndarray]:
         """The arrays :meth:`save` wrote."""
         with np.load(path) as z:
-            return {k: z[k] for k in ("cycle_end_s", "late", "latency_us")}
+            return {k: z[k] for k in CycleNotes.KEYS}
