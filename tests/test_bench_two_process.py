@@ -241,3 +241,42 @@ def test_cycle_notes_record_collections_cpu_and_wait(tmp_path):
     assert back["gc_start_s"][0] <= back["gc_end_s"][0] <= back["cycle_end_s"][1]
     assert back["cycle_cpu_s"][1] >= back["cycle_cpu_s"][0] > 0.0
     assert back["cycle_wait_s"][1] >= back["cycle_wait_s"][0] >= 0.0
+
+
+def test_controller_late_misses_get_the_first_reason_that_applies():
+    import numpy as np
+
+    from fpev_can.bench.two_process import LATE_REASONS, frame_timing
+    from fpev_can.commands._helpers import default_config
+    from fpev_can.logio import Frames
+    from fpev_can.nodes.setup import load_protocol
+
+    cfg = default_config(None)
+    proto = load_protocol(cfg)
+    period, deadline = 1e-3, cfg.service.deadline_s
+    rows = []
+    for k in range(8):  # complete bursts every ms: every deadline cycle is controller-late
+        t0 = 100.0 + k * period
+        rows += [(t0 + 1e-5 * j, fid) for j, fid in enumerate(proto.sensor_ids)]
+    frames = Frames.allocate(len(rows))
+    frames.t[:] = [r[0] for r in rows]
+    frames.can_id[:] = [r[1] for r in rows]
+    late = np.array([100.0 + k * period + deadline + 1e-5 for k in range(6)])
+    no, yes = False, True
+    r = frame_timing(
+        frames,
+        proto,
+        (100.0, 100.1),
+        late,
+        deadline,
+        period,
+        stalled=np.array([yes, no, no, no, no, no]),
+        late_flags={
+            "short_machine_stall": np.array([yes, yes, no, no, no, no]),
+            "gc": np.array([no, yes, yes, no, no, no]),
+            "controller_busy": np.array([no, no, yes, yes, no, no]),
+            "waiting_for_a_cpu": np.array([no, no, no, yes, yes, no]),
+        },
+    )
+    assert r["miss_causes"]["controller_late"] == 6
+    assert r["controller_late_reasons"] == dict.fromkeys(LATE_REASONS, 1)

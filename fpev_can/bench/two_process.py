@@ -84,12 +84,23 @@ class _TreeSampler(LoadSampler):
 #: :func:`frame_timing`).
 MISS_KINDS = ("no_sensor_frame", "vehicle_stalled_mid_burst", "controller_late")
 #: What a ``controller_late`` miss coincided with, the first that applies, in this order:
-#: a machine stall (the stall probe), a garbage collection in the controller, the
-#: controller on the CPU for most of the cycle (its own work: the receive path, the
-#: cycle), the controller ready to run but without a CPU for a good part of it (the run
-#: queue: the machine's other work), else the controller asleep (in ``recv``: the
-#: wake-up, or the frames reached its socket late).
-LATE_REASONS = ("machine_stall", "gc", "controller_busy", "waiting_for_a_cpu", "asleep")
+#: a machine stall (the stall probe woke more than :data:`STALL_US` late), a shorter one
+#: (more than :data:`SHORT_STALL_US`: enough to cost the controller its deadline's
+#: margin), a garbage collection in the controller, the controller on the CPU for most
+#: of the cycle (its own work: the receive path, the cycle), the controller ready to run
+#: but without a CPU for a good part of it (the run queue: the machine's other work),
+#: else the controller asleep (in ``recv``: its wake-up, or the frames reached its
+#: socket late).
+LATE_REASONS = (
+    "machine_stall",
+    "short_machine_stall",
+    "gc",
+    "controller_busy",
+    "waiting_for_a_cpu",
+    "asleep",
+)
+#: A stall probe's wake-up later than this is a ``short_machine_stall``.
+SHORT_STALL_US = 500.0
 #: A late cycle's window (from the end of the cycle before it) with more thread CPU time
 #: than this share of it is ``controller_busy``.
 BUSY_SHARE = 0.5
@@ -105,9 +116,7 @@ def frame_timing(
     deadline_s: float,
     period_s: float,
     stalled: np.ndarray | None = None,
-    gc_during: np.ndarray | None = None,
-    busy: np.ndarray | None = None,
-    waiting: np.ndarray | None = None,
+    late_flags: dict[str, np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """Timing of the traffic in the controller's log (``fpev-can run --log``): a received frame
     carries the wall-clock time the controller took it from the bus, a sent one the time of
@@ -119,10 +128,10 @@ def frame_timing(
     took longer than the deadline to send the burst; ``controller_late``, the burst was on
     the bus in time, the controller did not run the cycle by its deadline (it was off the
     CPU or read late). With ``stalled`` (per deadline cycle: a machine stall before it),
-    ``miss_causes_with_a_stall`` counts those per cause; with ``gc_during``, ``busy`` and
-    ``waiting`` too (per deadline cycle, :func:`late_cycle_notes`),
-    ``controller_late_reasons`` gives each controller-late miss one of
-    :data:`LATE_REASONS`."""
+    ``miss_causes_with_a_stall`` counts those per cause; with ``late_flags`` too (per
+    reason of :data:`LATE_REASONS` but the first and the last, per deadline cycle: whether
+    it applies), ``controller_late_reasons`` gives each controller-late miss the first
+    reason that applies."""
     t, ids = frames.t, frames.can_id
     first, last = t[ids == proto.wheel_ids[0]], t[ids == proto.accel.frame_id]
     n = min(len(first), len(last))
@@ -148,22 +157,15 @@ def frame_timing(
         kinds[kind] += 1
         if stalled is not None and stalled[j]:
             with_stall[kind] += 1
-        if kind == "controller_late" and stalled is not None:
-            if stalled[j]:
-                reasons["machine_stall"] += 1
-            elif gc_during is not None and gc_during[j]:
-                reasons["gc"] += 1
-            elif busy is not None and busy[j]:
-                reasons["controller_busy"] += 1
-            elif waiting is not None and waiting[j]:
-                reasons["waiting_for_a_cpu"] += 1
-            else:
-                reasons["asleep"] += 1
+        if kind == "controller_late" and stalled is not None and late_flags is not None:
+            flags = {"machine_stall": stalled, **late_flags}
+            why = next((r for r in LATE_REASONS[:-1] if flags[r][j]), LATE_REASONS[-1])
+            reasons[why] += 1
     a = np.abs(period)
     out: dict[str, Any] = {"miss_causes": kinds}
     if stalled is not None:
         out["miss_causes_with_a_stall"] = with_stall
-    if stalled is not None and gc_during is not None and busy is not None and waiting is not None:
+    if stalled is not None and late_flags is not None:
         out["controller_late_reasons"] = reasons
     return {
         **out,
@@ -379,9 +381,12 @@ def closed_loop_two_process(
             cfg.service.deadline_s,
             cfg.estimator.sample_time_s,
             probe.stalled(late, STALL_US),
-            gc_during,
-            busy,
-            waiting,
+            {
+                "short_machine_stall": probe.stalled(late, SHORT_STALL_US),
+                "gc": gc_during,
+                "controller_busy": busy,
+                "waiting_for_a_cpu": waiting,
+            },
         )
     )
     return result
