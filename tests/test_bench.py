@@ -142,7 +142,7 @@ def test_percentiles_and_targets():
     _ordered(p)
     assert p["max"] == 100.0 and p["n"] == 4
     r = {
-        "codec_speedup_vs_cantools": 6.0,
+        "codec_speedup_vs_cantools": 9.0,  # target 8
         "cycle_compute_us": {"p50": 60.0, "p999": 100.0},
         "closed_loop": {"deadline_misses": 0},
         "replay_frames_per_s": 1000.0,

@@ -63,6 +63,20 @@ def test_short_run_gives_consistent_figures(short_run):
     assert r["machine"]["others_cpus"] >= 0
     assert sum(r["miss_causes"].values()) == r["deadline_misses"]
     assert sum(r["miss_causes_with_a_stall"].values()) == r["machine_stalls"]["misses_with_a_stall"]
+    # every controller-late miss has one reason; the collections were counted
+    assert sum(r["controller_late_reasons"].values()) == r["miss_causes"]["controller_late"]
+    assert (
+        r["controller_late_reasons"]["machine_stall"]
+        == (r["miss_causes_with_a_stall"]["controller_late"])
+    )
+    g = r["controller_gc"]
+    assert g["collections"] == sum(g["by_generation"]) >= 0
+    assert (
+        0.0
+        <= r["stall_base_rate"]["machine_stall"]
+        <= r["stall_base_rate"]["short_machine_stall"]
+        <= 1.0
+    )
     assert 990 <= r["bursts"] <= 1100  # the 1,000 counted cycles, and warm-up ones if late
     s2t = r["sensor_to_torque_us"]
     assert 0 < s2t["p50"] <= s2t["p99"] <= s2t["max"] and s2t["n"] > 0

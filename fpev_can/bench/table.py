@@ -501,6 +501,18 @@ def _headline_rows(r: dict) -> list[Row]:
                 "-",
             )
         )
+    base = tp.get("stall_base_rate")
+    if base:
+        rows.append(
+            (
+                "closed loop, two processes: share of all moments with a stall / > 0.5 ms before",
+                "-",
+                f"{base['machine_stall']:.1%} / {base['short_machine_stall']:.1%}",
+                "-",
+                "-",
+                "-",
+            )
+        )
     if g:
         d = g.get("duration_us") or {}
         rows.append(

@@ -368,6 +368,13 @@ def closed_loop_two_process(
     late = t[late_idx]
     gc_during, busy, waiting = late_cycle_notes(notes, late_idx)
     result["controller_gc"] = gc_figures(notes, t_a, t_b, late_idx)
+    # how often a stall precedes any moment at all: a miss "with a stall" is a
+    # coincidence as often as this, whatever caused it
+    grid = np.linspace(t_a, t_b, 2000)
+    result["stall_base_rate"] = {
+        "machine_stall": round(float(probe.stalled(grid, STALL_US).mean()), 3),
+        "short_machine_stall": round(float(probe.stalled(grid, SHORT_STALL_US).mean()), 3),
+    }
     cfg = load_config(config)
     timeout_s = cfg.service.timeout_cycles * cfg.estimator.sample_time_s
     result.update(
