@@ -294,3 +294,11 @@ def test_controller_late_misses_get_the_first_reason_that_applies():
     )
     assert r["miss_causes"]["controller_late"] == 6
     assert r["controller_late_reasons"] == dict.fromkeys(LATE_REASONS, 1)
+    assert r["controller_late_with_a_stale_frame"] == 0
+    # a wheel frame of burst 2 dropped as stale: logged at its bus time, back in time
+    rows.insert(len(proto.sensor_ids) * 3, (100.0 + 2 * period + 1e-5, proto.sensor_ids[1]))
+    frames = Frames.allocate(len(rows))
+    frames.t[:] = [r[0] for r in rows]
+    frames.can_id[:] = [r[1] for r in rows]
+    r = frame_timing(frames, proto, (100.0, 100.1), late, deadline, period)
+    assert r["controller_late_with_a_stale_frame"] == 1

@@ -495,7 +495,8 @@ def _headline_rows(r: dict) -> list[Row]:
                     "stall > 0.5 ms / GC / controller busy / waiting for a CPU / asleep"
                 ),
                 "-",
-                " / ".join(str(n) for n in why.values()),  # in LATE_REASONS order
+                " / ".join(str(n) for n in why.values())  # in LATE_REASONS order
+                + f" ({tp.get('controller_late_with_a_stale_frame')} with a frame dropped stale)",
                 "-",
                 "-",
                 "-",

@@ -128,7 +128,9 @@ def frame_timing(
     took longer than the deadline to send the burst; ``controller_late``, the burst was on
     the bus in time, the controller did not run the cycle by its deadline (it was off the
     CPU or read late). With ``stalled`` (per deadline cycle: a machine stall before it),
-    ``miss_causes_with_a_stall`` counts those per cause; with ``late_flags`` too (per
+    ``miss_causes_with_a_stall`` counts those per cause;
+    ``controller_late_with_a_stale_frame`` counts the controller-late misses whose burst
+    had a frame dropped as stale; with ``late_flags`` too (per
     reason of :data:`LATE_REASONS` but the first and the last, per deadline cycle: whether
     it applies), ``controller_late_reasons`` gives each controller-late miss the first
     reason that applies."""
@@ -146,6 +148,10 @@ def frame_timing(
     period = np.diff(f_in) * 1e6 - period_s * 1e6 if len(f_in) > 2 else np.zeros(1)
     kinds, with_stall = dict.fromkeys(MISS_KINDS, 0), dict.fromkeys(MISS_KINDS, 0)
     reasons = dict.fromkeys(LATE_REASONS, 0)
+    # a frame the controller dropped as stale (older than the timeout when it took it) is
+    # logged at its bus time, before the entry it came after: where the log goes back
+    stale_t = np.sort(t[1:][np.diff(t) < 0])
+    late_with_stale = 0
     for j, m in enumerate(late_wall):
         k = int(np.searchsorted(first, m, "right")) - 1
         if k < 0 or m - first[k] > period_s + deadline_s:
@@ -157,6 +163,9 @@ def frame_timing(
         kinds[kind] += 1
         if stalled is not None and stalled[j]:
             with_stall[kind] += 1
+        if kind == "controller_late":
+            a, b = np.searchsorted(stale_t, [first[k], m])
+            late_with_stale += int(b > a)
         if kind == "controller_late" and stalled is not None and late_flags is not None:
             flags = {"machine_stall": stalled, **late_flags}
             why = next((r for r in LATE_REASONS[:-1] if flags[r][j]), LATE_REASONS[-1])
@@ -167,6 +176,10 @@ def frame_timing(
         out["miss_causes_with_a_stall"] = with_stall
     if stalled is not None and late_flags is not None:
         out["controller_late_reasons"] = reasons
+    #: controller-late misses whose burst had a frame dropped as stale (the station never
+    #: had the burst complete): it reached the controller more than the timeout after the
+    #: vehicle stamped it (sent late after its stamp, or read late)
+    out["controller_late_with_a_stale_frame"] = late_with_stale
     return {
         **out,
         "bursts": int(inw.sum()),
