@@ -69,8 +69,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         metavar="FILE",
-        help="on exit, write when each cycle ended, its latency and whether it "
-        "ran on its deadline (.npz, for fpev-can bench)",
+        help="on exit, write when each cycle ended, its latency, whether it ran on its "
+        "deadline, the thread's CPU time and run-queue wait, and every garbage collection "
+        "(.npz, for fpev-can bench)",
     )
 
 
