@@ -216,15 +216,17 @@ def test_late_cycle_notes_tell_gc_busy_and_waiting_apart():
         "cycle_end_s": np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0]) * ms,
         "cycle_cpu_s": np.array([0.0, 0.1, 0.9, 1.0, 1.1, 1.2]) * ms,  # cycle 2: busy
         "cycle_wait_s": np.array([0.0, 0.0, 0.0, 0.0, 0.6, 0.6]) * ms,  # cycle 4: waited
+        "rejected": np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0]),  # cycle 5: a frame rejected
         "gc_start_s": np.array([0.5, 2.9]) * ms,  # overlaps cycles 1 and 3
         "gc_end_s": np.array([0.6, 2.95]) * ms,
         "gc_generation": np.array([0.0, 2.0]),
     }
     late_idx = np.array([1, 2, 3, 4, 5])
-    gc_during, busy, waiting = late_cycle_notes(notes, late_idx)
+    gc_during, busy, waiting, rejected = late_cycle_notes(notes, late_idx)
     assert gc_during.tolist() == [True, False, True, False, False]
     assert busy.tolist() == [False, True, False, False, False]
     assert waiting.tolist() == [False, False, False, True, False]
+    assert rejected.tolist() == [False, False, False, False, True]
     g = gc_figures(notes, 0.0, 5 * ms, late_idx)
     assert g["collections"] == 2 and g["by_generation"] == [1, 0, 1]
     assert g["late_cycles_with_a_collection"] == 2
@@ -255,6 +257,7 @@ def test_cycle_notes_record_collections_cpu_and_wait(tmp_path):
     assert back["gc_start_s"][0] <= back["gc_end_s"][0] <= back["cycle_end_s"][1]
     assert back["cycle_cpu_s"][1] >= back["cycle_cpu_s"][0] > 0.0
     assert back["cycle_wait_s"][1] >= back["cycle_wait_s"][0] >= 0.0
+    assert back["rejected"].tolist() == [0.0, 0.0]  # a station without receive checks
 
 
 def test_controller_late_misses_get_the_first_reason_that_applies():
@@ -275,7 +278,7 @@ def test_controller_late_misses_get_the_first_reason_that_applies():
     frames = Frames.allocate(len(rows))
     frames.t[:] = [r[0] for r in rows]
     frames.can_id[:] = [r[1] for r in rows]
-    late = np.array([100.0 + k * period + deadline + 1e-5 for k in range(6)])
+    late = np.array([100.0 + k * period + deadline + 1e-5 for k in range(7)])
     no, yes = False, True
     r = frame_timing(
         frames,
@@ -284,15 +287,16 @@ def test_controller_late_misses_get_the_first_reason_that_applies():
         late,
         deadline,
         period,
-        stalled=np.array([yes, no, no, no, no, no]),
+        stalled=np.array([yes, no, no, no, no, no, no]),
         late_flags={
-            "short_machine_stall": np.array([yes, yes, no, no, no, no]),
-            "gc": np.array([no, yes, yes, no, no, no]),
-            "controller_busy": np.array([no, no, yes, yes, no, no]),
-            "waiting_for_a_cpu": np.array([no, no, no, yes, yes, no]),
+            "short_machine_stall": np.array([yes, yes, no, no, no, no, no]),
+            "gc": np.array([no, yes, yes, no, no, no, no]),
+            "controller_busy": np.array([no, no, yes, yes, no, no, no]),
+            "waiting_for_a_cpu": np.array([no, no, no, yes, yes, no, no]),
+            "frame_rejected": np.array([no, no, no, no, yes, yes, no]),
         },
     )
-    assert r["miss_causes"]["controller_late"] == 6
+    assert r["miss_causes"]["controller_late"] == 7
     assert r["controller_late_reasons"] == dict.fromkeys(LATE_REASONS, 1)
     assert r["controller_late_with_a_stale_frame"] == 0
     # a wheel frame of burst 2 dropped as stale: logged at its bus time, back in time

@@ -88,15 +88,16 @@ MISS_KINDS = ("no_sensor_frame", "vehicle_stalled_mid_burst", "controller_late")
 #: (more than :data:`SHORT_STALL_US`: enough to cost the controller its deadline's
 #: margin), a garbage collection in the controller, the controller on the CPU for most
 #: of the cycle (its own work: the receive path, the cycle), the controller ready to run
-#: but without a CPU for a good part of it (the run queue: the machine's other work),
-#: else the controller asleep (in ``recv``: its wake-up, or the frames reached its
-#: socket late).
+#: but without a CPU for a good part of it (the run queue: the machine's other work), a
+#: frame of it rejected by the receive checks (the set stayed incomplete), else the
+#: controller asleep (in ``recv``: its wake-up, or the frames reached its socket late).
 LATE_REASONS = (
     "machine_stall",
     "short_machine_stall",
     "gc",
     "controller_busy",
     "waiting_for_a_cpu",
+    "frame_rejected",
     "asleep",
 )
 #: A stall probe's wake-up later than this is a ``short_machine_stall``.
@@ -379,7 +380,7 @@ def closed_loop_two_process(
     t = notes["cycle_end_s"]
     late_idx = np.flatnonzero((notes["late"] > 0) & (t >= t_a) & (t <= t_b))
     late = t[late_idx]
-    gc_during, busy, waiting = late_cycle_notes(notes, late_idx)
+    gc_during, busy, waiting, rejected = late_cycle_notes(notes, late_idx)
     result["controller_gc"] = gc_figures(notes, t_a, t_b, late_idx)
     # how often a stall precedes any moment at all: a miss "with a stall" is a
     # coincidence as often as this, whatever caused it
@@ -406,6 +407,7 @@ def closed_loop_two_process(
                 "gc": gc_during,
                 "controller_busy": busy,
                 "waiting_for_a_cpu": waiting,
+                "frame_rejected": rejected,
             },
         )
     )
@@ -414,12 +416,12 @@ def closed_loop_two_process(
 
 def late_cycle_notes(
     notes: dict[str, np.ndarray], late_idx: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per late cycle (``late_idx`` into the notes): whether a collection in the
     controller overlapped it (from the end of the cycle before it to its own end),
     whether the controller's thread was on the CPU for more than :data:`BUSY_SHARE` of
-    that span, and whether it waited in the run queue for more than :data:`WAIT_SHARE`
-    of it."""
+    that span, whether it waited in the run queue for more than :data:`WAIT_SHARE` of
+    it, and whether the receive checks rejected a frame in it."""
     t, cpu, wait = notes["cycle_end_s"], notes["cycle_cpu_s"], notes["cycle_wait_s"]
     prev = np.maximum(late_idx - 1, 0)
     a, b = t[prev], t[late_idx]
@@ -429,7 +431,8 @@ def late_cycle_notes(
     span = np.maximum(b - a, 1e-9)
     busy = (cpu[late_idx] - cpu[prev]) / span > BUSY_SHARE
     waiting = (wait[late_idx] - wait[prev]) / span > WAIT_SHARE
-    return gc_during, busy, waiting
+    rejected = notes["rejected"][late_idx] > notes["rejected"][prev]
+    return gc_during, busy, waiting, rejected
 
 
 def gc_figures(

@@ -8,8 +8,9 @@ costs no more per cycle than appending to a list did, and nothing grows (under
 
 :class:`CycleNotes` (``fpev-can run --cycle-notes``) records when each cycle ended, the
 thread's CPU time and run-queue wait by then (``/proc/thread-self/schedstat``: the time
-it was ready to run but had no CPU; one read of about 6 us a cycle) and whether it ran
-on its deadline, and every garbage collection (its start, end and generation, from
+it was ready to run but had no CPU; one read of about 6 us a cycle), the frames the
+receive checks rejected so far, and whether it ran on its deadline, and every garbage
+collection (its start, end and generation, from
 ``gc.callbacks``), for the benchmarks to read back and attribute each late cycle.
 """
 
@@ -75,6 +76,7 @@ class CycleNotes:
         self.t = array.array("d")  # perf_counter at the end of each controller cycle
         self.cpu = array.array("d")  # time.thread_time then
         self.wait = array.array("d")  # the thread's run-queue wait so far, s (0: unknown)
+        self.rejected = array.array("d")  # frames the receive checks rejected so far
         self.late = array.array("d")  # 1.0 where the cycle was a deadline cycle
         self.gc_start = array.array("d")  # perf_counter when each collection began
         self.gc_end = array.array("d")  # ... and ended
@@ -88,6 +90,7 @@ class CycleNotes:
         self.t.append(time.perf_counter())
         self.cpu.append(time.thread_time())
         self.wait.append(self._run_queue_wait())
+        self.rejected.append(float(_rejected(st)))
         d = st.stats.deadline_cycles
         self.late.append(1.0 if d != self._last else 0.0)
         self._last = d
@@ -135,6 +138,7 @@ class CycleNotes:
                 cycle_end_s=np.frombuffer(self.t, dtype=float),
                 cycle_cpu_s=np.frombuffer(self.cpu, dtype=float),
                 cycle_wait_s=np.frombuffer(self.wait, dtype=float),
+                rejected=np.frombuffer(self.rejected, dtype=float),
                 late=np.frombuffer(self.late, dtype=float),
                 latency_us=np.frombuffer(latency_us, dtype=float),
                 gc_start_s=np.frombuffer(self.gc_start, dtype=float),
@@ -147,6 +151,7 @@ class CycleNotes:
         "cycle_end_s",
         "cycle_cpu_s",
         "cycle_wait_s",
+        "rejected",
         "late",
         "latency_us",
         "gc_start_s",
@@ -159,3 +164,21 @@ class CycleNotes:
         """The arrays :meth:`save` wrote."""
         with np.load(path) as z:
             return {k: z[k] for k in CycleNotes.KEYS}
+
+
+#: The receive checks' counts of rejected frames (:class:`fpev_can.canbus.rx.RxStats`):
+#: a frame counted here never reached the cycle.
+REJECTIONS = (
+    "dlc_errors",
+    "crc_errors",
+    "counter_repeated",
+    "counter_wrong",
+    "range_errors",
+    "stale_frames",
+)
+
+
+def _rejected(st: Any) -> int:
+    """Frames the station's receive checks rejected so far (0 without checks)."""
+    checks = getattr(st, "checks", None) or {}
+    return sum(getattr(c.stats, k) for c in checks.values() for k in REJECTIONS)
