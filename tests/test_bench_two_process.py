@@ -272,13 +272,13 @@ def test_controller_late_misses_get_the_first_reason_that_applies():
     proto = load_protocol(cfg)
     period, deadline = 1e-3, cfg.service.deadline_s
     rows = []
-    for k in range(8):  # complete bursts every ms: every deadline cycle is controller-late
+    for k in range(24):  # complete bursts every ms: every deadline cycle is controller-late
         t0 = 100.0 + k * period
         rows += [(t0 + 1e-5 * j, fid) for j, fid in enumerate(proto.sensor_ids)]
     frames = Frames.allocate(len(rows))
     frames.t[:] = [r[0] for r in rows]
     frames.can_id[:] = [r[1] for r in rows]
-    late = np.array([100.0 + k * period + deadline + 1e-5 for k in range(7)])
+    late = np.array([100.0 + 3 * k * period + deadline + 1e-5 for k in range(8)])
     no, yes = False, True
     r = frame_timing(
         frames,
@@ -287,20 +287,21 @@ def test_controller_late_misses_get_the_first_reason_that_applies():
         late,
         deadline,
         period,
-        stalled=np.array([yes, no, no, no, no, no, no]),
+        stalled=np.array([yes, no, no, no, no, no, no, no]),
         late_flags={
-            "short_machine_stall": np.array([yes, yes, no, no, no, no, no]),
-            "gc": np.array([no, yes, yes, no, no, no, no]),
-            "controller_busy": np.array([no, no, yes, yes, no, no, no]),
-            "waiting_for_a_cpu": np.array([no, no, no, yes, yes, no, no]),
-            "frame_rejected": np.array([no, no, no, no, yes, yes, no]),
+            "short_machine_stall": np.array([yes, yes, no, no, no, no, no, no]),
+            "gc": np.array([no, yes, yes, no, no, no, no, no]),
+            "controller_busy": np.array([no, no, yes, yes, no, no, no, no]),
+            "waiting_for_a_cpu": np.array([no, no, no, yes, yes, no, no, no]),
+            "frame_rejected": np.array([no, no, no, no, yes, yes, no, no]),
+            "after_a_miss": np.array([no, no, no, no, no, yes, yes, no]),
         },
     )
-    assert r["miss_causes"]["controller_late"] == 7
+    assert r["miss_causes"]["controller_late"] == 8
     assert r["controller_late_reasons"] == dict.fromkeys(LATE_REASONS, 1)
     assert r["controller_late_with_a_stale_frame"] == 0
-    # a wheel frame of burst 2 dropped as stale: logged at its bus time, back in time
-    rows.insert(len(proto.sensor_ids) * 3, (100.0 + 2 * period + 1e-5, proto.sensor_ids[1]))
+    # a wheel frame of burst 3 dropped as stale: logged at its bus time, back in time
+    rows.insert(len(proto.sensor_ids) * 4, (100.0 + 3 * period + 1e-5, proto.sensor_ids[1]))
     frames = Frames.allocate(len(rows))
     frames.t[:] = [r[0] for r in rows]
     frames.can_id[:] = [r[1] for r in rows]

@@ -493,7 +493,7 @@ def _headline_rows(r: dict) -> list[Row]:
                 (
                     "closed loop, two processes: controller late with: machine stall / "
                     "stall > 0.5 ms / GC / controller busy / waiting for a CPU / "
-                    "frame rejected / asleep"
+                    "frame rejected / after a miss / asleep"
                 ),
                 "-",
                 " / ".join(str(n) for n in why.values())  # in LATE_REASONS order

@@ -89,7 +89,9 @@ MISS_KINDS = ("no_sensor_frame", "vehicle_stalled_mid_burst", "controller_late")
 #: margin), a garbage collection in the controller, the controller on the CPU for most
 #: of the cycle (its own work: the receive path, the cycle), the controller ready to run
 #: but without a CPU for a good part of it (the run queue: the machine's other work), a
-#: frame of it rejected by the receive checks (the set stayed incomplete), else the
+#: frame of it rejected by the receive checks (the set stayed incomplete), another
+#: deadline cycle less than two periods and a deadline before it (a knock-on: the
+#: station's frame sets still out of step with the bursts after a disturbance), else the
 #: controller asleep (in ``recv``: its wake-up, or the frames reached its socket late).
 LATE_REASONS = (
     "machine_stall",
@@ -98,6 +100,7 @@ LATE_REASONS = (
     "controller_busy",
     "waiting_for_a_cpu",
     "frame_rejected",
+    "after_a_miss",
     "asleep",
 )
 #: A stall probe's wake-up later than this is a ``short_machine_stall``.
@@ -408,6 +411,9 @@ def closed_loop_two_process(
                 "controller_busy": busy,
                 "waiting_for_a_cpu": waiting,
                 "frame_rejected": rejected,
+                "after_a_miss": np.r_[
+                    False, np.diff(late) < 2 * cfg.estimator.sample_time_s + cfg.service.deadline_s
+                ],
             },
         )
     )
