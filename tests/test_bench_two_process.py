@@ -63,6 +63,20 @@ def test_short_run_gives_consistent_figures(short_run):
     assert r["machine"]["others_cpus"] >= 0
     assert sum(r["miss_causes"].values()) == r["deadline_misses"]
     assert sum(r["miss_causes_with_a_stall"].values()) == r["machine_stalls"]["misses_with_a_stall"]
+    # every controller-late miss has one reason; the collections were counted
+    assert sum(r["controller_late_reasons"].values()) == r["miss_causes"]["controller_late"]
+    assert (
+        r["controller_late_reasons"]["machine_stall"]
+        == (r["miss_causes_with_a_stall"]["controller_late"])
+    )
+    g = r["controller_gc"]
+    assert g["collections"] == sum(g["by_generation"]) >= 0
+    assert (
+        0.0
+        <= r["stall_base_rate"]["machine_stall"]
+        <= r["stall_base_rate"]["short_machine_stall"]
+        <= 1.0
+    )
     assert 990 <= r["bursts"] <= 1100  # the 1,000 counted cycles, and warm-up ones if late
     s2t = r["sensor_to_torque_us"]
     assert 0 < s2t["p50"] <= s2t["p99"] <= s2t["max"] and s2t["n"] > 0
@@ -188,3 +202,108 @@ def test_frame_timing_sorts_the_misses_by_what_the_frames_show():
     assert r["bursts"] == 19
     assert r["burst_spread_us"]["max"] == pytest.approx(900.0)
     assert r["sensor_to_torque_us"]["p50"] == pytest.approx(200.0)
+
+
+def test_late_cycle_notes_tell_gc_busy_and_waiting_apart():
+    """Each late cycle's window (from the cycle before it): a collection overlapping it,
+    the thread's CPU share, its run-queue wait share; the reasons follow that order."""
+    import numpy as np
+
+    from fpev_can.bench.two_process import LATE_REASONS, gc_figures, late_cycle_notes
+
+    ms = 1e-3
+    notes = {
+        "cycle_end_s": np.array([0.0, 1.0, 2.0, 3.0, 4.0, 5.0]) * ms,
+        "cycle_cpu_s": np.array([0.0, 0.1, 0.9, 1.0, 1.1, 1.2]) * ms,  # cycle 2: busy
+        "cycle_wait_s": np.array([0.0, 0.0, 0.0, 0.0, 0.6, 0.6]) * ms,  # cycle 4: waited
+        "rejected": np.array([0.0, 0.0, 0.0, 0.0, 0.0, 1.0]),  # cycle 5: a frame rejected
+        "gc_start_s": np.array([0.5, 2.9]) * ms,  # overlaps cycles 1 and 3
+        "gc_end_s": np.array([0.6, 2.95]) * ms,
+        "gc_generation": np.array([0.0, 2.0]),
+    }
+    late_idx = np.array([1, 2, 3, 4, 5])
+    gc_during, busy, waiting, rejected = late_cycle_notes(notes, late_idx)
+    assert gc_during.tolist() == [True, False, True, False, False]
+    assert busy.tolist() == [False, True, False, False, False]
+    assert waiting.tolist() == [False, False, False, True, False]
+    assert rejected.tolist() == [False, False, False, False, True]
+    g = gc_figures(notes, 0.0, 5 * ms, late_idx)
+    assert g["collections"] == 2 and g["by_generation"] == [1, 0, 1]
+    assert g["late_cycles_with_a_collection"] == 2
+    assert g["duration_us"]["max"] == pytest.approx(100.0)
+    assert LATE_REASONS[0] == "machine_stall" and LATE_REASONS[-1] == "asleep"
+
+
+def test_cycle_notes_record_collections_cpu_and_wait(tmp_path):
+    import gc
+    from types import SimpleNamespace
+
+    from fpev_can.nodes.latency import CycleNotes
+
+    notes = CycleNotes()
+    st = SimpleNamespace(stats=SimpleNamespace(deadline_cycles=0))
+    notes(st)
+    notes.start_gc_notes()
+    gc.collect(1)
+    st.stats.deadline_cycles = 1
+    notes(st)
+    import array
+
+    notes.save(tmp_path / "n.npz", array.array("d", [10.0, 20.0]))
+    assert notes._on_gc not in gc.callbacks  # saved: no longer noting
+    back = CycleNotes.load(tmp_path / "n.npz")
+    assert back["late"].tolist() == [0.0, 1.0]
+    assert back["gc_generation"].tolist() == [1.0]
+    assert back["gc_start_s"][0] <= back["gc_end_s"][0] <= back["cycle_end_s"][1]
+    assert back["cycle_cpu_s"][1] >= back["cycle_cpu_s"][0] > 0.0
+    assert back["cycle_wait_s"][1] >= back["cycle_wait_s"][0] >= 0.0
+    assert back["rejected"].tolist() == [0.0, 0.0]  # a station without receive checks
+
+
+def test_controller_late_misses_get_the_first_reason_that_applies():
+    import numpy as np
+
+    from fpev_can.bench.two_process import LATE_REASONS, frame_timing
+    from fpev_can.commands._helpers import default_config
+    from fpev_can.logio import Frames
+    from fpev_can.nodes.setup import load_protocol
+
+    cfg = default_config(None)
+    proto = load_protocol(cfg)
+    period, deadline = 1e-3, cfg.service.deadline_s
+    rows = []
+    for k in range(24):  # complete bursts every ms: every deadline cycle is controller-late
+        t0 = 100.0 + k * period
+        rows += [(t0 + 1e-5 * j, fid) for j, fid in enumerate(proto.sensor_ids)]
+    frames = Frames.allocate(len(rows))
+    frames.t[:] = [r[0] for r in rows]
+    frames.can_id[:] = [r[1] for r in rows]
+    late = np.array([100.0 + 3 * k * period + deadline + 1e-5 for k in range(8)])
+    no, yes = False, True
+    r = frame_timing(
+        frames,
+        proto,
+        (100.0, 100.1),
+        late,
+        deadline,
+        period,
+        stalled=np.array([yes, no, no, no, no, no, no, no]),
+        late_flags={
+            "short_machine_stall": np.array([yes, yes, no, no, no, no, no, no]),
+            "gc": np.array([no, yes, yes, no, no, no, no, no]),
+            "controller_busy": np.array([no, no, yes, yes, no, no, no, no]),
+            "waiting_for_a_cpu": np.array([no, no, no, yes, yes, no, no, no]),
+            "frame_rejected": np.array([no, no, no, no, yes, yes, no, no]),
+            "after_a_miss": np.array([no, no, no, no, no, yes, yes, no]),
+        },
+    )
+    assert r["miss_causes"]["controller_late"] == 8
+    assert r["controller_late_reasons"] == dict.fromkeys(LATE_REASONS, 1)
+    assert r["controller_late_with_a_stale_frame"] == 0
+    # a wheel frame of burst 3 dropped as stale: logged at its bus time, back in time
+    rows.insert(len(proto.sensor_ids) * 4, (100.0 + 3 * period + 1e-5, proto.sensor_ids[1]))
+    frames = Frames.allocate(len(rows))
+    frames.t[:] = [r[0] for r in rows]
+    frames.can_id[:] = [r[1] for r in rows]
+    r = frame_timing(frames, proto, (100.0, 100.1), late, deadline, period)
+    assert r["controller_late_with_a_stale_frame"] == 1

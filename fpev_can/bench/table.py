@@ -41,7 +41,7 @@ def _codec_rows(r: dict) -> list[Row]:
     rows.append(
         (
             "codec, us per cycle (5 decode_e2e + 1 encode_e2e)",
-            ">= 5x faster",
+            ">= 8x faster",
             f(r.get("codec_us_per_cycle"), "{:.2f}"),
             f(r.get("cantools_us_per_cycle"), "{:.2f}") + " (cantools, no CRC)",
             f(r.get("codec_speedup_vs_cantools"), "{:.1f}x"),
@@ -482,6 +482,50 @@ def _headline_rows(r: dict) -> list[Row]:
                 f"{oc['controller_starved'] + oc['next_cycle_frame_first']} (one process)"
                 if oc
                 else "-",
+                "-",
+                "-",
+            )
+        )
+    why, g = tp.get("controller_late_reasons"), tp.get("controller_gc")
+    if why:
+        rows.append(
+            (
+                (
+                    "closed loop, two processes: controller late with: machine stall / "
+                    "stall > 0.5 ms / GC / controller busy / waiting for a CPU / "
+                    "frame rejected / after a miss / asleep"
+                ),
+                "-",
+                " / ".join(str(n) for n in why.values())  # in LATE_REASONS order
+                + f" ({tp.get('controller_late_with_a_stale_frame')} with a frame dropped stale)",
+                "-",
+                "-",
+                "-",
+            )
+        )
+    base = tp.get("stall_base_rate")
+    if base:
+        rows.append(
+            (
+                "closed loop, two processes: share of all moments with a stall / > 0.5 ms before",
+                "-",
+                f"{base['machine_stall']:.1%} / {base['short_machine_stall']:.1%}",
+                "-",
+                "-",
+                "-",
+            )
+        )
+    if g:
+        d = g.get("duration_us") or {}
+        rows.append(
+            (
+                "closed loop, two processes: controller GC: collections (gen 0/1/2), us p99 / max",
+                "-",
+                (
+                    f"{g['collections']} ({'/'.join(map(str, g['by_generation']))}), "
+                    f"{cell(d.get('p99'))} / {cell(d.get('max'))}"
+                ),
+                "-",
                 "-",
                 "-",
             )

@@ -69,8 +69,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         metavar="FILE",
-        help="on exit, write when each cycle ended, its latency and whether it "
-        "ran on its deadline (.npz, for fpev-can bench)",
+        help="on exit, write when each cycle ended, its latency, whether it ran on its "
+        "deadline, the thread's CPU time and run-queue wait, and every garbage collection "
+        "(.npz, for fpev-can bench)",
     )
 
 
@@ -123,6 +124,8 @@ def run(args: argparse.Namespace) -> int:
     if args.realtime or cfg.service.realtime:
         apply_realtime(cfg.service.rt_priority, cfg.service.cpu)
     freeze_gc()
+    if notes is not None:
+        notes.start_gc_notes()  # the collections of the run, not the start-up's
     log.info(
         "controller up: %d wheels, %s %s, %s",
         proto.n,
