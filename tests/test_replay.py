@@ -1,6 +1,7 @@
 """Offline replay: process replay bit for bit, resolution emulation, robust input."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -223,3 +224,66 @@ def test_a_decimated_plot_keeps_each_cycle_at_its_own_time():
     t = cycle_time(a, 0.001)
     assert t[0] == 0.0 and t[-1] == pytest.approx((cycles - 16) * 0.001)
     assert np.allclose(np.diff(t), 0.016)
+
+
+def test_the_cycle_buffer_keeps_each_cycle_exactly(fixture_log, cfg):
+    """The per-cycle buffer (raw doubles and integers until taken) gives back exactly the
+    values each cycle recorded, whatever the block size, with the columns' dtypes and
+    shapes; an empty buffer gives empty columns."""
+    from fpev_can.replay.engine import CycleBuffer, LogReplay
+    from fpev_can.replay.output import Series
+
+    proto = load_protocol(cfg)
+    frames, report = read_log(fixture_log)
+    results = []
+    for flush_cycles in (7, 1 << 13):
+        sinks = [Series("", proto.n), Series("", proto.n)]
+        replay = LogReplay(cfg, proto, mode="estimate", sinks=sinks, flush_cycles=flush_cycles)
+        replay.feed(frames)
+        replay.finish(report)
+        assert len(sinks[0].blocks) == (-(-len(sinks[0]) // 7) if flush_cycles == 7 else 1)
+        results.append(sinks[0].arrays())
+    small, large = results
+    assert len(small["t"]) > 200 and small.keys() == large.keys()
+    for k in small:
+        np.testing.assert_array_equal(small[k], large[k], strict=True)
+    assert np.any(small["torque"] != 0) and np.any(small["omega"] != 0)
+
+    # by hand: one station's cycles, recorded as the replay records them
+    from fpev_can.nodes.station import ControllerStation
+
+    station = ControllerStation(cfg, proto, encode_outputs=False)
+    buffer = CycleBuffer(proto.n, reference=True)
+    expect: dict[str, list] = {k: [] for k in CycleBuffer.FIELDS}
+    for cid, data, t in zip(
+        frames.can_id.tolist(), frames.payloads(), frames.t.tolist(), strict=True
+    ):
+        if cid in proto.tx_ids or not station.on_frame(cid, data):
+            continue
+        out, torque = station.core.out, [t * 1e3 + i for i in range(proto.n)]
+        ref = math.nan if len(buffer) % 3 else t
+        buffer.record(t, station, torque, ref)
+        for k, v in (
+            ("t", [t]),
+            ("omega", out.omega),
+            ("omega_dot", out.omega_dot),
+            ("slip", out.slip),
+            ("torque", torque),
+            ("speed", [out.speed_est]),
+            ("speed_ref", [ref]),
+            ("mode", [station.mode]),
+            ("faults", [station.fault_word]),
+        ):
+            expect[k] += v
+    count = len(buffer)
+    block = buffer.take(5)
+    assert len(buffer) == 0 and count == len(expect["t"]) > 200
+    np.testing.assert_array_equal(block["cycle"], np.arange(5, 5 + count), strict=True)
+    for k in CycleBuffer.FIELDS:
+        dtype = {"mode": np.int16, "faults": np.int64}.get(k, np.float64)
+        want = np.asarray(expect[k], dtype)
+        if k in ("omega", "omega_dot", "slip", "torque"):
+            want = want.reshape(-1, proto.n)
+        np.testing.assert_array_equal(block[k], want, strict=True)
+    empty = buffer.take(0)
+    assert empty["omega"].shape == (0, proto.n) and empty["t"].shape == (0,)

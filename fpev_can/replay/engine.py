@@ -42,6 +42,7 @@ from a chunk's last torque command until the next command or the end of the log,
 from __future__ import annotations
 
 import math
+from array import array
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from typing import Protocol as TypingProtocol
@@ -70,38 +71,43 @@ class CycleSink(TypingProtocol):
 
 
 class CycleBuffer:
-    """Per-cycle results of one station, in flat lists until :meth:`take`."""
+    """Per-cycle results of one station, as raw doubles and integers until :meth:`take`
+    (``array.array``: appending stores the value, and taking is a copy of the buffer,
+    with no Python float or int per value to convert or free)."""
 
     FIELDS = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode", "faults")
 
     def __init__(self, n: int, reference: bool = False) -> None:
         self.n = n
         self.reference = reference  # the blocks carry speed_ref (the profile binds one)
+        self.count = 0
         self.clear()
 
     def clear(self) -> None:
-        self.t: list[float] = []
-        self.omega: list[float] = []
-        self.omega_dot: list[float] = []
-        self.slip: list[float] = []
-        self.torque: list[float] = []
-        self.speed: list[float] = []
-        self.speed_ref: list[float] = []  # the car's own speed (NaN: no reference)
-        self.mode: list[int] = []
-        self.faults: list[int] = []
+        self.count = 0
+        self.t = array("d")
+        self.omega = array("d")
+        self.omega_dot = array("d")
+        self.slip = array("d")
+        self.torque = array("d")
+        self.speed = array("d")
+        self.speed_ref = array("d")  # the car's own speed (NaN: no reference)
+        self.mode = array("q")
+        self.faults = array("q")
 
     def __len__(self) -> int:
-        return len(self.t)
+        return self.count
 
     def record(
         self, t: float, st: ControllerStation, torque: list[float], speed_ref: float = math.nan
     ) -> None:
         out = st.core.out
+        self.count += 1
         self.t.append(t)
-        self.omega += out.omega
-        self.omega_dot += out.omega_dot
-        self.slip += out.slip
-        self.torque += torque[: self.n]
+        self.omega.extend(out.omega)
+        self.omega_dot.extend(out.omega_dot)
+        self.slip.extend(out.slip)
+        self.torque.extend(torque[: self.n])
         self.speed.append(out.speed_est)
         self.speed_ref.append(speed_ref)
         self.mode.append(st.mode)
@@ -111,16 +117,18 @@ class CycleBuffer:
         """The buffered cycles as arrays (per-wheel ones ``[cycles, n]``); empties the buffer."""
         n = self.n
         block = {
-            "cycle": np.arange(first_cycle, first_cycle + len(self.t), dtype=np.int64),
-            "t": np.asarray(self.t, float),
+            "cycle": np.arange(first_cycle, first_cycle + self.count, dtype=np.int64),
+            "t": np.array(self.t, float),
+            "omega": np.array(self.omega, float).reshape(-1, n),
+            "omega_dot": np.array(self.omega_dot, float).reshape(-1, n),
+            "slip": np.array(self.slip, float).reshape(-1, n),
+            "torque": np.array(self.torque, float).reshape(-1, n),
+            "speed": np.array(self.speed, float),
         }
-        for k in ("omega", "omega_dot", "slip", "torque"):
-            block[k] = np.asarray(getattr(self, k), float).reshape(-1, n)
-        block["speed"] = np.asarray(self.speed, float)
         if self.reference:
-            block["speed_ref"] = np.asarray(self.speed_ref, float)
-        block["mode"] = np.asarray(self.mode, np.int16)
-        block["faults"] = np.asarray(self.faults, np.int64)
+            block["speed_ref"] = np.array(self.speed_ref, float)
+        block["mode"] = np.array(self.mode, np.int16)
+        block["faults"] = np.array(self.faults, np.int64)
         self.clear()
         return block
 
@@ -354,12 +362,13 @@ class LogReplay:
         on_tx_id = np.isin(frames.can_id, self.tx_ids)
         # own frames: by the log's mark, else by ID (and checksum, counter: own_cycle)
         own = (frames.direction == DIR_TX) if marked else on_tx_id
-        foreign = (on_tx_id & ~own).tolist()
-        is_tx = own.tolist()
-        t_list = frames.t.tolist()
-        id_list = frames.can_id.tolist()
+        # typed lists: the compiled loop indexes them natively (numpy's are Any)
+        foreign: list[bool] = (on_tx_id & ~own).tolist()
+        is_tx: list[bool] = own.tolist()
+        t_list: list[float] = frames.t.tolist()
+        id_list: list[int] = frames.can_id.tolist()
         line_list = frames.line
-        payloads = frames.payloads()
+        payloads: list[bytes] = frames.payloads()
         single = lanes[0] if len(lanes) == 1 else None
         # a log that marks the controller's torque frames has its cycles in it: no clock
         clocked = self.clocked and not (marked and torque_id >= 0)
