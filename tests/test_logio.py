@@ -611,3 +611,23 @@ def test_frames_container_helpers():
     assert list(both.iter_frames())[:2] == [(1.0, 0xAA, b"\x01\x02"), (2.0, 0xB4, b"\x03")]
     assert both.payload(3) == bytes(20) and both.payload(2) == b""
     assert len(Frames.empty()) == 0 and Frames.empty().is_time_sorted()
+
+
+@pytest.mark.parametrize("name", ["rav4_2018-08-02_seg40_20-32s.log", "demo_lockstep.log"])
+def test_payloads_in_one_pass_equal_each_frame_cut_to_its_length(repo, name):
+    """All payloads at once (the replay's way) are each frame's own bytes: a real car's
+    log whose frames are shorter than their DBC length, and remote and FD frames."""
+    frames, _ = read_log(repo / "tests" / "data" / name)
+    payloads = frames.payloads()
+    assert payloads == [frames.payload(i) for i in range(len(frames))]
+    assert any(len(p) < frames.data.shape[1] for p in payloads)
+    mixed = Frames.concat([frames.take(slice(0, 50)), frames.take(slice(0, 3))])
+    mixed.is_remote[[1, 51]] = True
+    wide = np.zeros((len(mixed), 64), np.uint8)
+    wide[:, :8] = mixed.data
+    wide[2, 8:] = 0xA5
+    mixed.data, mixed.dlc[2], mixed.is_fd[2] = wide, 64, True
+    got = mixed.payloads()
+    assert got == [mixed.payload(i) for i in range(len(mixed))]
+    assert got[1] == got[51] == b"" and got[2] == bytes(wide[2]) and len(got[2]) == 64
+    assert all(type(p) is bytes for p in got)

@@ -149,11 +149,16 @@ class Frames:
         return self.data[i, : self.dlc[i]].tobytes()
 
     def payloads(self) -> list[bytes]:
-        """All payloads as a list of bytes, built in one pass."""
+        """All payloads as a list of bytes, built in one pass: each row as one raw record
+        (numpy's ``tolist`` of a void view makes the bytes objects), the rows shorter than
+        the array's width (remote frames: empty) cut to their length."""
         width = self.data.shape[1]
-        raw = np.ascontiguousarray(self.data).tobytes()
-        lengths = np.where(self.is_remote, 0, self.dlc).tolist()
-        return [raw[k : k + n] for k, n in zip(range(0, len(raw), width), lengths, strict=True)]
+        rows = np.ascontiguousarray(self.data, np.uint8).view(np.dtype((np.void, width)))
+        out: list[bytes] = rows.reshape(-1).tolist()  # type: ignore[assignment]  # void: bytes
+        lengths = np.where(self.is_remote, 0, self.dlc)
+        for i in np.flatnonzero(lengths != width).tolist():
+            out[i] = out[i][: int(lengths[i])]
+        return out
 
     def iter_frames(self) -> Iterator[tuple[float, int, bytes]]:
         """Yield ``(t, can_id, payload)`` per frame without per-row numpy indexing."""

@@ -71,64 +71,60 @@ class CycleSink(TypingProtocol):
 
 
 class CycleBuffer:
-    """Per-cycle results of one station, as raw doubles and integers until :meth:`take`
-    (``array.array``: appending stores the value, and taking is a copy of the buffer,
-    with no Python float or int per value to convert or free)."""
+    """Per-cycle results of one station until :meth:`take`: each cycle's numbers as one row
+    of raw doubles (``array.array``: one append per cycle, taken by one copy, with no
+    Python float per value to convert or free), its mode and fault word in lists."""
 
     FIELDS = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode", "faults")
 
     def __init__(self, n: int, reference: bool = False) -> None:
         self.n = n
         self.reference = reference  # the blocks carry speed_ref (the profile binds one)
-        self.count = 0
+        #: A row: t, omega, omega_dot, slip and torque (n each), speed, speed_ref.
+        self.width = 3 + 4 * n
         self.clear()
 
     def clear(self) -> None:
-        self.count = 0
-        self.t = array("d")
-        self.omega = array("d")
-        self.omega_dot = array("d")
-        self.slip = array("d")
-        self.torque = array("d")
-        self.speed = array("d")
-        self.speed_ref = array("d")  # the car's own speed (NaN: no reference)
-        self.mode = array("q")
-        self.faults = array("q")
+        self.rows = array("d")
+        self.mode: list[int] = []
+        self.faults: list[int] = []
 
     def __len__(self) -> int:
-        return self.count
+        return len(self.mode)
 
     def record(
         self, t: float, st: ControllerStation, torque: list[float], speed_ref: float = math.nan
     ) -> None:
+        """One cycle; ``speed_ref`` is the car's own speed (NaN: no reference)."""
         out = st.core.out
-        self.count += 1
-        self.t.append(t)
-        self.omega.extend(out.omega)
-        self.omega_dot.extend(out.omega_dot)
-        self.slip.extend(out.slip)
-        self.torque.extend(torque[: self.n])
-        self.speed.append(out.speed_est)
-        self.speed_ref.append(speed_ref)
+        row = [t]
+        row += out.omega
+        row += out.omega_dot
+        row += out.slip
+        row += torque[: self.n]
+        row.append(out.speed_est)
+        row.append(speed_ref)
+        if len(row) != self.width:
+            raise ValueError(f"a cycle of {len(row)} values, not {self.width}")
+        self.rows.extend(row)
         self.mode.append(st.mode)
         self.faults.append(st.fault_word)
 
     def take(self, first_cycle: int) -> dict[str, np.ndarray]:
         """The buffered cycles as arrays (per-wheel ones ``[cycles, n]``); empties the buffer."""
         n = self.n
+        rows = np.array(self.rows, float).reshape(-1, self.width)
         block = {
-            "cycle": np.arange(first_cycle, first_cycle + self.count, dtype=np.int64),
-            "t": np.array(self.t, float),
-            "omega": np.array(self.omega, float).reshape(-1, n),
-            "omega_dot": np.array(self.omega_dot, float).reshape(-1, n),
-            "slip": np.array(self.slip, float).reshape(-1, n),
-            "torque": np.array(self.torque, float).reshape(-1, n),
-            "speed": np.array(self.speed, float),
+            "cycle": np.arange(first_cycle, first_cycle + len(self), dtype=np.int64),
+            "t": rows[:, 0].copy(),
         }
+        for j, k in enumerate(("omega", "omega_dot", "slip", "torque")):
+            block[k] = rows[:, 1 + j * n : 1 + (j + 1) * n].copy()
+        block["speed"] = rows[:, -2].copy()
         if self.reference:
-            block["speed_ref"] = np.array(self.speed_ref, float)
-        block["mode"] = np.array(self.mode, np.int16)
-        block["faults"] = np.array(self.faults, np.int64)
+            block["speed_ref"] = rows[:, -1].copy()
+        block["mode"] = np.asarray(self.mode, np.int16)
+        block["faults"] = np.asarray(self.faults, np.int64)
         self.clear()
         return block
 
