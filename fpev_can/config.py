@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 from fpev_can.dataclass_build import build_dataclass
 from fpev_can.errors import ConfigError
@@ -27,7 +27,7 @@ WHEELS = ("FL", "FR", "RL", "RR")
 #: The slip ratio target lambda* when none is configured or a DRIVER_REQ's is refused.
 SLIP_TARGET_DEFAULT = 0.2
 #: Largest slip ratio target the controller takes (config key and DRIVER_REQ.SLIP_TARGET).
-SLIP_TARGET_MAX = 0.9
+SLIP_TARGET_MAX: Final = 0.9
 #: The braking slip ratio target when none is configured or a requested one is refused
 #: (negative: the wheel turns slower than the car, lambda = (r w - V) / V).
 BRAKE_SLIP_TARGET_DEFAULT = -0.15

@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Final
 
 from fpev_can.config import Config
 from fpev_can.control.braking import BrakeBlend
@@ -71,9 +72,13 @@ from fpev_can.estimation.speed_source import SpeedSampleEstimator
 from fpev_can.estimation.wheel import WheelMotionEstimator
 
 # Modes, as in the DBC's MODE/STATE value table.
-MODE_OFF, MODE_PASS_THROUGH, MODE_SLIP_CONTROL, MODE_DEGRADED, MODE_SAFE_STOP = range(5)
+MODE_OFF: Final = 0
+MODE_PASS_THROUGH: Final = 1
+MODE_SLIP_CONTROL: Final = 2
+MODE_DEGRADED: Final = 3
+MODE_SAFE_STOP: Final = 4
 
-_INF = math.inf
+_INF: Final = math.inf
 
 
 @dataclass

@@ -84,28 +84,29 @@ always allowed, a cut of torque being always safe.
 from __future__ import annotations
 
 import math
+from typing import Final
 
 from fpev_can.canbus.rx import RX_COUNTER, RX_CRC, RX_DLC, RX_RANGE
 from fpev_can.canbus.tx_check import torque_window
 from fpev_can.config import WHEELS
 
-LOAD_ENC = 0
-WHEEL_LOST = 4
-ACCEL_LOST = 8
-DRIVER_LOST = 9
-CRC_ERROR = 10
-COUNTER_ERROR = 11
-DLC_ERROR = 12
-TX_ID_CONFLICT = 13
-DEADLINE_MISS = 14
-BUS_ERROR = 15
-RANGE_ERROR = 16
-SENSOR_IMPLAUSIBLE = 17
-STALL = 18
+LOAD_ENC: Final = 0
+WHEEL_LOST: Final = 4
+ACCEL_LOST: Final = 8
+DRIVER_LOST: Final = 9
+CRC_ERROR: Final = 10
+COUNTER_ERROR: Final = 11
+DLC_ERROR: Final = 12
+TX_ID_CONFLICT: Final = 13
+DEADLINE_MISS: Final = 14
+BUS_ERROR: Final = 15
+RANGE_ERROR: Final = 16
+SENSOR_IMPLAUSIBLE: Final = 17
+STALL: Final = 18
 
 #: Fault bits the station keeps; the low 16 are CTRL_STATUS.FAULTS.
-FAULT_BITS = 19
-STATUS_FAULT_MASK = 0xFFFF
+FAULT_BITS: Final = 19
+STATUS_FAULT_MASK: Final = 0xFFFF
 
 FAULT_NAMES = {LOAD_ENC + i: f"LOAD_ENC_{w}" for i, w in enumerate(WHEELS)}
 FAULT_NAMES.update({WHEEL_LOST + i: f"WHEEL_LOST_{w}" for i, w in enumerate(WHEELS)})
@@ -134,10 +135,10 @@ RX_FAULT_BIT = {
 }
 
 #: Bits whose presence stops all torque at once.
-SAFE_STOP_BITS = (1 << DRIVER_LOST) | (1 << TX_ID_CONFLICT) | (1 << BUS_ERROR)
+SAFE_STOP_BITS: Final = (1 << DRIVER_LOST) | (1 << TX_ID_CONFLICT) | (1 << BUS_ERROR)
 #: Bits of the degraded modes (a wheel on its motor side, a wheel ramped out, accel held,
 #: an estimator that held over a dropped, physically impossible sample).
-DEGRADED_BITS = 0x1FF | (1 << SENSOR_IMPLAUSIBLE)
+DEGRADED_BITS: Final = 0x1FF | (1 << SENSOR_IMPLAUSIBLE)
 
 
 def fault_names(bits: int) -> list[str]:

@@ -31,7 +31,7 @@ the fault bit each failure raises is :data:`fpev_can.safety.RX_FAULT_BIT`.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Final
 
 from fpev_can.canbus.codec import MessageCodec
 
@@ -39,9 +39,13 @@ if TYPE_CHECKING:
     from fpev_can.vehicles.integrity import FrameGuard
 
 #: Verdicts of :meth:`RxCheck.verify`: taken, or the check that failed.
-RX_OK, RX_DLC, RX_CRC, RX_COUNTER, RX_RANGE = range(5)
+RX_OK: Final = 0
+RX_DLC: Final = 1
+RX_CRC: Final = 2
+RX_COUNTER: Final = 3
+RX_RANGE: Final = 4
 
-NEVER = 1 << 30  # the age of a message never received (or invalidated)
+NEVER: Final = 1 << 30  # the age of a message never received (or invalidated)
 
 
 #: The counts of :class:`RxStats` that are receive errors.

@@ -12,8 +12,9 @@ follows at once, and :meth:`TorqueLimiter.cut` (the safe stop) sets 0 at once.
 from __future__ import annotations
 
 import math
+from typing import Final
 
-_INF = math.inf
+_INF: Final = math.inf
 
 
 class TorqueLimiter:

@@ -26,11 +26,13 @@ torque; :mod:`fpev_can.control.braking` splits it between motor and friction bra
 
 from __future__ import annotations
 
+from typing import Final
+
 from fpev_can.control.wheel_speed import WheelSpeedPI
 
 #: Lowest braking slip that eq. 15's braking gain J + r^2 M / (1 + lambda) uses: a locked
 #: wheel (lambda -> -1) would make it infinite; at -0.5 it is J + 2 r^2 M.
-BRAKE_GAIN_SLIP_MIN = -0.5
+BRAKE_GAIN_SLIP_MIN: Final = -0.5
 
 
 class SlipRatioController:

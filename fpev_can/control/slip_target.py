@@ -22,14 +22,17 @@ until the slip controller has worked in it.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Final
 
 from fpev_can.config import SLIP_TARGET_MAX, Config
 from fpev_can.estimation.peak_slip import adaptive_targets
 
 # Where a wheel's slip target comes from (CycleOutput.target_source).
-TARGET_FIXED, TARGET_ADAPTIVE, TARGET_REQUESTED = range(3)
+TARGET_FIXED: Final = 0
+TARGET_ADAPTIVE: Final = 1
+TARGET_REQUESTED: Final = 2
 #: A requested target that is no request (both directions): the core's own target is used.
-NO_SLIP_TARGET = 0.0
+NO_SLIP_TARGET: Final = 0.0
 
 
 class SlipTargets:

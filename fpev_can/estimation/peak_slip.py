@@ -76,6 +76,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Final
 
 from fpev_can.config import Config
 from fpev_can.estimation.differentiator import tau_from_cutoff
@@ -106,12 +107,12 @@ WARM = 10
 #: jumps, the slip does not; an oscillation of the driving force averages out); the fit
 #: is forgotten and the next SETTLE blocks (the transition) are skipped.
 CHANGE_LOG = 0.15
-CHANGE_BLOCKS = 3
+CHANGE_BLOCKS: Final = 3
 SETTLE = 3
 #: Data count while the slip changes at most this fast (per second): quasi-static.
-GATE_RATE = 1.0
+GATE_RATE: Final = 1.0
 #: Data count within this fraction of the target (the model is local to it).
-BAND = 0.5
+BAND: Final = 0.5
 
 
 class PeakSlipEstimator:

@@ -29,9 +29,12 @@ judge and are skipped.
 from __future__ import annotations
 
 import math
+from typing import Final
 
 #: Verdict bits of :meth:`WheelSampleGate.check`.
-GATE_OK, GATE_LOAD, GATE_MOTOR = 0, 1, 2
+GATE_OK: Final = 0
+GATE_LOAD: Final = 1
+GATE_MOTOR: Final = 2
 
 
 class _Side:

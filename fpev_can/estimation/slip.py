@@ -60,9 +60,10 @@ and below the controller's handover speed nobody trusts it
 from __future__ import annotations
 
 import math
+from typing import Final
 
-HYSTERESIS = 0.8
-LAMBDA_BOUND = 1.0
+HYSTERESIS: Final = 0.8
+LAMBDA_BOUND: Final = 1.0
 
 
 class SlipRatioEstimator:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from typing import Final
 
 import numpy as np
 
@@ -16,7 +17,9 @@ CANFD_BRS, CANFD_ESI = 0x01, 0x02
 
 #: ``Frames.direction``: the log does not say (candump without python-can's marker, .csv,
 #: .db); received by the node that wrote the log (``R``, ``Rx``); sent by it (``T``, ``Tx``).
-DIR_UNKNOWN, DIR_RX, DIR_TX = 0, 1, 2
+DIR_UNKNOWN: Final = 0
+DIR_RX: Final = 1
+DIR_TX: Final = 2
 
 
 @dataclass(eq=False)

@@ -58,9 +58,10 @@ from fpev_can.nodes.controller import LOCKSTEP_EPOCH_S, ages_at, stall_gap_s
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import emulated_config
 from fpev_can.nodes.station import ControllerStation
+from fpev_can.nodes.station_io import Frame
 from fpev_can.replay.kinds import FrameSelect
 from fpev_can.replay.reference import ReferenceSpeed
-from fpev_can.replay.shadow import ShadowCompare
+from fpev_can.replay.shadow import Decoded, ShadowCompare
 from fpev_can.safety import FAULT_BITS, FAULT_NAMES
 
 
@@ -445,13 +446,13 @@ class LogReplay:
         if self.torque_id < 0 and st.stats.cycles != before:
             self._record(lane, t, st.core.out.torque)
 
-    def _after_cycle(self, lane: Lane, out, t: float) -> None:
+    def _after_cycle(self, lane: Lane, out: list[Frame], t: float) -> None:
         self._emit(lane, out, t)
         if self.mode == "estimate" and self.recorded_torque is None:  # the driver's request
             st = lane.station
             st.core.last_torque[:] = [st.inp.driver_torque] * st.n
 
-    def _emit(self, lane: Lane, out, t: float) -> None:
+    def _emit(self, lane: Lane, out: list[Frame], t: float) -> None:
         st = lane.station
         estimate = self.mode == "estimate"
         for cid, data in out:
@@ -468,7 +469,7 @@ class LogReplay:
                 self._record(lane, t, torque)
 
     def _recorded_torque(
-        self, cycle: int, line: int, data: bytes, dec, last: bool, t: float
+        self, cycle: int, line: int, data: bytes, dec: Decoded, last: bool, t: float
     ) -> None:
         """An own recorded frame of the first torque message, of ``cycle``: run that cycle
         if the replay has not (a deadline cycle, but for the exit command), take its torque."""
@@ -486,7 +487,7 @@ class LogReplay:
             for lane in self.lanes:
                 lane.station.core.last_torque[:] = self.recorded_torque[: p.n]
 
-    def _other_torque(self, cycle: int, cid: int, data: bytes, dec, line: int) -> None:
+    def _other_torque(self, cycle: int, cid: int, data: bytes, dec: Decoded, line: int) -> None:
         """An own recorded frame of a torque message other than the first (one per
         inverter): compared in shadow mode; its wheels' torques feed the estimate."""
         if self.mode != "estimate":
