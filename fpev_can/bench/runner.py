@@ -39,7 +39,7 @@ TARGETS = {
     "closed_loop.deadline_misses": 0,  # at most, in 60 s
     "closed_loop_two_process.deadline_misses": 0,  # at most, in 60 s
     "closed_loop_two_process.latency_us.p99": 300.0,  # at most
-    "replay_frames_per_s": 300_000.0,  # at least
+    "replay_frames_per_s": 600_000.0,  # at least, compiled (issue 21)
 }
 
 

@@ -364,7 +364,7 @@ def _replay_rows(r: dict) -> list[Row]:
     rows.append(
         (
             "replay, frames/s (read_log + replay_frames)",
-            ">= 300,000",
+            ">= 600,000",
             f(r.get("replay_frames_per_s"), "{:,.0f}"),
             f(r.get("replay_baseline_frames_per_s"), "{:,.0f}") + " (LogReader + cantools)",
             f(r.get("replay_speedup_vs_baseline"), "{:.1f}x"),

@@ -42,7 +42,7 @@ from a chunk's last torque command until the next command or the end of the log,
 from __future__ import annotations
 
 import math
-from array import array
+import struct
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from typing import Protocol as TypingProtocol
@@ -72,9 +72,9 @@ class CycleSink(TypingProtocol):
 
 
 class CycleBuffer:
-    """Per-cycle results of one station until :meth:`take`: each cycle's numbers as one row
-    of raw doubles (``array.array``: one append per cycle, taken by one copy, with no
-    Python float per value to convert or free), its mode and fault word in lists."""
+    """Per-cycle results of one station until :meth:`take`: each cycle's numbers packed as
+    one row of raw doubles (one ``struct`` call per cycle; taken by one copy, with no
+    Python float per value to keep, convert or free), its mode and fault word in lists."""
 
     FIELDS = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode", "faults")
 
@@ -83,10 +83,11 @@ class CycleBuffer:
         self.reference = reference  # the blocks carry speed_ref (the profile binds one)
         #: A row: t, omega, omega_dot, slip and torque (n each), speed, speed_ref.
         self.width = 3 + 4 * n
+        self.pack_row = struct.Struct(f"{self.width}d").pack  # native doubles, as numpy's
         self.clear()
 
     def clear(self) -> None:
-        self.rows = array("d")
+        self.rows = bytearray()
         self.mode: list[int] = []
         self.faults: list[int] = []
 
@@ -105,16 +106,14 @@ class CycleBuffer:
         row += torque[: self.n]
         row.append(out.speed_est)
         row.append(speed_ref)
-        if len(row) != self.width:
-            raise ValueError(f"a cycle of {len(row)} values, not {self.width}")
-        self.rows.extend(row)
+        self.rows += self.pack_row(*row)  # (a row of another length: struct.error)
         self.mode.append(st.mode)
         self.faults.append(st.fault_word)
 
     def take(self, first_cycle: int) -> dict[str, np.ndarray]:
         """The buffered cycles as arrays (per-wheel ones ``[cycles, n]``); empties the buffer."""
         n = self.n
-        rows = np.array(self.rows, float).reshape(-1, self.width)
+        rows = np.frombuffer(self.rows, float).reshape(-1, self.width)
         block = {
             "cycle": np.arange(first_cycle, first_cycle + len(self), dtype=np.int64),
             "t": rows[:, 0].copy(),
