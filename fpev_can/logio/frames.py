@@ -152,16 +152,23 @@ class Frames:
         return self.data[i, : self.dlc[i]].tobytes()
 
     def payloads(self) -> list[bytes]:
-        """All payloads as a list of bytes, built in one pass: each row as one raw record
-        (numpy's ``tolist`` of a void view makes the bytes objects), the rows shorter than
-        the array's width (remote frames: empty) cut to their length."""
+        """All payloads as a list of bytes, built in numpy: the rows of each length as raw
+        records (``tolist`` of a void view makes the bytes objects), put in place in an
+        object array (remote frames: empty)."""
         width = self.data.shape[1]
-        rows = np.ascontiguousarray(self.data, np.uint8).view(np.dtype((np.void, width)))
-        out: list[bytes] = rows.reshape(-1).tolist()  # type: ignore[assignment]  # void: bytes
+        data = np.ascontiguousarray(self.data, np.uint8)
         lengths = np.where(self.is_remote, 0, self.dlc)
-        for i in np.flatnonzero(lengths != width).tolist():
-            out[i] = out[i][: int(lengths[i])]
-        return out
+        out = np.empty(len(data), object)
+        for n in np.unique(lengths).tolist():
+            rows = np.flatnonzero(lengths == n)
+            if n == 0:
+                out[rows] = b""
+                continue
+            cut = data[rows, :n] if n < width else data[rows]
+            records = np.empty(len(rows), object)
+            records[:] = np.ascontiguousarray(cut).view(np.dtype((np.void, n))).reshape(-1).tolist()
+            out[rows] = records
+        return out.tolist()
 
     def iter_frames(self) -> Iterator[tuple[float, int, bytes]]:
         """Yield ``(t, can_id, payload)`` per frame without per-row numpy indexing."""
