@@ -254,7 +254,8 @@ def test_the_cycle_buffer_keeps_each_cycle_exactly(fixture_log, cfg):
 
     station = ControllerStation(cfg, proto, encode_outputs=False)
     buffer = CycleBuffer(proto.n, reference=True)
-    expect: dict[str, list] = {k: [] for k in CycleBuffer.FIELDS}
+    fields = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode", "faults")
+    expect: dict[str, list] = {k: [] for k in fields}
     for cid, data, t in zip(
         frames.can_id.tolist(), frames.payloads(), frames.t.tolist(), strict=True
     ):
@@ -279,7 +280,7 @@ def test_the_cycle_buffer_keeps_each_cycle_exactly(fixture_log, cfg):
     block = buffer.take(5)
     assert len(buffer) == 0 and count == len(expect["t"]) > 200
     np.testing.assert_array_equal(block["cycle"], np.arange(5, 5 + count), strict=True)
-    for k in CycleBuffer.FIELDS:
+    for k in fields:
         dtype = {"mode": np.int16, "faults": np.int64}.get(k, np.float64)
         want = np.asarray(expect[k], dtype)
         if k in ("omega", "omega_dot", "slip", "torque"):
