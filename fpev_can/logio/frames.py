@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from typing import Final
 
 import numpy as np
 
@@ -16,7 +17,9 @@ CANFD_BRS, CANFD_ESI = 0x01, 0x02
 
 #: ``Frames.direction``: the log does not say (candump without python-can's marker, .csv,
 #: .db); received by the node that wrote the log (``R``, ``Rx``); sent by it (``T``, ``Tx``).
-DIR_UNKNOWN, DIR_RX, DIR_TX = 0, 1, 2
+DIR_UNKNOWN: Final = 0
+DIR_RX: Final = 1
+DIR_TX: Final = 2
 
 
 @dataclass(eq=False)
@@ -149,11 +152,23 @@ class Frames:
         return self.data[i, : self.dlc[i]].tobytes()
 
     def payloads(self) -> list[bytes]:
-        """All payloads as a list of bytes, built in one pass."""
+        """All payloads as a list of bytes, built in numpy: the rows of each length as raw
+        records (``tolist`` of a void view makes the bytes objects), put in place in an
+        object array (remote frames: empty)."""
         width = self.data.shape[1]
-        raw = np.ascontiguousarray(self.data).tobytes()
-        lengths = np.where(self.is_remote, 0, self.dlc).tolist()
-        return [raw[k : k + n] for k, n in zip(range(0, len(raw), width), lengths, strict=True)]
+        data = np.ascontiguousarray(self.data, np.uint8)
+        lengths = np.where(self.is_remote, 0, self.dlc)
+        out = np.empty(len(data), object)
+        for n in np.unique(lengths).tolist():
+            rows = np.flatnonzero(lengths == n)
+            if n == 0:
+                out[rows] = b""
+                continue
+            cut = data[rows, :n] if n < width else data[rows]
+            records = np.empty(len(rows), object)
+            records[:] = np.ascontiguousarray(cut).view(np.dtype((np.void, n))).reshape(-1).tolist()
+            out[rows] = records
+        return out.tolist()
 
     def iter_frames(self) -> Iterator[tuple[float, int, bytes]]:
         """Yield ``(t, can_id, payload)`` per frame without per-row numpy indexing."""

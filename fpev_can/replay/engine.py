@@ -43,6 +43,7 @@ from a chunk's last torque command until the next command or the end of the log,
 from __future__ import annotations
 
 import math
+import struct
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from typing import Protocol as TypingProtocol
@@ -57,10 +58,11 @@ from fpev_can.nodes.controller import LOCKSTEP_EPOCH_S, ages_at, stall_gap_s
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.station import ControllerStation
+from fpev_can.nodes.station_io import Frame
 from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.replay.kinds import FrameSelect
 from fpev_can.replay.reference import ReferenceSpeed
-from fpev_can.replay.shadow import ShadowCompare
+from fpev_can.replay.shadow import Decoded, ShadowCompare
 from fpev_can.safety import FAULT_BITS, FAULT_NAMES
 
 
@@ -71,55 +73,57 @@ class CycleSink(TypingProtocol):
 
 
 class CycleBuffer:
-    """Per-cycle results of one station, in flat lists until :meth:`take`."""
+    """Per-cycle results of one station until :meth:`take`: each cycle's numbers packed as
+    one row of raw doubles (one ``struct`` call per cycle; taken by one copy, with no
+    Python float per value to keep, convert or free), its mode and fault word in lists."""
 
     FIELDS = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode", "faults")
 
     def __init__(self, n: int, reference: bool = False) -> None:
         self.n = n
         self.reference = reference  # the blocks carry speed_ref (the profile binds one)
+        #: A row: t, omega, omega_dot, slip and torque (n each), speed, speed_ref.
+        self.width = 3 + 4 * n
+        self.pack_row = struct.Struct(f"{self.width}d").pack  # native doubles, as numpy's
         self.clear()
 
     def clear(self) -> None:
-        self.t: list[float] = []
-        self.omega: list[float] = []
-        self.omega_dot: list[float] = []
-        self.slip: list[float] = []
-        self.torque: list[float] = []
-        self.speed: list[float] = []
-        self.speed_ref: list[float] = []  # the car's own speed (NaN: no reference)
+        self.rows = bytearray()
         self.mode: list[int] = []
         self.faults: list[int] = []
 
     def __len__(self) -> int:
-        return len(self.t)
+        return len(self.mode)
 
     def record(
         self, t: float, st: ControllerStation, torque: list[float], speed_ref: float = math.nan
     ) -> None:
+        """One cycle; ``speed_ref`` is the car's own speed (NaN: no reference)."""
         out = st.core.out
-        self.t.append(t)
-        self.omega += out.omega
-        self.omega_dot += out.omega_dot
-        self.slip += out.slip
-        self.torque += torque[: self.n]
-        self.speed.append(out.speed_est)
-        self.speed_ref.append(speed_ref)
+        row = [t]
+        row += out.omega
+        row += out.omega_dot
+        row += out.slip
+        row += torque[: self.n]
+        row.append(out.speed_est)
+        row.append(speed_ref)
+        self.rows += self.pack_row(*row)  # (a row of another length: struct.error)
         self.mode.append(st.mode)
         self.faults.append(st.fault_word)
 
     def take(self, first_cycle: int) -> dict[str, np.ndarray]:
         """The buffered cycles as arrays (per-wheel ones ``[cycles, n]``); empties the buffer."""
         n = self.n
+        rows = np.frombuffer(self.rows, float).reshape(-1, self.width)
         block = {
-            "cycle": np.arange(first_cycle, first_cycle + len(self.t), dtype=np.int64),
-            "t": np.asarray(self.t, float),
+            "cycle": np.arange(first_cycle, first_cycle + len(self), dtype=np.int64),
+            "t": rows[:, 0].copy(),
         }
-        for k in ("omega", "omega_dot", "slip", "torque"):
-            block[k] = np.asarray(getattr(self, k), float).reshape(-1, n)
-        block["speed"] = np.asarray(self.speed, float)
+        for j, k in enumerate(("omega", "omega_dot", "slip", "torque")):
+            block[k] = rows[:, 1 + j * n : 1 + (j + 1) * n].copy()
+        block["speed"] = rows[:, -2].copy()
         if self.reference:
-            block["speed_ref"] = np.asarray(self.speed_ref, float)
+            block["speed_ref"] = rows[:, -1].copy()
         block["mode"] = np.asarray(self.mode, np.int16)
         block["faults"] = np.asarray(self.faults, np.int64)
         self.clear()
@@ -348,12 +352,13 @@ class LogReplay:
         on_tx_id = np.isin(frames.can_id, self.tx_ids)
         # own frames: by the log's mark, else by ID (and checksum, counter: own_cycle)
         own = (frames.direction == DIR_TX) if marked else on_tx_id
-        foreign = (on_tx_id & ~own).tolist()
-        is_tx = own.tolist()
-        t_list = frames.t.tolist()
-        id_list = frames.can_id.tolist()
+        # typed lists: the compiled loop indexes them natively (numpy's are Any)
+        foreign: list[bool] = (on_tx_id & ~own).tolist()
+        is_tx: list[bool] = own.tolist()
+        t_list: list[float] = frames.t.tolist()
+        id_list: list[int] = frames.can_id.tolist()
         line_list = frames.line
-        payloads = frames.payloads()
+        payloads: list[bytes] = frames.payloads()
         single = lanes[0] if len(lanes) == 1 else None
         # a log that marks the controller's torque frames has its cycles in it: no clock
         clocked = self.clocked and not (marked and torque_id >= 0)
@@ -434,13 +439,13 @@ class LogReplay:
         if self.torque_id < 0 and st.stats.cycles != before:
             self._record(lane, t, st.core.out.torque)
 
-    def _after_cycle(self, lane: Lane, out, t: float) -> None:
+    def _after_cycle(self, lane: Lane, out: list[Frame], t: float) -> None:
         self._emit(lane, out, t)
         if self.mode == "estimate" and self.recorded_torque is None:  # the driver's request
             st = lane.station
             st.core.last_torque[:] = [st.inp.driver_torque] * st.n
 
-    def _emit(self, lane: Lane, out, t: float) -> None:
+    def _emit(self, lane: Lane, out: list[Frame], t: float) -> None:
         st = lane.station
         estimate = self.mode == "estimate"
         for cid, data in out:
@@ -457,7 +462,7 @@ class LogReplay:
                 self._record(lane, t, torque)
 
     def _recorded_torque(
-        self, cycle: int, line: int, data: bytes, dec, last: bool, t: float
+        self, cycle: int, line: int, data: bytes, dec: Decoded, last: bool, t: float
     ) -> None:
         """An own recorded frame of the first torque message, of ``cycle``: run that cycle
         if the replay has not (a deadline cycle, but for the exit command), take its torque."""
@@ -475,7 +480,7 @@ class LogReplay:
             for lane in self.lanes:
                 lane.station.core.last_torque[:] = self.recorded_torque[: p.n]
 
-    def _other_torque(self, cycle: int, cid: int, data: bytes, dec, line: int) -> None:
+    def _other_torque(self, cycle: int, cid: int, data: bytes, dec: Decoded, line: int) -> None:
         """An own recorded frame of a torque message other than the first (one per
         inverter): compared in shadow mode; its wheels' torques feed the estimate."""
         if self.mode != "estimate":
