@@ -239,7 +239,7 @@ def test_the_cycle_buffer_keeps_each_cycle_exactly(fixture_log, cfg):
     results = []
     for flush_cycles in (7, 1 << 13):
         sinks = [Series("", proto.n), Series("", proto.n)]
-        replay = LogReplay(cfg, proto, mode="estimate", sinks=sinks, flush_cycles=flush_cycles)
+        replay = LogReplay(Setup(proto), mode="estimate", sinks=sinks, flush_cycles=flush_cycles)
         replay.feed(frames)
         replay.finish(report)
         assert len(sinks[0].blocks) == (-(-len(sinks[0]) // 7) if flush_cycles == 7 else 1)
@@ -253,7 +253,7 @@ def test_the_cycle_buffer_keeps_each_cycle_exactly(fixture_log, cfg):
     # by hand: one station's cycles, recorded as the replay records them
     from fpev_can.nodes.station import ControllerStation
 
-    station = ControllerStation(cfg, proto, encode_outputs=False)
+    station = ControllerStation(Setup(proto), encode_outputs=False)
     buffer = CycleBuffer(proto.n, reference=True)
     fields = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode", "faults")
     expect: dict[str, list] = {k: [] for k in fields}
