@@ -132,8 +132,9 @@ def test_the_estimate_replay_cycles_on_the_log(recording):
 
 class _HeldBus:
     """A bus whose reader is held now and then (a stall: 20 ms inside ``recv``) and
-    hands over some frames 50 ms after their timestamp (stale): what a busy machine does,
-    made certain, so the replay's stall and stale rules are tested on every machine."""
+    hands over some frames 50 ms after their timestamp (stale), every other stall on a
+    stale frame: what a busy machine does, made certain, so the replay's stall and stale
+    rules are tested on every machine."""
 
     def __init__(self, bus) -> None:
         self.bus, self.taken = bus, 0
@@ -144,7 +145,7 @@ class _HeldBus:
             self.taken += 1
             if self.taken % 400 == 0:
                 time.sleep(0.02)
-            elif self.taken % 97 == 0:
+            if self.taken % 97 == 0 or self.taken % 800 == 0:
                 msg.timestamp -= 0.05
         return msg
 
@@ -182,3 +183,98 @@ def test_stalls_and_stale_frames_replay_as_the_live_node_took_them(tmp_path, saw
     assert s["process_replay"]["all_matched"], s["process_replay"]["first_mismatch"]
     assert s["process_replay"]["matched"] == s["cycles"] == live.cycles
     assert s["stalls"] == live.stalls and s["out_of_order"] > 0
+
+
+class _SimulatedTime:
+    """The node's clocks (``perf_counter``, ``monotonic``, ``time``) on a simulated time
+    that only the scripted bus moves, so a run is the same on every machine."""
+
+    EPOCH = 1_766_000_000.0
+
+    def __init__(self) -> None:
+        self.t = 50.0
+
+    def perf_counter(self) -> float:
+        return self.t
+
+    monotonic = perf_counter
+
+    def time(self) -> float:
+        return self.EPOCH + self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += seconds
+
+
+class _ScriptedBus:
+    """The simulated car's frames every period on simulated time, read by a node that is
+    woken on time, a fraction of a microsecond early, late, or held for up to 6 ms, and
+    given a stale frame now and then, while the car's sender is held now and then too: a
+    busy machine's every timing, from a seed."""
+
+    def __init__(self, clock: _SimulatedTime, vehicle, seed: int) -> None:
+        import collections
+        import random
+
+        self.clock, self.vehicle, self.rng = clock, vehicle, random.Random(seed)
+        self.queue: collections.deque = collections.deque()
+        self.next_cycle = clock.t
+
+    def _run_vehicle_until(self, t: float) -> None:
+        while self.next_cycle <= t:
+            for can_id, data in self.vehicle.sensor_frames():
+                self.queue.append((self.next_cycle, can_id, data))
+            self.vehicle.advance()
+            self.next_cycle += self.vehicle.ts
+            if self.rng.random() < 0.01:
+                self.next_cycle += self.rng.uniform(0.0, 0.004)  # the car's sender held
+
+    def recv(self, timeout=None):
+        import can
+
+        clock, rng = self.clock, self.rng
+        if rng.random() < 0.01:
+            clock.t += rng.uniform(0.0, 0.006)  # held before it returns
+        until = clock.t + (timeout or 0.0)
+        self._run_vehicle_until(until)
+        if self.queue and self.queue[0][0] <= until:
+            arrival, can_id, data = self.queue.popleft()
+            clock.t = max(clock.t, arrival) + rng.uniform(0.0, 2e-5)
+            stamp = clock.EPOCH + arrival - (0.05 if rng.random() < 0.005 else 0.0)
+            return can.Message(
+                timestamp=stamp, arbitration_id=can_id, data=data, is_extended_id=False
+            )
+        clock.t = until + rng.choice((-4e-7, -1e-7, 0.0, 3e-7, rng.uniform(0.0, 3e-3)))
+        return None
+
+    def send(self, msg, timeout=None) -> None:
+        self.vehicle.on_frame(msg.arbitration_id, bytes(msg.data))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_replay_finds_every_stall_the_live_node_counted(tmp_path, sawyer_cfg, monkeypatch, seed):
+    """Whatever the timing (a wake a fraction of a microsecond before the timer, a hold
+    on a stale frame), the stalls a replay of the node's log finds are the live node's."""
+    import fpev_can.nodes.controller as controller
+    from fpev_can.logio.writer import TrafficLog
+    from fpev_can.nodes.setup import Setup, load_protocol
+    from fpev_can.nodes.station import ControllerStation
+    from fpev_can.nodes.vehicle import VehicleStation
+
+    clock = _SimulatedTime()
+    monkeypatch.setattr(controller, "time", clock)
+    proto = load_protocol(sawyer_cfg)
+    bus = _ScriptedBus(clock, VehicleStation(Setup(proto)), seed)
+    path = tmp_path / "scripted.log"
+    with TrafficLog(path, "vcan0") as log:
+        node = controller.ControllerNode(
+            ControllerStation(Setup(proto)), bus, lockstep=False, log_writer=log
+        )
+        live = node.run(duration_s=1.0)
+    monkeypatch.undo()
+    assert live.cycles > 500 and live.stalls >= 5 and live.stale_frames >= 10
+    out = tmp_path / "shadow"
+    assert main(["-q", "replay", str(path), "--mode", "shadow", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["process_replay"]["all_matched"], s["process_replay"]["first_mismatch"]
+    assert s["cycles"] == live.cycles and s["stalls"] == live.stalls

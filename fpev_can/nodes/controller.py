@@ -225,9 +225,6 @@ class ControllerNode:
                 continue
             now = clock()
             taken = self._clock_at(now)  # on the log clock (lockstep: unused)
-            last = self._last_event
-            if ages is not None and last is not None and taken - last > stall_gap:
-                st.stalled(ages_at(taken))
             if msg is None:
                 if self.on_idle is not None:
                     self.on_idle()
@@ -248,7 +245,7 @@ class ControllerNode:
                     if writer is not None:
                         writer.received(msg, self._log_time(taken))
                     if ages is not None:
-                        self._last_event = taken
+                        self._took(taken, stall_gap)
                     if not st.pending and can_id in required:
                         self._cycle_deadline = now + self.deadline_s
                     cycles = st.stats.cycles
@@ -258,8 +255,20 @@ class ControllerNode:
             # the cycle clock: whatever arrived, a cycle whose deadline passed runs now
             timer_at = timer.next_deadline if timer is not None else float("inf")
             if now >= self._cycle_deadline or now >= timer_at:
+                if ages is not None:
+                    self._took(taken, stall_gap)
                 timer_cycle = not st.pending
                 self._cycle_done(st.on_deadline(), now, taken, timer, timer_cycle)
+
+    def _took(self, taken: float, stall_gap: float) -> None:
+        """An event the log holds in order (a frame used, a cycle run) at ``taken``: a stall
+        if the last one is more than ``stall_gap`` ago. Checked here and nowhere else, so
+        a frame dropped as stale or an error frame (logged out of order or not at all)
+        never counts one, and a replay of the log finds each stall exactly once."""
+        last = self._last_event
+        if last is not None and taken - last > stall_gap:
+            self.station.stalled(ages_at(taken))
+        self._last_event = taken
 
     def _clock_at(self, perf: float) -> float:
         """``perf`` (a ``perf_counter`` time) on the log clock: the host's wall clock
@@ -282,8 +291,6 @@ class ControllerNode:
         """After a cycle ran at ``now`` (``taken`` on the log clock): send its frames (an
         observe-only profile's are often none), record its latency, re-arm the clocks."""
         st = self.station
-        if not self.lockstep:
-            self._last_event = taken
         self._send(frames, taken)
         us = (time.perf_counter() - now) * 1e6
         self.latency.add(us)
