@@ -2,6 +2,10 @@
 with the reason, before any work, never with a traceback."""
 
 import os
+import shutil
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -89,16 +93,41 @@ def test_unwritable_output_exits_2_before_any_work(args, kind, reason, tmp_path,
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "a_folder"]
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes anywhere")
-def test_read_only_folder_exits_2(tmp_path, capsys):
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
+def test_read_only_folder_exits_2():
+    """An --out under a folder the user may not write: exit 2 naming it. Root writes
+    anywhere, so as root the command runs as ``nobody`` (setpriv, util-linux)."""
+    as_user = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"]
+    base = Path(tempfile.mkdtemp(prefix="fpev-ro-"))
     try:
-        assert main(["demo", "--out", str(ro / "out")]) == 2
-        assert "is not writable" in capsys.readouterr().err
+        base.chmod(0o755)  # (mkdtemp's 0700 would keep nobody out of the parent too)
+        ro = base / "ro"
+        ro.mkdir()
+        ro.chmod(0o555)
+        argv = [sys.executable, "-m", "fpev_can", "demo", "--out", str(ro / "out")]
+        done = subprocess.run(
+            (as_user if os.geteuid() == 0 else []) + argv,
+            check=False,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env={**os.environ, "HOME": str(base), "MPLCONFIGDIR": str(base)},
+        )
+        assert done.returncode == 2, done.stderr
+        assert f"{ro / 'out'}" in done.stderr and "is not writable" in done.stderr
+        assert "Traceback" not in done.stderr and not (ro / "out").exists()
     finally:
-        ro.chmod(0o700)
+        shutil.rmtree(base)
+
+
+@pytest.mark.parametrize("command", ["demo", "sim", "replay"])
+def test_a_folder_no_one_can_create_in_exits_2(command, capsys):
+    """/proc takes no new folder, not even from root (whom every access check lets by):
+    the check tries, before any work."""
+    args = {"replay": ["replay", "tests/data/demo_lockstep.log"], "sim": ["sim", "-i", "virtual"]}
+    assert main([*args.get(command, [command]), "--out", "/proc/fpev-can/out"]) == 2
+    err = capsys.readouterr().err
+    assert "--out /proc/fpev-can/out: " in err and "No such file or directory" in err
+    assert "Traceback" not in err
 
 
 @pytest.mark.parametrize("command", ["demo", "run", "sim"])

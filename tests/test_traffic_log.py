@@ -3,7 +3,6 @@
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -67,24 +66,6 @@ def test_can_utils_log2asc_reads_the_candump_log(tmp_path, lockstep_log):
     assert report.bad_count == 0 and len(converted) == len(frames)
     assert converted.can_id.tolist() == frames.can_id.tolist()
     assert converted.payloads() == frames.payloads()
-
-
-def _has_socketcan() -> bool:
-    try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
-    except (AttributeError, OSError):
-        return False
-    return True
-
-
-@pytest.mark.skipif(
-    shutil.which("canplayer") is None or not _has_socketcan(),
-    reason="canplayer needs can-utils and a kernel with SocketCAN (none here)",
-)
-def test_can_utils_canplayer_accepts_the_log(lockstep_log):
-    path, _ = lockstep_log
-    # -n 1: one frame; an error in the file makes canplayer exit non-zero before sending
-    subprocess.run(["canplayer", "-n", "1", "-I", str(path), "vcan0=vcan0"], check=True, timeout=60)
 
 
 @pytest.mark.parametrize("suffix", [".asc", ".blf"])

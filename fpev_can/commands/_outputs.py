@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import tempfile
 from pathlib import Path
 
 from fpev_can.errors import FpevError
@@ -38,8 +39,11 @@ def _writable_dir(path: Path, option: str, what: str) -> None:
         if probe == path:
             raise FpevError(f"{option} {path}: {what} is a file, not a folder")
         raise FpevError(f"{option} {path}: {probe} is a file, not a folder")
-    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
-        raise FpevError(f"{option} {path}: {probe} is not writable")
+    if probe.exists():  # by trying: root passes every access check, not every file system
+        try:
+            os.rmdir(tempfile.mkdtemp(prefix=".fpev-can-probe-", dir=probe))
+        except OSError as exc:
+            raise FpevError(f"{option} {path}: {probe} is not writable ({exc.strerror})") from None
 
 
 def check_output_dir(path: Path | None, option: str) -> None:

@@ -1,7 +1,8 @@
 #!/bin/bash
 # VM step "smoke" (runs inside the guest, as root, vcan0 already up; see conftest.py).
 # can-utils and python-can's socketcan interface, both ways on vcan0. Writes to
-# $FPEV_STEP_OUT: link.txt, candump.log (candump -L), python_can.json. The host-side
+# $FPEV_STEP_OUT: link.txt, candump.log (candump -L), python_can.json, played.log (what
+# canplayer put on vcan0 from tests/data/demo_lockstep.log). The host-side
 # assertions are in test_vm_smoke.py.
 # vm-timeout: 150
 set -euo pipefail
@@ -71,5 +72,18 @@ PY
 
 sleep 0.5
 kill "$dump"; wait "$dump" 2>/dev/null || true
-trap - EXIT
 echo "candump captured $(wc -l < "$out/candump.log") frames"
+
+# can-utils canplayer plays a log the project wrote (the process-replay fixture, candump
+# -L format) onto vcan0 at its own pace; candump records what went on the wire
+candump -L vcan0 > "$out/played.log" 2> "$out/played.err" &
+dump=$!
+for _ in $(seq 100); do
+    ls -l "/proc/$dump/fd" 2>/dev/null | grep -q 'socket:' && break || sleep 0.1
+done
+sleep 0.5
+canplayer -I "$FPEV_REPO/tests/data/demo_lockstep.log" vcan0=vcan0
+sleep 0.5
+kill "$dump"; wait "$dump" 2>/dev/null || true
+trap - EXIT
+echo "canplayer played $(wc -l < "$out/played.log") frames"

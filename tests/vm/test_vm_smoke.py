@@ -7,8 +7,13 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import pytest
+
+from fpev_can.logio import read_log
+
+PROJECT_LOG = Path(__file__).parents[1] / "data" / "demo_lockstep.log"
 
 pytestmark = [pytest.mark.vm, pytest.mark.vm_step("smoke")]
 
@@ -84,3 +89,14 @@ def test_capture_order_matches_send_order(candump):
     ids = [ident for _, ident, _, _ in candump]
     expected = [0x123, 0x1F334455, 0x7FF, 0x321, 0x18FF50E5, 0x0A0, 0x456, 0x1ABCDE00]
     assert ids == expected, f"candump order {[hex(i) for i in ids]}"
+
+
+def test_canplayer_plays_a_log_the_project_wrote(smoke):
+    """can-utils canplayer takes the project's candump log and puts every frame on vcan0,
+    in order, with its payload, at the log's pace (it waits for each timestamp)."""
+    ours, _ = read_log(PROJECT_LOG)
+    played, report = read_log(smoke.out / "played.log")
+    assert report.bad_count == 0 and len(played) == len(ours) > 1000
+    assert played.can_id.tolist() == ours.can_id.tolist()
+    assert played.payloads() == ours.payloads()
+    assert played.t[-1] - played.t[0] >= 0.9 * (ours.t[-1] - ours.t[0])
