@@ -159,6 +159,49 @@ def test_a_friction_frame_after_other_frames_is_checked_too():
     assert check.check([(FRICTION_ID, b"\x00")], -20.0) == "frame 0x050 has 1 bytes, not 2"
 
 
+def _bound_at(value: float, slack: float, *, below: bool) -> float:
+    """The float b with b + slack == value exactly (``below``: the bound lies below the
+    reading), or b - slack == value: a reading exactly at the rule's edge, which a request
+    off the signal's grid by the slack's billionth makes."""
+    b = value - slack if below else value + slack
+    for _ in range(64):
+        got = b + slack if below else b - slack
+        if got == value:
+            return b
+        b = math.nextafter(b, math.inf if got < value else -math.inf)
+    raise AssertionError(f"no float bound puts {value} exactly at the edge")
+
+
+def test_a_torque_reading_exactly_at_the_request_plus_half_a_step_passes():
+    check, slack = _torque_check(100.0), _reader(True, 1.0).slack
+    request = _bound_at(7.0, slack, below=True)  # the cap, half a step under 7 Nm
+    assert check.check(_torque(7), request, False) is None
+    assert check.check(_torque(7), math.nextafter(request, -math.inf), False) is not None
+
+
+def test_a_braking_torque_exactly_at_the_request_minus_half_a_step_passes():
+    check, slack = _torque_check(100.0), _reader(True, 1.0).slack
+    request = _bound_at(-7.0, slack, below=False)  # braking: -6.5 Nm and a billionth
+    assert check.check(_torque(-7), request, False) is None
+    assert check.check(_torque(-7), math.nextafter(request, math.inf), False) is not None
+
+
+def test_a_friction_reading_exactly_at_the_request_plus_half_a_step_passes():
+    check, slack = _friction_check(), _reader(False, 0.1).slack
+    reading = _reader(False, 0.1).value(_friction(2.0)[1])
+    allowed = _bound_at(reading, slack, below=True)
+    assert check.check([_friction(2.0)], -allowed) is None
+    assert check.check([_friction(2.0)], -math.nextafter(allowed, -math.inf)) is not None
+
+
+def test_a_friction_reading_exactly_half_a_step_below_zero_passes():
+    slack = _reader(False, 0.1).slack
+    for offset, passes in ((-slack, True), (math.nextafter(-slack, -math.inf), False)):
+        reader = SignalBits(0, 16, False, False, 0.1, offset, 1.0)  # raw 0 reads the offset
+        check = FrictionOutputCheck({FRICTION_ID: (2, [(0, reader)])}, 100.0)
+        assert (check.check([(FRICTION_ID, bytes(2))], 0.0) is None) is passes
+
+
 # ------------------------------------------------------------------ the receive checks
 
 
