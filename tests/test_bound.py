@@ -115,3 +115,25 @@ def test_the_vehicle_side_is_apart_from_the_controller_side():
     assert torques == pytest.approx({0: 10.0, 1: -20.0, 2: 30.0, 3: 0.0}, abs=0.06)
     assert (mode, counter) == (2, 5)
     assert VehicleFrames(p).decode_torque(frames[0][0], bytes(8)) is None  # bad checksum
+
+
+def test_a_yaw_rate_bound_without_acc_y_gets_the_yaw_rate(tmp_path):
+    """The simulated car sends each bound acceleration signal its own value: a profile
+    that binds the yaw rate but not ACC_Y gets the yaw rate in YAW_RATE, not ACC_Y's."""
+    import cantools
+
+    from fpev_can.canbus import DEFAULT_DBC
+
+    text = (REPO / "configs" / "vehicles" / "fpev4.yaml").read_text()
+    lines = [line for line in text.splitlines() if "accel_y:" not in line]
+    assert len(lines) == len(text.splitlines()) - 1
+    no_y = tmp_path / "fpev4_no_acc_y.yaml"
+    no_y.write_text("\n".join(lines) + "\n")
+    p = load_protocol(load_config(), vehicle=no_y)
+    assert p.inputs.accel_y is None and p.inputs.yaw_rate is not None
+    data = VehicleFrames(p).encode_accel(1.5, 2.0, 0.25, 0)
+    got = cantools.database.load_file(str(DEFAULT_DBC)).decode_message(
+        p.accel_message.frame_id, data
+    )
+    assert got["ACC_X"] == pytest.approx(1.5, abs=1e-3) and got["ACC_Y"] == 0
+    assert got["YAW_RATE"] == pytest.approx(0.25, abs=1e-3)

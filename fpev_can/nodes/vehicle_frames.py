@@ -13,6 +13,7 @@ from collections.abc import Sequence
 
 from fpev_can.canbus.codec import MessageCodec, Value
 from fpev_can.nodes.protocol import Protocol
+from fpev_can.vehicles.bound import Bound
 
 
 class VehicleFrames:
@@ -42,10 +43,17 @@ class VehicleFrames:
             ):
                 if b is not None and b.mc is mc:
                     fields.append((b.index, v / b.factor if b.factor != 1.0 else v))
-        for b, v in zip(p.inputs.accel_signals, accel, strict=False):
+        for b, v in self._accel_values(accel[0], accel[1], accel[2]):
             if b.mc is mc:
                 fields.append((b.index, v / b.factor))
         return self._encode(mc, fields, counter)
+
+    def _accel_values(self, ax: float, ay: float, yaw: float) -> list[tuple[Bound, float]]:
+        """Each bound acceleration signal with its own value: ACC_X, then ACC_Y and the yaw
+        rate where bound (a profile may bind the yaw rate without ACC_Y)."""
+        i = self.protocol.inputs
+        pairs = ((i.accel_x, ax), (i.accel_y, ay), (i.yaw_rate, yaw))
+        return [(b, v) for b, v in pairs if b is not None]
 
     def encode_wheel(self, wheel: int, load: int, motor: int, counter: int) -> bytes:
         """Wheel ``wheel``'s position message with its load and motor counts (the rest 0)."""
@@ -60,10 +68,7 @@ class VehicleFrames:
     def encode_accel(self, ax: float, ay: float, yaw: float, counter: int) -> bytes:
         """The acceleration message (ACC_Y and yaw rate where the profile binds them)."""
         p = self.protocol
-        fields = [
-            (b.index, v / b.factor)
-            for b, v in zip(p.inputs.accel_signals, (ax, ay, yaw), strict=False)
-        ]
+        fields = [(b.index, v / b.factor) for b, v in self._accel_values(ax, ay, yaw)]
         return self._encode(p.accel_message, fields, counter)
 
     def encode_driver(self, torque: float, slip_target: float, enable: bool, counter: int) -> bytes:
