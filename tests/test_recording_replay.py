@@ -219,6 +219,7 @@ class _ScriptedBus:
         self.clock, self.vehicle, self.rng = clock, vehicle, random.Random(seed)
         self.queue: collections.deque = collections.deque()
         self.next_cycle = clock.t
+        self.first = True  # the first frame stale too: it queued before the node started
 
     def _run_vehicle_until(self, t: float) -> None:
         while self.next_cycle <= t:
@@ -240,7 +241,9 @@ class _ScriptedBus:
         if self.queue and self.queue[0][0] <= until:
             arrival, can_id, data = self.queue.popleft()
             clock.t = max(clock.t, arrival) + rng.uniform(0.0, 2e-5)
-            stamp = clock.EPOCH + arrival - (0.05 if rng.random() < 0.005 else 0.0)
+            stale = self.first or rng.random() < 0.005
+            self.first = False
+            stamp = clock.EPOCH + arrival - (0.05 if stale else 0.0)
             return can.Message(
                 timestamp=stamp, arbitration_id=can_id, data=data, is_extended_id=False
             )

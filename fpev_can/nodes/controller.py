@@ -125,8 +125,12 @@ class ControllerNode:
         self.log_writer = log_writer
         #: perf_counter() + this is the host's wall clock, for the log's times
         self._wall_offset = time.time() - time.perf_counter()
-        #: When (log clock) the node last took a frame or ran a cycle; None before any.
+        #: When (log clock) the node last took a frame or ran a cycle; None before any
+        #: and after a bus fault (the stall rule's reference).
         self._last_event: float | None = None
+        #: The log time of the node's last entry in order (a frame taken, a cycle run, a
+        #: frame sent); None before any: a frame is dropped as stale only after one.
+        self._last_logged: float | None = None
         self.on_cycle = on_cycle
         #: Called when the loop woke without a frame (at least every 50 ms when idle, and
         #: during a reconnect back-off).
@@ -237,7 +241,7 @@ class ControllerNode:
             else:
                 can_id = msg.arbitration_id
                 age = ages.age(msg.timestamp, taken) if ages is not None else 0.0
-                if age > max_age:
+                if age > max_age and self._last_logged is not None:
                     if writer is not None:
                         writer.received(msg, self._log_stale(taken - age))
                     st.drop_stale(can_id)
@@ -268,7 +272,7 @@ class ControllerNode:
         last = self._last_event
         if last is not None and taken - last > stall_gap:
             self.station.stalled(ages_at(taken))
-        self._last_event = taken
+        self._last_event = self._last_logged = taken
 
     def _clock_at(self, perf: float) -> float:
         """``perf`` (a ``perf_counter`` time) on the log clock: the host's wall clock
@@ -279,9 +283,12 @@ class ControllerNode:
     def _log_stale(self, bus_time: float) -> float:
         """The log time of a frame dropped as stale: its bus time (its interface timestamp
         on the log clock), and before the node's last entry in any case, so the log goes
-        back in time there (which only a dropped frame does)."""
-        last = self._last_event
-        if last is None or bus_time < last:
+        back in time there (which only a dropped frame does). There is a last entry: the
+        first frame of a run is taken whatever its age, since a replay could not tell it
+        from the first entry of the log (the station is in safe stop then anyway)."""
+        last = self._last_logged
+        assert last is not None
+        if bus_time < last:
             return float(f"{bus_time:.6f}")
         return float(f"{last - 1e-6:.6f}")
 
@@ -330,7 +337,9 @@ class ControllerNode:
                 max(self.station.stats.cycles - 1, 0) + 0.5 if sent else self.station.stats.cycles
             )
             return LOCKSTEP_EPOCH_S + cycle * self.period
-        return self._clock_at(time.perf_counter()) if taken is None else taken
+        t = self._clock_at(time.perf_counter()) if taken is None else taken
+        self._last_logged = t
+        return t
 
     def _zero_frames(self, mode: int) -> list[tuple[int, bytes]]:
         """Zero-torque frames (the next counter), if they pass the output check."""
