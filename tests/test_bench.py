@@ -127,12 +127,10 @@ def test_quick_bench_writes_every_key(quick_result):
 
 def test_closed_loop_restores_the_switch_interval():
     from fpev_can.bench import closed_loop
-    from fpev_can.config import PACKAGE_DATA, load_config
-    from fpev_can.nodes.setup import load_protocol
+    from fpev_can.nodes.setup import load_setup
 
-    cfg = load_config(PACKAGE_DATA / "fpev4_sawyer.yaml")
     before = sys.getswitchinterval()
-    r = closed_loop(cfg, load_protocol(cfg), 0.2, switch_interval_s=0.0003, warmup_s=0.02)
+    r = closed_loop(load_setup(), 0.2, switch_interval_s=0.0003, warmup_s=0.02)
     assert sys.getswitchinterval() == before
     assert r["switch_interval_s"] == 0.0003 and r["cycles"] > 0
 

@@ -6,6 +6,7 @@ import sys
 import pytest
 
 from fpev_can.config import with_overrides
+from fpev_can.nodes.setup import load_setup
 from fpev_can.studies import fuzz_rx
 
 
@@ -15,7 +16,7 @@ def fuzz():
 
 
 def test_fuzz_campaign_short(fuzz, sawyer_cfg):
-    res = fuzz.campaign(40_000, seed=7, cfg=sawyer_cfg)
+    res = fuzz.campaign(40_000, seed=7, setup=load_setup(sawyer_cfg))
     assert res.ok, res.report()
     assert res.frames >= 40_000
     o = res.outcomes
@@ -39,7 +40,7 @@ def test_fuzz_campaign_short(fuzz, sawyer_cfg):
 def test_fuzz_campaign_quarter_car_with_braking(fuzz, paper_cfg):
     """The paper's one-wheel car, whose slip controller may brake (torque_min -300)."""
     cfg = with_overrides(paper_cfg, {"bus.dbc": None})
-    res = fuzz.campaign(15_000, seed=3, cfg=cfg)
+    res = fuzz.campaign(15_000, seed=3, setup=load_setup(cfg))
     assert res.ok, res.report()
 
 
@@ -47,10 +48,10 @@ def test_fuzz_campaign_quarter_car_with_braking(fuzz, paper_cfg):
 # other directly, so the patch only takes in a process that runs them from source.
 _CAMPAIGN = """
 import json, sys
-from fpev_can.config import load_config
+from fpev_can.nodes.setup import load_setup
 from fpev_can.studies import fuzz_rx
 {patch}
-res = fuzz_rx.campaign(int(sys.argv[1]), seed=2, cfg=load_config(sys.argv[2]))
+res = fuzz_rx.campaign(int(sys.argv[1]), seed=2, setup=load_setup(sys.argv[2]))
 print(json.dumps({{"ok": res.ok, "poisoned": res.poisoned, "violations": res.violations[:3]}}))
 """
 
@@ -105,7 +106,7 @@ def test_fuzz_command_is_the_engines_main(repo):
 
 
 def test_fuzz_covers_impossible_values_and_stale_replays(fuzz, sawyer_cfg):
-    res = fuzz.campaign(40_000, seed=7, cfg=sawyer_cfg)
+    res = fuzz.campaign(40_000, seed=7, setup=load_setup(sawyer_cfg))
     assert res.injected["impossible_value"] > 10 and res.injected["stale_replay"] > 10
     assert res.poisoned == 0, res.report()
 
@@ -122,8 +123,8 @@ def test_fuzz_poison_oracle_is_not_blind(fuzz, sawyer_cfg, repo):
     )
     res = _broken_campaign(repo, patch, 40_000)
     assert res["poisoned"] > 0 and not res["ok"]
-    assert fuzz.campaign(40_000, seed=2, cfg=sawyer_cfg, braking=False).poisoned == 0
-    assert fuzz.campaign(40_000, seed=2, cfg=sawyer_cfg).poisoned == 0
+    assert fuzz.campaign(40_000, seed=2, setup=load_setup(sawyer_cfg), braking=False).poisoned == 0
+    assert fuzz.campaign(40_000, seed=2, setup=load_setup(sawyer_cfg)).poisoned == 0
 
 
 def test_fuzz_campaign_with_braking_phases(fuzz, sawyer_cfg):
@@ -132,6 +133,6 @@ def test_fuzz_campaign_with_braking_phases(fuzz, sawyer_cfg):
     output rule, with D as the station ran with it, holds on every torque frame and the
     friction brake's rule on every friction frame."""
     cfg = with_overrides(sawyer_cfg, {"brake.friction_torque_max_nm": 1500.0})
-    res = fuzz.campaign(30_000, seed=4, cfg=cfg)
+    res = fuzz.campaign(30_000, seed=4, setup=load_setup(cfg))
     assert res.ok, res.report()
     assert res.braking_frames > 500 and res.friction_frames > 100

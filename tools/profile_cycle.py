@@ -34,9 +34,8 @@ import time
 from collections.abc import Callable
 
 from fpev_can.bench import Stream, fill_input, load_stream, stream_log
-from fpev_can.config import PACKAGE_DATA, load_config
 from fpev_can.core import ControllerCore, CycleInput
-from fpev_can.nodes.setup import Setup, load_protocol
+from fpev_can.nodes.setup import Setup, load_setup
 
 
 def core_job(cfg, stream: Stream, passes: int) -> Callable[[], None]:
@@ -51,13 +50,12 @@ def core_job(cfg, stream: Stream, passes: int) -> Callable[[], None]:
     return job
 
 
-def station_job(cfg, proto, stream: Stream, passes: int) -> Callable[[], None]:
-    from fpev_can.nodes.setup import Setup
+def station_job(setup: Setup, stream: Stream, passes: int) -> Callable[[], None]:
     from fpev_can.nodes.station import ControllerStation
 
     def job() -> None:
         for _ in range(passes):
-            st = ControllerStation(Setup(proto))
+            st = ControllerStation(setup)
             for group in stream.cycles:
                 for cid, data in group:
                     st.on_frame(cid, data)
@@ -65,7 +63,7 @@ def station_job(cfg, proto, stream: Stream, passes: int) -> Callable[[], None]:
     return job
 
 
-def replay_job(path, cfg, proto, passes: int) -> Callable[[], None]:
+def replay_job(path, setup: Setup, passes: int) -> Callable[[], None]:
     from fpev_can.logio import read_log
     from fpev_can.replay import replay_frames
 
@@ -73,7 +71,7 @@ def replay_job(path, cfg, proto, passes: int) -> Callable[[], None]:
 
     def job() -> None:
         for _ in range(passes):
-            replay_frames(frames, report, Setup(proto), mode="estimate")
+            replay_frames(frames, report, setup, mode="estimate")
 
     return job
 
@@ -102,7 +100,7 @@ def flat_profile(root) -> list:
     return sorted(((k, (v[0], v[1])) for k, v in acc.items()), key=lambda kv: -kv[1][0])
 
 
-def loop_ab(cfg, proto, seconds: float, repeats: int, variants: list[str]) -> None:
+def loop_ab(setup: Setup, seconds: float, repeats: int, variants: list[str]) -> None:
     from fpev_can.bench import closed_loop
 
     print(f"\n=== closed loop, {seconds:g} s per run, {repeats} x {', '.join(variants)} ===")
@@ -113,8 +111,8 @@ def loop_ab(cfg, proto, seconds: float, repeats: int, variants: list[str]) -> No
     for _ in range(repeats):
         for v in variants:
             si = None if v.split(":")[0] == "default" else float(v.split(":")[0])
-            prio = cfg.service.rt_priority if v.endswith(":fifo") else None
-            r = closed_loop(cfg, proto, seconds, switch_interval_s=si, realtime_priority=prio)
+            prio = setup.cfg.service.rt_priority if v.endswith(":fifo") else None
+            r = closed_loop(setup, seconds, switch_interval_s=si, realtime_priority=prio)
             m, c, lat = r["machine"], r["miss_causes"], r["latency_us"]
             s2t = r["sensor_to_torque_us"]
             print(
@@ -196,13 +194,12 @@ def main() -> int:
             profiler = "pyinstrument"
         except ImportError:
             profiler = "cprofile"
-    cfg = load_config(PACKAGE_DATA / "fpev4_sawyer.yaml")
-    proto = load_protocol(cfg)
+    setup = load_setup()
+    cfg = setup.cfg
     what = [w.strip() for w in args.what.split(",") if w.strip()]
     if "loop" in what:
         loop_ab(
-            cfg,
-            proto,
+            setup,
             args.loop_seconds,
             args.repeats,
             [v.strip() for v in args.switch_intervals.split(",") if v.strip()],
@@ -210,16 +207,16 @@ def main() -> int:
         what.remove("loop")
         if not what:
             return 0
-    path, cached = stream_log(cfg, proto, int(round(args.stream / cfg.estimator.sample_time_s)))
-    stream = load_stream(path, cfg, proto)
+    path, cached = stream_log(setup, int(round(args.stream / cfg.estimator.sample_time_s)))
+    stream = load_stream(path, setup)
     print(
         f"stream {path} ({'cached' if cached else 'new'}): {len(stream)} cycles, "
         f"{stream.frames_in_log} frames; profiler {profiler}; {args.passes} passes"
     )
     jobs = {
         "core": lambda: core_job(cfg, stream, args.passes),
-        "station": lambda: station_job(cfg, proto, stream, args.passes),
-        "replay": lambda: replay_job(path, cfg, proto, args.passes),
+        "station": lambda: station_job(setup, stream, args.passes),
+        "replay": lambda: replay_job(path, setup, args.passes),
     }
     for name in what:
         if name not in jobs:

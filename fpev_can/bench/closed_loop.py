@@ -26,10 +26,9 @@ from fpev_can.bench.machine import (
     thread_switches,
 )
 from fpev_can.bench.stats import frozen_gc, percentiles
-from fpev_can.config import Config
 from fpev_can.nodes.latency import CycleNotes
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.realtime import apply_realtime
+from fpev_can.nodes.setup import Setup
 
 log = logging.getLogger(__name__)
 
@@ -237,8 +236,7 @@ class _ThreadNotes:
 class _LoopRun:
     """Everything one closed-loop run noted, for :func:`_figures`."""
 
-    cfg: Config
-    proto: Protocol
+    setup: Setup
     node: Any
     summary: Any
     vstats: Any
@@ -255,8 +253,7 @@ class _LoopRun:
 
 
 def closed_loop(
-    cfg: Config,
-    proto: Protocol,
+    setup: Setup,
     duration_s: float,
     *,
     switch_interval_s: float | None = SWITCH_INTERVAL_S,
@@ -277,17 +274,16 @@ def closed_loop(
     ``--realtime`` does for its process); refused, the run goes on and says so.
     """
     from fpev_can.nodes.controller import ControllerNode
-    from fpev_can.nodes.setup import Setup
     from fpev_can.nodes.station import ControllerStation
     from fpev_can.nodes.vehicle import VehicleStation
     from fpev_can.sim.lockstep import virtual_bus_pair
 
-    ts = cfg.estimator.sample_time_s
+    proto, ts = setup.protocol, setup.cfg.estimator.sample_time_s
     warm = int(round(warmup_s / ts))
     n_cycles = warm + int(round(duration_s / ts))
-    station = ControllerStation(Setup(proto))
+    station = ControllerStation(setup)
     cycles, threads = CycleNotes(), _ThreadNotes(realtime_priority, warm)
-    vehicle = VehicleStation(Setup(proto))
+    vehicle = VehicleStation(setup)
     si = switch_interval_s if switch_interval_s is not None else sys.getswitchinterval()
     watch = GcWatch()
     progress = _progress_logger(label, duration_s + warmup_s, station)
@@ -311,8 +307,7 @@ def closed_loop(
         )
     return _figures(
         _LoopRun(
-            cfg,
-            proto,
+            setup,
             node,
             csum,
             vs,
@@ -399,7 +394,7 @@ def _jitter(period_us: np.ndarray) -> dict[str, Any]:
 
 def _figures(run: _LoopRun) -> dict[str, Any]:
     """The closed loop's figures over the counted window (warm-up end to vehicle end)."""
-    ts = run.cfg.estimator.sample_time_s
+    ts = run.setup.cfg.estimator.sample_time_s
     marks, vs, csum = run.threads.marks, run.vstats, run.summary
     t_a, t_b = marks.get("start", marks["veh_begin"]), marks["end"]
     w_a, w_b = marks.get("start_wall", 0.0), marks["end_wall"]
@@ -428,7 +423,7 @@ def _figures(run: _LoopRun) -> dict[str, Any]:
         t,
         run.ctrl_bus,
         run.veh_bus,
-        run.proto.sensor_ids,
+        run.setup.protocol.sensor_ids,
         run.node.deadline_s,
         np.frombuffer(run.gc_watch.spans, dtype=float),
     )
@@ -453,7 +448,7 @@ def _figures(run: _LoopRun) -> dict[str, Any]:
         "switch_interval_s": run.switch_interval_s,
         "warmup_s": run.warmup_s,
         "scheduling": run.threads.sched,
-        "vehicle_substeps": run.cfg.simulation.substeps,
+        "vehicle_substeps": run.setup.cfg.simulation.substeps,
         "process_cpu_fraction": run.cpu_fraction,
         "gc": run.gc_watch.result(),
         "context_switches": {

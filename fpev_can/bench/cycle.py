@@ -10,7 +10,7 @@ from fpev_can.bench.stats import Samples, frozen_gc, timer_overhead_ns
 from fpev_can.bench.stream import Stream, fill_input
 from fpev_can.config import WHEELS, Config, with_overrides
 from fpev_can.core import ControllerCore, CycleInput
-from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.setup import Setup
 
 
 def time_core(cfg: Config, stream: Stream, passes: int = 1) -> Samples:
@@ -44,10 +44,9 @@ def time_cores(cfgs: list[Config], stream: Stream, passes: int = 1) -> list[Samp
     return samples
 
 
-def time_station(cfg: Config, proto: Protocol, stream: Stream, passes: int = 1) -> Samples:
+def time_station(setup: Setup, stream: Stream, passes: int = 1) -> Samples:
     """``station.on_frame`` over each cycle's frames (the last one runs the cycle and
     encodes its frames), one sample per cycle; a fresh station per pass."""
-    from fpev_can.nodes.setup import Setup
     from fpev_can.nodes.station import ControllerStation
 
     clock, cpu = time.perf_counter_ns, time.thread_time_ns
@@ -55,7 +54,7 @@ def time_station(cfg: Config, proto: Protocol, stream: Stream, passes: int = 1) 
     wall_s, cpu_s = sm.wall, sm.cpu
     j = 0
     for _ in range(passes):
-        st = ControllerStation(Setup(proto))
+        st = ControllerStation(setup)
         on_frame = st.on_frame
         frozen_gc()
         for group in stream.cycles:
@@ -71,10 +70,11 @@ def time_station(cfg: Config, proto: Protocol, stream: Stream, passes: int = 1) 
     return sm
 
 
-def time_cantools_cycle(cfg: Config, proto: Protocol, stream: Stream, passes: int = 1) -> Samples:
+def time_cantools_cycle(setup: Setup, stream: Stream, passes: int = 1) -> Samples:
     """Baseline per cycle: cantools ``decode_message`` of the cycle's frames into a
     :class:`CycleInput`, ``core.step``, cantools ``encode_message`` of TORQUE_CMD. No
     CRC, counter, age or fault checks (the station does those)."""
+    cfg, proto = setup.cfg, setup.protocol
     db = proto.codec.db
     decode_message, encode_message = db.decode_message, db.encode_message
     n = proto.n
@@ -139,10 +139,11 @@ def adaptive_target_cost(
     }
 
 
-def bench_cycle(cfg: Config, proto: Protocol, stream: Stream, passes: int) -> dict[str, Any]:
+def bench_cycle(setup: Setup, stream: Stream, passes: int) -> dict[str, Any]:
     """Wall-clock percentiles per cycle (with the count of preempted samples), and the
     same from the thread's CPU clock under ``*_cpu_us`` (what the code costs when the
     machine is shared)."""
+    cfg = setup.cfg
     out: dict[str, Any] = {}
     load = MachineLoad()
     modes = {
@@ -154,8 +155,8 @@ def bench_cycle(cfg: Config, proto: Protocol, stream: Stream, passes: int) -> di
         ("cycle_compute", configured),
         ("cycle_fixed_target", fixed),
         ("cycle_adaptive_target", adaptive),
-        ("cycle_station", time_station(cfg, proto, stream, passes)),
-        ("cycle_cantools", time_cantools_cycle(cfg, proto, stream, passes)),
+        ("cycle_station", time_station(setup, stream, passes)),
+        ("cycle_cantools", time_cantools_cycle(setup, stream, passes)),
     ):
         out[f"{key}_us"], out[f"{key}_cpu_us"] = sm.result()
     out["adaptive_target"] = adaptive_target_cost(

@@ -10,18 +10,16 @@ from typing import Any
 import can
 
 from fpev_can.bench.stats import frozen_gc
-from fpev_can.config import Config
-from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.setup import Setup
 
 #: Frames per second on the four-wheel 1 kHz bus (5 sensor frames per cycle, DRIVER_REQ
 #: at 200 Hz, TORQUE_CMD at 1 kHz, CTRL_STATUS and CTRL_SLIP at 100 Hz).
 BUS_FRAMES_PER_S = 6400.0
 
 
-def bench_replay(path: Path, cfg: Config, proto: Protocol, *, repeat: int = 2) -> dict[str, Any]:
+def bench_replay(path: Path, setup: Setup, *, repeat: int = 2) -> dict[str, Any]:
     """read_log + replay_frames (estimate) against python-can LogReader + cantools."""
     from fpev_can.logio import read_log
-    from fpev_can.nodes.setup import Setup
     from fpev_can.replay import replay_frames
 
     best_read = best_replay = best_total = float("inf")
@@ -32,14 +30,14 @@ def bench_replay(path: Path, cfg: Config, proto: Protocol, *, repeat: int = 2) -
         t0 = clock()
         frames, report = read_log(path)
         t1 = clock()
-        res = replay_frames(frames, report, Setup(proto), mode="estimate")
+        res = replay_frames(frames, report, setup, mode="estimate")
         t2 = clock()
         best_read, best_replay = min(best_read, t1 - t0), min(best_replay, t2 - t1)
         best_total = min(best_total, t2 - t0)
         del res
     assert frames is not None  # the loop ran at least once
     n = len(frames)
-    db = proto.codec.db
+    db = setup.protocol.codec.db
     decode_message = db.decode_message
     frozen_gc()
     t0 = clock()

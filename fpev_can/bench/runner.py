@@ -17,8 +17,7 @@ from fpev_can.bench.machine import loadavg, machine_info, source_state
 from fpev_can.bench.replay import bench_replay
 from fpev_can.bench.stream import load_stream, stream_log
 from fpev_can.bench.two_process import closed_loop_two_process
-from fpev_can.config import Config
-from fpev_can.nodes.protocol import Protocol
+from fpev_can.nodes.setup import Setup
 
 log = logging.getLogger(__name__)
 
@@ -88,7 +87,7 @@ class BenchOptions:
 
 
 def run_all(
-    cfg: Config, proto: Protocol, opts: BenchOptions, progress: Callable[[str], None] | None = None
+    setup: Setup, opts: BenchOptions, progress: Callable[[str], None] | None = None
 ) -> dict[str, Any]:
     """Every benchmark (or those of ``opts.only``), the targets and which were met, as
     one JSON-ready dict.
@@ -105,13 +104,12 @@ def run_all(
         "options": {k: getattr(opts, k) for k in opts.__dataclass_fields__},
     }
     if any(opts.wants(b) for b in STREAM_BENCHMARKS):
-        _stream_benchmarks(cfg, proto, opts, result, stage)
+        _stream_benchmarks(setup, opts, result, stage)
     if opts.wants("closed_loop"):
-        prio = cfg.service.rt_priority if opts.realtime else None
+        prio = setup.cfg.service.rt_priority if opts.realtime else None
         stage("closed loop")
         result["closed_loop"] = closed_loop(
-            cfg,
-            proto,
+            setup,
             opts.duration_s,
             switch_interval_s=opts.switch_interval_s,
             realtime_priority=prio,
@@ -119,8 +117,7 @@ def run_all(
         if opts.baseline_loop_s > 0:
             stage("closed loop baseline")
             result["closed_loop_baseline"] = closed_loop(
-                cfg,
-                proto,
+                setup,
                 opts.baseline_loop_s,
                 switch_interval_s=BASELINE_SWITCH_INTERVAL_S,
                 label=f"closed loop baseline (switch interval {BASELINE_SWITCH_INTERVAL_S} s)",
@@ -155,18 +152,17 @@ def stages(opts: BenchOptions) -> list[str]:
 
 
 def _stream_benchmarks(
-    cfg: Config,
-    proto: Protocol,
+    setup: Setup,
     opts: BenchOptions,
     result: dict[str, Any],
     stage: Callable[[str], None],
 ) -> None:
     """Codec, cycle and replay, over one recorded input stream (generated or cached)."""
-    ts = cfg.estimator.sample_time_s
+    ts = setup.cfg.estimator.sample_time_s
     stage("input stream")
-    log.info("input stream: %.0f s of the lockstep closed loop (%s)", opts.stream_s, cfg.name)
-    path, cached = stream_log(cfg, proto, int(round(opts.stream_s / ts)), use_cache=opts.use_cache)
-    stream = load_stream(path, cfg, proto)
+    log.info("input stream: %.0f s of the lockstep closed loop (%s)", opts.stream_s, setup.cfg.name)
+    path, cached = stream_log(setup, int(round(opts.stream_s / ts)), use_cache=opts.use_cache)
+    stream = load_stream(path, setup)
     result["stream"] = {
         "path": str(path),
         "cached": cached,
@@ -178,7 +174,7 @@ def _stream_benchmarks(
     if opts.wants("codec"):
         stage("codec")
         log.info("codec")
-        result.update(bench_codec(stream, proto, repeat=opts.repeat))
+        result.update(bench_codec(stream, setup.protocol, repeat=opts.repeat))
     if opts.wants("cycle"):
         stage("cycle")
         log.info(
@@ -186,11 +182,11 @@ def _stream_benchmarks(
             len(stream),
             opts.passes,
         )
-        result.update(bench_cycle(cfg, proto, stream, opts.passes))
+        result.update(bench_cycle(setup, stream, opts.passes))
     if opts.wants("replay"):
         stage("replay")
         log.info("replay throughput over %s", path.name)
-        result.update(bench_replay(path, cfg, proto, repeat=1 if opts.quick else 2))
+        result.update(bench_replay(path, setup, repeat=1 if opts.quick else 2))
 
 
 def _get(result: dict, dotted: str) -> Any:

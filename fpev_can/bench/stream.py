@@ -11,9 +11,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fpev_can.config import Config, to_dict
+from fpev_can.config import to_dict
 from fpev_can.core import CycleInput
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup
 
 log = logging.getLogger(__name__)
@@ -22,8 +21,7 @@ Frame = tuple[int, bytes]
 
 
 def stream_log(
-    cfg: Config,
-    proto: Protocol,
+    setup: Setup,
     cycles: int,
     *,
     cache_dir: Path | None = None,
@@ -39,6 +37,7 @@ def stream_log(
     from fpev_can import __version__
     from fpev_can.sim.lockstep import run_lockstep_loop
 
+    cfg, proto = setup.cfg, setup.protocol
     cache_dir = cache_dir or Path(tempfile.gettempdir()) / "fpev-can-bench"
     cache_dir.mkdir(parents=True, exist_ok=True)
     h = hashlib.sha256()
@@ -52,7 +51,7 @@ def stream_log(
         return path, True
     tmp = path.with_name(f"{path.stem}.tmp{os.getpid()}{path.suffix}")  # keeps .log
     t0 = time.perf_counter()
-    res = run_lockstep_loop(Setup(proto), cycles=cycles, log_path=tmp)
+    res = run_lockstep_loop(setup, cycles=cycles, log_path=tmp)
     if res.vehicle.lockstep_timeouts:
         log.warning("stream log: %d lockstep timeouts", res.vehicle.lockstep_timeouts)
     os.replace(tmp, path)
@@ -75,14 +74,14 @@ class Stream:
         return len(self.cycles)
 
 
-def load_stream(path: Path, cfg: Config, proto: Protocol) -> Stream:
+def load_stream(path: Path, setup: Setup) -> Stream:
     """Cut the log into cycles (rx frames up to each TORQUE_CMD) and record the core's
     inputs by running a station over them once."""
     from fpev_can.logio import read_log
-    from fpev_can.nodes.setup import Setup
     from fpev_can.nodes.station import ControllerStation
 
     frames, _report = read_log(path)
+    proto = setup.protocol
     rx_ids, torque_id = set(proto.rx_ids), proto.torque_message.frame_id
     cycles: list[list[Frame]] = []
     torque: list[bytes] = []
@@ -95,7 +94,7 @@ def load_stream(path: Path, cfg: Config, proto: Protocol) -> Stream:
             torque.append(data)
             cur = []
     stream = Stream(cycles, torque, frames_in_log=len(frames))
-    st = ControllerStation(Setup(proto))
+    st = ControllerStation(setup)
     inp = st.inp
     for k, group in enumerate(cycles):
         ran = 0

@@ -111,7 +111,6 @@ def run(args: argparse.Namespace) -> int:
         if v is not None and (v < 0 or (v == 0 and name != "baseline_duration")):
             raise FpevError(f"--{name.replace('_', '-')} {v}: must be positive")
     setup = load_setup(args.config)
-    cfg, proto = setup.cfg, setup.protocol
     opts = BenchOptions.make(
         args.duration,
         args.quick,
@@ -135,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
             bar.set_description(f"bench: {name}")
 
         try:
-            result = run_all(cfg, proto, opts, progress=advance)
+            result = run_all(setup, opts, progress=advance)
         except TwoProcessError as exc:
             log.error("%s", exc)
             return 1

@@ -48,10 +48,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fpev_can.canbus.e2e import e2e_crc
-from fpev_can.config import PACKAGE_DATA, Config, load_config
 from fpev_can.core import MODE_SAFE_STOP
 from fpev_can.nodes.protocol import Protocol
-from fpev_can.nodes.setup import Setup, load_protocol
+from fpev_can.nodes.setup import Setup, load_setup
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import SENSOR_IMPLAUSIBLE, output_rule_violation
@@ -104,9 +103,8 @@ class FuzzResult:
 class SensorModel:
     """Plausible sensor traffic of one vehicle, with in-sequence counters per message."""
 
-    def __init__(
-        self, cfg: Config, proto: Protocol, rng: random.Random, braking: bool = True
-    ) -> None:
+    def __init__(self, setup: Setup, rng: random.Random, braking: bool = True) -> None:
+        cfg, proto = setup.cfg, setup.protocol
         self.p, self.rng, self.n = proto, rng, proto.n
         #: The frames of the vehicle's nodes on the protocol.
         self.vehicle_frames = VehicleFrames(proto)
@@ -339,18 +337,18 @@ def _sensor_cycle(
 def campaign(
     frames: int = 100_000,
     seed: int = 1,
-    cfg: Config | None = None,
-    proto: Protocol | None = None,
+    setup: Setup | None = None,
     max_violations: int = 50,
     braking: bool = True,
 ) -> FuzzResult:
-    """Run the campaign for at least ``frames`` frames; see the module docstring.
-    ``braking`` False: no brake request or regenerative limit is sent (driving only)."""
-    cfg = cfg or load_config(PACKAGE_DATA / "fpev4_sawyer.yaml")
-    proto = proto or load_protocol(cfg)
+    """Run the campaign for at least ``frames`` frames on ``setup`` (default: the packaged
+    configuration and vehicle, :func:`~fpev_can.nodes.setup.load_setup`); see the module
+    docstring. ``braking`` False: no brake request or regenerative limit is sent (driving
+    only)."""
+    setup = setup or load_setup()
     rng = random.Random(seed)
-    st = ControllerStation(Setup(proto))
-    model = SensorModel(cfg, proto, rng, braking)
+    st = ControllerStation(setup)
+    model = SensorModel(setup, rng, braking)
     res = FuzzResult()
     checker = OutputChecker(st, max_violations)
     oracle = PoisonOracle(st, model)
@@ -487,8 +485,7 @@ def main(argv: list[str] | None = None) -> int:
         help="drive only: no brake requests or regenerative limits among the frames",
     )
     args = ap.parse_args(argv)
-    cfg = load_config(args.config or PACKAGE_DATA / "fpev4_sawyer.yaml")
-    res = campaign(args.frames, args.seed, cfg, braking=not args.no_braking)
+    res = campaign(args.frames, args.seed, load_setup(args.config), braking=not args.no_braking)
     print(res.report())
     return 0 if res.ok else 1
 

@@ -39,7 +39,7 @@ import numpy as np
 from fpev_can.config import Config, to_dict, with_overrides
 from fpev_can.core import MODE_SLIP_CONTROL
 from fpev_can.estimation.differentiator import CUTOFF_HZ
-from fpev_can.nodes.setup import Setup
+from fpev_can.nodes.setup import load_setup
 from fpev_can.physics.tire import magic_formula, peak
 from fpev_can.sim.closed_loop import Trajectory, run_closed_loop
 
@@ -144,12 +144,10 @@ def run_stop_over_can(
     vehicle profile ``vehicle`` (None: the packaged fpev4), to standstill. The profile's
     configuration keys apply; ``on_cycle`` is called after each vehicle cycle; the traffic
     goes to ``log_path`` if given."""
-    from fpev_can.nodes.setup import load_protocol
     from fpev_can.sim.lockstep import run_lockstep_loop
 
-    proto = load_protocol(cfg, vehicle=vehicle)
     res = run_lockstep_loop(
-        Setup(proto),
+        load_setup(cfg, vehicle=vehicle),
         on_vehicle_cycle=on_cycle,
         log_path=log_path,
         until=lambda v: v.truth.column("speed")[-1] <= STOP_SPEED_MPS,
