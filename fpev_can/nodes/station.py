@@ -33,7 +33,7 @@ from fpev_can.core import (
 )
 from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup
-from fpev_can.nodes.station_checks import WheelChannel, receive_checks, wheel_channels
+from fpev_can.nodes.station_checks import WheelChannel, wheel_channels
 from fpev_can.nodes.station_io import StationIO, StationStats
 from fpev_can.safety import (
     ACCEL_LOST,
@@ -49,6 +49,7 @@ from fpev_can.safety import (
     encoder_tolerance_rad,
 )
 from fpev_can.vehicles.integrity import COUNTER_WRAP
+from fpev_can.vehicles.receive import receive_checks
 
 Frame = tuple[int, bytes]
 log = logging.getLogger("fpev_can.station")
@@ -73,7 +74,9 @@ class ControllerStation(StationIO):
         self.core = ControllerCore(cfg, core_wheels(protocol))
         self.inp = CycleInput(n)  # no signal carries a target: none, the core's own in use
         p = protocol
-        self.checks: dict[int, RxCheck] = receive_checks(cfg, p)
+        self.checks: dict[int, RxCheck] = receive_checks(
+            cfg, p.profile, p.inputs, p.rx_messages, p.guards
+        )
         self.accel_check = self.checks[p.accel_message.frame_id]
         #: None for an observe-only profile: no request, so never any torque.
         self.driver_check = (

@@ -1,15 +1,16 @@
 """What a :class:`~fpev_can.nodes.station.ControllerStation` builds at start from the
-configuration and the protocol: a receive check per message and a :class:`WheelChannel`
-per wheel (its receive check, plausibility gate, load/motor-side encoder check, fault bits
-and the counters of its samples), which takes that wheel's sample into the core's input
-each cycle."""
+configuration and the protocol, beside its receive checks
+(:func:`fpev_can.vehicles.receive.receive_checks`): a :class:`WheelChannel` per wheel
+(its receive check, plausibility gate, load/motor-side encoder check, fault bits and the
+counters of its samples), which takes that wheel's sample into the core's input each
+cycle."""
 
 from __future__ import annotations
 
 from typing import cast
 
-from fpev_can.canbus.rx import RangeCheck, RxCheck
-from fpev_can.config import SLIP_TARGET_MAX, WHEELS, Config
+from fpev_can.canbus.rx import RxCheck
+from fpev_can.config import WHEELS, Config
 from fpev_can.core import ControllerCore, CycleInput
 from fpev_can.estimation.plausibility import (
     GATE_LOAD,
@@ -154,76 +155,6 @@ class WheelChannel:
             raised |= self.lost_bit | (0 if self.speed is not None else self.enc_bit)
             self.was_lost = True
         return raised
-
-
-def receive_checks(cfg: Config, p: Protocol) -> dict[int, RxCheck]:
-    """One receive check per received message, by CAN ID, with the plausible ranges of the
-    acceleration and the driver request in DBC units."""
-    svc, ctl = cfg.service, cfg.controller
-    amax = svc.accel_max_mps2 / abs(p.inputs.accel_x.factor)
-    driver_ranges = []
-    if p.inputs.driver_torque is not None:
-        tmax = ctl.torque_max_nm / abs(p.inputs.driver_torque.factor)
-        driver_ranges.append(
-            RangeCheck(
-                p.inputs.driver_torque.index, -tmax, tmax, name=p.inputs.driver_torque.signal
-            )
-        )
-    if p.inputs.slip_target is not None:  # 0: none (the core's own target)
-        driver_ranges.append(
-            RangeCheck(
-                p.inputs.slip_target.index,
-                0.0,
-                SLIP_TARGET_MAX / p.inputs.slip_target.factor,
-                name=p.inputs.slip_target.signal,
-            )
-        )
-    brake_ranges = []
-    if p.inputs.brake_decel is not None:
-        hi = amax * abs(p.inputs.accel_x.factor) / abs(p.inputs.brake_decel.factor)
-        brake_ranges.append(
-            RangeCheck(p.inputs.brake_decel.index, 0.0, hi, name=p.inputs.brake_decel.signal)
-        )
-    if p.inputs.brake_torque is not None:
-        hi = cfg.brake.friction_torque_max_nm + ctl.torque_max_nm
-        hi /= abs(p.inputs.brake_torque.factor)
-        brake_ranges.append(
-            RangeCheck(p.inputs.brake_torque.index, 0.0, hi, name=p.inputs.brake_torque.signal)
-        )
-    if p.inputs.brake_slip_target is not None:  # 0: none
-        lo = -SLIP_TARGET_MAX / p.inputs.brake_slip_target.factor
-        brake_ranges.append(
-            RangeCheck(
-                p.inputs.brake_slip_target.index, lo, 0.0, name=p.inputs.brake_slip_target.signal
-            )
-        )
-    ranges_of = {
-        p.accel_message: (
-            RangeCheck(p.inputs.accel_x.index, -amax, amax, name=p.inputs.accel_x.signal),
-        ),
-        p.inputs.driver_torque.mc if p.inputs.driver_torque is not None else None: tuple(
-            driver_ranges
-        ),
-        p.inputs.brake_message: tuple(brake_ranges),
-    }
-    if p.inputs.regen_limit is not None:
-        ranges_of[p.inputs.regen_limit.mc] = (
-            RangeCheck(
-                p.inputs.regen_limit.index, 0.0, float("inf"), name=p.inputs.regen_limit.signal
-            ),
-        )
-    checks: dict[int, RxCheck] = {}
-    for mc in p.rx_messages:
-        ranges = ranges_of.get(mc, ())
-        rate = p.profile.spec(mc.name)[1].rate_hz  # else the DBC's cycle time, if any
-        checks[mc.frame_id] = RxCheck(
-            mc,
-            ranges,
-            max_delta=svc.max_counter_delta,
-            guard=p.guards[mc.name],
-            period_s=1.0 / rate if rate else None,
-        )
-    return checks
 
 
 def wheel_channels(
