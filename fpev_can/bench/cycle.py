@@ -13,14 +13,10 @@ from fpev_can.core import ControllerCore, CycleInput
 from fpev_can.nodes.setup import Setup
 
 
-def time_core(cfg: Config, stream: Stream, passes: int = 1) -> Samples:
-    """``core.step`` over the recorded inputs, one sample per cycle (a fresh core per pass)."""
-    return time_cores([cfg], stream, passes)[0]
-
-
 def time_cores(cfgs: list[Config], stream: Stream, passes: int = 1) -> list[Samples]:
-    """:func:`time_core` of each configuration, their passes interleaved (a change of
-    machine load then hits all alike: the ratios between them hold)."""
+    """``core.step`` of each configuration over the recorded inputs, one sample per cycle
+    (a fresh core per pass), their passes interleaved (a change of machine load then hits
+    all alike: the ratios between them hold)."""
     n = cfgs[0].vehicle.wheels
     clock, cpu = time.perf_counter_ns, time.thread_time_ns
     samples = [Samples(passes * len(stream.inputs)) for _ in cfgs]
