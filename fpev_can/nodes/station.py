@@ -103,7 +103,6 @@ class ControllerStation(StationIO):
         self.unknown_ids: Counter[int] = Counter()
         self.fault_word = 0
         self.mode = 0
-        self.last_out = self.core.out
         self.forced_zero = [False] * n
         self.accel_held = 0  # cycles the resistance estimate has been held
         self.hold_expired = False
