@@ -125,7 +125,6 @@ class SensorModel:
         brake, regen = proto.inputs.brake_message, proto.inputs.regen_limit
         self.brake_every = proto.periods[brake.frame_id] if braking and brake else 0
         self.regen_every = proto.periods[regen.mc.frame_id] if braking and regen else 0
-        self.brake_cycles = 0  # cycles the campaign asked to brake
         self.history: dict[int, list[bytes]] = {fid: [] for fid in proto.wheel_ids}
 
     def _counter(self, frame_id: int) -> int:
@@ -246,8 +245,6 @@ class SensorModel:
             frames.append(self.driver(hostile and rng.random() < 0.03))
         if self.brake_every and self.cycle % self.brake_every == 0:
             frames.append(self.brake_request(hostile and rng.random() < 0.03))
-        if self.brake > 0.0:
-            self.brake_cycles += 1
         if self.regen_every and self.cycle % self.regen_every == 0:
             frames.append(self.regen_limit())
         for i in range(self.n):
