@@ -106,7 +106,6 @@ STALL: Final = 18
 
 #: Fault bits the station keeps; the low 16 are CTRL_STATUS.FAULTS.
 FAULT_BITS: Final = 19
-STATUS_FAULT_MASK: Final = 0xFFFF
 
 FAULT_NAMES = {LOAD_ENC + i: f"LOAD_ENC_{w}" for i, w in enumerate(WHEELS)}
 FAULT_NAMES.update({WHEEL_LOST + i: f"WHEEL_LOST_{w}" for i, w in enumerate(WHEELS)})
