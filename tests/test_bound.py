@@ -42,7 +42,6 @@ def test_the_records_of_the_packaged_bus():
     assert p.inputs.driver_torque is not None and p.inputs.driver_torque.mc is p.driver_message
     assert [mc.name for mc in p.outputs.torque_messages] == ["TORQUE_CMD"]
     assert [b.signal for b in p.outputs.mode] == ["MODE"]
-    assert p.outputs.status["state"].mc is p.status_message
     assert p.wheel_messages == [w.position.mc for w in p.wheels]
     with pytest.raises(dataclasses.FrozenInstanceError):
         p.wheels[0].torque = None  # type: ignore[misc]

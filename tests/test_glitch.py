@@ -92,7 +92,7 @@ def test_glitch_frames_leave_slip_tracking_intact(setup, clean, tmp_path, wheels
     assert abs(tracking_error(res) - clean) < 0.01
     # the status frames report the dropped samples and the wheels on their motor side
     frames, _ = read_log(log)
-    status = proto.status_message
+    status = proto.outputs.status["state"].mc
     faults = []
     for can_id, data, dlc in zip(frames.can_id, frames.data, frames.dlc, strict=True):
         if can_id == status.frame_id:

@@ -52,7 +52,7 @@ def test_wheels_show_the_recorded_slip_at_the_recorded_time(repo, demo, proto):
     checked = 0
     for f in demo.frames:
         model.feed(f.t, f.can_id, f.data)
-        if f.can_id == proto.slip_message.frame_id:
+        if f.can_id == proto.wheels[0].slip.mc.frame_id:
             t, want = next((t, v) for t, v in slips if t == f.t)
             fig = model.figures(t)
             target = [v for td, v in drivers if td <= t][-1]["SLIP_TARGET"]
@@ -85,7 +85,7 @@ def test_fault_log_names_the_faults_and_counts_the_errors(fault_log, proto):
     rl_faults: set[str] = set()
     for f in player.frames:
         model.feed(f.t, f.can_id, f.data)
-        if f.can_id == proto.status_message.frame_id:
+        if f.can_id == proto.outputs.status["state"].mc.frame_id:
             fig = model.figures(f.t)
             seen.update(fig.faults)
             rl_faults.update(fig.wheels[2].faults)
@@ -143,7 +143,7 @@ def test_silent_controller_and_bus_load(proto):
     assert fig.controller_silent_since == T0 and fig.mode is None and fig.faults == ()
     assert fig.messages[0].rate_hz == pytest.approx(1000, rel=2e-3)
     assert fig.bus_load == pytest.approx(1000 * frame_bits(6, worst_case=False) / 1e6, rel=2e-3)
-    st = proto.status_message
+    st = proto.outputs.status["state"].mc
     status = dict(proto.report_frames(5.0, 2, 0, 0, [0.0] * 4, 0))
     model.feed(T0 + 1.0, st.frame_id, status[st.frame_id])
     assert model.figures(T0 + 1.0 + SILENCE_S / 2).controller_silent_since is None
@@ -154,7 +154,7 @@ def test_silent_controller_and_bus_load(proto):
 
 def test_bad_frames_count_and_do_not_change_the_values(proto):
     model = MonitorModel(proto)
-    sl = proto.slip_message
+    sl = proto.wheels[0].slip.mc
     good = dict(proto.report_frames(0.0, 2, 0, 0, [0.1, 0.2, 0.3, 0.4], 0))[sl.frame_id]
     other = dict(proto.report_frames(0.0, 2, 0, 0, [0.5] * 4, 1))[sl.frame_id]
     model.feed(T0, sl.frame_id, good)

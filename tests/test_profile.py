@@ -205,7 +205,7 @@ def test_an_impossible_wheel_speed_sample_never_reaches_the_estimator(short_sawy
     assert np.abs(tr.omega_est[:, :2] - clean.omega_est[:, :2]).max() < 0.05
     assert np.abs(tr.slip_true[:, 2:] - clean.slip_true[:, 2:]).max() < 0.01
     frames, _ = read_log(log)
-    status, seen = proto.status_message, 0
+    status, seen = proto.outputs.status["state"].mc, 0
     for can_id, data, dlc in zip(frames.can_id, frames.data, frames.dlc, strict=True):
         if can_id == status.frame_id:
             seen |= int(status.decode_dict(bytes(data[:dlc]))["FAULTS_EXT"]) << 16
@@ -621,8 +621,6 @@ def test_observe_only_profile_names_what_a_driving_caller_needs(short_sawyer, tm
         _ = proto.driver_message
     with pytest.raises(DbcError, match=r"inputs\.driver_torque: .*no driver request"):
         VehicleFrames(proto).encode_driver(100.0, 0.2, True, 0)
-    assert proto.status_message is proto.outputs.status["state"].mc
-    assert proto.slip_message is next(w.slip for w in proto.wheels if w.slip is not None).mc
 
 
 def test_slip_target_without_a_driver_request_is_a_clear_error(short_sawyer, tmp_path):

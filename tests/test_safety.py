@@ -879,12 +879,13 @@ class Rig:
 
     def _torque_frame(self, timeout: float):
         end = time.monotonic() + timeout
+        status = self.p.outputs.status["state"].mc
         while time.monotonic() < end:
             while self.seen < len(self.sent):
                 msg = self.sent[self.seen]
                 self.seen += 1
-                if msg.arbitration_id == self.p.status_message.frame_id:
-                    self.faults = self.p.status_message.decode_dict(bytes(msg.data))["FAULTS"]
+                if msg.arbitration_id == status.frame_id:
+                    self.faults = status.decode_dict(bytes(msg.data))["FAULTS"]
                 if msg.arbitration_id == self.p.torque_message.frame_id:
                     return msg
             time.sleep(0.0005)
@@ -1142,7 +1143,7 @@ def test_torque_min_below_minus_max_is_a_config_error(sawyer_cfg):
 def test_fault_bits_above_15_never_garble_faults(saw_proto):
     """RANGE_ERROR (bit 16) is masked out of the 16-bit FAULTS and sent in FAULTS_EXT."""
     word = 1 << RANGE_ERROR | 1 << (LOAD_ENC + 3)
-    got = saw_proto.status_message.decode_dict(
+    got = saw_proto.outputs.status["state"].mc.decode_dict(
         saw_proto.report_frames(math.nan, 3, word, 300, [0.0] * 4, 0)[0][1]
     )
     assert (got["FAULTS"], got["FAULTS_EXT"], got["DEADLINE_MISSES"]) == (8, 1, 255)

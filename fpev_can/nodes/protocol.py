@@ -186,24 +186,6 @@ class Protocol:
             self.fail("inputs.driver_torque", "the profile binds no driver request")
         return demand.mc
 
-    @property
-    def status_message(self) -> MessageCodec:
-        """The status message (the one with ``outputs.state``); :class:`DbcError` if the
-        profile binds no state."""
-        state = self.outputs.status.get("state")
-        if state is None:
-            self.fail("outputs.state", "the profile binds no controller state")
-        return state.mc
-
-    @property
-    def slip_message(self) -> MessageCodec:
-        """The (first) slip estimate message; :class:`DbcError` if the profile binds no
-        ``outputs.slip``."""
-        slips = [w.slip for w in self.wheels if w.slip is not None]
-        if not slips:
-            self.fail("outputs.slip", "the profile binds no slip estimate")
-        return slips[0].mc
-
     # ------------------------------------------------------------------ the controller's frames
     def torque_frames(self, torques: list[float], mode: int, counter: int) -> list[Frame]:
         """The torque command frames (one per torque message) for the driven wheels; a
