@@ -48,7 +48,7 @@ def assert_inert(codec: Codec, db, names: list[str], tmp_path: Path) -> None:
         ):
             theirs = message.decode(data, decode_choices=False, scaling=True)
             assert mc.decode_dict(data) == theirs
-            ours = mc.encode_dict(theirs)
+            ours = mc.encode([theirs[n] for n in mc.signal_names])
             assert not (tmp_path / "PWNED").exists(), "a name from the file ran as code"
             assert ours == message.encode(theirs, scaling=True, strict=False)
     assert names  # each test passes the names its file holds

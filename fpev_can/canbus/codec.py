@@ -37,7 +37,7 @@ import logging
 import math
 import operator
 import os
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from os import PathLike
 from pathlib import Path
 from typing import Any
@@ -158,13 +158,6 @@ class MessageCodec:
     def decode_dict(self, data: bytes) -> dict[str, Value]:
         """Like :meth:`decode`, as a name -> value dict (convenience, not for the hot path)."""
         return dict(zip(self.signal_names, self.decode(data), strict=False))
-
-    def encode_dict(self, values: Mapping[str, Value]) -> bytes:
-        """Like :meth:`encode` from a name -> value mapping; every signal must be given."""
-        missing = [n for n in self.signal_names if n not in values]
-        if missing:
-            raise KeyError(f"message {self.name}: missing signals {missing}")
-        return self.encode([values[n] for n in self.signal_names])
 
     def __repr__(self) -> str:
         return f"MessageCodec({self.name}, 0x{self.frame_id:03X}, DLC {self.length})"
