@@ -94,11 +94,6 @@ def module_sources(root: Path = PACKAGE_DIR.parent) -> dict[str, Path]:
     return {".".join(p.relative_to(root).with_suffix("").parts): p for p in source_files(root)}
 
 
-def module_names(root: Path = PACKAGE_DIR.parent) -> list[str]:
-    """The compiled modules' dotted names."""
-    return list(module_sources(root))
-
-
 def _flag(name: str, environ: dict[str, str] | None) -> bool:
     value = (environ if environ is not None else os.environ).get(name, "")
     return value.strip().lower() in ("1", "true", "yes")

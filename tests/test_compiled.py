@@ -34,7 +34,7 @@ def compiled_state(python: str, *, pure: bool = False) -> tuple[bool, str, dict[
     code = (
         "import importlib, json, fpev_can.compiled as c\n"
         "print(json.dumps([c.active, c.reason, "
-        "{n: importlib.import_module(n).__file__ for n in c.module_names()}]))"
+        "{n: importlib.import_module(n).__file__ for n in c.module_sources()}]))"
     )
     env = {**os.environ, "FPEV_CAN_PURE": "1" if pure else "0"}
     cmd = [python, "-P", "-c", code]
@@ -68,14 +68,14 @@ def test_the_per_cycle_modules_run_compiled(compiled_python):
     names the file: `make fast` rebuilds)."""
     active, reason, files = compiled_state(compiled_python)
     assert active, reason
-    assert set(files) == set(compiled.module_names())
+    assert set(files) == set(compiled.module_sources())
     for name, path in files.items():
         assert path is not None
         assert path.endswith(tuple(importlib.machinery.EXTENSION_SUFFIXES)), name
 
 
 def test_the_list_covers_the_hot_path():
-    names = set(compiled.module_names())
+    names = set(compiled.module_sources())
     for name in (
         "fpev_can.core",
         "fpev_can.estimation.slip",
