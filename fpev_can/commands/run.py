@@ -109,7 +109,6 @@ def run(args: argparse.Namespace) -> int:
         lockstep=args.lockstep,
         bus_factory=factory,
         log_writer=writer,
-        channel_name=channel,
         on_cycle=on_cycle,
         on_idle=report.idle,
         keep_cycle_latencies=notes is not None,

@@ -112,7 +112,6 @@ class ControllerNode:
         log_writer: TrafficLog | None = None,
         on_cycle: Callable[[ControllerStation], None] | None = None,
         on_idle: Callable[[], None] | None = None,
-        channel_name: str = "can0",
         keep_cycle_latencies: bool = False,
     ) -> None:
         self.station = station
@@ -143,7 +142,6 @@ class ControllerNode:
         self.stop = threading.Event()
         #: Set when :meth:`run` has entered its receive loop.
         self.started = threading.Event()
-        self.channel_name = channel_name
         self.backoff_min = svc.reconnect_min_s
         self.backoff_max = svc.reconnect_max_s
         self._backoff = self.backoff_min
