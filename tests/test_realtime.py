@@ -45,7 +45,6 @@ def test_a_late_frame_counts_a_miss_and_does_not_drift():
     clock.t += 0.0025  # frame 1 overruns into frame 3's period
     assert rk.keep_time() is True
     assert rk.missed == 1 and rk.max_lag_s == pytest.approx(0.0015)
-    assert rk.remaining_s == pytest.approx(-0.0015)
     assert clock.slept == []  # no sleep after a late frame
     # the next deadlines stay on the original grid: 100.002 (missed too), then 100.003
     assert rk.next_deadline == pytest.approx(100.002)

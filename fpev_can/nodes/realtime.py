@@ -91,7 +91,6 @@ class RateKeeper:
         self.missed = 0  #: frames closed after their deadline
         self.resyncs = 0  #: times the schedule restarted from now
         self.max_lag_s = 0.0  #: the latest any frame closed
-        self.remaining_s = 0.0  #: time left before the deadline at the last close
 
     def remaining(self, now: float | None = None) -> float:
         """Seconds until the current deadline (negative when it has passed)."""
@@ -107,7 +106,6 @@ class RateKeeper:
         ``resync_after_s`` behind). True when the frame was late."""
         now = self._clock() if now is None else now
         remaining = self.next_deadline - now
-        self.remaining_s = remaining
         self.frame += 1
         late = remaining < 0
         if late:
