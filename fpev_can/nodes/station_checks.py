@@ -43,7 +43,6 @@ class WheelChannel:
         self.check = check
         #: Fault bits of the wheel's corner (LOAD_ENC_FL is bit 0 whichever wheels the
         #: profile lists, in whichever order).
-        self.corner = corner
         self.lost_bit = 1 << (WHEEL_LOST + corner)
         self.enc_bit = 1 << (LOAD_ENC + corner)
         #: Cycles without a usable sample before the wheel is lost.
