@@ -47,7 +47,6 @@ class ShadowCompare:
         self.foreign = 0  # frames on a torque ID the live controller did not send
         self.unrecorded = 0  # replayed frames whose recorded frame is not in the log
         self.matched = 0
-        self.compared = 0
         self.first: dict | None = None
 
     def own_cycle(
@@ -117,7 +116,6 @@ class ShadowCompare:
                 "replayed": mine.hex().upper() if mine is not None else None,
                 "signal": self._first_signal(cid, data, mine),
             }
-        self.compared += 1
 
     def _first_signal(self, cid: int, recorded: bytes, replayed: bytes | None) -> str | None:
         """The first payload signal of torque message ``cid`` whose value differs, else
