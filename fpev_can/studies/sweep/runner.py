@@ -53,10 +53,6 @@ class SweepResult:
     files: list[Path] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)  # why a figure was not drawn
 
-    @property
-    def complete(self) -> bool:
-        return not self.failed
-
 
 class PointStore:
     """``points.jsonl``: one finished point per line; survives an interrupted write."""
