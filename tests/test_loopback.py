@@ -9,6 +9,7 @@ import subprocess
 import sys
 import tempfile
 import textwrap
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -273,3 +274,38 @@ def test_a_malformed_packet_is_counted_and_dropped(packet):
             raw.close()
     assert msg is not None and msg.arbitration_id == 0x123 and bytes(msg.data) == b"\x07"
     assert bus.frames_malformed == 1
+
+
+def test_the_trace_probe_notes_each_hop_of_a_frame_and_is_off_by_default(tmp_path, monkeypatch):
+    from fpev_can.canbus.loopback import TRACE_ENV, TRACE_FIELDS, read_trace
+
+    trace = tmp_path / "trace.bin"
+    with _bus("tr") as tx, _bus("tr") as rx:  # no probe: plain sockets, no file
+        tx.send(can.Message(arbitration_id=0x10, is_extended_id=False))
+        assert rx.recv(2.0) is not None
+        assert all(type(p) is socket.socket for p in rx._peers)
+    assert read_trace(trace) == {key: [] for key in TRACE_FIELDS}
+    monkeypatch.setenv(TRACE_ENV, str(trace))
+    got = []
+    with _bus("tr") as tx, _bus("tr") as rx:
+        for i in range(3):
+            tx.send(can.Message(arbitration_id=0x100 + i, data=b"\x01", is_extended_id=False))
+            got.append(rx.recv(2.0))
+        assert rx.recv(0.001) is None  # a recv that returns nothing notes nothing
+        later = threading.Timer(
+            0.05, tx.send, (can.Message(arbitration_id=0x7F0, is_extended_id=False),)
+        )
+        later.start()  # sent while rx waits in recv
+        got.append(rx.recv(2.0))
+        later.join()
+    rec = read_trace(trace)
+    assert rec["can_id"] == [0x100, 0x101, 0x102, 0x7F0]
+    assert rec["sent_s"] == [m.timestamp for m in got]
+    for sent, queued, called, read in zip(
+        rec["sent_s"], rec["queued_s"], rec["called_s"], rec["read_s"], strict=True
+    ):
+        assert sent <= queued <= read  # the kernel's timestamp: queued at the receiver
+        assert called <= read
+    # the first three were in the socket before recv was called, the last was not
+    assert all(c >= q for q, c in zip(rec["queued_s"][:3], rec["called_s"][:3], strict=True))
+    assert rec["called_s"][3] < rec["queued_s"][3]

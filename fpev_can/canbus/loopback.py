@@ -15,10 +15,19 @@ in :attr:`LoopbackBus.frames_dropped` and never blocks the sender.
 Semantics as on a CAN bus: a frame reaches every bus that was open when it was sent,
 from one sender in the order sent; its timestamp is the sender's ``time.time()`` at
 ``send`` (when the frame was on the bus). Filters are python-can's (software).
+
+A probe for benchmarks, off unless ``$FPEV_LOOPBACK_TRACE`` names a file: then each bus
+of the process asks the kernel for a receive timestamp on its connections
+(``SO_TIMESTAMPNS``: when the frame was queued at this socket, readable) and notes, per
+frame read, the sender's stamp, that timestamp, when the ``recv`` that returned it was
+called and when the packet was read (:data:`TRACE_FIELDS`, all ``time.time()``), and
+appends them to the file when it shuts down (:func:`read_trace`). Off, no code of it
+runs on the receive path.
 """
 
 from __future__ import annotations
 
+import array
 import contextlib
 import ipaddress
 import itertools
@@ -55,6 +64,16 @@ _SEND_BUFFER = 4 * 1024 * 1024
 _SEND_FLAGS = socket.MSG_DONTWAIT | getattr(socket, "MSG_NOSIGNAL", 0)
 _UNIX_PATH_MAX = 107
 _SERIAL = itertools.count()
+#: Environment variable naming the file of the receive-path probe (see the module's doc).
+TRACE_ENV = "FPEV_LOOPBACK_TRACE"
+#: A trace record, per frame read: the sender's stamp, the kernel's receive timestamp
+#: (queued at this socket; NaN if the kernel gave none), when ``recv`` was called, when
+#: the packet was read (all wall clock, s), the CAN ID.
+TRACE_FIELDS = ("sent_s", "queued_s", "called_s", "read_s", "can_id")
+# Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS), which Python's socket module does not name
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("qq")
+_STAMP_SPACE = socket.CMSG_SPACE(_TIMESPEC.size)
 
 
 def check_channel(channel: Any) -> str:
@@ -178,6 +197,13 @@ class LoopbackBus(BusABC):
         self._own: deque[Message] = deque()
         self._hot: socket.socket | None = None
         self._drop_logged_at = -float("inf")
+        trace = os.environ.get(TRACE_ENV)
+        self._trace_path = Path(trace) if trace else None
+        self._trace = array.array("d")
+        #: when (wall clock) the current ``recv`` was called; noted only when tracing
+        self._called = math.nan
+        if self._trace_path is not None:  # the probe: shadow the method, nothing else
+            self._recv_internal = self._traced_recv_internal  # type: ignore[method-assign]
         self._listener, self._path = self._listen()
         try:
             self._join()
@@ -253,12 +279,16 @@ class LoopbackBus(BusABC):
             peers.append(self._ready(sock))
         self._peers = tuple(peers)
 
-    @staticmethod
-    def _ready(sock: socket.socket) -> socket.socket:
+    def _ready(self, sock: socket.socket) -> socket.socket:
         sock.setblocking(False)
         with contextlib.suppress(OSError):
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, _SEND_BUFFER)
-        return sock
+        if self._trace_path is None:
+            return sock
+        traced = _TracedSocket(self, sock.detach())
+        with contextlib.suppress(OSError):
+            traced.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        return traced
 
     def _accept(self) -> None:
         """Take the connections of buses that joined since the last call."""
@@ -392,6 +422,11 @@ class LoopbackBus(BusABC):
             if end is not None and time.monotonic() >= end:
                 return None, False
 
+    def _traced_recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
+        """:meth:`_recv_internal`, noting when it was called (the probe's ``called_s``)."""
+        self._called = time.time()
+        return LoopbackBus._recv_internal(self, timeout)
+
     # ------------------------------------------------------------------ life cycle
     def shutdown(self) -> None:
         """Leave the channel: close every connection, remove this bus's socket file (and
@@ -407,6 +442,15 @@ class LoopbackBus(BusABC):
         self._peers = ()
         self._listener.close()
         _unlink(self._path)
+        if self._trace_path is not None and self._trace:
+            try:
+                with open(self._trace_path, "ab") as f:
+                    self._trace.tofile(f)
+            except OSError as exc:
+                log.warning(
+                    "%s: cannot write the trace %s: %s", self.channel_info, self._trace_path, exc
+                )
+            self._trace = array.array("d")
         with contextlib.suppress(OSError):  # other buses are still on the channel
             self._dir.rmdir()
 
@@ -421,6 +465,39 @@ class LoopbackBus(BusABC):
             ]
         except OSError:
             return []
+
+
+class _TracedSocket(socket.socket):
+    """A connection of a traced bus: each packet read is noted in the bus's trace (see
+    :data:`TRACE_FIELDS`), with the kernel's receive timestamp from ``recvmsg``."""
+
+    def __init__(self, bus: LoopbackBus, fd: int) -> None:
+        super().__init__(socket.AF_UNIX, socket.SOCK_SEQPACKET, fileno=fd)
+        self._bus = bus
+
+    def recv(self, bufsize: int, flags: int = 0) -> bytes:
+        packet, ancillary, _, _ = self.recvmsg(bufsize, _STAMP_SPACE, flags)
+        read = time.time()
+        queued = math.nan
+        for level, kind, data in ancillary:
+            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= 16:
+                sec, ns = _TIMESPEC.unpack_from(data)
+                queued = sec + ns * 1e-9
+        if len(packet) >= _HEADER.size:
+            sent, can_id = struct.unpack_from("<dI", packet)
+            self._bus._trace.extend((sent, queued, self._bus._called, read, float(can_id)))
+        return packet
+
+
+def read_trace(path: str | Path) -> dict[str, list[float]]:
+    """The records of a trace file (:data:`TRACE_FIELDS` to their values, in the order
+    the frames were read); empty lists if there is no file."""
+    values = array.array("d")
+    with contextlib.suppress(FileNotFoundError), open(path, "rb") as f:
+        values.frombytes(f.read())
+    n = len(TRACE_FIELDS)
+    del values[len(values) - len(values) % n :]  # a record cut short by a full disk
+    return {name: values[i::n].tolist() for i, name in enumerate(TRACE_FIELDS)}
 
 
 def _unlink(path: str | Path) -> None:
