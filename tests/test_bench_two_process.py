@@ -278,8 +278,11 @@ def test_controller_late_misses_get_the_first_reason_that_applies():
     frames = Frames.allocate(len(rows))
     frames.t[:] = [r[0] for r in rows]
     frames.can_id[:] = [r[1] for r in rows]
-    late = np.array([100.0 + 3 * k * period + deadline + 1e-5 for k in range(8)])
-    no, yes = False, True
+    late = np.array([100.0 + 2 * k * period + deadline + 1e-5 for k in range(11)])
+
+    def only(*at: int) -> np.ndarray:
+        return np.array([k in at for k in range(len(late))])
+
     r = frame_timing(
         frames,
         proto,
@@ -287,23 +290,100 @@ def test_controller_late_misses_get_the_first_reason_that_applies():
         late,
         deadline,
         period,
-        stalled=np.array([yes, no, no, no, no, no, no, no]),
+        stalled=only(0),
         late_flags={
-            "short_machine_stall": np.array([yes, yes, no, no, no, no, no, no]),
-            "gc": np.array([no, yes, yes, no, no, no, no, no]),
-            "controller_busy": np.array([no, no, yes, yes, no, no, no, no]),
-            "waiting_for_a_cpu": np.array([no, no, no, yes, yes, no, no, no]),
-            "frame_rejected": np.array([no, no, no, no, yes, yes, no, no]),
-            "after_a_miss": np.array([no, no, no, no, no, yes, yes, no]),
+            "short_machine_stall": only(0, 1),
+            "gc": only(1, 2),
+            "controller_busy": only(2, 3),
+            "waiting_for_a_cpu": only(3, 4),
+            "frame_rejected": only(4, 5),
+            "after_a_miss": only(5, 6),
+            "set_out_of_step": only(6, 7),
+            "sent_late": only(7, 8),
+            "woken_late": only(8, 9),
         },
     )
-    assert r["miss_causes"]["controller_late"] == 8
+    assert r["miss_causes"]["controller_late"] == 11
     assert r["controller_late_reasons"] == dict.fromkeys(LATE_REASONS, 1)
     assert r["controller_late_with_a_stale_frame"] == 0
     # a wheel frame of burst 3 dropped as stale: logged at its bus time, back in time
-    rows.insert(len(proto.sensor_ids) * 4, (100.0 + 3 * period + 1e-5, proto.sensor_ids[1]))
+    rows.insert(len(proto.sensor_ids) * 3, (100.0 + 2 * period + 1e-5, proto.sensor_ids[1]))
     frames = Frames.allocate(len(rows))
     frames.t[:] = [r[0] for r in rows]
     frames.can_id[:] = [r[1] for r in rows]
     r = frame_timing(frames, proto, (100.0, 100.1), late, deadline, period)
     assert r["controller_late_with_a_stale_frame"] == 1
+
+
+def _trace(rows: list[tuple[int, float, float, float, float]]) -> dict:
+    """A receive-path trace from (ID, sent, queued, called, read) rows, in read order."""
+    import numpy as np
+
+    cols = list(zip(*rows, strict=True))
+    return {
+        "can_id": np.array(cols[0], dtype=float),
+        "sent_s": np.array(cols[1]),
+        "queued_s": np.array(cols[2]),
+        "called_s": np.array(cols[3]),
+        "read_s": np.array(cols[4]),
+    }
+
+
+def test_receive_path_tells_a_set_out_of_step_a_late_sender_and_a_late_wake_up_apart():
+    """Bursts of A, B, C; a cycle's set is what was read since the cycle before ran; each
+    late cycle gets the hop that lost the time (times in ms)."""
+    import numpy as np
+
+    from fpev_can.bench.two_process import receive_path
+
+    A, B, C = 0x10, 0x11, 0x18
+    ms = 1e-3
+    rows = [  # (ID, sent, queued, called, read) in read order
+        (A, 0.000, 0.002, -0.100, 0.020),  # burst 0: in step, complete, cycle 0 after C
+        (B, 0.010, 0.012, 0.021, 0.030),
+        (C, 0.020, 0.022, 0.031, 0.040),
+        (A, 1.000, 1.002, 0.050, 1.020),  # burst 1: C reaches the socket 1.28 ms after its
+        (B, 1.010, 1.012, 1.021, 1.030),  # stamp: cycle 1 runs on its deadline (1.82)
+        (C, 1.020, 2.300, 1.830, 2.310),  # ... and C begins the next set: out of step
+        (A, 3.000, 3.002, 2.320, 3.020),  # cycle 2 runs on burst 3's A and B (in time)
+        (B, 3.010, 3.012, 3.021, 3.030),
+        (C, 3.020, 3.022, 3.031, 3.040),  # cycle 3: only C (out of step), on its deadline
+        (A, 4.000, 4.002, 3.860, 4.020),  # cycle 4: in step; B and C queued in time, the
+        (B, 4.010, 4.032, 4.021, 4.850),  # controller (in recv) woken 0.8 ms late, reads B,
+        (C, 4.020, 4.042, 4.855, 4.856),  # runs the cycle on its deadline, then reads C
+    ]
+    cols = list(zip(*rows, strict=True))
+    trace = {
+        name: np.array(col, dtype=float) * (1.0 if name == "can_id" else ms)
+        for name, col in zip(
+            ("can_id", "sent_s", "queued_s", "called_s", "read_s"), cols, strict=True
+        )
+    }
+    runs = np.array([0.041, 1.825, 3.031, 3.850, 4.851]) * ms
+    flags, fig = receive_path(trace, runs, np.array([1, 3, 4]), [A, B, C], 0.8 * ms)
+    assert fig["frames"] == len(rows)
+    assert fig["cycles_out_of_step"] == 2 and fig["cycles_with_a_set"] == 5
+    assert flags["set_out_of_step"].tolist() == [False, True, False]
+    # cycle 1 lacked C, queued after its deadline; cycle 3's next A and B came after its
+    assert flags["sent_late"].tolist() == [True, True, False]
+    assert flags["woken_late"].tolist() == [False, False, True]
+    assert fig["wake_up_us"]["max"] == pytest.approx(818.0)  # B of burst 4
+    assert fig["wake_up_us"]["n"] == 6  # the frames that came while it waited in recv
+    assert fig["stamp_to_socket_us"]["max"] == pytest.approx(1280.0)
+    counted = np.array([True, True, False, False, True])
+    assert (
+        receive_path(trace, runs, np.array([1]), [A, B, C], 0.8 * ms, counted)[1][
+            "cycles_out_of_step"
+        ]
+        == 0
+    )
+
+
+def test_a_frame_that_ran_the_pending_set_early_begins_the_next_set():
+    import numpy as np
+
+    from fpev_can.bench.two_process import _frame_sets
+
+    ids = np.array([1, 2, 1, 2, 3])  # the second 1 made the station run {1, 2} at once
+    lo, hi = _frame_sets(ids, np.array([1.0, 2.0, 3.0, 4.0, 5.0]), np.array([3.5, 5.5]))
+    assert lo.tolist() == [0, 2] and hi.tolist() == [2, 5]

@@ -30,7 +30,7 @@ import numpy as np
 
 from fpev_can.bench.machine import LoadSampler, StallProbe, loadavg, misses_by_load
 from fpev_can.bench.stats import percentiles
-from fpev_can.canbus.loopback import INTERFACE, root_dir
+from fpev_can.canbus.loopback import INTERFACE, TRACE_ENV, read_trace, root_dir
 from fpev_can.config import load_config
 from fpev_can.logio import Frames, read_log
 from fpev_can.nodes.latency import CycleNotes
@@ -45,6 +45,8 @@ KEY = "closed_loop_two_process"
 #: controller's deadline and than a node's work in a cycle (the probe runs below them).
 STALL_US = 1000.0
 _RUNS = itertools.count()
+#: The controller's receive-path trace in the run's folder (``$FPEV_LOOPBACK_TRACE``).
+TRACE_FILE = "rx_trace.bin"
 
 
 class TwoProcessError(RuntimeError):
@@ -91,8 +93,14 @@ MISS_KINDS = ("no_sensor_frame", "vehicle_stalled_mid_burst", "controller_late")
 #: but without a CPU for a good part of it (the run queue: the machine's other work), a
 #: frame of it rejected by the receive checks (the set stayed incomplete), another
 #: deadline cycle less than two periods and a deadline before it (a knock-on: the
-#: station's frame sets still out of step with the bursts after a disturbance), else the
-#: controller asleep (in ``recv``: its wake-up, or the frames reached its socket late).
+#: station's frame sets still out of step with the bursts after a disturbance); then,
+#: from the controller's receive-path trace (:func:`receive_path`): the cycle's frame set
+#: began mid-burst (``set_out_of_step``: it waited for the next burst's first frame), a
+#: frame it lacked reached the controller's socket only after the deadline
+#: (``sent_late``: the vehicle stamped or queued it late), a frame it lacked was in the
+#: socket before the deadline and read after the cycle ran (``woken_late``: the
+#: controller was woken or given the CPU late, the machine's scheduling); else the
+#: controller asleep (no explanation found).
 LATE_REASONS = (
     "machine_stall",
     "short_machine_stall",
@@ -101,8 +109,13 @@ LATE_REASONS = (
     "waiting_for_a_cpu",
     "frame_rejected",
     "after_a_miss",
+    "set_out_of_step",
+    "sent_late",
+    "woken_late",
     "asleep",
 )
+#: The reasons :func:`receive_path` gives from the controller's receive-path trace.
+TRACE_REASONS = ("set_out_of_step", "sent_late", "woken_late")
 #: A stall probe's wake-up later than this is a ``short_machine_stall``.
 SHORT_STALL_US = 500.0
 #: A late cycle's window (from the end of the cycle before it) with more thread CPU time
@@ -172,7 +185,9 @@ def frame_timing(
             late_with_stale += int(b > a)
         if kind == "controller_late" and stalled is not None and late_flags is not None:
             flags = {"machine_stall": stalled, **late_flags}
-            why = next((r for r in LATE_REASONS[:-1] if flags[r][j]), LATE_REASONS[-1])
+            why = next(
+                (r for r in LATE_REASONS[:-1] if r in flags and flags[r][j]), LATE_REASONS[-1]
+            )
             reasons[why] += 1
     a = np.abs(period)
     out: dict[str, Any] = {"miss_causes": kinds}
@@ -195,6 +210,90 @@ def frame_timing(
             "max_abs": round(float(a.max()), 2),
         },
     }
+
+
+def receive_path(
+    trace: dict[str, np.ndarray],
+    run_s: np.ndarray,
+    late_idx: np.ndarray,
+    sensor_ids: list[int],
+    deadline_s: float,
+    counted: np.ndarray | None = None,
+) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The controller's receive path from its trace (``fpev-loopback``'s probe,
+    :data:`~fpev_can.canbus.loopback.TRACE_FIELDS`) beside its cycles (``run_s``: when
+    each cycle ran, on the trace's clock; ``late_idx``: the deadline cycles to explain;
+    ``counted``: the cycles of the counted window, default all).
+
+    A cycle's frame set is the sensor frames (``sensor_ids``, in the order the vehicle
+    sends a burst) read after the cycle before it ran and by the time it ran; its
+    deadline is ``deadline_s`` after the first of them was read. Per late cycle, the
+    :data:`TRACE_REASONS` flags: ``set_out_of_step``, the set began with another frame
+    than a burst's first (the cycle before took part of a burst, so this one waited for
+    the next burst); ``sent_late``, a frame the set lacked (its next one) reached the
+    socket (the kernel's timestamp) after the deadline; ``woken_late``, such a frame was
+    in the socket by the deadline and read after the cycle ran. And the figures: the hop
+    times of every frame (stamp to socket; socket to read for the frames that arrived
+    while the controller waited in ``recv``: its wake-up; and for all), and how many
+    cycles ran with a set out of step."""
+    ids = trace["can_id"].astype(np.int64)
+    keep = np.isin(ids, sensor_ids)
+    ids, read = ids[keep], trace["read_s"][keep]
+    queued, called, sent = trace["queued_s"][keep], trace["called_s"][keep], trace["sent_s"][keep]
+    lo, hi = _frame_sets(ids, read, run_s)
+    has_set = hi > lo
+    out_of_step = np.zeros(len(run_s), dtype=bool)
+    out_of_step[has_set] = ids[lo[has_set]] != sensor_ids[0]
+    by_id = {i: np.flatnonzero(ids == i) for i in sensor_ids}
+    flags = {name: np.zeros(len(late_idx), dtype=bool) for name in TRACE_REASONS}
+    for n, j in enumerate(late_idx):
+        flags["set_out_of_step"][n] = out_of_step[j]
+        a, b = int(lo[j]), int(hi[j])
+        deadline = read[a] + deadline_s if b > a else run_s[j]
+        have = set(ids[a:b].tolist())
+        for i in sensor_ids:
+            if i in have:
+                continue
+            rows = by_id[i]
+            k = int(np.searchsorted(rows, b))  # its next frame, read after the cycle ran
+            if k == len(rows):
+                continue
+            q = queued[rows[k]]
+            if q > deadline:
+                flags["sent_late"][n] = True
+            else:
+                flags["woken_late"][n] = True
+    waiting = called < queued  # it arrived while the controller waited in recv
+    window = np.ones(len(run_s), dtype=bool) if counted is None else counted
+    figures = {
+        "frames": int(len(ids)),
+        "stamp_to_socket_us": percentiles((queued - sent) * 1e6),
+        "socket_to_read_us": percentiles((read - queued) * 1e6),
+        "wake_up_us": percentiles((read - queued)[waiting] * 1e6),
+        "arrived_while_waiting": round(float(waiting.mean()), 3) if len(ids) else 0.0,
+        "cycles_out_of_step": int((out_of_step & window).sum()),
+        "cycles_with_a_set": int((has_set & window).sum()),
+    }
+    return flags, figures
+
+
+def _frame_sets(
+    ids: np.ndarray, read: np.ndarray, run_s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per cycle, the rows ``[lo, hi)`` (in read order) of the frames its set took: those
+    read after the cycle before it ran and by the time it ran, less a last one whose ID
+    the set already had (that frame made the station run the pending set early and
+    began the next set)."""
+    before = np.concatenate(([-np.inf], run_s[:-1]))
+    lo = np.asarray(np.searchsorted(read, before, "right"))
+    hi = np.asarray(np.searchsorted(read, run_s, "right"))
+    for j in range(len(run_s)):
+        a, b = int(lo[j]), int(hi[j])
+        if b - a > 1 and ids[b - 1] in ids[a : b - 1]:
+            hi[j] = b - 1
+            if j + 1 < len(run_s):
+                lo[j + 1] = b - 1
+    return lo, hi
 
 
 def _machine(samples: list) -> dict[str, Any]:
@@ -278,10 +377,18 @@ def _node_cpus(pin: bool) -> dict[str, list[int] | None]:
     return {"controller": [allowed[1]], "vehicle": [allowed[0]]}
 
 
-def _start(cmd: list[str], err: Any, cpus: list[int] | None) -> subprocess.Popen:
-    """Start ``cmd`` with stderr to ``err``, pinned to ``cpus`` (None: anywhere). The
-    parent pins the child (no ``preexec_fn``: it is unsafe beside threads)."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+def _start(
+    cmd: list[str], err: Any, cpus: list[int] | None, env: dict[str, str] | None = None
+) -> subprocess.Popen:
+    """Start ``cmd`` with stderr to ``err``, pinned to ``cpus`` (None: anywhere), with
+    ``env`` added to the environment. The parent pins the child (no ``preexec_fn``: it
+    is unsafe beside threads)."""
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.DEVNULL,
+        stderr=err,
+        env={**os.environ, **env} if env else None,
+    )
     if cpus is not None:
         os.sched_setaffinity(proc.pid, cpus)
     return proc
@@ -375,6 +482,7 @@ def closed_loop_two_process(
         vehicle = json.loads((tmp / "vehicle" / "vehicle_summary.json").read_text())
         controller = json.loads((tmp / "controller.json").read_text())
         frames, _report = read_log(tmp / "ctrl.log")
+        trace = {k: np.asarray(v) for k, v in read_trace(tmp / TRACE_FILE).items()}
     result = _figures(
         notes, vehicle, controller, use, samples, probe, warmup_s, load_before, realtime, cpus
     )
@@ -394,10 +502,22 @@ def closed_loop_two_process(
     }
     cfg = load_config(config)
     timeout_s = cfg.service.timeout_cycles * cfg.estimator.sample_time_s
+    proto = load_protocol(cfg)
+    # when each cycle ran (its end less its latency), on the trace's wall clock
+    lat = np.zeros(len(t))
+    lat[: min(len(t), len(notes["latency_us"]))] = notes["latency_us"][: len(t)] * 1e-6
+    trace_flags, result["receive_path"] = receive_path(
+        trace,
+        t - lat + wall_minus_mono,
+        late_idx,
+        proto.sensor_ids,
+        cfg.service.deadline_s,
+        counted=(t >= t_a) & (t <= t_b),
+    )
     result.update(
         frame_timing(
             frames,
-            load_protocol(cfg),
+            proto,
             # a burst the vehicle sent by t_b is taken within the timeout (else dropped
             # as stale and logged at its sending time)
             (t_a + wall_minus_mono, t_b + wall_minus_mono + timeout_s),
@@ -414,6 +534,7 @@ def closed_loop_two_process(
                 "after_a_miss": np.r_[
                     False, np.diff(late) < 2 * cfg.estimator.sample_time_s + cfg.service.deadline_s
                 ],
+                **trace_flags,
             },
         )
     )
@@ -474,7 +595,8 @@ def _run_nodes(
     to end, stop the controller (SIGTERM). The load samples and each process's resource
     use; :class:`TwoProcessError` with its stderr when one failed."""
     with open(tmp / "controller.err", "wb") as ctrl_err, open(tmp / "vehicle.err", "wb") as veh_err:
-        ctrl = _start(ctrl_cmd, ctrl_err, cpus["controller"])
+        # the receive-path probe in the controller's bus (fpev-loopback's trace)
+        ctrl = _start(ctrl_cmd, ctrl_err, cpus["controller"], {TRACE_ENV: str(tmp / TRACE_FILE)})
         veh = None
         sampler = None
         try:
