@@ -493,11 +493,33 @@ def _headline_rows(r: dict) -> list[Row]:
                 (
                     "closed loop, two processes: controller late with: machine stall / "
                     "stall > 0.5 ms / GC / controller busy / waiting for a CPU / "
-                    "frame rejected / after a miss / asleep"
+                    "frame rejected / after a miss / set out of step / sent late / "
+                    "woken late / asleep"
                 ),
                 "-",
                 " / ".join(str(n) for n in why.values())  # in LATE_REASONS order
                 + f" ({tp.get('controller_late_with_a_stale_frame')} with a frame dropped stale)",
+                "-",
+                "-",
+                "-",
+            )
+        )
+    rp = tp.get("receive_path")
+    if rp:
+        wake, hop = rp["wake_up_us"], rp["stamp_to_socket_us"]
+        rows.append(
+            (
+                (
+                    "closed loop, two processes: controller's receive path: wake-up in recv "
+                    "(socket to read) us p50 / p99; vehicle's stamp to socket us p50 / p99; "
+                    "cycles with a set out of step"
+                ),
+                "-",
+                (
+                    f"{cell(wake['p50'])} / {cell(wake['p99'])}; "
+                    f"{cell(hop['p50'])} / {cell(hop['p99'])}; "
+                    f"{rp['cycles_out_of_step']} of {rp['cycles_with_a_set']}"
+                ),
                 "-",
                 "-",
                 "-",
