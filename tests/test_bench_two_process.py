@@ -370,6 +370,13 @@ def test_receive_path_tells_a_set_out_of_step_a_late_sender_and_a_late_wake_up_a
     assert fig["wake_up_us"]["max"] == pytest.approx(818.0)  # B of burst 4
     assert fig["wake_up_us"]["n"] == 6  # the frames that came while it waited in recv
     assert fig["stamp_to_socket_us"]["max"] == pytest.approx(1280.0)
+    # one phase out of step (cycles 2-3), after cycle 1, whose C was not yet queued
+    assert fig["phases_out_of_step"] == 1
+    assert fig["phases_begun_with_the_frames_in_the_socket"] == 0
+    late_c = trace["queued_s"].copy()
+    late_c[5] = 1.5 * ms  # C of burst 1 in the socket before cycle 1 ran (1.825)
+    fig = receive_path({**trace, "queued_s": late_c}, runs, np.array([1]), [A, B, C], 0.8 * ms)[1]
+    assert fig["phases_begun_with_the_frames_in_the_socket"] == 1
     counted = np.array([True, True, False, False, True])
     assert (
         receive_path(trace, runs, np.array([1]), [A, B, C], 0.8 * ms, counted)[1][

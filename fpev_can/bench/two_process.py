@@ -235,7 +235,8 @@ def receive_path(
     in the socket by the deadline and read after the cycle ran. And the figures: the hop
     times of every frame (stamp to socket; socket to read for the frames that arrived
     while the controller waited in ``recv``: its wake-up; and for all), and how many
-    cycles ran with a set out of step."""
+    cycles ran with a set out of step, in how many phases, and how many of those began
+    with a cycle that ran while a frame it lacked was already in the socket."""
     ids = trace["can_id"].astype(np.int64)
     keep = np.isin(ids, sensor_ids)
     ids, read = ids[keep], trace["read_s"][keep]
@@ -265,6 +266,19 @@ def receive_path(
                 flags["woken_late"][n] = True
     waiting = called < queued  # it arrived while the controller waited in recv
     window = np.ones(len(run_s), dtype=bool) if counted is None else counted
+    # each phase out of step begins after a cycle that ran without part of a burst: were
+    # the frames it lacked already in the socket when it ran?
+    begins = np.flatnonzero(out_of_step[1:] & ~out_of_step[:-1] & window[1:])
+    in_socket = 0
+    for j in begins:  # j: the cycle before the phase
+        a, b = int(lo[j]), int(hi[j])
+        have = set(ids[a:b].tolist())
+        for i in sensor_ids:
+            rows = by_id[i]
+            k = int(np.searchsorted(rows, b))
+            if i not in have and k < len(rows) and queued[rows[k]] <= run_s[j]:
+                in_socket += 1
+                break
     figures = {
         "frames": int(len(ids)),
         "stamp_to_socket_us": percentiles((queued - sent) * 1e6),
@@ -273,6 +287,8 @@ def receive_path(
         "arrived_while_waiting": round(float(waiting.mean()), 3) if len(ids) else 0.0,
         "cycles_out_of_step": int((out_of_step & window).sum()),
         "cycles_with_a_set": int((has_set & window).sum()),
+        "phases_out_of_step": int(len(begins)),
+        "phases_begun_with_the_frames_in_the_socket": in_socket,
     }
     return flags, figures
 
@@ -514,6 +530,8 @@ def closed_loop_two_process(
         cfg.service.deadline_s,
         counted=(t >= t_a) & (t <= t_b),
     )
+    wait_us = np.diff(notes["cycle_wait_s"])[((t >= t_a) & (t <= t_b))[1:]] * 1e6
+    result["controller_run_queue_wait_us"] = percentiles(wait_us)
     result.update(
         frame_timing(
             frames,
