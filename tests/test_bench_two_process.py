@@ -363,6 +363,7 @@ def test_receive_path_tells_a_set_out_of_step_a_late_sender_and_a_late_wake_up_a
     flags, fig = receive_path(trace, runs, np.array([1, 3, 4]), [A, B, C], 0.8 * ms)
     assert fig["frames"] == len(rows)
     assert fig["cycles_out_of_step"] == 2 and fig["cycles_with_a_set"] == 5
+    assert fig["complete_cycles_after_the_deadline"] == 0  # each late one lacked a frame
     assert flags["set_out_of_step"].tolist() == [False, True, False]
     # cycle 1 lacked C, queued after its deadline; cycle 3's next A and B came after its
     assert flags["sent_late"].tolist() == [True, True, False]
@@ -377,6 +378,11 @@ def test_receive_path_tells_a_set_out_of_step_a_late_sender_and_a_late_wake_up_a
     late_c[5] = 1.5 * ms  # C of burst 1 in the socket before cycle 1 ran (1.825)
     fig = receive_path({**trace, "queued_s": late_c}, runs, np.array([1]), [A, B, C], 0.8 * ms)[1]
     assert fig["phases_begun_with_the_frames_in_the_socket"] == 1
+    # cycle 2 run 1 ms later: complete, after its deadline (C of burst 1 read at 2.31)
+    later = runs.copy()
+    later[2] = 3.2 * ms
+    fig = receive_path(trace, later, np.array([1]), [A, B, C], 0.8 * ms)[1]
+    assert fig["complete_cycles_after_the_deadline"] == 1
     counted = np.array([True, True, False, False, True])
     assert (
         receive_path(trace, runs, np.array([1]), [A, B, C], 0.8 * ms, counted)[1][

@@ -512,13 +512,14 @@ def _headline_rows(r: dict) -> list[Row]:
                 (
                     "closed loop, two processes: controller's receive path: wake-up in recv "
                     "(socket to read) us p50 / p99; vehicle's stamp to socket us p50 / p99; "
-                    "cycles with a set out of step"
+                    "cycles with a set out of step; complete cycles run after their deadline"
                 ),
                 "-",
                 (
                     f"{cell(wake['p50'])} / {cell(wake['p99'])}; "
                     f"{cell(hop['p50'])} / {cell(hop['p99'])}; "
-                    f"{rp['cycles_out_of_step']} of {rp['cycles_with_a_set']}"
+                    f"{rp['cycles_out_of_step']} of {rp['cycles_with_a_set']}; "
+                    f"{rp['complete_cycles_after_the_deadline']}"
                 ),
                 "-",
                 "-",

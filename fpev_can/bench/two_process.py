@@ -235,7 +235,8 @@ def receive_path(
     in the socket by the deadline and read after the cycle ran. And the figures: the hop
     times of every frame (stamp to socket; socket to read for the frames that arrived
     while the controller waited in ``recv``: its wake-up; and for all), and how many
-    cycles ran with a set out of step, in how many phases, and how many of those began
+    cycles ran with a set out of step and how many ran complete but after their deadline
+    (no deadline miss, yet late), in how many phases out of step, and how many of those began
     with a cycle that ran while a frame it lacked was already in the socket."""
     ids = trace["can_id"].astype(np.int64)
     keep = np.isin(ids, sensor_ids)
@@ -264,6 +265,11 @@ def receive_path(
                 flags["sent_late"][n] = True
             else:
                 flags["woken_late"][n] = True
+    past = np.zeros(len(run_s), dtype=bool)
+    past[has_set] = run_s[has_set] > read[lo[has_set]] + deadline_s
+    past &= np.array(
+        [set(ids[a:b].tolist()) >= set(sensor_ids) for a, b in zip(lo, hi, strict=True)]
+    )
     waiting = called < queued  # it arrived while the controller waited in recv
     window = np.ones(len(run_s), dtype=bool) if counted is None else counted
     # each phase out of step begins after a cycle that ran without part of a burst: were
@@ -287,6 +293,8 @@ def receive_path(
         "arrived_while_waiting": round(float(waiting.mean()), 3) if len(ids) else 0.0,
         "cycles_out_of_step": int((out_of_step & window).sum()),
         "cycles_with_a_set": int((has_set & window).sum()),
+        # ran complete but after its deadline: no deadline miss, yet late
+        "complete_cycles_after_the_deadline": int((past & window).sum()),
         "phases_out_of_step": int(len(begins)),
         "phases_begun_with_the_frames_in_the_socket": in_socket,
     }
