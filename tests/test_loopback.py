@@ -10,6 +10,7 @@ import sys
 import tempfile
 import textwrap
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -300,7 +301,9 @@ def test_the_trace_probe_notes_each_hop_of_a_frame_and_is_off_by_default(tmp_pat
         later.join()
     rec = read_trace(trace)
     assert rec["can_id"] == [0x100, 0x101, 0x102, 0x7F0]
-    assert rec["sent_s"] == [m.timestamp for m in got]
+    # the sender's stamp, moved onto the monotonic clock
+    wall = time.time() - time.perf_counter()
+    assert rec["sent_s"] == pytest.approx([m.timestamp - wall for m in got], abs=1e-3)
     for sent, queued, called, read in zip(
         rec["sent_s"], rec["queued_s"], rec["called_s"], rec["read_s"], strict=True
     ):

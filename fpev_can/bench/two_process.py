@@ -527,12 +527,12 @@ def closed_loop_two_process(
     cfg = load_config(config)
     timeout_s = cfg.service.timeout_cycles * cfg.estimator.sample_time_s
     proto = load_protocol(cfg)
-    # when each cycle ran (its end less its latency), on the trace's wall clock
+    # when each cycle ran (its end less its latency), on the trace's clock (perf_counter)
     lat = np.zeros(len(t))
     lat[: min(len(t), len(notes["latency_us"]))] = notes["latency_us"][: len(t)] * 1e-6
     trace_flags, result["receive_path"] = receive_path(
         trace,
-        t - lat + wall_minus_mono,
+        t - lat,
         late_idx,
         proto.sensor_ids,
         cfg.service.deadline_s,

@@ -20,8 +20,8 @@ A probe for benchmarks, off unless ``$FPEV_LOOPBACK_TRACE`` names a file: then e
 of the process asks the kernel for a receive timestamp on its connections
 (``SO_TIMESTAMPNS``: when the frame was queued at this socket, readable) and notes, per
 frame read, the sender's stamp, that timestamp, when the ``recv`` that returned it was
-called and when the packet was read (:data:`TRACE_FIELDS`, all ``time.time()``), and
-appends them to the file when it shuts down (:func:`read_trace`). Off, no code of it
+called and when the packet was read (:data:`TRACE_FIELDS`, on ``time.perf_counter()``'s
+clock), and appends them to the file when it shuts down (:func:`read_trace`). Off, no code of it
 runs on the receive path.
 """
 
@@ -68,7 +68,10 @@ _SERIAL = itertools.count()
 TRACE_ENV = "FPEV_LOOPBACK_TRACE"
 #: A trace record, per frame read: the sender's stamp, the kernel's receive timestamp
 #: (queued at this socket; NaN if the kernel gave none), when ``recv`` was called, when
-#: the packet was read (all wall clock, s), the CAN ID.
+#: the packet was read, the CAN ID. The times are ``time.perf_counter()`` seconds
+#: (CLOCK_MONOTONIC, which the processes of a machine share); the two wall-clock ones
+#: (the stamp and the kernel's) are moved onto it at the read, so a step or slew of the
+#: wall clock during a run does not shift them against the others.
 TRACE_FIELDS = ("sent_s", "queued_s", "called_s", "read_s", "can_id")
 # Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS), which Python's socket module does not name
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
@@ -200,7 +203,7 @@ class LoopbackBus(BusABC):
         trace = os.environ.get(TRACE_ENV)
         self._trace_path = Path(trace) if trace else None
         self._trace = array.array("d")
-        #: when (wall clock) the current ``recv`` was called; noted only when tracing
+        #: when (perf_counter) the current ``recv`` was called; noted only when tracing
         self._called = math.nan
         if self._trace_path is not None:  # the probe: shadow the method, nothing else
             self._recv_internal = self._traced_recv_internal  # type: ignore[method-assign]
@@ -424,7 +427,7 @@ class LoopbackBus(BusABC):
 
     def _traced_recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         """:meth:`_recv_internal`, noting when it was called (the probe's ``called_s``)."""
-        self._called = time.time()
+        self._called = time.perf_counter()
         return LoopbackBus._recv_internal(self, timeout)
 
     # ------------------------------------------------------------------ life cycle
@@ -477,15 +480,16 @@ class _TracedSocket(socket.socket):
 
     def recv(self, bufsize: int, flags: int = 0) -> bytes:
         packet, ancillary, _, _ = self.recvmsg(bufsize, _STAMP_SPACE, flags)
-        read = time.time()
+        read = time.perf_counter()
+        wall = time.time() - read  # the wall clock less the monotonic one, now
         queued = math.nan
         for level, kind, data in ancillary:
             if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= 16:
                 sec, ns = _TIMESPEC.unpack_from(data)
-                queued = sec + ns * 1e-9
+                queued = sec - wall + ns * 1e-9
         if len(packet) >= _HEADER.size:
             sent, can_id = struct.unpack_from("<dI", packet)
-            self._bus._trace.extend((sent, queued, self._bus._called, read, float(can_id)))
+            self._bus._trace.extend((sent - wall, queued, self._bus._called, read, float(can_id)))
         return packet
 
 
