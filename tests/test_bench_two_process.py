@@ -344,6 +344,7 @@ def test_receive_path_tells_a_set_out_of_step_a_late_sender_and_a_late_wake_up_a
         (C, 0.020, 0.022, 0.031, 0.040),
         (A, 1.000, 1.002, 0.050, 1.020),  # burst 1: C reaches the socket 1.28 ms after its
         (B, 1.010, 1.012, 1.021, 1.030),  # stamp: cycle 1 runs on its deadline (1.82)
+        (A, -4.0, -3.9, 1.830, 2.305),  # an A 6 ms old: dropped stale, in no set
         (C, 1.020, 2.300, 1.830, 2.310),  # ... and C begins the next set: out of step
         (A, 3.000, 3.002, 2.320, 3.020),  # cycle 2 runs on burst 3's A and B (in time)
         (B, 3.010, 3.012, 3.021, 3.030),
@@ -360,8 +361,13 @@ def test_receive_path_tells_a_set_out_of_step_a_late_sender_and_a_late_wake_up_a
         )
     }
     runs = np.array([0.041, 1.825, 3.031, 3.850, 4.851]) * ms
-    flags, fig = receive_path(trace, runs, np.array([1, 3, 4]), [A, B, C], 0.8 * ms)
-    assert fig["frames"] == len(rows)
+    late = np.array([False, True, False, True, True])
+
+    def path(trace, runs, late_idx, counted=None):
+        return receive_path(trace, runs, late, late_idx, [A, B, C], 0.8 * ms, 5 * ms, counted)
+
+    flags, fig = path(trace, runs, np.array([1, 3, 4]))
+    assert fig["frames"] == len(rows) - 1
     assert fig["cycles_out_of_step"] == 2 and fig["cycles_with_a_set"] == 5
     assert fig["complete_cycles_after_the_deadline"] == 0  # each late one lacked a frame
     assert flags["set_out_of_step"].tolist() == [False, True, False]
@@ -375,21 +381,16 @@ def test_receive_path_tells_a_set_out_of_step_a_late_sender_and_a_late_wake_up_a
     assert fig["phases_out_of_step"] == 1
     assert fig["phases_begun_with_the_frames_in_the_socket"] == 0
     late_c = trace["queued_s"].copy()
-    late_c[5] = 1.5 * ms  # C of burst 1 in the socket before cycle 1 ran (1.825)
-    fig = receive_path({**trace, "queued_s": late_c}, runs, np.array([1]), [A, B, C], 0.8 * ms)[1]
+    late_c[6] = 1.5 * ms  # C of burst 1 in the socket before cycle 1 ran (1.825)
+    fig = path({**trace, "queued_s": late_c}, runs, np.array([1]))[1]
     assert fig["phases_begun_with_the_frames_in_the_socket"] == 1
     # cycle 2 run 1 ms later: complete, after its deadline (C of burst 1 read at 2.31)
     later = runs.copy()
     later[2] = 3.2 * ms
-    fig = receive_path(trace, later, np.array([1]), [A, B, C], 0.8 * ms)[1]
+    fig = path(trace, later, np.array([1]))[1]
     assert fig["complete_cycles_after_the_deadline"] == 1
     counted = np.array([True, True, False, False, True])
-    assert (
-        receive_path(trace, runs, np.array([1]), [A, B, C], 0.8 * ms, counted)[1][
-            "cycles_out_of_step"
-        ]
-        == 0
-    )
+    assert path(trace, runs, np.array([1]), counted)[1]["cycles_out_of_step"] == 0
 
 
 def test_a_frame_that_ran_the_pending_set_early_begins_the_next_set():
@@ -398,5 +399,9 @@ def test_a_frame_that_ran_the_pending_set_early_begins_the_next_set():
     from fpev_can.bench.two_process import _frame_sets
 
     ids = np.array([1, 2, 1, 2, 3])  # the second 1 made the station run {1, 2} at once
-    lo, hi = _frame_sets(ids, np.array([1.0, 2.0, 3.0, 4.0, 5.0]), np.array([3.5, 5.5]))
+    read, runs = np.array([1.0, 2.0, 3.0, 4.0, 5.0]), np.array([3.5, 5.5])
+    lo, hi = _frame_sets(ids, read, runs, np.array([True, False]))
     assert lo.tolist() == [0, 2] and hi.tolist() == [2, 5]
+    # a cycle that was no deadline cycle ran on a complete set: nothing moves
+    lo, hi = _frame_sets(ids, read, runs, np.array([False, False]))
+    assert lo.tolist() == [0, 3] and hi.tolist() == [3, 5]

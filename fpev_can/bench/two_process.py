@@ -215,18 +215,22 @@ def frame_timing(
 def receive_path(
     trace: dict[str, np.ndarray],
     run_s: np.ndarray,
+    late: np.ndarray,
     late_idx: np.ndarray,
     sensor_ids: list[int],
     deadline_s: float,
+    timeout_s: float,
     counted: np.ndarray | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The controller's receive path from its trace (``fpev-loopback``'s probe,
     :data:`~fpev_can.canbus.loopback.TRACE_FIELDS`) beside its cycles (``run_s``: when
-    each cycle ran, on the trace's clock; ``late_idx``: the deadline cycles to explain;
-    ``counted``: the cycles of the counted window, default all).
+    each cycle ran, on the trace's clock; ``late``: per cycle, whether it was a deadline
+    cycle; ``late_idx``: the deadline cycles to explain; ``counted``: the cycles of the
+    counted window, default all).
 
     A cycle's frame set is the sensor frames (``sensor_ids``, in the order the vehicle
-    sends a burst) read after the cycle before it ran and by the time it ran; its
+    sends a burst) read after the cycle before it ran and by the time it ran, but those
+    older than ``timeout_s`` when read (the controller drops them as stale); its
     deadline is ``deadline_s`` after the first of them was read. Per late cycle, the
     :data:`TRACE_REASONS` flags: ``set_out_of_step``, the set began with another frame
     than a burst's first (the cycle before took part of a burst, so this one waited for
@@ -239,10 +243,10 @@ def receive_path(
     (no deadline miss, yet late), in how many phases out of step, and how many of those began
     with a cycle that ran while a frame it lacked was already in the socket."""
     ids = trace["can_id"].astype(np.int64)
-    keep = np.isin(ids, sensor_ids)
+    keep = np.isin(ids, sensor_ids) & (trace["read_s"] - trace["sent_s"] <= timeout_s)
     ids, read = ids[keep], trace["read_s"][keep]
     queued, called, sent = trace["queued_s"][keep], trace["called_s"][keep], trace["sent_s"][keep]
-    lo, hi = _frame_sets(ids, read, run_s)
+    lo, hi = _frame_sets(ids, read, run_s, late)
     has_set = hi > lo
     out_of_step = np.zeros(len(run_s), dtype=bool)
     out_of_step[has_set] = ids[lo[has_set]] != sensor_ids[0]
@@ -302,18 +306,18 @@ def receive_path(
 
 
 def _frame_sets(
-    ids: np.ndarray, read: np.ndarray, run_s: np.ndarray
+    ids: np.ndarray, read: np.ndarray, run_s: np.ndarray, late: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per cycle, the rows ``[lo, hi)`` (in read order) of the frames its set took: those
-    read after the cycle before it ran and by the time it ran, less a last one whose ID
-    the set already had (that frame made the station run the pending set early and
-    began the next set)."""
+    read after the cycle before it ran and by the time it ran, less, in a deadline cycle
+    (``late``), a last one whose ID the set already had (that frame made the station run
+    the pending set early, a deadline cycle, and began the next set)."""
     before = np.concatenate(([-np.inf], run_s[:-1]))
     lo = np.asarray(np.searchsorted(read, before, "right"))
     hi = np.asarray(np.searchsorted(read, run_s, "right"))
     for j in range(len(run_s)):
         a, b = int(lo[j]), int(hi[j])
-        if b - a > 1 and ids[b - 1] in ids[a : b - 1]:
+        if late[j] and b - a > 1 and ids[b - 1] in ids[a : b - 1]:
             hi[j] = b - 1
             if j + 1 < len(run_s):
                 lo[j + 1] = b - 1
@@ -533,9 +537,11 @@ def closed_loop_two_process(
     trace_flags, result["receive_path"] = receive_path(
         trace,
         t - lat,
+        notes["late"] > 0,
         late_idx,
         proto.sensor_ids,
         cfg.service.deadline_s,
+        timeout_s,
         counted=(t >= t_a) & (t <= t_b),
     )
     wait_us = np.diff(notes["cycle_wait_s"])[((t >= t_a) & (t <= t_b))[1:]] * 1e6
