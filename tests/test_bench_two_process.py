@@ -188,6 +188,16 @@ def test_frame_timing_sorts_the_misses_by_what_the_frames_show():
     r = frame_timing(
         frames, proto, (100.0, 100.1), late, deadline, period, stalled=np.array([False, True, True])
     )
+    assert "miss_causes_with_the_frame_in_the_socket" not in r  # no trace, no figure
+    in_socket = {"lacked_frame_in_the_socket": np.array([True, False, True])}
+    r_socket = frame_timing(
+        frames, proto, (100.0, 100.1), late, deadline, period, late_flags=in_socket
+    )
+    assert r_socket["miss_causes_with_the_frame_in_the_socket"] == {
+        "no_sensor_frame": 0,
+        "vehicle_stalled_mid_burst": 1,  # the rest of burst 5 sat in the socket
+        "controller_late": 1,
+    }
     assert r["miss_causes"] == {
         "no_sensor_frame": 1,
         "vehicle_stalled_mid_burst": 1,
@@ -374,6 +384,7 @@ def test_receive_path_tells_a_set_out_of_step_a_late_sender_and_a_late_wake_up_a
     # cycle 1 lacked C, queued after its deadline; cycle 3's next A and B came after its
     assert flags["sent_late"].tolist() == [True, True, False]
     assert flags["woken_late"].tolist() == [False, False, True]
+    assert flags["lacked_frame_in_the_socket"].tolist() == [False, False, True]
     assert fig["wake_up_us"]["max"] == pytest.approx(818.0)  # B of burst 4
     assert fig["wake_up_us"]["n"] == 6  # the frames that came while it waited in recv
     assert fig["stamp_to_socket_us"]["max"] == pytest.approx(1280.0)

@@ -504,6 +504,24 @@ def _headline_rows(r: dict) -> list[Row]:
                 "-",
             )
         )
+    sock = tp.get("miss_causes_with_the_frame_in_the_socket")
+    if sock:
+        rows.append(
+            (
+                (
+                    "closed loop, two processes: of those, the cycle ran with a frame it "
+                    "lacked already in the controller's socket"
+                ),
+                "-",
+                (
+                    f"{sock['no_sensor_frame']} / {sock['vehicle_stalled_mid_burst']} / "
+                    f"{sock['controller_late']}"
+                ),
+                "-",
+                "-",
+                "-",
+            )
+        )
     rp = tp.get("receive_path")
     if rp:
         wake, hop = rp["wake_up_us"], rp["stamp_to_socket_us"]

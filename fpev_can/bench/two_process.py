@@ -116,6 +116,9 @@ LATE_REASONS = (
 )
 #: The reasons :func:`receive_path` gives from the controller's receive-path trace.
 TRACE_REASONS = ("set_out_of_step", "sent_late", "woken_late")
+#: :func:`receive_path`'s flag of a deadline cycle that ran while a frame its set lacked
+#: was already in the controller's socket (whatever the miss's kind).
+IN_SOCKET = "lacked_frame_in_the_socket"
 #: A stall probe's wake-up later than this is a ``short_machine_stall``.
 SHORT_STALL_US = 500.0
 #: A late cycle's window (from the end of the cycle before it) with more thread CPU time
@@ -147,7 +150,9 @@ def frame_timing(
     CPU or read late). With ``stalled`` (per deadline cycle: a machine stall before it),
     ``miss_causes_with_a_stall`` counts those per cause;
     ``controller_late_with_a_stale_frame`` counts the controller-late misses whose burst
-    had a frame dropped as stale; with ``late_flags`` too (per
+    had a frame dropped as stale; with ``late_flags[IN_SOCKET]``,
+    ``miss_causes_with_the_frame_in_the_socket`` counts per kind the misses whose cycle
+    ran with a frame it lacked already in the controller's socket; with ``late_flags`` too (per
     reason of :data:`LATE_REASONS` but the first and the last, per deadline cycle: whether
     it applies), ``controller_late_reasons`` gives each controller-late miss the first
     reason that applies."""
@@ -164,6 +169,7 @@ def frame_timing(
     s2t = (torque[idx[ok]] - f_in[ok]) * 1e6
     period = np.diff(f_in) * 1e6 - period_s * 1e6 if len(f_in) > 2 else np.zeros(1)
     kinds, with_stall = dict.fromkeys(MISS_KINDS, 0), dict.fromkeys(MISS_KINDS, 0)
+    in_socket = dict.fromkeys(MISS_KINDS, 0)
     reasons = dict.fromkeys(LATE_REASONS, 0)
     # a frame the controller dropped as stale (older than the timeout when it took it) is
     # logged at its bus time, before the entry it came after: where the log goes back
@@ -180,6 +186,8 @@ def frame_timing(
         kinds[kind] += 1
         if stalled is not None and stalled[j]:
             with_stall[kind] += 1
+        if late_flags is not None and IN_SOCKET in late_flags and late_flags[IN_SOCKET][j]:
+            in_socket[kind] += 1
         if kind == "controller_late":
             a, b = np.searchsorted(stale_t, [first[k], m])
             late_with_stale += int(b > a)
@@ -195,6 +203,10 @@ def frame_timing(
         out["miss_causes_with_a_stall"] = with_stall
     if stalled is not None and late_flags is not None:
         out["controller_late_reasons"] = reasons
+    if late_flags is not None and IN_SOCKET in late_flags:
+        #: per kind, the misses whose cycle ran while a frame it lacked was already in
+        #: the controller's socket (a kind judged by take times, so the controller's)
+        out["miss_causes_with_the_frame_in_the_socket"] = in_socket
     #: controller-late misses whose burst had a frame dropped as stale (the station never
     #: had the burst complete): it reached the controller more than the timeout after the
     #: vehicle stamped it (sent late after its stamp, or read late)
@@ -236,7 +248,8 @@ def receive_path(
     than a burst's first (the cycle before took part of a burst, so this one waited for
     the next burst); ``sent_late``, a frame the set lacked (its next one) reached the
     socket (the kernel's timestamp) after the deadline; ``woken_late``, such a frame was
-    in the socket by the deadline and read after the cycle ran. And the figures: the hop
+    in the socket by the deadline and read after the cycle ran; and :data:`IN_SOCKET`,
+    such a frame was in the socket when the cycle ran. And the figures: the hop
     times of every frame (stamp to socket; socket to read for the frames that arrived
     while the controller waited in ``recv``: its wake-up; and for all), and how many
     cycles ran with a set out of step and how many ran complete but after their deadline
@@ -251,7 +264,7 @@ def receive_path(
     out_of_step = np.zeros(len(run_s), dtype=bool)
     out_of_step[has_set] = ids[lo[has_set]] != sensor_ids[0]
     by_id = {i: np.flatnonzero(ids == i) for i in sensor_ids}
-    flags = {name: np.zeros(len(late_idx), dtype=bool) for name in TRACE_REASONS}
+    flags = {name: np.zeros(len(late_idx), dtype=bool) for name in (*TRACE_REASONS, IN_SOCKET)}
     for n, j in enumerate(late_idx):
         flags["set_out_of_step"][n] = out_of_step[j]
         a, b = int(lo[j]), int(hi[j])
@@ -265,6 +278,8 @@ def receive_path(
             if k == len(rows):
                 continue
             q = queued[rows[k]]
+            if q <= run_s[j]:
+                flags[IN_SOCKET][n] = True
             if q > deadline:
                 flags["sent_late"][n] = True
             else:
