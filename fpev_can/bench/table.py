@@ -493,11 +493,52 @@ def _headline_rows(r: dict) -> list[Row]:
                 (
                     "closed loop, two processes: controller late with: machine stall / "
                     "stall > 0.5 ms / GC / controller busy / waiting for a CPU / "
-                    "frame rejected / after a miss / asleep"
+                    "frame rejected / after a miss / set out of step / sent late / "
+                    "woken late / asleep"
                 ),
                 "-",
                 " / ".join(str(n) for n in why.values())  # in LATE_REASONS order
                 + f" ({tp.get('controller_late_with_a_stale_frame')} with a frame dropped stale)",
+                "-",
+                "-",
+                "-",
+            )
+        )
+    sock = tp.get("miss_causes_with_the_frame_in_the_socket")
+    if sock:
+        rows.append(
+            (
+                (
+                    "closed loop, two processes: of those, the cycle ran with a frame it "
+                    "lacked already in the controller's socket"
+                ),
+                "-",
+                (
+                    f"{sock['no_sensor_frame']} / {sock['vehicle_stalled_mid_burst']} / "
+                    f"{sock['controller_late']}"
+                ),
+                "-",
+                "-",
+                "-",
+            )
+        )
+    rp = tp.get("receive_path")
+    if rp:
+        wake, hop = rp["wake_up_us"], rp["stamp_to_socket_us"]
+        rows.append(
+            (
+                (
+                    "closed loop, two processes: controller's receive path: wake-up in recv "
+                    "(socket to read) us p50 / p99; vehicle's stamp to socket us p50 / p99; "
+                    "cycles with a set out of step; complete cycles run after their deadline"
+                ),
+                "-",
+                (
+                    f"{cell(wake['p50'])} / {cell(wake['p99'])}; "
+                    f"{cell(hop['p50'])} / {cell(hop['p99'])}; "
+                    f"{rp['cycles_out_of_step']} of {rp['cycles_with_a_set']}; "
+                    f"{rp['complete_cycles_after_the_deadline']}"
+                ),
                 "-",
                 "-",
                 "-",

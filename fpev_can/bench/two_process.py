@@ -30,7 +30,7 @@ import numpy as np
 
 from fpev_can.bench.machine import LoadSampler, StallProbe, loadavg, misses_by_load
 from fpev_can.bench.stats import percentiles
-from fpev_can.canbus.loopback import INTERFACE, root_dir
+from fpev_can.canbus.loopback import INTERFACE, TRACE_ENV, read_trace, root_dir
 from fpev_can.config import load_config
 from fpev_can.logio import Frames, read_log
 from fpev_can.nodes.latency import CycleNotes
@@ -45,6 +45,8 @@ KEY = "closed_loop_two_process"
 #: controller's deadline and than a node's work in a cycle (the probe runs below them).
 STALL_US = 1000.0
 _RUNS = itertools.count()
+#: The controller's receive-path trace in the run's folder (``$FPEV_LOOPBACK_TRACE``).
+TRACE_FILE = "rx_trace.bin"
 
 
 class TwoProcessError(RuntimeError):
@@ -91,8 +93,14 @@ MISS_KINDS = ("no_sensor_frame", "vehicle_stalled_mid_burst", "controller_late")
 #: but without a CPU for a good part of it (the run queue: the machine's other work), a
 #: frame of it rejected by the receive checks (the set stayed incomplete), another
 #: deadline cycle less than two periods and a deadline before it (a knock-on: the
-#: station's frame sets still out of step with the bursts after a disturbance), else the
-#: controller asleep (in ``recv``: its wake-up, or the frames reached its socket late).
+#: station's frame sets still out of step with the bursts after a disturbance); then,
+#: from the controller's receive-path trace (:func:`receive_path`): the cycle's frame set
+#: began mid-burst (``set_out_of_step``: it waited for the next burst's first frame), a
+#: frame it lacked reached the controller's socket only after the deadline
+#: (``sent_late``: the vehicle stamped or queued it late), a frame it lacked was in the
+#: socket before the deadline and read after the cycle ran (``woken_late``: the
+#: controller was woken or given the CPU late, the machine's scheduling); else the
+#: controller asleep (no explanation found).
 LATE_REASONS = (
     "machine_stall",
     "short_machine_stall",
@@ -101,8 +109,16 @@ LATE_REASONS = (
     "waiting_for_a_cpu",
     "frame_rejected",
     "after_a_miss",
+    "set_out_of_step",
+    "sent_late",
+    "woken_late",
     "asleep",
 )
+#: The reasons :func:`receive_path` gives from the controller's receive-path trace.
+TRACE_REASONS = ("set_out_of_step", "sent_late", "woken_late")
+#: :func:`receive_path`'s flag of a deadline cycle that ran while a frame its set lacked
+#: was already in the controller's socket (whatever the miss's kind).
+IN_SOCKET = "lacked_frame_in_the_socket"
 #: A stall probe's wake-up later than this is a ``short_machine_stall``.
 SHORT_STALL_US = 500.0
 #: A late cycle's window (from the end of the cycle before it) with more thread CPU time
@@ -134,7 +150,9 @@ def frame_timing(
     CPU or read late). With ``stalled`` (per deadline cycle: a machine stall before it),
     ``miss_causes_with_a_stall`` counts those per cause;
     ``controller_late_with_a_stale_frame`` counts the controller-late misses whose burst
-    had a frame dropped as stale; with ``late_flags`` too (per
+    had a frame dropped as stale; with ``late_flags[IN_SOCKET]``,
+    ``miss_causes_with_the_frame_in_the_socket`` counts per kind the misses whose cycle
+    ran with a frame it lacked already in the controller's socket; with ``late_flags`` too (per
     reason of :data:`LATE_REASONS` but the first and the last, per deadline cycle: whether
     it applies), ``controller_late_reasons`` gives each controller-late miss the first
     reason that applies."""
@@ -151,6 +169,7 @@ def frame_timing(
     s2t = (torque[idx[ok]] - f_in[ok]) * 1e6
     period = np.diff(f_in) * 1e6 - period_s * 1e6 if len(f_in) > 2 else np.zeros(1)
     kinds, with_stall = dict.fromkeys(MISS_KINDS, 0), dict.fromkeys(MISS_KINDS, 0)
+    in_socket = dict.fromkeys(MISS_KINDS, 0)
     reasons = dict.fromkeys(LATE_REASONS, 0)
     # a frame the controller dropped as stale (older than the timeout when it took it) is
     # logged at its bus time, before the entry it came after: where the log goes back
@@ -167,12 +186,16 @@ def frame_timing(
         kinds[kind] += 1
         if stalled is not None and stalled[j]:
             with_stall[kind] += 1
+        if late_flags is not None and IN_SOCKET in late_flags and late_flags[IN_SOCKET][j]:
+            in_socket[kind] += 1
         if kind == "controller_late":
             a, b = np.searchsorted(stale_t, [first[k], m])
             late_with_stale += int(b > a)
         if kind == "controller_late" and stalled is not None and late_flags is not None:
             flags = {"machine_stall": stalled, **late_flags}
-            why = next((r for r in LATE_REASONS[:-1] if flags[r][j]), LATE_REASONS[-1])
+            why = next(
+                (r for r in LATE_REASONS[:-1] if r in flags and flags[r][j]), LATE_REASONS[-1]
+            )
             reasons[why] += 1
     a = np.abs(period)
     out: dict[str, Any] = {"miss_causes": kinds}
@@ -180,6 +203,10 @@ def frame_timing(
         out["miss_causes_with_a_stall"] = with_stall
     if stalled is not None and late_flags is not None:
         out["controller_late_reasons"] = reasons
+    if late_flags is not None and IN_SOCKET in late_flags:
+        #: per kind, the misses whose cycle ran while a frame it lacked was already in
+        #: the controller's socket (a kind judged by take times, so the controller's)
+        out["miss_causes_with_the_frame_in_the_socket"] = in_socket
     #: controller-late misses whose burst had a frame dropped as stale (the station never
     #: had the burst complete): it reached the controller more than the timeout after the
     #: vehicle stamped it (sent late after its stamp, or read late)
@@ -195,6 +222,121 @@ def frame_timing(
             "max_abs": round(float(a.max()), 2),
         },
     }
+
+
+def receive_path(
+    trace: dict[str, np.ndarray],
+    run_s: np.ndarray,
+    late: np.ndarray,
+    late_idx: np.ndarray,
+    sensor_ids: list[int],
+    deadline_s: float,
+    timeout_s: float,
+    counted: np.ndarray | None = None,
+) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The controller's receive path from its trace (``fpev-loopback``'s probe,
+    :data:`~fpev_can.canbus.loopback.TRACE_FIELDS`) beside its cycles (``run_s``: when
+    each cycle ran, on the trace's clock; ``late``: per cycle, whether it was a deadline
+    cycle; ``late_idx``: the deadline cycles to explain; ``counted``: the cycles of the
+    counted window, default all).
+
+    A cycle's frame set is the sensor frames (``sensor_ids``, in the order the vehicle
+    sends a burst) read after the cycle before it ran and by the time it ran, but those
+    older than ``timeout_s`` when read (the controller drops them as stale); its
+    deadline is ``deadline_s`` after the first of them was read. Per late cycle, the
+    :data:`TRACE_REASONS` flags: ``set_out_of_step``, the set began with another frame
+    than a burst's first (the cycle before took part of a burst, so this one waited for
+    the next burst); ``sent_late``, a frame the set lacked (its next one) reached the
+    socket (the kernel's timestamp) after the deadline; ``woken_late``, such a frame was
+    in the socket by the deadline and read after the cycle ran; and :data:`IN_SOCKET`,
+    such a frame was in the socket when the cycle ran. And the figures: the hop
+    times of every frame (stamp to socket; socket to read for the frames that arrived
+    while the controller waited in ``recv``: its wake-up; and for all), and how many
+    cycles ran with a set out of step and how many ran complete but after their deadline
+    (no deadline miss, yet late), in how many phases out of step, and how many of those began
+    with a cycle that ran while a frame it lacked was already in the socket."""
+    ids = trace["can_id"].astype(np.int64)
+    keep = np.isin(ids, sensor_ids) & (trace["read_s"] - trace["sent_s"] <= timeout_s)
+    ids, read = ids[keep], trace["read_s"][keep]
+    queued, called, sent = trace["queued_s"][keep], trace["called_s"][keep], trace["sent_s"][keep]
+    lo, hi = _frame_sets(ids, read, run_s, late)
+    has_set = hi > lo
+    out_of_step = np.zeros(len(run_s), dtype=bool)
+    out_of_step[has_set] = ids[lo[has_set]] != sensor_ids[0]
+    by_id = {i: np.flatnonzero(ids == i) for i in sensor_ids}
+    flags = {name: np.zeros(len(late_idx), dtype=bool) for name in (*TRACE_REASONS, IN_SOCKET)}
+    for n, j in enumerate(late_idx):
+        flags["set_out_of_step"][n] = out_of_step[j]
+        a, b = int(lo[j]), int(hi[j])
+        deadline = read[a] + deadline_s if b > a else run_s[j]
+        have = set(ids[a:b].tolist())
+        for i in sensor_ids:
+            if i in have:
+                continue
+            rows = by_id[i]
+            k = int(np.searchsorted(rows, b))  # its next frame, read after the cycle ran
+            if k == len(rows):
+                continue
+            q = queued[rows[k]]
+            if q <= run_s[j]:
+                flags[IN_SOCKET][n] = True
+            if q > deadline:
+                flags["sent_late"][n] = True
+            else:
+                flags["woken_late"][n] = True
+    past = np.zeros(len(run_s), dtype=bool)
+    past[has_set] = run_s[has_set] > read[lo[has_set]] + deadline_s
+    past &= np.array(
+        [set(ids[a:b].tolist()) >= set(sensor_ids) for a, b in zip(lo, hi, strict=True)]
+    )
+    waiting = called < queued  # it arrived while the controller waited in recv
+    window = np.ones(len(run_s), dtype=bool) if counted is None else counted
+    # each phase out of step begins after a cycle that ran without part of a burst: were
+    # the frames it lacked already in the socket when it ran?
+    begins = np.flatnonzero(out_of_step[1:] & ~out_of_step[:-1] & window[1:])
+    in_socket = 0
+    for j in begins:  # j: the cycle before the phase
+        a, b = int(lo[j]), int(hi[j])
+        have = set(ids[a:b].tolist())
+        for i in sensor_ids:
+            rows = by_id[i]
+            k = int(np.searchsorted(rows, b))
+            if i not in have and k < len(rows) and queued[rows[k]] <= run_s[j]:
+                in_socket += 1
+                break
+    figures = {
+        "frames": int(len(ids)),
+        "stamp_to_socket_us": percentiles((queued - sent) * 1e6),
+        "socket_to_read_us": percentiles((read - queued) * 1e6),
+        "wake_up_us": percentiles((read - queued)[waiting] * 1e6),
+        "arrived_while_waiting": round(float(waiting.mean()), 3) if len(ids) else 0.0,
+        "cycles_out_of_step": int((out_of_step & window).sum()),
+        "cycles_with_a_set": int((has_set & window).sum()),
+        # ran complete but after its deadline: no deadline miss, yet late
+        "complete_cycles_after_the_deadline": int((past & window).sum()),
+        "phases_out_of_step": int(len(begins)),
+        "phases_begun_with_the_frames_in_the_socket": in_socket,
+    }
+    return flags, figures
+
+
+def _frame_sets(
+    ids: np.ndarray, read: np.ndarray, run_s: np.ndarray, late: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per cycle, the rows ``[lo, hi)`` (in read order) of the frames its set took: those
+    read after the cycle before it ran and by the time it ran, less, in a deadline cycle
+    (``late``), a last one whose ID the set already had (that frame made the station run
+    the pending set early, a deadline cycle, and began the next set)."""
+    before = np.concatenate(([-np.inf], run_s[:-1]))
+    lo = np.asarray(np.searchsorted(read, before, "right"))
+    hi = np.asarray(np.searchsorted(read, run_s, "right"))
+    for j in range(len(run_s)):
+        a, b = int(lo[j]), int(hi[j])
+        if late[j] and b - a > 1 and ids[b - 1] in ids[a : b - 1]:
+            hi[j] = b - 1
+            if j + 1 < len(run_s):
+                lo[j + 1] = b - 1
+    return lo, hi
 
 
 def _machine(samples: list) -> dict[str, Any]:
@@ -278,10 +420,18 @@ def _node_cpus(pin: bool) -> dict[str, list[int] | None]:
     return {"controller": [allowed[1]], "vehicle": [allowed[0]]}
 
 
-def _start(cmd: list[str], err: Any, cpus: list[int] | None) -> subprocess.Popen:
-    """Start ``cmd`` with stderr to ``err``, pinned to ``cpus`` (None: anywhere). The
-    parent pins the child (no ``preexec_fn``: it is unsafe beside threads)."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+def _start(
+    cmd: list[str], err: Any, cpus: list[int] | None, env: dict[str, str] | None = None
+) -> subprocess.Popen:
+    """Start ``cmd`` with stderr to ``err``, pinned to ``cpus`` (None: anywhere), with
+    ``env`` added to the environment. The parent pins the child (no ``preexec_fn``: it
+    is unsafe beside threads)."""
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.DEVNULL,
+        stderr=err,
+        env={**os.environ, **env} if env else None,
+    )
     if cpus is not None:
         os.sched_setaffinity(proc.pid, cpus)
     return proc
@@ -375,6 +525,7 @@ def closed_loop_two_process(
         vehicle = json.loads((tmp / "vehicle" / "vehicle_summary.json").read_text())
         controller = json.loads((tmp / "controller.json").read_text())
         frames, _report = read_log(tmp / "ctrl.log")
+        trace = {k: np.asarray(v) for k, v in read_trace(tmp / TRACE_FILE).items()}
     result = _figures(
         notes, vehicle, controller, use, samples, probe, warmup_s, load_before, realtime, cpus
     )
@@ -394,10 +545,26 @@ def closed_loop_two_process(
     }
     cfg = load_config(config)
     timeout_s = cfg.service.timeout_cycles * cfg.estimator.sample_time_s
+    proto = load_protocol(cfg)
+    # when each cycle ran (its end less its latency), on the trace's clock (perf_counter)
+    lat = np.zeros(len(t))
+    lat[: min(len(t), len(notes["latency_us"]))] = notes["latency_us"][: len(t)] * 1e-6
+    trace_flags, result["receive_path"] = receive_path(
+        trace,
+        t - lat,
+        notes["late"] > 0,
+        late_idx,
+        proto.sensor_ids,
+        cfg.service.deadline_s,
+        timeout_s,
+        counted=(t >= t_a) & (t <= t_b),
+    )
+    wait_us = np.diff(notes["cycle_wait_s"])[((t >= t_a) & (t <= t_b))[1:]] * 1e6
+    result["controller_run_queue_wait_us"] = percentiles(wait_us)
     result.update(
         frame_timing(
             frames,
-            load_protocol(cfg),
+            proto,
             # a burst the vehicle sent by t_b is taken within the timeout (else dropped
             # as stale and logged at its sending time)
             (t_a + wall_minus_mono, t_b + wall_minus_mono + timeout_s),
@@ -414,6 +581,7 @@ def closed_loop_two_process(
                 "after_a_miss": np.r_[
                     False, np.diff(late) < 2 * cfg.estimator.sample_time_s + cfg.service.deadline_s
                 ],
+                **trace_flags,
             },
         )
     )
@@ -474,7 +642,8 @@ def _run_nodes(
     to end, stop the controller (SIGTERM). The load samples and each process's resource
     use; :class:`TwoProcessError` with its stderr when one failed."""
     with open(tmp / "controller.err", "wb") as ctrl_err, open(tmp / "vehicle.err", "wb") as veh_err:
-        ctrl = _start(ctrl_cmd, ctrl_err, cpus["controller"])
+        # the receive-path probe in the controller's bus (fpev-loopback's trace)
+        ctrl = _start(ctrl_cmd, ctrl_err, cpus["controller"], {TRACE_ENV: str(tmp / TRACE_FILE)})
         veh = None
         sampler = None
         try:
