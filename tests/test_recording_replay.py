@@ -209,8 +209,9 @@ class _SimulatedTime:
 class _ScriptedBus:
     """The simulated car's frames every period on simulated time, read by a node that is
     woken on time, a fraction of a microsecond early, late, or held for up to 6 ms, and
-    given a stale frame now and then, while the car's sender is held now and then too: a
-    busy machine's every timing, from a seed."""
+    given a stale frame now and then (some stamped just before its last entry), while
+    the car's sender is held now and then too: a busy machine's every timing, from a
+    seed."""
 
     def __init__(self, clock: _SimulatedTime, vehicle, seed: int) -> None:
         import collections
@@ -220,6 +221,7 @@ class _ScriptedBus:
         self.queue: collections.deque = collections.deque()
         self.next_cycle = clock.t
         self.first = True  # the first frame stale too: it queued before the node started
+        self.returned = clock.t
 
     def _run_vehicle_until(self, t: float) -> None:
         while self.next_cycle <= t:
@@ -244,10 +246,15 @@ class _ScriptedBus:
             stale = self.first or rng.random() < 0.005
             self.first = False
             stamp = clock.EPOCH + arrival - (0.05 if stale else 0.0)
+            if rng.random() < 0.01:  # stamped a fraction of a microsecond before the last
+                stamp = clock.EPOCH + self.returned - 3e-7  # return, taken 6 ms late
+                clock.t += 0.006
+            self.returned = clock.t
             return can.Message(
                 timestamp=stamp, arbitration_id=can_id, data=data, is_extended_id=False
             )
         clock.t = until + rng.choice((-4e-7, -1e-7, 0.0, 3e-7, rng.uniform(0.0, 3e-3)))
+        self.returned = clock.t
         return None
 
     def send(self, msg, timeout=None) -> None:

@@ -286,9 +286,8 @@ class ControllerNode:
         from the first entry of the log (the station is in safe stop then anyway)."""
         last = self._last_logged
         assert last is not None
-        if bus_time < last:
-            return float(f"{bus_time:.6f}")
-        return float(f"{last - 1e-6:.6f}")
+        t = float(f"{bus_time:.6f}")  # (compared once rounded: half a microsecond under
+        return t if t < last else float(f"{last - 1e-6:.6f}")  # the last rounds to it)
 
     def _cycle_done(
         self, frames, now: float, taken: float, timer: RateKeeper | None, timer_cycle: bool
