@@ -221,3 +221,22 @@ def test_can_utils_log2asc_reads_a_rotated_wall_clock_log(tmp_path):
         converted, report = read_log(out)
         assert report.bad_count == 0 and converted.can_id.tolist() == frames.can_id.tolist()
         assert converted.payloads() == frames.payloads()
+
+
+@pytest.mark.parametrize("max_bytes", [0, 1 << 20])
+def test_a_frame_logged_before_the_first_keeps_its_time(tmp_path, max_bytes):
+    """python-can's candump writer would write it at the first frame's time (its clamp
+    starts there): a stale frame dropped in a run's first microsecond then read as in
+    order, and the replay took it."""
+    from fpev_can.logio.writer import TrafficLog
+
+    path = tmp_path / "back.log"
+    with TrafficLog(path, "vcan0", max_bytes=max_bytes) as log:
+        log.received(can.Message(arbitration_id=0x40, data=b"\x01"), 1_766_000_050.006)
+        log.sent(can.Message(arbitration_id=0x20, data=b"\x02"), 1_766_000_050.006)
+        log.received(can.Message(arbitration_id=0x10, data=b"\x03"), 1_766_000_050.001)
+    written = sorted(tmp_path.glob("back*.log"))
+    frames, report = read_log(written[-1])
+    assert report.out_of_order == 1 and frames.can_id.tolist() == [0x40, 0x20, 0x10]
+    np.testing.assert_allclose(frames.t - 1_766_000_050, [0.006, 0.006, 0.001], atol=1e-7)
+    assert [m.timestamp for m in can.LogReader(written[-1])][2] == pytest.approx(frames.t[2])

@@ -144,14 +144,28 @@ class TrafficLog:
         msg.timestamp = timestamp
         msg.channel = self.channel
         msg.is_rx = True
-        self._writer.on_message_received(msg)
+        self._write(msg)
 
     def sent(self, msg: can.Message, timestamp: float) -> None:
         """Log a frame this node sent, at ``timestamp``."""
         msg.timestamp = timestamp
         msg.channel = self.channel
         msg.is_rx = False
-        self._writer.on_message_received(msg)
+        self._write(msg)
+
+    def _write(self, msg: can.Message) -> None:
+        """Write ``msg`` at its own time, whatever the file's first frame's.
+
+        python-can's candump writer writes a frame stamped before the file's first frame
+        at the first frame's time (its ``last_timestamp`` is the first frame's and never
+        moves on). A node that drops a frame as stale logs it back in time, and so a
+        stale frame in the first microsecond of a run would read as in order: a replay
+        took it. Starting its clamp at 0 keeps every time as given."""
+        writer = self._writer
+        current = getattr(writer, "writer", writer)  # (a rotating logger's current file)
+        if isinstance(current, can.CanutilsLogWriter) and current.last_timestamp is None:
+            current.last_timestamp = 0.0
+        writer.on_message_received(msg)
 
     def close(self) -> None:
         """Flush and close the file (python-can writes headers and trailers here)."""
