@@ -213,6 +213,7 @@ class ControllerNode:
         max_age = st.timeout * self.period
         stall_gap = stall_gap_s(self.period, self.deadline_s)
         writer = self.log_writer
+        drained = 0  # frames taken since the cycle's deadline passed
         while not self.stop.is_set():
             now = clock()
             if now >= end:
@@ -254,9 +255,17 @@ class ControllerNode:
                     frames = st.on_frame(can_id, bytes(msg.data), None if ages is None else taken)
                     if st.stats.cycles != cycles:
                         self._cycle_done(frames, now, taken, timer, False)
-            # the cycle clock: whatever arrived, a cycle whose deadline passed runs now
+            # the cycle clock: whatever arrived, a cycle whose deadline passed runs now,
+            # once the frames already waiting are taken (at most a set's: a reader woken
+            # late finds the rest of the burst in its socket; without them the set would
+            # start mid-burst and every cycle after run a frame behind)
             timer_at = timer.next_deadline if timer is not None else float("inf")
-            if now >= self._cycle_deadline or now >= timer_at:
+            late = now >= self._cycle_deadline or now >= timer_at
+            if late and msg is not None and st.pending and drained < len(required):
+                drained += 1
+                continue
+            drained = 0
+            if late:
                 if ages is not None:
                     self._took(taken, stall_gap)
                 timer_cycle = not st.pending
