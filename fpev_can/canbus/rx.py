@@ -34,6 +34,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any, Final
 
 from fpev_can.canbus.codec import MessageCodec
+from fpev_can.canbus.frame_table import FrameTable
 
 if TYPE_CHECKING:
     from fpev_can.vehicles.integrity import FrameGuard
@@ -106,6 +107,8 @@ class RxCheck:
 
     __slots__ = (
         "mc",
+        "length",
+        "table",
         "i_counter",
         "counter_mask",
         "last_counter",
@@ -131,9 +134,15 @@ class RxCheck:
         period_s: float | None = None,
     ) -> None:
         self.mc = mc
+        self.length: int = mc.length  #: the DBC length (the DLC check)
         #: Checksum check and decoding: the message's guard (its profile's checker and
         #: counter), or this project's E2E CRC and COUNTER.
         self.decode = guard.decode if guard is not None else mc.decode_e2e
+        #: The codec table when ``decode`` is its E2E decode, called directly (compiled:
+        #: a native call) instead of through the bound method; else None.
+        self.table: FrameTable | None = (
+            mc.table if mc.has_e2e and self.decode == mc.decode_e2e else None
+        )
         #: Largest accepted counter step (AUTOSAR MaxDeltaCounter): 2..max_delta means
         #: frames were lost; a larger step (e.g. 15: an old frame sent again) is rejected.
         self.max_delta = max_delta
@@ -170,19 +179,23 @@ class RxCheck:
         """
         st = self.stats
         st.frames += 1
-        if len(data) != self.mc.length:
+        if len(data) != self.length:
             st.dlc_errors += 1
             return RX_DLC, None
-        values: tuple[Any, ...] | None = self.decode(data)  # COUNTER is an int
+        table = self.table
+        values: tuple[Any, ...] | None = (
+            table.decode_e2e(data) if table is not None else self.decode(data)
+        )
         if values is None:
             st.crc_errors += 1
             return RX_CRC, None
         last = self.last_counter
         self.jump = 0
-        if self.i_counter is None:  # no counter: nothing to check in sequence
+        i_counter = self.i_counter
+        if i_counter is None:  # no counter: nothing to check in sequence
             pass
         elif last is not None:
-            counter = values[self.i_counter]
+            counter: int = values[i_counter]  # (an int: the counter's raw value)
             mask = self.counter_mask
             delta = (counter - last) & mask
             if delta == 0:
@@ -217,8 +230,8 @@ class RxCheck:
             for rc in self.ranges:
                 if not rc.ok(values):
                     st.range_errors += 1
-                    if self.i_counter is not None:
-                        self.last_counter = values[self.i_counter]
+                    if i_counter is not None:
+                        self.last_counter = values[i_counter]
                     return RX_RANGE, None
         return RX_OK, values
 

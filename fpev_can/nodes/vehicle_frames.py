@@ -20,6 +20,10 @@ class VehicleFrames:
 
     def __init__(self, protocol: Protocol) -> None:
         self.protocol = protocol
+        #: The reading of each torque message, by CAN ID (:meth:`decode_torque`).
+        self.torque_readings = {
+            mc.frame_id: TorqueReading(protocol, mc) for mc in protocol.outputs.torque_messages
+        }
 
     def encode_sensor_message(
         self,
@@ -129,24 +133,53 @@ class VehicleFrames:
         """({wheel: torque in Nm} of the wheels the frame carries, mode, counter) of a
         torque frame with a valid length and checksum, else None (mode 0 if the message
         carries none)."""
-        p = self.protocol
-        tx = p.tx.get(frame_id)
-        if tx is None or tx.mc not in p.outputs.torque_messages or len(data) != tx.mc.length:
+        reading = self.torque_readings.get(frame_id)
+        if reading is None or not reading.read(data):
             return None
-        vals = tx.guard.decode(data)
-        if vals is None:
-            return None
-        torques = {
-            i: vals[w.torque.index] * w.torque.factor
-            for i, w in enumerate(p.wheels)
-            if w.torque is not None and w.torque.mc is tx.mc
-        }
-        mode = next((vals[b.index] for b in p.outputs.mode if b.mc is tx.mc), 0)
-        i_c = tx.guard.i_counter
-        return torques, mode, None if i_c is None else int(vals[i_c])  # a 4-bit count
+        return dict(zip(reading.wheels, reading.torque, strict=True)), reading.mode, reading.counter
 
     def _encode(self, mc: MessageCodec, fields: Sequence[tuple[int, Value]], counter: int) -> bytes:
         values: list[Value] = [0] * len(mc.signal_names)
         for i, v in fields:
             values[i] = v
         return self.protocol.guards[mc.name].encode(values, counter)
+
+
+class TorqueReading:
+    """Where one torque message carries its wheels' torques, mode and counter, and its
+    last reading (:meth:`read`): ``torque[j]`` is wheel ``wheels[j]``'s, in N m. Reading
+    a frame allocates nothing (the replay reads every recorded torque frame)."""
+
+    def __init__(self, protocol: Protocol, mc: MessageCodec) -> None:
+        guard = protocol.guards[mc.name]
+        self.length: int = mc.length
+        self.decode = guard.decode
+        carried = [
+            (i, w.torque)
+            for i, w in enumerate(protocol.wheels)
+            if w.torque is not None and w.torque.mc is mc
+        ]
+        self.wheels: list[int] = [i for i, _ in carried]
+        self.indices: list[int] = [b.index for _, b in carried]
+        self.factors: list[float] = [b.factor for _, b in carried]
+        #: The mode signal's index and the counter's (-1: the message carries none).
+        self.i_mode: int = next((b.index for b in protocol.outputs.mode if b.mc is mc), -1)
+        self.i_counter: int = -1 if guard.i_counter is None else guard.i_counter
+        self.torque: list[float] = [0.0] * len(carried)
+        self.mode: Value = 0
+        self.counter: int | None = None
+
+    def read(self, data: bytes) -> bool:
+        """Read ``data``: True and the reading updated if its length and checksum are
+        valid, else False (the reading left as it was)."""
+        if len(data) != self.length:
+            return False
+        values = self.decode(data)
+        if values is None:
+            return False
+        torque, indices, factors = self.torque, self.indices, self.factors
+        for j in range(len(torque)):
+            torque[j] = values[indices[j]] * factors[j]
+        self.mode = values[self.i_mode] if self.i_mode >= 0 else 0
+        self.counter = int(values[self.i_counter]) if self.i_counter >= 0 else None  # 4-bit
+        return True

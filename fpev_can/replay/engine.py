@@ -59,10 +59,10 @@ from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.station_io import Frame
-from fpev_can.nodes.vehicle_frames import VehicleFrames
+from fpev_can.nodes.vehicle_frames import TorqueReading, VehicleFrames
 from fpev_can.replay.kinds import FrameSelect
 from fpev_can.replay.reference import ReferenceSpeed
-from fpev_can.replay.shadow import Decoded, ShadowCompare
+from fpev_can.replay.shadow import ShadowCompare
 from fpev_can.safety import FAULT_BITS, FAULT_NAMES
 
 
@@ -198,7 +198,7 @@ class LogReplay:
             )
         self.cfg, self.proto, self.mode = cfg, proto, mode
         #: The recorded torque frames read as the vehicle's inverters read them.
-        self.vehicle_frames = VehicleFrames(proto)
+        self.torque_readings = VehicleFrames(proto).torque_readings
         encode = mode != "estimate"  # estimate mode's stations send nothing: no encoding
         native = setup.native()
         self.lanes = [
@@ -336,7 +336,8 @@ class LogReplay:
             )
 
     def _exit_candidate(self, data: bytes) -> bool:
-        return _is_exit_command(self.vehicle_frames.decode_torque(self.torque_id, data))
+        reading = self.torque_readings[self.torque_id]
+        return reading.read(data) and _is_exit_command(reading)
 
     # ------------------------------------------------------------------ the loop
     def _run(self, frames: Frames, last_torque: int) -> None:
@@ -357,7 +358,7 @@ class LogReplay:
         is_tx: list[bool] = own.tolist()
         t_list: list[float] = frames.t.tolist()
         id_list: list[int] = frames.can_id.tolist()
-        line_list = frames.line
+        line_list: list[int] = frames.line.tolist()
         payloads: list[bytes] = frames.payloads()
         single = lanes[0] if len(lanes) == 1 else None
         # a log that marks the controller's torque frames has its cycles in it: no clock
@@ -380,7 +381,7 @@ class LogReplay:
                 last_event = t
             if is_tx[k]:
                 if cid not in torque_ids or self._own_torque(
-                    cid, payloads[k], int(line_list[k]), k == last_torque, t_list[k]
+                    cid, payloads[k], line_list[k], k == last_torque, t_list[k]
                 ):
                     continue
             elif foreign[k] and cid in torque_ids:  # received on our torque ID
@@ -418,14 +419,21 @@ class LogReplay:
         """A frame the controller sent on one of its torque IDs: taken as its output
         (True), or, when it is another node's on our ID, left to be fed as an input, as
         it was live (False)."""
-        dec = self.vehicle_frames.decode_torque(cid, data)
-        cycle = self.shadow.own_cycle(cid, dec, self.lanes[0].station.stats.cycles, self.marked)
+        reading = self.torque_readings[cid]
+        valid = reading.read(data)
+        cycle = self.shadow.own_cycle(
+            cid,
+            valid,
+            reading.counter if valid else None,
+            self.lanes[0].station.stats.cycles,
+            self.marked,
+        )
         if cycle is None:
             return False
         if cid == self.torque_id:
-            self._recorded_torque(cycle, line, data, dec, last, t)
+            self._recorded_torque(cycle, line, data, reading if valid else None, last, t)
         else:  # another inverter's frame
-            self._other_torque(cycle, cid, data, dec, line)
+            self._other_torque(cycle, cid, data, reading if valid else None, line)
         return True
 
     def _on_frame(self, lane: Lane, cid: int, data: bytes, t: float) -> None:
@@ -462,35 +470,58 @@ class LogReplay:
                 self._record(lane, t, torque)
 
     def _recorded_torque(
-        self, cycle: int, line: int, data: bytes, dec: Decoded, last: bool, t: float
+        self,
+        cycle: int,
+        line: int,
+        data: bytes,
+        reading: TorqueReading | None,
+        last: bool,
+        t: float,
     ) -> None:
-        """An own recorded frame of the first torque message, of ``cycle``: run that cycle
-        if the replay has not (a deadline cycle, but for the exit command), take its torque."""
+        """An own recorded frame of the first torque message, of ``cycle`` (``reading``:
+        it read, None if its length or checksum is wrong): run that cycle if the replay
+        has not (a deadline cycle, but for the exit command), take its torque."""
         if self.mode != "estimate":
             self.shadow.record(cycle, line, self.torque_id, data)
-        p = self.proto
-        exit_cmd = last and dec is not None and _is_exit_command(dec)
+        exit_cmd = last and reading is not None and _is_exit_command(reading)
         for lane in self.lanes:  # the live controller ran a cycle here: so does the replay
             if lane.station.stats.cycles <= cycle and not exit_cmd:
                 self._emit(lane, lane.station.on_deadline(), t)
-        if dec is None:  # marked as sent, yet unreadable (an edited log): no torque from it
+        if reading is None:  # marked as sent, yet unreadable (an edited log): no torque from it
             return
-        self.recorded_torque = [dec[0].get(i, 0.0) for i in range(p.n)]
+        recorded = self.recorded_torque
+        if recorded is None:
+            recorded = self.recorded_torque = [0.0] * self.proto.n
+        else:  # the wheels this message does not carry: 0 until another message's frame
+            for i in range(len(recorded)):
+                recorded[i] = 0.0
+        torque = reading.torque
+        for j, i in enumerate(reading.wheels):
+            recorded[i] = torque[j]
         if self.mode == "estimate":
-            for lane in self.lanes:
-                lane.station.core.last_torque[:] = self.recorded_torque[: p.n]
+            self._feed_recorded(recorded)
 
-    def _other_torque(self, cycle: int, cid: int, data: bytes, dec: Decoded, line: int) -> None:
+    def _other_torque(
+        self, cycle: int, cid: int, data: bytes, reading: TorqueReading | None, line: int
+    ) -> None:
         """An own recorded frame of a torque message other than the first (one per
         inverter): compared in shadow mode; its wheels' torques feed the estimate."""
         if self.mode != "estimate":
             self.shadow.record(cycle, line, cid, data)
-        if self.recorded_torque is not None and dec is not None:
-            for i, torque in dec[0].items():
-                self.recorded_torque[i] = torque
+        recorded = self.recorded_torque
+        if recorded is not None and reading is not None:
+            torque = reading.torque
+            for j, i in enumerate(reading.wheels):
+                recorded[i] = torque[j]
             if self.mode == "estimate":
-                for lane in self.lanes:
-                    lane.station.core.last_torque[:] = self.recorded_torque[: self.proto.n]
+                self._feed_recorded(recorded)
+
+    def _feed_recorded(self, recorded: list[float]) -> None:
+        """The recorded torques into each lane's core, as the torque its estimate uses."""
+        for lane in self.lanes:
+            last_torque = lane.station.core.last_torque
+            for i in range(len(last_torque)):
+                last_torque[i] = recorded[i]
 
     def _record(self, lane: Lane, t: float, torque: list[float]) -> None:
         self._start_rolling(lane)
@@ -599,6 +630,6 @@ class LogReplay:
         return ref
 
 
-def _is_exit_command(dec) -> bool:
+def _is_exit_command(reading: TorqueReading) -> bool:
     """The zero-torque command the service sends on exit (when it is the log's last)."""
-    return dec is not None and dec[1] == MODE_OFF and not any(dec[0].values())
+    return reading.mode == MODE_OFF and not any(reading.torque)

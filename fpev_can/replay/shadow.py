@@ -17,9 +17,6 @@ from collections.abc import Sequence
 from fpev_can.canbus.codec import MessageCodec
 from fpev_can.vehicles.integrity import FrameGuard
 
-#: A decoded torque frame: ({wheel: torque}, mode, counter or None), None for a bad frame.
-Decoded = tuple[dict[int, float], object, int | None] | None
-
 
 class ShadowCompare:
     """Recorded against replayed torque frames, per message and cycle, as both arrive."""
@@ -51,20 +48,25 @@ class ShadowCompare:
         self.first: dict | None = None
 
     def own_cycle(
-        self, cid: int, dec: Decoded, cycles_done: int, marked: bool = False
+        self,
+        cid: int,
+        valid: bool,
+        counter: int | None,
+        cycles_done: int,
+        marked: bool = False,
     ) -> int | None:
-        """The cycle of a recorded frame of torque message ``cid`` (decoded ``dec``) that
-        the live controller sent, after the replay ran ``cycles_done`` cycles; None for a
-        foreign frame. The frame belongs to the latest replayed cycle this message has not
+        """The cycle of a recorded frame of torque message ``cid`` (``valid``: its length
+        and checksum are; ``counter``: its counter, None if it has none or is not valid)
+        that the live controller sent, after the replay ran ``cycles_done`` cycles; None
+        for a foreign frame. The frame belongs to the latest replayed cycle this message has not
         claimed yet, or to the next cycle (a deadline cycle the replay has not run).
         ``marked``: the log marks it as the controller's own (``T``, ``Tx``), so it is,
         whatever its checksum and counter; otherwise those decide."""
-        if dec is None and not marked:
+        if not valid and not marked:
             self.foreign += 1
             return None
         last = self.last_cycle[cid]
         cycle = cycles_done - 1 if cycles_done - 1 > last else last + 1
-        counter = dec[2] if dec is not None else None
         before, modulus = self.last_counter[cid], self.modulus[cid]
         if (
             not marked
