@@ -210,16 +210,14 @@ def bit_field(signal: Any, length_bytes: int) -> BitField:
     start, length = operator.index(signal.start), operator.index(signal.length)
     if length < 1:
         raise DbcError(f"signal {signal.name}: length {length} bits")
-    if signal.byte_order == "big_endian":
+    big_endian = signal.byte_order == "big_endian"
+    if big_endian:
         # cantools' sawtooth numbering: the MSB is bit `start % 8` of byte `start // 8`;
         # in the payload read as a big-endian integer it is bit `msb`
         msb = (length_bytes - 1 - start // 8) * 8 + start % 8
         lsb = msb - length + 1
-        first, last = length_bytes - 1 - lsb // 8, length_bytes - 1 - msb // 8
-        step, nbytes = -1, first - last + 1
     else:
         lsb = start
-        first, step, nbytes = lsb // 8, 1, (lsb + length - 1) // 8 - lsb // 8 + 1
     conversion = getattr(signal.conversion, "_conversion", signal.conversion)  # choices off
     scale, offset = conversion.scale, conversion.offset
     mask = (1 << length) - 1
@@ -233,10 +231,9 @@ def bit_field(signal: Any, length_bytes: int) -> BitField:
         hi = min(hi, signal.maximum)
     integer = type(conversion).__name__ == "LinearIntegerConversion"
     return BitField(
-        first,
-        step,
-        nbytes,
-        lsb % 8,
+        lsb,
+        big_endian,
+        length_bytes,
         length,
         bool(signal.is_signed),
         scale,

@@ -1,13 +1,15 @@
 """Table-driven frame codec: every message a list of bit fields, each a handful of numbers.
 
-A :class:`BitField` holds one signal as numbers only (its bytes, bit offset, mask, sign
-bit, scale, offset and limits); a :class:`FrameTable` walks a message's fields to decode a
-payload into physical values and to encode values into a payload, and checks or fills the
-project's E2E CRC (:mod:`fpev_can.canbus.e2e`). Nothing is generated or compiled at run
-time: the same code serves every message, and mypyc compiles it to native integer and
-float arithmetic (``fpev_can/compiled.py`` lists it). :mod:`fpev_can.canbus.codec` builds
-the tables from a cantools database and keeps cantools the authority: decode equals
-cantools' ``raw * scale + offset``, encode its ``round((value - offset) / scale)``.
+A :class:`BitField` holds one signal as numbers only (its shift in the payload read as one
+integer, mask, sign bit, scale, offset and limits); a :class:`FrameTable` reads a payload
+as one integer (``int.from_bytes``, both ways if a field is big endian) and takes each
+field's value from it with a shift and a mask, encodes values into a payload the same way,
+and checks or fills the project's E2E CRC (:mod:`fpev_can.canbus.e2e`). Nothing is
+generated or compiled at run time: the same code serves every message, and mypyc compiles
+it to native integer and float arithmetic (``fpev_can/compiled.py`` lists it).
+:mod:`fpev_can.canbus.codec` builds the tables from a cantools database and keeps
+cantools the authority: decode equals cantools' ``raw * scale + offset``, encode its
+``round((value - offset) / scale)``.
 
 Conversions, by :attr:`BitField.kind`:
 
@@ -43,6 +45,10 @@ ROUNDING_BIAS: Final = 1.5 * 2.0**52
 #: Widest field rounded with :data:`ROUNDING_BIAS` (a margin below 2**51).
 MAX_BIAS_BITS: Final = 50
 
+#: ``int.from_bytes``, looked up once: compiled, a direct call rather than a method looked
+#: up by name on every frame.
+FROM_BYTES: Final = int.from_bytes
+
 #: The E2E CRC's final XOR (CRC-8 SAE J1850, :mod:`fpev_can.canbus.e2e`).
 CRC_XOR_OUT: Final = 0xFF
 
@@ -50,17 +56,17 @@ CRC_XOR_OUT: Final = 0xFF
 class BitField:
     """One signal: where its bits are in the payload and how they become a value.
 
-    ``first`` is the payload byte holding the field's least significant bit, ``bit`` that
-    bit's position in it, ``step`` the direction of the more significant bytes (+1 little
-    endian, -1 big endian) and ``nbytes`` how many bytes the field touches.
+    ``shift`` is the position of the field's least significant bit in the payload read as
+    one integer, little endian for a little-endian field, big endian for a big-endian one
+    (``big_endian``): the field is then ``(payload >> shift) & mask`` of that integer.
+    ``first`` is the payload byte holding that bit and ``bit`` its position in it.
     """
 
     def __init__(
         self,
-        first: int,
-        step: int,
-        nbytes: int,
-        bit: int,
+        shift: int,
+        big_endian: bool,
+        payload_length: int,
         length: int,
         signed: bool,
         scale: Value,
@@ -69,12 +75,11 @@ class BitField:
         hi: Value,
         to_raw: Callable[[Value], int] | None,
     ) -> None:
-        self.first = first
-        self.step = step
-        self.nbytes = nbytes
-        self.bit = bit
-        #: The field's least significant bit in the payload read as a little-endian integer.
-        self.lsb = 8 * first + bit
+        self.shift = shift
+        self.big_endian = big_endian
+        self.payload_length = payload_length
+        self.first = payload_length - 1 - shift // 8 if big_endian else shift // 8
+        self.bit = shift % 8
         self.length = length
         self.mask = (1 << length) - 1
         self.sign_bit = 1 << (length - 1) if signed else 0
@@ -97,15 +102,10 @@ class BitField:
         self.to_raw = to_raw
         self.rounds_in_doubles = to_raw is None and length <= MAX_BIAS_BITS
 
-    def decode(self, data: bytes) -> Value:
-        """The field's physical value in ``data`` (whose length the caller checked)."""
-        k = self.first
-        step = self.step
-        raw = 0
-        for shift in range(0, 8 * self.nbytes, 8):
-            raw |= data[k] << shift
-            k += step
-        raw = (raw >> self.bit) & self.mask
+    def value(self, payload: int) -> Value:
+        """The field's physical value in ``payload``: the payload read as one integer in
+        the field's byte order (whose length the caller checked)."""
+        raw = (payload >> self.shift) & self.mask
         sign = self.sign_bit
         if sign:
             raw = (raw ^ sign) - sign
@@ -120,7 +120,7 @@ class BitField:
         """The raw bits of ``value`` saturated to the limits (two's complement, masked);
         ``ValueError`` for NaN, ``TypeError`` for a value that is not a number."""
         if self.rounds_in_doubles:
-            x = _as_double(value)
+            x = value if isinstance(value, float) else _as_double(value)
             if not self.lo <= x <= self.hi:
                 x = _saturate(x, self.lo, self.hi)
             if self.kind != RAW:
@@ -138,14 +138,10 @@ class BitField:
 
     def place(self, raw: int) -> int:
         """``raw`` at its bits of the payload read as a little-endian integer."""
-        if self.step == 1:
-            return raw << self.lsb
-        placed = 0
-        top = 8 * self.first
-        bits = raw << self.bit
-        for shift in range(0, 8 * self.nbytes, 8):
-            placed |= ((bits >> shift) & 0xFF) << (top - shift)
-        return placed
+        if not self.big_endian:
+            return raw << self.shift
+        n = self.payload_length
+        return FROM_BYTES((raw << self.shift).to_bytes(n, "big"), "little")
 
 
 class FrameTable:
@@ -182,6 +178,15 @@ class FrameTable:
             f for i, f in enumerate(fields) if i not in (counter_index, crc_index)
         ]
         self.counter: BitField | None = fields[counter_index] if counter_index >= 0 else None
+        #: Whether any field is big endian (decode then reads the payload both ways).
+        self.any_big_endian = any(f.big_endian for f in fields)
+        #: A message of unsigned little-endian integers only (a wheel's encoder frame):
+        #: each field's (shift, mask), decoded in one comprehension; else None.
+        self.plain: list[tuple[int, int]] | None = (
+            [(f.shift, f.mask) for f in fields]
+            if all(f.kind == RAW and not f.sign_bit and not f.big_endian for f in fields)
+            else None
+        )
 
     def _checked(self, data: object) -> bytes:
         """``data`` as bytes of the message's length, else the length error."""
@@ -191,7 +196,14 @@ class FrameTable:
         return payload
 
     def _values(self, data: bytes) -> tuple[Value, ...]:
-        return tuple([f.decode(data) for f in self.fields])
+        little = FROM_BYTES(data, "little")
+        plain = self.plain
+        if plain is not None:
+            return tuple([(little >> shift) & mask for shift, mask in plain])
+        if not self.any_big_endian:
+            return tuple([f.value(little) for f in self.fields])
+        big = FROM_BYTES(data, "big")
+        return tuple([f.value(big if f.big_endian else little) for f in self.fields])
 
     def _crc(self, data: bytes) -> int:
         """The E2E CRC of ``data`` (its CRC byte left out)."""
@@ -238,10 +250,15 @@ class FrameTable:
         try:
             if len(values) != len(fields):
                 raise ValueError(f"{len(values)} values for {len(fields)} signals")
-            bits = 0
+            little = big = 0  # the payload read both ways
             for i, field in enumerate(fields):
-                bits |= field.place(field.encode(values[i]))
-            return bits
+                if field.big_endian:
+                    big |= field.encode(values[i]) << field.shift
+                else:
+                    little |= field.encode(values[i]) << field.shift
+            if big:
+                little |= FROM_BYTES(big.to_bytes(self.length, "big"), "little")
+            return little
         except (ValueError, TypeError, OverflowError) as exc:
             raise self.encode_error(values, exc, e2e) from exc
 

@@ -88,6 +88,13 @@ class ControllerStation(StationIO):
         self.accel_timeout = self.timeouts[p.accel_message.frame_id]
         self.driver_timeout = max(1, math.ceil(svc.driver_timeout_s / ts - 1e-9))
         self._init_brake_inputs(p)
+        #: Each check aged at the end of a cycle, with the age past which its counter is
+        #: forgotten (never, for the driver's and the brake request's: their own timeouts).
+        own_timeout = (self.driver_check, self.brake_check)
+        self.aging: list[tuple[RxCheck, int]] = [
+            (chk, NEVER if chk in own_timeout else self.timeouts[fid])
+            for fid, chk in self.checks.items()
+        ]
         self.accel_hold_max = int(round(svc.accel_hold_max_s / ts))
         self.faults = FaultMonitor(svc.recovery_cycles)
         tol = encoder_tolerance_rad(
@@ -235,11 +242,10 @@ class ControllerStation(StationIO):
             frames += self._report_frames(mode, fault_word)
         st.frames_tx += len(frames)
         # end of cycle: age every input, resynchronise counters of lost ones
-        timeouts = self.timeouts
-        for fid, chk in self.checks.items():
+        for chk, timeout in self.aging:
             if chk.age < NEVER:
                 chk.age += 1
-                if chk.age > timeouts[fid] and chk is not drv and chk is not self.brake_check:
+                if chk.age > timeout:
                     chk.resync()
         if drv is not None and drv.age > self.driver_timeout:
             drv.resync()

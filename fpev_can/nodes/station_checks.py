@@ -81,9 +81,10 @@ class WheelChannel:
         i = self.index
         raised = 0
         v = chk.values
-        load = v[self.i_load] >> load_shift
+        position: int = v[self.i_load]  # (encoder counts: raw integers)
+        load = position >> load_shift
         mi = self.i_motor
-        motor = v[mi] if mi is not None else 0
+        motor: int = v[mi] if mi is not None else 0
         gate = cast(WheelSampleGate, self.gate)
         if self.was_lost:
             gate.restart()

@@ -88,7 +88,9 @@ class CycleBuffer:
         self.clear()
 
     def clear(self) -> None:
-        self.rows = bytearray()
+        #: One packed row per cycle, joined once by :meth:`take` (a growing bytearray
+        #: would copy itself over and over as it grows).
+        self.rows: list[bytes] = []
         self.mode: list[int] = []
         self.faults: list[int] = []
 
@@ -107,14 +109,14 @@ class CycleBuffer:
         row += torque[: self.n]
         row.append(out.speed_est)
         row.append(speed_ref)
-        self.rows += self.pack_row(*row)  # (a row of another length: struct.error)
+        self.rows.append(self.pack_row(*row))  # (a row of another length: struct.error)
         self.mode.append(st.mode)
         self.faults.append(st.fault_word)
 
     def take(self, first_cycle: int) -> dict[str, np.ndarray]:
         """The buffered cycles as arrays (per-wheel ones ``[cycles, n]``); empties the buffer."""
         n = self.n
-        rows = np.frombuffer(self.rows, float).reshape(-1, self.width)
+        rows = np.frombuffer(b"".join(self.rows), float).reshape(-1, self.width)
         block = {
             "cycle": np.arange(first_cycle, first_cycle + len(self), dtype=np.int64),
             "t": rows[:, 0].copy(),
