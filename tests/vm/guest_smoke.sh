@@ -75,8 +75,10 @@ kill "$dump"; wait "$dump" 2>/dev/null || true
 echo "candump captured $(wc -l < "$out/candump.log") frames"
 
 # can-utils canplayer plays a log the project wrote (the process-replay fixture, candump
-# -L format) onto vcan0 at its own pace; candump records what went on the wire
-candump -L vcan0 > "$out/played.log" 2> "$out/played.err" &
+# -L format) onto vcan0 at its own pace; candump records what went on the wire, with a
+# receive buffer of 8 MiB (-r, forced as root): under emulation candump reads slower than
+# the log's bursts come, and the default buffer (about 300 frames) dropped 798 of 1,921
+candump -L -r 8388608 vcan0 > "$out/played.log" 2> "$out/played.err" &
 dump=$!
 for _ in $(seq 100); do
     ls -l "/proc/$dump/fd" 2>/dev/null | grep -q 'socket:' && break || sleep 0.1
