@@ -249,10 +249,11 @@ class ControllerNode:
                         writer.received(msg, self._log_time(taken))
                     if ages is not None:
                         self._took(taken, stall_gap)
-                    if not st.pending and can_id in required:
-                        self._cycle_deadline = now + self.deadline_s
+                    idle = not st.pending
                     cycles = st.stats.cycles
                     frames = st.on_frame(can_id, bytes(msg.data), None if ages is None else taken)
+                    if idle and st.pending:  # the first frame of a set (not a late rest's)
+                        self._cycle_deadline = now + self.deadline_s
                     if st.stats.cycles != cycles:
                         self._cycle_done(frames, now, taken, timer, False)
             # the cycle clock: whatever arrived, a cycle whose deadline passed runs now,

@@ -85,6 +85,11 @@ class ControllerStation(StationIO):
         self.required = frozenset(p.sensor_ids)
         self.tx_ids = frozenset(p.tx_ids)
         self.pending: set[int] = set()
+        #: Each required ID's place in the last set it joined (its order in the burst).
+        self.slot: dict[int, int] = {}
+        #: After a cycle on a partial set: the IDs still to come of that burst (they came
+        #: after the set's frames last time), taken without starting a set.
+        self.remainder: set[int] = set()
         #: A message is lost after timeout_cycles of its own periods.
         self.timeout = svc.timeout_cycles
         self.timeouts = {fid: svc.timeout_cycles * p.periods[fid] for fid in self.checks}
@@ -145,8 +150,17 @@ class ControllerStation(StationIO):
         assert values is not None  # RX_OK comes with the values
         chk.accept(values, t)
         if can_id in self.required:
-            self.pending.add(can_id)
-            if len(self.pending) == len(self.required):
+            rem = self.remainder
+            if rem:
+                if can_id in rem:  # the late rest of the burst a partial cycle ran on
+                    rem.discard(can_id)
+                    self.slot[can_id] = -1  # it came before the next set
+                    return out
+                rem.clear()  # a frame of the next burst: sets start again
+            pending = self.pending
+            self.slot[can_id] = len(pending)
+            pending.add(can_id)
+            if len(pending) == len(self.required):
                 out += self.run_cycle()
         return out
 
@@ -183,6 +197,7 @@ class ControllerStation(StationIO):
         for chk in self.checks.values():
             chk.invalidate()
         self.pending.clear()
+        self.remainder.clear()
         for w in self.wheels:
             w.was_lost = True
         self.restart_wait = self.faults.recovery_cycles
@@ -254,10 +269,30 @@ class ControllerStation(StationIO):
         brk = self.brake_check
         if brk is not None and brk.age > self.brake_timeout:
             brk.resync()
-        self.pending.clear()
+        pending = self.pending
+        if pending:
+            self._expect_remainder(pending)
+            pending.clear()
         self.raised = 0
         self.mode = mode
         return frames
+
+    def _expect_remainder(self, ran_on: set[int]) -> None:
+        """The set rule, by the order of frames only (a replay decides as the run did):
+        after a cycle on a partial set, the missing IDs that came after all of the set's
+        IDs in their last set are the burst's late rest; the rule ends when each has come
+        or at the first frame of an ID in the set (the next burst). A message lost for
+        good, or one that came first (its place before the set's), is no remainder."""
+        rem = self.remainder
+        rem.clear()
+        required = self.required
+        if len(ran_on) == len(required):
+            return
+        slot = self.slot
+        last = max(slot[fid] for fid in ran_on)
+        for fid in required:
+            if fid not in ran_on and slot.get(fid, -1) > last:
+                rem.add(fid)
 
     def _take_inputs(self, raised: int) -> int:
         """Copy the fresh inputs into the core's input, check the encoders; ``raised`` plus
