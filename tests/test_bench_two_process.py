@@ -355,9 +355,9 @@ def test_receive_path_tells_a_set_out_of_step_a_late_sender_and_a_late_wake_up_a
         (A, 1.000, 1.002, 0.050, 1.020),  # burst 1: C reaches the socket 1.28 ms after its
         (B, 1.010, 1.012, 1.021, 1.030),  # stamp: cycle 1 runs on its deadline (1.82)
         (A, -4.0, -3.9, 1.830, 2.305),  # an A 6 ms old: dropped stale, in no set
-        (C, 1.020, 2.300, 1.830, 2.310),  # ... and C begins the next set: out of step
+        (C, 1.020, 2.300, 1.830, 2.310),  # ... and C, burst 1's late rest: in no set
         (A, 3.000, 3.002, 2.320, 3.020),  # cycle 2 runs on burst 3's A and B (in time)
-        (B, 3.010, 3.012, 3.021, 3.030),
+        (B, 3.010, 3.012, 3.021, 3.030),  # while its C is in the socket
         (C, 3.020, 3.022, 3.031, 3.040),  # cycle 3: only C (out of step), on its deadline
         (A, 4.000, 4.002, 3.860, 4.020),  # cycle 4: in step; B and C queued in time, the
         (B, 4.010, 4.032, 4.021, 4.850),  # controller (in recv) woken 0.8 ms late, reads B,
@@ -378,7 +378,7 @@ def test_receive_path_tells_a_set_out_of_step_a_late_sender_and_a_late_wake_up_a
 
     flags, fig = path(trace, runs, np.array([1, 3, 4]))
     assert fig["frames"] == len(rows) - 1
-    assert fig["cycles_out_of_step"] == 2 and fig["cycles_with_a_set"] == 5
+    assert fig["cycles_out_of_step"] == 1 and fig["cycles_with_a_set"] == 5
     assert fig["complete_cycles_after_the_deadline"] == 0  # each late one lacked a frame
     assert flags["set_out_of_step"].tolist() == [False, True, False]
     # cycle 1 lacked C, queued after its deadline; cycle 3's next A and B came after its
@@ -388,16 +388,16 @@ def test_receive_path_tells_a_set_out_of_step_a_late_sender_and_a_late_wake_up_a
     assert fig["wake_up_us"]["max"] == pytest.approx(818.0)  # B of burst 4
     assert fig["wake_up_us"]["n"] == 6  # the frames that came while it waited in recv
     assert fig["stamp_to_socket_us"]["max"] == pytest.approx(1280.0)
-    # one phase out of step (cycles 2-3), after cycle 1, whose C was not yet queued
+    # one phase out of step (cycle 3), after cycle 2, which ran while its C was queued
     assert fig["phases_out_of_step"] == 1
-    assert fig["phases_begun_with_the_frames_in_the_socket"] == 0
-    late_c = trace["queued_s"].copy()
-    late_c[6] = 1.5 * ms  # C of burst 1 in the socket before cycle 1 ran (1.825)
-    fig = path({**trace, "queued_s": late_c}, runs, np.array([1]))[1]
     assert fig["phases_begun_with_the_frames_in_the_socket"] == 1
-    # cycle 2 run 1 ms later: complete, after its deadline (C of burst 1 read at 2.31)
+    late_c = trace["queued_s"].copy()
+    late_c[9] = 3.035 * ms  # C of burst 3 queued after cycle 2 ran (3.031)
+    fig = path({**trace, "queued_s": late_c}, runs, np.array([1]))[1]
+    assert fig["phases_begun_with_the_frames_in_the_socket"] == 0
+    # cycle 2 run at 3.84: complete, after its deadline (burst 3's A read at 3.02)
     later = runs.copy()
-    later[2] = 3.2 * ms
+    later[2] = 3.84 * ms
     fig = path(trace, later, np.array([1]))[1]
     assert fig["complete_cycles_after_the_deadline"] == 1
     counted = np.array([True, True, False, False, True])
@@ -411,8 +411,26 @@ def test_a_frame_that_ran_the_pending_set_early_begins_the_next_set():
 
     ids = np.array([1, 2, 1, 2, 3])  # the second 1 made the station run {1, 2} at once
     read, runs = np.array([1.0, 2.0, 3.0, 4.0, 5.0]), np.array([3.5, 5.5])
-    lo, hi = _frame_sets(ids, read, runs, np.array([True, False]))
+    lo, hi = _frame_sets(ids, read, runs, np.array([True, False]), [1, 2, 3])
     assert lo.tolist() == [0, 2] and hi.tolist() == [2, 5]
     # a cycle that was no deadline cycle ran on a complete set: nothing moves
-    lo, hi = _frame_sets(ids, read, runs, np.array([False, False]))
+    lo, hi = _frame_sets(ids, read, runs, np.array([False, False]), [1, 2, 3])
     assert lo.tolist() == [0, 3] and hi.tolist() == [3, 5]
+
+
+def test_the_late_rest_after_a_partial_deadline_cycle_is_in_no_set():
+    """The station's set rule, as the trace reads it: after a deadline cycle on {1}, the
+    late 2 and 3 of that burst belong to no set; the next set begins with the next 1."""
+    import numpy as np
+
+    from fpev_can.bench.two_process import _frame_sets
+
+    ids = np.array([1, 2, 3, 1, 2, 3])
+    read, runs = np.array([1.0, 2.5, 2.6, 3.0, 3.1, 3.2]), np.array([2.0, 3.25])
+    lo, hi = _frame_sets(ids, read, runs, np.array([True, False]), [1, 2, 3])
+    assert lo.tolist() == [0, 3] and hi.tolist() == [1, 6]
+    # a partial set that lacked the first ID (its frame lost): no rest is expected
+    ids = np.array([2, 3, 1, 2, 3])
+    read, runs = np.array([1.0, 1.1, 3.0, 3.1, 3.2]), np.array([2.0, 3.25])
+    lo, hi = _frame_sets(ids, read, runs, np.array([True, False]), [1, 2, 3])
+    assert lo.tolist() == [0, 2] and hi.tolist() == [2, 5]

@@ -259,7 +259,7 @@ def receive_path(
     keep = np.isin(ids, sensor_ids) & (trace["read_s"] - trace["sent_s"] <= timeout_s)
     ids, read = ids[keep], trace["read_s"][keep]
     queued, called, sent = trace["queued_s"][keep], trace["called_s"][keep], trace["sent_s"][keep]
-    lo, hi = _frame_sets(ids, read, run_s, late)
+    lo, hi = _frame_sets(ids, read, run_s, late, list(sensor_ids))
     has_set = hi > lo
     out_of_step = np.zeros(len(run_s), dtype=bool)
     out_of_step[has_set] = ids[lo[has_set]] != sensor_ids[0]
@@ -321,12 +321,16 @@ def receive_path(
 
 
 def _frame_sets(
-    ids: np.ndarray, read: np.ndarray, run_s: np.ndarray, late: np.ndarray
+    ids: np.ndarray, read: np.ndarray, run_s: np.ndarray, late: np.ndarray, order: list[int]
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per cycle, the rows ``[lo, hi)`` (in read order) of the frames its set took: those
     read after the cycle before it ran and by the time it ran, less, in a deadline cycle
     (``late``), a last one whose ID the set already had (that frame made the station run
-    the pending set early, a deadline cycle, and began the next set)."""
+    the pending set early, a deadline cycle, and began the next set), and, after a
+    deadline cycle on a partial set, the first frames of the IDs that come after all of
+    its IDs in a burst (``order``): the station's set rule takes them as that burst's
+    late rest, in no set."""
+    place = {fid: n for n, fid in enumerate(order)}
     before = np.concatenate(([-np.inf], run_s[:-1]))
     lo = np.asarray(np.searchsorted(read, before, "right"))
     hi = np.asarray(np.searchsorted(read, run_s, "right"))
@@ -336,6 +340,15 @@ def _frame_sets(
             hi[j] = b - 1
             if j + 1 < len(run_s):
                 lo[j + 1] = b - 1
+        ran_on = set(ids[a : int(hi[j])].tolist())
+        if late[j] and ran_on and len(ran_on) < len(order) and j + 1 < len(run_s):
+            last = max(place[fid] for fid in ran_on)
+            rest = {fid for fid in order[last + 1 :] if fid not in ran_on}
+            k = int(lo[j + 1])
+            while k < int(hi[j + 1]) and int(ids[k]) in rest:
+                rest.discard(int(ids[k]))
+                k += 1
+            lo[j + 1] = k
     return lo, hi
 
 
