@@ -2,9 +2,10 @@
 
 The loop calls ``bus.recv`` directly (no Notifier thread: behind a busy interpreter a
 listener thread delays frames by milliseconds). A cycle starts with the first sensor
-frame; it runs when the set is complete or at ``deadline_s`` after that first frame,
-and when no frame at all arrives a timer cycle runs every period, so lost sensors are
-detected in cycles. On exit (SIGINT/SIGTERM set ``stop``) a zero-torque command is sent.
+frame that starts a set (a burst's late rest starts none, see the station); it runs
+when the set is complete or at ``deadline_s`` after that first frame, and when no
+frame at all arrives a timer cycle runs every period, so lost sensors are detected in
+cycles. On exit (SIGINT/SIGTERM set ``stop``) a zero-torque command is sent.
 
 Bus faults raise BUS_ERROR, which stops all torque (safe stop) and clears only after
 ``recovery_cycles`` clean cycles:

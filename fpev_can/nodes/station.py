@@ -7,7 +7,10 @@ The frames are those of the protocol's vehicle profile. A cycle runs when the cy
 sensor set (every wheel and acceleration message that comes every cycle; slower ones, such
 as a car's wheel speeds, are used whenever they arrive) is complete, when a frame of the
 next cycle arrives before the set was complete (the pending cycle runs first, with what
-it has), or when the shell calls :meth:`on_deadline`. All ages are
+it has), or when the shell calls :meth:`on_deadline`. After a cycle on a partial set,
+the rest of that burst (the IDs it lacked that came after all of its IDs last time) is
+taken without starting a set, so a burst cut by a stall does not put the cycles a frame
+behind (:meth:`_expect_remainder`). All ages are
 counted in cycles, never in seconds, so the behaviour does not depend on the CPU.
 
 Each frame passes the receive checks of :mod:`fpev_can.canbus.rx` (DLC, CRC, counter,
