@@ -93,7 +93,7 @@ def test_mid_burst_stall_leaves_no_phase_out_of_step(sawyer_cfg):
 def test_without_the_rule_the_phase_runs_out_of_step(sawyer_cfg, monkeypatch):
     """The test above fails without the rule: the same stall then puts every later cycle
     out of step (run early, on the next burst's frame)."""
-    monkeypatch.setattr(ControllerStation, "_expect_remainder", lambda self, ran_on: None)
+    monkeypatch.setattr(ControllerStation, "_end_set", lambda self: self.pending.clear())
     _, kinds = _run(sawyer_cfg, _stall_mid_burst(sawyer_cfg))
     assert kinds[K0] == "deadline"
     assert _out_of_step(kinds, K0 + 1) > 100

@@ -10,7 +10,7 @@ next cycle arrives before the set was complete (the pending cycle runs first, wi
 it has), or when the shell calls :meth:`on_deadline`. After a cycle on a partial set,
 the rest of that burst (the IDs it lacked that came after all of its IDs last time) is
 taken without starting a set, so a burst cut by a stall does not put the cycles a frame
-behind (:meth:`_expect_remainder`). All ages are
+behind (:meth:`_end_set`). All ages are
 counted in cycles, never in seconds, so the behaviour does not depend on the CPU.
 
 Each frame passes the receive checks of :mod:`fpev_can.canbus.rx` (DLC, CRC, counter,
@@ -272,30 +272,31 @@ class ControllerStation(StationIO):
         brk = self.brake_check
         if brk is not None and brk.age > self.brake_timeout:
             brk.resync()
-        pending = self.pending
-        if pending:
-            self._expect_remainder(pending)
-            pending.clear()
+        self._end_set()
         self.raised = 0
         self.mode = mode
         return frames
 
-    def _expect_remainder(self, ran_on: set[int]) -> None:
+    def _end_set(self) -> None:
         """The set rule, by the order of frames only (a replay decides as the run did):
         after a cycle on a partial set, the missing IDs that came after all of the set's
         IDs in their last set are the burst's late rest; the rule ends when each has come
         or at the first frame of an ID in the set (the next burst). A message lost for
-        good, or one that came first (its place before the set's), is no remainder."""
+        good, or one that came first (its place before the set's), is no remainder. A
+        cycle on no set at all leaves the rule as it was. The set is cleared."""
+        ran_on = self.pending
+        if not ran_on:
+            return
         rem = self.remainder
         rem.clear()
         required = self.required
-        if len(ran_on) == len(required):
-            return
-        slot = self.slot
-        last = max(slot[fid] for fid in ran_on)
-        for fid in required:
-            if fid not in ran_on and slot.get(fid, -1) > last:
-                rem.add(fid)
+        if len(ran_on) < len(required):
+            slot = self.slot
+            last = max(slot[fid] for fid in ran_on)
+            for fid in required:
+                if fid not in ran_on and slot.get(fid, -1) > last:
+                    rem.add(fid)
+        ran_on.clear()
 
     def _take_inputs(self, raised: int) -> int:
         """Copy the fresh inputs into the core's input, check the encoders; ``raised`` plus
