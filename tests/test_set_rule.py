@@ -15,6 +15,7 @@ from pathlib import Path
 import can
 import pytest
 
+from fpev_can import compiled
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
@@ -90,6 +91,9 @@ def test_mid_burst_stall_leaves_no_phase_out_of_step(sawyer_cfg):
     assert not st.remainder
 
 
+@pytest.mark.skipif(
+    compiled.active, reason="compiled: run_cycle calls _end_set natively, a patch cannot reach it"
+)
 def test_without_the_rule_the_phase_runs_out_of_step(sawyer_cfg, monkeypatch):
     """The test above fails without the rule: the same stall then puts every later cycle
     out of step (run early, on the next burst's frame)."""
