@@ -2,9 +2,10 @@
 
 The loop calls ``bus.recv`` directly (no Notifier thread: behind a busy interpreter a
 listener thread delays frames by milliseconds). A cycle starts with the first sensor
-frame; it runs when the set is complete or at ``deadline_s`` after that first frame,
-and when no frame at all arrives a timer cycle runs every period, so lost sensors are
-detected in cycles. On exit (SIGINT/SIGTERM set ``stop``) a zero-torque command is sent.
+frame that starts a set (a burst's late rest starts none, see the station); it runs
+when the set is complete or at ``deadline_s`` after that first frame, and when no
+frame at all arrives a timer cycle runs every period, so lost sensors are detected in
+cycles. On exit (SIGINT/SIGTERM set ``stop``) a zero-torque command is sent.
 
 Bus faults raise BUS_ERROR, which stops all torque (safe stop) and clears only after
 ``recovery_cycles`` clean cycles:
@@ -249,10 +250,11 @@ class ControllerNode:
                         writer.received(msg, self._log_time(taken))
                     if ages is not None:
                         self._took(taken, stall_gap)
-                    if not st.pending and can_id in required:
-                        self._cycle_deadline = now + self.deadline_s
+                    idle = not st.pending
                     cycles = st.stats.cycles
                     frames = st.on_frame(can_id, bytes(msg.data), None if ages is None else taken)
+                    if idle and st.pending:  # the first frame of a set (not a late rest's)
+                        self._cycle_deadline = now + self.deadline_s
                     if st.stats.cycles != cycles:
                         self._cycle_done(frames, now, taken, timer, False)
             # the cycle clock: whatever arrived, a cycle whose deadline passed runs now,

@@ -7,7 +7,10 @@ The frames are those of the protocol's vehicle profile. A cycle runs when the cy
 sensor set (every wheel and acceleration message that comes every cycle; slower ones, such
 as a car's wheel speeds, are used whenever they arrive) is complete, when a frame of the
 next cycle arrives before the set was complete (the pending cycle runs first, with what
-it has), or when the shell calls :meth:`on_deadline`. All ages are
+it has), or when the shell calls :meth:`on_deadline`. After a cycle on a partial set,
+the rest of that burst (the IDs it lacked that came after all of its IDs last time) is
+taken without starting a set, so a burst cut by a stall does not put the cycles a frame
+behind (:meth:`_end_set`). All ages are
 counted in cycles, never in seconds, so the behaviour does not depend on the CPU.
 
 Each frame passes the receive checks of :mod:`fpev_can.canbus.rx` (DLC, CRC, counter,
@@ -85,6 +88,11 @@ class ControllerStation(StationIO):
         self.required = frozenset(p.sensor_ids)
         self.tx_ids = frozenset(p.tx_ids)
         self.pending: set[int] = set()
+        #: Each required ID's place in the last set it joined (its order in the burst).
+        self.slot: dict[int, int] = {}
+        #: After a cycle on a partial set: the IDs still to come of that burst (they came
+        #: after the set's frames last time), taken without starting a set.
+        self.remainder: set[int] = set()
         #: A message is lost after timeout_cycles of its own periods.
         self.timeout = svc.timeout_cycles
         self.timeouts = {fid: svc.timeout_cycles * p.periods[fid] for fid in self.checks}
@@ -145,8 +153,17 @@ class ControllerStation(StationIO):
         assert values is not None  # RX_OK comes with the values
         chk.accept(values, t)
         if can_id in self.required:
-            self.pending.add(can_id)
-            if len(self.pending) == len(self.required):
+            rem = self.remainder
+            if rem:
+                if can_id in rem:  # the late rest of the burst a partial cycle ran on
+                    rem.discard(can_id)
+                    self.slot[can_id] = -1  # it came before the next set
+                    return out
+                rem.clear()  # a frame of the next burst: sets start again
+            pending = self.pending
+            self.slot[can_id] = len(pending)
+            pending.add(can_id)
+            if len(pending) == len(self.required):
                 out += self.run_cycle()
         return out
 
@@ -183,6 +200,7 @@ class ControllerStation(StationIO):
         for chk in self.checks.values():
             chk.invalidate()
         self.pending.clear()
+        self.remainder.clear()
         for w in self.wheels:
             w.was_lost = True
         self.restart_wait = self.faults.recovery_cycles
@@ -254,10 +272,31 @@ class ControllerStation(StationIO):
         brk = self.brake_check
         if brk is not None and brk.age > self.brake_timeout:
             brk.resync()
-        self.pending.clear()
+        self._end_set()
         self.raised = 0
         self.mode = mode
         return frames
+
+    def _end_set(self) -> None:
+        """The set rule, by the order of frames only (a replay decides as the run did):
+        after a cycle on a partial set, the missing IDs that came after all of the set's
+        IDs in their last set are the burst's late rest; the rule ends when each has come
+        or at the first frame of an ID in the set (the next burst). A message lost for
+        good, or one that came first (its place before the set's), is no remainder. A
+        cycle on no set at all leaves the rule as it was. The set is cleared."""
+        ran_on = self.pending
+        if not ran_on:
+            return
+        rem = self.remainder
+        rem.clear()
+        required = self.required
+        if len(ran_on) < len(required):
+            slot = self.slot
+            last = max(slot[fid] for fid in ran_on)
+            for fid in required:
+                if fid not in ran_on and slot.get(fid, -1) > last:
+                    rem.add(fid)
+        ran_on.clear()
 
     def _take_inputs(self, raised: int) -> int:
         """Copy the fresh inputs into the core's input, check the encoders; ``raised`` plus
