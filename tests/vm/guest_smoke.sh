@@ -75,17 +75,21 @@ kill "$dump"; wait "$dump" 2>/dev/null || true
 echo "candump captured $(wc -l < "$out/candump.log") frames"
 
 # can-utils canplayer plays a log the project wrote (the process-replay fixture, candump
-# -L format) onto vcan0 at its own pace; candump records what went on the wire, with a
-# receive buffer of 8 MiB (-r, forced as root): under emulation candump reads slower than
-# the log's bursts come, and the default buffer (about 300 frames) dropped 798 of 1,921
-candump -L -r 8388608 vcan0 > "$out/played.log" 2> "$out/played.err" &
+# -L format) onto vcan0 at its own pace; candump records what went on the wire (line
+# buffered, with an 8 MiB receive buffer: under emulation it writes slower than the
+# bursts come, and killed half a second after canplayer it had not written the last
+# hundreds of frames), stopped once it holds them all or after 30 s
+src="$FPEV_REPO/tests/data/demo_lockstep.log"
+stdbuf -oL candump -L -r 8388608 vcan0 > "$out/played.log" 2> "$out/played.err" &
 dump=$!
 for _ in $(seq 100); do
     ls -l "/proc/$dump/fd" 2>/dev/null | grep -q 'socket:' && break || sleep 0.1
 done
 sleep 0.5
-canplayer -I "$FPEV_REPO/tests/data/demo_lockstep.log" vcan0=vcan0
-sleep 0.5
+canplayer -I "$src" vcan0=vcan0
+for _ in $(seq 150); do
+    [ "$(wc -l < "$out/played.log")" -ge "$(wc -l < "$src")" ] && break || sleep 0.2
+done
 kill "$dump"; wait "$dump" 2>/dev/null || true
 trap - EXIT
 echo "canplayer played $(wc -l < "$out/played.log") frames"
