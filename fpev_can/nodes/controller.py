@@ -66,6 +66,12 @@ def stall_gap_s(period_s: float, deadline_s: float) -> float:
     return period_s + deadline_s
 
 
+def to_microseconds(t: float) -> float:
+    """``t`` rounded to the microsecond as a ``candump -L`` line writes it, so a time the
+    node decides on is the very value its log gives back."""
+    return float(f"{t:.6f}")
+
+
 def ages_at(now: float) -> Callable[[float], float]:
     """How old a frame taken at ``t`` (log clock) is at ``now``."""
     return lambda t: now - t
@@ -287,7 +293,7 @@ class ControllerNode:
         """``perf`` (a ``perf_counter`` time) on the log clock: the host's wall clock
         rounded to the microsecond, the resolution of a ``candump -L`` line, so a time
         the node decides on is the very value its log gives back."""
-        return float(f"{self._wall_offset + perf:.6f}")
+        return to_microseconds(self._wall_offset + perf)
 
     def _log_stale(self, bus_time: float) -> float:
         """The log time of a frame dropped as stale: its bus time (its interface timestamp
@@ -297,8 +303,8 @@ class ControllerNode:
         from the first entry of the log (the station is in safe stop then anyway)."""
         last = self._last_logged
         assert last is not None
-        t = float(f"{bus_time:.6f}")  # (compared once rounded: half a microsecond under
-        return t if t < last else float(f"{last - 1e-6:.6f}")  # the last rounds to it)
+        t = to_microseconds(bus_time)  # (compared once rounded: half a microsecond under
+        return t if t < last else to_microseconds(last - 1e-6)  # the last rounds to it)
 
     def _cycle_done(
         self, frames, now: float, taken: float, timer: RateKeeper | None, timer_cycle: bool
