@@ -52,7 +52,7 @@ SOURCES = (
     "fpev_can/nodes/station.py",
     "fpev_can/nodes/station_io.py",
     "fpev_can/nodes/station_checks.py",
-    "fpev_can/nodes/protocol.py",
+    "fpev_can/vehicles/protocol.py",
     "fpev_can/nodes/vehicle_frames.py",
     "fpev_can/vehicles/bound.py",
     "fpev_can/vehicles/integrity.py",

@@ -10,7 +10,6 @@ from fpev_can.canbus.codec import Codec
 from fpev_can.config import load_config
 from fpev_can.core import WheelSetup
 from fpev_can.errors import DbcError
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import load_protocol
 from fpev_can.nodes.station import core_wheels
 from fpev_can.nodes.vehicle_frames import VehicleFrames
@@ -22,6 +21,7 @@ from fpev_can.vehicles.bound import (
     period_cycles,
 )
 from fpev_can.vehicles.profile import load_profile
+from fpev_can.vehicles.protocol import Protocol
 from test_layout import imported_modules
 
 REPO = Path(__file__).resolve().parents[1]
@@ -83,8 +83,8 @@ def test_a_binding_that_does_not_fit_names_the_key_the_signal_and_both_files(tmp
 def test_the_station_builds_the_core_wheel_setup_and_the_protocol_imports_no_core():
     p = load_protocol(load_config())
     assert core_wheels(p) == (WheelSetup("position", True, True, None),) * 4
-    source = (REPO / "fpev_can" / "nodes" / "protocol.py").read_text(encoding="utf-8")
-    assert "fpev_can.core" not in imported_modules(source, "fpev_can.nodes.protocol")
+    source = (REPO / "fpev_can" / "vehicles" / "protocol.py").read_text(encoding="utf-8")
+    assert "fpev_can.core" not in imported_modules(source, "fpev_can.vehicles.protocol")
     bound = (REPO / "fpev_can" / "vehicles" / "bound.py").read_text(encoding="utf-8")
     assert not [
         m

@@ -22,7 +22,6 @@ from fpev_can.control.slip_target import (
 from fpev_can.core import MODE_SAFE_STOP
 from fpev_can.errors import DbcError
 from fpev_can.logio import read_log
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle_frames import VehicleFrames
@@ -34,6 +33,7 @@ from fpev_can.studies.braking.stops import (
     stop_metrics,
 )
 from fpev_can.vehicles.profile import WHEEL_STATUS_OUTPUTS, load_profile, profile_from_dict
+from fpev_can.vehicles.protocol import Protocol
 
 DBC = cantools.database.load_file(str(PACKAGE_DATA / "fpev4.dbc"))
 

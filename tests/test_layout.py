@@ -283,9 +283,9 @@ def test_import_cycles_finds_long_short_and_self_cycles() -> None:
 def test_type_only_imports_count_and_a_package_is_its_init() -> None:
     source = (
         "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
-        "    from fpev_can.nodes.protocol import Protocol\n"
+        "    from fpev_can.vehicles.protocol import Protocol\n"
     )
-    assert imported_modules(source, "fpev_can.canbus.rx") == {"fpev_can.nodes.protocol"}
+    assert imported_modules(source, "fpev_can.canbus.rx") == {"fpev_can.vehicles.protocol"}
     assert module_file_name("fpev_can.canbus") == "fpev_can.canbus.__init__"
     assert module_file_name("fpev_can.canbus.rx") == "fpev_can.canbus.rx"
     assert set(import_graph()) == {module_name(p) for p in package_modules()}

@@ -16,13 +16,13 @@ from fpev_can.core import MODE_OFF, MODE_SAFE_STOP
 from fpev_can.errors import DbcError
 from fpev_can.logio import read_log
 from fpev_can.nodes.controller import ControllerNode
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
 from fpev_can.safety import DRIVER_LOST, WHEEL_LOST, fault_names
 from fpev_can.sim.closed_loop import run_closed_loop
 from fpev_can.sim.lockstep import run_lockstep_loop
+from fpev_can.vehicles.protocol import Protocol
 from vehicle_side import torque_command
 
 

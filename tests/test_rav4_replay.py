@@ -12,10 +12,10 @@ import pytest
 from fpev_can.cli import main
 from fpev_can.config import load_config, with_overrides
 from fpev_can.logio.reader import read_log
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.replay import replay_frames
 from fpev_can.vehicles.profile import DEFAULT_PROFILE
+from fpev_can.vehicles.protocol import Protocol
 
 REPO = Path(__file__).resolve().parents[1]
 SLICE = REPO / "tests" / "data" / "rav4_2018-08-02_seg40_20-32s.log"

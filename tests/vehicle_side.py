@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from fpev_can.canbus.codec import Value
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.vehicle_frames import VehicleFrames
+from fpev_can.vehicles.protocol import Protocol
 
 
 def torque_command(p: Protocol, data: bytes) -> tuple[list[float], Value, int | None] | None:

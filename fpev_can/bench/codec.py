@@ -10,7 +10,7 @@ import numpy as np
 
 from fpev_can.bench.stats import frozen_gc
 from fpev_can.bench.stream import Stream
-from fpev_can.nodes.protocol import Protocol
+from fpev_can.vehicles.protocol import Protocol
 
 Variant = tuple[str, Callable[[list], None], list]
 

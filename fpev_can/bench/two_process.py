@@ -34,8 +34,8 @@ from fpev_can.canbus.loopback import INTERFACE, TRACE_ENV, read_trace, root_dir
 from fpev_can.config import load_config
 from fpev_can.logio import Frames, read_log
 from fpev_can.nodes.latency import CycleNotes
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import load_protocol
+from fpev_can.vehicles.protocol import Protocol
 
 log = logging.getLogger(__name__)
 

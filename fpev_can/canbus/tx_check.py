@@ -16,7 +16,7 @@ the output rule (:func:`torque_window`):
 
 A frame that fails is not sent (:meth:`TorqueOutputCheck.check` names why); the station
 then stays in safe stop. The reader is checked against cantools at start-up
-(:func:`fpev_can.nodes.protocol.check_encoding`), where the whole commandable range is encoded
+(:func:`fpev_can.vehicles.protocol.check_encoding`), where the whole commandable range is encoded
 and read back too.
 """
 

@@ -8,7 +8,7 @@ the sample's real interval h = k Ts (k control cycles since the last sample), fe
 angle the samples imply, h (w[k] + w[k-1]) / 2 (trapezoid). Between samples the core
 holds w and w_dot (zero-order hold), as it does for a lost encoder frame. So the filter
 runs at the source's rate and its cutoff must stay below half of it: the protocol checks
-that at start-up (:func:`fpev_can.nodes.protocol.check_protocol`).
+that at start-up (:func:`fpev_can.vehicles.protocol.check_protocol`).
 """
 
 from __future__ import annotations

@@ -17,9 +17,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from fpev_can.logio.frames import Frames
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup
 from fpev_can.replay.engine import LogReplay
+from fpev_can.vehicles.protocol import Protocol
 
 #: Cycles between two points of the slip history (1 kHz cycles: 100 points a second).
 HISTORY_STRIDE = 10

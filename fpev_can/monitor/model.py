@@ -2,7 +2,7 @@
 
 :class:`MonitorModel` takes every frame (``feed``) with its timestamp and gives the
 figures at an input time (``figures(now)``). It knows the bus through the vehicle
-profile's :class:`~fpev_can.nodes.protocol.Protocol`: the profile's wheels, messages and
+profile's :class:`~fpev_can.vehicles.protocol.Protocol`: the profile's wheels, messages and
 signals (any names, any DBC), each message checked as the controller checks it (DLC, the
 profile's checksum and rolling counter: :class:`~fpev_can.canbus.rx.RxCheck` with the
 message's guard); values come only from frames that pass.
@@ -38,11 +38,11 @@ from fpev_can.config import SLIP_TARGET_MAX
 from fpev_can.monitor.estimate import LiveEstimate
 from fpev_can.monitor.figures import TARGET_SOURCES, Figures, MessageFigures, WheelFigures
 from fpev_can.nodes.events import MODE_NAMES
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.safety import fault_names
 from fpev_can.vehicles.bound import Bound, period_cycles
 from fpev_can.vehicles.integrity import FrameGuard
 from fpev_can.vehicles.profile import UNITS, WHEEL_STATUS_OUTPUTS
+from fpev_can.vehicles.protocol import Protocol
 
 #: Seconds without a controller frame after which the controller counts as silent.
 SILENCE_S = 0.5

@@ -23,7 +23,6 @@ from fpev_can.core import (
     MODE_SAFE_STOP,
     MODE_SLIP_CONTROL,
 )
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.safety import (
     ACCEL_LOST,
@@ -43,6 +42,7 @@ from fpev_can.safety import (
     WHEEL_LOST,
     fault_names,
 )
+from fpev_can.vehicles.protocol import Protocol
 
 log = logging.getLogger("fpev_can.controller")
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from fpev_can.logio.frames import Frames
 from fpev_can.nodes.profile_check import ERROR, WARNING, Finding
-from fpev_can.nodes.protocol import Protocol
+from fpev_can.vehicles.protocol import Protocol
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,6 @@ from fpev_can.canbus.codec import Codec
 from fpev_can.config import Config
 from fpev_can.dataclass_build import build_dataclass
 from fpev_can.errors import ConfigError, DbcError, FpevError
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import dbc_choice
 from fpev_can.vehicles.bound import BindingError, resolve_binding
 from fpev_can.vehicles.integrity import FrameGuard
@@ -38,6 +37,7 @@ from fpev_can.vehicles.profile import (
     profile_from_dict,
     read_profile_data,
 )
+from fpev_can.vehicles.protocol import Protocol
 
 ERROR, WARNING, INFO = "error", "warning", "info"
 

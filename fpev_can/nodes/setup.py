@@ -23,7 +23,6 @@ from fpev_can.canbus.codec import Codec
 from fpev_can.config import Config, load_config, with_overrides
 from fpev_can.errors import ConfigError, FpevError
 from fpev_can.estimation.differentiator import cutoff_for_bits
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.vehicles.profile import (
     DEFAULT_PROFILE,
     VehicleProfile,
@@ -31,6 +30,7 @@ from fpev_can.vehicles.profile import (
     load_profile,
     profile_dbc,
 )
+from fpev_can.vehicles.protocol import Protocol
 
 log = logging.getLogger("fpev_can.setup")
 

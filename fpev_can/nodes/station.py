@@ -34,7 +34,6 @@ from fpev_can.core import (
     CycleInput,
     WheelSetup,
 )
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.station_checks import WheelChannel, wheel_channels
 from fpev_can.nodes.station_io import StationIO, StationStats
@@ -52,6 +51,7 @@ from fpev_can.safety import (
     encoder_tolerance_rad,
 )
 from fpev_can.vehicles.integrity import COUNTER_WRAP
+from fpev_can.vehicles.protocol import Protocol
 from fpev_can.vehicles.receive import receive_checks
 
 Frame = tuple[int, bytes]

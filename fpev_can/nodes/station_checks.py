@@ -18,8 +18,8 @@ from fpev_can.estimation.plausibility import (
     SpeedSampleGate,
     WheelSampleGate,
 )
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.safety import LOAD_ENC, SENSOR_IMPLAUSIBLE, WHEEL_LOST, EncoderCheck
+from fpev_can.vehicles.protocol import Protocol
 
 
 class WheelChannel:

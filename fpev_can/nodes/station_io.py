@@ -12,9 +12,9 @@ from fpev_can.canbus.rx import RxCheck
 from fpev_can.canbus.tx_check import FrictionOutputCheck
 from fpev_can.config import Config
 from fpev_can.core import MODE_SAFE_STOP, ControllerCore, CycleInput
-from fpev_can.nodes.protocol import Protocol, friction_check
 from fpev_can.safety import DRIVER_LOST
 from fpev_can.vehicles.integrity import COUNTER_WRAP
+from fpev_can.vehicles.protocol import Protocol, friction_check
 
 Frame = tuple[int, bytes]
 log = logging.getLogger("fpev_can.station")

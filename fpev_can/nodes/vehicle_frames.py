@@ -1,6 +1,6 @@
 """The vehicle's side of a protocol: the frames the simulated vehicle sends and reads.
 
-:class:`VehicleFrames` is built on a :class:`~fpev_can.nodes.protocol.Protocol` (the
+:class:`VehicleFrames` is built on a :class:`~fpev_can.vehicles.protocol.Protocol` (the
 controller's side: its bindings, guards and frames) and gives the frames of the other
 nodes: the sensor frames, the driver and brake requests, the regenerative limit, and
 the reading of the torque and friction brake commands. The simulated vehicle node
@@ -12,8 +12,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from fpev_can.canbus.codec import MessageCodec, Value
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.vehicles.bound import Bound
+from fpev_can.vehicles.protocol import Protocol
 
 
 class VehicleFrames:

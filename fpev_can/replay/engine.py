@@ -55,7 +55,6 @@ from fpev_can.core import MODE_OFF
 from fpev_can.errors import ConfigError
 from fpev_can.logio.frames import DIR_TX, Frames, ReadReport
 from fpev_can.nodes.controller import LOCKSTEP_EPOCH_S, ages_at, stall_gap_s
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.station_io import Frame
@@ -64,6 +63,7 @@ from fpev_can.replay.kinds import FrameSelect
 from fpev_can.replay.reference import ReferenceSpeed
 from fpev_can.replay.shadow import ShadowCompare
 from fpev_can.safety import FAULT_BITS, FAULT_NAMES
+from fpev_can.vehicles.protocol import Protocol
 
 
 class CycleSink(TypingProtocol):

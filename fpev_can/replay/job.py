@@ -16,11 +16,11 @@ from pathlib import Path
 
 from fpev_can import jsonio
 from fpev_can.logio.candump import CHUNK_BYTES
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup
 from fpev_can.replay.engine import LogReplay
 from fpev_can.replay.output import CsvSink, Downsampled, ParquetSink, Tee
 from fpev_can.replay.source import LogChunks
+from fpev_can.vehicles.protocol import Protocol
 
 SUMMARY_FILE = "summary.json"
 

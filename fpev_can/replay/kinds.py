@@ -13,7 +13,7 @@ import numpy as np
 
 from fpev_can.errors import FpevError
 from fpev_can.logio.frames import Frames
-from fpev_can.nodes.protocol import Protocol
+from fpev_can.vehicles.protocol import Protocol
 
 #: Linux CAN error class bits (``can/error.h``), as found in an error frame's ``can_id``.
 ERROR_CLASSES = {

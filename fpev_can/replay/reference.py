@@ -17,8 +17,8 @@ import math
 import numpy as np
 
 from fpev_can.canbus.rx import RxCheck
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.vehicles.bound import Bound
+from fpev_can.vehicles.protocol import Protocol
 
 
 class ReferenceSpeed:

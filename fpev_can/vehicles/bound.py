@@ -2,7 +2,7 @@
 
 :func:`resolve_binding` resolves one :class:`~fpev_can.vehicles.profile.Binding` (message,
 signal, unit, factor to SI) into a :class:`Bound`; the protocol
-(:class:`fpev_can.nodes.protocol.Protocol`) does it for each binding at start-up, and
+(:class:`fpev_can.vehicles.protocol.Protocol`) does it for each binding at start-up, and
 ``fpev-can vehicle check`` for every binding of a profile, reporting each failure
 (:mod:`fpev_can.nodes.profile_check`). :class:`TxMessage` is one message a node sends:
 a value template and the guard that seals it.

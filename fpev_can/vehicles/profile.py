@@ -4,7 +4,7 @@ A profile is a YAML file (``configs/vehicles/fpev4.yaml`` is the packaged FPEV4 
 the default) loaded into frozen dataclasses with the configuration's rules
 (:mod:`fpev_can.config`): unknown keys, wrong types and bad values raise
 :class:`~fpev_can.errors.ConfigError` naming the file and the dotted key. This module
-checks the profile on its own; :class:`fpev_can.nodes.protocol.Protocol` checks it
+checks the profile on its own; :class:`fpev_can.vehicles.protocol.Protocol` checks it
 against the DBC and the configuration at start-up (missing messages and signals, units,
 ranges, sample rates), naming the profile key and the DBC signal.
 

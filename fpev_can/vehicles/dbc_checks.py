@@ -1,6 +1,6 @@
 """Start-up checks of a DBC's frame layer, before any signal is bound.
 
-:func:`check_frames` runs first in :class:`~fpev_can.nodes.protocol.Protocol`, so a
+:func:`check_frames` runs first in :class:`~fpev_can.vehicles.protocol.Protocol`, so a
 broken DBC stops with a :class:`~fpev_can.errors.DbcError` naming the real reason, not a
 traceback or a misleading "missing message":
 

@@ -33,7 +33,6 @@ from fpev_can.canbus.tx_check import (
     TorqueOutputCheck,
 )
 from fpev_can.config import Config
-from fpev_can.nodes.dbc_checks import check_frames
 from fpev_can.vehicles.bound import (
     Bound,
     Frame,
@@ -42,6 +41,7 @@ from fpev_can.vehicles.bound import (
     binding_error,
     period_cycles,
 )
+from fpev_can.vehicles.dbc_checks import check_frames
 from fpev_can.vehicles.profile import (
     WHEEL_STATUS_OUTPUTS,
     Binding,
