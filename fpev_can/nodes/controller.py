@@ -135,7 +135,8 @@ class ControllerNode:
         #: and after a bus fault (the stall rule's reference).
         self._last_event: float | None = None
         #: The log time of the node's last entry in order (a frame taken, a cycle run, a
-        #: frame sent); None before any: a frame is dropped as stale only after one.
+        #: frame sent: each at the time :meth:`_took` last saw); None before any: a frame
+        #: is dropped as stale only after one.
         self._last_logged: float | None = None
         self.on_cycle = on_cycle
         #: Called when the loop woke without a frame (at least every 50 ms when idle, and
@@ -351,9 +352,7 @@ class ControllerNode:
                 max(self.station.stats.cycles - 1, 0) + 0.5 if sent else self.station.stats.cycles
             )
             return LOCKSTEP_EPOCH_S + cycle * self.period
-        t = self._clock_at(time.perf_counter()) if taken is None else taken
-        self._last_logged = t
-        return t
+        return self._clock_at(time.perf_counter()) if taken is None else taken
 
     def _zero_frames(self, mode: int) -> list[tuple[int, bytes]]:
         """Zero-torque frames (the next counter), if they pass the output check."""
