@@ -19,6 +19,11 @@ def met_cell(r: dict, key: str) -> str:
     return "-" if v is None else "yes" if v else "NO"
 
 
+def info_row(figure: str, measured: str, baseline: str = "-") -> Row:
+    """A row with no target and no ratio: a figure shown beside its baseline."""
+    return (figure, "-", measured, baseline, "-", "-")
+
+
 def table_rows(r: dict) -> list[Row]:
     """(figure, target, measured, baseline, ratio, met) rows for the report."""
     rows: list[Row] = []
@@ -112,23 +117,17 @@ def _cycle_rows(r: dict) -> list[Row]:
     bcpu = r.get("cycle_cantools_cpu_us", {})
     for name, key in (("core.step", "cycle_compute"), ("station cycle", "cycle_station")):
         rows.append(
-            (
+            info_row(
                 f"{name}, thread CPU time, us p50 / p99 / p999 / max",
-                "-",
                 quad(r.get(f"{key}_cpu_us", {})),
                 quad(bcpu) + " (cantools + step)",
-                "-",
-                "-",
             )
         )
     rows.append(
-        (
+        info_row(
             "cycle samples preempted (wall - CPU > 20 us): core / station",
-            "-",
             f"{cc.get('preempted', '-')} / {cs.get('preempted', '-')} of {cc.get('n', '-')}",
             f"{cb.get('preempted', '-')} of {cb.get('n', '-')}",
-            "-",
-            "-",
         )
     )
     return rows
@@ -191,56 +190,41 @@ def _loop_rows(r: dict) -> list[Row]:
     )
     for q in ("p50", "p99", "p999", "max"):
         rows.append(
-            (
+            info_row(
                 f"closed loop: node latency, us {q}",
-                "-",
                 f(cl["latency_us"][q]),
                 f(b.get("latency_us", {}).get(q)),
-                "-",
-                "-",
             )
         )
     for q in ("p50", "p99", "max"):
         rows.append(
-            (
+            info_row(
                 f"closed loop: sensor burst -> TORQUE_CMD, us {q}",
-                "-",
                 f(cl["sensor_to_torque_us"][q]),
                 f(b.get("sensor_to_torque_us", {}).get(q)),
-                "-",
-                "-",
             )
         )
     j, bj = cl["torque_period_jitter_us"], b.get("torque_period_jitter_us", {})
     rows.append(
-        (
+        info_row(
             "closed loop: TORQUE_CMD period jitter, us std / p99 / max",
-            "-",
             f"{j['std']:.1f} / {j['p99_abs']:.1f} / {j['max_abs']:.1f}",
             (f"{bj['std']:.1f} / {bj['p99_abs']:.1f} / {bj['max_abs']:.1f}" if bj else "-"),
-            "-",
-            "-",
         )
     )
     vj, vbj = cl["vehicle_burst_period_jitter_us"], b.get("vehicle_burst_period_jitter_us")
     rows.append(
-        (
+        info_row(
             "closed loop: vehicle sensor-burst period jitter, us std / p99 / max",
-            "-",
             f"{vj['std']:.1f} / {vj['p99_abs']:.1f} / {vj['max_abs']:.1f}",
             (f"{vbj['std']:.1f} / {vbj['p99_abs']:.1f} / {vbj['max_abs']:.1f}" if vbj else "-"),
-            "-",
-            "-",
         )
     )
     rows.append(
-        (
+        info_row(
             "closed loop: vehicle overruns / max lag us (warm-up included)",
-            "-",
             f"{cl['vehicle_overruns']} / {cl['vehicle_max_lag_us']:,.0f}",
             (f"{b['vehicle_overruns']} / {b['vehicle_max_lag_us']:,.0f}" if b else "-"),
-            "-",
-            "-",
         )
     )
     return rows
@@ -264,13 +248,10 @@ def _loop_machine_rows(r: dict) -> list[Row]:
         )
 
     rows.append(
-        (
+        info_row(
             "closed loop: CPUs taken by others (incl. steal) / steal / this process",
-            "-",
             mach(cl),
             mach(cb2 or {}),
-            "-",
-            "-",
         )
     )
 
@@ -284,13 +265,10 @@ def _loop_machine_rows(r: dict) -> list[Row]:
         )
 
     rows.append(
-        (
+        info_row(
             "closed loop: misses when others + steal < 0.25 CPU (quiet) / more",
-            "-",
             split(cl),
             split(cb2 or {}),
-            "-",
-            "-",
         )
     )
     return rows
@@ -314,16 +292,13 @@ def _loop_miss_rows(r: dict) -> list[Row]:
         )
 
     rows.append(
-        (
+        info_row(
             (
                 "closed loop: misses by cause: no frame / vehicle stalled mid-burst / "
                 "controller starved / next burst first"
             ),
-            "-",
             causes(cl),
             causes(cb2 or {}),
-            "-",
-            "-",
         )
     )
 
@@ -335,24 +310,14 @@ def _loop_miss_rows(r: dict) -> list[Row]:
         return f"{c[0]}/{c[1]}/{c[2]}, max {m[0]:,.0f}/{m[1]:,.0f}/{m[2]:,.0f} us"
 
     rows.append(
-        (
-            "closed loop: GC collections gen 0/1/2, longest pause",
-            "-",
-            gcs(cl),
-            gcs(cb2 or {}),
-            "-",
-            "-",
-        )
+        info_row("closed loop: GC collections gen 0/1/2, longest pause", gcs(cl), gcs(cb2 or {}))
     )
     for q in ("p50", "p99", "max"):
         rows.append(
-            (
+            info_row(
                 f"closed loop: frame sent -> read by the controller, us {q}",
-                "-",
                 f(cl.get("miss_causes", {}).get("send_to_read_us", {}).get(q)),
                 f(b.get("miss_causes", {}).get("send_to_read_us", {}).get(q)),
-                "-",
-                "-",
             )
         )
     return rows
@@ -386,16 +351,7 @@ def _replay_rows(r: dict) -> list[Row]:
             "-",
         )
     )
-    rows.append(
-        (
-            "read_log alone, frames/s",
-            "-",
-            f(r.get("read_log_frames_per_s"), "{:,.0f}"),
-            "-",
-            "-",
-            "-",
-        )
-    )
+    rows.append(info_row("read_log alone, frames/s", f(r.get("read_log_frames_per_s"), "{:,.0f}")))
     return rows
 
 
@@ -451,25 +407,21 @@ def _headline_rows(r: dict) -> list[Row]:
     s2t, one_s2t = tp.get("sensor_to_torque_us", {}), one.get("sensor_to_torque_us", {})
     for q in ("p50", "p99", "max"):
         rows.append(
-            (
+            info_row(
                 f"closed loop, two processes: sensor burst -> TORQUE_CMD, us {q}",
-                "-",
                 f(s2t.get(q)),
                 f(one_s2t.get(q)) + (" (one process)" if one else ""),
-                "-",
-                "-",
             )
         )
     c, oc = tp.get("miss_causes"), one.get("miss_causes")
     if c:
         ws = tp.get("miss_causes_with_a_stall")
         rows.append(
-            (
+            info_row(
                 (
                     "closed loop, two processes: misses by cause: no sensor frame / vehicle "
                     "stalled mid-burst / controller late"
                 ),
-                "-",
                 f"{c['no_sensor_frame']} / {c['vehicle_stalled_mid_burst']} / "
                 f"{c['controller_late']}"
                 + (
@@ -482,93 +434,71 @@ def _headline_rows(r: dict) -> list[Row]:
                 f"{oc['controller_starved'] + oc['next_cycle_frame_first']} (one process)"
                 if oc
                 else "-",
-                "-",
-                "-",
             )
         )
     why, g = tp.get("controller_late_reasons"), tp.get("controller_gc")
     if why:
         rows.append(
-            (
+            info_row(
                 (
                     "closed loop, two processes: controller late with: machine stall / "
                     "stall > 0.5 ms / GC / controller busy / waiting for a CPU / "
                     "frame rejected / after a miss / set out of step / sent late / "
                     "woken late / asleep"
                 ),
-                "-",
                 " / ".join(str(n) for n in why.values())  # in LATE_REASONS order
                 + f" ({tp.get('controller_late_with_a_stale_frame')} with a frame dropped stale)",
-                "-",
-                "-",
-                "-",
             )
         )
     sock = tp.get("miss_causes_with_the_frame_in_the_socket")
     if sock:
         rows.append(
-            (
+            info_row(
                 (
                     "closed loop, two processes: of those, the cycle ran with a frame it "
                     "lacked already in the controller's socket"
                 ),
-                "-",
                 (
                     f"{sock['no_sensor_frame']} / {sock['vehicle_stalled_mid_burst']} / "
                     f"{sock['controller_late']}"
                 ),
-                "-",
-                "-",
-                "-",
             )
         )
     rp = tp.get("receive_path")
     if rp:
         wake, hop = rp["wake_up_us"], rp["stamp_to_socket_us"]
         rows.append(
-            (
+            info_row(
                 (
                     "closed loop, two processes: controller's receive path: wake-up in recv "
                     "(socket to read) us p50 / p99; vehicle's stamp to socket us p50 / p99; "
                     "cycles with a set out of step; complete cycles run after their deadline"
                 ),
-                "-",
                 (
                     f"{cell(wake['p50'])} / {cell(wake['p99'])}; "
                     f"{cell(hop['p50'])} / {cell(hop['p99'])}; "
                     f"{rp['cycles_out_of_step']} of {rp['cycles_with_a_set']}; "
                     f"{rp['complete_cycles_after_the_deadline']}"
                 ),
-                "-",
-                "-",
-                "-",
             )
         )
     base = tp.get("stall_base_rate")
     if base:
         rows.append(
-            (
+            info_row(
                 "closed loop, two processes: share of all moments with a stall / > 0.5 ms before",
-                "-",
                 f"{base['machine_stall']:.1%} / {base['short_machine_stall']:.1%}",
-                "-",
-                "-",
-                "-",
             )
         )
     if g:
         d = g.get("duration_us") or {}
         rows.append(
-            (
+            info_row(
                 "closed loop, two processes: controller GC: collections (gen 0/1/2), us p99 / max",
-                "-",
                 (
                     f"{g['collections']} ({'/'.join(map(str, g['by_generation']))}), "
                     f"{cell(d.get('p99'))} / {cell(d.get('max'))}"
                 ),
-                "-",
-                "-",
-                "-",
             )
         )
     return rows
@@ -580,69 +510,54 @@ def _machine_rows(r: dict) -> list[Row]:
     tp, one = r["closed_loop_two_process"], r.get("closed_loop") or {}
     rows: list[Row] = []
     rows.append(
-        (
+        info_row(
             ("closed loop, two processes: vehicle overruns / max lag us (warm-up included)"),
-            "-",
             f"{tp['vehicle_overruns']} / {tp['vehicle_max_lag_us']:,.0f}",
             f"{one['vehicle_overruns']} / {one['vehicle_max_lag_us']:,.0f}" if one else "-",
-            "-",
-            "-",
         )
     )
     p = tp["processes"]
     rows.append(
-        (
+        info_row(
             (
                 "closed loop, two processes: CPU fraction / involuntary switches, "
                 "controller; vehicle"
             ),
-            "-",
             (
                 f"{p['controller']['cpu_fraction_of_window']} / "
                 f"{p['controller']['involuntary_switches']:,}; "
                 f"{p['vehicle']['cpu_fraction_of_window']} / "
                 f"{p['vehicle']['involuntary_switches']:,}"
             ),
-            "-",
-            "-",
-            "-",
         )
     )
     m = tp.get("machine", {})
     rows.append(
-        (
+        info_row(
             (
                 "closed loop, two processes: CPUs taken by others (incl. steal) / steal; "
                 "load average before, after"
             ),
-            "-",
             (
                 f"{m.get('others_cpus', '-')} / {m.get('steal_cpus', '-')}; "
                 f"{m.get('loadavg_before')}, {m.get('loadavg_after')}"
             ),
-            "-",
-            "-",
-            "-",
         )
     )
     st = tp.get("machine_stalls", {})
     per = st.get("per_cpu", {})
     rows.append(
-        (
+        info_row(
             (
                 f"closed loop, two processes: machine stalls (an idle probe thread woke "
                 f"> {st.get('stall_threshold_us', 0):,.0f} us late), per CPU; misses with one"
             ),
-            "-",
             "; ".join(
                 f"CPU {c}: {v['stalls']}, max {v['wake_late_us']['max']:,.0f} us"
                 for c, v in per.items()
             )
             + f"; {st.get('misses_with_a_stall')} "
             f"of {tp['deadline_misses']} misses",
-            "-",
-            "-",
-            "-",
         )
     )
     return rows
