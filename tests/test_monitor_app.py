@@ -27,7 +27,7 @@ def proto(sawyer_cfg):
 
 
 def log_app(path, proto, **kw) -> MonitorApp:
-    return MonitorApp(LogPlayer.from_file(path), lambda: MonitorModel(proto), **kw)
+    return MonitorApp(LogPlayer.from_file(path), lambda: MonitorModel(Setup(proto)), **kw)
 
 
 def text(app, selector) -> str:
@@ -119,7 +119,7 @@ def test_silent_bus_says_so_and_the_monitor_never_sends(proto):
     sent = []
     bus.send = lambda msg, timeout=None: sent.append(msg)
     source = BusListener(bus, f"virtual {channel}")
-    app = MonitorApp(source, lambda: MonitorModel(proto))
+    app = MonitorApp(source, lambda: MonitorModel(Setup(proto)))
 
     async def drive():
         async with app.run_test(size=SIZE) as pilot:
@@ -140,7 +140,7 @@ def test_silent_bus_says_so_and_the_monitor_never_sends(proto):
 def test_live_slip_beside_the_demo_on_the_virtual_bus(tmp_path, sawyer_cfg, proto):
     channel = f"monitor-live-{id(tmp_path)}"
     source = BusListener(can.Bus(interface="virtual", channel=channel), f"virtual {channel}")
-    app = MonitorApp(source, lambda: MonitorModel(proto))
+    app = MonitorApp(source, lambda: MonitorModel(Setup(proto)))
     log = tmp_path / "demo.log"
     done = threading.Event()
     seen_live = []

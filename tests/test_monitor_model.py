@@ -48,7 +48,7 @@ def reference(path, name):
 def test_wheels_show_the_recorded_slip_at_the_recorded_time(repo, demo, proto):
     slips = reference(repo / "tests" / "data" / DEMO_LOG, "CTRL_SLIP")
     drivers = reference(repo / "tests" / "data" / DEMO_LOG, "DRIVER_REQ")
-    model = MonitorModel(proto)
+    model = MonitorModel(Setup(proto))
     checked = 0
     for f in demo.frames:
         model.feed(f.t, f.can_id, f.data)
@@ -80,7 +80,7 @@ def test_wheels_show_the_recorded_slip_at_the_recorded_time(repo, demo, proto):
 
 def test_fault_log_names_the_faults_and_counts_the_errors(fault_log, proto):
     player = LogPlayer.from_file(fault_log)
-    model = MonitorModel(proto)
+    model = MonitorModel(Setup(proto))
     seen: set[str] = set()
     rl_faults: set[str] = set()
     for f in player.frames:
@@ -104,7 +104,7 @@ def test_fault_log_names_the_faults_and_counts_the_errors(fault_log, proto):
 
 
 def test_wheel_speed_from_load_positions_across_the_wrap(proto):
-    model = MonitorModel(proto)
+    model = MonitorModel(Setup(proto))
     mc = proto.wheel_messages[0]
     step, start = 3000, (1 << 20) - 10_000  # wraps past 2^20 after 4 frames
     for k in range(12):
@@ -133,7 +133,7 @@ def test_wheel_speed_from_load_positions_across_the_wrap(proto):
 
 
 def test_silent_controller_and_bus_load(proto):
-    model = MonitorModel(proto)
+    model = MonitorModel(Setup(proto))
     fig = model.figures(T0)
     assert fig.controller_silent_since == T0 and not fig.controller_ever_seen
     mc = proto.wheel_messages[0]
@@ -153,7 +153,7 @@ def test_silent_controller_and_bus_load(proto):
 
 
 def test_bad_frames_count_and_do_not_change_the_values(proto):
-    model = MonitorModel(proto)
+    model = MonitorModel(Setup(proto))
     sl = proto.wheels[0].slip.mc
     good = dict(proto.report_frames(0.0, 2, 0, 0, [0.1, 0.2, 0.3, 0.4], 0))[sl.frame_id]
     other = dict(proto.report_frames(0.0, 2, 0, 0, [0.5] * 4, 1))[sl.frame_id]
@@ -204,7 +204,7 @@ def test_lockstep_log_at_simulated_time_reads_its_real_rates(sawyer_cfg, proto, 
     log = tmp_path / "lockstep.log"
     run_lockstep_loop(Setup(load_protocol(cfg)), log_path=log)  # a protocol of its own config
     player = LogPlayer.from_file(log)
-    model = MonitorModel(proto)
+    model = MonitorModel(Setup(proto))
     for f in player.play_to(1.1):  # the last second before the controller's stop
         model.feed(f.t, f.can_id, f.data)
     fig = model.figures(player.position)
@@ -230,7 +230,7 @@ def test_status_target_source_and_peak_when_bound(sawyer_cfg, proto, tmp_path):
     targets = reference(log, "CTRL_TARGET")
     peaks = reference(log, "CTRL_PEAK")
     player = LogPlayer.from_file(log)
-    model = MonitorModel(proto)
+    model = MonitorModel(Setup(proto))
     seen = set()
     for f in player.play_to(0.6):
         model.feed(f.t, f.can_id, f.data)

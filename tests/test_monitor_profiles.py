@@ -91,7 +91,7 @@ def test_rear_wheel_drive_shows_its_wheels(short_cfg, tmp_path, capsys):
     proto = load_protocol(short_cfg, vehicle=vehicle)
     log = tmp_path / "rwd.log"
     res = run_lockstep_loop(Setup(proto), log_path=log)
-    player, model = LogPlayer.from_file(log), MonitorModel(proto)
+    player, model = LogPlayer.from_file(log), MonitorModel(Setup(proto))
     for f in player.play_to(0.2):  # mid-run: the controller holds RL's slip
         model.feed(f.t, f.can_id, f.data)
     mid = model.figures(player.position).wheels
@@ -99,7 +99,7 @@ def test_rear_wheel_drive_shows_its_wheels(short_cfg, tmp_path, capsys):
     assert mid[2].torque_cmd_nm == pytest.approx(res.trajectory.torque[k - 1, 2], abs=0.2)
     slip = [v for t, v in reference(log, "CTRL_SLIP") if t <= player.position][-1]
     assert mid[2].torque_cmd_nm > 10.0 and mid[2].slip == pytest.approx(slip["SLIP_RL"])
-    model = _feed(MonitorModel(proto), log)
+    model = _feed(MonitorModel(Setup(proto)), log)
     fig = model.figures()
     fl, _, rl, _ = fig.wheels
     assert (fl.driven, fl.commanded, fl.torque_cmd_nm, fl.driver_torque_nm) == (
@@ -149,7 +149,7 @@ def test_observe_only_profile_estimates_here_as_replay_does(repo, sawyer_cfg, tm
     vehicle = _observe_only(tmp_path)
     demo = repo / "tests" / "data" / DEMO_LOG
     proto = load_protocol(sawyer_cfg, vehicle=vehicle)
-    model = _feed(MonitorModel(proto), demo)
+    model = _feed(MonitorModel(Setup(proto)), demo)
     fig = model.figures()
     assert not fig.controller_outputs and fig.controller_silent_since is None
     assert fig.mode is fig.state is fig.slip_control_enabled is None and fig.faults == ()
@@ -211,7 +211,7 @@ def test_observe_only_on_the_real_rav4_log(repo, sawyer_cfg, tmp_path, capsys):
     cfg = with_overrides(sawyer_cfg, {"service.accel_max_mps2": 15.0})
     proto = load_protocol(cfg, vehicle=vehicle)
     player = LogPlayer.from_file(RAV4_LOG)
-    model = MonitorModel(proto)
+    model = MonitorModel(Setup(proto))
     for f in player.play_to(5.0):
         model.feed(f.t, f.can_id, f.data)
     fig = model.figures(player.position)

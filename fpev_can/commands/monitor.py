@@ -207,7 +207,7 @@ def run(args: argparse.Namespace) -> int:
 
         die_with_parent(args.parent_pid)
     setup = load_setup(args.config, vehicle=args.vehicle, dbc=args.dbc)
-    cfg, proto = setup.cfg, setup.protocol
+    cfg = setup.cfg
     if args.web:
         if args.log is not None:
             LogPlayer.from_file(args.log)  # a bad log fails here, not in the browser
@@ -227,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
         # the bitrate the load is measured against: given, else the config's, else the
         # one dbc-report assumes (classic CAN's 1 Mbit/s)
         return MonitorModel(
-            proto,
+            setup,
             int(bitrate or cfg.bus.bitrate or DEFAULT_BITRATE),
             data_bitrate=data_bitrate or cfg.bus.data_bitrate,
         )

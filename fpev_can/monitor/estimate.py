@@ -19,7 +19,6 @@ import numpy as np
 from fpev_can.logio.frames import Frames
 from fpev_can.nodes.setup import Setup
 from fpev_can.replay.engine import LogReplay
-from fpev_can.vehicles.protocol import Protocol
 
 #: Cycles between two points of the slip history (1 kHz cycles: 100 points a second).
 HISTORY_STRIDE = 10
@@ -55,12 +54,9 @@ class _Latest:
 class LiveEstimate:
     """The replay's estimator on live frames: :meth:`feed` frames, read the latest cycle."""
 
-    def __init__(self, proto: Protocol, history_s: float = 3.0) -> None:
-        self.proto = proto
-        self.sink = _Latest(proto.n, history_s)
-        self.replay = LogReplay(
-            Setup(proto), mode="estimate", sinks=[self.sink], flush_cycles=1 << 10
-        )
+    def __init__(self, setup: Setup, history_s: float = 3.0) -> None:
+        self.sink = _Latest(setup.protocol.n, history_s)
+        self.replay = LogReplay(setup, mode="estimate", sinks=[self.sink], flush_cycles=1 << 10)
 
     def feed(
         self,

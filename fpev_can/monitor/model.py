@@ -38,6 +38,7 @@ from fpev_can.config import SLIP_TARGET_MAX
 from fpev_can.monitor.estimate import LiveEstimate
 from fpev_can.monitor.figures import TARGET_SOURCES, Figures, MessageFigures, WheelFigures
 from fpev_can.nodes.events import MODE_NAMES
+from fpev_can.nodes.setup import Setup
 from fpev_can.safety import fault_names
 from fpev_can.vehicles.bound import Bound, period_cycles
 from fpev_can.vehicles.integrity import FrameGuard
@@ -157,7 +158,7 @@ class _WheelSpeed:
 
 
 class MonitorModel:
-    """Frames in, :class:`Figures` out, for the wheels and messages of ``protocol``.
+    """Frames in, :class:`Figures` out, for the wheels and messages of ``setup``'s protocol.
 
     Every value the profile binds lands in one table keyed by what it is (``("slip", i)``,
     ``("torque", i)``, ``"state"``, ...) in the service's SI units, from the latest frame
@@ -166,13 +167,13 @@ class MonitorModel:
 
     def __init__(
         self,
-        protocol: Protocol,
+        setup: Setup,
         bitrate: int = 1_000_000,
         history_s: float = 3.0,
         data_bitrate: int | None = None,
         estimate: bool | None = None,
     ) -> None:
-        p = self.protocol = protocol
+        p = self.protocol = setup.protocol
         self.bitrate, self.data_bitrate = bitrate, data_bitrate
         self.history_s = history_s
         self.wheel_names = tuple(p.wheel_names)
@@ -181,7 +182,7 @@ class MonitorModel:
         self.speed_unit = _speed_unit(p)
         #: The estimator run here: by default when the profile has no slip outputs.
         self.estimate = (
-            LiveEstimate(p, history_s)
+            LiveEstimate(setup, history_s)
             if (all(w.slip is None for w in p.wheels) if estimate is None else estimate)
             else None
         )
