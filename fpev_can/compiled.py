@@ -53,7 +53,7 @@ SOURCES = (
     "fpev_can/nodes/station_io.py",
     "fpev_can/nodes/station_checks.py",
     "fpev_can/vehicles/protocol.py",
-    "fpev_can/nodes/vehicle_frames.py",
+    "fpev_can/vehicles/vehicle_frames.py",
     "fpev_can/vehicles/bound.py",
     "fpev_can/vehicles/integrity.py",
     "fpev_can/replay/engine.py",

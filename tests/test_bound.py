@@ -12,7 +12,6 @@ from fpev_can.core import WheelSetup
 from fpev_can.errors import DbcError
 from fpev_can.nodes.setup import load_protocol
 from fpev_can.nodes.station import core_wheels
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.vehicles.bound import (
     BoundInputs,
     BoundOutputs,
@@ -22,6 +21,7 @@ from fpev_can.vehicles.bound import (
 )
 from fpev_can.vehicles.profile import load_profile
 from fpev_can.vehicles.protocol import Protocol
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 from test_layout import imported_modules
 
 REPO = Path(__file__).resolve().parents[1]

@@ -24,7 +24,6 @@ from fpev_can.errors import DbcError
 from fpev_can.logio import read_log
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.sim.lockstep import run_lockstep_loop
 from fpev_can.studies.braking.stops import (
     run_stop,
@@ -34,6 +33,7 @@ from fpev_can.studies.braking.stops import (
 )
 from fpev_can.vehicles.profile import WHEEL_STATUS_OUTPUTS, load_profile, profile_from_dict
 from fpev_can.vehicles.protocol import Protocol
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 
 DBC = cantools.database.load_file(str(PACKAGE_DATA / "fpev4.dbc"))
 

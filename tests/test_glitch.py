@@ -15,9 +15,9 @@ from fpev_can.config import load_config
 from fpev_can.estimation.plausibility import GATE_LOAD, GATE_MOTOR, GATE_OK, WheelSampleGate
 from fpev_can.logio.reader import read_log
 from fpev_can.nodes.setup import Setup, load_protocol
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import LOAD_ENC, SENSOR_IMPLAUSIBLE
 from fpev_can.sim.lockstep import run_lockstep_loop
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 
 ROOT = Path(__file__).resolve().parents[1]
 GLITCH_CYCLE = 800

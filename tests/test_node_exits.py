@@ -17,8 +17,8 @@ from fpev_can.nodes.controller import IDLE_EVERY_S, ControllerNode
 from fpev_can.nodes.events import ServiceReport
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import WHEEL_LOST
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 from vehicle_side import torque_command
 
 RAV4 = Path(__file__).resolve().parents[1] / "configs" / "vehicles" / "rav4_2018.yaml"

@@ -19,10 +19,10 @@ from fpev_can.canbus.codec import Codec
 from fpev_can.canbus.tx_check import bit_positions
 from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.station import ControllerStation
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import output_rule_violation
 from fpev_can.vehicles.profile import DEFAULT_PROFILE, profile_from_dict
 from fpev_can.vehicles.protocol import Protocol
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 
 WHEELS = ("FL", "FR", "RL", "RR")
 #: Grids on which 500 Nm lies exactly (a grid rounding above the limit is refused).

@@ -17,11 +17,11 @@ from fpev_can.errors import ConfigError, DbcError
 from fpev_can.estimation.speed_source import SpeedSampleEstimator
 from fpev_can.logio.reader import read_log
 from fpev_can.nodes.setup import Setup, load_protocol
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import SENSOR_IMPLAUSIBLE
 from fpev_can.sim.lockstep import run_lockstep_loop
 from fpev_can.vehicles.integrity import CHECKERS, FrameGuard, toyota_checksum
 from fpev_can.vehicles.profile import DEFAULT_PROFILE, load_profile
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 
 DATA = Path(__file__).parent / "data"
 RENAMED = DATA / "fpev4_renamed.yaml"

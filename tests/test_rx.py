@@ -9,8 +9,8 @@ from fpev_can.canbus.e2e import COUNTER_MODULO
 from fpev_can.config import SLIP_TARGET_MAX
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import COUNTER_ERROR, CRC_ERROR, DLC_ERROR, RANGE_ERROR
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 
 
 @pytest.fixture(scope="module")

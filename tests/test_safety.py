@@ -28,7 +28,6 @@ from fpev_can.nodes.controller import ControllerNode
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import (
     ACCEL_LOST,
     BUS_ERROR,
@@ -47,6 +46,7 @@ from fpev_can.safety import (
     fault_names,
     output_rule_violation,
 )
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 from vehicle_side import torque_command
 
 FL, FR, RL, RR = range(4)

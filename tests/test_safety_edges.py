@@ -10,8 +10,8 @@ import pytest
 from fpev_can.canbus.rx import RX_COUNTER, RangeCheck, RxCheck
 from fpev_can.canbus.tx_check import SignalBits, TorqueMessageCheck, TorqueOutputCheck
 from fpev_can.estimation.plausibility import GATE_LOAD, GATE_MOTOR, GATE_OK, WheelSampleGate
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import EncoderCheck, FaultMonitor
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 
 
 @pytest.fixture(scope="module")

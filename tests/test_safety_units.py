@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 
 from fpev_can.canbus.tx_check import SAFE_STOP_MODE, SignalBits, bit_positions, torque_window
 from fpev_can.control.limits import TorqueLimiter
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import (
     FAULT_NAMES,
     EncoderCheck,
@@ -21,6 +20,7 @@ from fpev_can.safety import (
     fault_names,
     output_rule_violation,
 )
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 
 RAD_L, RAD_M = math.tau / 2**20, math.tau / (2**16 * 7)
 

@@ -18,8 +18,8 @@ from fpev_can.nodes.controller import ControllerNode
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import STALL
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 from vehicle_side import torque_command
 
 

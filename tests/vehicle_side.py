@@ -1,10 +1,10 @@
-"""Test helpers on the vehicle's side of a protocol (fpev_can.nodes.vehicle_frames)."""
+"""Test helpers on the vehicle's side of a protocol (fpev_can.vehicles.vehicle_frames)."""
 
 from __future__ import annotations
 
 from fpev_can.canbus.codec import Value
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.vehicles.protocol import Protocol
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 
 
 def torque_command(p: Protocol, data: bytes) -> tuple[list[float], Value, int | None] | None:

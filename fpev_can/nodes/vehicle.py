@@ -24,11 +24,11 @@ from fpev_can.control.slip_target import NO_SLIP_TARGET
 from fpev_can.errors import DbcError
 from fpev_can.nodes.realtime import RateKeeper
 from fpev_can.nodes.setup import Setup
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.physics.vehicle import VehiclePlant
 from fpev_can.sim.scenario import DriverProfile
 from fpev_can.vehicles.bound import period_cycles
 from fpev_can.vehicles.integrity import COUNTER_WRAP
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 
 log = logging.getLogger("fpev_can.vehicle")
 Frame = tuple[int, bytes]

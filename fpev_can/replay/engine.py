@@ -58,12 +58,12 @@ from fpev_can.nodes.controller import LOCKSTEP_EPOCH_S, ages_at, stall_gap_s
 from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.station_io import Frame
-from fpev_can.nodes.vehicle_frames import TorqueReading, VehicleFrames
 from fpev_can.replay.kinds import FrameSelect
 from fpev_can.replay.reference import ReferenceSpeed
 from fpev_can.replay.shadow import ShadowCompare
 from fpev_can.safety import FAULT_BITS, FAULT_NAMES
 from fpev_can.vehicles.protocol import Protocol
+from fpev_can.vehicles.vehicle_frames import TorqueReading, VehicleFrames
 
 
 class CycleSink(TypingProtocol):

@@ -51,9 +51,9 @@ from fpev_can.canbus.e2e import e2e_crc
 from fpev_can.core import MODE_SAFE_STOP
 from fpev_can.nodes.setup import Setup, load_setup
 from fpev_can.nodes.station import ControllerStation
-from fpev_can.nodes.vehicle_frames import VehicleFrames
 from fpev_can.safety import SENSOR_IMPLAUSIBLE, output_rule_violation
 from fpev_can.vehicles.protocol import Protocol
+from fpev_can.vehicles.vehicle_frames import VehicleFrames
 
 TWO_PI = 2.0 * math.pi
 
