@@ -77,8 +77,6 @@ class CycleBuffer:
     one row of raw doubles (one ``struct`` call per cycle; taken by one copy, with no
     Python float per value to keep, convert or free), its mode and fault word in lists."""
 
-    FIELDS = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode", "faults")
-
     def __init__(self, n: int, reference: bool = False) -> None:
         self.n = n
         self.reference = reference  # the blocks carry speed_ref (the profile binds one)
