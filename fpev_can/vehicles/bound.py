@@ -195,6 +195,8 @@ class BoundVehicle:
     #: Control cycles between two frames of each message received or sent
     #: (:func:`period_cycles`; every cycle where neither the profile nor the DBC says).
     periods: dict[int, int]
+    #: Every binding resolved, by its profile key.
+    bound: dict[str, Bound]
 
 
 def binding_error(profile_source: str, dbc_source: str, key: str, msg: str) -> DbcError:
@@ -212,6 +214,8 @@ class _Binder:
         self.codec, self.profile, self.cfg = codec, profile, cfg
         self.profile_source, self.dbc = profile_source, dbc
         self.guards: dict[str, FrameGuard] = {}
+        #: Every binding resolved so far, by its profile key.
+        self.bound: dict[str, Bound] = {}
 
     def fail(self, key: str, msg: str) -> NoReturn:
         raise binding_error(self.profile_source, self.dbc, key, msg)
@@ -228,6 +232,7 @@ class _Binder:
                 self.guards[mc.name] = FrameGuard(mc, spec.checker, spec.checksum, spec.counter)
             except DbcError as guard_error:  # (a name of its own: mypyc types each name once)
                 self.fail(spec_key, str(guard_error))
+        self.bound[key] = bound
         return bound
 
     def optional(self, key: str, b: Binding | None, quantity: str) -> Bound | None:
@@ -333,7 +338,7 @@ def bind_vehicle(
     ts = cfg.estimator.sample_time_s
     tx = (*outputs.torque_messages, *outputs.friction_messages, *outputs.report_messages)
     periods = {mc.frame_id: period_cycles(profile, ts, mc) or 1 for mc in (*rx, *tx)}
-    return BoundVehicle(wheels, inputs, outputs, bd.guards, rx, periods)
+    return BoundVehicle(wheels, inputs, outputs, bd.guards, rx, periods, bd.bound)
 
 
 def _messages(bound: list[Bound | None] | list[Bound]) -> tuple[MessageCodec, ...]:

@@ -34,6 +34,7 @@ from fpev_can.canbus.tx_check import (
 )
 from fpev_can.config import Config
 from fpev_can.vehicles.bound import (
+    CAR_STATUS_OUTPUTS,
     Bound,
     Frame,
     TxMessage,
@@ -50,38 +51,50 @@ from fpev_can.vehicles.profile import (
 )
 
 
-def _bound_messages(p: VehicleProfile, wheels: tuple[str, ...]) -> list[str]:
-    """The DBC messages the profile binds for ``wheels``, inputs and outputs, in order."""
+def _bindings(p: VehicleProfile, wheels: tuple[str, ...]) -> list[tuple[str, Binding]]:
+    """The profile's bindings for ``wheels`` (the ones in use), each with its profile key,
+    in the order the start-up checks take them: the wheels' sources, the car's inputs, the
+    outputs, the braking inputs, then the friction and per-wheel status outputs. The
+    per-wheel outputs come for every wheel of the profile, so that the DBC checks see
+    their messages; the ones of wheels not in use are never bound."""
     ins, outs = p.inputs, p.outputs
-    bindings: list[Binding | None] = []
-    for w in wheels:
-        src = ins.wheels.get(w)
-        if src is not None:
-            bindings += [src.position, src.motor_position, src.speed]
-    bindings += [
-        ins.accel_x,
-        ins.accel_y,
-        ins.yaw_rate,
-        ins.driver_torque,
-        ins.slip_target,
-        ins.enable,
-        ins.reference_speed,
-        ins.brake_torque,
-        ins.brake_decel,
-        ins.brake_slip_target,
-        ins.regen_limit,
-        *outs.torque.values(),
-        *outs.mode,
-        outs.speed_estimate,
-        outs.state,
-        outs.faults,
-        outs.faults_ext,
-        outs.deadline_misses,
-        *outs.slip.values(),
-        *outs.friction.values(),
-        *(b for name in WHEEL_STATUS_OUTPUTS for b in getattr(outs, name).values()),
+    sources = [(w, ins.wheels[w]) for w in wheels if w in ins.wheels]
+    found: list[tuple[str, Binding | None]] = [
+        *(
+            (f"inputs.wheels.{w}.{name}", getattr(src, name))
+            for name in _WHEEL_SOURCES
+            for w, src in sources
+        ),
+        *((f"inputs.{name}", getattr(ins, name)) for name in _CAR_INPUTS),
+        *_per_wheel(p, "torque"),
+        *((f"outputs.mode[{i}]", b) for i, b in enumerate(outs.mode)),
+        *((f"outputs.{name}", getattr(outs, name)) for name in CAR_STATUS_OUTPUTS),
+        *_per_wheel(p, "slip"),
+        *((f"inputs.{name}", getattr(ins, name)) for name in _BRAKE_INPUTS),
+        *_per_wheel(p, "friction"),
+        *(kb for name in WHEEL_STATUS_OUTPUTS for kb in _per_wheel(p, name)),
     ]
-    return list(dict.fromkeys(b.message for b in bindings if b is not None))
+    return [(key, b) for key, b in found if b is not None]
+
+
+#: The kinds of a wheel's source, and the car's inputs, in :func:`_bindings`' order.
+_WHEEL_SOURCES = ("position", "motor_position", "speed")
+_CAR_INPUTS = (
+    "accel_x",
+    "accel_y",
+    "yaw_rate",
+    "driver_torque",
+    "slip_target",
+    "enable",
+    "reference_speed",
+)
+_BRAKE_INPUTS = ("brake_torque", "brake_decel", "brake_slip_target", "regen_limit")
+
+
+def _per_wheel(p: VehicleProfile, output: str) -> list[tuple[str, Binding | None]]:
+    """A per-wheel output's bindings, in the profile's wheel order."""
+    bindings: dict[str, Binding] = getattr(p.outputs, output)
+    return [(f"outputs.{output}.{w}", bindings[w]) for w in p.wheels if w in bindings]
 
 
 class Protocol:
@@ -113,7 +126,8 @@ class Protocol:
         self.wheel_names = p.wheels[:n]
         if not any(w in p.driven for w in self.wheel_names):
             self.fail("driven", f"none of the wheels in use ({list(self.wheel_names)}) is driven")
-        check_frames(codec, _bound_messages(p, self.wheel_names), source)
+        bindings = _bindings(p, self.wheel_names)
+        check_frames(codec, dict.fromkeys(b.message for _, b in bindings), source)
         for name in p.messages:
             if name not in self.codec:
                 self.fail(f"messages.{name}", f"missing message {name}")
@@ -124,6 +138,8 @@ class Protocol:
         self.inputs, self.outputs = bound.inputs, bound.outputs
         #: Each bound message's guard, by message name.
         self.guards = bound.guards
+        #: Every binding resolved, in :func:`_bindings`' order.
+        self.bound = [bound.bound[key] for key, _ in bindings if key in bound.bound]
         #: Control cycles between two frames of each message received or sent
         #: (:func:`~fpev_can.vehicles.bound.period_cycles`, else every cycle).
         self.periods = bound.periods
@@ -479,32 +495,6 @@ STEPS_NEAR_ZERO = 8
 RANGE_POINTS = 41
 
 
-def _bound(p: Protocol) -> list[Bound]:
-    """Every binding the protocol resolved, inputs and outputs."""
-    wheels = p.wheels
-    found: list[Bound | None] = [
-        *(w.position for w in wheels),
-        *(w.motor_position for w in wheels),
-        *(w.speed for w in wheels),
-        *p.inputs.accel_signals,
-        p.inputs.driver_torque,
-        p.inputs.slip_target,
-        p.inputs.enable,
-        p.inputs.reference_speed,
-        *(w.torque for w in wheels),
-        *p.outputs.mode,
-        *p.outputs.status.values(),
-        *(w.slip for w in wheels),
-        p.inputs.brake_torque,
-        p.inputs.brake_decel,
-        p.inputs.brake_slip_target,
-        p.inputs.regen_limit,
-        *(w.friction for w in wheels),
-        *(w.status.get(name) for name in WHEEL_STATUS_OUTPUTS for w in wheels),
-    ]
-    return [b for b in found if b is not None]
-
-
 def output_check(p: Protocol) -> TorqueOutputCheck:
     """The run-time output check of the protocol's torque messages: a reader per bound
     torque signal (with the binding's factor to Nm) and per mode signal."""
@@ -580,10 +570,9 @@ def check_encoding(p: Protocol, cfg: Config) -> None:
       * a target source (fixed, adaptive, requested) that does not come back exactly, or a
         target in use (either sign) more than half a step off.
     """
-    bound = _bound(p)
-    _check_limits(p, bound)
+    _check_limits(p, p.bound)
     _check_placement(p)
-    _check_overlaps(p, bound)
+    _check_overlaps(p, p.bound)
     _check_torque_round_trip(p, cfg.controller.torque_max_nm)
     _check_status_round_trip(p)
     _check_target_round_trip(p)
