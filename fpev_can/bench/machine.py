@@ -141,23 +141,16 @@ def source_state() -> dict[str, Any]:
     """The git commit of the package and which of its files differ from it (the figures
     belong to the working tree, not necessarily to the commit)."""
     root = Path(__file__).resolve().parents[2]
+
+    def git(*args: str) -> str:
+        run = subprocess.run(
+            ["git", *args], cwd=root, check=False, capture_output=True, text=True, timeout=5
+        )
+        return run.stdout
+
     try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            cwd=root,
-            check=False,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        ).stdout.strip()
-        status = subprocess.run(
-            ["git", "status", "--porcelain", "--", "fpev_can"],
-            cwd=root,
-            check=False,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        ).stdout
+        commit = git("rev-parse", "--short", "HEAD").strip()
+        status = git("status", "--porcelain", "--", "fpev_can")
     except (OSError, subprocess.SubprocessError):
         return {}
     return {
