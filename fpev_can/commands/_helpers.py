@@ -23,12 +23,7 @@ def add_bus_arguments(p: argparse.ArgumentParser) -> None:
     can.cli.add_bus_arguments(p)
     # not given: None (python-can's defaults are SUPPRESS, which leaves no attribute)
     p.set_defaults(**dict.fromkeys(BUS_OPTIONS))
-    p.add_argument(
-        "--dbc",
-        type=Path,
-        default=None,
-        help="DBC file (default: the vehicle profile's, else packaged fpev4.dbc)",
-    )
+    add_dbc_argument(p)
     add_vehicle_argument(p)
 
 
@@ -90,6 +85,16 @@ def add_config_argument(p: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         help="configuration YAML (default: the embedded fpev4_sawyer.yaml)",
+    )
+
+
+def add_dbc_argument(p: argparse.ArgumentParser) -> None:
+    """``--dbc FILE``: the DBC the vehicle profile is bound onto, instead of its own."""
+    p.add_argument(
+        "--dbc",
+        type=Path,
+        default=None,
+        help="DBC file (default: the vehicle profile's, else packaged fpev4.dbc)",
     )
 
 

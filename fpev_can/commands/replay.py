@@ -20,7 +20,11 @@ import logging
 import sys
 from pathlib import Path
 
-from fpev_can.commands._helpers import add_config_argument
+from fpev_can.commands._helpers import (
+    add_config_argument,
+    add_dbc_argument,
+    add_vehicle_argument,
+)
 
 NAME = "replay"
 HELP = "replay CAN logs offline: estimation, resolution emulation, process replay, fleets"
@@ -36,8 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "or glob patterns; more than one log replays a fleet",
     )
     add_config_argument(p)
-    p.add_argument("--dbc", type=Path, default=None, help="DBC (default: packaged fpev4.dbc)")
-    p.add_argument("--vehicle", type=Path, default=None, help="vehicle profile (default: FPEV4)")
+    add_dbc_argument(p)
+    add_vehicle_argument(p)
     p.add_argument(
         "--mode",
         choices=("estimate", "shadow"),

@@ -18,7 +18,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from fpev_can.commands._helpers import add_config_argument, add_vehicle_argument
+from fpev_can.commands._helpers import (
+    add_config_argument,
+    add_dbc_argument,
+    add_vehicle_argument,
+)
 
 if TYPE_CHECKING:
     from fpev_can.config import Config
@@ -38,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     add_config_argument(check)
     add_vehicle_argument(check)
-    check.add_argument("--dbc", type=Path, default=None, help="DBC (default: the profile's)")
+    add_dbc_argument(check)
     check.add_argument(
         "log",
         nargs="?",
