@@ -23,7 +23,7 @@ from fpev_can.config import Config
 from fpev_can.dataclass_build import build_dataclass
 from fpev_can.errors import ConfigError, DbcError, FpevError
 from fpev_can.nodes.setup import dbc_choice
-from fpev_can.vehicles.bound import BindingError, resolve_binding
+from fpev_can.vehicles.bound import BindingError, profile_bindings, resolve_binding
 from fpev_can.vehicles.integrity import FrameGuard
 from fpev_can.vehicles.profile import (
     DEFAULT_PROFILE,
@@ -127,44 +127,10 @@ def _profile_pieces(data: dict[str, Any]) -> list[tuple[str, type, Any]]:
     return pieces
 
 
-def _bindings(p: VehicleProfile, wheels: tuple[str, ...]) -> list[tuple[str, Binding, str]]:
-    """(key, binding, quantity) of every binding of the profile, as Protocol binds them."""
-    ins, outs = p.inputs, p.outputs
-    out: list[tuple[str, Binding, str]] = []
-    for w in wheels:
-        src = ins.wheels.get(w)
-        if src is None:
-            continue
-        for name, q in (("position", "position"), ("motor_position", "position")):
-            if getattr(src, name) is not None:
-                out.append((f"inputs.wheels.{w}.{name}", getattr(src, name), q))
-        if src.speed is not None:
-            out.append((f"inputs.wheels.{w}.speed", src.speed, "wheel_speed"))
-    for name, q in (
-        ("accel_x", "acceleration"),
-        ("accel_y", "acceleration"),
-        ("yaw_rate", "yaw_rate"),
-        ("driver_torque", "torque"),
-        ("slip_target", "ratio"),
-        ("enable", "count"),
-        ("reference_speed", "speed"),
-    ):
-        if getattr(ins, name) is not None:
-            out.append((f"inputs.{name}", getattr(ins, name), q))
-    out += [(f"outputs.torque.{w}", b, "torque") for w, b in outs.torque.items()]
-    out += [(f"outputs.mode[{i}]", b, "count") for i, b in enumerate(outs.mode)]
-    for name in ("speed_estimate", "state", "faults", "faults_ext", "deadline_misses"):
-        b = getattr(outs, name)
-        if b is not None:
-            out.append((f"outputs.{name}", b, "speed" if name == "speed_estimate" else "count"))
-    out += [(f"outputs.slip.{w}", b, "ratio") for w, b in outs.slip.items()]
-    return out
-
-
 def _binding_findings(codec: Codec, cfg: Config, profile: VehicleProfile) -> list[Finding]:
     found: list[Finding] = []
     guarded: set[str] = set()
-    for key, b, quantity in _bindings(profile, profile.wheels[: cfg.vehicle.wheels]):
+    for key, b, quantity in profile_bindings(profile, profile.wheels[: cfg.vehicle.wheels]):
         try:
             bound = resolve_binding(codec, key, b, quantity, cfg.vehicle.tire_radius_m)
         except BindingError as exc:

@@ -247,6 +247,74 @@ _WHEEL_STATUS_QUANTITIES = dict(
 CAR_STATUS_OUTPUTS = ("speed_estimate", "state", "faults", "faults_ext", "deadline_misses")
 
 
+#: The car's inputs besides the wheels' and the braking ones, each with its quantity.
+_CAR_INPUTS = (
+    ("accel_x", "acceleration"),
+    ("accel_y", "acceleration"),
+    ("yaw_rate", "yaw_rate"),
+    ("driver_torque", "torque"),
+    ("slip_target", "ratio"),
+    ("enable", "count"),
+    ("reference_speed", "speed"),
+)
+_BRAKE_INPUTS = (
+    ("brake_torque", "torque"),
+    ("brake_decel", "acceleration"),
+    ("brake_slip_target", "ratio"),
+    ("regen_limit", "torque"),
+)
+_WHEEL_SOURCES = (
+    ("position", "position"),
+    ("motor_position", "position"),
+    ("speed", "wheel_speed"),
+)
+
+
+def profile_bindings(
+    profile: VehicleProfile, wheels: tuple[str, ...]
+) -> list[tuple[str, Binding, str]]:
+    """(profile key, binding, quantity) of each binding of ``profile`` for ``wheels`` (the
+    ones in use), in the order the start-up checks take them: the wheels' sources, the
+    car's inputs, the torque, mode, status and slip outputs, the braking inputs, then the
+    friction and per-wheel status outputs. A per-wheel output comes for every wheel of the
+    profile, so that the DBC's checks and ``vehicle check`` see it; :func:`bind_vehicle`
+    binds the ones of the wheels in use."""
+    ins, outs = profile.inputs, profile.outputs
+
+    def per_wheel(output: str, quantity: str) -> list[tuple[str, Binding | None, str]]:
+        bindings: dict[str, Binding] = getattr(outs, output)
+        return [
+            (f"outputs.{output}.{w}", bindings[w], quantity)
+            for w in profile.wheels
+            if w in bindings
+        ]
+
+    sources = [(w, ins.wheels[w]) for w in wheels if w in ins.wheels]
+    found: list[tuple[str, Binding | None, str]] = [
+        *(
+            (f"inputs.wheels.{w}.{name}", getattr(src, name), q)
+            for name, q in _WHEEL_SOURCES
+            for w, src in sources
+        ),
+        *((f"inputs.{name}", getattr(ins, name), q) for name, q in _CAR_INPUTS),
+        *per_wheel("torque", "torque"),
+        *((f"outputs.mode[{i}]", b, "count") for i, b in enumerate(outs.mode)),
+        *(
+            (
+                f"outputs.{name}",
+                getattr(outs, name),
+                "speed" if name == "speed_estimate" else "count",
+            )
+            for name in CAR_STATUS_OUTPUTS
+        ),
+        *per_wheel("slip", "ratio"),
+        *((f"inputs.{name}", getattr(ins, name), q) for name, q in _BRAKE_INPUTS),
+        *per_wheel("friction", "torque"),
+        *(kbq for name, q in _WHEEL_STATUS_QUANTITIES.items() for kbq in per_wheel(name, q)),
+    ]
+    return [(key, b, q) for key, b, q in found if b is not None]
+
+
 def bind_vehicle(
     codec: Codec, profile: VehicleProfile, cfg: Config, profile_source: str, dbc_source: str
 ) -> BoundVehicle:

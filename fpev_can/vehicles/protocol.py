@@ -34,67 +34,20 @@ from fpev_can.canbus.tx_check import (
 )
 from fpev_can.config import Config
 from fpev_can.vehicles.bound import (
-    CAR_STATUS_OUTPUTS,
     Bound,
     Frame,
     TxMessage,
     bind_vehicle,
     binding_error,
     period_cycles,
+    profile_bindings,
 )
 from fpev_can.vehicles.dbc_checks import check_frames
 from fpev_can.vehicles.profile import (
     WHEEL_STATUS_OUTPUTS,
-    Binding,
     VehicleProfile,
     load_profile,
 )
-
-
-def _bindings(p: VehicleProfile, wheels: tuple[str, ...]) -> list[tuple[str, Binding]]:
-    """The profile's bindings for ``wheels`` (the ones in use), each with its profile key,
-    in the order the start-up checks take them: the wheels' sources, the car's inputs, the
-    outputs, the braking inputs, then the friction and per-wheel status outputs. The
-    per-wheel outputs come for every wheel of the profile, so that the DBC checks see
-    their messages; the ones of wheels not in use are never bound."""
-    ins, outs = p.inputs, p.outputs
-    sources = [(w, ins.wheels[w]) for w in wheels if w in ins.wheels]
-    found: list[tuple[str, Binding | None]] = [
-        *(
-            (f"inputs.wheels.{w}.{name}", getattr(src, name))
-            for name in _WHEEL_SOURCES
-            for w, src in sources
-        ),
-        *((f"inputs.{name}", getattr(ins, name)) for name in _CAR_INPUTS),
-        *_per_wheel(p, "torque"),
-        *((f"outputs.mode[{i}]", b) for i, b in enumerate(outs.mode)),
-        *((f"outputs.{name}", getattr(outs, name)) for name in CAR_STATUS_OUTPUTS),
-        *_per_wheel(p, "slip"),
-        *((f"inputs.{name}", getattr(ins, name)) for name in _BRAKE_INPUTS),
-        *_per_wheel(p, "friction"),
-        *(kb for name in WHEEL_STATUS_OUTPUTS for kb in _per_wheel(p, name)),
-    ]
-    return [(key, b) for key, b in found if b is not None]
-
-
-#: The kinds of a wheel's source, and the car's inputs, in :func:`_bindings`' order.
-_WHEEL_SOURCES = ("position", "motor_position", "speed")
-_CAR_INPUTS = (
-    "accel_x",
-    "accel_y",
-    "yaw_rate",
-    "driver_torque",
-    "slip_target",
-    "enable",
-    "reference_speed",
-)
-_BRAKE_INPUTS = ("brake_torque", "brake_decel", "brake_slip_target", "regen_limit")
-
-
-def _per_wheel(p: VehicleProfile, output: str) -> list[tuple[str, Binding | None]]:
-    """A per-wheel output's bindings, in the profile's wheel order."""
-    bindings: dict[str, Binding] = getattr(p.outputs, output)
-    return [(f"outputs.{output}.{w}", bindings[w]) for w in p.wheels if w in bindings]
 
 
 class Protocol:
@@ -126,8 +79,8 @@ class Protocol:
         self.wheel_names = p.wheels[:n]
         if not any(w in p.driven for w in self.wheel_names):
             self.fail("driven", f"none of the wheels in use ({list(self.wheel_names)}) is driven")
-        bindings = _bindings(p, self.wheel_names)
-        check_frames(codec, dict.fromkeys(b.message for _, b in bindings), source)
+        bindings = profile_bindings(p, self.wheel_names)
+        check_frames(codec, dict.fromkeys(b.message for _, b, _ in bindings), source)
         for name in p.messages:
             if name not in self.codec:
                 self.fail(f"messages.{name}", f"missing message {name}")
@@ -138,8 +91,9 @@ class Protocol:
         self.inputs, self.outputs = bound.inputs, bound.outputs
         #: Each bound message's guard, by message name.
         self.guards = bound.guards
-        #: Every binding resolved, in :func:`_bindings`' order.
-        self.bound = [bound.bound[key] for key, _ in bindings if key in bound.bound]
+        #: Every binding resolved, in :func:`~fpev_can.vehicles.bound.profile_bindings`'
+        #: order.
+        self.bound = [bound.bound[key] for key, _, _ in bindings if key in bound.bound]
         #: Control cycles between two frames of each message received or sent
         #: (:func:`~fpev_can.vehicles.bound.period_cycles`, else every cycle).
         self.periods = bound.periods
