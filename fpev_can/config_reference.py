@@ -103,18 +103,22 @@ class KeyDoc:
     profile: str = ""
 
 
-def _type_text(tp: Any) -> str:
-    origin = typing.get_origin(tp)
+def type_text(tp: Any, names: typing.Mapping[Any, str] | None = None) -> str:
+    """A field's type as a reference table gives it (``float | null``, ``list of str``,
+    ``mapping of name to ...``); ``names`` spells the types it has a word for."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
     if origin in (typing.Union, types.UnionType):
-        return " | ".join(_type_text(a) for a in typing.get_args(tp))
+        return " | ".join(type_text(a, names) for a in args)
     if origin is Literal:
-        return " | ".join(repr(a) for a in typing.get_args(tp))
+        return " | ".join(repr(a) for a in args)
     if origin is tuple:
-        return f"list of {_type_text(typing.get_args(tp)[0])}"
+        return f"list of {type_text(args[0], names)}"
     if origin is dict:
-        return f"mapping of name to {_type_text(typing.get_args(tp)[1])}"
+        return f"mapping of name to {type_text(args[1], names)}"
     if tp is type(None):
         return "null"
+    if names and tp in names:
+        return names[tp]
     return getattr(tp, "__name__", str(tp))
 
 
@@ -175,7 +179,7 @@ def reference(cls: type = Config, prefix: str = "", default: Any = None) -> list
         rows.append(
             KeyDoc(
                 key,
-                _type_text(tp),
+                type_text(tp),
                 unit_of(key),
                 _default_text(value),
                 _range_text(f.metadata),

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import types
 import typing
 from dataclasses import dataclass
 from typing import Any
 
+from fpev_can.config_reference import type_text
 from fpev_can.inputfiles import read_yaml
 from fpev_can.vehicles.profile import DEFAULT_PROFILE, UNITS, Binding, VehicleProfile
 
@@ -149,19 +149,8 @@ class ProfileKey:
     meaning: str
 
 
-def _type_text(tp: Any) -> str:
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if origin in (typing.Union, types.UnionType):
-        return " | ".join(_type_text(a) for a in args)
-    if origin is tuple:
-        return f"list of {_type_text(args[0])}"
-    if origin is dict:
-        return f"mapping of name to {_type_text(args[1])}"
-    if tp is type(None):
-        return "null"
-    if tp is Binding:
-        return "binding"
-    return getattr(tp, "__name__", str(tp))
+#: The types the reference has a word of its own for.
+_TYPE_NAMES = {Binding: "binding"}
 
 
 def _inner(tp: Any) -> type | None:
@@ -218,7 +207,7 @@ def _rows(cls: type, prefix: str, shipped: list[dict[str, Any]]) -> list[Profile
             rows.append(
                 ProfileKey(
                     key,
-                    _type_text(tp if inner is None else inner),
+                    type_text(tp if inner is None else inner, _TYPE_NAMES),
                     _default(getattr(instance, f.name)),
                     unit,
                     _example(key, shipped),
@@ -274,7 +263,7 @@ def reference_markdown() -> str:
     for f in dataclasses.fields(Binding):
         default = _default(getattr(Binding(), f.name))
         lines.append(
-            f"| `{f.name}` | {_type_text(hints[f.name]).replace('|', chr(92) + '|')} | "
+            f"| `{f.name}` | {type_text(hints[f.name], _TYPE_NAMES).replace('|', chr(92) + '|')} | "
             f"{default} | {BINDING_MEANINGS[f.name]} |"
         )
     return "\n".join(lines) + "\n"
