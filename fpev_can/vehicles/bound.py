@@ -195,8 +195,8 @@ class BoundVehicle:
     #: Control cycles between two frames of each message received or sent
     #: (:func:`period_cycles`; every cycle where neither the profile nor the DBC says).
     periods: dict[int, int]
-    #: Every binding resolved, by its profile key.
-    bound: dict[str, Bound]
+    #: Every binding resolved, in :func:`profile_bindings`' order.
+    bound: list[Bound]
 
 
 def binding_error(profile_source: str, dbc_source: str, key: str, msg: str) -> DbcError:
@@ -206,7 +206,8 @@ def binding_error(profile_source: str, dbc_source: str, key: str, msg: str) -> D
 
 
 class _Binder:
-    """Resolves a profile's bindings one by one, building each message's guard once."""
+    """Resolves a profile's bindings one by one, by profile key, building each message's
+    guard once."""
 
     def __init__(
         self, codec: Codec, profile: VehicleProfile, cfg: Config, profile_source: str, dbc: str
@@ -214,13 +215,20 @@ class _Binder:
         self.codec, self.profile, self.cfg = codec, profile, cfg
         self.profile_source, self.dbc = profile_source, dbc
         self.guards: dict[str, FrameGuard] = {}
+        #: The profile's bindings for the wheels in use, with their quantities, by key.
+        self.bindings = {
+            key: (b, quantity)
+            for key, b, quantity in profile_bindings(profile, profile.wheels[: cfg.vehicle.wheels])
+        }
         #: Every binding resolved so far, by its profile key.
         self.bound: dict[str, Bound] = {}
 
     def fail(self, key: str, msg: str) -> NoReturn:
         raise binding_error(self.profile_source, self.dbc, key, msg)
 
-    def bind(self, key: str, b: Binding, quantity: str) -> Bound:
+    def bind(self, key: str) -> Bound:
+        """The binding at ``key`` resolved (the profile binds one there)."""
+        b, quantity = self.bindings[key]
         try:
             bound = resolve_binding(self.codec, key, b, quantity, self.cfg.vehicle.tire_radius_m)
         except BindingError as exc:
@@ -235,8 +243,13 @@ class _Binder:
         self.bound[key] = bound
         return bound
 
-    def optional(self, key: str, b: Binding | None, quantity: str) -> Bound | None:
-        return None if b is None else self.bind(key, b, quantity)
+    def optional(self, key: str) -> Bound | None:
+        """The binding at ``key`` resolved; None where the profile binds none."""
+        return self.bind(key) if key in self.bindings else None
+
+    def resolved(self) -> list[Bound]:
+        """Every binding resolved, in :func:`profile_bindings`' order."""
+        return [self.bound[key] for key in self.bindings if key in self.bound]
 
 
 #: The quantity of each per-wheel status output (WHEEL_STATUS_OUTPUTS).
@@ -330,9 +343,9 @@ def bind_vehicle(
     sources = []
     for w in names:
         src, key = ins.wheels[w], f"inputs.wheels.{w}"
-        pos = bd.optional(f"{key}.position", src.position, "position")
-        spd = bd.optional(f"{key}.speed", src.speed, "wheel_speed")
-        mot = bd.optional(f"{key}.motor_position", src.motor_position, "position")
+        pos = bd.optional(f"{key}.position")
+        spd = bd.optional(f"{key}.speed")
+        mot = bd.optional(f"{key}.motor_position")
         source = pos if pos is not None else spd
         if source is None:
             bd.fail(key, "give exactly one of position or speed")
@@ -340,32 +353,23 @@ def bind_vehicle(
     inputs = _bind_inputs(bd, ins)
     driven = [w in profile.driven for w in names]
     torque = [
-        bd.bind(f"outputs.torque.{w}", outs.torque[w], "torque")
-        if drv and w in outs.torque
-        else None
+        bd.optional(f"outputs.torque.{w}") if drv else None
         for w, drv in zip(names, driven, strict=True)
     ]
-    mode = tuple(bd.bind(f"outputs.mode[{i}]", b, "count") for i, b in enumerate(outs.mode))
+    mode = tuple(bd.bind(f"outputs.mode[{i}]") for i in range(len(outs.mode)))
     status: dict[str, Bound] = {}
     for name in CAR_STATUS_OUTPUTS:
-        b = getattr(outs, name)
+        b = bd.optional(f"outputs.{name}")
         if b is not None:
-            quantity = "speed" if name == "speed_estimate" else "count"
-            status[name] = bd.bind(f"outputs.{name}", b, quantity)
-    slip = [
-        bd.bind(f"outputs.slip.{w}", outs.slip[w], "ratio") if w in outs.slip else None
-        for w in names
-    ]
+            status[name] = b
+    slip = [bd.optional(f"outputs.slip.{w}") for w in names]
     wheel_status: list[dict[str, Bound]] = [{} for _ in names]
-    for name, quantity in _WHEEL_STATUS_QUANTITIES.items():
-        bindings = getattr(outs, name)
+    for name in WHEEL_STATUS_OUTPUTS:
         for i, w in enumerate(names):
-            if w in bindings:
-                wheel_status[i][name] = bd.bind(f"outputs.{name}.{w}", bindings[w], quantity)
-    friction = [
-        bd.bind(f"outputs.friction.{w}", outs.friction[w], "torque") if w in outs.friction else None
-        for w in names
-    ]
+            b = bd.optional(f"outputs.{name}.{w}")
+            if b is not None:
+                wheel_status[i][name] = b
+    friction = [bd.optional(f"outputs.friction.{w}") for w in names]
     wheels = tuple(
         BoundWheel(w, drv, pos, mot, spd, source, fc, tq, fr, sl, st)
         for w, drv, (pos, mot, spd, source, fc), tq, fr, sl, st in zip(
@@ -406,7 +410,7 @@ def bind_vehicle(
     ts = cfg.estimator.sample_time_s
     tx = (*outputs.torque_messages, *outputs.friction_messages, *outputs.report_messages)
     periods = {mc.frame_id: period_cycles(profile, ts, mc) or 1 for mc in (*rx, *tx)}
-    return BoundVehicle(wheels, inputs, outputs, bd.guards, rx, periods, bd.bound)
+    return BoundVehicle(wheels, inputs, outputs, bd.guards, rx, periods, bd.resolved())
 
 
 def _messages(bound: list[Bound | None] | list[Bound]) -> tuple[MessageCodec, ...]:
@@ -419,13 +423,13 @@ def _bind_inputs(bd: _Binder, ins: Inputs) -> BoundInputs:
     request and the regenerative limit each in its own."""
     if ins.accel_x is None:
         bd.fail("inputs.accel_x", "required (message and signal)")
-    accel_x = bd.bind("inputs.accel_x", ins.accel_x, "acceleration")
-    accel_y = bd.optional("inputs.accel_y", ins.accel_y, "acceleration")
-    yaw_rate = bd.optional("inputs.yaw_rate", ins.yaw_rate, "yaw_rate")
-    demand = bd.optional("inputs.driver_torque", ins.driver_torque, "torque")
+    accel_x = bd.bind("inputs.accel_x")
+    accel_y = bd.optional("inputs.accel_y")
+    yaw_rate = bd.optional("inputs.yaw_rate")
+    demand = bd.optional("inputs.driver_torque")
     driver = demand.mc if demand is not None else None
-    target = bd.optional("inputs.slip_target", ins.slip_target, "ratio")
-    enable = bd.optional("inputs.enable", ins.enable, "count")
+    target = bd.optional("inputs.slip_target")
+    enable = bd.optional("inputs.enable")
     for b in (target, enable):
         if b is not None and b.mc is not driver:
             where = (
@@ -434,10 +438,10 @@ def _bind_inputs(bd: _Binder, ins: Inputs) -> BoundInputs:
                 else "(none: the profile binds no inputs.driver_torque)"
             )
             bd.fail(b.key, f"must be in the driver torque's message {where}, not {b.mc.name}")
-    reference = bd.optional("inputs.reference_speed", ins.reference_speed, "speed")
-    brake_torque = bd.optional("inputs.brake_torque", ins.brake_torque, "torque")
-    brake_decel = bd.optional("inputs.brake_decel", ins.brake_decel, "acceleration")
-    brake_target = bd.optional("inputs.brake_slip_target", ins.brake_slip_target, "ratio")
+    reference = bd.optional("inputs.reference_speed")
+    brake_torque = bd.optional("inputs.brake_torque")
+    brake_decel = bd.optional("inputs.brake_decel")
+    brake_target = bd.optional("inputs.brake_slip_target")
     request = brake_torque or brake_decel
     brake = request.mc if request is not None else None
     if brake is not None and brake is driver:
@@ -446,7 +450,7 @@ def _bind_inputs(bd: _Binder, ins: Inputs) -> BoundInputs:
             f"the brake request must have its own message, not the driver torque's "
             f"{brake.name} (its loss has a reaction of its own)",
         )
-    regen = bd.optional("inputs.regen_limit", ins.regen_limit, "torque")
+    regen = bd.optional("inputs.regen_limit")
     if regen is not None and regen.mc in (driver, brake):
         bd.fail(
             "inputs.regen_limit",

@@ -79,8 +79,8 @@ class Protocol:
         self.wheel_names = p.wheels[:n]
         if not any(w in p.driven for w in self.wheel_names):
             self.fail("driven", f"none of the wheels in use ({list(self.wheel_names)}) is driven")
-        bindings = profile_bindings(p, self.wheel_names)
-        check_frames(codec, dict.fromkeys(b.message for _, b, _ in bindings), source)
+        required = (b.message for _, b, _ in profile_bindings(p, self.wheel_names))
+        check_frames(codec, dict.fromkeys(required), source)
         for name in p.messages:
             if name not in self.codec:
                 self.fail(f"messages.{name}", f"missing message {name}")
@@ -93,7 +93,7 @@ class Protocol:
         self.guards = bound.guards
         #: Every binding resolved, in :func:`~fpev_can.vehicles.bound.profile_bindings`'
         #: order.
-        self.bound = [bound.bound[key] for key, _, _ in bindings if key in bound.bound]
+        self.bound = bound.bound
         #: Control cycles between two frames of each message received or sent
         #: (:func:`~fpev_can.vehicles.bound.period_cycles`, else every cycle).
         self.periods = bound.periods
