@@ -55,15 +55,15 @@ from fpev_can.core import MODE_OFF
 from fpev_can.errors import ConfigError
 from fpev_can.logio.frames import DIR_TX, Frames, ReadReport
 from fpev_can.nodes.controller import LOCKSTEP_EPOCH_S, ages_at, stall_gap_s
-from fpev_can.nodes.protocol import Protocol
 from fpev_can.nodes.setup import Setup
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.station_io import Frame
-from fpev_can.nodes.vehicle_frames import TorqueReading, VehicleFrames
 from fpev_can.replay.kinds import FrameSelect
 from fpev_can.replay.reference import ReferenceSpeed
 from fpev_can.replay.shadow import ShadowCompare
 from fpev_can.safety import FAULT_BITS, FAULT_NAMES
+from fpev_can.vehicles.protocol import Protocol
+from fpev_can.vehicles.vehicle_frames import TorqueReading, VehicleFrames
 
 
 class CycleSink(TypingProtocol):
@@ -76,8 +76,6 @@ class CycleBuffer:
     """Per-cycle results of one station until :meth:`take`: each cycle's numbers packed as
     one row of raw doubles (one ``struct`` call per cycle; taken by one copy, with no
     Python float per value to keep, convert or free), its mode and fault word in lists."""
-
-    FIELDS = ("t", "omega", "omega_dot", "slip", "torque", "speed", "speed_ref", "mode", "faults")
 
     def __init__(self, n: int, reference: bool = False) -> None:
         self.n = n
