@@ -98,6 +98,8 @@ def test_bench_only_runs_the_two_process_loop(tmp_path):
             "0.5",
             "--json",
             str(out),
+            "--keep",
+            str(tmp_path / "kept"),
         ],
         check=False,
         capture_output=True,
@@ -108,6 +110,20 @@ def test_bench_only_runs_the_two_process_loop(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(out.read_text())
     assert r[KEY]["vehicle_cycles"] == 1000  # 0.5 s + the 0.5 s warm-up
+    # --keep: the nodes' files, as the bench read them, and the stall probe's wake-ups
+    import numpy as np
+
+    from fpev_can.canbus.loopback import read_trace
+    from fpev_can.nodes.latency import CycleNotes
+
+    kept = tmp_path / "kept"
+    notes = CycleNotes.load(kept / "cycles.npz")
+    assert len(notes["cycle_end_s"]) >= r[KEY]["cycles"]
+    assert len(read_trace(kept / "rx_trace.bin")["read_s"]) >= r[KEY]["controller_frames_rx"]
+    assert (kept / "ctrl.log").stat().st_size > 0
+    assert (kept / "vehicle" / "vehicle_summary.json").is_file()
+    with np.load(kept / "stall_probe.npz") as probe:
+        assert probe.files and all(len(probe[k]) > 500 for k in probe.files)
     assert "closed_loop" not in r and "codec_us_per_cycle" not in r and "stream" not in r
     assert r["met"]["closed_loop_two_process.deadline_misses"] is not None
     assert r["met"]["closed_loop_two_process.latency_us.p99"] is not None
@@ -371,10 +387,12 @@ def test_receive_path_tells_a_set_out_of_step_a_late_sender_and_a_late_wake_up_a
         )
     }
     runs = np.array([0.041, 1.825, 3.031, 3.850, 4.851]) * ms
-    late = np.array([False, True, False, True, True])
+    # the station's notes: each set's first frame (numbered from 1 over every frame it
+    # was given, the stale one too) and its size
+    sets = (np.array([1, 4, 8, 10, 11]), np.array([3, 2, 2, 1, 2]))
 
-    def path(trace, runs, late_idx, counted=None):
-        return receive_path(trace, runs, late, late_idx, [A, B, C], 0.8 * ms, 5 * ms, counted)
+    def path(trace, runs, late_idx, counted=None, sets=sets):
+        return receive_path(trace, runs, sets, late_idx, [A, B, C], 0.8 * ms, 5 * ms, counted)
 
     flags, fig = path(trace, runs, np.array([1, 3, 4]))
     assert fig["frames"] == len(rows) - 1
@@ -391,46 +409,144 @@ def test_receive_path_tells_a_set_out_of_step_a_late_sender_and_a_late_wake_up_a
     # one phase out of step (cycle 3), after cycle 2, which ran while its C was queued
     assert fig["phases_out_of_step"] == 1
     assert fig["phases_begun_with_the_frames_in_the_socket"] == 1
+    assert fig["sets_not_traced"] == 0
     late_c = trace["queued_s"].copy()
     late_c[9] = 3.035 * ms  # C of burst 3 queued after cycle 2 ran (3.031)
     fig = path({**trace, "queued_s": late_c}, runs, np.array([1]))[1]
     assert fig["phases_begun_with_the_frames_in_the_socket"] == 0
-    # cycle 2 run at 3.84: complete, after its deadline (burst 3's A read at 3.02)
+    # cycle 2 run at 3.84 on burst 3's A, B and C: complete, after its deadline (its A
+    # read at 3.02); cycle 3 then on none
     later = runs.copy()
     later[2] = 3.84 * ms
-    fig = path(trace, later, np.array([1]))[1]
+    fig = path(trace, later, np.array([1]), sets=(sets[0], np.array([3, 2, 3, 0, 2])))[1]
     assert fig["complete_cycles_after_the_deadline"] == 1
     counted = np.array([True, True, False, False, True])
     assert path(trace, runs, np.array([1]), counted)[1]["cycles_out_of_step"] == 0
 
 
-def test_a_frame_that_ran_the_pending_set_early_begins_the_next_set():
+def _drive_station(seed: int, cycles: int = 400):
+    """A real station fed a simulated vehicle's bursts, disturbed at random: a burst cut
+    after some frames (the rest arrives after the deadline cycle, or never: lost), a
+    burst's frame dropped as stale, the next burst's frames before the deadline (a frame
+    the set already has runs it early), a deadline cycle between bursts. Gives the trace
+    the bench would see (every frame given to the station, in order), the station's cycle
+    notes, and per cycle the frame numbers of the set it ran on as its public state showed
+    them (``pending`` before and after each call)."""
+    import random
+
     import numpy as np
 
-    from fpev_can.bench.two_process import _frame_sets
+    from fpev_can.config import load_config
+    from fpev_can.nodes.latency import CycleNotes
+    from fpev_can.nodes.setup import Setup, load_protocol
+    from fpev_can.nodes.station import ControllerStation
+    from fpev_can.nodes.vehicle import VehicleStation
 
-    ids = np.array([1, 2, 1, 2, 3])  # the second 1 made the station run {1, 2} at once
-    read, runs = np.array([1.0, 2.0, 3.0, 4.0, 5.0]), np.array([3.5, 5.5])
-    lo, hi = _frame_sets(ids, read, runs, np.array([True, False]), [1, 2, 3])
-    assert lo.tolist() == [0, 2] and hi.tolist() == [2, 5]
-    # a cycle that was no deadline cycle ran on a complete set: nothing moves
-    lo, hi = _frame_sets(ids, read, runs, np.array([False, False]), [1, 2, 3])
-    assert lo.tolist() == [0, 3] and hi.tolist() == [3, 5]
+    rng = random.Random(seed)
+    p = load_protocol(load_config())
+    st, vs = ControllerStation(Setup(p)), VehicleStation(Setup(p))
+    tq_id = p.torque_message.frame_id
+    notes = CycleNotes()
+    rows: list[tuple[int, float]] = []  # (ID, age when read), one per frame given
+    members: list[int] = []  # frame numbers in the pending set
+    ran_on: list[list[int]] = []  # per cycle
+    held: list = []
+    kinds = dict.fromkeys(("cut", "lost", "stale", "early", "deadline"), 0)
+
+    def give(cid: int, data: bytes, stale: bool = False) -> list:
+        rows.append((cid, 1.0 if stale else 0.0))
+        n = len(rows)
+        if stale:
+            st.drop_stale(cid)
+            return []
+        before, cyc = set(st.pending), st.stats.cycles
+        out = st.on_frame(cid, data)
+        if st.stats.cycles != cyc:
+            if cid in st.pending:  # it ran the pending set early and began the next
+                ran_on.append(members[:])
+                members[:] = [n]
+            else:  # it completed the set
+                ran_on.append([*members, n])
+                members.clear()
+            notes(st)
+        elif cid in st.pending and cid not in before:
+            members.append(n)
+        return out
+
+    def deadline() -> list:
+        out = st.on_deadline()
+        ran_on.append(members[:])
+        members.clear()
+        notes(st)
+        return out
+
+    for _ in range(cycles):
+        frames = vs.sensor_frames()
+        now, later = held + frames, []
+        held = []
+        r = rng.random()
+        if r < 0.08:  # cut mid-burst: the rest after the deadline cycle (or lost)
+            cut = rng.randrange(1, len(now))
+            now, later = now[:cut], now[cut:]
+            kinds["cut"] += 1
+        elif r < 0.12:  # one frame lost
+            del now[rng.randrange(len(now))]
+            kinds["lost"] += 1
+        out: list = []
+        stale_at = rng.randrange(len(now)) if rng.random() < 0.04 else -1
+        kinds["stale"] += stale_at >= 0
+        for i, (cid, data) in enumerate(now):
+            out += give(cid, data, stale=i == stale_at)
+        early = rng.random() < 0.05
+        if not any(cid == tq_id for cid, _ in out) and not early:
+            out += deadline()
+            kinds["deadline"] += 1
+        kinds["early"] += early
+        if later and rng.random() < 0.8:
+            held = later  # the late rest, before the next burst
+        for cid, data in out:
+            vs.on_frame(cid, data)
+        if rng.random() < 0.03:
+            deadline()  # a timer cycle between bursts
+    ids = np.array([cid for cid, _ in rows], dtype=float)
+    read = np.arange(1, len(rows) + 1) * 1e-5
+    age = np.array([a for _, a in rows])
+    trace = {
+        "can_id": ids,
+        "sent_s": read - age,
+        "queued_s": read,
+        "called_s": read,
+        "read_s": read,
+    }
+    return p, st, trace, notes, ran_on, kinds
 
 
-def test_the_late_rest_after_a_partial_deadline_cycle_is_in_no_set():
-    """The station's set rule, as the trace reads it: after a deadline cycle on {1}, the
-    late 2 and 3 of that burst belong to no set; the next set begins with the next 1."""
+@pytest.mark.parametrize("seed", range(6))
+def test_the_bench_takes_each_cycle_s_frame_set_from_the_station(seed):
+    """The bench's frame sets are the station's own (its cycle notes), whatever the set
+    rule decided: partial bursts, deadline cycles, early runs on a repeated ID, the late
+    rest of a cut burst, lost and stale frames."""
     import numpy as np
 
-    from fpev_can.bench.two_process import _frame_sets
+    from fpev_can.bench.two_process import _station_sets
 
-    ids = np.array([1, 2, 3, 1, 2, 3])
-    read, runs = np.array([1.0, 2.5, 2.6, 3.0, 3.1, 3.2]), np.array([2.0, 3.25])
-    lo, hi = _frame_sets(ids, read, runs, np.array([True, False]), [1, 2, 3])
-    assert lo.tolist() == [0, 3] and hi.tolist() == [1, 6]
-    # a partial set that lacked the first ID (its frame lost): no rest is expected
-    ids = np.array([2, 3, 1, 2, 3])
-    read, runs = np.array([1.0, 1.1, 3.0, 3.1, 3.2]), np.array([2.0, 3.25])
-    lo, hi = _frame_sets(ids, read, runs, np.array([True, False]), [1, 2, 3])
-    assert lo.tolist() == [0, 2] and hi.tolist() == [2, 5]
+    p, st, trace, notes, ran_on, kinds = _drive_station(seed)
+    assert all(n > 0 for n in kinds.values()), kinds
+    assert len(ran_on) == st.stats.cycles == len(notes.set_size)
+    keep = np.isin(trace["can_id"].astype(np.int64), p.sensor_ids) & (
+        trace["read_s"] - trace["sent_s"] <= 0.5
+    )
+    began = np.frombuffer(notes.set_began, dtype=float)
+    size = np.frombuffer(notes.set_size, dtype=float)
+    lo, hi, not_traced = _station_sets(keep, trace["can_id"].astype(np.int64), began, size)
+    numbers = np.flatnonzero(keep) + 1  # each kept record's frame number
+    assert [numbers[a:b].tolist() for a, b in zip(lo, hi, strict=True)] == ran_on
+    assert not_traced == 0
+    # the disturbances took the rule through its cases: partial sets, and sets that
+    # did not begin with the burst's first frame
+    assert any(0 < len(s) < len(p.sensor_ids) for s in ran_on)
+    first = [int(trace["can_id"][s[0] - 1]) for s in ran_on if s]
+    assert any(f != p.sensor_ids[0] for f in first)
+    # ... and sensor frames it took as a burst's late rest, in no set
+    in_sets = {n for s in ran_on for n in s}
+    assert any(n not in in_sets for n in numbers[:-10].tolist())

@@ -297,6 +297,17 @@ class StallProbe:
             late.append((now - due) * 1e6)
             at.append(due)
 
+    def save(self, path: Path) -> None:
+        """Write each CPU's wake-ups (``due_<cpu>``: when it was due, CLOCK_MONOTONIC;
+        ``late_us_<cpu>``: how late it woke) as ``.npz``."""
+        arrays: dict[str, np.ndarray] = {}
+        for cpu, late in self.late.items():
+            lw = np.frombuffer(late, dtype=float)
+            arrays[f"late_us_{cpu}"] = lw
+            arrays[f"due_{cpu}"] = np.frombuffer(self.at[cpu], dtype=float)[: len(lw)]
+        with open(path, "wb") as f:
+            np.savez(f, **arrays)  # type: ignore[arg-type]  # (numpy: as allow_pickle)
+
     def result(
         self, t_a: float, t_b: float, miss_abs: np.ndarray, stall_us: float
     ) -> dict[str, Any]:

@@ -58,6 +58,8 @@ class BenchOptions:
     realtime: bool = False
     only: tuple[str, ...] = ()
     config_path: str | None = None
+    #: Where to keep the two-process loop's node files (None: deleted after the run).
+    keep_path: str | None = None
 
     def wants(self, name: str) -> bool:
         """Whether benchmark ``name`` (one of :data:`BENCHMARKS`) runs."""
@@ -131,6 +133,7 @@ def run_all(
             warmup_s=0.1 if opts.quick else 0.5,
             realtime=opts.realtime,
             pin=opts.realtime,
+            keep=Path(opts.keep_path) if opts.keep_path else None,
         )
     result["targets"] = dict(TARGETS)
     result["met"] = targets_met(result)

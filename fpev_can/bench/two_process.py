@@ -18,6 +18,7 @@ import itertools
 import json
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -227,7 +228,7 @@ def frame_timing(
 def receive_path(
     trace: dict[str, np.ndarray],
     run_s: np.ndarray,
-    late: np.ndarray,
+    sets: tuple[np.ndarray, np.ndarray],
     late_idx: np.ndarray,
     sensor_ids: list[int],
     deadline_s: float,
@@ -236,30 +237,34 @@ def receive_path(
 ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The controller's receive path from its trace (``fpev-loopback``'s probe,
     :data:`~fpev_can.canbus.loopback.TRACE_FIELDS`) beside its cycles (``run_s``: when
-    each cycle ran, on the trace's clock; ``late``: per cycle, whether it was a deadline
-    cycle; ``late_idx``: the deadline cycles to explain; ``counted``: the cycles of the
-    counted window, default all).
+    each cycle ran, on the trace's clock; ``sets``: per cycle, the station's own note of
+    the set it ran on, :class:`~fpev_can.nodes.latency.CycleNotes`' ``set_began`` and
+    ``set_size``; ``late_idx``: the deadline cycles to explain; ``counted``: the cycles
+    of the counted window, default all).
 
-    A cycle's frame set is the sensor frames (``sensor_ids``, in the order the vehicle
-    sends a burst) read after the cycle before it ran and by the time it ran, but those
-    older than ``timeout_s`` when read (the controller drops them as stale); its
-    deadline is ``deadline_s`` after the first of them was read. Per late cycle, the
-    :data:`TRACE_REASONS` flags: ``set_out_of_step``, the set began with another frame
-    than a burst's first (the cycle before took part of a burst, so this one waited for
-    the next burst); ``sent_late``, a frame the set lacked (its next one) reached the
-    socket (the kernel's timestamp) after the deadline; ``woken_late``, such a frame was
-    in the socket by the deadline and read after the cycle ran; and :data:`IN_SOCKET`,
-    such a frame was in the socket when the cycle ran. And the figures: the hop
-    times of every frame (stamp to socket; socket to read for the frames that arrived
-    while the controller waited in ``recv``: its wake-up; and for all), and how many
-    cycles ran with a set out of step and how many ran complete but after their deadline
-    (no deadline miss, yet late), in how many phases out of step, and how many of those began
-    with a cycle that ran while a frame it lacked was already in the socket."""
-    ids = trace["can_id"].astype(np.int64)
-    keep = np.isin(ids, sensor_ids) & (trace["read_s"] - trace["sent_s"] <= timeout_s)
-    ids, read = ids[keep], trace["read_s"][keep]
+    The trace holds every frame the controller read, in the order the station was
+    given them, so a set's first frame is the trace's record ``set_began - 1`` and its
+    frames are the next ``set_size`` sensor frames (``sensor_ids``, in the order the
+    vehicle sends a burst) but those older than ``timeout_s`` when read (the station
+    dropped them as stale); its deadline is ``deadline_s`` after the first of them was
+    read. Per late cycle, the :data:`TRACE_REASONS` flags: ``set_out_of_step``, the set
+    began with another frame than a burst's first (it waited for the next burst);
+    ``sent_late``, a frame the set lacked (its next one) reached the socket (the
+    kernel's timestamp) after the deadline; ``woken_late``, such a frame was in the
+    socket by the deadline and read after the cycle ran; and :data:`IN_SOCKET`, such a
+    frame was in the socket when the cycle ran. And the figures: the hop times of every
+    frame (stamp to socket; socket to read for the frames that arrived while the
+    controller waited in ``recv``: its wake-up; and for all), and how many cycles ran
+    with a set out of step and how many ran complete but after their deadline (no
+    deadline miss, yet late), in how many phases out of step, how many of those began
+    with a cycle that ran while a frame it lacked was already in the socket, and how
+    many of the station's sets the trace does not hold as noted (``sets_not_traced``,
+    0 unless the trace lost frames or judged one stale that the station took)."""
+    all_ids = trace["can_id"].astype(np.int64)
+    keep = np.isin(all_ids, sensor_ids) & (trace["read_s"] - trace["sent_s"] <= timeout_s)
+    ids, read = all_ids[keep], trace["read_s"][keep]
     queued, called, sent = trace["queued_s"][keep], trace["called_s"][keep], trace["sent_s"][keep]
-    lo, hi = _frame_sets(ids, read, run_s, late, list(sensor_ids))
+    lo, hi, not_traced = _station_sets(keep, all_ids, *sets)
     has_set = hi > lo
     out_of_step = np.zeros(len(run_s), dtype=bool)
     out_of_step[has_set] = ids[lo[has_set]] != sensor_ids[0]
@@ -316,40 +321,31 @@ def receive_path(
         "complete_cycles_after_the_deadline": int((past & window).sum()),
         "phases_out_of_step": int(len(begins)),
         "phases_begun_with_the_frames_in_the_socket": in_socket,
+        "sets_not_traced": not_traced,
     }
     return flags, figures
 
 
-def _frame_sets(
-    ids: np.ndarray, read: np.ndarray, run_s: np.ndarray, late: np.ndarray, order: list[int]
-) -> tuple[np.ndarray, np.ndarray]:
-    """Per cycle, the rows ``[lo, hi)`` (in read order) of the frames its set took: those
-    read after the cycle before it ran and by the time it ran, less, in a deadline cycle
-    (``late``), a last one whose ID the set already had (that frame made the station run
-    the pending set early, a deadline cycle, and began the next set), and, after a
-    deadline cycle on a partial set, the first frames of the IDs that come after all of
-    its IDs in a burst (``order``): the station's set rule takes them as that burst's
-    late rest, in no set."""
-    place = {fid: n for n, fid in enumerate(order)}
-    before = np.concatenate(([-np.inf], run_s[:-1]))
-    lo = np.asarray(np.searchsorted(read, before, "right"))
-    hi = np.asarray(np.searchsorted(read, run_s, "right"))
-    for j in range(len(run_s)):
-        a, b = int(lo[j]), int(hi[j])
-        if late[j] and b - a > 1 and ids[b - 1] in ids[a : b - 1]:
-            hi[j] = b - 1
-            if j + 1 < len(run_s):
-                lo[j + 1] = b - 1
-        ran_on = set(ids[a : int(hi[j])].tolist())
-        if late[j] and ran_on and len(ran_on) < len(order) and j + 1 < len(run_s):
-            last = max(place[fid] for fid in ran_on)
-            rest = {fid for fid in order[last + 1 :] if fid not in ran_on}
-            k = int(lo[j + 1])
-            while k < int(hi[j + 1]) and int(ids[k]) in rest:
-                rest.discard(int(ids[k]))
-                k += 1
-            lo[j + 1] = k
-    return lo, hi
+def _station_sets(
+    keep: np.ndarray, ids: np.ndarray, set_began: np.ndarray, set_size: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Per cycle, the rows ``[lo, hi)`` of the kept frames (``keep``: per trace record,
+    a sensor frame not dropped as stale) that its set took, from the station's notes
+    (``set_began``: the number of the set's first frame, counted from 1 over every frame
+    the station was given; ``set_size``: its frames, 0 for none); and how many sets with
+    frames the trace does not hold so: the first frame not kept, or the rows not as many
+    distinct IDs as the set had."""
+    kept_before = np.concatenate(([0], np.cumsum(keep)))  # kept records before each one
+    size = set_size.astype(np.int64)
+    first = np.clip(set_began.astype(np.int64) - 1, 0, len(keep))
+    lo = kept_before[first]
+    hi = np.minimum(lo + size, int(kept_before[-1]))
+    kept_ids = ids[keep]
+    has = size > 0
+    bad = has & ~np.append(keep, False)[first]
+    for j in np.flatnonzero(has & ~bad):
+        bad[j] = len(set(kept_ids[lo[j] : hi[j]].tolist())) != size[j]
+    return lo, hi, int(bad.sum())
 
 
 def _machine(samples: list) -> dict[str, Any]:
@@ -493,6 +489,7 @@ def closed_loop_two_process(
     pin: bool = False,
     progress_every_s: float = 10.0,
     startup_timeout_s: float = 60.0,
+    keep: Path | None = None,
 ) -> dict[str, Any]:
     """``fpev-can run`` and ``fpev-can sim`` as two processes on a fresh ``fpev-loopback``
     channel for ``duration_s`` (plus the vehicle's ``warmup_s``, not counted); the
@@ -500,8 +497,10 @@ def closed_loop_two_process(
 
     ``realtime`` passes ``--realtime`` to both (SCHED_FIFO at ``service.rt_priority``,
     locked memory, the controller's CPU affinity, where permitted); ``pin`` puts each
-    process on a CPU of its own (:func:`_node_cpus`). Raises :class:`TwoProcessError` when
-    a node fails.
+    process on a CPU of its own (:func:`_node_cpus`); ``keep``: copy the nodes' files
+    (summary, cycle notes, traffic log, receive-path trace, the vehicle's output, stderr)
+    and the stall probe's wake-ups (:meth:`StallProbe.save`) into that directory. Raises
+    :class:`TwoProcessError` when a node fails (the files kept all the same).
     """
     with tempfile.TemporaryDirectory(prefix="fpev-bench-2p-") as tmp_name:
         tmp = Path(tmp_name)
@@ -523,17 +522,23 @@ def closed_loop_two_process(
         load_before = loadavg()
         wall_minus_mono = time.time() - time.perf_counter()
         probe = StallProbe(realtime)
-        samples, use = _run_nodes(
-            ctrl_cmd,
-            veh_cmd,
-            channel,
-            cpus,
-            probe,
-            tmp,
-            startup_timeout_s + warmup_s + duration_s + 30,
-            startup_timeout_s,
-            progress_every_s,
-        )
+        try:
+            samples, use = _run_nodes(
+                ctrl_cmd,
+                veh_cmd,
+                channel,
+                cpus,
+                probe,
+                tmp,
+                startup_timeout_s + warmup_s + duration_s + 30,
+                startup_timeout_s,
+                progress_every_s,
+            )
+        finally:
+            if keep is not None:
+                shutil.copytree(tmp, keep, dirs_exist_ok=True)
+                probe.save(keep / "stall_probe.npz")
+                log.info("%s: the nodes' files kept in %s", KEY, keep)
         notes = CycleNotes.load(tmp / "cycles.npz")
         vehicle = json.loads((tmp / "vehicle" / "vehicle_summary.json").read_text())
         controller = json.loads((tmp / "controller.json").read_text())
@@ -565,7 +570,7 @@ def closed_loop_two_process(
     trace_flags, result["receive_path"] = receive_path(
         trace,
         t - lat,
-        notes["late"] > 0,
+        (notes["set_began"], notes["set_size"]),
         late_idx,
         proto.sensor_ids,
         cfg.service.deadline_s,

@@ -81,6 +81,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--no-loop", action="store_true", help="skip the closed loop")
     p.add_argument(
+        "--keep",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="keep the two-process loop's node files (controller log, cycle notes, "
+        "receive-path trace, vehicle output) in DIR, to look into its misses",
+    )
+    p.add_argument(
         "--no-cache",
         action="store_true",
         help="regenerate the input stream even if a cached one exists",
@@ -121,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
         realtime=args.realtime,
         only=only,
         config_path=str(args.config) if args.config else None,
+        keep_path=str(args.keep) if args.keep else None,
     )
     if args.baseline_duration is not None:
         opts.baseline_loop_s = min(args.baseline_duration, opts.duration_s)

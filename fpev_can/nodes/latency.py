@@ -9,7 +9,9 @@ costs no more per cycle than appending to a list did, and nothing grows (under
 :class:`CycleNotes` (``fpev-can run --cycle-notes``) records when each cycle ended, the
 thread's CPU time and run-queue wait by then (``/proc/thread-self/schedstat``: the time
 it was ready to run but had no CPU; one read of about 6 us a cycle), the frames the
-receive checks rejected so far, and whether it ran on its deadline, and every garbage
+receive checks rejected so far, whether it ran on its deadline and the frame set it ran
+on (the number of its first frame among those the station was given, and its size:
+the station's own sets, for the benchmarks to lay beside the frames), and every garbage
 collection (its start, end and generation, from
 ``gc.callbacks``), for the benchmarks to read back and attribute each late cycle.
 """
@@ -78,6 +80,8 @@ class CycleNotes:
         self.wait = array.array("d")  # the thread's run-queue wait so far, s (0: unknown)
         self.rejected = array.array("d")  # frames the receive checks rejected so far
         self.late = array.array("d")  # 1.0 where the cycle was a deadline cycle
+        self.set_began = array.array("d")  # its set's first frame: stats.frames_rx then
+        self.set_size = array.array("d")  # the frames of its set (0: it ran on none)
         self.gc_start = array.array("d")  # perf_counter when each collection began
         self.gc_end = array.array("d")  # ... and ended
         self.gc_generation = array.array("d")
@@ -94,6 +98,8 @@ class CycleNotes:
         d = st.stats.deadline_cycles
         self.late.append(1.0 if d != self._last else 0.0)
         self._last = d
+        self.set_began.append(float(st.ran_set_began))
+        self.set_size.append(float(st.ran_set_size))
 
     def _run_queue_wait(self) -> float:
         """Seconds this thread has waited for a CPU while ready to run (0.0 where the
@@ -140,6 +146,8 @@ class CycleNotes:
                 cycle_wait_s=np.frombuffer(self.wait, dtype=float),
                 rejected=np.frombuffer(self.rejected, dtype=float),
                 late=np.frombuffer(self.late, dtype=float),
+                set_began=np.frombuffer(self.set_began, dtype=float),
+                set_size=np.frombuffer(self.set_size, dtype=float),
                 latency_us=np.frombuffer(latency_us, dtype=float),
                 gc_start_s=np.frombuffer(self.gc_start, dtype=float),
                 gc_end_s=np.frombuffer(self.gc_end, dtype=float),
@@ -153,6 +161,8 @@ class CycleNotes:
         "cycle_wait_s",
         "rejected",
         "late",
+        "set_began",
+        "set_size",
         "latency_us",
         "gc_start_s",
         "gc_end_s",

@@ -93,6 +93,12 @@ class ControllerStation(StationIO):
         #: After a cycle on a partial set: the IDs still to come of that burst (they came
         #: after the set's frames last time), taken without starting a set.
         self.remainder: set[int] = set()
+        #: The number (``stats.frames_rx``) of the frame that began the pending set.
+        self.set_began = 0
+        #: The set the last cycle ran on: its first frame's number (as ``set_began``) and
+        #: how many frames it had (0: none), for the cycle notes.
+        self.ran_set_began = 0
+        self.ran_set_size = 0
         #: A message is lost after timeout_cycles of its own periods.
         self.timeout = svc.timeout_cycles
         self.timeouts = {fid: svc.timeout_cycles * p.periods[fid] for fid in self.checks}
@@ -161,6 +167,8 @@ class ControllerStation(StationIO):
                     return out
                 rem.clear()  # a frame of the next burst: sets start again
             pending = self.pending
+            if not pending:
+                self.set_began = self.stats.frames_rx
             self.slot[can_id] = len(pending)
             pending.add(can_id)
             if len(pending) == len(self.required):
@@ -285,6 +293,7 @@ class ControllerStation(StationIO):
         good, or one that came first (its place before the set's), is no remainder. A
         cycle on no set at all leaves the rule as it was. The set is cleared."""
         ran_on = self.pending
+        self.ran_set_began, self.ran_set_size = self.set_began, len(ran_on)
         if not ran_on:
             return
         rem = self.remainder
