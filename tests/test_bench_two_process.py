@@ -267,11 +267,12 @@ def test_cycle_notes_record_collections_cpu_and_wait(tmp_path):
     from fpev_can.nodes.latency import CycleNotes
 
     notes = CycleNotes()
-    st = SimpleNamespace(stats=SimpleNamespace(deadline_cycles=0))
+    st = SimpleNamespace(stats=SimpleNamespace(deadline_cycles=0), ran_set_began=1, ran_set_size=5)
     notes(st)
     notes.start_gc_notes()
     gc.collect(1)
     st.stats.deadline_cycles = 1
+    st.ran_set_began, st.ran_set_size = 6, 3
     notes(st)
     import array
 
@@ -284,6 +285,7 @@ def test_cycle_notes_record_collections_cpu_and_wait(tmp_path):
     assert back["cycle_cpu_s"][1] >= back["cycle_cpu_s"][0] > 0.0
     assert back["cycle_wait_s"][1] >= back["cycle_wait_s"][0] >= 0.0
     assert back["rejected"].tolist() == [0.0, 0.0]  # a station without receive checks
+    assert back["set_began"].tolist() == [1.0, 6.0] and back["set_size"].tolist() == [5.0, 3.0]
 
 
 def test_controller_late_misses_get_the_first_reason_that_applies():
