@@ -244,3 +244,79 @@ def test_slower_messages_form_no_sets(sawyer_cfg, car, log):
             deadlines += 1
     assert used > 100
     assert st.stats.cycles == deadlines and st.stats.deadline_cycles == 0
+
+
+def _stale_then_next_burst(cfg, stale: Callable[[list[int]], list[int]], cycles: int = 200):
+    """At K0 the burst's required frames at the indices ``stale(required indices)`` reach
+    the station dropped as stale (their sender held mid-burst, the reader woken late), and
+    the next burst comes before that cycle's deadline (no ``on_deadline`` at K0). Each
+    cycle's kind as in :func:`_run`."""
+    p = load_protocol(cfg)
+    st, vs = ControllerStation(Setup(p)), VehicleStation(Setup(p))
+    tq_id = p.torque_message.frame_id
+    kinds: list[str] = []
+    for k in range(cycles):
+        frames = vs.sensor_frames()
+        idx = [i for i, (cid, _) in enumerate(frames) if cid in st.required]
+        gone = {idx[i] for i in stale(list(range(len(idx))))} if k == K0 else set()
+        out: list[Frame] = []
+        for i, (cid, data) in enumerate(frames):
+            if i in gone:
+                st.drop_stale(cid)
+                continue
+            cycles_before, late = st.stats.cycles, st.stats.deadline_cycles
+            out += st.on_frame(cid, data)
+            if st.stats.cycles != cycles_before:
+                in_step = i == idx[-1] and st.stats.deadline_cycles == late
+                kinds.append("set" if in_step else "early")
+        if k != K0 and not any(cid == tq_id for cid, _ in out):
+            out += st.on_deadline()
+            kinds.append("deadline")
+        for cid, data in out:
+            vs.on_frame(cid, data)
+    return st, kinds
+
+
+@pytest.mark.parametrize("first", [1, 2])
+def test_stale_first_frames_keep_their_place_and_the_sets_in_step(sawyer_cfg, first):
+    """The burst's first frame(s) dropped as stale and the next burst before the
+    deadline (how a phase out of step began on the two-process bench): the stale ones
+    take their place, the burst's last frame completes the set, every later cycle runs
+    on its own burst's last frame. Before, the rest began a set that the next burst's
+    first frames completed, and every cycle after ran a frame behind."""
+    st, kinds = _stale_then_next_burst(sawyer_cfg, lambda idx: idx[:first])
+    assert kinds[:K0] == ["set"] * K0
+    assert _out_of_step(kinds, K0) == 0, kinds[K0 : K0 + 10]
+    assert st.stats.deadline_cycles == 0
+    assert st.checks[st.proto.sensor_ids[0]].stats.stale_frames == 1
+
+
+def test_a_stale_last_frame_runs_no_cycle(sawyer_cfg):
+    """A stale frame completes the set but does not run it: the next burst's first frame
+    does (early: a deadline cycle, it lacked a fresh frame), and begins the next set."""
+    st, kinds = _stale_then_next_burst(sawyer_cfg, lambda idx: idx[-1:])
+    assert kinds[K0] == "early"
+    assert _out_of_step(kinds, K0 + 1) == 0, kinds[K0 : K0 + 10]
+    assert st.stats.deadline_cycles == 1
+
+
+def test_a_stale_backlog_runs_no_cycle_per_burst(sawyer_cfg):
+    """Bursts read so late that every frame is stale run no cycles of their own (the
+    node's deadline or timer runs them, as before): one set of stale frames is kept, its
+    IDs' later stale frames are dropped, and the first fresh burst runs it (a deadline
+    cycle) and then its own set, in step."""
+    p = load_protocol(sawyer_cfg)
+    st, vs = ControllerStation(Setup(p)), VehicleStation(Setup(p))
+    for _ in range(5):
+        for cid, data in vs.sensor_frames():
+            st.on_frame(cid, data)
+    ran = st.stats.cycles
+    for _ in range(2):  # (more and the fresh counters jump too far: refused, as before)
+        for cid, _data in vs.sensor_frames():
+            st.drop_stale(cid)
+    assert st.stats.cycles == ran and st.pending == st.required
+    fresh = [f for f in vs.sensor_frames() if f[0] in st.required]
+    for f in fresh:
+        st.on_frame(*f)
+    assert st.stats.cycles == ran + 2 and st.stats.deadline_cycles == 1
+    assert not st.pending

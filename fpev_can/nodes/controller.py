@@ -2,7 +2,8 @@
 
 The loop calls ``bus.recv`` directly (no Notifier thread: behind a busy interpreter a
 listener thread delays frames by milliseconds). A cycle starts with the first sensor
-frame that starts a set (a burst's late rest starts none, see the station); it runs
+frame that starts a set (a burst's late rest starts none, a frame dropped as stale can:
+it keeps its place in its burst, see the station); it runs
 when the set is complete or at ``deadline_s`` after that first frame, and when no
 frame at all arrives a timer cycle runs every period, so lost sensors are detected in
 cycles. On exit (SIGINT/SIGTERM set ``stop``) a zero-torque command is sent.
@@ -250,7 +251,10 @@ class ControllerNode:
                 if age > max_age and self._last_logged is not None:
                     if writer is not None:
                         writer.received(msg, self._log_stale(taken - age))
+                    idle = not st.pending
                     st.drop_stale(can_id)
+                    if idle and st.pending:  # it began a set (its place: the burst's first)
+                        self._cycle_deadline = now + self.deadline_s
                 else:
                     if writer is not None:
                         writer.received(msg, self._log_time(taken))

@@ -10,7 +10,8 @@ next cycle arrives before the set was complete (the pending cycle runs first, wi
 it has), or when the shell calls :meth:`on_deadline`. After a cycle on a partial set,
 the rest of that burst (the IDs it lacked that came after all of its IDs last time) is
 taken without starting a set, so a burst cut by a stall does not put the cycles a frame
-behind (:meth:`_end_set`). All ages are
+behind (:meth:`_end_set`); for the same reason a frame dropped as stale still takes its
+place in its burst's set (:meth:`drop_stale`). All ages are
 counted in cycles, never in seconds, so the behaviour does not depend on the CPU.
 
 Each frame passes the receive checks of :mod:`fpev_can.canbus.rx` (DLC, CRC, counter,
@@ -158,29 +159,42 @@ class ControllerStation(StationIO):
             out = self.run_cycle(late=True)
         assert values is not None  # RX_OK comes with the values
         chk.accept(values, t)
-        if can_id in self.required:
-            rem = self.remainder
-            if rem:
-                if can_id in rem:  # the late rest of the burst a partial cycle ran on
-                    rem.discard(can_id)
-                    self.slot[can_id] = -1  # it came before the next set
-                    return out
-                rem.clear()  # a frame of the next burst: sets start again
-            pending = self.pending
-            if not pending:
-                self.set_began = self.stats.frames_rx
-            self.slot[can_id] = len(pending)
-            pending.add(can_id)
-            if len(pending) == len(self.required):
-                out += self.run_cycle()
+        if can_id in self.required and self._take_place(can_id):
+            out += self.run_cycle()
         return out
 
+    def _take_place(self, can_id: int) -> bool:
+        """A required frame came (its values taken, or dropped as stale): the late rest of
+        the burst a partial cycle ran on (in no set), or the next place in the pending
+        set. True if that completed the set."""
+        rem = self.remainder
+        if rem:
+            if can_id in rem:  # the late rest of the burst a partial cycle ran on
+                rem.discard(can_id)
+                self.slot[can_id] = -1  # it came before the next set
+                return False
+            rem.clear()  # a frame of the next burst: sets start again
+        pending = self.pending
+        if not pending:
+            self.set_began = self.stats.frames_rx
+        self.slot[can_id] = len(pending)
+        pending.add(can_id)
+        return len(pending) == len(self.required)
+
     def drop_stale(self, can_id: int) -> None:
-        """A frame older than the timeout by its receive timestamp: counted, dropped."""
+        """A frame older than the timeout by its receive timestamp: counted, its values
+        dropped. A required one still takes its place in the burst (:meth:`_take_place`;
+        unless its ID is in the pending set already): it is that burst's, come late (the
+        sender held mid-burst, the reader woken late), so the rest of the burst does not
+        begin a set that the next burst's first frames complete, a frame out of step
+        from then on. It never runs a cycle: a set it completes runs on the next frame
+        (the next burst's) or at the deadline."""
         self.stats.frames_rx += 1
         chk = self.checks.get(can_id)
         if chk is not None:
             chk.drop_stale()
+            if can_id in self.required and can_id not in self.pending:
+                self._take_place(can_id)
 
     def stalled(self, frame_age_s: Callable[[float], float]) -> None:
         """The shell was held past a deadline (STALL). ``frame_age_s(t)`` is how old a frame
