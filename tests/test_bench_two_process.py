@@ -458,10 +458,13 @@ def _drive_station(seed: int, cycles: int = 400):
     def give(cid: int, data: bytes, stale: bool = False) -> list:
         rows.append((cid, 1.0 if stale else 0.0))
         n = len(rows)
-        if stale:
-            st.drop_stale(cid)
-            return []
         before, cyc = set(st.pending), st.stats.cycles
+        if stale:  # it keeps its place in the set, and never runs a cycle
+            st.drop_stale(cid)
+            assert st.stats.cycles == cyc
+            if cid in st.pending and cid not in before:
+                members.append(n)
+            return []
         out = st.on_frame(cid, data)
         if st.stats.cycles != cyc:
             if cid in st.pending:  # it ran the pending set early and began the next
@@ -527,7 +530,7 @@ def _drive_station(seed: int, cycles: int = 400):
 def test_the_bench_takes_each_cycle_s_frame_set_from_the_station(seed):
     """The bench's frame sets are the station's own (its cycle notes), whatever the set
     rule decided: partial bursts, deadline cycles, early runs on a repeated ID, the late
-    rest of a cut burst, lost and stale frames."""
+    rest of a cut burst, lost frames, and stale ones (which keep their place in a set)."""
     import numpy as np
 
     from fpev_can.bench.two_process import _station_sets
@@ -535,15 +538,15 @@ def test_the_bench_takes_each_cycle_s_frame_set_from_the_station(seed):
     p, st, trace, notes, ran_on, kinds = _drive_station(seed)
     assert all(n > 0 for n in kinds.values()), kinds
     assert len(ran_on) == st.stats.cycles == len(notes.set_size)
-    keep = np.isin(trace["can_id"].astype(np.int64), p.sensor_ids) & (
-        trace["read_s"] - trace["sent_s"] <= 0.5
-    )
+    keep = np.isin(trace["can_id"].astype(np.int64), p.sensor_ids)
     began = np.frombuffer(notes.set_began, dtype=float)
     size = np.frombuffer(notes.set_size, dtype=float)
     lo, hi, not_traced = _station_sets(keep, trace["can_id"].astype(np.int64), began, size)
     numbers = np.flatnonzero(keep) + 1  # each kept record's frame number
     assert [numbers[a:b].tolist() for a, b in zip(lo, hi, strict=True)] == ran_on
     assert not_traced == 0
+    stale = np.flatnonzero(trace["read_s"] - trace["sent_s"] > 0.5) + 1
+    assert set(stale.tolist()) & {n for s in ran_on for n in s}  # stale frames in sets
     # the disturbances took the rule through its cases: partial sets, and sets that
     # did not begin with the burst's first frame
     assert any(0 < len(s) < len(p.sensor_ids) for s in ran_on)

@@ -245,23 +245,24 @@ def receive_path(
     The trace holds every frame the controller read, in the order the station was
     given them, so a set's first frame is the trace's record ``set_began - 1`` and its
     frames are the next ``set_size`` sensor frames (``sensor_ids``, in the order the
-    vehicle sends a burst) but those older than ``timeout_s`` when read (the station
-    dropped them as stale); its deadline is ``deadline_s`` after the first of them was
-    read. Per late cycle, the :data:`TRACE_REASONS` flags: ``set_out_of_step``, the set
-    began with another frame than a burst's first (it waited for the next burst);
+    vehicle sends a burst; one the station dropped as stale keeps its place in its
+    set); its deadline is ``deadline_s`` after the first of them was read. Per late
+    cycle, the :data:`TRACE_REASONS` flags: ``set_out_of_step``, the set began with
+    another frame than a burst's first (it waited for the next burst);
     ``sent_late``, a frame the set lacked (its next one) reached the socket (the
     kernel's timestamp) after the deadline; ``woken_late``, such a frame was in the
     socket by the deadline and read after the cycle ran; and :data:`IN_SOCKET`, such a
     frame was in the socket when the cycle ran. And the figures: the hop times of every
-    frame (stamp to socket; socket to read for the frames that arrived while the
-    controller waited in ``recv``: its wake-up; and for all), and how many cycles ran
+    frame not older than ``timeout_s`` when read (stamp to socket; socket to read for
+    the frames that arrived while the controller waited in ``recv``: its wake-up; and
+    for all), and how many cycles ran
     with a set out of step and how many ran complete but after their deadline (no
     deadline miss, yet late), in how many phases out of step, how many of those began
     with a cycle that ran while a frame it lacked was already in the socket, and how
     many of the station's sets the trace does not hold as noted (``sets_not_traced``,
-    0 unless the trace lost frames or judged one stale that the station took)."""
+    0 unless the trace lost frames or the receive checks rejected one inside a set)."""
     all_ids = trace["can_id"].astype(np.int64)
-    keep = np.isin(all_ids, sensor_ids) & (trace["read_s"] - trace["sent_s"] <= timeout_s)
+    keep = np.isin(all_ids, sensor_ids)
     ids, read = all_ids[keep], trace["read_s"][keep]
     queued, called, sent = trace["queued_s"][keep], trace["called_s"][keep], trace["sent_s"][keep]
     lo, hi, not_traced = _station_sets(keep, all_ids, *sets)
@@ -294,7 +295,8 @@ def receive_path(
     past &= np.array(
         [set(ids[a:b].tolist()) >= set(sensor_ids) for a, b in zip(lo, hi, strict=True)]
     )
-    waiting = called < queued  # it arrived while the controller waited in recv
+    fresh = read - sent <= timeout_s  # (the stale ones' hops: the stall that made them)
+    waiting = (called < queued) & fresh  # it arrived while the controller waited in recv
     window = np.ones(len(run_s), dtype=bool) if counted is None else counted
     # each phase out of step begins after a cycle that ran without part of a burst: were
     # the frames it lacked already in the socket when it ran?
@@ -310,11 +312,11 @@ def receive_path(
                 in_socket += 1
                 break
     figures = {
-        "frames": int(len(ids)),
-        "stamp_to_socket_us": percentiles((queued - sent) * 1e6),
-        "socket_to_read_us": percentiles((read - queued) * 1e6),
+        "frames": int(fresh.sum()),
+        "stamp_to_socket_us": percentiles((queued - sent)[fresh] * 1e6),
+        "socket_to_read_us": percentiles((read - queued)[fresh] * 1e6),
         "wake_up_us": percentiles((read - queued)[waiting] * 1e6),
-        "arrived_while_waiting": round(float(waiting.mean()), 3) if len(ids) else 0.0,
+        "arrived_while_waiting": round(float(waiting.sum() / max(1, fresh.sum())), 3),
         "cycles_out_of_step": int((out_of_step & window).sum()),
         "cycles_with_a_set": int((has_set & window).sum()),
         # ran complete but after its deadline: no deadline miss, yet late
@@ -330,7 +332,7 @@ def _station_sets(
     keep: np.ndarray, ids: np.ndarray, set_began: np.ndarray, set_size: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """Per cycle, the rows ``[lo, hi)`` of the kept frames (``keep``: per trace record,
-    a sensor frame not dropped as stale) that its set took, from the station's notes
+    a sensor frame) that its set took, from the station's notes
     (``set_began``: the number of the set's first frame, counted from 1 over every frame
     the station was given; ``set_size``: its frames, 0 for none); and how many sets with
     frames the trace does not hold so: the first frame not kept, or the rows not as many

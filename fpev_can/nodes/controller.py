@@ -226,8 +226,7 @@ class ControllerNode:
             now = clock()
             if now >= end:
                 break
-            timer_at = timer.next_deadline if timer is not None else float("inf")
-            wake = min(self._cycle_deadline, timer_at, end, now + IDLE_EVERY_S)
+            wake = min(self._due(timer), end, now + IDLE_EVERY_S)
             try:
                 msg = self.bus.recv(timeout=max(0.0, wake - now))
             except (can.CanError, OSError, ValueError) as exc:
@@ -271,8 +270,7 @@ class ControllerNode:
             # once the frames already waiting are taken (at most a set's: a reader woken
             # late finds the rest of the burst in its socket; without them the set would
             # start mid-burst and every cycle after run a frame behind)
-            timer_at = timer.next_deadline if timer is not None else float("inf")
-            late = now >= self._cycle_deadline or now >= timer_at
+            late = now >= self._due(timer)
             if late and msg is not None and st.pending and drained < len(required):
                 drained += 1
                 continue
@@ -282,6 +280,15 @@ class ControllerNode:
                     self._took(taken, stall_gap)
                 timer_cycle = not st.pending
                 self._cycle_done(st.on_deadline(), now, taken, timer, timer_cycle)
+
+    def _due(self, timer: RateKeeper | None) -> float:
+        """When the next cycle runs if no frame runs it: a pending set's own deadline
+        (``deadline_s`` after its first frame, whenever the timer is due: a set begun
+        after a gap is not cut short by the timer of the cycles before), else the timer's
+        (None in lockstep: never)."""
+        if self.station.pending:
+            return self._cycle_deadline
+        return timer.next_deadline if timer is not None else float("inf")
 
     def _took(self, taken: float, stall_gap: float) -> None:
         """An event the log holds in order (a frame used, a cycle run) at ``taken``: a stall
