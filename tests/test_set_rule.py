@@ -302,8 +302,8 @@ def test_a_stale_last_frame_runs_no_cycle(sawyer_cfg):
 
 def test_a_stale_backlog_runs_no_cycle_per_burst(sawyer_cfg):
     """Bursts read so late that every frame is stale run no cycles of their own (the
-    node's deadline runs them): a stale burst after a stale burst begins a new set in
-    place of the one before, and the first fresh burst runs the last one (a deadline
+    node's deadline or timer runs them, as before): one set of stale frames is kept, its
+    IDs' later stale frames are dropped, and the first fresh burst runs it (a deadline
     cycle) and then its own set, in step."""
     p = load_protocol(sawyer_cfg)
     st, vs = ControllerStation(Setup(p)), VehicleStation(Setup(p))
@@ -312,38 +312,11 @@ def test_a_stale_backlog_runs_no_cycle_per_burst(sawyer_cfg):
             st.on_frame(cid, data)
     ran = st.stats.cycles
     for _ in range(2):  # (more and the fresh counters jump too far: refused, as before)
-        burst = vs.sensor_frames()
-        first = (
-            st.stats.frames_rx
-            + 1
-            + next(i for i, (cid, _) in enumerate(burst) if cid in st.required)
-        )
-        for cid, _data in burst:
+        for cid, _data in vs.sensor_frames():
             st.drop_stale(cid)
     assert st.stats.cycles == ran and st.pending == st.required
-    assert st.set_began == first  # the last stale burst's set (the one before it dropped)
     fresh = [f for f in vs.sensor_frames() if f[0] in st.required]
     for f in fresh:
         st.on_frame(*f)
     assert st.stats.cycles == ran + 2 and st.stats.deadline_cycles == 1
     assert not st.pending
-
-
-def test_a_late_rest_keeps_its_place(sawyer_cfg):
-    """Two cut bursts in a row: K0 cut after two frames, K0 + 1 after four (its last frame
-    late). The last frame was a late rest at K0 and is one again at K0 + 1 (it keeps its
-    place), so no set begins with it; every later cycle runs in step."""
-    p = load_protocol(sawyer_cfg)
-    required = set(p.sensor_ids)
-
-    def deliver(k, frames, held):
-        if k not in (K0, K0 + 1):
-            return held + frames, []
-        idx = [i for i, (cid, _) in enumerate(frames) if cid in required]
-        cut = idx[1 if k == K0 else -2] + 1
-        return held + frames[:cut], frames[cut:]
-
-    st, kinds = _run(sawyer_cfg, deliver)
-    assert kinds[K0 : K0 + 2] == ["deadline", "deadline"]
-    assert _out_of_step(kinds, K0 + 2) == 0, kinds[K0 : K0 + 10]
-    assert st.stats.deadline_cycles == 2

@@ -96,8 +96,6 @@ class ControllerStation(StationIO):
         self.remainder: set[int] = set()
         #: The number (``stats.frames_rx``) of the frame that began the pending set.
         self.set_began = 0
-        #: The frames of the pending set whose values were taken (not dropped as stale).
-        self.fresh_in_set = 0
         #: The set the last cycle ran on: its first frame's number (as ``set_began``) and
         #: how many frames it had (0: none), for the cycle notes.
         self.ran_set_began = 0
@@ -161,18 +159,19 @@ class ControllerStation(StationIO):
             out = self.run_cycle(late=True)
         assert values is not None  # RX_OK comes with the values
         chk.accept(values, t)
-        if can_id in self.required and self._take_place(can_id, True):
+        if can_id in self.required and self._take_place(can_id):
             out += self.run_cycle()
         return out
 
-    def _take_place(self, can_id: int, fresh: bool) -> bool:
-        """A required frame came (``fresh``: its values taken; else dropped as stale): the
-        late rest of the burst a partial cycle ran on (in no set; its place stays), or
-        the next place in the pending set. True if that completed the set."""
+    def _take_place(self, can_id: int) -> bool:
+        """A required frame came (its values taken, or dropped as stale): the late rest of
+        the burst a partial cycle ran on (in no set), or the next place in the pending
+        set. True if that completed the set."""
         rem = self.remainder
         if rem:
             if can_id in rem:  # the late rest of the burst a partial cycle ran on
                 rem.discard(can_id)
+                self.slot[can_id] = -1  # it came before the next set
                 return False
             rem.clear()  # a frame of the next burst: sets start again
         pending = self.pending
@@ -180,32 +179,22 @@ class ControllerStation(StationIO):
             self.set_began = self.stats.frames_rx
         self.slot[can_id] = len(pending)
         pending.add(can_id)
-        if fresh:
-            self.fresh_in_set += 1
         return len(pending) == len(self.required)
 
     def drop_stale(self, can_id: int) -> None:
         """A frame older than the timeout by its receive timestamp: counted, its values
-        dropped. A required one still takes its place in the burst (:meth:`_take_place`):
-        it is that burst's, come late (the sender held mid-burst, the reader woken late),
-        so the rest of the burst does not begin a set that the next burst's first frames
-        complete, a frame out of step from then on. One whose ID the pending set has
-        begins a new set if the pending one is all stale (a backlog read late: the stale
-        burst before is dropped), else it is dropped. It never runs a cycle: a set it
-        completes runs on the next frame (the next burst's) or at the deadline."""
+        dropped. A required one still takes its place in the burst (:meth:`_take_place`;
+        unless its ID is in the pending set already): it is that burst's, come late (the
+        sender held mid-burst, the reader woken late), so the rest of the burst does not
+        begin a set that the next burst's first frames complete, a frame out of step
+        from then on. It never runs a cycle: a set it completes runs on the next frame
+        (the next burst's) or at the deadline."""
         self.stats.frames_rx += 1
         chk = self.checks.get(can_id)
-        if chk is None:
-            return
-        chk.drop_stale()
-        if can_id not in self.required:
-            return
-        pending = self.pending
-        if can_id in pending:
-            if self.fresh_in_set:
-                return
-            pending.clear()
-        self._take_place(can_id, False)
+        if chk is not None:
+            chk.drop_stale()
+            if can_id in self.required and can_id not in self.pending:
+                self._take_place(can_id)
 
     def stalled(self, frame_age_s: Callable[[float], float]) -> None:
         """The shell was held past a deadline (STALL). ``frame_age_s(t)`` is how old a frame
@@ -233,7 +222,6 @@ class ControllerStation(StationIO):
         for chk in self.checks.values():
             chk.invalidate()
         self.pending.clear()
-        self.fresh_in_set = 0
         self.remainder.clear()
         for w in self.wheels:
             w.was_lost = True
@@ -320,7 +308,6 @@ class ControllerStation(StationIO):
         cycle on no set at all leaves the rule as it was. The set is cleared."""
         ran_on = self.pending
         self.ran_set_began, self.ran_set_size = self.set_began, len(ran_on)
-        self.fresh_in_set = 0
         if not ran_on:
             return
         rem = self.remainder
