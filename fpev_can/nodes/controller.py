@@ -2,7 +2,8 @@
 
 The loop calls ``bus.recv`` directly (no Notifier thread: behind a busy interpreter a
 listener thread delays frames by milliseconds). A cycle starts with the first sensor
-frame that starts a set (a burst's late rest starts none, see the station); it runs
+frame that starts a set (a burst's late rest starts none, a frame dropped as stale can:
+it keeps its place in its burst, see the station); it runs
 when the set is complete or at ``deadline_s`` after that first frame, and when no
 frame at all arrives a timer cycle runs every period, so lost sensors are detected in
 cycles. On exit (SIGINT/SIGTERM set ``stop``) a zero-torque command is sent.
@@ -226,8 +227,7 @@ class ControllerNode:
             now = clock()
             if now >= end:
                 break
-            timer_at = timer.next_deadline if timer is not None else float("inf")
-            wake = min(self._cycle_deadline, timer_at, end, now + IDLE_EVERY_S)
+            wake = min(self._due(timer), end, now + IDLE_EVERY_S)
             try:
                 msg = self.bus.recv(timeout=max(0.0, wake - now))
             except (can.CanError, OSError, ValueError) as exc:
@@ -251,7 +251,10 @@ class ControllerNode:
                 if age > max_age and self._last_logged is not None:
                     if writer is not None:
                         writer.received(msg, self._log_stale(taken - age))
+                    idle = not st.pending
                     st.drop_stale(can_id)
+                    if idle and st.pending:  # it began a set (its place: the burst's first)
+                        self._cycle_deadline = now + self.deadline_s
                 else:
                     if writer is not None:
                         writer.received(msg, self._log_time(taken))
@@ -268,8 +271,7 @@ class ControllerNode:
             # once the frames already waiting are taken (at most a set's: a reader woken
             # late finds the rest of the burst in its socket; without them the set would
             # start mid-burst and every cycle after run a frame behind)
-            timer_at = timer.next_deadline if timer is not None else float("inf")
-            late = now >= self._cycle_deadline or now >= timer_at
+            late = now >= self._due(timer)
             if late and msg is not None and st.pending and drained < len(required):
                 drained += 1
                 continue
@@ -279,6 +281,15 @@ class ControllerNode:
                     self._took(taken, stall_gap)
                 timer_cycle = not st.pending
                 self._cycle_done(st.on_deadline(), now, taken, timer, timer_cycle)
+
+    def _due(self, timer: RateKeeper | None) -> float:
+        """When the next cycle runs if no frame runs it: a pending set's own deadline
+        (``deadline_s`` after its first frame, whenever the timer is due: a set begun
+        after a gap is not cut short by the timer of the cycles before), else the timer's
+        (None in lockstep: never)."""
+        if self.station.pending:
+            return self._cycle_deadline
+        return timer.next_deadline if timer is not None else float("inf")
 
     def _took(self, taken: float, stall_gap: float) -> None:
         """An event the log holds in order (a frame used, a cycle run) at ``taken``: a stall
