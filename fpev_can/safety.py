@@ -33,7 +33,7 @@ bit   fault              detected                             reaction
                          after the last valid request's
 --    all sensors lost   every WHEEL_LOST and ACCEL_LOST:     every torque 0 at once
                          +Nt (the 6th cycle after the last    (SAFE_STOP)
-                         frames'; live: 5.8 ms + wake-up)
+                         frames'; live: 6.8 ms + wake-up)
 10    CRC_ERROR          the frame                            frame dropped
 11    COUNTER_ERROR      the frame: repeated, jumped, or      repeated or out of sequence
                          out of sequence (step >              (a stale copy): dropped;
