@@ -32,10 +32,9 @@ import numpy as np
 from fpev_can.bench.machine import LoadSampler, StallProbe, loadavg, misses_by_load
 from fpev_can.bench.stats import percentiles
 from fpev_can.canbus.loopback import INTERFACE, TRACE_ENV, read_trace, root_dir
-from fpev_can.config import load_config
 from fpev_can.logio import Frames, read_log
 from fpev_can.nodes.latency import CycleNotes
-from fpev_can.nodes.setup import load_protocol
+from fpev_can.nodes.setup import load_setup
 from fpev_can.vehicles.protocol import Protocol
 
 log = logging.getLogger(__name__)
@@ -563,9 +562,9 @@ def closed_loop_two_process(
         "machine_stall": round(float(probe.stalled(grid, STALL_US).mean()), 3),
         "short_machine_stall": round(float(probe.stalled(grid, SHORT_STALL_US).mean()), 3),
     }
-    cfg = load_config(config)
+    setup = load_setup(config)
+    cfg, proto = setup.cfg, setup.protocol
     timeout_s = cfg.service.timeout_cycles * cfg.estimator.sample_time_s
-    proto = load_protocol(cfg)
     # when each cycle ran (its end less its latency), on the trace's clock (perf_counter)
     lat = np.zeros(len(t))
     lat[: min(len(t), len(notes["latency_us"]))] = notes["latency_us"][: len(t)] * 1e-6
