@@ -25,7 +25,7 @@ from fpev_can.bench.machine import (
     misses_by_load,
     thread_switches,
 )
-from fpev_can.bench.stats import frozen_gc, percentiles
+from fpev_can.bench.stats import frozen_gc, jitter, percentiles
 from fpev_can.nodes.latency import CycleNotes
 from fpev_can.nodes.realtime import apply_realtime
 from fpev_can.nodes.setup import Setup
@@ -382,16 +382,6 @@ def _run_pair(
         sys.setswitchinterval(old_si)
 
 
-def _jitter(period_us: np.ndarray) -> dict[str, Any]:
-    a = np.abs(period_us)
-    return {
-        "std": round(float(np.std(period_us)), 2),
-        "p99_abs": round(float(np.percentile(a, 99)), 2),
-        "max_abs": round(float(np.max(a)), 2),
-        "n": int(len(period_us)),
-    }
-
-
 def _figures(run: _LoopRun) -> dict[str, Any]:
     """The closed loop's figures over the counted window (warm-up end to vehicle end)."""
     ts = run.setup.cfg.estimator.sample_time_s
@@ -436,10 +426,10 @@ def _figures(run: _LoopRun) -> dict[str, Any]:
         "vehicle_cycles": vs.cycles,
         "latency_us": percentiles(lat_in),
         "sensor_to_torque_us": percentiles(s2t),
-        "torque_period_jitter_us": _jitter(period),
+        "torque_period_jitter_us": jitter(period),
         "vehicle_overruns": vs.overruns,
         "vehicle_max_lag_us": round(vs.max_lag_s * 1e6, 1),
-        "vehicle_burst_period_jitter_us": _jitter(bperiod),
+        "vehicle_burst_period_jitter_us": jitter(bperiod),
         "torque_frames_applied": vs.torque_frames,
         "torque_rejected": vs.torque_rejected,
         "crc_errors": csum.crc_errors,

@@ -25,6 +25,19 @@ def percentiles(values_us: np.ndarray | list[float]) -> dict[str, float]:
     }
 
 
+def jitter(period_us: np.ndarray) -> dict[str, Any]:
+    """A period's deviation from nominal (``period_us``: each period less the nominal, in
+    microseconds): its standard deviation, 99th percentile and maximum of the absolute
+    value, and how many periods."""
+    a = np.abs(period_us)
+    return {
+        "std": round(float(np.std(period_us)), 2),
+        "p99_abs": round(float(np.percentile(a, 99)), 2),
+        "max_abs": round(float(np.max(a)), 2),
+        "n": int(len(period_us)),
+    }
+
+
 def frozen_gc() -> None:
     gc.collect()
     gc.freeze()

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from fpev_can.bench.machine import LoadSampler, StallProbe, loadavg, misses_by_load
-from fpev_can.bench.stats import percentiles
+from fpev_can.bench.stats import jitter, percentiles
 from fpev_can.canbus.loopback import INTERFACE, TRACE_ENV, read_trace, root_dir
 from fpev_can.logio import Frames, read_log
 from fpev_can.nodes.latency import CycleNotes
@@ -197,7 +197,6 @@ def frame_timing(
                 (r for r in LATE_REASONS[:-1] if r in flags and flags[r][j]), LATE_REASONS[-1]
             )
             reasons[why] += 1
-    a = np.abs(period)
     out: dict[str, Any] = {"miss_causes": kinds}
     if stalled is not None:
         out["miss_causes_with_a_stall"] = with_stall
@@ -216,11 +215,7 @@ def frame_timing(
         "bursts": int(inw.sum()),
         "burst_spread_us": percentiles((last - first)[inw] * 1e6),
         "sensor_to_torque_us": percentiles(s2t),
-        "burst_period_jitter_us": {
-            "std": round(float(np.std(period)), 2),
-            "p99_abs": round(float(np.percentile(a, 99)), 2),
-            "max_abs": round(float(a.max()), 2),
-        },
+        "burst_period_jitter_us": jitter(period),
     }
 
 
