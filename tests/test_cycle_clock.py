@@ -18,30 +18,11 @@ import fpev_can.nodes.controller as controller
 from fpev_can.nodes.setup import Setup, load_protocol
 from fpev_can.nodes.station import ControllerStation
 from fpev_can.nodes.vehicle import VehicleStation
+from simulated_time import SimulatedTime
 
 K0 = 60  # the burst after the gap
 GAP_S = 0.0036  # the sender held before burst K0: the timer due 0.24 ms into it
 SPREAD_S = 10e-6  # between two frames of a burst
-
-
-class _SimulatedTime:
-    """The node's clocks on a simulated time that only the bus moves."""
-
-    EPOCH = 1_766_000_000.0
-
-    def __init__(self) -> None:
-        self.t = 50.0
-
-    def perf_counter(self) -> float:
-        return self.t
-
-    monotonic = perf_counter
-
-    def time(self) -> float:
-        return self.EPOCH + self.t
-
-    def sleep(self, seconds: float) -> None:
-        self.t += seconds
 
 
 class _BurstBus:
@@ -49,7 +30,7 @@ class _BurstBus:
     burst ``K0`` the sender is held ``GAP_S``, and that burst's required frames after the
     first two come ``rest_delay_s`` after them."""
 
-    def __init__(self, clock: _SimulatedTime, vehicle: VehicleStation, rest_delay_s: float):
+    def __init__(self, clock: SimulatedTime, vehicle: VehicleStation, rest_delay_s: float):
         self.clock, self.vehicle = clock, vehicle
         required = set(vehicle.proto.sensor_ids)
         self.queue: collections.deque = collections.deque()
@@ -93,7 +74,7 @@ def _run(sawyer_cfg, monkeypatch, rest_delay_s: float):
     """The cycles that ran in the gap before burst K0 (the timer's: no set), the first
     that ran after K0's first frame came, and when it came; a cycle is (when it ran, on
     simulated time; the frames of its set; whether it was a deadline cycle)."""
-    clock = _SimulatedTime()
+    clock = SimulatedTime()
     monkeypatch.setattr(controller, "time", clock)
     proto = load_protocol(sawyer_cfg)
     bus = _BurstBus(clock, VehicleStation(Setup(proto)), rest_delay_s)

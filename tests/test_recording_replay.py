@@ -26,6 +26,7 @@ from fpev_can.cli import main
 from fpev_can.config import DEFAULT_CONFIG
 from fpev_can.logio import read_log
 from fpev_can.logio.frames import DIR_RX, DIR_TX
+from simulated_time import SimulatedTime
 
 DATA = Path(__file__).parent / "data"
 CAR = DATA / "ws_car.yaml"
@@ -185,27 +186,6 @@ def test_stalls_and_stale_frames_replay_as_the_live_node_took_them(tmp_path, saw
     assert s["stalls"] == live.stalls and s["out_of_order"] > 0
 
 
-class _SimulatedTime:
-    """The node's clocks (``perf_counter``, ``monotonic``, ``time``) on a simulated time
-    that only the scripted bus moves, so a run is the same on every machine."""
-
-    EPOCH = 1_766_000_000.0
-
-    def __init__(self) -> None:
-        self.t = 50.0
-
-    def perf_counter(self) -> float:
-        return self.t
-
-    monotonic = perf_counter
-
-    def time(self) -> float:
-        return self.EPOCH + self.t
-
-    def sleep(self, seconds: float) -> None:
-        self.t += seconds
-
-
 class _ScriptedBus:
     """The simulated car's frames every period on simulated time, read by a node that is
     woken on time, a fraction of a microsecond early, late, or held for up to 6 ms, and
@@ -213,7 +193,7 @@ class _ScriptedBus:
     the car's sender is held now and then too: a busy machine's every timing, from a
     seed."""
 
-    def __init__(self, clock: _SimulatedTime, vehicle, seed: int) -> None:
+    def __init__(self, clock: SimulatedTime, vehicle, seed: int) -> None:
         import collections
         import random
 
@@ -271,7 +251,7 @@ def test_a_replay_finds_every_stall_the_live_node_counted(tmp_path, sawyer_cfg, 
     from fpev_can.nodes.station import ControllerStation
     from fpev_can.nodes.vehicle import VehicleStation
 
-    clock = _SimulatedTime()
+    clock = SimulatedTime()
     monkeypatch.setattr(controller, "time", clock)
     proto = load_protocol(sawyer_cfg)
     bus = _ScriptedBus(clock, VehicleStation(Setup(proto)), seed)
