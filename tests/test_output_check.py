@@ -283,6 +283,45 @@ def test_outputs_in_the_wrong_place_are_refused(edit, message, sawyer_cfg, tmp_p
         load_protocol(sawyer_cfg, vehicle=path)
 
 
+#: The DBC with a signal no input binds in two messages the controller receives: the
+#: battery's limits and the acceleration sensor's.
+SPARE_IN_INPUTS = _dbc(
+    "BO_ 72 BMS_LIMITS: 3 BMS",
+    'BO_ 72 BMS_LIMITS: 4 BMS\n SG_ SPARE : 24|8@1+ (1,0) [0|255] "" FPEV_CTRL',
+)
+
+
+@pytest.mark.parametrize(
+    ("key", "message", "input_key"),
+    [
+        ("deadline_misses", "BMS_LIMITS", "inputs.regen_limit"),
+        ("torque.FL", "BMS_LIMITS", "inputs.regen_limit"),
+    ],
+    ids=["status-in-the-battery-s-message", "torque-in-the-battery-s-message"],
+)
+def test_an_output_in_a_message_the_controller_receives_is_refused(
+    key, message, input_key, sawyer_cfg, tmp_path
+):
+    """An output bound to a free signal of an input message would put the controller's
+    frames on an ID the car sends (here the battery's): refused at start-up, whatever
+    the other checks make of it."""
+    signal = "SPARE"
+    text = SPARE_IN_INPUTS
+    if key.startswith("torque."):  # a signal that can carry the torque range
+        text = text.replace(
+            'SG_ SPARE : 24|8@1+ (1,0) [0|255] ""', 'SG_ SPARE : 24|8@1- (4,0) [-512|508] "Nm"'
+        )
+    path = _profile(tmp_path, text, edit=_bind(key, message, signal))
+    with pytest.raises(DbcError) as err:
+        load_protocol(sawyer_cfg, vehicle=path)
+    assert (
+        f"outputs.{key}: {message}.{signal} is in {message}, which the controller receives "
+        f"({input_key})"
+    ) in str(err.value)
+    # the same DBC with the outputs where the profile has them loads
+    load_protocol(sawyer_cfg, vehicle=_profile(tmp_path, text))
+
+
 def test_a_value_rounded_by_exactly_half_a_step_passes_despite_float_rounding():
     """Found by the layout property test: 5 Nm, sent on a 2 Nm grid in kNm with the sign
     flipped by the profile (-1000 Nm per DBC unit), is raw 254.5, rounded half to even to

@@ -507,8 +507,10 @@ def check_encoding(p: Protocol, cfg: Config) -> None:
       every value to one end);
     * bound signals whose bits overlap each other, or the counter or checksum of their
       message; one torque signal bound to two wheels;
-    * a status or slip output in a torque message (its frames would go out on the torque ID
-      with a second counter), a mode output outside the torque messages;
+    * any output in a message the profile binds as an input (its frames would go out on an
+      ID the car sends); a status or slip output in a torque message (its frames would go
+      out on the torque ID with a second counter), a mode output outside the torque
+      messages;
     * any value of the commandable range that does not come back from the bytes: every
       bound torque output is encoded by the real encoder (:meth:`Protocol.torque_frames`)
       at 0, every step near 0, across the range and at +-``controller.torque_max_nm``, with
@@ -572,6 +574,15 @@ def _check_overlaps(p: Protocol, bound: list[Bound]) -> None:
 
 
 def _check_placement(p: Protocol) -> None:
+    received = {b.mc.name: b.key for b in p.bound if not b.key.startswith("outputs.")}
+    for b in p.bound:
+        if b.key.startswith("outputs.") and b.mc.name in received:
+            p.fail(
+                b.key,
+                f"{_name(b)} is in {b.mc.name}, which the controller receives "
+                f"({received[b.mc.name]}): its frames would go out on an ID the car sends; "
+                "bind it to a message of the controller's own",
+            )
     torque = set(p.outputs.torque_messages)
     for b in [*p.outputs.status.values(), *(w.slip for w in p.wheels if w.slip is not None)]:
         if b.mc in torque:
