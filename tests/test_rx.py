@@ -135,3 +135,20 @@ def test_slip_target_range_is_closed_at_0_for_none_and_at_the_maximum(sawyer_cfg
     assert request(0.1, 5)  # counters 3 and 4 were taken: in sequence
     assert stats.counter_repeated == stats.counter_jumps == 0
     assert st.driver_check.values[proto.inputs.slip_target.index] == pytest.approx(0.1)
+
+
+def test_a_guard_s_own_checker_decides_where_the_message_has_the_project_s_crc():
+    """The receive check takes the codec table's fast path only where the guard's decode
+    is the table's E2E decode. A guard with another checker (here none) on a message that
+    has this project's CRC and COUNTER signals keeps its own: a frame whose CRC the E2E
+    check refuses is taken, and the project's own check (no guard) refuses it."""
+    from fpev_can.canbus.codec import Codec
+    from fpev_can.canbus.rx import RX_CRC, RX_OK, RxCheck
+    from fpev_can.vehicles.integrity import FrameGuard
+
+    mc = Codec.from_dbc()["ACCEL"]
+    data = mc.encode([0, 3, 1.0, 0.0, 0.0])  # CRC 0: not the frame's CRC-8
+    assert RxCheck(mc).verify(data)[0] == RX_CRC
+    own = RxCheck(mc, guard=FrameGuard(mc, "none", None, "COUNTER"))
+    verdict, values = own.verify(data)
+    assert verdict == RX_OK and values is not None and values[2] == pytest.approx(1.0)

@@ -106,7 +106,6 @@ class RxCheck:
     """DLC, CRC, rolling-counter and range check of one E2E-protected message."""
 
     __slots__ = (
-        "mc",
         "length",
         "table",
         "i_counter",
@@ -133,7 +132,6 @@ class RxCheck:
         guard: FrameGuard | None = None,
         period_s: float | None = None,
     ) -> None:
-        self.mc = mc
         self.length: int = mc.length  #: the DBC length (the DLC check)
         #: Checksum check and decoding: the message's guard (its profile's checker and
         #: counter), or this project's E2E CRC and COUNTER.
