@@ -248,25 +248,24 @@ class ControllerNode:
             else:
                 can_id = msg.arbitration_id
                 age = ages.age(msg.timestamp, taken) if ages is not None else 0.0
+                idle = not st.pending
                 if age > max_age and self._last_logged is not None:
                     if writer is not None:
                         writer.received(msg, self._log_stale(taken - age))
-                    idle = not st.pending
                     st.drop_stale(can_id)
-                    if idle and st.pending:  # it began a set (its place: the burst's first)
-                        self._cycle_deadline = now + self.deadline_s
                 else:
                     if writer is not None:
                         writer.received(msg, self._log_time(taken))
                     if ages is not None:
                         self._took(taken, stall_gap)
-                    idle = not st.pending
                     cycles = st.stats.cycles
                     frames = st.on_frame(can_id, bytes(msg.data), None if ages is None else taken)
-                    if idle and st.pending:  # the first frame of a set (not a late rest's)
-                        self._cycle_deadline = now + self.deadline_s
                     if st.stats.cycles != cycles:
                         self._cycle_done(frames, now, taken, timer, False)
+                # the first frame of a set (a stale one too: it keeps its place in its
+                # burst; a late rest's begins none) arms the set's own deadline
+                if idle and st.pending:
+                    self._cycle_deadline = now + self.deadline_s
             # the cycle clock: whatever arrived, a cycle whose deadline passed runs now,
             # once the frames already waiting are taken (at most a set's: a reader woken
             # late finds the rest of the burst in its socket; without them the set would
