@@ -322,6 +322,36 @@ def test_an_output_in_a_message_the_controller_receives_is_refused(
     load_protocol(sawyer_cfg, vehicle=_profile(tmp_path, text))
 
 
+def test_an_output_in_the_car_s_own_message_is_refused_on_opendbc_s_toyota_dbc(
+    sawyer_cfg, tmp_path
+):
+    """On opendbc's Toyota DBC as published (packaged for the RAV4 profile): the speed
+    estimate bound to a spare signal of SPEED, the car's own message (0xB4, Toyota
+    checksum) that the profile reads as its reference speed, would go out on the car's
+    ID. Refused, naming the input; the profile as packaged (observe only) loads."""
+    from fpev_can.config import PACKAGE_DATA
+
+    data = yaml.safe_load((PACKAGE_DATA / "vehicles" / "rav4_2018.yaml").read_text())
+    data["dbc"] = str(PACKAGE_DATA / "vehicles" / "toyota_2017.dbc")
+    load_protocol(sawyer_cfg, vehicle=_write_yaml(tmp_path / "as_packaged.yaml", data))
+    data.setdefault("outputs", {})["speed_estimate"] = {
+        "message": "SPEED",
+        "signal": "ENCODER",
+        "unit": "km/h",
+    }
+    with pytest.raises(DbcError) as err:
+        load_protocol(sawyer_cfg, vehicle=_write_yaml(tmp_path / "car.yaml", data))
+    assert (
+        "outputs.speed_estimate: SPEED.ENCODER is in SPEED, which the controller receives "
+        "(inputs.reference_speed)"
+    ) in str(err.value)
+
+
+def _write_yaml(path: Path, data: dict) -> Path:
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
 def test_a_value_rounded_by_exactly_half_a_step_passes_despite_float_rounding():
     """Found by the layout property test: 5 Nm, sent on a 2 Nm grid in kNm with the sign
     flipped by the profile (-1000 Nm per DBC unit), is raw 254.5, rounded half to even to
